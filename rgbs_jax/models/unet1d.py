@@ -1,0 +1,154 @@
+"""Conditional 1-D temporal U-Net: the noise-prediction network of Diffusion Policy.
+
+A Flax port of diffusion_policy's `ConditionalUnet1D` (Chi et al. 2023,
+diffusion_policy/model/diffusion/conditional_unet1d.py; the same network is LeRobot's
+`DiffusionConditionalUnet1d`) with FiLM scale-and-bias conditioning (`cond_predict_scale=True`, as
+its image configs). Layout is time-major, (B, T, C): Flax convolutions are channels-last, so no
+transposes are needed. Layer for layer the parameter shapes equal the PyTorch module's (up to the
+kernel layout), which `tests/models/test_heads_unet.py` checks by counting.
+
+    sample (B, T, A) --------------------------------------------------------------+
+    timestep (B,) -> sinusoidal(128) -> Linear(512) Mish Linear(128) --+             |
+    global_cond (B, G) ------------------------------------------------+-> cond (B, 128 + G)
+    down: for each d in down_dims: ResBlock(., d), ResBlock(d, d), [conv stride 2]   |
+    mid:  ResBlock(D, D) x 2                                                         |
+    up:   concat skip, ResBlock(2d', d), ResBlock(d, d), [transposed conv x2]        |
+    final: Conv1dBlock(d0, d0), Conv 1x1 -> (B, T, A)  <------------------------------+
+
+Each ResBlock: Conv-GroupNorm-Mish, then FiLM (out = scale * out + bias, scale/bias = Linear(Mish
+(cond))), then Conv-GroupNorm-Mish, plus a 1x1-conv residual when the width changes. T must be
+divisible by 2 ** (len(down_dims) - 1).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+# PyTorch's GroupNorm epsilon (flax's default is 1e-6).
+_GN_EPS = 1e-5
+
+
+def mish(x: Array) -> Array:
+    """Mish(x) = x * tanh(softplus(x))."""
+    return x * jnp.tanh(jax.nn.softplus(x))
+
+
+def sinusoidal_embedding(t: Array, dim: int) -> Array:
+    """diffusion_policy's SinusoidalPosEmb: t (B,) -> (B, dim) = [sin(t w), cos(t w)],
+    w_k = exp(-k log(10000) / (dim/2 - 1)), k = 0..dim/2-1."""
+    if dim % 2 or dim < 4:
+        raise ValueError(f"step embedding dim must be even and >= 4, got dim={dim}")
+    half = dim // 2
+    freqs = jnp.exp(jnp.arange(half, dtype=jnp.float32) * -(math.log(10000.0) / (half - 1)))
+    args = jnp.asarray(t, jnp.float32)[:, None] * freqs[None, :]
+    return jnp.concatenate([jnp.sin(args), jnp.cos(args)], axis=-1)
+
+
+class Conv1dBlock(nn.Module):
+    """Conv1d (same padding) -> GroupNorm -> Mish. (B, T, C_in) -> (B, T, features)."""
+
+    features: int
+    kernel_size: int
+    n_groups: int = 8
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        p = self.kernel_size // 2
+        x = nn.Conv(self.features, (self.kernel_size,), padding=((p, p),))(x)
+        x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS)(x)
+        return mish(x)
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    """Two Conv1dBlocks with FiLM conditioning in between and a residual connection.
+
+    x (B, T, C_in), cond (B, D_cond) -> (B, T, features).
+    """
+
+    features: int
+    kernel_size: int = 3
+    n_groups: int = 8
+    cond_predict_scale: bool = True
+
+    @nn.compact
+    def __call__(self, x: Array, cond: Array) -> Array:
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(x)
+        n = 2 * self.features if self.cond_predict_scale else self.features
+        embed = nn.Dense(n, name="cond_encoder")(mish(cond))[:, None, :]     # (B, 1, n)
+        if self.cond_predict_scale:
+            # torch reshapes to (B, 2, C, 1): the first C outputs are the scale, the rest the bias.
+            scale, bias = embed[..., :self.features], embed[..., self.features:]
+            out = scale * out + bias
+        else:
+            out = out + embed
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(out)
+        res = x if x.shape[-1] == self.features else nn.Conv(
+            self.features, (1,), name="residual_conv")(x)
+        return out + res
+
+
+class ConditionalUnet1D(nn.Module):
+    """Epsilon (or sample) predictor eps(x_t, t | global_cond).
+
+    Attributes:
+      input_dim: action dimension A.
+      down_dims: channel widths of the levels, paper [512, 1024, 2048].
+      kernel_size: temporal kernel, paper 5.
+      n_groups: GroupNorm groups, paper 8.
+      step_embed_dim: diffusion-step embedding width, paper 128.
+      cond_predict_scale: FiLM with scale and bias (True) or bias only.
+    """
+
+    input_dim: int
+    down_dims: Sequence[int] = (512, 1024, 2048)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    cond_predict_scale: bool = True
+
+    @nn.compact
+    def __call__(self, sample: Array, timestep: Array, global_cond: Array) -> Array:
+        """sample (B, T, A), timestep (B,) or scalar int/float, global_cond (B, G) -> (B, T, A)."""
+        B, T, _ = sample.shape
+        n_down = len(self.down_dims)
+        if T % (2 ** (n_down - 1)):
+            raise ValueError(f"sample length T={T} must be divisible by "
+                             f"2**(len(down_dims)-1)={2 ** (n_down - 1)} for down_dims="
+                             f"{tuple(self.down_dims)}")
+        timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
+        d = self.step_embed_dim
+        emb = sinusoidal_embedding(timestep, d)
+        emb = nn.Dense(4 * d, name="step_mlp_0")(emb)
+        emb = nn.Dense(d, name="step_mlp_1")(mish(emb))
+        cond = jnp.concatenate([emb, global_cond.reshape(B, -1)], axis=-1)
+
+        block = lambda f, name: ConditionalResidualBlock1D(  # noqa: E731
+            f, self.kernel_size, self.n_groups, self.cond_predict_scale, name=name)
+        x = sample
+        skips = []
+        for i, dim in enumerate(self.down_dims):
+            x = block(dim, f"down_{i}_res_0")(x, cond)
+            x = block(dim, f"down_{i}_res_1")(x, cond)
+            skips.append(x)
+            if i < n_down - 1:
+                x = nn.Conv(dim, (3,), strides=(2,), padding=((1, 1),), name=f"down_{i}_pool")(x)
+        mid = self.down_dims[-1]
+        x = block(mid, "mid_0")(x, cond)
+        x = block(mid, "mid_1")(x, cond)
+        # As the reference: the deepest skip joins the mid output; levels n-2..0 are upsampled into.
+        for j, dim in enumerate(reversed(self.down_dims[:-1])):
+            x = jnp.concatenate([x, skips.pop()], axis=-1)
+            x = block(dim, f"up_{j}_res_0")(x, cond)
+            x = block(dim, f"up_{j}_res_1")(x, cond)
+            # torch ConvTranspose1d(dim, dim, 4, stride 2, padding 1): lax padding k - 1 - p = 2.
+            x = nn.ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),),
+                                 name=f"up_{j}_upsample")(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, name="final_block")(x)
+        return nn.Conv(self.input_dim, (1,), name="final_conv")(x)
