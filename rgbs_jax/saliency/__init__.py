@@ -1,0 +1,39 @@
+"""Camera model, projection and force-modulated Gaussian saliency rendering (paper Sec. 3.2)."""
+
+from rgbs_jax.saliency.camera import (
+    CameraParams,
+    centre_crop_box,
+    crop_resize_intrinsics,
+    intrinsics_from_fovy,
+    intrinsics_matrix,
+    mujoco_camera_params,
+    opencv_extrinsics_from_mujoco,
+    realsense_intrinsics,
+)
+from rgbs_jax.saliency.projection import project_points, project_points_camera
+from rgbs_jax.saliency.render import (
+    contact_amplitude_sigma,
+    render_saliency,
+    render_saliency_dense,
+    render_saliency_views,
+)
+from rgbs_jax.saliency.variants import render_rgb_overlay, shift_saliency
+
+__all__ = [
+    "CameraParams",
+    "centre_crop_box",
+    "contact_amplitude_sigma",
+    "crop_resize_intrinsics",
+    "intrinsics_from_fovy",
+    "intrinsics_matrix",
+    "mujoco_camera_params",
+    "opencv_extrinsics_from_mujoco",
+    "project_points",
+    "project_points_camera",
+    "realsense_intrinsics",
+    "render_rgb_overlay",
+    "render_saliency",
+    "render_saliency_dense",
+    "render_saliency_views",
+    "shift_saliency",
+]
