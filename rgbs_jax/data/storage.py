@@ -301,7 +301,8 @@ def _validate_steps(schema: DatasetSchema, steps: Mapping[str, Any]) -> dict[str
         if dtype == np.float32:
             if not np.issubdtype(x.dtype, np.floating):
                 raise TypeError(f"steps[{key!r}] must be floating point, got dtype {x.dtype}")
-            x = x.astype(np.float32)
+            with np.errstate(over="ignore"):
+                x = x.astype(np.float32)  # overflow gives inf, refused just below
             _check_finite(f"steps[{key!r}]", x)
         elif x.dtype != dtype:
             raise TypeError(f"steps[{key!r}] must have dtype {dtype}, got {x.dtype}")

@@ -1,0 +1,289 @@
+"""Dataset storage: round trip, plain-zarr layout, validation, and crash safety under SIGKILL."""
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from rgbs_data_testutil import TASK, episode_length, make_episode, tiny_schema
+from rgbs_jax.data import storage
+from rgbs_jax.data.storage import STEP_KEYS, DatasetReader, DatasetSchema, DatasetWriter, load_dataset
+
+CHILD = Path(__file__).parent / "crash_writer_child.py"
+CHUNK_BYTES = 2048  # small chunks: episodes straddle chunk boundaries
+
+
+def _snapshot(path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def _assert_episode_equals(ds, i, seed):
+    steps, meta = ds.episode(i)
+    ref_steps, ref_meta = make_episode(seed, episode_length(seed))
+    for key in STEP_KEYS:
+        assert steps[key].dtype == ref_steps[key].dtype, key
+        np.testing.assert_array_equal(steps[key], ref_steps[key], err_msg=key)
+    assert meta["seed"] == seed and meta["task"] == TASK and meta["length"] == episode_length(seed)
+    for key in ("K", "R", "t", "init_state"):
+        np.testing.assert_array_equal(meta[key], ref_meta[key], err_msg=key)
+
+
+def _write(path, seeds, **kw):
+    with DatasetWriter(path, tiny_schema(), {"collector": "test"}, chunk_bytes=CHUNK_BYTES, **kw) as w:
+        for s in seeds:
+            w.append_episode(*make_episode(s, episode_length(s)))
+        return w.episode_ends
+
+
+def test_round_trip_and_resume_append(tmp_path):
+    path = tmp_path / "ds.zarr"
+    _write(path, [0, 1, 2])
+    ends = _write(path, [3, 4])  # reopen and append
+    lengths = [episode_length(s) for s in range(5)]
+    np.testing.assert_array_equal(ends, np.cumsum(lengths))
+    ds = load_dataset(path)
+    assert ds.num_episodes == 5 and ds.num_frames == sum(lengths)
+    for i in range(5):
+        _assert_episode_equals(ds, i, i)
+    assert ds.schema == tiny_schema() and ds.metadata == {"collector": "test"}
+    r = DatasetReader(path)
+    assert r.num_episodes == 5 and list(r.seeds) == [0, 1, 2, 3, 4]
+
+
+def test_readable_by_plain_zarr(tmp_path):
+    path = tmp_path / "ds.zarr"
+    _write(path, [5, 6, 7])
+    root = zarr.open(str(path), mode="r")
+    lengths = [episode_length(s) for s in (5, 6, 7)]
+    ends = root["meta/episode_ends"][:]
+    assert ends.dtype == np.int64
+    np.testing.assert_array_equal(ends, np.cumsum(lengths))
+    start, end = ends[0], ends[1]  # diffusion_policy: episode i = data[ends[i-1]:ends[i]]
+    np.testing.assert_array_equal(root["data/action"][start:end], make_episode(6, lengths[1])[0]["action"])
+    np.testing.assert_array_equal(root["data/rgb"][:start], make_episode(5, lengths[0])[0]["rgb"])
+    assert root["data/rgb"].shape == (ends[-1], 2, 8, 8, 3)
+    assert root["data/rgb"].chunks[1:] == (2, 8, 8, 3)  # chunked along time only
+    assert root["data/action"].compressors  # compressed (zarr default codec)
+    np.testing.assert_array_equal(root["meta/episodes/seed"][:], [5, 6, 7])
+    assert root["meta/commit"].attrs["episode_ends"] == list(ends)
+    attrs = root.attrs
+    assert attrs["task"] == TASK and attrs["image_size"] == [8, 8] and attrs["num_contacts"] == 16
+    assert attrs["camera_names"] == ["front", "wrist"] and len(attrs["tactile_node_names"]) == 44
+    assert attrs["control_hz"] == 20.0 and attrs["format_version"] == storage.FORMAT_VERSION
+    assert attrs["metadata"] == {"collector": "test"}
+
+
+def _bad_inputs():
+    good_steps, good_meta = make_episode(100, 6)
+
+    def steps(**change):
+        s = dict(good_steps)
+        for k, v in change.items():
+            if v is None:
+                del s[k]
+            else:
+                s[k] = v
+        return s
+
+    def meta(**change):
+        m = dict(good_meta)
+        m.update(change)
+        return m
+
+    nan_prop = good_steps["proprio"].copy()
+    nan_prop[2, 7] = np.nan
+    inf_force = good_steps["contact_force"].copy()
+    inf_force[0, 3, 1] = np.inf
+    big = good_steps["action"].astype(np.float64)
+    big[1, 0] = 1e300  # overflows float32
+    empty = {k: v[:0] for k, v in good_steps.items()}
+    bad_k = good_meta["K"].copy()
+    bad_k[0, 2, 2] = 2.0
+    bad_r = good_meta["R"].copy()
+    bad_r[1] *= 1.1
+    return [
+        (steps(tactile=None), ValueError, r"missing \['tactile'\]"),
+        (steps(extra=good_steps["action"]), ValueError, r"unexpected \['extra'\]"),
+        (steps(rgb=good_steps["rgb"][:, :, :4]), ValueError, r"steps\['rgb'\] must have shape"),
+        (steps(action=good_steps["action"][:5]), ValueError, r"steps\['action'\] has 5 steps"),
+        (steps(rgb=good_steps["rgb"].astype(np.float32)), TypeError, r"steps\['rgb'\] must have dtype uint8"),
+        (steps(proprio=good_steps["proprio"].astype(np.int32)), TypeError, r"steps\['proprio'\] must be floating"),
+        (steps(contact_mask=good_steps["contact_mask"].astype(np.uint8)), TypeError, "contact_mask"),
+        (steps(proprio=nan_prop), ValueError, r"steps\['proprio'\] has 1 non-finite.*\(2, 7\)"),
+        (steps(contact_force=inf_force), ValueError, r"steps\['contact_force'\].*\(0, 3, 1\)"),
+        (steps(action=big), ValueError, r"steps\['action'\].*\(1, 0\)"),
+        (steps(contact_mag=-good_steps["contact_mag"] - 1), ValueError, "contact_mag"),
+        (empty, ValueError, "empty episode"),
+        ("not a dict", TypeError, "steps must be a dict"),
+    ], [
+        (meta(task="other_task"), ValueError, "'other_task' does not match the dataset task"),
+        (meta(seed=1.5), TypeError, "seed"),
+        (meta(seed=0), ValueError, "seed'] = 0 is already committed"),
+        (meta(K=good_meta["K"][:1]), ValueError, r"episode_meta\['K'\] must have shape"),
+        (meta(K=bad_k), ValueError, r"episode_meta\['K'\]"),
+        (meta(R=bad_r), ValueError, r"episode_meta\['R'\] must be rotations"),
+        (meta(t=np.full((2, 3), np.nan)), ValueError, r"episode_meta\['t'\] has 6 non-finite"),
+        (meta(init_state=np.zeros(4)), ValueError, r"init_state'\] must have shape"),
+        ({k: v for k, v in good_meta.items() if k != "R"}, ValueError, r"missing \['R'\]"),
+        (meta(color="red"), ValueError, r"unexpected \['color'\]"),
+    ], good_steps, good_meta
+
+
+def test_refused_episode_leaves_store_unchanged(tmp_path):
+    path = tmp_path / "ds.zarr"
+    _write(path, [0, 1])
+    before = _snapshot(path)
+    bad_steps, bad_metas, good_steps, good_meta = _bad_inputs()
+    with DatasetWriter(path, tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:
+        for steps, err, match in bad_steps:
+            with pytest.raises(err, match=match):
+                w.append_episode(steps, good_meta)
+        for meta, err, match in bad_metas:
+            with pytest.raises(err, match=match):
+                w.append_episode(good_steps, meta)
+        assert w.num_episodes == 2
+    assert _snapshot(path) == before
+    ds = load_dataset(path)
+    _assert_episode_equals(ds, 0, 0)
+    _assert_episode_equals(ds, 1, 1)
+
+
+def test_reopen_with_other_task_or_metadata_is_refused(tmp_path):
+    path = tmp_path / "ds.zarr"
+    _write(path, [0])
+    before = _snapshot(path)
+    with pytest.raises(ValueError, match="schema does not match.*'task': \\('cube_lift', 'drawer'\\)"):
+        DatasetWriter(path, tiny_schema(task="drawer"))
+    with pytest.raises(ValueError, match="metadata disagrees.*'collector'"):
+        DatasetWriter(path, tiny_schema(), {"collector": "someone else"})
+    with pytest.raises(FileExistsError):
+        DatasetWriter(path, tiny_schema(), mode="x")
+    assert _snapshot(path) == before
+    with pytest.raises(ValueError, match="image_size"):
+        DatasetSchema(task="x", camera_names=("a",), image_size=(0, 8), num_contacts=1,
+                      tactile_node_names=("n",), init_state_dim=1)
+    with pytest.raises(ValueError, match="camera_names has duplicates"):
+        DatasetSchema(task="x", camera_names=("a", "a"), image_size=(8, 8), num_contacts=1,
+                      tactile_node_names=("n",), init_state_dim=1)
+    with pytest.raises(TypeError, match="metadata must be JSON"):
+        DatasetWriter(tmp_path / "other.zarr", tiny_schema(), {"x": object()})
+    assert not (tmp_path / "other.zarr").exists()
+
+
+def test_mode_w_replaces(tmp_path):
+    path = tmp_path / "ds.zarr"
+    _write(path, [0, 1])
+    _write(path, [2], mode="w")
+    ds = load_dataset(path)
+    assert ds.num_episodes == 1
+    _assert_episode_equals(ds, 0, 2)
+    assert not [p for p in tmp_path.iterdir() if p.name != "ds.zarr"]
+
+
+# --------------------------------------------------------------------------------------------
+# Crash safety
+
+
+def _run_child(path, num_seeds, *kill, timeout=120):
+    return subprocess.run(
+        [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES), *map(str, kill)],
+        capture_output=True, text=True, timeout=timeout,
+    )
+
+
+def _check_after_crash(path, num_seeds):
+    """Committed episodes are a prefix of seeds 0.., intact; a writer reopens, cleans and resumes."""
+    ds = load_dataset(path)
+    seeds = [int(s) for s in ds.episodes["seed"]]
+    assert seeds == list(range(len(seeds))), seeds  # in order, no duplicates
+    for i, s in enumerate(seeds):
+        _assert_episode_equals(ds, i, s)
+    plain_ends = zarr.open(str(path), mode="r")["meta/episode_ends"][:]
+    # a plain reader sees a consistent prefix (at most one episode behind the commit record)
+    assert len(plain_ends) in (len(seeds), len(seeds) - 1)
+    np.testing.assert_array_equal(plain_ends, ds.episode_ends[: len(plain_ends)])
+    with DatasetWriter(path, tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:  # recovery
+        assert w.num_episodes == len(seeds)
+    root = zarr.open(str(path), mode="r")
+    np.testing.assert_array_equal(root["meta/episode_ends"][:], ds.episode_ends)
+    for key in STEP_KEYS:
+        assert root[f"data/{key}"].shape[0] == ds.num_frames, key
+    assert not list(path.rglob(f"*{storage._TMP_SUFFIX}"))
+    return len(seeds)
+
+
+def _kill_points(tmp_path):
+    """A template store with episode 0 committed, and the writes the next append takes."""
+    template = tmp_path / "template.zarr"
+    _write(template, [0])
+    probe = tmp_path / "probe.zarr"
+    shutil.copytree(template, probe)
+    out = _run_child(probe, 2)
+    assert out.returncode == 0, out.stderr
+    (n_writes,) = [int(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("writes")]
+    return template, n_writes
+
+
+def _kill_at_writes(tmp_path, points, modes):
+    template, n_writes = _kill_points(tmp_path)
+    assert n_writes > 20  # data arrays, chunks, meta rows, commit, episode_ends
+    outcomes = set()
+    for k in points(n_writes):
+        for mode in modes(k):
+            path = tmp_path / f"kill_{k}_{mode}.zarr"
+            shutil.copytree(template, path)
+            out = _run_child(path, 2, k, mode)
+            assert out.returncode == -signal.SIGKILL, (k, mode, out.stdout, out.stderr)
+            committed = _check_after_crash(path, 2)
+            outcomes.add(committed)
+            _write(path, range(committed, 3))  # resume in-process
+            assert _check_after_crash(path, 3) == 3
+            shutil.rmtree(path)
+    assert outcomes == {1, 2}  # killed both before and after the commit point
+
+
+def test_sigkill_at_file_writes_then_resume(tmp_path):
+    # every other write of the data phase, and every write of the commit phase (the last ones:
+    # meta rows, commit record, episode_ends chunk and shape)
+    modes = ("before", "torn", "after")
+    points = lambda n: sorted(set(range(1, n + 1, 2)) | set(range(n - 10, n + 1)))  # noqa: E731
+    _kill_at_writes(tmp_path, points, lambda k: [modes[k % 3]])
+
+
+@pytest.mark.slow
+def test_sigkill_at_every_file_write_all_modes(tmp_path):
+    _kill_at_writes(tmp_path, lambda n: range(1, n + 1), lambda k: ["before", "torn", "after"])
+
+
+def test_sigkill_at_random_moments_then_resume(tmp_path):
+    path = tmp_path / "ds.zarr"
+    num_seeds, rng = 40, random.Random(1234)
+    killed_mid_append = 0
+    for _ in range(5):
+        proc = subprocess.Popen(
+            [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(rng.uniform(0.02, 0.5))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        if proc.returncode != -signal.SIGKILL:
+            break  # finished before the kill
+        rows = zarr.open(str(path), mode="r")["data/rgb"].shape[0]
+        committed = _check_after_crash(path, num_seeds)
+        killed_mid_append += rows != load_dataset(path).num_frames or committed == 0
+    out = _run_child(path, num_seeds)
+    assert out.returncode == 0, out.stderr
+    assert _check_after_crash(path, num_seeds) == num_seeds
+    assert json.loads((path / "meta/commit/zarr.json").read_text())["attributes"]["seeds"] == list(range(num_seeds))
+    print(f"random kills that hit a partially written episode: {killed_mid_append}")
