@@ -17,7 +17,9 @@ to no node reading. Node sites are read from sites named ``tactile_<i>_<name>``;
 Velocities. MuJoCo's ``cvel[b]`` is the body's 6-D velocity (angular; linear) in world orientation,
 with the linear part taken at the point ``subtree_com[body_rootid[b]]`` (see ``mj_objectVelocity``,
 which shifts it with ``mju_transformSpatial`` from that point). The velocity of a world point ``p``
-rigidly attached to body ``b`` is therefore ``cvel[b,3:] + cvel[b,:3] x (p - subtree_com[root(b)])``.
+rigidly attached to body ``b`` is therefore ``cvel[b,3:] + cvel[b,:3] x (p - subtree_com[root(b)])``
+(checked against finite differences of ``mj_kinematics`` positions, and against
+``mj_objectVelocity``, which for a body reports it at the body's CoM ``xipos``, not at ``xpos``).
 """
 
 from __future__ import annotations
