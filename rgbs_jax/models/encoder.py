@@ -141,23 +141,34 @@ class MultiCameraEncoder(nn.Module):
 
     ``share=True`` runs one :class:`ImageEncoder` (``encoder``) on all cameras, folded into the batch;
     ``share=False`` gives camera ``c`` its own weights (``encoder_{c}``), as LeRobot's
-    ``use_separate_rgb_encoder_per_camera``.
+    ``use_separate_rgb_encoder_per_camera``. The other fields are :class:`ImageEncoder`'s.
     """
 
     num_cameras: int
     share: bool = True
-    encoder: dict = None  # ImageEncoder fields
+    mode: str = "rgb"
+    norm: str = "batch"
+    num_keypoints: int = 32
+    feature_dim: int = 64
+    learnable_temperature: bool = False
+    temperature: float = 1.0
+    mid_stage: str = "layer1"
+    width: int = 64
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
+        if rgb.ndim != 5 or rgb.shape[1] != self.num_cameras:
+            raise ValueError(f"rgb must be (N, {self.num_cameras}, H, W, 3), got shape {rgb.shape}")
         n, c = rgb.shape[:2]
-        if c != self.num_cameras:
-            raise ValueError(f"expected {self.num_cameras} cameras on axis 1, got rgb shape {rgb.shape}")
-        kw = dict(self.encoder or {})
+        kw = dict(
+            mode=self.mode, norm=self.norm, num_keypoints=self.num_keypoints,
+            feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
+            temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
+        )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])
             f = ImageEncoder(**kw, name="encoder")(rgb.reshape((n * c,) + rgb.shape[2:]), flat_s)
-            return f.reshape(n, -1)
+            return f.reshape(n, c * self.feature_dim)
         feats = [
             ImageEncoder(**kw, name=f"encoder_{i}")(
                 rgb[:, i], None if saliency is None else saliency[:, i]
