@@ -18,7 +18,15 @@ _EXPORTS = {
         "EPISODE_KEYS",
     ),
     "normalizer": ("Normalizer", "fit_normalizer", "save_normalizer", "load_normalizer"),
-    "loader": ("DeviceDataset", "make_device_dataset", "sample_batch", "window_indices", "split_episodes"),
+    "loader": (
+        "DeviceDataset",
+        "make_device_dataset",
+        "sample_batch",
+        "gather_windows",
+        "window_indices",
+        "split_episodes",
+        "estimate_footprint",
+    ),
     "augment": ("AugmentConfig", "augment_images", "crop_size"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
