@@ -1,0 +1,1 @@
+"""The simulated world as data (MJCF in `xml/`) and task code (`tasks/`)."""

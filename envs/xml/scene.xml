@@ -25,6 +25,9 @@
     <light name="fill" pos="0.2 0.6 1.4" dir="0.15 -0.4 -1" diffuse="0.3 0.3 0.3" castshadow="false"/>
     <!-- Table top at z = 0: the robot stands on it. -->
     <geom name="table" class="fixture" type="box" size="0.7 0.6 0.02" pos="0.45 0 -0.02" rgba="0.62 0.58 0.52 1"/>
+    <!-- Calibration fiducial: a yellow sphere at a known world point, seen by both cameras; the
+         tests check that its projection through the exposed K, R, t lands on its rendered pixels. -->
+    <geom name="fiducial" class="decal" type="sphere" size="0.012" pos="0.62 -0.20 0.012" rgba="1 0.9 0 1"/>
     <geom name="floor" class="decal" type="plane" size="3 3 0.1" pos="0 0 -0.75" rgba="0.3 0.32 0.35 1"/>
     <!-- Square 224 x 224 views with a 42 deg vertical field of view: a RealSense D435 colour
          stream (69 x 42 deg) centre-cropped to a square. MuJoCo cameras look along -z, +y up. -->

@@ -1,0 +1,14 @@
+"""The MJX (MuJoCo Warp) world: batched pure reset/step, cameras, rendering, occlusion, touch."""
+
+import os as _os
+
+try:  # Warp prints a banner and a line per compiled kernel; keep the CLI and tests readable.
+    import warp as _warp
+
+    _warp.config.quiet = _os.environ.get("RGBS_WARP_VERBOSE", "0") != "1"
+except ImportError:  # pragma: no cover - warp is a hard dependency through mujoco-mjx[warp]
+    pass
+
+from rgbs_jax.sim.env import CONTROL_HZ, Env, EnvConfig, EnvState, make_env, rollout  # noqa: E402
+
+__all__ = ["CONTROL_HZ", "Env", "EnvConfig", "EnvState", "make_env", "rollout"]

@@ -1,0 +1,91 @@
+"""Saliency settings shared by simulation, training, evaluation and the real-robot runtime.
+
+One `SaliencyConfig` says how contacts become maps; `saliency_from_contacts` is the one function
+that every consumer calls (the env each step, the trainer on stored dense contacts, the runtime on
+the 44 node readings), so that the rendering the runtime sees is the rendering training used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+
+from rgbs_jax.saliency.camera import CameraParams
+from rgbs_jax.saliency.render import render_saliency_views
+
+REFERENCE_IMAGE_SIZE = 224  # the paper's sigmas are in pixels of a 224 x 224 image
+MODES = ("force", "binary")
+
+
+@dataclasses.dataclass(frozen=True)
+class SaliencyConfig:
+    """How contacts are rendered into saliency maps (paper Eq. 4, App. A.1).
+
+    Attributes:
+      mode: "force" (force-modulated RGB-S) or "binary" (Binary RGB-S ablation, Table 3).
+      sigma_min, sigma_max: Gaussian widths (pixels at 224 x 224); sim default 4 / 12
+        (force-dependent width); equal values give the constant width of the real robot.
+      gamma: force scale in tanh(gamma f / f_limit).
+      f_limit: saturation force (N) of one rendered contact.
+      scale_sigma_with_image: multiply the sigmas by image_size / 224 so that a smaller image
+        (CPU presets) shows the same blobs relative to the scene.
+      shift: (dx, dy) integer pixel shift of the map (misalignment ablation, Table 4); (0, 0) off.
+    """
+
+    mode: str = "force"
+    sigma_min: float = 4.0
+    sigma_max: float = 12.0
+    gamma: float = 1.0
+    f_limit: float = 1.0
+    scale_sigma_with_image: bool = True
+    shift: tuple[int, int] = (0, 0)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"SaliencyConfig.mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("sigma_min", "sigma_max", "gamma", "f_limit"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"SaliencyConfig.{name} must be a finite number > 0, got {v!r}")
+        if self.sigma_max < self.sigma_min:
+            raise ValueError(f"SaliencyConfig.sigma_max ({self.sigma_max!r}) must be >= sigma_min "
+                             f"({self.sigma_min!r})")
+        shift = tuple(self.shift)
+        if len(shift) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) for s in shift):
+            raise ValueError(f"SaliencyConfig.shift must be two ints (dx, dy), got {self.shift!r}")
+        object.__setattr__(self, "shift", shift)
+
+    def sigmas(self, image_size: int) -> tuple[float, float]:
+        """(sigma_min, sigma_max) in pixels of an image of side `image_size`."""
+        scale = image_size / REFERENCE_IMAGE_SIZE if self.scale_sigma_with_image else 1.0
+        return self.sigma_min * scale, self.sigma_max * scale
+
+
+def saliency_from_contacts(positions, magnitudes, cameras: CameraParams, config: SaliencyConfig,
+                           *, image_size: int, active=None):
+    """Saliency maps of one world's contacts in each camera.
+
+    Args:
+      positions: (M, 3) world positions of the contacts or tactile nodes (m).
+      magnitudes: (M,) force magnitudes (N); zero where there is no contact.
+      cameras: `CameraParams` stacked over C cameras (K (C,3,3), R (C,3,3), t (C,3)).
+      config: the `SaliencyConfig` (static).
+      image_size: square map side (pixels, static).
+      active: optional (M,) bool; inactive contacts draw nothing.
+
+    Returns:
+      (C, H, W) float32 in [0, 1]. Wrap in `jax.vmap` for worlds.
+    """
+    from rgbs_jax.saliency.variants import shift_saliency  # pylint: disable=import-outside-toplevel
+    force = jnp.asarray(magnitudes, jnp.float32)
+    if active is not None:
+        force = jnp.where(active, force, 0.0)
+    sigma_min, sigma_max = config.sigmas(image_size)
+    maps = render_saliency_views(positions, force, cameras, height=image_size, width=image_size,
+                                 sigma_min=sigma_min, sigma_max=sigma_max, gamma=config.gamma,
+                                 f_limit=config.f_limit, mode=config.mode)
+    if config.shift != (0, 0):
+        maps = shift_saliency(maps, config.shift[0], config.shift[1])
+    return maps

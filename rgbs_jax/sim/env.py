@@ -1,0 +1,376 @@
+"""The batched simulated world: pure `reset` / `step` on one world's pytree state.
+
+Physics and rendering run on MJX's MuJoCo Warp backend (`impl="warp"`). `reset(rng)` and
+`step(state, action)` are written for ONE world and are meant to be batched as
+`jax.jit(jax.vmap(env.step))` over exactly `num_worlds` worlds: the batch renderer's buffers are
+sized for that many worlds (Warp allocates them outside JAX). Roll out as `lax.scan` over time of
+the vmapped step (`rollout`), not `vmap` of a scan: `mjx.render` misbehaves under
+`jax.vmap(jax.lax.scan(...))`.
+
+Observations (`state.obs`):
+  proprio   (22,)        joint positions (rad) in `envs.robot.constants.JOINT_NAMES` order
+  rgb       (2, H, W, 3) float32 in [0, 1], cameras in `CAMERA_NAMES` order (front, side)
+  tactile   (44,)        tactile node readings (N) in `TACTILE_NODE_NAMES` order
+  saliency  (2, H, W)    float32 in [0, 1], the RGB-S saliency map of each camera
+Actions: (22,) float32 joint position targets (rad), same order, clipped to the joint ranges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs.robot import constants as rc
+from envs.tasks import OCCLUSION_FRACTION, TaskSpec, get_task
+from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
+from rgbs_jax.saliency.projection import project_points
+from rgbs_jax.sim import model as model_lib
+
+CONTROL_HZ = 20.0
+MIN_IMAGE_SIZE = 16
+MAX_IMAGE_SIZE = 640
+
+# Bits of `EnvState.error`.
+ERROR_NONFINITE_ACTION = 1
+ERROR_PHYSICS_OVERFLOW = 2
+ERROR_NONFINITE_STATE = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings of an env (everything here is fixed for a compiled rollout).
+
+    Attributes:
+      task: task name (see `envs.tasks.TASKS`).
+      num_worlds: worlds simulated (and rendered) together.
+      image_size: side of the square camera images (pixels), 16..640.
+      render: render RGB (False gives black images, for fast physics-only rollouts).
+      physics_dt: MuJoCo timestep (s); `round(1 / (CONTROL_HZ * physics_dt))` substeps per step.
+      njmax: constraint rows per world.
+      contacts_per_world: MuJoCo contacts per world (None: the task's budget).
+      episode_steps: episode length in control steps (None: the task's).
+    """
+
+    task: str = "pick_place"
+    num_worlds: int = 1
+    image_size: int = 224
+    render: bool = True
+    physics_dt: float = 0.002
+    njmax: int = 400
+    contacts_per_world: int | None = None
+    episode_steps: int | None = None
+
+    def __post_init__(self):
+        get_task(self.task)
+        if isinstance(self.num_worlds, bool) or not isinstance(self.num_worlds, int) or self.num_worlds < 1:
+            raise ValueError(f"num_worlds must be a positive int, got {self.num_worlds!r}")
+        if (isinstance(self.image_size, bool) or not isinstance(self.image_size, int)
+                or not MIN_IMAGE_SIZE <= self.image_size <= MAX_IMAGE_SIZE):
+            raise ValueError(f"image_size must be an int in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], "
+                             f"got {self.image_size!r}")
+        if not 0.0 < self.physics_dt <= 0.01:
+            raise ValueError(f"physics_dt must be in (0, 0.01] s, got {self.physics_dt!r}")
+        substeps = 1.0 / (CONTROL_HZ * self.physics_dt)
+        if abs(substeps - round(substeps)) > 1e-6:
+            raise ValueError(f"physics_dt={self.physics_dt!r} must divide the control period "
+                             f"1/{CONTROL_HZ:g} s into a whole number of substeps")
+        if self.njmax < 1:
+            raise ValueError(f"njmax must be positive, got {self.njmax!r}")
+        if self.contacts_per_world is not None and self.contacts_per_world < 1:
+            raise ValueError(f"contacts_per_world must be positive, got {self.contacts_per_world!r}")
+        if self.episode_steps is not None and self.episode_steps < 1:
+            raise ValueError(f"episode_steps must be positive, got {self.episode_steps!r}")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(1.0 / (CONTROL_HZ * self.physics_dt)))
+
+
+@struct.dataclass
+class EnvState:
+    """One world's state (a pytree; batched along a leading axis under vmap).
+
+    Attributes:
+      data: MJX (Warp) `Data`.
+      obs: observation dict (see the module docstring).
+      contacts: dense tactile contacts of this step (`rgbs_jax.tactile.DenseContacts`).
+      init: (2,) the object's initial (x, y) of this episode.
+      occluded: this world's cameras are occluded (evaluation's "occluded" condition).
+      step: control steps taken.
+      success: the task's success test on the current state.
+      ever_success: success at any step of the episode so far.
+      done: episode over (time limit).
+      error: bitmask of ERROR_* flags raised so far (see `Env.check_errors`).
+    """
+
+    data: Any
+    obs: dict
+    contacts: Any
+    init: jax.Array
+    occluded: jax.Array
+    step: jax.Array
+    success: jax.Array
+    ever_success: jax.Array
+    done: jax.Array
+    error: jax.Array
+
+
+def occlusion_masks(cameras: CameraParams, focus_point, *, height: int, width: int,
+                    fraction: float = OCCLUSION_FRACTION) -> np.ndarray:
+    """(C, H, W) bool: a `fraction * side` square per camera centred on `focus_point`'s pixel."""
+    uv, _, valid = project_points(jnp.asarray(focus_point, jnp.float32)[None, None],
+                                  cameras.K[:, None], cameras.R[:, None], cameras.t[:, None],
+                                  height=height, width=width)
+    uv = np.asarray(uv)[:, 0, 0]
+    if not np.all(np.asarray(valid)):
+        raise ValueError(f"occlusion focus point {tuple(focus_point)} is outside a camera's view")
+    half_w, half_h = 0.5 * fraction * width, 0.5 * fraction * height
+    u = np.arange(width)[None, None, :]
+    v = np.arange(height)[None, :, None]
+    mask = (np.abs(u - uv[:, 0, None, None]) <= half_w) & (np.abs(v - uv[:, 1, None, None]) <= half_h)
+    return mask
+
+
+class Env:
+    """A task's batched world. Build with `make_env`.
+
+    Attributes:
+      config: the `EnvConfig`.
+      task: the `TaskSpec`.
+      mj_model: host `mujoco.MjModel`; mjx_model: its MJX (Warp) model.
+      cameras: `CameraParams` stacked over the 2 cameras (K, R, t in OpenCV convention), exactly
+        the ones the renderer uses (see `camera_params`).
+      occlusion_mask: (2, H, W) bool, True where evaluation with occlusion blacks the image out.
+    """
+
+    def __init__(self, config: EnvConfig, tactile: Any = None):
+        self.config = config
+        self.task: TaskSpec = get_task(config.task)
+        self.mj_model = model_lib.load_model(self.task)
+        self.mj_model.opt.timestep = config.physics_dt
+        self.episode_steps = config.episode_steps or self.task.episode_steps
+        self.contacts_per_world = config.contacts_per_world or self.task.contacts_per_world
+        self.image_size = config.image_size
+        self.mjx_model = mjx.put_model(self.mj_model, impl="warp")
+        self._data0 = mjx.make_data(self.mj_model, impl="warp",
+                                    naconmax=self.contacts_per_world * config.num_worlds,
+                                    njmax=config.njmax)
+        self.qpos_home = jnp.asarray(model_lib.home_qpos(self.mj_model), jnp.float32)
+        self.mocap_home = jnp.asarray(
+            np.array([self.mj_model.body_pos[b] for b in np.flatnonzero(self.mj_model.body_mocapid >= 0)],
+                     np.float32).reshape(-1, 3))
+        self.ctrl_low = jnp.asarray(self.mj_model.actuator_ctrlrange[:, 0], jnp.float32)
+        self.ctrl_high = jnp.asarray(self.mj_model.actuator_ctrlrange[:, 1], jnp.float32)
+        self.cameras = self.camera_params()
+        self.occlusion_mask = jnp.asarray(occlusion_masks(
+            self.cameras, self.task.focus_point, height=config.image_size, width=config.image_size))
+        self._render_ctx = None
+        if config.render:
+            self._render_ctx = mjx.create_render_context(
+                self.mj_model, nworld=config.num_worlds,
+                cam_res=(config.image_size, config.image_size), render_rgb=True,
+                render_depth=False, use_textures=True, use_shadows=False,
+                enabled_geom_groups=[0, 1, 2])
+        self.tactile = tactile  # set by `make_env` (rgbs_jax.sim.touch.TouchModel) or None
+
+    # ------------------------------------------------------------------ cameras
+    def camera_params(self) -> CameraParams:
+        """K, R, t (OpenCV: x_cam = R x + t, +z forward, +y down) of the 2 cameras, stacked.
+
+        Read from MuJoCo's own camera poses (cameras are fixed in the world) and fovy at this env's
+        image size: the same numbers the batch renderer uses, so projections land on rendered pixels.
+        """
+        d = mujoco.MjData(self.mj_model)
+        mujoco.mj_forward(self.mj_model, d)
+        return mujoco_camera_params(d.cam_xpos.copy(), d.cam_xmat.copy(), self.mj_model.cam_fovy.copy(),
+                                    width=self.image_size, height=self.image_size)
+
+    # ------------------------------------------------------------------ reset / step
+    def sample_init(self, rng: jax.Array) -> jax.Array:
+        """(2,) object (x, y) uniform in the task's demonstration range."""
+        return jax.random.uniform(rng, (2,), minval=jnp.asarray(self.task.demo_low),
+                                  maxval=jnp.asarray(self.task.demo_high))
+
+    def reset(self, rng: jax.Array, occluded=False) -> EnvState:
+        """A new episode with the object uniform in the demo range (one world; vmap to batch)."""
+        return self.reset_to(self.sample_init(rng), occluded)
+
+    def reset_to(self, init: jax.Array, occluded=False) -> EnvState:
+        """A new episode with the object at `init` (2,) = (x, y) (e.g. an evaluation state).
+
+        `occluded` (bool, may be traced) blacks out each camera's occlusion rectangle in `rgb` for
+        the whole episode (evaluation only; saliency and touch are not occluded).
+        """
+        init = jnp.asarray(init, jnp.float32)
+        if init.shape != (2,):
+            raise ValueError(f"init must have shape (2,) = object (x, y), got {init.shape}")
+        qpos, mocap_pos = self.task.place(self.qpos_home, self.mocap_home, init)
+        d = self._data0.replace(
+            qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel),
+            ctrl=self.qpos_home[:rc.NUM_JOINTS])
+        if self.mocap_home.shape[0]:
+            d = d.replace(mocap_pos=mocap_pos)
+        d = mjx.forward(self.mjx_model, d)
+        zero = jnp.zeros((), jnp.int32)
+        state = EnvState(data=d, obs={}, contacts=None, init=init,
+                         occluded=jnp.asarray(occluded, bool), step=zero,
+                         success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
+                         done=jnp.zeros((), bool), error=zero)
+        return self._observe(state, prev_data=d)
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One 20 Hz control step: `substeps` physics steps towards the joint targets `action`."""
+        action = self._check_action(action)
+        finite = jnp.all(jnp.isfinite(action))
+        # A non-finite action holds the previous targets (physics stays valid) and flags the world.
+        ctrl = jnp.where(finite, jnp.clip(action, self.ctrl_low, self.ctrl_high), state.data.ctrl)
+        d = state.data.replace(ctrl=ctrl)
+
+        def substep(d, _):
+            return mjx.step(self.mjx_model, d), None
+
+        d, _ = jax.lax.scan(substep, d, None, length=self.config.substeps)
+        error = state.error | jnp.where(finite, 0, ERROR_NONFINITE_ACTION)
+        error = error | jnp.where(_overflowed(d), ERROR_PHYSICS_OVERFLOW, 0)
+        error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)), 0, ERROR_NONFINITE_STATE)
+        new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32))
+        return self._observe(new, prev_data=state.data)
+
+    def _check_action(self, action) -> jax.Array:
+        action = jnp.asarray(action)
+        if action.shape != (rc.NUM_JOINTS,):
+            raise ValueError(f"action must have shape ({rc.NUM_JOINTS},) for one world (vmap over "
+                             f"worlds), got {action.shape}")
+        if not jnp.issubdtype(action.dtype, jnp.floating):
+            raise TypeError(f"action must be a float array, got dtype {action.dtype}")
+        if not isinstance(action, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(action))):
+            raise ValueError(f"action contains non-finite values: {np.asarray(action)}")
+        return action.astype(jnp.float32)
+
+    def _observe(self, state: EnvState, prev_data) -> EnvState:
+        d = state.data
+        proprio = d.qpos[:rc.NUM_JOINTS]
+        if self._render_ctx is not None:
+            ctx = self._render_ctx.pytree()
+            d = mjx.refit_bvh(self.mjx_model, d, ctx)
+            packed, _, d = mjx.render(self.mjx_model, d, ctx)
+            rgb = jnp.stack([mjx.get_rgb(ctx, c, packed) for c in range(len(rc.CAMERA_NAMES))])
+        else:
+            s = self.image_size
+            rgb = jnp.zeros((len(rc.CAMERA_NAMES), s, s, 3), jnp.float32)
+        rgb = jnp.where(state.occluded & self.occlusion_mask[..., None], 0.0, rgb)
+        if self.tactile is not None:
+            contacts, tactile, saliency = self.tactile(d, prev_data, self.cameras)
+        else:
+            s = self.image_size
+            contacts, tactile = None, jnp.zeros((rc.NUM_TACTILE_NODES,), jnp.float32)
+            saliency = jnp.zeros((len(rc.CAMERA_NAMES), s, s), jnp.float32)
+        success = self.task.success(d.qpos, d.xpos)
+        obs = {"proprio": proprio, "rgb": rgb, "tactile": tactile, "saliency": saliency}
+        return state.replace(data=d, obs=obs, contacts=contacts, success=success,
+                             ever_success=state.ever_success | success,
+                             done=state.step >= self.episode_steps)
+
+    # ------------------------------------------------------------------ batched helpers
+    @functools.cached_property
+    def batch_reset(self) -> Callable:
+        """jit(vmap(reset)): (num_worlds,) keys [, (num_worlds,) occluded] -> batched state."""
+        return jax.jit(jax.vmap(self.reset))
+
+    @functools.cached_property
+    def batch_reset_to(self) -> Callable:
+        """jit(vmap(reset_to)): (num_worlds, 2) object (x, y) [, (num_worlds,) occluded] -> state."""
+        return jax.jit(jax.vmap(self.reset_to))
+
+    @functools.cached_property
+    def batch_step(self) -> Callable:
+        """jit(vmap(step)): batched state, (num_worlds, 22) actions -> batched state."""
+        return jax.jit(jax.vmap(self.step))
+
+    def check_errors(self, state: EnvState) -> None:
+        """Host-side: raises if any world flagged an error (call outside jit, e.g. after a rollout)."""
+        err = np.asarray(state.error).reshape(-1)
+        msgs = []
+        for bit, what in ((ERROR_NONFINITE_ACTION, "received a non-finite (NaN/Inf) action"),
+                          (ERROR_PHYSICS_OVERFLOW,
+                           f"overflowed MuJoCo Warp's contact/constraint buffers (naconmax="
+                           f"{self.contacts_per_world} per world, njmax={self.config.njmax}); "
+                           f"raise EnvConfig.contacts_per_world / njmax"),
+                          (ERROR_NONFINITE_STATE, "reached a non-finite physics state")):
+            worlds = np.flatnonzero(err & bit)
+            if worlds.size:
+                msgs.append(f"worlds {worlds.tolist()} {what}")
+        if msgs:
+            raise RuntimeError("; ".join(msgs))
+
+
+def _overflowed(d) -> jax.Array:
+    """True if MuJoCo Warp reported a contact / constraint buffer overflow for this world."""
+    impl = getattr(d, "_impl", None)
+    overflow = getattr(impl, "overflow", None)
+    if overflow is None:
+        return jnp.zeros((), bool)
+    return jnp.any(overflow != 0)
+
+
+def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
+            record: Callable | None = None):
+    """`lax.scan` over time of the vmapped step.
+
+    Args:
+      env: the env (its `num_worlds` must equal the batch size of `state`).
+      state: batched `EnvState` (leading axis num_worlds).
+      policy: (batched state, t) -> (num_worlds, 22) actions; pure JAX.
+      num_steps: control steps.
+      record: optional (batched state) -> pytree recorded per step (default: nothing).
+
+    Returns:
+      (final batched state, stacked records with a leading time axis or None).
+    """
+    vstep = jax.vmap(env.step)
+
+    def body(s, t):
+        a = policy(s, t)
+        s = vstep(s, a)
+        return s, (record(s) if record is not None else None)
+
+    return jax.lax.scan(body, state, jnp.arange(num_steps))
+
+
+def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool = True,
+             **overrides) -> Env:
+    """Builds a task's batched env.
+
+    Args:
+      task: "pick_place", "cube_push" or "rotate_cross".
+      num_worlds: worlds simulated and rendered together (vmap `reset`/`step` over exactly these).
+      image_size: square image side (pixels).
+      tactile: simulate touch (tactile readings and saliency maps); False gives zeros.
+      **overrides: other `EnvConfig` fields (render, physics_dt, njmax, ...) and
+        `tactile_config` (a `rgbs_jax.tactile.TactileConfig`) / `saliency_config`
+        (a `rgbs_jax.sim.touch.SaliencyConfig`).
+
+    Returns:
+      An `Env`.
+    """
+    tactile_config = overrides.pop("tactile_config", None)
+    saliency_config = overrides.pop("saliency_config", None)
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise TypeError(f"make_env got unknown options {unknown}; known: {sorted(known)}")
+    config = EnvConfig(task=task, num_worlds=num_worlds, image_size=image_size, **overrides)
+    env = Env(config)
+    if tactile:
+        from rgbs_jax.sim import touch  # pylint: disable=import-outside-toplevel
+        env.tactile = touch.TouchModel(env, tactile_config=tactile_config,
+                                       saliency_config=saliency_config)
+    return env
