@@ -11,8 +11,8 @@ Tactile nodes. Each sample point carries ``node_index``: the tactile node whose 
 to, i.e. the nearest node site (by Euclidean distance in the body frame) among the nodes attached to
 the same body, optionally only within ``max_node_distance``. Points on bodies with no node (or too
 far from every node) get ``-1``: they still produce dense contacts (for saliency rendering) but add
-to no node reading. Node sites are read from sites named ``tactile_<i>_<name>``; the node order is
-``i`` (0..N-1, every index exactly once).
+to no node reading. Node sites are given by name in node order (the robot's public tactile order),
+or found as sites named ``tactile_<i>_<name>`` ordered by ``i`` (0..N-1, every index once).
 
 Velocities. MuJoCo's ``cvel[b]`` is the body's 6-D velocity (angular; linear) in world orientation,
 with the linear part taken at the point ``subtree_com[body_rootid[b]]`` (see ``mj_objectVelocity``,
@@ -36,7 +36,6 @@ from flax import struct
 from rgbs_jax.tactile import sdf as sdf_lib
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
-_NODE_SITE = re.compile(r"^tactile_(\d+)_(.+)$")
 
 
 @struct.dataclass
@@ -166,28 +165,49 @@ def geom_surface_points(kind: str, size, spacing: float) -> Tuple[np.ndarray, np
 # set-up from an MjModel
 
 
-def tactile_node_sites(mj_model: mujoco.MjModel, prefix: str = "tactile_") -> NodeSites:
-  """Tactile node sites named ``{prefix}<i>_<name>``, ordered by ``i`` (must be 0..N-1, unique)."""
-  pattern = _NODE_SITE if prefix == "tactile_" else re.compile(rf"^{re.escape(prefix)}(\d+)_(.+)$")
-  found = {}
-  for s in range(mj_model.nsite):
-    name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_SITE, s) or ""
-    match = pattern.match(name)
-    if match is None:
-      continue
-    i = int(match.group(1))
-    if i in found:
-      raise ValueError(f"tactile_node_sites: node index {i} used twice ({found[i][1]!r}, {name!r})")
-    found[i] = (s, name)
-  if not found:
-    raise ValueError(f"tactile_node_sites: no site named {prefix}<i>_<name> in the model")
-  if sorted(found) != list(range(len(found))):
-    missing = sorted(set(range(max(found) + 1)) - set(found))
-    raise ValueError(f"tactile_node_sites: node indices must be 0..N-1; missing {missing}")
-  sites = [found[i][0] for i in range(len(found))]
+def tactile_node_sites(mj_model: mujoco.MjModel, names: Optional[Sequence[str]] = None, *,
+                       prefix: str = "tactile_") -> NodeSites:
+  """Tactile node sites in node order.
+
+  Args:
+    mj_model: the compiled model.
+    names: the node sites' names in node order (e.g. the robot's ``TACTILE_NODE_NAMES``). If None,
+      sites named ``{prefix}<i>_<name>`` are used, ordered by ``i`` (must be 0..N-1, unique).
+  """
+  if names is not None:
+    if isinstance(names, str):
+      raise TypeError(f"tactile_node_sites: names must be a sequence of site names, got {names!r}")
+    if len(set(names)) != len(names):
+      raise ValueError(f"tactile_node_sites: names contains duplicates: {list(names)}")
+    sites = []
+    for name in names:
+      s = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, name)
+      if s < 0:
+        raise ValueError(f"tactile_node_sites: no site named {name!r} in the model")
+      sites.append(s)
+    ordered = tuple(names)
+  else:
+    pattern = re.compile(rf"^{re.escape(prefix)}(\d+)_(.+)$")
+    found = {}
+    for s in range(mj_model.nsite):
+      name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_SITE, s) or ""
+      match = pattern.match(name)
+      if match is None:
+        continue
+      i = int(match.group(1))
+      if i in found:
+        raise ValueError(f"tactile_node_sites: node index {i} used twice ({found[i][1]!r}, {name!r})")
+      found[i] = (s, name)
+    if not found:
+      raise ValueError(f"tactile_node_sites: no site named {prefix}<i>_<name> in the model")
+    if sorted(found) != list(range(len(found))):
+      missing = sorted(set(range(max(found) + 1)) - set(found))
+      raise ValueError(f"tactile_node_sites: node indices must be 0..N-1; missing {missing}")
+    sites = [found[i][0] for i in range(len(found))]
+    ordered = tuple(found[i][1] for i in range(len(found)))
   return NodeSites(body_id=np.asarray(mj_model.site_bodyid[sites], np.int32),
                    local_pos=np.asarray(mj_model.site_pos[sites], np.float64),
-                   names=tuple(found[i][1] for i in range(len(found))))
+                   names=ordered)
 
 
 def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
