@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import fcntl
 import json
 import math
 import os
@@ -375,8 +376,14 @@ def _chunk_len(step_shape: tuple[int, ...], dtype: np.dtype, chunk_bytes: int) -
     return int(np.clip(chunk_bytes // per_step, 1, 4096))
 
 
-def _create_store(path: Path, schema: DatasetSchema, metadata: Mapping[str, Any], chunk_bytes: int) -> None:
-    """Builds an empty dataset in a temp directory and renames it to `path` (atomic)."""
+def _create_store(
+    path: Path, schema: DatasetSchema, metadata: Mapping[str, Any], chunk_bytes: int, replace: bool = False
+) -> None:
+    """Builds an empty dataset in a temp directory and renames it to `path` (atomic).
+
+    With replace=True an existing dataset at `path` is moved aside only once the new one is
+    complete, and removed after the rename.
+    """
     tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}{_TMP_SUFFIX}")
     root = zarr.open_group(store=AtomicLocalStore(tmp), mode="w-")
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, **schema.to_dict(), "metadata": dict(metadata)}
@@ -399,8 +406,29 @@ def _create_store(path: Path, schema: DatasetSchema, metadata: Mapping[str, Any]
     )
     _write_group_attrs(tmp, _COMMIT_GROUP, {"episode_ends": [], "seeds": []})
     _fsync_dir(tmp)
+    old = None
+    if replace and path.exists():
+        old = path.with_name(f"{path.name}.{uuid.uuid4().hex}.old{_TMP_SUFFIX}")
+        os.rename(path, old)
     os.rename(tmp, path)  # fails if `path` appeared meanwhile; never replaces data
     _fsync_dir(path.parent)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def _acquire_lock(path: Path):
+    """Exclusive advisory lock on `<path>.lock` (a sibling file), released when the process dies.
+
+    Two writers appending to one dataset would interleave their episodes; the second is refused.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f = open(path.with_name(path.name + ".lock"), "a+b")
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise RuntimeError(f"dataset {path} is open for writing by another DatasetWriter (lock {f.name})") from None
+    return f
 
 
 def _read_schema(attrs: Mapping[str, Any], path) -> DatasetSchema:
@@ -454,13 +482,16 @@ class DatasetWriter:
         self.schema = schema
         if self.path.exists() and mode == "x":
             raise FileExistsError(f"dataset {self.path} exists (mode='x')")
-        if self.path.exists() and mode == "w":
-            old = self.path.with_name(f"{self.path.name}.{uuid.uuid4().hex}.old{_TMP_SUFFIX}")
-            os.rename(self.path, old)
-            _create_store(self.path, schema, metadata, chunk_bytes)
-            shutil.rmtree(old)
-        elif not self.path.exists():
-            _create_store(self.path, schema, metadata, chunk_bytes)
+        self._lock = _acquire_lock(self.path)
+        try:
+            if mode == "w" or not self.path.exists():
+                _create_store(self.path, schema, metadata, chunk_bytes, replace=mode == "w")
+            self._open(schema, metadata)
+        except BaseException:
+            self._lock.close()
+            raise
+
+    def _open(self, schema: DatasetSchema, metadata: Mapping[str, Any]) -> None:
         self._root = zarr.open_group(store=AtomicLocalStore(self.path), mode="r+")
         stored = _read_schema(dict(self._root.attrs), self.path)
         if stored != schema:
@@ -530,7 +561,9 @@ class DatasetWriter:
         return e
 
     def close(self) -> None:
+        """Releases the dataset (its lock); committed episodes need no close to be safe."""
         self._root.store.close()
+        self._lock.close()
 
     def __enter__(self):
         return self

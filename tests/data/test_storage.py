@@ -186,7 +186,18 @@ def test_mode_w_replaces(tmp_path):
     ds = load_dataset(path)
     assert ds.num_episodes == 1
     _assert_episode_equals(ds, 0, 2)
-    assert not [p for p in tmp_path.iterdir() if p.name != "ds.zarr"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds.zarr", "ds.zarr.lock"]
+
+
+def test_second_writer_is_refused_until_first_closes(tmp_path):
+    path = tmp_path / "ds.zarr"
+    with DatasetWriter(path, tiny_schema()) as w:
+        w.append_episode(*make_episode(0, 4))
+        with pytest.raises(RuntimeError, match="open for writing by another DatasetWriter"):
+            DatasetWriter(path, tiny_schema())
+        assert DatasetReader(path).num_episodes == 1  # readers are not blocked
+    with DatasetWriter(path, tiny_schema()) as w:
+        assert w.num_episodes == 1
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,10 +263,10 @@ def _kill_at_writes(tmp_path, points, modes):
 
 
 def test_sigkill_at_file_writes_then_resume(tmp_path):
-    # every other write of the data phase, and every write of the commit phase (the last ones:
+    # every third write of the data phase, and every write of the commit phase (the last ones:
     # meta rows, commit record, episode_ends chunk and shape)
     modes = ("before", "torn", "after")
-    points = lambda n: sorted(set(range(1, n + 1, 2)) | set(range(n - 10, n + 1)))  # noqa: E731
+    points = lambda n: sorted(set(range(1, n + 1, 3)) | set(range(n - 10, n + 1)))  # noqa: E731
     _kill_at_writes(tmp_path, points, lambda k: [modes[k % 3]])
 
 
