@@ -6,9 +6,11 @@ from rgbs_jax.saliency.camera import (
     crop_resize_intrinsics,
     intrinsics_from_fovy,
     intrinsics_matrix,
+    make_camera_params,
     mujoco_camera_params,
     opencv_extrinsics_from_mujoco,
     realsense_intrinsics,
+    stack_cameras,
 )
 from rgbs_jax.saliency.projection import project_points, project_points_camera
 from rgbs_jax.saliency.render import (
@@ -26,6 +28,7 @@ __all__ = [
     "crop_resize_intrinsics",
     "intrinsics_from_fovy",
     "intrinsics_matrix",
+    "make_camera_params",
     "mujoco_camera_params",
     "opencv_extrinsics_from_mujoco",
     "project_points",
@@ -36,4 +39,5 @@ __all__ = [
     "render_saliency_dense",
     "render_saliency_views",
     "shift_saliency",
+    "stack_cameras",
 ]

@@ -46,6 +46,52 @@ class CameraParams(NamedTuple):
   t: Array
 
 
+def make_camera_params(K, R, t, *, atol: float = 1e-4) -> CameraParams:
+  """Validated :class:`CameraParams` from concrete arrays (e.g. a calibration file).
+
+  Refuses (ValueError naming the field and the value): wrong shapes, non-finite entries, ``R`` not
+  a rotation (``R R^T = I`` and ``det R = +1`` within ``atol``), ``K`` not of the form
+  ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with ``fx, fy > 0``. Leading (camera) axes must agree.
+
+  Args:
+    K: ``(..., 3, 3)`` intrinsics in pixels; R: ``(..., 3, 3)``; t: ``(..., 3)`` metres.
+
+  Returns:
+    ``CameraParams`` of float32 arrays.
+  """
+  K_np, R_np, t_np = (np.asarray(a, dtype=np.float64) for a in (K, R, t))
+  if K_np.shape[-2:] != (3, 3) or R_np.shape[-2:] != (3, 3) or t_np.shape[-1:] != (3,):
+    raise ValueError(f"expected K (..., 3, 3), R (..., 3, 3), t (..., 3); got K {K_np.shape}, "
+                     f"R {R_np.shape}, t {t_np.shape}")
+  if not (K_np.shape[:-2] == R_np.shape[:-2] == t_np.shape[:-1]):
+    raise ValueError(f"K, R, t leading (camera) axes differ: {K_np.shape[:-2]}, "
+                     f"{R_np.shape[:-2]}, {t_np.shape[:-1]}")
+  for name, arr in (("K", K_np), ("R", R_np), ("t", t_np)):
+    if not np.all(np.isfinite(arr)):
+      raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
+  ortho = np.abs(np.einsum("...ij,...kj->...ik", R_np, R_np) - np.eye(3)).max(initial=0.0)
+  det = np.linalg.det(R_np)
+  if ortho > atol or np.any(np.abs(det - 1.0) > atol):
+    raise ValueError(f"R is not a rotation matrix (max |R R^T - I| = {ortho:.3g}, det = {det}): "
+                     f"{R_np.tolist()}")
+  if (np.any(np.abs(K_np[..., 1, 0]) > 0) or np.any(np.abs(K_np[..., 2, :2]) > 0)
+      or np.any(K_np[..., 2, 2] != 1.0)):
+    raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K_np.tolist()}")
+  if np.any(K_np[..., 0, 0] <= 0) or np.any(K_np[..., 1, 1] <= 0):
+    raise ValueError(f"K's focal lengths fx, fy must be > 0, got {K_np.tolist()}")
+  return CameraParams(jnp.asarray(K_np, jnp.float32), jnp.asarray(R_np, jnp.float32),
+                      jnp.asarray(t_np, jnp.float32))
+
+
+def stack_cameras(cameras) -> CameraParams:
+  """Stacks a sequence of single-camera :class:`CameraParams` along a new leading camera axis."""
+  cameras = list(cameras)
+  if not cameras:
+    raise ValueError("stack_cameras needs at least one camera, got an empty sequence")
+  return CameraParams(*(jnp.stack([jnp.asarray(c[i], jnp.float32) for c in cameras])
+                        for i in range(3)))
+
+
 def _check_size(name: str, value) -> int:
   if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
     raise TypeError(f"{name} must be a positive int, got {value!r} ({type(value).__name__})")

@@ -191,7 +191,7 @@ def test_projection_matches_mujoco_warp_rendered_sphere():
   """A sphere's rendered silhouette is centred on its projected centre (rendered by MuJoCo Warp)."""
   mjw = pytest.importorskip("mujoco.mjx.third_party.mujoco_warp")
   wp = pytest.importorskip("warp")
-  width, height = 80, 60
+  width, height = 160, 120
   m, d = _tiny_model(
       '<camera name="c" pos="0.3 -0.8 0.6" xyaxes="0.9 0.3 0 -0.1 0.3 0.9" fovy="40"/>',
       '<geom name="s1" type="sphere" size="0.04" pos="0.15 0.1 0.05"/>'
@@ -211,7 +211,30 @@ def test_projection_matches_mujoco_warp_rendered_sphere():
   assert bool(np.all(valid))
   for g in range(3):
     ys, xs = np.nonzero(geom_id == g)
-    assert xs.size > 30, f"sphere {g} barely visible ({xs.size} px)"
+    assert xs.size > 100, f"sphere {g} barely visible ({xs.size} px)"
     # Perspective shifts a sphere's silhouette centroid off its projected centre by ~(r/z)^2:
     # well below 0.25 px here; a half-pixel convention error would be 0.5 px.
     np.testing.assert_allclose([xs.mean(), ys.mean()], np.asarray(uv[g]), atol=0.25)
+
+
+def test_make_camera_params_validates_calibration():
+  from rgbs_jax.saliency import make_camera_params, stack_cameras
+  K = intrinsics_from_fovy(45.0, 64, 48)
+  R, t = opencv_extrinsics_from_mujoco(jnp.array([0.1, 0.2, 0.3]), jnp.eye(3))
+  cam = make_camera_params(K, R, t)
+  assert isinstance(cam, CameraParams) and cam.K.dtype == jnp.float32
+  both = stack_cameras([cam, cam])
+  assert both.K.shape == (2, 3, 3) and both.t.shape == (2, 3)
+  make_camera_params(both.K, both.R, both.t)
+  with pytest.raises(ValueError, match="rotation"):
+    make_camera_params(K, 2.0 * np.eye(3), t)
+  with pytest.raises(ValueError, match="rotation"):
+    make_camera_params(K, np.diag([1.0, 1.0, -1.0]), t)  # a reflection
+  with pytest.raises(ValueError, match="non-finite"):
+    make_camera_params(K, R, [0.0, np.nan, 0.0])
+  with pytest.raises(ValueError, match="K must be"):
+    make_camera_params(np.ones((3, 3)), R, t)
+  with pytest.raises(ValueError, match="focal"):
+    make_camera_params(np.diag([-1.0, 1.0, 1.0]), R, t)
+  with pytest.raises(ValueError, match="leading"):
+    make_camera_params(both.K, R, t)
