@@ -15,6 +15,7 @@ from rgbs_jax.saliency.camera import (
 from rgbs_jax.saliency.projection import project_points, project_points_camera
 from rgbs_jax.saliency.render import (
     contact_amplitude_sigma,
+    default_contacts_per_step,
     render_saliency,
     render_saliency_dense,
     render_saliency_views,
@@ -26,6 +27,7 @@ __all__ = [
     "centre_crop_box",
     "contact_amplitude_sigma",
     "crop_resize_intrinsics",
+    "default_contacts_per_step",
     "intrinsics_from_fovy",
     "intrinsics_matrix",
     "make_camera_params",

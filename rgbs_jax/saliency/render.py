@@ -34,9 +34,19 @@ from rgbs_jax.saliency.projection import project_points
 Array = jnp.ndarray
 
 MODES = ("force", "binary")
-# Contacts folded into the running max per scan step. Measured on a 2-core CPU (224^2, XLA 0.10):
-# 16..32 and 1 are fast, 2..12 were 4-7x slower (XLA CPU fusion heuristics); see bench/saliency.py.
-DEFAULT_CONTACTS_PER_STEP = 16
+# Contacts folded into the running max per scan step (``contacts_per_step=None``), per backend.
+# CPU, measured on 2 cores (224^2, XLA 0.10): 16..32 and 1 are fast, 2..12 were 4-7x slower (XLA CPU
+# fusion heuristics). GPU: each step reads and writes the (H, W) running max once and does 2 flops
+# per pixel and contact, so 16 contacts per step are memory-bound on an H100 (~4 flop/byte) and 64
+# are not; `python -m rgbs_jax.bench.saliency` measures 1/16/64/256 to confirm on the device.
+_CONTACTS_PER_STEP_BY_BACKEND = {"cpu": 16}
+_CONTACTS_PER_STEP_OTHERWISE = 64
+
+
+def default_contacts_per_step() -> int:
+  """The ``contacts_per_step`` used when None is passed, for ``jax.default_backend()``."""
+  return _CONTACTS_PER_STEP_BY_BACKEND.get(jax.default_backend(),
+                                           _CONTACTS_PER_STEP_OTHERWISE)
 
 
 def _check_static(height, width, sigma_min, sigma_max, mode, contacts_per_step=1):
@@ -132,7 +142,7 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
 
 def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = 4.0,
                     sigma_max: float = 12.0, gamma=1.0, f_limit=1.0, mode: str = "force",
-                    contacts_per_step: int = DEFAULT_CONTACTS_PER_STEP) -> Array:
+                    contacts_per_step: int | None = None) -> Array:
   """Renders the saliency map(s) of projected contacts (paper Eq. 4; module docstring).
 
   Args:
@@ -147,7 +157,7 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
       broadcastable to ``force`` (traced).
     mode: ``"force"`` (force-aware RGB-S) or ``"binary"`` (Binary RGB-S ablation). Static.
     contacts_per_step: contacts folded into the running max per scan step (static; performance
-      only, the result does not depend on it).
+      only, the result does not depend on it). None: :func:`default_contacts_per_step`.
 
   Leading axes ``...`` are independent maps (e.g. worlds x cameras), rendered with ``jax.vmap``;
   the function can equally be wrapped in ``jax.vmap``/``jax.jit`` (with the static arguments
@@ -156,6 +166,8 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
   Returns:
     ``(..., H, W)`` float32 saliency in ``[0, 1]``.
   """
+  if contacts_per_step is None:
+    contacts_per_step = default_contacts_per_step()
   height, width, sigma_min, sigma_max = _check_static(height, width, sigma_min, sigma_max, mode,
                                                       contacts_per_step)
   _check_traced_scalars(gamma, f_limit)
@@ -196,7 +208,7 @@ def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_mi
 def render_saliency_views(points, force, cameras: CameraParams, *, height: int, width: int,
                           sigma_min: float = 4.0, sigma_max: float = 12.0, gamma=1.0,
                           f_limit=1.0, mode: str = "force",
-                          contacts_per_step: int = DEFAULT_CONTACTS_PER_STEP) -> Array:
+                          contacts_per_step: int | None = None) -> Array:
   """Projects world-frame contacts into each of C cameras and renders one map per camera.
 
   Args:

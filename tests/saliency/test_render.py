@@ -214,6 +214,8 @@ def test_bad_inputs_are_refused():
     render_saliency(uv, valid, force, height=H, width=W, gamma=-1.0)
   with pytest.raises(ValueError, match="width"):
     render_saliency(uv, valid, force, height=H, width=0)
+  with pytest.raises(ValueError, match="contacts_per_step"):
+    render_saliency(uv, valid, force, height=H, width=W, contacts_per_step=0)
   with pytest.raises(ValueError, match="cameras"):
     render_saliency_views(jnp.zeros((3, 3)), force, CameraParams(jnp.eye(3), jnp.eye(3),
                                                                    jnp.zeros(3)), height=H,
