@@ -220,3 +220,14 @@ def test_bad_inputs_are_refused():
     render_saliency_views(jnp.zeros((3, 3)), force, CameraParams(jnp.eye(3), jnp.eye(3),
                                                                    jnp.zeros(3)), height=H,
                           width=W)
+
+
+def test_compiled_memory_is_not_o_hwm():
+  m, h, w = 256, 64, 64
+  args = (jnp.zeros((m, 2)), jnp.ones(m, bool), jnp.ones(m))
+  compiled = jax.jit(functools.partial(render_saliency, height=h, width=w)).lower(*args).compile()
+  stats = compiled.memory_analysis()
+  if stats is None:
+    pytest.skip("backend gives no memory analysis")
+  dense_bytes = 4 * m * h * w  # what an (M, H, W) float32 intermediate would take
+  assert stats.temp_size_in_bytes < dense_bytes / 16, stats
