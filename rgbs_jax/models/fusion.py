@@ -117,9 +117,13 @@ class FusionConfig:
         if (
             not isinstance(self.image_size, tuple)
             or len(self.image_size) != 2
-            or not all(isinstance(s, int) and s >= 16 for s in self.image_size)
+            or not all(isinstance(s, int) and s >= 33 for s in self.image_size)
         ):
-            raise ValueError(f"FusionConfig.image_size must be (H, W) ints >= 16, got {self.image_size!r}")
+            # < 33 px gives a 1x1 ResNet map: the spatial softmax would output a constant.
+            raise ValueError(
+                f"FusionConfig.image_size must be (H, W) ints >= 33 (the trunk map is ceil(H/32) x "
+                f"ceil(W/32) and spatial softmax needs >= 2 cells), got {self.image_size!r}"
+            )
         for f in ("num_cameras", "proprio_dim", "tactile_dim", "feature_dim", "num_keypoints",
                   "attn_dim", "attn_heads", "attn_latents", "attn_tactile_tokens",
                   "attn_state_tokens", "attn_out_dim", "clip_embed_dim", "clip_proj_dim",
