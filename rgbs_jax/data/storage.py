@@ -484,6 +484,9 @@ class DatasetWriter:
             raise FileExistsError(f"dataset {self.path} exists (mode='x')")
         self._lock = _acquire_lock(self.path)
         try:
+            # leftovers of a creation or replacement killed midway (we hold the lock: none is live)
+            for tmp in self.path.parent.glob(f"{self.path.name}.*{_TMP_SUFFIX}"):
+                shutil.rmtree(tmp, ignore_errors=True)
             if mode == "w" or not self.path.exists():
                 _create_store(self.path, schema, metadata, chunk_bytes, replace=mode == "w")
             self._open(schema, metadata)

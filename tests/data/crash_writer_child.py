@@ -2,9 +2,10 @@
 
 usage: crash_writer_child.py PATH NUM_SEEDS CHUNK_BYTES [KILL_AT MODE]
   Appends seeds 0..NUM_SEEDS-1 that are not committed yet (a resuming collector). With KILL_AT = k,
-  SIGKILLs itself at the k-th atomic file write counted from the first append: MODE "before" (the
+  SIGKILLs itself at the k-th atomic file write (counted from opening the writer, which writes
+  nothing unless it creates or repairs the store): MODE "before" (the
   file is not written), "torn" (half of the temp file is written, then kill), "after" (written).
-  Without KILL_AT, prints "writes <n>" per appended episode (the writes each append takes).
+  Prints "open_writes <n>" after opening and "writes <n>" per appended episode.
 """
 
 import os
@@ -24,7 +25,6 @@ def main():
     path, num_seeds, chunk_bytes = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     kill_at = int(sys.argv[4]) if len(sys.argv) > 4 else None
     mode = sys.argv[5] if len(sys.argv) > 5 else "before"
-    writer = storage.DatasetWriter(path, tiny_schema(), {"collector": "test"}, chunk_bytes=chunk_bytes)
     count, lock = [0], threading.Lock()
     real_write = storage._write_file_atomic
 
@@ -48,6 +48,8 @@ def main():
             os.kill(os.getpid(), signal.SIGKILL)
 
     storage._write_file_atomic = counting_write
+    writer = storage.DatasetWriter(path, tiny_schema(), {"collector": "test"}, chunk_bytes=chunk_bytes)
+    print(f"open_writes {count[0]}", flush=True)
     print("ready", flush=True)
     for seed in range(num_seeds):
         if seed in writer.committed_seeds:

@@ -2,10 +2,11 @@
 
 import numpy as np
 
-from rgbs_jax.data.storage import DatasetSchema
+from rgbs_jax.data.storage import STEP_KEYS, DatasetSchema, DatasetWriter
 
 TASK = "cube_lift"
 INIT_DIM = 5
+CHUNK_BYTES = 2048  # small chunks: episodes straddle chunk boundaries
 
 
 def tiny_schema(task: str = TASK) -> DatasetSchema:
@@ -56,3 +57,23 @@ def make_episode(seed: int, length: int, schema: DatasetSchema | None = None):
 def episode_length(seed: int) -> int:
     """Episode length used by the crash tests (varied, some shorter than a chunk)."""
     return 3 + (seed * 7) % 23
+
+
+def assert_episode_equals(ds, i, seed):
+    """Episode i of a loaded dataset is exactly make_episode(seed, episode_length(seed))."""
+    steps, meta = ds.episode(i)
+    ref_steps, ref_meta = make_episode(seed, episode_length(seed))
+    for key in STEP_KEYS:
+        assert steps[key].dtype == ref_steps[key].dtype, key
+        np.testing.assert_array_equal(steps[key], ref_steps[key], err_msg=key)
+    assert meta["seed"] == seed and meta["task"] == TASK and meta["length"] == episode_length(seed)
+    for key in ("K", "R", "t", "init_state"):
+        np.testing.assert_array_equal(meta[key], ref_meta[key], err_msg=key)
+
+
+def write_seeds(path, seeds, **kw):
+    """Appends make_episode(s, episode_length(s)) for each seed; returns the episode ends."""
+    with DatasetWriter(path, tiny_schema(), {"collector": "test"}, chunk_bytes=CHUNK_BYTES, **kw) as w:
+        for s in seeds:
+            w.append_episode(*make_episode(s, episode_length(s)))
+        return w.episode_ends

@@ -1,59 +1,38 @@
-"""Dataset storage: round trip, plain-zarr layout, validation, and crash safety under SIGKILL."""
+"""Dataset storage: round trip, plain-zarr layout, validation (crash safety: test_storage_crash.py)."""
 
-import json
-import os
-import random
-import shutil
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zarr
 
-from rgbs_data_testutil import TASK, episode_length, make_episode, tiny_schema
+from rgbs_data_testutil import (
+    CHUNK_BYTES,
+    TASK,
+    assert_episode_equals,
+    episode_length,
+    make_episode,
+    tiny_schema,
+    write_seeds,
+)
 from rgbs_jax.data import storage
-from rgbs_jax.data.storage import STEP_KEYS, DatasetReader, DatasetSchema, DatasetWriter, load_dataset
-
-CHILD = Path(__file__).parent / "crash_writer_child.py"
-CHUNK_BYTES = 2048  # small chunks: episodes straddle chunk boundaries
+from rgbs_jax.data.storage import DatasetReader, DatasetSchema, DatasetWriter, load_dataset
 
 
 def _snapshot(path: Path) -> dict[str, bytes]:
     return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
 
 
-def _assert_episode_equals(ds, i, seed):
-    steps, meta = ds.episode(i)
-    ref_steps, ref_meta = make_episode(seed, episode_length(seed))
-    for key in STEP_KEYS:
-        assert steps[key].dtype == ref_steps[key].dtype, key
-        np.testing.assert_array_equal(steps[key], ref_steps[key], err_msg=key)
-    assert meta["seed"] == seed and meta["task"] == TASK and meta["length"] == episode_length(seed)
-    for key in ("K", "R", "t", "init_state"):
-        np.testing.assert_array_equal(meta[key], ref_meta[key], err_msg=key)
-
-
-def _write(path, seeds, **kw):
-    with DatasetWriter(path, tiny_schema(), {"collector": "test"}, chunk_bytes=CHUNK_BYTES, **kw) as w:
-        for s in seeds:
-            w.append_episode(*make_episode(s, episode_length(s)))
-        return w.episode_ends
-
-
 def test_round_trip_and_resume_append(tmp_path):
     path = tmp_path / "ds.zarr"
-    _write(path, [0, 1, 2])
-    ends = _write(path, [3, 4])  # reopen and append
+    write_seeds(path, [0, 1, 2])
+    ends = write_seeds(path, [3, 4])  # reopen and append
     lengths = [episode_length(s) for s in range(5)]
     np.testing.assert_array_equal(ends, np.cumsum(lengths))
     ds = load_dataset(path)
     assert ds.num_episodes == 5 and ds.num_frames == sum(lengths)
     for i in range(5):
-        _assert_episode_equals(ds, i, i)
+        assert_episode_equals(ds, i, i)
     assert ds.schema == tiny_schema() and ds.metadata == {"collector": "test"}
     r = DatasetReader(path)
     assert r.num_episodes == 5 and list(r.seeds) == [0, 1, 2, 3, 4]
@@ -61,7 +40,7 @@ def test_round_trip_and_resume_append(tmp_path):
 
 def test_readable_by_plain_zarr(tmp_path):
     path = tmp_path / "ds.zarr"
-    _write(path, [5, 6, 7])
+    write_seeds(path, [5, 6, 7])
     root = zarr.open(str(path), mode="r")
     lengths = [episode_length(s) for s in (5, 6, 7)]
     ends = root["meta/episode_ends"][:]
@@ -140,7 +119,7 @@ def _bad_inputs():
 
 def test_refused_episode_leaves_store_unchanged(tmp_path):
     path = tmp_path / "ds.zarr"
-    _write(path, [0, 1])
+    write_seeds(path, [0, 1])
     before = _snapshot(path)
     bad_steps, bad_metas, good_steps, good_meta = _bad_inputs()
     with DatasetWriter(path, tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:
@@ -153,13 +132,13 @@ def test_refused_episode_leaves_store_unchanged(tmp_path):
         assert w.num_episodes == 2
     assert _snapshot(path) == before
     ds = load_dataset(path)
-    _assert_episode_equals(ds, 0, 0)
-    _assert_episode_equals(ds, 1, 1)
+    assert_episode_equals(ds, 0, 0)
+    assert_episode_equals(ds, 1, 1)
 
 
 def test_reopen_with_other_task_or_metadata_is_refused(tmp_path):
     path = tmp_path / "ds.zarr"
-    _write(path, [0])
+    write_seeds(path, [0])
     before = _snapshot(path)
     with pytest.raises(ValueError, match="schema does not match.*'task': \\('cube_lift', 'drawer'\\)"):
         DatasetWriter(path, tiny_schema(task="drawer"))
@@ -181,11 +160,11 @@ def test_reopen_with_other_task_or_metadata_is_refused(tmp_path):
 
 def test_mode_w_replaces(tmp_path):
     path = tmp_path / "ds.zarr"
-    _write(path, [0, 1])
-    _write(path, [2], mode="w")
+    write_seeds(path, [0, 1])
+    write_seeds(path, [2], mode="w")
     ds = load_dataset(path)
     assert ds.num_episodes == 1
-    _assert_episode_equals(ds, 0, 2)
+    assert_episode_equals(ds, 0, 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds.zarr", "ds.zarr.lock"]
 
 
@@ -198,103 +177,3 @@ def test_second_writer_is_refused_until_first_closes(tmp_path):
         assert DatasetReader(path).num_episodes == 1  # readers are not blocked
     with DatasetWriter(path, tiny_schema()) as w:
         assert w.num_episodes == 1
-
-
-# --------------------------------------------------------------------------------------------
-# Crash safety
-
-
-def _run_child(path, num_seeds, *kill, timeout=120):
-    return subprocess.run(
-        [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES), *map(str, kill)],
-        capture_output=True, text=True, timeout=timeout,
-    )
-
-
-def _check_after_crash(path, num_seeds):
-    """Committed episodes are a prefix of seeds 0.., intact; a writer reopens, cleans and resumes."""
-    ds = load_dataset(path)
-    seeds = [int(s) for s in ds.episodes["seed"]]
-    assert seeds == list(range(len(seeds))), seeds  # in order, no duplicates
-    for i, s in enumerate(seeds):
-        _assert_episode_equals(ds, i, s)
-    plain_ends = zarr.open(str(path), mode="r")["meta/episode_ends"][:]
-    # a plain reader sees a consistent prefix (at most one episode behind the commit record)
-    assert len(plain_ends) in (len(seeds), len(seeds) - 1)
-    np.testing.assert_array_equal(plain_ends, ds.episode_ends[: len(plain_ends)])
-    with DatasetWriter(path, tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:  # recovery
-        assert w.num_episodes == len(seeds)
-    root = zarr.open(str(path), mode="r")
-    np.testing.assert_array_equal(root["meta/episode_ends"][:], ds.episode_ends)
-    for key in STEP_KEYS:
-        assert root[f"data/{key}"].shape[0] == ds.num_frames, key
-    assert not list(path.rglob(f"*{storage._TMP_SUFFIX}"))
-    return len(seeds)
-
-
-def _kill_points(tmp_path):
-    """A template store with episode 0 committed, and the writes the next append takes."""
-    template = tmp_path / "template.zarr"
-    _write(template, [0])
-    probe = tmp_path / "probe.zarr"
-    shutil.copytree(template, probe)
-    out = _run_child(probe, 2)
-    assert out.returncode == 0, out.stderr
-    (n_writes,) = [int(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("writes")]
-    return template, n_writes
-
-
-def _kill_at_writes(tmp_path, points, modes):
-    template, n_writes = _kill_points(tmp_path)
-    assert n_writes > 20  # data arrays, chunks, meta rows, commit, episode_ends
-    outcomes = set()
-    for k in points(n_writes):
-        for mode in modes(k):
-            path = tmp_path / f"kill_{k}_{mode}.zarr"
-            shutil.copytree(template, path)
-            out = _run_child(path, 2, k, mode)
-            assert out.returncode == -signal.SIGKILL, (k, mode, out.stdout, out.stderr)
-            committed = _check_after_crash(path, 2)
-            outcomes.add(committed)
-            _write(path, range(committed, 3))  # resume in-process
-            assert _check_after_crash(path, 3) == 3
-            shutil.rmtree(path)
-    assert outcomes == {1, 2}  # killed both before and after the commit point
-
-
-def test_sigkill_at_file_writes_then_resume(tmp_path):
-    # every third write of the data phase, and every write of the commit phase (the last ones:
-    # meta rows, commit record, episode_ends chunk and shape)
-    modes = ("before", "torn", "after")
-    points = lambda n: sorted(set(range(1, n + 1, 3)) | set(range(n - 10, n + 1)))  # noqa: E731
-    _kill_at_writes(tmp_path, points, lambda k: [modes[k % 3]])
-
-
-@pytest.mark.slow
-def test_sigkill_at_every_file_write_all_modes(tmp_path):
-    _kill_at_writes(tmp_path, lambda n: range(1, n + 1), lambda k: ["before", "torn", "after"])
-
-
-def test_sigkill_at_random_moments_then_resume(tmp_path):
-    path = tmp_path / "ds.zarr"
-    num_seeds, rng = 40, random.Random(1234)
-    killed_mid_append = 0
-    for _ in range(5):
-        proc = subprocess.Popen(
-            [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )
-        assert proc.stdout.readline().strip() == "ready"
-        time.sleep(rng.uniform(0.02, 0.5))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=60)
-        if proc.returncode != -signal.SIGKILL:
-            break  # finished before the kill
-        rows = zarr.open(str(path), mode="r")["data/rgb"].shape[0]
-        committed = _check_after_crash(path, num_seeds)
-        killed_mid_append += rows != load_dataset(path).num_frames or committed == 0
-    out = _run_child(path, num_seeds)
-    assert out.returncode == 0, out.stderr
-    assert _check_after_crash(path, num_seeds) == num_seeds
-    assert json.loads((path / "meta/commit/zarr.json").read_text())["attributes"]["seeds"] == list(range(num_seeds))
-    print(f"random kills that hit a partially written episode: {killed_mid_append}")
