@@ -395,7 +395,7 @@ def _create_store(
     for key, (shape, dtype) in schema.episode_spec().items():
         root.create_array(f"meta/episodes/{key}", shape=(0, *shape), dtype=dtype, chunks=(64, *shape))
     # One uncompressed value per chunk: the chunk bytes of episode i are `int64(end_i)` little-endian,
-    # which `_append_episode_end` writes before growing the shape.
+    # which `DatasetWriter._sync_episode_ends` writes before growing the shape.
     root.create_array(
         _ENDS_PATH,
         shape=(0,),
@@ -554,11 +554,14 @@ class DatasetWriter:
                 arr = self._root[f"meta/episodes/{key}"]
                 arr.resize((e + 1, *arr.shape[1:]))
                 arr[e] = meta[key]
+            ends, seeds = self._ends + [n0 + length], self._seeds + [seed]
+            _write_group_attrs(self.path, _COMMIT_GROUP, {"episode_ends": ends, "seeds": seeds})  # COMMIT
         except BaseException:
-            self._recover()  # a failed write (disk full, interrupt) leaves the committed store
+            # a failed write (disk full, interrupt) leaves the committed store; the record on disk
+            # says whether this episode got committed before the failure
+            self._ends, self._seeds = _read_commit(self.path)
+            self._recover()
             raise
-        ends, seeds = self._ends + [n0 + length], self._seeds + [seed]
-        _write_group_attrs(self.path, _COMMIT_GROUP, {"episode_ends": ends, "seeds": seeds})
         self._ends, self._seeds = ends, seeds
         self._sync_episode_ends()
         return e

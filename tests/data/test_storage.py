@@ -177,3 +177,31 @@ def test_second_writer_is_refused_until_first_closes(tmp_path):
         assert DatasetReader(path).num_episodes == 1  # readers are not blocked
     with DatasetWriter(path, tiny_schema()) as w:
         assert w.num_episodes == 1
+
+
+@pytest.mark.parametrize("fail_at", [1, 5, 12, "commit"])
+def test_failed_write_rolls_back(tmp_path, monkeypatch, fail_at):
+    """An exception at a file write (e.g. disk full) leaves the committed store as it was."""
+    path = tmp_path / "ds.zarr"
+    write_seeds(path, [0, 1])
+    real, count = storage._write_file_atomic, [0]
+
+    def failing(p, data):
+        count[0] += 1
+        is_commit = str(p).endswith("meta/commit/zarr.json")
+        if (fail_at == "commit" and is_commit) or count[0] == fail_at:
+            raise OSError(28, "No space left on device")
+        real(p, data)
+
+    with DatasetWriter(path, tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:
+        monkeypatch.setattr(storage, "_write_file_atomic", failing)
+        with pytest.raises(OSError, match="No space"):
+            w.append_episode(*make_episode(2, episode_length(2)))
+        monkeypatch.setattr(storage, "_write_file_atomic", real)
+        assert w.num_episodes == 2
+        root = zarr.open(str(path), mode="r")
+        assert root["data/proprio"].shape[0] == w.num_frames and root["meta/episodes/seed"].shape[0] == 2
+        w.append_episode(*make_episode(2, episode_length(2)))  # the retry works
+    ds = load_dataset(path)
+    for i in range(3):
+        assert_episode_equals(ds, i, i)
