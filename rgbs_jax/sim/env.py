@@ -125,17 +125,20 @@ class EnvState:
 
 def occlusion_masks(cameras: CameraParams, focus_point, *, height: int, width: int,
                     fraction: float = OCCLUSION_FRACTION) -> np.ndarray:
-    """(C, H, W) bool: a `fraction * side` square per camera centred on `focus_point`'s pixel."""
+    """(C, H, W) bool: a `fraction * side` rectangle per camera centred on `focus_point`'s pixel."""
     uv, _, valid = project_points(jnp.asarray(focus_point, jnp.float32)[None, None],
                                   cameras.K[:, None], cameras.R[:, None], cameras.t[:, None],
                                   height=height, width=width)
     uv = np.asarray(uv)[:, 0, 0]
     if not np.all(np.asarray(valid)):
         raise ValueError(f"occlusion focus point {tuple(focus_point)} is outside a camera's view")
-    half_w, half_h = 0.5 * fraction * width, 0.5 * fraction * height
-    u = np.arange(width)[None, None, :]
-    v = np.arange(height)[None, :, None]
-    mask = (np.abs(u - uv[:, 0, None, None]) <= half_w) & (np.abs(v - uv[:, 1, None, None]) <= half_h)
+    # A whole-pixel rectangle of the same size in every camera, moved inside the image if needed.
+    side_w, side_h = max(1, round(fraction * width)), max(1, round(fraction * height))
+    mask = np.zeros((uv.shape[0], height, width), bool)
+    for c, (u, v) in enumerate(uv):
+        u0 = int(np.clip(round(u - side_w / 2), 0, width - side_w))
+        v0 = int(np.clip(round(v - side_h / 2), 0, height - side_h))
+        mask[c, v0:v0 + side_h, u0:u0 + side_w] = True
     return mask
 
 
@@ -356,7 +359,7 @@ def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool
       tactile: simulate touch (tactile readings and saliency maps); False gives zeros.
       **overrides: other `EnvConfig` fields (render, physics_dt, njmax, ...) and
         `tactile_config` (a `rgbs_jax.tactile.TactileConfig`) / `saliency_config`
-        (a `rgbs_jax.sim.touch.SaliencyConfig`).
+        (a `rgbs_jax.saliency.config.SaliencyConfig`).
 
     Returns:
       An `Env`.

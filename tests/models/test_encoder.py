@@ -225,7 +225,7 @@ def test_saliency_weights_become_nonzero_after_one_adam_step():
         return jnp.mean((f - target) ** 2)
 
     opt = optax.adam(1e-3)
-    grads = jax.grad(loss)(v["params"])
+    grads = jax.jit(jax.grad(loss))(v["params"])
     g_s = np.asarray(grads["trunk"]["conv1"]["kernel"][:, :, 3])  # (7, 7, 16)
     assert np.abs(g_s).max() > 0  # the loss depends on the saliency weights
     updates, _ = opt.update(grads, opt.init(v["params"]), v["params"])
@@ -235,7 +235,8 @@ def test_saliency_weights_become_nonzero_after_one_adam_step():
     # and then the output depends on the saliency map
     s2 = jax.random.uniform(jax.random.PRNGKey(4), s.shape)
     vv = {"params": new, "batch_stats": v["batch_stats"]}
-    assert not np.allclose(enc.apply(vv, rgb, s), enc.apply(vv, rgb, s2), atol=1e-6)
+    apply = jax.jit(enc.apply)
+    assert not np.allclose(apply(vv, rgb, s), apply(vv, rgb, s2), atol=1e-6)
 
 
 def test_mid_fusion_encoder_equals_rgb_at_init_and_learns():
@@ -248,7 +249,7 @@ def test_mid_fusion_encoder_equals_rgb_at_init_and_learns():
     np.testing.assert_allclose(enc_mid.apply(v_mid, rgb, s), enc_rgb.apply(v_rgb, rgb), atol=1e-5)
     proj = v_mid["params"]["saliency_branch"]["zero_proj"]
     assert np.all(np.asarray(proj["kernel"]) == 0) and np.all(np.asarray(proj["bias"]) == 0)
-    grads = jax.grad(lambda p: enc_mid.apply({**v_mid, "params": p}, rgb, s).sum())(v_mid["params"])
+    grads = jax.jit(jax.grad(lambda p: enc_mid.apply({**v_mid, "params": p}, rgb, s).sum()))(v_mid["params"])
     assert np.abs(np.asarray(grads["saliency_branch"]["zero_proj"]["kernel"])).max() > 0
 
 

@@ -163,7 +163,7 @@ def test_node_readings_sum_and_saturate():
                                          ("damping", -0.1), ("friction", float("nan")),
                                          ("band", 0.0), ("slip_velocity", -1e-3),
                                          ("node_limit", 0.0), ("node_limit", (1.0, 2.0)),
-                                         ("num_nodes", 0), ("reading", "peak"),
+                                         ("num_nodes", 0), ("num_nodes", True), ("reading", "peak"), ("stiffness", "1"),
                                          ("saturation", "soft")])
 def test_config_refuses_bad_values(field, value):
   with pytest.raises(ValueError, match=field):
@@ -320,3 +320,36 @@ def test_pipeline_input_errors(scene):
                        d.subtree_com, CFG)
   with pytest.raises(TypeError, match="Shape"):
     T.simulate_tactile(samples, ("cube",), d.xpos, d.xmat, d.cvel, d.subtree_com, CFG)
+
+
+def test_pipeline_gradients_are_finite(scene):
+  """d(readings)/d(body poses, velocities) exists and is finite, in and out of contact."""
+  m, samples, cube = scene
+  cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, saturation="smooth")
+  d = _pressed_state(m, 1e-3, RNG)
+  args = [jnp.asarray(getattr(d, f), jnp.float32) for f in ("xpos", "xmat", "cvel", "subtree_com")]
+  loss = lambda xp, cv: jnp.sum(T.simulate_tactile(samples, cube, xp, args[1], cv, args[3], cfg)[1])
+  g_pos, g_vel = jax.jit(jax.grad(loss, argnums=(0, 1)))(args[0], args[2])
+  assert np.all(np.isfinite(np.asarray(g_pos))) and np.all(np.isfinite(np.asarray(g_vel)))
+  cube_b = m.body("cube").id
+  assert np.abs(np.asarray(g_pos)[cube_b]).max() > 0                 # moving the cube matters
+  # pushing the cube up (+z, into the fingertip above it) increases the tip reading
+  assert float(g_pos[cube_b, 2]) > 0
+
+
+def test_vmap_over_worlds_and_object_sizes(scene):
+  """Domain randomisation: one jit(vmap) over worlds with differently sized cubes."""
+  m, samples, cube = scene
+  cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, damping=0.0)
+  d = _pressed_state(m, 1e-3, np.random.default_rng(5))
+  halves = np.array([0.024, 0.025, 0.026], np.float32)
+  shapes = jax.tree_util.tree_map(
+      lambda *x: np.stack(x),
+      *[T.Shape(parts=(T.make_primitive("box", (h, h, h)),), body_id=cube.body_id,
+                root_id=cube.root_id) for h in halves])
+  args = [jnp.asarray(getattr(d, f), jnp.float32) for f in ("xpos", "xmat", "cvel", "subtree_com")]
+  fn = jax.jit(jax.vmap(lambda sh: T.simulate_tactile(samples, sh, *args, cfg)[1]))
+  r = np.asarray(fn(shapes))
+  assert r[0, 3] < r[1, 3] < r[2, 3]                                   # bigger cube presses more
+  _, r1 = T.simulate_tactile(samples, cube, *args, cfg)
+  np.testing.assert_allclose(r[1], np.asarray(r1), rtol=1e-5)

@@ -1,0 +1,238 @@
+"""Every registered policy head: shapes under jit for several T_o, config validation, overfitting a
+tiny fixed batch, and head-specific contracts (ACT padding mask and prior-mean inference)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from rgbs_jax.models import heads
+from rgbs_jax.models.act import ACTConfig
+from rgbs_jax.models.bc_mlp import BCMLPConfig
+from rgbs_jax.models.diffusion import DiffusionConfig
+
+A, P, D_G = 3, 5, 12
+
+TINY = {
+    "dp": dict(action_dim=A, horizon=8, down_dims=(16, 32), step_embed_dim=16,
+               num_train_timesteps=20),
+    "act": dict(action_dim=A, horizon=8, dim_model=32, n_heads=4, dim_feedforward=64,
+                n_encoder_layers=2, n_vae_encoder_layers=1, latent_dim=4),
+    "bc_mlp": dict(action_dim=A, horizon=2, feature_dim=16, hidden_dims=(32, 32)),
+}
+
+
+def _inputs(name, B, t_o, seed=0):
+    k = jax.random.split(jax.random.key(seed), 3)
+    h = TINY[name]["horizon"]
+    g = jax.random.normal(k[0], (B, t_o, D_G))
+    proprio = jax.random.normal(k[1], (B, t_o, P))
+    actions = jnp.tanh(jax.random.normal(k[2], (B, h, A)))
+    return g, proprio, actions
+
+
+def test_registry_lists_the_three_heads():
+    assert set(heads.head_names()) == {"dp", "act", "bc_mlp"}
+    for name in heads.head_names():
+        cfg = heads.head_config(name)
+        assert heads.make_head(name, cfg).name == name
+    with pytest.raises(ValueError, match="name='gpt'"):
+        heads.make_head("gpt")
+    with pytest.raises(TypeError, match="ACTConfig"):
+        heads.make_head("act", DiffusionConfig())
+
+
+def test_paper_defaults():
+    dp, act, bc = DiffusionConfig(), ACTConfig(), BCMLPConfig()
+    assert (dp.horizon, dp.down_dims, dp.kernel_size, dp.n_groups, dp.step_embed_dim,
+            dp.num_train_timesteps, dp.beta_schedule, dp.prediction_type, dp.clip_sample) == (
+        24, (512, 1024, 2048), 5, 8, 128, 100, "squaredcos_cap_v2", "epsilon", True)
+    assert (act.horizon, act.dim_model, act.n_heads, act.n_encoder_layers, act.n_decoder_layers,
+            act.dim_feedforward, act.latent_dim, act.kl_weight, act.dropout) == (
+        16, 512, 8, 4, 1, 3200, 32, 10.0, 0.1)
+    assert (bc.horizon, bc.feature_dim, bc.hidden_dims, bc.dropout) == (1, 256, (512, 256), 0.1)
+
+
+@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("t_o", [1, 2, 5])
+def test_jit_shapes_finite(name, t_o):
+    head = heads.make_head(name, heads.head_config(name, **TINY[name]))
+    B = 3
+    g, proprio, actions = _inputs(name, B, t_o)
+    v = head.init(jax.random.key(1), g, actions, proprio=proprio)
+    loss_fn = jax.jit(lambda v, g, a, p, r: head.loss(v, g, a, r, True, proprio=p))
+    loss, metrics = loss_fn(v, g, actions, proprio, jax.random.key(2))
+    assert loss.shape == () and bool(jnp.isfinite(loss))
+    assert all(m.shape == () and bool(jnp.isfinite(m)) for m in metrics.values())
+    grads = jax.jit(jax.grad(lambda v: head.loss(v, g, actions, jax.random.key(2),
+                                                 proprio=proprio)[0]))(v)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
+    out = jax.jit(lambda v, g, p, r: head.sample(v, g, r, proprio=p))(v, g, proprio,
+                                                                     jax.random.key(3))
+    assert out.shape == (B, TINY[name]["horizon"], A)
+    assert bool(jnp.all(jnp.isfinite(out)))
+
+
+@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+def test_bad_inputs_are_refused(name):
+    head = heads.make_head(name, heads.head_config(name, **TINY[name]))
+    g, proprio, actions = _inputs(name, 2, 1)
+    v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+    with pytest.raises(ValueError, match="actions.shape"):
+        head.loss(v, g, actions[:, :1, :2], jax.random.key(0), proprio=proprio)
+    with pytest.raises(ValueError, match="g.shape"):
+        head.sample(v, g[:, 0], jax.random.key(0), proprio=proprio)
+    if name == "act":
+        with pytest.raises(ValueError, match="proprio=None"):
+            head.sample(v, g, jax.random.key(0))
+
+
+@pytest.mark.parametrize("cls,kw,match", [
+    (DiffusionConfig, dict(horizon=10), r"horizon=10 and down_dims=\(512, 1024, 2048\)"),
+    (DiffusionConfig, dict(down_dims=(12, 24)), "n_groups=8"),
+    (DiffusionConfig, dict(kernel_size=4), "kernel_size=4"),
+    (DiffusionConfig, dict(sampler="euler"), "sampler='euler'"),
+    (DiffusionConfig, dict(num_inference_steps=0), "num_inference_steps=0"),
+    (DiffusionConfig, dict(num_inference_steps=101), "num_inference_steps=101"),
+    (DiffusionConfig, dict(beta_schedule="cosine"), "beta_schedule='cosine'"),
+    (DiffusionConfig, dict(prediction_type="v_prediction"), "prediction_type='v_prediction'"),
+    (DiffusionConfig, dict(down_dims=()), r"down_dims=\(\)"),
+    (DiffusionConfig, dict(action_dim=0), "action_dim=0"),
+    (ACTConfig, dict(dim_model=30, n_heads=8), "dim_model=30 and n_heads=8"),
+    (ACTConfig, dict(dropout=1.0), "dropout=1.0"),
+    (ACTConfig, dict(kl_weight=-1.0), "kl_weight=-1.0"),
+    (ACTConfig, dict(horizon=2.5), "horizon=2.5"),
+    (BCMLPConfig, dict(hidden_dims=(512, 0)), r"hidden_dims=\(512, 0\)"),
+    (BCMLPConfig, dict(feature_dim=True), "feature_dim=True"),
+])
+def test_config_validation(cls, kw, match):
+    with pytest.raises(ValueError, match=match):
+        cls(**kw)
+
+
+@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+def test_config_dict_roundtrip(name):
+    cfg = heads.head_config(name, **TINY[name])
+    d = cfg.to_dict()
+    import json
+    back = heads.head_config_from_dict(name, json.loads(json.dumps(d)))
+    assert back == cfg
+    with pytest.raises(ValueError, match="unknown field"):
+        heads.head_config_from_dict(name, {**d, "bogus": 1})
+
+
+# --- overfitting a fixed batch ------------------------------------------------------------------
+
+def _overfit(name, steps, lr, cfg_over=None):
+    cfg = heads.head_config(name, **{**TINY[name], **(cfg_over or {})})
+    head = heads.make_head(name, cfg)
+    g, proprio, actions = _inputs(name, 4, 1, seed=7)
+    v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+    opt = optax.adam(lr)
+    state = opt.init(v["params"])
+
+    def loss_of(params, rng):
+        return head.loss({**v, "params": params}, g, actions, rng, True, proprio=proprio)[0]
+
+    @jax.jit
+    def run(params, state, rng):
+        def step(carry, key):
+            params, state = carry
+            loss, grads = jax.value_and_grad(loss_of)(params, key)
+            updates, state = opt.update(grads, state, params)
+            return (optax.apply_updates(params, updates), state), loss
+        (params, state), losses = jax.lax.scan(step, (params, state), jax.random.split(rng, steps))
+        return params, losses
+
+    params, losses = run(v["params"], state, jax.random.key(1))
+    return head, {**v, "params": params}, np.asarray(losses), (g, proprio, actions)
+
+
+def test_bc_mlp_overfits():
+    head, v, losses, (g, proprio, actions) = _overfit("bc_mlp", 300, 3e-3, dict(dropout=0.0))
+    assert losses[-20:].mean() < losses[:5].mean() / 100, (losses[:5], losses[-20:])
+    pred = head.sample(v, g, jax.random.key(0))
+    np.testing.assert_allclose(np.asarray(pred), np.asarray(actions), atol=0.05)
+
+
+def test_act_overfits():
+    head, v, losses, (g, proprio, actions) = _overfit("act", 300, 1e-3, dict(dropout=0.0))
+    assert losses[-20:].mean() < losses[:5].mean() / 10, (losses[:5], losses[-20:])
+    # Inference (z = prior mean) reproduces the memorized chunks.
+    pred = head.sample(v, g, jax.random.key(0), proprio=proprio)
+    assert float(jnp.abs(pred - actions).mean()) < 0.1
+
+
+def test_dp_overfits_and_samples_the_memorized_chunks():
+    head, v, losses, (g, proprio, actions) = _overfit("dp", 400, 3e-3)
+    # Epsilon regression has an irreducible part only at the noisiest steps; on 4 fixed chunks the
+    # loss must fall a lot from its ~1 start.
+    assert losses[-50:].mean() < losses[:5].mean() / 8, (losses[:5], losses[-50:])
+    for sampler, n in (("ddpm", None), ("ddim", 5)):
+        h = heads.make_head("dp", dataclasses.replace(head.config, sampler=sampler,
+                                                     num_inference_steps=n))
+        pred = jax.jit(h.sample)(v, g, jax.random.key(3))
+        err = float(jnp.abs(pred - actions).mean())
+        assert err < 0.15, (sampler, err)
+
+
+# --- head-specific contracts --------------------------------------------------------------------
+
+def _act_no_dropout():
+    head = heads.make_head("act", heads.head_config("act", **{**TINY["act"], "dropout": 0.0}))
+    g, proprio, actions = _inputs("act", 2, 1)
+    v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+    return head, v, g, proprio, actions
+
+
+def test_act_padding_mask_hides_padded_actions():
+    head, v, g, proprio, actions = _act_no_dropout()
+    pad = jnp.zeros((2, 8), bool).at[:, 5:].set(True)
+    changed = actions.at[:, 5:].set(9.0)
+    # train=True: the CVAE encoder sees the actions (through its key-padding mask).
+    f = jax.jit(lambda a, pad: head.loss(v, g, a, jax.random.key(4), True, proprio=proprio,
+                                         action_is_pad=pad))
+    l0, m0 = f(actions, pad)
+    l1, m1 = f(changed, pad)
+    np.testing.assert_allclose(float(l0), float(l1), rtol=1e-5)      # padded steps are invisible
+    np.testing.assert_allclose(float(m0["kl"]), float(m1["kl"]), rtol=1e-5)
+    l2, _ = f(changed, jnp.zeros_like(pad))
+    assert abs(float(l2) - float(l0)) > 1e-3                          # ...but only when masked
+
+
+def test_act_inference_uses_prior_mean_and_is_deterministic():
+    head, v, g, proprio, actions = _act_no_dropout()
+    a1 = head.sample(v, g, jax.random.key(1), proprio=proprio)
+    a2 = head.sample(v, g, jax.random.key(2), proprio=proprio)
+    np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+    # Training path with the posterior forced to N(0, ~0): z ~ 0, so it must match inference.
+    L = TINY["act"]["latent_dim"]
+    forced = jax.tree_util.tree_map(lambda x: x, v)
+    forced["params"]["vae_latent_proj"] = {
+        "kernel": jnp.zeros_like(v["params"]["vae_latent_proj"]["kernel"]),
+        "bias": jnp.concatenate([jnp.zeros(L), jnp.full(L, -60.0)])}
+    pred, (mu, logvar) = head.module.apply(forced, g, proprio[:, -1], actions, train=True,
+                                           rngs={"latent": jax.random.key(5)})
+    np.testing.assert_allclose(np.asarray(mu), 0.0)
+    np.testing.assert_allclose(np.asarray(pred), np.asarray(a1), rtol=1e-5, atol=1e-5)
+    # ...and the unforced posterior changes the output (the latent is used).
+    pred_u, _ = head.module.apply(v, g, proprio[:, -1], actions, train=True,
+                                  rngs={"latent": jax.random.key(5)})
+    assert float(jnp.abs(pred_u - a1).max()) > 1e-4
+
+
+def test_act_kl_matches_closed_form():
+    head, v, g, proprio, actions = _act_no_dropout()
+    _, (mu, logvar) = head.module.apply(v, g, proprio[:, -1], actions, train=True,
+                                        rngs={"latent": jax.random.key(0)})
+    mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
+    var = np.exp(logvar)
+    ref_kl = np.mean(np.sum(0.5 * (var + mu ** 2 - 1 - logvar), axis=-1))  # KL(N(mu,var)||N(0,1))
+    _, m = head.loss(v, g, actions, jax.random.key(0), True, proprio=proprio)
+    np.testing.assert_allclose(float(m["kl"]), ref_kl, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(float(m["loss"]), float(m["l1"]) + 10.0 * ref_kl, rtol=1e-4)
+    _, m_eval = head.loss(v, g, actions, jax.random.key(0), False, proprio=proprio)
+    assert float(m_eval["kl"]) == 0.0
