@@ -133,13 +133,13 @@ def main(argv=None):
     p.add_argument("--write-episodes", type=int, default=4)
     a = p.parse_args(argv)
     if a.paper:
-        a.frames, a.image, a.contacts = 20212, 224, 256
+        a.frames, a.image, a.contacts = storage.PAPER_DEMOS["pick_place"][1], 224, 256
     schema = storage.DatasetSchema(
         task="bench", camera_names=("front", "side"), image_size=(a.image, a.image), num_contacts=a.contacts,
         tactile_node_names=tuple(f"n{i}" for i in range(44)), init_state_dim=30,
     )
     print(f"device: {jax.devices()[0]}; estimated footprint {loader.estimate_footprint(schema, a.frames) / 1e9:.2f} GB")
-    ds = synthetic_dataset(schema, a.frames, episode_len=380)
+    ds = synthetic_dataset(schema, a.frames, episode_len=381)  # 20212 / 53 frames per paper episode
     bench_sampling(ds, a.batch, a.repeats)
     bench_writing(ds, a.write_episodes)
 

@@ -84,6 +84,8 @@ STEP_KEYS = (
 )
 EPISODE_KEYS = ("K", "R", "t", "seed", "init_state", "task")
 _EPISODE_ARRAYS = ("length", "seed", "task", "K", "R", "t", "init_state")
+# Paper App. A: simulated demonstrations per task (episodes, frames at 20 Hz).
+PAPER_DEMOS = {"pick_place": (53, 20212), "cube_push": (32, 9500), "rotate_cross": (25, 11084)}
 _TMP_SUFFIX = ".rgbs-tmp"
 _COMMIT_GROUP = "meta/commit"
 _ENDS_PATH = "meta/episode_ends"
