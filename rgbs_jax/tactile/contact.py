@@ -34,10 +34,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from rgbs_jax.tactile import sample_points as sp
@@ -70,34 +72,41 @@ class TactileConfig:
   saturation: str = "clip"
 
   def __post_init__(self):
-    for name in ("stiffness", "band", "slip_velocity"):
+    for name, strict in (("stiffness", True), ("band", True), ("slip_velocity", True),
+                         ("damping", False), ("friction", False)):
       value = getattr(self, name)
-      if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"TactileConfig.{name} must be a finite number > 0, got {value!r}")
-    for name in ("damping", "friction"):
-      value = getattr(self, name)
-      if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise ValueError(f"TactileConfig.{name} must be a finite number >= 0, got {value!r}")
-    if not (isinstance(self.num_nodes, int) and self.num_nodes >= 1):
+      ok = _is_real(value) and math.isfinite(value) and (value > 0 if strict else value >= 0)
+      if not ok:
+        raise ValueError(f"TactileConfig.{name} must be a finite number {'>' if strict else '>='} 0, "
+                         f"got {value!r}")
+      object.__setattr__(self, name, float(value))
+    if isinstance(self.num_nodes, bool) or not (isinstance(self.num_nodes, numbers.Integral)
+                                                and self.num_nodes >= 1):
       raise ValueError(f"TactileConfig.num_nodes must be an int >= 1, got {self.num_nodes!r}")
+    object.__setattr__(self, "num_nodes", int(self.num_nodes))
     limit = self.node_limit
-    if isinstance(limit, (list, tuple)) or hasattr(limit, "shape"):
-      limit = tuple(float(x) for x in list(limit))
-      if len(limit) != self.num_nodes:
-        raise ValueError(f"TactileConfig.node_limit has {len(limit)} values, expected "
+    scalar = not isinstance(limit, (list, tuple)) and np.ndim(limit) == 0
+    if not scalar:
+      values = tuple(limit) if isinstance(limit, (list, tuple)) else tuple(np.asarray(limit).reshape(-1).tolist())
+      if len(values) != self.num_nodes:
+        raise ValueError(f"TactileConfig.node_limit has {len(values)} values, expected "
                          f"num_nodes={self.num_nodes}")
-      object.__setattr__(self, "node_limit", limit)
-      values = limit
     else:
       values = (limit,)
     for v in values:
-      if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+      if not (_is_real(v) and math.isfinite(v) and v > 0):
         raise ValueError(f"TactileConfig.node_limit values must be finite and > 0 N, got {v!r}")
+    values = tuple(float(v) for v in values)
+    object.__setattr__(self, "node_limit", values[0] if scalar else values)
     if self.reading not in ("total", "normal"):
       raise ValueError(f"TactileConfig.reading must be 'total' or 'normal', got {self.reading!r}")
     if self.saturation not in ("clip", "smooth"):
       raise ValueError(f"TactileConfig.saturation must be 'clip' or 'smooth', "
                        f"got {self.saturation!r}")
+
+
+def _is_real(x) -> bool:
+  return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
 @struct.dataclass
