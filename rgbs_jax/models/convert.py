@@ -59,7 +59,7 @@ def save_safetensors(path: str | Path, tensors: Mapping[str, np.ndarray], metada
         header["__metadata__"] = {str(k): str(v) for k, v in metadata.items()}
     buffers, offset = [], 0
     for name in sorted(tensors):
-        a = np.ascontiguousarray(np.asarray(tensors[name]))
+        a = np.asarray(tensors[name], order="C")  # (ascontiguousarray would make 0-d arrays 1-d)
         a = a.astype(a.dtype.newbyteorder("<"), copy=False)
         tag = _NP_TO_ST.get(a.dtype)
         if tag is None:

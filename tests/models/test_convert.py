@@ -222,7 +222,7 @@ def test_safetensors_round_trip_and_layout(tmp_path):
 
 
 def test_safetensors_reads_bf16_written_by_hand(tmp_path):
-    values = np.array([1.0, -2.5, 0.15625, 3.0e4], np.float32)  # exactly representable in bf16
+    values = np.array([1.0, -2.5, 0.15625, 30720.0], np.float32)  # exactly representable in bf16
     bf16 = (values.view(np.uint32) >> 16).astype("<u2").tobytes()
     header = json.dumps({"w": {"dtype": "BF16", "shape": [2, 2], "data_offsets": [0, len(bf16)]}}).encode()
     path = tmp_path / "bf16.safetensors"
