@@ -49,7 +49,14 @@ A SIGKILL between any two file writes leaves either the old commit record (the p
 ignored by readers and truncated when a writer reopens the store) or the new one (the episode is
 whole). Readers trust meta/commit; a writer reopening the store truncates every array back to the
 committed end and repairs meta/episode_ends before appending. Validation happens before the first
-write, so a refused episode leaves the store as it was.
+write, so a refused episode leaves the store as it was; a write that fails (disk full) rolls the
+arrays back to the commit record on disk. A new dataset is built in a sibling temp directory and
+renamed into place, so a killed creation leaves no half-made store. One writer at a time holds the
+advisory lock `<path>.lock` (a sibling file; the kernel drops it when the process dies). Temp files
+and directories end in ".rgbs-tmp" and are removed by the next writer.
+
+The commit record is the attributes of an empty group (meta/commit/zarr.json) rather than a loose
+JSON file so that plain zarr sees a well-formed hierarchy (zarr 3 warns about unknown files).
 """
 
 from __future__ import annotations
