@@ -9,8 +9,9 @@ Points buried inside another collision geom of the same body are dropped (they c
 
 Tactile nodes. Each sample point carries ``node_index``: the tactile node whose region it belongs
 to, i.e. the nearest node site (by Euclidean distance in the body frame) among the nodes attached to
-the same body, optionally only within ``max_node_distance``. Points on bodies with no node (or too
-far from every node) get ``-1``: they still produce dense contacts (for saliency rendering) but add
+the same body, optionally only within ``max_node_distance`` and only among nodes whose surface faces
+the same way (``min_normal_dot``). Points on bodies with no node (or excluded by those limits) get
+``-1``: they still produce dense contacts (for saliency rendering) but add
 to no node reading. Node sites are given by name in node order (the robot's public tactile order),
 or found as sites named ``tactile_<i>_<name>`` ordered by ``i`` (0..N-1, every index once).
 
@@ -211,26 +212,70 @@ def tactile_node_sites(mj_model: mujoco.MjModel, names: Optional[Sequence[str]] 
 
 
 def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
-                 max_node_distance: Optional[float] = None) -> np.ndarray:
+                 max_node_distance: Optional[float] = None, *,
+                 local_normal: Optional[np.ndarray] = None,
+                 node_normal: Optional[np.ndarray] = None,
+                 min_normal_dot: Optional[float] = None) -> np.ndarray:
   """Node of each point: the nearest node site on the same body (body-frame distance), else -1.
 
   Args:
     body_id: (P,) body of each point. local_pos: (P, 3) point in its body frame (m).
-    nodes: node sites. max_node_distance: if given (m), points farther than this from every node
-      of their body get -1.
+    nodes: node sites.
+    max_node_distance: if given (m), points farther than this from every node of their body
+      get -1.
+    local_normal: (P, 3) outward normals of the points, body frame; needed for ``min_normal_dot``.
+    node_normal: (N, 3) outward surface normal at each node site, body frame (see
+      ``node_surface_normals``); needed for ``min_normal_dot``.
+    min_normal_dot: if given, a point may only join a node whose surface faces the same way:
+      ``dot(point normal, node normal) >= min_normal_dot`` (0.0 keeps the back of a fingertip off
+      its pad taxels).
   Returns:
     (P,) int32 node indices in [-1, N).
   """
   body_id = np.asarray(body_id)
   local_pos = np.asarray(local_pos, np.float64)
+  if max_node_distance is not None and not max_node_distance > 0:
+    raise ValueError(f"max_node_distance must be > 0 m or None, got {max_node_distance}")
   same = body_id[:, None] == np.asarray(nodes.body_id)[None, :]                     # (P, N)
   dist = np.linalg.norm(local_pos[:, None, :] - np.asarray(nodes.local_pos)[None], axis=-1)
   dist = np.where(same, dist, np.inf)
+  if min_normal_dot is not None:
+    if local_normal is None or node_normal is None:
+      raise ValueError("assign_nodes: min_normal_dot needs local_normal and node_normal")
+    if not -1.0 <= min_normal_dot <= 1.0:
+      raise ValueError(f"min_normal_dot must be in [-1, 1], got {min_normal_dot}")
+    facing = np.asarray(local_normal) @ np.asarray(node_normal).T >= min_normal_dot   # (P, N)
+    dist = np.where(facing, dist, np.inf)
   if max_node_distance is not None:
     dist = np.where(dist <= max_node_distance, dist, np.inf)
   best = np.argmin(dist, axis=1)
   has = np.isfinite(dist[np.arange(len(best)), best]) if len(best) else np.zeros(0, bool)
   return np.where(has, best, -1).astype(np.int32)
+
+
+def node_surface_normals(mj_model: mujoco.MjModel, nodes: NodeSites, *,
+                         collision_only: bool = True) -> np.ndarray:
+  """(N, 3) outward normal, in the body frame, of the node's link surface nearest to each site.
+
+  It is the gradient of the signed distance of the union of the body's collision geoms at the
+  site (exact for sites on or near the surface).
+  """
+  out = np.zeros((len(nodes.names), 3))
+  for k, (b, pos) in enumerate(zip(nodes.body_id, nodes.local_pos)):
+    parts = []
+    for g in np.nonzero(mj_model.geom_bodyid == b)[0]:
+      if collision_only and mj_model.geom_contype[g] == 0 and mj_model.geom_conaffinity[g] == 0:
+        continue
+      kind = sdf_lib._MJ_KIND.get(int(mj_model.geom_type[g]))
+      if kind is not None and kind != "plane":
+        parts.append(sdf_lib.make_primitive(kind, mj_model.geom_size[g], mj_model.geom_pos[g],
+                                            mj_model.geom_quat[g]))
+    if not parts:
+      raise ValueError(f"node_surface_normals: node {nodes.names[k]!r} is on a body without "
+                       "collision geoms")
+    _, n = sdf_lib.shape_sdf(jnp.asarray(pos, jnp.float32), sdf_lib.Shape(parts=tuple(parts)))
+    out[k] = np.asarray(n)
+  return out
 
 
 def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *,
@@ -239,6 +284,7 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
                           max_points: Optional[int] = 600,
                           nodes: Optional[NodeSites] = None,
                           max_node_distance: Optional[float] = None,
+                          min_normal_dot: Optional[float] = None,
                           collision_only: bool = True) -> SurfaceSamples:
   """Sample the collision-geom surfaces of ``body_names`` (NumPy, set-up time; deterministic).
 
@@ -250,7 +296,7 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
     max_points: if the layout has more points, all spacings are scaled up by a common factor
       until it fits (so the relative density is kept). None: no limit.
     nodes: tactile node sites for ``node_index`` (see ``tactile_node_sites``); None: all -1.
-    max_node_distance: see ``assign_nodes``.
+    max_node_distance, min_normal_dot: see ``assign_nodes`` (both None: nearest node on the body).
     collision_only: skip visual-only geoms (``contype == conaffinity == 0``).
 
   Returns:
@@ -302,7 +348,10 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
   if nodes is None:
     node_index = np.full(len(body_id), -1, np.int32)
   else:
-    node_index = assign_nodes(body_id, pos, nodes, max_node_distance)
+    node_normal = (None if min_normal_dot is None else
+                   node_surface_normals(mj_model, nodes, collision_only=collision_only))
+    node_index = assign_nodes(body_id, pos, nodes, max_node_distance, local_normal=normal,
+                              node_normal=node_normal, min_normal_dot=min_normal_dot)
   return SurfaceSamples(
       body_id=body_id.astype(np.int32),
       root_id=np.asarray(mj_model.body_rootid[body_id], np.int32),

@@ -39,6 +39,19 @@ def test_every_node_has_points(robot):
                 == nodes.body_id[samples.node_index[samples.node_index >= 0]])
 
 
+def test_facing_node_regions_on_the_robot(robot):
+  m, _, _, _, nodes = robot
+  s = T.build_surface_samples(m, rc.HAND_BODY_NAMES, spacing=0.010, body_spacing=TIP_SPACING,
+                              max_points=512, nodes=nodes, min_normal_dot=0.0)
+  counts = np.bincount(s.node_index + 1, minlength=rc.NUM_TACTILE_NODES + 1)
+  assert counts[1:].min() >= 1                                        # no node left empty
+  for tip in rc.TIP_NAMES:                                            # back of the tip: no taxel
+    b = m.body(f"{tip}_distal").id
+    palmar_x = -1.0 if tip == "thumb" else 1.0
+    back = (s.body_id == b) & (s.local_normal[:, 0] * palmar_x < -0.5)
+    assert back.sum() > 3 and np.all(s.node_index[back] == -1)
+
+
 def _press(m, d, tip, depth):
   """Put the cube's face ``depth`` (m) into the fingertip pad, face normal along the pad's
   palmar direction; everything at rest."""

@@ -207,3 +207,27 @@ def test_jit_vmap_over_worlds(model, samples):
   assert p.shape == (3, samples.num_points, 3) and v.shape == p.shape
   for w, d in enumerate(ds):
     np.testing.assert_allclose(np.asarray(v[w]), _fd_points(model, d, samples, 1e-6), atol=1e-4)
+
+
+def test_node_regions_can_require_facing_the_node(model):
+  nodes = sp.tactile_node_sites(model)
+  s = sp.build_surface_samples(model, HAND_BODIES, spacing=0.004, max_points=None, nodes=nodes,
+                               min_normal_dot=0.0)
+  f1 = model.body("f1").id
+  on_f1 = s.body_id == f1
+  # f1's node sites sit on the capsule's -z side: the +z (dorsal) half now belongs to no node
+  dorsal = on_f1 & (s.local_normal[:, 2] > 0.05)
+  palmar = on_f1 & (s.local_normal[:, 2] < -0.05)
+  assert dorsal.sum() > 10 and np.all(s.node_index[dorsal] == -1)
+  assert np.all(s.node_index[palmar] >= 1)
+  # node normals: the sites sit on the -z side of their links (tip site under the ball)
+  nn = sp.node_surface_normals(model, nodes)
+  np.testing.assert_allclose(nn[1:], np.tile([0.0, 0.0, -1.0], (3, 1)), atol=1e-6)
+  # every assigned point's normal faces its node's normal
+  mine = s.node_index >= 0
+  assert np.all(np.sum(s.local_normal[mine] * nn[s.node_index[mine]], axis=1) >= -1e-6)
+  with pytest.raises(ValueError, match="min_normal_dot"):
+    sp.assign_nodes(s.body_id, s.local_pos, nodes, min_normal_dot=0.0)
+  with pytest.raises(ValueError, match="min_normal_dot"):
+    sp.assign_nodes(s.body_id, s.local_pos, nodes, local_normal=s.local_normal, node_normal=nn,
+                    min_normal_dot=2.0)
