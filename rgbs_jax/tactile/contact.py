@@ -6,8 +6,8 @@ Contact model (per hand sample point, against the nearest object):
   normal there, which points from the object towards the hand.
 * The point is **active** when ``dist < band``. Penetration is measured relative to the band:
   ``delta = band - dist`` (> 0 for active points). So a finger resting on the object, which in
-  MuJoCo sits anywhere from ~``band`` outside to a few mm inside (soft constraints, margins), reads
-  a non-zero force, and a deeper press reads more.
+  MuJoCo sits from a fraction of a mm outside (margins) to a few mm inside (soft constraints,
+  depending on ``solref``), reads a non-zero force, and a deeper press reads more.
 * Normal force (N) ``F_n = max(0, k * delta + c * delta_rate)`` with
   ``delta_rate = -(v_hand - v_obj) . n`` (approach speed); the clip makes it never pull (a fast
   separation cannot produce adhesion). Inactive points have ``F_n = 0``.
@@ -23,11 +23,15 @@ at the node's limit: ``min(f, limit)`` (``saturation="clip"``, like a real senso
 
 Default magnitudes. A 100 g cube weighs 0.98 N; held by 4 fingertips with mu = 0.5 it needs a total
 normal force of at least 2 N, ~4-8 N with a usual safety margin: 1-2 N per fingertip. A fingertip
-(radius ~1 cm) on a flat face with a 2 mm band has points within ~6 mm of the touch point active,
-i.e. ~5-10 points at 5 mm spacing with a mean ``delta`` of ~1-2 mm (10-20 mm summed). With
-``k = 150`` N/m that is 1.5-3 N per fingertip and ~0.3 N per mm of extra press per point; the
-damping ``c = 3`` N s/m (time constant ``c/k = 20`` ms, one control step) adds ~0.3 N at 0.1 m/s.
-Readings scale with the density of points, so these defaults assume fingertip spacings of ~5 mm.
+pad (radius ~1 cm) on a flat face with a 2 mm band has the points within ~6-8 mm of the touch point
+active, ~5 points at the ~8 mm fingertip spacing the env uses, with a mean ``delta`` of ~1.5 mm.
+With ``k = 150`` N/m that is ~1 N per fingertip at a 1 mm press. Measured on the project robot
+(``tests/tactile/test_robot_tactile.py``; fingertip pressed into the cube face, at rest): 0.7, 1.1,
+2.0, 4.8 N at 0.5, 1, 2, 4 mm. MuJoCo's contacts with the robot's ``solref="0.01 1"`` penetrate
+little (~0.1 mm for a cube resting under its weight), so in simulation the readings are dominated
+by the band and the contact area, and grow with the squeeze through the penetration. The
+damping ``c = 3`` N s/m (time constant ``c/k = 20`` ms, one control step) adds 0.3 N per point at
+0.1 m/s approach. Readings scale with the density of points: retune ``stiffness`` with the spacing.
 """
 
 from __future__ import annotations
