@@ -353,3 +353,31 @@ def test_vmap_over_worlds_and_object_sizes(scene):
   assert r[0, 3] < r[1, 3] < r[2, 3]                                   # bigger cube presses more
   _, r1 = T.simulate_tactile(samples, cube, *args, cfg)
   np.testing.assert_allclose(r[1], np.asarray(r1), rtol=1e-5)
+
+
+def test_resting_contact_in_mujoco_reads_nonzero():
+  """A cube dropped onto a fixed palm and left to settle (MuJoCo physics): the band makes the
+  resting contact read, the force on the hand points down, and the cube at rest adds no damping."""
+  import re  # pylint: disable=import-outside-toplevel
+  from tactile_test_scene import HAND_XML  # pylint: disable=import-outside-toplevel
+  xml = re.sub(r'<joint name="(px|pz|prot|ptilt|f1|f1tip|f2)"[^>]*/>', "", HAND_XML)
+  xml = xml.replace('<body name="cube" pos="0 0 0.1">', '<body name="cube" pos="0.005 0 0.25">')
+  m = mujoco.MjModel.from_xml_string(xml)
+  assert m.nq == 7                                                      # only the cube moves
+  d = mujoco.MjData(m)
+  for _ in range(1500):
+    mujoco.mj_step(m, d)
+  assert d.ncon > 0 and np.abs(d.qvel).max() < 1e-3                    # settled on the palm
+  samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.006, max_points=None,
+                                    nodes=T.tactile_node_sites(m))
+  cube = T.shape_from_mujoco_geoms(m, "cube")
+  cfg = T.TactileConfig(num_nodes=4, node_limit=1e3)
+  contacts, r = T.simulate_tactile_from_data(samples, cube, d, cfg)
+  assert -1e-4 < 0.21 + 0.025 - d.qpos[2] < cfg.band                   # MuJoCo: barely inside
+  assert float(r[0]) > 0.1 and np.all(np.asarray(r[1:]) == 0)
+  f = np.asarray(contacts.forces)
+  # mostly down; the band around the cube's bottom edges adds small sideways parts
+  assert f[:, 2].sum() < 0 and np.abs(f[:, :2].sum(0)).max() < 0.1 * abs(f[:, 2].sum())
+  no_damping = T.TactileConfig(num_nodes=4, node_limit=1e3, damping=0.0)
+  _, r0 = T.simulate_tactile_from_data(samples, cube, d, no_damping)
+  np.testing.assert_allclose(np.asarray(r), np.asarray(r0), rtol=1e-3)
