@@ -5,7 +5,8 @@ replaced by the fused condition tokens g (one per observation step):
 
   CVAE encoder (training only), tokens [CLS, proprio_{t}, a_1 .. a_chunk] + fixed sinusoidal
     positions -> 4 post-norm transformer layers -> CLS -> Linear -> (mu, log sigma^2), 32-d latent;
-    z = mu + sigma * N(0, I) (train) or z = 0 (inference: the prior mean).
+    z = mu + sigma * N(0, I) with train=True; z = 0 (the prior mean) otherwise, and then the KL
+    term is 0 (LeRobot's eval behaviour).
   Encoder, tokens [Linear(z), Linear(proprio_t), Linear(g_1) .. Linear(g_{T_o})] + learned
     positions -> 4 post-norm layers (hidden 512, 8 heads, feedforward 3200, ReLU, dropout 0.1).
   Decoder: `chunk` learned query positions on zero inputs, self-attention, cross-attention to the
@@ -135,7 +136,8 @@ class ACTModule(nn.Module):
                         dropout=c.dropout)
 
         mu = logvar = None
-        if c.use_vae and actions is not None:
+        # As LeRobot: the CVAE encoder runs only in training; otherwise z is the prior mean.
+        if c.use_vae and actions is not None and train:
             cls = self.param("vae_cls", nn.initializers.normal(0.02), (1, 1, D))
             tokens = jnp.concatenate([
                 jnp.broadcast_to(cls, (B, 1, D)),
@@ -151,11 +153,8 @@ class ACTModule(nn.Module):
                 h = _EncoderLayer(**layer_kw, name=f"vae_encoder_{i}")(h, pos, train, mask)
             stats = nn.Dense(2 * c.latent_dim, name="vae_latent_proj")(h[:, 0])
             mu, logvar = stats[:, :c.latent_dim], stats[:, c.latent_dim:]
-            if train:
-                z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(
-                    self.make_rng("latent"), mu.shape, mu.dtype)
-            else:
-                z = mu
+            z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(
+                self.make_rng("latent"), mu.shape, mu.dtype)
         else:
             z = jnp.zeros((B, c.latent_dim), g.dtype)                      # prior mean
 
@@ -197,8 +196,10 @@ class ACTHead(heads.Head):
             actions = jnp.zeros((g.shape[0], c.horizon, c.action_dim), jnp.float32)
         self._check_actions(g, actions)
         k1, k2, k3 = jax.random.split(rng, 3)
-        return self.module.init({"params": k1, "dropout": k2, "latent": k3}, g, proprio[:, -1],
-                                actions, train=False)
+        # train=True so that the CVAE encoder's parameters are created too.
+        return jax.jit(lambda k1, k2, k3, g, s, a: self.module.init(
+            {"params": k1, "dropout": k2, "latent": k3}, g, s, a, train=True))(
+                k1, k2, k3, g, proprio[:, -1], actions)
 
     def loss(self, variables, g, actions, rng, train=True, *, proprio=None, action_is_pad=None):
         """L1 + kl_weight * KL. g (B, T_o, D_g), actions (B, chunk, A), proprio (B, T_o, P)

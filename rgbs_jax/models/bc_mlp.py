@@ -68,7 +68,7 @@ class BCMLPHead(heads.Head):
 
     def init(self, rng, g, actions=None, *, proprio=None):
         self._check_g(g)
-        return self.module.init({"params": rng}, g, train=False)
+        return jax.jit(lambda r, g: self.module.init({"params": r}, g, train=False))(rng, g)
 
     def loss(self, variables, g, actions, rng, train=True, *, proprio=None, action_is_pad=None):
         """MSE. g (B, T_o, D_g), actions (B, horizon, A) -> (loss, {"loss", "mse"})."""

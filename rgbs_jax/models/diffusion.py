@@ -282,7 +282,9 @@ class DiffusionHead(heads.Head):
         self._check_g(g)
         B = g.shape[0]
         x = jnp.zeros((B, self.config.horizon, self.config.action_dim), jnp.float32)
-        return self.module.init({"params": rng}, x, jnp.zeros((B,), jnp.int32), g.reshape(B, -1))
+        # jit: eager Flax init runs op by op (seconds at tiny sizes on a CPU).
+        return jax.jit(lambda r, x, c: self.module.init({"params": r}, x, jnp.zeros((B,), jnp.int32),
+                                                        c))(rng, x, g.reshape(B, -1))
 
     def predict(self, variables, noisy_actions: Array, t: Array, g: Array) -> Array:
         """Network output for noisy_actions (B, horizon, A) at timesteps t (B,) given g."""

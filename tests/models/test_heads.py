@@ -20,7 +20,7 @@ TINY = {
     "dp": dict(action_dim=A, horizon=8, down_dims=(16, 32), step_embed_dim=16,
                num_train_timesteps=20),
     "act": dict(action_dim=A, horizon=8, dim_model=32, n_heads=4, dim_feedforward=64,
-                n_encoder_layers=2, n_vae_encoder_layers=1, latent_dim=4),
+                n_encoder_layers=1, n_vae_encoder_layers=1, latent_dim=4),
     "bc_mlp": dict(action_dim=A, horizon=2, feature_dim=16, hidden_dims=(32, 32)),
 }
 
@@ -56,24 +56,39 @@ def test_paper_defaults():
     assert (bc.horizon, bc.feature_dim, bc.hidden_dims, bc.dropout) == (1, 256, (512, 256), 0.1)
 
 
-@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
-@pytest.mark.parametrize("t_o", [1, 2, 5])
-def test_jit_shapes_finite(name, t_o):
+def _check_jit_shapes_finite(name, t_o):
     head = heads.make_head(name, heads.head_config(name, **TINY[name]))
     B = 3
     g, proprio, actions = _inputs(name, B, t_o)
-    v = head.init(jax.random.key(1), g, actions, proprio=proprio)
-    loss_fn = jax.jit(lambda v, g, a, p, r: head.loss(v, g, a, r, True, proprio=p))
-    loss, metrics = loss_fn(v, g, actions, proprio, jax.random.key(2))
+
+    @jax.jit          # init, loss, gradient and sampling in one compiled function
+    def run(g, proprio, actions, rng):
+        k0, k1, k2 = jax.random.split(rng, 3)
+        v = head.init(k0, g, actions, proprio=proprio)
+        (loss, metrics), grads = jax.value_and_grad(
+            lambda v: head.loss(v, g, actions, k1, True, proprio=proprio), has_aux=True)(v)
+        return loss, metrics, grads, head.sample(v, g, k2, proprio=proprio)
+
+    loss, metrics, grads, out = run(g, proprio, actions, jax.random.key(1))
     assert loss.shape == () and bool(jnp.isfinite(loss))
     assert all(m.shape == () and bool(jnp.isfinite(m)) for m in metrics.values())
-    grads = jax.jit(jax.grad(lambda v: head.loss(v, g, actions, jax.random.key(2),
-                                                 proprio=proprio)[0]))(v)
-    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
-    out = jax.jit(lambda v, g, p, r: head.sample(v, g, r, proprio=p))(v, g, proprio,
-                                                                     jax.random.key(3))
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
+    assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
     assert out.shape == (B, TINY[name]["horizon"], A)
     assert bool(jnp.all(jnp.isfinite(out)))
+
+
+@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("t_o", [1, 5])
+def test_jit_shapes_finite(name, t_o):
+    _check_jit_shapes_finite(name, t_o)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+def test_jit_shapes_finite_t_o_2(name):
+    _check_jit_shapes_finite(name, 2)
 
 
 @pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
@@ -159,8 +174,8 @@ def test_bc_mlp_overfits():
 
 
 def test_act_overfits():
-    head, v, losses, (g, proprio, actions) = _overfit("act", 300, 1e-3, dict(dropout=0.0))
-    assert losses[-20:].mean() < losses[:5].mean() / 10, (losses[:5], losses[-20:])
+    head, v, losses, (g, proprio, actions) = _overfit("act", 500, 1e-3, dict(dropout=0.0))
+    assert losses[-20:].mean() < losses[:5].mean() / 100, (losses[:5], losses[-20:])
     # Inference (z = prior mean) reproduces the memorized chunks.
     pred = head.sample(v, g, jax.random.key(0), proprio=proprio)
     assert float(jnp.abs(pred - actions).mean()) < 0.1

@@ -1,0 +1,321 @@
+"""Policy = fusion (observations -> condition tokens g) + head (g -> action chunk).
+
+    obs = {"rgb": (B, T_o, C, H, W, 3) [0, 1], "saliency": (B, T_o, C, H, W) [0, 1],
+           "proprio": (B, T_o, 22) normalized, "tactile": (B, T_o, 44) normalized}
+    fusion(obs, train) -> g (B, T_o, D_g)            # rgbs_jax.models.fusion
+    head.loss(g, action) / head.sample(g) -> (B, horizon, 22)   # rgbs_jax.models.heads
+
+Time convention (diffusion_policy's): at control step t the observations are steps
+t - T_o + 1 .. t and the action window of `horizon` steps starts at the FIRST observation step,
+i.e. batch["action"][:, j] is the action at time t - T_o + 1 + j. `predict_action_chunk` returns
+the actions to execute from now on, indices [T_o - 1, T_o - 1 + n_action_steps) of the predicted
+window, so it requires horizon >= T_o - 1 + n_action_steps. With T_o = 1 (the ACT and BC-MLP rows)
+the window simply starts at the current step. Actions are normalized (the DP head clips its x0
+estimate to [-1, 1], so the data pipeline should min-max normalize actions to [-1, 1]).
+
+Variables are one pytree {"fusion": fusion variables, "head": head variables}; only the "params"
+collections are trained (`params_of`, `with_params`, `trainable_mask`). The `Policy` object itself
+is static (it holds the config and the Flax modules) and its methods are pure, jit-able functions of
+(variables, inputs, rng).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any, Mapping
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from rgbs_jax.models import heads
+
+Array = jax.Array
+
+# Table 6 (App. E): (obs steps, prediction horizon, executed steps) per head.
+PAPER_HORIZONS = {"dp": (5, 24, 16), "act": (1, 16, 8), "bc_mlp": (1, 1, 1)}
+
+
+def _fusion_module():
+    # Imported lazily: the fusion module (and its ResNet) is only needed when a real fusion is used.
+    from rgbs_jax.models import fusion
+    return fusion
+
+
+def _default_fusion():
+    return _fusion_module().FusionConfig()
+
+
+def _positive_int(name, v):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ValueError(f"PolicyConfig.{name} must be a positive int, got {name}={v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Everything needed to rebuild a policy; saved as JSON next to checkpoints.
+
+    Attributes:
+      fusion: a `rgbs_jax.models.fusion.FusionConfig` (default: the paper's "rgbs"), or None when
+        the fusion module is passed to `Policy` directly (tests, custom encoders).
+      head: registered head name, "dp" | "act" | "bc_mlp".
+      head_config: that head's config; None builds its defaults with horizon=action_horizon.
+      obs_horizon: T_o, observation steps per prediction.
+      action_horizon: predicted window length (= head_config.horizon).
+      n_action_steps: actions executed per prediction, taken from index obs_horizon - 1.
+    """
+
+    fusion: Any = dataclasses.field(default_factory=_default_fusion)
+    head: str = "dp"
+    head_config: heads.HeadConfig | None = None
+    obs_horizon: int = 5
+    action_horizon: int = 24
+    n_action_steps: int = 16
+
+    def __post_init__(self):
+        if self.head not in heads.head_names():
+            raise ValueError(f"PolicyConfig.head must be one of {list(heads.head_names())}, "
+                             f"got head={self.head!r}")
+        for f in ("obs_horizon", "action_horizon", "n_action_steps"):
+            _positive_int(f, getattr(self, f))
+        cls = heads.head_class(self.head).config_cls
+        if self.head_config is None:
+            object.__setattr__(self, "head_config", cls(horizon=self.action_horizon))
+        elif not isinstance(self.head_config, cls):
+            raise TypeError(f"PolicyConfig.head_config for head={self.head!r} must be a "
+                            f"{cls.__name__}, got {type(self.head_config).__name__}")
+        if self.head_config.horizon != self.action_horizon:
+            raise ValueError(f"PolicyConfig.action_horizon must equal head_config.horizon. Got "
+                             f"action_horizon={self.action_horizon} and head_config.horizon="
+                             f"{self.head_config.horizon}")
+        need = self.obs_horizon - 1 + self.n_action_steps
+        if self.action_horizon < need:
+            raise ValueError(f"PolicyConfig.action_horizon must be >= obs_horizon - 1 + "
+                             f"n_action_steps = {need} (executed actions start at index "
+                             f"obs_horizon - 1). Got action_horizon={self.action_horizon}, "
+                             f"obs_horizon={self.obs_horizon}, n_action_steps="
+                             f"{self.n_action_steps}")
+        if self.fusion is not None and not dataclasses.is_dataclass(self.fusion):
+            raise TypeError(f"PolicyConfig.fusion must be a FusionConfig or None, got "
+                            f"{type(self.fusion).__name__}")
+
+    @property
+    def action_dim(self) -> int:
+        return self.head_config.action_dim
+
+    @property
+    def action_start(self) -> int:
+        """Index in the predicted window of the first action to execute (obs_horizon - 1)."""
+        return self.obs_horizon - 1
+
+    def replace(self, **kw) -> "PolicyConfig":
+        return dataclasses.replace(self, **kw)
+
+    # -- serialization ------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        fusion = None
+        if self.fusion is not None:
+            fusion = {k: list(v) if isinstance(v, tuple) else v
+                      for k, v in dataclasses.asdict(self.fusion).items()}
+        return {"fusion": fusion, "head": self.head, "head_config": self.head_config.to_dict(),
+                "obs_horizon": self.obs_horizon, "action_horizon": self.action_horizon,
+                "n_action_steps": self.n_action_steps}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PolicyConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"PolicyConfig: unknown field(s) {unknown}; known: {sorted(known)}")
+        d = dict(d)
+        head = d.get("head", "dp")
+        if d.get("head_config") is not None:
+            d["head_config"] = heads.head_config_from_dict(head, d["head_config"])
+        if d.get("fusion") is not None:
+            d["fusion"] = _fusion_module().FusionConfig(**d["fusion"])
+        return cls(**d)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, s: str) -> "PolicyConfig":
+        return cls.from_dict(json.loads(s))
+
+
+def paper_config(head: str = "dp", fusion: str = "rgbs", **fusion_overrides) -> PolicyConfig:
+    """The paper's configuration of `head` (Table 6 horizons, App. E sizes) with fusion `fusion`."""
+    if head not in PAPER_HORIZONS:
+        raise ValueError(f"head={head!r}; paper configs exist for {sorted(PAPER_HORIZONS)}")
+    t_o, horizon, n_exec = PAPER_HORIZONS[head]
+    fcfg = _fusion_module().FusionConfig(name=fusion, **fusion_overrides)
+    return PolicyConfig(fusion=fcfg, head=head, head_config=heads.head_config(head, horizon=horizon),
+                        obs_horizon=t_o, action_horizon=horizon, n_action_steps=n_exec)
+
+
+# Small sizes for tests and CPU runs ("used for testing only").
+_TINY_HEADS = {
+    "dp": dict(down_dims=(32, 64, 128), step_embed_dim=32, kernel_size=5, n_groups=8),
+    "act": dict(dim_model=32, n_heads=4, dim_feedforward=64, n_encoder_layers=2,
+                n_decoder_layers=1, n_vae_encoder_layers=2, latent_dim=8),
+    "bc_mlp": dict(feature_dim=32, hidden_dims=(64, 32)),
+}
+_TINY_HORIZONS = {"dp": (2, 8, 4), "act": (1, 8, 4), "bc_mlp": (1, 1, 1)}
+
+
+def tiny_config(head: str = "dp", fusion: str | None = "rgbs", **head_overrides) -> PolicyConfig:
+    """A CPU-sized preset: tiny head (DP: down_dims (32, 64, 128), horizon 8, T_o 2, execute 4) and,
+    unless fusion is None, a 32x32-pixel, width-16 GroupNorm ResNet fusion of kind `fusion`."""
+    if head not in _TINY_HEADS:
+        raise ValueError(f"head={head!r}; tiny configs exist for {sorted(_TINY_HEADS)}")
+    t_o, horizon, n_exec = _TINY_HORIZONS[head]
+    kw = dict(_TINY_HEADS[head], horizon=horizon)
+    kw.update(head_overrides)
+    fcfg = None
+    if fusion is not None:
+        fcfg = _fusion_module().FusionConfig(name=fusion, image_size=(32, 32), resnet_width=16,
+                                             norm="group", feature_dim=16, num_keypoints=8,
+                                             attn_dim=32, attn_out_dim=32, clip_embed_dim=32,
+                                             clip_proj_dim=16, clip_tactile_hidden=32)
+    return PolicyConfig(fusion=fcfg, head=head, head_config=heads.head_config(head, **kw),
+                        obs_horizon=t_o, action_horizon=kw["horizon"], n_action_steps=n_exec)
+
+
+class Policy:
+    """Fusion + head with pure methods on a variables pytree {"fusion": ..., "head": ...}.
+
+    Args:
+      config: the PolicyConfig.
+      fusion_module: a Flax module `(obs, train=bool) -> g (B, T_o, D_g)` to use instead of
+        `make_fusion(config.fusion)` (config.fusion may then be None).
+    """
+
+    def __init__(self, config: PolicyConfig, fusion_module: nn.Module | None = None):
+        if not isinstance(config, PolicyConfig):
+            raise TypeError(f"Policy needs a PolicyConfig, got {type(config).__name__}")
+        self.config = config
+        self._real_fusion = fusion_module is None
+        if fusion_module is None:
+            if config.fusion is None:
+                raise ValueError("PolicyConfig.fusion is None: pass fusion_module to Policy")
+            fusion_module = _fusion_module().make_fusion(config.fusion)
+        self.fusion = fusion_module
+        self.head = heads.make_head(config.head, config.head_config)
+
+    # -- checks -------------------------------------------------------------------------------
+    def _check_obs(self, obs: Mapping[str, Array]) -> tuple[int, int]:
+        if not isinstance(obs, Mapping) or "proprio" not in obs:
+            keys = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
+            raise ValueError(f"obs must be a dict with at least 'proprio', got {keys}")
+        shape = tuple(obs["proprio"].shape)
+        if len(shape) != 3 or shape[1] != self.config.obs_horizon:
+            raise ValueError(f"obs['proprio'] must be (B, obs_horizon={self.config.obs_horizon}, "
+                             f"P), got shape {shape}")
+        return shape[0], shape[1]
+
+    def _check_batch(self, batch: Mapping[str, Any]) -> None:
+        for k in ("obs", "action"):
+            if k not in batch:
+                raise ValueError(f"batch needs key {k!r}, got keys {sorted(batch)}")
+        B, _ = self._check_obs(batch["obs"])
+        c = self.config
+        want = (B, c.action_horizon, c.action_dim)
+        if tuple(batch["action"].shape) != want:
+            raise ValueError(f"batch['action'] must be (B, action_horizon, action_dim)={want}, "
+                             f"got shape {tuple(batch['action'].shape)}")
+
+    # -- pure functions -----------------------------------------------------------------------
+    def init(self, rng: Array, example_obs: Mapping[str, Array]) -> dict:
+        """Variables {"fusion": ..., "head": ...} for observations shaped like example_obs.
+
+        Uses `init_fusion` (which loads pretrained ResNet-18 weights when config.fusion names
+        them) for a registry fusion.
+        """
+        self._check_obs(example_obs)
+        k_f, k_d, k_h = jax.random.split(rng, 3)
+        if self._real_fusion:
+            fv = _fusion_module().init_fusion(self.config.fusion, k_f, example_obs)
+        else:
+            fv = self.fusion.init({"params": k_f, "dropout": k_d}, example_obs, train=False)
+        g = jax.eval_shape(lambda v, o: self.fusion.apply(v, o, train=False), fv, example_obs)
+        g = jnp.zeros(g.shape, g.dtype)
+        c = self.config
+        actions = jnp.zeros((g.shape[0], c.action_horizon, c.action_dim), jnp.float32)
+        hv = self.head.init(k_h, g, actions, proprio=jnp.asarray(example_obs["proprio"]))
+        return {"fusion": dict(fv), "head": dict(hv)}
+
+    def encode(self, variables, obs, rng: Array | None = None, *, train: bool = False) -> Array:
+        """obs -> g (B, T_o, D_g). rng feeds the fusion's dropout when train=True."""
+        rngs = {"dropout": rng} if rng is not None else {}
+        return self.fusion.apply(variables["fusion"], obs, train=train, rngs=rngs)
+
+    def compute_loss(self, variables, batch: Mapping[str, Any], rng: Array, *,
+                     train: bool = True) -> tuple[Array, dict[str, Array]]:
+        """Training loss on a batch.
+
+        Args:
+          batch: {"obs": obs dict (B, T_o, ...), "action": (B, action_horizon, action_dim)
+            normalized, optional "action_is_pad": (B, action_horizon) bool}.
+          rng: randomness for dropout, diffusion noise/timesteps, the ACT latent.
+        Returns:
+          (scalar loss, metrics dict of scalars, the head's terms).
+        """
+        self._check_batch(batch)
+        k_f, k_h = jax.random.split(rng)
+        obs = batch["obs"]
+        g = self.encode(variables, obs, k_f, train=train)
+        return self.head.loss(variables["head"], g, batch["action"], k_h, train,
+                              proprio=obs["proprio"], action_is_pad=batch.get("action_is_pad"))
+
+    def predict_full_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
+        """The whole predicted window (B, action_horizon, action_dim), normalized."""
+        self._check_obs(obs)
+        k_f, k_h = jax.random.split(rng)
+        g = self.encode(variables, obs, train=False)
+        return self.head.sample(variables["head"], g, k_h, proprio=obs["proprio"])
+
+    def predict_action_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
+        """Actions to execute now: (B, n_action_steps, action_dim), normalized.
+
+        Indices [obs_horizon - 1, obs_horizon - 1 + n_action_steps) of the predicted window. The
+        sampler (DDPM/DDIM and its number of steps) is the head config's, static under jit.
+        """
+        full = self.predict_full_chunk(variables, obs, rng)
+        s = self.config.action_start
+        return full[:, s:s + self.config.n_action_steps]
+
+    # -- parameters ---------------------------------------------------------------------------
+    @staticmethod
+    def params_of(variables) -> dict:
+        """The trainable collections: {"fusion": fusion params, "head": head params}."""
+        return {"fusion": variables["fusion"]["params"], "head": variables["head"]["params"]}
+
+    @staticmethod
+    def with_params(variables, params) -> dict:
+        """variables with its "params" collections replaced by `params` (from `params_of`)."""
+        return {"fusion": {**variables["fusion"], "params": params["fusion"]},
+                "head": {**variables["head"], "params": params["head"]}}
+
+    def trainable_mask(self, params) -> Any:
+        """Bools like `params_of(variables)`: False for frozen weights (the VT-CLIP encoders)."""
+        if self._real_fusion:
+            fmask = _fusion_module().trainable_mask(self.config.fusion, params["fusion"])
+        else:
+            fmask = jax.tree_util.tree_map(lambda _: True, params["fusion"])
+        return {"fusion": fmask, "head": jax.tree_util.tree_map(lambda _: True, params["head"])}
+
+
+def make_policy(config: PolicyConfig, fusion_module: nn.Module | None = None) -> Policy:
+    return Policy(config, fusion_module)
+
+
+def init_policy(config: PolicyConfig, rng: Array, example_obs: Mapping[str, Array]) -> dict:
+    """Variables of `Policy(config)` (registry fusion). Use `Policy(...).init` for a custom one."""
+    return Policy(config).init(rng, example_obs)
+
+
+def count_params(tree) -> int:
+    """Number of scalars in a pytree of arrays (or ShapeDtypeStructs, e.g. from jax.eval_shape)."""
+    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(tree))
