@@ -304,6 +304,8 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
   """
   if isinstance(body_names, str):
     raise TypeError(f"body_names must be a sequence of body names, got the string {body_names!r}")
+  if len(set(body_names)) != len(body_names):
+    raise ValueError(f"build_surface_samples: body_names has duplicates: {list(body_names)}")
   if not spacing > 0:
     raise ValueError(f"spacing must be > 0 m, got {spacing}")
   body_spacing = dict(body_spacing or {})

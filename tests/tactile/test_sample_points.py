@@ -143,6 +143,8 @@ def test_node_site_errors():
     sp.build_surface_samples(m, "palm")
   with pytest.raises(ValueError, match="spacing"):
     sp.build_surface_samples(m, ["palm"], spacing=0.0)
+  with pytest.raises(ValueError, match="duplicates"):
+    sp.build_surface_samples(m, ["palm", "f1", "palm"])
   with pytest.raises(ValueError, match="body_spacing"):
     sp.build_surface_samples(m, ["palm"], body_spacing={"f1": 0.01})
   with pytest.raises(ValueError, match="type"):                       # a plane is not a hand
