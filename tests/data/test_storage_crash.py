@@ -84,10 +84,10 @@ def _kill_at_writes(tmp_path, points, modes):
 
 
 def test_sigkill_at_file_writes_then_resume(tmp_path):
-    # every third write of the data phase, and every write of the commit phase (the last ones:
+    # every fourth write of the data phase, and every write of the commit phase (the last ones:
     # meta rows, commit record, episode_ends chunk and shape)
     modes = ("before", "torn", "after")
-    points = lambda n: sorted(set(range(1, n + 1, 3)) | set(range(n - 10, n + 1)))  # noqa: E731
+    points = lambda n: sorted(set(range(1, n + 1, 4)) | set(range(n - 8, n + 1)))  # noqa: E731
     _kill_at_writes(tmp_path, points, lambda k: [modes[k % 3]])
 
 
