@@ -49,44 +49,15 @@ def _nhwc(a):
     return np.asarray(a).transpose(0, 2, 3, 1)
 
 
-def torchvision_resnet18_keys() -> dict[str, tuple[int, ...]]:
-    """torchvision resnet18 state-dict keys and shapes, written out from its definition."""
-    keys: dict[str, tuple[int, ...]] = {"conv1.weight": (64, 3, 7, 7)}
-
-    def bn(prefix, c):
-        for leaf in ("weight", "bias", "running_mean", "running_var"):
-            keys[f"{prefix}.{leaf}"] = (c,)
-        keys[f"{prefix}.num_batches_tracked"] = ()
-
-    bn("bn1", 64)
-    cin = 64
-    for layer, c in enumerate((64, 128, 256, 512), start=1):
-        for b in range(2):
-            p = f"layer{layer}.{b}"
-            keys[f"{p}.conv1.weight"] = (c, cin if b == 0 else c, 3, 3)
-            bn(f"{p}.bn1", c)
-            keys[f"{p}.conv2.weight"] = (c, c, 3, 3)
-            bn(f"{p}.bn2", c)
-            if b == 0 and layer > 1:
-                keys[f"{p}.downsample.0.weight"] = (c, cin, 1, 1)
-                bn(f"{p}.downsample.1", c)
-        cin = c
-    keys["fc.weight"] = (1000, 512)
-    keys["fc.bias"] = (1000,)
-    return keys
+def _load_keys_module():
+    spec = importlib.util.spec_from_file_location("torchvision_keys", FIXTURES / "torchvision_keys.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
-def _random_state_dict(seed=0):
-    rng = np.random.default_rng(seed)
-    sd = {}
-    for k, shape in torchvision_resnet18_keys().items():
-        if k.endswith("num_batches_tracked"):
-            sd[k] = np.array(7, np.int64)
-        elif k.endswith("running_var"):
-            sd[k] = rng.uniform(0.5, 1.5, shape).astype(np.float32)
-        else:
-            sd[k] = (0.05 * rng.standard_normal(shape)).astype(np.float32)
-    return sd
+_keys = _load_keys_module()
+torchvision_resnet18_keys, _random_state_dict = _keys.torchvision_resnet18_keys, _keys.random_state_dict
 
 
 # ----------------------------------------------------------------------------- against torchvision
@@ -103,6 +74,13 @@ def test_stem_and_layer1_match_torchvision_fixture():
     assert y_stem.shape == _nhwc(ref["out_stem"]).shape == (2, 10, 12, 64)
     np.testing.assert_allclose(y_stem, _nhwc(ref["out_stem"]), atol=1e-5, rtol=1e-5)
     np.testing.assert_allclose(y_l1, _nhwc(ref["out_layer1"]), atol=5e-5, rtol=1e-5)
+
+
+def test_handwritten_key_list_agrees_with_torchvision_fixture():
+    sd, _ = _fixture()
+    ours = {k: v for k, v in torchvision_resnet18_keys().items()
+            if k.startswith(("conv1.", "bn1.", "layer1.")) and not k.endswith("num_batches_tracked")}
+    assert {k: tuple(v.shape) for k, v in sd.items()} == ours
 
 
 def test_fixture_is_small():

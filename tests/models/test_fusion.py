@@ -1,0 +1,279 @@
+"""Fusion registry: every entry's shapes, jit, finiteness; zero-init equivalences; config checks."""
+
+from __future__ import annotations
+
+import logging
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rgbs_jax.models.fusion import (
+    FUSIONS,
+    REQUIRED_KEYS,
+    FusionConfig,
+    check_obs,
+    cond_dim,
+    example_obs,
+    init_fusion,
+    list_fusions,
+    make_fusion,
+    trainable_mask,
+)
+from rgbs_jax.models.resnet import count_params, zero_init_stem
+
+KEY = jax.random.PRNGKey(0)
+# Tiny but non-degenerate: 64 px -> 2x2 trunk map; base width 16 (ResNet-18 is 64).
+TINY = dict(num_cameras=2, image_size=(64, 64), resnet_width=16, feature_dim=16, num_keypoints=8)
+
+
+def _obs(cfg, b=2, t=1, seed=0):
+    k = jax.random.PRNGKey(seed)
+    out = {}
+    for i, (name, z) in enumerate(example_obs(cfg, b, t).items()):
+        u = jax.random.uniform(jax.random.fold_in(k, i), z.shape)
+        out[name] = u if name in ("rgb", "saliency") else 2 * u - 1
+    return out
+
+
+def _apply(model, train=False):
+    return jax.jit(lambda v, o, r: model.apply(v, o, train=train, rngs={"dropout": r}))
+
+
+_CACHE: dict = {}
+
+
+def _built(name, **kw):
+    """(config, model, variables, jitted apply, obs (2, 5), g at obs), built once per module.
+
+    Variables and g come from one jitted ``init_with_output`` on T_o = 5 observations, so each
+    fusion costs three compilations in this file (that, T_o = 1 and T_o = 2); tests share them.
+    """
+    key = (name, tuple(sorted(kw.items())))
+    if key not in _CACHE:
+        cfg = FusionConfig(name=name, **{**TINY, **kw})
+        model = make_fusion(cfg)
+        obs5 = _obs(cfg, 2, 5, seed=1)
+        g5, v = jax.jit(
+            lambda o: model.init_with_output({"params": KEY, "dropout": KEY}, o, train=False)
+        )(obs5)
+        _CACHE[key] = (cfg, model, dict(v), _apply(model), obs5, g5)
+    return _CACHE[key]
+
+
+def test_registry_is_complete():
+    assert list_fusions() == [
+        "vision", "concat", "film", "cross_attn", "clip", "rgbs", "rgbs_late", "rgbs_mid", "rgb_overlay",
+    ]
+    assert set(REQUIRED_KEYS) == set(FUSIONS)
+
+
+@pytest.mark.parametrize("name", list_fusions())
+def test_every_fusion_shapes_jit_finite(name):
+    cfg, model, v, apply, obs5, g5 = _built(name)
+    assert set(v) == {"params", "batch_stats"}
+    d = cond_dim(cfg)
+    assert model.cond_dim == d
+    assert g5.shape == (2, 5, d) and g5.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g5)))
+    for t in (1, 2):
+        obs = {k: x[:, :t] for k, x in obs5.items()}
+        g = apply(v, obs, KEY)
+        assert g.shape == (2, t, d) and g.dtype == jnp.float32
+        assert bool(jnp.all(jnp.isfinite(g)))
+        if name != "clip":  # every step's token depends on that step only (clip: tactile history)
+            np.testing.assert_allclose(g, g5[:, :t], atol=2e-5, rtol=1e-5)
+    last = {k: x[:, 4:5] for k, x in obs5.items()}
+    g_last = apply(v, last, KEY)
+    if name != "clip":
+        np.testing.assert_allclose(g_last[:, 0], g5[:, 4], atol=2e-5, rtol=1e-5)
+    # The condition depends on the image (not a constant), and on the tactile signal where used.
+    other = _obs(cfg, 2, 1, seed=9)
+    assert not np.allclose(apply(v, dict(last, rgb=other["rgb"]), KEY), g_last, atol=1e-6)
+    if "tactile" in REQUIRED_KEYS[name]:
+        assert not np.allclose(apply(v, dict(last, tactile=other["tactile"]), KEY), g_last, atol=1e-6)
+    if name == "cross_attn":  # dropout is active in training only
+        train = _apply(model, train=True)
+        gt1, gt2 = train(v, last, jax.random.PRNGKey(1)), train(v, last, jax.random.PRNGKey(2))
+        assert not np.allclose(gt1, gt2) and bool(jnp.all(jnp.isfinite(gt1)))
+
+
+def test_init_fusion_logs_notice_without_weights(caplog):
+    cfg, model, v_ref, _, obs5, _ = _built("vision")
+    with caplog.at_level(logging.WARNING):
+        v = init_fusion(cfg, KEY, obs5)
+    assert "random init" in caplog.text
+    for a, b in zip(jax.tree_util.tree_leaves(v), jax.tree_util.tree_leaves(v_ref)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_init_fusion_loads_pretrained_into_every_trunk(tmp_path, caplog):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "fixtures" / "torchvision_keys.py"
+    spec = importlib.util.spec_from_file_location("torchvision_keys", path)
+    keys = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(keys)
+    sd = keys.random_state_dict(2)
+    path = tmp_path / "resnet18.npz"
+    np.savez(path, **sd)
+    cfg = FusionConfig(name="rgbs_late", num_cameras=1, image_size=(64, 64), pretrained=str(path))
+    with caplog.at_level(logging.INFO):
+        v = init_fusion(cfg, KEY)
+    assert "2 trunk" in caplog.text
+    for enc in ("visual_encoder", "saliency_encoder"):
+        t = v["params"][enc]["encoder"]["trunk"]
+        np.testing.assert_array_equal(t["layer3_1"]["conv2"]["kernel"], sd["layer3.1.conv2.weight"].transpose(2, 3, 1, 0))
+        np.testing.assert_array_equal(v["batch_stats"][enc]["encoder"]["trunk"]["bn1"]["var"], sd["bn1.running_var"])
+    cfg_s = FusionConfig(name="rgbs", num_cameras=1, image_size=(64, 64), pretrained=str(path))
+    shapes = jax.eval_shape(lambda o: make_fusion(cfg_s).init(KEY, o, train=False), example_obs(cfg_s))
+    assert shapes["params"]["visual_encoder"]["encoder"]["trunk"]["conv1"]["kernel"].shape == (7, 7, 4, 64)
+    with pytest.raises(FileNotFoundError, match="missing.npz"):
+        init_fusion(cfg_s.replace(pretrained=str(tmp_path / "missing.npz")), KEY)
+
+
+def test_parameter_counts_at_paper_size():
+    """Printed with -s; trunks at the paper's size (224 px, 2 cameras, ResNet-18 width)."""
+    rows = []
+    for name in list_fusions():
+        cfg = FusionConfig(name=name)
+        shapes = jax.eval_shape(
+            lambda o, c=cfg: make_fusion(c).init({"params": KEY, "dropout": KEY}, o, train=False),
+            example_obs(cfg),
+        )
+        n = count_params(shapes["params"])
+        rows.append((name, n, cond_dim(cfg)))
+    print("\nfusion          params       D_g   (224x224, 2 cameras, shared encoder)")
+    for name, n, d in rows:
+        print(f"{name:<14} {n:>11,} {d:>6}")
+    counts = dict((r[0], r[1]) for r in rows)
+    trunk, head = 11_176_512, 512 * 32 + 32 + 64 * 64 + 64  # keypoint conv + Linear(64, 64)
+    assert counts["vision"] == trunk + head
+    assert counts["rgbs"] == counts["vision"] + 7 * 7 * 64  # only the saliency stem slice
+    assert counts["rgbs_late"] == 2 * counts["vision"]
+    assert counts["rgb_overlay"] == counts["vision"]
+    assert dict((r[0], r[2]) for r in rows)["rgbs"] == 22 + 2 * 64
+
+
+@pytest.mark.parametrize("name", ["rgbs", "rgbs_mid"])
+def test_rgbs_variants_equal_vision_at_init(name):
+    _, _, v_vis, apply_vis, obs5, g_vis = _built("vision")
+    cfg_s, _, v_s, apply_s, _, g_s = _built(name)
+    # Same init key: the RGB weights coincide and the saliency path starts at zero.
+    np.testing.assert_allclose(g_s, g_vis, atol=1e-5, rtol=1e-5)
+    last = {k: x[:, 4:5] for k, x in obs5.items()}
+    g_last = apply_vis(v_vis, last, KEY)
+    for seed in (3, 4):
+        o = dict(last, saliency=_obs(cfg_s, 2, 1, seed)["saliency"])
+        np.testing.assert_allclose(apply_s(v_s, o, KEY), g_last, atol=1e-5, rtol=1e-5)
+    # Built explicitly from the vision model's weights.
+    vis = v_vis["params"]["visual_encoder"]["encoder"]
+    if name == "rgbs":
+        trunk = jax.tree_util.tree_map(lambda a: a, vis["trunk"])
+        trunk["conv1"] = {"kernel": zero_init_stem(vis["trunk"]["conv1"]["kernel"])}
+        enc = {**vis, "trunk": trunk}
+    else:
+        enc = {**vis, "saliency_branch": v_s["params"]["visual_encoder"]["encoder"]["saliency_branch"]}
+    v_built = {"params": {"visual_encoder": {"encoder": enc}}, "batch_stats": v_vis["batch_stats"]}
+    np.testing.assert_allclose(apply_s(v_built, last, KEY), g_last, atol=1e-5, rtol=1e-5)
+    # Once the saliency weights are non-zero, the saliency map matters (the test can fail).
+    bumped = jax.tree_util.tree_map(lambda a: a, v_s)
+    e = bumped["params"]["visual_encoder"]["encoder"]
+    if name == "rgbs":
+        e["trunk"]["conv1"]["kernel"] = e["trunk"]["conv1"]["kernel"].at[:, :, 3].set(0.1)
+    else:
+        e["saliency_branch"]["zero_proj"]["kernel"] = e["saliency_branch"]["zero_proj"]["kernel"] + 0.1
+    assert not np.allclose(apply_s(bumped, last, KEY), g_last, atol=1e-4)
+
+
+def test_rgbs_late_uses_saliency():
+    cfg, _, v, apply, obs5, _ = _built("rgbs_late")
+    obs = {k: x[:, :1] for k, x in obs5.items()}
+    g1 = apply(v, obs, KEY)
+    g2 = apply(v, dict(obs, saliency=_obs(cfg, 2, 1, 7)["saliency"]), KEY)
+    p, c, f = cfg.proprio_dim, cfg.num_cameras, cfg.feature_dim
+    np.testing.assert_allclose(g1[..., : p + c * f], g2[..., : p + c * f], atol=1e-6)  # RGB part
+    assert not np.allclose(g1[..., p + c * f :], g2[..., p + c * f :])  # saliency part
+    np.testing.assert_allclose(g1[..., :p], obs["proprio"], atol=1e-6)
+
+
+def test_concat_and_film_layout():
+    cfg, _, v, apply, obs5, _ = _built("film")
+    obs = {k: x[:, :2] for k, x in obs5.items()}
+    g = np.asarray(apply(v, obs, KEY))
+    p = v["params"]["film_state"]["proj"]
+    f = np.asarray(obs["tactile"])
+    mish = f * np.tanh(np.log1p(np.exp(f)))
+    gb = mish @ np.asarray(p["kernel"]) + np.asarray(p["bias"])
+    ref_state = gb[..., :22] * np.asarray(obs["proprio"]) + gb[..., 22:]
+    np.testing.assert_allclose(g[..., :22], ref_state, atol=1e-5)
+    np.testing.assert_allclose(g[..., -44:], f, atol=1e-6)
+    _, _, vc, apply_c, _, _ = _built("concat")
+    gc = np.asarray(apply_c(vc, obs, KEY))
+    np.testing.assert_allclose(gc[..., :22], obs["proprio"], atol=1e-6)
+    np.testing.assert_allclose(gc[..., -44:], f, atol=1e-6)
+
+
+def test_separate_camera_encoders():
+    cfg = FusionConfig(name="vision", share_encoder_across_cameras=False, **TINY)
+    v = jax.eval_shape(
+        lambda o: make_fusion(cfg).init(KEY, o, train=False), example_obs(cfg)
+    )
+    assert set(v["params"]["visual_encoder"]) == {"encoder_0", "encoder_1"}
+
+
+def test_group_norm_has_no_batch_stats():
+    cfg = FusionConfig(name="rgbs", norm="group", **TINY)
+    v = jax.eval_shape(lambda o: make_fusion(cfg).init(KEY, o, train=False), example_obs(cfg))
+    assert set(v) == {"params"}
+
+
+def test_trainable_mask_freezes_clip_encoders_only():
+    cfg = FusionConfig(name="clip", **TINY)
+    v = jax.eval_shape(lambda o: make_fusion(cfg).init(KEY, o, train=False), example_obs(cfg))
+    mask = trainable_mask(cfg, v["params"])
+    assert not any(jax.tree_util.tree_leaves(mask["vtclip"]))
+    cfg_r = FusionConfig(name="rgbs", **TINY)
+    vr = jax.eval_shape(lambda o: make_fusion(cfg_r).init(KEY, o, train=False), example_obs(cfg_r))
+    assert all(jax.tree_util.tree_leaves(trainable_mask(cfg_r, vr["params"])))
+
+
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [
+        (dict(name="late"), "name"),
+        (dict(norm="layer"), "norm"),
+        (dict(image_size=(32, 64)), "image_size"),
+        (dict(image_size=(64,)), "image_size"),
+        (dict(num_cameras=0), "num_cameras"),
+        (dict(feature_dim=-1), "feature_dim"),
+        (dict(pretrained="x.npz", norm="group"), "pretrained"),
+        (dict(pretrained="x.npz", resnet_width=16), "pretrained"),
+        (dict(resnet_width=20), "resnet_width"),
+        (dict(temperature=0.0), "temperature"),
+        (dict(mid_stage="layer4"), "mid_stage"),
+        (dict(attn_dim=130), "attn_dim"),
+        (dict(attn_dropout=1.0), "attn_dropout"),
+    ],
+)
+def test_config_refuses_bad_values(kwargs, field):
+    with pytest.raises(ValueError, match=f"FusionConfig.{field}"):
+        FusionConfig(**kwargs)
+
+
+def test_bad_observations_are_refused():
+    cfg = FusionConfig(name="concat", **TINY)
+    obs = example_obs(cfg, 2, 1)
+    with pytest.raises(ValueError, match="obs\\['tactile'\\]"):
+        check_obs(cfg, dict(obs, tactile=jnp.zeros((2, 1, 43))), REQUIRED_KEYS["concat"])
+    with pytest.raises(ValueError, match="obs\\['rgb'\\]"):
+        check_obs(cfg, dict(obs, rgb=jnp.zeros((2, 1, 2, 64, 64))), REQUIRED_KEYS["concat"])
+    with pytest.raises(ValueError, match="needs obs\\['tactile'\\]"):
+        check_obs(cfg, {k: obs[k] for k in ("rgb", "proprio")}, REQUIRED_KEYS["concat"])
+    with pytest.raises(ValueError, match="\\(B, T_o\\)"):
+        check_obs(cfg, dict(obs, proprio=jnp.zeros((2, 3, 22))), REQUIRED_KEYS["concat"])
+    with pytest.raises(TypeError, match="floating"):
+        check_obs(cfg, dict(obs, rgb=jnp.zeros((2, 1, 2, 64, 64, 3), jnp.uint8)), REQUIRED_KEYS["concat"])
+    with pytest.raises(TypeError, match="FusionConfig"):
+        make_fusion({"name": "rgbs"})
