@@ -2,6 +2,7 @@
 tiny fixed batch, and head-specific contracts (ACT padding mask and prior-mean inference)."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -80,22 +81,23 @@ def _check_jit_shapes_finite(name, t_o):
 
 
 @pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
-@pytest.mark.parametrize("t_o", [1, 5])
-def test_jit_shapes_finite(name, t_o):
-    _check_jit_shapes_finite(name, t_o)
+def test_jit_shapes_finite(name):
+    _check_jit_shapes_finite(name, 5)
 
 
+# T_o = 1 is also exercised (eagerly) by the overfit tests below.
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
-def test_jit_shapes_finite_t_o_2(name):
-    _check_jit_shapes_finite(name, 2)
+@pytest.mark.parametrize("t_o", [1, 2])
+def test_jit_shapes_finite_more_t_o(name, t_o):
+    _check_jit_shapes_finite(name, t_o)
 
 
 @pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
 def test_bad_inputs_are_refused(name):
     head = heads.make_head(name, heads.head_config(name, **TINY[name]))
     g, proprio, actions = _inputs(name, 2, 1)
-    v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+    v = None          # shapes are checked before the variables are touched
     with pytest.raises(ValueError, match="actions.shape"):
         head.loss(v, g, actions[:, :1, :2], jax.random.key(0), proprio=proprio)
     with pytest.raises(ValueError, match="g.shape"):
@@ -182,20 +184,26 @@ def test_act_overfits():
 
 
 def test_dp_overfits_and_samples_the_memorized_chunks():
-    head, v, losses, (g, proprio, actions) = _overfit("dp", 400, 3e-3)
-    # Epsilon regression has an irreducible part only at the noisiest steps; on 4 fixed chunks the
-    # loss must fall a lot from its ~1 start.
-    assert losses[-50:].mean() < losses[:5].mean() / 8, (losses[:5], losses[-50:])
-    for sampler, n in (("ddpm", None), ("ddim", 5)):
+    head, v, losses, (g, proprio, actions) = _overfit("dp", 1500, 3e-3)
+    # Epsilon regression keeps an irreducible part at the noisiest steps; on 4 fixed chunks the
+    # loss must still fall a lot from its ~1 start.
+    assert losses[-50:].mean() < losses[:5].mean() / 10, (losses[:5], losses[-50:])
+    # Both samplers must land near the memorized chunk of each condition; the yardstick is the
+    # error of predicting the batch-mean chunk (~0.47). DDIM (10 of 20 steps) is deterministic and
+    # coarser, so it is held to a looser bound.
+    baseline = float(jnp.abs(actions - actions.mean(0)).mean())
+    for sampler, n, frac in (("ddpm", None, 0.25), ("ddim", 10, 0.6)):
         h = heads.make_head("dp", dataclasses.replace(head.config, sampler=sampler,
                                                      num_inference_steps=n))
         pred = jax.jit(h.sample)(v, g, jax.random.key(3))
+        assert pred.shape == actions.shape
         err = float(jnp.abs(pred - actions).mean())
-        assert err < 0.15, (sampler, err)
+        assert err < frac * baseline, (sampler, err, baseline)
 
 
 # --- head-specific contracts --------------------------------------------------------------------
 
+@functools.lru_cache(maxsize=1)
 def _act_no_dropout():
     head = heads.make_head("act", heads.head_config("act", **{**TINY["act"], "dropout": 0.0}))
     g, proprio, actions = _inputs("act", 2, 1)
