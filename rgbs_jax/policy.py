@@ -167,7 +167,7 @@ _TINY_HORIZONS = {"dp": (2, 8, 4), "act": (1, 8, 4), "bc_mlp": (1, 1, 1)}
 
 def tiny_config(head: str = "dp", fusion: str | None = "rgbs", **head_overrides) -> PolicyConfig:
     """A CPU-sized preset: tiny head (DP: down_dims (32, 64, 128), horizon 8, T_o 2, execute 4) and,
-    unless fusion is None, a 32x32-pixel, width-16 GroupNorm ResNet fusion of kind `fusion`."""
+    unless fusion is None, a 64x64-pixel, width-16 GroupNorm ResNet fusion of kind `fusion`."""
     if head not in _TINY_HEADS:
         raise ValueError(f"head={head!r}; tiny configs exist for {sorted(_TINY_HEADS)}")
     t_o, horizon, n_exec = _TINY_HORIZONS[head]
@@ -175,7 +175,7 @@ def tiny_config(head: str = "dp", fusion: str | None = "rgbs", **head_overrides)
     kw.update(head_overrides)
     fcfg = None
     if fusion is not None:
-        fcfg = _fusion_module().FusionConfig(name=fusion, image_size=(32, 32), resnet_width=16,
+        fcfg = _fusion_module().FusionConfig(name=fusion, image_size=(64, 64), resnet_width=16,
                                              norm="group", feature_dim=16, num_keypoints=8,
                                              attn_dim=32, attn_out_dim=32, clip_embed_dim=32,
                                              clip_proj_dim=16, clip_tactile_hidden=32)
