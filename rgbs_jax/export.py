@@ -1,0 +1,373 @@
+"""Trained policy -> one self-contained deployment artifact (`rgbs_jax.runtime` loads it).
+
+    python -m rgbs_jax.export --checkpoint RUN_OR_STEP_DIR --out policy.rgbs [--sampler ddim
+        --steps 10] [--constant-sigma 8] [--platforms cpu,cuda]
+
+The artifact (format in `rgbs_jax.runtime.artifact`) holds the policy's whole inference step as a
+`jax.export` function (StableHLO, lowered for CPU and CUDA), its EMA weights and normalization
+statistics as inputs (params.npz, so the StableHLO stays small), and a JSON manifest. The function
+takes the observation in model units, not normalized:
+
+    weights: {"params/<path>": array}   EMA variables, flattened with "/"-joined keys
+    norm:    {"<key>/scale", "<key>/offset"} for key in proprio, tactile, action (min-max, [-1, 1])
+    obs:     {"rgb":     uint8   (T_o, C, S, S, 3)   images at the rendering size S (the dataset's
+                                                      image size), RGB
+              "joints":  float32 (T_o, 22)           joint angles (rad), JOINT_NAMES order (sim
+                                                      convention: the hand flat at 0)
+              "tactile": float32 (T_o, 44)           tactile readings (N), TACTILE_NODE_NAMES order
+              "K": (C, 3, 3), "R": (C, 3, 3), "t": (C, 3)   cameras of the S x S image, world frame}
+    key:     uint32 (2,)                              threefry2x32 key data for sampling
+    -> {"action":   float32 (n_action_steps, 22)      joint targets (rad), JOINT_NAMES order
+        "saliency": float32 (T_o, C, s, s)            the maps the policy saw (s = policy size)}
+
+Inside, in the order training and evaluation use: FK of the 44 tactile nodes from the joints
+(`kinematics.tactile_node_positions`, Eq. 2), `saliency_from_contacts` at S x S (one renderer for
+sim, training and runtime), the evaluation-mode augmentation (centre crop S -> s), normalization,
+`Policy.predict_action_chunk`, unnormalization. Two variants are exported: "force" (the training
+SaliencyConfig) and "constant" (sigma_min = sigma_max, the real robot's constant width; App. A.2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from typing import Any, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.robot import constants as rc
+from rgbs_jax.runtime import artifact as art
+
+PLATFORMS = ("cpu", "cuda")
+VARIANTS = ("force", "constant")
+NORM_KEYS = ("proprio", "tactile", "action")
+CONTROL_HZ = 20.0
+
+
+# -- weights ------------------------------------------------------------------------------------
+def flatten_variables(variables: Mapping[str, Any], prefix: str = "params") -> dict[str, np.ndarray]:
+    """Nested dict of arrays -> {"params/a/b": np.ndarray}; refuses keys containing '/'."""
+    out = {}
+
+    def rec(d, path):
+        if isinstance(d, Mapping):
+            for k, v in d.items():
+                if not isinstance(k, str) or "/" in k or not k:
+                    raise ValueError(f"variables key {k!r} at {path!r} must be a non-empty str "
+                                     "without '/'")
+                rec(v, f"{path}/{k}")
+        else:
+            out[path] = np.asarray(d)
+
+    rec(variables, prefix)
+    return out
+
+
+def unflatten_weights(flat: Mapping[str, Any], prefix: str = "params") -> dict:
+    """Inverse of `flatten_variables` (works on traced arrays)."""
+    root: dict = {}
+    for key, value in flat.items():
+        parts = key.split("/")
+        if parts[0] != prefix:
+            continue
+        d = root
+        for p in parts[1:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = value
+    return root
+
+
+def normalizer_arrays(normalizer) -> dict[str, np.ndarray]:
+    """{"norm/<key>/scale", "norm/<key>/offset"} (float32) from a `Normalizer`."""
+    out = {}
+    for key in NORM_KEYS:
+        if key not in normalizer.stats:
+            raise ValueError(f"normalizer lacks key {key!r} (has {list(normalizer.stats)}); the "
+                             f"exported policy normalizes {list(NORM_KEYS)}")
+        for f in ("scale", "offset"):
+            out[f"norm/{key}/{f}"] = np.asarray(normalizer.stats[key][f], np.float32)
+    return out
+
+
+# -- the inference function ---------------------------------------------------------------------
+def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augment):
+    """The pure inference step `fn(weights, norm, obs, key) -> {"action", "saliency"}` (module
+    docstring). Static: the policy, the kinematic chain, the SaliencyConfig, sizes, augmentation."""
+    from rgbs_jax import kinematics
+    from rgbs_jax.data.augment import augment_images
+    from rgbs_jax.saliency.camera import CameraParams
+    from rgbs_jax.saliency.config import saliency_from_contacts
+    from rgbs_jax.saliency.variants import render_rgb_overlay
+
+    cfg = policy.config
+    overlay = cfg.fusion is not None and cfg.fusion.name == "rgb_overlay"
+
+    def render_step(q, tactile, cams):
+        positions = kinematics.tactile_node_positions(chain, q)  # (44, 3) world, m
+        return saliency_from_contacts(positions, tactile, cams, saliency_config,
+                                      image_size=image_size)  # (C, S, S)
+
+    def fn(weights, norm, obs, key):
+        cams = CameraParams(obs["K"], obs["R"], obs["t"])
+        q = obs["joints"].astype(jnp.float32)  # (T_o, 22) rad
+        tactile = obs["tactile"].astype(jnp.float32)  # (T_o, 44) N
+        sal = jax.vmap(render_step, in_axes=(0, 0, None))(q, tactile, cams)  # (T_o, C, S, S)
+        rgb = obs["rgb"].astype(jnp.float32) / 255.0  # (T_o, C, S, S, 3)
+        rgb, sal = augment_images(key, rgb, sal, augment, train=False)  # centre crop S -> s
+        if overlay:
+            rgb = render_rgb_overlay(rgb, sal)
+        pobs = {
+            "rgb": rgb[None],
+            "saliency": sal[None],
+            "proprio": (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
+            "tactile": (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
+        }
+        variables = unflatten_weights(weights)
+        rng = jax.random.wrap_key_data(key, impl="threefry2x32")
+        act = policy.predict_action_chunk(variables, pobs, rng)[0]  # (n, 22) normalized
+        act = (act - norm["norm/action/offset"]) / norm["norm/action/scale"]
+        return {"action": act, "saliency": sal}
+
+    return fn
+
+
+def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: int):
+    """jax.ShapeDtypeStruct pytrees of (weights, norm, obs, key)."""
+    T, C, S = policy_config.obs_horizon, num_cameras, image_size
+    f32 = jnp.float32
+    sds = jax.ShapeDtypeStruct
+    obs = {"rgb": sds((T, C, S, S, 3), jnp.uint8), "joints": sds((T, rc.NUM_JOINTS), f32),
+           "tactile": sds((T, rc.NUM_TACTILE_NODES), f32), "K": sds((C, 3, 3), f32),
+           "R": sds((C, 3, 3), f32), "t": sds((C, 3), f32)}
+    w = {k: sds(v.shape, v.dtype) for k, v in weights.items()}
+    n = {k: sds(v.shape, v.dtype) for k, v in norm.items()}
+    return w, n, obs, sds((2,), jnp.uint32)
+
+
+def _with_sampler(policy_config, sampler, num_inference_steps):
+    if sampler is None and num_inference_steps is None:
+        return policy_config
+    hc = policy_config.head_config
+    if not hasattr(hc, "sampler"):
+        raise ValueError(f"sampler={sampler!r} / num_inference_steps={num_inference_steps!r} apply "
+                         f"to the diffusion head only; head={policy_config.head!r}")
+    kw = {}
+    if sampler is not None:
+        kw["sampler"] = sampler
+    if num_inference_steps is not None:
+        kw["num_inference_steps"] = num_inference_steps
+    return policy_config.replace(head_config=dataclasses.replace(hc, **kw))
+
+
+def sampler_info(policy_config) -> dict:
+    hc = policy_config.head_config
+    if not hasattr(hc, "sampler"):
+        return {"name": "deterministic", "num_inference_steps": 0}
+    n = hc.num_inference_steps or hc.num_train_timesteps
+    return {"name": hc.sampler, "num_inference_steps": int(n),
+            "num_train_timesteps": int(hc.num_train_timesteps)}
+
+
+def tactile_nodes(chain) -> list[dict]:
+    """[{"name", "link", "offset": [x, y, z] (m)}] of the 44 nodes, in TACTILE_NODE_NAMES order."""
+    out = []
+    for name in rc.TACTILE_NODE_NAMES:
+        i = chain.site_index(name)
+        out.append({"name": name, "link": chain.body_names[int(chain.site_body[i])],
+                    "offset": np.asarray(chain.site_pos[i], np.float64).tolist()})
+    return out
+
+
+def world_from_base(chain) -> np.ndarray:
+    """(4, 4) pose of the robot's base link (chain body 1, welded) in the model's world frame."""
+    from rgbs_jax import kinematics
+    xpos, xmat = kinematics.forward_kinematics(chain, jnp.zeros(rc.NUM_JOINTS))
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(xmat[1], np.float64)
+    T[:3, 3] = np.asarray(xpos[1], np.float64)
+    return T
+
+
+def _check_args(policy_config, *, task, image_size, camera_names, augment, platforms, variants):
+    from envs.tasks import TASKS
+    from rgbs_jax.data.augment import crop_size
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {sorted(TASKS)}, got task={task!r}")
+    fus = policy_config.fusion
+    if fus is None:
+        raise ValueError("policy_config.fusion is None: only registry fusions can be exported")
+    names = tuple(camera_names)
+    if len(names) != fus.num_cameras or len(set(names)) != len(names):
+        raise ValueError(f"camera_names must be {fus.num_cameras} distinct names (fusion "
+                         f"num_cameras), got camera_names={list(names)}")
+    if fus.proprio_dim != rc.NUM_JOINTS or fus.tactile_dim != rc.NUM_TACTILE_NODES:
+        raise ValueError(f"the runtime feeds proprio {rc.NUM_JOINTS} and tactile "
+                         f"{rc.NUM_TACTILE_NODES}; fusion has proprio_dim={fus.proprio_dim}, "
+                         f"tactile_dim={fus.tactile_dim}")
+    if policy_config.action_dim != rc.NUM_JOINTS:
+        raise ValueError(f"actions must be the {rc.NUM_JOINTS} joint targets, got action_dim="
+                         f"{policy_config.action_dim}")
+    if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 1:
+        raise ValueError(f"image_size must be a positive int, got image_size={image_size!r}")
+    seen = crop_size(augment, (image_size, image_size))
+    if tuple(seen) != tuple(fus.image_size):
+        raise ValueError(f"image_size={image_size} with augmentation {augment} gives policy images "
+                         f"{tuple(seen)}, but the fusion expects {tuple(fus.image_size)}")
+    bad = [p for p in platforms if p not in PLATFORMS]
+    if bad or not platforms:
+        raise ValueError(f"platforms must be a non-empty subset of {PLATFORMS}, got {list(platforms)}")
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad or not variants:
+        raise ValueError(f"variants must be a non-empty subset of {VARIANTS}, got {list(variants)}")
+    return names
+
+
+def export_policy(policy_config, variables, normalizer, *, task: str, saliency_config,
+                  image_size: int, camera_names: Sequence[str], kinematic_chain, out_path,
+                  augment=None, sampler: str | None = None,
+                  num_inference_steps: int | None = None, constant_sigma: float | None = None,
+                  platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
+                  extra: Mapping[str, Any] | None = None) -> dict:
+    """Exports a policy to one artifact file (written atomically) and returns its manifest.
+
+    Args:
+      policy_config: the `PolicyConfig`; variables: its (EMA) variables {"fusion", "head"}.
+      normalizer: the training `Normalizer` (keys proprio, tactile, action).
+      task: task name (recorded). saliency_config: the training `SaliencyConfig` (or its dict).
+      image_size: side S (px) of the rendered/stored images (the dataset's `data.image_size`);
+        `augment` (an `AugmentConfig` or dict; default none) maps it to the policy's input size.
+      camera_names: the C cameras, in the policy's camera order.
+      kinematic_chain: `kinematics.KinematicChain` of the robot (the world frame of the cameras).
+      out_path: artifact file to write.
+      sampler, num_inference_steps: diffusion sampler override ("ddpm" | "ddim", steps).
+      constant_sigma: width (px at 224, scaled like the training sigmas) of the "constant" variant;
+        default the training sigma_min.
+      platforms: lowering platforms of the exported functions.
+      variants: which saliency variants to export ("force", "constant").
+      extra: JSON-able additions to the manifest (e.g. the checkpoint's step).
+    """
+    from rgbs_jax.data.augment import AugmentConfig, crop_size
+    from rgbs_jax.policy import Policy
+    from rgbs_jax.saliency.config import SaliencyConfig
+
+    if isinstance(saliency_config, Mapping):
+        saliency_config = SaliencyConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                            for k, v in saliency_config.items()})
+    if not isinstance(saliency_config, SaliencyConfig):
+        raise TypeError(f"saliency_config must be a SaliencyConfig or dict, got "
+                        f"{type(saliency_config).__name__}")
+    if augment is None:
+        augment = AugmentConfig(kind="none")
+    elif isinstance(augment, Mapping):
+        augment = AugmentConfig(**augment)
+    platforms, variants = tuple(platforms), tuple(variants)
+    camera_names = _check_args(policy_config, task=task, image_size=image_size,
+                               camera_names=camera_names, augment=augment, platforms=platforms,
+                               variants=variants)
+    policy_config = _with_sampler(policy_config, sampler, num_inference_steps)
+    policy = Policy(policy_config)
+    weights = flatten_variables(variables)
+    norm = normalizer_arrays(normalizer)
+    sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
+    if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
+            math.isfinite(sigma_c) and sigma_c > 0):
+        raise ValueError(f"constant_sigma must be a finite number > 0, got {constant_sigma!r}")
+    sal_cfgs = {"force": saliency_config,
+                "constant": dataclasses.replace(saliency_config, sigma_min=float(sigma_c),
+                                                sigma_max=float(sigma_c))}
+    specs = input_specs(policy_config, weights, norm, num_cameras=len(camera_names),
+                        image_size=image_size)
+    members = {art.PARAMS: art.npz_bytes({**weights, **norm})}
+    for v in variants:
+        fn = make_inference_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
+                               image_size=image_size, augment=augment)
+        exp = jax.export.export(jax.jit(fn), platforms=platforms)(*specs)
+        members[art.function_member(v)] = bytes(exp.serialize())
+    s = crop_size(augment, (image_size, image_size))[0]
+    fus = policy_config.fusion
+    manifest = {
+        "format": art.ARTIFACT_FORMAT,
+        "schema_version": art.SCHEMA_VERSION,
+        "task": task,
+        "head": policy_config.head,
+        "fusion": fus.name,
+        "policy_config": policy_config.to_dict(),
+        "image_size": int(image_size),
+        "policy_image_size": int(s),
+        "augment": dataclasses.asdict(augment),
+        "camera_names": list(camera_names),
+        "joint_names": list(rc.JOINT_NAMES),
+        "tactile_nodes": tactile_nodes(kinematic_chain),
+        "kinematic_chain": kinematic_chain.to_dict(),
+        "world_from_base": world_from_base(kinematic_chain).tolist(),
+        "saliency": {v: _jsonable(dataclasses.asdict(sal_cfgs[v])) for v in VARIANTS},
+        "variants": list(variants),
+        "obs_horizon": policy_config.obs_horizon,
+        "action_horizon": policy_config.action_horizon,
+        "n_action_steps": policy_config.n_action_steps,
+        "action_start": policy_config.action_start,
+        "sampler": sampler_info(policy_config),
+        "control_hz": CONTROL_HZ,
+        "normalizer": normalizer.to_dict(),
+        "platforms": list(platforms),
+        "jax_version": jax.__version__,
+        "inputs": {"weights": sorted(weights), "norm": sorted(norm),
+                   "obs": {k: {"shape": list(x.shape), "dtype": str(x.dtype)}
+                           for k, x in specs[2].items()},
+                   "key": {"shape": [2], "dtype": "uint32", "impl": "threefry2x32"}},
+        "outputs": {"action": [policy_config.n_action_steps, rc.NUM_JOINTS],
+                    "saliency": [policy_config.obs_horizon, len(camera_names), s, s]},
+        **(dict(extra) if extra else {}),
+    }
+    return art.write_artifact(out_path, manifest, members)
+
+
+def _jsonable(d):
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+# -- command line -------------------------------------------------------------------------------
+def export_checkpoint(checkpoint, out_path, **kw) -> dict:
+    """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
+    from rgbs_jax.checkpoint import load_policy  # training stack, only needed here
+    from rgbs_jax.kinematics import KinematicChain
+    from rgbs_jax.sim.model import load_model
+    from envs.tasks import get_task
+
+    lp = load_policy(checkpoint)
+    cfg = lp.config
+    chain = KinematicChain.from_mujoco(load_model(get_task(cfg.task)))
+    return export_policy(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
+                         saliency_config=cfg.saliency, image_size=cfg.data.image_size,
+                         camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
+                         kinematic_chain=chain, out_path=out_path,
+                         augment=cfg.data.augment_config(),
+                         extra={"checkpoint": {"path": lp.path, "step": lp.step,
+                                               "run_name": cfg.name}}, **kw)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.export", description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", required=True, help="run directory or <run>/checkpoints/<step>")
+    p.add_argument("--out", required=True, help="artifact file to write (e.g. policy.rgbs)")
+    p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None,
+                   help="diffusion sampler (default: the trained head's)")
+    p.add_argument("--steps", type=int, default=None, help="diffusion inference steps")
+    p.add_argument("--constant-sigma", type=float, default=None,
+                   help="width of the constant-width variant (px at 224; default sigma_min)")
+    p.add_argument("--platforms", default=",".join(PLATFORMS), help="comma-separated")
+    a = p.parse_args(argv)
+    m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
+                          constant_sigma=a.constant_sigma,
+                          platforms=tuple(s for s in a.platforms.split(",") if s))
+    print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
+          f"variants {m['variants']}, platforms {m['platforms']}, checksum {m['checksum'][:12]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

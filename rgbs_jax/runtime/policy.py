@@ -1,0 +1,307 @@
+"""The real-robot runtime: load an artifact, turn robot readings into actions.
+
+Needs only jax and numpy (the policy, saliency renderer and FK are inside the exported function;
+`jax.export.deserialize` rebuilds it). Two layers:
+
+* `RuntimePolicy.infer(rgb, joints, tactile, key)`: pure, one prediction from a full observation
+  history already in model units (what the exported function takes).
+* `RuntimePolicy.act(observation)` / `step(observation)`: stateful. `act` converts one step of raw
+  robot readings (native images, xArm degrees or radians, LEAP motor positions, tactile readings),
+  pushes it into the T_o-step `ObservationHistory` and returns a whole `ActionChunk` in the robot's
+  conventions with 20 Hz timestamps; `step` returns one action at a time from an `ActionQueue`,
+  predicting a new chunk when the queue runs empty (diffusion_policy's `select_action`).
+
+An observation (one control step) is a dict:
+
+    {"images":  {camera name: uint8 (H, W, 3) at the calibrated native resolution, RGB},
+     "arm":     (6,)  xArm joint angles in `arm_unit` ("deg": the SDK default, or "rad"),
+     "hand":    (16,) LEAP motor positions (rad, motor order, flat hand = pi),
+     "tactile": (44,) readings (N) in the manifest's `tactile_nodes` order,
+     "timestamp": optional float seconds (default time.monotonic())}
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import os
+import time
+from typing import Any, Mapping
+
+import jax
+import numpy as np
+
+from rgbs_jax.runtime import artifact as art
+from rgbs_jax.runtime import calibration as calib
+from rgbs_jax.runtime import conventions as conv
+from rgbs_jax.runtime.images import preprocess_image
+
+SALIENCY_WIDTHS = ("constant", "force")
+_VARIANT = {"constant": "constant", "force": "force"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionChunk:
+    """Actions to execute, one row per control step.
+
+    Attributes:
+      arm: (n, 6) xArm joint targets in `arm_unit`.
+      hand: (n, 16) LEAP motor targets (rad, motor order, flat = pi).
+      timestamps: (n,) seconds: observation time + k / control_hz.
+      q: (n, 22) the same targets in the model's convention (rad, JOINT_NAMES order).
+      arm_unit: "deg" or "rad".
+    """
+
+    arm: np.ndarray
+    hand: np.ndarray
+    timestamps: np.ndarray
+    q: np.ndarray
+    arm_unit: str
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+    def __getitem__(self, k: int) -> "Action":
+        return Action(self.arm[k], self.hand[k], float(self.timestamps[k]), self.q[k])
+
+
+@dataclasses.dataclass(frozen=True)
+class Action:
+    arm: np.ndarray
+    hand: np.ndarray
+    timestamp: float
+    q: np.ndarray
+
+
+class ObservationHistory:
+    """The last T_o steps of preprocessed observations; the first step is repeated to fill it."""
+
+    def __init__(self, horizon: int):
+        self.horizon = horizon
+        self._steps: collections.deque = collections.deque(maxlen=horizon)
+
+    def reset(self) -> None:
+        self._steps.clear()
+
+    def push(self, step: Mapping[str, np.ndarray]) -> None:
+        if not self._steps:
+            for _ in range(self.horizon - 1):
+                self._steps.append(step)
+        self._steps.append(step)
+
+    def __len__(self) -> int:
+        return len(self._steps)
+
+    def stacked(self) -> dict[str, np.ndarray]:
+        if not self._steps:
+            raise RuntimeError("ObservationHistory is empty: push an observation first")
+        return {k: np.stack([s[k] for s in self._steps]) for k in self._steps[0]}
+
+
+class ActionQueue:
+    """FIFO of actions of the current chunk (the first `n_execute` of each prediction)."""
+
+    def __init__(self, n_execute: int):
+        self.n_execute = n_execute
+        self._q: collections.deque = collections.deque()
+
+    def reset(self) -> None:
+        self._q.clear()
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def extend(self, chunk: ActionChunk) -> None:
+        for k in range(min(self.n_execute, len(chunk))):
+            self._q.append(chunk[k])
+
+    def pop(self) -> Action:
+        return self._q.popleft()
+
+
+def _check_readings(name: str, x, n: int) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"observation[{name!r}] must be numeric of shape ({n},), got {x!r}") from None
+    if a.shape != (n,):
+        raise ValueError(f"observation[{name!r}] must have shape ({n},), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        i = int(np.argwhere(~np.isfinite(a))[0, 0])
+        raise ValueError(f"observation[{name!r}] has a non-finite value {a[i]} at index {i}")
+    return a
+
+
+def _backend_platform() -> str:
+    b = jax.default_backend()
+    return {"gpu": "cuda"}.get(b, b)
+
+
+class RuntimePolicy:
+    """A deployed policy (see module docstring).
+
+    Args:
+      path: the artifact file (`python -m rgbs_jax.export`).
+      calibration: a calibration JSON path or dict (`rgbs_jax.runtime.calibration`), with an entry
+        for each of the manifest's cameras.
+      arm_unit: unit of the xArm readings and returned arm targets, "deg" (SDK default) or "rad".
+      saliency_width: "constant" (the real robot's equal sigmas, App. A.2) or "force" (the
+        training rendering with force-dependent width).
+      n_execute: actions of each chunk that `step` executes before replanning (default the
+        artifact's n_action_steps; the paper deploys DP with 8).
+      seed: seed of the sampling key (advanced at every prediction).
+    """
+
+    def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
+                 saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0):
+        self.arm_unit = conv.check_arm_unit(arm_unit)
+        if saliency_width not in SALIENCY_WIDTHS:
+            raise ValueError(f"saliency_width must be one of {SALIENCY_WIDTHS}, got "
+                             f"saliency_width={saliency_width!r}")
+        self.manifest, members = art.read_artifact(path)
+        m = self.manifest
+        variant = _VARIANT[saliency_width]
+        if variant not in m["variants"]:
+            raise ValueError(f"saliency_width={saliency_width!r}: the artifact holds variants "
+                             f"{m['variants']} only")
+        self._exported = jax.export.deserialize(bytearray(members[art.function_member(variant)]))
+        here = _backend_platform()
+        if here not in self._exported.platforms:
+            raise RuntimeError(f"the artifact was exported for {list(self._exported.platforms)}, "
+                               f"this process runs on {here!r}")
+        arrays = art.load_npz(members[art.PARAMS])
+        self._weights = {k: v for k, v in arrays.items() if k.startswith("params/")}
+        self._norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
+        self.camera_names = tuple(m["camera_names"])
+        self.image_size = int(m["image_size"])
+        self.obs_horizon = int(m["obs_horizon"])
+        self.n_action_steps = int(m["n_action_steps"])
+        self.control_hz = float(m["control_hz"])
+        self.tactile_node_names = tuple(n["name"] for n in m["tactile_nodes"])
+        if n_execute is None:
+            n_execute = self.n_action_steps
+        if isinstance(n_execute, bool) or not isinstance(n_execute, int) or not (
+                1 <= n_execute <= self.n_action_steps):
+            raise ValueError(f"n_execute must be an int in [1, n_action_steps={self.n_action_steps}]"
+                             f", got n_execute={n_execute!r}")
+        if isinstance(calibration, Mapping):
+            self.calibration = calib.parse_calibration(calibration, self.camera_names)
+        else:
+            self.calibration = calib.load_calibration(calibration, self.camera_names)
+        wfb = np.asarray(m["world_from_base"], np.float64)
+        cams = [self.calibration[n].policy_camera(self.image_size, wfb) for n in self.camera_names]
+        self._cams = {k: np.stack([np.asarray(c[i], np.float32) for c in cams])
+                      for i, k in enumerate(("K", "R", "t"))}
+        self._call = jax.jit(self._exported.call)
+        self._key = jax.random.key_data(jax.random.key(seed, impl="threefry2x32"))
+        self.history = ObservationHistory(self.obs_horizon)
+        self.queue = ActionQueue(n_execute)
+
+    # -- pure -----------------------------------------------------------------------------------
+    def infer(self, rgb, joints, tactile, key) -> dict[str, np.ndarray]:
+        """One prediction from model-unit arrays (shapes checked).
+
+        Args:
+          rgb: uint8 (T_o, C, S, S, 3), S = manifest image_size. joints: (T_o, 22) rad, model
+            convention. tactile: (T_o, 44) N. key: uint32 (2,) threefry key data.
+        Returns:
+          {"action": (n_action_steps, 22) rad (model convention), "saliency": (T_o, C, s, s)}.
+        """
+        spec = self.manifest["inputs"]["obs"]
+        obs = {"rgb": rgb, "joints": joints, "tactile": tactile}
+        for k, v in obs.items():
+            a = np.asarray(v)
+            want = tuple(spec[k]["shape"])
+            if a.shape != want:
+                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
+            if k != "rgb" and not np.all(np.isfinite(a)):
+                raise ValueError(f"{k} has non-finite values at {np.argwhere(~np.isfinite(a))[0].tolist()}")
+        if np.asarray(rgb).dtype != np.uint8:
+            raise TypeError(f"rgb must be uint8, got {np.asarray(rgb).dtype}")
+        key = np.asarray(key)
+        if key.shape != (2,) or key.dtype != np.uint32:
+            raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
+        full = {"rgb": np.asarray(rgb), "joints": np.asarray(joints, np.float32),
+                "tactile": np.asarray(tactile, np.float32), **self._cams}
+        out = self._call(self._weights, self._norm, full, key)
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    # -- conversions ----------------------------------------------------------------------------
+    def preprocess(self, observation: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """One raw observation -> {"rgb": (C, S, S, 3) uint8, "joints": (22,), "tactile": (44,)}."""
+        if not isinstance(observation, Mapping):
+            raise TypeError(f"observation must be a dict, got {type(observation).__name__}")
+        missing = [k for k in ("images", "arm", "hand", "tactile") if k not in observation]
+        if missing:
+            raise ValueError(f"observation lacks {missing}; has {sorted(observation)}")
+        images = observation["images"]
+        if not isinstance(images, Mapping) or set(images) != set(self.camera_names):
+            got = sorted(images) if isinstance(images, Mapping) else type(images).__name__
+            raise ValueError(f"observation['images'] must map exactly the cameras "
+                             f"{list(self.camera_names)}, got {got}")
+        rgb = []
+        for name in self.camera_names:
+            img = np.asarray(images[name])
+            if img.ndim != 3 or img.shape[-1] != 3:
+                raise ValueError(f"observation['images'][{name!r}] must be (H, W, 3), got {img.shape}")
+            self.calibration[name].check_image_size(img.shape)
+            rgb.append(preprocess_image(img, self.image_size, name=f"observation['images'][{name!r}]"))
+        arm = _check_readings("arm", observation["arm"], conv.NUM_ARM)
+        hand = _check_readings("hand", observation["hand"], conv.NUM_HAND)
+        tactile = _check_readings("tactile", observation["tactile"], len(self.tactile_node_names))
+        joints = conv.robot_to_sim(arm, hand, self.arm_unit)
+        return {"rgb": np.stack(rgb), "joints": joints.astype(np.float32),
+                "tactile": tactile.astype(np.float32)}
+
+    def to_robot(self, q, t0: float) -> ActionChunk:
+        """(n, 22) model-convention targets -> ActionChunk in the robot's conventions."""
+        q = np.asarray(q, np.float64)
+        arm, hand = conv.sim_to_robot(q, self.arm_unit)
+        ts = t0 + np.arange(q.shape[0], dtype=np.float64) / self.control_hz
+        return ActionChunk(arm=arm, hand=hand, timestamps=ts, q=q, arm_unit=self.arm_unit)
+
+    # -- stateful -------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Clears the observation history and the action queue (call at the start of an episode)."""
+        self.history.reset()
+        self.queue.reset()
+
+    def _next_key(self) -> np.ndarray:
+        k = jax.random.wrap_key_data(self._key, impl="threefry2x32")
+        k, sub = jax.random.split(k)
+        self._key = jax.random.key_data(k)
+        return np.asarray(jax.random.key_data(sub))
+
+    def act(self, observation: Mapping[str, Any], key=None) -> ActionChunk:
+        """Pushes one observation into the history and predicts an action chunk.
+
+        Args:
+          observation: one step of robot readings (module docstring).
+          key: optional uint32 (2,) key data (default: the runtime's own advancing key).
+        Returns:
+          ActionChunk of n_action_steps actions, timestamps from the observation's time at 20 Hz.
+        """
+        t0 = observation.get("timestamp") if isinstance(observation, Mapping) else None
+        step = self.preprocess(observation)
+        self.history.push(step)
+        h = self.history.stacked()
+        key = self._next_key() if key is None else key
+        out = self.infer(h["rgb"], h["joints"], h["tactile"], key)
+        self.last_saliency = out["saliency"]
+        return self.to_robot(out["action"], time.monotonic() if t0 is None else float(t0))
+
+    def step(self, observation: Mapping[str, Any]) -> Action:
+        """One action for this control step (a new chunk is predicted when the queue is empty).
+
+        Every observation enters the history, also while queued actions are being executed.
+        """
+        if len(self.queue) == 0:
+            self.queue.extend(self.act(observation))
+        else:
+            self.history.push(self.preprocess(observation))
+        return self.queue.pop()
+
+
+def load(path: str | os.PathLike, calibration, **kw) -> RuntimePolicy:
+    """`RuntimePolicy(path, calibration, **kw)`."""
+    return RuntimePolicy(path, calibration, **kw)
