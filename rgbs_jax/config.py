@@ -1,0 +1,546 @@
+"""Typed, validated experiment configs for `python -m rgbs_jax.train` / `rgbs_jax.evaluate`.
+
+A `TrainConfig` is built in layers, each a plain nested dict merged over the previous one:
+
+    preset ("paper" | "cpu", `preset_dict`)  <-  file (--config x.toml / x.json)  <-  --set a.b=v
+
+then `TrainConfig.from_dict` validates every field (a bad value raises ValueError/TypeError naming
+the dotted field and the value) and resolves what depends on other fields: the optimiser defaults
+of the head (Table 6), the policy (`paper_config` / `tiny_config` of head and fusion, then the
+`head_config` / `fusion_config` overrides), and the fusion's image size (= the augmented crop of
+the dataset image). `TrainConfig.to_dict()` is that resolved config; loading it again gives the same
+config (it is saved as `<run>/config.json` and inside every checkpoint).
+
+Sections (TOML tables), with the paper's defaults:
+
+    name = "pick_place_dp_rgbs"     run name: outputs in <runs_dir>/<name>/
+    preset = "paper"                 "paper" (Table 6) or "cpu" (tiny, a 2-core CPU in < 1 h)
+    task = "pick_place"              "pick_place" | "cube_push" | "rotate_cross"
+    [policy]   head = "dp", fusion = "rgbs", size = "paper" | "tiny", obs_horizon, action_horizon,
+               n_action_steps (None: the size's), [policy.head_config] / [policy.fusion_config]
+               overrides of the head / fusion config fields
+    [saliency] rgbs_jax.saliency.config.SaliencyConfig fields (rendered on the fly from the stored
+               dense contacts in training and by the env in evaluation)
+    [data]     dataset (path; None: <runs_dir>/data/<task>_<image_size>px.zarr), num_demos,
+               image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad
+    [optim]    optimizer ("adam" | "adamw"), lr, weight_decay, warmup_steps, schedule
+               ("cosine" | "constant"), grad_clip, ema_decay, ema_power (None = the head's defaults)
+    [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success")
+    [eval]     episodes (None: all evaluation states), steps (None: the task's episode length),
+               conditions, sampler, num_inference_steps, videos, video_every
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import os
+import tomllib
+from typing import Any, Mapping, Sequence
+
+from rgbs_jax.saliency.config import SaliencyConfig
+
+PRESETS = ("paper", "cpu")
+TASKS = ("pick_place", "cube_push", "rotate_cross")
+HEADS = ("dp", "act", "bc_mlp")
+SIZES = ("paper", "tiny")
+OPTIMIZERS = ("adam", "adamw")
+SCHEDULES = ("cosine", "constant")
+CONDITIONS = ("normal", "occluded")
+CONFIG_FORMAT = "rgbs_jax.train_config"
+
+# Table 6 (App. E): optimiser, learning rate, weight decay per head (sim rows). Warmup 500 steps and
+# cosine decay as diffusion_policy / LeRobot; EMA as diffusion_policy (power 0.75, max 0.9999).
+PAPER_OPTIM = {
+    "dp": dict(optimizer="adam", lr=1e-4, weight_decay=1e-6, b1=0.95),       # diffusion_policy betas
+    "act": dict(optimizer="adamw", lr=1e-5, weight_decay=1e-4, b1=0.9),      # torch AdamW defaults
+    "bc_mlp": dict(optimizer="adamw", lr=1e-4, weight_decay=1e-4, b1=0.9),
+}
+
+
+def _err(field: str, value, want: str):
+    return ValueError(f"config field {field} must be {want}, got {field}={value!r}")
+
+
+def _pos_int(field, v, minimum=1):
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+        raise _err(field, v, f"an int >= {minimum}")
+
+
+def _pos_float(field, v, allow_zero=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
+            or (v == 0 and not allow_zero):
+        raise _err(field, v, "a finite number " + (">= 0" if allow_zero else "> 0"))
+
+
+def _choice(field, v, choices):
+    if v not in choices:
+        raise _err(field, v, f"one of {list(choices)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Demonstrations and image augmentation.
+
+    Attributes:
+      dataset: zarr dataset path; None: `<runs_dir>/data/<task>_<image_size>px.zarr` (collected
+        there by `rgbs_jax.collect` if missing).
+      num_demos: episodes to collect when the dataset is missing (None: the task's paper count).
+      image_size: stored / simulated image side (px); the policy sees the augmented crop.
+      augment, crop_ratio, pad: `rgbs_jax.data.AugmentConfig` (crop 0.95 as diffusion_policy).
+      val_ratio: fraction of episodes held out for the validation loss (0: none).
+    """
+
+    dataset: str | None = None
+    num_demos: int | None = None
+    image_size: int = 224
+    augment: str = "crop"
+    crop_ratio: float = 0.95
+    pad: int = 4
+    val_ratio: float = 0.0
+
+    def __post_init__(self):
+        if self.dataset is not None and not isinstance(self.dataset, str):
+            raise _err("data.dataset", self.dataset, "a path string or None")
+        if self.num_demos is not None:
+            _pos_int("data.num_demos", self.num_demos)
+        _pos_int("data.image_size", self.image_size, 16)
+        _choice("data.augment", self.augment, ("crop", "shift", "none"))
+        if not (isinstance(self.crop_ratio, (int, float)) and 0 < self.crop_ratio <= 1):
+            raise _err("data.crop_ratio", self.crop_ratio, "in (0, 1]")
+        _pos_int("data.pad", self.pad, 0)
+        if not (isinstance(self.val_ratio, (int, float)) and 0 <= self.val_ratio < 1):
+            raise _err("data.val_ratio", self.val_ratio, "in [0, 1)")
+
+    def augment_config(self):
+        from rgbs_jax.data.augment import AugmentConfig
+        return AugmentConfig(kind=self.augment, crop_ratio=float(self.crop_ratio), pad=self.pad)
+
+    @property
+    def policy_image_size(self) -> int:
+        """Side (px) of the images the policy sees (the crop of `image_size`)."""
+        from rgbs_jax.data.augment import crop_size
+        return crop_size(self.augment_config(), (self.image_size, self.image_size))[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Optimiser (optax) and EMA. None fields take the head's paper values (`PAPER_OPTIM`).
+
+    Attributes:
+      optimizer: "adam" (L2-free Adam; weight decay added to the gradient as torch.optim.Adam) or
+        "adamw" (decoupled weight decay).
+      lr: peak learning rate; weight_decay: decay coefficient.
+      warmup_steps: linear warmup from 0 to lr; schedule: "cosine" decay to 0 at train.steps, or
+        "constant" after warmup.
+      grad_clip: global-norm clip (None: off).
+      ema_decay: max EMA decay; ema_power: diffusion_policy's warmup of the decay,
+        decay_k = min(ema_decay, 1 - (1 + k) ** -ema_power); ema_decay 0 turns EMA off.
+    """
+
+    optimizer: str | None = None
+    lr: float | None = None
+    weight_decay: float | None = None
+    warmup_steps: int = 500
+    schedule: str = "cosine"
+    grad_clip: float | None = None
+    ema_decay: float = 0.9999
+    ema_power: float = 0.75
+    b1: float | None = None
+    b2: float = 0.999
+    eps: float = 1e-8
+
+    def __post_init__(self):
+        if self.optimizer is not None:
+            _choice("optim.optimizer", self.optimizer, OPTIMIZERS)
+        if self.lr is not None:
+            _pos_float("optim.lr", self.lr)
+        if self.weight_decay is not None:
+            _pos_float("optim.weight_decay", self.weight_decay, allow_zero=True)
+        _pos_int("optim.warmup_steps", self.warmup_steps, 0)
+        _choice("optim.schedule", self.schedule, SCHEDULES)
+        if self.grad_clip is not None:
+            _pos_float("optim.grad_clip", self.grad_clip)
+        if not (isinstance(self.ema_decay, (int, float)) and 0 <= self.ema_decay < 1):
+            raise _err("optim.ema_decay", self.ema_decay, "in [0, 1)")
+        _pos_float("optim.ema_power", self.ema_power)
+        for f in ("b1", "b2"):
+            v = getattr(self, f)
+            if v is None and f == "b1":
+                continue
+            if not (isinstance(v, (int, float)) and 0 <= v < 1):
+                raise _err(f"optim.{f}", v, "in [0, 1)")
+        _pos_float("optim.eps", self.eps)
+
+    def resolved(self, head: str) -> "OptimConfig":
+        base = PAPER_OPTIM[head]
+        return dataclasses.replace(self, **{k: v for k, v in base.items() if getattr(self, k) is None})
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """The training loop.
+
+    Attributes:
+      steps: optimiser steps (Table 6: 120K).
+      batch_size: global batch (split over devices; must divide by their number).
+      seed: seeds parameters, data sampling and noise (one key, split per step).
+      log_every: steps between metric rows (CSV, TensorBoard, progress bar).
+      save_every: steps between checkpoints (a SIGKILL loses at most this many steps).
+      keep: checkpoints kept besides the best.
+      best_by: "loss" (training loss EMA at save time) or "success" (needs eval_every).
+      eval_every: steps between closed-loop evaluations during training (0: only at the end).
+    """
+
+    steps: int = 120_000
+    batch_size: int = 64
+    seed: int = 0
+    log_every: int = 100
+    save_every: int = 5000
+    keep: int = 3
+    best_by: str = "loss"
+    eval_every: int = 0
+
+    def __post_init__(self):
+        for f in ("steps", "batch_size", "log_every", "save_every", "keep"):
+            _pos_int(f"train.{f}", getattr(self, f))
+        _pos_int("train.seed", self.seed, 0)
+        _pos_int("train.eval_every", self.eval_every, 0)
+        _choice("train.best_by", self.best_by, ("loss", "success"))
+        if self.best_by == "success" and self.eval_every == 0:
+            raise ValueError("config field train.best_by='success' needs train.eval_every > 0, got "
+                             "train.eval_every=0")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Closed-loop evaluation (`rgbs_jax.evaluate`).
+
+    Attributes:
+      episodes: evaluation initial states used, the first N of the task's (121 / 60 / 50);
+        None: all.
+      steps: control steps per episode (None: the task's episode_steps, 300).
+      conditions: subset of ("normal", "occluded"), all run in one compiled rollout.
+      sampler, num_inference_steps: DP sampler at evaluation (None: the head config's).
+      videos: episodes per condition saved as GIF (RGB with the saliency overlaid).
+      video_every: record every k-th frame for the videos.
+      seed: sampling noise of the policy.
+    """
+
+    episodes: int | None = None
+    steps: int | None = None
+    conditions: tuple[str, ...] = CONDITIONS
+    sampler: str | None = None
+    num_inference_steps: int | None = None
+    videos: int = 2
+    video_every: int = 2
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.episodes is not None:
+            _pos_int("eval.episodes", self.episodes)
+        if self.steps is not None:
+            _pos_int("eval.steps", self.steps)
+        conds = tuple(self.conditions) if isinstance(self.conditions, (list, tuple)) else self.conditions
+        if not isinstance(conds, tuple) or not conds or any(c not in CONDITIONS for c in conds) \
+                or len(set(conds)) != len(conds):
+            raise _err("eval.conditions", self.conditions, f"distinct names from {list(CONDITIONS)}")
+        object.__setattr__(self, "conditions", conds)
+        if self.sampler is not None:
+            _choice("eval.sampler", self.sampler, ("ddpm", "ddim"))
+        if self.num_inference_steps is not None:
+            _pos_int("eval.num_inference_steps", self.num_inference_steps)
+        _pos_int("eval.videos", self.videos, 0)
+        _pos_int("eval.video_every", self.video_every)
+        _pos_int("eval.seed", self.seed, 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """Which policy: head x fusion x size, plus field overrides (resolved by `build`).
+
+    Attributes:
+      head: "dp" | "act" | "bc_mlp".
+      fusion: a registered fusion name (`rgbs_jax.models.fusion.list_fusions()`).
+      size: "paper" (`policy.paper_config`, Table 6 / App. E) or "tiny" (`policy.tiny_config`).
+      obs_horizon, action_horizon, n_action_steps: None: the size's values for the head.
+      head_config: overrides of the head config's fields.
+      fusion_config: overrides of FusionConfig fields (image_size is set from the data).
+    """
+
+    head: str = "dp"
+    fusion: str = "rgbs"
+    size: str = "paper"
+    obs_horizon: int | None = None
+    action_horizon: int | None = None
+    n_action_steps: int | None = None
+    head_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    fusion_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        _choice("policy.head", self.head, HEADS)
+        from rgbs_jax.models.fusion import list_fusions
+        _choice("policy.fusion", self.fusion, list_fusions())
+        _choice("policy.size", self.size, SIZES)
+        for f in ("obs_horizon", "action_horizon", "n_action_steps"):
+            if getattr(self, f) is not None:
+                _pos_int(f"policy.{f}", getattr(self, f))
+        for f in ("head_config", "fusion_config"):
+            if not isinstance(getattr(self, f), Mapping):
+                raise _err(f"policy.{f}", getattr(self, f), "a table of field overrides")
+        if "name" in self.fusion_config:
+            raise ValueError("config field policy.fusion_config.name is set by policy.fusion; got "
+                             f"policy.fusion_config.name={self.fusion_config['name']!r}")
+
+    def build(self, image_size: int):
+        """The `PolicyConfig` (fusion image (image_size, image_size))."""
+        from rgbs_jax import policy as policy_lib
+        from rgbs_jax.models import heads
+        base = (policy_lib.paper_config(self.head, self.fusion) if self.size == "paper"
+                else policy_lib.tiny_config(self.head, self.fusion))
+        try:
+            fover = {k: tuple(v) if isinstance(v, list) else v for k, v in self.fusion_config.items()}
+            want = tuple(fover.get("image_size", (image_size, image_size)))
+            if want != (image_size, image_size):
+                raise ValueError(f"config field policy.fusion_config.image_size must equal the "
+                                 f"augmented data image ({image_size}, {image_size}), got {want}")
+            fover["image_size"] = (image_size, image_size)
+            fusion = base.fusion.replace(**fover)
+        except TypeError as e:
+            raise ValueError(f"config field policy.fusion_config: {e}") from None
+        horizon = self.action_horizon or base.action_horizon
+        hdict = {**base.head_config.to_dict(), "horizon": horizon, **dict(self.head_config)}
+        if hdict["horizon"] != horizon:
+            raise ValueError(f"config field policy.head_config.horizon ({hdict['horizon']}) must "
+                             f"equal policy.action_horizon ({horizon})")
+        try:
+            hcfg = heads.head_config_from_dict(self.head, hdict)
+        except TypeError as e:
+            raise ValueError(f"config field policy.head_config: {e}") from None
+        return policy_lib.PolicyConfig(
+            fusion=fusion, head=self.head, head_config=hcfg,
+            obs_horizon=self.obs_horizon or base.obs_horizon, action_horizon=horizon,
+            n_action_steps=self.n_action_steps or base.n_action_steps)
+
+
+_SECTIONS = {"policy": PolicySpec, "saliency": SaliencyConfig, "data": DataConfig,
+             "optim": OptimConfig, "train": LoopConfig, "eval": EvalConfig}
+_TOP = ("name", "preset", "task", "runs_dir")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A whole experiment (module docstring). Build with `TrainConfig.from_dict` / `load_config`.
+
+    `policy_config` (a `rgbs_jax.policy.PolicyConfig`) is derived from `policy` and `data`.
+    """
+
+    name: str = "pick_place_dp_rgbs"
+    preset: str = "paper"
+    task: str = "pick_place"
+    runs_dir: str = "runs"
+    policy: PolicySpec = dataclasses.field(default_factory=PolicySpec)
+    saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    train: LoopConfig = dataclasses.field(default_factory=LoopConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name or "/" in self.name or self.name.startswith("."):
+            raise _err("name", self.name, "a non-empty file name")
+        _choice("preset", self.preset, PRESETS)
+        _choice("task", self.task, TASKS)
+        if not isinstance(self.runs_dir, str) or not self.runs_dir:
+            raise _err("runs_dir", self.runs_dir, "a directory path")
+        for sec, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, sec), cls):
+                raise TypeError(f"config section {sec} must be a {cls.__name__}, got "
+                                f"{type(getattr(self, sec)).__name__}")
+        object.__setattr__(self, "optim", self.optim.resolved(self.policy.head))
+        object.__setattr__(self, "policy_config", self.policy.build(self.data.policy_image_size))
+        if self.train.log_every > self.train.steps:
+            object.__setattr__(self, "train", dataclasses.replace(self.train, log_every=self.train.steps))
+
+    # -- paths --------------------------------------------------------------------------------
+    @property
+    def run_dir(self) -> str:
+        return os.path.join(self.runs_dir, self.name)
+
+    @property
+    def dataset_path(self) -> str:
+        if self.data.dataset is not None:
+            return self.data.dataset
+        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px.zarr")
+
+    @property
+    def num_demos(self) -> int:
+        if self.data.num_demos is not None:
+            return self.data.num_demos
+        from envs.tasks import get_task
+        return get_task(self.task).num_demos
+
+    # -- (de)serialization --------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """The resolved config as JSON-able nested dicts (`from_dict` inverts it)."""
+        out = {"format": CONFIG_FORMAT, **{k: getattr(self, k) for k in _TOP}}
+        for sec in _SECTIONS:
+            out[sec] = _jsonable(dataclasses.asdict(getattr(self, sec)))
+        pc = self.policy_config.to_dict()
+        out["policy"]["obs_horizon"] = pc["obs_horizon"]
+        out["policy"]["action_horizon"] = pc["action_horizon"]
+        out["policy"]["n_action_steps"] = pc["n_action_steps"]
+        out["policy"]["head_config"] = pc["head_config"]
+        out["policy"]["fusion_config"] = {k: v for k, v in pc["fusion"].items() if k != "name"}
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
+        """Validated config from nested dicts (unknown keys are refused, naming them)."""
+        if not isinstance(d, Mapping):
+            raise TypeError(f"config must be a mapping, got {type(d).__name__}")
+        d = {k: v for k, v in d.items() if k != "format"}
+        unknown = sorted(set(d) - set(_TOP) - set(_SECTIONS))
+        if unknown:
+            raise ValueError(f"unknown config field(s) {unknown}; known: {sorted(_TOP + tuple(_SECTIONS))}")
+        kw = {k: d[k] for k in _TOP if k in d}
+        for sec, sub_cls in _SECTIONS.items():
+            sub = d.get(sec, {})
+            if not isinstance(sub, Mapping):
+                raise _err(sec, sub, "a table")
+            names = {f.name for f in dataclasses.fields(sub_cls)}
+            bad = sorted(set(sub) - names)
+            if bad:
+                raise ValueError(f"unknown config field(s) {[f'{sec}.{b}' for b in bad]}; known in "
+                                 f"[{sec}]: {sorted(names)}")
+            sub = {k: tuple(v) if isinstance(v, list) and k in ("shift", "conditions") else v
+                   for k, v in sub.items()}
+            try:
+                kw[sec] = sub_cls(**sub)
+            except ValueError as e:
+                msg = str(e)
+                if sec == "saliency" and "config field" not in msg:
+                    msg = f"config field saliency: {msg}"
+                raise ValueError(msg) from None
+        return cls(**kw)
+
+
+def _jsonable(x):
+    if isinstance(x, Mapping):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+# ----------------------------------------------------------------------------- presets / layers
+
+def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion: str = "rgbs") -> dict:
+    """The preset's layer (nested dict) for (task, head, fusion).
+
+    "paper": Table 6 / App. E (224 px, paper sizes, 120K steps, batch 64, all evaluation states).
+    "cpu": finishes collection + training + evaluation of the default job in well under an hour on
+    2 CPU cores: 64 px images, `tiny_config` policy (DP: U-Net (32, 64, 128), T_o 2, horizon 8,
+    execute 4, DDIM 10 at evaluation), 6 demonstrations, 2000 steps of batch 16, 4 evaluation
+    states x 2 conditions, 150-step episodes.
+    """
+    _choice("preset", preset, PRESETS)
+    base = {"name": f"{task}_{head}_{fusion}" + ("_cpu" if preset == "cpu" else ""),
+            "preset": preset, "task": task, "policy": {"head": head, "fusion": fusion}}
+    if preset == "paper":
+        base["policy"]["size"] = "paper"
+        return base
+    base["policy"]["size"] = "tiny"
+    base["data"] = {"num_demos": 6, "image_size": 64}
+    base["optim"] = {"warmup_steps": 100, "ema_decay": 0.999}
+    if head == "act":
+        base["optim"]["lr"] = 1e-4   # 1e-5 is too slow to learn anything in 2000 steps
+    base["train"] = {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2}
+    base["eval"] = {"episodes": 4, "steps": 150, "videos": 1, "video_every": 3}
+    if head == "dp":
+        base["eval"].update(sampler="ddim", num_inference_steps=10)
+    return base
+
+
+def merge(base: Mapping, over: Mapping) -> dict:
+    """Recursive dict merge (tables merge, other values replace)."""
+    out = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) and k not in ("head_config", "fusion_config"):
+            out[k] = merge(out[k], v)
+        elif isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def read_file(path: str | os.PathLike) -> dict:
+    """A config layer from a .toml or .json file."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"config file {path!r} does not exist")
+    with open(path, "rb") as f:
+        if path.endswith(".toml"):
+            try:
+                return tomllib.load(f)
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"config file {path}: {e}") from None
+        if path.endswith(".json"):
+            return json.load(f)
+    raise ValueError(f"config file must end in .toml or .json, got {path!r}")
+
+
+def parse_value(text: str):
+    """A --set value: JSON (numbers, true/false, null, lists, quoted strings) or a bare string."""
+    low = text.strip()
+    if low in ("None", "none"):
+        return None
+    if low in ("True", "False"):
+        return low == "True"
+    try:
+        return json.loads(low)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_sets(items: Sequence[str]) -> dict:
+    """["policy.head=act", "train.steps=10"] -> nested dict layer."""
+    out: dict = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set needs KEY=VALUE (e.g. train.steps=1000), got {item!r}")
+        key, value = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ValueError(f"--set key must be dotted field names, got {key!r}")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {key!r} conflicts with an earlier --set of {p!r}")
+        node[parts[-1]] = parse_value(value)
+    return out
+
+
+def load_config(preset: str | None = None, file: str | os.PathLike | None = None,
+                sets: Sequence[str] = (), default_preset: str = "paper") -> TrainConfig:
+    """preset <- file <- --set overrides, validated.
+
+    The preset, task, head and fusion of the preset layer are taken from the layers above it when
+    they name them (so `--set policy.head=act` gets the ACT preset of the same size).
+    """
+    file_layer = read_file(file) if file is not None else {}
+    set_layer = parse_sets(sets)
+    top = merge(file_layer, set_layer)
+    preset = preset or top.get("preset") or default_preset
+    pol = top.get("policy", {}) if isinstance(top.get("policy", {}), Mapping) else {}
+    base = preset_dict(preset, top.get("task", "pick_place"), pol.get("head", "dp"), pol.get("fusion", "rgbs"))
+    layers = merge(merge(base, file_layer), set_layer)
+    layers["preset"] = preset
+    return TrainConfig.from_dict(layers)

@@ -1,0 +1,512 @@
+"""`python -m rgbs_jax.train`: collect (if needed), train, evaluate and export one experiment.
+
+    python -m rgbs_jax.train                                   # the default job (module docstring
+                                                               # of rgbs_jax.config; CPU preset
+                                                               # on a machine without a GPU)
+    python -m rgbs_jax.train --config train/pick_place_dp.toml --set policy.fusion=concat
+    python -m rgbs_jax.train --preset cpu --set train.steps=200 --eval-episodes 2
+
+The library part (`init_train_state`, `make_train_step`, `train`) is pure and testable; `main` only
+parses arguments. One training step is ONE jit-compiled function of (state, device dataset,
+normalizer) with the state donated: it samples the batch on device (`rgbs_jax.data.sample_batch`),
+renders the saliency maps from the stored dense contacts with the run's `SaliencyConfig`
+(`saliency_from_contacts`, the renderer of the env and the runtime), augments RGB and saliency
+alike, draws the RGB overlay for the `rgb_overlay` fusion, takes the loss gradient, applies the
+optax update and the EMA. No host data loader.
+
+Devices. A `jax.sharding.Mesh` over `jax.devices()` with one axis "data": the batch is sharded
+along it (batch_size must divide by the device count), parameters, optimiser state and the
+dataset are replicated; XLA inserts the gradient all-reduce. The same code runs on 1 device. For
+several hosts call `jax.distributed.initialize()` (coordinator address, process count and id from
+the cluster's environment) before anything else touches JAX: `jax.devices()` then spans all hosts
+and the mesh with it; each host must see the same dataset path. Only process 0 writes metrics
+(checkpoints are written by all, as orbax requires).
+
+Resume. The state (params, optimiser state, EMA, RNG key and step) is checkpointed every
+`train.save_every` steps; rerunning the same command on an existing run directory (or `--resume`)
+restores the last committed checkpoint and continues bit-for-bit (the per-step keys are split from
+the restored RNG). `--fresh` moves an existing run directory aside instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from rgbs_jax import checkpoint as ckpt
+from rgbs_jax.config import TrainConfig, load_config
+from rgbs_jax.data.augment import augment_images
+from rgbs_jax.saliency.camera import CameraParams
+from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
+from rgbs_jax.saliency.variants import render_rgb_overlay
+
+DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
+
+
+# ----------------------------------------------------------------------------- observations
+
+def policy_obs(rgb, saliency, proprio, tactile, cfg: TrainConfig, rng, train: bool) -> dict:
+    """The policy's observation from images and normalized vectors (training and evaluation).
+
+    Args:
+      rgb: (B, T_o, C, H, W, 3) float32 in [0, 1]; saliency: (B, T_o, C, H, W) in [0, 1].
+      proprio: (B, T_o, 22), tactile: (B, T_o, 44), normalized.
+      cfg: the TrainConfig (augmentation, fusion).
+      rng: augmentation key (unused when train is False).
+      train: random crop / shift if True, the centre crop otherwise.
+
+    Returns:
+      {"rgb": (B, T_o, C, h, w, 3), "saliency": (B, T_o, C, h, w), "proprio", "tactile"} with
+      (h, w) the policy's image size; for the `rgb_overlay` fusion the saliency is drawn into rgb.
+    """
+    rgb, saliency = augment_images(rng, rgb, saliency, cfg.data.augment_config(), train, shared_axes=(1,))
+    if cfg.policy.fusion == "rgb_overlay":
+        rgb = render_rgb_overlay(rgb, saliency)
+    return {"rgb": rgb, "saliency": saliency, "proprio": proprio, "tactile": tactile}
+
+
+def render_window_saliency(obs: dict, camera: dict, saliency: SaliencyConfig, image_size: int):
+    """(B, T_o, C, H, W) saliency of a sampled batch from its stored dense contacts.
+
+    obs: {"contact_pos": (B, T_o, P, 3) m, "contact_mag": (B, T_o, P) N, "contact_mask":
+    (B, T_o, P) bool}; camera: {"K", "R": (B, C, 3, 3), "t": (B, C, 3)} of each window's episode.
+    """
+    def one(pos, mag, active, K, R, t):
+        return saliency_from_contacts(pos, mag, CameraParams(K, R, t), saliency,
+                                      image_size=image_size, active=active)
+
+    over_time = jax.vmap(one, in_axes=(0, 0, 0, None, None, None))
+    return jax.vmap(over_time)(obs["contact_pos"], obs["contact_mag"], obs["contact_mask"],
+                               camera["K"], camera["R"], camera["t"])
+
+
+def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> dict:
+    """A `sample_batch` result -> the policy's training batch {"obs", "action"[, "action_is_pad"]}.
+
+    ACT's L1 is masked on padded actions (the paper's "L1 masked action reconstruction loss"); DP
+    and BC-MLP regress every position, as diffusion_policy.
+    """
+    o = raw["obs"]
+    sal = render_window_saliency(o, raw["camera"], cfg.saliency, cfg.data.image_size)
+    obs = policy_obs(o["rgb"], sal, o["proprio"], o["tactile"], cfg, rng, train)
+    batch = {"obs": obs, "action": raw["action"]}
+    if cfg.policy.head == "act":
+        batch["action_is_pad"] = raw["is_pad"]
+    return batch
+
+
+# ----------------------------------------------------------------------------- state / optimiser
+
+@struct.dataclass
+class TrainState:
+    """Everything a training step changes (a pytree; checkpointed whole).
+
+    Attributes:
+      step: () int32 optimiser steps done.
+      params: trainable collections {"fusion": ..., "head": ...} (`Policy.params_of`).
+      opt_state: optax state.
+      ema: EMA of params (same structure), the weights used for evaluation.
+      extra: the non-"params" variable collections (frozen BatchNorm statistics), constant.
+      rng: PRNG key; each step splits its keys from it.
+    """
+
+    step: jax.Array
+    params: Any
+    opt_state: Any
+    ema: Any
+    extra: Any
+    rng: jax.Array
+
+
+def variables_of(params, extra) -> dict:
+    """Policy variables from params and the other collections."""
+    return {k: {**extra[k], "params": params[k]} for k in params}
+
+
+def lr_schedule(cfg: TrainConfig) -> optax.Schedule:
+    """Linear warmup to optim.lr over warmup_steps, then cosine to 0 at train.steps (or constant)."""
+    o, steps = cfg.optim, cfg.train.steps
+    warm = min(o.warmup_steps, steps)
+    if o.schedule == "cosine":
+        return optax.warmup_cosine_decay_schedule(0.0, o.lr, max(warm, 0), max(steps, warm + 1), 0.0)
+    return optax.join_schedules([optax.linear_schedule(0.0, o.lr, max(warm, 1)), optax.constant_schedule(o.lr)],
+                                [warm])
+
+
+def make_optimizer(cfg: TrainConfig, trainable_mask) -> optax.GradientTransformation:
+    """Adam (weight decay added to the gradient, as torch.optim.Adam) or AdamW (decoupled), with
+    the schedule of `lr_schedule`, optional global-norm clipping; frozen weights get no update."""
+    o = cfg.optim
+    sched = lr_schedule(cfg)
+    parts = []
+    if o.grad_clip is not None:
+        parts.append(optax.clip_by_global_norm(o.grad_clip))
+    if o.optimizer == "adam":
+        if o.weight_decay:
+            parts.append(optax.add_decayed_weights(o.weight_decay))
+        parts += [optax.scale_by_adam(o.b1, o.b2, o.eps), optax.scale_by_learning_rate(sched)]
+    else:
+        parts.append(optax.adamw(sched, o.b1, o.b2, o.eps, weight_decay=o.weight_decay))
+    tx = optax.chain(*parts)
+    labels = jax.tree_util.tree_map(lambda m: "train" if m else "frozen", trainable_mask)
+    return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
+
+
+def ema_decay(cfg: TrainConfig, step):
+    """diffusion_policy's EMA decay after `step` updates: min(max, 1 - (1 + step) ** -power)."""
+    d = 1.0 - (1.0 + step.astype(jnp.float32)) ** (-cfg.optim.ema_power)
+    return jnp.clip(d, 0.0, cfg.optim.ema_decay)
+
+
+def example_batch(cfg: TrainConfig, dd, normalizer) -> dict:
+    """A training batch of 2 windows (for shapes at init)."""
+    from rgbs_jax.data.loader import sample_batch
+    fn = jax.jit(lambda d, n, k: batch_from_windows(sample_batch(d, k, 2, n), cfg, k, train=False))
+    return fn(dd, normalizer, jax.random.PRNGKey(0))
+
+
+def init_train_state(cfg: TrainConfig, policy, dd, normalizer, rng) -> tuple[TrainState, optax.GradientTransformation]:
+    """Initial TrainState (parameters from `rng`) and the optimiser."""
+    k_init, k_run = jax.random.split(rng)
+    batch = example_batch(cfg, dd, normalizer)
+    variables = policy.init(k_init, batch["obs"])
+    params = policy.params_of(variables)
+    extra = {k: {c: v for c, v in variables[k].items() if c != "params"} for k in variables}
+    tx = make_optimizer(cfg, policy.trainable_mask(params))
+    state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params),
+                       ema=jax.tree_util.tree_map(jnp.copy, params), extra=extra, rng=k_run)
+    return state, tx
+
+
+# ----------------------------------------------------------------------------- the step
+
+def make_mesh(devices=None) -> Mesh:
+    """1-D mesh ("data",) over `devices` (default: all of `jax.devices()`)."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.asarray(devices), ("data",))
+
+
+def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
+                    mesh: Mesh | None = None) -> Callable:
+    """The pure step (state, dd, normalizer) -> (state, metrics), not yet jitted.
+
+    The sampled batch is constrained to be sharded over the mesh's "data" axis (if a mesh is given).
+    """
+    from rgbs_jax.data.loader import sample_batch
+    batch_size = cfg.train.batch_size
+
+    def shard(x):
+        if mesh is None or x.ndim == 0:
+            return x
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, P("data")))
+
+    def step_fn(state: TrainState, dd, normalizer):
+        rng, k_data, k_aug, k_loss = jax.random.split(state.rng, 4)
+        raw = jax.tree_util.tree_map(shard, sample_batch(dd, k_data, batch_size, normalizer))
+        batch = batch_from_windows(raw, cfg, k_aug, train=True)
+
+        def loss_fn(params):
+            loss, terms = policy.compute_loss(variables_of(params, state.extra), batch, k_loss, train=True)
+            return loss, terms
+
+        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        decay = ema_decay(cfg, state.step)
+        ema = jax.tree_util.tree_map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema, params)
+        metrics = {**{f"train/{k}": v for k, v in terms.items()}, "train/loss": loss,
+                   "train/grad_norm": optax.global_norm(grads), "train/lr": lr_schedule(cfg)(state.step),
+                   "train/ema_decay": decay}
+        new = TrainState(step=state.step + 1, params=params, opt_state=opt_state, ema=ema,
+                         extra=state.extra, rng=rng)
+        return new, metrics
+
+    return step_fn
+
+
+def compile_train_step(step_fn: Callable, mesh: Mesh) -> Callable:
+    """jit with the state donated; state, dataset and normalizer replicated over `mesh`."""
+    repl = NamedSharding(mesh, P())
+    return jax.jit(step_fn, in_shardings=(repl, repl, repl), out_shardings=(repl, repl),
+                   donate_argnums=(0,))
+
+
+def replicate(tree, mesh: Mesh):
+    return jax.device_put(tree, NamedSharding(mesh, P()))
+
+
+# ----------------------------------------------------------------------------- the job
+
+def ensure_dataset(cfg: TrainConfig) -> str:
+    """The dataset path; collects `cfg.num_demos` demonstrations there first if it is missing."""
+    path = cfg.dataset_path
+    if os.path.exists(os.path.join(path, "zarr.json")):
+        return path
+    try:
+        from rgbs_jax import collect as collect_lib  # lazily: the collector is a separate module
+    except ImportError as e:
+        raise FileNotFoundError(f"dataset {path!r} is missing and rgbs_jax.collect is not available "
+                                f"to collect it ({e})") from None
+    print(f"dataset {path} missing: collecting {cfg.num_demos} demonstrations of {cfg.task} "
+          f"at {cfg.data.image_size} px")
+    fn = collect_lib.collect
+    want = dict(task=cfg.task, episodes=cfg.num_demos, num_episodes=cfg.num_demos, out=path,
+                path=path, image_size=cfg.data.image_size, seed=cfg.train.seed,
+                saliency_config=cfg.saliency)
+    params = inspect.signature(fn).parameters
+    kw = {k: v for k, v in want.items() if k in params}
+    if any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        kw = {k: want[k] for k in ("task", "episodes", "out", "image_size")}
+    fn(**kw)
+    return path
+
+
+def load_data(cfg: TrainConfig, path: str, normalizer=None):
+    """(host Dataset, Normalizer, DeviceDataset on the default device)."""
+    from rgbs_jax.data import fit_normalizer, load_dataset, make_device_dataset
+    ds = load_dataset(path)
+    h, w = ds.schema.image_size
+    if (h, w) != (cfg.data.image_size, cfg.data.image_size):
+        raise ValueError(f"dataset {path} has images of {h}x{w} px but config field "
+                         f"data.image_size={cfg.data.image_size}")
+    if ds.schema.task != cfg.task:
+        raise ValueError(f"dataset {path} holds task {ds.schema.task!r} but config field task={cfg.task!r}")
+    if normalizer is None:
+        normalizer = fit_normalizer(ds)
+    pc = cfg.policy_config
+    dd = make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
+                             n_action_steps=pc.n_action_steps, keys=DEVICE_KEYS)
+    return ds, normalizer, dd
+
+
+def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        old = json.load(f)
+    new = cfg.to_dict()
+    diffs = []
+    for sec in new:
+        if sec in ("eval",):
+            continue
+        a, b = old.get(sec), new[sec]
+        if isinstance(b, dict):
+            for k in b:
+                if (sec, k) == ("train", "steps"):
+                    continue
+                if (a or {}).get(k) != b[k]:
+                    diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")
+        elif a != b:
+            diffs.append(f"{sec}: {a!r} -> {b!r}")
+    if diffs:
+        raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
+                         f"use another name, or --fresh to start over")
+
+
+def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_after: int | None = None,
+          progress: bool = True, run_eval: bool = True, export: bool = True,
+          eval_overrides: dict | None = None, devices=None) -> dict:
+    """Runs the experiment: dataset, training with checkpoints, evaluation, export.
+
+    Args:
+      cfg: the resolved TrainConfig.
+      resume: continue from the last checkpoint of an existing run directory (else refuse one
+        holding checkpoints).
+      fresh: move an existing run directory aside (to `<run>.old-<time>`) and start over.
+      stop_after: stop after this many total steps (tests; the schedule still spans train.steps).
+      run_eval: evaluate normal / occluded after training (`rgbs_jax.evaluate`).
+      export: write `<run>/policy.rgbs` through `rgbs_jax.export` when that module exists.
+      eval_overrides: EvalConfig field overrides for the final evaluation.
+      devices: devices of the mesh (default: all).
+
+    Returns:
+      {"run_dir", "step", "loss", "steps_per_s", "eval" (results or None)}.
+    """
+    from tqdm import tqdm
+
+    from rgbs_jax.metrics import MetricsLogger
+    from rgbs_jax.policy import Policy
+
+    run_dir = cfg.run_dir
+    if fresh and os.path.exists(run_dir):
+        aside = f"{run_dir}.old-{time.strftime('%Y%m%d-%H%M%S')}"
+        os.replace(run_dir, aside)
+        print(f"moved the old run to {aside}")
+    latest = ckpt.latest_step(run_dir)
+    if latest is not None and not resume:
+        raise FileExistsError(f"run directory {run_dir} has checkpoints (last step {latest}); "
+                              f"resume it, or pass --fresh")
+    _check_same_run(run_dir, cfg)
+    os.makedirs(run_dir, exist_ok=True)
+    ckpt.write_json_atomic(os.path.join(run_dir, "config.json"), cfg.to_dict())
+
+    mesh = make_mesh(devices)
+    n_dev = mesh.devices.size
+    if cfg.train.batch_size % n_dev:
+        raise ValueError(f"config field train.batch_size={cfg.train.batch_size} must be divisible by "
+                         f"the number of devices ({n_dev})")
+    normalizer = None
+    norm_path = os.path.join(run_dir, "normalizer.json")
+    if latest is not None and os.path.exists(norm_path):
+        from rgbs_jax.data.normalizer import Normalizer
+        with open(norm_path) as f:
+            normalizer = Normalizer.from_dict(json.load(f))
+    path = ensure_dataset(cfg)
+    _, normalizer, dd = load_data(cfg, path, normalizer)
+    ckpt.write_json_atomic(norm_path, normalizer.to_dict())
+    dd, normalizer = replicate(dd, mesh), replicate(normalizer, mesh)
+
+    policy = Policy(cfg.policy_config)
+    state, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(cfg.train.seed))
+    state = replicate(state, mesh)
+    mgr = ckpt.manager(run_dir)
+    start = 0
+    if latest is not None:
+        state = ckpt.restore_train_state(mgr, latest, state)
+        start = int(state.step)
+        print(f"resumed {run_dir} from step {start}")
+    step_fn = compile_train_step(make_train_step(cfg, policy, tx, mesh), mesh)
+    logger = MetricsLogger(run_dir, resume_step=start) if jax.process_index() == 0 else None
+    end = cfg.train.steps if stop_after is None else min(stop_after, cfg.train.steps)
+    cfg_dict, norm_dict = cfg.to_dict(), normalizer.to_dict()
+    print(f"training {cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps of batch "
+          f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir {run_dir}")
+    bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
+    pending, last_loss, t0, steps_done = [], float("nan"), None, 0
+    for i in range(start, end):
+        state, m = step_fn(state, dd, normalizer)
+        pending.append(m["train/loss"])
+        k = i + 1
+        if t0 is None:  # exclude compilation from steps/s
+            jax.block_until_ready(m["train/loss"])
+            t0, steps_done = time.perf_counter(), 0
+        else:
+            steps_done += 1
+        bar.update(1)
+        if k % cfg.train.log_every == 0 or k == end:
+            vals = {n: float(v) for n, v in jax.device_get(m).items()}
+            last_loss = float(np.mean(jax.device_get(pending)))
+            vals["train/loss_mean"] = last_loss
+            elapsed = time.perf_counter() - t0
+            if steps_done:
+                vals["train/steps_per_s"] = steps_done / max(elapsed, 1e-9)
+            pending = []
+            bar.set_postfix(loss=f"{last_loss:.4f}")
+            if logger is not None:
+                logger.log(k, vals)
+        if k % cfg.train.save_every == 0 or k == end:
+            if not pending and math.isfinite(last_loss):
+                loss_for_best = last_loss
+            else:
+                loss_for_best = float(np.mean(jax.device_get(pending))) if pending else last_loss
+            ema_vars = variables_of(state.ema, state.extra)
+            ckpt.save(mgr, k, state, ema_vars, cfg_dict, norm_dict, loss=loss_for_best)
+            ckpt.prune(mgr, cfg.train.keep, cfg.train.best_by)
+            if logger is not None:
+                logger.flush()
+    bar.close()
+    if logger is not None:
+        logger.close()
+    sps = steps_done / (time.perf_counter() - t0) if t0 is not None and steps_done else float("nan")
+    out = {"run_dir": run_dir, "step": int(state.step), "loss": last_loss, "steps_per_s": sps, "eval": None}
+    if int(state.step) < cfg.train.steps:
+        print(f"stopped at step {int(state.step)} of {cfg.train.steps} (resume to continue)")
+        return out
+    if run_eval:
+        from rgbs_jax import evaluate as evaluate_lib
+        out["eval"] = evaluate_lib.evaluate_run(run_dir, **(eval_overrides or {}))
+    if export:
+        export_run(run_dir)
+    return out
+
+
+def export_run(run_dir: str) -> str | None:
+    """`<run>/policy.rgbs` via `rgbs_jax.export.export_policy` if that module exists."""
+    try:
+        from rgbs_jax.export import export_policy
+    except ImportError:
+        print("rgbs_jax.export is not available: skipping the export of policy.rgbs")
+        return None
+    out = os.path.join(run_dir, "policy.rgbs")
+    export_policy(ckpt.load_policy(run_dir), out)
+    print(f"exported {out}")
+    return out
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", help="experiment file (.toml / .json), e.g. train/pick_place_dp.toml")
+    p.add_argument("--preset", choices=("paper", "cpu"),
+                   help="base layer (default: the file's, else 'paper' on a GPU and 'cpu' without one)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. --set policy.head=act --set train.steps=1000")
+    p.add_argument("--name", help="run name (= --set name=...)")
+    p.add_argument("--runs-dir", help="where runs go (default runs/)")
+    p.add_argument("--steps", type=int, help="= --set train.steps=N")
+    p.add_argument("--eval-episodes", type=int,
+                   help="evaluate on the first N evaluation states (= --set eval.episodes=N)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run (the default when its directory has checkpoints)")
+    p.add_argument("--fresh", action="store_true", help="move an existing run directory aside first")
+    p.add_argument("--no-eval", action="store_true", help="skip the final evaluation")
+    p.add_argument("--no-export", action="store_true", help="skip writing policy.rgbs")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    sets = list(args.sets)
+    for flag, key in ((args.name, "name"), (args.runs_dir, "runs_dir"), (args.steps, "train.steps"),
+                      (args.eval_episodes, "eval.episodes")):
+        if flag is not None:
+            sets.append(f"{key}={json.dumps(flag)}")
+    default = "paper"
+    if args.preset is None and jax.default_backend() == "cpu":
+        default = "cpu"
+    cfg = load_config(args.preset, args.config, sets, default_preset=default)
+    if args.preset is None and default == "cpu" and cfg.preset == "cpu":
+        print("no GPU found: using the CPU preset (tiny images and model; --preset paper to override)")
+    return cfg
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(cfg.to_json())
+        return 0
+    out = train(cfg, resume=True, fresh=args.fresh, progress=not args.no_progress,
+                run_eval=not args.no_eval, export=not args.no_export)
+    print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
+          f"{out['steps_per_s']:.2f} steps/s)")
+    if out["eval"] is not None:
+        print(out["eval"]["table_md"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

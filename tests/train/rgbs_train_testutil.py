@@ -1,0 +1,54 @@
+"""Tiny synthetic pick_place datasets and configs for the training tests (no simulation)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.robot import constants as rc
+from rgbs_jax.config import load_config
+from rgbs_jax.data.storage import DatasetSchema, DatasetWriter
+
+NUM_CONTACTS = 12
+
+
+def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 14, seed: int = 0):
+    """A pick_place-schema dataset of smooth random episodes whose contacts project into view."""
+    schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
+                           image_size=(image_size, image_size), num_contacts=NUM_CONTACTS,
+                           tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
+    rng = np.random.default_rng(seed)
+    f = image_size * 1.2
+    c = (image_size - 1) / 2
+    K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+    with DatasetWriter(path, schema, {"collector": "test"}) as w:
+        for e in range(episodes):
+            T = length + e
+            phase = np.linspace(0, 1, T)[:, None]
+            proprio = (np.sin(phase * 3 + rng.normal(size=(1, 22))) * 0.5).astype(np.float32)
+            pos = rng.uniform(-0.2, 0.2, (T, NUM_CONTACTS, 3)).astype(np.float32)
+            mag = np.abs(rng.normal(size=(T, NUM_CONTACTS))).astype(np.float32)
+            mask = rng.random((T, NUM_CONTACTS)) < 0.5
+            steps = {
+                "rgb": rng.integers(0, 256, (T, 2, image_size, image_size, 3), dtype=np.uint8),
+                "proprio": proprio,
+                "action": (proprio + 0.1 * phase).astype(np.float32),
+                "tactile": np.abs(rng.normal(size=(T, 44))).astype(np.float32),
+                "contact_pos": pos,
+                "contact_force": np.zeros((T, NUM_CONTACTS, 3), np.float32),
+                "contact_mag": mag * mask,
+                "contact_mask": mask,
+            }
+            meta = {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2),
+                    "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]]), "seed": 100 + e,
+                    "init_state": rng.normal(size=(2,)), "task": "pick_place"}
+            w.append_episode(steps, meta)
+    return path
+
+
+def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_size=48, name="t"):
+    """The CPU preset shrunk further: 48 px, batch 4, 4 steps, width-16 ResNet."""
+    sets = [f"name={name}", f"runs_dir={tmp_path}", f"data.dataset={dataset}",
+            f"data.image_size={image_size}", f"policy.head={head}", f"policy.fusion={fusion}",
+            "train.steps=4", "train.batch_size=4", "train.log_every=1", "train.save_every=2",
+            "optim.warmup_steps=1", *extra_sets]
+    return load_config("cpu", None, sets)
