@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import flax.linen as nn
 import jax
@@ -477,10 +477,10 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
 
     model = make_fusion(config)
     obs = example_obs(config) if obs is None else obs
-    p_rng, d_rng = jax.random.split(rng)
-    variables = jax.jit(lambda r1, r2, o: model.init({"params": r1, "dropout": r2}, o, train=False))(
-        p_rng, d_rng, obs
-    )
+    # `rng` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...}).
+    variables = jax.jit(
+        lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o, train=False)
+    )(rng, obs)
     variables = jax.tree_util.tree_map(lambda x: x, dict(variables))
     if config.pretrained is None:
         log.warning(

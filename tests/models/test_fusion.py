@@ -1,4 +1,6 @@
-"""Fusion registry: every entry's shapes, jit, finiteness; zero-init equivalences; config checks."""
+"""Fusion modules: zero-init equivalences, layouts, pretrained loading, config and input checks.
+
+The registry-wide shape/jit sweep is in test_fusion_registry.py."""
 
 from __future__ import annotations
 
@@ -10,18 +12,15 @@ import numpy as np
 import pytest
 
 from rgbs_jax.models.fusion import (
-    FUSIONS,
     REQUIRED_KEYS,
     FusionConfig,
     check_obs,
-    cond_dim,
     example_obs,
     init_fusion,
-    list_fusions,
     make_fusion,
     trainable_mask,
 )
-from rgbs_jax.models.resnet import count_params, zero_init_stem
+from rgbs_jax.models.resnet import zero_init_stem
 
 KEY = jax.random.PRNGKey(0)
 # Tiny but non-degenerate: 64 px -> 2x2 trunk map; base width 16 (ResNet-18 is 64).
@@ -62,42 +61,6 @@ def _built(name, **kw):
     return _CACHE[key]
 
 
-def test_registry_is_complete():
-    assert list_fusions() == [
-        "vision", "concat", "film", "cross_attn", "clip", "rgbs", "rgbs_late", "rgbs_mid", "rgb_overlay",
-    ]
-    assert set(REQUIRED_KEYS) == set(FUSIONS)
-
-
-@pytest.mark.parametrize("name", list_fusions())
-def test_every_fusion_shapes_jit_finite(name):
-    cfg, model, v, apply, obs5, g5 = _built(name)
-    assert set(v) == {"params", "batch_stats"}
-    d = cond_dim(cfg)
-    assert model.cond_dim == d
-    assert g5.shape == (2, 5, d) and g5.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g5)))
-    for t in (1, 2):
-        obs = {k: x[:, :t] for k, x in obs5.items()}
-        g = apply(v, obs, KEY)
-        assert g.shape == (2, t, d) and g.dtype == jnp.float32
-        assert bool(jnp.all(jnp.isfinite(g)))
-        if name != "clip":  # every step's token depends on that step only (clip: tactile history)
-            np.testing.assert_allclose(g, g5[:, :t], atol=2e-5, rtol=1e-5)
-    last = {k: x[:, 4:5] for k, x in obs5.items()}
-    g_last = apply(v, last, KEY)
-    if name != "clip":
-        np.testing.assert_allclose(g_last[:, 0], g5[:, 4], atol=2e-5, rtol=1e-5)
-    # The condition depends on the image (not a constant), and on the tactile signal where used.
-    other = _obs(cfg, 2, 1, seed=9)
-    assert not np.allclose(apply(v, dict(last, rgb=other["rgb"]), KEY), g_last, atol=1e-6)
-    if "tactile" in REQUIRED_KEYS[name]:
-        assert not np.allclose(apply(v, dict(last, tactile=other["tactile"]), KEY), g_last, atol=1e-6)
-    if name == "cross_attn":  # dropout is active in training only
-        train = _apply(model, train=True)
-        gt1, gt2 = train(v, last, jax.random.PRNGKey(1)), train(v, last, jax.random.PRNGKey(2))
-        assert not np.allclose(gt1, gt2) and bool(jnp.all(jnp.isfinite(gt1)))
-
-
 def test_init_fusion_logs_notice_without_weights(caplog):
     cfg, model, v_ref, _, obs5, _ = _built("vision")
     with caplog.at_level(logging.WARNING):
@@ -131,29 +94,6 @@ def test_init_fusion_loads_pretrained_into_every_trunk(tmp_path, caplog):
     assert shapes["params"]["visual_encoder"]["encoder"]["trunk"]["conv1"]["kernel"].shape == (7, 7, 4, 64)
     with pytest.raises(FileNotFoundError, match="missing.npz"):
         init_fusion(cfg_s.replace(pretrained=str(tmp_path / "missing.npz")), KEY)
-
-
-def test_parameter_counts_at_paper_size():
-    """Printed with -s; trunks at the paper's size (224 px, 2 cameras, ResNet-18 width)."""
-    rows = []
-    for name in list_fusions():
-        cfg = FusionConfig(name=name)
-        shapes = jax.eval_shape(
-            lambda o, c=cfg: make_fusion(c).init({"params": KEY, "dropout": KEY}, o, train=False),
-            example_obs(cfg),
-        )
-        n = count_params(shapes["params"])
-        rows.append((name, n, cond_dim(cfg)))
-    print("\nfusion          params       D_g   (224x224, 2 cameras, shared encoder)")
-    for name, n, d in rows:
-        print(f"{name:<14} {n:>11,} {d:>6}")
-    counts = dict((r[0], r[1]) for r in rows)
-    trunk, head = 11_176_512, 512 * 32 + 32 + 64 * 64 + 64  # keypoint conv + Linear(64, 64)
-    assert counts["vision"] == trunk + head
-    assert counts["rgbs"] == counts["vision"] + 7 * 7 * 64  # only the saliency stem slice
-    assert counts["rgbs_late"] == 2 * counts["vision"]
-    assert counts["rgb_overlay"] == counts["vision"]
-    assert dict((r[0], r[2]) for r in rows)["rgbs"] == 22 + 2 * 64
 
 
 @pytest.mark.parametrize("name", ["rgbs", "rgbs_mid"])
