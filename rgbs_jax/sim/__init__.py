@@ -5,7 +5,9 @@ import os as _os
 try:  # Warp prints a banner and a line per compiled kernel; keep the CLI and tests readable.
     import warp as _warp
 
-    _warp.config.quiet = _os.environ.get("RGBS_WARP_VERBOSE", "0") != "1"
+    if _os.environ.get("RGBS_WARP_VERBOSE", "0") != "1":
+        _warp.config.quiet = True
+        _warp.config.log_level = getattr(_warp, "LOG_WARNING", 30)
 except ImportError:  # pragma: no cover - warp is a hard dependency through mujoco-mjx[warp]
     pass
 

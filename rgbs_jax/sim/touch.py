@@ -48,11 +48,13 @@ class SampleConfig:
 
 
 def build_hand_samples(mj_model, config: SampleConfig = SampleConfig()) -> sp.SurfaceSamples:
-    """Sample points on every hand link, each assigned to its nearest tactile node on that link."""
+    """Sample points on every hand link, each assigned to the nearest tactile node on that link
+    that faces the same side (so the backs of the fingertips do not count for the pad taxels)."""
     nodes = sp.tactile_node_sites(mj_model, rc.TACTILE_NODE_NAMES)
     tips = {f"{f}_distal": config.tip_spacing for f in rc.TIP_NAMES}
     return sp.build_surface_samples(mj_model, rc.HAND_BODY_NAMES, spacing=config.spacing,
-                                    body_spacing=tips, max_points=config.max_points, nodes=nodes)
+                                    body_spacing=tips, max_points=config.max_points, nodes=nodes,
+                                    min_normal_dot=0.0)
 
 
 class TouchModel:
