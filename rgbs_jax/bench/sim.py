@@ -107,8 +107,8 @@ def main(argv=None) -> str:
     if args.quick:
         worlds, rworlds, sizes, steps = [2], [2], [32], 2
     else:
-        worlds = [1, 256, 1024, 4096] if gpu else [1, 4]
-        rworlds = [64, 512, 1024] if gpu else [2]
+        worlds = [1, 1024, 4096] if gpu else [1, 4]
+        rworlds = [256, 1024] if gpu else [2]
         sizes = [96, 224] if gpu else [64]
         steps = 20 if gpu else 3
     worlds = args.worlds or worlds
