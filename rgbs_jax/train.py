@@ -319,6 +319,37 @@ def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
                          f"use another name, or --fresh to start over")
 
 
+_BUILD_CACHE: dict = {}
+
+
+def _build_key(cfg: TrainConfig, mesh: Mesh) -> str:
+    d = cfg.to_dict()
+    for k in ("name", "runs_dir", "eval"):
+        d.pop(k)
+    d["data"].pop("dataset")
+    for k in ("log_every", "save_every", "keep", "best_by", "eval_every"):
+        d["train"].pop(k)
+    return json.dumps([d, [str(x) for x in mesh.devices.flat]], sort_keys=True)
+
+
+def _build(cfg: TrainConfig, dd, normalizer, mesh: Mesh):
+    """(Policy, initial TrainState on the host, compiled step), memoized per process.
+
+    The initial state depends only on the config (seed included) and the observation shapes, and
+    the compiled step on the config and the mesh, so repeated runs in one process (tests,
+    benchmarks, sweeps) initialise and compile once. The host copy is never donated.
+    """
+    from rgbs_jax.policy import Policy
+    key = _build_key(cfg, mesh)
+    if key not in _BUILD_CACHE:
+        policy = Policy(cfg.policy_config)
+        state, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(cfg.train.seed))
+        step_fn = compile_train_step(make_train_step(cfg, policy, tx, mesh), mesh)
+        _BUILD_CACHE.clear()  # keep one entry: states of big models are large
+        _BUILD_CACHE[key] = (policy, jax.device_get(state), step_fn)
+    return _BUILD_CACHE[key]
+
+
 def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_after: int | None = None,
           progress: bool = True, run_eval: bool = True, export: bool = True,
           eval_overrides: dict | None = None, devices=None) -> dict:
@@ -341,7 +372,6 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     from tqdm import tqdm
 
     from rgbs_jax.metrics import MetricsLogger
-    from rgbs_jax.policy import Policy
 
     run_dir = cfg.run_dir
     if fresh and os.path.exists(run_dir):
@@ -372,16 +402,14 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     ckpt.write_json_atomic(norm_path, normalizer.to_dict())
     dd, normalizer = replicate(dd, mesh), replicate(normalizer, mesh)
 
-    policy = Policy(cfg.policy_config)
-    state, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(cfg.train.seed))
-    state = replicate(state, mesh)
+    policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh)
+    state = replicate(init_host, mesh)
     mgr = ckpt.manager(run_dir)
     start = 0
     if latest is not None:
         state = ckpt.restore_train_state(mgr, latest, state)
         start = int(state.step)
         print(f"resumed {run_dir} from step {start}")
-    step_fn = compile_train_step(make_train_step(cfg, policy, tx, mesh), mesh)
     logger = MetricsLogger(run_dir, resume_step=start) if jax.process_index() == 0 else None
     end = cfg.train.steps if stop_after is None else min(stop_after, cfg.train.steps)
     cfg_dict, norm_dict = cfg.to_dict(), normalizer.to_dict()

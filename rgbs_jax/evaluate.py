@@ -1,0 +1,365 @@
+"""`python -m rgbs_jax.evaluate`: batched closed-loop evaluation, normal and occluded (paper Table 1).
+
+    python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [--episodes N] [--worlds W]
+        [--steps T] [--conditions normal occluded] [--saliency-mode force|binary] [--shift DX DY]
+        [--sampler ddpm|ddim] [--inference-steps K] [--checkpoint STEP | --which best] [--out DIR]
+
+One compiled `lax.scan` over time runs, for W worlds at once (`jax.vmap` of the env's one-world
+step inside the scan: scan-of-vmap), physics, touch, rendering, saliency, the occlusion mask (per
+world: normal and occluded episodes share one rollout) and policy inference. The carry holds the
+env state, the last T_o observations (at t = 0 the first observation repeated, as diffusion_policy's
+wrappers do) and the action queue: every `n_action_steps` steps (the same step for all worlds, so
+`lax.cond` really skips the policy in between) a chunk is predicted and then executed open-loop.
+
+The episodes are the task's evaluation initial states (121 / 60 / 50; `--episodes N` takes the first
+N) times the conditions; they run in batches of `--worlds` worlds (the last batch padded with
+repeats that are not counted). Success is the task's test at any step of the episode
+(`EnvState.ever_success`).
+
+Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition, per-episode results),
+`results.md` (a Table-1-style row), `success.png` (bar chart) and `videos/<condition>_<i>.gif`
+(both cameras side by side, RGB with the saliency drawn in red).
+
+Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
+(misaligned saliency, Table 4) re-render the env's saliency; the RGB-overlay variant is the
+`rgb_overlay` fusion (trained so; the overlay is drawn on the fly in training and evaluation) and
+the fusion ablations are separate training runs (`train/`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rgbs_jax import checkpoint as ckpt
+from rgbs_jax.config import CONDITIONS
+
+FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
+                 "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
+                 "rgbs_mid": "RGB-S mid", "rgb_overlay": "RGB Overlay"}
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """Results of `evaluate_policy`.
+
+    Attributes:
+      success: {condition: rate in [0, 1]}.
+      episodes: per-episode dicts {"condition", "index", "init" [x, y], "success", "error"}.
+      frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
+        saliency} of the first episodes of each condition (empty if videos == 0).
+      first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
+        "tactile"} (W, ...) and "occluded" (W,), for checks.
+      env_steps_per_s: world-steps per second of the rollouts (after compilation).
+      num_steps: control steps per episode.
+    """
+
+    success: dict
+    episodes: list
+    frames: dict
+    first_obs: dict
+    env_steps_per_s: float
+    num_steps: int
+
+
+def _with_sampler(policy_config, sampler, num_inference_steps):
+    if policy_config.head != "dp" or (sampler is None and num_inference_steps is None):
+        return policy_config
+    hc = policy_config.head_config
+    hc = dataclasses.replace(hc, sampler=sampler or hc.sampler,
+                             num_inference_steps=num_inference_steps or hc.num_inference_steps)
+    return policy_config.replace(head_config=hc)
+
+
+def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
+                 video_every: int = 1):
+    """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
+
+    Outputs: {"success": (W,) bool, "error": (W,) int32, "first_obs": raw obs at reset,
+    "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds)
+    recorded worlds, one frame after each block of k = `video_every` steps (F = T // k).
+    """
+    from rgbs_jax.train import policy_obs
+    pc = policy.config
+    t_o, n_exec = pc.obs_horizon, pc.n_action_steps
+    vstep = jax.vmap(env.step)
+    rec = jnp.asarray(list(record_worlds), jnp.int32)
+    k = max(1, int(video_every))
+    n_blocks, tail = divmod(num_steps, k)
+
+    def observe(s):
+        o = s.obs
+        return {"rgb": o["rgb"], "saliency": o["saliency"],
+                "proprio": normalizer.normalize("proprio", o["proprio"]),
+                "tactile": normalizer.normalize("tactile", o["tactile"])}
+
+    def run(variables, init, occluded, rng):
+        s = jax.vmap(env.reset_to)(init, occluded)
+        first = dict(s.obs)
+        hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s))
+        queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
+
+        def control_step(carry, t):
+            s, hist, queue, rng = carry
+            hist = jax.tree_util.tree_map(
+                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s))
+            rng, key = jax.random.split(rng)
+
+            def plan(_):
+                obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
+                                 cfg, key, train=False)
+                chunk = policy.predict_action_chunk(variables, obs, key)  # (W, n_exec, 22) normalized
+                return normalizer.unnormalize("action", chunk)
+
+            queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
+            s = vstep(s, queue[:, t % n_exec])
+            return (s, hist, queue, rng), None
+
+        def block(carry, b):
+            carry, _ = jax.lax.scan(control_step, carry, b * k + jnp.arange(k))
+            o = carry[0].obs
+            frame = (jnp.round(o["rgb"][rec] * 255).astype(jnp.uint8),
+                     jnp.round(o["saliency"][rec] * 255).astype(jnp.uint8))
+            return carry, frame
+
+        # num_steps = n_blocks * k + tail: a frame after every block of k steps, then the tail.
+        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng), jnp.arange(n_blocks))
+        if tail:
+            carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
+        s = carry[0]
+        return {"success": s.ever_success, "error": s.error, "first_obs": first, "rgb": rgb, "saliency": sal}
+
+    return jax.jit(run)
+
+
+def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None = None,
+                    worlds: int | None = None, steps: int | None = None,
+                    conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
+                    num_inference_steps: int | None = None, seed: int | None = None,
+                    videos: int | None = None, video_every: int | None = None,
+                    progress: bool = True) -> EvalResult:
+    """Closed-loop success of a trained policy (module docstring); defaults from its EvalConfig.
+
+    Args:
+      loaded: from `checkpoint.load_policy`.
+      env: an `Env` to use (its num_worlds is the batch; built from the config if None).
+      episodes: first N evaluation states (None: config's, else all).
+      worlds: worlds per rollout (None: all episodes x conditions in one rollout, at most 256).
+      steps: control steps per episode (None: config's, else the task's).
+      conditions: subset of ("normal", "occluded").
+      saliency: a SaliencyConfig for the env (ablations; None: the training one).
+      sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
+    """
+    from rgbs_jax.policy import Policy
+    from rgbs_jax.sim import make_env
+    cfg, ec = loaded.config, loaded.config.eval
+    conditions = tuple(conditions or ec.conditions)
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if bad or not conditions:
+        raise ValueError(f"conditions must be among {CONDITIONS}, got {conditions}")
+    from envs.tasks import get_task
+    task = get_task(cfg.task)
+    n_states = task.eval_states.shape[0]
+    episodes = episodes or ec.episodes or n_states
+    if not 1 <= episodes <= n_states:
+        raise ValueError(f"episodes must be in [1, {n_states}] (the task's evaluation states), got {episodes}")
+    steps = steps or ec.steps or task.episode_steps
+    videos = ec.videos if videos is None else videos
+    video_every = video_every or ec.video_every
+    seed = ec.seed if seed is None else seed
+    jobs = [(c, i) for c in conditions for i in range(episodes)]
+    if env is None:
+        worlds = worlds or min(len(jobs), 256)
+        env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
+                       saliency_config=saliency or cfg.saliency)
+    else:
+        if saliency is not None:
+            raise ValueError("saliency overrides need a new env: pass env=None")
+        if env.image_size != cfg.data.image_size:
+            raise ValueError(f"env image_size {env.image_size} != the run's data.image_size {cfg.data.image_size}")
+        if worlds is not None and worlds != env.config.num_worlds:
+            raise ValueError(f"worlds={worlds} but the given env has num_worlds={env.config.num_worlds}")
+        worlds = env.config.num_worlds
+    pc = _with_sampler(loaded.policy_config, sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
+    policy = Policy(pc)
+    # Record the first `videos` episodes of each condition that fall in the first batch.
+    rec_jobs = [j for j, (c, i) in enumerate(jobs) if i < videos and j < worlds]
+    record = tuple(rec_jobs) if rec_jobs else (0,)
+    run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every)
+    results, frames, first_obs = [], {}, None
+    rng = jax.random.PRNGKey(seed)
+    timed_steps, timed_s = 0, 0.0
+    for b0 in range(0, len(jobs), worlds):
+        batch = jobs[b0:b0 + worlds]
+        pad = batch + [batch[-1]] * (worlds - len(batch))
+        init = np.stack([task.eval_states[i] for _, i in pad]).astype(np.float32)
+        occl = np.array([c == "occluded" for c, _ in pad])
+        t0 = time.perf_counter()
+        out = jax.device_get(run(loaded.variables, init, occl, jax.random.fold_in(rng, b0)))
+        dt = time.perf_counter() - t0
+        if b0 > 0:  # the first batch includes compilation
+            timed_steps, timed_s = timed_steps + worlds * steps, timed_s + dt
+        if progress:
+            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)} in {dt:.1f} s")
+        if b0 == 0:
+            first_obs = {**out["first_obs"], "occluded": occl}
+            for j in rec_jobs:
+                c = jobs[j][0]
+                r = record.index(j)
+                rgb_f, sal_f = frames.get(c, ([], []))
+                frames[c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
+        for w, (c, i) in enumerate(batch):
+            results.append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
+                            "success": bool(out["success"][w]), "error": int(out["error"][w])})
+    if timed_s == 0.0:  # a single batch: time it again, compiled
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(loaded.variables, init, occl, rng)["success"])
+        timed_steps, timed_s = worlds * steps, time.perf_counter() - t0
+    errs = [r for r in results if r["error"]]
+    if errs:
+        print(f"warning: {len(errs)} episode(s) raised simulator errors (counted as failures): "
+              f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
+        for r in errs:
+            r["success"] = False
+    success = {c: float(np.mean([r["success"] for r in results if r["condition"] == c])) for c in conditions}
+    frames = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
+    return EvalResult(success=success, episodes=results, frames=frames, first_obs=first_obs,
+                      env_steps_per_s=timed_steps / timed_s, num_steps=steps)
+
+
+# ----------------------------------------------------------------------------- outputs
+
+def table_markdown(cfg, success: dict) -> str:
+    """A Table-1-style row: | Policy | Fusion | <task> Normal | Occlud. | Avg. | (rates in %)."""
+    conds = [c for c in CONDITIONS if c in success]
+    head = f"| Policy | Fusion Mechanism | {cfg.task} " + " | ".join(c.capitalize() for c in conds) + " | Avg. |"
+    sep = "|---|---|" + "---:|" * (len(conds) + 1)
+    vals = [100 * success[c] for c in conds]
+    row = (f"| {cfg.policy.head.upper().replace('_', '-')} | {FUSION_LABELS.get(cfg.policy.fusion, cfg.policy.fusion)} | "
+           + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    return "\n".join([head, sep, row])
+
+
+def bar_chart_png(path: str, success: dict, title: str) -> None:
+    """A bar chart of success rate per condition, drawn with PIL."""
+    from PIL import Image, ImageDraw
+    W, H, m = 360, 260, 40
+    img = Image.new("RGB", (W, H), "white")
+    d = ImageDraw.Draw(img)
+    d.text((m, 8), title[:56], fill="black")
+    d.line([(m, H - m), (W - 10, H - m)], fill="black")
+    d.line([(m, 30), (m, H - m)], fill="black")
+    for pct in (0, 50, 100):
+        y = H - m - (H - m - 30) * pct / 100
+        d.text((4, y - 6), f"{pct}%", fill="black")
+        d.line([(m - 3, y), (m, y)], fill="black")
+    colors = {"normal": (70, 110, 200), "occluded": (200, 90, 70)}
+    n = len(success)
+    bw = (W - m - 20) / max(n, 1)
+    for j, (c, v) in enumerate(success.items()):
+        x0 = m + 10 + j * bw
+        y = H - m - (H - m - 30) * v
+        d.rectangle([x0, y, x0 + bw * 0.6, H - m], fill=colors.get(c, (120, 120, 120)))
+        d.text((x0, H - m + 6), c, fill="black")
+        d.text((x0, y - 14), f"{100 * v:.1f}", fill="black")
+    img.save(path)
+
+
+def save_gif(path: str, rgb: np.ndarray, saliency: np.ndarray, fps: float = 10.0) -> None:
+    """Animated GIF of (F, C, H, W, 3) uint8 frames, cameras side by side, saliency in red."""
+    from PIL import Image
+    a = saliency.astype(np.float32)[..., None] / 255.0
+    red = np.array([255.0, 0.0, 0.0], np.float32)
+    over = ((1 - a) * rgb.astype(np.float32) + a * red).round().astype(np.uint8)  # (F, C, H, W, 3)
+    tiles = np.concatenate(list(np.moveaxis(over, 1, 0)), axis=2)  # (F, H, C*W, 3)
+    ims = [Image.fromarray(f) for f in tiles]
+    ims[0].save(path, save_all=True, append_images=ims[1:], duration=int(1000 / fps), loop=0)
+
+
+def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extra: dict | None = None) -> dict:
+    """results.json, results.md, success.png and videos/ in `out_dir`; returns the summary."""
+    os.makedirs(out_dir, exist_ok=True)
+    cfg = loaded.config
+    table = table_markdown(cfg, res.success)
+    summary = {"run": cfg.name, "task": cfg.task, "head": cfg.policy.head, "fusion": cfg.policy.fusion,
+               "checkpoint": loaded.path, "step": loaded.step, "num_steps": res.num_steps,
+               "success": res.success, "env_steps_per_s": res.env_steps_per_s,
+               "saliency": dataclasses.asdict(cfg.saliency), **(extra or {}),
+               "episodes": res.episodes}
+    ckpt.write_json_atomic(os.path.join(out_dir, "results.json"), summary)
+    with open(os.path.join(out_dir, "results.md"), "w") as f:
+        f.write(f"# {cfg.name}: success rate (%), step {loaded.step}, "
+                f"{len(res.episodes)} episodes of {res.num_steps} steps\n\n{table}\n")
+    bar_chart_png(os.path.join(out_dir, "success.png"), res.success, f"{cfg.name} (step {loaded.step})")
+    vdir = os.path.join(out_dir, "videos")
+    for c, (rgb, sal) in res.frames.items():
+        os.makedirs(vdir, exist_ok=True)
+        for i in range(rgb.shape[0]):
+            save_gif(os.path.join(vdir, f"{c}_{i}.gif"), rgb[i], sal[i], fps=20.0 / cfg.eval.video_every)
+    summary["table_md"] = table
+    return summary
+
+
+def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest", out_dir: str | None = None,
+                 saliency_mode: str | None = None, shift: Sequence[int] | None = None, env=None, **kw) -> dict:
+    """Loads a run's checkpoint, evaluates it and writes the outputs; returns the summary
+    (with "table_md"). `kw` go to `evaluate_policy`."""
+    loaded = ckpt.load_policy(run_dir, step=step, which=which)
+    sal = None
+    if saliency_mode is not None or shift is not None:
+        sal = dataclasses.replace(loaded.config.saliency,
+                                  **({"mode": saliency_mode} if saliency_mode else {}),
+                                  **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
+    print(f"evaluating {loaded.path} (step {loaded.step})")
+    res = evaluate_policy(loaded, env=env, saliency=sal, **kw)
+    if out_dir is None:
+        out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
+        if sal is not None:
+            out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
+    summary = write_outputs(out_dir, loaded, res,
+                            {"saliency_override": None if sal is None else dataclasses.asdict(sal)})
+    print(summary["table_md"])
+    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s)")
+    return summary
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", required=True, help="run directory (runs/<name>) or a checkpoint step directory")
+    p.add_argument("--checkpoint", type=int, help="step to evaluate (default: --which)")
+    p.add_argument("--which", default="latest", choices=("latest", "best", "best_success"))
+    p.add_argument("--episodes", type=int, help="first N evaluation states (default: config, else all)")
+    p.add_argument("--worlds", type=int, help="worlds per compiled rollout (default: all, at most 256)")
+    p.add_argument("--steps", type=int, help="control steps per episode (default: config, else the task's)")
+    p.add_argument("--conditions", nargs="+", choices=CONDITIONS)
+    p.add_argument("--saliency-mode", choices=("force", "binary"), help="re-render saliency (Table 3)")
+    p.add_argument("--shift", type=int, nargs=2, metavar=("DX", "DY"), help="saliency pixel shift (Table 4)")
+    p.add_argument("--sampler", choices=("ddpm", "ddim"))
+    p.add_argument("--inference-steps", type=int)
+    p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--out", help="output directory (default <run>/eval)")
+    a = p.parse_args(argv)
+    try:
+        evaluate_run(a.run, step=a.checkpoint, which=a.which, out_dir=a.out, saliency_mode=a.saliency_mode,
+                     shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
+                     conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
+                     videos=a.videos, seed=a.seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
