@@ -1,0 +1,15 @@
+"""Scripted experts (the paper's teleoperated demonstrations are replaced by scripted ones).
+
+`make_expert(env) -> (init_fn, act_fn)`: pure one-world functions,
+  init_fn(rng, env_state) -> expert_state
+  act_fn(expert_state, env_state) -> (expert_state, action (22,))
+to vmap over worlds inside a scan-of-vmap rollout (`run_expert`). Modules: `ik` (DLS inverse
+kinematics of the palm), `script` (the waypoint phase machine shared by all tasks), one module per
+task with its waypoints, `rollout` (batched expert rollouts), `evaluate` (success-rate CLI).
+"""
+
+from rgbs_jax.experts.registry import SCRIPTS, get_expert, make_expert  # noqa: F401
+from rgbs_jax.experts.script import ExpertState, Plan, Script, ScriptedExpert  # noqa: F401
+
+__all__ = ["SCRIPTS", "get_expert", "make_expert", "ExpertState", "Plan", "Script",
+           "ScriptedExpert"]

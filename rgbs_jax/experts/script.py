@@ -1,0 +1,216 @@
+"""Scripted experts as waypoint programs: a phase machine over palm poses and hand synergies.
+
+A task's expert is a `Script`: a function that builds one episode's `Plan` (P waypoints, each a palm
+pose, a hand pose and a duration, with per-episode noise) and an optional retry rule. Acting is the
+same for every task:
+
+  phase k, timer t  ->  s = smoothstep((t + 1) / dur[k])
+  palm  = pivot + Rz(yaw + offset) @ lerp(from_rel, rel[k], s)    (world, m)
+  R     = Rz(yaw + offset) @ R_home,   yaw = lerp(from_yaw, yaw[k], s)
+  hand  = lerp(from_hand, hand[k], s)                               (16 joint targets, rad)
+  arm   = DLS IK of the palm pose, warm-started from the previous command
+  action = [arm (6), hand (16)]                                     (22 joint targets, rad)
+
+Interpolating `rel` with the yaw fixed moves the palm on a straight line; interpolating `yaw` with
+`rel` fixed sweeps it on an arc about the pivot's vertical axis (rotate_cross). When phase k ends
+the expert moves to k + 1, except at `retry_phase`: if the task's success test fails there, it
+jumps back to `retry_to` with a new yaw `offset` read from the state (e.g. the cross's current
+angle), which re-targets every later waypoint. The last phase is a hold; `finished` turns True once
+it has run its duration.
+
+Everything is pure JAX on one world (vmap over worlds at the boundary); the expert state is a pytree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from envs.robot import constants as rc
+from rgbs_jax.experts.ik import rot_z, solve_ik
+from rgbs_jax.kinematics import KinematicChain, site_pose
+
+# Palm orientation at ARM_HOME: palm x = world +x (palm faces +x), z = world -z (fingers down).
+R_HOME = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
+
+
+def hand_pose(index=(0.0, 0.0, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0), ring=(0.0, 0.0, 0.0, 0.0),
+              thumb=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """(16,) hand joint targets [rad]: fingers as (mcp, rot, pip, dip), thumb as (cmc, axl, mcp, ipl)."""
+    return np.asarray(tuple(index) + tuple(middle) + tuple(ring) + tuple(thumb), np.float32)
+
+
+@struct.dataclass
+class Plan:
+    """One episode's waypoints (P phases).
+
+    Attributes:
+      pivot: (3,) world point [m] the waypoints are relative to (e.g. the object's initial centre).
+      rel: (P, 3) palm position relative to the pivot, in the pivot frame rotated by yaw + offset [m].
+      yaw: (P,) rotation of the palm (and of `rel`) about world +z [rad].
+      hand: (P, 16) hand joint targets [rad].
+      dur: (P,) phase durations [control steps] (>= 1).
+    """
+
+    pivot: jax.Array
+    rel: jax.Array
+    yaw: jax.Array
+    hand: jax.Array
+    dur: jax.Array
+
+
+@struct.dataclass
+class ExpertState:
+    """One world's expert state.
+
+    Attributes:
+      plan: this episode's `Plan`.
+      phase: () int32 current phase; timer: () int32 steps spent in it.
+      from_rel (3,), from_yaw (), from_hand (16,): the waypoint the current phase starts from.
+      offset: () yaw offset [rad] added to every waypoint (set by retries).
+      q_cmd: (22,) last commanded joint targets [rad] (IK warm start).
+      bias: (3,) palm position correction [m] added to the IK target: an integrator of the
+        measured palm error (the position-controlled arm sags under gravity by ~1 cm).
+      retries: () int32 retries taken; finished: () bool the last phase has run out.
+    """
+
+    plan: Plan
+    phase: jax.Array
+    timer: jax.Array
+    from_rel: jax.Array
+    from_yaw: jax.Array
+    from_hand: jax.Array
+    offset: jax.Array
+    q_cmd: jax.Array
+    bias: jax.Array
+    retries: jax.Array
+    finished: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Script:
+    """A task's scripted expert.
+
+    Attributes:
+      build_plan: (rng, qpos (nq,), init (2,)) -> Plan, pure JAX (draws the episode's noise).
+      phase_names: (P,) names, for diagnostics.
+      retry_phase: phase after which a failed success test triggers a retry (-1: never).
+      retry_to: phase a retry jumps back to.
+      retry_offset: qpos -> yaw offset [rad] of the retried waypoints.
+      max_retries: retries allowed before the expert goes on to the final phases regardless.
+    """
+
+    build_plan: Callable
+    phase_names: tuple[str, ...]
+    retry_phase: int = -1
+    retry_to: int = 0
+    retry_offset: Callable | None = None
+    max_retries: int = 0
+
+
+def jitter_durations(rng, dur, low=0.85, high=1.2) -> jax.Array:
+    """(P,) durations [steps] scaled by independent U(low, high) factors, rounded, >= 1."""
+    dur = jnp.asarray(dur, jnp.float32)
+    scale = jax.random.uniform(rng, dur.shape, minval=low, maxval=high)
+    return jnp.maximum(1, jnp.round(dur * scale)).astype(jnp.int32)
+
+
+class ScriptedExpert:
+    """Binds a `Script` to an env: `init(rng, env_state)` and `act(expert_state, env_state)`.
+
+    Both are pure one-world functions (vmap them over worlds; jit at the boundary).
+    """
+
+    def __init__(self, env, script: Script, *, ik_iters: int = 3, bias_gain: float = 0.3,
+                 bias_limit: float = 0.03):
+        self.env = env
+        self.script = script
+        self.chain = KinematicChain.from_mujoco(env.mj_model)
+        self.ik_iters = ik_iters
+        self.bias_gain, self.bias_limit = bias_gain, bias_limit
+        self.success_fn = env.task.success
+        jr = np.asarray(env.mj_model.jnt_range[:rc.NUM_JOINTS], np.float32)
+        self.joint_low, self.joint_high = jnp.asarray(jr[:, 0]), jnp.asarray(jr[:, 1])
+        self.q_home = jnp.asarray(np.asarray(rc.ARM_HOME + rc.HAND_HOME, np.float32))
+        self.palm_home = np.asarray(site_pose(self.chain, self.q_home, rc.PALM_SITE)[0])
+
+    @property
+    def num_phases(self) -> int:
+        return len(self.script.phase_names)
+
+    def init(self, rng: jax.Array, env_state) -> ExpertState:
+        """Expert state for a freshly reset world (one world)."""
+        qpos = env_state.data.qpos
+        return self.init_from(rng, qpos, env_state.init)
+
+    def init_from(self, rng, qpos, init) -> ExpertState:
+        """`init` on raw arrays: qpos (nq,) and the object's initial (x, y)."""
+        plan = self.script.build_plan(rng, qpos, init)
+        if plan.rel.shape != (self.num_phases, 3):
+            raise ValueError(f"plan.rel must be ({self.num_phases}, 3), got {plan.rel.shape}")
+        q_cmd = jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32)
+        zero = jnp.zeros((), jnp.int32)
+        return ExpertState(
+            plan=plan, phase=zero, timer=zero,
+            from_rel=jnp.asarray(self.palm_home, jnp.float32) - plan.pivot,
+            from_yaw=jnp.zeros((), jnp.float32), from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
+            offset=jnp.zeros((), jnp.float32), q_cmd=q_cmd, bias=jnp.zeros(3, jnp.float32),
+            retries=zero,
+            finished=jnp.zeros((), bool))
+
+    def targets(self, es: ExpertState):
+        """Palm target (pos (3,), rot (3, 3)) and hand targets (16,) of the current step."""
+        p, k = es.plan, es.phase
+        s = jnp.clip((es.timer + 1).astype(jnp.float32) / p.dur[k].astype(jnp.float32), 0.0, 1.0)
+        s = s * s * (3.0 - 2.0 * s)
+        rel = es.from_rel + s * (p.rel[k] - es.from_rel)
+        yaw = es.from_yaw + s * (p.yaw[k] - es.from_yaw)
+        hand = es.from_hand + s * (p.hand[k] - es.from_hand)
+        r = rot_z(yaw + es.offset)
+        return p.pivot + r @ rel, r @ jnp.asarray(R_HOME), hand
+
+    def act(self, es: ExpertState, env_state) -> tuple[ExpertState, jax.Array]:
+        """One control step: (new expert state, (22,) joint targets [rad])."""
+        return self.act_from(es, env_state.data.qpos)
+
+    def act_from(self, es: ExpertState, qpos) -> tuple[ExpertState, jax.Array]:
+        """`act` on the raw qpos (nq,) (used by tests and MuJoCo-C prototyping)."""
+        pos, rot, hand = self.targets(es)
+        # Integral correction of the arm's steady-state sag: the measured palm (FK of the joint
+        # readings) against the target of the previous step, which it was commanded to reach.
+        prev_pos, _, _ = self.targets(es.replace(timer=jnp.maximum(es.timer - 1, 0)))
+        palm = site_pose(self.chain, qpos[:rc.NUM_JOINTS].astype(jnp.float32), rc.PALM_SITE)[0]
+        bias = jnp.clip(es.bias + self.bias_gain * (prev_pos - palm), -self.bias_limit,
+                        self.bias_limit)
+        q = solve_ik(self.chain, es.q_cmd, pos + bias, rot, iters=self.ik_iters,
+                     joint_low=self.joint_low, joint_high=self.joint_high)
+        action = jnp.concatenate([q[:rc.NUM_ARM_JOINTS], hand])
+        return self._advance(es, qpos).replace(q_cmd=action, bias=bias), action
+
+    def _advance(self, es: ExpertState, qpos) -> ExpertState:
+        sc, p, k = self.script, es.plan, es.phase
+        last = self.num_phases - 1
+        ends = es.timer + 1 >= p.dur[k]
+        moving = ends & (k < last)
+        retry = (moving & (k == sc.retry_phase) & (es.retries < sc.max_retries)
+                 & ~self.success_fn(qpos, None))
+        new_offset = es.offset
+        if sc.retry_offset is not None:
+            new_offset = jnp.where(retry, sc.retry_offset(qpos), es.offset)
+        nxt = jnp.where(retry, sc.retry_to, k + 1)
+        # The next phase starts where this one ended, re-expressed for the new yaw offset.
+        from_yaw = p.yaw[k] + es.offset - new_offset
+        return es.replace(
+            phase=jnp.where(moving, nxt, k).astype(jnp.int32),
+            timer=jnp.where(moving, 0, es.timer + 1).astype(jnp.int32),
+            from_rel=jnp.where(moving, p.rel[k], es.from_rel),
+            from_yaw=jnp.where(moving, from_yaw, es.from_yaw),
+            from_hand=jnp.where(moving, p.hand[k], es.from_hand),
+            offset=new_offset.astype(jnp.float32),
+            retries=(es.retries + retry).astype(jnp.int32),
+            finished=es.finished | (ends & (k == last)))
