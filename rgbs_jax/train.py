@@ -465,14 +465,15 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
 
 
 def export_run(run_dir: str) -> str | None:
-    """`<run>/policy.rgbs` via `rgbs_jax.export.export_policy` if that module exists."""
+    """`<run>/policy.rgbs` via `rgbs_jax.export.export_checkpoint` (the latest checkpoint) if that
+    module exists."""
     try:
-        from rgbs_jax.export import export_policy
+        from rgbs_jax import export as export_lib
     except ImportError:
         print("rgbs_jax.export is not available: skipping the export of policy.rgbs")
         return None
     out = os.path.join(run_dir, "policy.rgbs")
-    export_policy(ckpt.load_policy(run_dir), out)
+    export_lib.export_checkpoint(run_dir, out)
     print(f"exported {out}")
     return out
 

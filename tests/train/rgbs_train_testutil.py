@@ -50,5 +50,5 @@ def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_siz
     sets = [f"name={name}", f"runs_dir={tmp_path}", f"data.dataset={dataset}",
             f"data.image_size={image_size}", f"policy.head={head}", f"policy.fusion={fusion}",
             "train.steps=4", "train.batch_size=4", "train.log_every=1", "train.save_every=2",
-            "optim.warmup_steps=1", *extra_sets]
+            "optim.warmup_steps=0", *extra_sets]
     return load_config("cpu", None, sets)

@@ -1,0 +1,108 @@
+"""Config layering, validation errors naming field and value, round trips, the train/ files."""
+
+import glob
+import json
+import os
+
+import pytest
+
+from rgbs_jax import config as C
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_paper_preset_is_table6():
+    dp = C.load_config("paper")
+    assert (dp.optim.optimizer, dp.optim.lr, dp.optim.weight_decay) == ("adam", 1e-4, 1e-6)
+    assert (dp.train.batch_size, dp.train.steps) == (64, 120_000)
+    pc = dp.policy_config
+    assert (pc.obs_horizon, pc.action_horizon, pc.n_action_steps) == (5, 24, 16)
+    assert pc.head_config.down_dims == (512, 1024, 2048) and pc.head_config.num_train_timesteps == 100
+    assert pc.fusion.image_size == (213, 213)  # 0.95 crop of 224
+    act = C.load_config("paper", sets=["policy.head=act"])
+    assert (act.optim.optimizer, act.optim.lr, act.optim.weight_decay) == ("adamw", 1e-5, 1e-4)
+    assert (act.policy_config.action_horizon, act.policy_config.n_action_steps) == (16, 8)
+    bc = C.load_config("paper", sets=["policy.head=bc_mlp"])
+    assert (bc.optim.optimizer, bc.optim.lr, bc.optim.weight_decay) == ("adamw", 1e-4, 1e-4)
+    assert bc.policy_config.action_horizon == 1
+
+
+def test_cpu_preset_small():
+    c = C.load_config("cpu")
+    assert c.data.image_size == 64 and c.policy.size == "tiny" and c.train.steps <= 3000
+    assert c.policy_config.fusion.resnet_width == 16 and c.eval.episodes is not None
+    assert c.name.endswith("_cpu") and c.run_dir == os.path.join("runs", c.name)
+
+
+def test_round_trip_and_resolved_is_fixed_point():
+    c = C.load_config("cpu", sets=["policy.fusion=concat", "saliency.shift=[3, -2]", "optim.grad_clip=1.0"])
+    d = c.to_dict()
+    json.dumps(d)
+    c2 = C.TrainConfig.from_dict(json.loads(json.dumps(d)))
+    assert c2.to_dict() == d
+    assert c2.saliency.shift == (3, -2) and c2.policy_config == c.policy_config
+
+
+def test_set_overrides_and_types():
+    layer = C.parse_sets(["train.steps=10", "policy.head=act", "eval.sampler=None", "data.crop_ratio=0.9",
+                          "policy.head_config.down_dims=[8, 16]", "x.flag=true"])
+    assert layer == {"train": {"steps": 10}, "policy": {"head": "act", "head_config": {"down_dims": [8, 16]}},
+                     "eval": {"sampler": None}, "data": {"crop_ratio": 0.9}, "x": {"flag": True}}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        C.parse_sets(["train.steps"])
+
+
+def test_file_layers(tmp_path):
+    p = tmp_path / "x.toml"
+    p.write_text('preset = "cpu"\nname = "abc"\n[policy]\nhead = "bc_mlp"\n[train]\nsteps = 7\n')
+    c = C.load_config(file=p, sets=["train.batch_size=8"])
+    assert (c.name, c.preset, c.policy.head, c.train.steps, c.train.batch_size) == ("abc", "cpu", "bc_mlp", 7, 8)
+    assert C.load_config("paper", file=p).preset == "paper"  # the flag wins over the file
+    j = tmp_path / "y.json"
+    j.write_text(json.dumps(c.to_dict()))
+    assert C.load_config(file=j).to_dict() == c.to_dict()
+    bad = tmp_path / "z.toml"
+    bad.write_text("[train\n")
+    with pytest.raises(ValueError, match="z.toml"):
+        C.load_config(file=bad)
+    with pytest.raises(FileNotFoundError, match="nope.toml"):
+        C.load_config(file=tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("item, match", [
+    ("train.steps=0", r"train\.steps.*train\.steps=0"),
+    ("train.batch_size=2.5", r"train\.batch_size=2\.5"),
+    ("optim.lr=-1", r"optim\.lr=-1"),
+    ("optim.optimizer=sgd", r"optim\.optimizer='sgd'"),
+    ("optim.ema_decay=1.0", r"optim\.ema_decay=1\.0"),
+    ("policy.head=foo", r"policy\.head='foo'"),
+    ("policy.fusion=bar", r"policy\.fusion='bar'"),
+    ("task=cube_lift", r"task='cube_lift'"),
+    ("data.image_size=8", r"data\.image_size=8"),
+    ("data.augment=flip", r"data\.augment='flip'"),
+    ("eval.conditions=[\"normal\",\"dark\"]", r"eval\.conditions"),
+    ("saliency.mode=x", r"saliency.*'x'"),
+    ("saliency.sigma_min=-1", r"sigma_min.*-1"),
+    ("train.best_by=success", r"train\.eval_every=0"),
+    ("foo.bar=1", r"unknown config field.*foo"),
+    ("train.stpes=3", r"train\.stpes"),
+    ("policy.head_config.down_dimz=[8]", r"down_dimz"),
+    ("policy.fusion_config.image_size=[40,40]", r"image_size"),
+    ("name=a/b", r"name='a/b'"),
+])
+def test_bad_values_name_field_and_value(item, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        C.load_config("cpu", sets=[item])
+
+
+def test_train_dir_files_all_load():
+    files = sorted(glob.glob(os.path.join(REPO, "train", "*.toml")))
+    assert files, "train/ holds the experiment configs"
+    names = set()
+    for f in files:
+        c = C.load_config(file=f)
+        names.add(c.name)
+    # Table 1: 3 tasks x 3 heads x 6 fusions, each row reachable from a base file with fusion as an axis.
+    bases = [f for f in files if not os.path.basename(f).startswith("cpu")]
+    tasks_heads = {(C.load_config(file=f).task, C.load_config(file=f).policy.head) for f in bases}
+    assert tasks_heads == {(t, h) for t in C.TASKS for h in C.HEADS}
