@@ -1,0 +1,209 @@
+"""`python -m rgbs_jax.collect --task pick_place [--episodes N] [--out DIR] [--worlds W]
+[--image-size S] [--seed S]`: scripted demonstrations into a dataset (rgbs_jax.data.storage).
+
+Runs the task's scripted expert in W batched worlds with rendering and touch on, and keeps
+successful episodes only until N are stored (default: the paper's counts, 53 / 32 / 25). Episode
+seed s (tried in the order seed, seed + 1, ...) determines everything about that episode (the
+object's initial state and the expert's noise), so a killed collection resumes: it reopens the
+store, skips the committed seeds, and goes on; the writer commits each episode whole or not at all.
+
+What is stored per control step (20 Hz) is the observation BEFORE the step and the action taken
+from it: both cameras' RGB (uint8), proprioception (22), action (22), the 44 tactile readings and
+the dense contacts (positions, forces, magnitudes, active mask, P = env.tactile.num_points). Per
+episode: K, R, t of the cameras, the task, the seed and `init_state` = [object init (x, y) (2),
+initial qpos (nq)].
+
+Trimming: an episode ends HOLD_STEPS steps after the expert has finished its script (its final
+hold phase ran out), or at the episode limit, whichever comes first. It is kept if the task's
+success test holds on the state after its last stored action (the object at rest in the goal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from envs.robot import constants as rc
+from envs.tasks import TASKS
+
+HOLD_STEPS = 10  # steps kept after the expert finished (0.5 s at 20 Hz)
+
+
+def default_episodes(task: str) -> int:
+    """The paper's number of demonstrations of `task` (App. A)."""
+    return TASKS[task].num_demos
+
+
+def _collect_record(state, es, action):
+    """Per-step record of a collection rollout: uint8 images inside the scan (memory)."""
+    import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+
+    c = state.contacts
+    return {
+        "rgb": jnp.round(jnp.clip(state.obs["rgb"], 0.0, 1.0) * 255.0).astype(jnp.uint8),
+        "proprio": state.obs["proprio"],
+        "action": action,
+        "tactile": state.obs["tactile"],
+        "contact_pos": c.positions,
+        "contact_force": c.forces,
+        "contact_mag": c.magnitudes,
+        "contact_mask": c.active,
+        "finished": es.finished,
+    }
+
+
+def episode_length(finished: np.ndarray, hold: int = HOLD_STEPS) -> int:
+    """Stored length given `finished` (T,) bool per step: first finished step + 1 + hold, <= T."""
+    t = finished.shape[0]
+    if not finished.any():
+        return t
+    return min(t, int(np.argmax(finished)) + 1 + hold)
+
+
+def check_out_dir(out) -> Path:
+    """The dataset path, refused (ValueError naming it) if it cannot be created or written."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {str(out)!r} exists and is not a directory")
+    probe = path if path.exists() else path.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {str(out)!r} is not writable (checked {str(probe)!r})")
+    return path
+
+
+def make_schema(env):
+    """The `DatasetSchema` of a collection from `env` (touch must be on)."""
+    from rgbs_jax.data.storage import DatasetSchema  # pylint: disable=import-outside-toplevel
+
+    if env.tactile is None:
+        raise ValueError("collection needs an env with touch (make_env(..., tactile=True))")
+    s = env.image_size
+    return DatasetSchema(task=env.config.task, camera_names=rc.CAMERA_NAMES, image_size=(s, s),
+                         num_contacts=env.tactile.num_points,
+                         tactile_node_names=rc.TACTILE_NODE_NAMES,
+                         init_state_dim=2 + env.mj_model.nq)
+
+
+def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = None,
+            require_success: bool = True, max_tries: int | None = None, progress: bool = True,
+            on_batch=None) -> dict:
+    """Collects until `episodes` episodes are stored in the dataset at `out` (resuming).
+
+    Args:
+      env: `rgbs_jax.sim.Env` with touch (rendering on for real data).
+      out: dataset directory (created or appended to).
+      episodes: episodes wanted in the store (committed ones count).
+      seed: first episode seed; seeds are tried in increasing order, committed ones skipped.
+      num_steps: rollout length (default: the env's episode length).
+      require_success: keep successful episodes only (False keeps all: tests and debugging).
+      max_tries: give up (RuntimeError) after this many new seeds (default 10 * episodes + W).
+      on_batch: optional callback(batch records dict of numpy arrays, seeds) for tests.
+
+    Returns:
+      {"kept": episodes in the store, "tried": seeds tried in this call, "new": episodes added}.
+    """
+    from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+
+    from rgbs_jax.data.storage import DatasetWriter  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.experts.rollout import ExpertRunner  # pylint: disable=import-outside-toplevel
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    path = check_out_dir(out)
+    w = env.config.num_worlds
+    steps = num_steps or env.episode_steps
+    max_tries = max_tries or 10 * episodes + w
+    runner = ExpertRunner(env)
+    cams = env.cameras
+    metadata = {"source": "rgbs_jax.collect scripted expert", "hold_steps": HOLD_STEPS,
+                "require_success": bool(require_success), "control_hz": 20.0}
+    tried = new = 0
+    with DatasetWriter(path, make_schema(env), metadata, mode="a") as writer:
+        committed = set(writer.committed_seeds)
+        bar = tqdm(total=episodes, initial=min(len(committed), episodes), unit="ep",
+                   desc=f"collect {env.config.task}", disable=not progress)
+        nxt = seed
+        while writer.num_episodes < episodes:
+            if tried >= max_tries:
+                raise RuntimeError(f"gave up after {tried} tried seeds: {writer.num_episodes} of "
+                                   f"{episodes} episodes kept (expert success too low?)")
+            batch = []
+            while len(batch) < w:
+                if nxt not in committed:
+                    batch.append(nxt)
+                nxt += 1
+            state0, final, _, rec = runner.run(np.asarray(batch), steps, record=_collect_record)
+            env.check_errors(final)
+            rec = {k: np.asarray(v) for k, v in rec.items()}
+            if on_batch is not None:
+                on_batch(rec, batch)
+            qpos0, init0 = np.asarray(state0.data.qpos), np.asarray(state0.init)
+            for i, s in enumerate(batch):
+                tried += 1
+                n = episode_length(rec["finished"][:, i])
+                if require_success and not rec["next_success"][n - 1, i]:
+                    continue
+                if writer.num_episodes >= episodes:
+                    break
+                steps_i = {k: rec[k][:n, i] for k in ("rgb", "proprio", "action", "tactile",
+                                                       "contact_pos", "contact_force",
+                                                       "contact_mag", "contact_mask")}
+                meta = {"K": np.asarray(cams.K), "R": np.asarray(cams.R), "t": np.asarray(cams.t),
+                        "seed": int(s), "task": env.config.task,
+                        "init_state": np.concatenate([init0[i], qpos0[i]]).astype(np.float64)}
+                writer.append_episode(steps_i, meta)
+                committed.add(s)
+                new += 1
+                bar.update(1)
+            bar.set_postfix(kept=writer.num_episodes, tried=tried)
+        bar.close()
+        kept = writer.num_episodes
+    return {"kept": kept, "tried": tried, "new": new}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
+    p.add_argument("--episodes", type=int, default=None, help="default: the paper's count")
+    p.add_argument("--out", default=None, help="dataset dir (default data/<task>.zarr)")
+    p.add_argument("--worlds", type=int, default=8)
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--steps", type=int, default=None, help="rollout length (default: the task's)")
+    p.add_argument("--keep-all", action="store_true",
+                   help="keep failed episodes too (debugging/tests only)")
+    a = p.parse_args(argv)
+    if a.task not in TASKS:
+        p.error(f"unknown --task {a.task!r}; known: {sorted(TASKS)}")
+    episodes = default_episodes(a.task) if a.episodes is None else a.episodes
+    if episodes < 1:
+        p.error(f"--episodes must be >= 1, got {episodes}")
+    if a.worlds < 1:
+        p.error(f"--worlds must be >= 1, got {a.worlds}")
+    if a.seed < 0:
+        p.error(f"--seed must be >= 0, got {a.seed}")
+    out = a.out or f"data/{a.task}.zarr"
+    try:
+        check_out_dir(out)
+    except ValueError as e:
+        p.error(str(e))
+    from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
+
+    env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=True,
+                   render=True, episode_steps=a.steps)
+    res = collect(env, out, episodes, seed=a.seed, require_success=not a.keep_all)
+    print(f"{a.task}: {res['kept']} episodes in {out} ({res['new']} new, {res['tried']} seeds "
+          f"tried this run)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""`python -m rgbs_jax.experts.evaluate --task T --episodes N --worlds W [--render]`: the scripted
+expert's success rate over N seeded episodes (seeds seed .. seed + N - 1), with per-phase
+diagnostics of the failures.
+
+Physics and touch only by default (`--render` adds RGB rendering, as in collection). One compiled
+rollout serves every batch of W worlds; a batch's last worlds beyond N are run and ignored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+
+import numpy as np
+
+from envs.tasks import TASKS
+
+
+def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None = None,
+                    progress: bool = True) -> dict:
+    """Runs the task's expert for `episodes` seeded episodes in batches of env.num_worlds.
+
+    Returns:
+      {"success_rate", "episodes", "successes" (list of bool per seed), "seeds",
+       "end_phase" (per seed: phase name at the end), "retries" (per seed), "finish_step"
+       (per seed: first step the expert finished, -1 if never), "first_success" (per seed, -1)}.
+    """
+    from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+
+    from rgbs_jax.experts.rollout import ExpertRunner  # pylint: disable=import-outside-toplevel
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    runner = ExpertRunner(env)
+    w = env.config.num_worlds
+    steps = num_steps or env.episode_steps
+    names = runner.expert.script.phase_names
+    out = collections.defaultdict(list)
+    batches = range(0, episodes, w)
+    for b in tqdm(batches, desc=f"{env.config.task} expert", unit="batch", disable=not progress):
+        seeds = np.arange(seed + b, seed + b + w)
+        _, final, _, rec = runner.run(seeds, steps)
+        env.check_errors(final)
+        n = min(w, episodes - b)
+        ok = np.asarray(final.success)[:n]
+        phase = np.asarray(rec["phase"])[-1, :n]
+        fin = np.asarray(rec["finished"])[:, :n]
+        succ = np.asarray(rec["next_success"])[:, :n]
+        out["seeds"] += seeds[:n].tolist()
+        out["successes"] += ok.astype(bool).tolist()
+        out["end_phase"] += [names[p] for p in phase]
+        out["retries"] += np.asarray(rec["retries"])[-1, :n].tolist()
+        out["finish_step"] += [int(np.argmax(f)) if f.any() else -1 for f in fin.T]
+        out["first_success"] += [int(np.argmax(s)) if s.any() else -1 for s in succ.T]
+    res = dict(out)
+    res["episodes"] = episodes
+    res["success_rate"] = float(np.mean(res["successes"]))
+    return res
+
+
+def format_report(task: str, res: dict) -> str:
+    """Human-readable summary: rate, then the failed seeds with their end phase."""
+    lines = [f"{task}: success {sum(res['successes'])}/{res['episodes']} = "
+             f"{100 * res['success_rate']:.1f}%"]
+    fs = [s for s, f in zip(res["first_success"], res["successes"]) if f and s >= 0]
+    if fs:
+        lines.append(f"  success first reached at step {np.mean(fs):.0f} on average "
+                     f"(min {min(fs)}, max {max(fs)})")
+    failed = [i for i, ok in enumerate(res["successes"]) if not ok]
+    if failed:
+        by_phase = collections.Counter(res["end_phase"][i] for i in failed)
+        lines.append(f"  failures by final phase: {dict(by_phase)}")
+        for i in failed[:20]:
+            lines.append(f"  seed {res['seeds'][i]}: ended in phase {res['end_phase'][i]!r}, "
+                         f"retries {res['retries'][i]}, finished at step {res['finish_step'][i]}, "
+                         f"success ever at step {res['first_success'][i]}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--worlds", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--steps", type=int, default=None, help="episode length (default: the task's)")
+    p.add_argument("--render", action="store_true", help="render RGB and touch (as collection)")
+    p.add_argument("--image-size", type=int, default=64)
+    a = p.parse_args(argv)
+    if a.task not in TASKS:
+        p.error(f"unknown --task {a.task!r}; known: {sorted(TASKS)}")
+    if a.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.worlds < 1:
+        p.error(f"--worlds must be >= 1, got {a.worlds}")
+    from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
+
+    env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=a.render,
+                   render=a.render, episode_steps=a.steps)
+    res = evaluate_expert(env, a.episodes, seed=a.seed)
+    print(format_report(a.task, res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
