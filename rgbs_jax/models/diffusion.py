@@ -308,8 +308,12 @@ class DiffusionHead(heads.Head):
         return loss, {"loss": loss, "mse": loss}
 
     def sample(self, variables, g, rng, *, proprio=None):
-        """Reverse diffusion from N(0, I): g (B, T_o, D_g) -> actions (B, horizon, A), in [-r, r]
-        up to the last step's update (diffusers does not clip the final sample either)."""
+        """Reverse diffusion from N(0, I): g (B, T_o, D_g) -> actions (B, horizon, A).
+
+        The last update (t = 0, abar_prev = 1) returns the x0 estimate itself, so with clip_sample
+        the actions lie in [-clip_sample_range, clip_sample_range]. rng: initial noise and the
+        DDPM (or eta > 0 DDIM) step noise.
+        """
         self._check_g(g)
         c = self.config
         B = g.shape[0]

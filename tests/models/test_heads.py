@@ -37,6 +37,7 @@ def _inputs(name, B, t_o, seed=0):
 
 def test_registry_lists_the_three_heads():
     assert set(heads.head_names()) == {"dp", "act", "bc_mlp"}
+    assert set(TINY) == set(heads.head_names())      # a new head needs a tiny config here
     for name in heads.head_names():
         cfg = heads.head_config(name)
         assert heads.make_head(name, cfg).name == name
@@ -78,22 +79,24 @@ def _check_jit_shapes_finite(name, t_o):
     assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
     assert out.shape == (B, TINY[name]["horizon"], A)
     assert bool(jnp.all(jnp.isfinite(out)))
+    if name == "dp":          # clip_sample: the last step returns the clipped x0 estimate
+        assert float(jnp.abs(out).max()) <= 1.0 + 1e-5
 
 
-@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("name", heads.head_names())
 def test_jit_shapes_finite(name):
     _check_jit_shapes_finite(name, 5)
 
 
 # T_o = 1 is also exercised (eagerly) by the overfit tests below.
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("name", heads.head_names())
 @pytest.mark.parametrize("t_o", [1, 2])
 def test_jit_shapes_finite_more_t_o(name, t_o):
     _check_jit_shapes_finite(name, t_o)
 
 
-@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("name", heads.head_names())
 def test_bad_inputs_are_refused(name):
     head = heads.make_head(name, heads.head_config(name, **TINY[name]))
     g, proprio, actions = _inputs(name, 2, 1)
@@ -130,7 +133,7 @@ def test_config_validation(cls, kw, match):
         cls(**kw)
 
 
-@pytest.mark.parametrize("name", ["dp", "act", "bc_mlp"])
+@pytest.mark.parametrize("name", heads.head_names())
 def test_config_dict_roundtrip(name):
     cfg = heads.head_config(name, **TINY[name])
     d = cfg.to_dict()
