@@ -114,11 +114,9 @@ def read_artifact(path: str | os.PathLike) -> tuple[dict, dict[str, bytes]]:
             if MANIFEST not in names:
                 raise ArtifactError(f"{path}: not a policy artifact (no {MANIFEST}; has {names})")
             data = {n: z.read(n) for n in names}
-    except FileNotFoundError:
+    except (FileNotFoundError, PermissionError, IsADirectoryError, ArtifactError):
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError) as e:
-        if isinstance(e, ArtifactError):
-            raise
+    except Exception as e:  # noqa: BLE001  zipfile/zlib raise many types on damaged data
         raise ArtifactError(f"{path}: corrupted or not a zip artifact ({type(e).__name__}: {e})") from None
     try:
         manifest = json.loads(data.pop(MANIFEST).decode())
