@@ -57,7 +57,7 @@ def build_plan(rng, qpos, init) -> Plan:
     xy = xy.at[2:5].set(xy[1]).at[6:].set(0.0)
     rel = jnp.asarray(_REL).at[:, :2].add(xy)
     rel = rel + jnp.asarray(_AT_BIN)[:, None] * (to_bin.at[:2].add(bin_shift))
-    return Plan(pivot=pivot, rel=rel, yaw=jnp.zeros(len(_PHASES), jnp.float32),
+    return Plan(pivot=pivot, rel=rel, arc=jnp.zeros(len(_PHASES), jnp.float32), twist=jnp.zeros(len(_PHASES), jnp.float32),
                 hand=jnp.asarray(_HAND), dur=jitter_durations(k_dur, _DUR))
 
 

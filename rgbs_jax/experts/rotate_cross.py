@@ -47,7 +47,7 @@ def build_plan(rng, qpos, init) -> Plan:
                      high + jnp.asarray([0.0, 0.0, 0.03])])
     yaw = jnp.stack([0.0, 0.0, sweep, sweep, sweep, sweep]).astype(jnp.float32)
     n = len(_PHASES)
-    return Plan(pivot=pivot, rel=rel, yaw=yaw,
+    return Plan(pivot=pivot, rel=rel, arc=yaw, twist=jnp.zeros(n, jnp.float32),
                 hand=jnp.broadcast_to(jnp.asarray(PADDLE), (n, PADDLE.size)),
                 dur=jitter_durations(k_dur, _DUR))
 

@@ -5,14 +5,16 @@ pose, a hand pose and a duration, with per-episode noise) and an optional retry 
 same for every task:
 
   phase k, timer t  ->  s = smoothstep((t + 1) / dur[k])
-  palm  = pivot + Rz(yaw + offset) @ lerp(from_rel, rel[k], s)    (world, m)
-  R     = Rz(yaw + offset) @ R_home,   yaw = lerp(from_yaw, yaw[k], s)
+  palm  = pivot + Rz(arc + offset) @ lerp(from_rel, rel[k], s)    (world, m)
+  R     = Rz(arc + offset + twist) @ R_home
+          arc = lerp(from_arc, arc[k], s), twist = lerp(from_twist, twist[k], s)
   hand  = lerp(from_hand, hand[k], s)                               (16 joint targets, rad)
   arm   = DLS IK of the palm pose, warm-started from the previous command
   action = [arm (6), hand (16)]                                     (22 joint targets, rad)
 
-Interpolating `rel` with the yaw fixed moves the palm on a straight line; interpolating `yaw` with
-`rel` fixed sweeps it on an arc about the pivot's vertical axis (rotate_cross). When phase k ends
+Interpolating `rel` with `arc` fixed moves the palm on a straight line; interpolating `arc` with
+`rel` fixed sweeps it on an arc about the pivot's vertical axis, the palm turning with it
+(rotate_cross); `twist` turns the palm about its vertical axis without moving it (cube_push). When phase k ends
 the expert moves to k + 1, except at `retry_phase`: if the task's success test fails there, it
 jumps back to `retry_to` with a new yaw `offset` read from the state (e.g. the cross's current
 angle), which re-targets every later waypoint. The last phase is a hold; `finished` turns True once
@@ -52,14 +54,16 @@ class Plan:
     Attributes:
       pivot: (3,) world point [m] the waypoints are relative to (e.g. the object's initial centre).
       rel: (P, 3) palm position relative to the pivot, in the pivot frame rotated by yaw + offset [m].
-      yaw: (P,) rotation of the palm (and of `rel`) about world +z [rad].
+      arc: (P,) rotation of `rel` (and of the palm) about the pivot's vertical axis [rad].
+      twist: (P,) extra rotation of the palm about world +z [rad] (does not move `rel`).
       hand: (P, 16) hand joint targets [rad].
       dur: (P,) phase durations [control steps] (>= 1).
     """
 
     pivot: jax.Array
     rel: jax.Array
-    yaw: jax.Array
+    arc: jax.Array
+    twist: jax.Array
     hand: jax.Array
     dur: jax.Array
 
@@ -71,7 +75,8 @@ class ExpertState:
     Attributes:
       plan: this episode's `Plan`.
       phase: () int32 current phase; timer: () int32 steps spent in it.
-      from_rel (3,), from_yaw (), from_hand (16,): the waypoint the current phase starts from.
+      from_rel (3,), from_arc (), from_twist (), from_hand (16,): the waypoint the current phase
+        starts from.
       offset: () yaw offset [rad] added to every waypoint (set by retries).
       q_cmd: (22,) last commanded joint targets [rad] (IK warm start).
       bias: (3,) palm position correction [m] added to the IK target: an integrator of the
@@ -83,7 +88,8 @@ class ExpertState:
     phase: jax.Array
     timer: jax.Array
     from_rel: jax.Array
-    from_yaw: jax.Array
+    from_arc: jax.Array
+    from_twist: jax.Array
     from_hand: jax.Array
     offset: jax.Array
     q_cmd: jax.Array
@@ -103,6 +109,8 @@ class Script:
       retry_to: phase a retry jumps back to.
       retry_offset: qpos -> yaw offset [rad] of the retried waypoints.
       max_retries: retries allowed before the expert goes on to the final phases regardless.
+      track: optional (expert, expert_state, qpos) -> pivot (3,): closed-loop correction of the
+        pivot from the measured state (e.g. keep the pusher centred on the moving cube).
     """
 
     build_plan: Callable
@@ -111,6 +119,7 @@ class Script:
     retry_to: int = 0
     retry_offset: Callable | None = None
     max_retries: int = 0
+    track: Callable | None = None
 
 
 def jitter_durations(rng, dur, low=0.85, high=1.2) -> jax.Array:
@@ -158,7 +167,8 @@ class ScriptedExpert:
         return ExpertState(
             plan=plan, phase=zero, timer=zero,
             from_rel=jnp.asarray(self.palm_home, jnp.float32) - plan.pivot,
-            from_yaw=jnp.zeros((), jnp.float32), from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
+            from_arc=jnp.zeros((), jnp.float32), from_twist=jnp.zeros((), jnp.float32),
+            from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
             offset=jnp.zeros((), jnp.float32), q_cmd=q_cmd, bias=jnp.zeros(3, jnp.float32),
             retries=zero,
             finished=jnp.zeros((), bool))
@@ -169,10 +179,11 @@ class ScriptedExpert:
         s = jnp.clip((es.timer + 1).astype(jnp.float32) / p.dur[k].astype(jnp.float32), 0.0, 1.0)
         s = s * s * (3.0 - 2.0 * s)
         rel = es.from_rel + s * (p.rel[k] - es.from_rel)
-        yaw = es.from_yaw + s * (p.yaw[k] - es.from_yaw)
+        arc = es.from_arc + s * (p.arc[k] - es.from_arc)
+        twist = es.from_twist + s * (p.twist[k] - es.from_twist)
         hand = es.from_hand + s * (p.hand[k] - es.from_hand)
-        r = rot_z(yaw + es.offset)
-        return p.pivot + r @ rel, r @ jnp.asarray(R_HOME), hand
+        r = rot_z(arc + es.offset)
+        return p.pivot + r @ rel, rot_z(arc + es.offset + twist) @ jnp.asarray(R_HOME), hand
 
     def act(self, es: ExpertState, env_state) -> tuple[ExpertState, jax.Array]:
         """One control step: (new expert state, (22,) joint targets [rad])."""
@@ -180,6 +191,8 @@ class ScriptedExpert:
 
     def act_from(self, es: ExpertState, qpos) -> tuple[ExpertState, jax.Array]:
         """`act` on the raw qpos (nq,) (used by tests and MuJoCo-C prototyping)."""
+        if self.script.track is not None:
+            es = es.replace(plan=es.plan.replace(pivot=self.script.track(self, es, qpos)))
         pos, rot, hand = self.targets(es)
         # Integral correction of the arm's steady-state sag: the measured palm (FK of the joint
         # readings) against the target of the previous step, which it was commanded to reach.
@@ -204,12 +217,13 @@ class ScriptedExpert:
             new_offset = jnp.where(retry, sc.retry_offset(qpos), es.offset)
         nxt = jnp.where(retry, sc.retry_to, k + 1)
         # The next phase starts where this one ended, re-expressed for the new yaw offset.
-        from_yaw = p.yaw[k] + es.offset - new_offset
+        from_arc = p.arc[k] + es.offset - new_offset
         return es.replace(
             phase=jnp.where(moving, nxt, k).astype(jnp.int32),
             timer=jnp.where(moving, 0, es.timer + 1).astype(jnp.int32),
             from_rel=jnp.where(moving, p.rel[k], es.from_rel),
-            from_yaw=jnp.where(moving, from_yaw, es.from_yaw),
+            from_arc=jnp.where(moving, from_arc, es.from_arc),
+            from_twist=jnp.where(moving, p.twist[k], es.from_twist),
             from_hand=jnp.where(moving, p.hand[k], es.from_hand),
             offset=new_offset.astype(jnp.float32),
             retries=(es.retries + retry).astype(jnp.int32),
