@@ -340,6 +340,11 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
 
     lp = load_policy(checkpoint)
     cfg = lp.config
+    if lp.policy_config.head == "dp":  # default: the sampler the run is evaluated with
+        if kw.get("sampler") is None:
+            kw["sampler"] = cfg.eval.sampler
+        if kw.get("num_inference_steps") is None:
+            kw["num_inference_steps"] = cfg.eval.num_inference_steps
     chain = KinematicChain.from_mujoco(load_model(get_task(cfg.task)))
     return export_policy(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
                          saliency_config=cfg.saliency, image_size=cfg.data.image_size,
@@ -355,8 +360,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--checkpoint", required=True, help="run directory or <run>/checkpoints/<step>")
     p.add_argument("--out", required=True, help="artifact file to write (e.g. policy.rgbs)")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None,
-                   help="diffusion sampler (default: the trained head's)")
-    p.add_argument("--steps", type=int, default=None, help="diffusion inference steps")
+                   help="diffusion sampler (default: the run's eval.sampler, else the head's)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="diffusion inference steps (default: eval.num_inference_steps, else the head's)")
     p.add_argument("--constant-sigma", type=float, default=None,
                    help="width of the constant-width variant (px at 224; default sigma_min)")
     p.add_argument("--platforms", default=",".join(PLATFORMS), help="comma-separated")
