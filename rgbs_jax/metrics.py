@@ -2,7 +2,7 @@
 
 Host-side only (called from the Python training loop, never inside jit). TensorBoard needs
 `tensorboardX`; without it only the CSV is written (a notice is printed once). On resume, rows at
-or after the resumed step are dropped from the CSV, so it never holds a step twice.
+after the resumed step (the checkpoint's) are dropped from the CSV, so it never holds a step twice.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ class MetricsLogger:
 
     Args:
       run_dir: the run directory.
-      resume_step: drop CSV rows with step >= this (None: keep all).
+      resume_step: drop CSV rows with step > this (None: keep all).
     """
 
     def __init__(self, run_dir: str, resume_step: int | None = None):
@@ -29,7 +29,7 @@ class MetricsLogger:
             if rows:
                 self._fields = list(rows[0].keys())
             if resume_step is not None:
-                rows = [r for r in rows if int(float(r["step"])) < resume_step]
+                rows = [r for r in rows if int(float(r["step"])) <= resume_step]
             self._rewrite(rows)
         try:
             from tensorboardX import SummaryWriter

@@ -230,13 +230,17 @@ def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
         decay = ema_decay(cfg, state.step)
         ema = jax.tree_util.tree_map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema, params)
         metrics = {**{f"train/{k}": v for k, v in terms.items()}, "train/loss": loss,
-                   "train/grad_norm": optax.global_norm(grads), "train/lr": lr_schedule(cfg)(state.step),
+                   "train/grad_norm": _global_norm(grads), "train/lr": lr_schedule(cfg)(state.step),
                    "train/ema_decay": decay}
         new = TrainState(step=state.step + 1, params=params, opt_state=opt_state, ema=ema,
                          extra=state.extra, rng=rng)
         return new, metrics
 
     return step_fn
+
+
+def _global_norm(tree):
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree_util.tree_leaves(tree)))
 
 
 def compile_train_step(step_fn: Callable, mesh: Mesh) -> Callable:
