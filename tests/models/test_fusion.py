@@ -47,7 +47,7 @@ def _built(name, **kw):
     """(config, model, variables, jitted apply, obs (2, 5), g at obs), built once per module.
 
     Variables and g come from one jitted ``init_with_output`` on T_o = 5 observations, so each
-    fusion costs three compilations in this file (that, T_o = 1 and T_o = 2); tests share them.
+    fusion costs one compilation plus one per further shape it is applied to; tests share them.
     """
     key = (name, tuple(sorted(kw.items())))
     if key not in _CACHE:

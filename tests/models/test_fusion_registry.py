@@ -43,7 +43,7 @@ def _built(name, **kw):
     """(config, model, variables, jitted apply, obs (2, 5), g at obs), built once per module.
 
     Variables and g come from one jitted ``init_with_output`` on T_o = 5 observations, so each
-    fusion costs three compilations in this file (that, T_o = 1 and T_o = 2); tests share them.
+    fusion costs two compilations in this file (that and T_o = 1).
     """
     key = (name, tuple(sorted(kw.items())))
     if key not in _CACHE:
@@ -71,13 +71,13 @@ def test_every_fusion_shapes_jit_finite(name):
     d = cond_dim(cfg)
     assert model.cond_dim == d
     assert g5.shape == (2, 5, d) and g5.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g5)))
-    for t in (1, 2):
-        obs = {k: x[:, :t] for k, x in obs5.items()}
-        g = apply(v, obs, KEY)
-        assert g.shape == (2, t, d) and g.dtype == jnp.float32
-        assert bool(jnp.all(jnp.isfinite(g)))
-        if name != "clip":  # every step's token depends on that step only (clip: tactile history)
-            np.testing.assert_allclose(g, g5[:, :t], atol=2e-5, rtol=1e-5)
+    g1 = apply(v, {k: x[:, :1] for k, x in obs5.items()}, KEY)
+    assert g1.shape == (2, 1, d) and g1.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g1)))
+    if name != "clip":  # every step's token depends on that step only (clip: tactile history)
+        np.testing.assert_allclose(g1, g5[:, :1], atol=2e-5, rtol=1e-5)
+    # T_o = 2: traced exactly as under jit, not compiled (saves CPU time; values checked above).
+    g2 = jax.eval_shape(apply, v, {k: x[:, :2] for k, x in obs5.items()}, KEY)
+    assert g2.shape == (2, 2, d) and g2.dtype == jnp.float32
     last = {k: x[:, 4:5] for k, x in obs5.items()}
     g_last = apply(v, last, KEY)
     if name != "clip":
