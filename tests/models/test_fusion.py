@@ -217,3 +217,13 @@ def test_bad_observations_are_refused():
         check_obs(cfg, dict(obs, rgb=jnp.zeros((2, 1, 2, 64, 64, 3), jnp.uint8)), REQUIRED_KEYS["concat"])
     with pytest.raises(TypeError, match="FusionConfig"):
         make_fusion({"name": "rgbs"})
+
+
+def test_config_json_round_trip():
+    import dataclasses
+    import json
+
+    cfg = FusionConfig(name="rgbs_mid", image_size=(96, 128), mid_stage="layer2", pretrained="w.npz")
+    back = FusionConfig(**json.loads(json.dumps(dataclasses.asdict(cfg))))
+    assert back == cfg and back.image_size == (96, 128)
+    assert hash(back) == hash(cfg)  # usable as a static (hashable) module attribute
