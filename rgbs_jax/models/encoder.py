@@ -60,7 +60,8 @@ class SaliencyBranch(nn.Module):
     """Intermediate-fusion branch: ``(N, H, W, 1)`` saliency -> residual at one trunk stage.
 
     ``log2(stride)`` 3x3 stride-2 convs (padding 1, so sizes follow the trunk's ceil(H/2) halving)
-    with ReLU, widening from 16 channels to the stage's width, then a zero-initialized 1x1 conv.
+    with ReLU, doubling in width up to the stage's channels (at least 16), then a zero-initialized
+    1x1 conv, so the residual is exactly 0 at init while its gradient is not.
     """
 
     channels: int
