@@ -52,3 +52,25 @@ def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_siz
             "train.steps=4", "train.batch_size=4", "train.log_every=1", "train.save_every=2",
             "optim.warmup_steps=0", *extra_sets]
     return load_config("cpu", None, sets)
+
+
+def make_checkpoint(cfg, dataset, step: int = 1):
+    """A run directory with one checkpoint of freshly initialised weights (no training step
+    compiled): config.json, normalizer.json and checkpoints/<step>/."""
+    import json
+    import os
+
+    import jax
+
+    from rgbs_jax import checkpoint as ckpt
+    from rgbs_jax import train as T
+    from rgbs_jax.policy import Policy
+
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
+    os.makedirs(cfg.run_dir, exist_ok=True)
+    ckpt.write_json_atomic(os.path.join(cfg.run_dir, "config.json"), cfg.to_dict())
+    ckpt.write_json_atomic(os.path.join(cfg.run_dir, "normalizer.json"), normalizer.to_dict())
+    ckpt.save(ckpt.manager(cfg.run_dir), step, state, T.variables_of(state.ema, state.extra),
+              cfg.to_dict(), normalizer.to_dict(), loss=1.0)
+    return cfg.run_dir
