@@ -10,8 +10,9 @@ and maps/s (= worlds x cameras / time); the ratio column is the speed-up over th
 at the same batch (or, where the baseline was skipped for memory, over its best throughput for
 that contact count and resolution, marked ``*``).
 
-Extend it by adding a function ``(config) -> list[Row]`` to :data:`BENCHMARKS` (for instance the
-tactile simulation's per-step cost); rows share the table.
+Extend it by adding a function ``(config) -> list[Row]`` to :data:`BENCHMARKS`; rows share the
+table. ``tactile`` adds the tactile simulation's cost per env step (``rgbs_jax.tactile.benchmark``,
+against its NumPy implementation).
 """
 
 from __future__ import annotations
@@ -173,8 +174,25 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
 
 
 # Everything this module measures; add entries (name -> function of the config) to extend it.
+def bench_tactile(config: BenchConfig) -> list[Row]:
+  """The tactile simulation's cost per env step (dense contacts + 44 readings) on the robot's
+  ~500 hand points, vmapped over worlds; baseline: the same model in NumPy (one world at a time).
+  The ``maps / s`` column holds tactile world-steps per second, ``contacts`` the sample points."""
+  from rgbs_jax.tactile import benchmark as tactile_bench  # pylint: disable=import-outside-toplevel
+  rows = []
+  for r in tactile_bench.run(worlds=config.worlds, max_points=(512,),
+                             repeats=max(1, config.repeats // 2)):
+    rows.append(Row(bench="tactile_step", impl="jax", worlds=r["worlds"], cameras=0,
+                    contacts=r["points"], resolution=0, ms_per_call=r["jax_ms"],
+                    maps_per_s=r["worlds"] / (r["jax_ms"] * 1e-3), speedup=r["ratio"],
+                    speedup_note=" (vs NumPy)",
+                    note=f"max |jax - numpy| {r['max_abs_diff']:.1e} N"))
+  return rows
+
+
 BENCHMARKS: dict[str, Callable[[BenchConfig], list[Row]]] = {
     "saliency_views": bench_saliency_views,
+    "tactile": bench_tactile,
 }
 
 
