@@ -19,8 +19,8 @@ run() {  # run NAME SECONDS CMD...
 for p in "${parts[@]}"; do
   case $p in
     sim) run sim 420 python3 -m rgbs_jax.bench.sim --out "$OUT/sim.md" ;;
-    saliency) run saliency 300 python3 -m rgbs_jax.bench.saliency --out "$OUT/saliency.md" ;;
-    tactile) run tactile 120 python3 -m rgbs_jax.tactile.benchmark ;;
+    saliency) run saliency 300 python3 -m rgbs_jax.bench.saliency --only saliency_views --out "$OUT/saliency.md" ;;
+    tactile) run tactile 200 python3 -m rgbs_jax.bench.saliency --only tactile --out "$OUT/tactile.md" ;;
     data) run data 180 python3 -m rgbs_jax.data.bench --paper ;;
     experts) for t in pick_place cube_push rotate_cross; do
                run "experts_$t" 300 python3 -m rgbs_jax.experts.evaluate --task "$t" --episodes 128 --worlds 128
