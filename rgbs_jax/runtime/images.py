@@ -32,6 +32,19 @@ def area_weights(n_in: int, n_out: int) -> np.ndarray:
     return overlap / overlap.sum(axis=1, keepdims=True)
 
 
+def _area_resize_axis(x: np.ndarray, n_out: int) -> np.ndarray:
+    """Area resize along axis 0 through the integral image: O(n) per line, equal to
+    `area_weights(n, n_out) @ x` (the input is piecewise constant; its integral is piecewise linear)."""
+    n = x.shape[0]
+    c = np.zeros((n + 1,) + x.shape[1:], np.float64)
+    np.cumsum(x, axis=0, out=c[1:])
+    b = np.arange(n_out + 1, dtype=np.float64) * (n / n_out)  # footprint boundaries
+    j = np.minimum(np.floor(b).astype(np.int64), n - 1)
+    f = (b - j).reshape((-1,) + (1,) * (x.ndim - 1))
+    integral = c[j] + f * x[j]  # integral of x over [0, b)
+    return (integral[1:] - integral[:-1]) * (n_out / n)
+
+
 def preprocess_image(image, size: int, *, name: str = "image") -> np.ndarray:
     """uint8 (H, W, 3) camera image -> uint8 (size, size, 3), centre-cropped and area-resized.
 
@@ -56,6 +69,6 @@ def preprocess_image(image, size: int, *, name: str = "image") -> np.ndarray:
                          "input (upsampling a camera image is refused)")
     x0, y0, cw, ch = centre_crop_box(w, h)
     crop = img[y0:y0 + ch, x0:x0 + cw].astype(np.float64)
-    ay, ax = area_weights(ch, size), area_weights(cw, size)
-    out = np.einsum("ij,jkc,lk->ilc", ay, crop, ax)
+    out = _area_resize_axis(crop, size)  # rows: (size, cw, 3)
+    out = _area_resize_axis(out.transpose(1, 0, 2), size).transpose(1, 0, 2)  # (size, size, 3)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -192,6 +192,8 @@ class RuntimePolicy:
         cams = [self.calibration[n].policy_camera(self.image_size, wfb) for n in self.camera_names]
         self._cams = {k: np.stack([np.asarray(c[i], np.float32) for c in cams])
                       for i, k in enumerate(("K", "R", "t"))}
+        # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
+        self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
         self._call = jax.jit(self._exported.call)
         self._key = jax.random.key_data(jax.random.key(seed, impl="threefry2x32"))
         self.history = ObservationHistory(self.obs_horizon)
@@ -221,7 +223,7 @@ class RuntimePolicy:
         key = np.asarray(key)
         if key.shape != (2,) or key.dtype != np.uint32:
             raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
-        full = {"rgb": np.asarray(rgb), "joints": np.asarray(joints, np.float32),
+        full = {"rgb": np.asarray(rgb, np.uint8), "joints": np.asarray(joints, np.float32),
                 "tactile": np.asarray(tactile, np.float32), **self._cams}
         out = self._call(self._weights, self._norm, full, key)
         return {k: np.asarray(v) for k, v in out.items()}

@@ -1,0 +1,119 @@
+"""Latency of the deployed policy vs the same inference step run in-process (not a test).
+
+    python -m rgbs_jax.runtime.bench [--size tiny|paper] [--steps 10] [--iters 20]
+
+Exports a policy with random weights, loads it with `RuntimePolicy` and times, per prediction:
+
+* baseline: `export.make_inference_fn` (FK + saliency + policy + normalization) under `jax.jit`,
+  in the training process (no serialization);
+* exported: `RuntimePolicy.infer`, the deserialized StableHLO with the same inputs;
+* act: `RuntimePolicy.act`, adding the host-side conversions (native images cropped and resized,
+  joint conventions) and the observation history.
+
+Prints each median (ms) and the ratios exported / baseline and act / baseline, measured in the same
+run. Runs on CPU or GPU (whatever jax's default backend is). Uses the training stack (flax, MuJoCo)
+for the baseline; the runtime itself does not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _median_ms(fn, iters: int) -> float:
+    jax.block_until_ready(fn())  # compile / warm up
+    times = []
+    for _ in range(iters):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(1e3 * (time.perf_counter() - t))
+    return statistics.median(times)
+
+
+def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480)) -> dict:
+    from envs.robot import constants as rc
+    from envs.tasks import get_task
+    from rgbs_jax import export
+    from rgbs_jax.data.augment import AugmentConfig
+    from rgbs_jax.data.normalizer import fit_normalizer
+    from rgbs_jax.kinematics import KinematicChain
+    from rgbs_jax.policy import Policy, paper_config, tiny_config
+    from rgbs_jax.runtime.policy import RuntimePolicy
+    from rgbs_jax.saliency.config import SaliencyConfig
+    from rgbs_jax.sim.model import load_model
+
+    pc = (tiny_config("dp", "rgbs") if size == "tiny" else
+          paper_config("dp", "rgbs", norm="group"))
+    pc = export._with_sampler(pc, "ddim", steps)
+    S = pc.fusion.image_size[0]
+    policy = Policy(pc)
+    T, C = pc.obs_horizon, pc.fusion.num_cameras
+    example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
+               "proprio": jnp.zeros((1, T, 22)), "tactile": jnp.zeros((1, T, 44))}
+    shapes = jax.eval_shape(policy.init, jax.random.PRNGKey(0), example)
+    leaves = [0.05 * jax.random.normal(jax.random.PRNGKey(i), x.shape, x.dtype)
+              for i, x in enumerate(jax.tree_util.tree_leaves(shapes))]
+    variables = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), leaves)
+    rs = np.random.default_rng(0)
+    nz = fit_normalizer({k: rs.normal(0, 1, (20, d)).astype(np.float32)
+                         for k, d in (("proprio", 22), ("action", 22), ("tactile", 44))})
+    chain = KinematicChain.from_mujoco(load_model(get_task("pick_place")))
+    sal = SaliencyConfig()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "bench.rgbs")
+        export.export_policy(pc, variables, nz, task="pick_place", saliency_config=sal,
+                             image_size=S, camera_names=rc.CAMERA_NAMES[:C], kinematic_chain=chain,
+                             out_path=path, variants=("force",))
+        w, h = native
+        Tcb = np.eye(4)
+        Tcb[:3, 3] = [0.0, 0.0, 1.0]
+        cam = {"intrinsics": {"width": w, "height": h, "ppx": (w - 1) / 2, "ppy": (h - 1) / 2,
+                              "fx": 0.9 * w, "fy": 0.9 * w, "model": "inverse_brown_conrady",
+                              "coeffs": [0] * 5}, "Tc_c2b": Tcb.tolist()}
+        rt = RuntimePolicy(path, {"cameras": {n: cam for n in rc.CAMERA_NAMES[:C]}},
+                           saliency_width="force")
+    rgb = rs.integers(0, 256, (T, C, S, S, 3), dtype=np.uint8)
+    q = np.tile(np.r_[rc.ARM_HOME, np.zeros(16)], (T, 1)).astype(np.float32)
+    tac = rs.uniform(0, 2, (T, 44)).astype(np.float32)
+    key = np.asarray(jax.random.PRNGKey(0))
+    fn = jax.jit(export.make_inference_fn(policy, chain=chain, saliency_config=sal, image_size=S,
+                                          augment=AugmentConfig(kind="none")))
+    weights = jax.device_put(export.flatten_variables(variables))
+    norm = jax.device_put(export.normalizer_arrays(nz))
+    obs = {"rgb": rgb, "joints": q, "tactile": tac, **rt._cams}
+    base = _median_ms(lambda: fn(weights, norm, obs, key), iters)
+    exported = _median_ms(lambda: rt.infer(rgb, q, tac, key)["action"], iters)
+    robot_obs = {"images": {n: rs.integers(0, 256, (h, w, 3), dtype=np.uint8)
+                            for n in rc.CAMERA_NAMES[:C]},
+                 "arm": np.rad2deg(rc.ARM_HOME), "hand": np.full(16, math.pi), "tactile": tac[0]}
+    act = _median_ms(lambda: rt.act(robot_obs).q, iters)
+    res = {"backend": jax.default_backend(), "size": size, "ddim_steps": steps,
+           "baseline_ms": base, "exported_ms": exported, "act_ms": act,
+           "exported_over_baseline": exported / base, "act_over_baseline": act / base}
+    return res
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.runtime.bench", description=__doc__.split("\n")[0])
+    p.add_argument("--size", choices=("tiny", "paper"), default="tiny")
+    p.add_argument("--steps", type=int, default=10, help="DDIM steps")
+    p.add_argument("--iters", type=int, default=20)
+    a = p.parse_args(argv)
+    r = run(a.size, a.steps, a.iters)
+    print(f"backend {r['backend']}, {r['size']} DP rgbs, DDIM {r['ddim_steps']} steps, median of {a.iters}")
+    print(f"  baseline (in-process jit)   {r['baseline_ms']:9.2f} ms")
+    print(f"  exported (RuntimePolicy.infer) {r['exported_ms']:6.2f} ms   ratio {r['exported_over_baseline']:.3f}")
+    print(f"  act (+ 640x480 preprocessing)  {r['act_ms']:6.2f} ms   ratio {r['act_over_baseline']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
