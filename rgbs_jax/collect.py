@@ -111,7 +111,7 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
     from tqdm import tqdm  # pylint: disable=import-outside-toplevel
 
     from rgbs_jax.data.storage import DatasetWriter  # pylint: disable=import-outside-toplevel
-    from rgbs_jax.experts.rollout import ExpertRunner  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.experts.rollout import runner_for  # pylint: disable=import-outside-toplevel
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
@@ -121,7 +121,7 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
     w = env.config.num_worlds
     steps = num_steps or env.episode_steps
     max_tries = max_tries or 10 * episodes + w
-    runner = ExpertRunner(env)
+    runner = runner_for(env)
     cams = env.cameras
     metadata = {"source": "rgbs_jax.collect scripted expert", "hold_steps": HOLD_STEPS,
                 "require_success": bool(require_success), "control_hz": 20.0}

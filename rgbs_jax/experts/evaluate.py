@@ -28,11 +28,11 @@ def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None 
     """
     from tqdm import tqdm  # pylint: disable=import-outside-toplevel
 
-    from rgbs_jax.experts.rollout import ExpertRunner  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.experts.rollout import runner_for  # pylint: disable=import-outside-toplevel
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
-    runner = ExpertRunner(env)
+    runner = runner_for(env)
     w = env.config.num_worlds
     steps = num_steps or env.episode_steps
     names = runner.expert.script.phase_names

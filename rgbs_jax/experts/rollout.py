@@ -9,6 +9,7 @@ episode can be replayed or resumed from its seed alone, whatever batch it ran in
 from __future__ import annotations
 
 import functools
+import weakref
 from typing import Callable
 
 import jax
@@ -99,3 +100,13 @@ class ExpertRunner:
 
         (state, es), recs = jax.lax.scan(body, (state, es), None, length=num_steps)
         return state, es, recs
+
+
+_RUNNERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def runner_for(env) -> ExpertRunner:
+    """The env's shared `ExpertRunner` (its compiled rollouts are reused across calls)."""
+    if env not in _RUNNERS:
+        _RUNNERS[env] = ExpertRunner(env)
+    return _RUNNERS[env]
