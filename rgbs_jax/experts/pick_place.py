@@ -17,10 +17,16 @@ from rgbs_jax.experts.script import Plan, Script, hand_pose, jitter_durations
 
 OPEN = hand_pose(index=(-0.25, 0, 0, 0), middle=(-0.25, 0, 0, 0), ring=(-0.25, 0, 0, 0),
                  thumb=(0, 0, -0.3, 0))
-CLOSED = hand_pose(index=(0.5, 0.22, 0.3, 0), middle=(0.5, 0, 0.3, 0), ring=(0.5, -0.22, 0.3, 0),
-                   thumb=(0, 0, 0.6, 0.3))
-PALM_X = -0.033  # palm centre behind the cube centre (m): finger pads on the -x face
-GRASP_Z = 0.19  # palm above the cube centre at the grasp (fingertips just above the table)
+# A gentle squeeze (~7 N per finger): a harder one (finger mcp 0.5, thumb mcp 0.6) makes the
+# compliant thumb slide sideways and spin the cube out. The thumb's distal joint is curled (ipl
+# 1.1) so its pad meets the cube's +x face at mid-height instead of its top edge.
+CLOSED = hand_pose(index=(0.35, 0.22, 0.3, 0), middle=(0.35, 0, 0.3, 0), ring=(0.35, -0.22, 0.3, 0),
+                   thumb=(0, 0, 0.3, 1.1))
+# Palm behind the cube centre (m): the finger pads and the thumb pad close symmetrically on it.
+PALM_X = -0.025
+# Palm above the cube centre at the grasp (m): the pads meet the cube near mid-height and the
+# fingertips are ~1 cm above the table.
+GRASP_Z = 0.16
 CARRY_Z = 0.33
 DROP_Z = 0.25  # palm above the cube's initial centre when releasing over the bin
 
