@@ -231,7 +231,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                   augment=None, sampler: str | None = None,
                   num_inference_steps: int | None = None, constant_sigma: float | None = None,
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
-                  extra: Mapping[str, Any] | None = None) -> dict:
+                  joint_ranges=None, extra: Mapping[str, Any] | None = None) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -248,6 +248,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         default the training sigma_min.
       platforms: lowering platforms of the exported functions.
       variants: which saliency variants to export ("force", "constant").
+      joint_ranges: optional (22, 2) joint limits (rad, JOINT_NAMES order, e.g.
+        `rgbs_jax.sim.model.joint_ranges(mj_model)`); the runtime refuses readings outside them.
       extra: JSON-able additions to the manifest (e.g. the checkpoint's step).
     """
     from rgbs_jax.data.augment import AugmentConfig, crop_size
@@ -268,6 +270,13 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
     camera_names = _check_args(policy_config, task=task, image_size=image_size,
                                camera_names=camera_names, augment=augment, platforms=platforms,
                                variants=variants)
+    if joint_ranges is not None:
+        joint_ranges = np.asarray(joint_ranges, np.float64)
+        if joint_ranges.shape != (rc.NUM_JOINTS, 2) or not np.all(np.isfinite(joint_ranges)) or \
+                np.any(joint_ranges[:, 0] >= joint_ranges[:, 1]):
+            raise ValueError(f"joint_ranges must be finite (22, 2) [lo, hi] rows with lo < hi, got "
+                             f"{joint_ranges.tolist()}")
+        joint_ranges = joint_ranges.tolist()
     policy_config = _with_sampler(policy_config, sampler, num_inference_steps)
     policy = Policy(policy_config)
     weights = flatten_variables(variables)
@@ -301,6 +310,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         "augment": dataclasses.asdict(augment),
         "camera_names": list(camera_names),
         "joint_names": list(rc.JOINT_NAMES),
+        "joint_ranges": joint_ranges,
         "tactile_nodes": tactile_nodes(kinematic_chain),
         "kinematic_chain": kinematic_chain.to_dict(),
         "world_from_base": world_from_base(kinematic_chain).tolist(),
@@ -335,7 +345,7 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
     """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
     from rgbs_jax.checkpoint import load_policy  # training stack, only needed here
     from rgbs_jax.kinematics import KinematicChain
-    from rgbs_jax.sim.model import load_model
+    from rgbs_jax.sim.model import joint_ranges, load_model
     from envs.tasks import get_task
 
     lp = load_policy(checkpoint)
@@ -345,12 +355,13 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
             kw["sampler"] = cfg.eval.sampler
         if kw.get("num_inference_steps") is None:
             kw["num_inference_steps"] = cfg.eval.num_inference_steps
-    chain = KinematicChain.from_mujoco(load_model(get_task(cfg.task)))
+    mj_model = load_model(get_task(cfg.task))
+    chain = KinematicChain.from_mujoco(mj_model)
     return export_policy(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
                          saliency_config=cfg.saliency, image_size=cfg.data.image_size,
                          camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
                          kinematic_chain=chain, out_path=out_path,
-                         augment=cfg.data.augment_config(),
+                         augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
                          extra={"checkpoint": {"path": lp.path, "step": lp.step,
                                                "run_name": cfg.name}}, **kw)
 

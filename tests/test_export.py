@@ -72,7 +72,7 @@ def test_manifest_contents(small_export, model_and_chain):
     assert m["image_size"] == m["policy_image_size"] == 64 and m["camera_names"] == ["front", "side"]
     assert (m["obs_horizon"], m["action_horizon"], m["n_action_steps"]) == (1, 1, 1)
     assert m["sampler"]["name"] == "deterministic" and m["control_hz"] == 20.0
-    assert m["note"] == "test" and m["platforms"] == ["cpu", "cuda"]
+    assert m["note"] == "test" and m["platforms"] == ["cpu", "cuda"] and m["joint_ranges"] is None
     # the 44 nodes, against MuJoCo's own site tables
     assert [n["name"] for n in m["tactile_nodes"]] == list(rc.TACTILE_NODE_NAMES)
     for n in m["tactile_nodes"]:
@@ -117,6 +117,7 @@ def test_bad_arguments_refused(model_and_chain, tmp_path):
         (dict(variants=("blurry",)), "variants must be a non-empty subset"),
         (dict(sampler="ddim"), "apply to the diffusion head only"),
         (dict(constant_sigma=-1.0), "constant_sigma must be a finite number > 0"),
+        (dict(joint_ranges=np.zeros((22, 2))), "joint_ranges must be finite"),
     ]
     for over, match in cases:
         with pytest.raises(ValueError, match=match):
@@ -165,6 +166,8 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     from rgbs_jax.runtime import read_artifact
     m, _ = read_artifact(out)
     assert m["checkpoint"]["step"] == 7 and m["task"] == "cube_push" and m["platforms"] == ["cpu"]
+    from rgbs_jax.sim.model import joint_ranges
+    np.testing.assert_allclose(m["joint_ranges"], joint_ranges(model_and_chain[0]), atol=1e-6)
     assert m["sampler"] == {"name": cfg.eval.sampler, "num_inference_steps": cfg.eval.num_inference_steps,
                             "num_train_timesteps": pc.head_config.num_train_timesteps}
     assert (m["image_size"], m["policy_image_size"]) == (S, s)

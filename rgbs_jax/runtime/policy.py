@@ -150,10 +150,13 @@ class RuntimePolicy:
       n_execute: actions of each chunk that `step` executes before replanning (default the
         artifact's n_action_steps; the paper deploys DP with 8).
       seed: seed of the sampling key (advanced at every prediction).
+      joint_margin: tolerance (rad) on the manifest's joint ranges (readings further outside are
+        refused: e.g. LEAP positions passed without the +pi offset).
     """
 
     def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
-                 saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0):
+                 saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0,
+                 joint_margin: float = 0.05):
         self.arm_unit = conv.check_arm_unit(arm_unit)
         if saliency_width not in SALIENCY_WIDTHS:
             raise ValueError(f"saliency_width must be one of {SALIENCY_WIDTHS}, got "
@@ -178,6 +181,10 @@ class RuntimePolicy:
         self.n_action_steps = int(m["n_action_steps"])
         self.control_hz = float(m["control_hz"])
         self.tactile_node_names = tuple(n["name"] for n in m["tactile_nodes"])
+        self.joint_ranges = None
+        if m.get("joint_ranges") is not None:
+            r = np.asarray(m["joint_ranges"], np.float64)
+            self.joint_ranges = np.stack([r[:, 0] - joint_margin, r[:, 1] + joint_margin], -1)
         if n_execute is None:
             n_execute = self.n_action_steps
         if isinstance(n_execute, bool) or not isinstance(n_execute, int) or not (
@@ -252,8 +259,28 @@ class RuntimePolicy:
         hand = _check_readings("hand", observation["hand"], conv.NUM_HAND)
         tactile = _check_readings("tactile", observation["tactile"], len(self.tactile_node_names))
         joints = conv.robot_to_sim(arm, hand, self.arm_unit)
+        self._check_ranges(joints, arm, hand)
         return {"rgb": np.stack(rgb), "joints": joints.astype(np.float32),
                 "tactile": tactile.astype(np.float32)}
+
+    def _check_ranges(self, joints, arm, hand) -> None:
+        if self.joint_ranges is None:
+            return
+        lo, hi = self.joint_ranges[:, 0], self.joint_ranges[:, 1]
+        bad = np.flatnonzero((joints < lo) | (joints > hi))
+        if bad.size == 0:
+            return
+        i = int(bad[0])
+        (alo, hlo), (ahi, hhi) = (conv.sim_to_robot(lo, self.arm_unit),
+                                  conv.sim_to_robot(hi, self.arm_unit))
+        if i < conv.NUM_ARM:
+            raise ValueError(f"observation['arm'][{i}] (joint{i + 1}) = {arm[i]:.4g} {self.arm_unit} "
+                             f"is outside the joint range [{alo[i]:.4g}, {ahi[i]:.4g}] "
+                             f"{self.arm_unit} (arm_unit={self.arm_unit!r})")
+        k = int(conv.SIM_FROM_LEAP[i - conv.NUM_ARM])  # LEAP motor of sim joint i
+        raise ValueError(f"observation['hand'][{k}] (LEAP motor {conv.LEAP_MOTOR_NAMES[k]}) = "
+                         f"{hand[k]:.4g} rad is outside the joint range [{hlo[k]:.4g}, {hhi[k]:.4g}]"
+                         " (LEAP convention: the flat hand reads pi)")
 
     def to_robot(self, q, t0: float) -> ActionChunk:
         """(n, 22) model-convention targets -> ActionChunk in the robot's conventions."""

@@ -20,7 +20,7 @@ def _build(tmp_dir):
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.saliency.config import SaliencyConfig
-    from rgbs_jax.sim.model import home_qpos, load_model
+    from rgbs_jax.sim.model import home_qpos, joint_ranges, load_model
 
     mj_model = load_model(get_task("pick_place"))
     chain = KinematicChain.from_mujoco(mj_model)
@@ -50,7 +50,7 @@ def _build(tmp_dir):
     manifest = export_policy(pc, variables, normalizer, task="pick_place", saliency_config=saliency,
                              image_size=RENDER_SIZE, camera_names=("front", "side"),
                              kinematic_chain=chain, out_path=path, augment=CROP,
-                             constant_sigma=6.0)
+                             constant_sigma=6.0, joint_ranges=joint_ranges(mj_model))
     return types.SimpleNamespace(path=path, manifest=manifest, policy=policy, variables=variables,
                                  normalizer=normalizer, saliency=saliency, chain=chain,
                                  mj_model=mj_model, config=pc, home=home)

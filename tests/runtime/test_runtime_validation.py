@@ -65,6 +65,20 @@ def test_bad_observations_refused(rt, over, err, match):
     assert len(rt.history) == 0  # nothing half-pushed
 
 
+def test_out_of_range_joints_refused(rt):
+    # the hand in sim convention (flat = 0) instead of LEAP's (flat = pi)
+    with pytest.raises(ValueError, match=r"observation\['hand'\]\[\d+\] \(LEAP motor \w+\) = 0 rad is "
+                       r"outside the joint range .* flat hand reads pi"):
+        rt.act(_obs(hand=np.zeros(16)))
+    arm = np.zeros(6)
+    arm[2] = 30.0  # joint3 allows [-225, 11] degrees (+ 0.05 rad margin)
+    with pytest.raises(ValueError, match=r"observation\['arm'\]\[2\] \(joint3\) = 30 deg is outside "
+                       r"the joint range \[-2\d\d(\.\d+)?, 1\d(\.\d+)?\] deg"):
+        rt.act(_obs(arm=arm))
+    assert len(rt.history) == 0
+    assert rt.joint_ranges.shape == (22, 2)
+
+
 def test_missing_keys_and_bad_infer_shapes(rt):
     obs = _obs()
     del obs["hand"]
