@@ -201,28 +201,18 @@ def make_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), ("data",))
 
 
-def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
-                    mesh: Mesh | None = None) -> Callable:
-    """The pure step (state, dd, normalizer) -> (state, metrics), not yet jitted.
+def make_update(cfg: TrainConfig, policy, tx: optax.GradientTransformation) -> Callable:
+    """The pure update (state, raw batch from `sample_batch`) -> (state, metrics).
 
-    The sampled batch is constrained to be sharded over the mesh's "data" axis (if a mesh is given).
+    Keys: (rng', k_data, k_aug, k_loss) = split(state.rng, 4); k_data is the sampling key of
+    `make_train_step` (unused here), rng' becomes the new state's key.
     """
-    from rgbs_jax.data.loader import sample_batch
-    batch_size = cfg.train.batch_size
-
-    def shard(x):
-        if mesh is None or x.ndim == 0:
-            return x
-        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, P("data")))
-
-    def step_fn(state: TrainState, dd, normalizer):
-        rng, k_data, k_aug, k_loss = jax.random.split(state.rng, 4)
-        raw = jax.tree_util.tree_map(shard, sample_batch(dd, k_data, batch_size, normalizer))
+    def update(state: TrainState, raw: dict):
+        rng, _, k_aug, k_loss = jax.random.split(state.rng, 4)
         batch = batch_from_windows(raw, cfg, k_aug, train=True)
 
         def loss_fn(params):
-            loss, terms = policy.compute_loss(variables_of(params, state.extra), batch, k_loss, train=True)
-            return loss, terms
+            return policy.compute_loss(variables_of(params, state.extra), batch, k_loss, train=True)
 
         (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -235,6 +225,30 @@ def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
         new = TrainState(step=state.step + 1, params=params, opt_state=opt_state, ema=ema,
                          extra=state.extra, rng=rng)
         return new, metrics
+
+    return update
+
+
+def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
+                    mesh: Mesh | None = None) -> Callable:
+    """The pure step (state, dd, normalizer) -> (state, metrics), not yet jitted: samples the
+    batch on device with k_data (see `make_update`) and applies the update.
+
+    The sampled batch is constrained to be sharded over the mesh's "data" axis (if a mesh is given).
+    """
+    from rgbs_jax.data.loader import sample_batch
+    batch_size = cfg.train.batch_size
+    update = make_update(cfg, policy, tx)
+
+    def shard(x):
+        if mesh is None or x.ndim == 0:
+            return x
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, P("data")))
+
+    def step_fn(state: TrainState, dd, normalizer):
+        _, k_data, _, _ = jax.random.split(state.rng, 4)
+        raw = jax.tree_util.tree_map(shard, sample_batch(dd, k_data, batch_size, normalizer))
+        return update(state, raw)
 
     return step_fn
 

@@ -1,0 +1,239 @@
+"""Training and evaluation throughput, DP inference latency: `python -m rgbs_jax.bench.train`.
+
+    python -m rgbs_jax.bench.train [--configs cpu paper] [--train-steps N] [--eval-worlds W]
+                                   [--eval-steps T] [--latency-runs R] [--skip-eval] [--json OUT]
+
+Per config ("cpu": the CPU preset; "paper": the paper's DP, Table 6; default both on a GPU, "cpu"
+only on a CPU), on the default device(s), each against a baseline measured in the same run:
+
+  train     steps/s of the jitted training step (batch sampled on device, `train._build`) vs. a
+            host data loader feeding the same jitted update (NumPy gather of the windows and
+            normalization, `device_put` each step): ratio = on-device / host-loader.
+  eval      env-steps/s (worlds x steps / s) of the closed-loop rollout with policy inference
+            (`evaluate.make_rollout`) vs. the same env rolled out with a constant action (physics,
+            touch, render only): ratio = with policy / physics only (<= 1: the policy's cost).
+  latency   ms per action chunk (batch 1, median of R runs) of DP sampling with DDPM-100 and DDIM-10
+            vs. the paper's 85 ms per step on an RTX 4090: ratio = 85 / ours (> 1: faster).
+
+Training and evaluation run on synthetic data / freshly initialised weights: throughput does not
+depend on the values. Timings exclude compilation (one warm-up call) and use block_until_ready.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import statistics
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rgbs_jax import train as T
+from rgbs_jax.config import load_config
+
+PAPER_DP_MS = 85.0  # paper Sec. 5 / App.: DP inference per step, RTX 4090
+
+
+def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: int = 40, contacts: int = 64):
+    from envs.robot import constants as rc
+    from rgbs_jax.data.storage import DatasetSchema, DatasetWriter
+    schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
+                           image_size=(image_size, image_size), num_contacts=contacts,
+                           tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
+    rng = np.random.default_rng(0)
+    f, c = 1.2 * image_size, (image_size - 1) / 2
+    K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+    with DatasetWriter(path, schema, {"collector": "bench"}) as w:
+        for e in range(episodes):
+            mask = rng.random((length, contacts)) < 0.3
+            w.append_episode({
+                "rgb": rng.integers(0, 256, (length, 2, image_size, image_size, 3), dtype=np.uint8),
+                "proprio": rng.normal(size=(length, 22)).astype(np.float32),
+                "action": rng.normal(size=(length, 22)).astype(np.float32),
+                "tactile": np.abs(rng.normal(size=(length, 44))).astype(np.float32),
+                "contact_pos": rng.uniform(-0.2, 0.2, (length, contacts, 3)).astype(np.float32),
+                "contact_force": np.zeros((length, contacts, 3), np.float32),
+                "contact_mag": (np.abs(rng.normal(size=(length, contacts))) * mask).astype(np.float32),
+                "contact_mask": mask,
+            }, {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2), "t": np.array([[0, 0, 1.0]] * 2),
+                "seed": e, "init_state": np.zeros(2), "task": "pick_place"})
+    return path
+
+
+def _time(fn, n: int) -> float:
+    """Seconds per call over n calls (fn returns something to block on)."""
+    jax.block_until_ready(fn())
+    t0 = time.perf_counter()
+    for _ in range(n):
+        out = fn()
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / n
+
+
+def _host_batch(host, ids, normalizer, n_obs):
+    """NumPy version of `gather_windows` (the host-loader baseline)."""
+    e = host["window_episode"][ids]
+    s, end = host["episode_start"][e], host["episode_end"][e]
+    pos = host["window_start"][ids][:, None] + np.arange(host["horizon"])[None]
+    frames = np.clip(pos, s[:, None], end[:, None] - 1)
+    of = frames[:, :n_obs]
+    stats = {k: {n: np.asarray(v) for n, v in d.items()} for k, d in normalizer.stats.items()}
+    norm = lambda k, x: x * stats[k]["scale"] + stats[k]["offset"]  # noqa: E731
+    obs = {"rgb": host["rgb"][of].astype(np.float32) / 255.0,
+           "proprio": norm("proprio", host["proprio"][of]), "tactile": norm("tactile", host["tactile"][of]),
+           "contact_pos": host["contact_pos"][of], "contact_mag": host["contact_mag"][of],
+           "contact_mask": host["contact_mask"][of]}
+    return {"obs": obs, "action": norm("action", host["action"][frames]),
+            "is_pad": (pos < s[:, None]) | (pos >= end[:, None]),
+            "camera": {"K": host["K"][e], "R": host["R"][e], "t": host["t"][e]},
+            "episode": e, "step": pos[:, n_obs - 1] - s}
+
+
+def bench_train(cfg, dataset: str, steps: int) -> dict:
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    mesh = T.make_mesh()
+    dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
+    policy, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
+    holder = {"s": T.replicate(init_host, mesh)}
+
+    def device_step():
+        holder["s"], m = step_fn(holder["s"], dd, normalizer)
+        return m["train/loss"]
+
+    sec = _time(device_step, steps)
+    # baseline: host loader + the same update, jitted with the state donated
+    tx = T.make_optimizer(cfg, policy.trainable_mask(init_host.params))
+    update = jax.jit(T.make_update(cfg, policy, tx), donate_argnums=(0,))
+    host = {k: np.asarray(v) for k, v in dd.data.items()}
+    for k in ("window_episode", "window_start", "episode_start", "episode_end", "K", "R", "t"):
+        host[k] = np.asarray(getattr(dd, k))
+    host["horizon"] = dd.horizon
+    rng = np.random.default_rng(0)
+    holder["s"] = T.replicate(init_host, mesh)
+    n_obs, B = cfg.policy_config.obs_horizon, cfg.train.batch_size
+
+    def host_step():
+        ids = rng.integers(0, host["window_start"].shape[0], B)
+        raw = jax.device_put(_host_batch(host, ids, normalizer, n_obs))
+        holder["s"], m = update(holder["s"], raw)
+        return m["train/loss"]
+
+    base = _time(host_step, steps)
+    return {"steps_per_s": 1 / sec, "baseline_steps_per_s": 1 / base, "ratio": base / sec,
+            "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
+
+
+def bench_eval(cfg, variables, normalizer, worlds: int, steps: int) -> dict:
+    from rgbs_jax import evaluate as E
+    from rgbs_jax.policy import Policy
+    from rgbs_jax.sim import env as env_lib
+    from rgbs_jax.sim import make_env
+    pc = E._with_sampler(cfg.policy_config, cfg.eval.sampler, cfg.eval.num_inference_steps)
+    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency)
+    from envs.tasks import get_task
+    states = get_task(cfg.task).eval_states
+    init = jnp.asarray(np.resize(states, (worlds, 2)), jnp.float32)
+    occl = jnp.asarray(np.arange(worlds) % 2 == 1)
+    run = E.make_rollout(env, Policy(pc), cfg, normalizer, steps, (0,), steps)
+    with_policy = _time(lambda: run(variables, init, occl, jax.random.PRNGKey(0))["success"], 1)
+    home = env.qpos_home[:22]
+
+    @jax.jit
+    def physics_only(init, occl):
+        s = jax.vmap(env.reset_to)(init, occl)
+        s, _ = env_lib.rollout(env, s, lambda s, t: jnp.broadcast_to(home, (worlds, 22)), steps)
+        return s.ever_success
+
+    base = _time(lambda: physics_only(init, occl), 1)
+    return {"env_steps_per_s": worlds * steps / with_policy, "baseline_env_steps_per_s": worlds * steps / base,
+            "ratio": base / with_policy, "policy": f"{pc.head_config.sampler}-{pc.head_config.num_inference_steps or pc.head_config.num_train_timesteps}"}
+
+
+def bench_latency(cfg, runs: int) -> list[dict]:
+    from rgbs_jax.models import fusion as F
+    from rgbs_jax.policy import Policy
+    out = []
+    pc0 = cfg.policy_config
+    obs = F.example_obs(pc0.fusion, batch=1, obs_steps=pc0.obs_horizon)
+    variables = None
+    for sampler, k in (("ddpm", 100), ("ddim", 10)):
+        pc = pc0.replace(head_config=dataclasses.replace(pc0.head_config, sampler=sampler, num_inference_steps=k))
+        pol = Policy(pc)
+        if variables is None:
+            variables = jax.jit(pol.init)(jax.random.PRNGKey(0), obs)
+        fn = jax.jit(pol.predict_action_chunk)
+        key = jax.random.PRNGKey(1)
+        jax.block_until_ready(fn(variables, obs, key))
+        times = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(variables, obs, key))
+            times.append(time.perf_counter() - t0)
+        ms = 1000 * statistics.median(times)
+        out.append({"sampler": f"{sampler.upper()}-{k}", "ms": ms, "ratio_vs_paper": PAPER_DP_MS / ms})
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.bench.train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--configs", nargs="+", choices=("cpu", "paper"))
+    p.add_argument("--train-steps", type=int, default=10)
+    p.add_argument("--eval-worlds", type=int, default=None, help="default 8 on CPU, 64 on GPU")
+    p.add_argument("--eval-steps", type=int, default=None, help="default 16 on CPU, 64 on GPU")
+    p.add_argument("--latency-runs", type=int, default=5)
+    p.add_argument("--skip-eval", action="store_true")
+    p.add_argument("--skip-latency", action="store_true")
+    p.add_argument("--json", help="also write the results here")
+    a = p.parse_args(argv)
+    gpu = jax.default_backend() != "cpu"
+    configs = a.configs or (["cpu", "paper"] if gpu else ["cpu"])
+    worlds = a.eval_worlds or (64 if gpu else 8)
+    esteps = a.eval_steps or (64 if gpu else 16)
+    dev = jax.devices()[0]
+    print(f"device: {len(jax.devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    results = {"device": dev.device_kind, "num_devices": len(jax.devices()), "configs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in configs:
+            cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
+            ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
+            cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"])
+            r = {"train": bench_train(cfg, ds, a.train_steps)}
+            variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
+            tr = r["train"]
+            print(f"[{name}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
+                  f"(host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x)")
+            if not a.skip_eval:
+                r["eval"] = bench_eval(cfg, variables, normalizer, worlds, esteps)
+                ev = r["eval"]
+                print(f"[{name}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
+                      f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
+                      f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})")
+            if not a.skip_latency:
+                r["latency"] = bench_latency(cfg, a.latency_runs)
+                for row in r["latency"]:
+                    print(f"[{name}] latency {row['sampler']:>8s}: {row['ms']:.1f} ms per chunk "
+                          f"(paper {PAPER_DP_MS:.0f} ms on RTX 4090; ratio {row['ratio_vs_paper']:.2f}x)")
+            results["configs"][name] = r
+    print("\n| config | train steps/s | host-loader | ratio | eval env-steps/s | physics-only | ratio | "
+          "DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, r in results["configs"].items():
+        tr, ev, lat = r["train"], r.get("eval"), r.get("latency")
+        evs = (f"{ev['env_steps_per_s']:.1f} | {ev['baseline_env_steps_per_s']:.1f} | {ev['ratio']:.2f}"
+               if ev else "- | - | -")
+        ls = (f"{lat[0]['ms']:.1f} | {lat[1]['ms']:.1f} | {lat[0]['ratio_vs_paper']:.2f}x / {lat[1]['ratio_vs_paper']:.2f}x"
+              if lat else "- | - | -")
+        print(f"| {name} | {tr['steps_per_s']:.3f} | {tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x | {evs} | {ls} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

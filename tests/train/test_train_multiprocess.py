@@ -1,0 +1,89 @@
+"""Subprocess tests: data-parallel training on 4 host CPU devices equals 1 device; a run killed
+with SIGKILL resumes bit-for-bit with at most one save interval lost and no corrupt checkpoint."""
+
+import csv
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+from rgbs_train_testutil import write_dataset
+
+from rgbs_jax import checkpoint as ckpt
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CHILD = os.path.join(HERE, "rgbs_train_child.py")
+
+
+def _env(tmp_path, devices=None):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = HERE + os.pathsep + env.get("PYTHONPATH", "")
+    env["JAX_PLATFORMS"] = "cpu"
+    # the resumed child reuses the killed child's compilation
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    if devices:
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    return env
+
+
+@pytest.mark.slow
+def test_sharded_step_on_4_devices_equals_1(tmp_path):
+    ds = write_dataset(tmp_path / "demos.zarr")
+    p = subprocess.run([sys.executable, CHILD, "shard", str(tmp_path), str(ds)], env=_env(tmp_path, 4),
+                       capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr[-3000:]
+    import json
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    # Same math, different reduction order over the sharded batch: equal to float32 round-off.
+    assert r["max_abs_diff"] <= 1e-4 * max(r["scale"], 1.0), r
+    assert abs(r["loss1"] - r["loss4"]) <= 1e-4 * abs(r["loss1"]), r
+
+
+def _csv_steps(run_dir):
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [int(r["step"]) for r in csv.DictReader(f)]
+
+
+@pytest.mark.slow
+def test_sigkill_during_training_resumes_bit_for_bit(tmp_path):
+    ds = write_dataset(tmp_path / "demos.zarr")
+    steps, every = 60, 2
+    run_dir = tmp_path / "killed"
+    args = [sys.executable, CHILD, "train", str(tmp_path), str(ds)]
+    child = subprocess.Popen(args + ["killed", str(steps), str(every)], env=_env(tmp_path),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 900
+    while ckpt.latest_step(run_dir) is None:
+        assert child.poll() is None, child.stderr.read()[-3000:]
+        assert time.time() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, 1.0))  # somewhere in the middle of steps and saves
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert child.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    last = ckpt.latest_step(run_dir)
+    reached = max(_csv_steps(run_dir))
+    assert last < steps and reached - last <= every, (last, reached)
+    for s in sorted(int(p) for p in os.listdir(run_dir / "checkpoints") if p.isdigit()):
+        assert ckpt.load_policy(run_dir, step=s).step == s  # every committed checkpoint is whole
+    p = subprocess.run(args + ["killed", str(steps), str(every)], env=_env(tmp_path), capture_output=True,
+                       text=True, timeout=1200)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert f"resumed {run_dir} from step {last}" in p.stdout
+    ref = subprocess.run(args + ["whole", str(steps), str(every)], env=_env(tmp_path), capture_output=True,
+                         text=True, timeout=1200)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    a, b = ckpt.load_policy(run_dir), ckpt.load_policy(tmp_path / "whole")
+    assert a.step == b.step == steps
+    for x, y in zip(jax.tree_util.tree_leaves(a.variables), jax.tree_util.tree_leaves(b.variables)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert _csv_steps(run_dir) == list(range(1, steps + 1))
