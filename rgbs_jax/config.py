@@ -90,7 +90,7 @@ class DataConfig:
       num_demos: episodes to collect when the dataset is missing (None: the task's paper count).
       image_size: stored / simulated image side (px); the policy sees the augmented crop.
       augment, crop_ratio, pad: `rgbs_jax.data.AugmentConfig` (crop 0.95 as diffusion_policy).
-      val_ratio: fraction of episodes held out for the validation loss (0: none).
+      collect_worlds: worlds simulated together when collecting the missing dataset.
     """
 
     dataset: str | None = None
@@ -99,7 +99,7 @@ class DataConfig:
     augment: str = "crop"
     crop_ratio: float = 0.95
     pad: int = 4
-    val_ratio: float = 0.0
+    collect_worlds: int = 16
 
     def __post_init__(self):
         if self.dataset is not None and not isinstance(self.dataset, str):
@@ -111,8 +111,7 @@ class DataConfig:
         if not (isinstance(self.crop_ratio, (int, float)) and 0 < self.crop_ratio <= 1):
             raise _err("data.crop_ratio", self.crop_ratio, "in (0, 1]")
         _pos_int("data.pad", self.pad, 0)
-        if not (isinstance(self.val_ratio, (int, float)) and 0 <= self.val_ratio < 1):
-            raise _err("data.val_ratio", self.val_ratio, "in [0, 1)")
+        _pos_int("data.collect_worlds", self.collect_worlds)
 
     def augment_config(self):
         from rgbs_jax.data.augment import AugmentConfig
@@ -456,7 +455,7 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
         base["policy"]["size"] = "paper"
         return base
     base["policy"]["size"] = "tiny"
-    base["data"] = {"num_demos": 6, "image_size": 64}
+    base["data"] = {"num_demos": 6, "image_size": 64, "collect_worlds": 6}
     base["optim"] = {"warmup_steps": 100, "ema_decay": 0.999}
     if head == "act":
         base["optim"]["lr"] = 1e-4   # 1e-5 is too slow to learn anything in 2000 steps

@@ -280,17 +280,12 @@ def ensure_dataset(cfg: TrainConfig) -> str:
     except ImportError as e:
         raise FileNotFoundError(f"dataset {path!r} is missing and rgbs_jax.collect is not available "
                                 f"to collect it ({e})") from None
-    print(f"dataset {path} missing: collecting {cfg.num_demos} demonstrations of {cfg.task} "
-          f"at {cfg.data.image_size} px")
-    fn = collect_lib.collect
-    want = dict(task=cfg.task, episodes=cfg.num_demos, num_episodes=cfg.num_demos, out=path,
-                path=path, image_size=cfg.data.image_size, seed=cfg.train.seed,
-                saliency_config=cfg.saliency)
-    params = inspect.signature(fn).parameters
-    kw = {k: v for k, v in want.items() if k in params}
-    if any(p.kind == p.VAR_KEYWORD for p in params.values()):
-        kw = {k: want[k] for k in ("task", "episodes", "out", "image_size")}
-    fn(**kw)
+    from rgbs_jax.sim import make_env
+    worlds = min(cfg.data.collect_worlds, cfg.num_demos)
+    print(f"dataset {path} missing: collecting {cfg.num_demos} demonstrations of {cfg.task} at "
+          f"{cfg.data.image_size} px in {worlds} worlds")
+    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, tactile=True, render=True)
+    collect_lib.collect(env, path, cfg.num_demos, seed=cfg.train.seed)
     return path
 
 
