@@ -25,6 +25,17 @@ Inside, in the order training and evaluation use: FK of the 44 tactile nodes fro
 sim, training and runtime), the evaluation-mode augmentation (centre crop S -> s), normalization,
 `Policy.predict_action_chunk`, unnormalization. Two variants are exported: "force" (the training
 SaliencyConfig) and "constant" (sigma_min = sigma_max, the real robot's constant width; App. A.2).
+
+ONNX (LeRobot issues #3146, #3493) is not produced. The only JAX -> ONNX converter on PyPI,
+`jax2onnx` 0.17.1, needs flax, equinox, dm-pix, onnx, onnx-ir, onnxruntime, orbax-export,
+huggingface-hub and netron and pins orbax-checkpoint < 0.11.37 (0.12 is installed here), so it is
+not a dependency of this package. What it could not express faithfully even when installed: the
+sampler's noise. The DDPM/DDIM chain draws from threefry2x32 keys (`random_bits`), which jax2onnx
+lowers to ONNX `RandomUniform` with no key, so an ONNX graph would not reproduce the JAX actions
+for a given key (the round-trip test's criterion). The rest of the step (FK, projection, saliency
+rendering, ResNet, U-Net denoiser, the `lax.scan` of the sampler as an ONNX `Loop`) uses ordinary
+ops (the exported StableHLO has no custom calls); exporting it to ONNX would need the noise passed
+in as an input.
 """
 
 from __future__ import annotations
