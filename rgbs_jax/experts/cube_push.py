@@ -27,7 +27,7 @@ PUSHER = hand_pose(index=(0.0, 0.45, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0),
                    ring=(0.0, -0.45, 0.0, 0.0), thumb=(0.0, 0.0, -0.3, 0.0))
 PUSH_SPEED = 0.0  # mean pushing speed [m per control step]; 0: fixed push duration
 TWIST = -math.pi / 2  # palm turned to face -y
-FACE_Y = 0.021  # the fingers' back surface, +y of the palm centre once turned (m)
+FACE_Y = 0.021  # the pusher's front (the fingers' backs), +y of the palm centre once turned (m)
 CLEAR = 0.015  # gap between the cube's -y face and the pusher before the push (m)
 # Palm height [m]: fingertips ~1.3 cm above the table. The push should act below the cube's
 # centre: with friction 1 a 5 cm cube tips over when pushed above half its width (2.5 cm).
@@ -83,4 +83,6 @@ def track(expert, es, qpos):
     return es.plan.pivot.at[0].add(jnp.where(on, TRACK_GAIN * jnp.clip(err, -0.01, 0.01), 0.0))
 
 
-SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES, track=track)
+# A small sag-correction cap: a large one winds up while the fingers press on the cube and
+# the table, and the hand then rides onto the cube and tips it over.
+SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES, track=track, bias_limit=0.015)

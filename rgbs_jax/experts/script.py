@@ -111,6 +111,8 @@ class Script:
       max_retries: retries allowed before the expert goes on to the final phases regardless.
       track: optional (expert, expert_state, qpos) -> pivot (3,): closed-loop correction of the
         pivot from the measured state (e.g. keep the pusher centred on the moving cube).
+      bias_limit: cap [m] on each axis of the sag correction (see `ExpertState.bias`); small for
+        tasks that press on things (the integrator winds up against a contact).
     """
 
     build_plan: Callable
@@ -120,6 +122,7 @@ class Script:
     retry_offset: Callable | None = None
     max_retries: int = 0
     track: Callable | None = None
+    bias_limit: float = 0.03
 
 
 def jitter_durations(rng, dur, low=0.85, high=1.2) -> jax.Array:
@@ -136,12 +139,13 @@ class ScriptedExpert:
     """
 
     def __init__(self, env, script: Script, *, ik_iters: int = 3, bias_gain: float = 0.3,
-                 bias_limit: float = 0.03):
+                 bias_limit: float | None = None):
         self.env = env
         self.script = script
         self.chain = KinematicChain.from_mujoco(env.mj_model)
         self.ik_iters = ik_iters
-        self.bias_gain, self.bias_limit = bias_gain, bias_limit
+        self.bias_gain = bias_gain
+        self.bias_limit = script.bias_limit if bias_limit is None else bias_limit
         self.success_fn = env.task.success
         jr = np.asarray(env.mj_model.jnt_range[:rc.NUM_JOINTS], np.float32)
         self.joint_low, self.joint_high = jnp.asarray(jr[:, 0]), jnp.asarray(jr[:, 1])
