@@ -1,0 +1,51 @@
+"""The scripted experts succeed from demo-range initial states, run against MuJoCo C physics (the
+same model the MJX env steps; fast on a CPU). The batched MJX path is in test_expert_rollout.py."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from envs.tasks import TASKS
+from mujoco_expert_util import make_host_expert, run_mujoco_episode
+
+TASK_NAMES = sorted(TASKS)
+
+
+def _episode(task, seed):
+    env, expert = make_host_expert(task)
+    rng = np.random.default_rng(seed)
+    init = rng.uniform(env.task.demo_low, env.task.demo_high).astype(np.float32)
+    d, log, es = run_mujoco_episode(env, expert, init, jax.random.PRNGKey(seed),
+                                    env.task.episode_steps)
+    return env, d, log, es
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_succeeds_from_a_seeded_demo_state(task):
+    env, d, log, es = _episode(task, seed=11)
+    phases = [p for p, _ in log]
+    assert bool(es.finished), f"{task}: script did not finish, phases {sorted(set(phases))}"
+    assert log[-1][1], f"{task}: not successful at the end (object qpos {d.qpos[22:25]})"
+    # the phases run in order (a retry may jump back, rotate_cross only)
+    if task != "rotate_cross":
+        assert phases == sorted(phases)
+    first = next(t for t, (_, s) in enumerate(log) if s)
+    assert first < env.task.episode_steps - 20, "success reached with too little margin"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_succeeds_from_corner_and_random_demo_states(task):
+    env, expert = make_host_expert(task)
+    lo, hi = np.asarray(env.task.demo_low), np.asarray(env.task.demo_high)
+    inits = [lo, hi, np.array([lo[0], hi[1]]), np.array([hi[0], lo[1]])]
+    inits += list(np.random.default_rng(3).uniform(lo, hi, size=(4, 2)))
+    failed = []
+    for i, init in enumerate(inits):
+        d, log, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32),
+                                       jax.random.PRNGKey(100 + i), env.task.episode_steps)
+        if not log[-1][1]:
+            failed.append((tuple(np.round(init, 3)), d.qpos[22:25].round(3).tolist()))
+    assert not failed, f"{task}: failed from {failed}"
