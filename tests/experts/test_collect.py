@@ -94,23 +94,23 @@ def test_bad_input_is_refused(env_factory, tmp_path, capsys):
     with pytest.raises(SystemExit):
         collect_lib.main(["--task", TASK, "--episodes", "0"])
     assert "--episodes must be >= 1, got 0" in capsys.readouterr().err
-    locked = tmp_path / "ro"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
-        if os.access(locked, os.W_OK):
-            pytest.skip("running as a user who can write anywhere (root)")
-        with pytest.raises(SystemExit):
-            collect_lib.main(["--task", TASK, "--out", str(locked / "d.zarr")])
-        assert "not writable" in capsys.readouterr().err
-        with pytest.raises(ValueError, match="not writable"):
-            collect_lib.check_out_dir(locked / "sub" / "d.zarr")
-    finally:
-        locked.chmod(0o700)
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(ValueError, match="not a directory"):
         collect_lib.check_out_dir(f)
+    # a path under a regular file can never be created (even by root)
+    with pytest.raises(SystemExit):
+        collect_lib.main(["--task", TASK, "--out", str(f / "d.zarr")])
+    assert f"--out {str(f / 'd.zarr')!r} is not writable" in capsys.readouterr().err
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if not os.access(locked, os.W_OK):  # (root may write anywhere)
+            with pytest.raises(ValueError, match="not writable"):
+                collect_lib.check_out_dir(locked / "sub" / "d.zarr")
+    finally:
+        locked.chmod(0o700)
     env = env_factory(TASK)
     with pytest.raises(ValueError, match="episodes must be a positive int, got 0"):
         collect_lib.collect(env, tmp_path / "x.zarr", 0)
