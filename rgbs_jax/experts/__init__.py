@@ -3,9 +3,11 @@
 `make_expert(env) -> (init_fn, act_fn)`: pure one-world functions,
   init_fn(rng, env_state) -> expert_state
   act_fn(expert_state, env_state) -> (expert_state, action (22,))
-to vmap over worlds inside a scan-of-vmap rollout (`run_expert`). Modules: `ik` (DLS inverse
-kinematics of the palm), `script` (the waypoint phase machine shared by all tasks), one module per
-task with its waypoints, `rollout` (batched expert rollouts), `evaluate` (success-rate CLI).
+to vmap over worlds inside a scan-of-vmap rollout (`rollout.ExpertRunner`). Modules: `ik` (DLS
+inverse kinematics of the palm), `script` (the waypoint phase machine shared by all tasks), one
+module per task with its waypoints (`pick_place`, `cube_push`, `rotate_cross`), `registry`,
+`rollout` (batched seeded expert rollouts), `evaluate` (success-rate CLI). Collection into a
+dataset is `rgbs_jax.collect`.
 """
 
 from rgbs_jax.experts.registry import SCRIPTS, get_expert, make_expert  # noqa: F401

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import collections
 import sys
+import time
 
 import numpy as np
 
@@ -38,10 +39,13 @@ def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None 
     names = runner.expert.script.phase_names
     out = collections.defaultdict(list)
     batches = range(0, episodes, w)
+    t0, t_first = time.perf_counter(), None
     for b in tqdm(batches, desc=f"{env.config.task} expert", unit="batch", disable=not progress):
         seeds = np.arange(seed + b, seed + b + w)
         _, final, _, rec = runner.run(seeds, steps)
         env.check_errors(final)
+        if t_first is None:
+            t_first = time.perf_counter() - t0  # includes compilation
         n = min(w, episodes - b)
         ok = np.asarray(final.success)[:n]
         phase = np.asarray(rec["phase"])[-1, :n]
@@ -54,6 +58,12 @@ def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None 
         out["finish_step"] += [int(np.argmax(f)) if f.any() else -1 for f in fin.T]
         out["first_success"] += [int(np.argmax(s)) if s.any() else -1 for s in succ.T]
     res = dict(out)
+    total = time.perf_counter() - t0
+    res["seconds_first_batch"] = t_first
+    res["seconds_total"] = total
+    rest = len(batches) - 1
+    # world-steps per second after the first (compiling) batch; None if there was only one
+    res["steps_per_second"] = (rest * w * steps / (total - t_first)) if rest else None
     res["episodes"] = episodes
     res["success_rate"] = float(np.mean(res["successes"]))
     return res
@@ -63,6 +73,11 @@ def format_report(task: str, res: dict) -> str:
     """Human-readable summary: rate, then the failed seeds with their end phase."""
     lines = [f"{task}: success {sum(res['successes'])}/{res['episodes']} = "
              f"{100 * res['success_rate']:.1f}%"]
+    if res.get("seconds_total") is not None:
+        sps = res.get("steps_per_second")
+        lines.append(f"  time {res['seconds_total']:.1f} s (first batch, with compilation, "
+                     f"{res['seconds_first_batch']:.1f} s)"
+                     + (f"; {sps:.0f} world-steps/s after it" if sps else ""))
     fs = [s for s, f in zip(res["first_success"], res["successes"]) if f and s >= 0]
     if fs:
         lines.append(f"  success first reached at step {np.mean(fs):.0f} on average "
