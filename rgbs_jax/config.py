@@ -189,7 +189,8 @@ class LoopConfig:
       log_every: steps between metric rows (CSV, TensorBoard, progress bar).
       save_every: steps between checkpoints (a SIGKILL loses at most this many steps).
       keep: checkpoints kept besides the best.
-      best_by: "loss" (training loss EMA at save time) or "success" (needs eval_every).
+      best_by: "loss" (mean training loss of the last log interval at save time) or "success"
+        (mean closed-loop success over the conditions; needs eval_every).
       eval_every: steps between closed-loop evaluations during training (0: only at the end).
     """
 

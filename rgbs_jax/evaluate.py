@@ -147,7 +147,7 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
                     conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
                     num_inference_steps: int | None = None, seed: int | None = None,
                     videos: int | None = None, video_every: int | None = None,
-                    progress: bool = True) -> EvalResult:
+                    progress: bool = True, cache: dict | None = None) -> EvalResult:
     """Closed-loop success of a trained policy (module docstring); defaults from its EvalConfig.
 
     Args:
@@ -159,6 +159,8 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
       conditions: subset of ("normal", "occluded").
       saliency: a SaliencyConfig for the env (ablations; None: the training one).
       sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
+      cache: a dict kept by the caller across calls with the same settings (periodic evaluation
+        during training): the env and the compiled rollout are built on the first call only.
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
@@ -178,10 +180,14 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
     video_every = video_every or ec.video_every
     seed = ec.seed if seed is None else seed
     jobs = [(c, i) for c in conditions for i in range(episodes)]
+    if env is None and cache is not None and "env" in cache:
+        env = cache["env"]
     if env is None:
         worlds = worlds or min(len(jobs), 256)
         env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
                        saliency_config=saliency or cfg.saliency)
+        if cache is not None:
+            cache["env"] = env
     else:
         if saliency is not None:
             raise ValueError("saliency overrides need a new env: pass env=None")
@@ -195,7 +201,12 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
     # Record the first `videos` episodes of each condition that fall in the first batch.
     rec_jobs = [j for j, (c, i) in enumerate(jobs) if i < videos and j < worlds]
     record = tuple(rec_jobs) if rec_jobs else (0,)
-    run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every)
+    if cache is not None and "run" in cache:
+        run = cache["run"]
+    else:
+        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every)
+        if cache is not None:
+            cache["run"] = run
     results, frames, first_obs = [], {}, None
     rng = jax.random.PRNGKey(seed)
     timed_steps, timed_s = 0, 0.0

@@ -428,6 +428,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     cfg_dict, norm_dict = cfg.to_dict(), normalizer.to_dict()
     print(f"training {cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps of batch "
           f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir {run_dir}")
+    eval_cache: dict = {}
     bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
     pending, last_loss, t0, steps_done = [], float("nan"), None, 0
     for i in range(start, end):
@@ -451,13 +452,18 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             bar.set_postfix(loss=f"{last_loss:.4f}")
             if logger is not None:
                 logger.log(k, vals)
-        if k % cfg.train.save_every == 0 or k == end:
+        evaluate_now = cfg.train.eval_every > 0 and k % cfg.train.eval_every == 0
+        if k % cfg.train.save_every == 0 or k == end or evaluate_now:
             if not pending and math.isfinite(last_loss):
                 loss_for_best = last_loss
             else:
                 loss_for_best = float(np.mean(jax.device_get(pending))) if pending else last_loss
             ema_vars = variables_of(state.ema, state.extra)
-            ckpt.save(mgr, k, state, ema_vars, cfg_dict, norm_dict, loss=loss_for_best)
+            success = None
+            if evaluate_now:
+                success = _periodic_eval(cfg, ema_vars, normalizer, k, eval_overrides, logger, eval_cache)
+                bar.set_postfix(loss=f"{last_loss:.4f}", success=f"{success:.2f}")
+            ckpt.save(mgr, k, state, ema_vars, cfg_dict, norm_dict, loss=loss_for_best, success=success)
             ckpt.prune(mgr, cfg.train.keep, cfg.train.best_by)
             if logger is not None:
                 logger.flush()
@@ -475,6 +481,19 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     if export:
         export_run(run_dir)
     return out
+
+
+def _periodic_eval(cfg: TrainConfig, ema_vars, normalizer, step: int, eval_overrides, logger, cache) -> float:
+    """Closed-loop success (mean over conditions) of the EMA weights during training; the env and
+    its compiled rollout are built once per run (`cache`). Logged as eval/success_<condition>."""
+    from rgbs_jax import evaluate as evaluate_lib
+    kw = {**(eval_overrides or {}), "videos": 0, "progress": False}
+    loaded = ckpt.LoadedPolicy(config=cfg, policy_config=cfg.policy_config, variables=ema_vars,
+                               normalizer=normalizer, step=step, path=cfg.run_dir)
+    res = evaluate_lib.evaluate_policy(loaded, cache=cache, **kw)
+    if logger is not None:
+        logger.log(step, {f"eval/success_{c}": v for c, v in res.success.items()})
+    return float(np.mean(list(res.success.values())))
 
 
 def export_run(run_dir: str) -> str | None:

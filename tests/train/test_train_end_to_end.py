@@ -1,18 +1,22 @@
-"""Slow: the whole job on a tiny config: train -> evaluate (normal + occluded) -> export."""
+"""Slow: the whole job on a tiny config: train (with periodic evaluation choosing the best
+checkpoint by success) -> final evaluation (normal + occluded) -> export."""
 
+import csv
 import json
 import os
 
 import pytest
 from rgbs_train_testutil import tiny_cfg, write_dataset
 
+from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import train as T
 
 
 @pytest.mark.slow
 def test_train_evaluate_export(tmp_path, env_factory):
     ds = write_dataset(tmp_path / "demos.zarr")
-    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", name="e2e")
+    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "train.eval_every=2",
+                   "train.best_by=success", "train.save_every=1", "train.keep=1", name="e2e")
     out = T.train(cfg, progress=False,
                   eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4,
                                   "videos": 1, "video_every": 2})
@@ -22,6 +26,15 @@ def test_train_evaluate_export(tmp_path, env_factory):
     assert set(res["success"]) == {"normal", "occluded"} and res["step"] == cfg.train.steps
     assert "| DP | Ours (RGB-S) |" in out["eval"]["table_md"]
     assert sorted(os.listdir(run / "eval" / "videos")) == ["normal_0.gif", "occluded_0.gif"]
+    # periodic evaluation at steps 2 and 4: success recorded in those checkpoints and the CSV
+    metas = {s: ckpt.read_meta(run / "checkpoints" / str(s)) for s in (2, 4) if (run / "checkpoints" / str(s)).is_dir()}
+    assert 4 in metas and all(m["success"] is not None for m in metas.values())
+    best = ckpt.best_step(run, "success")
+    kept = sorted(int(p) for p in os.listdir(run / "checkpoints") if p.isdigit())
+    assert kept == sorted({4, best})
+    with open(run / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("eval/success_normal")]
+    assert [int(r["step"]) for r in rows] == [2, 4]
     try:
         import rgbs_jax.export  # noqa: F401
     except ImportError:
