@@ -32,7 +32,9 @@ CLEAR = 0.015  # gap between the cube's -y face and the pusher before the push (
 # Palm height [m]: fingertips ~1.3 cm above the table. The push should act below the cube's
 # centre: with friction 1 a 5 cm cube tips over when pushed above half its width (2.5 cm).
 PALM_Z = 0.19
-GOAL_Y = 0.140  # cube centre at the end of the push (slot entrance 0.09, back wall inner face 0.16)
+# Where the pusher drives the cube centre (m): 1.5 cm past the back wall (inner face 0.16, so the
+# cube stops at 0.135), so the compliant fingers still press it home; success needs > 0.12.
+GOAL_Y = 0.150
 
 _PHASES = (("above", 34), ("descend", 20), ("push", 70), ("back_off", 14), ("lift", 14),
            ("hold", 10))
