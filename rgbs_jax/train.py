@@ -564,8 +564,6 @@ def main(argv=None) -> int:
                 run_eval=not args.no_eval, export=not args.no_export)
     print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
           f"{out['steps_per_s']:.2f} steps/s)")
-    if out["eval"] is not None:
-        print(out["eval"]["table_md"])
     return 0
 
 
