@@ -20,6 +20,11 @@ Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition, per-
 `results.md` (a Table-1-style row), `success.png` (bar chart) and `videos/<condition>_<i>.gif`
 (both cameras side by side, RGB with the saliency drawn in red).
 
+Devices: the rollout runs on the default device. Sharding the worlds axis over a mesh fails in
+XLA's SPMD partitioner ("Side-effect HLO must have sharding" on MuJoCo Warp's FFI custom calls,
+seen with 4 host CPU devices, jax 0.10.2); spreading worlds over GPUs needs one env per device
+(shard_map or one process per GPU), which is not done here.
+
 Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
 (misaligned saliency, Table 4) re-render the env's saliency; the RGB-overlay variant is the
 `rgb_overlay` fusion (trained so; the overlay is drawn on the fly in training and evaluation) and
