@@ -16,14 +16,17 @@ def test_main_writes_json_and_markdown(tmp_path, capsys):
   printed = capsys.readouterr().out
   assert "| saliency_views | chunked cps=4 | 2 x 2 | 5 | 12^2 |" in printed
   data = json.loads(out.read_text())
-  rows = data["rows"]
+  rows = [r for r in data["rows"] if r["bench"] == "saliency_views"]
   assert len(rows) == 2 * 3  # 2 batches x (dense + 2 chunk sizes)
+  tactile = [r for r in data["rows"] if r["bench"] == "tactile_step"]
+  assert [r["worlds"] for r in tactile] == [1, 2] and all(r["speedup"] > 0 for r in tactile)
+  assert all(r["note"].startswith("max |jax - numpy|") for r in tactile)
   for r in rows:
     assert r["ms_per_call"] > 0 and r["maps_per_s"] > 0
     if r["impl"].startswith("chunked"):
       assert r["speedup"] > 0 and r["speedup_note"] == ""
   md = tmp_path / "bench.md"
-  bench.main(args + ["--out", str(md)])
+  bench.main(args + ["--only", "saliency_views", "--out", str(md)])
   assert md.read_text().startswith("Saliency benchmark on")
 
 
