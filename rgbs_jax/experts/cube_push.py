@@ -32,9 +32,10 @@ CLEAR = 0.015  # gap between the cube's -y face and the pusher before the push (
 # Palm height [m]: fingertips ~1.3 cm above the table. The push should act below the cube's
 # centre: with friction 1 a 5 cm cube tips over when pushed above half its width (2.5 cm).
 PALM_Z = 0.19
-# Where the pusher drives the cube centre (m): 1.5 cm past the back wall (inner face 0.16, so the
-# cube stops at 0.135), so the compliant fingers still press it home; success needs > 0.12.
-GOAL_Y = 0.150
+# Where the pusher drives the cube centre (m); the back wall stops it at 0.135 and success needs
+# > 0.12. Driving further (0.15, 0.165) made the compliant fingers ride onto the stopped cube and
+# drag it back out: 16/20 and 2/20 successes against 20/20 at 0.14 (MuJoCo C, same seeds).
+GOAL_Y = 0.140
 
 _PHASES = (("above", 34), ("descend", 20), ("push", 70), ("back_off", 14), ("lift", 14),
            ("hold", 10))
