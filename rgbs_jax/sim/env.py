@@ -254,8 +254,12 @@ class Env:
                              f"worlds), got {action.shape}")
         if not jnp.issubdtype(action.dtype, jnp.floating):
             raise TypeError(f"action must be a float array, got dtype {action.dtype}")
-        if not isinstance(action, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(action))):
-            raise ValueError(f"action contains non-finite values: {np.asarray(action)}")
+        try:  # eager call: refuse NaN/Inf at once; under jit/vmap the step flags the world instead
+            concrete = np.asarray(action)
+        except jax.errors.TracerArrayConversionError:
+            concrete = None
+        if concrete is not None and not np.all(np.isfinite(concrete)):
+            raise ValueError(f"action contains non-finite values: {concrete}")
         return action.astype(jnp.float32)
 
     def _observe(self, state: EnvState, prev_data) -> EnvState:
