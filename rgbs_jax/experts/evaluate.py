@@ -4,6 +4,8 @@ diagnostics of the failures.
 
 Physics and touch only by default (`--render` adds RGB rendering, as in collection). One compiled
 rollout serves every batch of W worlds; a batch's last worlds beyond N are run and ignored.
+`--physics mujoco` runs the same expert and seeds on MuJoCo C instead (one world at a time; the
+fast check on a CPU, see `rgbs_jax.experts.mujoco_check`).
 """
 
 from __future__ import annotations
@@ -75,9 +77,12 @@ def format_report(task: str, res: dict) -> str:
              f"{100 * res['success_rate']:.1f}%"]
     if res.get("seconds_total") is not None:
         sps = res.get("steps_per_second")
-        lines.append(f"  time {res['seconds_total']:.1f} s (first batch, with compilation, "
-                     f"{res['seconds_first_batch']:.1f} s)"
-                     + (f"; {sps:.0f} world-steps/s after it" if sps else ""))
+        if res.get("seconds_first_batch") is None:  # MuJoCo C: one world at a time
+            lines.append(f"  time {res['seconds_total']:.1f} s ({sps:.0f} world-steps/s)")
+        else:
+            lines.append(f"  time {res['seconds_total']:.1f} s (first batch, with compilation, "
+                         f"{res['seconds_first_batch']:.1f} s)"
+                         + (f"; {sps:.0f} world-steps/s after it" if sps else ""))
     fs = [s for s, f in zip(res["first_success"], res["successes"]) if f and s >= 0]
     if fs:
         lines.append(f"  success first reached at step {np.mean(fs):.0f} on average "
@@ -102,6 +107,9 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the task's)")
     p.add_argument("--render", action="store_true", help="render RGB and touch (as collection)")
     p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--physics", choices=("mjx", "mujoco"), default="mjx",
+                   help="mjx: the batched MJX (MuJoCo Warp) env (default); mujoco: the same model "
+                        "and expert on MuJoCo C, one world at a time (fast on a CPU)")
     a = p.parse_args(argv)
     if a.task not in TASKS:
         p.error(f"unknown --task {a.task!r}; known: {sorted(TASKS)}")
@@ -109,6 +117,12 @@ def main(argv=None) -> int:
         p.error(f"--episodes must be >= 1, got {a.episodes}")
     if a.worlds < 1:
         p.error(f"--worlds must be >= 1, got {a.worlds}")
+    if a.physics == "mujoco":
+        from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco  # pylint: disable=import-outside-toplevel
+
+        print(format_report(a.task, evaluate_expert_mujoco(a.task, a.episodes, seed=a.seed,
+                                                           num_steps=a.steps)))
+        return 0
     from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
 
     env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=a.render,

@@ -25,13 +25,13 @@ def _episode(task, seed):
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_succeeds_from_a_seeded_demo_state(task):
     env, d, log, es = _episode(task, seed=11)
-    phases = [p for p, _ in log]
+    phases = [p for p, _, _ in log]
     assert bool(es.finished), f"{task}: script did not finish, phases {sorted(set(phases))}"
     assert log[-1][1], f"{task}: not successful at the end (object qpos {d.qpos[22:25]})"
     # the phases run in order (a retry may jump back, rotate_cross only)
     if task != "rotate_cross":
         assert phases == sorted(phases)
-    first = next(t for t, (_, s) in enumerate(log) if s)
+    first = next(t for t, (_, s, _) in enumerate(log) if s)
     assert first < env.task.episode_steps - 20, "success reached with too little margin"
 
 
