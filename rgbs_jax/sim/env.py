@@ -227,7 +227,7 @@ class Env:
                          occluded=jnp.asarray(occluded, bool), step=zero,
                          success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
                          done=jnp.zeros((), bool), error=zero)
-        return self._observe(state, prev_data=d)
+        return self.observe(state)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One 20 Hz control step: `substeps` physics steps towards the joint targets `action`."""
@@ -245,7 +245,7 @@ class Env:
         error = error | jnp.where(_overflowed(d), ERROR_PHYSICS_OVERFLOW, 0)
         error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)), 0, ERROR_NONFINITE_STATE)
         new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32))
-        return self._observe(new, prev_data=state.data)
+        return self.observe(new)
 
     def _check_action(self, action) -> jax.Array:
         action = jnp.asarray(action)
@@ -262,7 +262,9 @@ class Env:
             raise ValueError(f"action contains non-finite values: {concrete}")
         return action.astype(jnp.float32)
 
-    def _observe(self, state: EnvState, prev_data) -> EnvState:
+    def observe(self, state: EnvState) -> EnvState:
+        """`state` with its observation, contacts and success recomputed from `state.data`
+        (after `reset`/`step`, or after editing the MJX data, e.g. placing an object by hand)."""
         d = state.data
         proprio = d.qpos[:rc.NUM_JOINTS]
         if self._render_ctx is not None:
@@ -275,7 +277,7 @@ class Env:
             rgb = jnp.zeros((len(rc.CAMERA_NAMES), s, s, 3), jnp.float32)
         rgb = jnp.where(state.occluded & self.occlusion_mask[..., None], 0.0, rgb)
         if self.tactile is not None:
-            contacts, tactile, saliency = self.tactile(d, prev_data, self.cameras)
+            contacts, tactile, saliency = self.tactile(d, self.cameras)
         else:
             s = self.image_size
             contacts, tactile = None, jnp.zeros((rc.NUM_TACTILE_NODES,), jnp.float32)

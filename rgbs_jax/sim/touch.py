@@ -84,8 +84,9 @@ class TouchModel:
         return contact_lib.simulate_tactile_from_data(self.samples, self.shape, data,
                                                       self.tactile_config)
 
-    def __call__(self, data, prev_data, cameras: CameraParams):
-        del prev_data  # velocities come from MJX's cvel, not finite differences
+    def __call__(self, data, cameras: CameraParams):
+        """(DenseContacts, (44,) readings, (C, H, W) saliency) of one world's MJX data; point
+        velocities come from MJX's `cvel` (no finite differences, so no previous state)."""
         contacts, readings = self.contacts(data)
         saliency = saliency_from_contacts(contacts.positions, contacts.magnitudes, cameras,
                                           self.saliency_config, image_size=self.image_size,

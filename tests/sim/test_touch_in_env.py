@@ -25,7 +25,7 @@ def test_fingertip_press_reads_and_draws_at_the_fingertip(pick_env):
     s = env.batch_reset_to(init)
     qpos = s.data.qpos.at[0, 24].set(tip[2] - 0.025 + 0.0015)
     data = jax.vmap(lambda dd, q: mjx.forward(env.mjx_model, dd.replace(qpos=q)))(s.data, qpos)
-    s = jax.jit(jax.vmap(lambda st: env._observe(st, st.data)))(s.replace(data=data))
+    s = jax.jit(jax.vmap(lambda st: env.observe(st)))(s.replace(data=data))
     tactile = np.asarray(s.obs["tactile"])
     middle_tip = [i for i, n in enumerate(rc.TACTILE_NODE_NAMES) if n.startswith("middle_tip_")]
     others = [i for i in range(44) if i not in middle_tip]
