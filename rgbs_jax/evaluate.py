@@ -2,7 +2,8 @@
 
     python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [--episodes N] [--worlds W]
         [--steps T] [--conditions normal occluded] [--saliency-mode force|binary] [--shift DX DY]
-        [--sampler ddpm|ddim] [--inference-steps K] [--checkpoint STEP | --which best] [--out DIR]
+        [--sampler ddpm|ddim] [--inference-steps K] [--checkpoint STEP | --which best]
+        [--devices N] [--out DIR]
 
 One compiled `lax.scan` over time runs, for W worlds at once (`jax.vmap` of the env's one-world
 step inside the scan: scan-of-vmap), physics, touch, rendering, saliency, the occlusion mask (per
@@ -20,10 +21,14 @@ Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition, per-
 `results.md` (a Table-1-style row), `success.png` (bar chart) and `videos/<condition>_<i>.gif`
 (both cameras side by side, RGB with the saliency drawn in red).
 
-Devices: the rollout runs on the default device. Sharding the worlds axis over a mesh fails in
-XLA's SPMD partitioner ("Side-effect HLO must have sharding" on MuJoCo Warp's FFI custom calls,
-seen with 4 host CPU devices, jax 0.10.2); spreading worlds over GPUs needs one env per device
-(shard_map or one process per GPU), which is not done here.
+Devices: the worlds are sharded over all local GPUs (`--devices N` takes the first N; one
+device, or a machine without GPUs: unsharded). Each device runs the whole rollout on its `worlds / N` worlds inside a
+`jax.shard_map` (the env's `SHARD_AXIS`): XLA's SPMD partitioner cannot split MuJoCo Warp's FFI
+calls, so each device simulates, renders and runs the policy on its own shard, and only the
+per-episode results are gathered. `--worlds` is rounded up to a multiple of N. With a diffusion
+head the sampling noise of a world depends on its shard (each shard folds its index into the key),
+so DP episodes are statistically, not bitwise, the same on 1 and N devices; deterministic heads
+(BC-MLP, ACT at evaluation) give the same episodes.
 
 Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
 (misaligned saliency, Table 4) re-render the env's saliency; the RGB-overlay variant is the
@@ -45,9 +50,11 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax.config import CONDITIONS
+from rgbs_jax.sim.env import SHARD_AXIS
 
 FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
                  "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
@@ -91,14 +98,23 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "first_obs": raw obs at reset,
-    "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds)
+    "final_qpos": (W, nq) MuJoCo qpos after the last step, "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds)
     recorded worlds, one frame after each block of k = `video_every` steps (F = T // k).
     """
     from rgbs_jax.train import policy_obs
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
     vstep = jax.vmap(env.step)
-    rec = jnp.asarray(list(record_worlds), jnp.int32)
+    record_worlds = [int(j) for j in record_worlds]
+    bad = [j for j in record_worlds if not 0 <= j < env.config.num_worlds]
+    if bad or not record_worlds:
+        raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
+                         f"got {record_worlds}")
+    # Each shard records the same local worlds; the requested ones are picked after the gather.
+    per = env.worlds_per_shard
+    local = sorted({j % per for j in record_worlds})
+    pick = [(j // per) * len(local) + local.index(j % per) for j in record_worlds]
+    rec = jnp.asarray(local, jnp.int32)
     k = max(1, int(video_every))
     n_blocks, tail = divmod(num_steps, k)
 
@@ -108,7 +124,9 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 "proprio": normalizer.normalize("proprio", o["proprio"]),
                 "tactile": normalizer.normalize("tactile", o["tactile"])}
 
-    def run(variables, init, occluded, rng):
+    def run_shard(variables, init, occluded, rng):
+        if env.mesh is not None:  # independent sampling noise per shard
+            rng = jax.random.fold_in(rng, jax.lax.axis_index(SHARD_AXIS))
         s = jax.vmap(env.reset_to)(init, occluded)
         first = dict(s.obs)
         hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s))
@@ -142,9 +160,30 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
-        return {"success": s.ever_success, "error": s.error, "first_obs": first, "rgb": rgb, "saliency": sal}
+        # frames worlds-major (R, F, ...) so that the shards' frames concatenate along axis 0
+        return {"success": s.ever_success, "error": s.error, "first_obs": first,
+                "final_qpos": s.data.qpos, "rgb": jnp.swapaxes(rgb, 0, 1), "saliency": jnp.swapaxes(sal, 0, 1)}
 
-    return jax.jit(run)
+    w, r = P(SHARD_AXIS), P()
+    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r), out_specs=w)
+    pick_arr = jnp.asarray(pick, jnp.int32)
+
+    def run(variables, init, occluded, rng):
+        out = sharded(variables, init, occluded, rng)
+        out["rgb"] = jnp.swapaxes(out["rgb"][pick_arr], 0, 1)
+        out["saliency"] = jnp.swapaxes(out["saliency"][pick_arr], 0, 1)
+        return out
+
+    jitted = jax.jit(run)
+    if env.mesh is None:
+        return jitted
+    repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
+
+    def run_on_mesh(variables, init, occluded, rng):  # inputs placed on the env's devices
+        return jitted(jax.device_put(variables, repl), jax.device_put(init, by_world),
+                      jax.device_put(occluded, by_world), jax.device_put(rng, repl))
+
+    return run_on_mesh
 
 
 def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None = None,
@@ -152,7 +191,7 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
                     conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
                     num_inference_steps: int | None = None, seed: int | None = None,
                     videos: int | None = None, video_every: int | None = None,
-                    progress: bool = True, cache: dict | None = None) -> EvalResult:
+                    progress: bool = True, cache: dict | None = None, devices=None) -> EvalResult:
     """Closed-loop success of a trained policy (module docstring); defaults from its EvalConfig.
 
     Args:
@@ -166,6 +205,8 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
       sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
       cache: a dict kept by the caller across calls with the same settings (periodic evaluation
         during training): the env and the compiled rollout are built on the first call only.
+      devices: devices to shard the worlds over when the env is built here (None: all local
+        GPUs, else the first local device; a given env brings its own).
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
@@ -188,9 +229,20 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
     if env is None and cache is not None and "env" in cache:
         env = cache["env"]
     if env is None:
+        if devices is None:  # all local GPUs; one device otherwise (host devices can't shard rendering)
+            devices = jax.local_devices()
+            if any(d.platform != "gpu" for d in devices):
+                devices = devices[:1]
+        devices = list(devices)
+        if not devices:
+            raise ValueError("devices must name at least one device, got []")
+        n_dev = len(devices)
         worlds = worlds or min(len(jobs), 256)
+        if worlds < 1:
+            raise ValueError(f"worlds must be positive, got {worlds}")
+        worlds = -(-worlds // n_dev) * n_dev  # a multiple of the devices
         env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
-                       saliency_config=saliency or cfg.saliency)
+                       saliency_config=saliency or cfg.saliency, devices=devices)
         if cache is not None:
             cache["env"] = env
     else:
@@ -364,13 +416,22 @@ def main(argv=None) -> int:
     p.add_argument("--inference-steps", type=int)
     p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
     p.add_argument("--seed", type=int)
+    p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all)")
     p.add_argument("--out", help="output directory (default <run>/eval)")
     a = p.parse_args(argv)
+    devices = None
+    if a.devices is not None:
+        local = jax.local_devices()
+        if not 1 <= a.devices <= len(local):
+            print(f"error: --devices must be in [1, {len(local)}] (the local devices), got {a.devices}",
+                  file=sys.stderr)
+            return 2
+        devices = local[:a.devices]
     try:
         evaluate_run(a.run, step=a.checkpoint, which=a.which, out_dir=a.out, saliency_mode=a.saliency_mode,
                      shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
                      conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                     videos=a.videos, seed=a.seed)
+                     videos=a.videos, seed=a.seed, devices=devices)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

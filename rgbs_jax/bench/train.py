@@ -2,6 +2,7 @@
 
     python -m rgbs_jax.bench.train [--configs cpu paper] [--train-steps N] [--eval-worlds W]
                                    [--eval-steps T] [--latency-runs R] [--skip-eval] [--json OUT]
+    python -m rgbs_jax.bench.train --scaling [--configs paper] [--eval-worlds W_PER_DEVICE]
 
 Per config ("cpu": the CPU preset; "paper": the paper's DP, Table 6; default both on a GPU, "cpu"
 only on a CPU), on the default device(s), each against a baseline measured in the same run:
@@ -14,6 +15,10 @@ only on a CPU), on the default device(s), each against a baseline measured in th
             touch, render only): ratio = with policy / physics only (<= 1: the policy's cost).
   latency   ms per action chunk (batch 1, median of R runs) of DP sampling with DDPM-100 and DDIM-10
             vs. the paper's 85 ms per step on an RTX 4090: ratio = 85 / ours (> 1: faster).
+
+`--scaling` (several devices): training steps/s at the config's global batch on 1, 2, 4, ... of
+the local devices (speed-up and efficiency = speed-up / devices against 1 device in the same run)
+and sharded evaluation env-steps/s with `--eval-worlds` worlds per device (GPUs only).
 
 Training and evaluation run on synthetic data / freshly initialised weights: throughput does not
 depend on the values. Timings exclude compilation (one warm-up call) and use block_until_ready.
@@ -94,9 +99,9 @@ def _host_batch(host, ids, normalizer, n_obs):
             "episode": e, "step": pos[:, n_obs - 1] - s}
 
 
-def bench_train(cfg, dataset: str, steps: int) -> dict:
+def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = True) -> dict:
     _, normalizer, dd = T.load_data(cfg, dataset)
-    mesh = T.make_mesh()
+    mesh = T.make_mesh(devices)
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     policy, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
     holder = {"s": T.replicate(init_host, mesh)}
@@ -106,6 +111,9 @@ def bench_train(cfg, dataset: str, steps: int) -> dict:
         return m["train/loss"]
 
     sec = _time(device_step, steps)
+    if not baseline:
+        return {"steps_per_s": 1 / sec, "ema_variables": T.variables_of(init_host.ema, init_host.extra),
+                "normalizer": normalizer}
     # baseline: host loader + the same update, jitted with the state donated
     tx = T.make_optimizer(cfg, policy.trainable_mask(init_host.params))
     update = jax.jit(T.make_update(cfg, policy, tx), donate_argnums=(0,))
@@ -128,13 +136,14 @@ def bench_train(cfg, dataset: str, steps: int) -> dict:
             "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
 
 
-def bench_eval(cfg, variables, normalizer, worlds: int, steps: int) -> dict:
+def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None) -> dict:
     from rgbs_jax import evaluate as E
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import env as env_lib
     from rgbs_jax.sim import make_env
     pc = E._with_sampler(cfg.policy_config, cfg.eval.sampler, cfg.eval.num_inference_steps)
-    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency)
+    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
+                   devices=devices)
     from envs.tasks import get_task
     states = get_task(cfg.task).eval_states
     init = jnp.asarray(np.resize(states, (worlds, 2)), jnp.float32)
@@ -144,12 +153,12 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int) -> dict:
     home = env.qpos_home[:22]
 
     @jax.jit
-    def physics_only(init, occl):
-        s = jax.vmap(env.reset_to)(init, occl)
-        s, _ = env_lib.rollout(env, s, lambda s, t: jnp.broadcast_to(home, (worlds, 22)), steps)
+    def physics_only(s0):
+        s, _ = env_lib.rollout(env, s0, lambda s, t: jnp.broadcast_to(home, (s.step.shape[0], 22)), steps)
         return s.ever_success
 
-    base = _time(lambda: physics_only(init, occl), 1)
+    s0 = env.batch_reset_to(init, occl)
+    base = _time(lambda: physics_only(s0), 1)
     return {"env_steps_per_s": worlds * steps / with_policy, "baseline_env_steps_per_s": worlds * steps / base,
             "ratio": base / with_policy, "policy": f"{pc.head_config.sampler}-{pc.head_config.num_inference_steps or pc.head_config.num_train_timesteps}"}
 
@@ -179,6 +188,61 @@ def bench_latency(cfg, runs: int) -> list[dict]:
     return out
 
 
+def _device_counts(n: int) -> list[int]:
+    counts = [1]
+    while counts[-1] * 2 <= n:
+        counts.append(counts[-1] * 2)
+    return counts + ([n] if counts[-1] != n else [])
+
+
+def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_steps: int,
+                  skip_eval: bool) -> list[dict]:
+    """Data-parallel training steps/s at the config's global batch (strong scaling) and sharded
+    evaluation env-steps/s at a fixed number of worlds per device (weak scaling) on 1, 2, 4, ...
+    of the local devices; baseline: 1 device in the same run."""
+    devs = jax.local_devices()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
+        ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
+        cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"])
+        can_eval = not skip_eval and all(d.platform == "gpu" for d in devs)
+        if not skip_eval and not can_eval:
+            print("scaling: evaluation rows skipped (sharded rendering needs GPUs)")
+        for n in _device_counts(len(devs)):
+            if cfg.train.batch_size % n:
+                print(f"scaling: {n} devices skipped (batch {cfg.train.batch_size} is not divisible)")
+                continue
+            tr = bench_train(cfg, ds, train_steps, devices=devs[:n], baseline=False)
+            row = {"devices": n, "train_steps_per_s": tr["steps_per_s"]}
+            if can_eval:
+                ev = bench_eval(cfg, tr["ema_variables"], tr["normalizer"], worlds_per_device * n, eval_steps,
+                                devices=devs[:n])
+                row["eval_worlds"] = worlds_per_device * n
+                row["eval_env_steps_per_s"] = ev["env_steps_per_s"]
+            base = rows[0] if rows else row
+            row["train_speedup"] = row["train_steps_per_s"] / base["train_steps_per_s"]
+            row["train_efficiency"] = row["train_speedup"] / n
+            if "eval_env_steps_per_s" in row:
+                row["eval_speedup"] = row["eval_env_steps_per_s"] / base["eval_env_steps_per_s"]
+                row["eval_efficiency"] = row["eval_speedup"] / n
+            rows.append(row)
+            print(f"[{name}] {n} device(s): train {row['train_steps_per_s']:.3f} steps/s "
+                  f"(x{row['train_speedup']:.2f}, efficiency {row['train_efficiency']:.2f})"
+                  + (f"; eval {row['eval_worlds']} worlds {row['eval_env_steps_per_s']:.1f} env-steps/s "
+                     f"(x{row['eval_speedup']:.2f}, efficiency {row['eval_efficiency']:.2f})"
+                     if "eval_speedup" in row else ""), flush=True)
+    print(f"\n| devices | train steps/s (batch {cfg.train.batch_size}) | speed-up | efficiency | "
+          f"eval worlds | eval env-steps/s | speed-up | efficiency |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        ev = (f"{r['eval_worlds']} | {r['eval_env_steps_per_s']:.1f} | {r['eval_speedup']:.2f}x | "
+              f"{r['eval_efficiency']:.2f}" if "eval_speedup" in r else "- | - | - | -")
+        print(f"| {r['devices']} | {r['train_steps_per_s']:.3f} | {r['train_speedup']:.2f}x | "
+              f"{r['train_efficiency']:.2f} | {ev} |")
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.bench.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--configs", nargs="+", choices=("cpu", "paper"))
@@ -188,8 +252,22 @@ def main(argv=None) -> int:
     p.add_argument("--latency-runs", type=int, default=5)
     p.add_argument("--skip-eval", action="store_true")
     p.add_argument("--skip-latency", action="store_true")
+    p.add_argument("--scaling", action="store_true",
+                   help="instead: training and sharded evaluation on 1, 2, 4, ... local devices")
     p.add_argument("--json", help="also write the results here")
     a = p.parse_args(argv)
+    if a.scaling:
+        dev = jax.devices()[0]
+        print(f"device: {len(jax.local_devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+        gpu = jax.default_backend() != "cpu"
+        out = {"device": dev.device_kind, "configs": {}}
+        for name in a.configs or (["paper"] if gpu else ["cpu"]):
+            out["configs"][name] = bench_scaling(name, a.train_steps, a.eval_worlds or (64 if gpu else 4),
+                                                 a.eval_steps or (64 if gpu else 4), a.skip_eval)
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(out, f, indent=2)
+        return 0
     gpu = jax.default_backend() != "cpu"
     configs = a.configs or (["cpu", "paper"] if gpu else ["cpu"])
     worlds = a.eval_worlds or (64 if gpu else 8)

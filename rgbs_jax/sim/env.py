@@ -7,6 +7,15 @@ sized for that many worlds (Warp allocates them outside JAX). Roll out as `lax.s
 the vmapped step (`rollout`), not `vmap` of a scan: `mjx.render` misbehaves under
 `jax.vmap(jax.lax.scan(...))`.
 
+Several devices (`make_env(..., devices=[...])`): the worlds are split into equal shards, one per
+device, along the mesh axis `SHARD_AXIS`. Each device simulates and renders its own shard (MuJoCo
+Warp's FFI calls cannot be partitioned by XLA's SPMD partitioner, so the batched functions are
+`jax.shard_map`s over that axis: `env.shard_map`, `env.batch_*`, `rollout`). Inside a shard the
+one-world functions are vmapped over `worlds_per_shard` worlds. The render context holds one
+renderer per GPU (MJX's `create_render_context(devices=...)`); each shard's call uses its GPU's.
+Rendering sharded over host CPU devices is refused: Warp has one CPU device, so the shards would
+share one renderer's buffers (outside JAX) and race; physics and touch shard there as on GPUs.
+
 Observations (`state.obs`):
   proprio   (22,)        joint positions (rad) in `envs.robot.constants.JOINT_NAMES` order
   rgb       (2, H, W, 3) float32 in [0, 1], cameras in `CAMERA_NAMES` order (front, side)
@@ -35,6 +44,7 @@ from rgbs_jax.saliency.projection import project_points
 from rgbs_jax.sim import model as model_lib
 
 CONTROL_HZ = 20.0
+SHARD_AXIS = "worlds"  # the mesh axis the worlds of a sharded env are split along
 MIN_IMAGE_SIZE = 16
 MAX_IMAGE_SIZE = 640
 
@@ -152,10 +162,22 @@ class Env:
       cameras: `CameraParams` stacked over the 2 cameras (K, R, t in OpenCV convention), exactly
         the ones the renderer uses (see `camera_params`).
       occlusion_mask: (2, H, W) bool, True where evaluation with occlusion blacks the image out.
+      devices: the devices the worlds are sharded over (one: unsharded).
+      mesh: a 1-D `Mesh` over `devices` with axis `SHARD_AXIS`, or None for one device.
+      worlds_per_shard: `num_worlds // len(devices)`: the batch that `reset`/`step` are vmapped
+        over inside a shard.
     """
 
-    def __init__(self, config: EnvConfig, tactile: Any = None):
+    def __init__(self, config: EnvConfig, tactile: Any = None, devices=None):
         self.config = config
+        self.devices = tuple(devices) if devices else ()
+        n_shards = max(1, len(self.devices))
+        if config.num_worlds % n_shards:
+            raise ValueError(f"num_worlds={config.num_worlds} must be a multiple of the number of "
+                             f"devices ({n_shards}) to shard the worlds evenly")
+        self.worlds_per_shard = config.num_worlds // n_shards
+        self.mesh = (jax.sharding.Mesh(np.asarray(self.devices, dtype=object), (SHARD_AXIS,))
+                     if n_shards > 1 else None)
         self.task: TaskSpec = get_task(config.task)
         self.mj_model = model_lib.load_model(self.task)
         self.mj_model.opt.timestep = config.physics_dt
@@ -164,7 +186,7 @@ class Env:
         self.image_size = config.image_size
         self.mjx_model = mjx.put_model(self.mj_model, impl="warp")
         self._data0 = mjx.make_data(self.mj_model, impl="warp",
-                                    naconmax=self.contacts_per_world * config.num_worlds,
+                                    naconmax=self.contacts_per_world * self.worlds_per_shard,
                                     njmax=config.njmax)
         self.qpos_home = jnp.asarray(model_lib.home_qpos(self.mj_model), jnp.float32)
         self.mocap_home = jnp.asarray(
@@ -177,8 +199,15 @@ class Env:
             self.cameras, self.task.focus_point, height=config.image_size, width=config.image_size))
         self._render_ctx = None
         if config.render:
+            if self.mesh is not None and any(d.platform != "gpu" for d in self.devices):
+                raise ValueError(
+                    f"rendering worlds sharded over non-GPU devices {list(self.devices)} is not "
+                    "supported: Warp has one CPU device, so the shards would share (and race on) one "
+                    "renderer's buffers; pass render=False or shard over GPUs")
+            # One context holding a renderer per shard's GPU; each shard's FFI call picks its own.
             self._render_ctx = mjx.create_render_context(
-                self.mj_model, nworld=config.num_worlds,
+                self.mj_model, nworld=self.worlds_per_shard,
+                devices=[_warp_device(d) for d in self.devices] if self.mesh is not None else None,
                 cam_res=(config.image_size, config.image_size), render_rgb=True,
                 render_depth=False, use_textures=True, use_shadows=False,
                 enabled_geom_groups=[0, 1, 2])
@@ -289,20 +318,34 @@ class Env:
                              done=state.step >= self.episode_steps)
 
     # ------------------------------------------------------------------ batched helpers
+    def shard_map(self, fn: Callable, in_specs, out_specs) -> Callable:
+        """`fn` on each shard's worlds (identity for one device; not jitted).
+
+        `fn` sees a shard's `worlds_per_shard` worlds. Specs are `PartitionSpec`s (pytree prefixes):
+        `P(SHARD_AXIS)` for arrays with a leading worlds axis, `P()` for replicated ones.
+        """
+        if self.mesh is None:
+            return fn
+        return _shard_map(fn, self.mesh, in_specs, out_specs)
+
+    def _batched(self, fn: Callable) -> Callable:
+        w = jax.sharding.PartitionSpec(SHARD_AXIS)
+        return jax.jit(self.shard_map(jax.vmap(fn), w, w))
+
     @functools.cached_property
     def batch_reset(self) -> Callable:
         """jit(vmap(reset)): (num_worlds,) keys [, (num_worlds,) occluded] -> batched state."""
-        return jax.jit(jax.vmap(self.reset))
+        return self._batched(self.reset)
 
     @functools.cached_property
     def batch_reset_to(self) -> Callable:
         """jit(vmap(reset_to)): (num_worlds, 2) object (x, y) [, (num_worlds,) occluded] -> state."""
-        return jax.jit(jax.vmap(self.reset_to))
+        return self._batched(self.reset_to)
 
     @functools.cached_property
     def batch_step(self) -> Callable:
         """jit(vmap(step)): batched state, (num_worlds, 22) actions -> batched state."""
-        return jax.jit(jax.vmap(self.step))
+        return self._batched(self.step)
 
     def check_errors(self, state: EnvState) -> None:
         """Host-side: raises if any world flagged an error (call outside jit, e.g. after a rollout)."""
@@ -321,6 +364,19 @@ class Env:
             raise RuntimeError("; ".join(msgs))
 
 
+def _warp_device(device) -> str | None:
+    """Warp's name for a JAX device: "cuda:<i>" for a GPU, None (Warp's CPU) for a CPU."""
+    return f"cuda:{device.local_hardware_id}" if device.platform == "gpu" else None
+
+
+def _shard_map(fn, mesh, in_specs, out_specs):
+    sm = getattr(jax, "shard_map", None)
+    if sm is not None:
+        return sm(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+    from jax.experimental.shard_map import shard_map  # pylint: disable=import-outside-toplevel
+    return shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_rep=False)
+
+
 def _overflowed(d) -> jax.Array:
     """True if MuJoCo Warp reported a contact / constraint buffer overflow for this world."""
     impl = getattr(d, "_impl", None)
@@ -332,14 +388,16 @@ def _overflowed(d) -> jax.Array:
 
 def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
             record: Callable | None = None):
-    """`lax.scan` over time of the vmapped step.
+    """`lax.scan` over time of the vmapped step (for a sharded env, one scan per shard).
 
     Args:
       env: the env (its `num_worlds` must equal the batch size of `state`).
       state: batched `EnvState` (leading axis num_worlds).
-      policy: (batched state, t) -> (num_worlds, 22) actions; pure JAX.
+      policy: (batched state, t) -> (batch, 22) actions; pure JAX. For a sharded env it runs
+        inside each shard and sees that shard's `worlds_per_shard` worlds.
       num_steps: control steps.
-      record: optional (batched state) -> pytree recorded per step (default: nothing).
+      record: optional (batched state) -> pytree recorded per step (default: nothing), with the
+        worlds axis first (it is the sharded axis of the records of a sharded env).
 
     Returns:
       (final batched state, stacked records with a leading time axis or None).
@@ -351,16 +409,31 @@ def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
         s = vstep(s, a)
         return s, (record(s) if record is not None else None)
 
-    return jax.lax.scan(body, state, jnp.arange(num_steps))
+    def run(s):
+        s, recs = jax.lax.scan(body, s, jnp.arange(num_steps))
+        if recs is not None and env.mesh is not None:  # time-major -> worlds-major for the specs
+            recs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), recs)
+        return s, recs
+
+    if env.mesh is None:
+        return run(state)
+    w = jax.sharding.PartitionSpec(SHARD_AXIS)
+    s, recs = env.shard_map(run, w, w)(state)
+    if recs is not None:
+        recs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), recs)
+    return s, recs
 
 
 def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool = True,
-             **overrides) -> Env:
+             devices=None, **overrides) -> Env:
     """Builds a task's batched env.
 
     Args:
       task: "pick_place", "cube_push" or "rotate_cross".
-      num_worlds: worlds simulated and rendered together (vmap `reset`/`step` over exactly these).
+      num_worlds: worlds simulated and rendered together (vmap `reset`/`step` over exactly these;
+        a multiple of the number of devices).
+      devices: JAX devices to shard the worlds over (None or one device: unsharded, on the
+        default device); see the module docstring.
       image_size: square image side (pixels).
       tactile: simulate touch (tactile readings and saliency maps); False gives zeros.
       **overrides: other `EnvConfig` fields (render, physics_dt, njmax, ...) and
@@ -377,7 +450,9 @@ def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool
     if unknown:
         raise TypeError(f"make_env got unknown options {unknown}; known: {sorted(known)}")
     config = EnvConfig(task=task, num_worlds=num_worlds, image_size=image_size, **overrides)
-    env = Env(config)
+    if devices is not None and len(devices) > 1 and len(set(devices)) != len(devices):
+        raise ValueError(f"devices must be distinct, got {list(devices)}")
+    env = Env(config, devices=devices if devices is not None and len(devices) > 1 else None)
     if tactile:
         from rgbs_jax.sim import touch  # pylint: disable=import-outside-toplevel
         env.tactile = touch.TouchModel(env, tactile_config=tactile_config,

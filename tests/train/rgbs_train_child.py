@@ -2,6 +2,7 @@
 
     python rgbs_train_child.py shard  <tmp> <dataset>            -> prints max |EMA(1 dev) - EMA(4 dev)|
     python rgbs_train_child.py train  <tmp> <dataset> <name> <steps> <save_every>
+    python rgbs_train_child.py eval_shard <tmp> <dataset>       -> BC-MLP rollouts on 1 vs 4 devices
 """
 
 import json
@@ -36,6 +37,45 @@ def main():
                        name=name)
         r = T.train(cfg, run_eval=False, export=False, progress=False)
         print(json.dumps({"step": r["step"]}))
+    elif mode == "eval_shard":
+        # A deterministic head (BC-MLP) with fresh weights, 4 worlds (2 normal, 2 occluded) x 6
+        # steps, render off (sharded rendering needs GPUs): same episodes on 1 and 4 devices.
+        from rgbs_train_testutil import make_checkpoint
+
+        from rgbs_jax import evaluate as E
+        from rgbs_jax.policy import Policy
+        from rgbs_jax.sim import make_env
+        devs = jax.devices()
+        assert len(devs) == 4, devs
+        cfg = tiny_cfg(tmp, dataset, "policy.head=bc_mlp", name="evshard")
+        lp = ckpt.load_policy(make_checkpoint(cfg, dataset))
+        init = np.asarray(__import__("envs.tasks", fromlist=["get_task"]).get_task("pick_place").eval_states[:4],
+                          np.float32)
+        occl = np.array([False, True, False, True])
+        outs = {}
+        for n in (1, 4):
+            env = make_env("pick_place", num_worlds=4, image_size=cfg.data.image_size, render=False,
+                           devices=devs[:n])
+            run = E.make_rollout(env, Policy(lp.policy_config), cfg, lp.normalizer, 6, record_worlds=(3, 0),
+                                 video_every=2)
+            outs[n] = jax.device_get(run(lp.variables, init, occl, jax.random.PRNGKey(0)))
+            res = E.evaluate_policy(lp, env=env, episodes=2, steps=6, videos=1, progress=False)
+            outs[f"success{n}"] = [e["success"] for e in res.episodes]
+        try:
+            make_env("pick_place", num_worlds=4, image_size=16, tactile=False, devices=devs)
+            refused = ""
+        except ValueError as e:
+            refused = str(e)
+        a, b = outs[1], outs[4]
+        diffs = {k: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+                 for k, x, y in [("final_qpos", a["final_qpos"], b["final_qpos"]),
+                                 ("saliency_frames", a["saliency"], b["saliency"]),
+                                 *[(f"first_{k}", a["first_obs"][k], b["first_obs"][k]) for k in a["first_obs"]]]}
+        moved = float(np.max(np.abs(a["final_qpos"][:, :22] - a["first_obs"]["proprio"])))
+        print(json.dumps({"diffs": diffs, "shapes": [list(b["saliency"].shape), list(b["final_qpos"].shape)],
+                          "success_equal": outs["success1"] == outs["success4"],
+                          "render_refused": refused,
+                          "moved": moved, "error": [int(x) for x in b["error"]]}))
     else:
         raise SystemExit(f"unknown mode {mode!r}")
 

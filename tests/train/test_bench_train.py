@@ -33,3 +33,11 @@ def _flatten(d, prefix=""):
             yield from _flatten(v, prefix + k + "/")
         else:
             yield prefix + k, v
+
+
+def test_scaling_device_counts():
+    from rgbs_jax.bench.train import _device_counts
+    assert _device_counts(1) == [1]
+    assert _device_counts(2) == [1, 2]
+    assert _device_counts(6) == [1, 2, 4, 6]
+    assert _device_counts(8) == [1, 2, 4, 8]
