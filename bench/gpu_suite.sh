@@ -34,7 +34,7 @@ for p in "${parts[@]}"; do
                run "experts_$t" 300 python3 -m rgbs_jax.experts.evaluate --task "$t" --episodes 128 --worlds 128
              done ;;
     train) run train 400 python3 -m rgbs_jax.bench.train --json "$OUT/train.json" ;;
-    train_noeval) run train_noeval "${T_TRAIN:-300}" python3 -m rgbs_jax.bench.train --skip-eval --json "$OUT/train_noeval.json" ;;
+    train_noeval) run train_noeval "${T_TRAIN:-300}" python3 -m rgbs_jax.bench.train --configs ${TRAIN_CONFIGS:-cpu paper} --skip-eval --json "$OUT/train_noeval.json" ;;
     scaling) run scaling "${T_SCALING:-580}" python3 -m rgbs_jax.bench.train --scaling --json "$OUT/scaling.json" ;;
     eval) run eval "${T_EVAL:-400}" python3 -m rgbs_jax.bench.train --skip-latency --train-steps 2 --json "$OUT/eval.json" ;;
     *) echo "unknown part $p" ;;
