@@ -27,7 +27,7 @@ run() {  # run NAME SECONDS CMD...
 for p in "${parts[@]}"; do
   case $p in
     sim) run sim "${T_SIM:-420}" python3 -m rgbs_jax.bench.sim --out "$OUT/sim.md" ;;
-    saliency) run saliency "${T_SAL:-300}" python3 -m rgbs_jax.bench.saliency --only saliency_views --out "$OUT/saliency.md" ;;
+    saliency) run saliency "${T_SAL:-300}" python3 -m rgbs_jax.bench.saliency --only saliency_views ${SAL_ARGS:-} --out "$OUT/saliency.md" ;;
     tactile) run tactile "${T_TAC:-200}" python3 -m rgbs_jax.bench.saliency --only tactile --out "$OUT/tactile.md" ;;
     data) run data 180 python3 -m rgbs_jax.data.bench --paper ;;
     experts) for t in pick_place cube_push rotate_cross; do
