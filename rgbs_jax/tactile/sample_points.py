@@ -398,13 +398,13 @@ def samples_to_world(samples: SurfaceSamples, xpos: jax.Array, xmat: jax.Array) 
   """
   xmat = jnp.reshape(xmat, (-1, 3, 3))
   rot = xmat[samples.body_id]                                               # (P, 3, 3)
-  return xpos[samples.body_id] + jnp.einsum("pij,pj->pi", rot, samples.local_pos)
+  return xpos[samples.body_id] + jnp.einsum("pij,pj->pi", rot, samples.local_pos, precision=jax.lax.Precision.HIGHEST)
 
 
 def normals_to_world(samples: SurfaceSamples, xmat: jax.Array) -> jax.Array:
   """World-frame outward hand-surface normals (P, 3) of the sample points."""
   rot = jnp.reshape(xmat, (-1, 3, 3))[samples.body_id]
-  return jnp.einsum("pij,pj->pi", rot, samples.local_normal)
+  return jnp.einsum("pij,pj->pi", rot, samples.local_normal, precision=jax.lax.Precision.HIGHEST)
 
 
 def point_velocity(points: jax.Array, body_id, root_id, cvel: jax.Array,
