@@ -157,6 +157,9 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
             continue
           row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec)
           group.append(row)
+          # progress: a run stopped by a time limit still shows what it measured
+          print(f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
+                f"{1e3 * sec:.3f} ms, {n_maps / sec:,.0f} maps/s", flush=True)
           if name.startswith("dense"):
             best_dense = max(best_dense or 0.0, row.maps_per_s)
       # Speed-ups against the baseline at the same batch, else its best throughput (marked *).
@@ -237,6 +240,8 @@ def main(argv=None) -> None:
   p.add_argument("--resolutions", type=_ints, help="comma-separated, e.g. 96,224")
   p.add_argument("--contacts-per-step", type=_ints, help="comma-separated, e.g. 1,16,64")
   p.add_argument("--repeats", type=int)
+  p.add_argument("--dense-max-gb", type=float,
+                 help="skip the dense baseline above this array size (default 8; 0 skips it)")
   p.add_argument("--only", default="", help=f"comma-separated subset of {list(BENCHMARKS)}")
   p.add_argument("--out", help="write the table to FILE (.json: rows as JSON; else markdown)")
   args = p.parse_args(argv)
@@ -244,7 +249,9 @@ def main(argv=None) -> None:
   overrides = {k: v for k, v in (("worlds", args.worlds), ("contacts", args.contacts),
                                  ("resolutions", args.resolutions),
                                  ("contacts_per_step", args.contacts_per_step),
-                                 ("repeats", args.repeats)) if v is not None}
+                                 ("repeats", args.repeats),
+                                 ("dense_max_bytes", None if args.dense_max_gb is None
+                                  else args.dense_max_gb * 1e9)) if v is not None}
   config = dataclasses.replace(config, **overrides)
   only = tuple(v for v in args.only.split(",") if v)
   unknown = [v for v in only if v not in BENCHMARKS]
