@@ -7,7 +7,11 @@
 # On the lent machine, MuJoCo Warp arrives in three runs (../shared/device/prepare.sh warp): run 1
 # carries .whl + .wA and installs .whl into /tmp/site; run 2 carries .wB; run 3 carries ONLY .wC
 # (.whl + .wC is over the 64 MiB carry limit), unpacks warp into /tmp/site and runs this script
-# with PYTHONPATH=/tmp/site:$PWD.
+# with PYTHONPATH=/tmp/site:$PWD. Parts that need no MuJoCo Warp (saliency, tactile, train_noeval)
+# can run in run 1 already: with little device time, run those first (the H100 results in
+# bench/RESULTS.md came from `TRAIN_CONFIGS=paper bash bench/gpu_suite.sh saliency train_noeval
+# tactile`, carrying .whl only). The dense saliency baseline compiles slowly on the GPU: pass
+# SAL_ARGS="--dense-max-gb 1" (or 0 to skip it) when time is short.
 set -uo pipefail
 OUT="${OUT:-bench_out}"
 mkdir -p "$OUT"
