@@ -115,29 +115,41 @@ def contact_amplitude_sigma(valid, force, *, gamma=1.0, f_limit=1.0, sigma_min: 
 
 
 def _render_one(uv, amp, sigma, height, width, contacts_per_step):
-  """Separable chunked running max for one map: uv (M, 2), amp/sigma (M,) -> (H, W)."""
+  """Separable chunked running max for one map: uv (M, 2), amp/sigma (M,) -> (H, W).
+
+  With more contacts than one chunk, the drawn ones (amplitude > 0) are moved to the front (a
+  stable partition) and only the chunks that hold them are folded in (a loop with a traced trip
+  count): dense simulated contacts are mostly inactive, and an inactive contact adds exact zeros
+  to the running max, so skipping it changes nothing.
+  """
   m = uv.shape[0]
   chunk = min(contacts_per_step, max(m, 1))
   n_steps = max(1, -(-m // chunk))
   pad = n_steps * chunk - m
+  inv2s2 = 0.5 / jnp.square(sigma)
+  if n_steps > 1:
+    order = jnp.argsort(jnp.where(amp > 0, 0, 1), stable=True)
+    uv, amp, inv2s2 = uv[order], amp[order], inv2s2[order]
   # Padding contacts have amplitude 0: they add exact zeros to the running max.
   uv = jnp.pad(uv, ((0, pad), (0, 0))).reshape(n_steps, chunk, 2)
-  amp = jnp.pad(amp, (0, pad)).reshape(n_steps, chunk)
-  inv2s2 = jnp.pad(0.5 / jnp.square(sigma), (0, pad), constant_values=1.0).reshape(n_steps, chunk)
+  amp_c = jnp.pad(amp, (0, pad)).reshape(n_steps, chunk)
+  inv2s2 = jnp.pad(inv2s2, (0, pad), constant_values=1.0).reshape(n_steps, chunk)
   xs = jnp.arange(width, dtype=jnp.float32)
   ys = jnp.arange(height, dtype=jnp.float32)
 
-  def step(smap, contacts):
-    c_uv, c_amp, c_inv = contacts
+  def fold(smap, c_uv, c_amp, c_inv):
     gx = jnp.exp(-jnp.square(xs[None, :] - c_uv[:, 0:1]) * c_inv[:, None])  # (chunk, W)
     gy = c_amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - c_uv[:, 1:2]) * c_inv[:, None])
     for k in range(chunk):  # unrolled: XLA fuses the chain into one elementwise loop
       smap = jnp.maximum(smap, gy[k][:, None] * gx[k][None, :])
-    return smap, None
+    return smap
 
   smap0 = jnp.zeros((height, width), jnp.float32)
-  smap, _ = jax.lax.scan(step, smap0, (uv, amp, inv2s2))
-  return smap
+  if n_steps == 1:
+    return fold(smap0, uv[0], amp_c[0], inv2s2[0])
+  n_drawn = jnp.sum(amp > 0)
+  n_chunks = (n_drawn + chunk - 1) // chunk
+  return jax.lax.fori_loop(0, n_chunks, lambda i, smap: fold(smap, uv[i], amp_c[i], inv2s2[i]), smap0)
 
 
 def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = 4.0,

@@ -75,6 +75,28 @@ def test_result_does_not_depend_on_contacts_per_step(contacts_per_step):
   np.testing.assert_allclose(got, ref, atol=2e-6)
 
 
+def test_sparse_contacts_in_a_batch_match_numpy_eq4():
+  """Mostly inactive dense contacts (as in simulation), a different number drawn per map, several
+  chunks: only the chunks holding drawn contacts are folded in, per map of a vmapped batch."""
+  rng = np.random.default_rng(11)
+  m, maps = 50, 4
+  uvs, valids, forces = [], [], []
+  for b, n_drawn in enumerate((0, 3, 9, 50)):
+    uv, _, force = _random_contacts(rng, m)
+    force = np.abs(force) + 0.1
+    drawn = np.zeros(m, bool)
+    drawn[rng.choice(m, n_drawn, replace=False)] = True
+    force[~drawn] = 0.0
+    uvs.append(uv), valids.append(np.ones(m, bool)), forces.append(force)
+  uv, valid, force = np.stack(uvs), np.stack(valids), np.stack(forces)
+  fn = jax.jit(functools.partial(render_saliency, height=H, width=W, contacts_per_step=4))
+  got = np.asarray(fn(uv, jnp.asarray(valid), force))
+  assert got.shape == (maps, H, W)
+  for b in range(maps):
+    np.testing.assert_allclose(got[b], numpy_eq4(uv[b], valid[b], force[b], H, W), atol=2e-6, err_msg=str(b))
+  assert np.all(got[0] == 0.0)
+
+
 def test_max_not_sum_where_gaussians_overlap():
   uv = np.array([[10.0, 10.0], [10.0, 10.0], [12.0, 10.0]], np.float32)
   force = np.array([0.5, 0.5, 0.5], np.float32)
