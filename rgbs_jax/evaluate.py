@@ -22,8 +22,8 @@ Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition, per-
 (both cameras side by side, RGB with the saliency drawn in red).
 
 Devices: the worlds are sharded over all local GPUs (`--devices N` takes the first N; one
-device, or a machine without GPUs: unsharded). Each device runs the whole rollout on its `worlds / N` worlds inside a
-`jax.shard_map` (the env's `SHARD_AXIS`): XLA's SPMD partitioner cannot split MuJoCo Warp's FFI
+device, or a machine without GPUs: unsharded). Each device runs the whole rollout on its
+`worlds / N` worlds inside a `jax.shard_map` (the env's `SHARD_AXIS`): XLA's SPMD partitioner cannot split MuJoCo Warp's FFI
 calls, so each device simulates, renders and runs the policy on its own shard, and only the
 per-episode results are gathered. `--worlds` is rounded up to a multiple of N. With a diffusion
 head the sampling noise of a world depends on its shard (each shard folds its index into the key),
@@ -98,8 +98,9 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "first_obs": raw obs at reset,
-    "final_qpos": (W, nq) MuJoCo qpos after the last step, "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds)
-    recorded worlds, one frame after each block of k = `video_every` steps (F = T // k).
+    "final_qpos": (W, nq) MuJoCo qpos after the last step, "rgb": (F, R, C, H, W, 3) uint8,
+    "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
+    after each block of k = `video_every` steps (F = T // k).
     """
     from rgbs_jax.train import policy_obs
     pc = policy.config
@@ -160,18 +161,18 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
-        # frames worlds-major (R, F, ...) so that the shards' frames concatenate along axis 0
         return {"success": s.ever_success, "error": s.error, "first_obs": first,
-                "final_qpos": s.data.qpos, "rgb": jnp.swapaxes(rgb, 0, 1), "saliency": jnp.swapaxes(sal, 0, 1)}
+                "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
-    w, r = P(SHARD_AXIS), P()
-    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r), out_specs=w)
+    w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
+    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r),
+                            out_specs={"success": w, "error": w, "first_obs": w, "final_qpos": w,
+                                       "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
     def run(variables, init, occluded, rng):
         out = sharded(variables, init, occluded, rng)
-        out["rgb"] = jnp.swapaxes(out["rgb"][pick_arr], 0, 1)
-        out["saliency"] = jnp.swapaxes(out["saliency"][pick_arr], 0, 1)
+        out["rgb"], out["saliency"] = out["rgb"][:, pick_arr], out["saliency"][:, pick_arr]
         return out
 
     jitted = jax.jit(run)
@@ -416,7 +417,8 @@ def main(argv=None) -> int:
     p.add_argument("--inference-steps", type=int)
     p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
     p.add_argument("--seed", type=int)
-    p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all)")
+    p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all local GPUs, "
+                   "else one device)")
     p.add_argument("--out", help="output directory (default <run>/eval)")
     a = p.parse_args(argv)
     devices = None

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.robot import constants as rc
+from rgbs_jax import precise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,12 +117,6 @@ def _descends(mj_model, body: int, ancestor: int) -> bool:
     return ancestor == 0
 
 
-def _mm(a, b):
-    """a @ b in full float32 (XLA:GPU may otherwise use TF32, ~1e-3 relative: millimetres at the
-    fingertips after 10 joints)."""
-    return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
-
-
 def _axis_rotation(axis: np.ndarray, angle):
     """(3, 3) rotation by `angle` about the constant unit `axis` (Rodrigues)."""
     axis = np.asarray(axis, np.float64)
@@ -156,13 +151,13 @@ def forward_kinematics(chain: KinematicChain, q):
     mat = [jnp.eye(3, dtype=jnp.float32)]
     for b in range(1, len(chain.body_names)):
         p = int(chain.parent[b])
-        xp = pos[p] + _mm(mat[p], jnp.asarray(chain.body_pos[b]))
-        xr = _mm(mat[p], jnp.asarray(_quat_to_mat_np(chain.body_quat[b]), jnp.float32))
+        xp = pos[p] + precise.matmul(mat[p], jnp.asarray(chain.body_pos[b]))
+        xr = precise.matmul(mat[p], jnp.asarray(_quat_to_mat_np(chain.body_quat[b]), jnp.float32))
         j = int(chain.joint_index[b])
         if j >= 0:
-            anchor = xp + _mm(xr, jnp.asarray(chain.jnt_pos[b]))
-            xr = _mm(xr, _axis_rotation(chain.jnt_axis[b], q[j]))
-            xp = anchor - _mm(xr, jnp.asarray(chain.jnt_pos[b]))
+            anchor = xp + precise.matmul(xr, jnp.asarray(chain.jnt_pos[b]))
+            xr = precise.matmul(xr, _axis_rotation(chain.jnt_axis[b], q[j]))
+            xp = anchor - precise.matmul(xr, jnp.asarray(chain.jnt_pos[b]))
         pos.append(xp)
         mat.append(xr)
     return jnp.stack(pos), jnp.stack(mat)
@@ -174,7 +169,7 @@ def site_positions(chain: KinematicChain, q, sites=None):
     idx = np.arange(len(chain.site_names)) if sites is None else np.asarray(
         [chain.site_index(s) for s in sites])
     body = chain.site_body[idx]
-    return xpos[body] + jnp.einsum("sij,sj->si", xmat[body], jnp.asarray(chain.site_pos[idx]), precision=jax.lax.Precision.HIGHEST)
+    return xpos[body] + precise.einsum("sij,sj->si", xmat[body], jnp.asarray(chain.site_pos[idx]))
 
 
 def tactile_node_positions(chain: KinematicChain, q):
@@ -187,7 +182,7 @@ def site_pose(chain: KinematicChain, q, site: str):
     xpos, xmat = forward_kinematics(chain, q)
     i = chain.site_index(site)
     b = int(chain.site_body[i])
-    return xpos[b] + _mm(xmat[b], jnp.asarray(chain.site_pos[i], jnp.float32)), xmat[b]
+    return xpos[b] + precise.matmul(xmat[b], jnp.asarray(chain.site_pos[i], jnp.float32)), xmat[b]
 
 
 def site_jacobian(chain: KinematicChain, q, site: str):
@@ -199,6 +194,6 @@ def site_jacobian(chain: KinematicChain, q, site: str):
     (pos, rot) = site_pose(chain, q, site)
     jp, dR = jax.jacfwd(lambda qq: site_pose(chain, qq, site))(q)  # (3, 22), (3, 3, 22)
     del pos
-    w = jnp.einsum("ikn,jk->ijn", dR, rot, precision=jax.lax.Precision.HIGHEST)
+    w = precise.einsum("ikn,jk->ijn", dR, rot)
     jr = jnp.stack([w[2, 1], w[0, 2], w[1, 0]])
     return jnp.concatenate([jp, jr], 0)

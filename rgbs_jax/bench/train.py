@@ -70,6 +70,13 @@ def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: in
     return path
 
 
+def _bench_config(name: str, tmp: str):
+    """The preset `name` with a synthetic dataset of its image size written under `tmp`."""
+    cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
+    ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
+    return load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"]), ds
+
+
 def _time(fn, n: int) -> float:
     """Seconds per call over n calls (fn returns something to block on)."""
     jax.block_until_ready(fn())
@@ -136,7 +143,7 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
             "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
 
 
-def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None) -> dict:
+def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None, baseline: bool = True) -> dict:
     from rgbs_jax import evaluate as E
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import env as env_lib
@@ -150,6 +157,9 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     occl = jnp.asarray(np.arange(worlds) % 2 == 1)
     run = E.make_rollout(env, Policy(pc), cfg, normalizer, steps, (0,), steps)
     with_policy = _time(lambda: run(variables, init, occl, jax.random.PRNGKey(0))["success"], 1)
+    policy_name = f"{pc.head_config.sampler}-{pc.head_config.num_inference_steps or pc.head_config.num_train_timesteps}"
+    if not baseline:
+        return {"env_steps_per_s": worlds * steps / with_policy, "policy": policy_name}
     home = env.qpos_home[:22]
 
     @jax.jit
@@ -160,7 +170,7 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     s0 = env.batch_reset_to(init, occl)
     base = _time(lambda: physics_only(s0), 1)
     return {"env_steps_per_s": worlds * steps / with_policy, "baseline_env_steps_per_s": worlds * steps / base,
-            "ratio": base / with_policy, "policy": f"{pc.head_config.sampler}-{pc.head_config.num_inference_steps or pc.head_config.num_train_timesteps}"}
+            "ratio": base / with_policy, "policy": policy_name}
 
 
 def bench_latency(cfg, runs: int) -> list[dict]:
@@ -203,9 +213,7 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
     devs = jax.local_devices()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
-        ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
-        cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"])
+        cfg, ds = _bench_config(name, tmp)
         can_eval = not skip_eval and all(d.platform == "gpu" for d in devs)
         if not skip_eval and not can_eval:
             print("scaling: evaluation rows skipped (sharded rendering needs GPUs)")
@@ -217,7 +225,7 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
             row = {"devices": n, "train_steps_per_s": tr["steps_per_s"]}
             if can_eval:
                 ev = bench_eval(cfg, tr["ema_variables"], tr["normalizer"], worlds_per_device * n, eval_steps,
-                                devices=devs[:n])
+                                devices=devs[:n], baseline=False)
                 row["eval_worlds"] = worlds_per_device * n
                 row["eval_env_steps_per_s"] = ev["env_steps_per_s"]
             base = rows[0] if rows else row
@@ -277,9 +285,7 @@ def main(argv=None) -> int:
     results = {"device": dev.device_kind, "num_devices": len(jax.devices()), "configs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in configs:
-            cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
-            ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
-            cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"])
+            cfg, ds = _bench_config(name, tmp)
             r = {"train": bench_train(cfg, ds, a.train_steps)}
             variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
             tr = r["train"]

@@ -26,9 +26,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+
+from rgbs_jax import precise
 
 Array = jnp.ndarray
 
@@ -291,8 +292,8 @@ def opencv_extrinsics_from_mujoco(cam_xpos, cam_xmat) -> tuple[Array, Array]:
     raise ValueError(f"cam_xmat must have shape (..., 3, 3) or (..., 9), got {cam_xmat.shape}")
   if cam_xpos.shape[-1:] != (3,):
     raise ValueError(f"cam_xpos must have shape (..., 3), got {cam_xpos.shape}")
-  R = jnp.einsum("ij,...kj->...ik", _MJ_TO_CV, cam_xmat, precision=jax.lax.Precision.HIGHEST)  # diag(1,-1,-1) @ cam_xmat^T
-  t = -jnp.einsum("...ij,...j->...i", R, cam_xpos, precision=jax.lax.Precision.HIGHEST)
+  R = precise.einsum("ij,...kj->...ik", _MJ_TO_CV, cam_xmat)  # diag(1,-1,-1) @ cam_xmat^T
+  t = -precise.einsum("...ij,...j->...i", R, cam_xpos)
   return R, t
 
 

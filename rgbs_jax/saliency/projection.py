@@ -6,9 +6,9 @@ frame, pixel centres at integer coordinates, image bounds ``[-0.5, W - 0.5) x [-
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
+from rgbs_jax import precise
 from rgbs_jax.saliency.camera import CameraParams, _check_size
 
 Array = jnp.ndarray
@@ -59,7 +59,7 @@ def project_points(points, K, R, t, *, height: int, width: int,
     raise ValueError(f"t must have shape (..., 3), got {t.shape}")
 
   # Camera axes gain a length-1 point axis so that they broadcast against (..., M, 3).
-  x_cam = jnp.einsum("...ij,...mj->...mi", R, points, precision=jax.lax.Precision.HIGHEST) + t[..., None, :]  # (..., M, 3)
+  x_cam = precise.einsum("...ij,...mj->...mi", R, points) + t[..., None, :]  # (..., M, 3)
   z = x_cam[..., 2]
   in_front = z > min_depth
   z_safe = jnp.where(in_front, z, 1.0)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh, PartitionSpec as P
 from mujoco import mjx
 
 from envs.robot import constants as rc
@@ -171,12 +172,14 @@ class Env:
     def __init__(self, config: EnvConfig, tactile: Any = None, devices=None):
         self.config = config
         self.devices = tuple(devices) if devices else ()
+        if len(set(self.devices)) != len(self.devices):
+            raise ValueError(f"devices must be distinct, got {list(self.devices)}")
         n_shards = max(1, len(self.devices))
         if config.num_worlds % n_shards:
             raise ValueError(f"num_worlds={config.num_worlds} must be a multiple of the number of "
                              f"devices ({n_shards}) to shard the worlds evenly")
         self.worlds_per_shard = config.num_worlds // n_shards
-        self.mesh = (jax.sharding.Mesh(np.asarray(self.devices, dtype=object), (SHARD_AXIS,))
+        self.mesh = (Mesh(np.asarray(self.devices, dtype=object), (SHARD_AXIS,))
                      if n_shards > 1 else None)
         self.task: TaskSpec = get_task(config.task)
         self.mj_model = model_lib.load_model(self.task)
@@ -329,8 +332,7 @@ class Env:
         return _shard_map(fn, self.mesh, in_specs, out_specs)
 
     def _batched(self, fn: Callable) -> Callable:
-        w = jax.sharding.PartitionSpec(SHARD_AXIS)
-        return jax.jit(self.shard_map(jax.vmap(fn), w, w))
+        return jax.jit(self.shard_map(jax.vmap(fn), P(SHARD_AXIS), P(SHARD_AXIS)))
 
     @functools.cached_property
     def batch_reset(self) -> Callable:
@@ -397,7 +399,7 @@ def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
         inside each shard and sees that shard's `worlds_per_shard` worlds.
       num_steps: control steps.
       record: optional (batched state) -> pytree recorded per step (default: nothing), with the
-        worlds axis first (it is the sharded axis of the records of a sharded env).
+        worlds axis first.
 
     Returns:
       (final batched state, stacked records with a leading time axis or None).
@@ -410,18 +412,12 @@ def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
         return s, (record(s) if record is not None else None)
 
     def run(s):
-        s, recs = jax.lax.scan(body, s, jnp.arange(num_steps))
-        if recs is not None and env.mesh is not None:  # time-major -> worlds-major for the specs
-            recs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), recs)
-        return s, recs
+        return jax.lax.scan(body, s, jnp.arange(num_steps))
 
     if env.mesh is None:
         return run(state)
-    w = jax.sharding.PartitionSpec(SHARD_AXIS)
-    s, recs = env.shard_map(run, w, w)(state)
-    if recs is not None:
-        recs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), recs)
-    return s, recs
+    # the state is worlds-major; the records are time-major (T, worlds, ...)
+    return env.shard_map(run, P(SHARD_AXIS), (P(SHARD_AXIS), P(None, SHARD_AXIS)))(state)
 
 
 def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool = True,
@@ -450,9 +446,7 @@ def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool
     if unknown:
         raise TypeError(f"make_env got unknown options {unknown}; known: {sorted(known)}")
     config = EnvConfig(task=task, num_worlds=num_worlds, image_size=image_size, **overrides)
-    if devices is not None and len(devices) > 1 and len(set(devices)) != len(devices):
-        raise ValueError(f"devices must be distinct, got {list(devices)}")
-    env = Env(config, devices=devices if devices is not None and len(devices) > 1 else None)
+    env = Env(config, devices=devices)
     if tactile:
         from rgbs_jax.sim import touch  # pylint: disable=import-outside-toplevel
         env.tactile = touch.TouchModel(env, tactile_config=tactile_config,

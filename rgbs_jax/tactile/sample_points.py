@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from rgbs_jax import precise
 from rgbs_jax.tactile import sdf as sdf_lib
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
@@ -398,13 +399,13 @@ def samples_to_world(samples: SurfaceSamples, xpos: jax.Array, xmat: jax.Array) 
   """
   xmat = jnp.reshape(xmat, (-1, 3, 3))
   rot = xmat[samples.body_id]                                               # (P, 3, 3)
-  return xpos[samples.body_id] + jnp.einsum("pij,pj->pi", rot, samples.local_pos, precision=jax.lax.Precision.HIGHEST)
+  return xpos[samples.body_id] + precise.einsum("pij,pj->pi", rot, samples.local_pos)
 
 
 def normals_to_world(samples: SurfaceSamples, xmat: jax.Array) -> jax.Array:
   """World-frame outward hand-surface normals (P, 3) of the sample points."""
   rot = jnp.reshape(xmat, (-1, 3, 3))[samples.body_id]
-  return jnp.einsum("pij,pj->pi", rot, samples.local_normal, precision=jax.lax.Precision.HIGHEST)
+  return precise.einsum("pij,pj->pi", rot, samples.local_normal)
 
 
 def point_velocity(points: jax.Array, body_id, root_id, cvel: jax.Array,

@@ -26,6 +26,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from rgbs_jax import precise
+
 KINDS = ("sphere", "capsule", "cylinder", "box", "plane")
 _SIZE_ARITY = {"sphere": 1, "capsule": 2, "cylinder": 2, "box": 3, "plane": 0}
 _MJ_KIND = {
@@ -217,16 +219,10 @@ def union_of_boxes(half_extents, poses=None) -> Shape:
   return Shape(parts=tuple(make_primitive("box", h, p, q) for h, (p, q) in zip(half_extents, poses)))
 
 
-def _mm(a, b):
-  """a @ b in full float32: XLA:GPU may otherwise use TF32 (~1e-3 relative), i.e. sub-millimetre
-  errors in penetration depths that the contact springs turn into ~0.5 N."""
-  return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
-
-
 def primitive_sdf(p_local: jax.Array, part: Primitive) -> Tuple[jax.Array, jax.Array]:
   """SDF of one part at points given in the object body frame: (distance (...,), normal (...,3))."""
   rot = quat_to_mat(jnp.asarray(part.quat, p_local.dtype))             # part -> body
-  q = _mm(p_local - jnp.asarray(part.pos, p_local.dtype), rot)         # = rot^T (p - pos)
+  q = precise.matmul(p_local - jnp.asarray(part.pos, p_local.dtype), rot)  # = rot^T (p - pos)
   size = jnp.asarray(part.size, p_local.dtype)
   if part.kind == "sphere":
     d, n = sdf_sphere(q, size[0])
@@ -240,7 +236,7 @@ def primitive_sdf(p_local: jax.Array, part: Primitive) -> Tuple[jax.Array, jax.A
     d, n = sdf_plane(q)
   else:
     raise ValueError(f"Primitive.kind must be one of {KINDS}, got {part.kind!r}")
-  return d, _mm(n, rot.T)                                               # normal back to body frame
+  return d, precise.matmul(n, rot.T)                                # normal back to body frame
 
 
 def shape_sdf(p_local: jax.Array, shape: Shape) -> Tuple[jax.Array, jax.Array]:
@@ -276,9 +272,9 @@ def object_sdf(points_world: jax.Array, obj_pos: jax.Array, obj_mat: jax.Array,
   if points_world.shape[-1:] != (3,):
     raise ValueError(f"object_sdf: points_world must be (..., 3), got {points_world.shape}")
   obj_mat = jnp.reshape(obj_mat, (3, 3))
-  p_local = _mm(points_world - obj_pos, obj_mat)                        # = R^T (p - x)
+  p_local = precise.matmul(points_world - obj_pos, obj_mat)         # = R^T (p - x)
   d, n_local = shape_sdf(p_local, shape)
-  return d, _mm(n_local, obj_mat.T)
+  return d, precise.matmul(n_local, obj_mat.T)
 
 
 def shape_from_mujoco_geoms(mj_model: mujoco.MjModel, body_name: str, *,

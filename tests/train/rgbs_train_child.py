@@ -9,6 +9,7 @@ import json
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from rgbs_train_testutil import tiny_cfg
 
@@ -42,25 +43,34 @@ def main():
         # steps, render off (sharded rendering needs GPUs): same episodes on 1 and 4 devices.
         from rgbs_train_testutil import make_checkpoint
 
+        from envs.tasks import get_task
         from rgbs_jax import evaluate as E
         from rgbs_jax.policy import Policy
-        from rgbs_jax.sim import make_env
+        from rgbs_jax.sim import make_env, rollout
         devs = jax.devices()
         assert len(devs) == 4, devs
         cfg = tiny_cfg(tmp, dataset, "policy.head=bc_mlp", name="evshard")
         lp = ckpt.load_policy(make_checkpoint(cfg, dataset))
-        init = np.asarray(__import__("envs.tasks", fromlist=["get_task"]).get_task("pick_place").eval_states[:4],
-                          np.float32)
+        init = np.asarray(get_task("pick_place").eval_states[:4], np.float32)
         occl = np.array([False, True, False, True])
         outs = {}
         for n in (1, 4):
             env = make_env("pick_place", num_worlds=4, image_size=cfg.data.image_size, render=False,
                            devices=devs[:n])
-            run = E.make_rollout(env, Policy(lp.policy_config), cfg, lp.normalizer, 6, record_worlds=(3, 0),
+            # worlds 0 and 2 are what evaluate_policy records below (the first episode of each
+            # condition), so it reuses this compiled rollout through its cache
+            run = E.make_rollout(env, Policy(lp.policy_config), cfg, lp.normalizer, 6, record_worlds=(0, 2),
                                  video_every=2)
             outs[n] = jax.device_get(run(lp.variables, init, occl, jax.random.PRNGKey(0)))
-            res = E.evaluate_policy(lp, env=env, episodes=2, steps=6, videos=1, progress=False)
+            res = E.evaluate_policy(lp, env=env, episodes=2, steps=6, videos=1, video_every=2, progress=False,
+                                    cache={"run": run})
             outs[f"success{n}"] = [e["success"] for e in res.episodes]
+            # the env's own batched helpers and `rollout` (records time-major) on the same env
+            pol = lambda st, t: jnp.broadcast_to(env.qpos_home[:22].at[0].add(0.1 * t), (st.step.shape[0], 22))
+            s0 = env.batch_reset_to(init, occl)
+            s1, recs = jax.jit(lambda st: rollout(env, st, pol, 3, record=lambda st: st.data.qpos))(s0)
+            s2 = env.batch_step(s1, jnp.broadcast_to(env.qpos_home[:22], (4, 22)))
+            outs[f"env{n}"] = jax.device_get((recs, s2.data.qpos, s2.obs["tactile"]))
         try:
             make_env("pick_place", num_worlds=4, image_size=16, tactile=False, devices=devs)
             refused = ""
@@ -70,9 +80,11 @@ def main():
         diffs = {k: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
                  for k, x, y in [("final_qpos", a["final_qpos"], b["final_qpos"]),
                                  ("saliency_frames", a["saliency"], b["saliency"]),
+                                 *[(f"env_{i}", x, y) for i, (x, y) in enumerate(zip(outs["env1"], outs["env4"]))],
                                  *[(f"first_{k}", a["first_obs"][k], b["first_obs"][k]) for k in a["first_obs"]]]}
         moved = float(np.max(np.abs(a["final_qpos"][:, :22] - a["first_obs"]["proprio"])))
-        print(json.dumps({"diffs": diffs, "shapes": [list(b["saliency"].shape), list(b["final_qpos"].shape)],
+        print(json.dumps({"diffs": diffs, "shapes": [list(b["saliency"].shape), list(b["final_qpos"].shape),
+                                                     list(outs["env4"][0].shape)],
                           "success_equal": outs["success1"] == outs["success4"],
                           "render_refused": refused,
                           "moved": moved, "error": [int(x) for x in b["error"]]}))

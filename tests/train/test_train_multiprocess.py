@@ -1,8 +1,8 @@
 """Subprocess tests: data-parallel training and world-sharded evaluation on 4 host CPU devices
-equal 1 device; a run killed
-with SIGKILL resumes bit-for-bit with at most one save interval lost and no corrupt checkpoint."""
+equal 1 device; a run killed with SIGKILL resumes bit-for-bit with at most one save interval lost and no corrupt checkpoint."""
 
 import csv
+import json
 import os
 import random
 import signal
@@ -33,32 +33,33 @@ def _env(tmp_path, devices=None):
     return env
 
 
-@pytest.mark.slow
-def test_sharded_step_on_4_devices_equals_1(tmp_path):
+def _child_on_4_devices(tmp_path, mode):
+    """Runs the child's `mode` on 4 host devices; returns the JSON of its last line."""
     ds = write_dataset(tmp_path / "demos.zarr")
-    p = subprocess.run([sys.executable, CHILD, "shard", str(tmp_path), str(ds)], env=_env(tmp_path, 4),
+    p = subprocess.run([sys.executable, CHILD, mode, str(tmp_path), str(ds)], env=_env(tmp_path, 4),
                        capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0, p.stderr[-3000:]
-    import json
-    r = json.loads(p.stdout.strip().splitlines()[-1])
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_sharded_step_on_4_devices_equals_1(tmp_path):
+    r = _child_on_4_devices(tmp_path, "shard")
     # Same math, different reduction order over the sharded batch: equal to float32 round-off.
     assert r["max_abs_diff"] <= 1e-4 * max(r["scale"], 1.0), r
     assert abs(r["loss1"] - r["loss4"]) <= 1e-4 * abs(r["loss1"]), r
 
 
 def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
-    ds = write_dataset(tmp_path / "demos.zarr")
-    p = subprocess.run([sys.executable, CHILD, "eval_shard", str(tmp_path), str(ds)], env=_env(tmp_path, 4),
-                       capture_output=True, text=True, timeout=1200)
-    assert p.returncode == 0, p.stderr[-3000:]
-    import json
-    r = json.loads(p.stdout.strip().splitlines()[-1])
+    r = _child_on_4_devices(tmp_path, "eval_shard")
     assert r["moved"] > 0.05, r            # the policy drove the arm
     assert r["error"] == [0, 0, 0, 0], r
     assert r["success_equal"], r
-    assert r["shapes"] == [[3, 2, 2, 48, 48], [4, 29]], r   # frames of the 2 recorded worlds
+    # frames of the 2 recorded worlds; final qpos; env.rollout's records (time, worlds, nq)
+    assert r["shapes"] == [[3, 2, 2, 48, 48], [4, 29], [3, 4, 29]], r
     d = r["diffs"]
-    for k in ("saliency_frames", "first_proprio", "first_rgb", "first_saliency", "first_tactile"):
+    for k in ("saliency_frames", "first_proprio", "first_rgb", "first_saliency", "first_tactile",
+              "env_0", "env_1", "env_2"):
         assert d[k] == 0.0, (k, r)
     # the policy's float32 reductions differ with the batch (4 vs 1 world per call): round-off only
     assert d["final_qpos"] < 1e-3, r
