@@ -254,6 +254,8 @@ def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
 
 
 def _global_norm(tree):
+    """L2 norm over all leaves (optax.global_norm is deprecated in optax 0.2.9 and its successor
+    `optax.tree.norm` is missing from older optax releases)."""
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree_util.tree_leaves(tree)))
 
 
