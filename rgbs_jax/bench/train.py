@@ -143,6 +143,16 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
             "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
 
 
+def initial_variables(cfg, dataset: str):
+    """Freshly initialised EMA variables and the dataset's normalizer, without a training step
+    (`--skip-train`: evaluation throughput does not depend on the weights' values)."""
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    mesh = T.make_mesh(None)
+    dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
+    _, init_host, _ = T._build(cfg, dd, normalizer, mesh)
+    return T.variables_of(init_host.ema, init_host.extra), normalizer
+
+
 def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None, baseline: bool = True) -> dict:
     from rgbs_jax import evaluate as E
     from rgbs_jax.policy import Policy
@@ -258,6 +268,8 @@ def main(argv=None) -> int:
     p.add_argument("--eval-worlds", type=int, default=None, help="default 8 on CPU, 64 on GPU")
     p.add_argument("--eval-steps", type=int, default=None, help="default 16 on CPU, 64 on GPU")
     p.add_argument("--latency-runs", type=int, default=5)
+    p.add_argument("--skip-train", action="store_true",
+                   help="no training rows: evaluate freshly initialised weights (saves two compilations)")
     p.add_argument("--skip-eval", action="store_true")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--scaling", action="store_true",
@@ -286,17 +298,22 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for name in configs:
             cfg, ds = _bench_config(name, tmp)
-            r = {"train": bench_train(cfg, ds, a.train_steps)}
-            variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
-            tr = r["train"]
-            print(f"[{name}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
-                  f"(host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x)")
+            r = {}
+            if a.skip_train:
+                variables, normalizer = initial_variables(cfg, ds)
+            else:
+                r["train"] = bench_train(cfg, ds, a.train_steps)
+                variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
+                tr = r["train"]
+                print(f"[{name}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
+                      f"(host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x)",
+                      flush=True)
             if not a.skip_eval:
                 r["eval"] = bench_eval(cfg, variables, normalizer, worlds, esteps)
                 ev = r["eval"]
                 print(f"[{name}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
                       f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
-                      f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})")
+                      f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})", flush=True)
             if not a.skip_latency:
                 r["latency"] = bench_latency(cfg, a.latency_runs)
                 for row in r["latency"]:
@@ -307,12 +324,13 @@ def main(argv=None) -> int:
           "DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results["configs"].items():
-        tr, ev, lat = r["train"], r.get("eval"), r.get("latency")
+        tr, ev, lat = r.get("train"), r.get("eval"), r.get("latency")
+        trs = f"{tr['steps_per_s']:.3f} | {tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x" if tr else "- | - | -"
         evs = (f"{ev['env_steps_per_s']:.1f} | {ev['baseline_env_steps_per_s']:.1f} | {ev['ratio']:.2f}"
                if ev else "- | - | -")
         ls = (f"{lat[0]['ms']:.1f} | {lat[1]['ms']:.1f} | {lat[0]['ratio_vs_paper']:.2f}x / {lat[1]['ratio_vs_paper']:.2f}x"
               if lat else "- | - | -")
-        print(f"| {name} | {tr['steps_per_s']:.3f} | {tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x | {evs} | {ls} |")
+        print(f"| {name} | {trs} | {evs} | {ls} |")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(results, f, indent=2)
