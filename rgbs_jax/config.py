@@ -227,6 +227,8 @@ class EvalConfig:
       videos: episodes per condition saved as GIF (RGB with the saliency overlaid).
       video_every: record every k-th frame for the videos.
       seed: sampling noise of the policy.
+      solver_iterations: MuJoCo's constraint solver iteration limit in the evaluation env (None:
+        the model's, 100); episodes with steps that reach it are noted, not failed.
     """
 
     episodes: int | None = None
@@ -237,6 +239,7 @@ class EvalConfig:
     videos: int = 2
     video_every: int = 2
     seed: int = 0
+    solver_iterations: int | None = None
 
     def __post_init__(self):
         if self.episodes is not None:
@@ -255,6 +258,8 @@ class EvalConfig:
         _pos_int("eval.videos", self.videos, 0)
         _pos_int("eval.video_every", self.video_every)
         _pos_int("eval.seed", self.seed, 0)
+        if self.solver_iterations is not None:
+            _pos_int("eval.solver_iterations", self.solver_iterations)
 
 
 @dataclasses.dataclass(frozen=True)

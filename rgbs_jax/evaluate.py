@@ -67,7 +67,9 @@ class EvalResult:
 
     Attributes:
       success: {condition: rate in [0, 1]}.
-      episodes: per-episode dicts {"condition", "index", "init" [x, y], "success", "error"}.
+      episodes: per-episode dicts {"condition", "index", "init" [x, y], "success", "error",
+        "solver_limited"} ("error": `rgbs_jax.sim.env` ERROR_* bits, such episodes count as
+        failures; "solver_limited": a physics step reached the solver's iteration limit, noted only).
       frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
         saliency} of the first episodes of each condition (empty if videos == 0).
       first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
@@ -97,7 +99,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                  video_every: int = 1):
     """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
 
-    Outputs: {"success": (W,) bool, "error": (W,) int32, "first_obs": raw obs at reset,
+    Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
+    "first_obs": raw obs at reset,
     "final_qpos": (W, nq) MuJoCo qpos after the last step, "rgb": (F, R, C, H, W, 3) uint8,
     "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
     after each block of k = `video_every` steps (F = T // k).
@@ -161,12 +164,14 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
-        return {"success": s.ever_success, "error": s.error, "first_obs": first,
+        return {"success": s.ever_success, "error": s.error, "solver_limited": s.solver_limited,
+                "first_obs": first,
                 "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
     sharded = env.shard_map(run_shard, in_specs=(r, w, w, r),
-                            out_specs={"success": w, "error": w, "first_obs": w, "final_qpos": w,
+                            out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
+                                       "final_qpos": w,
                                        "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
@@ -243,7 +248,8 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
             raise ValueError(f"worlds must be positive, got {worlds}")
         worlds = -(-worlds // n_dev) * n_dev  # a multiple of the devices
         env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
-                       saliency_config=saliency or cfg.saliency, devices=devices)
+                       saliency_config=saliency or cfg.saliency, devices=devices,
+                       solver_iterations=ec.solver_iterations)
         if cache is not None:
             cache["env"] = env
     else:
@@ -289,7 +295,8 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
                 frames[c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
         for w, (c, i) in enumerate(batch):
             results.append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                            "success": bool(out["success"][w]), "error": int(out["error"][w])})
+                            "success": bool(out["success"][w]), "error": int(out["error"][w]),
+                            "solver_limited": bool(out["solver_limited"][w])})
     if timed_s == 0.0:  # a single batch: time it again, compiled
         t0 = time.perf_counter()
         jax.block_until_ready(run(loaded.variables, init, occl, rng)["success"])
@@ -300,6 +307,11 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
               f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
         for r in errs:
             r["success"] = False
+    limited = [r for r in results if r["solver_limited"]]
+    if limited and progress:
+        print(f"note: {len(limited)} episode(s) had physics steps that stopped at MuJoCo's solver "
+              f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
+              f"{[(r['condition'], r['index']) for r in limited[:8]]}")
     success = {c: float(np.mean([r["success"] for r in results if r["condition"] == c])) for c in conditions}
     frames = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
     return EvalResult(success=success, episodes=results, frames=frames, first_obs=first_obs,

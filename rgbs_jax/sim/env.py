@@ -54,6 +54,16 @@ ERROR_NONFINITE_ACTION = 1
 ERROR_PHYSICS_OVERFLOW = 2
 ERROR_NONFINITE_STATE = 4
 
+# MuJoCo Warp's per-world `overflow` bitmask (`mujoco_warp.OverflowType`). Two of its bits are not
+# overflows: the constraint solver or its line search stopped at the iteration limit. That step is
+# approximate (as in MuJoCo C, which warns and goes on), nothing was dropped, so it is reported as
+# `EnvState.solver_limited`, not as an error; every other bit means a buffer was too small.
+try:
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType as _OverflowType
+    SOLVER_LIMIT_BITS = int(_OverflowType.ITERATIONS | _OverflowType.LS_ITERATIONS)
+except (ImportError, AttributeError):  # the layout of mujoco-mjx 3.17
+    SOLVER_LIMIT_BITS = (1 << 9) | (1 << 10)
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -68,6 +78,8 @@ class EnvConfig:
       njmax: constraint rows per world.
       contacts_per_world: MuJoCo contacts per world (None: the task's budget).
       episode_steps: episode length in control steps (None: the task's).
+      solver_iterations: the constraint solver's iteration limit (None: the model's,
+        `opt.iterations` = 100); a step that reaches it sets `EnvState.solver_limited`.
     """
 
     task: str = "pick_place"
@@ -78,6 +90,7 @@ class EnvConfig:
     njmax: int = 400
     contacts_per_world: int | None = None
     episode_steps: int | None = None
+    solver_iterations: int | None = None
 
     def __post_init__(self):
         get_task(self.task)
@@ -99,6 +112,10 @@ class EnvConfig:
             raise ValueError(f"contacts_per_world must be positive, got {self.contacts_per_world!r}")
         if self.episode_steps is not None and self.episode_steps < 1:
             raise ValueError(f"episode_steps must be positive, got {self.episode_steps!r}")
+        if self.solver_iterations is not None and (
+                isinstance(self.solver_iterations, bool) or not isinstance(self.solver_iterations, int)
+                or self.solver_iterations < 1):
+            raise ValueError(f"solver_iterations must be a positive int, got {self.solver_iterations!r}")
 
     @property
     def substeps(self) -> int:
@@ -120,6 +137,8 @@ class EnvState:
       ever_success: success at any step of the episode so far.
       done: episode over (time limit).
       error: bitmask of ERROR_* flags raised so far (see `Env.check_errors`).
+      solver_limited: some physics step of the episode so far stopped at the constraint solver's
+        (or its line search's) iteration limit: approximate, not an error (see `EnvConfig`).
     """
 
     data: Any
@@ -132,6 +151,7 @@ class EnvState:
     ever_success: jax.Array
     done: jax.Array
     error: jax.Array
+    solver_limited: jax.Array
 
 
 def occlusion_masks(cameras: CameraParams, focus_point, *, height: int, width: int,
@@ -184,10 +204,12 @@ class Env:
         self.task: TaskSpec = get_task(config.task)
         self.mj_model = model_lib.load_model(self.task)
         self.mj_model.opt.timestep = config.physics_dt
+        if config.solver_iterations is not None:
+            self.mj_model.opt.iterations = config.solver_iterations
         self.episode_steps = config.episode_steps or self.task.episode_steps
         self.contacts_per_world = config.contacts_per_world or self.task.contacts_per_world
         self.image_size = config.image_size
-        self.mjx_model = mjx.put_model(self.mj_model, impl="warp")
+        self.mjx_model = _quiet_solver_limits(mjx.put_model(self.mj_model, impl="warp"))
         self._data0 = mjx.make_data(self.mj_model, impl="warp",
                                     naconmax=self.contacts_per_world * self.worlds_per_shard,
                                     njmax=config.njmax)
@@ -258,7 +280,7 @@ class Env:
         state = EnvState(data=d, obs={}, contacts=None, init=init,
                          occluded=jnp.asarray(occluded, bool), step=zero,
                          success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
-                         done=jnp.zeros((), bool), error=zero)
+                         done=jnp.zeros((), bool), error=zero, solver_limited=_solver_limited(d))
         return self.observe(state)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -276,7 +298,8 @@ class Env:
         error = state.error | jnp.where(finite, 0, ERROR_NONFINITE_ACTION)
         error = error | jnp.where(_overflowed(d), ERROR_PHYSICS_OVERFLOW, 0)
         error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)), 0, ERROR_NONFINITE_STATE)
-        new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32))
+        new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32),
+                            solver_limited=state.solver_limited | _solver_limited(d))
         return self.observe(new)
 
     def _check_action(self, action) -> jax.Array:
@@ -379,13 +402,35 @@ def _shard_map(fn, mesh, in_specs, out_specs):
     return shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_rep=False)
 
 
+def _overflow_bits(d):
+    """MuJoCo Warp's overflow bitmask of this world (accumulated since reset), or None."""
+    return getattr(getattr(d, "_impl", None), "overflow", None)
+
+
 def _overflowed(d) -> jax.Array:
     """True if MuJoCo Warp reported a contact / constraint buffer overflow for this world."""
-    impl = getattr(d, "_impl", None)
-    overflow = getattr(impl, "overflow", None)
+    overflow = _overflow_bits(d)
     if overflow is None:
         return jnp.zeros((), bool)
-    return jnp.any(overflow != 0)
+    return jnp.any((overflow & ~SOLVER_LIMIT_BITS) != 0)
+
+
+def _solver_limited(d) -> jax.Array:
+    """True if a physics step of this world stopped at the solver's or line search's iteration limit."""
+    overflow = _overflow_bits(d)
+    if overflow is None:
+        return jnp.zeros((), bool)
+    return jnp.any((overflow & SOLVER_LIMIT_BITS) != 0)
+
+
+def _quiet_solver_limits(mjx_model):
+    """Turns off MuJoCo Warp's per-step printf for the solver-limit bits (the env reports them as
+    `EnvState.solver_limited`); its buffer-overflow messages stay on."""
+    opt_impl = getattr(mjx_model.opt, "_impl", None)
+    if opt_impl is None or not hasattr(opt_impl, "warn_overflow"):
+        return mjx_model
+    quiet = opt_impl.replace(warn_overflow=int(opt_impl.warn_overflow) & ~SOLVER_LIMIT_BITS)
+    return mjx_model.replace(opt=mjx_model.opt.replace(_impl=quiet))
 
 
 def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
