@@ -25,7 +25,11 @@ _FINGER_TIPS = ("index_tip", "middle_tip", "ring_tip")
 
 PUSHER = hand_pose(index=(0.0, 0.45, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0),
                    ring=(0.0, -0.45, 0.0, 0.0), thumb=(0.0, 0.0, -0.3, 0.0))
-PUSH_SPEED = 0.0  # mean pushing speed [m per control step]; 0: fixed push duration
+# Mean pushing speed [m per control step]; 0: a fixed push duration. The push lasts 70 steps plus
+# its length over this speed. A slow push keeps the cube square to the pusher: on MuJoCo C, seeds
+# 0-99, 95/100 succeed with the fixed duration (the cube yaws off a fast pusher, or stops short),
+# 97/100 at 0.002, 98/100 at 0.0025.
+PUSH_SPEED = 0.0025
 TWIST = -math.pi / 2  # palm turned to face -y
 FACE_Y = 0.021  # the pusher's front (the fingers' backs), +y of the palm centre once turned (m)
 CLEAR = 0.015  # gap between the cube's -y face and the pusher before the push (m)

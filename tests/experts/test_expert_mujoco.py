@@ -38,6 +38,9 @@ def test_expert_succeeds_from_a_seeded_demo_state(task):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_succeeds_from_corner_and_random_demo_states(task):
+    # The corners of the demo range and 4 random states. The experts are not perfect (collection
+    # keeps successful episodes only): cube_push succeeds on 98 of 100 seeds, so one miss in 8 is
+    # allowed; the rate itself is checked over 100 seeds below.
     env, expert = make_host_expert(task)
     lo, hi = np.asarray(env.task.demo_low), np.asarray(env.task.demo_high)
     inits = [lo, hi, np.array([lo[0], hi[1]]), np.array([hi[0], lo[1]])]
@@ -48,4 +51,17 @@ def test_expert_succeeds_from_corner_and_random_demo_states(task):
                                        jax.random.PRNGKey(100 + i), env.task.episode_steps)
         if not log[-1][1]:
             failed.append((tuple(np.round(init, 3)), d.qpos[22:25].round(3).tolist()))
-    assert not failed, f"{task}: failed from {failed}"
+    assert len(failed) <= 1, f"{task}: failed from {failed}"
+
+
+# Measured on seeds 0-99 (README): pick_place 100, cube_push 98, rotate_cross 100.
+MIN_SUCCESSES_OF_100 = {"pick_place": 98, "cube_push": 96, "rotate_cross": 98}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_success_rate_over_100_seeds(task):
+    from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco
+    res = evaluate_expert_mujoco(task, 100, progress=False)
+    fails = [s for s, ok in zip(res["seeds"], res["successes"]) if not ok]
+    assert sum(res["successes"]) >= MIN_SUCCESSES_OF_100[task], f"{task}: failed seeds {fails}"

@@ -34,6 +34,8 @@ def test_both_conditions_in_one_rollout(result, env_factory):
     assert set(res.success) == {"normal", "occluded"}
     assert [(e["condition"], e["index"]) for e in res.episodes] == [("normal", 0), ("occluded", 0)]
     assert all(isinstance(e["success"], bool) for e in res.episodes)
+    # simulator errors (failures) and solver-limit notes are kept per episode
+    assert all(e["error"] == 0 and isinstance(e["solver_limited"], bool) for e in res.episodes)
     assert res.num_steps == 5 and res.env_steps_per_s > 0
     fo = res.first_obs
     assert fo["occluded"].tolist() == [False, True]
