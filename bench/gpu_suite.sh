@@ -11,8 +11,9 @@
 # with PYTHONPATH=/tmp/site:$PWD. Parts that need no MuJoCo Warp (saliency, tactile, train_noeval)
 # can run in run 1 already: with little device time, run those first (the H100 results in
 # bench/RESULTS.md came from `TRAIN_CONFIGS=paper bash bench/gpu_suite.sh saliency train_noeval
-# tactile`, carrying .whl only). The dense saliency baseline compiles slowly on the GPU: pass
-# SAL_ARGS="--dense-max-gb 1" (or 0 to skip it) when time is short.
+# tactile`, carrying .whl only). At the default sizes the dense saliency baseline did not compile
+# within 110 s on the H100 (at 1-64 worlds x 44 contacts it ran fine on the H200): pass
+# SAL_ARGS="--dense-max-gb 2" (or 0 to skip it) when time is short.
 set -uo pipefail
 OUT="${OUT:-bench_out}"
 mkdir -p "$OUT"

@@ -100,9 +100,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
-    "first_obs": raw obs at reset,
-    "final_qpos": (W, nq) MuJoCo qpos after the last step, "rgb": (F, R, C, H, W, 3) uint8,
-    "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
+    "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
+    "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
     after each block of k = `video_every` steps (F = T // k).
     """
     from rgbs_jax.train import policy_obs
@@ -165,14 +164,12 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
         return {"success": s.ever_success, "error": s.error, "solver_limited": s.solver_limited,
-                "first_obs": first,
-                "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
+                "first_obs": first, "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
     sharded = env.shard_map(run_shard, in_specs=(r, w, w, r),
                             out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
-                                       "final_qpos": w,
-                                       "rgb": frames, "saliency": frames})
+                                       "final_qpos": w, "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
     def run(variables, init, occluded, rng):

@@ -140,7 +140,7 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
   def fold(smap, c_uv, c_amp, c_inv):
     gx = jnp.exp(-jnp.square(xs[None, :] - c_uv[:, 0:1]) * c_inv[:, None])  # (chunk, W)
     gy = c_amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - c_uv[:, 1:2]) * c_inv[:, None])
-    for k in range(chunk):  # unrolled: XLA fuses the chain into one elementwise loop
+    for k in range(chunk):  # unrolled, so that XLA can fuse the chain into elementwise loops
       smap = jnp.maximum(smap, gy[k][:, None] * gx[k][None, :])
     return smap
 
