@@ -22,12 +22,14 @@ Sections (TOML tables), with the paper's defaults:
     [saliency] rgbs_jax.saliency.config.SaliencyConfig fields (rendered on the fly from the stored
                dense contacts in training and by the env in evaluation)
     [data]     dataset (path; None: <runs_dir>/data/<task>_<image_size>px.zarr), num_demos,
-               image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad
+               image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad, val_episodes
     [optim]    optimizer ("adam" | "adamw"), lr, weight_decay, warmup_steps, schedule
                ("cosine" | "constant"), grad_clip, ema_decay, ema_power (None = the head's defaults)
-    [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success")
+    [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success"),
+               eval_every, open_loop_every, open_loop_windows
     [eval]     episodes (None: all evaluation states), steps (None: the task's episode length),
-               conditions, sampler, num_inference_steps, videos, video_every
+               conditions, sampler, num_inference_steps, videos, video_every, seed,
+               solver_iterations, states ("all" | "demo_range" | "outer_ring")
 """
 
 from __future__ import annotations
@@ -42,13 +44,14 @@ from typing import Any, Mapping, Sequence
 
 from rgbs_jax.saliency.config import SaliencyConfig
 
-PRESETS = ("paper", "cpu")
+PRESETS = ("paper", "gpu", "cpu")
 TASKS = ("pick_place", "cube_push", "rotate_cross")
 HEADS = ("dp", "act", "bc_mlp")
 SIZES = ("paper", "tiny")
 OPTIMIZERS = ("adam", "adamw")
 SCHEDULES = ("cosine", "constant")
 CONDITIONS = ("normal", "occluded")
+EVAL_STATES = ("all", "demo_range", "outer_ring")  # = envs.tasks.base.EVAL_STATE_SETS
 CONFIG_FORMAT = "rgbs_jax.train_config"
 
 # Table 6 (App. E): optimiser, learning rate, weight decay per head (sim rows). Warmup 500 steps and
@@ -91,10 +94,18 @@ class DataConfig:
       image_size: stored / simulated image side (px); the policy sees the augmented crop.
       augment, crop_ratio, pad: `rgbs_jax.data.AugmentConfig` (crop 0.95 as diffusion_policy).
       collect_worlds: worlds simulated together when collecting the missing dataset.
+      collect_steps: control steps simulated per collected episode (None: the task's episode
+        length); an episode is stored up to shortly after the expert finishes, so a limit just
+        above the expert's longest episode only saves simulation.
+      val_episodes: the dataset's last episodes held out of training; the open-loop action error
+        is measured on them (`train.open_loop_every`). A missing dataset is collected with
+        num_demos + val_episodes episodes, so the policy still trains on num_demos.
     """
 
     dataset: str | None = None
     num_demos: int | None = None
+    collect_steps: int | None = None
+    val_episodes: int = 0
     image_size: int = 224
     augment: str = "crop"
     crop_ratio: float = 0.95
@@ -112,6 +123,9 @@ class DataConfig:
             raise _err("data.crop_ratio", self.crop_ratio, "in (0, 1]")
         _pos_int("data.pad", self.pad, 0)
         _pos_int("data.collect_worlds", self.collect_worlds)
+        _pos_int("data.val_episodes", self.val_episodes, 0)
+        if self.collect_steps is not None:
+            _pos_int("data.collect_steps", self.collect_steps)
 
     def augment_config(self):
         from rgbs_jax.data.augment import AugmentConfig
@@ -192,6 +206,11 @@ class LoopConfig:
       best_by: "loss" (mean training loss of the last log interval at save time) or "success"
         (mean closed-loop success over the conditions; needs eval_every).
       eval_every: steps between closed-loop evaluations during training (0: only at the end).
+      open_loop_every: steps between open-loop action errors (0: off): action chunks sampled from
+        the EMA weights on `open_loop_windows` fixed training windows and as many held-out ones
+        (`data.val_episodes`), against the demonstrations and against the mean-action predictor
+        (`val/*` in metrics.csv, TensorBoard and the progress bar).
+      open_loop_windows: windows per open-loop measurement (each split).
     """
 
     steps: int = 120_000
@@ -202,12 +221,15 @@ class LoopConfig:
     keep: int = 3
     best_by: str = "loss"
     eval_every: int = 0
+    open_loop_every: int = 0
+    open_loop_windows: int = 64
 
     def __post_init__(self):
-        for f in ("steps", "batch_size", "log_every", "save_every", "keep"):
+        for f in ("steps", "batch_size", "log_every", "save_every", "keep", "open_loop_windows"):
             _pos_int(f"train.{f}", getattr(self, f))
         _pos_int("train.seed", self.seed, 0)
         _pos_int("train.eval_every", self.eval_every, 0)
+        _pos_int("train.open_loop_every", self.open_loop_every, 0)
         _choice("train.best_by", self.best_by, ("loss", "success"))
         if self.best_by == "success" and self.eval_every == 0:
             raise ValueError("config field train.best_by='success' needs train.eval_every > 0, got "
@@ -229,6 +251,9 @@ class EvalConfig:
       seed: sampling noise of the policy.
       solver_iterations: MuJoCo's constraint solver iteration limit in the evaluation env (None:
         the model's, 100); episodes with steps that reach it are noted, not failed.
+      states: which evaluation states: "all", "demo_range" (those inside the task's
+        demonstration rectangle: 49 of pick_place's 121) or "outer_ring" (the others, 72);
+        `episodes` then takes N of them spread over the set ("all": the first N).
     """
 
     episodes: int | None = None
@@ -240,6 +265,7 @@ class EvalConfig:
     video_every: int = 2
     seed: int = 0
     solver_iterations: int | None = None
+    states: str = "all"
 
     def __post_init__(self):
         if self.episodes is not None:
@@ -260,6 +286,7 @@ class EvalConfig:
         _pos_int("eval.seed", self.seed, 0)
         if self.solver_iterations is not None:
             _pos_int("eval.solver_iterations", self.solver_iterations)
+        _choice("eval.states", self.states, EVAL_STATES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -312,6 +339,8 @@ class PolicySpec:
                 raise ValueError(f"config field policy.fusion_config.image_size must equal the "
                                  f"augmented data image ({image_size}, {image_size}), got {want}")
             fover["image_size"] = (image_size, image_size)
+            if fover.get("pretrained") and "norm" not in fover:
+                fover = policy_lib.with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
             fusion = base.fusion.replace(**fover)
         except TypeError as e:
             raise ValueError(f"config field policy.fusion_config: {e}") from None
@@ -449,27 +478,58 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     """The preset's layer (nested dict) for (task, head, fusion).
 
     "paper": Table 6 / App. E (224 px, paper sizes, 120K steps, batch 64, all evaluation states).
-    "cpu": finishes collection + training + evaluation of the default job in well under an hour on
-    2 CPU cores: 64 px images, `tiny_config` policy (DP: U-Net (32, 64, 128), T_o 2, horizon 8,
-    execute 4, DDIM 10 at evaluation), 6 demonstrations, 2000 steps of batch 16, 4 evaluation
-    states x 2 conditions, 150-step episodes.
+    "gpu": one H100 run of at most 9 minutes, collection, compilation, training and evaluation
+    included (`GPU_PRESET`; deviations from Table 6 are listed there).
+    "cpu": the default job without a GPU, about 20 minutes on 2 CPU cores (`CPU_PRESET`).
     """
     _choice("preset", preset, PRESETS)
-    base = {"name": f"{task}_{head}_{fusion}" + ("_cpu" if preset == "cpu" else ""),
-            "preset": preset, "task": task, "policy": {"head": head, "fusion": fusion}}
-    if preset == "paper":
-        base["policy"]["size"] = "paper"
-        return base
-    base["policy"]["size"] = "tiny"
-    base["data"] = {"num_demos": 6, "image_size": 64, "collect_worlds": 6}
-    base["optim"] = {"warmup_steps": 100, "ema_decay": 0.999}
-    if head == "act":
-        base["optim"]["lr"] = 1e-4   # 1e-5 is too slow to learn anything in 2000 steps
-    base["train"] = {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2}
-    base["eval"] = {"episodes": 4, "steps": 150, "videos": 1, "video_every": 3}
-    if head == "dp":
-        base["eval"].update(sampler="ddim", num_inference_steps=10)
-    return base
+    suffix = "" if preset == "paper" else f"_{preset}"
+    base = {"name": f"{task}_{head}_{fusion}{suffix}", "preset": preset, "task": task,
+            "policy": {"head": head, "fusion": fusion}}
+    if preset == "paper":  # diffusion_policy's val_ratio 0.02: one of 54 episodes held out
+        return merge(base, {"policy": {"size": "paper"}, "data": {"val_episodes": 1},
+                            "train": {"open_loop_every": 5000}})
+    layer = GPU_PRESET if preset == "gpu" else CPU_PRESET
+    out = merge(base, layer["all"])
+    out = merge(out, layer.get(head, {}))
+    return merge(out, layer.get(f"task:{task}", {}))
+
+
+# The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet; DP: U-Net
+# (32, 64, 128), T_o 2, predicting x0 ("sample"), DDIM 10 at evaluation), demonstrations and
+# steps sized so that collection + training + evaluation take about 20 minutes on 2 CPU cores.
+CPU_PRESET = {
+    "all": {"policy": {"size": "tiny"},
+            "data": {"num_demos": 6, "val_episodes": 1, "image_size": 64, "collect_worlds": 7},
+            "optim": {"warmup_steps": 100, "ema_decay": 0.999},
+            "train": {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2,
+                      "open_loop_every": 250},
+            "eval": {"episodes": 8, "states": "demo_range", "steps": 200, "videos": 1,
+                     "video_every": 3}},
+    "dp": {"policy": {"head_config": {"prediction_type": "sample"}},
+           "optim": {"lr": 1e-3},
+           "eval": {"sampler": "ddim", "num_inference_steps": 10}},
+    "act": {"optim": {"lr": 1e-4}},   # 1e-5 is too slow to learn anything in 2000 steps
+    "task:pick_place": {"data": {"collect_steps": 200}},
+}
+
+# The GPU preset (one H100, <= 9 minutes in all). Deviations from Table 6 (`paper_config`), each
+# for time: 96 px images instead of 224; U-Net (256, 512, 1024) instead of (512, 1024, 2048);
+# T_o 2 / horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM
+# 100; 53 demonstrations plus one held out; the training steps of the time budget, not 120K.
+GPU_PRESET = {
+    "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
+            "data": {"val_episodes": 1, "image_size": 96, "collect_worlds": 54},
+            "optim": {"warmup_steps": 500},
+            "train": {"steps": 8000, "batch_size": 64, "log_every": 100, "save_every": 2000,
+                      "keep": 2, "open_loop_every": 1000}},
+    "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
+           "optim": {"lr": 3e-4},
+           "eval": {"sampler": "ddim", "num_inference_steps": 10}},
+    "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 1e-4}},
+    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 1, "n_action_steps": 1}},
+    "task:pick_place": {"data": {"collect_steps": 200}},
+}
 
 
 def merge(base: Mapping, over: Mapping) -> dict:

@@ -1,9 +1,9 @@
 """`python -m rgbs_jax.evaluate`: batched closed-loop evaluation, normal and occluded (paper Table 1).
 
     python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [--episodes N] [--worlds W]
-        [--steps T] [--conditions normal occluded] [--saliency-mode force|binary] [--shift DX DY]
-        [--sampler ddpm|ddim] [--inference-steps K] [--checkpoint STEP | --which best]
-        [--devices N] [--out DIR]
+        [--states all|demo_range|outer_ring] [--steps T] [--conditions normal occluded]
+        [--saliency-mode force|binary] [--shift DX DY] [--sampler ddpm|ddim] [--inference-steps K]
+        [--checkpoint STEP | --which best] [--devices N] [--out DIR]
 
 One compiled `lax.scan` over time runs, for W worlds at once (`jax.vmap` of the env's one-world
 step inside the scan: scan-of-vmap), physics, touch, rendering, saliency, the occlusion mask (per
@@ -12,14 +12,25 @@ env state, the last T_o observations (at t = 0 the first observation repeated, a
 wrappers do) and the action queue: every `n_action_steps` steps (the same step for all worlds, so
 `lax.cond` really skips the policy in between) a chunk is predicted and then executed open-loop.
 
-The episodes are the task's evaluation initial states (121 / 60 / 50; `--episodes N` takes the first
-N) times the conditions; they run in batches of `--worlds` worlds (the last batch padded with
-repeats that are not counted). Success is the task's test at any step of the episode
+The episodes are the task's evaluation initial states (121 / 60 / 50) times the conditions.
+`--states` (`eval.states`) picks a set of them (`envs.tasks.base.select_eval_states`): "all",
+"demo_range" (those inside the task's demonstration rectangle; pick_place: the inner 7 x 7 = 49 of
+its 11 x 11 grid) or "outer_ring" (the others, 72). `--episodes N` takes N of the set: for "all"
+the first N, for the other two N spread over the set (a fixed seeded permutation, first N, sorted).
+Every episode records whether its state lies in the demonstration range, and the rates are also
+given per region (`success_by_region`). Success is the task's test at any step of the episode
 (`EnvState.ever_success`).
 
-Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition, per-episode results),
-`results.md` (a Table-1-style row), `success.png` (bar chart) and `videos/<condition>_<i>.gif`
-(both cameras side by side, RGB with the saliency drawn in red).
+The episodes run in batches of `--worlds` worlds (the last batch padded with repeats that are not
+counted). The rollout is compiled once ahead of time (`compile_s`), then every batch's run is timed
+(`run_s`, their sum; `env_steps_per_s` = world-steps of all batches / run_s); nothing runs twice.
+
+Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition and per region,
+compile and run times, per-episode results), `results.md` (a Table-1-style row plus the demo-range
+and outer-ring rates), `success.png` (bar chart) and `videos/<condition>_<i>.gif` (both cameras
+side by side, RGB with the saliency drawn in red). While it runs, `results.partial.json` holds the
+episodes finished so far (rewritten atomically after every batch, removed once `results.json` is
+written), so a killed evaluation leaves them on disk.
 
 Devices: the worlds are sharded over all local GPUs (`--devices N` takes the first N; one
 device, or a machine without GPUs: unsharded). Each device runs the whole rollout on its
@@ -53,8 +64,11 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_jax.config import CONDITIONS
+from rgbs_jax.config import CONDITIONS, EVAL_STATES
 from rgbs_jax.sim.env import SHARD_AXIS
+
+PARTIAL_NAME = "results.partial.json"  # episodes finished so far, while an evaluation runs
+REGIONS = ("demo_range", "outer_ring")
 
 FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
                  "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
@@ -67,15 +81,21 @@ class EvalResult:
 
     Attributes:
       success: {condition: rate in [0, 1]}.
-      episodes: per-episode dicts {"condition", "index", "init" [x, y], "success", "error",
-        "solver_limited"} ("error": `rgbs_jax.sim.env` ERROR_* bits, such episodes count as
-        failures; "solver_limited": a physics step reached the solver's iteration limit, noted only).
+      episodes: per-episode dicts {"condition", "index" (into the task's eval_states), "init"
+        [x, y], "in_demo_range", "success", "error", "solver_limited"} ("error":
+        `rgbs_jax.sim.env` ERROR_* bits, such episodes count as failures; "solver_limited": a
+        physics step reached the solver's iteration limit, noted only).
       frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
         saliency} of the first episodes of each condition (empty if videos == 0).
       first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
         "tactile"} (W, ...) and "occluded" (W,), for checks.
-      env_steps_per_s: world-steps per second of the rollouts (after compilation).
+      env_steps_per_s: world-steps per second of the rollouts (all batches, after compilation).
       num_steps: control steps per episode.
+      success_by_region: {condition: {"demo_range": rate, "outer_ring": rate}}, a rate None
+        where no episode of that region ran.
+      compile_s: seconds to compile the rollout (0 when the caller's cache had it).
+      run_s: seconds the batches ran (sum over batches, compilation excluded).
+      states: the set of evaluation states ("all" | "demo_range" | "outer_ring").
     """
 
     success: dict
@@ -84,6 +104,10 @@ class EvalResult:
     first_obs: dict
     env_steps_per_s: float
     num_steps: int
+    success_by_region: dict = dataclasses.field(default_factory=dict)
+    compile_s: float = 0.0
+    run_s: float = 0.0
+    states: str = "all"
 
 
 def _with_sampler(policy_config, sampler, num_inference_steps):
@@ -97,7 +121,8 @@ def _with_sampler(policy_config, sampler, num_inference_steps):
 
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
                  video_every: int = 1):
-    """The jitted rollout (variables, init (W, 2), occluded (W,), rng) -> outputs.
+    """The rollout (variables, init (W, 2), occluded (W,), rng) -> outputs, a `Rollout`: callable
+    (jitted) and `.compile(...)`-able ahead of time.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
     "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
@@ -179,14 +204,38 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
 
     jitted = jax.jit(run)
     if env.mesh is None:
-        return jitted
+        return Rollout(jitted)
     repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
 
-    def run_on_mesh(variables, init, occluded, rng):  # inputs placed on the env's devices
-        return jitted(jax.device_put(variables, repl), jax.device_put(init, by_world),
-                      jax.device_put(occluded, by_world), jax.device_put(rng, repl))
+    def place_on_mesh(variables, init, occluded, rng):  # inputs placed on the env's devices
+        return (jax.device_put(variables, repl), jax.device_put(init, by_world),
+                jax.device_put(occluded, by_world), jax.device_put(rng, repl))
 
-    return run_on_mesh
+    return Rollout(jitted, place_on_mesh)
+
+
+class Rollout:
+    """`make_rollout`'s rollout: `run(variables, init, occluded, rng)` jits on first use (as a
+    jitted function does); `run.compile(variables, init, occluded, rng)` compiles it ahead of
+    time for arguments like these and returns the compiled callable (same arguments, never
+    compiles again). A sharded env's rollout first places the inputs on its mesh, both ways."""
+
+    def __init__(self, jitted, place=None):
+        self.jitted = jitted
+        self.place = place or (lambda *args: args)
+
+    def __call__(self, variables, init, occluded, rng):
+        return self.jitted(*self.place(variables, init, occluded, rng))
+
+    def compile(self, variables, init, occluded, rng):
+        compiled = self.jitted.lower(*self.place(variables, init, occluded, rng)).compile()
+        place = self.place
+
+        def run_compiled(variables, init, occluded, rng):
+            return compiled(*place(variables, init, occluded, rng))
+
+        run_compiled.compiled = compiled
+        return run_compiled
 
 
 def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None = None,
@@ -194,22 +243,28 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
                     conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
                     num_inference_steps: int | None = None, seed: int | None = None,
                     videos: int | None = None, video_every: int | None = None,
-                    progress: bool = True, cache: dict | None = None, devices=None) -> EvalResult:
+                    progress: bool = True, cache: dict | None = None, devices=None,
+                    states: str | None = None, on_batch=None) -> EvalResult:
     """Closed-loop success of a trained policy (module docstring); defaults from its EvalConfig.
 
     Args:
       loaded: from `checkpoint.load_policy`.
       env: an `Env` to use (its num_worlds is the batch; built from the config if None).
-      episodes: first N evaluation states (None: config's, else all).
+      episodes: N of the selected evaluation states (None: config's, else all of them): for
+        states="all" the first N, else N spread over the selection.
+      states: "all" | "demo_range" | "outer_ring" (`envs.tasks.base.select_eval_states`;
+        None: the config's eval.states).
       worlds: worlds per rollout (None: all episodes x conditions in one rollout, at most 256).
       steps: control steps per episode (None: config's, else the task's).
       conditions: subset of ("normal", "occluded").
       saliency: a SaliencyConfig for the env (ablations; None: the training one).
       sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
       cache: a dict kept by the caller across calls with the same settings (periodic evaluation
-        during training): the env and the compiled rollout are built on the first call only.
+        during training): the env, the rollout ("run") and its compiled callable ("compiled")
+        are built on the first call only.
       devices: devices to shard the worlds over when the env is built here (None: all local
         GPUs, else the first local device; a given env brings its own).
+      on_batch: called after every batch with the list of per-episode results so far (a copy).
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
@@ -219,16 +274,23 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
     if bad or not conditions:
         raise ValueError(f"conditions must be among {CONDITIONS}, got {conditions}")
     from envs.tasks import get_task
+    from envs.tasks.base import in_demo_range, select_eval_states, take_eval_states
     task = get_task(cfg.task)
-    n_states = task.eval_states.shape[0]
-    episodes = episodes or ec.episodes or n_states
-    if not 1 <= episodes <= n_states:
-        raise ValueError(f"episodes must be in [1, {n_states}] (the task's evaluation states), got {episodes}")
+    states = states or ec.states
+    if states not in EVAL_STATES:
+        raise ValueError(f"states must be one of {list(EVAL_STATES)}, got {states!r}")
+    selected = select_eval_states(task, states)
+    episodes = episodes or ec.episodes or len(selected)
+    if not 1 <= episodes <= len(selected):
+        raise ValueError(f"episodes must be in [1, {len(selected)}] (the task's {states!r} evaluation "
+                         f"states: {len(selected)} of {len(task.eval_states)}), got {episodes}")
+    state_idx = take_eval_states(selected, episodes, spread=states != "all")
+    in_demo = in_demo_range(task)
     steps = steps or ec.steps or task.episode_steps
     videos = ec.videos if videos is None else videos
     video_every = video_every or ec.video_every
     seed = ec.seed if seed is None else seed
-    jobs = [(c, i) for c in conditions for i in range(episodes)]
+    jobs = [(c, int(i)) for c in conditions for i in state_idx]  # (condition, index into eval_states)
     if env is None and cache is not None and "env" in cache:
         env = cache["env"]
     if env is None:
@@ -259,8 +321,9 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         worlds = env.config.num_worlds
     pc = _with_sampler(loaded.policy_config, sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
     policy = Policy(pc)
-    # Record the first `videos` episodes of each condition that fall in the first batch.
-    rec_jobs = [j for j, (c, i) in enumerate(jobs) if i < videos and j < worlds]
+    # Record the first `videos` episodes of each condition (jobs are grouped by condition,
+    # `episodes` each) that fall in the first batch.
+    rec_jobs = [j for j in range(len(jobs)) if j % episodes < videos and j < worlds]
     record = tuple(rec_jobs) if rec_jobs else (0,)
     if cache is not None and "run" in cache:
         run = cache["run"]
@@ -268,21 +331,37 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every)
         if cache is not None:
             cache["run"] = run
-    results, frames, first_obs = [], {}, None
     rng = jax.random.PRNGKey(seed)
-    timed_steps, timed_s = 0, 0.0
-    for b0 in range(0, len(jobs), worlds):
+
+    def batch_inputs(b0):
         batch = jobs[b0:b0 + worlds]
         pad = batch + [batch[-1]] * (worlds - len(batch))
         init = np.stack([task.eval_states[i] for _, i in pad]).astype(np.float32)
         occl = np.array([c == "occluded" for c, _ in pad])
+        return batch, (loaded.variables, init, occl, jax.random.fold_in(rng, b0))
+
+    compile_s = 0.0
+    if cache is not None and "compiled" in cache:
+        compiled = cache["compiled"]
+    else:  # compiled once, ahead of time, so that every batch's run below is timed alone
         t0 = time.perf_counter()
-        out = jax.device_get(run(loaded.variables, init, occl, jax.random.fold_in(rng, b0)))
-        dt = time.perf_counter() - t0
-        if b0 > 0:  # the first batch includes compilation
-            timed_steps, timed_s = timed_steps + worlds * steps, timed_s + dt
+        compiled = run.compile(*batch_inputs(0)[1])
+        compile_s = time.perf_counter() - t0
+        if cache is not None:
+            cache["compiled"] = compiled
         if progress:
-            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)} in {dt:.1f} s")
+            print(f"  compiled the rollout ({worlds} worlds x {steps} steps) in {compile_s:.1f} s")
+    results, frames, first_obs = [], {}, None
+    run_s = 0.0
+    for b0 in range(0, len(jobs), worlds):
+        batch, args = batch_inputs(b0)
+        init, occl = args[1], args[2]
+        t0 = time.perf_counter()
+        out = jax.device_get(compiled(*args))
+        dt = time.perf_counter() - t0
+        run_s += dt
+        if progress:
+            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)} in {dt:.1f} s", flush=True)
         if b0 == 0:
             first_obs = {**out["first_obs"], "occluded": occl}
             for j in rec_jobs:
@@ -291,40 +370,58 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
                 rgb_f, sal_f = frames.get(c, ([], []))
                 frames[c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
         for w, (c, i) in enumerate(batch):
+            err = int(out["error"][w])
             results.append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                            "success": bool(out["success"][w]), "error": int(out["error"][w]),
-                            "solver_limited": bool(out["solver_limited"][w])})
-    if timed_s == 0.0:  # a single batch: time it again, compiled
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(loaded.variables, init, occl, rng)["success"])
-        timed_steps, timed_s = worlds * steps, time.perf_counter() - t0
+                            "in_demo_range": bool(in_demo[i]),
+                            "success": bool(out["success"][w]) and not err,  # errors are failures
+                            "error": err, "solver_limited": bool(out["solver_limited"][w])})
+        if on_batch is not None:
+            on_batch([dict(r) for r in results])
+    n_batches = -(-len(jobs) // worlds)
     errs = [r for r in results if r["error"]]
     if errs:
         print(f"warning: {len(errs)} episode(s) raised simulator errors (counted as failures): "
               f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
-        for r in errs:
-            r["success"] = False
     limited = [r for r in results if r["solver_limited"]]
     if limited and progress:
         print(f"note: {len(limited)} episode(s) had physics steps that stopped at MuJoCo's solver "
               f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
               f"{[(r['condition'], r['index']) for r in limited[:8]]}")
-    success = {c: float(np.mean([r["success"] for r in results if r["condition"] == c])) for c in conditions}
+    success = {c: _rate([r for r in results if r["condition"] == c]) for c in conditions}
+    by_region = {c: {reg: _rate([r for r in results if r["condition"] == c
+                                 and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
+                 for c in conditions}
     frames = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
     return EvalResult(success=success, episodes=results, frames=frames, first_obs=first_obs,
-                      env_steps_per_s=timed_steps / timed_s, num_steps=steps)
+                      env_steps_per_s=n_batches * worlds * steps / run_s, num_steps=steps,
+                      success_by_region=by_region, compile_s=compile_s, run_s=run_s, states=states)
+
+
+def _rate(episodes: list) -> float | None:
+    """Success rate of the episodes (None if there are none)."""
+    return float(np.mean([r["success"] for r in episodes])) if episodes else None
 
 
 # ----------------------------------------------------------------------------- outputs
 
-def table_markdown(cfg, success: dict) -> str:
-    """A Table-1-style row: | Policy | Fusion | <task> Normal | Occlud. | Avg. | (rates in %)."""
+def table_markdown(cfg, success: dict, by_region: dict | None = None) -> str:
+    """A Table-1-style row: | Policy | Fusion | <task> Normal | Occlud. | Avg. | (rates in %);
+    with `by_region` ({condition: {"demo_range", "outer_ring"}}) two more columns, the rates of
+    the episodes inside and outside the demonstration range, one per condition joined by " / "
+    ("-" where no episode of that region ran)."""
     conds = [c for c in CONDITIONS if c in success]
     head = f"| Policy | Fusion Mechanism | {cfg.task} " + " | ".join(c.capitalize() for c in conds) + " | Avg. |"
     sep = "|---|---|" + "---:|" * (len(conds) + 1)
     vals = [100 * success[c] for c in conds]
     row = (f"| {cfg.policy.head.upper().replace('_', '-')} | {FUSION_LABELS.get(cfg.policy.fusion, cfg.policy.fusion)} | "
            + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    if by_region is not None:
+        which = " / ".join(conds)
+        head += f" Demo range ({which}) | Outer ring ({which}) |"
+        sep += "---:|" * 2
+        for reg in REGIONS:
+            rates = [by_region.get(c, {}).get(reg) for c in conds]
+            row += " " + " / ".join("-" if v is None else f"{100 * v:.1f}" for v in rates) + " |"
     return "\n".join([head, sep, row])
 
 
@@ -368,10 +465,11 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
     """results.json, results.md, success.png and videos/ in `out_dir`; returns the summary."""
     os.makedirs(out_dir, exist_ok=True)
     cfg = loaded.config
-    table = table_markdown(cfg, res.success)
+    table = table_markdown(cfg, res.success, res.success_by_region)
     summary = {"run": cfg.name, "task": cfg.task, "head": cfg.policy.head, "fusion": cfg.policy.fusion,
                "checkpoint": loaded.path, "step": loaded.step, "num_steps": res.num_steps,
-               "success": res.success, "env_steps_per_s": res.env_steps_per_s,
+               "states": res.states, "success": res.success, "success_by_region": res.success_by_region,
+               "env_steps_per_s": res.env_steps_per_s, "compile_s": res.compile_s, "run_s": res.run_s,
                "saliency": dataclasses.asdict(cfg.saliency), **(extra or {}),
                "episodes": res.episodes}
     ckpt.write_json_atomic(os.path.join(out_dir, "results.json"), summary)
@@ -391,23 +489,41 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
 def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest", out_dir: str | None = None,
                  saliency_mode: str | None = None, shift: Sequence[int] | None = None, env=None, **kw) -> dict:
     """Loads a run's checkpoint, evaluates it and writes the outputs; returns the summary
-    (with "table_md"). `kw` go to `evaluate_policy`."""
+    (with "table_md"). `kw` go to `evaluate_policy`. After every batch the episodes finished so
+    far are written (atomically) to `<out_dir>/results.partial.json`, removed once results.json
+    is written."""
     loaded = ckpt.load_policy(run_dir, step=step, which=which)
     sal = None
     if saliency_mode is not None or shift is not None:
         sal = dataclasses.replace(loaded.config.saliency,
                                   **({"mode": saliency_mode} if saliency_mode else {}),
                                   **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
-    print(f"evaluating {loaded.path} (step {loaded.step})")
-    res = evaluate_policy(loaded, env=env, saliency=sal, **kw)
     if out_dir is None:
         out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
         if sal is not None:
             out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
+    os.makedirs(out_dir, exist_ok=True)
+    partial = os.path.join(out_dir, PARTIAL_NAME)
+    user_on_batch = kw.pop("on_batch", None)
+
+    def on_batch(episodes):
+        ckpt.write_json_atomic(partial, {
+            "partial": True, "run": loaded.config.name, "task": loaded.config.task,
+            "checkpoint": loaded.path, "step": loaded.step,
+            "states": kw.get("states") or loaded.config.eval.states,
+            "episodes_done": len(episodes), "episodes": episodes})
+        if user_on_batch is not None:
+            user_on_batch(episodes)
+
+    print(f"evaluating {loaded.path} (step {loaded.step})")
+    res = evaluate_policy(loaded, env=env, saliency=sal, on_batch=on_batch, **kw)
     summary = write_outputs(out_dir, loaded, res,
                             {"saliency_override": None if sal is None else dataclasses.asdict(sal)})
+    if os.path.exists(partial):
+        os.remove(partial)
     print(summary["table_md"])
-    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s)")
+    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
+          f"ran in {res.run_s:.1f} s)")
     return summary
 
 
@@ -416,7 +532,10 @@ def main(argv=None) -> int:
     p.add_argument("--run", required=True, help="run directory (runs/<name>) or a checkpoint step directory")
     p.add_argument("--checkpoint", type=int, help="step to evaluate (default: --which)")
     p.add_argument("--which", default="latest", choices=("latest", "best", "best_success"))
-    p.add_argument("--episodes", type=int, help="first N evaluation states (default: config, else all)")
+    p.add_argument("--episodes", type=int, help="N of the selected evaluation states (default: config, else all "
+                   "of them): the first N of 'all', else N spread over the set")
+    p.add_argument("--states", choices=EVAL_STATES, help="evaluation states: all, those inside the demonstration "
+                   "range, or the outer ring outside it (default: config's eval.states)")
     p.add_argument("--worlds", type=int, help="worlds per compiled rollout (default: all, at most 256)")
     p.add_argument("--steps", type=int, help="control steps per episode (default: config, else the task's)")
     p.add_argument("--conditions", nargs="+", choices=CONDITIONS)
@@ -442,7 +561,7 @@ def main(argv=None) -> int:
         evaluate_run(a.run, step=a.checkpoint, which=a.which, out_dir=a.out, saliency_mode=a.saliency_mode,
                      shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
                      conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                     videos=a.videos, seed=a.seed, devices=devices)
+                     videos=a.videos, seed=a.seed, devices=devices, states=a.states)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

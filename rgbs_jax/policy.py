@@ -113,6 +113,17 @@ class PolicyConfig:
     def replace(self, **kw) -> "PolicyConfig":
         return dataclasses.replace(self, **kw)
 
+    def with_sampler(self, sampler: str | None = None,
+                     num_inference_steps: int | None = None) -> "PolicyConfig":
+        """This config with the DP head's sampler / inference steps replaced (None: unchanged;
+        other heads have no sampler and are returned as they are)."""
+        if self.head != "dp" or (sampler is None and num_inference_steps is None):
+            return self
+        hc = self.head_config
+        hc = dataclasses.replace(hc, sampler=sampler or hc.sampler,
+                                 num_inference_steps=num_inference_steps or hc.num_inference_steps)
+        return self.replace(head_config=hc)
+
     # -- serialization ------------------------------------------------------------------------
     def to_dict(self) -> dict:
         fusion = None
@@ -145,12 +156,26 @@ class PolicyConfig:
         return cls.from_dict(json.loads(s))
 
 
+def with_encoder_norm(fusion_overrides: Mapping[str, Any]) -> dict:
+    """FusionConfig overrides with the ResNet normalization chosen when they do not name one:
+    frozen BatchNorm for ImageNet weights (`pretrained` set), GroupNorm for training from scratch
+    (diffusion_policy's `replace_bn_with_gn`: frozen BatchNorm at its initial statistics is no
+    normalization at all)."""
+    out = dict(fusion_overrides)
+    if "norm" not in out:
+        out["norm"] = "batch" if out.get("pretrained") else "group"
+    return out
+
+
 def paper_config(head: str = "dp", fusion: str = "rgbs", **fusion_overrides) -> PolicyConfig:
-    """The paper's configuration of `head` (Table 6 horizons, App. E sizes) with fusion `fusion`."""
+    """The paper's configuration of `head` (Table 6 horizons, App. E sizes) with fusion `fusion`.
+
+    The ResNet-18 uses GroupNorm unless `pretrained` names ImageNet weights (`with_encoder_norm`).
+    """
     if head not in PAPER_HORIZONS:
         raise ValueError(f"head={head!r}; paper configs exist for {sorted(PAPER_HORIZONS)}")
     t_o, horizon, n_exec = PAPER_HORIZONS[head]
-    fcfg = _fusion_module().FusionConfig(name=fusion, **fusion_overrides)
+    fcfg = _fusion_module().FusionConfig(name=fusion, **with_encoder_norm(fusion_overrides))
     return PolicyConfig(fusion=fcfg, head=head, head_config=heads.head_config(head, horizon=horizon),
                         obs_horizon=t_o, action_horizon=horizon, n_action_steps=n_exec)
 

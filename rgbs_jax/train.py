@@ -49,7 +49,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_jax.config import TrainConfig, load_config
+from rgbs_jax.config import PRESETS, TrainConfig, load_config
 from rgbs_jax.data.augment import augment_images
 from rgbs_jax.saliency.camera import CameraParams
 from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
@@ -253,6 +253,47 @@ def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
     return step_fn
 
 
+# ----------------------------------------------------------------------------- open-loop error
+
+def open_loop_window_ids(dd, n: int, seed: int) -> np.ndarray:
+    """`n` fixed window indices of `dd` (a seeded choice; all windows, repeated, if fewer)."""
+    total = dd.num_windows
+    rng = np.random.default_rng(seed)
+    if total >= n:
+        return np.sort(rng.choice(total, n, replace=False)).astype(np.int32)
+    return np.resize(np.arange(total, dtype=np.int32), n)
+
+
+def mean_action(dd, normalizer) -> jax.Array:
+    """(action_dim,) mean of the normalized actions over the frames of `dd` (the trivial
+    predictor the open-loop error is compared with)."""
+    return jnp.mean(normalizer.normalize("action", dd.data["action"]), axis=0)
+
+
+def make_open_loop_error(cfg: TrainConfig) -> Callable:
+    """The jitted open-loop error (variables, dd, normalizer, window_ids, mean, rng) -> metrics.
+
+    Samples the full action window of each window's observations with the policy's sampler (the
+    evaluation sampler of the config for DP) and compares it with the demonstration's, in
+    normalized units over all positions and dimensions: {"mae", "mse", "mean_mae", "mean_mse"},
+    the last two for the predictor that always outputs the dataset's mean action. This is
+    diffusion_policy's `train_action_mse_error`, plus the baseline that says whether it is small.
+    """
+    from rgbs_jax.data.loader import gather_windows
+    from rgbs_jax.policy import Policy
+    sampling = Policy(cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps))
+
+    def fn(variables, dd, normalizer, ids, mean, rng):
+        raw = gather_windows(dd, ids, normalizer)
+        batch = batch_from_windows(raw, cfg, rng, train=False)
+        pred = sampling.predict_full_chunk(variables, batch["obs"], rng)
+        err, base = pred - batch["action"], mean - batch["action"]
+        return {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
+                "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
+
+    return jax.jit(fn)
+
+
 def _global_norm(tree):
     """L2 norm over all leaves (optax.global_norm is deprecated in optax 0.2.9 and its successor
     `optax.tree.norm` is missing from older optax releases)."""
@@ -273,9 +314,19 @@ def replicate(tree, mesh: Mesh):
 # ----------------------------------------------------------------------------- the job
 
 def ensure_dataset(cfg: TrainConfig) -> str:
-    """The dataset path; collects `cfg.num_demos` demonstrations there first if it is missing."""
+    """The dataset path. When it holds fewer than `cfg.num_demos + data.val_episodes` episodes
+    (or is missing) the scripted expert collects the rest there first (collection resumes: the
+    stored episodes are kept). A dataset named by `data.dataset` that is smaller is used as it is,
+    with a notice."""
+    from rgbs_jax.data.storage import DatasetReader
     path = cfg.dataset_path
-    if os.path.exists(os.path.join(path, "zarr.json")):
+    n = cfg.num_demos + cfg.data.val_episodes
+    have = DatasetReader(path).num_episodes if os.path.exists(os.path.join(path, "zarr.json")) else 0
+    if have >= n:
+        return path
+    if have and cfg.data.dataset is not None:
+        print(f"note: dataset {path} holds {have} episodes, fewer than data.num_demos + "
+              f"data.val_episodes = {n}; training on what it holds")
         return path
     try:
         from rgbs_jax import collect as collect_lib  # lazily: the collector is a separate module
@@ -283,17 +334,25 @@ def ensure_dataset(cfg: TrainConfig) -> str:
         raise FileNotFoundError(f"dataset {path!r} is missing and rgbs_jax.collect is not available "
                                 f"to collect it ({e})") from None
     from rgbs_jax.sim import make_env
-    worlds = min(cfg.data.collect_worlds, cfg.num_demos)
-    print(f"dataset {path} missing: collecting {cfg.num_demos} demonstrations of {cfg.task} at "
-          f"{cfg.data.image_size} px in {worlds} worlds")
-    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, tactile=True, render=True)
-    collect_lib.collect(env, path, cfg.num_demos, seed=cfg.train.seed)
+    worlds = min(cfg.data.collect_worlds, n - have)
+    held = f" (+{cfg.data.val_episodes} held out)" if cfg.data.val_episodes else ""
+    what = f"has {have} episodes" if have else "missing"
+    print(f"dataset {path} {what}: collecting up to {cfg.num_demos}{held} demonstrations of "
+          f"{cfg.task} at {cfg.data.image_size} px in {worlds} worlds")
+    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, tactile=True, render=True,
+                   episode_steps=cfg.data.collect_steps)
+    collect_lib.collect(env, path, n, seed=cfg.train.seed)
     return path
 
 
 def load_data(cfg: TrainConfig, path: str, normalizer=None):
-    """(host Dataset, Normalizer, DeviceDataset on the default device)."""
-    from rgbs_jax.data import fit_normalizer, load_dataset, make_device_dataset
+    """(host Dataset, Normalizer, DeviceDataset of the training episodes on the default device).
+
+    The last `data.val_episodes` episodes are held out (`heldout_dataset`); the normalizer (when
+    not given) is fitted on the training episodes only.
+    """
+    from rgbs_jax.data import fit_normalizer, load_dataset
+    from rgbs_jax.data.normalizer import DEFAULT_KEYS
     ds = load_dataset(path)
     h, w = ds.schema.image_size
     if (h, w) != (cfg.data.image_size, cfg.data.image_size):
@@ -301,12 +360,30 @@ def load_data(cfg: TrainConfig, path: str, normalizer=None):
                          f"data.image_size={cfg.data.image_size}")
     if ds.schema.task != cfg.task:
         raise ValueError(f"dataset {path} holds task {ds.schema.task!r} but config field task={cfg.task!r}")
+    n_train = ds.num_episodes - cfg.data.val_episodes
+    if n_train < 1:
+        raise ValueError(f"config field data.val_episodes={cfg.data.val_episodes} leaves no training "
+                         f"episode: dataset {path} has {ds.num_episodes}")
     if normalizer is None:
-        normalizer = fit_normalizer(ds)
-    pc = cfg.policy_config
-    dd = make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
-                             n_action_steps=pc.n_action_steps, keys=DEVICE_KEYS)
+        end = int(ds.episode_ends[n_train - 1])
+        normalizer = fit_normalizer({k: ds.data[k][:end] for k in DEFAULT_KEYS if k in ds.data})
+    dd = _device_dataset(cfg, ds, np.arange(n_train))
     return ds, normalizer, dd
+
+
+def _device_dataset(cfg: TrainConfig, ds, episodes):
+    from rgbs_jax.data import make_device_dataset
+    pc = cfg.policy_config
+    return make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
+                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=DEVICE_KEYS)
+
+
+def heldout_dataset(cfg: TrainConfig, ds):
+    """DeviceDataset of the held-out episodes (the last `data.val_episodes`), or None."""
+    n = cfg.data.val_episodes
+    if n == 0:
+        return None
+    return _device_dataset(cfg, ds, np.arange(ds.num_episodes - n, ds.num_episodes))
 
 
 def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
@@ -323,7 +400,7 @@ def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
         a, b = old.get(sec), new[sec]
         if isinstance(b, dict):
             for k in b:
-                if (sec, k) == ("train", "steps"):
+                if (sec, k) in (("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")):
                     continue
                 if (a or {}).get(k) != b[k]:
                     diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")
@@ -342,7 +419,8 @@ def _build_key(cfg: TrainConfig, mesh: Mesh) -> str:
     for k in ("name", "runs_dir", "eval"):
         d.pop(k)
     d["data"].pop("dataset")
-    for k in ("log_every", "save_every", "keep", "best_by", "eval_every"):
+    for k in ("log_every", "save_every", "keep", "best_by", "eval_every", "open_loop_every",
+              "open_loop_windows"):
         d["train"].pop(k)
     return json.dumps([d, [str(x) for x in mesh.devices.flat]], sort_keys=True)
 
@@ -413,9 +491,12 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         with open(norm_path) as f:
             normalizer = Normalizer.from_dict(json.load(f))
     path = ensure_dataset(cfg)
-    _, normalizer, dd = load_data(cfg, path, normalizer)
+    ds, normalizer, dd = load_data(cfg, path, normalizer)
     ckpt.write_json_atomic(norm_path, normalizer.to_dict())
     dd, normalizer = replicate(dd, mesh), replicate(normalizer, mesh)
+    open_loop = None
+    if cfg.train.open_loop_every:
+        open_loop = OpenLoop(cfg, dd, heldout_dataset(cfg, ds), normalizer, mesh)
 
     policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh)
     state = replicate(init_host, mesh)
@@ -432,7 +513,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
           f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir {run_dir}")
     eval_cache: dict = {}
     bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
-    pending, last_loss, t0, steps_done = [], float("nan"), None, 0
+    pending, last_loss, t0, steps_done, postfix = [], float("nan"), None, 0, {}
     for i in range(start, end):
         state, m = step_fn(state, dd, normalizer)
         pending.append(m["train/loss"])
@@ -451,7 +532,14 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             if steps_done:
                 vals["train/steps_per_s"] = steps_done / max(elapsed, 1e-9)
             pending = []
-            bar.set_postfix(loss=f"{last_loss:.4f}")
+            if open_loop is not None and k % cfg.train.open_loop_every == 0:
+                t_ol = time.perf_counter()
+                ol = open_loop(variables_of(state.ema, state.extra))
+                vals.update(ol)
+                postfix.update(_open_loop_postfix(ol))
+                t0 += time.perf_counter() - t_ol  # steps/s counts training only
+            postfix["loss"] = f"{last_loss:.4f}"
+            bar.set_postfix(postfix)
             if logger is not None:
                 logger.log(k, vals)
         evaluate_now = cfg.train.eval_every > 0 and k % cfg.train.eval_every == 0
@@ -463,8 +551,11 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             ema_vars = variables_of(state.ema, state.extra)
             success = None
             if evaluate_now:
+                t_ev = time.perf_counter()
                 success = _periodic_eval(cfg, ema_vars, normalizer, k, eval_overrides, logger, eval_cache)
-                bar.set_postfix(loss=f"{last_loss:.4f}", success=f"{success:.2f}")
+                t0 += time.perf_counter() - t_ev
+                postfix["success"] = f"{success:.2f}"
+                bar.set_postfix(postfix)
             ckpt.save(mgr, k, state, ema_vars, cfg_dict, norm_dict, loss=loss_for_best, success=success)
             ckpt.prune(mgr, cfg.train.keep, cfg.train.best_by)
             if logger is not None:
@@ -482,6 +573,41 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         out["eval"] = evaluate_lib.evaluate_run(run_dir, **(eval_overrides or {}))
     if export:
         export_run(run_dir)
+    return out
+
+
+class OpenLoop:
+    """Open-loop action error of the EMA weights on fixed training and held-out windows
+    (`make_open_loop_error`), built and compiled once per run; calling it returns the `val/*`
+    metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)."""
+
+    def __init__(self, cfg: TrainConfig, dd, heldout, normalizer, mesh: Mesh):
+        self.fn = make_open_loop_error(cfg)
+        n, seed = cfg.train.open_loop_windows, cfg.train.seed
+        self.splits = {"train": dd} if heldout is None else {"train": dd, "heldout": replicate(heldout, mesh)}
+        self.ids = {k: replicate(jnp.asarray(open_loop_window_ids(d, n, seed + j)), mesh)
+                    for j, (k, d) in enumerate(self.splits.items())}
+        self.mean = replicate(mean_action(dd, normalizer), mesh)  # the training set's mean action
+        self.normalizer = normalizer
+        self.rng = replicate(jax.random.PRNGKey(seed + 7), mesh)
+
+    def __call__(self, variables) -> dict:
+        out = {}
+        for split, d in self.splits.items():
+            m = jax.device_get(self.fn(variables, d, self.normalizer, self.ids[split], self.mean, self.rng))
+            out[f"val/open_loop_mae_{split}"] = float(m["mae"])
+            out[f"val/open_loop_mse_{split}"] = float(m["mse"])
+            out[f"val/mean_action_mae_{split}"] = float(m["mean_mae"])
+            out[f"val/mean_action_mse_{split}"] = float(m["mean_mse"])
+        return out
+
+
+def _open_loop_postfix(ol: dict) -> dict:
+    """Progress-bar fields: open-loop MAE / mean-action MAE per split."""
+    out = {}
+    for split, short in (("train", "ol"), ("heldout", "ol_val")):
+        if f"val/open_loop_mae_{split}" in ol:
+            out[short] = f"{ol[f'val/open_loop_mae_{split}']:.3f}/{ol[f'val/mean_action_mae_{split}']:.3f}"
     return out
 
 
@@ -518,7 +644,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", help="experiment file (.toml / .json), e.g. train/pick_place_dp.toml")
-    p.add_argument("--preset", choices=("paper", "cpu"),
+    p.add_argument("--preset", choices=PRESETS,
                    help="base layer (default: the file's, else 'paper' on a GPU and 'cpu' without one)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. --set policy.head=act --set train.steps=1000")

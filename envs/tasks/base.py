@@ -73,6 +73,43 @@ def centred(centre, size) -> tuple[tuple[float, float], tuple[float, float]]:
     return lo, hi
 
 
+EVAL_STATE_SETS = ("all", "demo_range", "outer_ring")
+SPREAD_SEED = 0  # the fixed permutation `take_eval_states` draws a spread subset from
+
+
+def in_demo_range(task: TaskSpec, tol: float = 1e-6) -> np.ndarray:
+    """(N,) bool: which of `task.eval_states` lie inside the demonstration rectangle
+    [demo_low, demo_high] (edges included, within `tol` m)."""
+    s = np.asarray(task.eval_states, np.float64)
+    lo, hi = np.asarray(task.demo_low, np.float64), np.asarray(task.demo_high, np.float64)
+    return np.all((s >= lo - tol) & (s <= hi + tol), axis=1)
+
+
+def select_eval_states(task: TaskSpec, which: str = "all") -> np.ndarray:
+    """Indices (ascending, int) into `task.eval_states` of one set of evaluation states:
+    "all"; "demo_range": those inside the demonstration rectangle (`in_demo_range`);
+    "outer_ring": the others. For pick_place: 121 / 49 (the inner 7 x 7) / 72."""
+    if which not in EVAL_STATE_SETS:
+        raise ValueError(f"evaluation states must be one of {list(EVAL_STATE_SETS)}, got {which!r}")
+    n = len(task.eval_states)
+    if which == "all":
+        return np.arange(n)
+    inside = in_demo_range(task)
+    return np.flatnonzero(inside if which == "demo_range" else ~inside)
+
+
+def take_eval_states(selected, n: int, spread: bool, seed: int = SPREAD_SEED) -> np.ndarray:
+    """`n` of the `selected` indices: the first n (spread=False), or n spread over the selection
+    (spread=True: the first n of a fixed seeded permutation of it, sorted)."""
+    selected = np.asarray(selected)
+    if not 1 <= n <= len(selected):
+        raise ValueError(f"n must be in [1, {len(selected)}] (the selected states), got {n}")
+    if not spread:
+        return selected[:n]
+    perm = np.random.default_rng(seed).permutation(len(selected))
+    return np.sort(selected[perm[:n]])
+
+
 def set_free_joint_xy(qpos, qpos_adr: int, init, z: float):
     """qpos with the free joint at `qpos_adr` placed at (init[0], init[1], z), identity rotation."""
     pose = jnp.concatenate([init[:2], jnp.array([z]), jnp.array([1.0, 0.0, 0.0, 0.0])])

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax import train as T
-from rgbs_jax.config import load_config
+from rgbs_jax.config import PRESETS, load_config
 
 PAPER_DP_MS = 85.0  # paper Sec. 5 / App.: DP inference per step, RTX 4090
 
@@ -263,7 +263,7 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.bench.train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--configs", nargs="+", choices=("cpu", "paper"))
+    p.add_argument("--configs", nargs="+", choices=PRESETS)
     p.add_argument("--train-steps", type=int, default=10)
     p.add_argument("--eval-worlds", type=int, default=None, help="default 8 on CPU, 64 on GPU")
     p.add_argument("--eval-steps", type=int, default=None, help="default 16 on CPU, 64 on GPU")

@@ -1,5 +1,6 @@
 """Batched jitted evaluation: 2 worlds (one normal, one occluded) of the shared 48 px env for a few
-steps, observations, outputs, bad input."""
+steps, observations, outputs, evaluation-state sets (all / demo range / outer ring), the compiled
+rollout reused through the cache, the partial results file, bad input."""
 
 import json
 import os
@@ -9,7 +10,10 @@ import pytest
 from PIL import Image
 from rgbs_train_testutil import make_checkpoint, tiny_cfg, write_dataset
 
+from envs.tasks import get_task
+from envs.tasks.base import EVAL_STATE_SETS, in_demo_range, select_eval_states, take_eval_states
 from rgbs_jax import checkpoint as ckpt
+from rgbs_jax import config as C
 from rgbs_jax import evaluate as E
 
 
@@ -22,10 +26,40 @@ def run(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def result(run, env_factory):
+def cache():
+    """The compiled rollout of `result`, reused by the evaluate_run test (same settings)."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def result(run, env_factory, cache):
     lp = ckpt.load_policy(run)
+    # states="all" explicitly: the preset's eval.states may differ
     return lp, E.evaluate_policy(lp, env=env_factory("pick_place"), episodes=1, steps=5, videos=1,
-                                 video_every=2, progress=False)
+                                 video_every=2, progress=False, cache=cache, states="all")
+
+
+def test_eval_state_regions():
+    task = get_task("pick_place")  # 12 x 12 cm demo square inside the 11 x 11 grid over 16 x 16 cm
+    s = task.eval_states
+    lo, hi = np.asarray(task.demo_low), np.asarray(task.demo_high)
+    every, inner, outer = (select_eval_states(task, w) for w in EVAL_STATE_SETS)
+    assert C.EVAL_STATES == EVAL_STATE_SETS
+    np.testing.assert_array_equal(every, np.arange(121))
+    assert len(inner) == 49 and len(outer) == 72  # the inner 7 x 7 and the ring around it
+    assert np.all((s[inner] >= lo - 1e-6) & (s[inner] <= hi + 1e-6))
+    assert np.all(np.any((s[outer] < lo - 1e-6) | (s[outer] > hi + 1e-6), axis=1))
+    assert not set(inner) & set(outer) and sorted([*inner, *outer]) == list(range(121))
+    assert len(np.unique(s[inner][:, 0])) == 7 and len(np.unique(s[inner][:, 1])) == 7
+    np.testing.assert_array_equal(in_demo_range(task), np.isin(every, inner))
+    # "all" keeps the first N; the others take N spread over the set, sorted and reproducible
+    np.testing.assert_array_equal(take_eval_states(every, 5, spread=False), np.arange(5))
+    eight = take_eval_states(inner, 8, spread=True)
+    assert len(set(eight)) == 8 and set(eight) <= set(inner) and list(eight) == sorted(eight)
+    np.testing.assert_array_equal(eight, take_eval_states(inner, 8, spread=True))
+    assert len(np.unique(s[eight][:, 0])) > 1 and len(np.unique(s[eight][:, 1])) > 1
+    with pytest.raises(ValueError, match="middle"):
+        select_eval_states(task, "middle")
 
 
 def test_both_conditions_in_one_rollout(result, env_factory):
@@ -37,6 +71,13 @@ def test_both_conditions_in_one_rollout(result, env_factory):
     # simulator errors (failures) and solver-limit notes are kept per episode
     assert all(e["error"] == 0 and isinstance(e["solver_limited"], bool) for e in res.episodes)
     assert res.num_steps == 5 and res.env_steps_per_s > 0
+    # compiled once ahead of time, then the single batch timed alone
+    assert res.compile_s > 0 and res.run_s > 0 and res.states == "all"
+    assert res.env_steps_per_s == pytest.approx(2 * 5 / res.run_s)
+    # state 0 is a corner of the 16 cm grid: outside the 12 cm demo range
+    assert [e["in_demo_range"] for e in res.episodes] == [False, False]
+    assert res.success_by_region == {e["condition"]: {"demo_range": None, "outer_ring": float(e["success"])}
+                                     for e in res.episodes}
     fo = res.first_obs
     assert fo["occluded"].tolist() == [False, True]
     mask = np.asarray(env.occlusion_mask)  # (2, H, W)
@@ -58,11 +99,40 @@ def test_video_frames_and_outputs(result, tmp_path):
     with open(tmp_path / "results.json") as f:
         data = json.load(f)
     assert data["success"] == res.success and len(data["episodes"]) == 2 and data["step"] == 1
+    assert data["success_by_region"] == res.success_by_region and data["states"] == "all"
+    assert data["compile_s"] == res.compile_s and data["run_s"] == res.run_s
+    assert all("in_demo_range" in e for e in data["episodes"])
     md = (tmp_path / "results.md").read_text()
     assert "| DP | Ours (RGB-S) |" in md and summary["table_md"] in md
+    assert "Demo range (normal / occluded) | Outer ring (normal / occluded) |" in md
+    assert md.rstrip().endswith(" - / - | " + " / ".join(
+        f"{100 * res.success_by_region[c]['outer_ring']:.1f}" for c in ("normal", "occluded")) + " |")
     assert Image.open(tmp_path / "success.png").size == (360, 260)
     gif = Image.open(tmp_path / "videos" / "occluded_0.gif")
     assert gif.n_frames == 2 and gif.size == (96, 48)
+
+
+def test_evaluate_run_demo_range(run, result, cache, env_factory, tmp_path):
+    """Demo-range states, through evaluate_run: the cached compiled rollout is reused (no second
+    compilation), the partial file exists after every batch and is gone once results.json is."""
+    lp, _ = result
+    out, seen = tmp_path / "ev", []
+
+    def on_batch(episodes):
+        seen.append((len(episodes), (out / E.PARTIAL_NAME).exists()))
+
+    summary = E.evaluate_run(run, env=env_factory("pick_place"), out_dir=str(out), episodes=1, steps=5, videos=1,
+                             video_every=2, progress=False, cache=cache, states="demo_range", on_batch=on_batch)
+    assert seen == [(2, True)] and not (out / E.PARTIAL_NAME).exists()
+    data = json.loads((out / "results.json").read_text())
+    assert data["compile_s"] == 0.0 and data["run_s"] > 0 and data["states"] == "demo_range"
+    inner = set(select_eval_states(get_task("pick_place"), "demo_range").tolist())
+    eps = data["episodes"]
+    assert len(eps) == 2 and eps[0]["index"] == eps[1]["index"] and eps[0]["index"] in inner
+    assert all(e["in_demo_range"] for e in eps)
+    assert data["success_by_region"] == {e["condition"]: {"demo_range": float(e["success"]), "outer_ring": None}
+                                         for e in eps}
+    assert summary["success"] == {e["condition"]: float(e["success"]) for e in eps}
 
 
 def test_table_markdown_rates():
@@ -80,6 +150,14 @@ def test_bad_input(run, env_factory):
         E.evaluate_policy(lp, env=env, conditions=("dark",))
     with pytest.raises(ValueError, match="episodes must be in"):
         E.evaluate_policy(lp, env=env, episodes=1000)
+    with pytest.raises(ValueError, match=r"episodes must be in \[1, 49\].*'demo_range'"):
+        E.evaluate_policy(lp, env=env, episodes=50, states="demo_range")
+    with pytest.raises(ValueError, match="states must be one of.*'middle'"):
+        E.evaluate_policy(lp, env=env, states="middle")
+    with pytest.raises(ValueError, match=r"eval\.states.*'middle'"):
+        C.EvalConfig(states="middle")
+    with pytest.raises(ValueError, match=r"eval\.states"):
+        C.load_config("cpu", None, ["eval.states=middle"])
     with pytest.raises(ValueError, match="worlds=3"):
         E.evaluate_policy(lp, env=env, worlds=3)
     with pytest.raises(FileNotFoundError, match="neither a run directory"):

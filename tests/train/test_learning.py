@@ -1,0 +1,50 @@
+"""Learning checks: every head, with the vision and RGB-S fusions, learns a few recorded windows.
+
+Training through the real job (`train.train`: on-device sampling, saliency rendered from the stored
+contacts, augmentation, EMA) on a small recorded dataset must drive the open-loop action error of
+the sampled chunks on those windows (the `val/open_loop_mae_train` metric, EMA weights) well below
+the error of predicting the mean action: under 25 % of it. Shapes and finiteness are not enough:
+a policy whose actions are noise scores about 1.5x the mean predictor here.
+"""
+
+import csv
+import os
+
+import pytest
+from rgbs_train_testutil import tiny_cfg, write_dataset
+
+from rgbs_jax import train as T
+
+STEPS = 300
+CASES = [(head, fusion) for head in ("dp", "act", "bc_mlp") for fusion in ("vision", "rgbs")]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    # 2 episodes of 12 and 13 frames at 40 px: 26 windows of the tiny DP (T_o 2, horizon 8).
+    return str(write_dataset(tmp_path_factory.mktemp("learn") / "demos.zarr", image_size=40,
+                             episodes=2, length=12))
+
+
+def _last_row(run_dir):
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    return rows[0], rows[-1]
+
+
+@pytest.mark.parametrize("head,fusion", CASES)
+def test_policy_learns_recorded_windows(tmp_path, dataset, head, fusion):
+    cfg = tiny_cfg(tmp_path, dataset, f"train.steps={STEPS}", "train.batch_size=16",
+                   f"train.log_every={STEPS // 3}", f"train.save_every={STEPS}",
+                   f"train.open_loop_every={STEPS}", "train.open_loop_windows=32",
+                   "data.val_episodes=0", "optim.lr=1e-3", "optim.warmup_steps=30",
+                   "optim.ema_decay=0.99",
+                   head=head, fusion=fusion, image_size=40, name=f"{head}_{fusion}")
+    out = T.train(cfg, run_eval=False, export=False, progress=False)
+    assert out["step"] == STEPS
+    first, last = _last_row(cfg.run_dir)
+    err, base = float(last["val/open_loop_mae_train"]), float(last["val/mean_action_mae_train"])
+    print(f"{head} + {fusion}: open-loop MAE {err:.4f}, mean action {base:.4f}, "
+          f"loss {float(first['train/loss']):.4f} -> {float(last['train/loss_mean']):.4f}")
+    assert float(last["train/loss_mean"]) < 0.5 * float(first["train/loss"])
+    assert err < 0.25 * base, (err, base)
