@@ -22,7 +22,8 @@ Sections (TOML tables), with the paper's defaults:
     [saliency] rgbs_jax.saliency.config.SaliencyConfig fields (rendered on the fly from the stored
                dense contacts in training and by the env in evaluation)
     [data]     dataset (path; None: <runs_dir>/data/<task>_<image_size>px.zarr), num_demos,
-               image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad, val_episodes
+               image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad, proprio_min_range,
+               tactile_min_range, proprio_noise, val_episodes
     [optim]    optimizer ("adam" | "adamw"), lr, weight_decay, warmup_steps, schedule
                ("cosine" | "constant"), grad_clip, ema_decay, ema_power (None = the head's defaults)
     [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success"),
@@ -97,6 +98,13 @@ class DataConfig:
       collect_steps: control steps simulated per collected episode (None: the task's episode
         length); an episode is stored up to shortly after the expert finishes, so a limit just
         above the expert's longest episode only saves simulation.
+      proprio_min_range, tactile_min_range: the normalizer's range of each proprioception (rad)
+        and tactile (N) dimension is at least this wide (`fit_normalizer`'s min_range), so a
+        joint or taxel that hardly varies in the demonstrations is not scaled up by 1000x.
+      proprio_noise: standard deviation of Gaussian noise added to the normalized proprioception
+        the policy observes in training (not to the action targets), so that a state slightly off
+        the demonstrations does not meet a policy that has only seen the exact demonstrated joint
+        angles (0: off).
       val_episodes: the dataset's last episodes held out of training; the open-loop action error
         is measured on them (`train.open_loop_every`). A missing dataset is collected with
         num_demos + val_episodes episodes, so the policy still trains on num_demos.
@@ -105,6 +113,9 @@ class DataConfig:
     dataset: str | None = None
     num_demos: int | None = None
     collect_steps: int | None = None
+    proprio_min_range: float = 0.2
+    tactile_min_range: float = 1.0
+    proprio_noise: float = 0.0
     val_episodes: int = 0
     image_size: int = 224
     augment: str = "crop"
@@ -124,6 +135,9 @@ class DataConfig:
         _pos_int("data.pad", self.pad, 0)
         _pos_int("data.collect_worlds", self.collect_worlds)
         _pos_int("data.val_episodes", self.val_episodes, 0)
+        _pos_float("data.proprio_noise", self.proprio_noise, allow_zero=True)
+        _pos_float("data.proprio_min_range", self.proprio_min_range, allow_zero=True)
+        _pos_float("data.tactile_min_range", self.tactile_min_range, allow_zero=True)
         if self.collect_steps is not None:
             _pos_int("data.collect_steps", self.collect_steps)
 

@@ -8,6 +8,7 @@ after the resumed step (the checkpoint's) are dropped from the CSV, so it never 
 from __future__ import annotations
 
 import csv
+import math
 import os
 from typing import Mapping
 
@@ -69,3 +70,84 @@ class MetricsLogger:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
+
+    def __enter__(self) -> "MetricsLogger":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_metrics(run_dir: str) -> list[dict]:
+    """The rows of `<run>/metrics.csv` as dicts of floats (empty cells left out)."""
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no metrics.csv in run directory {run_dir!r}")
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in csv.DictReader(f)]
+
+
+# (panel title, [(metric, label, colour)], log scale)
+CURVE_PANELS = (
+    ("training loss", [("train/loss_mean", "loss (mean over the log interval)", (40, 80, 200))], True),
+    ("open-loop action error (MAE, normalized)", [
+        ("val/open_loop_mae_train", "policy, training windows", (40, 80, 200)),
+        ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
+        ("val/mean_action_mae_train", "mean action, training", (120, 120, 120)),
+        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180))], False),
+    ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
+                             ("eval/success_occluded", "occluded", (200, 60, 60))], False),
+)
+
+
+def plot_curves(run_dir: str, out: str | None = None) -> str | None:
+    """Learning curves of a run as a PNG (default `<run>/curves.png`), drawn with PIL: the loss,
+    the open-loop action error beside the mean-action baseline, and closed-loop success when
+    the run evaluated during training. Panels without data are left out; returns the path, or
+    None when metrics.csv has no rows."""
+    from PIL import Image, ImageDraw
+    rows = read_metrics(run_dir)
+    panels = [(t, [(k, lab, c) for k, lab, c in series if any(k in r for r in rows)], log)
+              for t, series, log in CURVE_PANELS]
+    panels = [p for p in panels if p[1]]
+    if not rows or not panels:
+        return None
+    W, H, ml, mr, mt, mb = 640, 220, 64, 16, 28, 58
+    img = Image.new("RGB", (W, H * len(panels)), "white")
+    d = ImageDraw.Draw(img)
+    steps = [r["step"] for r in rows]
+    x_max = max(steps) or 1
+    for j, (title, series, log) in enumerate(panels):
+        y0 = j * H
+        vals = [r[k] for k, _, _ in series for r in rows if k in r]
+        lo, hi = (min(vals), max(vals))
+        if log:
+            vals_pos = [v for v in vals if v > 0] or [1.0]
+            lo, hi = math.log10(min(vals_pos)), math.log10(max(vals_pos))
+        if title.startswith("closed"):
+            lo, hi = 0.0, 1.0
+        elif not log:
+            lo = 0.0
+        if hi - lo < 1e-12:
+            hi = lo + 1.0
+        sx = lambda s: ml + (W - ml - mr) * s / x_max  # noqa: E731
+        sy = lambda v: y0 + mt + (H - mt - mb) * (1 - ((math.log10(v) if log else v) - lo) / (hi - lo))  # noqa: E731
+        d.text((ml, y0 + 6), title, fill="black")
+        d.rectangle([ml, y0 + mt, W - mr, y0 + H - mb], outline="black")
+        for f in (0.0, 0.5, 1.0):
+            v = lo + f * (hi - lo)
+            label = f"{10 ** v:.3g}" if log else f"{v:.3g}"
+            y = y0 + mt + (H - mt - mb) * (1 - f)
+            d.text((4, y - 6), label, fill="black")
+        d.text((ml, y0 + H - mb + 4), "0", fill="black")
+        d.text((W - mr - 40, y0 + H - mb + 4), f"step {int(x_max)}", fill="black")
+        for i, (k, lab, colour) in enumerate(series):
+            pts = [(sx(r["step"]), sy(r[k])) for r in rows if k in r and (not log or r[k] > 0)]
+            if len(pts) > 1:
+                d.line(pts, fill=colour, width=2)
+            for x, y in pts[-1:] if len(pts) > 1 else pts:
+                d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
+            d.text((ml + 8 + (i % 2) * 290, y0 + H - mb + 18 + (i // 2) * 14), f"- {lab}", fill=colour)
+    out = out or os.path.join(run_dir, "curves.png")
+    img.save(out)
+    return out

@@ -103,7 +103,11 @@ def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> 
     """
     o = raw["obs"]
     sal = render_window_saliency(o, raw["camera"], cfg.saliency, cfg.data.image_size)
-    obs = policy_obs(o["rgb"], sal, o["proprio"], o["tactile"], cfg, rng, train)
+    proprio = o["proprio"]
+    if train and cfg.data.proprio_noise > 0:  # observation noise: the targets stay clean
+        noise = jax.random.normal(jax.random.fold_in(rng, 1), proprio.shape, proprio.dtype)
+        proprio = proprio + cfg.data.proprio_noise * noise
+    obs = policy_obs(o["rgb"], sal, proprio, o["tactile"], cfg, rng, train)
     batch = {"obs": obs, "action": raw["action"]}
     if cfg.policy.head == "act":
         batch["action_is_pad"] = raw["is_pad"]
@@ -366,7 +370,9 @@ def load_data(cfg: TrainConfig, path: str, normalizer=None):
                          f"episode: dataset {path} has {ds.num_episodes}")
     if normalizer is None:
         end = int(ds.episode_ends[n_train - 1])
-        normalizer = fit_normalizer({k: ds.data[k][:end] for k in DEFAULT_KEYS if k in ds.data})
+        normalizer = fit_normalizer({k: ds.data[k][:end] for k in DEFAULT_KEYS if k in ds.data},
+                                    min_range={"proprio": cfg.data.proprio_min_range,
+                                               "tactile": cfg.data.tactile_min_range})
     dd = _device_dataset(cfg, ds, np.arange(n_train))
     return ds, normalizer, dd
 
@@ -464,7 +470,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     """
     from tqdm import tqdm
 
-    from rgbs_jax.metrics import MetricsLogger
+    from rgbs_jax.metrics import MetricsLogger, plot_curves
 
     run_dir = cfg.run_dir
     if fresh and os.path.exists(run_dir):
@@ -571,6 +577,13 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     if run_eval:
         from rgbs_jax import evaluate as evaluate_lib
         out["eval"] = evaluate_lib.evaluate_run(run_dir, **(eval_overrides or {}))
+        if jax.process_index() == 0 and out["eval"].get("step") == int(state.step):
+            with MetricsLogger(run_dir) as final_log:
+                final_log.log(int(state.step), {f"eval/success_{c}": v for c, v in out["eval"]["success"].items()})
+    if jax.process_index() == 0:
+        curves = plot_curves(run_dir)
+        if curves and progress:
+            print(f"learning curves in {curves}")
     if export:
         export_run(run_dir)
     return out

@@ -109,6 +109,7 @@ def fit_normalizer(
     dataset: storage.Dataset | Mapping[str, Any],
     keys: Sequence[str] = DEFAULT_KEYS,
     range_eps: float = 1e-4,
+    min_range: Mapping[str, float] | None = None,
 ) -> Normalizer:
     """Fits per-dimension min/max over all frames.
 
@@ -117,6 +118,11 @@ def fit_normalizer(
         taken over every axis but the last.
       keys: which arrays to fit.
       range_eps: columns with max - min < range_eps are treated as constant.
+      min_range: {key: r}: the [min, max] of each column of `key` is widened symmetrically about
+        its centre to at least r (in the data's units) before the scale is taken, constant
+        columns included. Use it for observations: a joint that barely moves in the
+        demonstrations (range 6e-4 rad) would otherwise get a scale of ~3500, so a 0.02 rad
+        deviation in closed loop reaches the policy as an input of ~70.
 
     Raises:
       ValueError: a non-finite value (names the key and the dimension), an empty array, or a key
@@ -142,7 +148,18 @@ def fit_normalizer(
             raise ValueError(
                 f"fit_normalizer: {key!r} dimension {dim} has non-finite value {x[row, dim]} (frame {row})"
             )
-        stats[key] = (x.min(axis=0).astype(np.float32), x.max(axis=0).astype(np.float32))
+        lo, hi = x.min(axis=0).astype(np.float64), x.max(axis=0).astype(np.float64)
+        r = (min_range or {}).get(key)
+        if r is not None:
+            if not (isinstance(r, (int, float)) and not isinstance(r, bool) and r >= 0):
+                raise ValueError(f"fit_normalizer: min_range[{key!r}] must be a number >= 0, got {r!r}")
+            half = np.maximum(0.5 * (hi - lo), 0.5 * r)
+            centre = 0.5 * (hi + lo)
+            lo, hi = centre - half, centre + half
+        stats[key] = (lo.astype(np.float32), hi.astype(np.float32))
+    unknown = sorted(set(min_range or {}) - set(keys))
+    if unknown:
+        raise ValueError(f"fit_normalizer: min_range names keys {unknown} that are not fitted ({list(keys)})")
     return _from_min_max(stats, float(range_eps))
 
 

@@ -103,3 +103,31 @@ def test_stored_with_dataset_and_refused_when_stale(tmp_path):
         w.append_episode(*make_episode(9, 4))
     with pytest.raises(ValueError, match="fitted on 2 episodes / 10 frames .* now has 3 / 14: refit"):
         load_normalizer(path)
+
+
+def test_min_range_widens_narrow_observation_columns():
+    data = _data()
+    data["proprio"][:, 3] = 0.1 + np.linspace(0, 6e-4, 50, dtype=np.float32)  # a joint that hardly moves
+    plain = fit_normalizer(data)
+    norm = fit_normalizer(data, min_range={"proprio": 0.2, "tactile": 1.0})
+    # A 0.02 rad deviation of that joint: ~67 normalized units plainly, 0.2 with the floor.
+    x = np.asarray(data["proprio"][:1]).copy()
+    x[0, 3] = 0.1 + 3e-4 + 0.02
+    assert float(plain.normalize("proprio", x)[0, 3]) > 60
+    np.testing.assert_allclose(float(norm.normalize("proprio", x)[0, 3]), 0.2, atol=1e-3)
+    # Wide columns, the centre of narrow ones and the un-floored key are unchanged.
+    wide = np.ptp(data["proprio"], axis=0) >= 0.2
+    np.testing.assert_allclose(np.asarray(norm.stats["proprio"]["scale"])[wide],
+                               np.asarray(plain.stats["proprio"]["scale"])[wide])
+    np.testing.assert_allclose(float(np.asarray(norm.normalize("proprio", data["proprio"]))[:, 3].mean()), 0.0, atol=1e-4)
+    for k in ("scale", "offset"):
+        np.testing.assert_array_equal(np.asarray(norm.stats["action"][k]), np.asarray(plain.stats["action"][k]))
+    # The never-touching tactile node: range 1 N around 0, so 0.5 N reads as 1.
+    assert float(norm.normalize("tactile", np.full((1, 44), 0.5, np.float32))[0, 0]) == pytest.approx(1.0)
+    # The widened stats survive serialisation.
+    back = Normalizer.from_dict(json.loads(json.dumps(norm.to_dict())))
+    np.testing.assert_allclose(np.asarray(back.normalize("proprio", x)), np.asarray(norm.normalize("proprio", x)))
+    with pytest.raises(ValueError, match="min_range"):
+        fit_normalizer(data, min_range={"proprio": -1.0})
+    with pytest.raises(ValueError, match="min_range"):
+        fit_normalizer(data, min_range={"contacts": 1.0})
