@@ -4,7 +4,7 @@ Training through the real job (`train.train`: on-device sampling, saliency rende
 contacts, augmentation, EMA) on a small recorded dataset must drive the open-loop action error of
 the sampled chunks on those windows (the `val/open_loop_mae_train` metric, EMA weights) well below
 the error of predicting the mean action: under 25 % of it. Shapes and finiteness are not enough:
-a policy whose actions are noise scores about 1.5x the mean predictor here.
+freshly initialised weights score about 1.4x the mean predictor here (0.74 against 0.54).
 """
 
 import csv
@@ -15,7 +15,11 @@ from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import train as T
 
-STEPS = 300
+# Steps and optimiser per head. ACT's small post-norm transformer needs ~1000 steps with a
+# clipped gradient (H200: open-loop MAE 0.346 of the mean action's 0.478 after 300 steps at lr 1e-3,
+# 0.058 after 1000, 0.032 after 1000 with grad_clip 1; bench/raw/2026-12-15-h200-learn/act.log).
+RECIPE = {"dp": (300, ["optim.lr=1e-3"]), "bc_mlp": (300, ["optim.lr=1e-3"]),
+          "act": (900, ["optim.lr=1e-3", "optim.grad_clip=1.0"])}
 CASES = [(head, fusion) for head in ("dp", "act", "bc_mlp") for fusion in ("vision", "rgbs")]
 
 
@@ -34,17 +38,17 @@ def _last_row(run_dir):
 
 @pytest.mark.parametrize("head,fusion", CASES)
 def test_policy_learns_recorded_windows(tmp_path, dataset, head, fusion):
-    cfg = tiny_cfg(tmp_path, dataset, f"train.steps={STEPS}", "train.batch_size=16",
-                   f"train.log_every={STEPS // 3}", f"train.save_every={STEPS}",
-                   f"train.open_loop_every={STEPS}", "train.open_loop_windows=32",
-                   "data.val_episodes=0", "optim.lr=1e-3", "optim.warmup_steps=30",
-                   "optim.ema_decay=0.99",
+    steps, optim = RECIPE[head]
+    cfg = tiny_cfg(tmp_path, dataset, f"train.steps={steps}", "train.batch_size=16",
+                   f"train.log_every={steps // 3}", f"train.save_every={steps}",
+                   f"train.open_loop_every={steps}", "train.open_loop_windows=32",
+                   "data.val_episodes=0", "optim.warmup_steps=30", "optim.ema_decay=0.99", *optim,
                    head=head, fusion=fusion, image_size=40, name=f"{head}_{fusion}")
     out = T.train(cfg, run_eval=False, export=False, progress=False)
-    assert out["step"] == STEPS
+    assert out["step"] == steps
     first, last = _last_row(cfg.run_dir)
     err, base = float(last["val/open_loop_mae_train"]), float(last["val/mean_action_mae_train"])
     print(f"{head} + {fusion}: open-loop MAE {err:.4f}, mean action {base:.4f}, "
-          f"loss {float(first['train/loss']):.4f} -> {float(last['train/loss_mean']):.4f}")
-    assert float(last["train/loss_mean"]) < 0.5 * float(first["train/loss"])
+          f"loss {float(first['train/loss_mean']):.4f} -> {float(last['train/loss_mean']):.4f}")
+    assert float(last["train/loss_mean"]) < 0.5 * float(first["train/loss_mean"])
     assert err < 0.25 * base, (err, base)
