@@ -509,18 +509,22 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     return merge(out, layer.get(f"task:{task}", {}))
 
 
-# The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet; DP: U-Net
-# (32, 64, 128), T_o 2, predicting x0 ("sample"), DDIM 10 at evaluation), demonstrations and
-# steps sized so that collection + training + evaluation take about 20 minutes on 2 CPU cores.
+# The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet) with, for DP, a
+# U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
+# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16, evaluation on 8 states
+# inside the demonstration range: collection + training + evaluation in about 20 minutes on 2 CPU
+# cores. (With U-Net (32, 64, 128) and horizon 8 / execute 4 the same data gave 0 / 8: the
+# policy stalled above the cube.)
 CPU_PRESET = {
     "all": {"policy": {"size": "tiny"},
-            "data": {"num_demos": 6, "val_episodes": 1, "image_size": 64, "collect_worlds": 7},
+            "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
             "optim": {"warmup_steps": 100, "ema_decay": 0.999},
             "train": {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2,
                       "open_loop_every": 250},
             "eval": {"episodes": 8, "states": "demo_range", "steps": 200, "videos": 1,
                      "video_every": 3}},
-    "dp": {"policy": {"head_config": {"prediction_type": "sample"}},
+    "dp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
+                      "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
     "act": {"optim": {"lr": 1e-4}},   # 1e-5 is too slow to learn anything in 2000 steps
@@ -535,7 +539,7 @@ GPU_PRESET = {
     "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
             "data": {"val_episodes": 1, "image_size": 96, "collect_worlds": 54},
             "optim": {"warmup_steps": 500},
-            "train": {"steps": 8000, "batch_size": 64, "log_every": 100, "save_every": 2000,
+            "train": {"steps": 10000, "batch_size": 64, "log_every": 100, "save_every": 2000,
                       "keep": 2, "open_loop_every": 1000}},
     "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
            "optim": {"lr": 3e-4},

@@ -530,7 +530,8 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         else:
             steps_done += 1
         bar.update(1)
-        if k % cfg.train.log_every == 0 or k == end:
+        measure_open_loop = open_loop is not None and k % cfg.train.open_loop_every == 0
+        if k % cfg.train.log_every == 0 or k == end or measure_open_loop:
             vals = {n: float(v) for n, v in jax.device_get(m).items()}
             last_loss = float(np.mean(jax.device_get(pending)))
             vals["train/loss_mean"] = last_loss
@@ -538,7 +539,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             if steps_done:
                 vals["train/steps_per_s"] = steps_done / max(elapsed, 1e-9)
             pending = []
-            if open_loop is not None and k % cfg.train.open_loop_every == 0:
+            if measure_open_loop:
                 t_ol = time.perf_counter()
                 ol = open_loop(variables_of(state.ema, state.extra))
                 vals.update(ol)

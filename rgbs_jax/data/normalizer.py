@@ -7,7 +7,11 @@ For a column with minimum m and maximum M over the training frames:
 
     normalize(x) = x * scale + offset,   unnormalize(y) = (y - offset) / scale
 
-so m -> -1, M -> +1, and a constant column maps to exactly 0 and back to exactly m. A Normalizer is
+so m -> -1, M -> +1, and a constant column maps to exactly 0 and back to exactly m. With
+`fit_normalizer(..., min_range={key: r})` the [m, M] of each column of `key` is first widened about
+its centre to at least r (the training job does this for proprioception and touch, so that an
+observation column that barely varies in the demonstrations is not scaled up by ~1000x); the
+widened m, M are what is stored. A Normalizer is
 a pytree (its arrays are leaves), so `normalize` / `unnormalize` are pure and can be called inside
 jit; it serialises to a JSON-able dict (`to_dict` / `from_dict`) stored next to every checkpoint and
 in the dataset (`save_normalizer` -> the attributes of the zarr group meta/normalizer).

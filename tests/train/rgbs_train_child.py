@@ -49,7 +49,7 @@ def main():
         from rgbs_jax.sim import make_env, rollout
         devs = jax.devices()
         assert len(devs) == 4, devs
-        cfg = tiny_cfg(tmp, dataset, "policy.head=bc_mlp", name="evshard")
+        cfg = tiny_cfg(tmp, dataset, head="bc_mlp", name="evshard")
         lp = ckpt.load_policy(make_checkpoint(cfg, dataset))
         init = np.asarray(get_task("pick_place").eval_states[:4], np.float32)
         occl = np.array([False, True, False, True])
