@@ -110,15 +110,6 @@ class EvalResult:
     states: str = "all"
 
 
-def _with_sampler(policy_config, sampler, num_inference_steps):
-    if policy_config.head != "dp" or (sampler is None and num_inference_steps is None):
-        return policy_config
-    hc = policy_config.head_config
-    hc = dataclasses.replace(hc, sampler=sampler or hc.sampler,
-                             num_inference_steps=num_inference_steps or hc.num_inference_steps)
-    return policy_config.replace(head_config=hc)
-
-
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
                  video_every: int = 1):
     """The rollout (variables, init (W, 2), occluded (W,), rng) -> outputs, a `Rollout`: callable
@@ -319,7 +310,7 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         if worlds is not None and worlds != env.config.num_worlds:
             raise ValueError(f"worlds={worlds} but the given env has num_worlds={env.config.num_worlds}")
         worlds = env.config.num_worlds
-    pc = _with_sampler(loaded.policy_config, sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
+    pc = loaded.policy_config.with_sampler(sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
     policy = Policy(pc)
     # Record the first `videos` episodes of each condition (jobs are grouped by condition,
     # `episodes` each) that fall in the first batch.

@@ -158,7 +158,7 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import env as env_lib
     from rgbs_jax.sim import make_env
-    pc = E._with_sampler(cfg.policy_config, cfg.eval.sampler, cfg.eval.num_inference_steps)
+    pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
     env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
                    devices=devices)
     from envs.tasks import get_task
