@@ -89,6 +89,13 @@ def test_file_layers(tmp_path):
     ("policy.head_config.down_dimz=[8]", r"down_dimz"),
     ("policy.fusion_config.image_size=[40,40]", r"image_size"),
     ("name=a/b", r"name='a/b'"),
+    ("data.proprio_noise=-0.1", r"data\.proprio_noise=-0\.1"),
+    ("data.proprio_min_range=-1", r"data\.proprio_min_range=-1"),
+    ("data.tactile_min_range=nan", r"data\.tactile_min_range"),
+    ("data.val_episodes=-1", r"data\.val_episodes=-1"),
+    ("data.collect_steps=0", r"data\.collect_steps=0"),
+    ("train.open_loop_every=-5", r"train\.open_loop_every=-5"),
+    ("train.open_loop_windows=0", r"train\.open_loop_windows=0"),
 ])
 def test_bad_values_name_field_and_value(item, match):
     with pytest.raises((ValueError, TypeError), match=match):
@@ -106,3 +113,12 @@ def test_train_dir_files_all_load():
     bases = [f for f in files if not os.path.basename(f).startswith("cpu")]
     tasks_heads = {(C.load_config(file=f).task, C.load_config(file=f).policy.head) for f in bases}
     assert tasks_heads == {(t, h) for t in C.TASKS for h in C.HEADS}
+
+
+def test_presets_hold_out_an_episode_and_measure_open_loop():
+    for preset in C.PRESETS:
+        c = C.load_config(preset)
+        assert c.data.val_episodes == 1 and c.train.open_loop_every > 0
+        assert c.policy_config.fusion.norm == "group"  # random init: GroupNorm, not frozen BatchNorm
+    assert C.load_config("cpu").eval.states == "demo_range"
+    assert C.load_config("gpu").eval.episodes is None  # all 121 states
