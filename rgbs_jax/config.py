@@ -492,9 +492,9 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     """The preset's layer (nested dict) for (task, head, fusion).
 
     "paper": Table 6 / App. E (224 px, paper sizes, 120K steps, batch 64, all evaluation states).
-    "gpu": one H100 run of at most 9 minutes, collection, compilation, training and evaluation
+    "gpu": one GPU run meant to fit 9 minutes, collection, compilation, training and evaluation
     included (`GPU_PRESET`; deviations from Table 6 are listed there).
-    "cpu": the default job without a GPU, about 20 minutes on 2 CPU cores (`CPU_PRESET`).
+    "cpu": the default job without a GPU (`CPU_PRESET`; 28 minutes measured on 2 CPU cores).
     """
     _choice("preset", preset, PRESETS)
     suffix = "" if preset == "paper" else f"_{preset}"
@@ -512,8 +512,8 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 # The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet) with, for DP, a
 # U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
 # evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16, evaluation on 8 states
-# inside the demonstration range: collection + training + evaluation in about 20 minutes on 2 CPU
-# cores. (With U-Net (32, 64, 128) and horizon 8 / execute 4 the same data gave 0 / 8: the
+# inside the demonstration range: collection + training + evaluation took 28 minutes on the
+# 2-core development CPU (bench/RESULTS.md). (With U-Net (32, 64, 128) and horizon 8 / execute 4 the same data gave 0 / 8: the
 # policy stalled above the cube.)
 CPU_PRESET = {
     "all": {"policy": {"size": "tiny"},
@@ -531,7 +531,8 @@ CPU_PRESET = {
     "task:pick_place": {"data": {"collect_steps": 200}},
 }
 
-# The GPU preset (one H100, <= 9 minutes in all). Deviations from Table 6 (`paper_config`), each
+# The GPU preset (one GPU, meant to fit 9 minutes in all; measured on an H200 at 12000 steps in
+# 510 s + a 60 s evaluation, so it now trains 10000). Deviations from Table 6 (`paper_config`), each
 # for time: 96 px images instead of 224; U-Net (256, 512, 1024) instead of (512, 1024, 2048);
 # T_o 2 / horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM
 # 100; 53 demonstrations plus one held out; the training steps of the time budget, not 120K.
