@@ -550,6 +550,8 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             if logger is not None:
                 logger.log(k, vals)
         evaluate_now = cfg.train.eval_every > 0 and k % cfg.train.eval_every == 0
+        if evaluate_now and k == cfg.train.steps and run_eval and cfg.train.best_by != "success":
+            evaluate_now = False  # the final evaluation below measures this step (and logs it)
         if k % cfg.train.save_every == 0 or k == end or evaluate_now:
             if not pending and math.isfinite(last_loss):
                 loss_for_best = last_loss
@@ -577,7 +579,8 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         return out
     if run_eval:
         from rgbs_jax import evaluate as evaluate_lib
-        out["eval"] = evaluate_lib.evaluate_run(run_dir, **(eval_overrides or {}))
+        # the periodic evaluations' env and compiled rollout serve the final one (same settings)
+        out["eval"] = evaluate_lib.evaluate_run(run_dir, cache=eval_cache or None, **(eval_overrides or {}))
         if jax.process_index() == 0 and out["eval"].get("step") == int(state.step):
             with MetricsLogger(run_dir) as final_log:
                 final_log.log(int(state.step), {f"eval/success_{c}": v for c, v in out["eval"]["success"].items()})
@@ -629,7 +632,7 @@ def _periodic_eval(cfg: TrainConfig, ema_vars, normalizer, step: int, eval_overr
     """Closed-loop success (mean over conditions) of the EMA weights during training; the env and
     its compiled rollout are built once per run (`cache`). Logged as eval/success_<condition>."""
     from rgbs_jax import evaluate as evaluate_lib
-    kw = {**(eval_overrides or {}), "videos": 0, "progress": False}
+    kw = {**(eval_overrides or {}), "progress": False}  # the final evaluation's settings: it reuses `cache`
     loaded = ckpt.LoadedPolicy(config=cfg, policy_config=cfg.policy_config, variables=ema_vars,
                                normalizer=normalizer, step=step, path=cfg.run_dir)
     res = evaluate_lib.evaluate_policy(loaded, cache=cache, **kw)

@@ -40,3 +40,23 @@ def test_train_evaluate_export(tmp_path, env_factory):
     except ImportError:
         pytest.skip("export module not present")
     assert (run / "policy.rgbs").exists()
+
+
+@pytest.mark.slow
+def test_periodic_evaluation_serves_the_final_one(tmp_path, env_factory):
+    """best_by=loss: the last step is evaluated once, by the final evaluation, which reuses the
+    periodic evaluations' compiled rollout (compile_s 0) and logs its success at that step."""
+    ds = write_dataset(tmp_path / "demos.zarr")
+    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "train.eval_every=2",
+                   "train.save_every=2", name="e2e_loss")
+    out = T.train(cfg, progress=False, export=False,
+                  eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 0})
+    run = tmp_path / "e2e_loss"
+    res = json.loads((run / "eval" / "results.json").read_text())
+    assert res["step"] == cfg.train.steps == 4 and res["compile_s"] == 0.0
+    assert ckpt.read_meta(run / "checkpoints" / "2")["success"] is not None
+    assert ckpt.read_meta(run / "checkpoints" / "4")["success"] is None  # not evaluated twice
+    with open(run / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("eval/success_normal")]
+    assert [int(r["step"]) for r in rows] == [2, 4]
+    assert out["eval"]["success"] == {c: float(rows[-1][f"eval/success_{c}"]) for c in ("normal", "occluded")}
