@@ -518,6 +518,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     print(f"training {cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps of batch "
           f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir {run_dir}")
     eval_cache: dict = {}
+    logged_success_at = None  # the last step whose closed-loop success is in metrics.csv
     bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
     pending, last_loss, t0, steps_done, postfix = [], float("nan"), None, 0, {}
     for i in range(start, end):
@@ -562,6 +563,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
             if evaluate_now:
                 t_ev = time.perf_counter()
                 success = _periodic_eval(cfg, ema_vars, normalizer, k, eval_overrides, logger, eval_cache)
+                logged_success_at = k
                 t0 += time.perf_counter() - t_ev
                 postfix["success"] = f"{success:.2f}"
                 bar.set_postfix(postfix)
@@ -581,7 +583,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         from rgbs_jax import evaluate as evaluate_lib
         # the periodic evaluations' env and compiled rollout serve the final one (same settings)
         out["eval"] = evaluate_lib.evaluate_run(run_dir, cache=eval_cache or None, **(eval_overrides or {}))
-        if jax.process_index() == 0 and out["eval"].get("step") == int(state.step):
+        if jax.process_index() == 0 and out["eval"].get("step") == int(state.step) != logged_success_at:
             with MetricsLogger(run_dir) as final_log:
                 final_log.log(int(state.step), {f"eval/success_{c}": v for c, v in out["eval"]["success"].items()})
     if jax.process_index() == 0:
