@@ -24,6 +24,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rgbs_jax.models.conv import Conv
 from rgbs_jax.models.resnet import STAGE_CHANNELS, STAGE_STRIDE, STAGES, ResNet18
 from rgbs_jax.models.spatial_softmax import SpatialSoftmax
 
@@ -73,9 +74,9 @@ class SaliencyBranch(nn.Module):
         h = s
         for i in range(n_down):
             width = self.channels if i == n_down - 1 else max(16, self.channels // 2 ** (n_down - 1 - i))
-            h = nn.Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), name=f"conv{i}")(h)
+            h = Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), name=f"conv{i}")(h)
             h = nn.relu(h)
-        return nn.Conv(
+        return Conv(
             self.channels,
             (1, 1),
             kernel_init=nn.initializers.zeros,

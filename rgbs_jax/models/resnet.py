@@ -30,6 +30,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rgbs_jax.models.conv import Conv
+
 Array = jax.Array
 
 NORMS = ("batch", "group")
@@ -85,7 +87,7 @@ def _stem_init(key: Array, shape, dtype=jnp.float32) -> Array:
 
 
 def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init) -> nn.Conv:
-    return nn.Conv(
+    return Conv(
         features,
         (kernel, kernel),
         strides=(stride, stride),

@@ -18,6 +18,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rgbs_jax.models.conv import Conv
+
 Array = jax.Array
 
 
@@ -67,7 +69,7 @@ class SpatialSoftmax(nn.Module):
             raise ValueError(f"temperature must be > 0, got {self.temperature}")
         x = features
         if self.num_keypoints is not None:
-            x = nn.Conv(self.num_keypoints, (1, 1), name="keypoint_conv")(x)
+            x = Conv(self.num_keypoints, (1, 1), name="keypoint_conv")(x)
         if self.learnable_temperature:
             temp = self.param(
                 "temperature", lambda _: jnp.asarray(self.temperature, jnp.float32)

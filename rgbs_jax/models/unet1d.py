@@ -29,6 +29,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rgbs_jax.models.conv import Conv, ConvTranspose
+
 Array = jax.Array
 
 # PyTorch's GroupNorm epsilon (flax's default is 1e-6).
@@ -61,7 +63,7 @@ class Conv1dBlock(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         p = self.kernel_size // 2
-        x = nn.Conv(self.features, (self.kernel_size,), padding=((p, p),))(x)
+        x = Conv(self.features, (self.kernel_size,), padding=((p, p),))(x)
         x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS)(x)
         return mish(x)
 
@@ -89,7 +91,7 @@ class ConditionalResidualBlock1D(nn.Module):
         else:
             out = out + embed
         out = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(out)
-        res = x if x.shape[-1] == self.features else nn.Conv(
+        res = x if x.shape[-1] == self.features else Conv(
             self.features, (1,), name="residual_conv")(x)
         return out + res
 
@@ -138,7 +140,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"down_{i}_res_1")(x, cond)
             skips.append(x)
             if i < n_down - 1:
-                x = nn.Conv(dim, (3,), strides=(2,), padding=((1, 1),), name=f"down_{i}_pool")(x)
+                x = Conv(dim, (3,), strides=(2,), padding=((1, 1),), name=f"down_{i}_pool")(x)
         mid = self.down_dims[-1]
         x = block(mid, "mid_0")(x, cond)
         x = block(mid, "mid_1")(x, cond)
@@ -148,7 +150,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"up_{j}_res_0")(x, cond)
             x = block(dim, f"up_{j}_res_1")(x, cond)
             # torch ConvTranspose1d(dim, dim, 4, stride 2, padding 1): lax padding k - 1 - p = 2.
-            x = nn.ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),),
+            x = ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),),
                                  name=f"up_{j}_upsample")(x)
         x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, name="final_block")(x)
-        return nn.Conv(self.input_dim, (1,), name="final_conv")(x)
+        return Conv(self.input_dim, (1,), name="final_conv")(x)

@@ -1,0 +1,122 @@
+"""Convolutions that stay fast on the CPU when the image is smaller than the kernel.
+
+XLA's CPU backend runs a convolution whose input is smaller than its window along some spatial
+axis (the 2 x 2 maps of a ResNet-18's last stage under a 3 x 3 kernel, the T = 4 level of the
+diffusion U-Net under a kernel of 5) on a slow generic path: measured on the 2-core development
+machine, a 3 x 3 conv of 128 channels over 64 maps of 2 x 2 took 10.5 ms where the same FLOPs
+at 4 x 4 x 64 took 0.9 ms, and a kernel-5 conv of 256 channels at T = 4 (batch 16) 9.2 ms against
+0.3 ms at T = 8 x 128. `conv_general_dilated` computes those cases as patches x kernel, one
+matrix product (im2col), and leaves every other case (and every other backend) to
+`lax.conv_general_dilated`. Same parameters, same results up to float rounding.
+
+`Conv` is `flax.linen.Conv` with this function: same module name ("Conv_0", ...), same
+parameters ("kernel" (*window, C_in, C_out), "bias"), so checkpoints and the torchvision
+converter are unaffected.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+def _trivial(dilation) -> bool:
+    return dilation is None or all(int(d) == 1 for d in dilation)
+
+
+def _channels_last(dimension_numbers, ndim: int) -> bool:
+    """flax's layout: lhs (N, *spatial, C), rhs (*window, C_in, C_out), out like lhs."""
+    if dimension_numbers is None:
+        return False
+    dn = lax.conv_dimension_numbers((1,) * ndim, (1,) * ndim, dimension_numbers)
+    n = ndim - 2
+    last = (0, ndim - 1) + tuple(range(1, n + 1))
+    return (tuple(dn.lhs_spec) == last and tuple(dn.out_spec) == last
+            and tuple(dn.rhs_spec) == (ndim - 1, ndim - 2) + tuple(range(n)))
+
+
+def use_patches(lhs_shape: Sequence[int], window: Sequence[int]) -> bool:
+    """True where XLA's CPU convolution is slow: some spatial input axis shorter than the window."""
+    return jax.default_backend() == "cpu" and any(s < k for s, k in zip(lhs_shape[1:-1], window))
+
+
+def conv_patches(lhs, rhs, window_strides, padding, precision=None, preferred_element_type=None):
+    """Channels-last convolution as one matrix product (undilated, ungrouped).
+
+    lhs (N, *S, C), rhs (*K, C, O), padding ((lo, hi), ...) per spatial axis -> (N, *S', O) with
+    S'_i = (S_i + lo_i + hi_i - K_i) // stride_i + 1.
+    """
+    window = rhs.shape[:-2]
+    x = jnp.pad(lhs, ((0, 0),) + tuple((int(lo), int(hi)) for lo, hi in padding) + ((0, 0),))
+    out = [(x.shape[1 + i] - k) // s + 1 for i, (k, s) in enumerate(zip(window, window_strides))]
+    taps = []
+    for offset in itertools.product(*(range(k) for k in window)):
+        idx = tuple(slice(o, o + s * (n - 1) + 1, s) for o, s, n in zip(offset, window_strides, out))
+        taps.append(x[(slice(None),) + idx])  # (N, *S', C)
+    patches = jnp.stack(taps, axis=-2).reshape(*x.shape[:1], *out, -1)  # (N, *S', prod(K) * C)
+    kernel = rhs.reshape(-1, rhs.shape[-1])  # rows in the same (offset, channel) order
+    return lax.dot_general(patches, kernel, (((patches.ndim - 1,), (0,)), ((), ())),
+                           precision=precision, preferred_element_type=preferred_element_type)
+
+
+def dilate(x, factors: Sequence[int]):
+    """(N, *S, C) with factor - 1 zeros between neighbours along each spatial axis."""
+    shape = (x.shape[0],) + tuple((n - 1) * f + 1 for n, f in zip(x.shape[1:-1], factors)) + (x.shape[-1],)
+    idx = (slice(None),) + tuple(slice(None, None, int(f)) for f in factors)
+    return jnp.zeros(shape, x.dtype).at[idx].set(x)
+
+
+def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
+                         dimension_numbers=None, feature_group_count=1, batch_group_count=1,
+                         precision=None, preferred_element_type=None):
+    """`lax.conv_general_dilated`, computed by `conv_patches` where that is faster (module
+    docstring): on the CPU, an input smaller than the window, or a dilated input (a transposed
+    convolution, whose gradient XLA's CPU backend computes 10-25x slower than this)."""
+    plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
+             and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
+             and jax.default_backend() == "cpu")
+    if plain and not _trivial(lhs_dilation):
+        return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision,
+                            preferred_element_type)
+    if plain and use_patches(lhs.shape, rhs.shape[:-2]):
+        return conv_patches(lhs, rhs, window_strides, padding, precision, preferred_element_type)
+    return lax.conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation, rhs_dilation,
+                                    dimension_numbers, feature_group_count, batch_group_count,
+                                    precision=precision, preferred_element_type=preferred_element_type)
+
+
+Conv = functools.partial(nn.Conv, conv_general_dilated=conv_general_dilated)
+
+
+class ConvTranspose(nn.Module):
+    """`flax.linen.ConvTranspose` with explicit padding and `transpose_kernel=False` (the same
+    parameters, "kernel" (*window, C_in, C_out) and "bias", and the same result: a convolution of
+    the input dilated by `strides`), computed through `conv_general_dilated`."""
+
+    features: int
+    kernel_size: Sequence[int]
+    strides: Sequence[int]
+    padding: Sequence[tuple[int, int]]
+    use_bias: bool = True
+    kernel_init: Any = nn.initializers.lecun_normal()
+    bias_init: Any = nn.initializers.zeros_init()
+
+    @nn.compact
+    def __call__(self, x):
+        n = len(self.kernel_size)
+        kernel = self.param("kernel", self.kernel_init, (*self.kernel_size, x.shape[-1], self.features))
+        dn = lax.conv_dimension_numbers(x.shape, kernel.shape, _FLAX_DIMS[n])
+        y = conv_general_dilated(x, kernel, (1,) * n, tuple(tuple(p) for p in self.padding),
+                                 lhs_dilation=tuple(self.strides), dimension_numbers=dn)
+        if self.use_bias:
+            y = y + self.param("bias", self.bias_init, (self.features,))
+        return y
+
+
+_FLAX_DIMS = {1: ("NWC", "WIO", "NWC"), 2: ("NHWC", "HWIO", "NHWC"), 3: ("NDHWC", "DHWIO", "NDHWC")}
