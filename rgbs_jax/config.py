@@ -531,21 +531,23 @@ CPU_PRESET = {
     "task:pick_place": {"data": {"collect_steps": 200}},
 }
 
-# The GPU preset (one GPU, meant to fit 9 minutes in all, MuJoCo Warp's first kernel compilation
-# included; measured on an H200 at 12000 steps in 510 s + a 60 s evaluation, so it trains 10000). Deviations from Table 6 (`paper_config`), each
-# for time: 96 px images instead of 224; U-Net (256, 512, 1024) instead of (512, 1024, 2048);
-# T_o 2 / horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM
-# 100; the training steps of the time budget, not 120K. One deviation for success, not time: 100
-# demonstrations (plus one held out) instead of the task's paper count (53 for pick_place), since
-# with 53 the policy reached 78.5 % (all 12 cm demo-range states, 64 % of the outer ring; session
-# 4) and collecting 101 episodes in 101 worlds costs seconds once MuJoCo Warp has compiled.
-# Closed-loop success is measured at step 5000 and at the end (eval_every).
+# The GPU preset: one GPU run of at most 9 minutes, MuJoCo Warp's first kernel compilation
+# included. Deviations from Table 6 (`paper_config`), each for time: 96 px images instead of 224;
+# U-Net (256, 512, 1024) instead of (512, 1024, 2048); T_o 2 / horizon 16 / execute 8 instead of
+# 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM 100; 5000 training steps, not 120K. One
+# deviation for success, not time: 100 demonstrations (plus one held out) instead of the task's
+# paper count (53 for pick_place): with 53 the policy reached 78.5 % (all 49 demo-range states, 64 %
+# of the outer ring; H200, session 4), with 100 it reached 94.2 % at step 5000 and 92.6 % at step
+# 10000 of a 10000-step schedule (H100, session 5), and collecting 101 episodes in 101 worlds costs
+# seconds once MuJoCo Warp has compiled. That H100 run took 4:32 to its first training step
+# (3:12 of it Warp's compilation), ~41 steps/s, 31 s per closed-loop evaluation, so 5000 steps with
+# success measured at 2500 and 5000 (eval_every) come to about 8 minutes.
 GPU_PRESET = {
     "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
             "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
             "optim": {"warmup_steps": 500},
-            "train": {"steps": 10000, "batch_size": 64, "log_every": 100, "save_every": 2000,
-                      "keep": 2, "open_loop_every": 1000, "eval_every": 5000}},
+            "train": {"steps": 5000, "batch_size": 64, "log_every": 100, "save_every": 1000,
+                      "keep": 2, "open_loop_every": 500, "eval_every": 2500}},
     "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
            "optim": {"lr": 3e-4},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
