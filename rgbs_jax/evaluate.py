@@ -120,7 +120,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
     after each block of k = `video_every` steps (F = T // k).
     """
-    from rgbs_jax.train import policy_obs
+    from rgbs_jax.observation import policy_obs
+    augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
     vstep = jax.vmap(env.step)
@@ -159,7 +160,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
 
             def plan(_):
                 obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
-                                 cfg, key, train=False)
+                                 augment=augment, fusion=cfg.policy.fusion, rng=key, train=False)
                 chunk = policy.predict_action_chunk(variables, obs, key)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
 

@@ -108,35 +108,22 @@ def normalizer_arrays(normalizer) -> dict[str, np.ndarray]:
 def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augment):
     """The pure inference step `fn(weights, norm, obs, key) -> {"action", "saliency"}` (module
     docstring). Static: the policy, the kinematic chain, the SaliencyConfig, sizes, augmentation."""
-    from rgbs_jax import kinematics
-    from rgbs_jax.data.augment import augment_images
+    from rgbs_jax.observation import node_saliency, policy_obs
     from rgbs_jax.saliency.camera import CameraParams
-    from rgbs_jax.saliency.config import saliency_from_contacts
-    from rgbs_jax.saliency.variants import render_rgb_overlay
 
     cfg = policy.config
-    overlay = cfg.fusion is not None and cfg.fusion.name == "rgb_overlay"
-
-    def render_step(q, tactile, cams):
-        positions = kinematics.tactile_node_positions(chain, q)  # (44, 3) world, m
-        return saliency_from_contacts(positions, tactile, cams, saliency_config,
-                                      image_size=image_size)  # (C, S, S)
+    fusion = None if cfg.fusion is None else cfg.fusion.name
 
     def fn(weights, norm, obs, key):
         cams = CameraParams(obs["K"], obs["R"], obs["t"])
         q = obs["joints"].astype(jnp.float32)  # (T_o, 22) rad
         tactile = obs["tactile"].astype(jnp.float32)  # (T_o, 44) N
-        sal = jax.vmap(render_step, in_axes=(0, 0, None))(q, tactile, cams)  # (T_o, C, S, S)
+        sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (T_o, C, S, S)
         rgb = obs["rgb"].astype(jnp.float32) / 255.0  # (T_o, C, S, S, 3)
-        rgb, sal = augment_images(key, rgb, sal, augment, train=False)  # centre crop S -> s
-        if overlay:
-            rgb = render_rgb_overlay(rgb, sal)
-        pobs = {
-            "rgb": rgb[None],
-            "saliency": sal[None],
-            "proprio": (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
-            "tactile": (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
-        }
+        pobs = policy_obs(rgb[None], sal[None],
+                          (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
+                          (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
+                          augment=augment, fusion=fusion, rng=key, train=False)  # centre crop S -> s
         variables = unflatten_weights(weights)
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
         act = policy.predict_action_chunk(variables, pobs, rng)[0]  # (n, 22) normalized

@@ -50,50 +50,12 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax.config import PRESETS, TrainConfig, load_config
-from rgbs_jax.data.augment import augment_images
-from rgbs_jax.saliency.camera import CameraParams
-from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
-from rgbs_jax.saliency.variants import render_rgb_overlay
+from rgbs_jax.observation import policy_obs, window_saliency
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
 
 
-# ----------------------------------------------------------------------------- observations
-
-def policy_obs(rgb, saliency, proprio, tactile, cfg: TrainConfig, rng, train: bool) -> dict:
-    """The policy's observation from images and normalized vectors (training and evaluation).
-
-    Args:
-      rgb: (B, T_o, C, H, W, 3) float32 in [0, 1]; saliency: (B, T_o, C, H, W) in [0, 1].
-      proprio: (B, T_o, 22), tactile: (B, T_o, 44), normalized.
-      cfg: the TrainConfig (augmentation, fusion).
-      rng: augmentation key (unused when train is False).
-      train: random crop / shift if True, the centre crop otherwise.
-
-    Returns:
-      {"rgb": (B, T_o, C, h, w, 3), "saliency": (B, T_o, C, h, w), "proprio", "tactile"} with
-      (h, w) the policy's image size; for the `rgb_overlay` fusion the saliency is drawn into rgb.
-    """
-    rgb, saliency = augment_images(rng, rgb, saliency, cfg.data.augment_config(), train, shared_axes=(1,))
-    if cfg.policy.fusion == "rgb_overlay":
-        rgb = render_rgb_overlay(rgb, saliency)
-    return {"rgb": rgb, "saliency": saliency, "proprio": proprio, "tactile": tactile}
-
-
-def render_window_saliency(obs: dict, camera: dict, saliency: SaliencyConfig, image_size: int):
-    """(B, T_o, C, H, W) saliency of a sampled batch from its stored dense contacts.
-
-    obs: {"contact_pos": (B, T_o, P, 3) m, "contact_mag": (B, T_o, P) N, "contact_mask":
-    (B, T_o, P) bool}; camera: {"K", "R": (B, C, 3, 3), "t": (B, C, 3)} of each window's episode.
-    """
-    def one(pos, mag, active, K, R, t):
-        return saliency_from_contacts(pos, mag, CameraParams(K, R, t), saliency,
-                                      image_size=image_size, active=active)
-
-    over_time = jax.vmap(one, in_axes=(0, 0, 0, None, None, None))
-    return jax.vmap(over_time)(obs["contact_pos"], obs["contact_mag"], obs["contact_mask"],
-                               camera["K"], camera["R"], camera["t"])
-
+# ----------------------------------------------------------------------------- batches
 
 def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> dict:
     """A `sample_batch` result -> the policy's training batch {"obs", "action"[, "action_is_pad"]}.
@@ -102,12 +64,13 @@ def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> 
     and BC-MLP regress every position, as diffusion_policy.
     """
     o = raw["obs"]
-    sal = render_window_saliency(o, raw["camera"], cfg.saliency, cfg.data.image_size)
+    sal = window_saliency(o, raw["camera"], cfg.saliency, cfg.data.image_size)
     proprio = o["proprio"]
     if train and cfg.data.proprio_noise > 0:  # observation noise: the targets stay clean
         noise = jax.random.normal(jax.random.fold_in(rng, 1), proprio.shape, proprio.dtype)
         proprio = proprio + cfg.data.proprio_noise * noise
-    obs = policy_obs(o["rgb"], sal, proprio, o["tactile"], cfg, rng, train)
+    obs = policy_obs(o["rgb"], sal, proprio, o["tactile"], augment=cfg.data.augment_config(),
+                     fusion=cfg.policy.fusion, rng=rng, train=train)
     batch = {"obs": obs, "action": raw["action"]}
     if cfg.policy.head == "act":
         batch["action_is_pad"] = raw["is_pad"]
