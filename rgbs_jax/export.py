@@ -56,7 +56,7 @@ from rgbs_jax.runtime import artifact as art
 PLATFORMS = ("cpu", "cuda")
 VARIANTS = ("force", "constant")
 NORM_KEYS = ("proprio", "tactile", "action")
-CONTROL_HZ = 20.0
+CONTROL_HZ = rc.CONTROL_HZ
 
 
 # -- weights ------------------------------------------------------------------------------------

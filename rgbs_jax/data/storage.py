@@ -76,6 +76,8 @@ import numpy as np
 import zarr
 from zarr.storage import LocalStore
 
+from envs.robot import constants as rc
+
 FORMAT = "rgbs_jax.dataset"
 FORMAT_VERSION = 1
 
@@ -124,8 +126,8 @@ class DatasetSchema:
     num_contacts: int
     tactile_node_names: tuple[str, ...]
     init_state_dim: int
-    proprio_dim: int = 22
-    action_dim: int = 22
+    proprio_dim: int = rc.NUM_JOINTS
+    action_dim: int = rc.NUM_JOINTS
     control_hz: float = 20.0
 
     def __post_init__(self):

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.robot import constants as rc
 from rgbs_jax.models import heads
 
 Array = jax.Array
@@ -46,7 +47,7 @@ def sinusoidal_positions(n: int, dim: int) -> np.ndarray:
 class ACTConfig(heads.HeadConfig):
     """ACT head. Defaults: the paper's ACT (App. E, Table 6): chunk 16 (execute 8)."""
 
-    action_dim: int = 22
+    action_dim: int = rc.NUM_JOINTS
     horizon: int = 16                   # chunk size
     dim_model: int = 512
     n_heads: int = 8

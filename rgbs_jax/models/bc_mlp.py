@@ -19,6 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from envs.robot import constants as rc
 from rgbs_jax.models import heads
 
 Array = jax.Array
@@ -28,7 +29,7 @@ Array = jax.Array
 class BCMLPConfig(heads.HeadConfig):
     """BC-MLP head. Defaults: the paper's (App. E, Table 6)."""
 
-    action_dim: int = 22
+    action_dim: int = rc.NUM_JOINTS
     horizon: int = 1
     feature_dim: int = 256
     hidden_dims: tuple[int, ...] = (512, 256)

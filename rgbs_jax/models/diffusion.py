@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.robot import constants as rc
 from rgbs_jax.models import heads
 from rgbs_jax.models.unet1d import ConditionalUnet1D
 
@@ -196,7 +197,7 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
 class DiffusionConfig(heads.HeadConfig):
     """Diffusion Policy head. Defaults: the paper's DP (App. E, Table 6)."""
 
-    action_dim: int = 22
+    action_dim: int = rc.NUM_JOINTS
     horizon: int = 24
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     kernel_size: int = 5

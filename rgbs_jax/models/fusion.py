@@ -48,6 +48,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from envs.robot import constants as rc
 from rgbs_jax.models.clip import VTClip, mish, tactile_windows
 from rgbs_jax.models.encoder import MultiCameraEncoder
 from rgbs_jax.models.resnet import NORMS, STAGES
@@ -86,8 +87,8 @@ class FusionConfig:
     name: str = "rgbs"
     num_cameras: int = 2
     image_size: tuple[int, int] = (224, 224)
-    proprio_dim: int = 22
-    tactile_dim: int = 44
+    proprio_dim: int = rc.NUM_JOINTS
+    tactile_dim: int = rc.NUM_TACTILE_NODES
     feature_dim: int = 64
     num_keypoints: int = 32
     learnable_temperature: bool = False

@@ -32,6 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.robot import constants as rc
+
 Array = jax.Array
 Variables = Mapping[str, Any]
 
@@ -40,7 +42,7 @@ Variables = Mapping[str, Any]
 class HeadConfig:
     """Fields every head config has; subclasses add their own and validate in __post_init__."""
 
-    action_dim: int = 22
+    action_dim: int = rc.NUM_JOINTS
     horizon: int = 1
 
     def __post_init__(self):

@@ -44,7 +44,7 @@ from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
 from rgbs_jax.saliency.projection import project_points
 from rgbs_jax.sim import model as model_lib
 
-CONTROL_HZ = 20.0
+CONTROL_HZ = rc.CONTROL_HZ
 SHARD_AXIS = "worlds"  # the mesh axis the worlds of a sharded env are split along
 MIN_IMAGE_SIZE = 16
 MAX_IMAGE_SIZE = 640

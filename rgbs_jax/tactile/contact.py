@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs.robot import constants as rc
 from rgbs_jax.tactile import sample_points as sp
 from rgbs_jax.tactile import sdf as sdf_lib
 
@@ -71,7 +72,7 @@ class TactileConfig:
   band: float = 0.002
   slip_velocity: float = 0.005
   node_limit: Union[float, Tuple[float, ...]] = 10.0
-  num_nodes: int = 44
+  num_nodes: int = rc.NUM_TACTILE_NODES
   reading: str = "total"
   saturation: str = "clip"
 
