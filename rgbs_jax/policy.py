@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from typing import Any, Mapping
 
 import flax.linen as nn
@@ -31,6 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from rgbs_jax.models import heads
+from rgbs_jax.models.resnet import count_params  # noqa: F401  (one copy; part of this module's API)
 
 Array = jax.Array
 
@@ -341,6 +341,3 @@ def init_policy(config: PolicyConfig, rng: Array, example_obs: Mapping[str, Arra
     return Policy(config).init(rng, example_obs)
 
 
-def count_params(tree) -> int:
-    """Number of scalars in a pytree of arrays (or ShapeDtypeStructs, e.g. from jax.eval_shape)."""
-    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(tree))

@@ -27,13 +27,9 @@ import optax
 
 from rgbs_jax.models.encoder import normalize_rgb
 from rgbs_jax.models.resnet import ResNet18
+from rgbs_jax.models.unet1d import mish
 
 Array = jax.Array
-
-
-def mish(x: Array) -> Array:
-    """Mish activation ``x * tanh(softplus(x))`` (not in every jax/flax version we support)."""
-    return x * jnp.tanh(jax.nn.softplus(x))
 
 
 def tactile_windows(tactile: Array, window: int) -> Array:

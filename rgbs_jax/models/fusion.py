@@ -49,9 +49,10 @@ import jax
 import jax.numpy as jnp
 
 from envs.robot import constants as rc
-from rgbs_jax.models.clip import VTClip, mish, tactile_windows
+from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models.encoder import MultiCameraEncoder
 from rgbs_jax.models.resnet import NORMS, STAGES
+from rgbs_jax.models.unet1d import mish
 
 Array = jax.Array
 log = logging.getLogger(__name__)

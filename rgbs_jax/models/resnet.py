@@ -24,6 +24,7 @@ initialization the 4-channel network computes the RGB network's function for any
 
 from __future__ import annotations
 
+import math
 from typing import Any, Mapping
 
 import flax.linen as nn
@@ -190,5 +191,5 @@ class ResNet18(nn.Module):
 
 
 def count_params(tree: Any) -> int:
-    """Number of scalars in a pytree of arrays (e.g. ``variables["params"]``)."""
-    return int(sum(x.size for x in jax.tree_util.tree_leaves(tree)))
+    """Number of scalars in a pytree of arrays or of ShapeDtypeStructs (e.g. from jax.eval_shape)."""
+    return int(sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(tree)))
