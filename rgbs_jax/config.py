@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -408,9 +409,12 @@ class TrainConfig:
                 raise TypeError(f"config section {sec} must be a {cls.__name__}, got "
                                 f"{type(getattr(self, sec)).__name__}")
         object.__setattr__(self, "optim", self.optim.resolved(self.policy.head))
-        object.__setattr__(self, "policy_config", self.policy.build(self.data.policy_image_size))
-        if self.train.log_every > self.train.steps:
-            object.__setattr__(self, "train", dataclasses.replace(self.train, log_every=self.train.steps))
+        self.policy_config  # noqa: B018  (built now, so that a bad policy is refused at load time)
+
+    @functools.cached_property
+    def policy_config(self):
+        """The `policy.PolicyConfig` these sections describe (`PolicySpec.build`), built once."""
+        return self.policy.build(self.data.policy_image_size)
 
     # -- paths --------------------------------------------------------------------------------
     @property
