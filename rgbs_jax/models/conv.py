@@ -26,6 +26,10 @@ import jax.numpy as jnp
 from jax import lax
 
 
+# Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
+ENABLED = True
+
+
 def _trivial(dilation) -> bool:
     return dilation is None or all(int(d) == 1 for d in dilation)
 
@@ -80,7 +84,7 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
     convolution, whose gradient XLA's CPU backend computes 10-25x slower than this)."""
     plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
              and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
-             and jax.default_backend() == "cpu")
+             and ENABLED and jax.default_backend() == "cpu")
     if plain and not _trivial(lhs_dilation):
         return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision,
                             preferred_element_type)
