@@ -128,7 +128,7 @@ def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augmen
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
         act = policy.predict_action_chunk(variables, pobs, rng)[0]  # (n, 22) normalized
         act = (act - norm["norm/action/offset"]) / norm["norm/action/scale"]
-        return {"action": act, "saliency": sal}
+        return {"action": act, "saliency": pobs["saliency"][0]}  # (T_o, C, s, s): what the policy saw
 
     return fn
 
