@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.robot import constants as rc
-from rgbs_jax.models import heads
+from rgbs_jax.models import head_base as base
 
 Array = jax.Array
 
@@ -44,7 +44,7 @@ def sinusoidal_positions(n: int, dim: int) -> np.ndarray:
 
 
 @dataclasses.dataclass(frozen=True)
-class ACTConfig(heads.HeadConfig):
+class ACTConfig(base.HeadConfig):
     """ACT head. Defaults: the paper's ACT (App. E, Table 6): chunk 16 (execute 8)."""
 
     action_dim: int = rc.NUM_JOINTS
@@ -64,12 +64,12 @@ class ACTConfig(heads.HeadConfig):
         super().__post_init__()
         for f in ("dim_model", "n_heads", "dim_feedforward", "n_encoder_layers",
                   "n_decoder_layers", "n_vae_encoder_layers", "latent_dim"):
-            heads._check_positive_int(self, f)
+            base.check_positive_int(self, f)
         if self.dim_model % self.n_heads:
             raise ValueError(f"ACTConfig.dim_model must be divisible by n_heads. Got "
                              f"dim_model={self.dim_model} and n_heads={self.n_heads}")
-        heads._check_rate(self, "dropout")
-        heads._check_nonneg_float(self, "kl_weight")
+        base.check_rate(self, "dropout")
+        base.check_nonneg_float(self, "kl_weight")
 
 
 class _FFN(nn.Module):
@@ -176,7 +176,7 @@ class ACTModule(nn.Module):
         return nn.Dense(c.action_dim, name="action_head")(x), (mu, logvar)
 
 
-class ACTHead(heads.Head):
+class ACTHead(base.Head):
     """ACT with a CVAE. Variables: {"params": ...}. Needs proprio (B, T_o, P).
 
     rng streams: "dropout" and "latent" (the CVAE sample), both split from `rng` in `loss`.
@@ -212,7 +212,7 @@ class ACTHead(heads.Head):
         pred, (mu, logvar) = self.module.apply(
             variables, g, proprio[:, -1], actions, action_is_pad, train=train,
             rngs={"dropout": k_drop, "latent": k_lat})
-        l1 = heads.masked_mean(jnp.abs(pred - actions), action_is_pad)
+        l1 = base.masked_mean(jnp.abs(pred - actions), action_is_pad)
         if mu is None:
             kl = jnp.zeros((), l1.dtype)
         else:

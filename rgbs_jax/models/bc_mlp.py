@@ -20,13 +20,13 @@ import jax
 import jax.numpy as jnp
 
 from envs.robot import constants as rc
-from rgbs_jax.models import heads
+from rgbs_jax.models import head_base as base
 
 Array = jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
-class BCMLPConfig(heads.HeadConfig):
+class BCMLPConfig(base.HeadConfig):
     """BC-MLP head. Defaults: the paper's (App. E, Table 6)."""
 
     action_dim: int = rc.NUM_JOINTS
@@ -37,9 +37,9 @@ class BCMLPConfig(heads.HeadConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        heads._check_positive_int(self, "feature_dim")
-        heads._check_int_tuple(self, "hidden_dims")
-        heads._check_rate(self, "dropout")
+        base.check_positive_int(self, "feature_dim")
+        base.check_int_tuple(self, "hidden_dims")
+        base.check_rate(self, "dropout")
 
 
 class BCMLPModule(nn.Module):
@@ -57,7 +57,7 @@ class BCMLPModule(nn.Module):
         return x.reshape(B, c.horizon, c.action_dim)
 
 
-class BCMLPHead(heads.Head):
+class BCMLPHead(base.Head):
     """MSE regression of the next `horizon` actions. Variables: {"params": ...}."""
 
     config_cls = BCMLPConfig
@@ -76,7 +76,7 @@ class BCMLPHead(heads.Head):
         self._check_g(g)
         self._check_actions(g, actions, action_is_pad)
         pred = self.module.apply(variables, g, train=train, rngs={"dropout": rng})
-        loss = heads.masked_mean((pred - actions) ** 2, action_is_pad)
+        loss = base.masked_mean((pred - actions) ** 2, action_is_pad)
         return loss, {"loss": loss, "mse": loss}
 
     def sample(self, variables, g, rng, *, proprio=None):

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.robot import constants as rc
-from rgbs_jax.models import heads
+from rgbs_jax.models import head_base as base
 from rgbs_jax.models.unet1d import ConditionalUnet1D
 
 Array = jax.Array
@@ -194,7 +194,7 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
 # ---------------------------------------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
-class DiffusionConfig(heads.HeadConfig):
+class DiffusionConfig(base.HeadConfig):
     """Diffusion Policy head. Defaults: the paper's DP (App. E, Table 6)."""
 
     action_dim: int = rc.NUM_JOINTS
@@ -217,9 +217,9 @@ class DiffusionConfig(heads.HeadConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        heads._check_int_tuple(self, "down_dims")
+        base.check_int_tuple(self, "down_dims")
         for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps"):
-            heads._check_positive_int(self, f)
+            base.check_positive_int(self, f)
         if self.kernel_size % 2 == 0:
             raise ValueError(f"DiffusionConfig.kernel_size must be odd (same padding), "
                              f"got kernel_size={self.kernel_size}")
@@ -250,13 +250,13 @@ class DiffusionConfig(heads.HeadConfig):
             raise ValueError(f"DiffusionConfig.num_inference_steps must be None or an int in "
                              f"[1, num_train_timesteps={self.num_train_timesteps}], got "
                              f"num_inference_steps={n!r}")
-        heads._check_nonneg_float(self, "ddim_eta")
+        base.check_nonneg_float(self, "ddim_eta")
         if not self.clip_sample_range > 0:
             raise ValueError(f"DiffusionConfig.clip_sample_range must be > 0, got "
                              f"clip_sample_range={self.clip_sample_range!r}")
 
 
-class DiffusionHead(heads.Head):
+class DiffusionHead(base.Head):
     """Diffusion Policy: epsilon-predicting conditional U-Net, DDPM training, DDPM/DDIM sampling.
 
     Variables: {"params": U-Net params}. The condition is g flattened over the obs steps.
@@ -305,7 +305,7 @@ class DiffusionHead(heads.Head):
         noisy = add_noise(self.schedule, actions, noise, t)
         pred = self.predict(variables, noisy, t, g)
         target = noise if self.config.prediction_type == "epsilon" else actions
-        loss = heads.masked_mean((pred - target) ** 2, action_is_pad)
+        loss = base.masked_mean((pred - target) ** 2, action_is_pad)
         return loss, {"loss": loss, "mse": loss}
 
     def sample(self, variables, g, rng, *, proprio=None):
