@@ -146,21 +146,6 @@ def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: i
     return w, n, obs, sds((2,), jnp.uint32)
 
 
-def _with_sampler(policy_config, sampler, num_inference_steps):
-    if sampler is None and num_inference_steps is None:
-        return policy_config
-    hc = policy_config.head_config
-    if not hasattr(hc, "sampler"):
-        raise ValueError(f"sampler={sampler!r} / num_inference_steps={num_inference_steps!r} apply "
-                         f"to the diffusion head only; head={policy_config.head!r}")
-    kw = {}
-    if sampler is not None:
-        kw["sampler"] = sampler
-    if num_inference_steps is not None:
-        kw["num_inference_steps"] = num_inference_steps
-    return policy_config.replace(head_config=dataclasses.replace(hc, **kw))
-
-
 def sampler_info(policy_config) -> dict:
     hc = policy_config.head_config
     if not hasattr(hc, "sampler"):
@@ -275,7 +260,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
             raise ValueError(f"joint_ranges must be finite (22, 2) [lo, hi] rows with lo < hi, got "
                              f"{joint_ranges.tolist()}")
         joint_ranges = joint_ranges.tolist()
-    policy_config = _with_sampler(policy_config, sampler, num_inference_steps)
+    policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
     policy = Policy(policy_config)
     weights = flatten_variables(variables)
     norm = normalizer_arrays(normalizer)

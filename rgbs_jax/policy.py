@@ -113,11 +113,17 @@ class PolicyConfig:
     def replace(self, **kw) -> "PolicyConfig":
         return dataclasses.replace(self, **kw)
 
-    def with_sampler(self, sampler: str | None = None,
-                     num_inference_steps: int | None = None) -> "PolicyConfig":
-        """This config with the DP head's sampler / inference steps replaced (None: unchanged;
-        other heads have no sampler and are returned as they are)."""
-        if self.head != "dp" or (sampler is None and num_inference_steps is None):
+    def with_sampler(self, sampler: str | None = None, num_inference_steps: int | None = None, *,
+                     strict: bool = False) -> "PolicyConfig":
+        """This config with the DP head's sampler / inference steps replaced (None: unchanged).
+        Other heads have no sampler: they are returned as they are, or, with `strict` (the
+        exporter: a sampler asked for explicitly), refused with a ValueError."""
+        if sampler is None and num_inference_steps is None:
+            return self
+        if self.head != "dp":
+            if strict:
+                raise ValueError(f"sampler={sampler!r} / num_inference_steps={num_inference_steps!r} "
+                                 f"apply to the diffusion head only; head={self.head!r}")
             return self
         hc = self.head_config
         hc = dataclasses.replace(hc, sampler=sampler or hc.sampler,

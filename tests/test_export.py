@@ -198,7 +198,7 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
                                             cams, cfg.saliency, image_size=S) for t in range(T_o)])
     rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255, sal,
                                 cfg.data.augment_config(), train=False)
-    pc_eval = export._with_sampler(pc, cfg.eval.sampler, cfg.eval.num_inference_steps)
+    pc_eval = pc.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
     obs = {"rgb": rgb_f[None], "saliency": sal[None], "proprio": nz.normalize("proprio", q)[None],
            "tactile": nz.normalize("tactile", tac)[None]}
     want = nz.unnormalize("action", jax.jit(Policy(pc_eval).predict_action_chunk)(variables, obs, key)[0])

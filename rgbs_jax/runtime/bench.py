@@ -53,7 +53,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
 
     pc = (tiny_config("dp", "rgbs") if size == "tiny" else
           paper_config("dp", "rgbs", norm="group"))
-    pc = export._with_sampler(pc, "ddim", steps)
+    pc = pc.with_sampler("ddim", steps, strict=True)
     S = pc.fusion.image_size[0]
     policy = Policy(pc)
     T, C = pc.obs_horizon, pc.fusion.num_cameras
