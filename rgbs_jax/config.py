@@ -544,7 +544,7 @@ CPU_PRESET = {
 # of the outer ring; H200, session 4), with 100 it reached 94.2 % at step 5000 and 92.6 % at step
 # 10000 of a 10000-step schedule (H100, session 5), and collecting 101 episodes in 101 worlds costs
 # seconds once MuJoCo Warp has compiled. That H100 run took 4:32 to its first training step
-# (3:12 of it Warp's compilation), ~41 steps/s, 31 s per closed-loop evaluation, so 5000 steps with
+# (3:12 of it Warp's compilation), ~41 steps/s, ~30 s per closed-loop evaluation, so 5000 steps with
 # success measured at 2500 and 5000 (eval_every) come to about 8 minutes.
 GPU_PRESET = {
     "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},

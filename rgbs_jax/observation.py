@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import jax
 
+from rgbs_jax import kinematics
 from rgbs_jax.data.augment import AugmentConfig, augment_images
 from rgbs_jax.saliency.camera import CameraParams
 from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
@@ -47,8 +48,6 @@ def node_saliency(chain, joints: jax.Array, tactile: jax.Array, cameras: CameraP
 
     joints: (T, 22) rad; tactile: (T, 44) N; chain: `rgbs_jax.kinematics` chain of the robot.
     """
-    from rgbs_jax import kinematics
-
     def one(q, force):
         positions = kinematics.tactile_node_positions(chain, q)  # (44, 3) world, m
         return saliency_from_contacts(positions, force, cameras, saliency, image_size=image_size)

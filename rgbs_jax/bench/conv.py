@@ -5,38 +5,29 @@ Rows: the convolutions of the CPU preset whose maps are smaller than their windo
 last stage, the U-Net's deepest level), its transposed convolution, then the whole diffusion U-Net
 of the CPU preset (down_dims (64, 128, 256), horizon 16, batch 16) forward and forward + backward.
 Baseline: the same modules with `models.conv.ENABLED = False` (every convolution through
-`lax.conv_general_dilated` / `lax.conv_transpose`'s lowering). Prints ms per call and the ratio.
+`lax.conv_general_dilated` / `lax.conv_transpose`'s lowering). Prints the median ms per call and the ratio.
 On a GPU both columns take the XLA path (the CPU path is CPU-only), so the ratio is ~1 there.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rgbs_jax.bench.saliency import time_fn
 from rgbs_jax.models import conv as C
 
 
-def _ms(fn, *args, iters: int) -> float:
-    jax.block_until_ready(fn(*args))
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return 1e3 * (time.perf_counter() - t0) / iters
-
-
 def _measure(make, x, *extra, iters: int) -> tuple[float, float]:
-    """(fwd ms, fwd+bwd ms) of a freshly traced module, under the current C.ENABLED."""
+    """(fwd ms, fwd+bwd ms), medians, of a freshly traced module under the current C.ENABLED."""
     module = make()
     params = module.init(jax.random.PRNGKey(0), x, *extra)
     fwd = jax.jit(lambda p, x: module.apply(p, x, *extra))
     grad = jax.jit(jax.grad(lambda p, x: jnp.sum(module.apply(p, x, *extra) ** 2), argnums=(0, 1)))
-    return _ms(fwd, params, x, iters=iters), _ms(grad, params, x, iters=iters)
+    return 1e3 * time_fn(fwd, params, x, repeats=iters), 1e3 * time_fn(grad, params, x, repeats=iters)
 
 
 def rows(iters: int = 20) -> list[dict]:

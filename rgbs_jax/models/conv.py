@@ -47,7 +47,7 @@ def _channels_last(dimension_numbers, ndim: int) -> bool:
 
 def use_patches(lhs_shape: Sequence[int], window: Sequence[int]) -> bool:
     """True where XLA's CPU convolution is slow: some spatial input axis shorter than the window."""
-    return jax.default_backend() == "cpu" and any(s < k for s, k in zip(lhs_shape[1:-1], window))
+    return any(s < k for s, k in zip(lhs_shape[1:-1], window))
 
 
 def conv_patches(lhs, rhs, window_strides, padding, precision=None, preferred_element_type=None):
