@@ -11,7 +11,11 @@
 # On the lent machine, MuJoCo Warp arrives in three runs (../shared/device/prepare.sh warp): run 1
 # carries .whl + .wA and installs .whl into /tmp/site; run 2 carries .wB; run 3 carries ONLY .wC
 # (.whl + .wC is over the 64 MiB carry limit), unpacks warp into /tmp/site and runs this script
-# with PYTHONPATH=/tmp/site:$PWD. Parts that need no MuJoCo Warp (saliency, tactile, train_noeval)
+# with PYTHONPATH=/tmp/site:$PWD.
+# If run 1 is refused as over 64 MiB (prepare.sh's EXTRA wheels grow .whl to ~38 MB), move the
+# GUI-only wheels to run 2: `mkdir -p .wB/whl && mv .whl/mujoco_studio-*.whl .whl/pyopengl-*.whl
+# .wB/whl/`, and in run 2 add `python3 -m pip install -q --no-index --no-deps --no-compile
+# --target /tmp/site .wB/whl/*.whl` (session 6). Parts that need no MuJoCo Warp (saliency, tactile, train_noeval)
 # can run in run 1 already: with little device time, run those first (the H100 results in
 # bench/RESULTS.md came from `TRAIN_CONFIGS=paper bash bench/gpu_suite.sh saliency train_noeval
 # tactile`, carrying .whl only). At the default sizes the dense saliency baseline did not compile

@@ -543,9 +543,9 @@ CPU_PRESET = {
 # paper count (53 for pick_place): with 53 the policy reached 78.5 % (all 49 demo-range states, 64 %
 # of the outer ring; H200, session 4), with 100 it reached 94.2 % at step 5000 and 92.6 % at step
 # 10000 of a 10000-step schedule (H100, session 5), and collecting 101 episodes in 101 worlds costs
-# seconds once MuJoCo Warp has compiled. That H100 run took 4:32 to its first training step
-# (3:12 of it Warp's compilation), ~41 steps/s, ~30 s per closed-loop evaluation, so 5000 steps with
-# success measured at 2500 and 5000 (eval_every) come to about 8 minutes.
+# seconds once MuJoCo Warp has compiled. Measured on a fresh H100 (session 6): 8:03 in all (2:51
+# collection, 2:35 of it Warp's compilation; 3:23 for the 5000 steps with success at 2500), 87.6 %
+# normal; over seeds 0-2, 89.0 +- 4.7 % (bench/RESULTS.md).
 GPU_PRESET = {
     "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
             "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
