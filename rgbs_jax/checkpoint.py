@@ -11,7 +11,9 @@ Run directory layout (written by `rgbs_jax.train`):
                                        ones evaluation and export use (plain nested dicts)
         config/metadata                the resolved config (JSON), as config.json
         normalizer/metadata            the normalizer (JSON), as normalizer.json
-        meta/metadata                  {"step", "loss", "success" (or null)}
+        meta/metadata                  {"step", "loss", "success" (or null), "format_version"}
+        checksums.json                 sha256 of every other file of the step directory, written
+                                       once orbax has committed the step
     <run_dir>/metrics.csv, tb/       training metrics (rgbs_jax.metrics)
     <run_dir>/eval/                  evaluation outputs (rgbs_jax.evaluate)
     <run_dir>/policy.rgbs            exported artifact (rgbs_jax.export, when present)
@@ -22,12 +24,21 @@ SIGKILL during a save leaves the previous checkpoints intact; unfinished tempora
 (and cleaned) by the next `CheckpointManager`. Retention deletes old checkpoints only after the new
 one is committed: the last `keep` steps plus the best by `best_by` ("loss": lowest, "success":
 highest) are kept.
+
+Every load (`load_policy`, `restore_train_state`) first checks the step directory against its
+`checksums.json` and refuses a missing, truncated or altered file with a `CheckpointError` naming
+it (orbax itself does not checksum array data: a flipped bit in a chunk would load). A step without
+`checksums.json` (written before checksums existed, or a kill between orbax's commit and the
+checksum file) is complete as far as orbax is concerned and loads with a warning that it is
+unverified.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -37,6 +48,14 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 CHECKPOINT_DIR = "checkpoints"
+CHECKSUMS = "checksums.json"
+FORMAT_VERSION = 2  # 2: meta/metadata has format_version, the step directory has checksums.json
+
+_log = logging.getLogger(__name__)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, damaged or of an unknown version (the message names it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +98,7 @@ def save(mgr: ocp.CheckpointManager, step: int, train_state, ema_variables, conf
          normalizer_dict: dict, *, loss: float | None = None, success: float | None = None) -> None:
     """Writes checkpoint `step` (blocking until it is committed)."""
     meta = {"step": int(step), "loss": None if loss is None else float(loss),
-            "success": None if success is None else float(success)}
+            "success": None if success is None else float(success), "format_version": FORMAT_VERSION}
     mgr.save(int(step), args=ocp.args.Composite(
         train_state=ocp.args.StandardSave(train_state),
         ema_variables=ocp.args.StandardSave(ema_variables),
@@ -87,11 +106,89 @@ def save(mgr: ocp.CheckpointManager, step: int, train_state, ema_variables, conf
         normalizer=ocp.args.JsonSave(normalizer_dict),
         meta=ocp.args.JsonSave(meta)), force=True)
     mgr.wait_until_finished()
+    write_checksums(Path(mgr.directory) / str(int(step)))
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _step_files(step_dir: Path) -> list[str]:
+    return sorted(str(p.relative_to(step_dir)) for p in step_dir.rglob("*")
+                  if p.is_file() and p.name != CHECKSUMS and not p.name.endswith(".tmp"))
+
+
+def write_checksums(step_dir) -> dict:
+    """Writes `<step_dir>/checksums.json` ({relative path: sha256}) atomically; returns it."""
+    step_dir = _abs(step_dir)
+    sums = {rel: _file_sha256(step_dir / rel) for rel in _step_files(step_dir)}
+    write_json_atomic(step_dir / CHECKSUMS, {"format_version": FORMAT_VERSION, "sha256": sums})
+    return sums
+
+
+def verify(step_dir) -> bool:
+    """Checks a step directory against its checksums.json.
+
+    Returns:
+      True if verified, False for a step without checksums.json (loads unverified, warned).
+
+    Raises:
+      CheckpointError: a listed file is missing or its sha256 differs, checksums.json is
+        unreadable, or the step was written by a newer format version.
+    """
+    step_dir = _abs(step_dir)
+    path = step_dir / CHECKSUMS
+    if not path.exists():
+        _log.warning("checkpoint %s has no %s: loading it unverified", step_dir, CHECKSUMS)
+        return False
+    try:
+        rec = json.loads(path.read_text())
+        version, sums = rec["format_version"], rec["sha256"]
+        if not isinstance(sums, dict):
+            raise TypeError(f"sha256 is a {type(sums).__name__}, not an object")
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path} is damaged ({type(e).__name__}: {e})") from None
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: format_version={version!r}; this code reads {FORMAT_VERSION}")
+    for rel, want in sums.items():
+        f = step_dir / rel
+        if not f.is_file():
+            raise CheckpointError(f"checkpoint file {f} is missing (listed in {path})")
+        got = _file_sha256(f)
+        if got != want:
+            raise CheckpointError(f"checkpoint file {f} is damaged: sha256 {got[:12]}... differs from "
+                                  f"{want[:12]}... recorded in {path}")
+    extra = sorted(set(_step_files(step_dir)) - set(sums))
+    if any(rel.startswith(("meta", "config", "normalizer", "ema_variables", "train_state")) for rel in extra):
+        raise CheckpointError(f"checkpoint {step_dir} has files that {path} does not list: {extra[:5]}")
+    return True
 
 
 def read_meta(step_dir) -> dict:
-    with open(_abs(step_dir) / "meta" / "metadata") as f:
-        return json.load(f)
+    return _read_json(_abs(step_dir) / "meta" / "metadata")
+
+
+def read_config_dict(step_dir) -> dict:
+    """The resolved config (JSON dict) stored in a step directory."""
+    return _read_json(_abs(step_dir) / "config" / "metadata")
+
+
+def read_normalizer_dict(step_dir) -> dict:
+    """The normalizer (JSON dict) stored in a step directory."""
+    return _read_json(_abs(step_dir) / "normalizer" / "metadata")
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint file {path} is missing") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"checkpoint file {path} is not valid JSON ({e})") from None
 
 
 def prune(mgr: ocp.CheckpointManager, keep: int, best_by: str = "loss") -> list[int]:
@@ -138,8 +235,11 @@ def latest_step(run_dir) -> int | None:
     return steps[-1] if steps else None
 
 
-def restore_train_state(mgr: ocp.CheckpointManager, step: int, target):
-    """The TrainState of checkpoint `step`, with `target`'s structure, dtypes and shardings."""
+def restore_train_state(mgr: ocp.CheckpointManager, step: int, target, check: bool = True):
+    """The TrainState of checkpoint `step`, with `target`'s structure, dtypes and shardings
+    (checked against its checksums first unless `check` is False: the caller verified it)."""
+    if check:
+        verify(Path(mgr.directory) / str(int(step)))
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, target)
     out = mgr.restore(int(step), args=ocp.args.Composite(train_state=ocp.args.StandardRestore(abstract)))
     return out["train_state"]
@@ -184,10 +284,9 @@ def load_policy(run_or_step_dir, step: int | None = None, which: str = "latest")
     if which not in ("latest", "best", "best_success"):
         raise ValueError(f"which must be 'latest', 'best' or 'best_success', got {which!r}")
     sd = _step_dir(run_or_step_dir, step, which)
-    with open(sd / "config" / "metadata") as f:
-        config = TrainConfig.from_dict(json.load(f))
-    with open(sd / "normalizer" / "metadata") as f:
-        normalizer = Normalizer.from_dict(json.load(f))
+    verify(sd)
+    config = TrainConfig.from_dict(read_config_dict(sd))
+    normalizer = Normalizer.from_dict(read_normalizer_dict(sd))
     variables = ocp.StandardCheckpointer().restore(sd / "ema_variables")
     variables = jax.tree_util.tree_map(jax.numpy.asarray, variables)
     meta = read_meta(sd)

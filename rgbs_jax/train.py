@@ -355,13 +355,45 @@ def heldout_dataset(cfg: TrainConfig, ds):
     return _device_dataset(cfg, ds, np.arange(ds.num_episodes - n, ds.num_episodes))
 
 
-def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
+def _read_run_json(path: str, what: str):
+    """A run directory's JSON side file, or None (warned) if it is unreadable."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        return None
+    except (ValueError, UnicodeDecodeError) as e:
+        print(f"warning: {path} is damaged ({e}); it is rewritten from {what}")
+        return None
+
+
+def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
+    """Refuses to resume a run whose stored config differs from `cfg` (ValueError naming fields).
+
+    With a checkpoint, the config stored in that (checksum-verified) checkpoint is the reference
+    and a damaged or edited config.json is only reported (it is rewritten); without one, a
+    readable config.json is the reference."""
     path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
+    side = _read_run_json(path, "the latest checkpoint" if latest is not None else "the requested config")
+    if latest is not None:
+        step_dir = os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest))
+        ckpt.verify(step_dir)
+        old = ckpt.read_config_dict(step_dir)
+        if side is not None and side != old and _config_diffs(side, old):
+            print(f"warning: {path} differs from checkpoint {latest}'s config "
+                  f"({'; '.join(_config_diffs(side, old))}); checking against the checkpoint's")
+    elif side is None:
         return
-    with open(path) as f:
-        old = json.load(f)
-    new = cfg.to_dict()
+    else:
+        old = side
+    diffs = _config_diffs(old, cfg.to_dict())
+    if diffs:
+        raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
+                         f"use another name, or --fresh to start over")
+
+
+def _config_diffs(old: dict, new: dict) -> list[str]:
+    """The fields (other than eval and the train fields a resume may change) that differ."""
     diffs = []
     for sec in new:
         if sec in ("eval",):
@@ -375,9 +407,7 @@ def _check_same_run(run_dir: str, cfg: TrainConfig) -> None:
                     diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")
         elif a != b:
             diffs.append(f"{sec}: {a!r} -> {b!r}")
-    if diffs:
-        raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
-                         f"use another name, or --fresh to start over")
+    return diffs
 
 
 _BUILD_CACHE: dict = {}
@@ -444,7 +474,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     if latest is not None and not resume:
         raise FileExistsError(f"run directory {run_dir} has checkpoints (last step {latest}); "
                               f"resume it, or pass --fresh")
-    _check_same_run(run_dir, cfg)
+    _check_same_run(run_dir, cfg, latest)
     os.makedirs(run_dir, exist_ok=True)
     ckpt.write_json_atomic(os.path.join(run_dir, "config.json"), cfg.to_dict())
 
@@ -455,10 +485,14 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
                          f"the number of devices ({n_dev})")
     normalizer = None
     norm_path = os.path.join(run_dir, "normalizer.json")
-    if latest is not None and os.path.exists(norm_path):
+    if latest is not None:  # the checkpoint's copy (verified); normalizer.json is a copy of it
         from rgbs_jax.data.normalizer import Normalizer
-        with open(norm_path) as f:
-            normalizer = Normalizer.from_dict(json.load(f))
+        stored = ckpt.read_normalizer_dict(os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest)))
+        normalizer = Normalizer.from_dict(stored)
+        side = _read_run_json(norm_path, f"checkpoint {latest}")
+        if side is not None and side != stored:
+            print(f"warning: {norm_path} differs from checkpoint {latest}'s normalizer; it is rewritten "
+                  f"from the checkpoint")
     path = ensure_dataset(cfg)
     ds, normalizer, dd = load_data(cfg, path, normalizer)
     ckpt.write_json_atomic(norm_path, normalizer.to_dict())
@@ -472,7 +506,7 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     mgr = ckpt.manager(run_dir)
     start = 0
     if latest is not None:
-        state = ckpt.restore_train_state(mgr, latest, state)
+        state = ckpt.restore_train_state(mgr, latest, state, check=False)  # verified above
         start = int(state.step)
         print(f"resumed {run_dir} from step {start}")
     logger = MetricsLogger(run_dir, resume_step=start) if jax.process_index() == 0 else None

@@ -64,6 +64,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -74,12 +75,17 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 from zarr.storage import LocalStore
 
 from envs.robot import constants as rc
 
 FORMAT = "rgbs_jax.dataset"
-FORMAT_VERSION = 1
+# 2: data/* and meta/episodes/* chunks carry a CRC32C (a damaged chunk fails to load, naming its
+# array) and the commit record holds the sha256 of the schema in the root attributes. Version 1
+# stores (no checksums) are still read and appended to.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 STEP_KEYS = (
     "rgb",
@@ -279,8 +285,16 @@ def _write_group_attrs(root: Path, group_path: str, attrs: Mapping[str, Any]) ->
 
 def _read_group_attrs(root: Path, group_path: str) -> dict[str, Any]:
     path = Path(root) / group_path / "zarr.json"
-    with open(path, "rb") as f:
-        return json.load(f)["attributes"]
+    try:
+        with open(path, "rb") as f:
+            attrs = json.load(f)["attributes"]
+    except FileNotFoundError:
+        raise FileNotFoundError(f"dataset {root}: {group_path}/zarr.json is missing (damaged store)") from None
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise ValueError(f"dataset {root}: {group_path}/zarr.json is damaged ({type(e).__name__}: {e})") from None
+    if not isinstance(attrs, dict):
+        raise ValueError(f"dataset {root}: {group_path}/zarr.json attributes are not an object")
+    return attrs
 
 
 def _check_jsonable(name: str, value) -> None:
@@ -399,12 +413,15 @@ def _create_store(
     root = zarr.open_group(store=AtomicLocalStore(tmp), mode="w-")
     attrs = {"format": FORMAT, "format_version": FORMAT_VERSION, **schema.to_dict(), "metadata": dict(metadata)}
     root.attrs.update(attrs)
+    checked = [ZstdCodec(level=0), Crc32cCodec()]  # zarr's default compression, then a checksum
     for key, (shape, dtype) in schema.step_spec().items():
         root.create_array(
-            f"data/{key}", shape=(0, *shape), dtype=dtype, chunks=(_chunk_len(shape, dtype, chunk_bytes), *shape)
+            f"data/{key}", shape=(0, *shape), dtype=dtype, chunks=(_chunk_len(shape, dtype, chunk_bytes), *shape),
+            compressors=checked,
         )
     for key, (shape, dtype) in schema.episode_spec().items():
-        root.create_array(f"meta/episodes/{key}", shape=(0, *shape), dtype=dtype, chunks=(64, *shape))
+        root.create_array(f"meta/episodes/{key}", shape=(0, *shape), dtype=dtype, chunks=(64, *shape),
+                          compressors=checked)
     # One uncompressed value per chunk: the chunk bytes of episode i are `int64(end_i)` little-endian,
     # which `DatasetWriter._sync_episode_ends` writes before growing the shape.
     root.create_array(
@@ -415,7 +432,7 @@ def _create_store(
         compressors=None,
         chunk_key_encoding={"name": "default", "separator": "/"},
     )
-    _write_group_attrs(tmp, _COMMIT_GROUP, {"episode_ends": [], "seeds": []})
+    _write_group_attrs(tmp, _COMMIT_GROUP, {"episode_ends": [], "seeds": [], "schema_sha256": _schema_sha256(schema)})
     _fsync_dir(tmp)
     old = None
     if replace and path.exists():
@@ -442,17 +459,51 @@ def _acquire_lock(path: Path):
     return f
 
 
+def _schema_sha256(schema: DatasetSchema) -> str:
+    return hashlib.sha256(json.dumps(schema.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
 def _read_schema(attrs: Mapping[str, Any], path) -> DatasetSchema:
     if attrs.get("format") != FORMAT:
         raise ValueError(f"{path} is not an rgbs_jax dataset (root attribute format = {attrs.get('format')!r})")
-    if attrs.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path} has format_version {attrs.get('format_version')!r}; this code reads {FORMAT_VERSION}")
-    return DatasetSchema.from_dict(attrs)
+    if attrs.get("format_version") not in READABLE_VERSIONS:
+        raise ValueError(f"{path} has format_version {attrs.get('format_version')!r}; this code reads "
+                         f"{' and '.join(map(str, READABLE_VERSIONS))}")
+    try:
+        schema = DatasetSchema.from_dict(attrs)
+    except (ValueError, TypeError, KeyError) as e:
+        raise ValueError(f"{path}/zarr.json: the schema in the root attributes is invalid ({e})") from None
+    rec = _read_group_attrs(Path(path), _COMMIT_GROUP)
+    if "schema_sha256" in rec and rec["schema_sha256"] != _schema_sha256(schema):
+        raise ValueError(f"{path}: the schema in zarr.json does not match the checksum in {_COMMIT_GROUP}/zarr.json "
+                         f"(one of the two files is damaged or was edited)")
+    return schema
+
+
+def _open_root(path: Path, store) -> zarr.Group:
+    try:
+        return zarr.open_group(store=store, mode="r" if store.read_only else "r+")
+    except Exception as e:  # noqa: BLE001  zarr raises many types on a damaged zarr.json
+        raise ValueError(f"dataset {path}: zarr.json is damaged ({type(e).__name__}: {e})") from None
+
+
+def _read_array(path: Path, root, name: str, rows: int) -> np.ndarray:
+    """root[name][:rows], a damaged chunk or array metadata raised as ValueError naming the array."""
+    try:
+        out = root[name][:rows]
+    except Exception as e:  # noqa: BLE001  codecs / zarr raise many types on damaged data
+        raise ValueError(f"dataset {path}: {name} is damaged ({type(e).__name__}: {e})") from None
+    if out.shape[0] != rows:
+        raise ValueError(f"dataset {path}: {name} has {out.shape[0]} rows but {rows} are committed (damaged store)")
+    return out
 
 
 def _read_commit(path: Path) -> tuple[list[int], list[int]]:
     rec = _read_group_attrs(path, _COMMIT_GROUP)
-    ends, seeds = [int(e) for e in rec["episode_ends"]], [int(s) for s in rec["seeds"]]
+    try:
+        ends, seeds = [int(e) for e in rec["episode_ends"]], [int(s) for s in rec["seeds"]]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: corrupt commit record {rec!r}") from None
     if len(ends) != len(seeds) or any(b <= a for a, b in zip([0] + ends, ends)):
         raise ValueError(f"{path}: corrupt commit record {rec!r}")
     return ends, seeds
@@ -506,8 +557,9 @@ class DatasetWriter:
             raise
 
     def _open(self, schema: DatasetSchema, metadata: Mapping[str, Any]) -> None:
-        self._root = zarr.open_group(store=AtomicLocalStore(self.path), mode="r+")
+        self._root = _open_root(self.path, AtomicLocalStore(self.path))
         stored = _read_schema(dict(self._root.attrs), self.path)
+        self._schema_sha256 = _read_group_attrs(self.path, _COMMIT_GROUP).get("schema_sha256")
         if stored != schema:
             diff = {
                 f.name: (getattr(stored, f.name), getattr(schema, f.name))
@@ -566,7 +618,10 @@ class DatasetWriter:
                 arr.resize((e + 1, *arr.shape[1:]))
                 arr[e] = meta[key]
             ends, seeds = self._ends + [n0 + length], self._seeds + [seed]
-            _write_group_attrs(self.path, _COMMIT_GROUP, {"episode_ends": ends, "seeds": seeds})  # COMMIT
+            rec = {"episode_ends": ends, "seeds": seeds}
+            if self._schema_sha256 is not None:
+                rec["schema_sha256"] = self._schema_sha256
+            _write_group_attrs(self.path, _COMMIT_GROUP, rec)  # COMMIT
         except BaseException:
             # a failed write (disk full, interrupt) leaves the committed store; the record on disk
             # says whether this episode got committed before the failure
@@ -685,7 +740,7 @@ class DatasetReader:
         self.path = Path(path)
         if not (self.path / "zarr.json").exists():
             raise FileNotFoundError(f"no dataset at {self.path}")
-        self._root = zarr.open_group(store=LocalStore(self.path, read_only=True), mode="r")
+        self._root = _open_root(self.path, LocalStore(self.path, read_only=True))
         attrs = dict(self._root.attrs)
         self.schema = _read_schema(attrs, self.path)
         self.metadata = dict(attrs.get("metadata", {}))
@@ -705,14 +760,14 @@ class DatasetReader:
         """data/<key> over the committed frames, (N, ...)."""
         if key not in STEP_KEYS:
             raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
-        return self._root[f"data/{key}"][: self.num_frames]
+        return _read_array(self.path, self._root, f"data/{key}", self.num_frames)
 
     def load(self, keys: Sequence[str] | None = None) -> Dataset:
         """Loads committed episodes into host memory (all STEP_KEYS unless `keys` is given)."""
         keys = STEP_KEYS if keys is None else tuple(keys)
         data = {k: self.array(k) for k in keys}
         e = self.num_episodes
-        episodes = {k: self._root[f"meta/episodes/{k}"][:e] for k in _EPISODE_ARRAYS}
+        episodes = {k: _read_array(self.path, self._root, f"meta/episodes/{k}", e) for k in _EPISODE_ARRAYS}
         if not np.array_equal(episodes["seed"], self.seeds) or not np.array_equal(
             np.cumsum(episodes["length"]), self.episode_ends
         ):
