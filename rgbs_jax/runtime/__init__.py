@@ -12,12 +12,12 @@ from rgbs_jax.runtime.calibration import (CalibrationError, CameraCalibration, c
                                           load_calibration, parse_calibration)
 from rgbs_jax.runtime.conventions import (leap_from_sim, leap_to_sim, robot_to_sim, sim_to_robot)
 from rgbs_jax.runtime.images import area_weights, preprocess_image
-from rgbs_jax.runtime.policy import (Action, ActionChunk, ActionQueue, ObservationHistory,
-                                     RuntimePolicy, load)
+from rgbs_jax.runtime.policy import (Action, ActionChunk, ActionQueue, NonFiniteActionError,
+                                     ObservationHistory, RuntimePolicy, load)
 
 __all__ = [
     "Action", "ActionChunk", "ActionQueue", "ArtifactError", "CalibrationError",
-    "CameraCalibration", "ObservationHistory", "RuntimePolicy", "SCHEMA_VERSION", "area_weights",
+    "CameraCalibration", "NonFiniteActionError", "ObservationHistory", "RuntimePolicy", "SCHEMA_VERSION", "area_weights",
     "calibration_dict", "leap_from_sim", "leap_to_sim", "load", "load_calibration",
     "parse_calibration", "preprocess_image", "read_artifact", "robot_to_sim", "sim_to_robot",
 ]

@@ -18,12 +18,19 @@ An observation (one control step) is a dict:
      "hand":    (16,) LEAP motor positions (rad, motor order, flat hand = pi),
      "tactile": (44,) readings (N) in the manifest's `tactile_nodes` order,
      "timestamp": optional float seconds (default time.monotonic())}
+
+Bad readings are refused with a ValueError / TypeError naming the field and index: wrong shapes,
+dtypes or image sizes, missing cameras, NaN or inf, joints outside their ranges (e.g. degrees read
+as radians). Tactile readings are forces >= 0: a reading in [-tactile_noise, 0) (a sensor's
+offset) is clipped to 0 with a warning, a more negative one or one above `tactile_max` N is
+refused. A non-finite action out of the policy raises `NonFiniteActionError` and is never returned.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import logging
 import os
 import time
 from typing import Any, Mapping
@@ -36,7 +43,13 @@ from rgbs_jax.runtime import calibration as calib
 from rgbs_jax.runtime import conventions as conv
 from rgbs_jax.runtime.images import preprocess_image
 
+_log = logging.getLogger(__name__)
+
 SALIENCY_WIDTHS = ("constant", "force")
+
+
+class NonFiniteActionError(RuntimeError):
+    """The policy produced a NaN or inf action; nothing was returned to send to the robot."""
 _VARIANT = {"constant": "constant", "force": "force"}
 
 
@@ -152,12 +165,19 @@ class RuntimePolicy:
       seed: seed of the sampling key (advanced at every prediction).
       joint_margin: tolerance (rad) on the manifest's joint ranges (readings further outside are
         refused: e.g. LEAP positions passed without the +pi offset).
+      tactile_max: largest tactile reading (N) accepted; larger ones are refused as a unit or
+        wiring error (the simulated taxels read up to tens of N).
+      tactile_noise: negative readings down to -tactile_noise N are clipped to 0 with a warning.
     """
 
     def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
                  saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0,
-                 joint_margin: float = 0.05):
+                 joint_margin: float = 0.05, tactile_max: float = 500.0, tactile_noise: float = 0.5):
         self.arm_unit = conv.check_arm_unit(arm_unit)
+        for name, v in (("tactile_max", tactile_max), ("tactile_noise", tactile_noise)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {name}={v!r}")
+        self.tactile_max, self.tactile_noise = float(tactile_max), float(tactile_noise)
         if saliency_width not in SALIENCY_WIDTHS:
             raise ValueError(f"saliency_width must be one of {SALIENCY_WIDTHS}, got "
                              f"saliency_width={saliency_width!r}")
@@ -232,8 +252,13 @@ class RuntimePolicy:
             raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
         full = {"rgb": np.asarray(rgb, np.uint8), "joints": np.asarray(joints, np.float32),
                 "tactile": np.asarray(tactile, np.float32), **self._cams}
-        out = self._call(self._weights, self._norm, full, key)
-        return {k: np.asarray(v) for k, v in out.items()}
+        out = {k: np.asarray(v) for k, v in self._call(self._weights, self._norm, full, key).items()}
+        bad = ~np.isfinite(out["action"])
+        if bad.any():
+            t, j = (int(x) for x in np.argwhere(bad)[0])
+            raise NonFiniteActionError(f"the policy produced a non-finite action ({out['action'][t, j]} at "
+                                       f"chunk step {t}, joint {j}; {int(bad.sum())} values): not sent")
+        return out
 
     # -- conversions ----------------------------------------------------------------------------
     def preprocess(self, observation: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -257,11 +282,24 @@ class RuntimePolicy:
             rgb.append(preprocess_image(img, self.image_size, name=f"observation['images'][{name!r}]"))
         arm = _check_readings("arm", observation["arm"], conv.NUM_ARM)
         hand = _check_readings("hand", observation["hand"], conv.NUM_HAND)
-        tactile = _check_readings("tactile", observation["tactile"], len(self.tactile_node_names))
+        tactile = self._check_tactile(_check_readings("tactile", observation["tactile"],
+                                                      len(self.tactile_node_names)))
         joints = conv.robot_to_sim(arm, hand, self.arm_unit)
         self._check_ranges(joints, arm, hand)
         return {"rgb": np.stack(rgb), "joints": joints.astype(np.float32),
                 "tactile": tactile.astype(np.float32)}
+
+    def _check_tactile(self, a: np.ndarray) -> np.ndarray:
+        for i in np.flatnonzero((a < -self.tactile_noise) | (a > self.tactile_max))[:1]:
+            raise ValueError(f"observation['tactile'][{i}] ({self.tactile_node_names[i]}) = {a[i]:.4g} N is "
+                             f"outside [-{self.tactile_noise:g}, {self.tactile_max:g}] N (tactile_noise, "
+                             f"tactile_max): a unit or wiring error?")
+        if (a < 0).any():
+            i = int(np.argmin(a))
+            _log.warning("observation['tactile']: %d negative readings (min %.3g N at %d, %s) clipped to 0",
+                         int((a < 0).sum()), a[i], i, self.tactile_node_names[i])
+            a = np.maximum(a, 0.0)
+        return a
 
     def _check_ranges(self, joints, arm, hand) -> None:
         if self.joint_ranges is None:
