@@ -1,0 +1,215 @@
+"""SIGKILL trials of collection and training (see the package docstring)."""
+
+from __future__ import annotations
+
+import csv
+import random
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rgbs_jax.faults import GroupResult, Outcome
+from rgbs_jax.faults.workspace import Workspace, committed_episodes
+
+
+def _kill_after(proc: subprocess.Popen, delay: float, watch=None) -> tuple[bool, object]:
+    """Waits `delay` s (calling watch() meanwhile), then SIGKILLs; (killed, last watch value)."""
+    t0, seen = time.perf_counter(), None
+    while time.perf_counter() - t0 < delay and proc.poll() is None:
+        if watch is not None:
+            seen = watch(seen)
+        time.sleep(0.01)
+    if watch is not None:
+        seen = watch(seen)
+    if proc.poll() is not None:
+        return False, seen
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return True, seen
+
+
+# -- collection ---------------------------------------------------------------------------------
+
+def _same_episode(ds, i: int, ref, j: int) -> bool:
+    a, am = ds.episode(i)
+    b, bm = ref.episode(j)
+    if any(np.asarray(a[k]).tobytes() != np.asarray(b[k]).tobytes() for k in b):
+        return False
+    return all(np.asarray(am[k]).tobytes() == np.asarray(bm[k]).tobytes() for k in bm)
+
+
+def check_store(path: Path, ref, seen: int) -> tuple[Outcome, bool]:
+    """The store after a kill against the reference: (outcome, an unfinished episode was present)."""
+    import zarr
+
+    from rgbs_jax.data.storage import load_dataset
+    if not (path / "zarr.json").exists():
+        return Outcome("", True, "killed before the store existed"), False
+    try:
+        ds = load_dataset(path)
+    except Exception as e:  # noqa: BLE001  any failure to open is what this trial looks for
+        return Outcome("", False, f"the store does not open: {type(e).__name__}: {e}"), False
+    n = ds.num_episodes
+    seeds = [int(s) for s in ds.episodes["seed"]]
+    dup = len(seeds) - len(set(seeds))
+    corrupt = sum(not _same_episode(ds, i, ref, s) for i, s in enumerate(seeds) if s < ref.num_episodes)
+    lost = max(0, seen - n)
+    rows = zarr.open_group(str(path), mode="r")["data/rgb"].shape[0]
+    partial = rows > ds.num_frames
+    ok = dup == 0 and corrupt == 0 and lost == 0 and seeds == list(range(n))
+    detail = f"{n} episodes ({seen} seen committed before the kill)"
+    if not ok:
+        detail += f"; duplicated {dup}, corrupted {corrupt}, lost {lost}, seeds {seeds[:8]}..."
+    return Outcome("", ok, detail, lost=lost), partial
+
+
+def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupResult:
+    from rgbs_jax.data.storage import load_dataset
+    t_start = time.perf_counter()
+    timing = ws.ensure_reference_dataset()
+    ref = load_dataset(ws.reference_dataset)
+    path = ws.root / "killed.zarr"
+    shutil.rmtree(path, ignore_errors=True)
+    window = timing["first_commit_s"] + 3 * timing["batch_s"]
+    outcomes, partial_kills, before_store = [], 0, 0
+
+    def watch(seen):
+        return max(seen or 0, committed_episodes(path))
+
+    for i in range(trials):
+        delay = rng.uniform(0.0, window)
+        proc = subprocess.Popen(ws.collect_cmd(path), env=ws.env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        killed, seen = _kill_after(proc, delay, watch)
+        if not killed:
+            err = proc.stderr.read()[-500:] if proc.returncode else ""
+            outcomes.append(Outcome(f"kill {i + 1} at {delay:.1f} s", proc.returncode == 0,
+                                    f"the collection finished before the kill {err}"))
+            break
+        o, partial = check_store(path, ref, seen)
+        o.case = f"kill {i + 1} at {delay:.1f} s"
+        partial_kills += partial
+        before_store += o.detail.startswith("killed before")
+        outcomes.append(o)
+    p = subprocess.run(ws.collect_cmd(path), env=ws.env(), capture_output=True, text=True, timeout=1800)
+    if p.returncode != 0:
+        outcomes.append(Outcome("final resume", False, f"exit {p.returncode}: {p.stderr[-800:]}"))
+    else:
+        ds = load_dataset(path)
+        bad = [i for i in range(ds.num_episodes) if not _same_episode(ds, i, ref, i)]
+        ok = ds.num_episodes == ref.num_episodes and not bad
+        outcomes.append(Outcome("final resume", ok, f"{ds.num_episodes} of {ref.num_episodes} episodes, "
+                                f"{len(bad)} differ from the uninterrupted collection"))
+    kills = len([o for o in outcomes if o.case.startswith("kill")])
+    lost = max([o.lost for o in outcomes] + [0])
+    return GroupResult(
+        "collect", "kill -9 during `python -m rgbs_jax.collect`", outcomes,
+        lost=f"committed episodes lost: {lost:.0f}; an unfinished episode discarded in {partial_kills} of "
+             f"{kills} kills ({before_store} before the store existed)",
+        checked=f"stores open, committed episodes byte-identical to an uninterrupted collection "
+                f"({ref.num_episodes} episodes, 2 worlds) after each kill and after the final resume",
+        seconds=time.perf_counter() - t_start)
+
+
+# -- training -----------------------------------------------------------------------------------
+
+def _csv_rows(run_dir: Path) -> dict[int, str]:
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return {}
+    with open(path, newline="") as f:
+        return {int(r["step"]): r.get("train/loss", "") for r in csv.DictReader(f) if r.get("step")}
+
+
+def _save_in_progress(run_dir: Path) -> bool:
+    d = run_dir / "checkpoints"
+    if not d.is_dir():
+        return False
+    return any("tmp" in p.name or (p.name.isdigit() and not (p / "checksums.json").exists())
+               for p in d.iterdir())
+
+
+def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
+    import jax
+    import orbax.checkpoint as ocp
+    x = ocp.StandardCheckpointer().restore(a / "train_state")
+    y = ocp.StandardCheckpointer().restore(b / "train_state")
+    lx, ly = jax.tree_util.tree_leaves_with_path(x), jax.tree_util.tree_leaves_with_path(y)
+    if [p for p, _ in lx] != [p for p, _ in ly]:
+        return False, "the train states have different structures"
+    diff = [jax.tree_util.keystr(p) for (p, u), (_, v) in zip(lx, ly)
+            if np.asarray(u).tobytes() != np.asarray(v).tobytes()]
+    return not diff, f"{len(lx)} arrays, {len(diff)} differ {diff[:3]}"
+
+
+def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 3.0) -> GroupResult:
+    from rgbs_jax import checkpoint as ckpt
+    t_start = time.perf_counter()
+    ws.ensure_reference_dataset()
+    whole = ws.ensure_run("whole")
+    name = "killed"
+    run_dir = ws.runs / name
+    shutil.rmtree(run_dir, ignore_errors=True)
+    log = ws.root / "train_kills.log"
+    outcomes, in_save = [], 0
+    for i in range(trials):
+        before = ckpt.latest_step(run_dir)
+        with open(log, "a") as out:
+            out.write(f"\n=== trial {i + 1}\n")
+            out.flush()
+            proc = subprocess.Popen(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out,
+                                    stderr=subprocess.STDOUT, text=True)
+            deadline = time.perf_counter() + 900
+            while proc.poll() is None and max(_csv_rows(run_dir), default=0) <= (before or 0):
+                if time.perf_counter() > deadline:
+                    proc.kill()
+                    break
+                time.sleep(0.02)
+            delay = rng.uniform(0.0, window)
+            killed, _ = _kill_after(proc, delay)
+        case = f"kill {i + 1}, {delay:.2f} s into training"
+        if not killed:
+            outcomes.append(Outcome(case, proc.returncode == 0, "the run finished before the kill"))
+            break
+        text = log.read_text().split(f"=== trial {i + 1}\n")[-1]
+        resumed = before is None or f"from step {before}" in text
+        in_save += _save_in_progress(run_dir)
+        last, reached = ckpt.latest_step(run_dir), max(_csv_rows(run_dir), default=0)
+        bad = []
+        for s in sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit()) \
+                if (run_dir / "checkpoints").is_dir() else []:
+            try:
+                if ckpt.load_policy(run_dir, step=s).step != s:
+                    bad.append(s)
+            except Exception as e:  # noqa: BLE001
+                bad.append(f"{s}: {type(e).__name__}: {e}")
+        lost = reached - (last or 0)
+        ok = resumed and not bad and lost <= ws.save_every
+        outcomes.append(Outcome(case, ok, f"resumed from {before}, reached step {reached}, last checkpoint "
+                                f"{last}; unloadable {bad}", lost=lost))
+    p = subprocess.run(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), capture_output=True,
+                       text=True, timeout=1800)
+    final = run_dir / "checkpoints" / str(ws.train_steps)
+    if p.returncode != 0 or not final.exists():
+        outcomes.append(Outcome("final resume", False, f"exit {p.returncode}: {p.stderr[-800:]}"))
+    else:
+        same, detail = _train_states_equal(final, whole / "checkpoints" / str(ws.train_steps))
+        a, b = _csv_rows(run_dir), _csv_rows(whole)
+        same_losses = a == b
+        outcomes.append(Outcome("final resume", same and same_losses,
+                                f"train state at step {ws.train_steps} vs the uninterrupted run: {detail}; "
+                                f"per-step losses {'equal' if same_losses else 'differ'} "
+                                f"({len(a)} / {len(b)} rows)"))
+    kills = [o for o in outcomes if o.case.startswith("kill")]
+    lost = max([o.lost for o in kills] + [0])
+    return GroupResult(
+        "train", "kill -9 during `python -m rgbs_jax.train`", outcomes,
+        lost=f"at most {lost:.0f} steps (save interval {ws.save_every}); {in_save} of {len(kills)} kills hit a "
+             f"checkpoint save",
+        checked=f"every checkpoint loads (checksums), the run resumes; after the final resume the train "
+                f"state at step {ws.train_steps} and every step's loss equal an uninterrupted run's bit for bit",
+        seconds=time.perf_counter() - t_start)
