@@ -82,8 +82,9 @@ from envs.robot import constants as rc
 
 FORMAT = "rgbs_jax.dataset"
 # 2: data/* and meta/episodes/* chunks carry a CRC32C (a damaged chunk fails to load, naming its
-# array) and the commit record holds the sha256 of the schema in the root attributes. Version 1
-# stores (no checksums) are still read and appended to.
+# array), every chunk is written even when it equals the fill value (so a missing chunk file is
+# an error, not zeros), and the commit record holds the sha256 of the schema in the root
+# attributes. Version 1 stores (no checksums) are still read and appended to.
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 
@@ -487,10 +488,18 @@ def _open_root(path: Path, store) -> zarr.Group:
         raise ValueError(f"dataset {path}: zarr.json is damaged ({type(e).__name__}: {e})") from None
 
 
-def _read_array(path: Path, root, name: str, rows: int) -> np.ndarray:
-    """root[name][:rows], a damaged chunk or array metadata raised as ValueError naming the array."""
+def _read_array(path: Path, root, name: str, rows: int, version: int = FORMAT_VERSION) -> np.ndarray:
+    """root[name][:rows], a damaged chunk or array metadata raised as ValueError naming the array
+    (from version 2 on, also a missing chunk file: every chunk is written)."""
     try:
-        out = root[name][:rows]
+        arr = root[name]
+        if version >= 2 and rows:
+            n = -(-rows // arr.chunks[0])
+            tail = "/0" * (arr.ndim - 1)
+            missing = [i for i in range(n) if not (path / name / f"c/{i}{tail}").is_file()]
+            if missing:
+                raise ValueError(f"chunk files {[f'c/{i}{tail}' for i in missing[:3]]} are missing")
+        out = arr[:rows]
     except Exception as e:  # noqa: BLE001  codecs / zarr raise many types on damaged data
         raise ValueError(f"dataset {path}: {name} is damaged ({type(e).__name__}: {e})") from None
     if out.shape[0] != rows:
@@ -609,14 +618,8 @@ class DatasetWriter:
             raise ValueError(f"episode_meta['seed'] = {seed} is already committed (episode {self._seeds.index(seed)})")
         n0, e = self.num_frames, self.num_episodes
         try:
-            for key, x in steps.items():
-                arr = self._root[f"data/{key}"]
-                arr.resize((n0 + length, *arr.shape[1:]))
-                arr[n0:] = x
-            for key in _EPISODE_ARRAYS:
-                arr = self._root[f"meta/episodes/{key}"]
-                arr.resize((e + 1, *arr.shape[1:]))
-                arr[e] = meta[key]
+            with zarr.config.set({"array.write_empty_chunks": True}):
+                self._write_rows(steps, meta, n0, e)
             ends, seeds = self._ends + [n0 + length], self._seeds + [seed]
             rec = {"episode_ends": ends, "seeds": seeds}
             if self._schema_sha256 is not None:
@@ -631,6 +634,16 @@ class DatasetWriter:
         self._ends, self._seeds = ends, seeds
         self._sync_episode_ends()
         return e
+
+    def _write_rows(self, steps, meta, n0: int, e: int) -> None:
+        for key, x in steps.items():
+            arr = self._root[f"data/{key}"]
+            arr.resize((n0 + x.shape[0], *arr.shape[1:]))
+            arr[n0:] = x
+        for key in _EPISODE_ARRAYS:
+            arr = self._root[f"meta/episodes/{key}"]
+            arr.resize((e + 1, *arr.shape[1:]))
+            arr[e] = meta[key]
 
     def close(self) -> None:
         """Releases the dataset (its lock); committed episodes need no close to be safe."""
@@ -743,6 +756,7 @@ class DatasetReader:
         self._root = _open_root(self.path, LocalStore(self.path, read_only=True))
         attrs = dict(self._root.attrs)
         self.schema = _read_schema(attrs, self.path)
+        self.format_version = int(attrs["format_version"])
         self.metadata = dict(attrs.get("metadata", {}))
         ends, seeds = _read_commit(self.path)
         self.episode_ends = np.asarray(ends, dtype=np.int64)
@@ -760,14 +774,15 @@ class DatasetReader:
         """data/<key> over the committed frames, (N, ...)."""
         if key not in STEP_KEYS:
             raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
-        return _read_array(self.path, self._root, f"data/{key}", self.num_frames)
+        return _read_array(self.path, self._root, f"data/{key}", self.num_frames, self.format_version)
 
     def load(self, keys: Sequence[str] | None = None) -> Dataset:
         """Loads committed episodes into host memory (all STEP_KEYS unless `keys` is given)."""
         keys = STEP_KEYS if keys is None else tuple(keys)
         data = {k: self.array(k) for k in keys}
         e = self.num_episodes
-        episodes = {k: _read_array(self.path, self._root, f"meta/episodes/{k}", e) for k in _EPISODE_ARRAYS}
+        episodes = {k: _read_array(self.path, self._root, f"meta/episodes/{k}", e, self.format_version)
+                    for k in _EPISODE_ARRAYS}
         if not np.array_equal(episodes["seed"], self.seeds) or not np.array_equal(
             np.cumsum(episodes["length"]), self.episode_ends
         ):

@@ -104,6 +104,7 @@ def dataset_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
         ("data/rgb chunk bit flip", chunk("rgb"), flip_bit),
         ("data/action chunk bit flip", chunk("action"), flip_bit),
         ("data/tactile chunk emptied", chunk("tactile"), lambda p, r: truncate(p, r, 0.0)),
+        ("data/proprio chunk deleted", chunk("proprio"), lambda p, r: p.unlink() or "chunk file deleted"),
         ("meta/episodes/K chunk bit flip", lambda p: _largest(p, "meta/episodes/K/c"), flip_bit),
         ("commit record bit flip", lambda p: p / "meta/commit/zarr.json", flip_bit),
         ("commit record truncated", lambda p: p / "meta/commit/zarr.json", truncate),

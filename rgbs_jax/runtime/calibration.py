@@ -17,11 +17,19 @@ is not a rigid transform (rotation orthonormal with det +1, last row [0, 0, 0, 1
 focal lengths, a principal point outside the image, an image size that differs from the images
 received (`check_image_size`), and non-zero distortion (the runtime does not undistort; D435 colour
 streams report zeros, and a model of "none" is accepted too).
+
+A file may be sealed: `"sha256"` beside `"cameras"` holds the sha256 of the canonical JSON of the
+`cameras` object (`calibration_dict(..., seal=True)`, or `python -m rgbs_jax.runtime.calibration
+seal FILE` after editing by hand). A sealed file whose cameras differ from its seal (a damaged or
+edited file) is refused; an unsealed one is validated field by field only, so a damaged digit that
+still gives a plausible calibration cannot be detected there.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -154,6 +162,10 @@ def parse_calibration(d: Mapping[str, Any], camera_names: Sequence[str]) -> dict
         raise CalibrationError(f"calibration must be an object with a 'cameras' object, got keys "
                                f"{sorted(d) if isinstance(d, Mapping) else type(d).__name__}")
     cams = d["cameras"]
+    if "sha256" in d and d["sha256"] != seal_digest(cams):
+        raise CalibrationError(f"calibration sha256 {str(d['sha256'])[:16]!r}... does not match its cameras: the "
+                               f"file was damaged or edited after sealing (re-seal it with `python -m "
+                               f"rgbs_jax.runtime.calibration seal FILE` if the edit was intended)")
     missing = [n for n in camera_names if n not in cams]
     if missing:
         raise CalibrationError(f"calibration lacks cameras {missing}; the policy needs "
@@ -174,13 +186,23 @@ def load_calibration(path: str | os.PathLike, camera_names: Sequence[str]) -> di
     try:
         with open(path, encoding="utf-8") as f:
             d = json.load(f)
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CalibrationError(f"calibration file {os.fspath(path)!r} is not valid JSON: {e}") from None
-    return parse_calibration(d, camera_names)
+    try:
+        return parse_calibration(d, camera_names)
+    except CalibrationError as e:
+        raise CalibrationError(f"calibration file {os.fspath(path)!r}: {e}") from None
 
 
-def calibration_dict(cameras: Mapping[str, CameraCalibration], model: str = "inverse_brown_conrady") -> dict:
-    """The JSON-able file form of calibrations (inverse of `parse_calibration`)."""
+def seal_digest(cameras: Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of a calibration's `cameras` object."""
+    return hashlib.sha256(json.dumps(cameras, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def calibration_dict(cameras: Mapping[str, CameraCalibration], model: str = "inverse_brown_conrady",
+                     seal: bool = False) -> dict:
+    """The JSON-able file form of calibrations (inverse of `parse_calibration`), with its
+    sha256 seal if `seal`."""
     out = {}
     for name, c in cameras.items():
         out[name] = {"intrinsics": {"width": c.width, "height": c.height,
@@ -188,4 +210,33 @@ def calibration_dict(cameras: Mapping[str, CameraCalibration], model: str = "inv
                                     "fx": float(c.K[0, 0]), "fy": float(c.K[1, 1]),
                                     "model": model, "coeffs": [0.0] * 5},
                      "Tc_c2b": np.asarray(c.camera_from_base, np.float64).tolist()}
-    return {"cameras": out}
+    return {"cameras": out, "sha256": seal_digest(out)} if seal else {"cameras": out}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.runtime.calibration",
+                                description="Validate a calibration file, or seal it (add its sha256).")
+    p.add_argument("command", choices=("check", "seal"))
+    p.add_argument("file")
+    p.add_argument("--cameras", default="front,side", help="camera names the file must hold")
+    a = p.parse_args(argv)
+    names = [n for n in a.cameras.split(",") if n]
+    with open(a.file, encoding="utf-8") as f:
+        d = json.load(f)
+    if a.command == "seal":
+        d = {k: v for k, v in d.items() if k != "sha256"}
+    cams = load_calibration(a.file, names) if a.command == "check" else parse_calibration(d, names)
+    if a.command == "seal":
+        d["sha256"] = seal_digest(d["cameras"])
+        tmp = f"{a.file}.tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(d, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, a.file)
+    print(f"{a.file}: {a.command}ed ({', '.join(f'{n} {c.width}x{c.height}' for n, c in cams.items())})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
