@@ -1,6 +1,6 @@
 """The fault suite's scratch directory: the tiny collection and training runs its groups share.
 
-Everything runs on the CPU at 16 px with 2 worlds and 8-step episodes (scripted expert, failed
+Everything runs on the CPU at 36 px with 2 worlds and 8-step episodes (scripted expert, failed
 episodes kept), so one collection start costs seconds once XLA's compilation cache (in the
 workspace) and MuJoCo Warp's kernel cache are warm. Reference artifacts (an uninterrupted
 collection, an uninterrupted training run, an exported policy) are built once and reused.
@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-IMAGE_SIZE = 16
+IMAGE_SIZE = 36  # the fusion needs >= 33 px after the 0.95 crop
 WORLDS = 2
 EPISODE_STEPS = 8
 

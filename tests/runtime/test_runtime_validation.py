@@ -129,3 +129,46 @@ def test_corrupted_and_foreign_artifacts_refused(exported, tmp_path):
             z.writestr(n, d)
     with pytest.raises(ArtifactError, match="schema_version=2 is not supported"):
         RuntimePolicy(newer, _calibration())
+
+
+def test_tactile_range_and_offsets(exported, caplog):
+    rt = RuntimePolicy(exported.path, _calibration(), tactile_max=100.0)
+    with pytest.raises(ValueError, match=r"observation\['tactile'\]\[5\] \(\w+\) = -3 N is outside \[-0.5, 100\]"):
+        rt.preprocess(_obs(tactile=np.r_[np.zeros(5), -3.0, np.zeros(38)]))
+    with pytest.raises(ValueError, match=r"observation\['tactile'\]\[7\] .* = 1e\+06 N"):
+        rt.preprocess(_obs(tactile=np.r_[np.zeros(7), 1e6, np.zeros(36)]))
+    with caplog.at_level("WARNING"):
+        step = rt.preprocess(_obs(tactile=np.r_[np.zeros(3), -0.2, np.ones(40)]))
+    assert "1 negative readings" in caplog.text and step["tactile"][3] == 0.0 and step["tactile"][4] == 1.0
+    with pytest.raises(ValueError, match="tactile_max must be a finite number >= 0"):
+        RuntimePolicy(exported.path, _calibration(), tactile_max=float("nan"))
+
+
+def test_nan_inside_the_policy_never_reaches_the_robot(exported):
+    from rgbs_jax.runtime import NonFiniteActionError
+    rt = RuntimePolicy(exported.path, _calibration())
+    k = sorted(rt._weights)[0]
+    w = np.array(rt._weights[k])
+    w.reshape(-1)[0] = np.nan
+    rt._weights = {**rt._weights, k: w}
+    with pytest.raises(NonFiniteActionError, match="non-finite action .* not sent"):
+        rt.act(_obs(), key=np.zeros(2, np.uint32))
+    assert len(rt.queue) == 0
+
+
+def test_sealed_calibration_detects_damage(tmp_path):
+    from rgbs_jax.runtime import calibration as calib
+    cams = calib.parse_calibration(_calibration(), ("front", "side"))
+    sealed = calib.calibration_dict(cams, model="none", seal=True)
+    f = tmp_path / "cal.json"
+    f.write_text(json.dumps(sealed))
+    assert calib.load_calibration(f, ("front", "side"))["front"].width == W
+    sealed["cameras"]["side"]["intrinsics"]["fx"] += 0.5  # a plausible value, but not the sealed one
+    f.write_text(json.dumps(sealed))
+    with pytest.raises(CalibrationError, match=r"cal.json'.*does not match its cameras"):
+        calib.load_calibration(f, ("front", "side"))
+    assert calib.main(["seal", str(f)]) == 0  # re-sealing an intended edit
+    assert calib.load_calibration(f, ("front", "side"))["side"].K[0, 0] == 80.5
+    f.write_bytes(b"\xff\xfe{")
+    with pytest.raises(CalibrationError, match="is not valid JSON"):
+        calib.load_calibration(f, ("front", "side"))
