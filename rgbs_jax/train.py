@@ -393,10 +393,11 @@ def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
 
 
 def _config_diffs(old: dict, new: dict) -> list[str]:
-    """The fields (other than eval and the train fields a resume may change) that differ."""
+    """The fields that differ, other than eval, the train fields a resume may change and the
+    run's location (name, runs_dir: a run directory may be moved or copied and resumed there)."""
     diffs = []
     for sec in new:
-        if sec in ("eval",):
+        if sec in ("eval", "name", "runs_dir"):
             continue
         a, b = old.get(sec), new[sec]
         if isinstance(b, dict):

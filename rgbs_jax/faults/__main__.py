@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from rgbs_jax.faults import format_failures, format_table
     from rgbs_jax.faults.workspace import Workspace
     root = Path(a.dir) if a.dir else Path(tempfile.mkdtemp(prefix="rgbs_faults_"))
-    ws = Workspace(root, episodes=20 if a.quick else 60, train_steps=120 if a.quick else 600)
+    ws = Workspace(root, episodes=20 if a.quick else 60, train_steps=120 if a.quick else 300)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(ws.root / "xla_cache")
     rng = random.Random(a.seed)
     results = []

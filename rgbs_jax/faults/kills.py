@@ -74,14 +74,16 @@ def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupRes
     ref = load_dataset(ws.reference_dataset)
     path = ws.root / "killed.zarr"
     shutil.rmtree(path, ignore_errors=True)
-    window = timing["first_commit_s"] + 3 * timing["batch_s"]
+    # delays from half the start-up time (imports, compilation: nothing is written before) to a few
+    # batches past the first commit, so that most kills land while episodes are being written
+    lo, hi = 0.5 * timing["first_commit_s"], timing["first_commit_s"] + 4 * timing["batch_s"]
     outcomes, partial_kills, before_store = [], 0, 0
 
     def watch(seen):
         return max(seen or 0, committed_episodes(path))
 
     for i in range(trials):
-        delay = rng.uniform(0.0, window)
+        delay = rng.uniform(lo, hi)
         proc = subprocess.Popen(ws.collect_cmd(path), env=ws.env(), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         killed, seen = _kill_after(proc, delay, watch)
@@ -146,7 +148,9 @@ def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
     return not diff, f"{len(lx)} arrays, {len(diff)} differ {diff[:3]}"
 
 
-def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 3.0) -> GroupResult:
+def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 8.0) -> GroupResult:
+    """Kills after a delay uniform in [0, window] s from the first new metrics row (on the 2-core CPU
+    a save interval of 10 steps takes ~3.3 s, ~2.8 s of it the checkpoint save)."""
     from rgbs_jax import checkpoint as ckpt
     t_start = time.perf_counter()
     ws.ensure_reference_dataset()
