@@ -379,9 +379,12 @@ def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
         step_dir = os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest))
         ckpt.verify(step_dir)
         old = ckpt.read_config_dict(step_dir)
-        if side is not None and side != old and _config_diffs(side, old):
-            print(f"warning: {path} differs from checkpoint {latest}'s config "
-                  f"({'; '.join(_config_diffs(side, old))}); checking against the checkpoint's")
+        diffs = [] if side is None else _config_diffs(side, old) + [
+            f"{sec}.{k} is not in the checkpoint's config" for sec, v in side.items() if isinstance(v, dict)
+            for k in v if k not in (old.get(sec) or {})]
+        if diffs:
+            print(f"warning: {path} differs from checkpoint {latest}'s config ({'; '.join(diffs)}); "
+                  f"checking against the checkpoint's, and rewriting it")
     elif side is None:
         return
     else:

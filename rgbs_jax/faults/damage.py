@@ -201,7 +201,9 @@ def side_file_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
             d = ws.root / "damaged" / name
             norm = json.loads((d / "normalizer.json").read_text())
             conf = json.loads((d / "config.json").read_text())
-            return _Repaired(norm == good_norm and conf == cfg.to_dict() and "warning" in buf.getvalue())
+            r = _Repaired(norm == good_norm and conf == cfg.to_dict())
+            r.repaired = "warning" in buf.getvalue()  # reported and rewritten; else nothing read was wrong
+            return r
         return go
 
     cases = [

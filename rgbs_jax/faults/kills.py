@@ -67,6 +67,17 @@ def check_store(path: Path, ref, seen: int) -> tuple[Outcome, bool]:
     return Outcome("", ok, detail, lost=lost), partial
 
 
+def _check_finished(path: Path, ref, case: str, err: str) -> Outcome:
+    from rgbs_jax.data.storage import load_dataset
+    if err:
+        return Outcome(case, False, f"the collector failed: {err}")
+    ds = load_dataset(path)
+    bad = [i for i in range(ds.num_episodes) if not _same_episode(ds, i, ref, i)]
+    ok = ds.num_episodes == ref.num_episodes and not bad
+    return Outcome(case, ok, f"{ds.num_episodes} of {ref.num_episodes} episodes, {len(bad)} differ from the "
+                             f"uninterrupted collection")
+
+
 def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupResult:
     from rgbs_jax.data.storage import load_dataset
     t_start = time.perf_counter()
@@ -82,38 +93,36 @@ def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupRes
     def watch(seen):
         return max(seen or 0, committed_episodes(path))
 
-    for i in range(trials):
+    i = attempts = 0
+    while i < trials and attempts < 3 * trials:
+        attempts += 1
         delay = rng.uniform(lo, hi)
         proc = subprocess.Popen(ws.collect_cmd(path), env=ws.env(), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         killed, seen = _kill_after(proc, delay, watch)
-        if not killed:
+        if not killed:  # the chain finished: check it whole, then start another on a fresh store
             err = proc.stderr.read()[-500:] if proc.returncode else ""
-            outcomes.append(Outcome(f"kill {i + 1} at {delay:.1f} s", proc.returncode == 0,
-                                    f"the collection finished before the kill {err}"))
-            break
+            outcomes.append(_check_finished(path, ref, f"collection finished before kill {i + 1}", err))
+            shutil.rmtree(path, ignore_errors=True)
+            continue
+        i += 1
         o, partial = check_store(path, ref, seen)
-        o.case = f"kill {i + 1} at {delay:.1f} s"
+        o.case = f"kill {i} at {delay:.1f} s"
         partial_kills += partial
         before_store += o.detail.startswith("killed before")
         outcomes.append(o)
     p = subprocess.run(ws.collect_cmd(path), env=ws.env(), capture_output=True, text=True, timeout=1800)
-    if p.returncode != 0:
-        outcomes.append(Outcome("final resume", False, f"exit {p.returncode}: {p.stderr[-800:]}"))
-    else:
-        ds = load_dataset(path)
-        bad = [i for i in range(ds.num_episodes) if not _same_episode(ds, i, ref, i)]
-        ok = ds.num_episodes == ref.num_episodes and not bad
-        outcomes.append(Outcome("final resume", ok, f"{ds.num_episodes} of {ref.num_episodes} episodes, "
-                                f"{len(bad)} differ from the uninterrupted collection"))
+    outcomes.append(_check_finished(path, ref, "final resume", p.stderr[-800:] if p.returncode else ""))
     kills = len([o for o in outcomes if o.case.startswith("kill")])
+    chains = len([o for o in outcomes if not o.case.startswith("kill")])
     lost = max([o.lost for o in outcomes] + [0])
     return GroupResult(
         "collect", "kill -9 during `python -m rgbs_jax.collect`", outcomes,
         lost=f"committed episodes lost: {lost:.0f}; an unfinished episode discarded in {partial_kills} of "
              f"{kills} kills ({before_store} before the store existed)",
         checked=f"stores open, committed episodes byte-identical to an uninterrupted collection "
-                f"({ref.num_episodes} episodes, 2 worlds) after each kill and after the final resume",
+                f"({ref.num_episodes} episodes, 2 worlds) after each kill, and whole after each of the "
+                f"{chains} finished chains of resumes",
         seconds=time.perf_counter() - t_start)
 
 
@@ -125,6 +134,11 @@ def _csv_rows(run_dir: Path) -> dict[int, str]:
         return {}
     with open(path, newline="") as f:
         return {int(r["step"]): r.get("train/loss", "") for r in csv.DictReader(f) if r.get("step")}
+
+
+def _section(log: Path, i: int) -> str:
+    """The output of trial i (0-based) in the shared log."""
+    return log.read_text().split(f"=== trial {i + 1}\n")[-1] if log.exists() else ""
 
 
 def _save_in_progress(run_dir: Path) -> bool:
@@ -168,7 +182,7 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
             proc = subprocess.Popen(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out,
                                     stderr=subprocess.STDOUT, text=True)
             deadline = time.perf_counter() + 900
-            while proc.poll() is None and max(_csv_rows(run_dir), default=0) <= (before or 0):
+            while proc.poll() is None and f"training {name}:" not in _section(log, i):  # restored, compiling
                 if time.perf_counter() > deadline:
                     proc.kill()
                     break
@@ -179,7 +193,7 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
         if not killed:
             outcomes.append(Outcome(case, proc.returncode == 0, "the run finished before the kill"))
             break
-        text = log.read_text().split(f"=== trial {i + 1}\n")[-1]
+        text = _section(log, i)
         resumed = before is None or f"from step {before}" in text
         in_save += _save_in_progress(run_dir)
         last, reached = ckpt.latest_step(run_dir), max(_csv_rows(run_dir), default=0)
