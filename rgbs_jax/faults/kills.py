@@ -141,12 +141,13 @@ def _section(log: Path, i: int) -> str:
     return log.read_text().split(f"=== trial {i + 1}\n")[-1] if log.exists() else ""
 
 
-def _save_in_progress(run_dir: Path) -> bool:
+def _unfinished_saves(run_dir: Path) -> set[str]:
+    """Checkpoint directories of saves in progress: orbax temporaries, steps without checksums."""
     d = run_dir / "checkpoints"
     if not d.is_dir():
-        return False
-    return any("tmp" in p.name or (p.name.isdigit() and not (p / "checksums.json").exists())
-               for p in d.iterdir())
+        return set()
+    return {p.name for p in d.iterdir()
+            if "tmp" in p.name or (p.name.isdigit() and not (p / "checksums.json").exists())}
 
 
 def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
@@ -176,6 +177,7 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
     outcomes, in_save = [], 0
     for i in range(trials):
         before = ckpt.latest_step(run_dir)
+        stale = _unfinished_saves(run_dir)  # left by an earlier kill (the next manager cleans them)
         with open(log, "a") as out:
             out.write(f"\n=== trial {i + 1}\n")
             out.flush()
@@ -195,7 +197,7 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
             break
         text = _section(log, i)
         resumed = before is None or f"from step {before}" in text
-        in_save += _save_in_progress(run_dir)
+        in_save += bool(_unfinished_saves(run_dir) - stale)
         last, reached = ckpt.latest_step(run_dir), max(_csv_rows(run_dir), default=0)
         bad = []
         for s in sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit()) \

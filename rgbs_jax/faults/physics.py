@@ -112,7 +112,9 @@ def physics_faults(ws=None, rng: random.Random | None = None) -> GroupResult:
                                 f"buffer: {equal}; {msg}"))
     return GroupResult(
         "physics", "physics faults in a batch of worlds", outcomes,
-        lost="nothing: faulty worlds flagged and named, the other worlds' states unchanged",
+        lost=("nothing: faulty worlds flagged and named, the other worlds' states unchanged" if
+              all(o.ok for o in outcomes) else "see the failed trials: " + "; ".join(
+                  o.case for o in outcomes if not o.ok)),
         checked=f"NaN action, NaN state, solver limit, contact-buffer overflow in {WORLDS} worlds x {STEPS} steps "
                 f"against a clean run",
         seconds=time.perf_counter() - t0)
