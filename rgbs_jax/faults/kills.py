@@ -164,7 +164,7 @@ def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
 
 
 def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 8.0) -> GroupResult:
-    """Kills after a delay uniform in [0, window] s from the first new metrics row (on the 2-core CPU
+    """Kills after a delay uniform in [0, window] s from the first step after the restore (on the 2-core CPU
     a save interval of 10 steps takes ~3.3 s, ~2.8 s of it the checkpoint save)."""
     from rgbs_jax import checkpoint as ckpt
     t_start = time.perf_counter()
@@ -184,7 +184,10 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
             proc = subprocess.Popen(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out,
                                     stderr=subprocess.STDOUT, text=True)
             deadline = time.perf_counter() + 900
-            while proc.poll() is None and f"training {name}:" not in _section(log, i):  # restored, compiling
+            # training has started: the run restored (its metrics.csv cut back to the checkpoint's
+            # step, then "training ..." printed) and logged a step past the checkpoint
+            while proc.poll() is None and (f"training {name}:" not in _section(log, i)
+                                           or max(_csv_rows(run_dir), default=0) <= (before or 0)):
                 if time.perf_counter() > deadline:
                     proc.kill()
                     break
