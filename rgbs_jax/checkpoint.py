@@ -202,6 +202,11 @@ def prune(mgr: ocp.CheckpointManager, keep: int, best_by: str = "loss") -> list[
         keep_set.add(best)
     for s in steps:
         if s not in keep_set:
+            # uncommit first (one unlink), so that a kill during the deletion leaves a directory
+            # that no loader takes for a checkpoint; the next prune deletes the rest
+            meta = Path(mgr.directory) / str(s) / "meta" / "metadata"
+            if meta.exists():
+                meta.unlink()
             mgr.delete(s)
     return sorted(keep_set)
 
@@ -228,6 +233,11 @@ def _committed_steps(ckpt_dir: Path) -> list[int]:
         if p.name.isdigit() and (p / "meta" / "metadata").is_file() and (p / "ema_variables").is_dir():
             out.append(int(p.name))
     return sorted(out)
+
+
+def committed_steps(run_dir) -> list[int]:
+    """The committed checkpoint steps of a run directory, in order."""
+    return _committed_steps(_abs(run_dir) / CHECKPOINT_DIR)
 
 
 def latest_step(run_dir) -> int | None:

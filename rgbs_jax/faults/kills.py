@@ -203,8 +203,7 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
         in_save += bool(_unfinished_saves(run_dir) - stale)
         last, reached = ckpt.latest_step(run_dir), max(_csv_rows(run_dir), default=0)
         bad = []
-        for s in sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit()) \
-                if (run_dir / "checkpoints").is_dir() else []:
+        for s in ckpt.committed_steps(run_dir):
             try:
                 if ckpt.load_policy(run_dir, step=s).step != s:
                     bad.append(s)
@@ -212,8 +211,10 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
                 bad.append(f"{s}: {type(e).__name__}: {e}")
         lost = reached - (last or 0)
         ok = resumed and not bad and lost <= ws.save_every
+        dirs = sorted(p.name for p in (run_dir / "checkpoints").iterdir()) if (run_dir / "checkpoints").is_dir() else []
         outcomes.append(Outcome(case, ok, f"resumed from {before}, reached step {reached}, last checkpoint "
-                                f"{last}; unloadable {bad}", lost=lost))
+                                f"{last}; committed {ckpt.committed_steps(run_dir)} all load, unloadable {bad}; "
+                                f"directories {dirs}", lost=lost))
     p = subprocess.run(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), capture_output=True,
                        text=True, timeout=1800)
     final = run_dir / "checkpoints" / str(ws.train_steps)
