@@ -163,6 +163,19 @@ def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
     return not diff, f"{len(lx)} arrays, {len(diff)} differ {diff[:3]}"
 
 
+def _check_finished_run(ws: Workspace, run_dir: Path, whole: Path, returncode: int, case: str,
+                        err: str = "") -> Outcome:
+    final = run_dir / "checkpoints" / str(ws.train_steps)
+    if returncode != 0 or not final.exists():
+        return Outcome(case, False, f"exit {returncode}: {err}")
+    same, detail = _train_states_equal(final, whole / "checkpoints" / str(ws.train_steps))
+    a, b = _csv_rows(run_dir), _csv_rows(whole)
+    same_losses = a == b
+    return Outcome(case, same and same_losses, f"train state at step {ws.train_steps} vs the uninterrupted run: "
+                                               f"{detail}; per-step losses {'equal' if same_losses else 'differ'} "
+                                               f"({len(a)} / {len(b)} rows)")
+
+
 def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 8.0) -> GroupResult:
     """Kills after a delay uniform in [0, window] s from the first step after the restore (on the 2-core CPU
     a save interval of 10 steps takes ~3.3 s, ~2.8 s of it the checkpoint save)."""
@@ -175,18 +188,20 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
     shutil.rmtree(run_dir, ignore_errors=True)
     log = ws.root / "train_kills.log"
     outcomes, in_save = [], 0
-    for i in range(trials):
+    i = attempts = 0
+    while i < trials and attempts < 2 * trials:
+        attempts += 1
         before = ckpt.latest_step(run_dir)
         stale = _unfinished_saves(run_dir)  # left by an earlier kill (the next manager cleans them)
         with open(log, "a") as out:
-            out.write(f"\n=== trial {i + 1}\n")
+            out.write(f"\n=== trial {attempts}\n")
             out.flush()
             proc = subprocess.Popen(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out,
                                     stderr=subprocess.STDOUT, text=True)
             deadline = time.perf_counter() + 900
             # training has started: the run restored (its metrics.csv cut back to the checkpoint's
             # step, then "training ..." printed) and logged a step past the checkpoint
-            while proc.poll() is None and (f"training {name}:" not in _section(log, i)
+            while proc.poll() is None and (f"training {name}:" not in _section(log, attempts - 1)
                                            or max(_csv_rows(run_dir), default=0) <= (before or 0)):
                 if time.perf_counter() > deadline:
                     proc.kill()
@@ -194,11 +209,14 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
                 time.sleep(0.02)
             delay = rng.uniform(0.0, window)
             killed, _ = _kill_after(proc, delay)
-        case = f"kill {i + 1}, {delay:.2f} s into training"
-        if not killed:
-            outcomes.append(Outcome(case, proc.returncode == 0, "the run finished before the kill"))
-            break
-        text = _section(log, i)
+        if not killed:  # the chain finished: compare it whole, then start another run from scratch
+            outcomes.append(_check_finished_run(ws, run_dir, whole, proc.returncode,
+                                                f"run finished before kill {i + 1}"))
+            shutil.rmtree(run_dir, ignore_errors=True)
+            continue
+        text = _section(log, attempts - 1)
+        i += 1
+        case = f"kill {i}, {delay:.2f} s into training"
         resumed = before is None or f"from step {before}" in text
         in_save += bool(_unfinished_saves(run_dir) - stale)
         last, reached = ckpt.latest_step(run_dir), max(_csv_rows(run_dir), default=0)
@@ -217,23 +235,14 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
                                 f"directories {dirs}", lost=lost))
     p = subprocess.run(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), capture_output=True,
                        text=True, timeout=1800)
-    final = run_dir / "checkpoints" / str(ws.train_steps)
-    if p.returncode != 0 or not final.exists():
-        outcomes.append(Outcome("final resume", False, f"exit {p.returncode}: {p.stderr[-800:]}"))
-    else:
-        same, detail = _train_states_equal(final, whole / "checkpoints" / str(ws.train_steps))
-        a, b = _csv_rows(run_dir), _csv_rows(whole)
-        same_losses = a == b
-        outcomes.append(Outcome("final resume", same and same_losses,
-                                f"train state at step {ws.train_steps} vs the uninterrupted run: {detail}; "
-                                f"per-step losses {'equal' if same_losses else 'differ'} "
-                                f"({len(a)} / {len(b)} rows)"))
+    outcomes.append(_check_finished_run(ws, run_dir, whole, p.returncode, "final resume", p.stderr[-800:]))
     kills = [o for o in outcomes if o.case.startswith("kill")]
     lost = max([o.lost for o in kills] + [0])
     return GroupResult(
         "train", "kill -9 during `python -m rgbs_jax.train`", outcomes,
         lost=f"at most {lost:.0f} steps (save interval {ws.save_every}); {in_save} of {len(kills)} kills hit a "
              f"checkpoint save",
-        checked=f"every checkpoint loads (checksums), the run resumes; after the final resume the train "
-                f"state at step {ws.train_steps} and every step's loss equal an uninterrupted run's bit for bit",
+        checked=f"every committed checkpoint loads (checksums), the run resumes; each finished chain of "
+                f"resumes has the train state at step {ws.train_steps} and every step's loss of an "
+                f"uninterrupted run, bit for bit",
         seconds=time.perf_counter() - t_start)
