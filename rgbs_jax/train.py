@@ -710,8 +710,11 @@ def main(argv=None) -> int:
         return 0
     out = train(cfg, resume=True, fresh=args.fresh, progress=not args.no_progress,
                 run_eval=not args.no_eval, export=not args.no_export)
-    print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
-          f"{out['steps_per_s']:.2f} steps/s)")
+    if math.isfinite(out["loss"]):
+        print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
+              f"{out['steps_per_s']:.2f} steps/s)")
+    else:  # nothing left to train: the run was complete already
+        print(f"done: {out['run_dir']} was complete at step {out['step']}")
     return 0
 
 

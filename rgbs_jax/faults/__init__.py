@@ -7,12 +7,13 @@ one table (trials, failures, what was lost); `--only` picks groups, `--quick` ru
 * `collect` (kills.py): `python -m rgbs_jax.collect` SIGKILLed after a random delay, then resumed
   by the next trial. After every kill the store must open, hold every episode it had committed
   before the kill, and hold them byte-identical to an uninterrupted collection with the same seeds
-  (no duplicate, no corrupted episode); the episode being written may be lost. The last run
-  finishes the collection, which must then equal the uninterrupted one byte for byte.
+  (no duplicate, no corrupted episode); the episode being written may be lost. A chain of resumes
+  that finishes must equal the uninterrupted collection byte for byte; the trials then go on over a
+  fresh store until N kills have happened.
 * `train` (kills.py): `python -m rgbs_jax.train` SIGKILLed at random moments of training (also
   during checkpoint saves), then resumed. Every committed checkpoint must load, at most one save
-  interval of steps may be lost, and the finished run's train state must equal an uninterrupted
-  run's bit for bit.
+  interval of steps may be lost, and each finished chain of resumes must have an uninterrupted
+  run's train state and per-step losses, bit for bit.
 * `files` (damage.py): truncated, bit-flipped and wrong-version copies of a dataset, a checkpoint,
   normalizer.json, config.json, calibration.json and policy.rgbs, and writes that hit a file size
   limit (a full disk). Each damaged file must be refused with an error naming it, or repaired;
