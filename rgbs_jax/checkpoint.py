@@ -11,7 +11,7 @@ Run directory layout (written by `rgbs_jax.train`):
                                        ones evaluation and export use (plain nested dicts)
         config/metadata                the resolved config (JSON), as config.json
         normalizer/metadata            the normalizer (JSON), as normalizer.json
-        meta/metadata                  {"step", "loss", "success" (or null), "format_version"}
+        meta/metadata                  {"step", "loss", "success" (or null)}
         checksums.json                 sha256 of every other file of the step directory, written
                                        once orbax has committed the step
     <run_dir>/metrics.csv, tb/       training metrics (rgbs_jax.metrics)
@@ -49,7 +49,7 @@ import orbax.checkpoint as ocp
 
 CHECKPOINT_DIR = "checkpoints"
 CHECKSUMS = "checksums.json"
-FORMAT_VERSION = 2  # 2: meta/metadata has format_version, the step directory has checksums.json
+FORMAT_VERSION = 2  # of checksums.json (2: the first; 1 was a step directory without it)
 
 _log = logging.getLogger(__name__)
 
@@ -98,7 +98,7 @@ def save(mgr: ocp.CheckpointManager, step: int, train_state, ema_variables, conf
          normalizer_dict: dict, *, loss: float | None = None, success: float | None = None) -> None:
     """Writes checkpoint `step` (blocking until it is committed)."""
     meta = {"step": int(step), "loss": None if loss is None else float(loss),
-            "success": None if success is None else float(success), "format_version": FORMAT_VERSION}
+            "success": None if success is None else float(success)}
     mgr.save(int(step), args=ocp.args.Composite(
         train_state=ocp.args.StandardSave(train_state),
         ema_variables=ocp.args.StandardSave(ema_variables),
@@ -137,8 +137,8 @@ def verify(step_dir) -> bool:
       True if verified, False for a step without checksums.json (loads unverified, warned).
 
     Raises:
-      CheckpointError: a listed file is missing or its sha256 differs, checksums.json is
-        unreadable, or the step was written by a newer format version.
+      CheckpointError: a listed file is missing or its sha256 differs, a file is not listed,
+        checksums.json is unreadable, or it has another format version.
     """
     step_dir = _abs(step_dir)
     path = step_dir / CHECKSUMS
@@ -163,7 +163,7 @@ def verify(step_dir) -> bool:
             raise CheckpointError(f"checkpoint file {f} is damaged: sha256 {got[:12]}... differs from "
                                   f"{want[:12]}... recorded in {path}")
     extra = sorted(set(_step_files(step_dir)) - set(sums))
-    if any(rel.startswith(("meta", "config", "normalizer", "ema_variables", "train_state")) for rel in extra):
+    if extra:
         raise CheckpointError(f"checkpoint {step_dir} has files that {path} does not list: {extra[:5]}")
     return True
 

@@ -83,6 +83,21 @@ class _Repaired:
         self.ok = ok
 
 
+def _copied_cases(ws: Workspace, rng: random.Random, what: str, good_path: Path, cases, load_for, same,
+                  names_for) -> list[Outcome]:
+    """Each (case, target(copy) -> file, damage(file, rng)) on a fresh copy of `good_path`, loaded by
+    load_for(copy)() and classified against `same`; names_for(copy, file): what a refusal must name."""
+    out = []
+    for i, (case, target, damage) in enumerate(cases):
+        path = ws.root / "damaged" / f"{what}{i}"
+        shutil.rmtree(path, ignore_errors=True)
+        shutil.copytree(good_path, path)
+        f = target(path)
+        out.append(classify(f"{what}: {case}", load_for(path), same, names_for(path, f), lambda: damage(f, rng)))
+        shutil.rmtree(path, ignore_errors=True)
+    return out
+
+
 # -- datasets -------------------------------------------------------------------------------------
 
 def dataset_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
@@ -90,7 +105,6 @@ def dataset_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
     from rgbs_jax.faults.kills import _same_episode
     ws.ensure_reference_dataset()
     good = load_dataset(ws.reference_dataset)
-    out = []
 
     def same(ds):
         return (ds.num_episodes == good.num_episodes and ds.schema == good.schema
@@ -114,17 +128,8 @@ def dataset_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
         ("wrong format_version (99)", lambda p: p / "zarr.json",
          lambda f, r: edit_json(f, lambda d: d["attributes"].update(format_version=99) or "format_version 99")),
     ]
-    for i, (case, target, damage) in enumerate(cases):
-        path = ws.root / "damaged" / f"ds{i}.zarr"
-        shutil.rmtree(path, ignore_errors=True)
-        shutil.copytree(ws.reference_dataset, path)
-        f = target(path)
-        rel = str(f.relative_to(path))
-        names = [rel, str(Path(rel).parent), str(path)]
-        out.append(classify(f"dataset: {case}", lambda: load_dataset(path), same, names,
-                            lambda: damage(f, rng)))
-        shutil.rmtree(path, ignore_errors=True)
-    return out
+    return _copied_cases(ws, rng, "dataset", ws.reference_dataset, cases, lambda p: lambda: load_dataset(p), same,
+                         lambda p, f: [str(f.relative_to(p)), str(f.relative_to(p).parent), str(p)])
 
 
 # -- checkpoints ----------------------------------------------------------------------------------
@@ -141,7 +146,6 @@ def checkpoint_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
     run = ws.ensure_run("whole")
     step_dir = run / "checkpoints" / str(ws.train_steps)
     good = ckpt.load_policy(step_dir)
-    out = []
 
     def same(lp):
         return (lp.step == good.step and lp.config == good.config and _same_variables(lp.variables, good.variables)
@@ -164,19 +168,11 @@ def checkpoint_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
         ("checksums.json bit flip", lambda p: p / ckpt.CHECKSUMS, flip_bit),
         ("checksums.json wrong format_version (3)", lambda p: p / ckpt.CHECKSUMS,
          lambda f, r: edit_json(f, lambda d: d.update(format_version=3) or "format_version 3")),
-        ("meta/metadata wrong format_version (99)", lambda p: p / "meta/metadata",
-         lambda f, r: edit_json(f, lambda d: d.update(format_version=99) or "format_version 99")),
+        ("meta/metadata edited (a valid step number)", lambda p: p / "meta/metadata",
+         lambda f, r: edit_json(f, lambda d: d.update(step=d["step"] + 1) or "step + 1")),
     ]
-    for i, (case, target, damage) in enumerate(cases):
-        path = ws.root / "damaged" / f"ckpt{i}"
-        shutil.rmtree(path, ignore_errors=True)
-        shutil.copytree(step_dir, path)
-        f = target(path)
-        rel = str(f.relative_to(path))
-        out.append(classify(f"checkpoint: {case}", load_both(path), same, [rel, str(f)],
-                            lambda: damage(f, rng)))
-        shutil.rmtree(path, ignore_errors=True)
-    return out
+    return _copied_cases(ws, rng, "checkpoint", step_dir, cases, load_both, same,
+                         lambda p, f: [str(f.relative_to(p)), str(f)])
 
 
 # -- run side files: config.json, normalizer.json (read when a run resumes) -----------------------

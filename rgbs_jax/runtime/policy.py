@@ -290,7 +290,9 @@ class RuntimePolicy:
                 "tactile": tactile.astype(np.float32)}
 
     def _check_tactile(self, a: np.ndarray) -> np.ndarray:
-        for i in np.flatnonzero((a < -self.tactile_noise) | (a > self.tactile_max))[:1]:
+        bad = np.flatnonzero((a < -self.tactile_noise) | (a > self.tactile_max))
+        if bad.size:
+            i = int(bad[0])
             raise ValueError(f"observation['tactile'][{i}] ({self.tactile_node_names[i]}) = {a[i]:.4g} N is "
                              f"outside [-{self.tactile_noise:g}, {self.tactile_max:g}] N (tactile_noise, "
                              f"tactile_max): a unit or wiring error?")

@@ -2,7 +2,9 @@
 
 import json
 import shutil
+from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -19,7 +21,6 @@ def run(tmp_path_factory):
 
 
 def _copy(run, tmp_path):
-    from pathlib import Path
     dst = tmp_path / "step"
     shutil.copytree(Path(run) / "checkpoints" / "1", dst)
     return dst
@@ -74,5 +75,5 @@ def test_step_without_checksums_loads_unverified(run, tmp_path, caplog):
         lp = ckpt.load_policy(step)
     assert lp.step == 1 and "unverified" in caplog.text
     good = ckpt.load_policy(_copy(run, tmp_path / "b"))
-    for a, b in zip(*(__import__("jax").tree_util.tree_leaves(x.variables) for x in (lp, good))):
+    for a, b in zip(*(jax.tree_util.tree_leaves(x.variables) for x in (lp, good))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
