@@ -315,6 +315,9 @@ class PolicySpec:
       obs_horizon, action_horizon, n_action_steps: None: the size's values for the head.
       head_config: overrides of the head config's fields.
       fusion_config: overrides of FusionConfig fields (image_size is set from the data).
+      dtype: None, or the computation dtype of the fusion's trunks and of the diffusion head,
+        "float32" | "bfloat16" (mixed precision: bfloat16 arithmetic, float32 weights and optimizer
+        state; `rgbs_jax.models.precision`); sets fusion_config.dtype and head_config.dtype.
     """
 
     head: str = "dp"
@@ -325,9 +328,13 @@ class PolicySpec:
     n_action_steps: int | None = None
     head_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     fusion_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    dtype: str | None = None
 
     def __post_init__(self):
         _choice("policy.head", self.head, HEADS)
+        if self.dtype is not None:
+            from rgbs_jax.models.precision import DTYPES
+            _choice("policy.dtype", self.dtype, DTYPES)
         from rgbs_jax.models.fusion import list_fusions
         _choice("policy.fusion", self.fusion, list_fusions())
         _choice("policy.size", self.size, SIZES)
@@ -368,10 +375,17 @@ class PolicySpec:
             hcfg = heads.head_config_from_dict(self.head, hdict)
         except TypeError as e:
             raise ValueError(f"config field policy.head_config: {e}") from None
-        return policy_lib.PolicyConfig(
+        pc = policy_lib.PolicyConfig(
             fusion=fusion, head=self.head, head_config=hcfg,
             obs_horizon=self.obs_horizon or base.obs_horizon, action_horizon=horizon,
             n_action_steps=self.n_action_steps or base.n_action_steps)
+        if self.dtype is None:
+            return pc
+        for sec, over in (("fusion_config", self.fusion_config), ("head_config", self.head_config)):
+            if over.get("dtype", self.dtype) != self.dtype:
+                raise ValueError(f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
+                                 f"policy.dtype ({self.dtype!r}); set one of them")
+        return pc.with_dtype(self.dtype)
 
 
 _SECTIONS = {"policy": PolicySpec, "saliency": SaliencyConfig, "data": DataConfig,

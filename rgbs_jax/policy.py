@@ -130,6 +130,25 @@ class PolicyConfig:
                                  num_inference_steps=num_inference_steps or hc.num_inference_steps)
         return self.replace(head_config=hc)
 
+    @property
+    def dtype(self) -> str:
+        """The networks' computation dtype: "bfloat16" when the fusion's trunks or the head
+        compute in it (`rgbs_jax.models.precision`), else "float32"."""
+        names = {getattr(self.fusion, "dtype", "float32"), getattr(self.head_config, "dtype", "float32")}
+        return "bfloat16" if "bfloat16" in names else "float32"
+
+    def with_dtype(self, dtype: str) -> "PolicyConfig":
+        """This config with the computation dtype of the fusion's trunks and of the head (where
+        its config has one: the diffusion head) set to `dtype` ("float32" | "bfloat16")."""
+        from rgbs_jax.models import precision
+        precision.check_dtype("PolicyConfig", dtype)
+        kw = {}
+        if self.fusion is not None:
+            kw["fusion"] = dataclasses.replace(self.fusion, dtype=dtype)
+        if any(f.name == "dtype" for f in dataclasses.fields(self.head_config)):
+            kw["head_config"] = dataclasses.replace(self.head_config, dtype=dtype)
+        return self.replace(**kw)
+
     # -- serialization ------------------------------------------------------------------------
     def to_dict(self) -> dict:
         fusion = None
@@ -316,6 +335,19 @@ class Policy:
         full = self.predict_full_chunk(variables, obs, rng)
         s = self.config.action_start
         return full[:, s:s + self.config.n_action_steps]
+
+    def inference_variables(self, variables) -> dict:
+        """`variables` as inference reads them: with a bfloat16 head (the diffusion U-Net, whose
+        weights every denoising step reads), its weight matrices stored in bfloat16 once
+        (`precision.cast_kernels`: half the bytes per step, exactly the actions of the float32
+        weights under the same config); else unchanged. The fusion, run once per chunk, keeps its
+        float32 weights. Not for training: the optimizer keeps float32 master weights."""
+        if getattr(self.config.head_config, "dtype", "float32") == "float32":
+            return variables
+        from rgbs_jax.models import precision
+        params = self.params_of(variables)
+        head = precision.cast_kernels(params["head"], self.config.head_config.dtype)
+        return self.with_params(variables, {"fusion": params["fusion"], "head": head})
 
     # -- parameters ---------------------------------------------------------------------------
     @staticmethod

@@ -389,10 +389,20 @@ def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
         return
     else:
         old = side
-    diffs = _config_diffs(old, cfg.to_dict())
+    diffs = _config_diffs(_with_defaults(old), cfg.to_dict())
     if diffs:
         raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
                          f"use another name, or --fresh to start over")
+
+
+def _with_defaults(old: dict) -> dict:
+    """A stored config as this version resolves it: fields added since it was written (e.g.
+    the networks' `dtype`) get their defaults, so an older run still resumes. A config this
+    version cannot read is compared as it is (its fields are then reported as differences)."""
+    try:
+        return TrainConfig.from_dict(old).to_dict()
+    except (TypeError, ValueError):
+        return old
 
 
 def _config_diffs(old: dict, new: dict) -> list[str]:

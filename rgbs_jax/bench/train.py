@@ -1,7 +1,8 @@
 """Training and evaluation throughput, DP inference latency: `python -m rgbs_jax.bench.train`.
 
-    python -m rgbs_jax.bench.train [--configs cpu paper] [--train-steps N] [--eval-worlds W]
-                                   [--eval-steps T] [--latency-runs R] [--skip-eval] [--json OUT]
+    python -m rgbs_jax.bench.train [--configs cpu paper] [--dtypes float32 bfloat16] [--train-steps N]
+                                   [--eval-worlds W] [--eval-steps T] [--latency-runs R] [--skip-eval]
+                                   [--no-host-baseline] [--json OUT]
     python -m rgbs_jax.bench.train --scaling [--configs paper] [--eval-worlds W_PER_DEVICE]
 
 Per config ("cpu": the CPU preset; "paper": the paper's DP, Table 6; default both on a GPU, "cpu"
@@ -70,11 +71,38 @@ def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: in
     return path
 
 
-def _bench_config(name: str, tmp: str):
-    """The preset `name` with a synthetic dataset of its image size written under `tmp`."""
-    cfg = load_config(name, sets=[f"runs_dir={tmp}", "name=bench"])
-    ds = _synthetic_dataset(os.path.join(tmp, f"{name}.zarr"), cfg.data.image_size)
-    return load_config(name, sets=[f"runs_dir={tmp}", "name=bench", f"data.dataset={ds}"]), ds
+def _bench_config(name: str, tmp: str, dtype: str | None = None):
+    """The preset `name` (networks computing in `dtype`, None: the preset's) with a synthetic
+    dataset of its image size written under `tmp` (once per preset)."""
+    sets = [f"runs_dir={tmp}", "name=bench"] + ([f"policy.dtype={dtype}"] if dtype else [])
+    cfg = load_config(name, sets=sets)
+    ds = os.path.join(tmp, f"{name}.zarr")
+    if not os.path.exists(ds):
+        _synthetic_dataset(ds, cfg.data.image_size)
+    return load_config(name, sets=sets + [f"data.dataset={ds}"]), ds
+
+
+# Dense bfloat16 tensor-core peaks (FLOP/s), from the vendors' data sheets, for the MFU column.
+BF16_PEAK = {"NVIDIA H100 80GB HBM3": 989.4e12, "NVIDIA H100": 989.4e12, "NVIDIA H200": 989.4e12}
+
+
+def step_flops(step_fn, *args) -> float | None:
+    """FLOPs of one call of the jitted `step_fn` from XLA's cost analysis of its lowered HLO
+    (forward, backward and optimizer: 2 per multiply-add), or None where XLA gives none."""
+    try:
+        cost = step_fn.lower(*args).cost_analysis()
+    except Exception:  # noqa: BLE001  (a backend without cost analysis: no MFU column)
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    flops = (cost or {}).get("flops")
+    return float(flops) if flops else None
+
+
+def mfu(flops: float | None, steps_per_s: float, device_kind: str) -> float | None:
+    """Model FLOPs utilisation: flops per step x steps/s over the card's bf16 peak."""
+    peak = BF16_PEAK.get(device_kind)
+    return flops * steps_per_s / peak if flops and peak else None
 
 
 def _time(fn, n: int) -> float:
@@ -112,14 +140,18 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     policy, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
     holder = {"s": T.replicate(init_host, mesh)}
+    flops = step_flops(step_fn, holder["s"], dd, normalizer)
 
     def device_step():
         holder["s"], m = step_fn(holder["s"], dd, normalizer)
         return m["train/loss"]
 
     sec = _time(device_step, steps)
+    kind = jax.devices()[0].device_kind
+    speed = {"steps_per_s": 1 / sec, "flops_per_step": flops, "mfu": mfu(flops, 1 / sec, kind),
+             "dtype": cfg.policy_config.dtype}
     if not baseline:
-        return {"steps_per_s": 1 / sec, "ema_variables": T.variables_of(init_host.ema, init_host.extra),
+        return {**speed, "ema_variables": T.variables_of(init_host.ema, init_host.extra),
                 "normalizer": normalizer}
     # baseline: host loader + the same update, jitted with the state donated
     tx = T.make_optimizer(cfg, policy.trainable_mask(init_host.params))
@@ -139,7 +171,7 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
         return m["train/loss"]
 
     base = _time(host_step, steps)
-    return {"steps_per_s": 1 / sec, "baseline_steps_per_s": 1 / base, "ratio": base / sec,
+    return {**speed, "baseline_steps_per_s": 1 / base, "ratio": base / sec,
             "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
 
 
@@ -274,6 +306,10 @@ def main(argv=None) -> int:
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--scaling", action="store_true",
                    help="instead: training and sharded evaluation on 1, 2, 4, ... local devices")
+    p.add_argument("--dtypes", nargs="+", choices=("float32", "bfloat16"),
+                   help="the networks' computation dtype(s) to measure (policy.dtype; default: the preset's)")
+    p.add_argument("--no-host-baseline", action="store_true",
+                   help="skip the host-loader baseline (one compilation fewer per config)")
     p.add_argument("--json", help="also write the results here")
     a = p.parse_args(argv)
     if a.scaling:
@@ -297,35 +333,44 @@ def main(argv=None) -> int:
     results = {"device": dev.device_kind, "num_devices": len(jax.devices()), "configs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in configs:
-            cfg, ds = _bench_config(name, tmp)
-            r = {}
-            if a.skip_train:
-                variables, normalizer = initial_variables(cfg, ds)
-            else:
-                r["train"] = bench_train(cfg, ds, a.train_steps)
-                variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
-                tr = r["train"]
-                print(f"[{name}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
-                      f"(host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x)",
-                      flush=True)
-            if not a.skip_eval:
-                r["eval"] = bench_eval(cfg, variables, normalizer, worlds, esteps)
-                ev = r["eval"]
-                print(f"[{name}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
-                      f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
-                      f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})", flush=True)
-            if not a.skip_latency:
-                r["latency"] = bench_latency(cfg, a.latency_runs)
-                for row in r["latency"]:
-                    print(f"[{name}] latency {row['sampler']:>8s}: {row['ms']:.1f} ms per chunk "
-                          f"(paper {PAPER_DP_MS:.0f} ms on RTX 4090; ratio {row['ratio_vs_paper']:.2f}x)")
-            results["configs"][name] = r
-    print("\n| config | train steps/s | host-loader | ratio | eval env-steps/s | physics-only | ratio | "
-          "DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+            for dtype in a.dtypes or [None]:
+                cfg, ds = _bench_config(name, tmp, dtype)
+                label = f"{name} {cfg.policy_config.dtype}"
+                r = {}
+                if a.skip_train:
+                    variables, normalizer = initial_variables(cfg, ds)
+                else:
+                    r["train"] = bench_train(cfg, ds, a.train_steps, baseline=not a.no_host_baseline)
+                    variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
+                    tr = r["train"]
+                    base = (f"host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x"
+                            if "ratio" in tr else "no host-loader baseline")
+                    util = (f", {tr['flops_per_step'] / 1e12:.2f} TFLOP per step, MFU {100 * tr['mfu']:.1f} % "
+                            f"of the bf16 peak" if tr["mfu"] is not None else "")
+                    print(f"[{label}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
+                          f"({base}){util}", flush=True)
+                if not a.skip_eval:
+                    r["eval"] = bench_eval(cfg, variables, normalizer, worlds, esteps)
+                    ev = r["eval"]
+                    print(f"[{label}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
+                          f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
+                          f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})", flush=True)
+                if not a.skip_latency:
+                    r["latency"] = bench_latency(cfg, a.latency_runs)
+                    for row in r["latency"]:
+                        print(f"[{label}] latency {row['sampler']:>8s}: {row['ms']:.1f} ms per chunk "
+                              f"(paper {PAPER_DP_MS:.0f} ms on RTX 4090; ratio {row['ratio_vs_paper']:.2f}x)")
+                results["configs"][label] = r
+    print("\n| config | train steps/s | MFU (bf16 peak) | host-loader | ratio | eval env-steps/s | physics-only | "
+          "ratio | DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results["configs"].items():
         tr, ev, lat = r.get("train"), r.get("eval"), r.get("latency")
-        trs = f"{tr['steps_per_s']:.3f} | {tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x" if tr else "- | - | -"
+        trs = "- | - | - | -"
+        if tr:
+            m = f"{100 * tr['mfu']:.1f} %" if tr["mfu"] is not None else "-"
+            hb = (f"{tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x" if "ratio" in tr else "- | -")
+            trs = f"{tr['steps_per_s']:.3f} | {m} | {hb}"
         evs = (f"{ev['env_steps_per_s']:.1f} | {ev['baseline_env_steps_per_s']:.1f} | {ev['ratio']:.2f}"
                if ev else "- | - | -")
         ls = (f"{lat[0]['ms']:.1f} | {lat[1]['ms']:.1f} | {lat[0]['ratio_vs_paper']:.2f}x / {lat[1]['ratio_vs_paper']:.2f}x"

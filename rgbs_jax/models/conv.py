@@ -28,6 +28,10 @@ from jax import lax
 
 # Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
 ENABLED = True
+# Also read at trace time: compute 1-D convolutions (the diffusion U-Net's) as patches x kernel on
+# every backend, not only where the input is shorter than the window on the CPU. A knob of
+# `rgbs_jax.bench.inference`, which measures both lowerings on the GPU.
+PATCHES_1D = False
 
 
 def _trivial(dilation) -> bool:
@@ -84,7 +88,9 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
     convolution, whose gradient XLA's CPU backend computes 10-25x slower than this)."""
     plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
              and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
-             and ENABLED and jax.default_backend() == "cpu")
+             and ENABLED and (jax.default_backend() == "cpu" or (PATCHES_1D and lhs.ndim == 3)))
+    if plain and PATCHES_1D and lhs.ndim == 3 and _trivial(lhs_dilation):
+        return conv_patches(lhs, rhs, window_strides, padding, precision, preferred_element_type)
     if plain and not _trivial(lhs_dilation):
         return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision,
                             preferred_element_type)
@@ -110,16 +116,19 @@ class ConvTranspose(nn.Module):
     use_bias: bool = True
     kernel_init: Any = nn.initializers.lecun_normal()
     bias_init: Any = nn.initializers.zeros_init()
+    dtype: Any = None  # computation dtype (None: promote input and kernel, as flax)
 
     @nn.compact
     def __call__(self, x):
         n = len(self.kernel_size)
         kernel = self.param("kernel", self.kernel_init, (*self.kernel_size, x.shape[-1], self.features))
+        bias = self.param("bias", self.bias_init, (self.features,)) if self.use_bias else None
+        x, kernel, bias = nn.dtypes.promote_dtype(x, kernel, bias, dtype=self.dtype)
         dn = lax.conv_dimension_numbers(x.shape, kernel.shape, _FLAX_DIMS[n])
         y = conv_general_dilated(x, kernel, (1,) * n, tuple(tuple(p) for p in self.padding),
                                  lhs_dilation=tuple(self.strides), dimension_numbers=dn)
-        if self.use_bias:
-            y = y + self.param("bias", self.bias_init, (self.features,))
+        if bias is not None:
+            y = y + bias
         return y
 
 

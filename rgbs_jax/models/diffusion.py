@@ -30,6 +30,7 @@ import numpy as np
 
 from envs.robot import constants as rc
 from rgbs_jax.models import head_base as base
+from rgbs_jax.models import precision
 from rgbs_jax.models.unet1d import ConditionalUnet1D
 
 Array = jax.Array
@@ -214,9 +215,11 @@ class DiffusionConfig(base.HeadConfig):
     sampler: str = "ddpm"
     num_inference_steps: int | None = None     # None: num_train_timesteps
     ddim_eta: float = 0.0
+    dtype: str = "float32"                     # U-Net computation dtype (models.precision)
 
     def __post_init__(self):
         super().__post_init__()
+        precision.check_dtype("DiffusionConfig", self.dtype)
         base.check_int_tuple(self, "down_dims")
         for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps"):
             base.check_positive_int(self, f)
@@ -271,7 +274,7 @@ class DiffusionHead(base.Head):
         self.module = ConditionalUnet1D(
             input_dim=c.action_dim, down_dims=c.down_dims, kernel_size=c.kernel_size,
             n_groups=c.n_groups, step_embed_dim=c.step_embed_dim,
-            cond_predict_scale=c.cond_predict_scale)
+            cond_predict_scale=c.cond_predict_scale, dtype=precision.array_dtype(c.dtype))
         self.schedule = NoiseSchedule.create(c.num_train_timesteps, c.beta_schedule,
                                              c.beta_start, c.beta_end)
 

@@ -19,6 +19,7 @@ saliency ``(N, H, W)`` float32 in [0, 1]; output ``(N, feature_dim)`` (ReLU, so 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -67,6 +68,7 @@ class SaliencyBranch(nn.Module):
 
     channels: int
     stride: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, s: Array) -> Array:
@@ -74,13 +76,15 @@ class SaliencyBranch(nn.Module):
         h = s
         for i in range(n_down):
             width = self.channels if i == n_down - 1 else max(16, self.channels // 2 ** (n_down - 1 - i))
-            h = Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), name=f"conv{i}")(h)
+            h = Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), dtype=self.dtype,
+                     name=f"conv{i}")(h)
             h = nn.relu(h)
         return Conv(
             self.channels,
             (1, 1),
             kernel_init=nn.initializers.zeros,
             bias_init=nn.initializers.zeros,
+            dtype=self.dtype,
             name="zero_proj",
         )(h)
 
@@ -96,6 +100,8 @@ class ImageEncoder(nn.Module):
       learnable_temperature / temperature: spatial-softmax temperature.
       mid_stage: stage whose output receives the saliency residual in ``"mid"`` mode.
       width: ResNet base width (64 = ResNet-18; smaller only for fast tests).
+      dtype: computation dtype of the trunk (and saliency branch); the spatial softmax and the
+        output layer compute in float32.
     """
 
     mode: str = "rgb"
@@ -106,6 +112,7 @@ class ImageEncoder(nn.Module):
     temperature: float = 1.0
     mid_stage: str = "layer1"
     width: int = 64
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -121,17 +128,20 @@ class ImageEncoder(nn.Module):
         add_to = None
         if self.mode == "early":
             x = rgbs_input(rgb, saliency)
-            trunk = ResNet18(in_channels=4, norm=self.norm, width=self.width, name="trunk")
+            trunk = ResNet18(in_channels=4, norm=self.norm, width=self.width, dtype=self.dtype,
+                             name="trunk")
         else:
             x = normalize_rgb(rgb)
-            trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, name="trunk")
+            trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, dtype=self.dtype,
+                             name="trunk")
             if self.mode == "mid":
                 if self.mid_stage not in STAGES[:-1]:
                     raise ValueError(f"mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
                 ch = STAGE_CHANNELS[self.mid_stage] * self.width // 64
-                branch = SaliencyBranch(ch, STAGE_STRIDE[self.mid_stage], name="saliency_branch")
-                add_to = {self.mid_stage: branch(saliency[..., None].astype(jnp.float32))}
-        h = trunk(x, add_to=add_to)
+                branch = SaliencyBranch(ch, STAGE_STRIDE[self.mid_stage], self.dtype,
+                                        name="saliency_branch")
+                add_to = {self.mid_stage: branch(saliency[..., None].astype(self.dtype))}
+        h = trunk(x.astype(self.dtype), add_to=add_to).astype(jnp.float32)
         kp = SpatialSoftmax(
             self.num_keypoints, self.temperature, self.learnable_temperature, name="spatial_softmax"
         )(h)
@@ -156,6 +166,7 @@ class MultiCameraEncoder(nn.Module):
     temperature: float = 1.0
     mid_stage: str = "layer1"
     width: int = 64
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -166,6 +177,7 @@ class MultiCameraEncoder(nn.Module):
             mode=self.mode, norm=self.norm, num_keypoints=self.num_keypoints,
             feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
             temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
+            dtype=self.dtype,
         )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 
 from envs.robot import constants as rc
 from rgbs_jax.models.clip import VTClip, tactile_windows
+from rgbs_jax.models import precision
 from rgbs_jax.models.encoder import MultiCameraEncoder
 from rgbs_jax.models.resnet import NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
@@ -83,6 +84,8 @@ class FusionConfig:
       resnet_width: ResNet base width; 64 is ResNet-18 (smaller values only for fast tests).
       attn_*: ``cross_attn`` sizes (App. D).
       clip_*: ``clip`` sizes (App. D).
+      dtype: computation dtype of the ResNet trunks, "float32" or "bfloat16" (mixed precision,
+        ``rgbs_jax.models.precision``); the rest of the fusion computes in float32.
     """
 
     name: str = "rgbs"
@@ -110,8 +113,10 @@ class FusionConfig:
     clip_proj_dim: int = 128
     clip_tactile_window: int = 5
     clip_tactile_hidden: int = 256
+    dtype: str = "float32"
 
     def __post_init__(self):
+        precision.check_dtype("FusionConfig", self.dtype)
         if self.name not in FUSIONS:
             raise ValueError(f"FusionConfig.name must be one of {list_fusions()}, got {self.name!r}")
         if isinstance(self.image_size, list):
@@ -210,6 +215,7 @@ def _encoder(config: FusionConfig, mode: str, name: str) -> MultiCameraEncoder:
         temperature=config.temperature,
         mid_stage=config.mid_stage,
         width=config.resnet_width,
+        dtype=precision.array_dtype(config.dtype),
         name=name,
     )
 

@@ -67,11 +67,11 @@ def zero_init_stem(rgb_stem_kernel: Array, extra_channels: int = 1) -> Array:
     return jnp.concatenate([k, zeros], axis=2)
 
 
-def _norm(kind: str, features: int, name: str) -> nn.Module:
+def _norm(kind: str, features: int, name: str, dtype=jnp.float32) -> nn.Module:
     if kind == "batch":
-        return nn.BatchNorm(use_running_average=True, momentum=0.9, epsilon=BN_EPS, name=name)
+        return nn.BatchNorm(use_running_average=True, momentum=0.9, epsilon=BN_EPS, dtype=dtype, name=name)
     if kind == "group":
-        return nn.GroupNorm(num_groups=max(features // 16, 1), epsilon=BN_EPS, name=name)
+        return nn.GroupNorm(num_groups=max(features // 16, 1), epsilon=BN_EPS, dtype=dtype, name=name)
     raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
 
 
@@ -87,7 +87,8 @@ def _stem_init(key: Array, shape, dtype=jnp.float32) -> Array:
     return zero_init_stem(rgb, shape[2] - 3)
 
 
-def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init) -> nn.Conv:
+def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init,
+          dtype=jnp.float32) -> nn.Conv:
     return Conv(
         features,
         (kernel, kernel),
@@ -95,6 +96,7 @@ def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_co
         padding=((pad, pad), (pad, pad)),
         use_bias=False,
         kernel_init=init,
+        dtype=dtype,
         name=name,
     )
 
@@ -105,16 +107,18 @@ class BasicBlock(nn.Module):
     features: int
     stride: int = 1
     norm: str = "batch"
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
-        y = _conv(self.features, 3, self.stride, 1, "conv1")(x)
-        y = nn.relu(_norm(self.norm, self.features, "bn1")(y))
-        y = _conv(self.features, 3, 1, 1, "conv2")(y)
-        y = _norm(self.norm, self.features, "bn2")(y)
+        dt = self.dtype
+        y = _conv(self.features, 3, self.stride, 1, "conv1", dtype=dt)(x)
+        y = nn.relu(_norm(self.norm, self.features, "bn1", dt)(y))
+        y = _conv(self.features, 3, 1, 1, "conv2", dtype=dt)(y)
+        y = _norm(self.norm, self.features, "bn2", dt)(y)
         if self.stride != 1 or x.shape[-1] != self.features:
-            x = _conv(self.features, 1, self.stride, 0, "downsample_conv")(x)
-            x = _norm(self.norm, self.features, "downsample_bn")(x)
+            x = _conv(self.features, 1, self.stride, 0, "downsample_conv", dtype=dt)(x)
+            x = _norm(self.norm, self.features, "downsample_bn", dt)(x)
         return nn.relu(x + y)
 
 
@@ -126,11 +130,14 @@ class ResNet18(nn.Module):
         channels beyond the first 3 start with exactly zero stem weights (:func:`zero_init_stem`).
       norm: ``"batch"`` (frozen statistics) or ``"group"``.
       width: base width (64 is ResNet-18; smaller values exist for fast tests only).
+      dtype: computation dtype of the convolutions and norms (`rgbs_jax.models.precision`); the
+        feature map comes out in it.
     """
 
     in_channels: int = 3
     norm: str = "batch"
     width: int = 64
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(
@@ -171,9 +178,9 @@ class ResNet18(nn.Module):
                 h = h + r
             return h
 
-        w = self.width
-        h = _conv(w, 7, 2, 3, "conv1", init=_stem_init)(x)
-        h = nn.relu(_norm(self.norm, w, "bn1")(h))
+        w, dt = self.width, self.dtype
+        h = _conv(w, 7, 2, 3, "conv1", init=_stem_init, dtype=dt)(x)
+        h = nn.relu(_norm(self.norm, w, "bn1", dt)(h))
         # torchvision: MaxPool2d(3, stride=2, padding=1); flax pads max_pool with -inf.
         h = nn.max_pool(h, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
         h = inject("stem", h)
@@ -182,8 +189,8 @@ class ResNet18(nn.Module):
         for i, mult in enumerate((1, 2, 4, 8)):
             stage = f"layer{i + 1}"
             stride = 1 if i == 0 else 2
-            h = BasicBlock(w * mult, stride, self.norm, name=f"{stage}_0")(h)
-            h = BasicBlock(w * mult, 1, self.norm, name=f"{stage}_1")(h)
+            h = BasicBlock(w * mult, stride, self.norm, dt, name=f"{stage}_0")(h)
+            h = BasicBlock(w * mult, 1, self.norm, dt, name=f"{stage}_1")(h)
             h = inject(stage, h)
             if stop_at == stage:
                 return h

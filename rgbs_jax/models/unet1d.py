@@ -18,12 +18,18 @@ kernel layout), which `tests/models/test_heads_unet.py` checks by counting.
 Each ResBlock: Conv-GroupNorm-Mish, then FiLM (out = scale * out + bias, scale/bias = Linear(Mish
 (cond))), then Conv-GroupNorm-Mish, plus a 1x1-conv residual when the width changes. T must be
 divisible by 2 ** (len(down_dims) - 1).
+
+Precision: `dtype` is the computation dtype of every convolution, dense layer and GroupNorm
+(flax's convention; parameters stay float32 unless the caller casts them, as
+`Policy.inference_variables` does for bfloat16 inference). GroupNorm statistics are always taken in
+float32 (flax), the step embedding is computed in float32, and the output is returned in float32
+so that the diffusion scheduler's arithmetic stays in float32.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -59,12 +65,13 @@ class Conv1dBlock(nn.Module):
     features: int
     kernel_size: int
     n_groups: int = 8
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         p = self.kernel_size // 2
-        x = Conv(self.features, (self.kernel_size,), padding=((p, p),))(x)
-        x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS)(x)
+        x = Conv(self.features, (self.kernel_size,), padding=((p, p),), dtype=self.dtype)(x)
+        x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS, dtype=self.dtype)(x)
         return mish(x)
 
 
@@ -78,21 +85,22 @@ class ConditionalResidualBlock1D(nn.Module):
     kernel_size: int = 3
     n_groups: int = 8
     cond_predict_scale: bool = True
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(x)
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype)(x)
         n = 2 * self.features if self.cond_predict_scale else self.features
-        embed = nn.Dense(n, name="cond_encoder")(mish(cond))[:, None, :]     # (B, 1, n)
+        embed = nn.Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))[:, None, :]  # (B, 1, n)
         if self.cond_predict_scale:
             # torch reshapes to (B, 2, C, 1): the first C outputs are the scale, the rest the bias.
             scale, bias = embed[..., :self.features], embed[..., self.features:]
             out = scale * out + bias
         else:
             out = out + embed
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups)(out)
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype)(out)
         res = x if x.shape[-1] == self.features else Conv(
-            self.features, (1,), name="residual_conv")(x)
+            self.features, (1,), dtype=self.dtype, name="residual_conv")(x)
         return out + res
 
 
@@ -106,6 +114,7 @@ class ConditionalUnet1D(nn.Module):
       n_groups: GroupNorm groups, paper 8.
       step_embed_dim: diffusion-step embedding width, paper 128.
       cond_predict_scale: FiLM with scale and bias (True) or bias only.
+      dtype: computation dtype (module docstring); the output is float32.
     """
 
     input_dim: int
@@ -114,6 +123,7 @@ class ConditionalUnet1D(nn.Module):
     n_groups: int = 8
     step_embed_dim: int = 128
     cond_predict_scale: bool = True
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, sample: Array, timestep: Array, global_cond: Array) -> Array:
@@ -127,20 +137,21 @@ class ConditionalUnet1D(nn.Module):
         timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
         d = self.step_embed_dim
         emb = sinusoidal_embedding(timestep, d)
-        emb = nn.Dense(4 * d, name="step_mlp_0")(emb)
-        emb = nn.Dense(d, name="step_mlp_1")(mish(emb))
-        cond = jnp.concatenate([emb, global_cond.reshape(B, -1)], axis=-1)
+        dt = self.dtype
+        emb = nn.Dense(4 * d, dtype=dt, name="step_mlp_0")(emb)
+        emb = nn.Dense(d, dtype=dt, name="step_mlp_1")(mish(emb))
+        cond = jnp.concatenate([emb, global_cond.reshape(B, -1).astype(dt)], axis=-1)
 
         block = lambda f, name: ConditionalResidualBlock1D(  # noqa: E731
-            f, self.kernel_size, self.n_groups, self.cond_predict_scale, name=name)
-        x = sample
+            f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt, name=name)
+        x = sample.astype(dt)
         skips = []
         for i, dim in enumerate(self.down_dims):
             x = block(dim, f"down_{i}_res_0")(x, cond)
             x = block(dim, f"down_{i}_res_1")(x, cond)
             skips.append(x)
             if i < n_down - 1:
-                x = Conv(dim, (3,), strides=(2,), padding=((1, 1),), name=f"down_{i}_pool")(x)
+                x = Conv(dim, (3,), strides=(2,), padding=((1, 1),), dtype=dt, name=f"down_{i}_pool")(x)
         mid = self.down_dims[-1]
         x = block(mid, "mid_0")(x, cond)
         x = block(mid, "mid_1")(x, cond)
@@ -150,7 +161,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"up_{j}_res_0")(x, cond)
             x = block(dim, f"up_{j}_res_1")(x, cond)
             # torch ConvTranspose1d(dim, dim, 4, stride 2, padding 1): lax padding k - 1 - p = 2.
-            x = ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),),
-                                 name=f"up_{j}_upsample")(x)
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, name="final_block")(x)
-        return Conv(self.input_dim, (1,), name="final_conv")(x)
+            x = ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),), dtype=dt,
+                              name=f"up_{j}_upsample")(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, name="final_block")(x)
+        return Conv(self.input_dim, (1,), dtype=dt, name="final_conv")(x).astype(jnp.float32)

@@ -1,0 +1,112 @@
+"""bfloat16 mixed precision (`rgbs_jax.models.precision`): same parameters, float32 master weights
+and gradients, results close to float32, and bfloat16-stored inference weights that give exactly
+the actions of the bfloat16 forward pass of the float32 weights."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rgbs_jax.models import fusion as F
+from rgbs_jax.models import precision
+from rgbs_jax.policy import Policy, tiny_config
+
+
+@pytest.fixture(scope="module")
+def setup():
+    pc32 = tiny_config("dp", "rgbs")
+    pc16 = pc32.with_dtype("bfloat16")
+    obs = F.example_obs(pc32.fusion, batch=4, obs_steps=pc32.obs_horizon)
+    k = jax.random.split(jax.random.PRNGKey(0), 4)
+    obs = dict(obs, rgb=jax.random.uniform(k[0], obs["rgb"].shape),
+               saliency=jax.random.uniform(k[1], obs["saliency"].shape),
+               proprio=jax.random.normal(k[2], obs["proprio"].shape))
+    actions = jnp.tanh(jax.random.normal(k[3], (4, pc32.action_horizon, pc32.action_dim)))
+    v32 = Policy(pc32).init(jax.random.PRNGKey(1), obs)
+    return pc32, pc16, obs, actions, v32
+
+
+def test_dtype_is_validated_and_recorded():
+    pc = tiny_config("dp", "rgbs")
+    assert pc.dtype == "float32"
+    pc16 = pc.with_dtype("bfloat16")
+    assert pc16.dtype == pc16.fusion.dtype == pc16.head_config.dtype == "bfloat16"
+    assert type(pc16).from_dict(pc16.to_dict()) == pc16
+    with pytest.raises(ValueError, match="dtype"):
+        pc.with_dtype("float16")
+    with pytest.raises(ValueError, match="FusionConfig.dtype"):
+        pc.fusion.replace(dtype="fp8")
+    # heads without a dtype field (ACT) keep float32; the fusion's trunk still switches
+    act = tiny_config("act", "rgbs").with_dtype("bfloat16")
+    assert act.fusion.dtype == "bfloat16" and not hasattr(act.head_config, "dtype")
+
+
+def test_same_parameters_float32_master_weights(setup):
+    pc32, pc16, obs, _, v32 = setup
+    v16 = Policy(pc16).init(jax.random.PRNGKey(1), obs)
+    flat32, flat16 = jax.tree_util.tree_leaves_with_path(v32), jax.tree_util.tree_leaves_with_path(v16)
+    assert [p for p, _ in flat32] == [p for p, _ in flat16]
+    for (_, a), (_, b) in zip(flat32, flat16):
+        assert b.dtype == a.dtype == jnp.float32
+        np.testing.assert_array_equal(a, b)
+
+
+def test_loss_and_gradients_close_to_float32(setup):
+    pc32, pc16, obs, actions, v32 = setup
+    batch = {"obs": obs, "action": actions}
+    grads = {}
+    for name, pc in (("f32", pc32), ("bf16", pc16)):
+        pol = Policy(pc)
+
+        def loss_fn(params, pol=pol):
+            return pol.compute_loss(pol.with_params(v32, params), batch, jax.random.PRNGKey(2))[0]
+
+        loss, g = jax.jit(jax.value_and_grad(loss_fn))(Policy.params_of(v32))
+        grads[name] = (float(loss), g)
+    (l32, g32), (l16, g16) = grads["f32"], grads["bf16"]
+    assert np.isfinite(l16) and abs(l16 - l32) <= 0.05 * abs(l32)
+    for a, b in zip(jax.tree_util.tree_leaves(g32), jax.tree_util.tree_leaves(g16)):
+        assert b.dtype == jnp.float32        # the gradient of a float32 master weight
+    a = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g32)])
+    b = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g16)])
+    cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    assert cos > 0.99, cos
+
+
+def test_bf16_compute_really_happens(setup):
+    """The U-Net and the ResNet compute in bfloat16: their convolutions take bfloat16 operands
+    (all but the spatial softmax's 1x1 keypoint convolution, kept in float32)."""
+    _, pc16, obs, actions, v32 = setup
+    pol = Policy(pc16)
+    hlo = jax.jit(lambda v: pol.compute_loss(v, {"obs": obs, "action": actions},
+                                             jax.random.PRNGKey(2))[0]).lower(v32).as_text()
+    convs = [ln for ln in hlo.splitlines() if "stablehlo.convolution" in ln]
+    f32 = [ln for ln in convs if "bf16" not in ln]
+    assert len(convs) > 20 and len(f32) == 1, f32
+    assert f"x{pc16.fusion.num_keypoints}xf32>" in f32[0]
+
+
+def test_inference_variables_cast_once_same_actions(setup):
+    _, pc16, obs, _, v32 = setup
+    pol = Policy(pc16.with_sampler("ddim", 5))
+    vi = pol.inference_variables(v32)
+    head = jax.tree_util.tree_leaves_with_path(vi["head"]["params"])
+    assert {x.dtype for p, x in head if p[-1].key == "kernel"} == {jnp.dtype(jnp.bfloat16)}
+    assert {x.dtype for p, x in head if p[-1].key != "kernel"} == {jnp.dtype(jnp.float32)}
+    assert {x.dtype for x in jax.tree_util.tree_leaves(vi["fusion"])} == {jnp.dtype(jnp.float32)}
+    kernel_bytes = sum(x.size * x.dtype.itemsize for p, x in head if p[-1].key == "kernel")
+    assert kernel_bytes > 0.95 * sum(x.size * x.dtype.itemsize for _, x in head)
+    key = jax.random.PRNGKey(5)
+    act_cast = jax.jit(pol.predict_action_chunk)(vi, obs, key)
+    act_master = jax.jit(pol.predict_action_chunk)(v32, obs, key)
+    assert act_cast.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(act_cast), np.asarray(act_master))
+    # float32 configs are left alone
+    assert Policy(tiny_config("dp", "rgbs")).inference_variables(v32) is v32
+
+
+def test_cast_kernels_only_kernels():
+    tree = {"Dense_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)}, "n": jnp.arange(3)}
+    out = precision.cast_kernels(tree, "bfloat16")
+    assert out["Dense_0"]["kernel"].dtype == jnp.bfloat16
+    assert out["Dense_0"]["bias"].dtype == jnp.float32 and out["n"].dtype == tree["n"].dtype
