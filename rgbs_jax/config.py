@@ -45,6 +45,7 @@ import tomllib
 from typing import Any, Mapping, Sequence
 
 from rgbs_jax.saliency.config import SaliencyConfig
+from rgbs_jax.serialize import jsonable
 
 PRESETS = ("paper", "gpu", "cpu")
 TASKS = ("pick_place", "cube_push", "rotate_cross")
@@ -453,7 +454,7 @@ class TrainConfig:
         """The resolved config as JSON-able nested dicts (`from_dict` inverts it)."""
         out = {"format": CONFIG_FORMAT, **{k: getattr(self, k) for k in _TOP}}
         for sec in _SECTIONS:
-            out[sec] = _jsonable(dataclasses.asdict(getattr(self, sec)))
+            out[sec] = jsonable(dataclasses.asdict(getattr(self, sec)))
         pc = self.policy_config.to_dict()
         out["policy"]["obs_horizon"] = pc["obs_horizon"]
         out["policy"]["action_horizon"] = pc["action_horizon"]
@@ -494,14 +495,6 @@ class TrainConfig:
                     msg = f"config field saliency: {msg}"
                 raise ValueError(msg) from None
         return cls(**kw)
-
-
-def _jsonable(x):
-    if isinstance(x, Mapping):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
 
 
 # ----------------------------------------------------------------------------- presets / layers

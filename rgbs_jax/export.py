@@ -52,6 +52,7 @@ import numpy as np
 
 from envs.robot import constants as rc
 from rgbs_jax.runtime import artifact as art
+from rgbs_jax.serialize import jsonable
 
 PLATFORMS = ("cpu", "cuda")
 VARIANTS = ("force", "constant")
@@ -297,7 +298,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         "tactile_nodes": tactile_nodes(kinematic_chain),
         "kinematic_chain": kinematic_chain.to_dict(),
         "world_from_base": world_from_base(kinematic_chain).tolist(),
-        "saliency": {v: _jsonable(dataclasses.asdict(sal_cfgs[v])) for v in VARIANTS},
+        "saliency": {v: jsonable(dataclasses.asdict(sal_cfgs[v])) for v in VARIANTS},
         "variants": list(variants),
         "obs_horizon": policy_config.obs_horizon,
         "action_horizon": policy_config.action_horizon,
@@ -317,10 +318,6 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         **(dict(extra) if extra else {}),
     }
     return art.write_artifact(out_path, manifest, members)
-
-
-def _jsonable(d):
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
 # -- command line -------------------------------------------------------------------------------

@@ -23,7 +23,8 @@ import jax
 from rgbs_jax import kinematics
 from rgbs_jax.data.augment import AugmentConfig, augment_images
 from rgbs_jax.saliency.camera import CameraParams
-from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
+from rgbs_jax.saliency.config import SaliencyConfig
+from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.saliency.variants import render_rgb_overlay
 
 

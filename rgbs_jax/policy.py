@@ -29,7 +29,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from rgbs_jax.models import heads
+from rgbs_jax.models import head_base, heads
 from rgbs_jax.models.resnet import count_params  # noqa: F401  (one copy; part of this module's API)
 
 Array = jax.Array
@@ -46,11 +46,6 @@ def _fusion_module():
 
 def _default_fusion():
     return _fusion_module().FusionConfig()
-
-
-def _positive_int(name, v):
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"PolicyConfig.{name} must be a positive int, got {name}={v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +74,7 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.head must be one of {list(heads.head_names())}, "
                              f"got head={self.head!r}")
         for f in ("obs_horizon", "action_horizon", "n_action_steps"):
-            _positive_int(f, getattr(self, f))
+            head_base.check_positive_int(self, f)
         cls = heads.head_class(self.head).config_cls
         if self.head_config is None:
             object.__setattr__(self, "head_config", cls(horizon=self.action_horizon))

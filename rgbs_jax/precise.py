@@ -15,10 +15,10 @@ HIGHEST = jax.lax.Precision.HIGHEST
 
 
 def matmul(a, b) -> jax.Array:
-  """`a @ b` at full float32 precision."""
-  return jnp.matmul(a, b, precision=HIGHEST)
+    """`a @ b` at full float32 precision."""
+    return jnp.matmul(a, b, precision=HIGHEST)
 
 
 def einsum(subscripts: str, *operands) -> jax.Array:
-  """`jnp.einsum` at full float32 precision."""
-  return jnp.einsum(subscripts, *operands, precision=HIGHEST)
+    """`jnp.einsum` at full float32 precision."""
+    return jnp.einsum(subscripts, *operands, precision=HIGHEST)

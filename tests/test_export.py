@@ -150,7 +150,7 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     from rgbs_jax.policy import Policy
     from rgbs_jax.runtime import RuntimePolicy
     from rgbs_jax.saliency.camera import mujoco_camera_params
-    from rgbs_jax.saliency.config import saliency_from_contacts
+    from rgbs_jax.saliency.contacts import saliency_from_contacts
 
     cfg = load_config("cpu", sets=[f"runs_dir={tmp_path}", "name=cli", "task=cube_push"])
     pc = cfg.policy_config

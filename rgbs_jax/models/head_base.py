@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.robot import constants as rc
+from rgbs_jax.serialize import jsonable
 
 Array = jax.Array
 Variables = Mapping[str, Any]
@@ -51,7 +52,7 @@ class HeadConfig:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (tuples become lists)."""
-        return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        return {f.name: jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]):
@@ -67,12 +68,6 @@ class HeadConfig:
                 v = tuple(v)
             kw[k] = v
         return cls(**kw)
-
-
-def _jsonable(v):
-    if isinstance(v, tuple):
-        return [_jsonable(x) for x in v]
-    return v
 
 
 def check_positive_int(cfg, name: str):

@@ -1,4 +1,10 @@
-"""Camera model, projection and force-modulated Gaussian saliency rendering (paper Sec. 3.2)."""
+"""Camera model, projection and force-modulated Gaussian saliency rendering (paper Sec. 3.2).
+
+Modules: `camera` (K, R, t and their conventions), `projection` (points -> pixels), `gaussian`
+(the renderer: per-contact amplitude and width, chunked separable Gaussians, the dense reference),
+`config` (`SaliencyConfig`), `contacts` (`saliency_from_contacts`, what every consumer calls),
+`variants` (the RGB overlay and the pixel shift of the ablations).
+"""
 
 from rgbs_jax.saliency.camera import (
     CameraParams,
@@ -12,8 +18,10 @@ from rgbs_jax.saliency.camera import (
     realsense_intrinsics,
     stack_cameras,
 )
+from rgbs_jax.saliency.config import SaliencyConfig
+from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.saliency.projection import project_points, project_points_camera
-from rgbs_jax.saliency.render import (
+from rgbs_jax.saliency.gaussian import (
     contact_amplitude_sigma,
     default_contacts_per_step,
     render_saliency,
@@ -24,6 +32,7 @@ from rgbs_jax.saliency.variants import render_rgb_overlay, shift_saliency
 
 __all__ = [
     "CameraParams",
+    "SaliencyConfig",
     "centre_crop_box",
     "contact_amplitude_sigma",
     "crop_resize_intrinsics",
@@ -40,6 +49,7 @@ __all__ = [
     "render_saliency",
     "render_saliency_dense",
     "render_saliency_views",
+    "saliency_from_contacts",
     "shift_saliency",
     "stack_cameras",
 ]

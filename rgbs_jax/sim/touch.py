@@ -18,7 +18,8 @@ import numpy as np
 
 from envs.robot import constants as rc
 from rgbs_jax.saliency.camera import CameraParams
-from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
+from rgbs_jax.saliency.config import SaliencyConfig
+from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.tactile import contact as contact_lib
 from rgbs_jax.tactile import sample_points as sp
 from rgbs_jax.tactile import sdf as sdf_lib

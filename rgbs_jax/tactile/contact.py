@@ -53,209 +53,209 @@ from rgbs_jax.tactile import sdf as sdf_lib
 
 @dataclasses.dataclass(frozen=True)
 class TactileConfig:
-  """Static tactile-simulation parameters (hashable; keep it out of traced pytrees).
+    """Static tactile-simulation parameters (hashable; keep it out of traced pytrees).
 
-  Attributes:
-    stiffness: per-point spring constant k (N/m).
-    damping: per-point damper c (N s/m).
-    friction: Coulomb coefficient mu (>= 0, dimensionless).
-    band: contact band width (m); points with signed distance < band are active.
-    slip_velocity: friction regularisation eps (m/s).
-    node_limit: saturation of each node reading (N): a scalar or one value per node.
-    num_nodes: number of tactile nodes (paper: 44 = 32 fingertip taxels + 12 FSR).
-    reading: "total" (sum of |F|) or "normal" (sum of F_n) per node.
-    saturation: "clip" or "smooth" (see module docstring).
-  """
-  stiffness: float = 150.0
-  damping: float = 3.0
-  friction: float = 0.5
-  band: float = 0.002
-  slip_velocity: float = 0.005
-  node_limit: Union[float, Tuple[float, ...]] = 10.0
-  num_nodes: int = rc.NUM_TACTILE_NODES
-  reading: str = "total"
-  saturation: str = "clip"
+    Attributes:
+      stiffness: per-point spring constant k (N/m).
+      damping: per-point damper c (N s/m).
+      friction: Coulomb coefficient mu (>= 0, dimensionless).
+      band: contact band width (m); points with signed distance < band are active.
+      slip_velocity: friction regularisation eps (m/s).
+      node_limit: saturation of each node reading (N): a scalar or one value per node.
+      num_nodes: number of tactile nodes (paper: 44 = 32 fingertip taxels + 12 FSR).
+      reading: "total" (sum of |F|) or "normal" (sum of F_n) per node.
+      saturation: "clip" or "smooth" (see module docstring).
+    """
+    stiffness: float = 150.0
+    damping: float = 3.0
+    friction: float = 0.5
+    band: float = 0.002
+    slip_velocity: float = 0.005
+    node_limit: Union[float, Tuple[float, ...]] = 10.0
+    num_nodes: int = rc.NUM_TACTILE_NODES
+    reading: str = "total"
+    saturation: str = "clip"
 
-  def __post_init__(self):
-    for name, strict in (("stiffness", True), ("band", True), ("slip_velocity", True),
-                         ("damping", False), ("friction", False)):
-      value = getattr(self, name)
-      ok = _is_real(value) and math.isfinite(value) and (value > 0 if strict else value >= 0)
-      if not ok:
-        raise ValueError(f"TactileConfig.{name} must be a finite number {'>' if strict else '>='} 0, "
-                         f"got {value!r}")
-      object.__setattr__(self, name, float(value))
-    if isinstance(self.num_nodes, bool) or not (isinstance(self.num_nodes, numbers.Integral)
-                                                and self.num_nodes >= 1):
-      raise ValueError(f"TactileConfig.num_nodes must be an int >= 1, got {self.num_nodes!r}")
-    object.__setattr__(self, "num_nodes", int(self.num_nodes))
-    limit = self.node_limit
-    scalar = not isinstance(limit, (list, tuple)) and np.ndim(limit) == 0
-    if not scalar:
-      values = tuple(limit) if isinstance(limit, (list, tuple)) else tuple(np.asarray(limit).reshape(-1).tolist())
-      if len(values) != self.num_nodes:
-        raise ValueError(f"TactileConfig.node_limit has {len(values)} values, expected "
-                         f"num_nodes={self.num_nodes}")
-    else:
-      values = (limit,)
-    for v in values:
-      if not (_is_real(v) and math.isfinite(v) and v > 0):
-        raise ValueError(f"TactileConfig.node_limit values must be finite and > 0 N, got {v!r}")
-    values = tuple(float(v) for v in values)
-    object.__setattr__(self, "node_limit", values[0] if scalar else values)
-    if self.reading not in ("total", "normal"):
-      raise ValueError(f"TactileConfig.reading must be 'total' or 'normal', got {self.reading!r}")
-    if self.saturation not in ("clip", "smooth"):
-      raise ValueError(f"TactileConfig.saturation must be 'clip' or 'smooth', "
-                       f"got {self.saturation!r}")
+    def __post_init__(self):
+        for name, strict in (("stiffness", True), ("band", True), ("slip_velocity", True),
+                             ("damping", False), ("friction", False)):
+            value = getattr(self, name)
+            ok = _is_real(value) and math.isfinite(value) and (value > 0 if strict else value >= 0)
+            if not ok:
+                raise ValueError(f"TactileConfig.{name} must be a finite number {'>' if strict else '>='} 0, "
+                                 f"got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if isinstance(self.num_nodes, bool) or not (isinstance(self.num_nodes, numbers.Integral)
+                                                    and self.num_nodes >= 1):
+            raise ValueError(f"TactileConfig.num_nodes must be an int >= 1, got {self.num_nodes!r}")
+        object.__setattr__(self, "num_nodes", int(self.num_nodes))
+        limit = self.node_limit
+        scalar = not isinstance(limit, (list, tuple)) and np.ndim(limit) == 0
+        if not scalar:
+            values = tuple(limit) if isinstance(limit, (list, tuple)) else tuple(np.asarray(limit).reshape(-1).tolist())
+            if len(values) != self.num_nodes:
+                raise ValueError(f"TactileConfig.node_limit has {len(values)} values, expected "
+                                 f"num_nodes={self.num_nodes}")
+        else:
+            values = (limit,)
+        for v in values:
+            if not (_is_real(v) and math.isfinite(v) and v > 0):
+                raise ValueError(f"TactileConfig.node_limit values must be finite and > 0 N, got {v!r}")
+        values = tuple(float(v) for v in values)
+        object.__setattr__(self, "node_limit", values[0] if scalar else values)
+        if self.reading not in ("total", "normal"):
+            raise ValueError(f"TactileConfig.reading must be 'total' or 'normal', got {self.reading!r}")
+        if self.saturation not in ("clip", "smooth"):
+            raise ValueError(f"TactileConfig.saturation must be 'clip' or 'smooth', "
+                             f"got {self.saturation!r}")
 
 
 def _is_real(x) -> bool:
-  return isinstance(x, numbers.Real) and not isinstance(x, bool)
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
 @struct.dataclass
 class DenseContacts:
-  """Per-sample-point contacts, fixed shape (inactive points: zero force).
+    """Per-sample-point contacts, fixed shape (inactive points: zero force).
 
-  Attributes:
-    positions: (P, 3) world positions of the hand sample points (m).
-    forces: (P, 3) force on the hand (N): ``F_n * normal + F_t``.
-    magnitudes: (P,) |forces| (N).
-    normal_force: (P,) F_n >= 0 (N).
-    normals: (P, 3) object outward normal at the point (object -> hand, unit).
-    distance: (P,) signed distance to the object (m).
-    active: (P,) bool, distance < band.
-  """
-  positions: jax.Array
-  forces: jax.Array
-  magnitudes: jax.Array
-  normal_force: jax.Array
-  normals: jax.Array
-  distance: jax.Array
-  active: jax.Array
+    Attributes:
+      positions: (P, 3) world positions of the hand sample points (m).
+      forces: (P, 3) force on the hand (N): ``F_n * normal + F_t``.
+      magnitudes: (P,) |forces| (N).
+      normal_force: (P,) F_n >= 0 (N).
+      normals: (P, 3) object outward normal at the point (object -> hand, unit).
+      distance: (P,) signed distance to the object (m).
+      active: (P,) bool, distance < band.
+    """
+    positions: jax.Array
+    forces: jax.Array
+    magnitudes: jax.Array
+    normal_force: jax.Array
+    normals: jax.Array
+    distance: jax.Array
+    active: jax.Array
 
 
 def compute_contacts(points: jax.Array, point_vel: jax.Array, sdf_dist: jax.Array,
                      sdf_normal: jax.Array, obj_point_vel: jax.Array,
                      cfg: TactileConfig) -> DenseContacts:
-  """Dense spring-damper + friction contacts (see the module docstring for the model).
+    """Dense spring-damper + friction contacts (see the module docstring for the model).
 
-  Args:
-    points: (P, 3) hand points, world (m). point_vel: (P, 3) their velocities (m/s).
-    sdf_dist: (P,) object signed distance at the points (m). sdf_normal: (P, 3) object outward
-      unit normal. obj_point_vel: (P, 3) velocity of the object's material at the points (m/s).
-    cfg: the config.
-  """
-  p = points.shape[0]
-  for name, x, shape in (("points", points, (p, 3)), ("point_vel", point_vel, (p, 3)),
-                         ("sdf_dist", sdf_dist, (p,)), ("sdf_normal", sdf_normal, (p, 3)),
-                         ("obj_point_vel", obj_point_vel, (p, 3))):
-    if tuple(x.shape) != shape:
-      raise ValueError(f"compute_contacts: {name} must have shape {shape}, got {tuple(x.shape)}")
-  active = sdf_dist < cfg.band
-  delta = jnp.where(active, cfg.band - sdf_dist, 0.0)
-  v_rel = point_vel - obj_point_vel                                          # hand rel. object
-  v_n = jnp.sum(v_rel * sdf_normal, axis=-1)                                 # > 0: separating
-  f_n = jnp.where(active, jnp.maximum(0.0, cfg.stiffness * delta - cfg.damping * v_n), 0.0)
-  v_t = v_rel - v_n[:, None] * sdf_normal
-  slip = jnp.sqrt(jnp.sum(v_t * v_t, axis=-1) + cfg.slip_velocity**2)      # > 0 always
-  f_t = -(cfg.friction * f_n / slip)[:, None] * v_t
-  forces = f_n[:, None] * sdf_normal + f_t
-  # |F| = F_n sqrt(1 + (mu |v_t| / slip)^2) since F_t is orthogonal to n; written so that it
-  # stays differentiable at F = 0
-  tan_ratio_sq = cfg.friction**2 * jnp.sum(v_t * v_t, axis=-1) / slip**2
-  mag = f_n * jnp.sqrt(1.0 + tan_ratio_sq)
-  return DenseContacts(positions=points, forces=forces, magnitudes=mag, normal_force=f_n,
-                       normals=sdf_normal, distance=sdf_dist, active=active)
+    Args:
+      points: (P, 3) hand points, world (m). point_vel: (P, 3) their velocities (m/s).
+      sdf_dist: (P,) object signed distance at the points (m). sdf_normal: (P, 3) object outward
+        unit normal. obj_point_vel: (P, 3) velocity of the object's material at the points (m/s).
+      cfg: the config.
+    """
+    p = points.shape[0]
+    for name, x, shape in (("points", points, (p, 3)), ("point_vel", point_vel, (p, 3)),
+                           ("sdf_dist", sdf_dist, (p,)), ("sdf_normal", sdf_normal, (p, 3)),
+                           ("obj_point_vel", obj_point_vel, (p, 3))):
+        if tuple(x.shape) != shape:
+            raise ValueError(f"compute_contacts: {name} must have shape {shape}, got {tuple(x.shape)}")
+    active = sdf_dist < cfg.band
+    delta = jnp.where(active, cfg.band - sdf_dist, 0.0)
+    v_rel = point_vel - obj_point_vel                                          # hand rel. object
+    v_n = jnp.sum(v_rel * sdf_normal, axis=-1)                                 # > 0: separating
+    f_n = jnp.where(active, jnp.maximum(0.0, cfg.stiffness * delta - cfg.damping * v_n), 0.0)
+    v_t = v_rel - v_n[:, None] * sdf_normal
+    slip = jnp.sqrt(jnp.sum(v_t * v_t, axis=-1) + cfg.slip_velocity**2)      # > 0 always
+    f_t = -(cfg.friction * f_n / slip)[:, None] * v_t
+    forces = f_n[:, None] * sdf_normal + f_t
+    # |F| = F_n sqrt(1 + (mu |v_t| / slip)^2) since F_t is orthogonal to n; written so that it
+    # stays differentiable at F = 0
+    tan_ratio_sq = cfg.friction**2 * jnp.sum(v_t * v_t, axis=-1) / slip**2
+    mag = f_n * jnp.sqrt(1.0 + tan_ratio_sq)
+    return DenseContacts(positions=points, forces=forces, magnitudes=mag, normal_force=f_n,
+                         normals=sdf_normal, distance=sdf_dist, active=active)
 
 
 def node_readings(contacts: DenseContacts, node_index: jax.Array, cfg: TactileConfig) -> jax.Array:
-  """One reading per tactile node (num_nodes,) in N: summed region force, saturated at the limit.
+    """One reading per tactile node (num_nodes,) in N: summed region force, saturated at the limit.
 
-  Args:
-    contacts: dense contacts of P points. node_index: (P,) int node of each point, -1 for none.
-  """
-  value = contacts.magnitudes if cfg.reading == "total" else contacts.normal_force
-  idx = jnp.where(node_index >= 0, node_index, cfg.num_nodes)                # -1 -> dropped bin
-  total = jax.ops.segment_sum(value, idx, num_segments=cfg.num_nodes + 1)[:cfg.num_nodes]
-  limit = jnp.asarray(cfg.node_limit, value.dtype)
-  if cfg.saturation == "clip":
-    return jnp.minimum(total, limit)
-  return limit * jnp.tanh(total / limit)
+    Args:
+      contacts: dense contacts of P points. node_index: (P,) int node of each point, -1 for none.
+    """
+    value = contacts.magnitudes if cfg.reading == "total" else contacts.normal_force
+    idx = jnp.where(node_index >= 0, node_index, cfg.num_nodes)                # -1 -> dropped bin
+    total = jax.ops.segment_sum(value, idx, num_segments=cfg.num_nodes + 1)[:cfg.num_nodes]
+    limit = jnp.asarray(cfg.node_limit, value.dtype)
+    if cfg.saturation == "clip":
+        return jnp.minimum(total, limit)
+    return limit * jnp.tanh(total / limit)
 
 
 def _as_tuple(shapes) -> Tuple[sdf_lib.Shape, ...]:
-  shapes = (shapes,) if isinstance(shapes, sdf_lib.Shape) else tuple(shapes)
-  if not shapes:
-    raise ValueError("simulate_tactile: shapes is empty")
-  for s in shapes:
-    if not isinstance(s, sdf_lib.Shape):
-      raise TypeError(f"simulate_tactile: shapes must be Shape objects, got {type(s).__name__}")
-    if s.body_id < 0 or s.root_id < 0:
-      raise ValueError(f"simulate_tactile: a Shape needs body_id/root_id >= 0 (use "
-                       f"shape_from_mujoco_geoms), got body_id={s.body_id}, root_id={s.root_id}")
-  return shapes
+    shapes = (shapes,) if isinstance(shapes, sdf_lib.Shape) else tuple(shapes)
+    if not shapes:
+        raise ValueError("simulate_tactile: shapes is empty")
+    for s in shapes:
+        if not isinstance(s, sdf_lib.Shape):
+            raise TypeError(f"simulate_tactile: shapes must be Shape objects, got {type(s).__name__}")
+        if s.body_id < 0 or s.root_id < 0:
+            raise ValueError(f"simulate_tactile: a Shape needs body_id/root_id >= 0 (use "
+                             f"shape_from_mujoco_geoms), got body_id={s.body_id}, root_id={s.root_id}")
+    return shapes
 
 
 def nearest_object(points: jax.Array, shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
                    xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array):
-  """Signed distance (P,), normal (P, 3) and object material velocity (P, 3) of the nearest object.
+    """Signed distance (P,), normal (P, 3) and object material velocity (P, 3) of the nearest object.
 
-  With several objects (e.g. the task object and a table) each point takes the one at the smallest
-  signed distance.
-  """
-  xmat = jnp.reshape(xmat, (-1, 3, 3))
-  best = None
-  for s in _as_tuple(shapes):
-    d, n = sdf_lib.object_sdf(points, xpos[s.body_id], xmat[s.body_id], s)
-    v = sp.point_velocity(points, s.body_id, s.root_id, cvel, subtree_com)
-    if best is None:
-      best = (d, n, v)
-    else:
-      closer = d < best[0]
-      best = (jnp.where(closer, d, best[0]), jnp.where(closer[:, None], n, best[1]),
-              jnp.where(closer[:, None], v, best[2]))
-  return best
+    With several objects (e.g. the task object and a table) each point takes the one at the smallest
+    signed distance.
+    """
+    xmat = jnp.reshape(xmat, (-1, 3, 3))
+    best = None
+    for s in _as_tuple(shapes):
+        d, n = sdf_lib.object_sdf(points, xpos[s.body_id], xmat[s.body_id], s)
+        v = sp.point_velocity(points, s.body_id, s.root_id, cvel, subtree_com)
+        if best is None:
+            best = (d, n, v)
+        else:
+            closer = d < best[0]
+            best = (jnp.where(closer, d, best[0]), jnp.where(closer[:, None], n, best[1]),
+                    jnp.where(closer[:, None], v, best[2]))
+    return best
 
 
 def simulate_tactile(samples: sp.SurfaceSamples,
                      shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
                      xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array,
                      cfg: TactileConfig) -> Tuple[DenseContacts, jax.Array]:
-  """The whole tactile pipeline for one world, on MuJoCo/MJX data fields.
+    """The whole tactile pipeline for one world, on MuJoCo/MJX data fields.
 
-  Args:
-    samples: hand sample points (``build_surface_samples``).
-    shapes: the object (or a tuple of objects), each from ``shape_from_mujoco_geoms``.
-    xpos: (nbody, 3); xmat: (nbody, 3, 3) or (nbody, 9); cvel: (nbody, 6);
-      subtree_com: (nbody, 3): as in ``mujoco.MjData`` / ``mjx.Data`` after forward kinematics
-      and velocities (``mj_forward`` / ``mjx.forward`` / ``mjx.step``).
-    cfg: the config (static).
+    Args:
+      samples: hand sample points (``build_surface_samples``).
+      shapes: the object (or a tuple of objects), each from ``shape_from_mujoco_geoms``.
+      xpos: (nbody, 3); xmat: (nbody, 3, 3) or (nbody, 9); cvel: (nbody, 6);
+        subtree_com: (nbody, 3): as in ``mujoco.MjData`` / ``mjx.Data`` after forward kinematics
+        and velocities (``mj_forward`` / ``mjx.forward`` / ``mjx.step``).
+      cfg: the config (static).
 
-  Returns:
-    (DenseContacts over the P points, node readings (cfg.num_nodes,) in N). Jit it with ``cfg``
-    (and the shapes' static structure) closed over, and vmap it over worlds.
-  """
-  nbody = xpos.shape[0]
-  for name, x, tail in (("xpos", xpos, (3,)), ("cvel", cvel, (6,)), ("subtree_com", subtree_com, (3,))):
-    if x.ndim != 2 or tuple(x.shape[1:]) != tail or x.shape[0] != nbody:
-      raise ValueError(f"simulate_tactile: {name} must be (nbody={nbody}, {tail[0]}), "
-                       f"got {tuple(x.shape)}")
-  if tuple(xmat.shape) not in ((nbody, 3, 3), (nbody, 9)):
-    raise ValueError(f"simulate_tactile: xmat must be ({nbody}, 3, 3) or ({nbody}, 9), "
-                     f"got {tuple(xmat.shape)}")
-  points = sp.samples_to_world(samples, xpos, xmat)
-  vel = sp.samples_velocity(samples, points, cvel, subtree_com)
-  dist, normal, obj_vel = nearest_object(points, shapes, xpos, xmat, cvel, subtree_com)
-  contacts = compute_contacts(points, vel, dist, normal, obj_vel, cfg)
-  return contacts, node_readings(contacts, samples.node_index, cfg)
+    Returns:
+      (DenseContacts over the P points, node readings (cfg.num_nodes,) in N). Jit it with ``cfg``
+      (and the shapes' static structure) closed over, and vmap it over worlds.
+    """
+    nbody = xpos.shape[0]
+    for name, x, tail in (("xpos", xpos, (3,)), ("cvel", cvel, (6,)), ("subtree_com", subtree_com, (3,))):
+        if x.ndim != 2 or tuple(x.shape[1:]) != tail or x.shape[0] != nbody:
+            raise ValueError(f"simulate_tactile: {name} must be (nbody={nbody}, {tail[0]}), "
+                             f"got {tuple(x.shape)}")
+    if tuple(xmat.shape) not in ((nbody, 3, 3), (nbody, 9)):
+        raise ValueError(f"simulate_tactile: xmat must be ({nbody}, 3, 3) or ({nbody}, 9), "
+                         f"got {tuple(xmat.shape)}")
+    points = sp.samples_to_world(samples, xpos, xmat)
+    vel = sp.samples_velocity(samples, points, cvel, subtree_com)
+    dist, normal, obj_vel = nearest_object(points, shapes, xpos, xmat, cvel, subtree_com)
+    contacts = compute_contacts(points, vel, dist, normal, obj_vel, cfg)
+    return contacts, node_readings(contacts, samples.node_index, cfg)
 
 
 def simulate_tactile_from_data(samples: sp.SurfaceSamples,
                                shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
                                data, cfg: TactileConfig) -> Tuple[DenseContacts, jax.Array]:
-  """``simulate_tactile`` reading ``xpos``, ``xmat``, ``cvel``, ``subtree_com`` off an
-  ``mjx.Data`` (or ``mujoco.MjData``, or any object with those attributes)."""
-  return simulate_tactile(samples, shapes, jnp.asarray(data.xpos), jnp.asarray(data.xmat),
-                          jnp.asarray(data.cvel), jnp.asarray(data.subtree_com), cfg)
+    """``simulate_tactile`` reading ``xpos``, ``xmat``, ``cvel``, ``subtree_com`` off an
+    ``mjx.Data`` (or ``mujoco.MjData``, or any object with those attributes)."""
+    return simulate_tactile(samples, shapes, jnp.asarray(data.xpos), jnp.asarray(data.xmat),
+                            jnp.asarray(data.cvel), jnp.asarray(data.subtree_com), cfg)

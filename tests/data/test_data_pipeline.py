@@ -14,7 +14,8 @@ from rgbs_jax.data.augment import AugmentConfig, augment_images
 from rgbs_jax.data.loader import gather_windows, make_device_dataset
 from rgbs_jax.data.storage import DatasetSchema, DatasetWriter, load_dataset
 from rgbs_jax.saliency.camera import CameraParams
-from rgbs_jax.saliency.config import SaliencyConfig, saliency_from_contacts
+from rgbs_jax.saliency.config import SaliencyConfig
+from rgbs_jax.saliency.contacts import saliency_from_contacts
 
 S = 32  # image side
 

@@ -78,7 +78,7 @@ def _in_process(exported, rgb, qs, tactile, positions, cams, saliency_cfg, key):
     """The reference: sim-convention inputs through the training code path (no export)."""
     import jax.numpy as jnp
     from rgbs_jax.data.augment import AugmentConfig, augment_images
-    from rgbs_jax.saliency.config import saliency_from_contacts
+    from rgbs_jax.saliency.contacts import saliency_from_contacts
     sal = jnp.stack([saliency_from_contacts(p, f, cams, saliency_cfg, image_size=RENDER_SIZE)
                      for p, f in zip(positions, tactile)])  # (T, C, S, S)
     rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255.0, sal,

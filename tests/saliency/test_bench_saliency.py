@@ -9,40 +9,40 @@ from rgbs_jax.bench import saliency as bench
 
 
 def test_main_writes_json_and_markdown(tmp_path, capsys):
-  out = tmp_path / "bench.json"
-  args = ["--quick", "--worlds", "1,2", "--contacts", "5", "--resolutions", "12",
-          "--contacts-per-step", "1,4", "--repeats", "1"]
-  bench.main(args + ["--out", str(out)])
-  printed = capsys.readouterr().out
-  assert "| saliency_views | chunked cps=4 | 2 x 2 | 5 | 12^2 |" in printed
-  data = json.loads(out.read_text())
-  rows = [r for r in data["rows"] if r["bench"] == "saliency_views"]
-  assert len(rows) == 2 * 3  # 2 batches x (dense + 2 chunk sizes)
-  tactile = [r for r in data["rows"] if r["bench"] == "tactile_step"]
-  assert [r["worlds"] for r in tactile] == [1, 2] and all(r["speedup"] > 0 for r in tactile)
-  assert all(r["note"].startswith("max |jax - numpy|") for r in tactile)
-  for r in rows:
-    assert r["ms_per_call"] > 0 and r["maps_per_s"] > 0
-    if r["impl"].startswith("chunked"):
-      assert r["speedup"] > 0 and r["speedup_note"] == ""
-  md = tmp_path / "bench.md"
-  bench.main(args + ["--only", "saliency_views", "--out", str(md)])
-  assert md.read_text().startswith("Saliency benchmark on")
+    out = tmp_path / "bench.json"
+    args = ["--quick", "--worlds", "1,2", "--contacts", "5", "--resolutions", "12",
+            "--contacts-per-step", "1,4", "--repeats", "1"]
+    bench.main(args + ["--out", str(out)])
+    printed = capsys.readouterr().out
+    assert "| saliency_views | chunked cps=4 | 2 x 2 | 5 | 12^2 |" in printed
+    data = json.loads(out.read_text())
+    rows = [r for r in data["rows"] if r["bench"] == "saliency_views"]
+    assert len(rows) == 2 * 3  # 2 batches x (dense + 2 chunk sizes)
+    tactile = [r for r in data["rows"] if r["bench"] == "tactile_step"]
+    assert [r["worlds"] for r in tactile] == [1, 2] and all(r["speedup"] > 0 for r in tactile)
+    assert all(r["note"].startswith("max |jax - numpy|") for r in tactile)
+    for r in rows:
+        assert r["ms_per_call"] > 0 and r["maps_per_s"] > 0
+        if r["impl"].startswith("chunked"):
+            assert r["speedup"] > 0 and r["speedup_note"] == ""
+    md = tmp_path / "bench.md"
+    bench.main(args + ["--only", "saliency_views", "--out", str(md)])
+    assert md.read_text().startswith("Saliency benchmark on")
 
 
 def test_dense_baseline_skipped_past_its_memory_budget():
-  config = dataclasses.replace(bench.BenchConfig.quick(), worlds=(1, 4), contacts=(6,),
-                               resolutions=(10,), contacts_per_step=(2,), repeats=1,
-                               dense_max_bytes=4.0 * 2 * 6 * 10 * 10)  # fits 1 world only
-  rows = bench.bench_saliency_views(config)
-  skipped = [r for r in rows if r.note.startswith("skipped")]
-  assert [(r.impl, r.worlds) for r in skipped] == [("dense (baseline)", 4)]
-  big = [r for r in rows if r.impl.startswith("chunked") and r.worlds == 4]
-  assert big[0].speedup_note == "*" and big[0].speedup > 0
+    config = dataclasses.replace(bench.BenchConfig.quick(), worlds=(1, 4), contacts=(6,),
+                                 resolutions=(10,), contacts_per_step=(2,), repeats=1,
+                                 dense_max_bytes=4.0 * 2 * 6 * 10 * 10)  # fits 1 world only
+    rows = bench.bench_saliency_views(config)
+    skipped = [r for r in rows if r.note.startswith("skipped")]
+    assert [(r.impl, r.worlds) for r in skipped] == [("dense (baseline)", 4)]
+    big = [r for r in rows if r.impl.startswith("chunked") and r.worlds == 4]
+    assert big[0].speedup_note == "*" and big[0].speedup > 0
 
 
 def test_bad_config_is_refused():
-  with pytest.raises(ValueError, match="worlds"):
-    bench.BenchConfig(worlds=(0,))
-  with pytest.raises(SystemExit):
-    bench.main(["--quick", "--only", "nope"])
+    with pytest.raises(ValueError, match="worlds"):
+        bench.BenchConfig(worlds=(0,))
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--only", "nope"])

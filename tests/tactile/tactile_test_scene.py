@@ -49,4 +49,4 @@ PROBE_R = 0.0002
 
 
 def hand_model() -> mujoco.MjModel:
-  return mujoco.MjModel.from_xml_string(HAND_XML)
+    return mujoco.MjModel.from_xml_string(HAND_XML)

@@ -17,7 +17,7 @@ from rgbs_jax import train as T
 from rgbs_jax.data import load_dataset
 from rgbs_jax.data.loader import gather_windows
 from rgbs_jax.saliency.camera import CameraParams
-from rgbs_jax.saliency.config import saliency_from_contacts
+from rgbs_jax.saliency.contacts import saliency_from_contacts
 
 
 @pytest.fixture(scope="module")
