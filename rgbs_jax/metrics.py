@@ -105,10 +105,16 @@ def plot_curves(run_dir: str, out: str | None = None) -> str | None:
     the open-loop action error beside the mean-action baseline, and closed-loop success when
     the run evaluated during training. Panels without data are left out; returns the path, or
     None when metrics.csv has no rows."""
+    return plot_panels(read_metrics(run_dir), CURVE_PANELS, out or os.path.join(run_dir, "curves.png"))
+
+
+def plot_panels(rows: list[dict], panels, out: str) -> str | None:
+    """Line panels as a PNG drawn with PIL: `rows` are dicts with "step" and metric values,
+    `panels` (title, [(metric, label, RGB colour)], log scale) like `CURVE_PANELS`. Series without
+    data are left out; returns `out`, or None when nothing is left to draw."""
     from PIL import Image, ImageDraw
-    rows = read_metrics(run_dir)
     panels = [(t, [(k, lab, c) for k, lab, c in series if any(k in r for r in rows)], log)
-              for t, series, log in CURVE_PANELS]
+              for t, series, log in panels]
     panels = [p for p in panels if p[1]]
     if not rows or not panels:
         return None
@@ -148,6 +154,5 @@ def plot_curves(run_dir: str, out: str | None = None) -> str | None:
             for x, y in pts[-1:] if len(pts) > 1 else pts:
                 d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
             d.text((ml + 8 + (i % 2) * 290, y0 + H - mb + 18 + (i // 2) * 14), f"- {lab}", fill=colour)
-    out = out or os.path.join(run_dir, "curves.png")
     img.save(out)
     return out

@@ -20,7 +20,6 @@ Writes `precision.png` (the curves) and `precision.json` under `--out`.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -28,22 +27,18 @@ import os
 from rgbs_jax.config import PRESETS, load_config
 
 
-def _read_metrics(run_dir: str) -> list[dict]:
-    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def _loss_by_step(rows: list[dict]) -> dict[int, float]:
+    """Step -> training loss (the mean over the log interval where the run logged it)."""
     out = {}
     for r in rows:
-        v = r.get("train/loss")
-        if v not in (None, "") and math.isfinite(float(v)) and float(v) > 0:
-            out[int(r["step"])] = float(v)
+        v = r.get("train/loss_mean", r.get("train/loss"))
+        if v is not None and math.isfinite(v) and v > 0:
+            out[int(r["step"])] = v
     return out
 
 
 def _last(rows: list[dict], key: str):
-    vals = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+    vals = [r[key] for r in rows if key in r]
     return vals[-1] if vals else None
 
 
@@ -68,23 +63,18 @@ def compare(curves: dict[tuple[str, int], dict[int, float]], seeds: list[int]) -
     return out
 
 
-def plot(curves, path: str) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for (dtype, seed), c in sorted(curves.items()):
-        steps = sorted(c)
-        ax.plot(steps, [c[s] for s in steps], ls="-" if dtype == "float32" else "--",
-                label=f"{dtype} seed {seed}")
-    ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("training loss")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+_COLOURS = [(40, 80, 200), (220, 120, 30), (40, 160, 60), (200, 60, 60), (120, 60, 160), (90, 90, 90)]
+
+
+def plot(curves, path: str) -> str | None:
+    """The loss curves of every run in one log-scale panel (`metrics.plot_panels`)."""
+    from rgbs_jax.metrics import plot_panels
+    keys = sorted(curves)
+    steps = sorted(set().union(*(curves[k] for k in keys))) if keys else []
+    rows = [{"step": s, **{f"{d}_s{e}": curves[(d, e)][s] for d, e in keys if s in curves[(d, e)]}}
+            for s in steps]
+    series = [(f"{d}_s{e}", f"{d}, seed {e}", _COLOURS[i % len(_COLOURS)]) for i, (d, e) in enumerate(keys)]
+    return plot_panels(rows, [("training loss, float32 and bfloat16 mixed precision", series, True)], path)
 
 
 def main(argv=None) -> int:
@@ -103,6 +93,7 @@ def main(argv=None) -> int:
     if a.steps < 1:
         p.error(f"--steps must be >= 1, got {a.steps}")
     from rgbs_jax import train as T
+    from rgbs_jax.metrics import read_metrics
     out_dir = a.out or a.runs_dir
     os.makedirs(out_dir, exist_ok=True)
     curves, runs = {}, []
@@ -118,7 +109,7 @@ def main(argv=None) -> int:
                 cfg = load_config(a.preset, sets=sets + [f"data.dataset={load_config(a.preset).dataset_path}"])
             print(f"=== {name}: {a.steps} steps", flush=True)
             res = T.train(cfg, progress=False, run_eval=a.eval, export=False)
-            rows = _read_metrics(res["run_dir"])
+            rows = read_metrics(res["run_dir"])
             curves[(dtype, seed)] = _loss_by_step(rows)
             row = {"dtype": dtype, "seed": seed, "run_dir": res["run_dir"], "steps_per_s": res.get("steps_per_s"),
                    "final_loss": res.get("loss"),
