@@ -42,7 +42,7 @@ for p in "${parts[@]}"; do
     sim) run sim "${T_SIM:-420}" python3 -m rgbs_jax.bench.sim --out "$OUT/sim.md" ;;
     saliency) run saliency "${T_SAL:-300}" python3 -m rgbs_jax.bench.saliency --only saliency_views ${SAL_ARGS:-} --out "$OUT/saliency.md" ;;
     tactile) run tactile "${T_TAC:-200}" python3 -m rgbs_jax.bench.saliency --only tactile --out "$OUT/tactile.md" ;;
-    data) run data 180 python3 -m rgbs_jax.data.bench --paper ;;
+    data) run data 180 python3 -m rgbs_jax.bench.data --paper ;;
     experts) for t in pick_place cube_push rotate_cross; do
                run "experts_$t" 300 python3 -m rgbs_jax.experts.evaluate --task "$t" --episodes 128 --worlds 128
              done ;;

@@ -20,7 +20,7 @@ from rgbs_jax.saliency.camera import mujoco_camera_params
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.sim.model import load_model
-from rgbs_jax.tactile import benchmark as tactile_bench
+from rgbs_jax.bench import tactile as tactile_bench
 from rgbs_jax.tactile import contact as contact_lib
 
 DOT = re.compile(r"stablehlo\.dot_general[^\n]*")

@@ -1,0 +1,14 @@
+"""Benchmarks (not tests): each prints a ratio against a baseline measured in the same run.
+
+    python -m rgbs_jax.bench.sim        physics and env steps/s vs MuJoCo C
+    python -m rgbs_jax.bench.saliency   saliency maps/s vs the dense renderer (and tactile cost)
+    python -m rgbs_jax.bench.tactile    tactile simulation cost vs NumPy
+    python -m rgbs_jax.bench.data       dataset sampling / writing vs host baselines
+    python -m rgbs_jax.bench.train      training steps/s (MFU), evaluation env-steps/s, DP latency
+    python -m rgbs_jax.bench.inference  DP chunk latency at batch 1 vs the memory floor, per dtype
+    python -m rgbs_jax.bench.precision  bfloat16 vs float32 loss curves on a real dataset
+    python -m rgbs_jax.bench.runtime    the exported policy's latency vs in-process jit
+    python -m rgbs_jax.bench.conv       the CPU convolution lowering vs XLA's
+
+GPU results, with the card, go to bench/RESULTS.md; `bash bench/gpu_suite.sh` runs them there.
+"""

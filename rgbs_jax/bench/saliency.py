@@ -11,7 +11,7 @@ at the same batch (or, where the baseline was skipped for memory, over its best 
 that contact count and resolution, marked ``*``).
 
 Extend it by adding a function ``(config) -> list[Row]`` to :data:`BENCHMARKS`; rows share the
-table. ``tactile`` adds the tactile simulation's cost per env step (``rgbs_jax.tactile.benchmark``,
+table. ``tactile`` adds the tactile simulation's cost per env step (``rgbs_jax.bench.tactile``,
 against its NumPy implementation).
 """
 
@@ -181,7 +181,7 @@ def bench_tactile(config: BenchConfig) -> list[Row]:
     """The tactile simulation's cost per env step (dense contacts + 44 readings) on the robot's
     ~500 hand points, vmapped over worlds; baseline: the same model in NumPy (one world at a time).
     The ``maps / s`` column holds tactile world-steps per second, ``contacts`` the sample points."""
-    from rgbs_jax.tactile import benchmark as tactile_bench  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.bench import tactile as tactile_bench  # pylint: disable=import-outside-toplevel
     rows = []
     for r in tactile_bench.run(worlds=config.worlds, max_points=(512,),
                                repeats=max(1, config.repeats // 2)):

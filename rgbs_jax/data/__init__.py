@@ -2,7 +2,7 @@
 
 Modules: `storage` (zarr store, DatasetWriter/DatasetReader), `normalizer` (min-max to [-1, 1]),
 `loader` (DeviceDataset, sample_batch), `augment` (aligned RGB + saliency crop/shift);
-`python -m rgbs_jax.data.bench` times sampling and writing against baselines.
+`python -m rgbs_jax.bench.data` times sampling and writing against baselines.
 Names are imported lazily so that `storage` alone (used by collection workers) does not import JAX.
 """
 

@@ -1,6 +1,6 @@
 """The data benchmark entry point runs and prints its ratios (tiny sizes)."""
 
-from rgbs_jax.data import bench
+from rgbs_jax.bench import data as bench
 
 
 def test_bench_runs(capsys):

@@ -1,4 +1,4 @@
-"""Tactile simulation cost per control step: ``python -m rgbs_jax.tactile.benchmark [--quick]``.
+"""Tactile simulation cost per control step: ``python -m rgbs_jax.bench.tactile [--quick]``.
 
 Measures :func:`rgbs_jax.tactile.simulate_tactile` (FK of the hand sample points, cube SDF,
 contact forces, 44 node readings) on the project robot (``envs/xml/pick_place.xml``), jitted and

@@ -1,6 +1,6 @@
 """Latency of the deployed policy vs the same inference step run in-process (not a test).
 
-    python -m rgbs_jax.runtime.bench [--size tiny|paper] [--steps 10] [--iters 20]
+    python -m rgbs_jax.bench.runtime [--size tiny|paper] [--steps 10] [--iters 20]
 
 Exports a policy with random weights, loads it with `RuntimePolicy` and times, per prediction:
 
@@ -103,7 +103,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m rgbs_jax.runtime.bench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.bench.runtime", description=__doc__.split("\n")[0])
     p.add_argument("--size", choices=("tiny", "paper"), default="tiny")
     p.add_argument("--steps", type=int, default=10, help="DDIM steps")
     p.add_argument("--iters", type=int, default=20)

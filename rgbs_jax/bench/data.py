@@ -1,4 +1,4 @@
-"""Benchmarks of the data path (not tests): `python -m rgbs_jax.data.bench [--paper] [--frames N]`.
+"""Benchmarks of the data path (not tests): `python -m rgbs_jax.bench.data [--paper] [--frames N]`.
 
 1. Batch sampling: jitted `sample_batch` on device vs a host pipeline baseline measured in the same
    run (NumPy gather of the same windows from host arrays + uint8->float + device_put), per batch.
