@@ -10,8 +10,9 @@ same run:
   copy     the device's memory bandwidth: a jitted copy of a 1 GiB float32 array, (read + write)
            bytes / s. The floor of one denoising step is the U-Net's weight bytes / that bandwidth
            (each step must read every weight once at batch 1).
-  per variant (a dtype, "f32" or "bf16", and a lowering of the U-Net's 1-D convolutions, "xla"
-  or "patches" = im2col + one matrix product, `rgbs_jax.models.conv.PATCHES_1D`):
+  per variant (a dtype, "f32" or "bf16"; a lowering of the U-Net's 1-D convolutions, "xla"
+  or "patches" = im2col + one matrix product, `rgbs_jax.models.conv.PATCHES_1D`; "unroll": ten
+  denoising steps per iteration of the sampling loop, `DiffusionConfig.sampler_unroll`):
            unet    ms per U-Net evaluation (one denoising step), against the floor (ratio = floor / ms)
            encode  ms of the fusion (2 cameras x T_o ResNet-18 passes), once per chunk
            DDPM-100 and DDIM-10: ms per action chunk (`Policy.predict_action_chunk`), median of R
@@ -25,6 +26,7 @@ kernel count, and the ten kernels that take longest. Timings exclude compilation
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import gzip
 import json
@@ -37,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches")
+VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll")
 
 
 def _median_ms(fn, runs: int) -> float:
@@ -66,8 +68,9 @@ def policy_config(res: int, size: str = "paper"):
 
 
 def _variant(name: str):
-    dtype = "bfloat16" if name.startswith("bf16") else "float32"
-    return dtype, name.endswith("_patches")
+    """(dtype, 1-D convs as patches, unrolled sampling loop) of a VARIANTS name."""
+    parts = name.split("_")
+    return ("bfloat16" if parts[0] == "bf16" else "float32"), "patches" in parts, "unroll" in parts
 
 
 def kernel_summary(trace_dir: str, calls: int) -> dict:
@@ -97,7 +100,7 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
                   size: str = "paper") -> dict:
     from rgbs_jax.models import conv, fusion as F
     from rgbs_jax.policy import Policy, count_params
-    dtype, patches = _variant(name)
+    dtype, patches, unroll = _variant(name)
     conv.PATCHES_1D = patches            # read when the functions below are traced
     pc = policy_config(res, size).with_dtype(dtype)
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
@@ -108,7 +111,7 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     variables = jax.block_until_ready(jax.jit(pol.inference_variables)(variables))
     head_params = variables["head"]["params"]
     unet_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(head_params))
-    out = {"variant": name, "dtype": dtype, "conv_1d": "patches" if patches else "xla",
+    out = {"variant": name, "dtype": dtype, "conv_1d": "patches" if patches else "xla", "unroll": unroll,
            "unet_params": count_params(head_params), "unet_weight_bytes": unet_bytes}
     g = jax.jit(lambda v, o: pol.encode(v, o))(variables, obs)
     x = jnp.zeros((1, pc.action_horizon, pc.action_dim), jnp.float32)
@@ -118,7 +121,10 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     out["encode_ms"] = _median_ms(lambda: encode(variables, obs), runs)
     key = jax.random.PRNGKey(1)
     for sampler, k in (("ddpm", 100), ("ddim", 10)):
-        pk = Policy(pc.with_sampler(sampler, k))
+        pk = pc.with_sampler(sampler, k)
+        if unroll:   # DDIM-10 whole, DDPM-100 ten steps per loop iteration
+            pk = pk.replace(head_config=dataclasses.replace(pk.head_config, sampler_unroll=10))
+        pk = Policy(pk)
         fn = jax.jit(pk.predict_action_chunk)
         label = f"{sampler.upper()}-{k}"
         out[f"{label}_ms"] = _median_ms(lambda: fn(variables, obs, key), runs)

@@ -156,12 +156,16 @@ def ddim_step(schedule: NoiseSchedule, model_output: Array, t: Array, prev_t: Ar
 def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Array],
                 x_init: Array, rng: Array, *, sampler: str = "ddpm",
                 num_inference_steps: int | None = None, eta: float = 0.0,
-                prediction_type: str = "epsilon", clip_range: float | None = 1.0) -> Array:
+                prediction_type: str = "epsilon", clip_range: float | None = 1.0,
+                unroll: int = 1) -> Array:
     """Run the reverse chain from x_init (pure noise, any shape) to a sample, in one lax.scan.
 
     Args:
       model_fn: (x_t (same shape as x_init), t int32 scalar) -> model output (same shape).
       sampler: "ddpm" or "ddim"; num_inference_steps (static) defaults to the training steps N.
+      unroll: steps per iteration of the compiled loop (`lax.scan`'s unroll; the same result):
+        more gives XLA whole chains of steps to schedule and launch at once, at the cost of
+        compilation time.
     Returns:
       The final sample, shape of x_init.
     """
@@ -186,7 +190,8 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
         noise = jax.random.normal(key, x.shape, x.dtype)
         return step(out, t, p, x, noise), None
 
-    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), keys))
+    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), keys),
+                        unroll=max(1, min(int(unroll), n)))
     return x
 
 
@@ -216,12 +221,13 @@ class DiffusionConfig(base.HeadConfig):
     num_inference_steps: int | None = None     # None: num_train_timesteps
     ddim_eta: float = 0.0
     dtype: str = "float32"                     # U-Net computation dtype (models.precision)
+    sampler_unroll: int = 1                    # denoising steps per iteration of the sampling loop
 
     def __post_init__(self):
         super().__post_init__()
         precision.check_dtype("DiffusionConfig", self.dtype)
         base.check_int_tuple(self, "down_dims")
-        for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps"):
+        for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps", "sampler_unroll"):
             base.check_positive_int(self, f)
         if self.kernel_size % 2 == 0:
             raise ValueError(f"DiffusionConfig.kernel_size must be odd (same padding), "
@@ -328,4 +334,5 @@ class DiffusionHead(base.Head):
             variables, x_t, jnp.full((B,), t, jnp.int32), cond)
         return sample_loop(self.schedule, model_fn, x, k_loop, sampler=c.sampler,
                            num_inference_steps=c.num_inference_steps, eta=c.ddim_eta,
-                           prediction_type=c.prediction_type, clip_range=self._clip)
+                           prediction_type=c.prediction_type, clip_range=self._clip,
+                           unroll=c.sampler_unroll)
