@@ -333,15 +333,15 @@ class Policy:
 
     def inference_variables(self, variables) -> dict:
         """`variables` as inference reads them: with a bfloat16 head (the diffusion U-Net, whose
-        weights every denoising step reads), its weight matrices stored in bfloat16 once
-        (`precision.cast_kernels`: half the bytes per step, exactly the actions of the float32
-        weights under the same config); else unchanged. The fusion, run once per chunk, keeps its
+        weights every denoising step reads), its convolution and dense weights stored in bfloat16
+        once (`precision.cast_layer_weights`: half the bytes per step, exactly the actions of the
+        float32 weights under the same config); else unchanged. The fusion, run once per chunk, keeps its
         float32 weights. Not for training: the optimizer keeps float32 master weights."""
         if getattr(self.config.head_config, "dtype", "float32") == "float32":
             return variables
         from rgbs_jax.models import precision
         params = self.params_of(variables)
-        head = precision.cast_kernels(params["head"], self.config.head_config.dtype)
+        head = precision.cast_layer_weights(params["head"], self.config.head_config.dtype)
         return self.with_params(variables, {"fusion": params["fusion"], "head": head})
 
     # -- parameters ---------------------------------------------------------------------------

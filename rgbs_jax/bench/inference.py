@@ -11,7 +11,7 @@ same run:
            bytes / s. The floor of one denoising step is the U-Net's weight bytes / that bandwidth
            (each step must read every weight once at batch 1).
   per variant (a dtype, "f32" or "bf16"; a lowering of the U-Net's 1-D convolutions, "xla"
-  or "patches" = im2col + one matrix product, `rgbs_jax.models.conv.PATCHES_1D`; "unroll": ten
+  or "patches" = im2col + one matrix product, `DiffusionConfig.conv1d`; "unroll": ten
   denoising steps per iteration of the sampling loop, `DiffusionConfig.sampler_unroll`):
            unet    ms per U-Net evaluation (one denoising step), against the floor (ratio = floor / ms)
            encode  ms of the fusion (2 cameras x T_o ResNet-18 passes), once per chunk
@@ -98,11 +98,11 @@ def kernel_summary(trace_dir: str, calls: int) -> dict:
 
 def bench_variant(name: str, res: int, runs: int, reference: dict | None, profile_dir: str | None,
                   size: str = "paper") -> dict:
-    from rgbs_jax.models import conv, fusion as F
+    from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy, count_params
     dtype, patches, unroll = _variant(name)
-    conv.PATCHES_1D = patches            # read when the functions below are traced
     pc = policy_config(res, size).with_dtype(dtype)
+    pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla"))
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
     obs = dict(obs, rgb=jax.random.uniform(jax.random.PRNGKey(3), obs["rgb"].shape),
                proprio=jax.random.normal(jax.random.PRNGKey(4), obs["proprio"].shape))
@@ -139,7 +139,6 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
                 for _ in range(5):
                     jax.block_until_ready(fn(variables, obs, key))
             out["profile"] = kernel_summary(d, 5)
-    conv.PATCHES_1D = False
     return out
 
 

@@ -71,10 +71,10 @@ def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: in
     return path
 
 
-def _bench_config(name: str, tmp: str, dtype: str | None = None):
-    """The preset `name` (networks computing in `dtype`, None: the preset's) with a synthetic
-    dataset of its image size written under `tmp` (once per preset)."""
-    sets = [f"runs_dir={tmp}", "name=bench"] + ([f"policy.dtype={dtype}"] if dtype else [])
+def _bench_config(name: str, tmp: str, dtype: str | None = None, extra_sets=()):
+    """The preset `name` (networks computing in `dtype`, None: the preset's; `extra_sets` as
+    `--set`) with a synthetic dataset of its image size written under `tmp` (once per preset)."""
+    sets = [f"runs_dir={tmp}", "name=bench"] + ([f"policy.dtype={dtype}"] if dtype else []) + list(extra_sets)
     cfg = load_config(name, sets=sets)
     ds = os.path.join(tmp, f"{name}.zarr")
     if not os.path.exists(ds):
@@ -87,16 +87,22 @@ BF16_PEAK = {"NVIDIA H100 80GB HBM3": 989.4e12, "NVIDIA H100": 989.4e12, "NVIDIA
 
 
 def step_flops(step_fn, *args) -> float | None:
-    """FLOPs of one call of the jitted `step_fn` from XLA's cost analysis of its lowered HLO
-    (forward, backward and optimizer: 2 per multiply-add), or None where XLA gives none."""
-    try:
-        cost = step_fn.lower(*args).cost_analysis()
-    except Exception:  # noqa: BLE001  (a backend without cost analysis: no MFU column)
-        return None
-    if isinstance(cost, (list, tuple)):
-        cost = cost[0] if cost else None
-    flops = (cost or {}).get("flops")
-    return float(flops) if flops else None
+    """FLOPs of one call of the jitted `step_fn` from XLA's cost analysis (forward, backward and
+    optimizer: 2 per multiply-add): of the lowered HLO where the backend analyses it (the CPU),
+    else of the compiled program (on the GPU; a hit in the persistent compilation cache once the
+    step has run). None where XLA gives none."""
+    lowered = step_fn.lower(*args)
+    for analyse in (lowered.cost_analysis, lambda: lowered.compile().cost_analysis()):
+        try:
+            cost = analyse()
+        except Exception:  # noqa: BLE001  (not analysed on this backend: try the next)
+            continue
+        if isinstance(cost, (list, tuple)):
+            cost = cost[0] if cost else None
+        flops = (cost or {}).get("flops")
+        if flops:
+            return float(flops)
+    return None
 
 
 def mfu(flops: float | None, steps_per_s: float, device_kind: str) -> float | None:
@@ -140,13 +146,13 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     policy, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
     holder = {"s": T.replicate(init_host, mesh)}
-    flops = step_flops(step_fn, holder["s"], dd, normalizer)
 
     def device_step():
         holder["s"], m = step_fn(holder["s"], dd, normalizer)
         return m["train/loss"]
 
     sec = _time(device_step, steps)
+    flops = step_flops(step_fn, holder["s"], dd, normalizer)
     kind = jax.devices()[0].device_kind
     speed = {"steps_per_s": 1 / sec, "flops_per_step": flops, "mfu": mfu(flops, 1 / sec, kind),
              "dtype": cfg.policy_config.dtype}
@@ -308,6 +314,8 @@ def main(argv=None) -> int:
                    help="instead: training and sharded evaluation on 1, 2, 4, ... local devices")
     p.add_argument("--dtypes", nargs="+", choices=("float32", "bfloat16"),
                    help="the networks' computation dtype(s) to measure (policy.dtype; default: the preset's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config overrides of every measured config (as python -m rgbs_jax.train)")
     p.add_argument("--no-host-baseline", action="store_true",
                    help="skip the host-loader baseline (one compilation fewer per config)")
     p.add_argument("--json", help="also write the results here")
@@ -334,7 +342,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for name in configs:
             for dtype in a.dtypes or [None]:
-                cfg, ds = _bench_config(name, tmp, dtype)
+                cfg, ds = _bench_config(name, tmp, dtype, a.set)
                 label = f"{name} {cfg.policy_config.dtype}"
                 r = {}
                 if a.skip_train:

@@ -28,10 +28,6 @@ from jax import lax
 
 # Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
 ENABLED = True
-# Also read at trace time: compute 1-D convolutions (the diffusion U-Net's) as patches x kernel on
-# every backend, not only where the input is shorter than the window on the CPU. A knob of
-# `rgbs_jax.bench.inference`, which measures both lowerings on the GPU.
-PATCHES_1D = False
 
 
 def _trivial(dilation) -> bool:
@@ -82,14 +78,15 @@ def dilate(x, factors: Sequence[int]):
 
 def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
                          dimension_numbers=None, feature_group_count=1, batch_group_count=1,
-                         precision=None, preferred_element_type=None):
+                         precision=None, preferred_element_type=None, *, always_patches=False):
     """`lax.conv_general_dilated`, computed by `conv_patches` where that is faster (module
     docstring): on the CPU, an input smaller than the window, or a dilated input (a transposed
-    convolution, whose gradient XLA's CPU backend computes 10-25x slower than this)."""
+    convolution, whose gradient XLA's CPU backend computes 10-25x slower than this); with
+    `always_patches`, on every backend (`ConvPatches`)."""
     plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
              and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
-             and ENABLED and (jax.default_backend() == "cpu" or (PATCHES_1D and lhs.ndim == 3)))
-    if plain and PATCHES_1D and lhs.ndim == 3 and _trivial(lhs_dilation):
+             and ENABLED and (jax.default_backend() == "cpu" or always_patches))
+    if plain and always_patches and _trivial(lhs_dilation):
         return conv_patches(lhs, rhs, window_strides, padding, precision, preferred_element_type)
     if plain and not _trivial(lhs_dilation):
         return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision,
@@ -102,6 +99,11 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
 
 
 Conv = functools.partial(nn.Conv, conv_general_dilated=conv_general_dilated)
+# The same layer computed as patches x kernel on every backend: one matrix product per convolution.
+# The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run 1.7x faster
+# so on an H200 in bfloat16 than through cuDNN (bench/RESULTS.md, `DiffusionConfig.conv1d`).
+ConvPatches = functools.partial(
+    nn.Conv, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
 
 
 class ConvTranspose(nn.Module):
@@ -117,6 +119,7 @@ class ConvTranspose(nn.Module):
     kernel_init: Any = nn.initializers.lecun_normal()
     bias_init: Any = nn.initializers.zeros_init()
     dtype: Any = None  # computation dtype (None: promote input and kernel, as flax)
+    always_patches: bool = False  # as `ConvPatches`: patches x kernel on every backend
 
     @nn.compact
     def __call__(self, x):
@@ -126,7 +129,8 @@ class ConvTranspose(nn.Module):
         x, kernel, bias = nn.dtypes.promote_dtype(x, kernel, bias, dtype=self.dtype)
         dn = lax.conv_dimension_numbers(x.shape, kernel.shape, _FLAX_DIMS[n])
         y = conv_general_dilated(x, kernel, (1,) * n, tuple(tuple(p) for p in self.padding),
-                                 lhs_dilation=tuple(self.strides), dimension_numbers=dn)
+                                 lhs_dilation=tuple(self.strides), dimension_numbers=dn,
+                                 always_patches=self.always_patches)
         if bias is not None:
             y = y + bias
         return y

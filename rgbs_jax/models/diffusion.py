@@ -31,7 +31,7 @@ import numpy as np
 from envs.robot import constants as rc
 from rgbs_jax.models import head_base as base
 from rgbs_jax.models import precision
-from rgbs_jax.models.unet1d import ConditionalUnet1D
+from rgbs_jax.models.unet1d import CONV1D, ConditionalUnet1D
 
 Array = jax.Array
 
@@ -222,10 +222,14 @@ class DiffusionConfig(base.HeadConfig):
     ddim_eta: float = 0.0
     dtype: str = "float32"                     # U-Net computation dtype (models.precision)
     sampler_unroll: int = 1                    # denoising steps per iteration of the sampling loop
+    conv1d: str = "xla"                        # "xla" | "patches": how the U-Net's convs are computed
 
     def __post_init__(self):
         super().__post_init__()
         precision.check_dtype("DiffusionConfig", self.dtype)
+        if self.conv1d not in CONV1D:
+            raise ValueError(f"DiffusionConfig.conv1d must be one of {list(CONV1D)}, got "
+                             f"conv1d={self.conv1d!r}")
         base.check_int_tuple(self, "down_dims")
         for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps", "sampler_unroll"):
             base.check_positive_int(self, f)
@@ -280,7 +284,8 @@ class DiffusionHead(base.Head):
         self.module = ConditionalUnet1D(
             input_dim=c.action_dim, down_dims=c.down_dims, kernel_size=c.kernel_size,
             n_groups=c.n_groups, step_embed_dim=c.step_embed_dim,
-            cond_predict_scale=c.cond_predict_scale, dtype=precision.array_dtype(c.dtype))
+            cond_predict_scale=c.cond_predict_scale, dtype=precision.array_dtype(c.dtype),
+            conv1d=c.conv1d)
         self.schedule = NoiseSchedule.create(c.num_train_timesteps, c.beta_schedule,
                                              c.beta_start, c.beta_end)
 

@@ -8,18 +8,17 @@ weights, gradients and optimizer state (the cast sits inside the differentiated 
 gradient of a float32 parameter is float32). Norm statistics, the spatial softmax, the loss and the
 diffusion scheduler stay float32.
 
-For inference, `cast_kernels` stores the weight matrices ("kernel" leaves: convolutions and dense
-layers, all but a few kilobytes of a network) in bfloat16 once, halving what each denoising step
-reads. Those layers cast their kernels to bfloat16 anyway, so the result equals the bfloat16
-forward pass of the float32 weights exactly; biases and norm scales stay float32 (a norm applies
-its scale in float32).
+For inference, `cast_layer_weights` stores the convolution and dense weights (kernels and their
+biases: all but a few kilobytes of a network) in bfloat16 once, halving what each denoising step
+reads and sparing the per-step casts. Those layers cast them to bfloat16 anyway, so the result
+equals the bfloat16 forward pass of the float32 weights exactly; norm scales and biases stay
+float32 (a norm applies them in float32).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
-import jax
 import jax.numpy as jnp
 
 DTYPES = ("float32", "bfloat16")
@@ -38,14 +37,19 @@ def array_dtype(name: str):
     return _ARRAY_DTYPES[name]
 
 
-def cast_kernels(tree: Any, name: str) -> Any:
-    """Every floating leaf named "kernel" in the nested dicts `tree` cast to the dtype `name`;
-    other leaves (biases, norm scales, integers) unchanged."""
+def cast_layer_weights(tree: Any, name: str) -> Any:
+    """The weights that layers cast to their computation dtype, cast to the dtype `name` once: in
+    the nested dicts `tree`, every floating "kernel" leaf and the "bias" beside it (convolutions
+    and dense layers cast both). Norm layers' "scale" / "bias" (no kernel beside them: applied in
+    float32) and other leaves are unchanged."""
     dt = array_dtype(name)
 
-    def cast(path, x):
-        last = path[-1] if path else None
-        is_kernel = getattr(last, "key", None) == "kernel"
-        return x.astype(dt) if is_kernel and jnp.issubdtype(jnp.result_type(x), jnp.floating) else x
+    def walk(node):
+        if not isinstance(node, Mapping):
+            return node
+        layer = "kernel" in node
+        return {k: (v.astype(dt) if layer and k in ("kernel", "bias")
+                    and jnp.issubdtype(jnp.result_type(v), jnp.floating) else walk(v))
+                for k, v in node.items()}
 
-    return jax.tree_util.tree_map_with_path(cast, tree)
+    return walk(tree)

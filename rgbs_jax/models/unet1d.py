@@ -35,12 +35,19 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from rgbs_jax.models.conv import Conv, ConvTranspose
+from rgbs_jax.models.conv import Conv, ConvPatches, ConvTranspose
 
 Array = jax.Array
 
 # PyTorch's GroupNorm epsilon (flax's default is 1e-6).
 _GN_EPS = 1e-5
+CONV1D = ("xla", "patches")   # how the 1-D convolutions are computed (`ConditionalUnet1D.conv1d`)
+
+
+def _conv_cls(conv1d: str):
+    if conv1d not in CONV1D:
+        raise ValueError(f"conv1d must be one of {CONV1D}, got {conv1d!r}")
+    return Conv if conv1d == "xla" else ConvPatches
 
 
 def mish(x: Array) -> Array:
@@ -66,11 +73,13 @@ class Conv1dBlock(nn.Module):
     kernel_size: int
     n_groups: int = 8
     dtype: Any = jnp.float32
+    conv1d: str = "xla"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         p = self.kernel_size // 2
-        x = Conv(self.features, (self.kernel_size,), padding=((p, p),), dtype=self.dtype)(x)
+        x = _conv_cls(self.conv1d)(self.features, (self.kernel_size,), padding=((p, p),),
+                                   dtype=self.dtype, name="Conv_0")(x)
         x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS, dtype=self.dtype)(x)
         return mish(x)
 
@@ -86,10 +95,11 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int = 8
     cond_predict_scale: bool = True
     dtype: Any = jnp.float32
+    conv1d: str = "xla"
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype)(x)
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, self.conv1d)(x)
         n = 2 * self.features if self.cond_predict_scale else self.features
         embed = nn.Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))[:, None, :]  # (B, 1, n)
         if self.cond_predict_scale:
@@ -98,8 +108,8 @@ class ConditionalResidualBlock1D(nn.Module):
             out = scale * out + bias
         else:
             out = out + embed
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype)(out)
-        res = x if x.shape[-1] == self.features else Conv(
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, self.conv1d)(out)
+        res = x if x.shape[-1] == self.features else _conv_cls(self.conv1d)(
             self.features, (1,), dtype=self.dtype, name="residual_conv")(x)
         return out + res
 
@@ -115,6 +125,8 @@ class ConditionalUnet1D(nn.Module):
       step_embed_dim: diffusion-step embedding width, paper 128.
       cond_predict_scale: FiLM with scale and bias (True) or bias only.
       dtype: computation dtype (module docstring); the output is float32.
+      conv1d: "xla" (lax's convolution: cuDNN on a GPU) or "patches" (patches x kernel, one matrix
+        product per convolution, `rgbs_jax.models.conv.ConvPatches`); the same parameters.
     """
 
     input_dim: int
@@ -124,6 +136,7 @@ class ConditionalUnet1D(nn.Module):
     step_embed_dim: int = 128
     cond_predict_scale: bool = True
     dtype: Any = jnp.float32
+    conv1d: str = "xla"
 
     @nn.compact
     def __call__(self, sample: Array, timestep: Array, global_cond: Array) -> Array:
@@ -143,7 +156,8 @@ class ConditionalUnet1D(nn.Module):
         cond = jnp.concatenate([emb, global_cond.reshape(B, -1).astype(dt)], axis=-1)
 
         block = lambda f, name: ConditionalResidualBlock1D(  # noqa: E731
-            f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt, name=name)
+            f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt, self.conv1d, name=name)
+        conv = _conv_cls(self.conv1d)
         x = sample.astype(dt)
         skips = []
         for i, dim in enumerate(self.down_dims):
@@ -151,7 +165,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"down_{i}_res_1")(x, cond)
             skips.append(x)
             if i < n_down - 1:
-                x = Conv(dim, (3,), strides=(2,), padding=((1, 1),), dtype=dt, name=f"down_{i}_pool")(x)
+                x = conv(dim, (3,), strides=(2,), padding=((1, 1),), dtype=dt, name=f"down_{i}_pool")(x)
         mid = self.down_dims[-1]
         x = block(mid, "mid_0")(x, cond)
         x = block(mid, "mid_1")(x, cond)
@@ -162,6 +176,7 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"up_{j}_res_1")(x, cond)
             # torch ConvTranspose1d(dim, dim, 4, stride 2, padding 1): lax padding k - 1 - p = 2.
             x = ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),), dtype=dt,
-                              name=f"up_{j}_upsample")(x)
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, name="final_block")(x)
-        return Conv(self.input_dim, (1,), dtype=dt, name="final_conv")(x).astype(jnp.float32)
+                              always_patches=self.conv1d == "patches", name=f"up_{j}_upsample")(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, self.conv1d,
+                        name="final_block")(x)
+        return conv(self.input_dim, (1,), dtype=dt, name="final_conv")(x).astype(jnp.float32)

@@ -91,11 +91,12 @@ def test_inference_variables_cast_once_same_actions(setup):
     pol = Policy(pc16.with_sampler("ddim", 5))
     vi = pol.inference_variables(v32)
     head = jax.tree_util.tree_leaves_with_path(vi["head"]["params"])
-    assert {x.dtype for p, x in head if p[-1].key == "kernel"} == {jnp.dtype(jnp.bfloat16)}
-    assert {x.dtype for p, x in head if p[-1].key != "kernel"} == {jnp.dtype(jnp.float32)}
+    norm = lambda p: "GroupNorm" in p[-2].key  # noqa: E731
+    assert {x.dtype for p, x in head if not norm(p)} == {jnp.dtype(jnp.bfloat16)}
+    assert {x.dtype for p, x in head if norm(p)} == {jnp.dtype(jnp.float32)}
     assert {x.dtype for x in jax.tree_util.tree_leaves(vi["fusion"])} == {jnp.dtype(jnp.float32)}
-    kernel_bytes = sum(x.size * x.dtype.itemsize for p, x in head if p[-1].key == "kernel")
-    assert kernel_bytes > 0.95 * sum(x.size * x.dtype.itemsize for _, x in head)
+    cast_bytes = sum(x.size * x.dtype.itemsize for p, x in head if not norm(p))
+    assert cast_bytes > 0.95 * sum(x.size * x.dtype.itemsize for _, x in head)
     key = jax.random.PRNGKey(5)
     act_cast = jax.jit(pol.predict_action_chunk)(vi, obs, key)
     act_master = jax.jit(pol.predict_action_chunk)(v32, obs, key)
@@ -105,8 +106,10 @@ def test_inference_variables_cast_once_same_actions(setup):
     assert Policy(tiny_config("dp", "rgbs")).inference_variables(v32) is v32
 
 
-def test_cast_kernels_only_kernels():
-    tree = {"Dense_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)}, "n": jnp.arange(3)}
-    out = precision.cast_kernels(tree, "bfloat16")
-    assert out["Dense_0"]["kernel"].dtype == jnp.bfloat16
-    assert out["Dense_0"]["bias"].dtype == jnp.float32 and out["n"].dtype == tree["n"].dtype
+def test_cast_layer_weights_leaves_norms_and_integers():
+    tree = {"Dense_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)}, "n": jnp.arange(3),
+            "GroupNorm_0": {"scale": jnp.ones(3), "bias": jnp.zeros(3)}}
+    out = precision.cast_layer_weights(tree, "bfloat16")
+    assert out["Dense_0"]["kernel"].dtype == out["Dense_0"]["bias"].dtype == jnp.bfloat16
+    assert out["GroupNorm_0"]["scale"].dtype == out["GroupNorm_0"]["bias"].dtype == jnp.float32
+    assert out["n"].dtype == tree["n"].dtype

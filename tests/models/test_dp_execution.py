@@ -1,0 +1,46 @@
+"""DP execution options change how the network is compiled, not its result:
+`DiffusionConfig.sampler_unroll` (steps per iteration of the sampling loop) and
+`DiffusionConfig.conv1d` (the U-Net's convolutions through lax or as patches x kernel)."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from rgbs_jax.models import fusion as F
+from rgbs_jax.policy import Policy, tiny_config
+
+
+@pytest.mark.parametrize("sampler,steps,unroll", [("ddim", 4, 4), ("ddpm", 6, 3)])
+def test_unrolled_loop_gives_the_same_actions(sampler, steps, unroll):
+    pc = tiny_config("dp", "rgbs").with_sampler(sampler, steps)
+    obs = F.example_obs(pc.fusion, batch=2, obs_steps=pc.obs_horizon)
+    v = Policy(pc).init(jax.random.PRNGKey(0), obs)
+    key = jax.random.PRNGKey(1)
+    a = jax.jit(Policy(pc).predict_action_chunk)(v, obs, key)
+    pu = pc.replace(head_config=dataclasses.replace(pc.head_config, sampler_unroll=unroll))
+    b = jax.jit(Policy(pu).predict_action_chunk)(v, obs, key)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)  # XLA fuses the unrolled steps differently: float rounding only
+
+
+def test_sampler_unroll_is_validated():
+    hc = tiny_config("dp", "rgbs").head_config
+    with pytest.raises(ValueError, match="sampler_unroll"):
+        dataclasses.replace(hc, sampler_unroll=0)
+
+
+def test_conv1d_patches_same_parameters_and_output():
+    import jax.numpy as jnp
+    from rgbs_jax.models.unet1d import ConditionalUnet1D
+    kw = dict(input_dim=5, down_dims=(16, 32, 64), kernel_size=5, n_groups=8, step_embed_dim=16)
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 5))
+    t, g = jnp.array([0, 7, 50]), jax.random.normal(jax.random.PRNGKey(1), (3, 12))
+    xla, patches = ConditionalUnet1D(**kw), ConditionalUnet1D(**kw, conv1d="patches")
+    v = xla.init(jax.random.PRNGKey(2), x, t, g)
+    v2 = patches.init(jax.random.PRNGKey(2), x, t, g)
+    assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(v2)
+    a, b = xla.apply(v, x, t, g), patches.apply(v, x, t, g)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="conv1d"):
+        dataclasses.replace(tiny_config("dp", "rgbs").head_config, conv1d="cudnn")
