@@ -278,6 +278,39 @@ def replicate(tree, mesh: Mesh):
     return jax.device_put(tree, NamedSharding(mesh, P()))
 
 
+# ----------------------------------------------------------------------------- several seeds at once
+
+def seed_states(cfg: TrainConfig, policy, dd, normalizer, seeds) -> tuple[TrainState, optax.GradientTransformation]:
+    """The initial TrainStates of `seeds` (each exactly `init_train_state` with
+    PRNGKey(seed)) stacked on a leading seed axis: parameters, optimizer state, EMA and the key
+    that samples each seed's batches. One optimizer serves all (it holds no per-seed data)."""
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct ints, at least one; got {seeds}")
+    states, tx = [], None
+    for s in seeds:
+        st, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(s))
+        states.append(st)
+    return stack_states(states), tx
+
+
+def stack_states(states) -> TrainState:
+    """TrainStates (same structure) -> one with a leading axis of len(states)."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
+def unstack_state(state: TrainState, i: int) -> TrainState:
+    """Seed i of a stacked TrainState: a TrainState like one run's (checkpoint, export, evaluate)."""
+    return jax.tree_util.tree_map(lambda x: x[i], state)
+
+
+def make_seeds_step(step_fn: Callable) -> Callable:
+    """`make_train_step`'s pure step over a stacked state: every seed takes one step on its own
+    batch (sampled with its own key) from the shared dataset and normalizer, in one program
+    (`jax.vmap` over the seed axis). Metrics come back with the seed axis."""
+    return jax.vmap(step_fn, in_axes=(0, None, None))
+
+
 # ----------------------------------------------------------------------------- the job
 
 def ensure_dataset(cfg: TrainConfig) -> str:

@@ -4,6 +4,7 @@
                                    [--eval-worlds W] [--eval-steps T] [--latency-runs R] [--skip-eval]
                                    [--no-host-baseline] [--json OUT]
     python -m rgbs_jax.bench.train --scaling [--configs paper] [--eval-worlds W_PER_DEVICE]
+    python -m rgbs_jax.bench.train --seeds 1 2 3 4 [--configs gpu] [--train-steps N]
 
 Per config ("cpu": the CPU preset; "paper": the paper's DP, Table 6; default both on a GPU, "cpu"
 only on a CPU), on the default device(s), each against a baseline measured in the same run:
@@ -16,6 +17,10 @@ only on a CPU), on the default device(s), each against a baseline measured in th
             touch, render only): ratio = with policy / physics only (<= 1: the policy's cost).
   latency   ms per action chunk (batch 1, median of R runs) of DP sampling with DDPM-100 and DDIM-10
             vs. the paper's 85 ms per step on an RTX 4090: ratio = 85 / ours (> 1: faster).
+
+`--seeds K ...`: training steps/s of K seeds in one program (parameters, optimizer state and
+sampling keys on a leading seed axis, `train.make_seeds_step`) against K sequential runs of one
+seed's step, measured in the same run (issue 14).
 
 `--scaling` (several devices): training steps/s at the config's global batch on 1, 2, 4, ... of
 the local devices (speed-up and efficiency = speed-up / devices against 1 device in the same run)
@@ -181,6 +186,37 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
             "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
 
 
+def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
+    """Training steps/s of K seeds in one program (`train.make_seeds_step`, the seed axis vmapped)
+    against one seed's step, measured in the same run: K sequential runs take K / (one run's
+    steps/s) per step; ratio = that / the K-seed step's time (> 1: the seed axis saves time)."""
+    from rgbs_jax.policy import Policy
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    mesh = T.make_mesh(None)
+    dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
+    policy = Policy(cfg.policy_config)
+    rows, single = [], None
+    for k in ks:
+        state, tx = T.seed_states(cfg, policy, dd, normalizer, range(k))
+        step = T.make_train_step(cfg, policy, tx, mesh)
+        fn = jax.jit(T.make_seeds_step(step), donate_argnums=(0,))
+        holder = {"s": T.replicate(state, mesh)}
+
+        def run():
+            holder["s"], m = fn(holder["s"], dd, normalizer)
+            return m["train/loss"]
+
+        sec = _time(run, steps)
+        if single is None:
+            single = sec / k
+        rows.append({"seeds": k, "step_s": sec, "seed_steps_per_s": k / sec,
+                     "sequential_step_s": k * single, "ratio": k * single / sec})
+        print(f"[seeds] {k} seed(s): {k / sec:.2f} seed-steps/s ({1 / sec:.2f} steps/s); "
+              f"{k} sequential runs: {1 / single:.2f} seed-steps/s; ratio {k * single / sec:.2f}x", flush=True)
+        del holder
+    return rows
+
+
 def initial_variables(cfg, dataset: str):
     """Freshly initialised EMA variables and the dataset's normalizer, without a training step
     (`--skip-train`: evaluation throughput does not depend on the weights' values)."""
@@ -318,8 +354,32 @@ def main(argv=None) -> int:
                    help="config overrides of every measured config (as python -m rgbs_jax.train)")
     p.add_argument("--no-host-baseline", action="store_true",
                    help="skip the host-loader baseline (one compilation fewer per config)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="K",
+                   help="instead: K seeds trained in one program (the seed axis vmapped) against "
+                        "K sequential runs, for each K given (issue 14)")
     p.add_argument("--json", help="also write the results here")
     a = p.parse_args(argv)
+    if a.seeds:
+        if min(a.seeds) < 1:
+            p.error(f"--seeds must be >= 1, got {a.seeds}")
+        dev = jax.devices()[0]
+        print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+        gpu = jax.default_backend() != "cpu"
+        out = {"device": dev.device_kind, "configs": {}}
+        with tempfile.TemporaryDirectory() as tmp:
+            for name in a.configs or (["gpu"] if gpu else ["cpu"]):
+                cfg, ds = _bench_config(name, tmp, (a.dtypes or [None])[0], a.set)
+                out["configs"][name] = bench_seeds(cfg, ds, a.train_steps, sorted(set([1] + a.seeds)))
+        print("\n| config | seeds K | seed-steps/s | K sequential runs, seed-steps/s | ratio |")
+        print("|---|---:|---:|---:|---:|")
+        for name, rows in out["configs"].items():
+            for r in rows:
+                print(f"| {name} | {r['seeds']} | {r['seed_steps_per_s']:.2f} | {1 / (r['sequential_step_s'] / r['seeds']):.2f} | "
+                      f"{r['ratio']:.2f}x |")
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(out, f, indent=2)
+        return 0
     if a.scaling:
         dev = jax.devices()[0]
         print(f"device: {len(jax.local_devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
