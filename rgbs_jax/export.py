@@ -1,7 +1,8 @@
 """Trained policy -> one self-contained deployment artifact (`rgbs_jax.runtime` loads it).
 
     python -m rgbs_jax.export --checkpoint RUN_OR_STEP_DIR --out policy.rgbs [--sampler ddim
-        --steps 10] [--constant-sigma 8] [--platforms cpu,cuda]
+        --steps 10] [--constant-sigma 8] [--platforms cpu,cuda] [--dtype bfloat16]
+        [--conv1d patches]
 
 The artifact (format in `rgbs_jax.runtime.artifact`) holds the policy's whole inference step as a
 `jax.export` function (StableHLO, lowered for CPU and CUDA), its EMA weights and normalization
@@ -215,7 +216,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                   augment=None, sampler: str | None = None,
                   num_inference_steps: int | None = None, constant_sigma: float | None = None,
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
-                  joint_ranges=None, extra: Mapping[str, Any] | None = None) -> dict:
+                  joint_ranges=None, extra: Mapping[str, Any] | None = None,
+                  dtype: str | None = None, conv1d: str | None = None) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -235,6 +237,12 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
       joint_ranges: optional (22, 2) joint limits (rad, JOINT_NAMES order, e.g.
         `rgbs_jax.sim.model.joint_ranges(mj_model)`); the runtime refuses readings outside them.
       extra: JSON-able additions to the manifest (e.g. the checkpoint's step).
+      dtype: "float32" | "bfloat16": the networks' computation dtype in the artifact (default:
+        the policy's). With bfloat16 the function takes the U-Net's layer weights in bfloat16
+        (`Policy.inference_variables`); params.npz keeps the float32 weights and the runtime casts
+        them once when it loads the file.
+      conv1d: "xla" | "patches": how the diffusion U-Net's convolutions are computed (default:
+        the policy's; "patches" is the faster one at batch 1 on a GPU, bench/RESULTS.md).
     """
     from rgbs_jax.data.augment import AugmentConfig, crop_size
     from rgbs_jax.policy import Policy
@@ -262,8 +270,16 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                              f"{joint_ranges.tolist()}")
         joint_ranges = joint_ranges.tolist()
     policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
+    if dtype is not None:
+        policy_config = policy_config.with_dtype(dtype)
+    if conv1d is not None:
+        if policy_config.head != "dp":
+            raise ValueError(f"conv1d={conv1d!r} applies to the diffusion head only; head={policy_config.head!r}")
+        policy_config = policy_config.replace(
+            head_config=dataclasses.replace(policy_config.head_config, conv1d=conv1d))
     policy = Policy(policy_config)
-    weights = flatten_variables(variables)
+    stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
+    weights = flatten_variables(policy.inference_variables(variables))   # what the function takes
     norm = normalizer_arrays(normalizer)
     sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
     if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
@@ -274,7 +290,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                                                 sigma_max=float(sigma_c))}
     specs = input_specs(policy_config, weights, norm, num_cameras=len(camera_names),
                         image_size=image_size)
-    members = {art.PARAMS: art.npz_bytes({**weights, **norm})}
+    # the runtime casts params.npz's float32 to the function's input dtypes once, at load
+    members = {art.PARAMS: art.npz_bytes({**stored, **norm})}
     for v in variants:
         fn = make_inference_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
                                image_size=image_size, augment=augment)
@@ -357,9 +374,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--constant-sigma", type=float, default=None,
                    help="width of the constant-width variant (px at 224; default sigma_min)")
     p.add_argument("--platforms", default=",".join(PLATFORMS), help="comma-separated")
+    p.add_argument("--dtype", choices=("float32", "bfloat16"), default=None,
+                   help="computation dtype of the networks in the artifact (default: the run's)")
+    p.add_argument("--conv1d", choices=("xla", "patches"), default=None,
+                   help="how the diffusion U-Net's convolutions are computed (default: the run's)")
     a = p.parse_args(argv)
     m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
-                          constant_sigma=a.constant_sigma,
+                          constant_sigma=a.constant_sigma, dtype=a.dtype, conv1d=a.conv1d,
                           platforms=tuple(s for s in a.platforms.split(",") if s))
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
           f"variants {m['variants']}, platforms {m['platforms']}, checksum {m['checksum'][:12]}")

@@ -206,3 +206,54 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     np.testing.assert_allclose(got["saliency"], np.asarray(sal), atol=2e-4)
     np.testing.assert_allclose(got["action"], np.asarray(want), atol=2e-4, rtol=1e-4)
     assert got["action"].shape == (pc.n_action_steps, 22)
+
+
+def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
+    """--dtype bfloat16 --conv1d patches: params.npz keeps the float32 weights, the function takes
+    the U-Net's layer weights in bfloat16 (the runtime casts once at load), and the exported step
+    gives the in-process bfloat16 policy's actions for the same key."""
+    from rgbs_jax import export as E
+    from rgbs_jax.data.augment import AugmentConfig
+    from rgbs_jax.policy import Policy, tiny_config
+    from rgbs_jax.runtime import artifact as art
+    from rgbs_jax.runtime.policy import _as_input_dtypes
+    from rgbs_jax.saliency.config import SaliencyConfig
+    _, chain = model_and_chain
+    pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
+    variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
+    sal = SaliencyConfig()
+    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
+                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
+                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",),
+                        dtype="bfloat16", conv1d="patches")
+    assert m["policy_config"]["head_config"]["dtype"] == "bfloat16"
+    assert m["policy_config"]["head_config"]["conv1d"] == "patches"
+    _, members = art.read_artifact(tmp_path / "dp.rgbs")
+    arrays = art.load_npz(members[art.PARAMS])
+    flat = E.flatten_variables(variables)
+    for k, v in flat.items():   # stored losslessly, in numpy's own float32
+        assert arrays[k].dtype == np.float32
+        np.testing.assert_array_equal(arrays[k], v)
+    exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
+    weights = _as_input_dtypes(exp, {k: v for k, v in arrays.items() if k.startswith("params/")})
+    bf16 = {k for k, v in weights.items() if v.dtype == jnp.bfloat16}
+    assert bf16 and all(k.startswith("params/head/") for k in bf16)
+    assert not any("GroupNorm" in k for k in bf16)
+    norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
+    rs = np.random.default_rng(1)
+    T = pc.obs_horizon
+    obs = {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
+           "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
+           "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
+           "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
+           "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
+           "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+    key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
+    out = exp.call(weights, norm, obs, key)
+    pc16 = pc.with_dtype("bfloat16").replace(
+        head_config=__import__("dataclasses").replace(pc.with_dtype("bfloat16").head_config, conv1d="patches"))
+    pol16 = Policy(pc16)
+    fn = E.make_inference_fn(pol16, chain=chain, saliency_config=sal, image_size=64,
+                             augment=AugmentConfig(kind="none"))
+    ref = jax.jit(fn)(E.flatten_variables(pol16.inference_variables(variables)), norm, obs, key)
+    np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)

@@ -1,6 +1,7 @@
 """Latency of the deployed policy vs the same inference step run in-process (not a test).
 
     python -m rgbs_jax.bench.runtime [--size tiny|paper] [--steps 10] [--iters 20]
+                                     [--dtype bfloat16] [--conv1d patches]
 
 Exports a policy with random weights, loads it with `RuntimePolicy` and times, per prediction:
 
@@ -18,6 +19,7 @@ for the baseline; the runtime itself does not.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import statistics
@@ -39,7 +41,8 @@ def _median_ms(fn, iters: int) -> float:
     return statistics.median(times)
 
 
-def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480)) -> dict:
+def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
+        dtype: str = "float32", conv1d: str = "xla") -> dict:
     from envs.robot import constants as rc
     from envs.tasks import get_task
     from rgbs_jax import export
@@ -55,7 +58,10 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
           paper_config("dp", "rgbs", norm="group"))
     pc = pc.with_sampler("ddim", steps, strict=True)
     S = pc.fusion.image_size[0]
-    policy = Policy(pc)
+    # the baseline runs the policy exactly as the artifact does (`export_policy(dtype, conv1d)`)
+    run_pc = pc.with_dtype(dtype)
+    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d))
+    policy = Policy(run_pc)
     T, C = pc.obs_horizon, pc.fusion.num_cameras
     example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
                "proprio": jnp.zeros((1, T, 22)), "tactile": jnp.zeros((1, T, 44))}
@@ -72,7 +78,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
         path = os.path.join(tmp, "bench.rgbs")
         export.export_policy(pc, variables, nz, task="pick_place", saliency_config=sal,
                              image_size=S, camera_names=rc.CAMERA_NAMES[:C], kinematic_chain=chain,
-                             out_path=path, variants=("force",))
+                             out_path=path, variants=("force",), dtype=dtype, conv1d=conv1d)
         w, h = native
         Tcb = np.eye(4)
         Tcb[:3, 3] = [0.0, 0.0, 1.0]
@@ -87,7 +93,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
     key = np.asarray(jax.random.PRNGKey(0))
     fn = jax.jit(export.make_inference_fn(policy, chain=chain, saliency_config=sal, image_size=S,
                                           augment=AugmentConfig(kind="none")))
-    weights = jax.device_put(export.flatten_variables(variables))
+    weights = jax.device_put(export.flatten_variables(policy.inference_variables(variables)))
     norm = jax.device_put(export.normalizer_arrays(nz))
     obs = {"rgb": rgb, "joints": q, "tactile": tac, **rt._cams}
     base = _median_ms(lambda: fn(weights, norm, obs, key), iters)
@@ -96,7 +102,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480))
                             for n in rc.CAMERA_NAMES[:C]},
                  "arm": np.rad2deg(rc.ARM_HOME), "hand": np.full(16, math.pi), "tactile": tac[0]}
     act = _median_ms(lambda: rt.act(robot_obs).q, iters)
-    res = {"backend": jax.default_backend(), "size": size, "ddim_steps": steps,
+    res = {"backend": jax.default_backend(), "size": size, "ddim_steps": steps, "dtype": dtype, "conv1d": conv1d,
            "baseline_ms": base, "exported_ms": exported, "act_ms": act,
            "exported_over_baseline": exported / base, "act_over_baseline": act / base}
     return res
@@ -107,9 +113,14 @@ def main(argv=None) -> None:
     p.add_argument("--size", choices=("tiny", "paper"), default="tiny")
     p.add_argument("--steps", type=int, default=10, help="DDIM steps")
     p.add_argument("--iters", type=int, default=20)
+    p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32",
+                   help="the artifact's computation dtype (export --dtype)")
+    p.add_argument("--conv1d", choices=("xla", "patches"), default="xla",
+                   help="the U-Net's convolutions in the artifact (export --conv1d)")
     a = p.parse_args(argv)
-    r = run(a.size, a.steps, a.iters)
-    print(f"backend {r['backend']}, {r['size']} DP rgbs, DDIM {r['ddim_steps']} steps, median of {a.iters}")
+    r = run(a.size, a.steps, a.iters, dtype=a.dtype, conv1d=a.conv1d)
+    print(f"backend {r['backend']}, {r['size']} DP rgbs ({r['dtype']}, conv1d {r['conv1d']}), DDIM "
+          f"{r['ddim_steps']} steps, median of {a.iters}")
     print(f"  baseline (in-process jit)   {r['baseline_ms']:9.2f} ms")
     print(f"  exported (RuntimePolicy.infer) {r['exported_ms']:6.2f} ms   ratio {r['exported_over_baseline']:.3f}")
     print(f"  act (+ 640x480 preprocessing)  {r['act_ms']:6.2f} ms   ratio {r['act_over_baseline']:.3f}")

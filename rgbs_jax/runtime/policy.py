@@ -150,6 +150,18 @@ def _backend_platform() -> str:
     return {"gpu": "cuda"}.get(b, b)
 
 
+def _as_input_dtypes(exported, weights: dict) -> dict:
+    """`weights` (params.npz stores float32) cast once to the dtypes the exported function takes
+    (bfloat16 for the layers of a policy exported with dtype="bfloat16")."""
+    (avals, *_), _ = jax.tree_util.tree_unflatten(exported.in_tree, exported.in_avals)
+    out = {}
+    for k, v in weights.items():
+        if k not in avals:
+            raise ValueError(f"the artifact's params.npz holds {k!r}, which its function does not take")
+        out[k] = np.asarray(v).astype(avals[k].dtype) if v.dtype != avals[k].dtype else v
+    return out
+
+
 class RuntimePolicy:
     """A deployed policy (see module docstring).
 
@@ -193,7 +205,8 @@ class RuntimePolicy:
             raise RuntimeError(f"the artifact was exported for {list(self._exported.platforms)}, "
                                f"this process runs on {here!r}")
         arrays = art.load_npz(members[art.PARAMS])
-        self._weights = {k: v for k, v in arrays.items() if k.startswith("params/")}
+        self._weights = _as_input_dtypes(self._exported, {k: v for k, v in arrays.items()
+                                                          if k.startswith("params/")})
         self._norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
         self.camera_names = tuple(m["camera_names"])
         self.image_size = int(m["image_size"])
