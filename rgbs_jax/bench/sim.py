@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.robot import constants as rc
+
 
 def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
     """Baseline: single-world MuJoCo C physics steps/s on this host's CPU."""
@@ -35,7 +37,7 @@ def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(env.qpos_home)
-    d.ctrl[:] = d.qpos[:22]
+    d.ctrl[:] = d.qpos[:rc.NUM_JOINTS]
     mujoco.mj_forward(m, d)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -54,7 +56,7 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
     env = make_env(task, num_worlds=worlds, image_size=size, tactile=tactile, render=render)
     inits = jnp.asarray(env.task.eval_states[np.arange(worlds) % len(env.task.eval_states)])
     state = env.batch_reset_to(inits)
-    home = env.qpos_home[:22]
+    home = env.qpos_home[:rc.NUM_JOINTS]
 
     def policy(s, t):
         wiggle = 0.15 * jnp.sin(0.2 * t.astype(jnp.float32))

@@ -64,9 +64,9 @@ def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: in
             mask = rng.random((length, contacts)) < 0.3
             w.append_episode({
                 "rgb": rng.integers(0, 256, (length, 2, image_size, image_size, 3), dtype=np.uint8),
-                "proprio": rng.normal(size=(length, 22)).astype(np.float32),
-                "action": rng.normal(size=(length, 22)).astype(np.float32),
-                "tactile": np.abs(rng.normal(size=(length, 44))).astype(np.float32),
+                "proprio": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
+                "action": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
+                "tactile": np.abs(rng.normal(size=(length, rc.NUM_TACTILE_NODES))).astype(np.float32),
                 "contact_pos": rng.uniform(-0.2, 0.2, (length, contacts, 3)).astype(np.float32),
                 "contact_force": np.zeros((length, contacts, 3), np.float32),
                 "contact_mag": (np.abs(rng.normal(size=(length, contacts))) * mask).astype(np.float32),
@@ -244,11 +244,12 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     policy_name = f"{pc.head_config.sampler}-{pc.head_config.num_inference_steps or pc.head_config.num_train_timesteps}"
     if not baseline:
         return {"env_steps_per_s": worlds * steps / with_policy, "policy": policy_name}
-    home = env.qpos_home[:22]
+    from envs.robot import constants as rc
+    home = env.qpos_home[:rc.NUM_JOINTS]
 
     @jax.jit
     def physics_only(s0):
-        s, _ = env_lib.rollout(env, s0, lambda s, t: jnp.broadcast_to(home, (s.step.shape[0], 22)), steps)
+        s, _ = env_lib.rollout(env, s0, lambda s, t: jnp.broadcast_to(home, (s.step.shape[0], rc.NUM_JOINTS)), steps)
         return s.ever_success
 
     s0 = env.batch_reset_to(init, occl)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.robot import constants as rc
 from envs.tasks import get_task
 from rgbs_jax.experts.registry import SCRIPTS
 from rgbs_jax.experts.rollout import episode_keys
@@ -49,7 +50,7 @@ def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 2
     d.qpos[:] = np.asarray(qpos)
     if mocap.shape[0]:
         d.mocap_pos[:] = np.asarray(mp)
-    d.ctrl[:] = qh[:22]
+    d.ctrl[:] = qh[:rc.NUM_JOINTS]
     mujoco.mj_forward(m, d)
     act = _jitted(expert, "act_from")
     es = _jitted(expert, "init_from")(key, jnp.asarray(d.qpos, jnp.float32),
