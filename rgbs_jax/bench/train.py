@@ -95,9 +95,12 @@ def step_flops(step_fn, *args) -> float | None:
     """FLOPs of one call of the jitted `step_fn` from XLA's cost analysis (forward, backward and
     optimizer: 2 per multiply-add): of the lowered HLO where the backend analyses it (the CPU),
     else of the compiled program (on the GPU; a hit in the persistent compilation cache once the
-    step has run). None where XLA gives none."""
+    step has run), else of the step lowered for the CPU. None where XLA gives none."""
     lowered = step_fn.lower(*args)
-    for analyse in (lowered.cost_analysis, lambda: lowered.compile().cost_analysis()):
+    analyses = (lowered.cost_analysis, lambda: lowered.compile().cost_analysis(),
+                # the same HLO lowered for the CPU, whose client always analyses it
+                lambda: step_fn.trace(*args).lower(lowering_platforms=("cpu",)).cost_analysis())
+    for analyse in analyses:
         try:
             cost = analyse()
         except Exception:  # noqa: BLE001  (not analysed on this backend: try the next)
