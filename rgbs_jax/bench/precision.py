@@ -105,8 +105,11 @@ def main(argv=None) -> int:
             if a.dataset:
                 sets.append(f"data.dataset={a.dataset}")
             cfg = load_config(a.preset, sets=sets)
-            if cfg.data.dataset is None:   # share the preset's dataset between the runs
-                cfg = load_config(a.preset, sets=sets + [f"data.dataset={load_config(a.preset).dataset_path}"])
+            if cfg.data.dataset is None:
+                # the dataset `python -m rgbs_jax.train --preset P` uses (same data settings, the
+                # default runs directory), shared by every run here and collected once if missing
+                shared = load_config(a.preset, sets=list(a.set)).dataset_path
+                cfg = load_config(a.preset, sets=sets + [f"data.dataset={shared}"])
             print(f"=== {name}: {a.steps} steps", flush=True)
             res = T.train(cfg, progress=False, run_eval=a.eval, export=False)
             rows = read_metrics(res["run_dir"])
