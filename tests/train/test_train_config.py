@@ -122,3 +122,20 @@ def test_presets_hold_out_an_episode_and_measure_open_loop():
         assert c.policy_config.fusion.norm == "group"  # random init: GroupNorm, not frozen BatchNorm
     assert C.load_config("cpu").eval.states == "demo_range"
     assert C.load_config("gpu").eval.episodes is None  # all 121 states
+
+
+def test_config_written_before_new_fields_still_resumes():
+    """A run's stored config from before the networks' dtype fields (or conv1d, sampler_unroll)
+    existed compares equal to today's resolution of the same experiment (train._with_defaults)."""
+    from rgbs_jax import train as T
+    cfg = C.load_config("gpu")
+    old = cfg.to_dict()
+    old["policy"].pop("dtype")
+    for k in ("dtype", "conv1d", "sampler_unroll"):
+        old["policy"]["head_config"].pop(k)
+    old["policy"]["fusion_config"].pop("dtype")
+    assert T._config_diffs(old, cfg.to_dict())          # compared raw, they differ
+    assert T._config_diffs(T._with_defaults(old), cfg.to_dict()) == []
+    changed = cfg.to_dict()
+    changed["optim"]["lr"] = 1.0
+    assert T._config_diffs(T._with_defaults(changed), cfg.to_dict())   # a real change still shows
