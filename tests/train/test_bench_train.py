@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import train as T
@@ -41,3 +42,22 @@ def test_scaling_device_counts():
     assert _device_counts(2) == [1, 2]
     assert _device_counts(6) == [1, 2, 4, 6]
     assert _device_counts(8) == [1, 2, 4, 8]
+
+
+@pytest.mark.slow
+def test_seeds_benchmark_rows_and_flops(tmp_path):
+    """`bench.train --seeds`: one row per K with the ratio against K sequential steps, and the
+    step's FLOPs from XLA's cost analysis (the MFU numerator)."""
+    from rgbs_jax.bench.train import bench_seeds, step_flops
+    ds = write_dataset(tmp_path / "demos.zarr")
+    cfg = tiny_cfg(tmp_path, ds)
+    rows = bench_seeds(cfg, ds, steps=1, ks=(1, 2))
+    assert [r["seeds"] for r in rows] == [1, 2]
+    assert rows[0]["ratio"] == 1.0
+    assert rows[1]["sequential_step_s"] == 2 * rows[0]["step_s"] and rows[1]["ratio"] > 0
+    _, normalizer, dd = T.load_data(cfg, ds)
+    mesh = T.make_mesh()
+    dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
+    _, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
+    flops = step_flops(step_fn, T.replicate(init_host, mesh), dd, normalizer)
+    assert flops is not None and flops > 1e6
