@@ -44,17 +44,20 @@ import os
 import tomllib
 from typing import Any, Mapping, Sequence
 
+from envs.tasks import TASKS as _TASK_REGISTRY
+from envs.tasks import get_task
+from envs.tasks.base import EVAL_STATE_SETS
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
 PRESETS = ("paper", "gpu", "cpu")
-TASKS = ("pick_place", "cube_push", "rotate_cross")
+TASKS = tuple(_TASK_REGISTRY)  # the task registry's names (envs/tasks)
 HEADS = ("dp", "act", "bc_mlp")
 SIZES = ("paper", "tiny")
 OPTIMIZERS = ("adam", "adamw")
 SCHEDULES = ("cosine", "constant")
 CONDITIONS = ("normal", "occluded")
-EVAL_STATES = ("all", "demo_range", "outer_ring")  # = envs.tasks.base.EVAL_STATE_SETS
+EVAL_STATES = EVAL_STATE_SETS  # envs/tasks/base.py's names of the evaluation-state sets
 CONFIG_FORMAT = "rgbs_jax.train_config"
 
 # Table 6 (App. E): optimiser, learning rate, weight decay per head (sim rows). Warmup 500 steps and
@@ -446,7 +449,6 @@ class TrainConfig:
     def num_demos(self) -> int:
         if self.data.num_demos is not None:
             return self.data.num_demos
-        from envs.tasks import get_task
         return get_task(self.task).num_demos
 
     # -- (de)serialization --------------------------------------------------------------------
