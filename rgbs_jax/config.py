@@ -44,6 +44,7 @@ import os
 import tomllib
 from typing import Any, Mapping, Sequence
 
+from envs.robot.constants import IMAGE_SIZE
 from envs.tasks import TASKS as _TASK_REGISTRY
 from envs.tasks import get_task
 from envs.tasks.base import EVAL_STATE_SETS
@@ -122,7 +123,7 @@ class DataConfig:
     tactile_min_range: float = 1.0
     proprio_noise: float = 0.0
     val_episodes: int = 0
-    image_size: int = 224
+    image_size: int = IMAGE_SIZE
     augment: str = "crop"
     crop_ratio: float = 0.95
     pad: int = 4

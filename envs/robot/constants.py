@@ -44,6 +44,7 @@ HAND_BODY_NAMES = ("palm",) + tuple(
     "thumb_cmc_link", "thumb_proximal", "thumb_middle", "thumb_distal")
 
 CAMERA_NAMES = ("front", "side")
+IMAGE_SIZE = 224  # the paper's camera images (px, square): the default of the env, data and encoder
 CONTROL_HZ = 20.0  # policy / action rate (Hz): one dataset frame and one env step per period
 # Site at the palm centre (on the palm face), used by IK.
 PALM_SITE = "palm_center"

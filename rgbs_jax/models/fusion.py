@@ -90,7 +90,7 @@ class FusionConfig:
 
     name: str = "rgbs"
     num_cameras: int = 2
-    image_size: tuple[int, int] = (224, 224)
+    image_size: tuple[int, int] = (rc.IMAGE_SIZE, rc.IMAGE_SIZE)
     proprio_dim: int = rc.NUM_JOINTS
     tactile_dim: int = rc.NUM_TACTILE_NODES
     feature_dim: int = 64

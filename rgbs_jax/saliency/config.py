@@ -9,9 +9,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from rgbs_jax.saliency.gaussian import MODES
+from envs.robot.constants import IMAGE_SIZE
+from rgbs_jax.saliency.gaussian import MODES, SIGMA_MAX, SIGMA_MIN
 
-REFERENCE_IMAGE_SIZE = 224  # the paper's sigmas are in pixels of a 224 x 224 image
+REFERENCE_IMAGE_SIZE = IMAGE_SIZE  # the paper's sigmas are in pixels of its 224 x 224 images
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,8 +31,8 @@ class SaliencyConfig:
     """
 
     mode: str = "force"
-    sigma_min: float = 4.0
-    sigma_max: float = 12.0
+    sigma_min: float = SIGMA_MIN
+    sigma_max: float = SIGMA_MAX
     gamma: float = 1.0
     f_limit: float = 1.0
     scale_sigma_with_image: bool = True

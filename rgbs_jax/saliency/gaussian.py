@@ -34,6 +34,9 @@ from rgbs_jax.saliency.projection import project_points
 Array = jnp.ndarray
 
 MODES = ("force", "binary")
+# The paper's simulation widths (App. A.1): px of a 224 x 224 image, force-dependent between them.
+SIGMA_MIN = 4.0
+SIGMA_MAX = 12.0
 # Contacts folded into the running max per scan step (``contacts_per_step=None``), per backend.
 # CPU, measured on 2 cores (224^2, XLA 0.10): 16..32 and 1 are fast, 2..12 were 4-7x slower (XLA CPU
 # fusion heuristics). GPU: each step reads and writes the (H, W) running max once and does 2 flops
@@ -96,8 +99,8 @@ def _broadcast_inputs(uv, valid, force, f_limit):
     return uv, valid, force, f_limit
 
 
-def contact_amplitude_sigma(valid, force, *, gamma=1.0, f_limit=1.0, sigma_min: float = 4.0,
-                            sigma_max: float = 12.0, mode: str = "force") -> tuple[Array, Array]:
+def contact_amplitude_sigma(valid, force, *, gamma=1.0, f_limit=1.0, sigma_min: float = SIGMA_MIN,
+                            sigma_max: float = SIGMA_MAX, mode: str = "force") -> tuple[Array, Array]:
     """Per-contact peak intensity and width (pixels). Shapes ``(..., M)`` in, ``(..., M)`` out.
 
     Inactive contacts (``~valid``, ``force <= 0`` or non-finite) get amplitude 0 and ``sigma_min``.
@@ -152,8 +155,8 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
     return jax.lax.fori_loop(0, n_chunks, lambda i, smap: fold(smap, uv[i], amp_c[i], inv2s2[i]), smap0)
 
 
-def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = 4.0,
-                    sigma_max: float = 12.0, gamma=1.0, f_limit=1.0, mode: str = "force",
+def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = SIGMA_MIN,
+                    sigma_max: float = SIGMA_MAX, gamma=1.0, f_limit=1.0, mode: str = "force",
                     contacts_per_step: int | None = None) -> Array:
     """Renders the saliency map(s) of projected contacts (paper Eq. 4; module docstring).
 
@@ -196,8 +199,8 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
     return out.reshape(batch + (height, width))
 
 
-def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_min: float = 4.0,
-                          sigma_max: float = 12.0, gamma=1.0, f_limit=1.0,
+def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_min: float = SIGMA_MIN,
+                          sigma_max: float = SIGMA_MAX, gamma=1.0, f_limit=1.0,
                           mode: str = "force") -> Array:
     """Reference for :func:`render_saliency`: Eq. 4 evaluated on a dense ``(..., M, H, W)`` array.
 
@@ -218,7 +221,7 @@ def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_mi
 
 
 def render_saliency_views(points, force, cameras: CameraParams, *, height: int, width: int,
-                          sigma_min: float = 4.0, sigma_max: float = 12.0, gamma=1.0,
+                          sigma_min: float = SIGMA_MIN, sigma_max: float = SIGMA_MAX, gamma=1.0,
                           f_limit=1.0, mode: str = "force",
                           contacts_per_step: int | None = None) -> Array:
     """Projects world-frame contacts into each of C cameras and renders one map per camera.

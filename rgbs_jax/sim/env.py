@@ -84,7 +84,7 @@ class EnvConfig:
 
     task: str = "pick_place"
     num_worlds: int = 1
-    image_size: int = 224
+    image_size: int = rc.IMAGE_SIZE
     render: bool = True
     physics_dt: float = 0.002
     njmax: int = 400
@@ -465,7 +465,7 @@ def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
     return env.shard_map(run, P(SHARD_AXIS), (P(SHARD_AXIS), P(None, SHARD_AXIS)))(state)
 
 
-def make_env(task: str, *, num_worlds: int, image_size: int = 224, tactile: bool = True,
+def make_env(task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tactile: bool = True,
              devices=None, **overrides) -> Env:
     """Builds a task's batched env.
 
