@@ -12,7 +12,8 @@ from rgbs_jax.models import fusion as F
 from rgbs_jax.policy import Policy, tiny_config
 
 
-@pytest.mark.parametrize("sampler,steps,unroll", [("ddim", 4, 4), ("ddpm", 6, 3)])
+@pytest.mark.parametrize("sampler,steps,unroll", [
+    ("ddim", 4, 4), pytest.param("ddpm", 6, 3, marks=pytest.mark.slow)])
 def test_unrolled_loop_gives_the_same_actions(sampler, steps, unroll):
     pc = tiny_config("dp", "rgbs").with_sampler(sampler, steps)
     obs = F.example_obs(pc.fusion, batch=2, obs_steps=pc.obs_horizon)
