@@ -279,7 +279,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
             head_config=dataclasses.replace(policy_config.head_config, conv1d=conv1d))
     policy = Policy(policy_config)
     stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
-    weights = flatten_variables(policy.inference_variables(variables))   # what the function takes
+    infer_vars = policy.inference_variables(variables)
+    weights = stored if infer_vars is variables else flatten_variables(infer_vars)  # what the function takes
     norm = normalizer_arrays(normalizer)
     sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
     if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (

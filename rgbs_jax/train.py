@@ -147,10 +147,12 @@ def example_batch(cfg: TrainConfig, dd, normalizer) -> dict:
     return fn(dd, normalizer, jax.random.PRNGKey(0))
 
 
-def init_train_state(cfg: TrainConfig, policy, dd, normalizer, rng) -> tuple[TrainState, optax.GradientTransformation]:
-    """Initial TrainState (parameters from `rng`) and the optimiser."""
+def init_train_state(cfg: TrainConfig, policy, dd, normalizer, rng,
+                     batch=None) -> tuple[TrainState, optax.GradientTransformation]:
+    """Initial TrainState (parameters from `rng`) and the optimiser; `batch`: an `example_batch`
+    to take the shapes from (built here if None)."""
     k_init, k_run = jax.random.split(rng)
-    batch = example_batch(cfg, dd, normalizer)
+    batch = example_batch(cfg, dd, normalizer) if batch is None else batch
     variables = policy.init(k_init, batch["obs"])
     params = policy.params_of(variables)
     extra = {k: {c: v for c, v in variables[k].items() if c != "params"} for k in variables}
@@ -287,9 +289,9 @@ def seed_states(cfg: TrainConfig, policy, dd, normalizer, seeds) -> tuple[TrainS
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct ints, at least one; got {seeds}")
-    states, tx = [], None
+    states, tx, batch = [], None, example_batch(cfg, dd, normalizer)
     for s in seeds:
-        st, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(s))
+        st, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(s), batch)
         states.append(st)
     return stack_states(states), tx
 

@@ -12,3 +12,19 @@
 
 GPU results, with the card, go to bench/RESULTS.md; `bash bench/gpu_suite.sh` runs them there.
 """
+
+import statistics as _statistics
+import time as _time
+
+
+def median_ms(fn, runs: int) -> float:
+    """Median wall time (ms) of `fn()` over `runs` calls after one warm-up call (which compiles);
+    `fn` returns arrays to block on."""
+    import jax
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(runs):
+        t0 = _time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(1000 * (_time.perf_counter() - t0))
+    return _statistics.median(times)

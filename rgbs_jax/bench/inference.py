@@ -31,25 +31,15 @@ import glob
 import gzip
 import json
 import os
-import statistics
-import time
 from collections import defaultdict
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rgbs_jax.bench import median_ms as _median_ms
+
 VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll")
-
-
-def _median_ms(fn, runs: int) -> float:
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
 
 
 def copy_bandwidth(nbytes: int = 1 << 30, runs: int = 10) -> float:
@@ -113,10 +103,10 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     unet_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(head_params))
     out = {"variant": name, "dtype": dtype, "conv_1d": "patches" if patches else "xla", "unroll": unroll,
            "unet_params": count_params(head_params), "unet_weight_bytes": unet_bytes}
-    g = jax.jit(lambda v, o: pol.encode(v, o))(variables, obs)
+    encode = jax.jit(lambda v, o: pol.encode(v, o))
+    g = encode(variables, obs)
     x = jnp.zeros((1, pc.action_horizon, pc.action_dim), jnp.float32)
     unet = jax.jit(lambda v, x, g: pol.head.predict(v["head"], x, jnp.full((1,), 50, jnp.int32), g))
-    encode = jax.jit(lambda v, o: pol.encode(v, o))
     out["unet_ms"] = _median_ms(lambda: unet(variables, x, g), runs)
     out["encode_ms"] = _median_ms(lambda: encode(variables, obs), runs)
     key = jax.random.PRNGKey(1)

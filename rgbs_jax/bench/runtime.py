@@ -22,23 +22,13 @@ import argparse
 import dataclasses
 import math
 import os
-import statistics
 import tempfile
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def _median_ms(fn, iters: int) -> float:
-    jax.block_until_ready(fn())  # compile / warm up
-    times = []
-    for _ in range(iters):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(1e3 * (time.perf_counter() - t))
-    return statistics.median(times)
+from rgbs_jax.bench import median_ms as _median_ms
 
 
 def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),

@@ -36,7 +36,6 @@ import argparse
 import dataclasses
 import json
 import os
-import statistics
 import tempfile
 import time
 
@@ -45,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax import train as T
+from rgbs_jax.bench import median_ms
 from rgbs_jax.config import PRESETS, load_config
 
 PAPER_DP_MS = 85.0  # paper Sec. 5 / App.: DP inference per step, RTX 4090
@@ -191,14 +191,22 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
 
 def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
     """Training steps/s of K seeds in one program (`train.make_seeds_step`, the seed axis vmapped)
-    against one seed's step, measured in the same run: K sequential runs take K / (one run's
-    steps/s) per step; ratio = that / the K-seed step's time (> 1: the seed axis saves time)."""
-    from rgbs_jax.policy import Policy
+    against one run's own step (`train._build`, no seed axis), measured in the same run: K
+    sequential runs take K x its time per step; ratio = that / the K-seed step's time (> 1: the
+    seed axis saves time)."""
     _, normalizer, dd = T.load_data(cfg, dataset)
     mesh = T.make_mesh(None)
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
-    policy = Policy(cfg.policy_config)
-    rows, single = [], None
+    policy, init_host, one_step = T._build(cfg, dd, normalizer, mesh)   # one run's own step
+    holder = {"s": T.replicate(init_host, mesh)}
+
+    def run_one():
+        holder["s"], m = one_step(holder["s"], dd, normalizer)
+        return m["train/loss"]
+
+    single = _time(run_one, steps)
+    del holder
+    rows = []
     for k in ks:
         state, tx = T.seed_states(cfg, policy, dd, normalizer, range(k))
         step = T.make_train_step(cfg, policy, tx, mesh)
@@ -210,8 +218,6 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
             return m["train/loss"]
 
         sec = _time(run, steps)
-        if single is None:
-            single = sec / k
         rows.append({"seeds": k, "step_s": sec, "seed_steps_per_s": k / sec,
                      "sequential_step_s": k * single, "ratio": k * single / sec})
         print(f"[seeds] {k} seed(s): {k / sec:.2f} seed-steps/s ({1 / sec:.2f} steps/s); "
@@ -271,17 +277,11 @@ def bench_latency(cfg, runs: int) -> list[dict]:
     for sampler, k in (("ddpm", 100), ("ddim", 10)):
         pc = pc0.replace(head_config=dataclasses.replace(pc0.head_config, sampler=sampler, num_inference_steps=k))
         pol = Policy(pc)
-        if variables is None:
-            variables = jax.jit(pol.init)(jax.random.PRNGKey(0), obs)
+        if variables is None:   # as inference reads them (bf16 layer weights for a bf16 head)
+            variables = pol.inference_variables(jax.jit(pol.init)(jax.random.PRNGKey(0), obs))
         fn = jax.jit(pol.predict_action_chunk)
         key = jax.random.PRNGKey(1)
-        jax.block_until_ready(fn(variables, obs, key))
-        times = []
-        for _ in range(runs):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(variables, obs, key))
-            times.append(time.perf_counter() - t0)
-        ms = 1000 * statistics.median(times)
+        ms = median_ms(lambda: fn(variables, obs, key), runs)
         out.append({"sampler": f"{sampler.upper()}-{k}", "ms": ms, "ratio_vs_paper": PAPER_DP_MS / ms})
     return out
 

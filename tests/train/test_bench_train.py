@@ -53,8 +53,10 @@ def test_seeds_benchmark_rows_and_flops(tmp_path):
     cfg = tiny_cfg(tmp_path, ds)
     rows = bench_seeds(cfg, ds, steps=1, ks=(1, 2))
     assert [r["seeds"] for r in rows] == [1, 2]
-    assert rows[0]["ratio"] == 1.0
-    assert rows[1]["sequential_step_s"] == 2 * rows[0]["step_s"] and rows[1]["ratio"] > 0
+    single = rows[0]["sequential_step_s"]        # one run's own step, timed apart from the K rows
+    assert single > 0 and rows[1]["sequential_step_s"] == 2 * single
+    for r in rows:
+        assert r["ratio"] == r["sequential_step_s"] / r["step_s"] > 0
     _, normalizer, dd = T.load_data(cfg, ds)
     mesh = T.make_mesh()
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
