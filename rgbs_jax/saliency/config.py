@@ -9,10 +9,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from envs.robot.constants import IMAGE_SIZE
 from rgbs_jax.saliency.gaussian import MODES, SIGMA_MAX, SIGMA_MIN
 
-REFERENCE_IMAGE_SIZE = IMAGE_SIZE  # the paper's sigmas are in pixels of its 224 x 224 images
+# The paper's sigmas are in pixels of its 224 x 224 images. Stated here rather than imported from
+# envs.robot.constants.IMAGE_SIZE (equal, checked by tests/saliency/test_saliency_config.py) because
+# the real-robot runtime imports this module and ships without the simulator's `envs` package.
+REFERENCE_IMAGE_SIZE = 224
 
 
 @dataclasses.dataclass(frozen=True)

@@ -253,3 +253,17 @@ def test_compiled_memory_is_not_o_hwm():
         pytest.skip("backend gives no memory analysis")
     dense_bytes = 4 * m * h * w  # what an (M, H, W) float32 intermediate would take
     assert stats.temp_size_in_bytes < dense_bytes / 16, stats
+
+
+def test_sigma_reference_size_is_the_env_image_size():
+    """The paper's sigmas are in pixels of its 224 px images: the saliency config (which the runtime
+    imports without `envs`) states that size itself; it must stay the simulator's default size, and
+    the sigmas scale with the image size from there."""
+    from envs.robot.constants import IMAGE_SIZE
+    from rgbs_jax.saliency.config import REFERENCE_IMAGE_SIZE, SaliencyConfig
+
+    assert REFERENCE_IMAGE_SIZE == IMAGE_SIZE
+    cfg = SaliencyConfig()
+    assert cfg.sigmas(IMAGE_SIZE) == (cfg.sigma_min, cfg.sigma_max)
+    small = cfg.sigmas(IMAGE_SIZE // 2)
+    assert small == pytest.approx((cfg.sigma_min / 2, cfg.sigma_max / 2))
