@@ -1,6 +1,6 @@
 """`python -m rgbs_jax.evaluate`: batched closed-loop evaluation, normal and occluded (paper Table 1).
 
-    python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [--episodes N] [--worlds W]
+    python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [runs/<seed 2> ...] [--episodes N] [--worlds W]
         [--states all|demo_range|outer_ring] [--steps T] [--conditions normal occluded]
         [--saliency-mode force|binary] [--shift DX DY] [--sampler ddpm|ddim] [--inference-steps K]
         [--checkpoint STEP | --which best] [--devices N] [--out DIR]
@@ -40,6 +40,14 @@ per-episode results are gathered. `--worlds` is rounded up to a multiple of N. W
 head the sampling noise of a world depends on its shard (each shard folds its index into the key),
 so DP episodes are statistically, not bitwise, the same on 1 and N devices; deterministic heads
 (BC-MLP, ACT at evaluation) give the same episodes.
+
+Several policies at once: `--run A B C` (`evaluate_runs`, `evaluate_policies`) evaluates the
+seeds of one config (same task, data, saliency, evaluation settings, architecture and
+normalizer, e.g. the run directories of `python -m rgbs_jax.train --seeds ...`) in one compiled
+rollout of K times the worlds: each shard's worlds are K groups, and the K policies' chunks come
+from one `jax.vmap` over their stacked weights. Every run gets its own outputs, as if evaluated
+alone (each policy samples with its own key, so DP episodes are statistically, not bitwise,
+those of a separate evaluation).
 
 Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
 (misaligned saliency, Table 4) re-render the env's saliency; the RGB-overlay variant is the
@@ -111,7 +119,7 @@ class EvalResult:
 
 
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
-                 video_every: int = 1):
+                 video_every: int = 1, policies: int = 1):
     """The rollout (variables, init (W, 2), occluded (W,), rng) -> outputs, a `Rollout`: callable
     (jitted) and `.compile(...)`-able ahead of time.
 
@@ -119,17 +127,34 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
     "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
     after each block of k = `video_every` steps (F = T // k).
+
+    `policies` = K > 1 rolls out K policies of one architecture at once (K seeds of a config):
+    `variables` then carry a leading axis of K, and each shard's worlds are K equal consecutive
+    groups, group k driven by policy k (`world_layout` maps (policy, slot) to a world); the
+    chunks of the K policies come from one `jax.vmap` of the policy over that axis, each with its
+    own sampling key. K = 1 is the single policy, with variables as they are.
     """
     from rgbs_jax.observation import policy_obs
     augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
     vstep = jax.vmap(env.step)
+    n_pol = int(policies)
+    if n_pol < 1 or env.worlds_per_shard % n_pol:
+        raise ValueError(f"policies must be a positive divisor of the worlds per shard "
+                         f"({env.worlds_per_shard}), got {policies}")
     record_worlds = [int(j) for j in record_worlds]
     bad = [j for j in record_worlds if not 0 <= j < env.config.num_worlds]
     if bad or not record_worlds:
         raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
                          f"got {record_worlds}")
+
+    def predict(variables, obs, key):
+        if n_pol == 1:
+            return policy.predict_action_chunk(variables, obs, key)
+        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]), obs)
+        chunk = jax.vmap(policy.predict_action_chunk)(variables, grouped, jax.random.split(key, n_pol))
+        return chunk.reshape((-1,) + chunk.shape[2:])
     # Each shard records the same local worlds; the requested ones are picked after the gather.
     per = env.worlds_per_shard
     local = sorted({j % per for j in record_worlds})
@@ -161,7 +186,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
             def plan(_):
                 obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
                                  augment=augment, fusion=cfg.policy.fusion, rng=key, train=False)
-                chunk = policy.predict_action_chunk(variables, obs, key)  # (W, n_exec, 22) normalized
+                chunk = predict(variables, obs, key)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
 
             queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
@@ -230,23 +255,68 @@ class Rollout:
         return run_compiled
 
 
-def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None = None,
-                    worlds: int | None = None, steps: int | None = None,
-                    conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
-                    num_inference_steps: int | None = None, seed: int | None = None,
-                    videos: int | None = None, video_every: int | None = None,
-                    progress: bool = True, cache: dict | None = None, devices=None,
-                    states: str | None = None, on_batch=None) -> EvalResult:
-    """Closed-loop success of a trained policy (module docstring); defaults from its EvalConfig.
+def world_layout(num_worlds: int, worlds_per_shard: int, policies: int) -> np.ndarray:
+    """(K, num_worlds // K) world index of each policy's slots in a rollout of K policies
+    (`make_rollout(policies=K)`): every shard holds K consecutive groups of worlds, group k
+    driven by policy k, so slot i of policy k is world `shard * worlds_per_shard + k * m + i % m`
+    with m = worlds_per_shard // K and shard = i // m."""
+    k_n, m = int(policies), worlds_per_shard // int(policies)
+    slots = np.arange(num_worlds // k_n)
+    shard, j = slots // m, slots % m
+    return np.stack([shard * worlds_per_shard + k * m + j for k in range(k_n)])
+
+
+def _check_same_setup(loadeds) -> None:
+    """K policies evaluated in one rollout must share everything but their seed and name: the
+    task, the data and observation settings, the network and the normalizer (ValueError naming
+    the first field that differs)."""
+    ref = loadeds[0]
+    ref_cfg = ref.config.to_dict()
+    ref_norm = ref.normalizer.to_dict()
+    for lp in loadeds[1:]:
+        d = lp.config.to_dict()
+        for sec in ("task", "policy", "data", "saliency", "eval"):
+            if d.get(sec) != ref_cfg.get(sec):
+                raise ValueError(f"policies evaluated together must share config field {sec!r}: "
+                                 f"{ref.path} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}")
+        if lp.policy_config != ref.policy_config:
+            raise ValueError(f"policies evaluated together must have one architecture: {ref.path} and "
+                             f"{lp.path} differ")
+        if lp.normalizer.to_dict() != ref_norm:
+            raise ValueError(f"policies evaluated together must share their normalizer (one dataset): "
+                             f"{ref.path} and {lp.path} differ")
+
+
+def evaluate_policy(loaded: ckpt.LoadedPolicy, *, on_batch=None, **kw) -> EvalResult:
+    """Closed-loop success of one trained policy: `evaluate_policies([loaded], **kw)[0]`
+    (`on_batch` gets this policy's list of per-episode results)."""
+    per_policy = None if on_batch is None else (lambda lists: on_batch(lists[0]))
+    return evaluate_policies([loaded], on_batch=per_policy, **kw)[0]
+
+
+def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episodes: int | None = None,
+                      worlds: int | None = None, steps: int | None = None,
+                      conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
+                      num_inference_steps: int | None = None, seed: int | None = None,
+                      videos: int | None = None, video_every: int | None = None,
+                      progress: bool = True, cache: dict | None = None, devices=None,
+                      states: str | None = None, on_batch=None) -> list[EvalResult]:
+    """Closed-loop success of K trained policies (module docstring), one `EvalResult` each;
+    defaults from the first one's EvalConfig. K > 1 policies (seeds of one config: same task,
+    data, saliency, evaluation settings, architecture and normalizer) run in the same compiled
+    rollout, each on its own copy of the episodes (`make_rollout(policies=K)`), so K policies
+    cost one rollout of K times the worlds. Policy k samples with the key of seed + k.
 
     Args:
-      loaded: from `checkpoint.load_policy`.
-      env: an `Env` to use (its num_worlds is the batch; built from the config if None).
+      loadeds: from `checkpoint.load_policy`.
+      env: an `Env` to use (its num_worlds is the batch, for all K policies together; built
+        from the config if None).
       episodes: N of the selected evaluation states (None: config's, else all of them): for
         states="all" the first N, else N spread over the selection.
       states: "all" | "demo_range" | "outer_ring" (`envs.tasks.base.select_eval_states`;
         None: the config's eval.states).
-      worlds: worlds per rollout (None: all episodes x conditions in one rollout, at most 256).
+      worlds: worlds per rollout, all policies together (None: all episodes x conditions x K in
+        one rollout, at most 256; rounded up to a multiple of K x the devices).
       steps: control steps per episode (None: config's, else the task's).
       conditions: subset of ("normal", "occluded").
       saliency: a SaliencyConfig for the env (ablations; None: the training one).
@@ -256,10 +326,17 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         are built on the first call only.
       devices: devices to shard the worlds over when the env is built here (None: all local
         GPUs, else the first local device; a given env brings its own).
-      on_batch: called after every batch with the list of per-episode results so far (a copy).
+      on_batch: called after every batch with the per-episode results so far, a list per policy
+        (copies).
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
+    loadeds = list(loadeds)
+    if not loadeds:
+        raise ValueError("evaluate_policies needs at least one policy, got none")
+    _check_same_setup(loadeds)
+    n_pol = len(loadeds)
+    loaded = loadeds[0]
     cfg, ec = loaded.config, loaded.config.eval
     conditions = tuple(conditions or ec.conditions)
     bad = [c for c in conditions if c not in CONDITIONS]
@@ -293,11 +370,11 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         devices = list(devices)
         if not devices:
             raise ValueError("devices must name at least one device, got []")
-        n_dev = len(devices)
-        worlds = worlds or min(len(jobs), 256)
+        unit = len(devices) * n_pol
+        worlds = worlds or min(len(jobs) * n_pol, max(256, unit))
         if worlds < 1:
             raise ValueError(f"worlds must be positive, got {worlds}")
-        worlds = -(-worlds // n_dev) * n_dev  # a multiple of the devices
+        worlds = -(-worlds // unit) * unit  # a multiple of the devices x the policies
         env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
                        saliency_config=saliency or cfg.saliency, devices=devices,
                        solver_iterations=ec.solver_iterations)
@@ -311,26 +388,36 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         if worlds is not None and worlds != env.config.num_worlds:
             raise ValueError(f"worlds={worlds} but the given env has num_worlds={env.config.num_worlds}")
         worlds = env.config.num_worlds
+        if env.worlds_per_shard % n_pol:
+            raise ValueError(f"{n_pol} policies need an env whose worlds per shard ({env.worlds_per_shard}) "
+                             f"divide by {n_pol}")
+    per_pol = worlds // n_pol  # episodes of each policy per rollout
+    layout = world_layout(worlds, env.worlds_per_shard, n_pol)  # (K, per_pol) world of each slot
     pc = loaded.policy_config.with_sampler(sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
     policy = Policy(pc)
     # Record the first `videos` episodes of each condition (jobs are grouped by condition,
-    # `episodes` each) that fall in the first batch.
-    rec_jobs = [j for j in range(len(jobs)) if j % episodes < videos and j < worlds]
-    record = tuple(rec_jobs) if rec_jobs else (0,)
+    # `episodes` each) that fall in the first batch, for every policy.
+    rec_jobs = [j for j in range(len(jobs)) if j % episodes < videos and j < per_pol]
+    record = tuple(int(layout[k, j]) for k in range(n_pol) for j in rec_jobs) or (0,)
     if cache is not None and "run" in cache:
         run = cache["run"]
     else:
-        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every)
+        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every, policies=n_pol)
         if cache is not None:
             cache["run"] = run
     rng = jax.random.PRNGKey(seed)
+    variables = (loaded.variables if n_pol == 1 else
+                 jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds]))
 
     def batch_inputs(b0):
-        batch = jobs[b0:b0 + worlds]
-        pad = batch + [batch[-1]] * (worlds - len(batch))
-        init = np.stack([task.eval_states[i] for _, i in pad]).astype(np.float32)
-        occl = np.array([c == "occluded" for c, _ in pad])
-        return batch, (loaded.variables, init, occl, jax.random.fold_in(rng, b0))
+        batch = jobs[b0:b0 + per_pol]
+        pad = batch + [batch[-1]] * (per_pol - len(batch))
+        init = np.zeros((worlds, 2), np.float32)
+        occl = np.zeros((worlds,), bool)
+        for k in range(n_pol):
+            init[layout[k]] = np.stack([task.eval_states[i] for _, i in pad])
+            occl[layout[k]] = [c == "occluded" for c, _ in pad]
+        return batch, (variables, init, occl, jax.random.fold_in(rng, b0))
 
     compile_s = 0.0
     if cache is not None and "compiled" in cache:
@@ -342,10 +429,13 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         if cache is not None:
             cache["compiled"] = compiled
         if progress:
-            print(f"  compiled the rollout ({worlds} worlds x {steps} steps) in {compile_s:.1f} s")
-    results, frames, first_obs = [], {}, None
+            what = f"{n_pol} policies x {per_pol}" if n_pol > 1 else f"{worlds}"
+            print(f"  compiled the rollout ({what} worlds x {steps} steps) in {compile_s:.1f} s")
+    results = [[] for _ in range(n_pol)]
+    frames = [{} for _ in range(n_pol)]
+    first_obs = [None] * n_pol
     run_s = 0.0
-    for b0 in range(0, len(jobs), worlds):
+    for b0 in range(0, len(jobs), per_pol):
         batch, args = batch_inputs(b0)
         init, occl = args[1], args[2]
         t0 = time.perf_counter()
@@ -353,40 +443,50 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, env=None, episodes: int | None
         dt = time.perf_counter() - t0
         run_s += dt
         if progress:
-            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)} in {dt:.1f} s", flush=True)
-        if b0 == 0:
-            first_obs = {**out["first_obs"], "occluded": occl}
-            for j in rec_jobs:
-                c = jobs[j][0]
-                r = record.index(j)
-                rgb_f, sal_f = frames.get(c, ([], []))
-                frames[c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
-        for w, (c, i) in enumerate(batch):
-            err = int(out["error"][w])
-            results.append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                            "in_demo_range": bool(in_demo[i]),
-                            "success": bool(out["success"][w]) and not err,  # errors are failures
-                            "error": err, "solver_limited": bool(out["solver_limited"][w])})
+            who = f" x {n_pol} policies" if n_pol > 1 else ""
+            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)}{who} in {dt:.1f} s", flush=True)
+        for k in range(n_pol):
+            ws = layout[k]
+            if b0 == 0:
+                first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occluded": occl[ws]}
+                for j in rec_jobs:
+                    c = jobs[j][0]
+                    r = record.index(int(ws[j]))
+                    rgb_f, sal_f = frames[k].get(c, ([], []))
+                    frames[k][c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
+            for slot, (c, i) in enumerate(batch):
+                w = int(ws[slot])
+                err = int(out["error"][w])
+                results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
+                                   "in_demo_range": bool(in_demo[i]),
+                                   "success": bool(out["success"][w]) and not err,  # errors are failures
+                                   "error": err, "solver_limited": bool(out["solver_limited"][w])})
         if on_batch is not None:
-            on_batch([dict(r) for r in results])
-    n_batches = -(-len(jobs) // worlds)
-    errs = [r for r in results if r["error"]]
-    if errs:
-        print(f"warning: {len(errs)} episode(s) raised simulator errors (counted as failures): "
-              f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
-    limited = [r for r in results if r["solver_limited"]]
-    if limited and progress:
-        print(f"note: {len(limited)} episode(s) had physics steps that stopped at MuJoCo's solver "
-              f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
-              f"{[(r['condition'], r['index']) for r in limited[:8]]}")
-    success = {c: _rate([r for r in results if r["condition"] == c]) for c in conditions}
-    by_region = {c: {reg: _rate([r for r in results if r["condition"] == c
-                                 and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
-                 for c in conditions}
-    frames = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
-    return EvalResult(success=success, episodes=results, frames=frames, first_obs=first_obs,
-                      env_steps_per_s=n_batches * worlds * steps / run_s, num_steps=steps,
-                      success_by_region=by_region, compile_s=compile_s, run_s=run_s, states=states)
+            on_batch([[dict(r) for r in res] for res in results])
+    n_batches = -(-len(jobs) // per_pol)
+    out_results = []
+    for k, lp in enumerate(loadeds):
+        res = results[k]
+        who = f" ({lp.path})" if n_pol > 1 else ""
+        errs = [r for r in res if r["error"]]
+        if errs:
+            print(f"warning: {len(errs)} episode(s){who} raised simulator errors (counted as failures): "
+                  f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
+        limited = [r for r in res if r["solver_limited"]]
+        if limited and progress:
+            print(f"note: {len(limited)} episode(s){who} had physics steps that stopped at MuJoCo's solver "
+                  f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
+                  f"{[(r['condition'], r['index']) for r in limited[:8]]}")
+        success = {c: _rate([r for r in res if r["condition"] == c]) for c in conditions}
+        by_region = {c: {reg: _rate([r for r in res if r["condition"] == c
+                                     and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
+                     for c in conditions}
+        fr = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames[k].items()}
+        out_results.append(EvalResult(success=success, episodes=res, frames=fr, first_obs=first_obs[k],
+                                      env_steps_per_s=n_batches * worlds * steps / run_s, num_steps=steps,
+                                      success_by_region=by_region, compile_s=compile_s, run_s=run_s,
+                                      states=states))
+    return out_results
 
 
 def _rate(episodes: list) -> float | None:
@@ -481,47 +581,75 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
 def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest", out_dir: str | None = None,
                  saliency_mode: str | None = None, shift: Sequence[int] | None = None, env=None, **kw) -> dict:
     """Loads a run's checkpoint, evaluates it and writes the outputs; returns the summary
-    (with "table_md"). `kw` go to `evaluate_policy`. After every batch the episodes finished so
-    far are written (atomically) to `<out_dir>/results.partial.json`, removed once results.json
-    is written."""
-    loaded = ckpt.load_policy(run_dir, step=step, which=which)
+    (with "table_md"): `evaluate_runs([run_dir], ...)[0]`."""
+    on_batch = kw.pop("on_batch", None)
+    per_run = None if on_batch is None else (lambda lists: on_batch(lists[0]))
+    return evaluate_runs([run_dir], step=step, which=which, out_dirs=None if out_dir is None else [out_dir],
+                         saliency_mode=saliency_mode, shift=shift, env=env, on_batch=per_run, **kw)[0]
+
+
+def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: str = "latest",
+                  out_dirs: Sequence[str] | None = None, saliency_mode: str | None = None,
+                  shift: Sequence[int] | None = None, env=None, **kw) -> list[dict]:
+    """Loads each run's checkpoint, evaluates them together (`evaluate_policies`: one rollout
+    for all, so the runs must be seeds of one config) and writes each run's outputs to its
+    `eval/` directory (or `out_dirs`); returns the summaries (with "table_md"). `kw` go to
+    `evaluate_policies`. After every batch the episodes finished so far are written
+    (atomically) to `<out_dir>/results.partial.json`, removed once results.json is written."""
+    run_dirs = list(run_dirs)
+    if out_dirs is not None and len(out_dirs) != len(run_dirs):
+        raise ValueError(f"out_dirs must name one directory per run ({len(run_dirs)}), got {len(out_dirs)}")
+    loadeds = [ckpt.load_policy(r, step=step, which=which) for r in run_dirs]
     sal = None
     if saliency_mode is not None or shift is not None:
-        sal = dataclasses.replace(loaded.config.saliency,
+        sal = dataclasses.replace(loadeds[0].config.saliency,
                                   **({"mode": saliency_mode} if saliency_mode else {}),
                                   **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
-    if out_dir is None:
-        out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
-        if sal is not None:
-            out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
-    os.makedirs(out_dir, exist_ok=True)
-    partial = os.path.join(out_dir, PARTIAL_NAME)
+    outs = []
+    for k, loaded in enumerate(loadeds):
+        out_dir = None if out_dirs is None else out_dirs[k]
+        if out_dir is None:
+            out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
+            if sal is not None:
+                out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
+        os.makedirs(out_dir, exist_ok=True)
+        outs.append(out_dir)
+    partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
     user_on_batch = kw.pop("on_batch", None)
 
-    def on_batch(episodes):
-        ckpt.write_json_atomic(partial, {
-            "partial": True, "run": loaded.config.name, "task": loaded.config.task,
-            "checkpoint": loaded.path, "step": loaded.step,
-            "states": kw.get("states") or loaded.config.eval.states,
-            "episodes_done": len(episodes), "episodes": episodes})
+    def on_batch(lists):
+        for loaded, partial, episodes in zip(loadeds, partials, lists):
+            ckpt.write_json_atomic(partial, {
+                "partial": True, "run": loaded.config.name, "task": loaded.config.task,
+                "checkpoint": loaded.path, "step": loaded.step,
+                "states": kw.get("states") or loaded.config.eval.states,
+                "episodes_done": len(episodes), "episodes": episodes})
         if user_on_batch is not None:
-            user_on_batch(episodes)
+            user_on_batch(lists)
 
-    print(f"evaluating {loaded.path} (step {loaded.step})")
-    res = evaluate_policy(loaded, env=env, saliency=sal, on_batch=on_batch, **kw)
-    summary = write_outputs(out_dir, loaded, res,
-                            {"saliency_override": None if sal is None else dataclasses.asdict(sal)})
-    if os.path.exists(partial):
-        os.remove(partial)
-    print(summary["table_md"])
-    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
-          f"ran in {res.run_s:.1f} s)")
-    return summary
+    for loaded in loadeds:
+        print(f"evaluating {loaded.path} (step {loaded.step})")
+    results = evaluate_policies(loadeds, env=env, saliency=sal, on_batch=on_batch, **kw)
+    summaries = []
+    for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
+        extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal)}
+        if len(loadeds) > 1:
+            extra["evaluated_with"] = [lp.path for lp in loadeds]
+        summary = write_outputs(out_dir, loaded, res, extra)
+        if os.path.exists(partial):
+            os.remove(partial)
+        print(summary["table_md"])
+        print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
+              f"ran in {res.run_s:.1f} s)")
+        summaries.append(summary)
+    return summaries
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True, help="run directory (runs/<name>) or a checkpoint step directory")
+    p.add_argument("--run", required=True, nargs="+",
+                   help="run directory (runs/<name>) or a checkpoint step directory; several runs (seeds of one "
+                   "config) are evaluated together in one batched rollout")
     p.add_argument("--checkpoint", type=int, help="step to evaluate (default: --which)")
     p.add_argument("--which", default="latest", choices=("latest", "best", "best_success"))
     p.add_argument("--episodes", type=int, help="N of the selected evaluation states (default: config, else all "
@@ -539,7 +667,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int)
     p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all local GPUs, "
                    "else one device)")
-    p.add_argument("--out", help="output directory (default <run>/eval)")
+    p.add_argument("--out", help="output directory (default <run>/eval; with several runs, <out>/<run name>)")
     a = p.parse_args(argv)
     devices = None
     if a.devices is not None:
@@ -549,8 +677,16 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
         devices = local[:a.devices]
+    out_dirs = None
+    if a.out is not None:
+        out_dirs = ([a.out] if len(a.run) == 1 else
+                    [os.path.join(a.out, os.path.basename(os.path.normpath(r))) for r in a.run])
+        if len(set(out_dirs)) != len(out_dirs):
+            print(f"error: --out with several runs writes <out>/<run directory name>, and these names repeat: "
+                  f"{a.run}", file=sys.stderr)
+            return 2
     try:
-        evaluate_run(a.run, step=a.checkpoint, which=a.which, out_dir=a.out, saliency_mode=a.saliency_mode,
+        evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
                      shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
                      conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
                      videos=a.videos, seed=a.seed, devices=devices, states=a.states)

@@ -57,9 +57,9 @@ def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_siz
     return load_config("cpu", None, sets)
 
 
-def make_checkpoint(cfg, dataset, step: int = 1):
-    """A run directory with one checkpoint of freshly initialised weights (no training step
-    compiled): config.json, normalizer.json and checkpoints/<step>/."""
+def make_checkpoint(cfg, dataset, step: int = 1, seed: int = 0):
+    """A run directory with one checkpoint of freshly initialised weights (PRNGKey(seed); no
+    training step compiled): config.json, normalizer.json and checkpoints/<step>/."""
     import json
     import os
 
@@ -70,7 +70,7 @@ def make_checkpoint(cfg, dataset, step: int = 1):
     from rgbs_jax.policy import Policy
 
     _, normalizer, dd = T.load_data(cfg, dataset)
-    state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
+    state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(seed))
     os.makedirs(cfg.run_dir, exist_ok=True)
     ckpt.write_json_atomic(os.path.join(cfg.run_dir, "config.json"), cfg.to_dict())
     ckpt.write_json_atomic(os.path.join(cfg.run_dir, "normalizer.json"), normalizer.to_dict())
