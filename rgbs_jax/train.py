@@ -5,6 +5,7 @@
                                                                # on a machine without a GPU)
     python -m rgbs_jax.train --config train/pick_place_dp.toml --set policy.fusion=concat
     python -m rgbs_jax.train --preset cpu --set train.steps=200 --eval-episodes 2
+    python -m rgbs_jax.train --config train/pick_place_dp.toml --seeds 0 1 2   # 3 seeds, one program
 
 The library part (`init_train_state`, `make_train_step`, `train`) is pure and testable; `main` only
 parses arguments. One training step is ONE jit-compiled function of (state, device dataset,
@@ -491,6 +492,22 @@ def _build(cfg: TrainConfig, dd, normalizer, mesh: Mesh):
     return _BUILD_CACHE[key]
 
 
+def _build_seeds(cfgs: list[TrainConfig], dd, normalizer, mesh: Mesh):
+    """`_build` for the seeds of one config: (Policy, the stacked initial TrainStates on the
+    host, the compiled step of all seeds), memoized per process like `_build`."""
+    from rgbs_jax.policy import Policy
+    cfg = cfgs[0]
+    seeds = [c.train.seed for c in cfgs]
+    key = _build_key(cfg, mesh) + json.dumps(["seeds", seeds])
+    if key not in _BUILD_CACHE:
+        policy = Policy(cfg.policy_config)
+        state, tx = seed_states(cfg, policy, dd, normalizer, seeds)
+        step_fn = compile_train_step(make_seeds_step(make_train_step(cfg, policy, tx, mesh)), mesh)
+        _BUILD_CACHE.clear()
+        _BUILD_CACHE[key] = (policy, jax.device_get(state), step_fn)
+    return _BUILD_CACHE[key]
+
+
 def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_after: int | None = None,
           progress: bool = True, run_eval: bool = True, export: bool = True,
           eval_overrides: dict | None = None, devices=None) -> dict:
@@ -510,22 +527,87 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     Returns:
       {"run_dir", "step", "loss", "steps_per_s", "eval" (results or None)}.
     """
+    return _train_runs([cfg], stacked=False, resume=resume, fresh=fresh, stop_after=stop_after,
+                       progress=progress, run_eval=run_eval, export=export, eval_overrides=eval_overrides,
+                       devices=devices)[0]
+
+
+def seed_configs(cfg: TrainConfig, seeds) -> list[TrainConfig]:
+    """The config of each seed of `cfg`: train.seed = s and the name `<name>_seed<s>`."""
+    seeds = [int(x) for x in seeds]
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ValueError(f"seeds must be distinct ints >= 0, at least one; got {seeds}")
+    return [dataclasses.replace(cfg, name=f"{cfg.name}_seed{x}", train=dataclasses.replace(cfg.train, seed=x))
+            for x in seeds]
+
+
+def train_seeds(cfg: TrainConfig, seeds, *, resume: bool = True, fresh: bool = False,
+                stop_after: int | None = None, progress: bool = True, run_eval: bool = True,
+                export: bool = True, eval_overrides: dict | None = None, devices=None) -> list[dict]:
+    """`train` for K seeds of one config in one program: the K TrainStates (parameters, Adam
+    state, EMA, sampling key) carry a leading seed axis and one compiled step takes a step of
+    every seed (`make_seeds_step`, a `jax.vmap` of the training step), each on its own batches
+    of the shared device dataset. Every seed is an ordinary run directory
+    (`seed_configs`: `<runs_dir>/<name>_seed<s>`, its own config.json, metrics, checkpoints,
+    evaluation and policy.rgbs), loadable, evaluable and exportable on its own; seed s starts from
+    exactly the state of `train` with train.seed = s. The open-loop error uses the first seed's
+    windows for all. Periodic and final evaluations evaluate the K policies in one batched
+    rollout (`evaluate.evaluate_policies`).
+
+    Resume: the seeds restart together from the last step that all of them have committed (a
+    kill between the K checkpoint writes leaves some seeds one save ahead; their existing
+    checkpoints are kept, not written again). Returns one `train` result per seed.
+    """
+    return _train_runs(seed_configs(cfg, seeds), stacked=True, resume=resume, fresh=fresh,
+                       stop_after=stop_after, progress=progress, run_eval=run_eval, export=export,
+                       eval_overrides=eval_overrides, devices=devices)
+
+
+def _common_start(cfgs: list[TrainConfig], latest: list) -> int | None:
+    """The step K runs resume from together: the last one committed by all (None: start over).
+    A run ahead must still hold that step (ValueError naming the runs and their steps)."""
+    if len(cfgs) == 1:
+        return latest[0]
+    if all(x is None for x in latest):
+        return None
+    committed = [set(ckpt.committed_steps(c.run_dir)) for c in cfgs]
+    common = set.intersection(*committed)
+    if not common:
+        where = ", ".join(f"{c.run_dir}: {sorted(s) or 'none'}" for c, s in zip(cfgs, committed))
+        raise ValueError(f"the seeds' run directories share no committed checkpoint step ({where}); "
+                         f"pass --fresh to start all of them over")
+    return max(common)
+
+
+def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: bool,
+                stop_after: int | None, progress: bool, run_eval: bool, export: bool,
+                eval_overrides: dict | None, devices) -> list[dict]:
+    """The training job of `train` (one run, `stacked` False) and `train_seeds` (K runs of
+    one config differing in train.seed, `stacked` True: one state with a seed axis)."""
     from tqdm import tqdm
 
     from rgbs_jax.metrics import MetricsLogger, plot_curves
 
-    run_dir = cfg.run_dir
-    if fresh and os.path.exists(run_dir):
-        aside = f"{run_dir}.old-{time.strftime('%Y%m%d-%H%M%S')}"
-        os.replace(run_dir, aside)
-        print(f"moved the old run to {aside}")
-    latest = ckpt.latest_step(run_dir)
-    if latest is not None and not resume:
-        raise FileExistsError(f"run directory {run_dir} has checkpoints (last step {latest}); "
-                              f"resume it, or pass --fresh")
-    _check_same_run(run_dir, cfg, latest)
-    os.makedirs(run_dir, exist_ok=True)
-    ckpt.write_json_atomic(os.path.join(run_dir, "config.json"), cfg.to_dict())
+    cfg = cfgs[0]  # everything but the name and the seed is the same for all
+    run_dirs = [c.run_dir for c in cfgs]
+    n_runs = len(cfgs)
+    if fresh:
+        for run_dir in run_dirs:
+            if os.path.exists(run_dir):
+                aside = f"{run_dir}.old-{time.strftime('%Y%m%d-%H%M%S')}"
+                os.replace(run_dir, aside)
+                print(f"moved the old run to {aside}")
+    latest = [ckpt.latest_step(d) for d in run_dirs]
+    for run_dir, last in zip(run_dirs, latest):
+        if last is not None and not resume:
+            raise FileExistsError(f"run directory {run_dir} has checkpoints (last step {last}); "
+                                  f"resume it, or pass --fresh")
+    for c, last in zip(cfgs, latest):
+        _check_same_run(c.run_dir, c, last)
+    start_step = _common_start(cfgs, latest)
+    for c in cfgs:
+        os.makedirs(c.run_dir, exist_ok=True)
+        ckpt.write_json_atomic(os.path.join(c.run_dir, "config.json"), c.to_dict())
 
     mesh = make_mesh(devices)
     n_dev = mesh.devices.size
@@ -533,40 +615,69 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         raise ValueError(f"config field train.batch_size={cfg.train.batch_size} must be divisible by "
                          f"the number of devices ({n_dev})")
     normalizer = None
-    norm_path = os.path.join(run_dir, "normalizer.json")
-    if latest is not None:  # the checkpoint's copy (verified); normalizer.json is a copy of it
+    if start_step is not None:  # the checkpoint's copy (verified); normalizer.json is a copy of it
         from rgbs_jax.data.normalizer import Normalizer
-        stored = ckpt.read_normalizer_dict(os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest)))
-        normalizer = Normalizer.from_dict(stored)
-        side = _read_run_json(norm_path, f"checkpoint {latest}")
-        if side is not None and side != stored:
-            print(f"warning: {norm_path} differs from checkpoint {latest}'s normalizer; it is rewritten "
-                  f"from the checkpoint")
+        stored = [ckpt.read_normalizer_dict(os.path.join(d, ckpt.CHECKPOINT_DIR, str(start_step)))
+                  for d in run_dirs]
+        if any(x != stored[0] for x in stored[1:]):
+            raise ValueError(f"the seeds' checkpoints at step {start_step} hold different normalizers "
+                             f"(different datasets?): {run_dirs}")
+        normalizer = Normalizer.from_dict(stored[0])
+        for d in run_dirs:
+            side = _read_run_json(os.path.join(d, "normalizer.json"), f"checkpoint {start_step}")
+            if side is not None and side != stored[0]:
+                print(f"warning: {d}/normalizer.json differs from checkpoint {start_step}'s normalizer; "
+                      f"it is rewritten from the checkpoint")
     path = ensure_dataset(cfg)
     ds, normalizer, dd = load_data(cfg, path, normalizer)
-    ckpt.write_json_atomic(norm_path, normalizer.to_dict())
+    for d in run_dirs:
+        ckpt.write_json_atomic(os.path.join(d, "normalizer.json"), normalizer.to_dict())
     dd, normalizer = replicate(dd, mesh), replicate(normalizer, mesh)
     open_loop = None
     if cfg.train.open_loop_every:
         open_loop = OpenLoop(cfg, dd, heldout_dataset(cfg, ds), normalizer, mesh)
 
-    policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh)
+    if stacked:
+        policy, init_host, step_fn = _build_seeds(cfgs, dd, normalizer, mesh)
+    else:
+        policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh)
     state = replicate(init_host, mesh)
-    mgr = ckpt.manager(run_dir)
+    mgrs = [ckpt.manager(d) for d in run_dirs]
     start = 0
-    if latest is not None:
-        state = ckpt.restore_train_state(mgr, latest, state, check=False)  # verified above
-        start = int(state.step)
-        print(f"resumed {run_dir} from step {start}")
-    logger = MetricsLogger(run_dir, resume_step=start) if jax.process_index() == 0 else None
+    if start_step is not None:
+        if stacked:  # each seed's state, restored into one seed's structure, then stacked
+            target = unstack_state(state, 0)
+            state = replicate(stack_states([
+                ckpt.restore_train_state(m, start_step, target, check=start_step != last)
+                for m, last in zip(mgrs, latest)]), mesh)
+        else:
+            state = ckpt.restore_train_state(mgrs[0], start_step, state, check=False)  # verified above
+        start = start_step
+        ahead = [d for d, last in zip(run_dirs, latest) if last != start_step]
+        print(f"resumed {', '.join(run_dirs)} from step {start}"
+              + (f" ({', '.join(ahead)} had later checkpoints: kept)" if ahead else ""))
+
+    def of_run(tree, i):
+        return jax.tree_util.tree_map(lambda x: x[i], tree) if stacked else tree
+
+    committed = [set(ckpt.committed_steps(d)) for d in run_dirs]
+    loggers = ([MetricsLogger(d, resume_step=start) for d in run_dirs] if jax.process_index() == 0
+               else [None] * n_runs)
     end = cfg.train.steps if stop_after is None else min(stop_after, cfg.train.steps)
-    cfg_dict, norm_dict = cfg.to_dict(), normalizer.to_dict()
-    print(f"training {cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps of batch "
-          f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir {run_dir}")
+    cfg_dicts, norm_dict = [c.to_dict() for c in cfgs], normalizer.to_dict()
+    what = f"{n_runs} seeds ({', '.join(str(c.train.seed) for c in cfgs)}) of " if stacked else ""
+    print(f"training {what}{cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps of batch "
+          f"{cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir "
+          f"{', '.join(run_dirs)}")
     eval_cache: dict = {}
     logged_success_at = None  # the last step whose closed-loop success is in metrics.csv
     bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
-    pending, last_loss, t0, steps_done, postfix = [], float("nan"), None, 0, {}
+    pending, t0, steps_done, postfix = [], None, 0, {}
+    last_loss = np.full((n_runs,), np.nan)
+
+    def mean_pending():  # (K,) mean loss per run over the steps since the last log
+        return np.mean(np.reshape(jax.device_get(pending), (len(pending), n_runs)), axis=0)
+
     for i in range(start, end):
         state, m = step_fn(state, dd, normalizer)
         pending.append(m["train/loss"])
@@ -579,66 +690,78 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
         bar.update(1)
         measure_open_loop = open_loop is not None and k % cfg.train.open_loop_every == 0
         if k % cfg.train.log_every == 0 or k == end or measure_open_loop:
-            vals = {n: float(v) for n, v in jax.device_get(m).items()}
-            last_loss = float(np.mean(jax.device_get(pending)))
-            vals["train/loss_mean"] = last_loss
+            host = jax.device_get(m)
+            last_loss = mean_pending()
             elapsed = time.perf_counter() - t0
-            if steps_done:
-                vals["train/steps_per_s"] = steps_done / max(elapsed, 1e-9)
             pending = []
+            ols = [None] * n_runs
             if measure_open_loop:
                 t_ol = time.perf_counter()
-                ol = open_loop(variables_of(state.ema, state.extra))
-                vals.update(ol)
-                postfix.update(_open_loop_postfix(ol))
+                ols = [open_loop(variables_of(of_run(state.ema, r), of_run(state.extra, r))) for r in range(n_runs)]
+                postfix.update(_open_loop_postfix(ols[0]))
                 t0 += time.perf_counter() - t_ol  # steps/s counts training only
-            postfix["loss"] = f"{last_loss:.4f}"
+            for r in range(n_runs):
+                vals = {n: float(np.asarray(v).reshape(-1)[r] if stacked else v) for n, v in host.items()}
+                vals["train/loss_mean"] = float(last_loss[r])
+                if steps_done:
+                    vals["train/steps_per_s"] = steps_done / max(elapsed, 1e-9)
+                if ols[r] is not None:
+                    vals.update(ols[r])
+                if loggers[r] is not None:
+                    loggers[r].log(k, vals)
+            postfix["loss"] = "/".join(f"{x:.4f}" for x in last_loss)
             bar.set_postfix(postfix)
-            if logger is not None:
-                logger.log(k, vals)
         evaluate_now = cfg.train.eval_every > 0 and k % cfg.train.eval_every == 0
         if evaluate_now and k == cfg.train.steps and run_eval and cfg.train.best_by != "success":
             evaluate_now = False  # the final evaluation below measures this step (and logs it)
         if k % cfg.train.save_every == 0 or k == end or evaluate_now:
-            if not pending and math.isfinite(last_loss):
-                loss_for_best = last_loss
-            else:
-                loss_for_best = float(np.mean(jax.device_get(pending))) if pending else last_loss
-            ema_vars = variables_of(state.ema, state.extra)
-            success = None
+            loss_for_best = mean_pending() if pending else last_loss
+            ema_vars = [variables_of(of_run(state.ema, r), of_run(state.extra, r)) for r in range(n_runs)]
+            success = [None] * n_runs
             if evaluate_now:
                 t_ev = time.perf_counter()
-                success = _periodic_eval(cfg, ema_vars, normalizer, k, eval_overrides, logger, eval_cache)
+                success = _periodic_eval(cfgs, ema_vars, normalizer, k, eval_overrides, loggers, eval_cache)
                 logged_success_at = k
                 t0 += time.perf_counter() - t_ev
-                postfix["success"] = f"{success:.2f}"
+                postfix["success"] = "/".join(f"{x:.2f}" for x in success)
                 bar.set_postfix(postfix)
-            ckpt.save(mgr, k, state, ema_vars, cfg_dict, norm_dict, loss=loss_for_best, success=success)
-            ckpt.prune(mgr, cfg.train.keep, cfg.train.best_by)
-            if logger is not None:
-                logger.flush()
+            for r in range(n_runs):
+                if k in committed[r]:  # written before a kill that stopped the other seeds' writes
+                    continue
+                ckpt.save(mgrs[r], k, of_run(state, r), ema_vars[r], cfg_dicts[r], norm_dict,
+                          loss=float(loss_for_best[r]), success=success[r])
+                ckpt.prune(mgrs[r], cfg.train.keep, cfg.train.best_by)
+                if loggers[r] is not None:
+                    loggers[r].flush()
     bar.close()
-    if logger is not None:
-        logger.close()
+    for lg in loggers:
+        if lg is not None:
+            lg.close()
     sps = steps_done / (time.perf_counter() - t0) if t0 is not None and steps_done else float("nan")
-    out = {"run_dir": run_dir, "step": int(state.step), "loss": last_loss, "steps_per_s": sps, "eval": None}
-    if int(state.step) < cfg.train.steps:
-        print(f"stopped at step {int(state.step)} of {cfg.train.steps} (resume to continue)")
-        return out
+    step = int(np.asarray(jax.device_get(state.step)).reshape(-1)[0])
+    outs = [{"run_dir": d, "step": step, "loss": float(last_loss[r]), "steps_per_s": sps, "eval": None}
+            for r, d in enumerate(run_dirs)]
+    if step < cfg.train.steps:
+        print(f"stopped at step {step} of {cfg.train.steps} (resume to continue)")
+        return outs
     if run_eval:
         from rgbs_jax import evaluate as evaluate_lib
         # the periodic evaluations' env and compiled rollout serve the final one (same settings)
-        out["eval"] = evaluate_lib.evaluate_run(run_dir, cache=eval_cache or None, **(eval_overrides or {}))
-        if jax.process_index() == 0 and out["eval"].get("step") == int(state.step) != logged_success_at:
-            with MetricsLogger(run_dir) as final_log:
-                final_log.log(int(state.step), {f"eval/success_{c}": v for c, v in out["eval"]["success"].items()})
+        evals = evaluate_lib.evaluate_runs(run_dirs, cache=eval_cache or None, **(eval_overrides or {}))
+        for out, ev in zip(outs, evals):
+            out["eval"] = ev
+            if jax.process_index() == 0 and ev.get("step") == step != logged_success_at:
+                with MetricsLogger(out["run_dir"]) as final_log:
+                    final_log.log(step, {f"eval/success_{c}": v for c, v in ev["success"].items()})
     if jax.process_index() == 0:
-        curves = plot_curves(run_dir)
-        if curves and progress:
-            print(f"learning curves in {curves}")
+        for d in run_dirs:
+            curves = plot_curves(d)
+            if curves and progress:
+                print(f"learning curves in {curves}")
     if export:
-        export_run(run_dir)
-    return out
+        for d in run_dirs:
+            export_run(d)
+    return outs
 
 
 class OpenLoop:
@@ -676,17 +799,20 @@ def _open_loop_postfix(ol: dict) -> dict:
     return out
 
 
-def _periodic_eval(cfg: TrainConfig, ema_vars, normalizer, step: int, eval_overrides, logger, cache) -> float:
-    """Closed-loop success (mean over conditions) of the EMA weights during training; the env and
-    its compiled rollout are built once per run (`cache`). Logged as eval/success_<condition>."""
+def _periodic_eval(cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int, eval_overrides, loggers,
+                   cache) -> list[float]:
+    """Closed-loop success (mean over conditions) of each run's EMA weights during training, all
+    runs in one rollout (`evaluate_policies`); the env and its compiled rollout are built once
+    per job (`cache`). Logged as eval/success_<condition>."""
     from rgbs_jax import evaluate as evaluate_lib
     kw = {**(eval_overrides or {}), "progress": False}  # the final evaluation's settings: it reuses `cache`
-    loaded = ckpt.LoadedPolicy(config=cfg, policy_config=cfg.policy_config, variables=ema_vars,
-                               normalizer=normalizer, step=step, path=cfg.run_dir)
-    res = evaluate_lib.evaluate_policy(loaded, cache=cache, **kw)
-    if logger is not None:
-        logger.log(step, {f"eval/success_{c}": v for c, v in res.success.items()})
-    return float(np.mean(list(res.success.values())))
+    loadeds = [ckpt.LoadedPolicy(config=c, policy_config=c.policy_config, variables=v, normalizer=normalizer,
+                                 step=step, path=c.run_dir) for c, v in zip(cfgs, ema_vars)]
+    results = evaluate_lib.evaluate_policies(loadeds, cache=cache, **kw)
+    for res, logger in zip(results, loggers):
+        if logger is not None:
+            logger.log(step, {f"eval/success_{c}": v for c, v in res.success.items()})
+    return [float(np.mean(list(res.success.values()))) for res in results]
 
 
 def export_run(run_dir: str) -> str | None:
@@ -725,6 +851,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-export", action="store_true", help="skip writing policy.rgbs")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help="train these seeds of the config together in one program (one vmapped step), each in "
+                   "its own run directory <name>_seed<S>, evaluated together at the end")
     return p.parse_args(argv)
 
 
@@ -753,13 +882,23 @@ def main(argv=None) -> int:
     if args.print_config:
         print(cfg.to_json())
         return 0
-    out = train(cfg, resume=True, fresh=args.fresh, progress=not args.no_progress,
-                run_eval=not args.no_eval, export=not args.no_export)
-    if math.isfinite(out["loss"]):
-        print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
-              f"{out['steps_per_s']:.2f} steps/s)")
-    else:  # nothing left to train: the run was complete already
-        print(f"done: {out['run_dir']} was complete at step {out['step']}")
+    kw = dict(resume=True, fresh=args.fresh, progress=not args.no_progress, run_eval=not args.no_eval,
+              export=not args.no_export)
+    if args.seeds:
+        try:
+            seed_configs(cfg, args.seeds)
+        except ValueError as e:
+            print(f"error: --seeds: {e}", file=sys.stderr)
+            return 2
+        outs = train_seeds(cfg, args.seeds, **kw)
+    else:
+        outs = [train(cfg, **kw)]
+    for out in outs:
+        if math.isfinite(out["loss"]):
+            print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "
+                  f"{out['steps_per_s']:.2f} steps/s)")
+        else:  # nothing left to train: the run was complete already
+            print(f"done: {out['run_dir']} was complete at step {out['step']}")
     return 0
 
 

@@ -54,3 +54,44 @@ def test_seed_states_refuses_repeated_seeds(tmp_path, dataset):
     _, normalizer, dd = T.load_data(cfg, dataset)
     with pytest.raises(ValueError, match="distinct"):
         T.seed_states(cfg, Policy(cfg.policy_config), dd, normalizer, [1, 1])
+
+
+def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, dataset, capsys):
+    """`train_seeds`: one run directory per seed (config, metrics, checkpoints, loadable alone);
+    a kill between the seeds' checkpoint writes (seed 3 wrote step 4, seed 7 did not) resumes
+    both from step 2, keeps seed 3's step-4 checkpoint as it was and rewrites seed 7's exactly."""
+    import os
+    import shutil
+
+    from rgbs_jax import checkpoint as ckpt
+
+    cfg = tiny_cfg(tmp_path, dataset, "train.steps=6", "train.save_every=2", "train.keep=5", name="s")
+    outs = T.train_seeds(cfg, [3, 7], stop_after=4, progress=False, run_eval=False, export=False)
+    runs = [tmp_path / "s_seed3", tmp_path / "s_seed7"]
+    assert [o["run_dir"] for o in outs] == [str(r) for r in runs] and all(o["step"] == 4 for o in outs)
+    for r, seed in zip(runs, (3, 7)):
+        assert ckpt.committed_steps(r) == [2, 4]
+        assert ckpt.read_config_dict(r / "checkpoints" / "4")["train"]["seed"] == seed
+        assert (r / "metrics.csv").read_text().count("\n") == 5   # header + steps 1-4
+    losses = [outs[0]["loss"], outs[1]["loss"]]
+    assert np.isfinite(losses).all() and losses[0] != losses[1]
+    before = ckpt.load_policy(runs[1], step=4).variables
+    kept = os.path.getmtime(runs[0] / "checkpoints" / "4" / "meta" / "metadata")
+    shutil.rmtree(runs[1] / "checkpoints" / "4")   # the kill: seed 7's write of step 4 never happened
+    capsys.readouterr()
+    outs = T.train_seeds(cfg, [3, 7], progress=False, run_eval=False, export=False)
+    assert "from step 2" in capsys.readouterr().out
+    assert all(o["step"] == 6 for o in outs)
+    assert [ckpt.committed_steps(r) for r in runs] == [[2, 4, 6], [2, 4, 6]]
+    assert os.path.getmtime(runs[0] / "checkpoints" / "4" / "meta" / "metadata") == kept
+    after = ckpt.load_policy(runs[1], step=4).variables
+    for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    for r in runs:
+        rows = (r / "metrics.csv").read_text().strip().splitlines()
+        assert len(rows) == 7 and [int(float(x.split(",")[0])) for x in rows[1:]] == list(range(1, 7))
+
+
+def test_seeds_cli_refuses_repeated_seeds(capsys):
+    assert T.main(["--preset", "cpu", "--seeds", "1", "1", "--no-progress"]) == 2
+    assert "--seeds" in capsys.readouterr().err
