@@ -50,7 +50,9 @@ alone (each policy samples with its own key, so DP episodes are statistically, n
 those of a separate evaluation).
 
 Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
-(misaligned saliency, Table 4) re-render the env's saliency; the RGB-overlay variant is the
+(one fixed misalignment for every episode) re-render the env's saliency; `--random-shift PX`
+(Table 4: "fixed within each trial and randomly sampled across trials") shifts each episode's maps
+by PX pixels in a direction of its own (`episode_shift`) before the policy sees them; the RGB-overlay variant is the
 `rgb_overlay` fusion (trained so; the overlay is drawn on the fly in training and evaluation) and
 the fusion ablations are separate training runs (`train/`).
 """
@@ -119,9 +121,14 @@ class EvalResult:
 
 
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
-                 video_every: int = 1, policies: int = 1):
-    """The rollout (variables, init (W, 2), occluded (W,), rng) -> outputs, a `Rollout`: callable
-    (jitted) and `.compile(...)`-able ahead of time.
+                 video_every: int = 1, policies: int = 1, per_episode_shift: bool = False):
+    """The rollout (variables, init (W, 2), occluded (W,), rng[, shift (W, 2)]) -> outputs, a
+    `Rollout`: callable (jitted) and `.compile(...)`-able ahead of time.
+
+    `per_episode_shift`: the policy sees world w's saliency maps shifted by shift[w] = (dx, dy)
+    pixels (`saliency.shift_saliency`, wrapping; fixed within the episode; Table 4's
+    misalignment), the RGB unchanged; recorded frames and first_obs show the env's aligned maps.
+    Without it the shift input is ignored (and may be left out).
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
     "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
@@ -135,6 +142,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     own sampling key. K = 1 is the single policy, with variables as they are.
     """
     from rgbs_jax.observation import policy_obs
+    from rgbs_jax.saliency import shift_saliency
     augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
@@ -163,24 +171,27 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     k = max(1, int(video_every))
     n_blocks, tail = divmod(num_steps, k)
 
-    def observe(s):
+    def observe(s, shift):
         o = s.obs
-        return {"rgb": o["rgb"], "saliency": o["saliency"],
+        sal = o["saliency"]
+        if per_episode_shift:  # (W, C, H, W) maps, one (dx, dy) per world
+            sal = jax.vmap(lambda m, d: shift_saliency(m, d[0], d[1]))(sal, shift)
+        return {"rgb": o["rgb"], "saliency": sal,
                 "proprio": normalizer.normalize("proprio", o["proprio"]),
                 "tactile": normalizer.normalize("tactile", o["tactile"])}
 
-    def run_shard(variables, init, occluded, rng):
+    def run_shard(variables, init, occluded, rng, shift):
         if env.mesh is not None:  # independent sampling noise per shard
             rng = jax.random.fold_in(rng, jax.lax.axis_index(SHARD_AXIS))
         s = jax.vmap(env.reset_to)(init, occluded)
         first = dict(s.obs)
-        hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s))
+        hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s, shift))
         queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
 
         def control_step(carry, t):
             s, hist, queue, rng = carry
             hist = jax.tree_util.tree_map(
-                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s))
+                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift))
             rng, key = jax.random.split(rng)
 
             def plan(_):
@@ -209,13 +220,13 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 "first_obs": first, "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
-    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r),
+    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w),
                             out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
                                        "final_qpos": w, "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
-    def run(variables, init, occluded, rng):
-        out = sharded(variables, init, occluded, rng)
+    def run(variables, init, occluded, rng, shift):
+        out = sharded(variables, init, occluded, rng, shift)
         out["rgb"], out["saliency"] = out["rgb"][:, pick_arr], out["saliency"][:, pick_arr]
         return out
 
@@ -224,32 +235,38 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         return Rollout(jitted)
     repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
 
-    def place_on_mesh(variables, init, occluded, rng):  # inputs placed on the env's devices
+    def place_on_mesh(variables, init, occluded, rng, shift):  # inputs placed on the env's devices
         return (jax.device_put(variables, repl), jax.device_put(init, by_world),
-                jax.device_put(occluded, by_world), jax.device_put(rng, repl))
+                jax.device_put(occluded, by_world), jax.device_put(rng, repl), jax.device_put(shift, by_world))
 
     return Rollout(jitted, place_on_mesh)
 
 
 class Rollout:
-    """`make_rollout`'s rollout: `run(variables, init, occluded, rng)` jits on first use (as a
-    jitted function does); `run.compile(variables, init, occluded, rng)` compiles it ahead of
-    time for arguments like these and returns the compiled callable (same arguments, never
-    compiles again). A sharded env's rollout first places the inputs on its mesh, both ways."""
+    """`make_rollout`'s rollout: `run(variables, init, occluded, rng, shift=None)` jits on first
+    use (as a jitted function does); `run.compile(...)` with the same arguments compiles it ahead
+    of time for arguments like these and returns the compiled callable (same arguments, never
+    compiles again). `shift` (W, 2) int32 saliency shifts per world (None: zeros; used only by a
+    rollout made with per_episode_shift). A sharded env's rollout first places the inputs on its
+    mesh, both ways."""
 
     def __init__(self, jitted, place=None):
         self.jitted = jitted
         self.place = place or (lambda *args: args)
 
-    def __call__(self, variables, init, occluded, rng):
-        return self.jitted(*self.place(variables, init, occluded, rng))
+    @staticmethod
+    def _shift(init, shift):
+        return np.zeros((np.shape(init)[0], 2), np.int32) if shift is None else np.asarray(shift, np.int32)
 
-    def compile(self, variables, init, occluded, rng):
-        compiled = self.jitted.lower(*self.place(variables, init, occluded, rng)).compile()
-        place = self.place
+    def __call__(self, variables, init, occluded, rng, shift=None):
+        return self.jitted(*self.place(variables, init, occluded, rng, self._shift(init, shift)))
 
-        def run_compiled(variables, init, occluded, rng):
-            return compiled(*place(variables, init, occluded, rng))
+    def compile(self, variables, init, occluded, rng, shift=None):
+        compiled = self.jitted.lower(*self.place(variables, init, occluded, rng, self._shift(init, shift))).compile()
+        place, fill = self.place, self._shift
+
+        def run_compiled(variables, init, occluded, rng, shift=None):
+            return compiled(*place(variables, init, occluded, rng, fill(init, shift)))
 
         run_compiled.compiled = compiled
         return run_compiled
@@ -264,6 +281,16 @@ def world_layout(num_worlds: int, worlds_per_shard: int, policies: int) -> np.nd
     slots = np.arange(num_worlds // k_n)
     shard, j = slots // m, slots % m
     return np.stack([shard * worlds_per_shard + k * m + j for k in range(k_n)])
+
+
+def episode_shift(seed: int, state_index: int, pixels: int) -> tuple[int, int]:
+    """The (dx, dy) saliency shift of evaluation state `state_index` in Table 4's misalignment
+    ablation: `pixels` long (rounded to whole pixels) in a direction drawn from (seed,
+    state_index), so a state gets the same shift in every condition and for every policy."""
+    if not pixels:
+        return (0, 0)
+    angle = np.random.default_rng([int(seed), 4, int(state_index)]).uniform(0.0, 2.0 * np.pi)
+    return (int(round(pixels * np.cos(angle))), int(round(pixels * np.sin(angle))))
 
 
 def _check_same_setup(loadeds) -> None:
@@ -300,7 +327,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                       num_inference_steps: int | None = None, seed: int | None = None,
                       videos: int | None = None, video_every: int | None = None,
                       progress: bool = True, cache: dict | None = None, devices=None,
-                      states: str | None = None, on_batch=None) -> list[EvalResult]:
+                      states: str | None = None, on_batch=None, random_shift: int = 0) -> list[EvalResult]:
     """Closed-loop success of K trained policies (module docstring), one `EvalResult` each;
     defaults from the first one's EvalConfig. K > 1 policies (seeds of one config: same task,
     data, saliency, evaluation settings, architecture and normalizer) run in the same compiled
@@ -328,6 +355,10 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         GPUs, else the first local device; a given env brings its own).
       on_batch: called after every batch with the per-episode results so far, a list per policy
         (copies).
+      random_shift: Table 4's misalignment: > 0 shifts each episode's saliency maps, as the
+        policy sees them, by `random_shift` pixels in a random direction, fixed within the
+        episode (`episode_shift`: the same shift for a state under both conditions and for
+        every policy); recorded per episode as "shift".
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
@@ -335,6 +366,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     if not loadeds:
         raise ValueError("evaluate_policies needs at least one policy, got none")
     _check_same_setup(loadeds)
+    if isinstance(random_shift, bool) or not isinstance(random_shift, (int, np.integer)) or random_shift < 0:
+        raise ValueError(f"random_shift must be an int >= 0 (pixels), got {random_shift!r}")
     n_pol = len(loadeds)
     loaded = loadeds[0]
     cfg, ec = loaded.config, loaded.config.eval
@@ -402,7 +435,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     if cache is not None and "run" in cache:
         run = cache["run"]
     else:
-        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every, policies=n_pol)
+        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every, policies=n_pol,
+                           per_episode_shift=random_shift > 0)
         if cache is not None:
             cache["run"] = run
     rng = jax.random.PRNGKey(seed)
@@ -414,10 +448,12 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         pad = batch + [batch[-1]] * (per_pol - len(batch))
         init = np.zeros((worlds, 2), np.float32)
         occl = np.zeros((worlds,), bool)
+        shift = np.zeros((worlds, 2), np.int32)
         for k in range(n_pol):
             init[layout[k]] = np.stack([task.eval_states[i] for _, i in pad])
             occl[layout[k]] = [c == "occluded" for c, _ in pad]
-        return batch, (variables, init, occl, jax.random.fold_in(rng, b0))
+            shift[layout[k]] = [episode_shift(seed, i, random_shift) for _, i in pad]
+        return batch, (variables, init, occl, jax.random.fold_in(rng, b0), shift)
 
     compile_s = 0.0
     if cache is not None and "compiled" in cache:
@@ -460,7 +496,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                 results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
                                    "in_demo_range": bool(in_demo[i]),
                                    "success": bool(out["success"][w]) and not err,  # errors are failures
-                                   "error": err, "solver_limited": bool(out["solver_limited"][w])})
+                                   "error": err, "solver_limited": bool(out["solver_limited"][w]),
+                                   "shift": [int(x) for x in args[4][w]]})
         if on_batch is not None:
             on_batch([[dict(r) for r in res] for res in results])
     n_batches = -(-len(jobs) // per_pol)
@@ -612,6 +649,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
             out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
             if sal is not None:
                 out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
+            if kw.get("random_shift"):
+                out_dir += f"_random_shift{int(kw['random_shift'])}px"
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
     partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
@@ -632,7 +671,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     results = evaluate_policies(loadeds, env=env, saliency=sal, on_batch=on_batch, **kw)
     summaries = []
     for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
-        extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal)}
+        extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
+                 "random_shift": int(kw.get("random_shift") or 0)}
         if len(loadeds) > 1:
             extra["evaluated_with"] = [lp.path for lp in loadeds]
         summary = write_outputs(out_dir, loaded, res, extra)
@@ -661,6 +701,9 @@ def main(argv=None) -> int:
     p.add_argument("--conditions", nargs="+", choices=CONDITIONS)
     p.add_argument("--saliency-mode", choices=("force", "binary"), help="re-render saliency (Table 3)")
     p.add_argument("--shift", type=int, nargs=2, metavar=("DX", "DY"), help="saliency pixel shift (Table 4)")
+    p.add_argument("--random-shift", type=int, default=0, metavar="PX",
+                   help="shift each episode's saliency by PX pixels (of the run's image size) in a random direction, "
+                   "fixed within the episode (Table 4); output in <run>/eval_random_shift<PX>px")
     p.add_argument("--sampler", choices=("ddpm", "ddim"))
     p.add_argument("--inference-steps", type=int)
     p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
@@ -689,7 +732,7 @@ def main(argv=None) -> int:
         evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
                      shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
                      conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                     videos=a.videos, seed=a.seed, devices=devices, states=a.states)
+                     videos=a.videos, seed=a.seed, devices=devices, states=a.states, random_shift=a.random_shift)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -34,13 +34,22 @@ def test_world_layout():
     assert sorted(lay.ravel().tolist()) == list(range(12))
 
 
+def test_episode_shift():
+    shifts = [E.episode_shift(0, i, 25) for i in range(40)]
+    assert shifts == [E.episode_shift(0, i, 25) for i in range(40)]   # reproducible
+    assert all(abs(np.hypot(*d) - 25) <= 0.75 for d in shifts)        # 25 px long, whole pixels
+    assert len(set(shifts)) > 30                                     # random directions
+    assert {np.sign(d[0]) for d in shifts} >= {-1, 1} and {np.sign(d[1]) for d in shifts} >= {-1, 1}
+    assert E.episode_shift(0, 5, 0) == (0, 0) and E.episode_shift(1, 5, 25) != E.episode_shift(0, 5, 25)
+
+
 def test_two_policies_in_one_rollout_match_each_alone(runs, env_factory):
     _, _, (run0, run1) = runs
     lp0, lp1 = ckpt.load_policy(run0), ckpt.load_policy(run1)
     env = env_factory("pick_place")  # 2 worlds: one per policy
     cache = {}
     res = E.evaluate_policies([lp0, lp1], env=env, episodes=2, steps=STEPS, conditions=("normal", "occluded"),
-                              videos=1, video_every=2, progress=False, cache=cache, states="all")
+                              videos=1, video_every=2, progress=False, cache=cache, states="all", random_shift=3)
     assert len(res) == 2
     for r in res:  # 2 states x 2 conditions, one slot per policy: 4 batches
         assert [(e["condition"], e["index"]) for e in r.episodes] == [
@@ -48,6 +57,10 @@ def test_two_policies_in_one_rollout_match_each_alone(runs, env_factory):
         assert set(r.success) == {"normal", "occluded"} and r.num_steps == STEPS
         assert r.first_obs["occluded"].tolist() == [False]
         assert set(r.frames) == {"normal"} and r.frames["normal"][0].shape[:2] == (1, STEPS // 2)
+        # Table 4's misalignment: one shift per state, the same in both conditions and for both policies
+        seed = lp0.config.eval.seed
+        assert [e["shift"] for e in r.episodes] == [list(E.episode_shift(seed, e["index"], 3)) for e in r.episodes]
+    assert [e["shift"] for e in res[0].episodes] == [e["shift"] for e in res[1].episodes]
 
     # world by world against each policy alone (same init, same occlusion)
     init = np.stack([np.asarray([0.01, -0.02], np.float32)] * 2)
