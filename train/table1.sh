@@ -1,16 +1,11 @@
 #!/usr/bin/env bash
-# Reproduces the simulation rows of the paper's Table 1: 3 tasks x 3 heads x 6 fusions at Table 6
-# hyperparameters, then collects every run's eval/results.md into runs/table1.md.
-# Extra arguments go to every run (e.g. --preset cpu for a smoke pass).
+# Table 1 in our simulator: every fusion x seeds 0 1 2 with the GPU protocol, evaluated normal and
+# occluded, written to results/table1.md (+ .png, per-run JSON) by `python -m rgbs_jax.tables`.
+# Arguments go to it, e.g.:
+#   train/table1.sh                                   # DP x pick_place (the paper's headline rows)
+#   train/table1.sh --tasks all --heads all           # the whole table (54 cells x 3 seeds)
+#   train/table1.sh --report-only                     # rewrite the table from the runs on disk
+# The ablations: python -m rgbs_jax.tables table3 table4 table5
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for task in pick_place cube_push rotate_cross; do
-  for head in bc_mlp act dp; do
-    for fusion in vision concat film clip cross_attn rgbs; do
-      python -m rgbs_jax.train --config "train/${task}_${head}.toml" \
-        --set "policy.fusion=${fusion}" --name "${task}_${head}_${fusion}" "$@"
-    done
-  done
-done
-{ for f in runs/*/eval/results.md; do tail -n 1 "$f" | sed "s|^|$(basename "$(dirname "$(dirname "$f")")") |"; done; } > runs/table1.md
-echo "wrote runs/table1.md"
+exec python -m rgbs_jax.tables table1 "$@"

@@ -1,0 +1,486 @@
+"""`python -m rgbs_jax.tables`: the paper's simulation tables, run and written with intervals.
+
+    python -m rgbs_jax.tables table1                      # DP x pick_place x 6 fusions x seeds 0 1 2
+    python -m rgbs_jax.tables table1 --tasks all --heads all
+    python -m rgbs_jax.tables table3 table4 table5         # the ablations (pick_place, DP)
+    python -m rgbs_jax.tables table1 --report-only         # rewrite results/ from the runs on disk
+
+Every cell is one configuration (task, head, fusion or variant) trained for K seeds in one program
+(`train.train_seeds`, run directories `<runs>/<name>_seed<s>`) with the chosen preset (`--preset`,
+default "gpu": the GPU protocol; "cpu" without a GPU), then evaluated on the task's evaluation
+states, normal and occluded, with the K policies in one batched rollout. Cells shared by several
+tables (DP x pick_place x RGB-S is Table 1's, Table 3's "force RGB-S", Table 4's 0 px and Table
+5's "early") are trained once. A cell whose runs already hold their final evaluation is not run
+again; a cut job resumes where it stopped (`train_seeds` resumes its checkpoints).
+
+The variants. Table 3: vision-only, RGB overlay (fusion `rgb_overlay`), binary RGB-S (trained and
+evaluated with `saliency.mode=binary`, re-rendered from the stored contacts: no re-collection) and
+force RGB-S. Table 4: the RGB-S policies evaluated with each episode's saliency shifted by 0, 25,
+50, 100 px of the paper's 224 px images, scaled to the run's image size, in a random direction
+fixed within the episode (`evaluate --random-shift`). Table 5: late, intermediate and early fusion
+(fusions `rgbs_late`, `rgbs_mid`, `rgbs`).
+
+Outputs in `--out` (default `results/`): `<table>.md` (a summary grid with the paper's number
+beside ours, then per cell and condition: mean over seeds, the 95 % t interval over seeds, the 95 %
+two-level bootstrap interval, each seed's rate with its 95 % Wilson interval), `<table>.png`
+(grouped bars, normal and occluded side by side, whiskers = the t interval, or the bootstrap one
+for a single seed, the paper's value as a black tick), and `<table>/<run>.json` (per-episode
+results, the config, the commit, the GPU model and the command of that run). A cell with no
+finished run says "not run"; a cell is never filled from anything but its own runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+from rgbs_jax import stats
+
+TABLES = ("table1", "table3", "table4", "table5")
+TABLE1_FUSIONS = ("vision", "concat", "film", "clip", "cross_attn", "rgbs")
+TABLE4_SHIFTS = (0, 25, 50, 100)  # px of the paper's 224 px images
+PAPER_IMAGE_SIZE = 224
+PROVENANCE = "provenance.json"  # in each run directory: commit, device, command of its job
+TITLES = {"table1": "Table 1: simulation success rates (%)",
+          "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",
+          "table4": "Table 4: ablation on spatial misalignment (pick_place, DP, RGB-S)",
+          "table5": "Table 5: architecture ablation (pick_place, DP)"}
+
+# The paper's numbers (normal, occluded) in %: Table 1 by (head, fusion, task), the ablations by row.
+PAPER_TABLE1 = {
+    ("bc_mlp", "vision"): {"pick_place": (7.4, 0.0), "cube_push": (33.3, 0.0), "rotate_cross": (10.0, 2.0)},
+    ("bc_mlp", "concat"): {"pick_place": (13.2, 0.0), "cube_push": (41.7, 0.0), "rotate_cross": (28.0, 6.0)},
+    ("bc_mlp", "film"): {"pick_place": (6.6, 0.0), "cube_push": (50.0, 3.3), "rotate_cross": (8.0, 0.0)},
+    ("bc_mlp", "clip"): {"pick_place": (3.3, 0.0), "cube_push": (38.3, 3.3), "rotate_cross": (28.0, 2.0)},
+    ("bc_mlp", "cross_attn"): {"pick_place": (3.3, 8.3), "cube_push": (45.0, 21.7), "rotate_cross": (18.0, 6.0)},
+    ("bc_mlp", "rgbs"): {"pick_place": (18.2, 6.6), "cube_push": (48.3, 21.7), "rotate_cross": (40.0, 24.0)},
+    ("act", "vision"): {"pick_place": (58.7, 0.0), "cube_push": (75.0, 1.7), "rotate_cross": (66.0, 16.0)},
+    ("act", "concat"): {"pick_place": (67.8, 5.8), "cube_push": (80.0, 0.0), "rotate_cross": (92.0, 20.0)},
+    ("act", "film"): {"pick_place": (36.4, 0.8), "cube_push": (71.7, 13.3), "rotate_cross": (60.0, 18.0)},
+    ("act", "clip"): {"pick_place": (38.0, 19.0), "cube_push": (60.0, 48.3), "rotate_cross": (68.0, 40.0)},
+    ("act", "cross_attn"): {"pick_place": (67.8, 6.6), "cube_push": (68.3, 23.3), "rotate_cross": (84.0, 26.0)},
+    ("act", "rgbs"): {"pick_place": (63.6, 13.2), "cube_push": (81.7, 45.0), "rotate_cross": (88.0, 26.0)},
+    ("dp", "vision"): {"pick_place": (71.9, 7.4), "cube_push": (96.7, 25.0), "rotate_cross": (78.0, 26.0)},
+    ("dp", "concat"): {"pick_place": (72.7, 14.9), "cube_push": (90.0, 25.0), "rotate_cross": (80.0, 38.0)},
+    ("dp", "film"): {"pick_place": (71.9, 13.2), "cube_push": (95.0, 38.3), "rotate_cross": (64.0, 42.0)},
+    ("dp", "clip"): {"pick_place": (62.0, 24.8), "cube_push": (85.0, 43.3), "rotate_cross": (64.0, 48.0)},
+    ("dp", "cross_attn"): {"pick_place": (42.1, 34.7), "cube_push": (71.7, 46.7), "rotate_cross": (70.0, 52.0)},
+    ("dp", "rgbs"): {"pick_place": (78.5, 39.7), "cube_push": (93.3, 43.3), "rotate_cross": (88.0, 50.0)},
+}
+PAPER_TABLE3 = {"vision": (71.9, 7.4), "rgb_overlay": (65.3, 33.1), "binary": (65.3, 27.3), "force": (78.5, 39.7)}
+PAPER_TABLE4 = {0: (78.5, 39.7), 25: (66.9, 32.2), 50: (70.2, 24.0), 100: (62.0, 9.9)}
+PAPER_TABLE5 = {"late": (73.6, 35.5), "mid": (73.6, 22.3), "early": (78.5, 39.7)}
+HEAD_LABELS = {"dp": "DP", "act": "ACT", "bc_mlp": "BC-MLP"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One row of a table: a training configuration and how it is evaluated.
+
+    Attributes:
+      table: "table1" | "table3" | "table4" | "table5".
+      label: the row's name in the table ("Ours (RGB-S)", "Binary RGB-S", "25 px", ...).
+      task, head, fusion: the configuration.
+      variant: "" or "binary" (Table 3: saliency.mode=binary in training and evaluation).
+      shift_224: Table 4's saliency shift in px of 224 px images (0: none).
+      paper: the paper's (normal, occluded) in %, or None.
+    """
+
+    table: str
+    label: str
+    task: str
+    head: str
+    fusion: str
+    variant: str = ""
+    shift_224: int = 0
+    paper: tuple | None = None
+
+    def train_sets(self) -> list[str]:
+        sets = [f"task={self.task}", f"policy.head={self.head}", f"policy.fusion={self.fusion}"]
+        if self.variant == "binary":
+            sets.append("saliency.mode=binary")
+        return sets
+
+    def shift_px(self, image_size: int) -> int:
+        """The shift in pixels of the run's images."""
+        return int(round(self.shift_224 * image_size / PAPER_IMAGE_SIZE))
+
+    def eval_dir(self, image_size: int) -> str:
+        px = self.shift_px(image_size)
+        return f"eval_random_shift{px}px" if px else "eval"
+
+
+def table_cells(table: str, tasks: Sequence[str] = ("pick_place",), heads: Sequence[str] = ("dp",),
+                fusions: Sequence[str] = TABLE1_FUSIONS) -> list[Cell]:
+    """The rows of `table`; Table 1 over tasks x heads x fusions, the ablations on pick_place with
+    DP (as in the paper)."""
+    from rgbs_jax.evaluate import FUSION_LABELS
+    if table == "table1":
+        return [Cell("table1", FUSION_LABELS[f], t, h, f, paper=PAPER_TABLE1.get((h, f), {}).get(t))
+                for t in tasks for h in heads for f in fusions]
+    if table == "table3":
+        return [Cell("table3", "Vision-only", "pick_place", "dp", "vision", paper=PAPER_TABLE3["vision"]),
+                Cell("table3", "RGB Overlay", "pick_place", "dp", "rgb_overlay", paper=PAPER_TABLE3["rgb_overlay"]),
+                Cell("table3", "Binary RGB-S", "pick_place", "dp", "rgbs", variant="binary",
+                     paper=PAPER_TABLE3["binary"]),
+                Cell("table3", "Ours (Force-aware RGB-S)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE3["force"])]
+    if table == "table4":
+        return [Cell("table4", f"{d} px", "pick_place", "dp", "rgbs", shift_224=d, paper=PAPER_TABLE4[d])
+                for d in TABLE4_SHIFTS]
+    if table == "table5":
+        return [Cell("table5", "Late Fusion", "pick_place", "dp", "rgbs_late", paper=PAPER_TABLE5["late"]),
+                Cell("table5", "Intermediate", "pick_place", "dp", "rgbs_mid", paper=PAPER_TABLE5["mid"]),
+                Cell("table5", "Ours (Early)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE5["early"])]
+    raise ValueError(f"table must be one of {TABLES}, got {table!r}")
+
+
+def cell_config(cell: Cell, preset: str, runs_dir: str | None = None, sets: Sequence[str] = ()):
+    """The cell's TrainConfig: the preset's layer for (task, head, fusion), the variant, `sets`;
+    named `<task>_<head>_<fusion>[_binary][_<preset>]` (the seeds add `_seed<s>`)."""
+    from rgbs_jax.config import load_config
+    extra = [f"runs_dir={json.dumps(runs_dir)}"] if runs_dir is not None else []
+    cfg = load_config(preset, None, [*cell.train_sets(), *extra, *sets])
+    if cell.variant and not any(s.startswith("name=") for s in sets):
+        suffix = "" if preset == "paper" else f"_{preset}"
+        base = cfg.name[:-len(suffix)] if suffix and cfg.name.endswith(suffix) else cfg.name
+        cfg = dataclasses.replace(cfg, name=f"{base}_{cell.variant}{suffix}")
+    return cfg
+
+
+# ----------------------------------------------------------------------------- running
+
+def _git_commit() -> str:
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _device() -> str:
+    import jax
+    d = jax.devices()[0]
+    return f"{d.platform}: {getattr(d, 'device_kind', '?')} x {jax.device_count()}"
+
+
+def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
+    """The run's finished evaluation in `eval_dir` at its final step (None: not there yet)."""
+    path = os.path.join(run_dir, eval_dir, "results.json")
+    try:
+        with open(path) as f:
+            res = json.load(f)
+    except (FileNotFoundError, ValueError):
+        return None
+    return res if res.get("step") == steps and res.get("episodes") else None
+
+
+def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "") -> list[str]:
+    """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
+    Table 4 shift as well); returns the seeds' run directories. Writes each run's provenance."""
+    from rgbs_jax import evaluate as E
+    from rgbs_jax import train as T
+    cfgs = T.seed_configs(cfg, seeds)
+    dirs = [c.run_dir for c in cfgs]
+    steps = cfg.train.steps
+    if not all(_final_results(d, "eval", steps) for d in dirs):
+        print(f"[{cell.table}] {cell.label}: training {cfg.name} seeds {list(seeds)}", flush=True)
+        _write_provenance(dirs, command, "train")
+        T.train_seeds(cfg, seeds, progress=progress, run_eval=True, export=False)
+    ev = cell.eval_dir(cfg.data.image_size)
+    if ev != "eval" and not all(_final_results(d, ev, steps) for d in dirs):
+        px = cell.shift_px(cfg.data.image_size)
+        print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} with {px} px random saliency shifts", flush=True)
+        _write_provenance(dirs, command, ev)
+        E.evaluate_runs(dirs, random_shift=px, progress=progress)
+    return dirs
+
+
+def _write_provenance(dirs, command: str, what: str) -> None:
+    from rgbs_jax import checkpoint as ckpt
+    entry = {"commit": _git_commit(), "device": _device(), "command": command,
+             "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    for d in dirs:
+        os.makedirs(d, exist_ok=True)
+        path = os.path.join(d, PROVENANCE)
+        try:
+            with open(path) as f:
+                prov = json.load(f)
+        except (FileNotFoundError, ValueError):
+            prov = {}
+        prov[what] = entry
+        ckpt.write_json_atomic(path, prov)
+
+
+# ----------------------------------------------------------------------------- results
+
+@dataclasses.dataclass
+class CellResult:
+    """A cell's measured outcome per condition: per seed the episodes' successes."""
+
+    cell: Cell
+    runs: list            # [(seed, run_dir, results dict | None)]
+    image_size: int
+
+    def done(self) -> list:
+        return [(s, d, r) for s, d, r in self.runs if r is not None]
+
+    def outcomes(self, condition: str) -> list[np.ndarray]:
+        return [np.asarray([e["success"] for e in r["episodes"] if e["condition"] == condition], bool)
+                for _, _, r in self.done()]
+
+    def summary(self, condition: str) -> dict | None:
+        """{"mean", "t", "bootstrap", "seeds": [(seed, rate, wilson)], "n"} in [0, 1]; None if not run."""
+        outs = [o for o in self.outcomes(condition) if o.size]
+        if not outs:
+            return None
+        rates = [float(o.mean()) for o in outs]
+        seeds = [(s, float(o.mean()), stats.wilson_interval(int(o.sum()), o.size))
+                 for (s, _, _), o in zip(self.done(), outs)]
+        return {"mean": float(np.mean(rates)), "t": stats.t_interval(rates),
+                "bootstrap": stats.bootstrap_interval(outs), "seeds": seeds, "n": int(outs[0].size),
+                "missing": len(self.runs) - len(outs)}
+
+
+def collect(cell: Cell, cfg, seeds: Sequence[int]) -> CellResult:
+    from rgbs_jax import train as T
+    ev = cell.eval_dir(cfg.data.image_size)
+    runs = [(c.train.seed, c.run_dir, _final_results(c.run_dir, ev, cfg.train.steps))
+            for c in T.seed_configs(cfg, seeds)]
+    return CellResult(cell, runs, cfg.data.image_size)
+
+
+def _pct(x) -> str:
+    return f"{100 * x:.1f}"
+
+
+def _interval(iv) -> str:
+    return "-" if iv is None else f"[{_pct(iv[0])}, {_pct(iv[1])}]"
+
+
+def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Sequence[int],
+                   conditions: Sequence[str] = ("normal", "occluded")) -> str:
+    """The table's markdown: a summary grid, then the intervals of every cell and condition."""
+    lines = [f"# {TITLES[table]}", "",
+             f"Preset `{preset}`, seeds {', '.join(map(str, seeds))}; success rate in %, mean over seeds "
+             f"(the paper's single-run number in parentheses). Written by `python -m rgbs_jax.tables` "
+             f"({time.strftime('%Y-%m-%d')}); per-episode results in `{table}/`.", ""]
+    tasks = list(dict.fromkeys(r.cell.task for r in results))
+    by_task = table == "table1"
+    head = "| Policy | Variant |" + "".join(
+        f" {t if by_task else ''} {c.capitalize()} |" for t in (tasks if by_task else [""]) for c in conditions)
+    lines += [head.replace("  ", " "), "|---|---|" + "---:|" * (len(conditions) * (len(tasks) if by_task else 1))]
+    rows: dict = {}
+    for r in results:
+        rows.setdefault((r.cell.head, r.cell.label), {})[r.cell.task] = r
+    for (h, label), per_task in rows.items():
+        cells = []
+        for t in (tasks if by_task else [next(iter(per_task))]):
+            r = per_task.get(t)
+            for j, c in enumerate(conditions):
+                s = None if r is None else r.summary(c)
+                paper = None if r is None or r.cell.paper is None else r.cell.paper[j]
+                ours = "not run" if s is None else _pct(s["mean"])
+                cells.append(ours + ("" if paper is None else f" ({paper:.1f})"))
+        lines.append(f"| {HEAD_LABELS.get(h, h)} | {label} | " + " | ".join(cells) + " |")
+    lines += ["", "## Intervals", "",
+              "95 % intervals: t over the seeds' rates, a two-level bootstrap (seeds, then episodes), "
+              "and each seed's rate with its Wilson interval.", "",
+              "| Task | Policy | Variant | Condition | Ours | t (seeds) | bootstrap | per seed: rate [Wilson] "
+              "| episodes | Paper |", "|---|---|---|---|---:|---|---|---|---:|---:|"]
+    for r in results:
+        for j, c in enumerate(conditions):
+            s = r.summary(c)
+            paper = "-" if r.cell.paper is None else f"{r.cell.paper[j]:.1f}"
+            pre = f"| {r.cell.task} | {HEAD_LABELS.get(r.cell.head, r.cell.head)} | {r.cell.label} | {c} |"
+            if s is None:
+                lines.append(f"{pre} not run | | | | | {paper} |")
+                continue
+            per = "; ".join(f"s{sd}: {_pct(rate)} {_interval(w)}" for sd, rate, w in s["seeds"])
+            if s["missing"]:
+                per += f"; {s['missing']} seed(s) not run"
+            lines.append(f"{pre} {_pct(s['mean'])} | {_interval(s['t'])} | {_interval(s['bootstrap'])} | {per} "
+                         f"| {s['n']} | {paper} |")
+    return "\n".join(lines) + "\n"
+
+
+def grouped_bars_png(path: str, results: list[CellResult], title: str,
+                     conditions: Sequence[str] = ("normal", "occluded")) -> str:
+    """Grouped bars (one group per cell, one bar per condition) with interval whiskers (t over
+    seeds, else the bootstrap interval), the paper's number as a black tick; "not run" cells
+    are labelled so."""
+    from PIL import Image, ImageDraw
+    n = len(results)
+    gw, top, bottom, left = 74, 40, 70, 44
+    W, H = left + n * gw + 20, 330
+    img = Image.new("RGB", (W, H), "white")
+    d = ImageDraw.Draw(img)
+    d.text((left, 10), title[:110], fill="black")
+    y0, y1 = H - bottom, top
+
+    def y(v):
+        return y0 - (y0 - y1) * v
+
+    d.line([(left, y0), (W - 10, y0)], fill="black")
+    d.line([(left, y1), (left, y0)], fill="black")
+    for pct in (0, 25, 50, 75, 100):
+        d.text((6, y(pct / 100) - 6), f"{pct}%", fill="black")
+        d.line([(left - 3, y(pct / 100)), (W - 10, y(pct / 100))], fill=(225, 225, 225))
+    colors = {"normal": (70, 110, 200), "occluded": (200, 90, 70)}
+    bw = (gw - 14) / len(conditions)
+    for i, r in enumerate(results):
+        x0 = left + 8 + i * gw
+        for j, c in enumerate(conditions):
+            s = r.summary(c)
+            xa = x0 + j * bw
+            if s is None:
+                d.text((xa, y0 - 14), "n/r", fill=(120, 120, 120))
+            else:
+                d.rectangle([xa, y(s["mean"]), xa + bw - 3, y0], fill=colors.get(c, (120, 120, 120)))
+                iv = s["t"] or s["bootstrap"]
+                xm = xa + (bw - 3) / 2
+                d.line([(xm, y(iv[0])), (xm, y(iv[1]))], fill="black", width=1)
+                for v in iv:
+                    d.line([(xm - 3, y(v)), (xm + 3, y(v))], fill="black")
+            if r.cell.paper is not None:
+                yp = y(r.cell.paper[j] / 100)
+                d.line([(xa - 1, yp), (xa + bw - 2, yp)], fill="black", width=3)
+        label = r.cell.label if r.cell.table != "table1" else f"{r.cell.label}"
+        d.text((x0, y0 + 6), label[:12], fill="black")
+        if r.cell.table == "table1":
+            d.text((x0, y0 + 20), f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task[:9]}", fill=(80, 80, 80))
+    lx = left
+    for c in conditions:
+        d.rectangle([lx, H - 22, lx + 10, H - 12], fill=colors.get(c, (120, 120, 120)))
+        d.text((lx + 14, H - 24), c, fill="black")
+        lx += 90
+    d.line([(lx, H - 17), (lx + 14, H - 17)], fill="black", width=3)
+    d.text((lx + 18, H - 24), "paper", fill="black")
+    img.save(path)
+    return path
+
+
+def write_table(table: str, results: list[CellResult], out_dir: str, preset: str, seeds: Sequence[int]) -> str:
+    """`<out>/<table>.md`, `<out>/<table>.png` and `<out>/<table>/<run>.json`; returns the .md path."""
+    from rgbs_jax import checkpoint as ckpt
+    os.makedirs(os.path.join(out_dir, table), exist_ok=True)
+    for r in results:
+        for seed, run_dir, res in r.done():
+            prov = {}
+            try:
+                with open(os.path.join(run_dir, PROVENANCE)) as f:
+                    prov = json.load(f)
+            except (FileNotFoundError, ValueError):
+                pass
+            try:
+                with open(os.path.join(run_dir, "config.json")) as f:
+                    config = json.load(f)
+            except (FileNotFoundError, ValueError):
+                config = None
+            name = os.path.basename(os.path.normpath(run_dir))
+            if r.cell.shift_224:
+                name += f"_random_shift{r.cell.shift_px(r.image_size)}px"
+            ckpt.write_json_atomic(os.path.join(out_dir, table, f"{name}.json"), {
+                "table": table, "cell": dataclasses.asdict(r.cell), "seed": seed, "run_dir": run_dir,
+                "provenance": prov, "config": config, "results": res})
+    md = os.path.join(out_dir, f"{table}.md")
+    tmp = md + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(table_markdown(table, results, preset, seeds))
+    os.replace(tmp, md)
+    grouped_bars_png(os.path.join(out_dir, f"{table}.png"), results, f"{TITLES[table]}, preset {preset}")
+    return md
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m rgbs_jax.tables", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("tables", nargs="+", choices=(*TABLES, "all"), help="which tables")
+    p.add_argument("--tasks", nargs="+", default=["pick_place"], help="Table 1's tasks (or 'all')")
+    p.add_argument("--heads", nargs="+", default=["dp"], help="Table 1's heads (or 'all')")
+    p.add_argument("--fusions", nargs="+", default=list(TABLE1_FUSIONS), help="Table 1's fusions")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--preset", help="training protocol (default: 'gpu' on a GPU, 'cpu' without one)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of every cell's config (e.g. eval.episodes=20)")
+    p.add_argument("--runs-dir", help="where the runs go (default: the config's, runs/)")
+    p.add_argument("--out", default="results", help="where the tables go (default results/)")
+    p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    import jax
+
+    from rgbs_jax.config import HEADS, PRESETS, TASKS
+    tables = list(TABLES) if "all" in a.tables else list(dict.fromkeys(a.tables))
+    tasks = list(TASKS) if a.tasks == ["all"] else a.tasks
+    heads = list(HEADS) if a.heads == ["all"] else a.heads
+    for name, vals, allowed in (("--tasks", tasks, TASKS), ("--heads", heads, HEADS),
+                                ("--fusions", a.fusions, TABLE1_FUSIONS)):
+        bad = [v for v in vals if v not in allowed]
+        if bad:
+            print(f"error: {name} must be among {list(allowed)}, got {bad}", file=sys.stderr)
+            return 2
+    preset = a.preset or ("cpu" if jax.default_backend() == "cpu" else "gpu")
+    if preset not in PRESETS:
+        print(f"error: --preset must be one of {PRESETS}, got {preset!r}", file=sys.stderr)
+        return 2
+    from rgbs_jax import train as T
+    try:
+        T.seed_configs(_probe_config(preset, a.sets), a.seeds)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    command = "python -m rgbs_jax.tables " + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:]))
+    cells = {t: table_cells(t, tasks, heads, a.fusions) for t in tables}
+    configs = {}
+    try:
+        for t in tables:
+            for c in cells[t]:
+                configs[(t, c)] = cell_config(c, preset, a.runs_dir, a.sets)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    def report():
+        for t in tables:
+            res = [collect(c, configs[(t, c)], a.seeds) for c in cells[t]]
+            md = write_table(t, res, a.out, preset, a.seeds)
+            print(f"wrote {md}")
+
+    if not a.report_only:
+        # training order: each distinct configuration once (Table 1's RGB-S serves all four tables)
+        seen = set()
+        for t in tables:
+            for c in cells[t]:
+                key = (configs[(t, c)].name, c.shift_224)
+                if key in seen:
+                    continue
+                seen.add(key)
+                run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command)
+                report()  # after every cell: a cut job leaves the tables of what finished
+    report()
+    return 0
+
+
+def _probe_config(preset: str, sets: Sequence[str]):
+    """The base config with the user's --set (validates them once, with a clear error)."""
+    from rgbs_jax.config import load_config
+    return load_config(preset, None, list(sets))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

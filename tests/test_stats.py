@@ -1,0 +1,50 @@
+"""Success-rate intervals against scipy's implementations and hand-computed cases."""
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from rgbs_jax import stats
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (95, 121), (1, 1)])
+def test_wilson_matches_scipy(k, n):
+    ci = sps.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(stats.wilson_interval(k, n), (ci.low, ci.high), atol=1e-12)
+    ci90 = sps.binomtest(k, n).proportion_ci(confidence_level=0.9, method="wilson")
+    np.testing.assert_allclose(stats.wilson_interval(k, n, 0.9), (ci90.low, ci90.high), atol=1e-12)
+
+
+def test_t_interval_by_hand():
+    # mean 0.85, sd 0.05, t_{0.975, 2} = 4.302653: half width 0.124207
+    lo, hi = stats.t_interval([0.8, 0.9, 0.85])
+    assert lo == pytest.approx(0.85 - 0.124207, abs=1e-6) and hi == pytest.approx(0.85 + 0.124207, abs=1e-6)
+    assert stats.t_interval([0.97, 0.99, 1.0])[1] == 1.0   # clipped to [0, 1]
+    assert stats.t_interval([0.5]) is None
+
+
+def test_bootstrap_one_seed_matches_scipy_percentile_bootstrap():
+    o = np.r_[np.ones(70), np.zeros(51)]
+    ours = stats.bootstrap_interval([o], n_boot=20000)
+    ref = sps.bootstrap((o,), np.mean, n_resamples=20000, method="percentile", random_state=1).confidence_interval
+    np.testing.assert_allclose(ours, (ref.low, ref.high), atol=0.012)  # Monte Carlo error of both
+
+
+def test_bootstrap_counts_the_seed_spread():
+    same = [np.r_[np.ones(60), np.zeros(61)]] * 3
+    spread = [np.r_[np.ones(n), np.zeros(121 - n)] for n in (30, 60, 90)]
+    w_same = np.diff(stats.bootstrap_interval(same))[0]
+    w_spread = np.diff(stats.bootstrap_interval(spread))[0]
+    assert w_spread > 2 * w_same   # seeds that disagree widen the interval
+    assert stats.bootstrap_interval(spread) == stats.bootstrap_interval(spread)   # reproducible
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="successes"):
+        stats.wilson_interval(11, 10)
+    with pytest.raises(ValueError, match="n must be"):
+        stats.wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="level"):
+        stats.t_interval([0.1, 0.2], level=95)
+    with pytest.raises(ValueError, match="at least one seed"):
+        stats.bootstrap_interval([[]])

@@ -1,0 +1,80 @@
+"""`python -m rgbs_jax.tables`: cells and their configs, the tables written from runs on disk (mean,
+intervals, per-seed Wilson, the paper's numbers, "not run"), per-run JSON and the picture."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rgbs_jax import stats
+from rgbs_jax import tables as TB
+
+
+def test_cells_and_configs(tmp_path):
+    t1 = TB.table_cells("table1")
+    assert [c.fusion for c in t1] == list(TB.TABLE1_FUSIONS) and t1[-1].paper == (78.5, 39.7)
+    assert len(TB.table_cells("table1", ["pick_place", "cube_push", "rotate_cross"], ["dp", "act", "bc_mlp"])) == 54
+    t3 = {c.label: c for c in TB.table_cells("table3")}
+    binary = TB.cell_config(t3["Binary RGB-S"], "gpu", str(tmp_path))
+    force = TB.cell_config(t3["Ours (Force-aware RGB-S)"], "gpu", str(tmp_path))
+    assert binary.saliency.mode == "binary" and force.saliency.mode == "force"
+    assert binary.name == "pick_place_dp_rgbs_binary_gpu" and force.name == "pick_place_dp_rgbs_gpu"
+    assert TB.cell_config(t3["RGB Overlay"], "gpu").policy.fusion == "rgb_overlay"
+    # Table 4: the paper's px at 224, scaled to the run's image size; the 0 px cell is the plain eval
+    t4 = TB.table_cells("table4")
+    assert [c.shift_px(96) for c in t4] == [0, 11, 21, 43] and t4[0].eval_dir(96) == "eval"
+    assert t4[2].eval_dir(96) == "eval_random_shift21px"
+    assert [c.fusion for c in TB.table_cells("table5")] == ["rgbs_late", "rgbs_mid", "rgbs"]
+    with pytest.raises(ValueError, match="table must be one of"):
+        TB.table_cells("table2")
+
+
+def _fake_run(run_dir, steps, outcomes, eval_dir="eval"):
+    """A run directory holding only a finished evaluation with these (normal, occluded) outcomes."""
+    os.makedirs(os.path.join(run_dir, eval_dir))
+    eps = [{"condition": c, "index": i, "success": bool(v)}
+           for c, vals in zip(("normal", "occluded"), outcomes) for i, v in enumerate(vals)]
+    with open(os.path.join(run_dir, eval_dir, "results.json"), "w") as f:
+        json.dump({"step": steps, "episodes": eps}, f)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump({"name": os.path.basename(run_dir)}, f)
+
+
+def test_report_from_runs_on_disk(tmp_path, capsys):
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    cells = TB.table_cells("table1", fusions=["vision", "rgbs"])
+    cfg_rgbs = TB.cell_config(cells[1], "cpu", str(runs))
+    steps = cfg_rgbs.train.steps
+    rng = np.random.default_rng(0)
+    normal = [rng.random(8) < p for p in (0.9, 0.7, 0.8)]
+    occl = [rng.random(8) < p for p in (0.5, 0.2, 0.4)]
+    for s in range(3):
+        _fake_run(runs / f"{cfg_rgbs.name}_seed{s}", steps, (normal[s], occl[s]))
+    _fake_run(runs / f"{cfg_rgbs.name}_seed9", steps - 1, (normal[0], occl[0]))  # unfinished: ignored
+    assert TB.main(["table1", "--fusions", "vision", "rgbs", "--preset", "cpu", "--runs-dir", str(runs),
+                    "--out", str(out), "--report-only"]) == 0
+    md = (out / "table1.md").read_text()
+    rates = [o.mean() for o in normal]
+    lo, hi = stats.t_interval(rates)
+    assert f"| DP | Ours (RGB-S) | {100 * np.mean(rates):.1f} (78.5) |" in md
+    assert "| DP | Vision-Only | not run (71.9) | not run (7.4) |" in md
+    w = stats.wilson_interval(int(normal[1].sum()), 8)
+    assert f"s1: {100 * rates[1]:.1f} [{100 * w[0]:.1f}, {100 * w[1]:.1f}]" in md
+    assert f"[{100 * lo:.1f}, {100 * hi:.1f}]" in md
+    files = sorted(os.listdir(out / "table1"))
+    assert files == [f"{cfg_rgbs.name}_seed{s}.json" for s in range(3)]
+    rec = json.loads((out / "table1" / files[0]).read_text())
+    assert rec["seed"] == 0 and rec["cell"]["fusion"] == "rgbs" and len(rec["results"]["episodes"]) == 16
+    assert rec["config"]["name"] == f"{cfg_rgbs.name}_seed0"
+    assert Image.open(out / "table1.png").size[1] == 330
+
+
+def test_bad_arguments(capsys):
+    assert TB.main(["table1", "--heads", "gpt", "--report-only"]) == 2
+    assert "--heads" in capsys.readouterr().err
+    assert TB.main(["table1", "--seeds", "1", "1", "--report-only", "--preset", "cpu"]) == 2
+    assert "distinct" in capsys.readouterr().err
+    assert TB.main(["table1", "--set", "train.steps=-1", "--report-only", "--preset", "cpu"]) == 2
+    assert "train.steps" in capsys.readouterr().err
