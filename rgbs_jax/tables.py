@@ -224,6 +224,67 @@ def _write_provenance(dirs, command: str, what: str) -> None:
         ckpt.write_json_atomic(path, prov)
 
 
+def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | None, note: str,
+               sets: Sequence[str] = ()) -> str:
+    """Makes a run trained elsewhere (`python -m rgbs_jax.train ... --set train.seed=S`, another
+    machine's outputs) a seed of the cell whose config it has: its config must equal the cell's
+    (all but name and runs_dir; ValueError naming the fields otherwise) and its evaluation be
+    final. Copies config.json, metrics.csv, curves.png and the eval*/ results into
+    `<runs>/<cell name>_seed<S>/` with a provenance entry "imported" (`note`, the source path);
+    an existing different run there is refused. Returns the new run directory."""
+    import shutil
+
+    from rgbs_jax import checkpoint as ckpt
+    from rgbs_jax import train as T
+    with open(os.path.join(src, "config.json")) as f:
+        old = json.load(f)
+    seed = int(old.get("train", {}).get("seed", 0))
+    matches = []
+    for c in cells:
+        cfg = T.seed_configs(cell_config(c, preset, runs_dir, sets), [seed])[0]
+        if _same_experiment(T._with_defaults(old), cfg.to_dict()):
+            matches.append(cfg)
+    if not matches:
+        raise ValueError(f"{src}: its config is none of the cells' (preset {preset!r}, with {list(sets)}); "
+                         f"compare it with `python -m rgbs_jax.train --preset {preset} --print-config`")
+    cfg = matches[0]
+    if not _final_results(src, "eval", cfg.train.steps):
+        raise ValueError(f"{src}: no final evaluation (eval/results.json at step {cfg.train.steps})")
+    dst = cfg.run_dir
+    if os.path.exists(os.path.join(dst, "config.json")):
+        with open(os.path.join(dst, "config.json")) as f:
+            if not _same_experiment(T._with_defaults(json.load(f)), cfg.to_dict()):
+                raise ValueError(f"{dst} already holds a different run")
+    os.makedirs(dst, exist_ok=True)
+    for name in ("metrics.csv", "curves.png", "normalizer.json"):
+        if os.path.exists(os.path.join(src, name)):
+            shutil.copy2(os.path.join(src, name), os.path.join(dst, name))
+    for entry in sorted(os.listdir(src)):
+        if entry.startswith("eval") and os.path.isdir(os.path.join(src, entry)):
+            os.makedirs(os.path.join(dst, entry), exist_ok=True)
+            for name in ("results.json", "results.md", "success.png"):
+                if os.path.exists(os.path.join(src, entry, name)):
+                    shutil.copy2(os.path.join(src, entry, name), os.path.join(dst, entry, name))
+    ckpt.write_json_atomic(os.path.join(dst, "config.json"), cfg.to_dict())
+    prov_path = os.path.join(dst, PROVENANCE)
+    prov = {}
+    if os.path.exists(os.path.join(src, PROVENANCE)):
+        with open(os.path.join(src, PROVENANCE)) as f:
+            prov = json.load(f)
+    prov["imported"] = {"from": os.path.abspath(src), "name": old.get("name"), "note": note,
+                        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    ckpt.write_json_atomic(prov_path, prov)
+    return dst
+
+
+def _same_experiment(a: dict, b: dict) -> bool:
+    """Two resolved configs describe the same run: every field equal but the name and the
+    runs directory (train.steps included: the schedule spans it)."""
+    def strip(d):
+        return {k: v for k, v in d.items() if k not in ("name", "runs_dir")}
+    return strip(a) == strip(b)
+
+
 # ----------------------------------------------------------------------------- results
 
 @dataclasses.dataclass
@@ -313,7 +374,37 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
                 per += f"; {s['missing']} seed(s) not run"
             lines.append(f"{pre} {_pct(s['mean'])} | {_interval(s['t'])} | {_interval(s['bootstrap'])} | {per} "
                          f"| {s['n']} | {paper} |")
+    lines += ["", "## Runs", "", "Where each cell's runs come from (`<run>/provenance.json`; the per-run JSON in "
+              f"`{table}/` has the full record).", ""]
+    for r in results:
+        done = r.done()
+        if not done:
+            continue
+        origins = []
+        for seed, run_dir, _ in done:
+            prov = _read_provenance(run_dir)
+            if "imported" in prov:
+                o = f"imported: {prov['imported'].get('note') or prov['imported'].get('from')}"
+            elif prov:
+                last = prov.get("train") or next(iter(prov.values()))
+                o = f"{last.get('device', '?')}, commit {last.get('commit', '?')[:12]}: `{last.get('command', '')}`"
+            else:
+                o = "no provenance recorded"
+            origins.append(o)
+        seeds_txt = ", ".join(str(sd) for sd, _, _ in done)
+        same = len(set(origins)) == 1
+        desc = origins[0] if same else "; ".join(f"seed {sd}: {o}" for (sd, _, _), o in zip(done, origins))
+        lines.append(f"- {r.cell.task} {HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.label} "
+                     f"(seeds {seeds_txt}): {desc}")
     return "\n".join(lines) + "\n"
+
+
+def _read_provenance(run_dir: str) -> dict:
+    try:
+        with open(os.path.join(run_dir, PROVENANCE)) as f:
+            return json.load(f)
+    except (FileNotFoundError, ValueError):
+        return {}
 
 
 def grouped_bars_png(path: str, results: list[CellResult], title: str,
@@ -378,12 +469,7 @@ def write_table(table: str, results: list[CellResult], out_dir: str, preset: str
     os.makedirs(os.path.join(out_dir, table), exist_ok=True)
     for r in results:
         for seed, run_dir, res in r.done():
-            prov = {}
-            try:
-                with open(os.path.join(run_dir, PROVENANCE)) as f:
-                    prov = json.load(f)
-            except (FileNotFoundError, ValueError):
-                pass
+            prov = _read_provenance(run_dir)
             try:
                 with open(os.path.join(run_dir, "config.json")) as f:
                     config = json.load(f)
@@ -421,6 +507,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results", help="where the tables go (default results/)")
     p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--import", dest="imports", nargs="+", default=[], metavar="RUN",
+                   help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
+                   "cells whose config they have; implies --report-only")
+    p.add_argument("--import-note", default="", help="recorded with each imported run (machine, GPU, commit)")
     a = p.parse_args(argv)
     import jax
 
@@ -454,6 +544,17 @@ def main(argv=None) -> int:
     except (ValueError, TypeError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+
+    if a.imports:
+        all_cells = list(dict.fromkeys(c for t in tables for c in cells[t]))
+        for src in a.imports:
+            try:
+                dst = import_run(src, all_cells, preset, a.runs_dir, a.import_note, a.sets)
+            except (ValueError, FileNotFoundError) as e:
+                print(f"error: --import: {e}", file=sys.stderr)
+                return 2
+            print(f"imported {src} -> {dst}")
+        a.report_only = True
 
     def report():
         for t in tables:

@@ -78,3 +78,26 @@ def test_bad_arguments(capsys):
     assert "distinct" in capsys.readouterr().err
     assert TB.main(["table1", "--set", "train.steps=-1", "--report-only", "--preset", "cpu"]) == 2
     assert "train.steps" in capsys.readouterr().err
+
+
+def test_import_a_run_trained_elsewhere(tmp_path):
+    """A run made by hand (`python -m rgbs_jax.train --preset cpu --set train.seed=1 --name x`)
+    becomes seed 1 of its cell when its config is the cell's; any other config is refused."""
+    from rgbs_jax import train as T
+    cells = TB.table_cells("table1", fusions=["vision", "rgbs"])
+    cfg = T.seed_configs(TB.cell_config(cells[0], "cpu"), [1])[0]
+    src = tmp_path / "by_hand"
+    _fake_run(src, cfg.train.steps, ([1, 0, 1], [0, 0, 1]))
+    d = cfg.to_dict()
+    d["name"], d["runs_dir"] = "by_hand", "elsewhere"
+    (src / "config.json").write_text(json.dumps(d))
+    dst = TB.import_run(str(src), cells, "cpu", str(tmp_path / "runs"), "H100, session 6")
+    assert os.path.basename(dst) == f"{TB.cell_config(cells[0], 'cpu').name}_seed1"
+    prov = json.loads(open(os.path.join(dst, TB.PROVENANCE)).read())
+    assert prov["imported"]["note"] == "H100, session 6" and prov["imported"]["name"] == "by_hand"
+    res = TB.collect(cells[0], TB.cell_config(cells[0], "cpu", str(tmp_path / "runs")), [0, 1])
+    assert [s for s, _, _ in res.done()] == [1] and res.summary("normal")["mean"] == pytest.approx(2 / 3)
+    d["train"]["steps"] += 1   # another config: no cell has it
+    (src / "config.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="none of the cells"):
+        TB.import_run(str(src), cells, "cpu", str(tmp_path / "runs"), "")
