@@ -524,6 +524,11 @@ def main(argv=None) -> int:
         if bad:
             print(f"error: {name} must be among {list(allowed)}, got {bad}", file=sys.stderr)
             return 2
+    named = [x for x in a.sets if x.split("=", 1)[0].strip() == "name"]
+    if named:
+        print(f"error: --set {named[0]}: every cell names its own runs (<task>_<head>_<fusion>...); "
+              f"use --runs-dir to keep a job's runs apart", file=sys.stderr)
+        return 2
     preset = a.preset or ("cpu" if jax.default_backend() == "cpu" else "gpu")
     if preset not in PRESETS:
         print(f"error: --preset must be one of {PRESETS}, got {preset!r}", file=sys.stderr)

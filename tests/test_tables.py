@@ -101,3 +101,37 @@ def test_import_a_run_trained_elsewhere(tmp_path):
     (src / "config.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="none of the cells"):
         TB.import_run(str(src), cells, "cpu", str(tmp_path / "runs"), "")
+
+
+@pytest.mark.slow
+def test_table_job_end_to_end(tmp_path, capsys):
+    """The whole job on a tiny synthetic dataset: two cells x two seeds trained (one program per
+    cell) and evaluated batched, Table 4's shifted evaluation of the RGB-S seeds, the tables written;
+    a second invocation trains nothing."""
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "train"))
+    from rgbs_train_testutil import write_dataset
+    ds = write_dataset(tmp_path / "demos.zarr")
+    sets = [f"data.dataset={ds}", "data.image_size=48", "data.val_episodes=0", "data.num_demos=3",
+            "train.steps=2", "train.batch_size=4", "train.save_every=2", "train.open_loop_every=0",
+            "train.eval_every=0", "optim.warmup_steps=0", "policy.action_horizon=8", "policy.n_action_steps=4",
+            "policy.head_config.down_dims=[32, 64, 128]", "eval.episodes=1", "eval.steps=4", "eval.videos=0",
+            "eval.states=all"]
+    args = ["table1", "table4", "--fusions", "vision", "rgbs", "--seeds", "0", "1", "--preset", "cpu",
+            "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "results"), "--no-progress"]
+    for s in sets:
+        args += ["--set", s]
+    assert TB.main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("training ") >= 2 and "random saliency shifts" in out
+    md1 = (tmp_path / "results" / "table1.md").read_text()
+    md4 = (tmp_path / "results" / "table4.md").read_text()
+    import re
+    assert re.search(r"\| DP \| Vision-Only \| \d+\.\d \(71\.9\) \|", md1)
+    assert "not run" not in md1.split("## Intervals")[0] and "Concat" not in md1   # only the asked fusions
+    assert "| DP | 0 px |" in md4 and "| DP | 100 px | not run" not in md4
+    rec = json.loads((tmp_path / "results" / "table4" / "pick_place_dp_rgbs_cpu_seed1_random_shift21px.json").read_text())
+    assert rec["results"]["random_shift"] == 21 and len(rec["results"]["episodes"]) == 2
+    assert rec["provenance"]["train"]["command"].startswith("python -m rgbs_jax.tables table1 table4")
+    assert TB.main(args) == 0
+    assert "training " not in capsys.readouterr().out
