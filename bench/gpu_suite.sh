@@ -82,8 +82,10 @@ for p in "${parts[@]}"; do
       done ;;
     table)  # cells of the paper's tables (issue 14): TABLES="table1 ..." TABLE_ARGS="--fusions rgbs vision"
       # Runs stay on the machine (checkpoints are too big to come back); the tables, every run's
-      # config, metrics, provenance and evaluations come back packed in $OUT/table.tgz, to be unpacked
-      # over runs/ here and turned into results/ with `python -m rgbs_jax.tables ... --report-only`.
+      # config, metrics, provenance and evaluations come back packed in $OUT/table.tgz. Here:
+      #   mkdir /tmp/t && tar -xzf table.tgz -C /tmp/t && python -m rgbs_jax.tables table1 --preset gpu \
+      #     --runs-dir results/runs --import /tmp/t/pick_place_* --import-note "<GPU>, session N"
+      # (each run's config is checked against its cell's; the tables are rewritten from results/runs).
       echo "table start $(date +%T)" >>"$OUT/times.txt"
       run table "${T_TABLE:-560}" python3 -m rgbs_jax.tables ${TABLES:-table1} --preset gpu --out results ${TABLE_ARGS:-}
       echo "table end $(date +%T)" >>"$OUT/times.txt"
