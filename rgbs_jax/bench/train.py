@@ -5,6 +5,7 @@
                                    [--no-host-baseline] [--json OUT]
     python -m rgbs_jax.bench.train --scaling [--configs paper] [--eval-worlds W_PER_DEVICE]
     python -m rgbs_jax.bench.train --seeds 1 2 3 4 [--configs gpu] [--train-steps N]
+    python -m rgbs_jax.bench.train --eval-policies 3 [--configs gpu] [--eval-worlds W] [--eval-steps T]
 
 Per config ("cpu": the CPU preset; "paper": the paper's DP, Table 6; default both on a GPU, "cpu"
 only on a CPU), on the default device(s), each against a baseline measured in the same run:
@@ -267,6 +268,37 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
             "ratio": base / with_policy, "policy": policy_name}
 
 
+def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=(1, 3)) -> list[dict]:
+    """Closed-loop env-steps/s of K policies in one rollout (`make_rollout(policies=K)`, K x
+    `worlds` worlds, the policies vmapped over their stacked weights) against K sequential
+    rollouts of one policy on `worlds` worlds, measured in the same run (ratio > 1: batching the
+    seeds' evaluations saves time). The K policies are copies of one set of weights (the speed
+    does not depend on their values)."""
+    from rgbs_jax import evaluate as E
+    from rgbs_jax.policy import Policy
+    from rgbs_jax.sim import make_env
+    from envs.tasks import get_task
+    pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
+    states = get_task(cfg.task).eval_states
+    rows, single = [], None
+    for k in sorted(set([1, *ks])):
+        n = k * worlds
+        env = make_env(cfg.task, num_worlds=n, image_size=cfg.data.image_size, saliency_config=cfg.saliency)
+        init = jnp.asarray(np.resize(states, (n, 2)), jnp.float32)
+        occl = jnp.asarray(np.arange(n) % 2 == 1)
+        run = E.make_rollout(env, Policy(pc), cfg, normalizer, steps, (0,), steps, policies=k)
+        v = variables if k == 1 else jax.tree_util.tree_map(lambda x: jnp.stack([x] * k), variables)
+        compiled = run.compile(v, init, occl, jax.random.PRNGKey(0))
+        sec = _time(lambda: compiled(v, init, occl, jax.random.PRNGKey(0))["success"], 2)
+        if k == 1:
+            single = sec
+        rows.append({"policies": k, "worlds": n, "run_s": sec, "env_steps_per_s": n * steps / sec,
+                     "sequential_s": k * single, "ratio": k * single / sec})
+        print(f"[eval-policies] {k} policies x {worlds} worlds: {sec:.2f} s per rollout; {k} sequential "
+              f"rollouts: {k * single:.2f} s; ratio {k * single / sec:.2f}x", flush=True)
+    return rows
+
+
 def bench_latency(cfg, runs: int) -> list[dict]:
     from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy
@@ -361,8 +393,34 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", metavar="K",
                    help="instead: K seeds trained in one program (the seed axis vmapped) against "
                         "K sequential runs, for each K given (issue 14)")
+    p.add_argument("--eval-policies", type=int, nargs="+", metavar="K",
+                   help="instead: closed-loop evaluation of K policies in one rollout against K sequential "
+                        "rollouts, for each K given (issue 14; --eval-worlds worlds per policy)")
     p.add_argument("--json", help="also write the results here")
     a = p.parse_args(argv)
+    if a.eval_policies:
+        if min(a.eval_policies) < 1:
+            p.error(f"--eval-policies must be >= 1, got {a.eval_policies}")
+        dev = jax.devices()[0]
+        print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+        gpu = jax.default_backend() != "cpu"
+        out = {"device": dev.device_kind, "configs": {}}
+        worlds, esteps = a.eval_worlds or (64 if gpu else 2), a.eval_steps or (64 if gpu else 4)
+        with tempfile.TemporaryDirectory() as tmp:
+            for name in a.configs or (["gpu"] if gpu else ["cpu"]):
+                cfg, ds = _bench_config(name, tmp, (a.dtypes or [None])[0], a.set)
+                variables, normalizer = initial_variables(cfg, ds)
+                out["configs"][name] = bench_eval_policies(cfg, variables, normalizer, worlds, esteps, a.eval_policies)
+        print("\n| config | policies K | worlds | s per rollout | K sequential rollouts, s | ratio |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for name, rows in out["configs"].items():
+            for r in rows:
+                print(f"| {name} | {r['policies']} | {r['worlds']} | {r['run_s']:.2f} | {r['sequential_s']:.2f} | "
+                      f"{r['ratio']:.2f}x |")
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(out, f, indent=2)
+        return 0
     if a.seeds:
         if min(a.seeds) < 1:
             p.error(f"--seeds must be >= 1, got {a.seeds}")
