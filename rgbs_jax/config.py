@@ -53,6 +53,8 @@ from rgbs_jax.serialize import jsonable
 
 PRESETS = ("paper", "gpu", "cpu")
 TASKS = tuple(_TASK_REGISTRY)  # the task registry's names (envs/tasks)
+# The head registry (`rgbs_jax.models.heads.HEADS`) imports every network; its names are stated here
+# so that reading a config does not, and tests/train/test_train_config.py keeps the two equal.
 HEADS = ("dp", "act", "bc_mlp")
 SIZES = ("paper", "tiny")
 OPTIMIZERS = ("adam", "adamw")

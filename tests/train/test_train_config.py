@@ -139,3 +139,13 @@ def test_config_written_before_new_fields_still_resumes():
     changed = cfg.to_dict()
     changed["optim"]["lr"] = 1.0
     assert T._config_diffs(T._with_defaults(changed), cfg.to_dict())   # a real change still shows
+
+
+def test_config_name_lists_are_the_registries():
+    """config states the head names (reading a config must not import the networks): they are the
+    head registry's; the task and evaluation-state names come from their registries directly."""
+    from envs.tasks import TASKS
+    from envs.tasks.base import EVAL_STATE_SETS
+    from rgbs_jax.models.heads import list_heads
+    assert C.HEADS == list_heads()
+    assert C.TASKS == tuple(TASKS) and C.EVAL_STATES == EVAL_STATE_SETS
