@@ -146,6 +146,6 @@ def test_config_name_lists_are_the_registries():
     head registry's; the task and evaluation-state names come from their registries directly."""
     from envs.tasks import TASKS
     from envs.tasks.base import EVAL_STATE_SETS
-    from rgbs_jax.models.heads import list_heads
-    assert C.HEADS == list_heads()
+    from rgbs_jax.models.heads import head_names
+    assert C.HEADS == head_names()
     assert C.TASKS == tuple(TASKS) and C.EVAL_STATES == EVAL_STATE_SETS
