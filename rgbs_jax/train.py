@@ -564,18 +564,19 @@ def train_seeds(cfg: TrainConfig, seeds, *, resume: bool = True, fresh: bool = F
 
 
 def _common_start(cfgs: list[TrainConfig], latest: list) -> int | None:
-    """The step K runs resume from together: the last one committed by all (None: start over).
-    A run ahead must still hold that step (ValueError naming the runs and their steps)."""
+    """The step K runs resume from together: the last one committed by all (None: start over,
+    also when they share none; the steps a run already holds are not written again)."""
     if len(cfgs) == 1:
         return latest[0]
     if all(x is None for x in latest):
         return None
     committed = [set(ckpt.committed_steps(c.run_dir)) for c in cfgs]
     common = set.intersection(*committed)
-    if not common:
+    if not common:  # e.g. killed between the seeds' first checkpoint writes
         where = ", ".join(f"{c.run_dir}: {sorted(s) or 'none'}" for c, s in zip(cfgs, committed))
-        raise ValueError(f"the seeds' run directories share no committed checkpoint step ({where}); "
-                         f"pass --fresh to start all of them over")
+        print(f"note: the seeds' run directories share no committed checkpoint step ({where}): all seeds "
+              f"start over from step 0 (the checkpoints there are kept, not written again)")
+        return None
     return max(common)
 
 

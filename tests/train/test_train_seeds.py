@@ -90,6 +90,16 @@ def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, d
     for r in runs:
         rows = (r / "metrics.csv").read_text().strip().splitlines()
         assert len(rows) == 7 and [int(float(x.split(",")[0])) for x in rows[1:]] == list(range(1, 7))
+    # a kill before seed 7's first write: no common step, both start over, seed 3's files stay
+    final = ckpt.load_policy(runs[1], step=6).variables
+    shutil.rmtree(runs[1] / "checkpoints")
+    kept = os.path.getmtime(runs[0] / "checkpoints" / "6" / "meta" / "metadata")
+    capsys.readouterr()
+    T.train_seeds(cfg, [3, 7], progress=False, run_eval=False, export=False)
+    assert "start over from step 0" in capsys.readouterr().out
+    assert os.path.getmtime(runs[0] / "checkpoints" / "6" / "meta" / "metadata") == kept
+    for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(ckpt.load_policy(runs[1], step=6).variables)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
 
 
 def test_seeds_cli_refuses_repeated_seeds(capsys):
