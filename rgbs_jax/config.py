@@ -356,43 +356,10 @@ class PolicySpec:
                              f"policy.fusion_config.name={self.fusion_config['name']!r}")
 
     def build(self, image_size: int):
-        """The `PolicyConfig` (fusion image (image_size, image_size))."""
-        from rgbs_jax import policy as policy_lib
-        from rgbs_jax.models import heads
-        base = (policy_lib.paper_config(self.head, self.fusion) if self.size == "paper"
-                else policy_lib.tiny_config(self.head, self.fusion))
-        try:
-            fover = {k: tuple(v) if isinstance(v, list) else v for k, v in self.fusion_config.items()}
-            want = tuple(fover.get("image_size", (image_size, image_size)))
-            if want != (image_size, image_size):
-                raise ValueError(f"config field policy.fusion_config.image_size must equal the "
-                                 f"augmented data image ({image_size}, {image_size}), got {want}")
-            fover["image_size"] = (image_size, image_size)
-            if fover.get("pretrained") and "norm" not in fover:
-                fover = policy_lib.with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
-            fusion = base.fusion.replace(**fover)
-        except TypeError as e:
-            raise ValueError(f"config field policy.fusion_config: {e}") from None
-        horizon = self.action_horizon or base.action_horizon
-        hdict = {**base.head_config.to_dict(), "horizon": horizon, **dict(self.head_config)}
-        if hdict["horizon"] != horizon:
-            raise ValueError(f"config field policy.head_config.horizon ({hdict['horizon']}) must "
-                             f"equal policy.action_horizon ({horizon})")
-        try:
-            hcfg = heads.head_config_from_dict(self.head, hdict)
-        except TypeError as e:
-            raise ValueError(f"config field policy.head_config: {e}") from None
-        pc = policy_lib.PolicyConfig(
-            fusion=fusion, head=self.head, head_config=hcfg,
-            obs_horizon=self.obs_horizon or base.obs_horizon, action_horizon=horizon,
-            n_action_steps=self.n_action_steps or base.n_action_steps)
-        if self.dtype is None:
-            return pc
-        for sec, over in (("fusion_config", self.fusion_config), ("head_config", self.head_config)):
-            if over.get("dtype", self.dtype) != self.dtype:
-                raise ValueError(f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
-                                 f"policy.dtype ({self.dtype!r}); set one of them")
-        return pc.with_dtype(self.dtype)
+        """The `PolicyConfig` (fusion image (image_size, image_size)):
+        `rgbs_jax.policy.policy_config_from_spec`, where the derivation lives."""
+        from rgbs_jax.policy import policy_config_from_spec
+        return policy_config_from_spec(self, image_size)
 
 
 _SECTIONS = {"policy": PolicySpec, "saliency": SaliencyConfig, "data": DataConfig,
