@@ -16,16 +16,23 @@ def dataset(tmp_path_factory):
     return str(write_dataset(tmp_path_factory.mktemp("ds") / "demos.zarr"))
 
 
+def _cfg(tmp_path, dataset):
+    """One config for both tests, so that the compiled step of the seeds (`train._build_seeds`,
+    memoized per process) is built once."""
+    return tiny_cfg(tmp_path, dataset, "train.steps=6", "train.save_every=2", "train.keep=5", name="s")
+
+
 def test_seed_axis_matches_separate_runs(tmp_path, dataset):
-    cfg = tiny_cfg(tmp_path, dataset, "train.steps=3")
+    cfg = _cfg(tmp_path, dataset)
     _, normalizer, dd = T.load_data(cfg, dataset)
-    policy = Policy(cfg.policy_config)
+    mesh = T.make_mesh(None)
+    dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     seeds = [3, 7]
-    stacked, tx = T.seed_states(cfg, policy, dd, normalizer, seeds)
+    policy, stacked, seeds_step = T._build_seeds(T.seed_configs(cfg, seeds), dd, normalizer, mesh)
+    stacked = T.replicate(stacked, mesh)
     assert jax.tree_util.tree_leaves(stacked.params)[0].shape[0] == 2
-    step = T.make_train_step(cfg, policy, tx)
-    seeds_step = jax.jit(T.make_seeds_step(step))
-    one_step = jax.jit(step)
+    _, tx = T.init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(0))
+    one_step = jax.jit(T.make_train_step(cfg, policy, tx))
     singles = [T.init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(s))[0] for s in seeds]
     for i, s in enumerate(singles):   # the stacked initial state is each seed's own
         for a, b in zip(jax.tree_util.tree_leaves(T.unstack_state(stacked, i)), jax.tree_util.tree_leaves(s)):
@@ -65,7 +72,7 @@ def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, d
 
     from rgbs_jax import checkpoint as ckpt
 
-    cfg = tiny_cfg(tmp_path, dataset, "train.steps=6", "train.save_every=2", "train.keep=5", name="s")
+    cfg = _cfg(tmp_path, dataset)
     outs = T.train_seeds(cfg, [3, 7], stop_after=4, progress=False, run_eval=False, export=False)
     runs = [tmp_path / "s_seed3", tmp_path / "s_seed7"]
     assert [o["run_dir"] for o in outs] == [str(r) for r in runs] and all(o["step"] == 4 for o in outs)
