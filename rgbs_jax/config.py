@@ -471,6 +471,36 @@ class TrainConfig:
 
 # ----------------------------------------------------------------------------- presets / layers
 
+def resolve_stored(old: dict) -> dict:
+    """A stored config as this version resolves it: fields added since it was written (e.g.
+    the networks' `dtype`) get their defaults, so an older run still resumes. A config this
+    version cannot read is compared as it is (its fields are then reported as differences)."""
+    try:
+        return TrainConfig.from_dict(old).to_dict()
+    except (TypeError, ValueError):
+        return old
+
+
+def config_diffs(old: dict, new: dict) -> list[str]:
+    """The fields of two config dicts that differ, other than eval, the train fields a resume may
+    change and the run's location (name, runs_dir: a run directory may be moved or copied and
+    resumed there): what makes a stored run another experiment than `new`."""
+    diffs = []
+    for sec in new:
+        if sec in ("eval", "name", "runs_dir"):
+            continue
+        a, b = old.get(sec), new[sec]
+        if isinstance(b, dict):
+            for k in b:
+                if (sec, k) in (("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")):
+                    continue
+                if (a or {}).get(k) != b[k]:
+                    diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")
+        elif a != b:
+            diffs.append(f"{sec}: {a!r} -> {b!r}")
+    return diffs
+
+
 def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion: str = "rgbs") -> dict:
     """The preset's layer (nested dict) for (task, head, fusion).
 

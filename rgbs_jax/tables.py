@@ -236,13 +236,14 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
 
     from rgbs_jax import checkpoint as ckpt
     from rgbs_jax import train as T
+    from rgbs_jax.config import resolve_stored
     with open(os.path.join(src, "config.json")) as f:
         old = json.load(f)
     seed = int(old.get("train", {}).get("seed", 0))
     matches = []
     for c in cells:
         cfg = T.seed_configs(cell_config(c, preset, runs_dir, sets), [seed])[0]
-        if _same_experiment(T._with_defaults(old), cfg.to_dict()):
+        if _same_experiment(resolve_stored(old), cfg.to_dict()):
             matches.append(cfg)
     if not matches:
         raise ValueError(f"{src}: its config is none of the cells' (preset {preset!r}, with {list(sets)}); "
@@ -253,7 +254,7 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
     dst = cfg.run_dir
     if os.path.exists(os.path.join(dst, "config.json")):
         with open(os.path.join(dst, "config.json")) as f:
-            if not _same_experiment(T._with_defaults(json.load(f)), cfg.to_dict()):
+            if not _same_experiment(resolve_stored(json.load(f)), cfg.to_dict()):
                 raise ValueError(f"{dst} already holds a different run")
     os.makedirs(dst, exist_ok=True)
     for name in ("metrics.csv", "curves.png", "normalizer.json"):

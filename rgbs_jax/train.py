@@ -50,7 +50,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_jax.config import PRESETS, TrainConfig, load_config
+from rgbs_jax.config import PRESETS, TrainConfig, config_diffs, load_config, resolve_stored
 from rgbs_jax.observation import policy_obs, window_saliency
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
@@ -415,7 +415,7 @@ def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
         step_dir = os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest))
         ckpt.verify(step_dir)
         old = ckpt.read_config_dict(step_dir)
-        diffs = [] if side is None else _config_diffs(side, old) + [
+        diffs = [] if side is None else config_diffs(side, old) + [
             f"{sec}.{k} is not in the checkpoint's config" for sec, v in side.items() if isinstance(v, dict)
             for k in v if k not in (old.get(sec) or {})]
         if diffs:
@@ -425,39 +425,10 @@ def _check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
         return
     else:
         old = side
-    diffs = _config_diffs(_with_defaults(old), cfg.to_dict())
+    diffs = config_diffs(resolve_stored(old), cfg.to_dict())
     if diffs:
         raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
                          f"use another name, or --fresh to start over")
-
-
-def _with_defaults(old: dict) -> dict:
-    """A stored config as this version resolves it: fields added since it was written (e.g.
-    the networks' `dtype`) get their defaults, so an older run still resumes. A config this
-    version cannot read is compared as it is (its fields are then reported as differences)."""
-    try:
-        return TrainConfig.from_dict(old).to_dict()
-    except (TypeError, ValueError):
-        return old
-
-
-def _config_diffs(old: dict, new: dict) -> list[str]:
-    """The fields that differ, other than eval, the train fields a resume may change and the
-    run's location (name, runs_dir: a run directory may be moved or copied and resumed there)."""
-    diffs = []
-    for sec in new:
-        if sec in ("eval", "name", "runs_dir"):
-            continue
-        a, b = old.get(sec), new[sec]
-        if isinstance(b, dict):
-            for k in b:
-                if (sec, k) in (("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")):
-                    continue
-                if (a or {}).get(k) != b[k]:
-                    diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")
-        elif a != b:
-            diffs.append(f"{sec}: {a!r} -> {b!r}")
-    return diffs
 
 
 _BUILD_CACHE: dict = {}

@@ -126,7 +126,7 @@ def test_presets_hold_out_an_episode_and_measure_open_loop():
 
 def test_config_written_before_new_fields_still_resumes():
     """A run's stored config from before the networks' dtype fields (or conv1d, sampler_unroll)
-    existed compares equal to today's resolution of the same experiment (train._with_defaults)."""
+    existed compares equal to today's resolution of the same experiment (config.resolve_stored)."""
     from rgbs_jax import train as T
     cfg = C.load_config("gpu")
     old = cfg.to_dict()
@@ -134,11 +134,11 @@ def test_config_written_before_new_fields_still_resumes():
     for k in ("dtype", "conv1d", "sampler_unroll"):
         old["policy"]["head_config"].pop(k)
     old["policy"]["fusion_config"].pop("dtype")
-    assert T._config_diffs(old, cfg.to_dict())          # compared raw, they differ
-    assert T._config_diffs(T._with_defaults(old), cfg.to_dict()) == []
+    assert C.config_diffs(old, cfg.to_dict())          # compared raw, they differ
+    assert C.config_diffs(C.resolve_stored(old), cfg.to_dict()) == []
     changed = cfg.to_dict()
     changed["optim"]["lr"] = 1.0
-    assert T._config_diffs(T._with_defaults(changed), cfg.to_dict())   # a real change still shows
+    assert C.config_diffs(C.resolve_stored(changed), cfg.to_dict())   # a real change still shows
 
 
 def test_config_name_lists_are_the_registries():
