@@ -2,7 +2,7 @@
 
     python -m rgbs_jax.export --checkpoint RUN_OR_STEP_DIR --out policy.rgbs [--sampler ddim
         --steps 10] [--constant-sigma 8] [--platforms cpu,cuda] [--dtype bfloat16]
-        [--conv1d patches]
+        [--conv1d patches] [--hoist-conditioning]
 
 The artifact (format in `rgbs_jax.runtime.artifact`) holds the policy's whole inference step as a
 `jax.export` function (StableHLO, lowered for CPU and CUDA), its EMA weights and normalization
@@ -217,7 +217,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                   num_inference_steps: int | None = None, constant_sigma: float | None = None,
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
                   joint_ranges=None, extra: Mapping[str, Any] | None = None,
-                  dtype: str | None = None, conv1d: str | None = None) -> dict:
+                  dtype: str | None = None, conv1d: str | None = None,
+                  hoist_conditioning: bool | None = None) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -243,6 +244,9 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         them once when it loads the file.
       conv1d: "xla" | "patches": how the diffusion U-Net's convolutions are computed (default:
         the policy's; "patches" is the faster one at batch 1 on a GPU, bench/RESULTS.md).
+      hoist_conditioning: compute the diffusion U-Net's step MLP and FiLM projections once per
+        chunk instead of every denoising step (`DiffusionConfig.hoist_conditioning`; default:
+        the policy's).
     """
     from rgbs_jax.data.augment import AugmentConfig, crop_size
     from rgbs_jax.policy import Policy
@@ -277,6 +281,11 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
             raise ValueError(f"conv1d={conv1d!r} applies to the diffusion head only; head={policy_config.head!r}")
         policy_config = policy_config.replace(
             head_config=dataclasses.replace(policy_config.head_config, conv1d=conv1d))
+    if hoist_conditioning is not None:
+        if policy_config.head != "dp":
+            raise ValueError(f"hoist_conditioning applies to the diffusion head only; head={policy_config.head!r}")
+        policy_config = policy_config.replace(
+            head_config=dataclasses.replace(policy_config.head_config, hoist_conditioning=bool(hoist_conditioning)))
     policy = Policy(policy_config)
     stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
     infer_vars = policy.inference_variables(variables)
@@ -379,9 +388,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="computation dtype of the networks in the artifact (default: the run's)")
     p.add_argument("--conv1d", choices=("xla", "patches"), default=None,
                    help="how the diffusion U-Net's convolutions are computed (default: the run's)")
+    p.add_argument("--hoist-conditioning", action="store_true", default=None,
+                   help="compute the U-Net's step MLP and FiLM projections once per chunk (same actions)")
     a = p.parse_args(argv)
     m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
                           constant_sigma=a.constant_sigma, dtype=a.dtype, conv1d=a.conv1d,
+                          hoist_conditioning=a.hoist_conditioning,
                           platforms=tuple(s for s in a.platforms.split(",") if s))
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
           f"variants {m['variants']}, platforms {m['platforms']}, checksum {m['checksum'][:12]}")

@@ -257,3 +257,45 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
                              augment=AugmentConfig(kind="none"))
     ref = jax.jit(fn)(E.flatten_variables(pol16.inference_variables(variables)), norm, obs, key)
     np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
+
+
+def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, tmp_path):
+    """--hoist-conditioning: the exported step (FiLM projections once per chunk) gives the actions
+    of the in-process policy that computes them every denoising step, for the same key."""
+    from rgbs_jax import export as E
+    from rgbs_jax.data.augment import AugmentConfig
+    from rgbs_jax.policy import Policy, tiny_config
+    from rgbs_jax.runtime import artifact as art
+    from rgbs_jax.saliency.config import SaliencyConfig
+    _, chain = model_and_chain
+    pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
+    variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
+    sal = SaliencyConfig()
+    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
+                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
+                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",),
+                        hoist_conditioning=True)
+    assert m["policy_config"]["head_config"]["hoist_conditioning"] is True
+    _, members = art.read_artifact(tmp_path / "dp.rgbs")
+    arrays = art.load_npz(members[art.PARAMS])
+    exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
+    weights = {k: v for k, v in arrays.items() if k.startswith("params/")}
+    norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
+    rs = np.random.default_rng(2)
+    T = pc.obs_horizon
+    obs = {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
+           "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
+           "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
+           "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
+           "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
+           "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+    key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
+    out = exp.call(weights, norm, obs, key)
+    fn = E.make_inference_fn(Policy(pc), chain=chain, saliency_config=sal, image_size=64,
+                             augment=AugmentConfig(kind="none"))
+    ref = jax.jit(fn)(E.flatten_variables(variables), norm, obs, key)
+    np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
+    with pytest.raises(ValueError, match="diffusion head only"):
+        E.export_policy(tiny_config("bc_mlp", "rgbs"), None, _normalizer(), task="cube_push", saliency_config=sal,
+                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
+                        out_path=tmp_path / "x.rgbs", platforms=("cpu",), hoist_conditioning=True)

@@ -12,7 +12,8 @@ same run:
            (each step must read every weight once at batch 1).
   per variant (a dtype, "f32" or "bf16"; a lowering of the U-Net's 1-D convolutions, "xla"
   or "patches" = im2col + one matrix product, `DiffusionConfig.conv1d`; "unroll": ten
-  denoising steps per iteration of the sampling loop, `DiffusionConfig.sampler_unroll`):
+  denoising steps per iteration of the sampling loop, `DiffusionConfig.sampler_unroll`; "hoist":
+  the step MLP and the FiLM projections computed once per chunk, `DiffusionConfig.hoist_conditioning`):
            unet    ms per U-Net evaluation (one denoising step), against the floor (ratio = floor / ms)
            encode  ms of the fusion (2 cameras x T_o ResNet-18 passes), once per chunk
            DDPM-100 and DDIM-10: ms per action chunk (`Policy.predict_action_chunk`), median of R
@@ -39,7 +40,8 @@ import numpy as np
 
 from rgbs_jax.bench import median_ms as _median_ms
 
-VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll")
+VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll",
+            "f32_hoist", "bf16_patches_hoist")
 
 
 def copy_bandwidth(nbytes: int = 1 << 30, runs: int = 10) -> float:
@@ -58,9 +60,10 @@ def policy_config(res: int, size: str = "paper"):
 
 
 def _variant(name: str):
-    """(dtype, 1-D convs as patches, unrolled sampling loop) of a VARIANTS name."""
+    """(dtype, 1-D convs as patches, unrolled sampling loop, hoisted conditioning) of a VARIANTS name."""
     parts = name.split("_")
-    return ("bfloat16" if parts[0] == "bf16" else "float32"), "patches" in parts, "unroll" in parts
+    return (("bfloat16" if parts[0] == "bf16" else "float32"), "patches" in parts, "unroll" in parts,
+            "hoist" in parts)
 
 
 def kernel_summary(trace_dir: str, calls: int) -> dict:
@@ -90,9 +93,10 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
                   size: str = "paper") -> dict:
     from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy, count_params
-    dtype, patches, unroll = _variant(name)
+    dtype, patches, unroll, hoist = _variant(name)
     pc = policy_config(res, size).with_dtype(dtype)
-    pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla"))
+    pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla",
+                                                    hoist_conditioning=hoist))
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
     obs = dict(obs, rgb=jax.random.uniform(jax.random.PRNGKey(3), obs["rgb"].shape),
                proprio=jax.random.normal(jax.random.PRNGKey(4), obs["proprio"].shape))
@@ -102,12 +106,21 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     head_params = variables["head"]["params"]
     unet_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(head_params))
     out = {"variant": name, "dtype": dtype, "conv_1d": "patches" if patches else "xla", "unroll": unroll,
+           "hoist_conditioning": hoist,
            "unet_params": count_params(head_params), "unet_weight_bytes": unet_bytes}
     encode = jax.jit(lambda v, o: pol.encode(v, o))
     g = encode(variables, obs)
     x = jnp.zeros((1, pc.action_horizon, pc.action_dim), jnp.float32)
-    unet = jax.jit(lambda v, x, g: pol.head.predict(v["head"], x, jnp.full((1,), 50, jnp.int32), g))
-    out["unet_ms"] = _median_ms(lambda: unet(variables, x, g), runs)
+    if hoist:  # one step of the loop: the U-Net given its FiLM projections (computed before the chain)
+        from rgbs_jax.models.unet1d import film_tables
+        module = pol.head.module
+        per_step, per_obs = film_tables(module, variables["head"]["params"], jnp.array([50]), g.reshape(1, -1))
+        film = {k: per_step[k][0][None] + per_obs[k] for k in per_step}
+        unet = jax.jit(lambda v, x, f: module.apply(v["head"], x, None, None, film=f))
+        out["unet_ms"] = _median_ms(lambda: unet(variables, x, film), runs)
+    else:
+        unet = jax.jit(lambda v, x, g: pol.head.predict(v["head"], x, jnp.full((1,), 50, jnp.int32), g))
+        out["unet_ms"] = _median_ms(lambda: unet(variables, x, g), runs)
     out["encode_ms"] = _median_ms(lambda: encode(variables, obs), runs)
     key = jax.random.PRNGKey(1)
     for sampler, k in (("ddpm", 100), ("ddim", 10)):

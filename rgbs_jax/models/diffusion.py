@@ -31,7 +31,7 @@ import numpy as np
 from envs.robot import constants as rc
 from rgbs_jax.models import head_base as base
 from rgbs_jax.models import precision
-from rgbs_jax.models.unet1d import CONV1D, ConditionalUnet1D
+from rgbs_jax.models.unet1d import CONV1D, ConditionalUnet1D, film_tables
 
 Array = jax.Array
 
@@ -157,7 +157,7 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
                 x_init: Array, rng: Array, *, sampler: str = "ddpm",
                 num_inference_steps: int | None = None, eta: float = 0.0,
                 prediction_type: str = "epsilon", clip_range: float | None = 1.0,
-                unroll: int = 1) -> Array:
+                unroll: int = 1, per_step=None) -> Array:
     """Run the reverse chain from x_init (pure noise, any shape) to a sample, in one lax.scan.
 
     Args:
@@ -166,6 +166,8 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
       unroll: steps per iteration of the compiled loop (`lax.scan`'s unroll; the same result):
         more gives XLA whole chains of steps to schedule and launch at once, at the cost of
         compilation time.
+      per_step: None, or a function of the chain's timesteps (n,) returning a pytree with a
+        leading axis of n; then `model_fn(x_t, t, per_step_k)` gets step k's slice.
     Returns:
       The final sample, shape of x_init.
     """
@@ -184,13 +186,15 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
         raise ValueError(f"unknown sampler={sampler!r}; choose from {SAMPLERS}")
     keys = jax.random.split(rng, n)
 
+    extra = None if per_step is None else per_step(jnp.asarray(ts))
+
     def body(x, inp):
-        t, p, key = inp
-        out = model_fn(x, t)
+        t, p, key, e = inp
+        out = model_fn(x, t) if per_step is None else model_fn(x, t, e)
         noise = jax.random.normal(key, x.shape, x.dtype)
         return step(out, t, p, x, noise), None
 
-    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), keys),
+    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), keys, extra),
                         unroll=max(1, min(int(unroll), n)))
     return x
 
@@ -223,6 +227,7 @@ class DiffusionConfig(base.HeadConfig):
     dtype: str = "float32"                     # U-Net computation dtype (models.precision)
     sampler_unroll: int = 1                    # denoising steps per iteration of the sampling loop
     conv1d: str = "xla"                        # "xla" | "patches": how the U-Net's convs are computed
+    hoist_conditioning: bool = False           # sampling: step MLP and FiLM projections out of the loop
 
     def __post_init__(self):
         super().__post_init__()
@@ -264,6 +269,9 @@ class DiffusionConfig(base.HeadConfig):
                              f"[1, num_train_timesteps={self.num_train_timesteps}], got "
                              f"num_inference_steps={n!r}")
         base.check_nonneg_float(self, "ddim_eta")
+        if not isinstance(self.hoist_conditioning, bool):
+            raise ValueError(f"DiffusionConfig.hoist_conditioning must be true or false, got "
+                             f"hoist_conditioning={self.hoist_conditioning!r}")
         if not self.clip_sample_range > 0:
             raise ValueError(f"DiffusionConfig.clip_sample_range must be > 0, got "
                              f"clip_sample_range={self.clip_sample_range!r}")
@@ -335,9 +343,22 @@ class DiffusionHead(base.Head):
         k_init, k_loop = jax.random.split(rng)
         x = jax.random.normal(k_init, (B, c.horizon, c.action_dim), jnp.float32)
         cond = g.reshape(B, -1)
-        model_fn = lambda x_t, t: self.module.apply(  # noqa: E731
-            variables, x_t, jnp.full((B,), t, jnp.int32), cond)
-        return sample_loop(self.schedule, model_fn, x, k_loop, sampler=c.sampler,
-                           num_inference_steps=c.num_inference_steps, eta=c.ddim_eta,
-                           prediction_type=c.prediction_type, clip_range=self._clip,
-                           unroll=c.sampler_unroll)
+        kw = dict(sampler=c.sampler, num_inference_steps=c.num_inference_steps, eta=c.ddim_eta,
+                  prediction_type=c.prediction_type, clip_range=self._clip, unroll=c.sampler_unroll)
+        if not c.hoist_conditioning:
+            model_fn = lambda x_t, t: self.module.apply(  # noqa: E731
+                variables, x_t, jnp.full((B,), t, jnp.int32), cond)
+            return sample_loop(self.schedule, model_fn, x, k_loop, **kw)
+        # The FiLM projections' step part for every timestep and observation part once, before
+        # the chain (`unet1d.film_tables`); each step adds the two.
+        holder = {}
+
+        def per_step(ts):
+            holder["per_step"], holder["per_obs"] = film_tables(self.module, variables["params"], ts, cond)
+            return holder["per_step"]
+
+        def model_fn(x_t, t, step_part):
+            film = {k: step_part[k][None, :] + holder["per_obs"][k] for k in step_part}
+            return self.module.apply(variables, x_t, None, None, film=film)
+
+        return sample_loop(self.schedule, model_fn, x, k_loop, per_step=per_step, **kw)

@@ -29,6 +29,7 @@ so that the diffusion scheduler's arithmetic stays in float32.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Sequence
 
 import flax.linen as nn
@@ -98,10 +99,14 @@ class ConditionalResidualBlock1D(nn.Module):
     conv1d: str = "xla"
 
     @nn.compact
-    def __call__(self, x: Array, cond: Array) -> Array:
+    def __call__(self, x: Array, cond: Array | None, film: Array | None = None) -> Array:
+        """`film`: this block's FiLM projection (B, n) computed outside (`film_tables`); then
+        `cond` is not used and the block's `cond_encoder` is not applied."""
         out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, self.conv1d)(x)
         n = 2 * self.features if self.cond_predict_scale else self.features
-        embed = nn.Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))[:, None, :]  # (B, 1, n)
+        if film is None:
+            film = nn.Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))
+        embed = film[:, None, :]  # (B, 1, n)
         if self.cond_predict_scale:
             # torch reshapes to (B, 2, C, 1): the first C outputs are the scale, the rest the bias.
             scale, bias = embed[..., :self.features], embed[..., self.features:]
@@ -139,24 +144,34 @@ class ConditionalUnet1D(nn.Module):
     conv1d: str = "xla"
 
     @nn.compact
-    def __call__(self, sample: Array, timestep: Array, global_cond: Array) -> Array:
-        """sample (B, T, A), timestep (B,) or scalar int/float, global_cond (B, G) -> (B, T, A)."""
+    def __call__(self, sample: Array, timestep: Array, global_cond: Array | None,
+                 film: dict | None = None) -> Array:
+        """sample (B, T, A), timestep (B,) or scalar int/float, global_cond (B, G) -> (B, T, A).
+
+        `film`: {block name: (B, n)} every residual block's FiLM projection of (step embedding,
+        global condition), precomputed by `film_tables` (then `timestep` and `global_cond` are
+        not used: the step MLP and the blocks' `cond_encoder` layers are skipped)."""
         B, T, _ = sample.shape
         n_down = len(self.down_dims)
         if T % (2 ** (n_down - 1)):
             raise ValueError(f"sample length T={T} must be divisible by "
                              f"2**(len(down_dims)-1)={2 ** (n_down - 1)} for down_dims="
                              f"{tuple(self.down_dims)}")
-        timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
-        d = self.step_embed_dim
-        emb = sinusoidal_embedding(timestep, d)
         dt = self.dtype
-        emb = nn.Dense(4 * d, dtype=dt, name="step_mlp_0")(emb)
-        emb = nn.Dense(d, dtype=dt, name="step_mlp_1")(mish(emb))
-        cond = jnp.concatenate([emb, global_cond.reshape(B, -1).astype(dt)], axis=-1)
+        if film is None:
+            timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
+            d = self.step_embed_dim
+            emb = sinusoidal_embedding(timestep, d)
+            emb = nn.Dense(4 * d, dtype=dt, name="step_mlp_0")(emb)
+            emb = nn.Dense(d, dtype=dt, name="step_mlp_1")(mish(emb))
+            cond = jnp.concatenate([emb, global_cond.reshape(B, -1).astype(dt)], axis=-1)
+        else:
+            cond = None
 
-        block = lambda f, name: ConditionalResidualBlock1D(  # noqa: E731
-            f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt, self.conv1d, name=name)
+        def block(f, name):
+            mod = ConditionalResidualBlock1D(f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt,
+                                             self.conv1d, name=name)
+            return lambda x, c: mod(x, c, None if film is None else film[name])
         conv = _conv_cls(self.conv1d)
         x = sample.astype(dt)
         skips = []
@@ -180,3 +195,41 @@ class ConditionalUnet1D(nn.Module):
         x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, self.conv1d,
                         name="final_block")(x)
         return conv(self.input_dim, (1,), dtype=dt, name="final_conv")(x).astype(jnp.float32)
+
+
+def film_tables(module: ConditionalUnet1D, params, timesteps: Array, global_cond: Array) -> tuple[dict, dict]:
+    """Every residual block's FiLM projection, split into what depends on the denoising step and
+    what depends on the observation, for a whole reverse chain at once.
+
+    A block's projection is Linear(Mish(concat(step embedding, global condition))), i.e.
+    W_t Mish(emb(t)) + W_g Mish(g) + b with W = [W_t; W_g]: the first part depends on the step
+    only (the same for the whole batch), the second on the observation only (the same for every
+    step). Computing both once before the chain takes the step MLP and the FiLM weights (9 % of
+    the paper U-Net's parameters) out of the loop; `ConditionalUnet1D(..., film=...)` then adds
+    the two parts per step.
+
+    Args:
+      module: the U-Net.
+      params: its parameters (the "params" collection).
+      timesteps: (n,) the chain's timesteps.
+      global_cond: (B, G).
+
+    Returns:
+      (per_step {block name: (n, n_out)}, per_obs {block name: (B, n_out)}); block name's FiLM at
+      step k is per_step[name][k] + per_obs[name].
+    """
+    dt, d = module.dtype, module.step_embed_dim
+    emb = sinusoidal_embedding(jnp.asarray(timesteps), d)
+    emb = nn.Dense(4 * d, dtype=dt).apply({"params": params["step_mlp_0"]}, emb)
+    emb = nn.Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb))
+    g = mish(global_cond.reshape(global_cond.shape[0], -1).astype(dt))
+    e = mish(emb)
+    per_step, per_obs = {}, {}
+    for name, p in params.items():
+        if not isinstance(p, Mapping) or "cond_encoder" not in p:
+            continue
+        kernel, bias = p["cond_encoder"]["kernel"], p["cond_encoder"]["bias"]
+        n = kernel.shape[1]
+        per_step[name] = nn.Dense(n, dtype=dt, use_bias=False).apply({"params": {"kernel": kernel[:d]}}, e)
+        per_obs[name] = nn.Dense(n, dtype=dt).apply({"params": {"kernel": kernel[d:], "bias": bias}}, g)
+    return per_step, per_obs
