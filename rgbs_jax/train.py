@@ -33,11 +33,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import inspect
 import json
 import math
 import os
-import shutil
 import sys
 import time
 from typing import Any, Callable

@@ -208,24 +208,42 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     assert got["action"].shape == (pc.n_action_steps, 22)
 
 
+def _export_tiny_dp(chain, tmp_path, **kw):
+    """The tiny DP (DDIM-3) with random weights exported to tmp_path/dp.rgbs (CPU, the force
+    variant) with the export options `kw`: (policy config, variables, saliency config, manifest)."""
+    from rgbs_jax import export as E
+    from rgbs_jax.policy import Policy, tiny_config
+    from rgbs_jax.saliency.config import SaliencyConfig
+    pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
+    variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
+    sal = SaliencyConfig()
+    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
+                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
+                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",), **kw)
+    return pc, variables, sal, m
+
+
+def _robot_obs(rs, T: int) -> dict:
+    """A random runtime observation of T steps: 2 cameras of 64 px with their calibration."""
+    return {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
+            "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
+            "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
+            "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
+            "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
+            "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+
+
 def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     """--dtype bfloat16 --conv1d patches: params.npz keeps the float32 weights, the function takes
     the U-Net's layer weights in bfloat16 (the runtime casts once at load), and the exported step
     gives the in-process bfloat16 policy's actions for the same key."""
     from rgbs_jax import export as E
     from rgbs_jax.data.augment import AugmentConfig
-    from rgbs_jax.policy import Policy, tiny_config
+    from rgbs_jax.policy import Policy
     from rgbs_jax.runtime import artifact as art
     from rgbs_jax.runtime.policy import _as_input_dtypes
-    from rgbs_jax.saliency.config import SaliencyConfig
     _, chain = model_and_chain
-    pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
-    variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
-    sal = SaliencyConfig()
-    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
-                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
-                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",),
-                        dtype="bfloat16", conv1d="patches")
+    pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, dtype="bfloat16", conv1d="patches")
     assert m["policy_config"]["head_config"]["dtype"] == "bfloat16"
     assert m["policy_config"]["head_config"]["conv1d"] == "patches"
     _, members = art.read_artifact(tmp_path / "dp.rgbs")
@@ -240,14 +258,7 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     assert bf16 and all(k.startswith("params/head/") for k in bf16)
     assert not any("GroupNorm" in k for k in bf16)
     norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
-    rs = np.random.default_rng(1)
-    T = pc.obs_horizon
-    obs = {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
-           "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
-           "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
-           "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
-           "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
-           "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+    obs = _robot_obs(np.random.default_rng(1), pc.obs_horizon)
     key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
     out = exp.call(weights, norm, obs, key)
     pc16 = pc.with_dtype("bfloat16").replace(
@@ -266,29 +277,15 @@ def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, 
     from rgbs_jax.data.augment import AugmentConfig
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.runtime import artifact as art
-    from rgbs_jax.saliency.config import SaliencyConfig
     _, chain = model_and_chain
-    pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
-    variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
-    sal = SaliencyConfig()
-    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
-                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
-                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",),
-                        hoist_conditioning=True)
+    pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, hoist_conditioning=True)
     assert m["policy_config"]["head_config"]["hoist_conditioning"] is True
     _, members = art.read_artifact(tmp_path / "dp.rgbs")
     arrays = art.load_npz(members[art.PARAMS])
     exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
     weights = {k: v for k, v in arrays.items() if k.startswith("params/")}
     norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
-    rs = np.random.default_rng(2)
-    T = pc.obs_horizon
-    obs = {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
-           "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
-           "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
-           "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
-           "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
-           "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+    obs = _robot_obs(np.random.default_rng(2), pc.obs_horizon)
     key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
     out = exp.call(weights, norm, obs, key)
     fn = E.make_inference_fn(Policy(pc), chain=chain, saliency_config=sal, image_size=64,

@@ -185,8 +185,8 @@ def main(argv=None) -> int:
                       f"{pr['kernels_per_call']:.0f} kernels per chunk")
                 for t in pr["top"]:
                     print(f"    {t['ms_per_call']:7.3f} ms  x{t['count_per_call']:5.0f}  {t['name']}")
-    print(f"\n| variant | U-Net step ms | floor ms | floor / step | encoder ms | DDPM-100 ms | "
-          f"DDIM-10 ms | max error DDPM / DDIM |")
+    print("\n| variant | U-Net step ms | floor ms | floor / step | encoder ms | DDPM-100 ms | "
+          "DDIM-10 ms | max error DDPM / DDIM |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         e = (f"{r['DDPM-100_max_err']:.1e} / {r['DDIM-10_max_err']:.1e}" if "DDPM-100_max_err" in r

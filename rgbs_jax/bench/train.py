@@ -371,6 +371,28 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
     return rows
 
 
+def _per_config_table(a, measure, header: str, row) -> int:
+    """Runs `measure(cfg, dataset, gpu) -> rows` for each of --configs (default: gpu on a GPU, cpu
+    without one) and prints one markdown table of `row(r)` cells (and --json)."""
+    dev = jax.devices()[0]
+    print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    gpu = jax.default_backend() != "cpu"
+    out = {"device": dev.device_kind, "configs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in a.configs or (["gpu"] if gpu else ["cpu"]):
+            cfg, ds = _bench_config(name, tmp, (a.dtypes or [None])[0], a.set)
+            out["configs"][name] = measure(cfg, ds, gpu)
+    print("\n" + header)
+    print("|---" + "|---:" * (header.count("|") - 2) + "|")
+    for name, rows in out["configs"].items():
+        for r in rows:
+            print(f"| {name} | {row(r)} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.bench.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--configs", nargs="+", choices=PRESETS)
@@ -401,47 +423,23 @@ def main(argv=None) -> int:
     if a.eval_policies:
         if min(a.eval_policies) < 1:
             p.error(f"--eval-policies must be >= 1, got {a.eval_policies}")
-        dev = jax.devices()[0]
-        print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
-        gpu = jax.default_backend() != "cpu"
-        out = {"device": dev.device_kind, "configs": {}}
-        worlds, esteps = a.eval_worlds or (64 if gpu else 2), a.eval_steps or (64 if gpu else 4)
-        with tempfile.TemporaryDirectory() as tmp:
-            for name in a.configs or (["gpu"] if gpu else ["cpu"]):
-                cfg, ds = _bench_config(name, tmp, (a.dtypes or [None])[0], a.set)
-                variables, normalizer = initial_variables(cfg, ds)
-                out["configs"][name] = bench_eval_policies(cfg, variables, normalizer, worlds, esteps, a.eval_policies)
-        print("\n| config | policies K | worlds | s per rollout | K sequential rollouts, s | ratio |")
-        print("|---|---:|---:|---:|---:|---:|")
-        for name, rows in out["configs"].items():
-            for r in rows:
-                print(f"| {name} | {r['policies']} | {r['worlds']} | {r['run_s']:.2f} | {r['sequential_s']:.2f} | "
-                      f"{r['ratio']:.2f}x |")
-        if a.json:
-            with open(a.json, "w") as f:
-                json.dump(out, f, indent=2)
-        return 0
+
+        def measure(cfg, ds, gpu):
+            variables, normalizer = initial_variables(cfg, ds)
+            return bench_eval_policies(cfg, variables, normalizer, a.eval_worlds or (64 if gpu else 2),
+                                       a.eval_steps or (64 if gpu else 4), a.eval_policies)
+
+        return _per_config_table(a, measure, "| config | policies K | worlds | s per rollout | K sequential rollouts, s "
+                                 "| ratio |", lambda r: f"{r['policies']} | {r['worlds']} | {r['run_s']:.2f} | "
+                                 f"{r['sequential_s']:.2f} | {r['ratio']:.2f}x")
     if a.seeds:
         if min(a.seeds) < 1:
             p.error(f"--seeds must be >= 1, got {a.seeds}")
-        dev = jax.devices()[0]
-        print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
-        gpu = jax.default_backend() != "cpu"
-        out = {"device": dev.device_kind, "configs": {}}
-        with tempfile.TemporaryDirectory() as tmp:
-            for name in a.configs or (["gpu"] if gpu else ["cpu"]):
-                cfg, ds = _bench_config(name, tmp, (a.dtypes or [None])[0], a.set)
-                out["configs"][name] = bench_seeds(cfg, ds, a.train_steps, sorted(set([1] + a.seeds)))
-        print("\n| config | seeds K | seed-steps/s | K sequential runs, seed-steps/s | ratio |")
-        print("|---|---:|---:|---:|---:|")
-        for name, rows in out["configs"].items():
-            for r in rows:
-                print(f"| {name} | {r['seeds']} | {r['seed_steps_per_s']:.2f} | {1 / (r['sequential_step_s'] / r['seeds']):.2f} | "
-                      f"{r['ratio']:.2f}x |")
-        if a.json:
-            with open(a.json, "w") as f:
-                json.dump(out, f, indent=2)
-        return 0
+        return _per_config_table(
+            a, lambda cfg, ds, gpu: bench_seeds(cfg, ds, a.train_steps, sorted(set([1] + a.seeds))),
+            "| config | seeds K | seed-steps/s | K sequential runs, seed-steps/s | ratio |",
+            lambda r: f"{r['seeds']} | {r['seed_steps_per_s']:.2f} | "
+                      f"{1 / (r['sequential_step_s'] / r['seeds']):.2f} | {r['ratio']:.2f}x")
     if a.scaling:
         dev = jax.devices()[0]
         print(f"device: {len(jax.local_devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
