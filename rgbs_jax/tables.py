@@ -20,7 +20,9 @@ force RGB-S. Table 4: the RGB-S policies evaluated with each episode's saliency 
 fixed within the episode (`evaluate --random-shift`). Table 5: late, intermediate and early fusion
 (fusions `rgbs_late`, `rgbs_mid`, `rgbs`).
 
-Outputs in `--out` (default `results/`): `<table>.md` (a summary grid with the paper's number
+Outputs in `--out` (default `results/`; a preset other than "gpu" writes to `results/<preset>/`,
+so a CPU smoke run never overwrites the GPU tables; finished runs are looked for in the runs
+directory, then in `results/runs/`, where `--import` puts runs made elsewhere): `<table>.md` (a summary grid with the paper's number
 beside ours, then per cell and condition: mean over seeds, the 95 % t interval over seeds, the 95 %
 two-level bootstrap interval, each seed's rate with its 95 % Wilson interval), `<table>.png`
 (grouped bars, normal and occluded side by side, whiskers = the t interval, or the bootstrap one
@@ -316,12 +318,27 @@ class CellResult:
                 "missing": len(self.runs) - len(outs)}
 
 
-def collect(cell: Cell, cfg, seeds: Sequence[int]) -> CellResult:
+def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = ()) -> CellResult:
+    """The cell's finished runs: each seed's run directory in the config's runs_dir, else in the
+    directories `also` (e.g. `results/runs`, where runs made elsewhere were imported)."""
     from rgbs_jax import train as T
     ev = cell.eval_dir(cfg.data.image_size)
-    runs = [(c.train.seed, c.run_dir, _final_results(c.run_dir, ev, cfg.train.steps))
-            for c in T.seed_configs(cfg, seeds)]
+    runs = []
+    for c in T.seed_configs(cfg, seeds):
+        found = (c.run_dir, _final_results(c.run_dir, ev, cfg.train.steps))
+        for d in also:
+            if found[1] is not None:
+                break
+            alt = os.path.join(d, c.name)
+            found = (alt, _final_results(alt, ev, cfg.train.steps)) if os.path.isdir(alt) else found
+        runs.append((c.train.seed, *found))
     return CellResult(cell, runs, cfg.data.image_size)
+
+
+def results_dir(out: str, preset: str) -> str:
+    """Where a preset's tables go: `out` for the GPU protocol (the committed tables), else
+    `out/<preset>/` (a CPU smoke run never overwrites them)."""
+    return out if preset == "gpu" else os.path.join(out, preset)
 
 
 def _pct(x) -> str:
@@ -505,7 +522,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of every cell's config (e.g. eval.episodes=20)")
     p.add_argument("--runs-dir", help="where the runs go (default: the config's, runs/)")
-    p.add_argument("--out", default="results", help="where the tables go (default results/)")
+    p.add_argument("--out", default="results",
+                   help="where the tables go (default results/; presets other than gpu in results/<preset>/); "
+                   "finished runs are also looked for in <out>/runs/ (imported ones)")
     p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--import", dest="imports", nargs="+", default=[], metavar="RUN",
@@ -564,8 +583,8 @@ def main(argv=None) -> int:
 
     def report():
         for t in tables:
-            res = [collect(c, configs[(t, c)], a.seeds) for c in cells[t]]
-            md = write_table(t, res, a.out, preset, a.seeds)
+            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")]) for c in cells[t]]
+            md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds)
             print(f"wrote {md}")
 
     if not a.report_only:

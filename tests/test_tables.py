@@ -50,12 +50,14 @@ def test_report_from_runs_on_disk(tmp_path, capsys):
     rng = np.random.default_rng(0)
     normal = [rng.random(8) < p for p in (0.9, 0.7, 0.8)]
     occl = [rng.random(8) < p for p in (0.5, 0.2, 0.4)]
-    for s in range(3):
-        _fake_run(runs / f"{cfg_rgbs.name}_seed{s}", steps, (normal[s], occl[s]))
+    for s in range(3):   # seed 2 imported earlier: found in <out>/runs/
+        where = out / "runs" if s == 2 else runs
+        _fake_run(where / f"{cfg_rgbs.name}_seed{s}", steps, (normal[s], occl[s]))
     _fake_run(runs / f"{cfg_rgbs.name}_seed9", steps - 1, (normal[0], occl[0]))  # unfinished: ignored
     assert TB.main(["table1", "--fusions", "vision", "rgbs", "--preset", "cpu", "--runs-dir", str(runs),
                     "--out", str(out), "--report-only"]) == 0
-    md = (out / "table1.md").read_text()
+    assert not (out / "table1.md").exists()   # a CPU-preset table never overwrites the GPU one
+    md = (out / "cpu" / "table1.md").read_text()
     rates = [o.mean() for o in normal]
     lo, hi = stats.t_interval(rates)
     assert f"| DP | Ours (RGB-S) | {100 * np.mean(rates):.1f} (78.5) |" in md
@@ -63,12 +65,14 @@ def test_report_from_runs_on_disk(tmp_path, capsys):
     w = stats.wilson_interval(int(normal[1].sum()), 8)
     assert f"s1: {100 * rates[1]:.1f} [{100 * w[0]:.1f}, {100 * w[1]:.1f}]" in md
     assert f"[{100 * lo:.1f}, {100 * hi:.1f}]" in md
-    files = sorted(os.listdir(out / "table1"))
+    files = sorted(os.listdir(out / "cpu" / "table1"))
     assert files == [f"{cfg_rgbs.name}_seed{s}.json" for s in range(3)]
-    rec = json.loads((out / "table1" / files[0]).read_text())
+    rec = json.loads((out / "cpu" / "table1" / files[0]).read_text())
     assert rec["seed"] == 0 and rec["cell"]["fusion"] == "rgbs" and len(rec["results"]["episodes"]) == 16
     assert rec["config"]["name"] == f"{cfg_rgbs.name}_seed0"
-    assert Image.open(out / "table1.png").size[1] == 330
+    assert Image.open(out / "cpu" / "table1.png").size[1] == 330
+    assert json.loads((out / "cpu" / "table1" / files[2]).read_text())["run_dir"] == str(
+        out / "runs" / f"{cfg_rgbs.name}_seed2")
 
 
 def test_bad_arguments(capsys):
@@ -124,13 +128,13 @@ def test_table_job_end_to_end(tmp_path, capsys):
     assert TB.main(args) == 0
     out = capsys.readouterr().out
     assert out.count("training ") >= 2 and "random saliency shifts" in out
-    md1 = (tmp_path / "results" / "table1.md").read_text()
-    md4 = (tmp_path / "results" / "table4.md").read_text()
+    md1 = (tmp_path / "results" / "cpu" / "table1.md").read_text()
+    md4 = (tmp_path / "results" / "cpu" / "table4.md").read_text()
     import re
     assert re.search(r"\| DP \| Vision-Only \| \d+\.\d \(71\.9\) \|", md1)
     assert "not run" not in md1.split("## Intervals")[0] and "Concat" not in md1   # only the asked fusions
     assert "| DP | 0 px |" in md4 and "| DP | 100 px | not run" not in md4
-    rec = json.loads((tmp_path / "results" / "table4" / "pick_place_dp_rgbs_cpu_seed1_random_shift21px.json").read_text())
+    rec = json.loads((tmp_path / "results" / "cpu" / "table4" / "pick_place_dp_rgbs_cpu_seed1_random_shift21px.json").read_text())
     assert rec["results"]["random_shift"] == 21 and len(rec["results"]["episodes"]) == 2
     assert rec["provenance"]["train"]["command"].startswith("python -m rgbs_jax.tables table1 table4")
     assert TB.main(args) == 0
