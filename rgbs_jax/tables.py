@@ -517,7 +517,7 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="+", default=["pick_place"], help="Table 1's tasks (or 'all')")
     p.add_argument("--heads", nargs="+", default=["dp"], help="Table 1's heads (or 'all')")
     p.add_argument("--fusions", nargs="+", default=list(TABLE1_FUSIONS), help="Table 1's fusions")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of every cell (default 0 1 2)")
     p.add_argument("--preset", help="training protocol (default: 'gpu' on a GPU, 'cpu' without one)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of every cell's config (e.g. eval.episodes=20)")
