@@ -291,6 +291,17 @@ def episode_shift(seed: int, state_index: int, pixels: int) -> tuple[int, int]:
     return (int(round(pixels * np.cos(angle))), int(round(pixels * np.sin(angle))))
 
 
+def eval_dir_name(saliency=None, random_shift: int = 0) -> str:
+    """A run's evaluation directory: "eval", with the ablation in its name when there is one
+    (`saliency`: a SaliencyConfig override; `random_shift`: Table 4's per-episode shift in px)."""
+    name = "eval"
+    if saliency is not None:
+        name += f"_{saliency.mode}_shift{saliency.shift[0]}_{saliency.shift[1]}"
+    if random_shift:
+        name += f"_random_shift{int(random_shift)}px"
+    return name
+
+
 def _check_same_setup(loadeds) -> None:
     """K policies evaluated in one rollout must share everything but their seed and name: the
     task, the data and observation settings, the network and the normalizer (ValueError naming
@@ -304,9 +315,6 @@ def _check_same_setup(loadeds) -> None:
             if d.get(sec) != ref_cfg.get(sec):
                 raise ValueError(f"policies evaluated together must share config field {sec!r}: "
                                  f"{ref.path} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}")
-        if lp.policy_config != ref.policy_config:
-            raise ValueError(f"policies evaluated together must have one architecture: {ref.path} and "
-                             f"{lp.path} differ")
         if lp.normalizer.to_dict() != ref_norm:
             raise ValueError(f"policies evaluated together must share their normalizer (one dataset): "
                              f"{ref.path} and {lp.path} differ")
@@ -330,7 +338,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     defaults from the first one's EvalConfig. K > 1 policies (seeds of one config: same task,
     data, saliency, evaluation settings, architecture and normalizer) run in the same compiled
     rollout, each on its own copy of the episodes (`make_rollout(policies=K)`), so K policies
-    cost one rollout of K times the worlds. Policy k samples with the key of seed + k.
+    cost one rollout of K times the worlds. Each policy samples with its own key (a split of the
+    rollout's).
 
     Args:
       loadeds: from `checkpoint.load_policy`.
@@ -447,10 +456,11 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         init = np.zeros((worlds, 2), np.float32)
         occl = np.zeros((worlds,), bool)
         shift = np.zeros((worlds, 2), np.int32)
-        for k in range(n_pol):
-            init[layout[k]] = np.stack([task.eval_states[i] for _, i in pad])
-            occl[layout[k]] = [c == "occluded" for c, _ in pad]
-            shift[layout[k]] = [episode_shift(seed, i, random_shift) for _, i in pad]
+        pad_init = np.stack([task.eval_states[i] for _, i in pad])
+        pad_occl = [c == "occluded" for c, _ in pad]
+        pad_shift = [episode_shift(seed, i, random_shift) for _, i in pad]
+        for k in range(n_pol):  # every policy gets the same episodes
+            init[layout[k]], occl[layout[k]], shift[layout[k]] = pad_init, pad_occl, pad_shift
         return batch, (variables, init, occl, jax.random.fold_in(rng, b0), shift)
 
     compile_s = 0.0
@@ -644,11 +654,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     for k, loaded in enumerate(loadeds):
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
-            out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0], "eval")
-            if sal is not None:
-                out_dir += f"_{sal.mode}_shift{sal.shift[0]}_{sal.shift[1]}"
-            if kw.get("random_shift"):
-                out_dir += f"_random_shift{int(kw['random_shift'])}px"
+            out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0],
+                                   eval_dir_name(sal, kw.get("random_shift") or 0))
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
     partials = [os.path.join(d, PARTIAL_NAME) for d in outs]

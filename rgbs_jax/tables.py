@@ -117,8 +117,8 @@ class Cell:
         return int(round(self.shift_224 * image_size / PAPER_IMAGE_SIZE))
 
     def eval_dir(self, image_size: int) -> str:
-        px = self.shift_px(image_size)
-        return f"eval_random_shift{px}px" if px else "eval"
+        from rgbs_jax.evaluate import eval_dir_name
+        return eval_dir_name(random_shift=self.shift_px(image_size))
 
 
 def table_cells(table: str, tasks: Sequence[str] = ("pick_place",), heads: Sequence[str] = ("dp",),
@@ -216,14 +216,9 @@ def _write_provenance(dirs, command: str, what: str) -> None:
              "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     for d in dirs:
         os.makedirs(d, exist_ok=True)
-        path = os.path.join(d, PROVENANCE)
-        try:
-            with open(path) as f:
-                prov = json.load(f)
-        except (FileNotFoundError, ValueError):
-            prov = {}
+        prov = _read_provenance(d)
         prov[what] = entry
-        ckpt.write_json_atomic(path, prov)
+        ckpt.write_json_atomic(os.path.join(d, PROVENANCE), prov)
 
 
 def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | None, note: str,
@@ -269,14 +264,10 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
                 if os.path.exists(os.path.join(src, entry, name)):
                     shutil.copy2(os.path.join(src, entry, name), os.path.join(dst, entry, name))
     ckpt.write_json_atomic(os.path.join(dst, "config.json"), cfg.to_dict())
-    prov_path = os.path.join(dst, PROVENANCE)
-    prov = {}
-    if os.path.exists(os.path.join(src, PROVENANCE)):
-        with open(os.path.join(src, PROVENANCE)) as f:
-            prov = json.load(f)
+    prov = _read_provenance(src)
     prov["imported"] = {"from": os.path.abspath(src), "name": old.get("name"), "note": note,
                         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    ckpt.write_json_atomic(prov_path, prov)
+    ckpt.write_json_atomic(os.path.join(dst, PROVENANCE), prov)
     return dst
 
 
@@ -307,12 +298,12 @@ class CellResult:
 
     def summary(self, condition: str) -> dict | None:
         """{"mean", "t", "bootstrap", "seeds": [(seed, rate, wilson)], "n"} in [0, 1]; None if not run."""
-        outs = [o for o in self.outcomes(condition) if o.size]
-        if not outs:
+        pairs = [(s, o) for (s, _, _), o in zip(self.done(), self.outcomes(condition)) if o.size]
+        if not pairs:
             return None
+        outs = [o for _, o in pairs]
         rates = [float(o.mean()) for o in outs]
-        seeds = [(s, float(o.mean()), stats.wilson_interval(int(o.sum()), o.size))
-                 for (s, _, _), o in zip(self.done(), outs)]
+        seeds = [(s, float(o.mean()), stats.wilson_interval(int(o.sum()), o.size)) for s, o in pairs]
         return {"mean": float(np.mean(rates)), "t": stats.t_interval(rates),
                 "bootstrap": stats.bootstrap_interval(outs), "seeds": seeds, "n": int(outs[0].size),
                 "missing": len(self.runs) - len(outs)}

@@ -443,37 +443,27 @@ def _build_key(cfg: TrainConfig, mesh: Mesh) -> str:
     return json.dumps([d, [str(x) for x in mesh.devices.flat]], sort_keys=True)
 
 
-def _build(cfg: TrainConfig, dd, normalizer, mesh: Mesh):
+def _build(cfg: TrainConfig, dd, normalizer, mesh: Mesh, seeds=None):
     """(Policy, initial TrainState on the host, compiled step), memoized per process.
 
     The initial state depends only on the config (seed included) and the observation shapes, and
     the compiled step on the config and the mesh, so repeated runs in one process (tests,
-    benchmarks, sweeps) initialise and compile once. The host copy is never donated.
+    benchmarks, sweeps) initialise and compile once. The host copy is never donated. With
+    `seeds`, the state is those seeds' stacked on a leading axis (`seed_states`) and the step
+    takes a step of all of them (`make_seeds_step`).
     """
     from rgbs_jax.policy import Policy
-    key = _build_key(cfg, mesh)
+    key = _build_key(cfg, mesh) + ("" if seeds is None else json.dumps(["seeds", list(seeds)]))
     if key not in _BUILD_CACHE:
         policy = Policy(cfg.policy_config)
-        state, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(cfg.train.seed))
-        step_fn = compile_train_step(make_train_step(cfg, policy, tx, mesh), mesh)
+        if seeds is None:
+            state, tx = init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(cfg.train.seed))
+            step_fn = make_train_step(cfg, policy, tx, mesh)
+        else:
+            state, tx = seed_states(cfg, policy, dd, normalizer, seeds)
+            step_fn = make_seeds_step(make_train_step(cfg, policy, tx, mesh))
         _BUILD_CACHE.clear()  # keep one entry: states of big models are large
-        _BUILD_CACHE[key] = (policy, jax.device_get(state), step_fn)
-    return _BUILD_CACHE[key]
-
-
-def _build_seeds(cfgs: list[TrainConfig], dd, normalizer, mesh: Mesh):
-    """`_build` for the seeds of one config: (Policy, the stacked initial TrainStates on the
-    host, the compiled step of all seeds), memoized per process like `_build`."""
-    from rgbs_jax.policy import Policy
-    cfg = cfgs[0]
-    seeds = [c.train.seed for c in cfgs]
-    key = _build_key(cfg, mesh) + json.dumps(["seeds", seeds])
-    if key not in _BUILD_CACHE:
-        policy = Policy(cfg.policy_config)
-        state, tx = seed_states(cfg, policy, dd, normalizer, seeds)
-        step_fn = compile_train_step(make_seeds_step(make_train_step(cfg, policy, tx, mesh)), mesh)
-        _BUILD_CACHE.clear()
-        _BUILD_CACHE[key] = (policy, jax.device_get(state), step_fn)
+        _BUILD_CACHE[key] = (policy, jax.device_get(state), compile_train_step(step_fn, mesh))
     return _BUILD_CACHE[key]
 
 
@@ -607,10 +597,8 @@ def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: 
     if cfg.train.open_loop_every:
         open_loop = OpenLoop(cfg, dd, heldout_dataset(cfg, ds), normalizer, mesh)
 
-    if stacked:
-        policy, init_host, step_fn = _build_seeds(cfgs, dd, normalizer, mesh)
-    else:
-        policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh)
+    seeds = [c.train.seed for c in cfgs] if stacked else None
+    policy, init_host, step_fn = _build(cfg, dd, normalizer, mesh, seeds)
     state = replicate(init_host, mesh)
     mgrs = [ckpt.manager(d) for d in run_dirs]
     start = 0

@@ -31,7 +31,7 @@ import numpy as np
 from envs.robot import constants as rc
 from rgbs_jax.models import head_base as base
 from rgbs_jax.models import precision
-from rgbs_jax.models.unet1d import CONV1D, ConditionalUnet1D, film_tables
+from rgbs_jax.models.unet1d import CONV1D, ConditionalUnet1D, film_obs_part, film_step_part
 
 Array = jax.Array
 
@@ -351,14 +351,12 @@ class DiffusionHead(base.Head):
             return sample_loop(self.schedule, model_fn, x, k_loop, **kw)
         # The FiLM projections' step part for every timestep and observation part once, before
         # the chain (`unet1d.film_tables`); each step adds the two.
-        holder = {}
-
-        def per_step(ts):
-            holder["per_step"], holder["per_obs"] = film_tables(self.module, variables["params"], ts, cond)
-            return holder["per_step"]
+        params = variables["params"]
+        per_obs = film_obs_part(self.module, params, cond)
 
         def model_fn(x_t, t, step_part):
-            film = {k: step_part[k][None, :] + holder["per_obs"][k] for k in step_part}
+            film = {k: step_part[k][None, :] + per_obs[k] for k in step_part}
             return self.module.apply(variables, x_t, None, None, film=film)
 
+        per_step = lambda ts: film_step_part(self.module, params, ts)  # noqa: E731
         return sample_loop(self.schedule, model_fn, x, k_loop, per_step=per_step, **kw)

@@ -218,18 +218,29 @@ def film_tables(module: ConditionalUnet1D, params, timesteps: Array, global_cond
       (per_step {block name: (n, n_out)}, per_obs {block name: (B, n_out)}); block name's FiLM at
       step k is per_step[name][k] + per_obs[name].
     """
+    return (film_step_part(module, params, timesteps), film_obs_part(module, params, global_cond))
+
+
+def _film_kernels(params):
+    """(block name, cond_encoder kernel, bias) of every residual block."""
+    for name, p in params.items():
+        if isinstance(p, Mapping) and "cond_encoder" in p:
+            yield name, p["cond_encoder"]["kernel"], p["cond_encoder"]["bias"]
+
+
+def film_step_part(module: ConditionalUnet1D, params, timesteps: Array) -> dict:
+    """{block name: (n, n_out)} W_t Mish(emb(t)) for each of the n timesteps (`film_tables`)."""
     dt, d = module.dtype, module.step_embed_dim
     emb = sinusoidal_embedding(jnp.asarray(timesteps), d)
     emb = nn.Dense(4 * d, dtype=dt).apply({"params": params["step_mlp_0"]}, emb)
-    emb = nn.Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb))
+    e = mish(nn.Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb)))
+    return {name: nn.Dense(k.shape[1], dtype=dt, use_bias=False).apply({"params": {"kernel": k[:d]}}, e)
+            for name, k, _ in _film_kernels(params)}
+
+
+def film_obs_part(module: ConditionalUnet1D, params, global_cond: Array) -> dict:
+    """{block name: (B, n_out)} W_g Mish(g) + b of the global condition g (`film_tables`)."""
+    dt, d = module.dtype, module.step_embed_dim
     g = mish(global_cond.reshape(global_cond.shape[0], -1).astype(dt))
-    e = mish(emb)
-    per_step, per_obs = {}, {}
-    for name, p in params.items():
-        if not isinstance(p, Mapping) or "cond_encoder" not in p:
-            continue
-        kernel, bias = p["cond_encoder"]["kernel"], p["cond_encoder"]["bias"]
-        n = kernel.shape[1]
-        per_step[name] = nn.Dense(n, dtype=dt, use_bias=False).apply({"params": {"kernel": kernel[:d]}}, e)
-        per_obs[name] = nn.Dense(n, dtype=dt).apply({"params": {"kernel": kernel[d:], "bias": bias}}, g)
-    return per_step, per_obs
+    return {name: nn.Dense(k.shape[1], dtype=dt).apply({"params": {"kernel": k[d:], "bias": b}}, g)
+            for name, k, b in _film_kernels(params)}

@@ -17,7 +17,7 @@ def dataset(tmp_path_factory):
 
 
 def _cfg(tmp_path, dataset):
-    """One config for both tests, so that the compiled step of the seeds (`train._build_seeds`,
+    """One config for both tests, so that the compiled step of the seeds (`train._build` with seeds,
     memoized per process) is built once."""
     return tiny_cfg(tmp_path, dataset, "train.steps=6", "train.save_every=2", "train.keep=5", name="s")
 
@@ -28,7 +28,7 @@ def test_seed_axis_matches_separate_runs(tmp_path, dataset):
     mesh = T.make_mesh(None)
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     seeds = [3, 7]
-    policy, stacked, seeds_step = T._build_seeds(T.seed_configs(cfg, seeds), dd, normalizer, mesh)
+    policy, stacked, seeds_step = T._build(T.seed_configs(cfg, seeds)[0], dd, normalizer, mesh, seeds)
     stacked = T.replicate(stacked, mesh)
     assert jax.tree_util.tree_leaves(stacked.params)[0].shape[0] == 2
     _, tx = T.init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(0))
