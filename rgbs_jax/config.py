@@ -48,6 +48,7 @@ from envs.robot.constants import IMAGE_SIZE
 from envs.tasks import TASKS as _TASK_REGISTRY
 from envs.tasks import get_task
 from envs.tasks.base import EVAL_STATE_SETS
+from rgbs_jax.data.augment import AugmentConfig, crop_size
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
@@ -56,6 +57,10 @@ TASKS = tuple(_TASK_REGISTRY)  # the task registry's names (envs/tasks)
 # The head registry (`rgbs_jax.models.heads.HEADS`) imports every network; its names are stated here
 # so that reading a config does not, and tests/train/test_train_config.py keeps the two equal.
 HEADS = ("dp", "act", "bc_mlp")
+# Likewise the fusion registry's names (`rgbs_jax.models.fusion.FUSIONS`) and the computation dtypes
+# of `rgbs_jax.models.precision.DTYPES`, kept equal to them by the same test.
+FUSIONS = ("vision", "concat", "film", "cross_attn", "clip", "rgbs", "rgbs_late", "rgbs_mid", "rgb_overlay")
+DTYPES = ("float32", "bfloat16")
 SIZES = ("paper", "tiny")
 OPTIMIZERS = ("adam", "adamw")
 SCHEDULES = ("cosine", "constant")
@@ -149,14 +154,12 @@ class DataConfig:
         if self.collect_steps is not None:
             _pos_int("data.collect_steps", self.collect_steps)
 
-    def augment_config(self):
-        from rgbs_jax.data.augment import AugmentConfig
+    def augment_config(self) -> AugmentConfig:
         return AugmentConfig(kind=self.augment, crop_ratio=float(self.crop_ratio), pad=self.pad)
 
     @property
     def policy_image_size(self) -> int:
         """Side (px) of the images the policy sees (the crop of `image_size`)."""
-        from rgbs_jax.data.augment import crop_size
         return crop_size(self.augment_config(), (self.image_size, self.image_size))[0]
 
 
@@ -317,7 +320,7 @@ class PolicySpec:
 
     Attributes:
       head: "dp" | "act" | "bc_mlp".
-      fusion: a registered fusion name (`rgbs_jax.models.fusion.list_fusions()`).
+      fusion: a registered fusion name (`FUSIONS`, the names of `rgbs_jax.models.fusion.FUSIONS`).
       size: "paper" (`policy.paper_config`, Table 6 / App. E) or "tiny" (`policy.tiny_config`).
       obs_horizon, action_horizon, n_action_steps: None: the size's values for the head.
       head_config: overrides of the head config's fields.
@@ -340,10 +343,8 @@ class PolicySpec:
     def __post_init__(self):
         _choice("policy.head", self.head, HEADS)
         if self.dtype is not None:
-            from rgbs_jax.models.precision import DTYPES
             _choice("policy.dtype", self.dtype, DTYPES)
-        from rgbs_jax.models.fusion import list_fusions
-        _choice("policy.fusion", self.fusion, list_fusions())
+        _choice("policy.fusion", self.fusion, FUSIONS)
         _choice("policy.size", self.size, SIZES)
         for f in ("obs_horizon", "action_horizon", "n_action_steps"):
             if getattr(self, f) is not None:

@@ -142,10 +142,14 @@ def test_config_written_before_new_fields_still_resumes():
 
 
 def test_config_name_lists_are_the_registries():
-    """config states the head names (reading a config must not import the networks): they are the
-    head registry's; the task and evaluation-state names come from their registries directly."""
+    """config states the head, fusion and dtype names (reading a config must not import the
+    networks): they are their registries'; the task and evaluation-state names come from their
+    registries directly."""
     from envs.tasks import TASKS
     from envs.tasks.base import EVAL_STATE_SETS
+    from rgbs_jax.models.fusion import list_fusions
     from rgbs_jax.models.heads import head_names
+    from rgbs_jax.models.precision import DTYPES
     assert C.HEADS == head_names()
+    assert C.FUSIONS == tuple(list_fusions()) and C.DTYPES == DTYPES
     assert C.TASKS == tuple(TASKS) and C.EVAL_STATES == EVAL_STATE_SETS
