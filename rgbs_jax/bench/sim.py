@@ -1,6 +1,6 @@
 """Simulation throughput: MJX (MuJoCo Warp) physics and physics + render (+ touch) env steps/s.
 
-    python -m rgbs_jax.bench.sim [--task pick_place] [--worlds 1 256 1024] [--sizes 96 224]
+    python -m rgbs_jax.bench.sim [--task pick_place] [--worlds 1 256 1024] [--sizes 96 128 224]
                                  [--steps 20] [--quick] [--out FILE.md|FILE.json]
 
 Rows:
@@ -12,6 +12,8 @@ The baseline, measured in the same run, is MuJoCo C (`mujoco.mj_step`, one world
 on the same model: the ratio column is each row's physics steps/s over it.
 Timings: the median of `--repeats` timed rollouts (`lax.scan` over the vmapped step, compiled
 once, warmed up, `block_until_ready`).
+The 128 px rows are the size of ManiSkill3's published GPU figure (15.2k env steps/s with 2 cameras
+at 128^2 on an RTX 4090): a number from another simulator and card, for orientation, not a ratio.
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ def main(argv=None) -> str:
     else:
         worlds = [1, 1024, 4096] if gpu else [1, 4]
         rworlds = [256, 1024] if gpu else [2]
-        sizes = [96, 224] if gpu else [64]
+        sizes = [96, 128, 224] if gpu else [64]
         steps = 20 if gpu else 3
     worlds = args.worlds or worlds
     rworlds = args.render_worlds or rworlds
