@@ -45,12 +45,12 @@ from typing import Sequence
 
 import numpy as np
 
+from envs.robot.constants import IMAGE_SIZE as PAPER_IMAGE_SIZE  # the paper's 224 px
 from rgbs_jax import stats
 
 TABLES = ("table1", "table3", "table4", "table5")
 TABLE1_FUSIONS = ("vision", "concat", "film", "clip", "cross_attn", "rgbs")
 TABLE4_SHIFTS = (0, 25, 50, 100)  # px of the paper's 224 px images
-PAPER_IMAGE_SIZE = 224
 PROVENANCE = "provenance.json"  # in each run directory: commit, device, command of its job
 TITLES = {"table1": "Table 1: simulation success rates (%)",
           "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",

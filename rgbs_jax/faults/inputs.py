@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 
+from envs.robot.constants import NUM_ARM_JOINTS, NUM_HAND_JOINTS, NUM_TACTILE_NODES
+
 from rgbs_jax.faults import GroupResult, Outcome
 from rgbs_jax.faults.workspace import Workspace
 
@@ -24,7 +26,8 @@ W, H = 96, 72
 
 def _obs(rs, **over):
     obs = {"images": {n: rs.integers(0, 256, (H, W, 3), dtype=np.uint8) for n in ("front", "side")},
-           "arm": np.zeros(6), "hand": np.full(16, math.pi), "tactile": np.zeros(44)}
+           "arm": np.zeros(NUM_ARM_JOINTS), "hand": np.full(NUM_HAND_JOINTS, math.pi),
+           "tactile": np.zeros(NUM_TACTILE_NODES)}
     obs.update(over)
     return obs
 
@@ -43,7 +46,7 @@ def bad_inputs(ws: Workspace, rng: random.Random) -> GroupResult:
     run = ws.ensure_run("artifact", steps=ws.save_every, export=True)
     rt = runtime.load(run / "policy.rgbs", _calibration(), arm_unit="deg")
     rs = np.random.default_rng(0)
-    tact = np.zeros(44)
+    tact = np.zeros(NUM_TACTILE_NODES)
     cases = [  # (case, observation, field the message must name or None if it must be accepted)
         ("image of the wrong size", _obs(rs, images=_img(side=np.zeros((H + 8, W, 3), np.uint8))), "side"),
         ("image transposed (W, H)", _obs(rs, images=_img(front=np.zeros((W, H, 3), np.uint8))), "front"),
