@@ -56,7 +56,7 @@ for p in "${parts[@]}"; do
         XLA_FLAGS="$f" run "inference_flags$i" "${T_INFF:-150}" python3 -m rgbs_jax.bench.inference --variants ${INFF_VARIANTS:-f32 bf16} --runs 10 --json "$OUT/inference_flags$i.json"
       done ;;
     seeds)  # K seeds in one program vs K sequential runs (issue 14); no MuJoCo Warp needed
-      run seeds "${T_SEEDS:-300}" python3 -m rgbs_jax.bench.train --seeds 1 2 3 4 --configs ${SEEDS_CONFIGS:-gpu} --train-steps 20 ${SEEDS_ARGS:-} --json "$OUT/seeds.json" ;;
+      run seeds "${T_SEEDS:-300}" python3 -m rgbs_jax.bench.train --seeds ${SEEDS_K:-1 2 3 4} --configs ${SEEDS_CONFIGS:-gpu} --train-steps 20 ${SEEDS_ARGS:-} --json "$OUT/seeds.json" ;;
     eval_policies)  # K policies in one rollout vs K sequential rollouts (issue 14); needs MuJoCo Warp
       run eval_policies "${T_EVALK:-300}" python3 -m rgbs_jax.bench.train --eval-policies 3 --configs ${SEEDS_CONFIGS:-gpu} --eval-worlds 64 --eval-steps 100 --json "$OUT/eval_policies.json" ;;
     precision)  # bf16 vs f32 loss curves on the GPU preset's real dataset (collected if missing: MuJoCo Warp), closed loop
