@@ -189,18 +189,38 @@ def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
     return res if res.get("step") == steps and res.get("episodes") else None
 
 
-def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "") -> list[str]:
+SEED_AXES = ("vmap", "loop")
+
+
+def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "",
+             seed_axis: str = "vmap") -> list[str]:
     """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
-    Table 4 shift as well); returns the seeds' run directories. Writes each run's provenance."""
+    Table 4 shift as well); returns the seeds' run directories. Writes each run's provenance.
+
+    seed_axis: "vmap" trains the K seeds in one program (`train.train_seeds`); "loop" trains them
+    one after the other (`train.train`, for a device on which the vmapped seed axis is slower
+    than K runs, see `python -m rgbs_jax.bench.train --seeds`), then evaluates the K policies in
+    one batched rollout (`evaluate.evaluate_runs`). Both give every seed the same run directory,
+    checkpoints and evaluation."""
     from rgbs_jax import evaluate as E
     from rgbs_jax import train as T
+    if seed_axis not in SEED_AXES:
+        raise ValueError(f"seed_axis must be one of {SEED_AXES}, got {seed_axis!r}")
     cfgs = T.seed_configs(cfg, seeds)
     dirs = [c.run_dir for c in cfgs]
     steps = cfg.train.steps
-    if not all(_final_results(d, "eval", steps) for d in dirs):
+    todo = [c for c in cfgs if not _final_results(c.run_dir, "eval", steps)]
+    if todo and seed_axis == "vmap":
         print(f"[{cell.table}] {cell.label}: training {cfg.name} seeds {list(seeds)}", flush=True)
         _write_provenance(dirs, command, "train")
         T.train_seeds(cfg, seeds, progress=progress, run_eval=True, export=False)
+    elif todo:
+        _write_provenance([c.run_dir for c in todo], command, "train")
+        for c in todo:
+            print(f"[{cell.table}] {cell.label}: training {c.name} (seed {c.train.seed})", flush=True)
+            T.train(c, progress=progress, run_eval=False, export=False)
+        print(f"[{cell.table}] {cell.label}: evaluating {len(todo)} seed(s) in one rollout", flush=True)
+        E.evaluate_runs([c.run_dir for c in todo], progress=progress)
     ev = cell.eval_dir(cfg.data.image_size)
     if ev != "eval" and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
@@ -518,6 +538,9 @@ def main(argv=None) -> int:
                    "finished runs are also looked for in <out>/runs/ (imported ones)")
     p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--seed-axis", choices=SEED_AXES, default="vmap",
+                   help="train a cell's seeds in one program (vmap, default) or one after the other "
+                        "(loop), evaluated in one rollout either way")
     p.add_argument("--import", dest="imports", nargs="+", default=[], metavar="RUN",
                    help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
                    "cells whose config they have; implies --report-only")
@@ -587,7 +610,8 @@ def main(argv=None) -> int:
                 if key in seen:
                     continue
                 seen.add(key)
-                run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command)
+                run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command,
+                         seed_axis=a.seed_axis)
                 report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0

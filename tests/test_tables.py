@@ -139,3 +139,22 @@ def test_table_job_end_to_end(tmp_path, capsys):
     assert rec["provenance"]["train"]["command"].startswith("python -m rgbs_jax.tables table1 table4")
     assert TB.main(args) == 0
     assert "training " not in capsys.readouterr().out
+    # --seed-axis loop: the same cell trained seed by seed in another runs directory gives each
+    # seed the run the vmapped program gave it (same losses), evaluated in one rollout
+    loop = [a if a != str(tmp_path / "runs") else str(tmp_path / "runs_loop") for a in args]
+    loop[loop.index("rgbs")] = "--seed-axis"
+    loop.insert(loop.index("--seed-axis") + 1, "loop")
+    loop.remove("table4")
+    assert TB.main(loop) == 0
+    out = capsys.readouterr().out
+    assert "training pick_place_dp_vision_cpu_seed0 (seed 0)" in out and "evaluating 2 seed(s) in one rollout" in out
+
+    def losses(runs, seed):
+        import csv
+        with open(tmp_path / runs / f"pick_place_dp_vision_cpu_seed{seed}" / "metrics.csv") as f:
+            return [float(r["train/loss"]) for r in csv.DictReader(f) if r.get("train/loss")]
+    for seed in (0, 1):
+        assert len(losses("runs_loop", seed)) >= 1
+        np.testing.assert_allclose(losses("runs_loop", seed), losses("runs", seed), rtol=2e-4)
+        res = json.loads((tmp_path / "runs_loop" / f"pick_place_dp_vision_cpu_seed{seed}" / "eval" / "results.json").read_text())
+        assert res["step"] == 2 and len(res["episodes"]) == 2
