@@ -49,11 +49,12 @@ for p in "${parts[@]}"; do
     train) run train 400 python3 -m rgbs_jax.bench.train --json "$OUT/train.json" ;;
     inference)  # DP chunk latency at batch 1 per dtype / conv lowering, against the memory floor (issue 15)
       run inference "${T_INF:-330}" python3 -m rgbs_jax.bench.inference --profile /tmp/rgbs_prof --json "$OUT/inference.json" ${INF_ARGS:-} ;;
-    inference_flags)  # the same at batch 1 under other XLA flags, one process per entry of INF_FLAGS ("|"-separated)
-      i=0; IFS='|' read -ra fl <<<"${INF_FLAGS:---xla_gpu_enable_command_buffer=|--xla_gpu_graph_min_graph_size=1}"
+    inference_flags)  # the same at batch 1 under other XLA flags, one process per entry of INF_FLAGS ("|"-separated;
+      # default: XLA's own flags (baseline), command buffers off, and the whole sampling loop as one CUDA graph)
+      i=0; IFS='|' read -ra fl <<<"${INF_FLAGS:- |--xla_gpu_enable_command_buffer=|--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1}"
       for f in "${fl[@]}"; do
         i=$((i + 1)); echo "flags $i: $f" >>"$OUT/inference_flags.txt"
-        XLA_FLAGS="$f" run "inference_flags$i" "${T_INFF:-150}" python3 -m rgbs_jax.bench.inference --variants ${INFF_VARIANTS:-f32 bf16} --runs 10 --json "$OUT/inference_flags$i.json"
+        XLA_FLAGS="$f" run "inference_flags$i" "${T_INFF:-150}" python3 -m rgbs_jax.bench.inference --variants ${INFF_VARIANTS:-bf16_patches bf16_patches_hoist} --runs 10 --json "$OUT/inference_flags$i.json"
       done ;;
     seeds)  # K seeds in one program vs K sequential runs (issue 14); no MuJoCo Warp needed
       run seeds "${T_SEEDS:-300}" python3 -m rgbs_jax.bench.train --seeds ${SEEDS_K:-1 2 3 4} --configs ${SEEDS_CONFIGS:-gpu} --train-steps 20 ${SEEDS_ARGS:-} --json "$OUT/seeds.json" ;;
