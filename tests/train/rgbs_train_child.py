@@ -29,9 +29,11 @@ def main():
             out[n] = ckpt.load_policy(cfg.run_dir).variables
             out[f"loss{n}"] = r["loss"]
         a, b = (jax.tree_util.tree_leaves(out[n]) for n in (1, 4))
-        diff = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(a, b))
+        d = np.concatenate([np.abs(np.asarray(x) - np.asarray(y)).ravel() for x, y in zip(a, b)])
         scale = max(float(np.max(np.abs(np.asarray(x)))) for x in a)
-        print(json.dumps({"max_abs_diff": diff, "scale": scale, "loss1": out["loss1"], "loss4": out["loss4"]}))
+        print(json.dumps({"max_abs_diff": float(d.max()), "frac_over_1e-5": float(np.mean(d > 1e-5)),
+                          "size": int(d.size), "scale": scale, "lr": float(cfg.optim.lr), "steps": 3,
+                          "loss1": out["loss1"], "loss4": out["loss4"]}))
     elif mode == "train":
         name, steps, save_every = sys.argv[4], int(sys.argv[5]), int(sys.argv[6])
         cfg = tiny_cfg(tmp, dataset, f"train.steps={steps}", f"train.save_every={save_every}", "train.keep=2",

@@ -45,9 +45,13 @@ def _child_on_4_devices(tmp_path, mode):
 @pytest.mark.slow
 def test_sharded_step_on_4_devices_equals_1(tmp_path):
     r = _child_on_4_devices(tmp_path, "shard")
-    # Same math, different reduction order over the sharded batch: equal to float32 round-off.
-    assert r["max_abs_diff"] <= 1e-4 * max(r["scale"], 1.0), r
+    # Same math, different reduction order over the sharded batch: the losses agree to float32
+    # round-off, and so do the weights, except where Adam turns round-off into a step: a weight
+    # whose gradient is near zero moves by about +-lr per step on the sign of that noise (its
+    # first update is lr * g / |g|), so a few weights may differ by up to 2 lr per step, no more.
     assert abs(r["loss1"] - r["loss4"]) <= 1e-4 * abs(r["loss1"]), r
+    assert r["frac_over_1e-5"] <= 1e-3, r
+    assert r["max_abs_diff"] <= 2 * r["lr"] * r["steps"], r
 
 
 def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
