@@ -336,13 +336,9 @@ def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = ()) -> 
     ev = cell.eval_dir(cfg.data.image_size)
     runs = []
     for c in T.seed_configs(cfg, seeds):
-        found = (c.run_dir, _final_results(c.run_dir, ev, cfg.train.steps))
-        for d in also:
-            if found[1] is not None:
-                break
-            alt = os.path.join(d, c.name)
-            found = (alt, _final_results(alt, ev, cfg.train.steps)) if os.path.isdir(alt) else found
-        runs.append((c.train.seed, *found))
+        places = [c.run_dir] + [os.path.join(d, c.name) for d in also]
+        found = [(p, r) for p in places if (r := _final_results(p, ev, cfg.train.steps))]
+        runs.append((c.train.seed, *(found[0] if found else (c.run_dir, None))))
     return CellResult(cell, runs, cfg.data.image_size)
 
 

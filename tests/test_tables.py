@@ -121,10 +121,11 @@ def test_table_job_end_to_end(tmp_path, capsys):
             "train.eval_every=0", "optim.warmup_steps=0", "policy.action_horizon=8", "policy.n_action_steps=4",
             "policy.head_config.down_dims=[32, 64, 128]", "eval.episodes=1", "eval.steps=4", "eval.videos=0",
             "eval.states=all"]
-    args = ["table1", "table4", "--fusions", "vision", "rgbs", "--seeds", "0", "1", "--preset", "cpu",
-            "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "results"), "--no-progress"]
-    for s in sets:
-        args += ["--set", s]
+    def job(tables, fusions, runs, *extra):
+        a = [*tables, "--fusions", *fusions, "--seeds", "0", "1", "--preset", "cpu", "--runs-dir",
+             str(tmp_path / runs), "--out", str(tmp_path / "results"), "--no-progress", *extra]
+        return a + [x for s in sets for x in ("--set", s)]
+    args = job(["table1", "table4"], ["vision", "rgbs"], "runs")
     assert TB.main(args) == 0
     out = capsys.readouterr().out
     assert out.count("training ") >= 2 and "random saliency shifts" in out
@@ -141,11 +142,7 @@ def test_table_job_end_to_end(tmp_path, capsys):
     assert "training " not in capsys.readouterr().out
     # --seed-axis loop: the same cell trained seed by seed in another runs directory gives each
     # seed the run the vmapped program gave it (same losses), evaluated in one rollout
-    loop = [a if a != str(tmp_path / "runs") else str(tmp_path / "runs_loop") for a in args]
-    loop[loop.index("rgbs")] = "--seed-axis"
-    loop.insert(loop.index("--seed-axis") + 1, "loop")
-    loop.remove("table4")
-    assert TB.main(loop) == 0
+    assert TB.main(job(["table1"], ["vision"], "runs_loop", "--seed-axis", "loop")) == 0
     out = capsys.readouterr().out
     assert "training pick_place_dp_vision_cpu_seed0 (seed 0)" in out and "evaluating 2 seed(s) in one rollout" in out
 

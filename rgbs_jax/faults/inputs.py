@@ -17,7 +17,6 @@ import time
 import numpy as np
 
 from envs.robot.constants import NUM_ARM_JOINTS, NUM_HAND_JOINTS, NUM_TACTILE_NODES
-
 from rgbs_jax.faults import GroupResult, Outcome
 from rgbs_jax.faults.workspace import Workspace
 
