@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax.saliency import (
+    RENDERERS,
     CameraParams,
     intrinsics_from_fovy,
     project_points,
@@ -46,6 +47,10 @@ class BenchConfig:
     contacts: tuple[int, ...] = (44, 256, 512)  # 44 = the real hand's tactile nodes
     resolutions: tuple[int, ...] = (96, 224)
     contacts_per_step: tuple[int, ...] = (1, 16, 64, 256)
+    # renderers of `render_saliency` (`rgbs_jax.saliency.gaussian.RENDERERS`): "fold" at each
+    # contacts_per_step, "reduce" and "pallas" once each ("pallas" off a GPU runs in Pallas'
+    # interpreter: correct, far too slow to time, so it is dropped there)
+    renderers: tuple[str, ...] = RENDERERS
     cameras: int = 2
     repeats: int = 10
     # The dense baseline is skipped where its (worlds, cameras, M, H, W) float32 array would
@@ -54,6 +59,9 @@ class BenchConfig:
     seed: int = 0
 
     def __post_init__(self):
+        bad = [r for r in self.renderers if r not in RENDERERS]
+        if not self.renderers or bad:
+            raise ValueError(f"renderers must be a non-empty subset of {RENDERERS}, got {self.renderers!r}")
         for name in ("worlds", "contacts", "resolutions", "contacts_per_step"):
             values = getattr(self, name)
             if not values or any((not isinstance(v, int)) or v <= 0 for v in values):
@@ -64,7 +72,7 @@ class BenchConfig:
     @classmethod
     def quick(cls) -> "BenchConfig":
         return cls(worlds=(1, 8), contacts=(44, 256), resolutions=(96, 224), contacts_per_step=(16,),
-                   repeats=3, dense_max_bytes=2e9)
+                   renderers=("fold", "reduce"), repeats=3, dense_max_bytes=2e9)
 
 
 @dataclasses.dataclass
@@ -127,6 +135,7 @@ def _is_oom(err: Exception) -> bool:
 def bench_saliency_views(config: BenchConfig) -> list[Row]:
     """Project + render for (worlds, 2 cameras), chunked renderer vs the dense baseline."""
     rng = np.random.default_rng(config.seed)
+    renderers = [r for r in config.renderers if r != "pallas" or jax.default_backend() == "gpu"]
     rows: list[Row] = []
     for res in config.resolutions:
         for m in config.contacts:
@@ -142,9 +151,14 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                 else:
                     group.append(Row("saliency_views", "dense (baseline)", w, config.cameras, m, res, None,
                                      None, note=f"skipped: {dense_bytes / 1e9:.0f} GB dense array"))
-                for cps in config.contacts_per_step:
-                    impls.append((f"chunked cps={cps}",
-                                  functools.partial(render_saliency_views, contacts_per_step=cps)))
+                for renderer in renderers:
+                    if renderer == "fold":
+                        impls += [(f"chunked cps={cps}", functools.partial(
+                            render_saliency_views, contacts_per_step=cps, renderer="fold"))
+                            for cps in config.contacts_per_step]
+                    else:
+                        impls.append((renderer, functools.partial(render_saliency_views, renderer=renderer)))
+                reference = None
                 for name, views in impls:
                     fn = jax.jit(jax.vmap(functools.partial(views, cameras=cams, height=res, width=res)))
                     try:
@@ -155,7 +169,15 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                         group.append(Row("saliency_views", name, w, config.cameras, m, res, None, None,
                                          note="OOM"))
                         continue
-                    row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec)
+                    # every implementation's maps against the first one's (the dense baseline where run)
+                    maps = np.asarray(fn(points, force))
+                    note = ""
+                    if reference is None:
+                        reference = (name, maps)
+                    else:
+                        note = f"max diff vs {reference[0].split(' ')[0]} {np.abs(maps - reference[1]).max():.1e}"
+                    row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec,
+                              note=note)
                     group.append(row)
                     # progress: a run stopped by a time limit still shows what it measured
                     print(f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
@@ -239,6 +261,8 @@ def main(argv=None) -> None:
     p.add_argument("--contacts", type=_ints, help="comma-separated, e.g. 44,256,512")
     p.add_argument("--resolutions", type=_ints, help="comma-separated, e.g. 96,224")
     p.add_argument("--contacts-per-step", type=_ints, help="comma-separated, e.g. 1,16,64")
+    p.add_argument("--renderers", type=lambda t: tuple(v for v in t.split(",") if v),
+                   help=f"comma-separated subset of {list(RENDERERS)}")
     p.add_argument("--repeats", type=int)
     p.add_argument("--dense-max-gb", type=float,
                    help="skip the dense baseline above this array size (default 8; 0 skips it)")
@@ -249,10 +273,13 @@ def main(argv=None) -> None:
     overrides = {k: v for k, v in (("worlds", args.worlds), ("contacts", args.contacts),
                                    ("resolutions", args.resolutions),
                                    ("contacts_per_step", args.contacts_per_step),
-                                   ("repeats", args.repeats),
+                                   ("renderers", args.renderers), ("repeats", args.repeats),
                                    ("dense_max_bytes", None if args.dense_max_gb is None
                                     else args.dense_max_gb * 1e9)) if v is not None}
-    config = dataclasses.replace(config, **overrides)
+    try:
+        config = dataclasses.replace(config, **overrides)
+    except ValueError as err:
+        raise SystemExit(f"bench.saliency: {err}") from None
     only = tuple(v for v in args.only.split(",") if v)
     unknown = [v for v in only if v not in BENCHMARKS]
     if unknown:

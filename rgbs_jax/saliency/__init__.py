@@ -22,8 +22,10 @@ from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.saliency.projection import project_points, project_points_camera
 from rgbs_jax.saliency.gaussian import (
+    RENDERERS,
     contact_amplitude_sigma,
     default_contacts_per_step,
+    default_renderer,
     render_saliency,
     render_saliency_dense,
     render_saliency_views,
@@ -31,12 +33,14 @@ from rgbs_jax.saliency.gaussian import (
 from rgbs_jax.saliency.variants import render_rgb_overlay, shift_saliency
 
 __all__ = [
+    "RENDERERS",
     "CameraParams",
     "SaliencyConfig",
     "centre_crop_box",
     "contact_amplitude_sigma",
     "crop_resize_intrinsics",
     "default_contacts_per_step",
+    "default_renderer",
     "intrinsics_from_fovy",
     "intrinsics_matrix",
     "make_camera_params",

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax.saliency.camera import CameraParams, _check_size
+from rgbs_jax.saliency.pallas import render_maps_pallas
 from rgbs_jax.saliency.projection import project_points
 
 Array = jnp.ndarray
@@ -44,12 +45,27 @@ SIGMA_MAX = 12.0
 # are not; `python -m rgbs_jax.bench.saliency` measures 1/16/64/256 to confirm on the device.
 _CONTACTS_PER_STEP_BY_BACKEND = {"cpu": 16}
 _CONTACTS_PER_STEP_OTHERWISE = 64
+# How the running max is computed (``renderer=None``), per backend; all give the same maps:
+#   "fold": the chunked chain of maxima above (XLA);
+#   "reduce": one max-reduction over the contacts of the separable products (XLA fuses the products
+#     into the reduction's input, so no (M, H, W) array is stored on a GPU; on a CPU it may be);
+#   "pallas": one Pallas kernel per (map, block of rows), each pixel written once
+#     (:mod:`rgbs_jax.saliency.pallas`; Pallas' interpreter off a GPU, for tests only).
+# `python -m rgbs_jax.bench.saliency` measures all three against the dense baseline.
+RENDERERS = ("fold", "reduce", "pallas")
+_RENDERER_BY_BACKEND = {"cpu": "fold"}
+_RENDERER_OTHERWISE = "fold"
 
 
 def default_contacts_per_step() -> int:
     """The ``contacts_per_step`` used when None is passed, for ``jax.default_backend()``."""
     return _CONTACTS_PER_STEP_BY_BACKEND.get(jax.default_backend(),
                                              _CONTACTS_PER_STEP_OTHERWISE)
+
+
+def default_renderer() -> str:
+    """The ``renderer`` used when None is passed, for ``jax.default_backend()``."""
+    return _RENDERER_BY_BACKEND.get(jax.default_backend(), _RENDERER_OTHERWISE)
 
 
 def _check_static(height, width, sigma_min, sigma_max, mode, contacts_per_step=1):
@@ -155,9 +171,19 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
     return jax.lax.fori_loop(0, n_chunks, lambda i, smap: fold(smap, uv[i], amp_c[i], inv2s2[i]), smap0)
 
 
+def _render_reduce(uv, amp, sigma, height, width):
+    """One map as a max-reduction over contacts of the separable products: (M, 2), (M,) -> (H, W)."""
+    inv2s2 = 0.5 / jnp.square(sigma)
+    xs = jnp.arange(width, dtype=jnp.float32)
+    ys = jnp.arange(height, dtype=jnp.float32)
+    gx = jnp.exp(-jnp.square(xs[None, :] - uv[:, 0:1]) * inv2s2[:, None])  # (M, W)
+    gy = amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - uv[:, 1:2]) * inv2s2[:, None])  # (M, H)
+    return jnp.max(gy[:, :, None] * gx[:, None, :], axis=0, initial=0.0)
+
+
 def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = SIGMA_MIN,
                     sigma_max: float = SIGMA_MAX, gamma=1.0, f_limit=1.0, mode: str = "force",
-                    contacts_per_step: int | None = None) -> Array:
+                    contacts_per_step: int | None = None, renderer: str | None = None) -> Array:
     """Renders the saliency map(s) of projected contacts (paper Eq. 4; module docstring).
 
     Args:
@@ -173,6 +199,8 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
       mode: ``"force"`` (force-aware RGB-S) or ``"binary"`` (Binary RGB-S ablation). Static.
       contacts_per_step: contacts folded into the running max per scan step (static; performance
         only, the result does not depend on it). None: :func:`default_contacts_per_step`.
+      renderer: one of :data:`RENDERERS` (static; performance only, the maps agree to float32
+        rounding). None: :func:`default_renderer`.
 
     Leading axes ``...`` are independent maps (e.g. worlds x cameras), rendered with ``jax.vmap``;
     the function can equally be wrapped in ``jax.vmap``/``jax.jit`` (with the static arguments
@@ -183,6 +211,10 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
     """
     if contacts_per_step is None:
         contacts_per_step = default_contacts_per_step()
+    if renderer is None:
+        renderer = default_renderer()
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
     height, width, sigma_min, sigma_max = _check_static(height, width, sigma_min, sigma_max, mode,
                                                         contacts_per_step)
     _check_traced_scalars(gamma, f_limit)
@@ -192,7 +224,14 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
     uv = jnp.where((amp > 0)[..., None] & jnp.isfinite(uv), uv, 0.0)  # no NaN from dropped contacts
     batch = valid.shape[:-1]
     m = valid.shape[-1]
-    render = lambda a, b, c: _render_one(a, b, c, height, width, contacts_per_step)
+    if renderer == "pallas":
+        out = render_maps_pallas(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)),
+                                 height=height, width=width)
+        return out.reshape(batch + (height, width))
+    if renderer == "reduce":
+        render = lambda a, b, c: _render_reduce(a, b, c, height, width)
+    else:
+        render = lambda a, b, c: _render_one(a, b, c, height, width, contacts_per_step)
     if not batch:
         return render(uv, amp, sigma)
     out = jax.vmap(render)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)))
@@ -222,8 +261,8 @@ def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_mi
 
 def render_saliency_views(points, force, cameras: CameraParams, *, height: int, width: int,
                           sigma_min: float = SIGMA_MIN, sigma_max: float = SIGMA_MAX, gamma=1.0,
-                          f_limit=1.0, mode: str = "force",
-                          contacts_per_step: int | None = None) -> Array:
+                          f_limit=1.0, mode: str = "force", contacts_per_step: int | None = None,
+                          renderer: str | None = None) -> Array:
     """Projects world-frame contacts into each of C cameras and renders one map per camera.
 
     Args:
@@ -231,7 +270,7 @@ def render_saliency_views(points, force, cameras: CameraParams, *, height: int, 
       force: ``(M,)`` force magnitudes in newtons.
       cameras: :class:`CameraParams` stacked over cameras: ``K (C, 3, 3)``, ``R (C, 3, 3)``,
         ``t (C, 3)``.
-      height, width, sigma_min, sigma_max, gamma, f_limit, mode, contacts_per_step: as in
+      height, width, sigma_min, sigma_max, gamma, f_limit, mode, contacts_per_step, renderer: as in
         :func:`render_saliency`.
 
     Returns:
@@ -248,4 +287,4 @@ def render_saliency_views(points, force, cameras: CameraParams, *, height: int, 
     uv, _, valid = project_points(points, K, R, t, height=height, width=width)  # (C, M, ...)
     return render_saliency(uv, valid, force, height=height, width=width, sigma_min=sigma_min,
                            sigma_max=sigma_max, gamma=gamma, f_limit=f_limit, mode=mode,
-                           contacts_per_step=contacts_per_step)
+                           contacts_per_step=contacts_per_step, renderer=renderer)

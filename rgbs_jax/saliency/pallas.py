@@ -1,0 +1,100 @@
+"""The saliency renderer as one Pallas kernel (issue 15): every map's pixels written once.
+
+:func:`render_maps_pallas` computes the same running max of separable Gaussians as the XLA
+renderer in :mod:`rgbs_jax.saliency.gaussian` (which stays the reference it is tested against),
+
+    S[v, u] = max_k  a_k gy_k(v) gx_k(u),   gy_k(v) = exp(-(v - v_k)^2 c_k),  gx_k(u) = exp(-(u - u_k)^2 c_k),
+
+with ``c_k = 1 / (2 sigma_k^2)``, but as one kernel: one program per (map, block of rows) holds its
+``(block_rows, W)`` tile in registers, loops over the map's drawn contacts (those with amplitude > 0,
+moved to the front beforehand, so that the many inactive simulated contacts cost nothing) and
+stores the tile once. The XLA renderer's chain of maxima is split by XLA into several kernels that
+each read and write the whole ``(H, W)`` map; here the only memory traffic is the output and the
+contacts' 4 numbers.
+
+On a GPU the kernel lowers through Triton, whose blocks must have power-of-two sides: the tile is
+``block_rows x next_power_of_2(W)`` and the padded rows and columns are sliced off. Elsewhere (CPU
+tests) it runs in Pallas' interpreter (``interpret=True``), slowly but with the same semantics.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+Array = jnp.ndarray
+
+# Rows of one program's tile: 16 x 256 float32 (224^2 maps) is 32 values per thread of 4 warps.
+BLOCK_ROWS = 16
+
+
+def _next_power_of_2(n: int) -> int:
+    return 1 << max(0, int(n) - 1).bit_length()
+
+
+def _kernel(params_ref, out_ref, *, block_rows: int, block_cols: int):
+    """One (block_rows, block_cols) tile of one map. params_ref: (4, Mp) rows u, v, amp, c."""
+    row0 = pl.program_id(1) * block_rows
+    ys = (row0 + jnp.arange(block_rows, dtype=jnp.int32)).astype(jnp.float32)
+    xs = jnp.arange(block_cols, dtype=jnp.int32).astype(jnp.float32)
+    n_drawn = jnp.sum((params_ref[2, :] > 0).astype(jnp.int32))  # drawn contacts come first
+
+    def fold(k, tile):
+        u = params_ref[0, pl.ds(k, 1)]  # (1,) each: Triton tensors, broadcast below
+        v = params_ref[1, pl.ds(k, 1)]
+        amp = params_ref[2, pl.ds(k, 1)]
+        c = params_ref[3, pl.ds(k, 1)]
+        gy = amp * jnp.exp(-jnp.square(ys - v) * c)  # (block_rows,)
+        gx = jnp.exp(-jnp.square(xs - u) * c)  # (block_cols,)
+        return jnp.maximum(tile, gy[:, None] * gx[None, :])
+
+    tile = jnp.zeros((block_rows, block_cols), jnp.float32)
+    out_ref[...] = jax.lax.fori_loop(0, n_drawn, fold, tile)
+
+
+def pack_contacts(uv, amp, sigma) -> Array:
+    """``(N, M, 2)``, ``(N, M)``, ``(N, M)`` -> ``(N, 4, Mp)`` rows u, v, amp, 1/(2 sigma^2).
+
+    Drawn contacts (amp > 0) first, in their order (a stable partition); ``Mp`` is M padded to a
+    power of two with amplitude-0 contacts (which the kernel never reaches).
+    """
+    n, m = amp.shape
+    order = jnp.argsort(jnp.where(amp > 0, 0, 1), axis=-1, stable=True)
+    take = lambda a: jnp.take_along_axis(a, order, axis=-1)
+    rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))],
+                     axis=1)  # (N, 4, M)
+    mp = _next_power_of_2(m)
+    pad_c = jnp.ones((n, 1, mp - m), jnp.float32)
+    pad = jnp.concatenate([jnp.zeros((n, 3, mp - m), jnp.float32), pad_c], axis=1)
+    return jnp.concatenate([rows.astype(jnp.float32), pad], axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("height", "width", "interpret"))
+def render_maps_pallas(uv, amp, sigma, *, height: int, width: int, interpret: bool | None = None) -> Array:
+    """Maps of N independent contact sets: uv ``(N, M, 2)``, amp and sigma ``(N, M)`` -> ``(N, H, W)``.
+
+    ``amp`` and ``sigma`` are :func:`rgbs_jax.saliency.gaussian.contact_amplitude_sigma`'s (inactive
+    contacts have amplitude 0 and finite ``uv``). ``interpret``: None runs Pallas' interpreter
+    everywhere but on a GPU.
+    """
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    n = amp.shape[0]
+    params = pack_contacts(uv, amp, sigma)
+    mp = params.shape[-1]
+    block_rows = min(BLOCK_ROWS, _next_power_of_2(height))
+    block_cols = _next_power_of_2(width)
+    row_blocks = -(-height // block_rows)
+    squeezed = pl.squeezed if hasattr(pl, "squeezed") else None
+    out = pl.pallas_call(
+        functools.partial(_kernel, block_rows=block_rows, block_cols=block_cols),
+        out_shape=jax.ShapeDtypeStruct((n, row_blocks * block_rows, block_cols), jnp.float32),
+        grid=(n, row_blocks),
+        in_specs=[pl.BlockSpec((squeezed, 4, mp), lambda i, j: (i, 0, 0))],
+        out_specs=pl.BlockSpec((squeezed, block_rows, block_cols), lambda i, j: (i, j, 0)),
+        interpret=interpret,
+    )(params)
+    return out[:, :height, :width]
