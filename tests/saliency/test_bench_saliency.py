@@ -17,14 +17,18 @@ def test_main_writes_json_and_markdown(tmp_path, capsys):
     assert "| saliency_views | chunked cps=4 | 2 x 2 | 5 | 12^2 |" in printed
     data = json.loads(out.read_text())
     rows = [r for r in data["rows"] if r["bench"] == "saliency_views"]
-    assert len(rows) == 2 * 3  # 2 batches x (dense + 2 chunk sizes)
+    assert len(rows) == 2 * 4  # 2 batches x (dense + 2 chunk sizes + reduce)
     tactile = [r for r in data["rows"] if r["bench"] == "tactile_step"]
     assert [r["worlds"] for r in tactile] == [1, 2] and all(r["speedup"] > 0 for r in tactile)
     assert all(r["note"].startswith("max |jax - numpy|") for r in tactile)
     for r in rows:
         assert r["ms_per_call"] > 0 and r["maps_per_s"] > 0
-        if r["impl"].startswith("chunked"):
+        if r["impl"].startswith("dense"):
+            assert r["note"] == ""
+        else:  # each renderer's maps are compared with the baseline's
             assert r["speedup"] > 0 and r["speedup_note"] == ""
+            assert r["note"].startswith("max diff vs dense ")
+            assert float(r["note"].split()[-1]) < 1e-5
     md = tmp_path / "bench.md"
     bench.main(args + ["--only", "saliency_views", "--out", str(md)])
     assert md.read_text().startswith("Saliency benchmark on")
@@ -46,3 +50,7 @@ def test_bad_config_is_refused():
         bench.BenchConfig(worlds=(0,))
     with pytest.raises(SystemExit):
         bench.main(["--quick", "--only", "nope"])
+    with pytest.raises(ValueError, match="renderers"):
+        bench.BenchConfig(renderers=("fold", "cuda"))
+    with pytest.raises(SystemExit, match="renderers"):
+        bench.main(["--quick", "--renderers", "cuda"])

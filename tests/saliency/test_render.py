@@ -8,7 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rgbs_jax.saliency.gaussian import MODES
 from rgbs_jax.saliency import (
+    RENDERERS,
     CameraParams,
     contact_amplitude_sigma,
     intrinsics_matrix,
@@ -95,6 +97,32 @@ def test_sparse_contacts_in_a_batch_match_numpy_eq4():
     for b in range(maps):
         np.testing.assert_allclose(got[b], numpy_eq4(uv[b], valid[b], force[b], H, W), atol=2e-6, err_msg=str(b))
     assert np.all(got[0] == 0.0)
+
+
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_every_renderer_matches_numpy_eq4(renderer):
+    """fold, reduce and the Pallas kernel (Pallas' interpreter on a CPU) draw the same maps: a batch
+    with a different number of drawn contacts per map (none, some, all), at a width and height that
+    are not powers of two (the kernel's padded tile is sliced off) and in both modes."""
+    rng = np.random.default_rng(23)
+    m, h, w = 37, 19, 27
+    uvs, valids, forces = [], [], []
+    for n_drawn in (0, 5, m):
+        uv, valid, force = _random_contacts(rng, m, h, w)
+        force = np.abs(force) + 0.1
+        force[rng.permutation(m)[n_drawn:]] = 0.0
+        uvs.append(uv), valids.append(np.ones(m, bool)), forces.append(force)
+    uv, valid, force = np.stack(uvs), np.stack(valids), np.stack(forces)
+    valid[1, :3] = False  # drawn-but-invalid contacts are dropped too
+    for mode in MODES:
+        kw = dict(height=h, width=w, sigma_min=1.5, sigma_max=4.0, gamma=1.3, f_limit=2.0, mode=mode)
+        got = np.asarray(jax.jit(functools.partial(render_saliency, renderer=renderer, **kw))(
+            uv, jnp.asarray(valid), force))
+        assert got.shape == (3, h, w)
+        for b in range(3):
+            np.testing.assert_allclose(got[b], numpy_eq4(uv[b], valid[b], force[b], **kw), atol=2e-6,
+                                       err_msg=f"{renderer} {mode} map {b}")
+        assert np.all(got[0] == 0.0)
 
 
 def test_max_not_sum_where_gaussians_overlap():
@@ -238,6 +266,8 @@ def test_bad_inputs_are_refused():
         render_saliency(uv, valid, force, height=H, width=0)
     with pytest.raises(ValueError, match="contacts_per_step"):
         render_saliency(uv, valid, force, height=H, width=W, contacts_per_step=0)
+    with pytest.raises(ValueError, match="renderer must be one of .* got 'triton'"):
+        render_saliency(uv, valid, force, height=H, width=W, renderer="triton")
     with pytest.raises(ValueError, match="cameras"):
         render_saliency_views(jnp.zeros((3, 3)), force, CameraParams(jnp.eye(3), jnp.eye(3),
                                                                        jnp.zeros(3)), height=H,
