@@ -47,8 +47,9 @@ def _kernel(params_ref, out_ref, *, block_rows: int, block_cols: int):
         v = params_ref[1, pl.ds(k, 1)]
         amp = params_ref[2, pl.ds(k, 1)]
         c = params_ref[3, pl.ds(k, 1)]
-        gy = amp * jnp.exp(-jnp.square(ys - v) * c)  # (block_rows,)
-        gx = jnp.exp(-jnp.square(xs - u) * c)  # (block_cols,)
+        dy, dx = ys - v, xs - u  # products, not jnp.square: the fewest primitives for Triton
+        gy = amp * jnp.exp(-(dy * dy) * c)  # (block_rows,)
+        gx = jnp.exp(-(dx * dx) * c)  # (block_cols,)
         return jnp.maximum(tile, gy[:, None] * gx[None, :])
 
     tile = jnp.zeros((block_rows, block_cols), jnp.float32)
