@@ -24,6 +24,7 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as pl_triton
 
 Array = jnp.ndarray
 
@@ -97,5 +98,7 @@ def render_maps_pallas(uv, amp, sigma, *, height: int, width: int, interpret: bo
         in_specs=[pl.BlockSpec((squeezed, 4, mp), lambda i, j: (i, 0, 0))],
         out_specs=pl.BlockSpec((squeezed, block_rows, block_cols), lambda i, j: (i, j, 0)),
         interpret=interpret,
+        # Triton, not Mosaic GPU (the GPU default of newer jax): the kernel is plain tile arithmetic
+        compiler_params=pl_triton.CompilerParams(num_warps=4, num_stages=1),
     )(params)
     return out[:, :height, :width]

@@ -297,3 +297,16 @@ def test_sigma_reference_size_is_the_env_image_size():
     assert cfg.sigmas(IMAGE_SIZE) == (cfg.sigma_min, cfg.sigma_max)
     small = cfg.sigmas(IMAGE_SIZE // 2)
     assert small == pytest.approx((cfg.sigma_min / 2, cfg.sigma_max / 2))
+
+
+def test_pallas_kernel_lowers_through_triton_for_a_gpu():
+    """The Pallas renderer lowers to one Triton kernel for CUDA (lowered here, on any machine; the
+    GPU runs compile and time it, `python -m rgbs_jax.bench.saliency`): every primitive the kernel
+    uses has a Triton lowering, and it is not left to Mosaic GPU, the GPU default of newer jax."""
+    from rgbs_jax.saliency.pallas import render_maps_pallas  # pylint: disable=import-outside-toplevel
+    fn = jax.jit(functools.partial(render_maps_pallas, height=224, width=224, interpret=False))
+    shapes = (jax.ShapeDtypeStruct((8, 44, 2), jnp.float32), jax.ShapeDtypeStruct((8, 44), jnp.float32),
+              jax.ShapeDtypeStruct((8, 44), jnp.float32))
+    text = fn.trace(*shapes).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("__gpu$xla.gpu.triton") == 1, text[:2000]
+    assert "tensor<8x224x256xf32>" in text  # 14 blocks of 16 rows x 256 columns per map
