@@ -1,0 +1,145 @@
+"""What the occluded evaluation hides, and when touch could tell: `python bench/occlusion_probe.py`.
+
+Tests the README's explanation of why RGB-S does not rescue occluded pick_place in our simulator
+("saliency appears only once the hand touches the cube, so it cannot guide the reach"). For each
+of the task's evaluation states it runs the scripted expert (whose path the policies imitate) on
+MuJoCo C physics, one world at a time (`rgbs_jax.experts.mujoco_check`), and records per control
+step: how many of the cube's 8 corners and its centre project inside each camera's occlusion
+rectangle (the one `rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU preset's image size),
+and whether any hand or arm geom touches the cube (MuJoCo's contact list: the contacts touch and
+saliency are made of). Prints, over the states (all / inside the demonstration range / outer
+ring): the step of first contact, the share of the steps before it during which the whole cube
+is hidden in both cameras, and whether the cube is hidden at the start; `--json` keeps every
+state's numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs.tasks.base import in_demo_range
+from rgbs_jax.experts.mujoco_check import host_env, make_host_expert
+from rgbs_jax.experts.rollout import episode_keys
+from rgbs_jax.saliency import mujoco_camera_params, project_points
+from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
+from envs.robot import constants as rc
+from rgbs_jax.sim import model as model_lib
+
+
+def cube_corners(m, d, body: int) -> np.ndarray:
+    """(9, 3): the 8 corners of the body's box geom and its centre, world frame."""
+    g = int(np.flatnonzero(m.geom_bodyid == body)[0])
+    half = m.geom_size[g]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    R = d.geom_xmat[g].reshape(3, 3)
+    return np.concatenate([d.geom_xpos[g] + (signs * half) @ R.T, d.geom_xpos[g][None]])
+
+
+def touching(m, d, body: int) -> bool:
+    """Any contact between the body and a robot geom (not the world's table, floor, fiducial)."""
+    for i in range(d.ncon):
+        b1, b2 = m.geom_bodyid[d.contact[i].geom1], m.geom_bodyid[d.contact[i].geom2]
+        if body in (b1, b2):
+            other = b2 if b1 == body else b1
+            if other != 0:
+                return True
+    return False
+
+
+def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num_steps: int):
+    m, spec = env.mj_model, env.task
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, spec.object_body)
+    qh = model_lib.home_qpos(m)
+    mocap = np.array([m.body_pos[b] for b in np.flatnonzero(m.body_mocapid >= 0)], np.float32).reshape(-1, 3)
+    qpos, mp = spec.place(jnp.asarray(qh, jnp.float32), jnp.asarray(mocap), jnp.asarray(init, jnp.float32))
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(qpos)
+    if mocap.shape[0]:
+        d.mocap_pos[:] = np.asarray(mp)
+    d.ctrl[:] = qh[:rc.NUM_JOINTS]
+    mujoco.mj_forward(m, d)
+    _, k_expert = episode_keys(index)
+    act, init_fn = jax.jit(expert.act_from), jax.jit(expert.init_from)
+    es = init_fn(k_expert, jnp.asarray(d.qpos, jnp.float32), jnp.asarray(init, jnp.float32))
+    substeps = int(round(1.0 / (CONTROL_HZ * m.opt.timestep)))
+    hidden_all, hidden_centre, touch = [], [], []
+    for _ in range(num_steps):
+        pts = cube_corners(m, d, body)
+        uv, _, valid = project_points(jnp.asarray(pts, jnp.float32)[None], cams.K[:, None], cams.R[:, None],
+                                      cams.t[:, None], height=image_size, width=image_size)
+        uv, valid = np.asarray(uv)[:, 0], np.asarray(valid)[:, 0]  # (C, 9, 2), (C, 9)
+        px = np.clip(np.round(uv).astype(int), 0, image_size - 1)
+        inside = np.stack([masks[c][px[c, :, 1], px[c, :, 0]] & valid[c] for c in range(len(masks))])
+        hidden_all.append(bool(inside[:, :8].all()))  # every corner inside the rectangle, both cameras
+        hidden_centre.append(bool(inside[:, 8].all()))
+        touch.append(touching(m, d, body))
+        es, a = act(es, jnp.asarray(d.qpos, jnp.float32))
+        d.ctrl[:] = np.asarray(a)
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+    touch = np.array(touch)
+    first = int(np.argmax(touch)) if touch.any() else -1
+    before = slice(0, first if first >= 0 else num_steps)
+    return {"index": index, "init": [float(v) for v in init], "first_contact_step": first,
+            "hidden_at_start": hidden_all[0], "centre_hidden_at_start": hidden_centre[0],
+            "hidden_share_before_contact": float(np.mean(hidden_all[before])) if first != 0 else None,
+            "centre_hidden_share_before_contact": float(np.mean(hidden_centre[before])) if first != 0 else None,
+            "success": bool(spec.success(jnp.asarray(d.qpos), None))}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="pick_place")
+    p.add_argument("--image-size", type=int, default=96, help="the GPU preset's (default 96)")
+    p.add_argument("--states", type=int, default=None, help="the first N evaluation states (default all)")
+    p.add_argument("--json")
+    a = p.parse_args(argv)
+    env, expert = make_host_expert(a.task)
+    m, spec = env.mj_model, env.task
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    cams = mujoco_camera_params(d.cam_xpos.copy(), d.cam_xmat.copy(), m.cam_fovy.copy(),
+                                width=a.image_size, height=a.image_size)
+    masks = occlusion_masks(cams, spec.focus_point, height=a.image_size, width=a.image_size)
+    states = np.asarray(spec.eval_states)[: a.states]
+    inside = in_demo_range(spec)[: a.states]
+    rows = []
+    for i, init in enumerate(states):
+        rows.append(probe_state(env, expert, i, init, a.image_size, masks, cams, spec.episode_steps))
+        rows[-1]["in_demo_range"] = bool(inside[i])
+        print(f"state {i:3d} {tuple(round(float(v), 3) for v in init)}: first contact at step "
+              f"{rows[-1]['first_contact_step']}, cube hidden at start {rows[-1]['hidden_at_start']}, "
+              f"hidden {rows[-1]['hidden_share_before_contact']} of the reach, expert success "
+              f"{rows[-1]['success']}", flush=True)
+    print(f"\n{a.task}, {len(rows)} evaluation states, occlusion rectangles at {a.image_size} px, "
+          f"episodes of {spec.episode_steps} steps (20 Hz):\n")
+    print("| states | n | cube fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
+          "share of the reach (steps before first contact) with the cube fully hidden | first hand-cube "
+          "contact, step (median, range) | expert success |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, sel in (("all", np.ones(len(rows), bool)), ("demo range", inside), ("outer ring", ~inside)):
+        r = [x for x, s in zip(rows, sel) if s]
+        if not r:
+            continue
+        fc = np.array([x["first_contact_step"] for x in r])
+        share = [x["hidden_share_before_contact"] for x in r if x["hidden_share_before_contact"] is not None]
+        touched = fc[fc >= 0]
+        fc_txt = (f"{int(np.median(touched))} ({touched.min()}-{touched.max()})" if len(touched) else "never")
+        print(f"| {name} | {len(r)} | {np.mean([x['hidden_at_start'] for x in r]):.0%} | "
+              f"{np.mean([x['centre_hidden_at_start'] for x in r]):.0%} | "
+              f"{np.mean(share):.0%} | {fc_txt} | {np.mean([x['success'] for x in r]):.0%} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"task": a.task, "image_size": a.image_size, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
