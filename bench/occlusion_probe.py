@@ -24,13 +24,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.robot import constants as rc
 from envs.tasks.base import in_demo_range
-from rgbs_jax.experts.mujoco_check import host_env, make_host_expert
+from rgbs_jax.experts.mujoco_check import make_host_expert
 from rgbs_jax.experts.rollout import episode_keys
 from rgbs_jax.saliency import mujoco_camera_params, project_points
-from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
-from envs.robot import constants as rc
 from rgbs_jax.sim import model as model_lib
+from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
 
 
 def cube_corners(m, d, body: int) -> np.ndarray:

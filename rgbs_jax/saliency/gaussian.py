@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax.saliency.camera import CameraParams, _check_size
-from rgbs_jax.saliency.pallas import render_maps_pallas
+from rgbs_jax.saliency.pallas import batched_renderer
 from rgbs_jax.saliency.projection import project_points
 
 Array = jnp.ndarray
@@ -225,8 +225,8 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
     batch = valid.shape[:-1]
     m = valid.shape[-1]
     if renderer == "pallas":
-        out = render_maps_pallas(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)),
-                                 height=height, width=width)
+        out = batched_renderer(height, width)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)),
+                                              sigma.reshape((-1, m)))
         return out.reshape(batch + (height, width))
     if renderer == "reduce":
         render = lambda a, b, c: _render_reduce(a, b, c, height, width)

@@ -74,6 +74,29 @@ def pack_contacts(uv, amp, sigma) -> Array:
     return jnp.concatenate([rows.astype(jnp.float32), pad], axis=-1)
 
 
+@functools.lru_cache(maxsize=None)
+def batched_renderer(height: int, width: int, interpret: bool | None = None):
+    """:func:`render_maps_pallas` at one size as a function of ``(uv, amp, sigma)`` whose ``jax.vmap``
+    folds the mapped axis into the maps' axis (``jax.custom_batching.custom_vmap``): one kernel grid
+    of ``(maps, row blocks)`` however many vmaps wrap it (worlds, seeds, ...), where Pallas' own
+    batching rule would add a grid axis per vmap (Triton allows three)."""
+
+    @jax.custom_batching.custom_vmap
+    def render(uv, amp, sigma):
+        return render_maps_pallas(uv, amp, sigma, height=height, width=width, interpret=interpret)
+
+    @render.def_vmap
+    def _vmap_rule(axis_size, in_batched, uv, amp, sigma):
+        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
+                for a, b in zip((uv, amp, sigma), in_batched)]
+        n = args[1].shape[1]
+        flat = [a.reshape((axis_size * n,) + a.shape[2:]) for a in args]
+        out = render(*flat)  # itself batched again if an outer vmap wraps this one
+        return out.reshape((axis_size, n) + out.shape[1:]), True
+
+    return render
+
+
 @functools.partial(jax.jit, static_argnames=("height", "width", "interpret"))
 def render_maps_pallas(uv, amp, sigma, *, height: int, width: int, interpret: bool | None = None) -> Array:
     """Maps of N independent contact sets: uv ``(N, M, 2)``, amp and sigma ``(N, M)`` -> ``(N, H, W)``.

@@ -302,11 +302,31 @@ def test_sigma_reference_size_is_the_env_image_size():
 def test_pallas_kernel_lowers_through_triton_for_a_gpu():
     """The Pallas renderer lowers to one Triton kernel for CUDA (lowered here, on any machine; the
     GPU runs compile and time it, `python -m rgbs_jax.bench.saliency`): every primitive the kernel
-    uses has a Triton lowering, and it is not left to Mosaic GPU, the GPU default of newer jax."""
-    from rgbs_jax.saliency.pallas import render_maps_pallas  # pylint: disable=import-outside-toplevel
-    fn = jax.jit(functools.partial(render_maps_pallas, height=224, width=224, interpret=False))
-    shapes = (jax.ShapeDtypeStruct((8, 44, 2), jnp.float32), jax.ShapeDtypeStruct((8, 44), jnp.float32),
-              jax.ShapeDtypeStruct((8, 44), jnp.float32))
-    text = fn.trace(*shapes).lower(lowering_platforms=("cuda",)).as_text()
+    uses has a Triton lowering, and it is not left to Mosaic GPU, the GPU default of newer jax.
+    Nested vmaps (worlds x cameras, one argument unbatched) fold into the one kernel's map axis."""
+    from rgbs_jax.saliency.pallas import batched_renderer  # pylint: disable=import-outside-toplevel
+    sds = jax.ShapeDtypeStruct
+    fn = jax.jit(batched_renderer(224, 224, interpret=False))
+    text = fn.trace(sds((8, 44, 2), jnp.float32), sds((8, 44), jnp.float32),
+                    sds((8, 44), jnp.float32)).lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("__gpu$xla.gpu.triton") == 1, text[:2000]
     assert "tensor<8x224x256xf32>" in text  # 14 blocks of 16 rows x 256 columns per map
+    assert "grid_x = 8 : i32, grid_y = 14 : i32, grid_z = 1" in text
+    axes = (0, 0, None)
+    nested = jax.jit(jax.vmap(jax.vmap(batched_renderer(20, 28, interpret=False), in_axes=axes), in_axes=axes))
+    text = nested.trace(sds((4, 3, 2, 40, 2), jnp.float32), sds((4, 3, 2, 40), jnp.float32),
+                        sds((2, 40), jnp.float32)).lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("__gpu$xla.gpu.triton") == 1
+    assert "grid_x = 24 : i32, grid_y = 2 : i32, grid_z = 1" in text  # 4 x 3 x 2 maps, 2 row blocks
+
+
+def test_pallas_renderer_under_nested_vmap_matches_fold():
+    rng = np.random.default_rng(4)
+    uv = rng.uniform(-3, 30, size=(4, 3, 2, 40, 2)).astype(np.float32)
+    valid = jnp.asarray(rng.uniform(size=(4, 3, 2, 40)) < 0.8)
+    force = rng.exponential(1.0, size=(4, 3, 2, 40)).astype(np.float32)
+    kw = dict(height=20, width=28)
+    ref = render_saliency(uv, valid, force, renderer="fold", **kw)
+    got = jax.jit(jax.vmap(jax.vmap(functools.partial(render_saliency, renderer="pallas", **kw))))(
+        uv, valid, force)
+    np.testing.assert_allclose(got, ref, atol=2e-6)
