@@ -163,11 +163,15 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                     fn = jax.jit(jax.vmap(functools.partial(views, cameras=cams, height=res, width=res)))
                     try:
                         sec = time_fn(fn, points, force, repeats=config.repeats)
-                    except Exception as err:  # noqa: BLE001 - report OOM as a row, re-raise anything else
-                        if not _is_oom(err):
+                    except Exception as err:  # noqa: BLE001 - OOM, or a Pallas kernel that failed to
+                        # compile, is a row of the table; anything else in the XLA renderers is a bug
+                        if not (_is_oom(err) or name == "pallas"):
                             raise
+                        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
                         group.append(Row("saliency_views", name, w, config.cameras, m, res, None, None,
-                                         note="OOM"))
+                                         note="OOM" if _is_oom(err) else f"failed: {type(err).__name__}: {first}"))
+                        print(f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
+                              f"{group[-1].note}", flush=True)
                         continue
                     # every implementation's maps against the first one's (the dense baseline where run)
                     maps = np.asarray(fn(points, force))
