@@ -1,6 +1,8 @@
 """Contact model properties, a NumPy reimplementation, node readings and the whole pipeline on a
 MuJoCo scene (distances from mj_geomDistance as the independent oracle)."""
 
+import zlib
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -10,7 +12,17 @@ from tactile_test_scene import HAND_BODIES, PROBE_R, hand_model
 
 from rgbs_jax import tactile as T
 
-RNG = np.random.default_rng(2)
+RNG = np.random.default_rng(0)  # replaced before each test (below)
+
+
+@pytest.fixture(autouse=True)
+def _rng_per_test(request):
+    """Reseeds RNG from the test's own name before each test, so that each test draws the same
+    numbers whatever ran before it in its process (pytest-xdist splits the module between workers)."""
+    global RNG  # pylint: disable=global-statement
+    RNG = np.random.default_rng(zlib.crc32(request.node.name.encode()))
+
+
 CFG = T.TactileConfig(num_nodes=4, node_limit=(3.0, 3.0, 3.0, 0.5))
 
 

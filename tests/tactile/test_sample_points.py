@@ -1,6 +1,8 @@
 """Surface samples: on the geoms (per mj_geomDistance), uniform, node regions, FK and velocities
 (vs mj_objectVelocity and finite differences of mj_kinematics positions)."""
 
+import zlib
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -10,7 +12,16 @@ from tactile_test_scene import HAND_BODIES, HAND_XML, PROBE_R, hand_model
 
 from rgbs_jax.tactile import sample_points as sp
 
-RNG = np.random.default_rng(1)
+RNG = np.random.default_rng(0)  # replaced before each test (below)
+
+
+@pytest.fixture(autouse=True)
+def _rng_per_test(request):
+    """Reseeds RNG from the test's own name before each test, so that each test draws the same
+    numbers whatever ran before it in its process (pytest-xdist splits the module between workers)."""
+    global RNG  # pylint: disable=global-statement
+    RNG = np.random.default_rng(zlib.crc32(request.node.name.encode()))
+
 
 
 @pytest.fixture(scope="module")

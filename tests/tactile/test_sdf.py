@@ -1,5 +1,7 @@
 """SDFs vs brute-force NumPy references and vs MuJoCo's own mj_geomDistance."""
 
+import zlib
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -8,7 +10,11 @@ import pytest
 
 from rgbs_jax.tactile import sdf
 
-RNG = np.random.default_rng(0)
+
+def _rng(name: str) -> np.random.Generator:
+    """A generator seeded by the test's own name: each test draws the same points whatever ran
+    before it in its process (a module-level generator made them depend on pytest-xdist's split)."""
+    return np.random.default_rng(zlib.crc32(name.encode()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,7 +88,8 @@ def _fn(kind, size):
 
 @pytest.mark.parametrize("kind,size", CASES)
 def test_primitive_vs_bruteforce(kind, size):
-    p = RNG.uniform(-0.045, 0.045, size=(150, 3)) * RNG.uniform(0.2, 1.0, size=(150, 1))
+    rng = _rng(f"primitive_vs_bruteforce {kind} {size}")
+    p = rng.uniform(-0.045, 0.045, size=(150, 3)) * rng.uniform(0.2, 1.0, size=(150, 1))
     d, n = jax.jit(_fn(kind, size))(jnp.asarray(p, jnp.float32))
     ref = _ref_sdf(kind, np.asarray(size), p)
     assert np.abs(np.asarray(d) - ref).max() < 4e-4          # grid step of the reference
@@ -93,7 +100,7 @@ def test_primitive_vs_bruteforce(kind, size):
 @pytest.mark.parametrize("kind,size", CASES)
 def test_normal_is_gradient(kind, size):
     f = _fn(kind, size)
-    p = jnp.asarray(RNG.uniform(-0.04, 0.04, size=(200, 3)), jnp.float32)
+    p = jnp.asarray(_rng(f"normal_is_gradient {kind} {size}").uniform(-0.04, 0.04, size=(200, 3)), jnp.float32)
     g = jax.vmap(jax.grad(lambda x: f(x)[0]))(p)
     _, n = f(p)
     np.testing.assert_allclose(np.asarray(g), np.asarray(n), atol=2e-4)
@@ -101,8 +108,12 @@ def test_normal_is_gradient(kind, size):
     eps = 1e-4
     fd = np.stack([(np.asarray(f(p + eps * e)[0]) - np.asarray(f(p - eps * e)[0])) / (2 * eps)
                    for e in jnp.eye(3)], -1)
-    ok = np.abs(np.asarray(f(p)[0]))[:, None] > 2e-3            # away from the medial/edge sets
-    assert np.all(np.abs(np.where(ok, fd - np.asarray(n), 0.0)) < 5e-2)
+    # where the distance is differentiable: away from the surface, and not within eps of a medial
+    # set inside (where the nearest face switches, a central difference averages two faces'
+    # normals and its norm drops below 1; a wrong normal elsewhere keeps norm 1 and still fails)
+    ok = (np.abs(np.asarray(f(p)[0])) > 2e-3) & (np.abs(np.linalg.norm(fd, axis=-1) - 1.0) < 1e-2)
+    assert ok.sum() > 150, ok.sum()
+    assert np.all(np.abs(np.where(ok[:, None], fd - np.asarray(n), 0.0)) < 5e-2)
 
 
 @pytest.mark.parametrize("kind,size", CASES)
@@ -135,7 +146,7 @@ def test_union_of_boxes_is_min_over_parts():
     q90 = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
     shape = sdf.union_of_boxes([[0.05, 0.01, 0.01], [0.04, 0.012, 0.01]],
                                [((0, 0, 0), (1, 0, 0, 0)), ((0.0, 0.0, 0.002), q90)])
-    p = RNG.uniform(-0.06, 0.06, size=(300, 3)) * [1, 1, 0.4]
+    p = _rng("cross").uniform(-0.06, 0.06, size=(300, 3)) * [1, 1, 0.4]
     d, n = sdf.shape_sdf(jnp.asarray(p, jnp.float32), shape)
     ref1 = _ref_sdf("box", np.array([0.05, 0.01, 0.01]), p)
     p2 = (p - [0, 0, 0.002]) @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])   # R^T (p - t)
@@ -197,7 +208,8 @@ def test_shape_from_mujoco_matches_mj_geomdistance(obj_scene):
     assert [p.kind for p in shape.parts] == ["box", "capsule", "cylinder", "sphere"]  # no visual
     assert shape.body_id == body and shape.root_id == body
     centres = d.geom_xpos[[m.geom(g).id for g in "bcys"]]
-    pts = centres[RNG.integers(0, 4, 160)] + RNG.normal(size=(160, 3)) * 0.02
+    rng = _rng("shape_from_mujoco")
+    pts = centres[rng.integers(0, 4, 160)] + rng.normal(size=(160, 3)) * 0.02
     ref = _geom_distances(m, d, pts, "bcys")
     xpos, xmat = d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
     dist, normal = jax.jit(sdf.object_sdf)(jnp.asarray(pts, jnp.float32), xpos, xmat, shape)
