@@ -23,7 +23,6 @@ def _rng_per_test(request):
     RNG = np.random.default_rng(zlib.crc32(request.node.name.encode()))
 
 
-
 @pytest.fixture(scope="module")
 def model():
     return hand_model()
