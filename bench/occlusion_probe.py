@@ -4,7 +4,7 @@ Tests the README's explanation of why RGB-S does not rescue occluded pick_place 
 ("saliency appears only once the hand touches the cube, so it cannot guide the reach"). For each
 of the task's evaluation states it runs the scripted expert (whose path the policies imitate) on
 MuJoCo C physics, one world at a time (`rgbs_jax.experts.mujoco_check`), and records per control
-step: how many of the cube's 8 corners and its centre project inside each camera's occlusion
+step: whether the object's corners (those of its box geoms) and its centre project inside each camera's occlusion
 rectangle (the one `rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU preset's image size),
 and whether any hand or arm geom touches the cube (MuJoCo's contact list: the contacts touch and
 saliency are made of). Prints, over the states (all / inside the demonstration range / outer
@@ -33,13 +33,17 @@ from rgbs_jax.sim import model as model_lib
 from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
 
 
-def cube_corners(m, d, body: int) -> np.ndarray:
-    """(9, 3): the 8 corners of the body's box geom and its centre, world frame."""
-    g = int(np.flatnonzero(m.geom_bodyid == body)[0])
-    half = m.geom_size[g]
+def object_points(m, d, body: int) -> np.ndarray:
+    """(P + 1, 3), world frame: the 8 corners of each of the body's collision box geoms (the
+    centre of any other geom), then the body's centre."""
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    R = d.geom_xmat[g].reshape(3, 3)
-    return np.concatenate([d.geom_xpos[g] + (signs * half) @ R.T, d.geom_xpos[g][None]])
+    pts = []
+    for g in np.flatnonzero((m.geom_bodyid == body) & (m.geom_contype | m.geom_conaffinity > 0)):
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            pts.append(d.geom_xpos[g] + (signs * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T)
+        else:
+            pts.append(d.geom_xpos[g][None])
+    return np.concatenate(pts + [d.xpos[body][None]])
 
 
 def touching(m, d, body: int) -> bool:
@@ -71,14 +75,14 @@ def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num
     substeps = int(round(1.0 / (CONTROL_HZ * m.opt.timestep)))
     hidden_all, hidden_centre, touch = [], [], []
     for _ in range(num_steps):
-        pts = cube_corners(m, d, body)
+        pts = object_points(m, d, body)
         uv, _, valid = project_points(jnp.asarray(pts, jnp.float32)[None], cams.K[:, None], cams.R[:, None],
                                       cams.t[:, None], height=image_size, width=image_size)
-        uv, valid = np.asarray(uv)[:, 0], np.asarray(valid)[:, 0]  # (C, 9, 2), (C, 9)
+        uv, valid = np.asarray(uv)[:, 0], np.asarray(valid)[:, 0]  # (C, P + 1, 2), (C, P + 1)
         px = np.clip(np.round(uv).astype(int), 0, image_size - 1)
         inside = np.stack([masks[c][px[c, :, 1], px[c, :, 0]] & valid[c] for c in range(len(masks))])
-        hidden_all.append(bool(inside[:, :8].all()))  # every corner inside the rectangle, both cameras
-        hidden_centre.append(bool(inside[:, 8].all()))
+        hidden_all.append(bool(inside[:, :-1].all()))  # every corner inside the rectangle, both cameras
+        hidden_centre.append(bool(inside[:, -1].all()))
         touch.append(touching(m, d, body))
         es, a = act(es, jnp.asarray(d.qpos, jnp.float32))
         d.ctrl[:] = np.asarray(a)
@@ -115,13 +119,13 @@ def main(argv=None) -> int:
         rows.append(probe_state(env, expert, i, init, a.image_size, masks, cams, spec.episode_steps))
         rows[-1]["in_demo_range"] = bool(inside[i])
         print(f"state {i:3d} {tuple(round(float(v), 3) for v in init)}: first contact at step "
-              f"{rows[-1]['first_contact_step']}, cube hidden at start {rows[-1]['hidden_at_start']}, "
+              f"{rows[-1]['first_contact_step']}, object hidden at start {rows[-1]['hidden_at_start']}, "
               f"hidden {rows[-1]['hidden_share_before_contact']} of the reach, expert success "
               f"{rows[-1]['success']}", flush=True)
     print(f"\n{a.task}, {len(rows)} evaluation states, occlusion rectangles at {a.image_size} px, "
           f"episodes of {spec.episode_steps} steps (20 Hz):\n")
-    print("| states | n | cube fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
-          "share of the reach (steps before first contact) with the cube fully hidden | first hand-cube "
+    print("| states | n | object fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
+          "share of the reach (steps before first contact) with the object fully hidden | first hand-object "
           "contact, step (median, range) | expert success |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for name, sel in (("all", np.ones(len(rows), bool)), ("demo range", inside), ("outer ring", ~inside)):
