@@ -4,10 +4,10 @@ Tests the README's explanation of why RGB-S does not rescue occluded pick_place 
 ("saliency appears only once the hand touches the cube, so it cannot guide the reach"). For each
 of the task's evaluation states it runs the scripted expert (whose path the policies imitate) on
 MuJoCo C physics, one world at a time (`rgbs_jax.experts.mujoco_check`), and records per control
-step: whether the object's corners (those of its box geoms) and its centre project inside each camera's occlusion
-rectangle (the one `rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU preset's image size),
-and whether any hand or arm geom touches the object (MuJoCo's contact list: the contacts touch and
-saliency are made of). Prints, over the states (all / inside the demonstration range / outer
+step: whether the object's corners (those of its box geoms) and its centre project inside each
+camera's occlusion rectangle (the one `rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU
+preset's image size), and whether any hand or arm geom touches the object (MuJoCo's contact list,
+standing in for the tactile model's contacts, which need the hand within 2 mm of the object). Prints, over the states (all / inside the demonstration range / outer
 ring): the step of first contact, the share of the steps before it during which the whole object
 is hidden in both cameras, and whether it is hidden at the start; `--json` keeps every
 state's numbers.
