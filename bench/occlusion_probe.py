@@ -24,12 +24,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.robot import constants as rc
 from envs.tasks.base import in_demo_range
-from rgbs_jax.experts.mujoco_check import make_host_expert
+from rgbs_jax.experts.mujoco_check import make_host_expert, start_episode
 from rgbs_jax.experts.rollout import episode_keys
 from rgbs_jax.saliency import mujoco_camera_params, project_points
-from rgbs_jax.sim import model as model_lib
 from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
 
 
@@ -60,15 +58,7 @@ def touching(m, d, body: int) -> bool:
 def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num_steps: int):
     m, spec = env.mj_model, env.task
     body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, spec.object_body)
-    qh = model_lib.home_qpos(m)
-    mocap = np.array([m.body_pos[b] for b in np.flatnonzero(m.body_mocapid >= 0)], np.float32).reshape(-1, 3)
-    qpos, mp = spec.place(jnp.asarray(qh, jnp.float32), jnp.asarray(mocap), jnp.asarray(init, jnp.float32))
-    d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(qpos)
-    if mocap.shape[0]:
-        d.mocap_pos[:] = np.asarray(mp)
-    d.ctrl[:] = qh[:rc.NUM_JOINTS]
-    mujoco.mj_forward(m, d)
+    d = start_episode(env, init)
     _, k_expert = episode_keys(index)
     act, init_fn = jax.jit(expert.act_from), jax.jit(expert.init_from)
     es = init_fn(k_expert, jnp.asarray(d.qpos, jnp.float32), jnp.asarray(init, jnp.float32))

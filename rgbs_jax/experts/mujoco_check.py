@@ -36,10 +36,8 @@ def host_env(task: str, physics_dt: float = 0.002):
     return types.SimpleNamespace(mj_model=m, task=spec, config=types.SimpleNamespace(task=task))
 
 
-def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 25):
-    """Runs `expert` for `num_steps` 20 Hz steps from object position `init` (2,).
-
-    Returns (final MjData, per-step list of (phase, success, finished), final expert state)."""
+def start_episode(env, init) -> mujoco.MjData:
+    """MjData of the robot at home with the task's object placed at `init` (2,), as `Env.reset_to`."""
     m, spec = env.mj_model, env.task
     qh = model_lib.home_qpos(m)
     mocap = np.array([m.body_pos[b] for b in np.flatnonzero(m.body_mocapid >= 0)],
@@ -52,6 +50,15 @@ def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 2
         d.mocap_pos[:] = np.asarray(mp)
     d.ctrl[:] = qh[:rc.NUM_JOINTS]
     mujoco.mj_forward(m, d)
+    return d
+
+
+def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 25):
+    """Runs `expert` for `num_steps` 20 Hz steps from object position `init` (2,).
+
+    Returns (final MjData, per-step list of (phase, success, finished), final expert state)."""
+    m, spec = env.mj_model, env.task
+    d = start_episode(env, init)
     act = _jitted(expert, "act_from")
     es = _jitted(expert, "init_from")(key, jnp.asarray(d.qpos, jnp.float32),
                                       jnp.asarray(init, jnp.float32))

@@ -1,7 +1,25 @@
 """A tiny hand-like MJCF for the tactile tests: a moving palm with two fingers (capsule, box,
-sphere+cylinder links on hinges), 4 tactile node sites, a free cube and a table plane."""
+sphere+cylinder links on hinges), 4 tactile node sites, a free cube and a table plane; and the
+tactile tests' random generator, seeded per test."""
+
+import zlib
 
 import mujoco
+import numpy as np
+import pytest
+
+
+def rng_for(name: str) -> np.random.Generator:
+    """A generator seeded by a test's own name: each test draws the same numbers whatever ran before
+    it in its process (a module-level generator made them depend on pytest-xdist's split)."""
+    return np.random.default_rng(zlib.crc32(name.encode()))
+
+
+@pytest.fixture(autouse=True)
+def rng_per_test(request):
+    """Imported by a test module that draws from a module-level ``RNG``: reseeds it from each test's
+    name before the test (`rng_for`)."""
+    request.module.RNG = rng_for(request.node.name)
 
 HAND_XML = """
 <mujoco>

@@ -1,26 +1,16 @@
 """Surface samples: on the geoms (per mj_geomDistance), uniform, node regions, FK and velocities
 (vs mj_objectVelocity and finite differences of mj_kinematics positions)."""
 
-import zlib
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tactile_test_scene import HAND_BODIES, HAND_XML, PROBE_R, hand_model
+from tactile_test_scene import HAND_BODIES, HAND_XML, PROBE_R, hand_model, rng_per_test  # noqa: F401 (autouse fixture)
 
 from rgbs_jax.tactile import sample_points as sp
 
-RNG = np.random.default_rng(0)  # replaced before each test (below)
-
-
-@pytest.fixture(autouse=True)
-def _rng_per_test(request):
-    """Reseeds RNG from the test's own name before each test, so that each test draws the same
-    numbers whatever ran before it in its process (pytest-xdist splits the module between workers)."""
-    global RNG  # pylint: disable=global-statement
-    RNG = np.random.default_rng(zlib.crc32(request.node.name.encode()))
+RNG = np.random.default_rng(0)  # reseeded before each test by rng_per_test
 
 
 @pytest.fixture(scope="module")

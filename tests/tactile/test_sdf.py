@@ -1,20 +1,13 @@
 """SDFs vs brute-force NumPy references and vs MuJoCo's own mj_geomDistance."""
 
-import zlib
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tactile_test_scene import rng_for
 
 from rgbs_jax.tactile import sdf
-
-
-def _rng(name: str) -> np.random.Generator:
-    """A generator seeded by the test's own name: each test draws the same points whatever ran
-    before it in its process (a module-level generator made them depend on pytest-xdist's split)."""
-    return np.random.default_rng(zlib.crc32(name.encode()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -88,7 +81,7 @@ def _fn(kind, size):
 
 @pytest.mark.parametrize("kind,size", CASES)
 def test_primitive_vs_bruteforce(kind, size):
-    rng = _rng(f"primitive_vs_bruteforce {kind} {size}")
+    rng = rng_for(f"primitive_vs_bruteforce {kind} {size}")
     p = rng.uniform(-0.045, 0.045, size=(150, 3)) * rng.uniform(0.2, 1.0, size=(150, 1))
     d, n = jax.jit(_fn(kind, size))(jnp.asarray(p, jnp.float32))
     ref = _ref_sdf(kind, np.asarray(size), p)
@@ -100,7 +93,7 @@ def test_primitive_vs_bruteforce(kind, size):
 @pytest.mark.parametrize("kind,size", CASES)
 def test_normal_is_gradient(kind, size):
     f = _fn(kind, size)
-    p = jnp.asarray(_rng(f"normal_is_gradient {kind} {size}").uniform(-0.04, 0.04, size=(200, 3)), jnp.float32)
+    p = jnp.asarray(rng_for(f"normal_is_gradient {kind} {size}").uniform(-0.04, 0.04, size=(200, 3)), jnp.float32)
     g = jax.vmap(jax.grad(lambda x: f(x)[0]))(p)
     _, n = f(p)
     np.testing.assert_allclose(np.asarray(g), np.asarray(n), atol=2e-4)
@@ -146,7 +139,7 @@ def test_union_of_boxes_is_min_over_parts():
     q90 = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
     shape = sdf.union_of_boxes([[0.05, 0.01, 0.01], [0.04, 0.012, 0.01]],
                                [((0, 0, 0), (1, 0, 0, 0)), ((0.0, 0.0, 0.002), q90)])
-    p = _rng("cross").uniform(-0.06, 0.06, size=(300, 3)) * [1, 1, 0.4]
+    p = rng_for("cross").uniform(-0.06, 0.06, size=(300, 3)) * [1, 1, 0.4]
     d, n = sdf.shape_sdf(jnp.asarray(p, jnp.float32), shape)
     ref1 = _ref_sdf("box", np.array([0.05, 0.01, 0.01]), p)
     p2 = (p - [0, 0, 0.002]) @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])   # R^T (p - t)
@@ -208,7 +201,7 @@ def test_shape_from_mujoco_matches_mj_geomdistance(obj_scene):
     assert [p.kind for p in shape.parts] == ["box", "capsule", "cylinder", "sphere"]  # no visual
     assert shape.body_id == body and shape.root_id == body
     centres = d.geom_xpos[[m.geom(g).id for g in "bcys"]]
-    rng = _rng("shape_from_mujoco")
+    rng = rng_for("shape_from_mujoco")
     pts = centres[rng.integers(0, 4, 160)] + rng.normal(size=(160, 3)) * 0.02
     ref = _geom_distances(m, d, pts, "bcys")
     xpos, xmat = d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
