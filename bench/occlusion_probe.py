@@ -19,13 +19,12 @@ import argparse
 import json
 import sys
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
 from envs.tasks.base import in_demo_range
-from rgbs_jax.experts.mujoco_check import make_host_expert, start_episode
+from rgbs_jax.experts.mujoco_check import _jitted, make_host_expert, start_episode
 from rgbs_jax.experts.rollout import episode_keys
 from rgbs_jax.saliency import mujoco_camera_params, project_points
 from rgbs_jax.sim.env import CONTROL_HZ, occlusion_masks
@@ -60,7 +59,7 @@ def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num
     body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, spec.object_body)
     d = start_episode(env, init)
     _, k_expert = episode_keys(index)
-    act, init_fn = jax.jit(expert.act_from), jax.jit(expert.init_from)
+    act, init_fn = _jitted(expert, "act_from"), _jitted(expert, "init_from")  # compiled once
     es = init_fn(k_expert, jnp.asarray(d.qpos, jnp.float32), jnp.asarray(init, jnp.float32))
     substeps = int(round(1.0 / (CONTROL_HZ * m.opt.timestep)))
     hidden_all, hidden_centre, touch = [], [], []

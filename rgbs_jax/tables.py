@@ -337,8 +337,9 @@ def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = ()) -> 
     runs = []
     for c in T.seed_configs(cfg, seeds):
         places = [c.run_dir] + [os.path.join(d, c.name) for d in also]
-        found = [(p, r) for p in places if (r := _final_results(p, ev, cfg.train.steps))]
-        runs.append((c.train.seed, *(found[0] if found else (c.run_dir, None))))
+        found = next(((p, r) for p in places if (r := _final_results(p, ev, cfg.train.steps))),
+                     (c.run_dir, None))  # the first place with a final evaluation; later ones unread
+        runs.append((c.train.seed, *found))
     return CellResult(cell, runs, cfg.data.image_size)
 
 

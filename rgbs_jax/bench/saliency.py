@@ -174,12 +174,13 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                               f"{group[-1].note}", flush=True)
                         continue
                     # every implementation's maps against the first one's (the dense baseline where run)
-                    maps = np.asarray(fn(points, force))
+                    maps = fn(points, force)  # compared on the device: no map leaves it
                     note = ""
                     if reference is None:
                         reference = (name, maps)
                     else:
-                        note = f"max diff vs {reference[0].split(' ')[0]} {np.abs(maps - reference[1]).max():.1e}"
+                        err = float(jnp.max(jnp.abs(maps - reference[1])))
+                        note = f"max diff vs {reference[0].split(' ')[0]} {err:.1e}"
                     row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec,
                               note=note)
                     group.append(row)

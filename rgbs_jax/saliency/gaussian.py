@@ -45,16 +45,16 @@ SIGMA_MAX = 12.0
 # are not; `python -m rgbs_jax.bench.saliency` measures 1/16/64/256 to confirm on the device.
 _CONTACTS_PER_STEP_BY_BACKEND = {"cpu": 16}
 _CONTACTS_PER_STEP_OTHERWISE = 64
-# How the running max is computed (``renderer=None``), per backend; all give the same maps:
+# How the running max is computed (``renderer=None``: the default); all give the same maps:
 #   "fold": the chunked chain of maxima above (XLA);
-#   "reduce": one max-reduction over the contacts of the separable products (XLA fuses the products
-#     into the reduction's input, so no (M, H, W) array is stored on a GPU; on a CPU it may be);
+#   "reduce": one max-reduction over the contacts of the separable products (where XLA fuses the
+#     products into the reduction's input no (M, H, W) array is stored; not checked on a GPU);
 #   "pallas": one Pallas kernel per (map, block of rows), each pixel written once
 #     (:mod:`rgbs_jax.saliency.pallas`; Pallas' interpreter off a GPU, for tests only).
 # `python -m rgbs_jax.bench.saliency` measures all three against the dense baseline.
+# Fold on every backend until a GPU run of the benchmark says otherwise.
 RENDERERS = ("fold", "reduce", "pallas")
-_RENDERER_BY_BACKEND = {"cpu": "fold"}
-_RENDERER_OTHERWISE = "fold"
+_DEFAULT_RENDERER = "fold"
 
 
 def default_contacts_per_step() -> int:
@@ -64,8 +64,8 @@ def default_contacts_per_step() -> int:
 
 
 def default_renderer() -> str:
-    """The ``renderer`` used when None is passed, for ``jax.default_backend()``."""
-    return _RENDERER_BY_BACKEND.get(jax.default_backend(), _RENDERER_OTHERWISE)
+    """The ``renderer`` used when None is passed."""
+    return _DEFAULT_RENDERER
 
 
 def _check_static(height, width, sigma_min, sigma_max, mode, contacts_per_step=1):
@@ -133,6 +133,16 @@ def contact_amplitude_sigma(valid, force, *, gamma=1.0, f_limit=1.0, sigma_min: 
     return amp, sigma
 
 
+def _separable_factors(uv, amp, inv2s2, height, width):
+    """The 1-D factors of each contact's Gaussian: gx (M, W) and amp * gy (M, H), whose outer
+    product is its (H, W) map. uv (M, 2), amp and inv2s2 = 1 / (2 sigma^2) (M,)."""
+    xs = jnp.arange(width, dtype=jnp.float32)
+    ys = jnp.arange(height, dtype=jnp.float32)
+    gx = jnp.exp(-jnp.square(xs[None, :] - uv[:, 0:1]) * inv2s2[:, None])
+    gy = amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - uv[:, 1:2]) * inv2s2[:, None])
+    return gx, gy
+
+
 def _render_one(uv, amp, sigma, height, width, contacts_per_step):
     """Separable chunked running max for one map: uv (M, 2), amp/sigma (M,) -> (H, W).
 
@@ -153,12 +163,8 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
     uv = jnp.pad(uv, ((0, pad), (0, 0))).reshape(n_steps, chunk, 2)
     amp_c = jnp.pad(amp, (0, pad)).reshape(n_steps, chunk)
     inv2s2 = jnp.pad(inv2s2, (0, pad), constant_values=1.0).reshape(n_steps, chunk)
-    xs = jnp.arange(width, dtype=jnp.float32)
-    ys = jnp.arange(height, dtype=jnp.float32)
-
     def fold(smap, c_uv, c_amp, c_inv):
-        gx = jnp.exp(-jnp.square(xs[None, :] - c_uv[:, 0:1]) * c_inv[:, None])  # (chunk, W)
-        gy = c_amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - c_uv[:, 1:2]) * c_inv[:, None])
+        gx, gy = _separable_factors(c_uv, c_amp, c_inv, height, width)  # (chunk, W), (chunk, H)
         for k in range(chunk):  # unrolled, so that XLA can fuse the chain into elementwise loops
             smap = jnp.maximum(smap, gy[k][:, None] * gx[k][None, :])
         return smap
@@ -173,11 +179,7 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
 
 def _render_reduce(uv, amp, sigma, height, width):
     """One map as a max-reduction over contacts of the separable products: (M, 2), (M,) -> (H, W)."""
-    inv2s2 = 0.5 / jnp.square(sigma)
-    xs = jnp.arange(width, dtype=jnp.float32)
-    ys = jnp.arange(height, dtype=jnp.float32)
-    gx = jnp.exp(-jnp.square(xs[None, :] - uv[:, 0:1]) * inv2s2[:, None])  # (M, W)
-    gy = amp[:, None] * jnp.exp(-jnp.square(ys[None, :] - uv[:, 1:2]) * inv2s2[:, None])  # (M, H)
+    gx, gy = _separable_factors(uv, amp, 0.5 / jnp.square(sigma), height, width)
     return jnp.max(gy[:, :, None] * gx[:, None, :], axis=0, initial=0.0)
 
 

@@ -33,10 +33,6 @@ Array = jnp.ndarray
 BLOCK_ROWS = 16
 
 
-def _next_power_of_2(n: int) -> int:
-    return 1 << max(0, int(n) - 1).bit_length()
-
-
 def _kernel(params_ref, out_ref, *, block_rows: int, block_cols: int):
     """One (block_rows, block_cols) tile of one map. params_ref: (4, Mp) rows u, v, amp, c."""
     row0 = pl.program_id(1) * block_rows
@@ -62,17 +58,14 @@ def pack_contacts(uv, amp, sigma) -> Array:
     """``(N, M, 2)``, ``(N, M)``, ``(N, M)`` -> ``(N, 4, Mp)`` rows u, v, amp, 1/(2 sigma^2).
 
     Drawn contacts (amp > 0) first, in their order (a stable partition); ``Mp`` is M padded to a
-    power of two with amplitude-0 contacts (which the kernel never reaches).
+    power of two with zeros (amplitude 0: the kernel stops at the last drawn contact, before them).
     """
-    n, m = amp.shape
+    m = amp.shape[-1]
     order = jnp.argsort(jnp.where(amp > 0, 0, 1), axis=-1, stable=True)
     take = lambda a: jnp.take_along_axis(a, order, axis=-1)
     rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))],
-                     axis=1)  # (N, 4, M)
-    mp = _next_power_of_2(m)
-    pad_c = jnp.ones((n, 1, mp - m), jnp.float32)
-    pad = jnp.concatenate([jnp.zeros((n, 3, mp - m), jnp.float32), pad_c], axis=1)
-    return jnp.concatenate([rows.astype(jnp.float32), pad], axis=-1)
+                     axis=1).astype(jnp.float32)  # (N, 4, M)
+    return jnp.pad(rows, ((0, 0), (0, 0), (0, pl.next_power_of_2(m) - m)))
 
 
 @functools.lru_cache(maxsize=None)
@@ -111,8 +104,8 @@ def render_maps_pallas(uv, amp, sigma, *, height: int, width: int, interpret: bo
     n = amp.shape[0]
     params = pack_contacts(uv, amp, sigma)
     mp = params.shape[-1]
-    block_rows = min(BLOCK_ROWS, _next_power_of_2(height))
-    block_cols = _next_power_of_2(width)
+    block_rows = min(BLOCK_ROWS, pl.next_power_of_2(height))
+    block_cols = pl.next_power_of_2(width)
     row_blocks = -(-height // block_rows)
     squeezed = pl.squeezed if hasattr(pl, "squeezed") else None
     out = pl.pallas_call(

@@ -59,12 +59,15 @@ def test_bad_config_is_refused():
 def test_a_failing_pallas_kernel_is_a_row_not_a_crash(monkeypatch):
     """On a GPU the Pallas kernel compiles through Triton; if that fails the benchmark reports it in
     the row's note and goes on with the other renderers (here the failure is simulated on a CPU)."""
-    def broken(*_, **__):
-        raise RuntimeError("triton: PTX compilation failed\nmore detail")
+    views = bench.render_saliency_views
 
-    monkeypatch.setattr(bench.jax, "default_backend", lambda: "gpu")
-    monkeypatch.setattr(bench, "render_saliency_views", lambda *a, renderer=None, **k: (
-        broken() if renderer == "pallas" else _views(*a, renderer=renderer, **k)))
+    def views_or_broken_pallas(*args, renderer=None, **kwargs):
+        if renderer == "pallas":
+            raise RuntimeError("triton: PTX compilation failed\nmore detail")
+        return views(*args, renderer=renderer, **kwargs)
+
+    monkeypatch.setattr(bench.jax, "default_backend", lambda: "gpu")  # keeps "pallas" in the run
+    monkeypatch.setattr(bench, "render_saliency_views", views_or_broken_pallas)
     config = dataclasses.replace(bench.BenchConfig.quick(), worlds=(1,), contacts=(6,), resolutions=(10,),
                                  contacts_per_step=(2,), renderers=("fold", "pallas"), repeats=1)
     rows = bench.bench_saliency_views(config)
@@ -72,6 +75,3 @@ def test_a_failing_pallas_kernel_is_a_row_not_a_crash(monkeypatch):
     assert rows[-1].ms_per_call is None
     assert rows[-1].note == "failed: RuntimeError: triton: PTX compilation failed"
     assert rows[1].ms_per_call > 0
-
-
-_views = bench.render_saliency_views

@@ -32,7 +32,7 @@ def main():
         d = np.concatenate([np.abs(np.asarray(x) - np.asarray(y)).ravel() for x, y in zip(a, b)])
         scale = max(float(np.max(np.abs(np.asarray(x)))) for x in a)
         print(json.dumps({"max_abs_diff": float(d.max()), "frac_over_1e-5": float(np.mean(d > 1e-5)),
-                          "size": int(d.size), "scale": scale, "lr": float(cfg.optim.lr), "steps": 3,
+                          "size": int(d.size), "scale": scale, "lr": float(cfg.optim.lr), "steps": cfg.train.steps,
                           "loss1": out["loss1"], "loss4": out["loss4"]}))
     elif mode == "train":
         name, steps, save_every = sys.argv[4], int(sys.argv[5]), int(sys.argv[6])
