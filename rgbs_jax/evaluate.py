@@ -1,7 +1,7 @@
 """`python -m rgbs_jax.evaluate`: batched closed-loop evaluation, normal and occluded (paper Table 1).
 
     python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [runs/<seed 2> ...] [--episodes N] [--worlds W]
-        [--states all|demo_range|outer_ring] [--steps T] [--conditions normal occluded]
+        [--states all|demo_range|outer_ring] [--steps T] [--conditions normal occluded occluded_after_touch]
         [--saliency-mode force|binary] [--shift DX DY] [--sampler ddpm|ddim] [--inference-steps K]
         [--checkpoint STEP | --which best] [--devices N] [--out DIR]
 
@@ -12,7 +12,10 @@ env state, the last T_o observations (at t = 0 the first observation repeated, a
 wrappers do) and the action queue: every `n_action_steps` steps (the same step for all worlds, so
 `lax.cond` really skips the policy in between) a chunk is predicted and then executed open-loop.
 
-The episodes are the task's evaluation initial states (121 / 60 / 50) times the conditions.
+The episodes are the task's evaluation initial states (121 / 60 / 50) times the conditions:
+"normal", "occluded" (the occlusion rectangles black in both cameras from the first frame, the
+paper's simulation protocol) and, on request, "occluded_after_touch" (black from the first frame in
+which a tactile node reads a force: the paper's real-world "mask after the interaction stage").
 `--states` (`eval.states`) picks a set of them (`envs.tasks.base.select_eval_states`): "all",
 "demo_range" (those inside the task's demonstration rectangle; pick_place: the inner 7 x 7 = 49 of
 its 11 x 11 grid) or "outer_ring" (the others, 72). `--episodes N` takes N of the set: for "all"
@@ -25,7 +28,8 @@ The episodes run in batches of `--worlds` worlds (the last batch padded with rep
 counted). The rollout is compiled once ahead of time (`compile_s`), then every batch's run is timed
 (`run_s`, their sum; `env_steps_per_s` = world-steps of all batches / run_s); nothing runs twice.
 
-Outputs in `<run>/eval/` (or `--out`): `results.json` (rates per condition and per region,
+Outputs in `<run>/eval/` (`<run>/eval_<conditions>/` for conditions other than the run's own,
+or `--out`): `results.json` (rates per condition and per region,
 compile and run times, per-episode results), `results.md` (a Table-1-style row plus the demo-range
 and outer-ring rates), `success.png` (bar chart) and `videos/<condition>_<i>.gif` (both cameras
 side by side, RGB with the saliency drawn in red). While it runs, `results.partial.json` holds the
@@ -72,11 +76,13 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_jax.config import CONDITIONS, EVAL_STATES
-from rgbs_jax.sim.env import SHARD_AXIS
+from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, EVAL_STATES
+from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START, OCCLUDE_NEVER, SHARD_AXIS
 
 PARTIAL_NAME = "results.partial.json"  # episodes finished so far, while an evaluation runs
 REGIONS = ("demo_range", "outer_ring")
+# Each condition's occlusion code for `Env.reset_to` (`rgbs_jax.sim.env.OCCLUDE_*`).
+OCCLUSION_OF = {"normal": OCCLUDE_NEVER, "occluded": OCCLUDE_FROM_START, "occluded_after_touch": OCCLUDE_AFTER_TOUCH}
 
 FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
                  "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
@@ -96,7 +102,8 @@ class EvalResult:
       frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
         saliency} of the first episodes of each condition (empty if videos == 0).
       first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
-        "tactile"} (W, ...) and "occluded" (W,), for checks.
+        "tactile"} (W, ...), "occlusion" (W,) each world's `OCCLUDE_*` code and "occluded" (W,)
+        whether its first frame is blacked out, for checks.
       env_steps_per_s: world-steps per second of the rollouts (all batches, after compilation).
       num_steps: control steps per episode.
       success_by_region: {condition: {"demo_range": rate, "outer_ring": rate}}, a rate None
@@ -120,7 +127,8 @@ class EvalResult:
 
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
                  video_every: int = 1, policies: int = 1, per_episode_shift: bool = False):
-    """The rollout (variables, init (W, 2), occluded (W,), rng[, shift (W, 2)]) -> outputs, a
+    """The rollout (variables, init (W, 2), occluded (W,) bool or `OCCLUDE_*` codes, rng[, shift (W, 2)])
+    -> outputs, a
     `Rollout`: callable (jitted) and `.compile(...)`-able ahead of time.
 
     `per_episode_shift`: the policy sees world w's saliency maps shifted by shift[w] = (dx, dy)
@@ -291,14 +299,18 @@ def episode_shift(seed: int, state_index: int, pixels: int) -> tuple[int, int]:
     return (int(round(pixels * np.cos(angle))), int(round(pixels * np.sin(angle))))
 
 
-def eval_dir_name(saliency=None, random_shift: int = 0) -> str:
+def eval_dir_name(saliency=None, random_shift: int = 0, conditions: Sequence[str] | None = None) -> str:
     """A run's evaluation directory: "eval", with the ablation in its name when there is one
-    (`saliency`: a SaliencyConfig override; `random_shift`: Table 4's per-episode shift in px)."""
+    (`saliency`: a SaliencyConfig override; `random_shift`: Table 4's per-episode shift in px;
+    `conditions`: other conditions than the run's own, e.g. "eval_occluded_after_touch", so that
+    such an evaluation never replaces the run's full one in eval/)."""
     name = "eval"
     if saliency is not None:
         name += f"_{saliency.mode}_shift{saliency.shift[0]}_{saliency.shift[1]}"
     if random_shift:
         name += f"_random_shift{int(random_shift)}px"
+    if conditions:
+        name += "_" + "_".join(conditions)
     return name
 
 
@@ -352,7 +364,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
       worlds: worlds per rollout, all policies together (None: all episodes x conditions x K in
         one rollout, at most 256; rounded up to a multiple of K x the devices).
       steps: control steps per episode (None: config's, else the task's).
-      conditions: subset of ("normal", "occluded").
+      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch"; default:
+        the config's eval.conditions).
       saliency: a SaliencyConfig for the env (ablations; None: the training one).
       sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
       cache: a dict kept by the caller across calls with the same settings (periodic evaluation
@@ -454,10 +467,10 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         batch = jobs[b0:b0 + per_pol]
         pad = batch + [batch[-1]] * (per_pol - len(batch))
         init = np.zeros((worlds, 2), np.float32)
-        occl = np.zeros((worlds,), bool)
+        occl = np.zeros((worlds,), np.int32)
         shift = np.zeros((worlds, 2), np.int32)
         pad_init = np.stack([task.eval_states[i] for _, i in pad])
-        pad_occl = [c == "occluded" for c, _ in pad]
+        pad_occl = [OCCLUSION_OF[c] for c, _ in pad]
         pad_shift = [episode_shift(seed, i, random_shift) for _, i in pad]
         for k in range(n_pol):  # every policy gets the same episodes
             init[layout[k]], occl[layout[k]], shift[layout[k]] = pad_init, pad_occl, pad_shift
@@ -492,7 +505,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         for k in range(n_pol):
             ws = layout[k]
             if b0 == 0:
-                first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occluded": occl[ws]}
+                first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occlusion": occl[ws],
+                                "occluded": occl[ws] == OCCLUDE_FROM_START}
                 for j in rec_jobs:
                     c = jobs[j][0]
                     r = record.index(int(ws[j]))
@@ -547,7 +561,7 @@ def table_markdown(cfg, success: dict, by_region: dict | None = None) -> str:
     the episodes inside and outside the demonstration range, one per condition joined by " / "
     ("-" where no episode of that region ran)."""
     conds = [c for c in CONDITIONS if c in success]
-    head = f"| Policy | Fusion Mechanism | {cfg.task} " + " | ".join(c.capitalize() for c in conds) + " | Avg. |"
+    head = f"| Policy | Fusion Mechanism | {cfg.task} " + " | ".join(CONDITION_LABELS[c] for c in conds) + " | Avg. |"
     sep = "|---|---|" + "---:|" * (len(conds) + 1)
     vals = [100 * success[c] for c in conds]
     row = (f"| {cfg.policy.head.upper().replace('_', '-')} | {FUSION_LABELS.get(cfg.policy.fusion, cfg.policy.fusion)} | "
@@ -575,7 +589,7 @@ def bar_chart_png(path: str, success: dict, title: str) -> None:
         y = H - m - (H - m - 30) * pct / 100
         d.text((4, y - 6), f"{pct}%", fill="black")
         d.line([(m - 3, y), (m, y)], fill="black")
-    colors = {"normal": (70, 110, 200), "occluded": (200, 90, 70)}
+    colors = CONDITION_COLORS
     n = len(success)
     bw = (W - m - 20) / max(n, 1)
     for j, (c, v) in enumerate(success.items()):
@@ -650,12 +664,15 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
         sal = dataclasses.replace(loadeds[0].config.saliency,
                                   **({"mode": saliency_mode} if saliency_mode else {}),
                                   **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
+    conds = kw.get("conditions")
+    if conds is not None and tuple(conds) == tuple(loadeds[0].config.eval.conditions):
+        conds = None  # the run's own conditions: its eval/ directory
     outs = []
     for k, loaded in enumerate(loadeds):
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
             out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0],
-                                   eval_dir_name(sal, kw.get("random_shift") or 0))
+                                   eval_dir_name(sal, kw.get("random_shift") or 0, conds))
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
     partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
@@ -703,7 +720,10 @@ def main(argv=None) -> int:
                    "range, or the outer ring outside it (default: config's eval.states)")
     p.add_argument("--worlds", type=int, help="worlds per compiled rollout (default: all, at most 256)")
     p.add_argument("--steps", type=int, help="control steps per episode (default: config, else the task's)")
-    p.add_argument("--conditions", nargs="+", choices=CONDITIONS)
+    p.add_argument("--conditions", nargs="+", choices=CONDITIONS,
+                   help="evaluation conditions (default: the run's eval.conditions, normal and occluded); others than "
+                   "the run's write <run>/eval_<conditions> (e.g. eval_occluded_after_touch: the occlusion mask from "
+                   "the first touch on)")
     p.add_argument("--saliency-mode", choices=("force", "binary"), help="re-render saliency (Table 3)")
     p.add_argument("--shift", type=int, nargs=2, metavar=("DX", "DY"), help="saliency pixel shift (Table 4)")
     p.add_argument("--random-shift", type=int, default=0, metavar="PX",

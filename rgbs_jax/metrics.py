@@ -96,7 +96,8 @@ CURVE_PANELS = (
         ("val/mean_action_mae_train", "mean action, training", (120, 120, 120)),
         ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180))], False),
     ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
-                             ("eval/success_occluded", "occluded", (200, 60, 60))], False),
+                             ("eval/success_occluded", "occluded", (200, 60, 60)),
+                             ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40))], False),
 )
 
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from envs.robot.constants import IMAGE_SIZE as PAPER_IMAGE_SIZE  # the paper's 224 px
 from rgbs_jax import stats
+from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, DEFAULT_CONDITIONS
 
 TABLES = ("table1", "table3", "table4", "table5")
 TABLE1_FUSIONS = ("vision", "concat", "film", "clip", "cross_attn", "rgbs")
@@ -116,9 +117,10 @@ class Cell:
         """The shift in pixels of the run's images."""
         return int(round(self.shift_224 * image_size / PAPER_IMAGE_SIZE))
 
-    def eval_dir(self, image_size: int) -> str:
+    def eval_dir(self, image_size: int, conditions: Sequence[str] | None = None) -> str:
+        """Where its runs' evaluation is (`conditions`: the extra ones, evaluated apart)."""
         from rgbs_jax.evaluate import eval_dir_name
-        return eval_dir_name(random_shift=self.shift_px(image_size))
+        return eval_dir_name(random_shift=self.shift_px(image_size), conditions=conditions)
 
 
 def table_cells(table: str, tasks: Sequence[str] = ("pick_place",), heads: Sequence[str] = ("dp",),
@@ -192,10 +194,19 @@ def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
 SEED_AXES = ("vmap", "loop")
 
 
+def extra_conditions(cfg, conditions: Sequence[str]) -> tuple[str, ...]:
+    """The `conditions` that the cell's own evaluation (cfg.eval.conditions) does not run."""
+    return tuple(c for c in conditions if c not in cfg.eval.conditions)
+
+
 def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "",
-             seed_axis: str = "vmap") -> list[str]:
+             seed_axis: str = "vmap", conditions: Sequence[str] = ()) -> list[str]:
     """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
     Table 4 shift as well); returns the seeds' run directories. Writes each run's provenance.
+
+    conditions: the table's conditions; those that the config's evaluation does not run (e.g.
+    "occluded_after_touch") are evaluated afterwards, all seeds in one rollout, into
+    `<run>/eval_<conditions>/` (`Cell.eval_dir`), unless that evaluation is there already.
 
     seed_axis: "vmap" trains the K seeds in one program (`train.train_seeds`); "loop" trains them
     one after the other (`train.train`, for a device on which the vmapped seed axis is slower
@@ -227,6 +238,13 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} with {px} px random saliency shifts", flush=True)
         _write_provenance(dirs, command, ev)
         E.evaluate_runs(dirs, random_shift=px, progress=progress)
+    extra = extra_conditions(cfg, conditions)
+    ev = cell.eval_dir(cfg.data.image_size, extra)
+    if extra and not all(_final_results(d, ev, steps) for d in dirs):
+        px = cell.shift_px(cfg.data.image_size)
+        print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} under {', '.join(extra)}", flush=True)
+        _write_provenance(dirs, command, ev)
+        E.evaluate_runs(dirs, random_shift=px, conditions=extra, progress=progress)
     return dirs
 
 
@@ -329,16 +347,27 @@ class CellResult:
                 "missing": len(self.runs) - len(outs)}
 
 
-def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = ()) -> CellResult:
+def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (),
+            conditions: Sequence[str] = ()) -> CellResult:
     """The cell's finished runs: each seed's run directory in the config's runs_dir, else in the
-    directories `also` (e.g. `results/runs`, where runs made elsewhere were imported)."""
+    directories `also` (e.g. `results/runs`, where runs made elsewhere were imported). The
+    `conditions` that the run's own evaluation lacks are read from its `eval_<conditions>/`
+    and their episodes added to its results (a seed without that evaluation lacks them)."""
     from rgbs_jax import train as T
     ev = cell.eval_dir(cfg.data.image_size)
+    extra = extra_conditions(cfg, conditions)
+    ev_extra = cell.eval_dir(cfg.data.image_size, extra)
     runs = []
     for c in T.seed_configs(cfg, seeds):
         places = [c.run_dir] + [os.path.join(d, c.name) for d in also]
         found = next(((p, r) for p in places if (r := _final_results(p, ev, cfg.train.steps))),
                      (c.run_dir, None))  # the first place with a final evaluation; later ones unread
+        more = _final_results(found[0], ev_extra, cfg.train.steps) if extra and found[1] else None
+        if more is not None:
+            mine = [e for e in more["episodes"] if e["condition"] in extra]
+            found = (found[0], {**found[1], "success": {**found[1].get("success", {}),
+                                                        **{k: v for k, v in more.get("success", {}).items() if k in extra}},
+                                "episodes": found[1]["episodes"] + mine})
         runs.append((c.train.seed, *found))
     return CellResult(cell, runs, cfg.data.image_size)
 
@@ -357,8 +386,13 @@ def _interval(iv) -> str:
     return "-" if iv is None else f"[{_pct(iv[0])}, {_pct(iv[1])}]"
 
 
+def _paper(cell: Cell, j: int):
+    """The paper's number for the cell's j-th condition (it has normal and occluded only)."""
+    return None if cell.paper is None or j >= len(cell.paper) else cell.paper[j]
+
+
 def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Sequence[int],
-                   conditions: Sequence[str] = ("normal", "occluded")) -> str:
+                   conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
     """The table's markdown: a summary grid, then the intervals of every cell and condition."""
     lines = [f"# {TITLES[table]}", "",
              f"Preset `{preset}`, seeds {', '.join(map(str, seeds))}; success rate in %, mean over seeds "
@@ -367,7 +401,7 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
     tasks = list(dict.fromkeys(r.cell.task for r in results))
     by_task = table == "table1"
     head = "| Policy | Variant |" + "".join(
-        f" {t if by_task else ''} {c.capitalize()} |" for t in (tasks if by_task else [""]) for c in conditions)
+        f" {t if by_task else ''} {CONDITION_LABELS[c]} |" for t in (tasks if by_task else [""]) for c in conditions)
     lines += [head.replace("  ", " "), "|---|---|" + "---:|" * (len(conditions) * (len(tasks) if by_task else 1))]
     rows: dict = {}
     for r in results:
@@ -378,7 +412,7 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
             r = per_task.get(t)
             for j, c in enumerate(conditions):
                 s = None if r is None else r.summary(c)
-                paper = None if r is None or r.cell.paper is None else r.cell.paper[j]
+                paper = None if r is None else _paper(r.cell, j)
                 ours = "not run" if s is None else _pct(s["mean"])
                 cells.append(ours + ("" if paper is None else f" ({paper:.1f})"))
         lines.append(f"| {HEAD_LABELS.get(h, h)} | {label} | " + " | ".join(cells) + " |")
@@ -390,7 +424,7 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
     for r in results:
         for j, c in enumerate(conditions):
             s = r.summary(c)
-            paper = "-" if r.cell.paper is None else f"{r.cell.paper[j]:.1f}"
+            paper = "-" if _paper(r.cell, j) is None else f"{_paper(r.cell, j):.1f}"
             pre = f"| {r.cell.task} | {HEAD_LABELS.get(r.cell.head, r.cell.head)} | {r.cell.label} | {c} |"
             if s is None:
                 lines.append(f"{pre} not run | | | | | {paper} |")
@@ -434,7 +468,7 @@ def _read_provenance(run_dir: str) -> dict:
 
 
 def grouped_bars_png(path: str, results: list[CellResult], title: str,
-                     conditions: Sequence[str] = ("normal", "occluded")) -> str:
+                     conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
     """Grouped bars (one group per cell, one bar per condition) with interval whiskers (t over
     seeds, else the bootstrap interval), the paper's number as a black tick; "not run" cells
     are labelled so."""
@@ -455,7 +489,7 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
     for pct in (0, 25, 50, 75, 100):
         d.text((6, y(pct / 100) - 6), f"{pct}%", fill="black")
         d.line([(left - 3, y(pct / 100)), (W - 10, y(pct / 100))], fill=(225, 225, 225))
-    colors = {"normal": (70, 110, 200), "occluded": (200, 90, 70)}
+    colors = CONDITION_COLORS
     bw = (gw - 14) / len(conditions)
     for i, r in enumerate(results):
         x0 = left + 8 + i * gw
@@ -471,8 +505,8 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
                 d.line([(xm, y(iv[0])), (xm, y(iv[1]))], fill="black", width=1)
                 for v in iv:
                     d.line([(xm - 3, y(v)), (xm + 3, y(v))], fill="black")
-            if r.cell.paper is not None:
-                yp = y(r.cell.paper[j] / 100)
+            if _paper(r.cell, j) is not None:
+                yp = y(_paper(r.cell, j) / 100)
                 d.line([(xa - 1, yp), (xa + bw - 2, yp)], fill="black", width=3)
         label = r.cell.label if r.cell.table != "table1" else f"{r.cell.label}"
         d.text((x0, y0 + 6), label[:12], fill="black")
@@ -482,14 +516,15 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
     for c in conditions:
         d.rectangle([lx, H - 22, lx + 10, H - 12], fill=colors.get(c, (120, 120, 120)))
         d.text((lx + 14, H - 24), c, fill="black")
-        lx += 90
+        lx += 30 + 6 * len(c)
     d.line([(lx, H - 17), (lx + 14, H - 17)], fill="black", width=3)
     d.text((lx + 18, H - 24), "paper", fill="black")
     img.save(path)
     return path
 
 
-def write_table(table: str, results: list[CellResult], out_dir: str, preset: str, seeds: Sequence[int]) -> str:
+def write_table(table: str, results: list[CellResult], out_dir: str, preset: str, seeds: Sequence[int],
+                conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
     """`<out>/<table>.md`, `<out>/<table>.png` and `<out>/<table>/<run>.json`; returns the .md path."""
     from rgbs_jax import checkpoint as ckpt
     os.makedirs(os.path.join(out_dir, table), exist_ok=True)
@@ -510,9 +545,9 @@ def write_table(table: str, results: list[CellResult], out_dir: str, preset: str
     md = os.path.join(out_dir, f"{table}.md")
     tmp = md + ".tmp"
     with open(tmp, "w") as f:
-        f.write(table_markdown(table, results, preset, seeds))
+        f.write(table_markdown(table, results, preset, seeds, conditions))
     os.replace(tmp, md)
-    grouped_bars_png(os.path.join(out_dir, f"{table}.png"), results, f"{TITLES[table]}, preset {preset}")
+    grouped_bars_png(os.path.join(out_dir, f"{table}.png"), results, f"{TITLES[table]}, preset {preset}", conditions)
     return md
 
 
@@ -542,11 +577,16 @@ def main(argv=None) -> int:
                    help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
                    "cells whose config they have; implies --report-only")
     p.add_argument("--import-note", default="", help="recorded with each imported run (machine, GPU, commit)")
+    p.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=list(DEFAULT_CONDITIONS),
+                   help="the tables' conditions (default: normal occluded, the paper's); one that the cells' "
+                   "evaluation does not run (occluded_after_touch: the mask from the first touch on) is "
+                   "evaluated after training into <run>/eval_<conditions>/ and gets its own column")
     a = p.parse_args(argv)
     import jax
 
     from rgbs_jax.config import HEADS, PRESETS, TASKS
     tables = list(TABLES) if "all" in a.tables else list(dict.fromkeys(a.tables))
+    conditions = list(dict.fromkeys(a.conditions))
     tasks = list(TASKS) if a.tasks == ["all"] else a.tasks
     heads = list(HEADS) if a.heads == ["all"] else a.heads
     for name, vals, allowed in (("--tasks", tasks, TASKS), ("--heads", heads, HEADS),
@@ -594,8 +634,9 @@ def main(argv=None) -> int:
 
     def report():
         for t in tables:
-            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")]) for c in cells[t]]
-            md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds)
+            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")], conditions=conditions)
+                   for c in cells[t]]
+            md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds, conditions)
             print(f"wrote {md}")
 
     if not a.report_only:
@@ -608,7 +649,7 @@ def main(argv=None) -> int:
                     continue
                 seen.add(key)
                 run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command,
-                         seed_axis=a.seed_axis)
+                         seed_axis=a.seed_axis, conditions=conditions)
                 report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0

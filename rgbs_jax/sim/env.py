@@ -54,6 +54,15 @@ ERROR_NONFINITE_ACTION = 1
 ERROR_PHYSICS_OVERFLOW = 2
 ERROR_NONFINITE_STATE = 4
 
+# When a world's occlusion rectangles black out its images (`reset_to(init, occlusion)`; the
+# evaluation conditions "normal", "occluded", "occluded_after_touch" of `rgbs_jax.config.CONDITIONS`):
+# never, from the first frame, or from the first frame in which any tactile node reads a force
+# (then until the episode ends). The paper's real-world protocol attaches the mask "after the
+# highlighted interaction stage"; OCCLUDE_AFTER_TOUCH is that protocol in simulation: the policy
+# sees the object during the reach and loses it once the hand touches it.
+OCCLUDE_NEVER, OCCLUDE_FROM_START, OCCLUDE_AFTER_TOUCH = 0, 1, 2
+OCCLUSIONS = (OCCLUDE_NEVER, OCCLUDE_FROM_START, OCCLUDE_AFTER_TOUCH)
+
 # MuJoCo Warp's per-world `overflow` bitmask (`mujoco_warp.OverflowType`). Two of its bits are not
 # overflows: the constraint solver or its line search stopped at the iteration limit. That step is
 # approximate (as in MuJoCo C, which warns and goes on), nothing was dropped, so it is reported as
@@ -131,7 +140,10 @@ class EnvState:
       obs: observation dict (see the module docstring).
       contacts: dense tactile contacts of this step (`rgbs_jax.tactile.DenseContacts`).
       init: (2,) the object's initial (x, y) of this episode.
-      occluded: this world's cameras are occluded (evaluation's "occluded" condition).
+      occlusion: when this world's cameras get occluded: OCCLUDE_NEVER, OCCLUDE_FROM_START or
+        OCCLUDE_AFTER_TOUCH (int32; evaluation's conditions).
+      occluded: the occlusion rectangles black out this step's images (from the first frame for
+        OCCLUDE_FROM_START; latched at the first touch for OCCLUDE_AFTER_TOUCH).
       step: control steps taken.
       success: the task's success test on the current state.
       ever_success: success at any step of the episode so far.
@@ -145,6 +157,7 @@ class EnvState:
     obs: dict
     contacts: Any
     init: jax.Array
+    occlusion: jax.Array
     occluded: jax.Array
     step: jax.Array
     success: jax.Array
@@ -263,12 +276,26 @@ class Env:
     def reset_to(self, init: jax.Array, occluded=False) -> EnvState:
         """A new episode with the object at `init` (2,) = (x, y) (e.g. an evaluation state).
 
-        `occluded` (bool, may be traced) blacks out each camera's occlusion rectangle in `rgb` for
-        the whole episode (evaluation only; saliency and touch are not occluded).
+        `occluded` (may be traced) says when each camera's occlusion rectangle is blacked out in
+        `rgb` (evaluation only; saliency and touch are never occluded): False / OCCLUDE_NEVER not
+        at all, True / OCCLUDE_FROM_START for the whole episode, OCCLUDE_AFTER_TOUCH from the
+        first frame with a tactile reading on.
         """
         init = jnp.asarray(init, jnp.float32)
         if init.shape != (2,):
             raise ValueError(f"init must have shape (2,) = object (x, y), got {init.shape}")
+        occlusion = jnp.asarray(occluded)
+        if occlusion.shape != () or not (occlusion.dtype == bool or jnp.issubdtype(occlusion.dtype, jnp.integer)):
+            raise ValueError(f"occluded must be one bool or int (one of {OCCLUSIONS}) per world, got "
+                             f"shape {occlusion.shape} dtype {occlusion.dtype}")
+        try:  # eager call: refuse an unknown code at once (traced: clipped to the known ones)
+            concrete = int(np.asarray(occlusion))
+        except jax.errors.TracerArrayConversionError:
+            concrete = None
+        if concrete is not None and concrete not in OCCLUSIONS:
+            raise ValueError(f"occluded must be one of {OCCLUSIONS} (never, from the start, after the first "
+                             f"touch), got {concrete}")
+        occlusion = jnp.clip(occlusion.astype(jnp.int32), OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH)
         qpos, mocap_pos = self.task.place(self.qpos_home, self.mocap_home, init)
         d = self._data0.replace(
             qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel),
@@ -277,8 +304,8 @@ class Env:
             d = d.replace(mocap_pos=mocap_pos)
         d = mjx.forward(self.mjx_model, d)
         zero = jnp.zeros((), jnp.int32)
-        state = EnvState(data=d, obs={}, contacts=None, init=init,
-                         occluded=jnp.asarray(occluded, bool), step=zero,
+        state = EnvState(data=d, obs={}, contacts=None, init=init, occlusion=occlusion,
+                         occluded=occlusion == OCCLUDE_FROM_START, step=zero,
                          success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
                          done=jnp.zeros((), bool), error=zero, solver_limited=_solver_limited(d))
         return self.observe(state)
@@ -330,16 +357,17 @@ class Env:
         else:
             s = self.image_size
             rgb = jnp.zeros((len(rc.CAMERA_NAMES), s, s, 3), jnp.float32)
-        rgb = jnp.where(state.occluded & self.occlusion_mask[..., None], 0.0, rgb)
         if self.tactile is not None:
             contacts, tactile, saliency = self.tactile(d, self.cameras)
         else:
             s = self.image_size
             contacts, tactile = None, jnp.zeros((rc.NUM_TACTILE_NODES,), jnp.float32)
             saliency = jnp.zeros((len(rc.CAMERA_NAMES), s, s), jnp.float32)
+        occluded = state.occluded | ((state.occlusion == OCCLUDE_AFTER_TOUCH) & jnp.any(tactile > 0))
+        rgb = jnp.where(occluded & self.occlusion_mask[..., None], 0.0, rgb)
         success = self.task.success(d.qpos, d.xpos)
         obs = {"proprio": proprio, "rgb": rgb, "tactile": tactile, "saliency": saliency}
-        return state.replace(data=d, obs=obs, contacts=contacts, success=success,
+        return state.replace(data=d, obs=obs, contacts=contacts, success=success, occluded=occluded,
                              ever_success=state.ever_success | success,
                              done=state.step >= self.episode_steps)
 
@@ -359,12 +387,12 @@ class Env:
 
     @functools.cached_property
     def batch_reset(self) -> Callable:
-        """jit(vmap(reset)): (num_worlds,) keys [, (num_worlds,) occluded] -> batched state."""
+        """jit(vmap(reset)): (num_worlds,) keys [, (num_worlds,) occluded: bool or OCCLUDE_*] -> batched state."""
         return self._batched(self.reset)
 
     @functools.cached_property
     def batch_reset_to(self) -> Callable:
-        """jit(vmap(reset_to)): (num_worlds, 2) object (x, y) [, (num_worlds,) occluded] -> state."""
+        """jit(vmap(reset_to)): (num_worlds, 2) object (x, y) [, (num_worlds,) occluded: bool or OCCLUDE_*] -> state."""
         return self._batched(self.reset_to)
 
     @functools.cached_property

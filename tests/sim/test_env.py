@@ -190,6 +190,10 @@ def test_bad_input_is_refused(pick_env):
     assert np.all(np.isfinite(np.asarray(s1.data.qpos)))
     with pytest.raises(RuntimeError, match=r"worlds \[1\] received a non-finite"):
         env.check_errors(s1)
+    with pytest.raises(ValueError, match=r"occluded must be one of \(0, 1, 2\).*got 3"):
+        env.reset_to(jnp.asarray(env.task.eval_states[0]), 3)
+    with pytest.raises(ValueError, match="occluded must be one bool or int"):
+        env.reset_to(jnp.asarray(env.task.eval_states[0]), 0.5)
     with pytest.raises(ValueError, match="unknown task 'pick'"):
         make_env("pick", num_worlds=2)
     with pytest.raises(ValueError, match="image_size"):

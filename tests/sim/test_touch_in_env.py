@@ -41,3 +41,45 @@ def test_fingertip_press_reads_and_draws_at_the_fingertip(pick_env):
         peak_v, peak_u = np.unravel_index(np.argmax(sal[0, c]), sal[0, c].shape)
         assert sal[0, c].max() > 0.05
         assert abs(peak_u - u) <= 1.5 and abs(peak_v - v) <= 1.5, (c, peak_u, peak_v, u, v)
+
+
+def test_occlusion_after_touch_starts_at_the_first_touch_and_stays(pick_env):
+    """OCCLUDE_AFTER_TOUCH: full images until a tactile node reads a force, the occlusion
+    rectangles black from that frame on, also once the hand lets go; OCCLUDE_FROM_START black
+    from the first frame; bool True is OCCLUDE_FROM_START."""
+    from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START
+    env = pick_env
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(env.qpos_home)
+    mujoco.mj_forward(m, d)
+    tip = d.site("middle_tip").xpos.copy()
+    init = jnp.array([[tip[0], tip[1]], [0.45, -0.04]], jnp.float32)
+    mask = np.asarray(env.occlusion_mask)  # (2 cameras, H, W)
+    normal = env.batch_reset_to(init)
+    after = env.batch_reset_to(init, jnp.array([OCCLUDE_AFTER_TOUCH] * 2, jnp.int32))
+    start = env.batch_reset_to(init, jnp.array([OCCLUDE_FROM_START, True]))
+    np.testing.assert_array_equal(np.asarray(after.occluded), [False, False])
+    np.testing.assert_array_equal(np.asarray(after.obs["rgb"]), np.asarray(normal.obs["rgb"]))
+    assert np.all(np.asarray(start.occluded)) and np.all(np.asarray(start.obs["rgb"])[:, mask] == 0.0)
+    observe = jax.jit(jax.vmap(env.observe))
+
+    def with_cube_z(s, z):  # world 0's cube at height z (world 1's stays away from the hand)
+        qpos = s.data.qpos.at[0, 24].set(z)
+        data = jax.vmap(lambda dd, q: mjx.forward(env.mjx_model, dd.replace(qpos=q)))(s.data, qpos)
+        return observe(s.replace(data=data))
+
+    z0 = float(after.data.qpos[0, 24])
+    touched = with_cube_z(after, tip[2] - 0.025 + 0.0015)  # pressed on the middle fingertip
+    ref = with_cube_z(normal, tip[2] - 0.025 + 0.0015)
+    assert np.asarray(touched.obs["tactile"])[0].max() > 0.05 and np.all(np.asarray(touched.obs["tactile"])[1] == 0)
+    np.testing.assert_array_equal(np.asarray(touched.occluded), [True, False])
+    rgb, rgb_ref = np.asarray(touched.obs["rgb"]), np.asarray(ref.obs["rgb"])
+    assert np.all(rgb[0][mask] == 0.0) and rgb_ref[0][mask].max() > 0.1
+    np.testing.assert_array_equal(rgb[0][~mask], rgb_ref[0][~mask])
+    np.testing.assert_array_equal(rgb[1], rgb_ref[1])
+    np.testing.assert_array_equal(np.asarray(touched.obs["saliency"]), np.asarray(ref.obs["saliency"]))
+    released = with_cube_z(touched, z0)  # back on the table: no reading, still occluded
+    assert np.all(np.asarray(released.obs["tactile"]) == 0.0)
+    np.testing.assert_array_equal(np.asarray(released.occluded), [True, False])
+    assert np.all(np.asarray(released.obs["rgb"])[0][mask] == 0.0)
