@@ -75,6 +75,40 @@ def test_report_from_runs_on_disk(tmp_path, capsys):
         out / "runs" / f"{cfg_rgbs.name}_seed2")
 
 
+def test_occluded_after_touch_column_from_its_own_evaluation(tmp_path):
+    """--conditions ... occluded_after_touch: a third column read from each run's
+    eval_occluded_after_touch/ (not from eval/), "not run" for seeds without it; no paper number."""
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    cell = TB.table_cells("table1", fusions=["rgbs"])[0]
+    cfg = TB.cell_config(cell, "cpu", str(runs))
+    steps = cfg.train.steps
+    assert cell.eval_dir(64, ("occluded_after_touch",)) == "eval_occluded_after_touch"
+    assert TB.extra_conditions(cfg, ["normal", "occluded", "occluded_after_touch"]) == ("occluded_after_touch",)
+    after = [np.array([1, 1, 0, 1], bool), np.array([1, 0, 0, 0], bool)]
+    for s in range(2):
+        d = runs / f"{cfg.name}_seed{s}"
+        _fake_run(d, steps, (np.ones(4, bool), np.zeros(4, bool)))
+        os.makedirs(d / "eval_occluded_after_touch")
+        eps = [{"condition": "occluded_after_touch", "index": i, "success": bool(v)} for i, v in enumerate(after[s])]
+        (d / "eval_occluded_after_touch" / "results.json").write_text(json.dumps(
+            {"step": steps, "episodes": eps, "success": {"occluded_after_touch": float(after[s].mean())}}))
+    _fake_run(runs / f"{cfg.name}_seed2", steps, (np.ones(4, bool), np.zeros(4, bool)))  # no after-touch eval
+    args = ["table1", "--fusions", "rgbs", "--preset", "cpu", "--runs-dir", str(runs), "--out", str(out),
+            "--report-only", "--conditions", "normal", "occluded", "occluded_after_touch"]
+    assert TB.main(args) == 0
+    md = (out / "cpu" / "table1.md").read_text()
+    assert "| Policy | Variant | pick_place Normal | pick_place Occluded | pick_place Occluded after touch |" in md
+    mean = 100 * np.mean([a.mean() for a in after])
+    assert f"| DP | Ours (RGB-S) | 100.0 (78.5) | 0.0 (39.7) | {mean:.1f} |" in md
+    row = next(x for x in md.splitlines() if "| occluded_after_touch |" in x)
+    assert "s0: 75.0" in row and "s1: 25.0" in row and "1 seed(s) not run" in row and row.endswith("| 4 | - |")
+    rec = json.loads((out / "cpu" / "table1" / f"{cfg.name}_seed0.json").read_text())
+    assert sorted({e["condition"] for e in rec["results"]["episodes"]}) == ["normal", "occluded", "occluded_after_touch"]
+    # without the option the table is the paper's two columns, and eval/ alone is read
+    assert TB.main(args[:-4]) == 0
+    assert "after touch" not in (out / "cpu" / "table1.md").read_text()
+
+
 def test_bad_arguments(capsys):
     assert TB.main(["table1", "--heads", "gpt", "--report-only"]) == 2
     assert "--heads" in capsys.readouterr().err

@@ -135,6 +135,32 @@ def test_evaluate_run_demo_range(run, result, cache, env_factory, tmp_path):
     assert summary["success"] == {e["condition"]: float(e["success"]) for e in eps}
 
 
+def test_occluded_after_touch_condition(run, result, cache, env_factory):
+    """The third condition runs in the same compiled rollout (codes, not bools): not blacked out
+    before a touch (none in 5 steps from a corner state), and evaluated through evaluate_run it
+    goes to eval_<conditions>/, never replacing the run's own eval/."""
+    from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_NEVER
+    lp, _ = result
+    env = env_factory("pick_place")
+    res = E.evaluate_policy(lp, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
+                            states="all", conditions=("normal", "occluded_after_touch"))
+    assert [(e["condition"], e["index"]) for e in res.episodes] == [("normal", 0), ("occluded_after_touch", 0)]
+    fo = res.first_obs
+    assert fo["occlusion"].tolist() == [OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH] and fo["occluded"].tolist() == [False, False]
+    np.testing.assert_array_equal(fo["rgb"][0], fo["rgb"][1])
+    assert E.eval_dir_name(conditions=("occluded_after_touch",)) == "eval_occluded_after_touch"
+    assert E.eval_dir_name(random_shift=11, conditions=("occluded_after_touch",)) == \
+        "eval_random_shift11px_occluded_after_touch"
+    before = sorted(os.listdir(run))
+    summary = E.evaluate_run(run, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
+                             states="all", conditions=("normal", "occluded_after_touch"))
+    assert set(summary["success"]) == {"normal", "occluded_after_touch"}
+    assert sorted(os.listdir(run)) == sorted({*before, "eval_normal_occluded_after_touch"})
+    assert json.loads(open(os.path.join(run, "eval_normal_occluded_after_touch", "results.json")).read())["episodes"]
+    with pytest.raises(ValueError, match="eval.conditions"):
+        C.EvalConfig(conditions=("normal", "occluded_late"))
+
+
 def test_table_markdown_rates():
     class Cfg:
         task = "pick_place"
