@@ -221,11 +221,13 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
                                                         contacts_per_step)
     _check_traced_scalars(gamma, f_limit)
     uv, valid, force, f_limit = _broadcast_inputs(uv, valid, force, f_limit)
+    batch = valid.shape[:-1]
+    m = valid.shape[-1]
+    if m == 0:  # no contacts: Eq. 4's max over an empty set is the background, 0
+        return jnp.zeros(batch + (height, width), jnp.float32)
     amp, sigma = contact_amplitude_sigma(valid, force, gamma=gamma, f_limit=f_limit,
                                          sigma_min=sigma_min, sigma_max=sigma_max, mode=mode)
     uv = jnp.where((amp > 0)[..., None] & jnp.isfinite(uv), uv, 0.0)  # no NaN from dropped contacts
-    batch = valid.shape[:-1]
-    m = valid.shape[-1]
     if renderer == "pallas":
         out = batched_renderer(height, width)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)),
                                               sigma.reshape((-1, m)))

@@ -171,6 +171,12 @@ def test_zero_map_without_contacts_and_inactive_contacts_contribute_nothing():
     zero = render_saliency(jnp.zeros((0, 2)), jnp.zeros((0,), bool), jnp.zeros((0,)), height=H,
                            width=W)
     assert zero.shape == (H, W) and float(jnp.abs(zero).max()) == 0.0
+    for renderer in RENDERERS:  # batched too (reshaping (3, 2, 0) contacts once divided by zero)
+        zero = render_saliency(jnp.zeros((3, 2, 0, 2)), jnp.zeros((3, 2, 0), bool), jnp.zeros((3, 2, 0)),
+                               height=H, width=W, renderer=renderer)
+        assert zero.shape == (3, 2, H, W) and zero.dtype == jnp.float32 and float(jnp.abs(zero).max()) == 0.0
+    np.testing.assert_array_equal(render_saliency_dense(jnp.zeros((2, 0, 2)), jnp.zeros((2, 0), bool),
+                                                        jnp.zeros((2, 0)), height=H, width=W), np.zeros((2, H, W)))
     uv = np.array([[5.0, 5.0], [15.0, 10.0], [25.0, 3.0], [1.0, 18.0]], np.float32)
     valid = np.array([True, False, True, True])
     force = np.array([1.0, 5.0, 0.0, -2.0], np.float32)
