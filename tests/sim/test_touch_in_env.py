@@ -12,20 +12,30 @@ from mujoco import mjx
 from envs.robot import constants as rc
 
 
-def test_fingertip_press_reads_and_draws_at_the_fingertip(pick_env):
-    env = pick_env
+def middle_tip_and_inits(env):
+    """The middle fingertip's position at the home pose and two worlds' cube (x, y): world 0
+    right under that fingertip, world 1 far from the hand."""
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(env.qpos_home)
     mujoco.mj_forward(m, d)
     tip = d.site("middle_tip").xpos.copy()
-    # World 0: the cube right under the middle fingertip, its top face 1.5 mm above the tip.
-    # World 1: the cube far from the hand.
-    init = jnp.array([[tip[0], tip[1]], [0.45, -0.04]], jnp.float32)
-    s = env.batch_reset_to(init)
-    qpos = s.data.qpos.at[0, 24].set(tip[2] - 0.025 + 0.0015)
+    return tip, jnp.array([[tip[0], tip[1]], [0.45, -0.04]], jnp.float32)
+
+
+def with_cube_z(env, s, z):
+    """The batched state `s` with world 0's cube (a 5 cm cube: qpos[24] its centre height) at z,
+    observed again."""
+    qpos = s.data.qpos.at[0, 24].set(z)
     data = jax.vmap(lambda dd, q: mjx.forward(env.mjx_model, dd.replace(qpos=q)))(s.data, qpos)
-    s = jax.jit(jax.vmap(lambda st: env.observe(st)))(s.replace(data=data))
+    return jax.jit(jax.vmap(env.observe))(s.replace(data=data))
+
+
+def test_fingertip_press_reads_and_draws_at_the_fingertip(pick_env):
+    env = pick_env
+    tip, init = middle_tip_and_inits(env)
+    # World 0's cube pressed on the middle fingertip: its top face 1.5 mm above the tip.
+    s = with_cube_z(env, env.batch_reset_to(init), tip[2] - 0.025 + 0.0015)
     tactile = np.asarray(s.obs["tactile"])
     middle_tip = [i for i, n in enumerate(rc.TACTILE_NODE_NAMES) if n.startswith("middle_tip_")]
     others = [i for i in range(44) if i not in middle_tip]
@@ -49,12 +59,7 @@ def test_occlusion_after_touch_starts_at_the_first_touch_and_stays(pick_env):
     from the first frame; bool True is OCCLUDE_FROM_START."""
     from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START
     env = pick_env
-    m = env.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(env.qpos_home)
-    mujoco.mj_forward(m, d)
-    tip = d.site("middle_tip").xpos.copy()
-    init = jnp.array([[tip[0], tip[1]], [0.45, -0.04]], jnp.float32)
+    tip, init = middle_tip_and_inits(env)
     mask = np.asarray(env.occlusion_mask)  # (2 cameras, H, W)
     normal = env.batch_reset_to(init)
     after = env.batch_reset_to(init, jnp.array([OCCLUDE_AFTER_TOUCH] * 2, jnp.int32))
@@ -62,16 +67,9 @@ def test_occlusion_after_touch_starts_at_the_first_touch_and_stays(pick_env):
     np.testing.assert_array_equal(np.asarray(after.occluded), [False, False])
     np.testing.assert_array_equal(np.asarray(after.obs["rgb"]), np.asarray(normal.obs["rgb"]))
     assert np.all(np.asarray(start.occluded)) and np.all(np.asarray(start.obs["rgb"])[:, mask] == 0.0)
-    observe = jax.jit(jax.vmap(env.observe))
-
-    def with_cube_z(s, z):  # world 0's cube at height z (world 1's stays away from the hand)
-        qpos = s.data.qpos.at[0, 24].set(z)
-        data = jax.vmap(lambda dd, q: mjx.forward(env.mjx_model, dd.replace(qpos=q)))(s.data, qpos)
-        return observe(s.replace(data=data))
-
     z0 = float(after.data.qpos[0, 24])
-    touched = with_cube_z(after, tip[2] - 0.025 + 0.0015)  # pressed on the middle fingertip
-    ref = with_cube_z(normal, tip[2] - 0.025 + 0.0015)
+    touched = with_cube_z(env, after, tip[2] - 0.025 + 0.0015)  # pressed on the middle fingertip
+    ref = with_cube_z(env, normal, tip[2] - 0.025 + 0.0015)
     assert np.asarray(touched.obs["tactile"])[0].max() > 0.05 and np.all(np.asarray(touched.obs["tactile"])[1] == 0)
     np.testing.assert_array_equal(np.asarray(touched.occluded), [True, False])
     rgb, rgb_ref = np.asarray(touched.obs["rgb"]), np.asarray(ref.obs["rgb"])
@@ -79,7 +77,7 @@ def test_occlusion_after_touch_starts_at_the_first_touch_and_stays(pick_env):
     np.testing.assert_array_equal(rgb[0][~mask], rgb_ref[0][~mask])
     np.testing.assert_array_equal(rgb[1], rgb_ref[1])
     np.testing.assert_array_equal(np.asarray(touched.obs["saliency"]), np.asarray(ref.obs["saliency"]))
-    released = with_cube_z(touched, z0)  # back on the table: no reading, still occluded
+    released = with_cube_z(env, touched, z0)  # back on the table: no reading, still occluded
     assert np.all(np.asarray(released.obs["tactile"]) == 0.0)
     np.testing.assert_array_equal(np.asarray(released.occluded), [True, False])
     assert np.all(np.asarray(released.obs["rgb"])[0][mask] == 0.0)
