@@ -249,7 +249,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
 
 
 class Rollout:
-    """`make_rollout`'s rollout: `run(variables, init, occluded, rng, shift=None)` jits on first
+    """`make_rollout`'s rollout: `run(variables, init, occluded, rng, shift=None)` (occluded: (W,)
+    bools or `OCCLUDE_*` codes, passed as int32 codes) jits on first
     use (as a jitted function does); `run.compile(...)` with the same arguments compiles it ahead
     of time for arguments like these and returns the compiled callable (same arguments, never
     compiles again). `shift` (W, 2) int32 saliency shifts per world (None: zeros; used only by a
@@ -264,15 +265,21 @@ class Rollout:
     def _shift(init, shift):
         return np.zeros((np.shape(init)[0], 2), np.int32) if shift is None else np.asarray(shift, np.int32)
 
+    @staticmethod
+    def _codes(occluded):
+        """Per-world occlusion as int32 `OCCLUDE_*` codes (bools: False never, True from the start)."""
+        return np.asarray(occluded).astype(np.int32)
+
     def __call__(self, variables, init, occluded, rng, shift=None):
-        return self.jitted(*self.place(variables, init, occluded, rng, self._shift(init, shift)))
+        return self.jitted(*self.place(variables, init, self._codes(occluded), rng, self._shift(init, shift)))
 
     def compile(self, variables, init, occluded, rng, shift=None):
-        compiled = self.jitted.lower(*self.place(variables, init, occluded, rng, self._shift(init, shift))).compile()
-        place, fill = self.place, self._shift
+        compiled = self.jitted.lower(*self.place(variables, init, self._codes(occluded), rng,
+                                                 self._shift(init, shift))).compile()
+        place, fill, codes = self.place, self._shift, self._codes
 
         def run_compiled(variables, init, occluded, rng, shift=None):
-            return compiled(*place(variables, init, occluded, rng, fill(init, shift)))
+            return compiled(*place(variables, init, codes(occluded), rng, fill(init, shift)))
 
         run_compiled.compiled = compiled
         return run_compiled

@@ -174,6 +174,18 @@ def test_table_job_end_to_end(tmp_path, capsys):
     assert rec["provenance"]["train"]["command"].startswith("python -m rgbs_jax.tables table1 table4")
     assert TB.main(args) == 0
     assert "training " not in capsys.readouterr().out
+    # a third condition later: the trained seeds evaluated under it (one rollout per cell), no training
+    after = args + ["--conditions", "normal", "occluded", "occluded_after_touch"]
+    assert TB.main(after) == 0
+    out = capsys.readouterr().out
+    assert "training " not in out and out.count("under occluded_after_touch") == 5  # 2 cells + Table 4's 3 shifts
+    md1 = (tmp_path / "results" / "cpu" / "table1.md").read_text()
+    assert re.search(r"\| DP \| Vision-Only \| \d+\.\d \(71\.9\) \| \d+\.\d \(7\.4\) \| \d+\.\d \|", md1)
+    res = json.loads((tmp_path / "runs" / "pick_place_dp_vision_cpu_seed0" / "eval_occluded_after_touch" /
+                      "results.json").read_text())
+    assert [e["condition"] for e in res["episodes"]] == ["occluded_after_touch"]
+    assert TB.main(after) == 0
+    assert "under occluded_after_touch" not in capsys.readouterr().out
     # --seed-axis loop: the same cell trained seed by seed in another runs directory gives each
     # seed the run the vmapped program gave it (same losses), evaluated in one rollout
     assert TB.main(job(["table1"], ["vision"], "runs_loop", "--seed-axis", "loop")) == 0
