@@ -84,6 +84,7 @@ for p in "${parts[@]}"; do
         ls -la "$d" "$d/eval" 2>&1 | tail -n 20
       done ;;
     table)  # cells of the paper's tables (issue 14): TABLES="table1 ..." TABLE_ARGS="--fusions rgbs vision"
+      # (add "--conditions normal occluded occluded_after_touch" for the column with the mask from the first touch on)
       # Runs stay on the machine (checkpoints are too big to come back); the tables, every run's
       # config, metrics, provenance and evaluations come back packed in $OUT/table.tgz. Here:
       #   mkdir /tmp/t && tar -xzf table.tgz -C /tmp/t && python -m rgbs_jax.tables table1 --preset gpu \
