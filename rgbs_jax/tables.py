@@ -386,9 +386,11 @@ def _interval(iv) -> str:
     return "-" if iv is None else f"[{_pct(iv[0])}, {_pct(iv[1])}]"
 
 
-def _paper(cell: Cell, j: int):
-    """The paper's number for the cell's j-th condition (it has normal and occluded only)."""
-    return None if cell.paper is None or j >= len(cell.paper) else cell.paper[j]
+def _paper(cell: Cell, condition: str):
+    """The paper's number for the cell under `condition` (it has normal and occluded only)."""
+    if cell.paper is None or condition not in DEFAULT_CONDITIONS:
+        return None
+    return cell.paper[DEFAULT_CONDITIONS.index(condition)]
 
 
 def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Sequence[int],
@@ -410,9 +412,9 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
         cells = []
         for t in (tasks if by_task else [next(iter(per_task))]):
             r = per_task.get(t)
-            for j, c in enumerate(conditions):
+            for c in conditions:
                 s = None if r is None else r.summary(c)
-                paper = None if r is None else _paper(r.cell, j)
+                paper = None if r is None else _paper(r.cell, c)
                 ours = "not run" if s is None else _pct(s["mean"])
                 cells.append(ours + ("" if paper is None else f" ({paper:.1f})"))
         lines.append(f"| {HEAD_LABELS.get(h, h)} | {label} | " + " | ".join(cells) + " |")
@@ -422,9 +424,9 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
               "| Task | Policy | Variant | Condition | Ours | t (seeds) | bootstrap | per seed: rate [Wilson] "
               "| episodes | Paper |", "|---|---|---|---|---:|---|---|---|---:|---:|"]
     for r in results:
-        for j, c in enumerate(conditions):
+        for c in conditions:
             s = r.summary(c)
-            paper = "-" if _paper(r.cell, j) is None else f"{_paper(r.cell, j):.1f}"
+            paper = "-" if _paper(r.cell, c) is None else f"{_paper(r.cell, c):.1f}"
             pre = f"| {r.cell.task} | {HEAD_LABELS.get(r.cell.head, r.cell.head)} | {r.cell.label} | {c} |"
             if s is None:
                 lines.append(f"{pre} not run | | | | | {paper} |")
@@ -505,8 +507,8 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
                 d.line([(xm, y(iv[0])), (xm, y(iv[1]))], fill="black", width=1)
                 for v in iv:
                     d.line([(xm - 3, y(v)), (xm + 3, y(v))], fill="black")
-            if _paper(r.cell, j) is not None:
-                yp = y(_paper(r.cell, j) / 100)
+            if _paper(r.cell, c) is not None:
+                yp = y(_paper(r.cell, c) / 100)
                 d.line([(xa - 1, yp), (xa + bw - 2, yp)], fill="black", width=3)
         label = r.cell.label if r.cell.table != "table1" else f"{r.cell.label}"
         d.text((x0, y0 + 6), label[:12], fill="black")

@@ -104,6 +104,9 @@ def test_occluded_after_touch_column_from_its_own_evaluation(tmp_path):
     assert "s0: 75.0" in row and "s1: 25.0" in row and "1 seed(s) not run" in row and row.endswith("| 4 | - |")
     rec = json.loads((out / "cpu" / "table1" / f"{cfg.name}_seed0.json").read_text())
     assert sorted({e["condition"] for e in rec["results"]["episodes"]}) == ["normal", "occluded", "occluded_after_touch"]
+    # the paper's number goes with its condition, wherever that column is
+    assert TB.main(args[:-3] + ["occluded_after_touch", "occluded"]) == 0
+    assert f"| DP | Ours (RGB-S) | {mean:.1f} | 0.0 (39.7) |" in (out / "cpu" / "table1.md").read_text()
     # without the option the table is the paper's two columns, and eval/ alone is read
     assert TB.main(args[:-4]) == 0
     assert "after touch" not in (out / "cpu" / "table1.md").read_text()
