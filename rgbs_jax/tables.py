@@ -200,9 +200,15 @@ def extra_conditions(cfg, conditions: Sequence[str]) -> tuple[str, ...]:
 
 
 def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "",
-             seed_axis: str = "vmap", conditions: Sequence[str] = ()) -> list[str]:
+             seed_axis: str = "vmap", conditions: Sequence[str] = (), also: Sequence[str] = ()) -> list[str]:
     """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
-    Table 4 shift as well); returns the seeds' run directories. Writes each run's provenance.
+    Table 4 shift as well); returns the run directories of the seeds not finished in `also`.
+    Writes each run's provenance.
+
+    also: directories of finished runs made elsewhere (`results/runs`, where `--import` puts
+    them): a seed finished there is not trained again. Such runs (and any without checkpoints)
+    keep the evaluations they came with; the shifted and extra-condition evaluations run only
+    for runs with checkpoints here, the others read "not run" there.
 
     conditions: the table's conditions; those that the config's evaluation does not run (e.g.
     "occluded_after_touch") are evaluated afterwards, all seeds in one rollout, into
@@ -217,14 +223,25 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
     from rgbs_jax import train as T
     if seed_axis not in SEED_AXES:
         raise ValueError(f"seed_axis must be one of {SEED_AXES}, got {seed_axis!r}")
+    from rgbs_jax import checkpoint as ckpt
     cfgs = T.seed_configs(cfg, seeds)
-    dirs = [c.run_dir for c in cfgs]
     steps = cfg.train.steps
+    elsewhere = {}  # seed -> a finished run of it in `also`
+    for c in cfgs:
+        if not _final_results(c.run_dir, "eval", steps):
+            found = next((p for p in (os.path.join(a, c.name) for a in also) if _final_results(p, "eval", steps)), None)
+            if found:
+                elsewhere[c.train.seed] = found
+    if elsewhere:
+        print(f"[{cell.table}] {cell.label}: seed(s) {sorted(elsewhere)} finished in "
+              f"{', '.join(sorted(set(os.path.dirname(p) for p in elsewhere.values())))}: not trained again", flush=True)
+    cfgs = [c for c in cfgs if c.train.seed not in elsewhere]
     todo = [c for c in cfgs if not _final_results(c.run_dir, "eval", steps)]
     if todo and seed_axis == "vmap":
-        print(f"[{cell.table}] {cell.label}: training {cfg.name} seeds {list(seeds)}", flush=True)
-        _write_provenance(dirs, command, "train")
-        T.train_seeds(cfg, seeds, progress=progress, run_eval=True, export=False)
+        todo_seeds = [c.train.seed for c in todo]
+        print(f"[{cell.table}] {cell.label}: training {cfg.name} seeds {todo_seeds}", flush=True)
+        _write_provenance([c.run_dir for c in todo], command, "train")
+        T.train_seeds(cfg, todo_seeds, progress=progress, run_eval=True, export=False)
     elif todo:
         _write_provenance([c.run_dir for c in todo], command, "train")
         for c in todo:
@@ -232,6 +249,12 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
             T.train(c, progress=progress, run_eval=False, export=False)
         print(f"[{cell.table}] {cell.label}: evaluating {len(todo)} seed(s) in one rollout", flush=True)
         E.evaluate_runs([c.run_dir for c in todo], progress=progress)
+    dirs = [c.run_dir for c in cfgs if ckpt.committed_steps(c.run_dir)]  # those that can be evaluated again
+    if len(dirs) < len(cfgs):
+        print(f"[{cell.table}] {cell.label}: {len(cfgs) - len(dirs)} finished run(s) without checkpoints "
+              f"here: only their own evaluation counts", flush=True)
+    if not dirs:
+        return [c.run_dir for c in cfgs]
     ev = cell.eval_dir(cfg.data.image_size)
     if ev != "eval" and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
@@ -245,7 +268,7 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} under {', '.join(extra)}", flush=True)
         _write_provenance(dirs, command, ev)
         E.evaluate_runs(dirs, random_shift=px, conditions=extra, progress=progress)
-    return dirs
+    return [c.run_dir for c in cfgs]
 
 
 def _write_provenance(dirs, command: str, what: str) -> None:
@@ -651,7 +674,7 @@ def main(argv=None) -> int:
                     continue
                 seen.add(key)
                 run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command,
-                         seed_axis=a.seed_axis, conditions=conditions)
+                         seed_axis=a.seed_axis, conditions=conditions, also=[os.path.join(a.out, "runs")])
                 report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0

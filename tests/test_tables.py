@@ -112,6 +112,25 @@ def test_occluded_after_touch_column_from_its_own_evaluation(tmp_path):
     assert "after touch" not in (out / "cpu" / "table1.md").read_text()
 
 
+def test_job_does_not_retrain_runs_finished_elsewhere(tmp_path, capsys):
+    """A table job (not --report-only) with every seed of its cell imported into <out>/runs/
+    trains nothing; the imported runs have no checkpoints, so a condition beyond their own reads
+    "not run" instead of failing to load them."""
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    cell = TB.table_cells("table1", fusions=["rgbs"])[0]
+    cfg = TB.cell_config(cell, "cpu", str(runs))
+    for s in range(2):
+        _fake_run(out / "runs" / f"{cfg.name}_seed{s}", cfg.train.steps, (np.ones(4, bool), np.zeros(4, bool)))
+    assert TB.main(["table1", "--fusions", "rgbs", "--seeds", "0", "1", "--preset", "cpu", "--runs-dir", str(runs),
+                    "--out", str(out), "--no-progress", "--conditions", "normal", "occluded",
+                    "occluded_after_touch"]) == 0
+    printed = capsys.readouterr().out
+    assert "seed(s) [0, 1] finished in" in printed and "not trained again" in printed and "training " not in printed
+    assert not runs.exists() or not any(runs.iterdir())
+    md = (out / "cpu" / "table1.md").read_text()
+    assert "| DP | Ours (RGB-S) | 100.0 (78.5) | 0.0 (39.7) | not run |" in md
+
+
 def test_bad_arguments(capsys):
     assert TB.main(["table1", "--heads", "gpt", "--report-only"]) == 2
     assert "--heads" in capsys.readouterr().err
