@@ -191,6 +191,12 @@ def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
     return res if res.get("step") == steps and res.get("episodes") else None
 
 
+def _first_finished(places: Sequence[str], eval_dir: str, steps: int) -> tuple[str | None, dict | None]:
+    """The first of `places` with a final evaluation in `eval_dir`, and that evaluation (None,
+    None if none has one; the places after it are not read)."""
+    return next(((p, r) for p in places if (r := _final_results(p, eval_dir, steps))), (None, None))
+
+
 SEED_AXES = ("vmap", "loop")
 
 
@@ -220,16 +226,16 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
     one batched rollout (`evaluate.evaluate_runs`). Both give every seed the same run directory,
     checkpoints and evaluation."""
     from rgbs_jax import evaluate as E
+    from rgbs_jax import checkpoint as ckpt
     from rgbs_jax import train as T
     if seed_axis not in SEED_AXES:
         raise ValueError(f"seed_axis must be one of {SEED_AXES}, got {seed_axis!r}")
-    from rgbs_jax import checkpoint as ckpt
     cfgs = T.seed_configs(cfg, seeds)
     steps = cfg.train.steps
     elsewhere = {}  # seed -> a finished run of it in `also`
     for c in cfgs:
         if not _final_results(c.run_dir, "eval", steps):
-            found = next((p for p in (os.path.join(a, c.name) for a in also) if _final_results(p, "eval", steps)), None)
+            found, _ = _first_finished([os.path.join(a, c.name) for a in also], "eval", steps)
             if found:
                 elsewhere[c.train.seed] = found
     if elsewhere:
@@ -383,15 +389,13 @@ def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (),
     runs = []
     for c in T.seed_configs(cfg, seeds):
         places = [c.run_dir] + [os.path.join(d, c.name) for d in also]
-        found = next(((p, r) for p in places if (r := _final_results(p, ev, cfg.train.steps))),
-                     (c.run_dir, None))  # the first place with a final evaluation; later ones unread
-        more = _final_results(found[0], ev_extra, cfg.train.steps) if extra and found[1] else None
+        place, res = _first_finished(places, ev, cfg.train.steps)
+        more = _final_results(place, ev_extra, cfg.train.steps) if extra and res else None
         if more is not None:
-            mine = [e for e in more["episodes"] if e["condition"] in extra]
-            found = (found[0], {**found[1], "success": {**found[1].get("success", {}),
-                                                        **{k: v for k, v in more.get("success", {}).items() if k in extra}},
-                                "episodes": found[1]["episodes"] + mine})
-        runs.append((c.train.seed, *found))
+            res = {**res, "success": {**res.get("success", {}),
+                                      **{k: v for k, v in more.get("success", {}).items() if k in extra}},
+                   "episodes": res["episodes"] + [e for e in more["episodes"] if e["condition"] in extra]}
+        runs.append((c.train.seed, place or c.run_dir, res))
     return CellResult(cell, runs, cfg.data.image_size)
 
 
