@@ -135,6 +135,51 @@ def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augmen
     return fn
 
 
+def make_step_fn(policy, *, chain, saliency_config, image_size: int, augment):
+    """Streaming, part 1: `step_fn(weights, norm, obs) -> {"g", "proprio", "saliency"}`, one
+    observation step's condition token (D_g,), normalized proprio (P,) and saliency map
+    (C, s, s). `obs` is one step of the inference function's input: rgb (C, S, S, 3) uint8,
+    joints (22,), tactile (44,), K, R, t. For policies with `per_step_conditioning` only."""
+    from rgbs_jax.observation import node_saliency, policy_obs
+    from rgbs_jax.saliency.camera import CameraParams
+
+    if not policy.per_step_conditioning:
+        raise ValueError(f"fusion {policy.config.fusion.name!r} conditions on a window of steps, "
+                         "so its steps cannot be encoded one at a time (streaming)")
+    fusion = policy.config.fusion.name
+
+    def fn(weights, norm, obs):
+        cams = CameraParams(obs["K"], obs["R"], obs["t"])
+        q = obs["joints"].astype(jnp.float32)[None]  # (1, 22) rad
+        tactile = obs["tactile"].astype(jnp.float32)[None]  # (1, 44) N
+        sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (1, C, S, S)
+        rgb = obs["rgb"].astype(jnp.float32)[None] / 255.0
+        proprio = q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"]
+        pobs = policy_obs(rgb[None], sal[None], proprio[None],
+                          (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
+                          augment=augment, fusion=fusion, rng=jax.random.PRNGKey(0), train=False)
+        g = policy.encode(unflatten_weights(weights), pobs, train=False)  # (1, 1, D_g)
+        return {"g": g[0, 0], "proprio": proprio[0], "saliency": pobs["saliency"][0, 0]}
+
+    return fn
+
+
+def make_act_fn(policy):
+    """Streaming, part 2: `act_fn(weights, norm, cond, key) -> {"action"}` from the T_o steps'
+    {"g": (T_o, D_g), "proprio": (T_o, P)} of `make_step_fn` (oldest first): the inference
+    function's actions for the same observations and key, without re-encoding past steps."""
+
+    def fn(weights, norm, cond, key):
+        rng = jax.random.wrap_key_data(key, impl="threefry2x32")
+        full = policy.sample_from_condition(unflatten_weights(weights), cond["g"][None],
+                                            cond["proprio"][None], rng)
+        s = policy.config.action_start
+        act = full[0, s:s + policy.config.n_action_steps]
+        return {"action": (act - norm["norm/action/offset"]) / norm["norm/action/scale"]}
+
+    return fn
+
+
 def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: int):
     """jax.ShapeDtypeStruct pytrees of (weights, norm, obs, key)."""
     T, C, S = policy_config.obs_horizon, num_cameras, image_size
@@ -146,6 +191,19 @@ def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: i
     w = {k: sds(v.shape, v.dtype) for k, v in weights.items()}
     n = {k: sds(v.shape, v.dtype) for k, v in norm.items()}
     return w, n, obs, sds((2,), jnp.uint32)
+
+
+def streaming_specs(policy_config, obs_spec):
+    """jax.ShapeDtypeStruct pytrees of the step function's obs (one step of `obs_spec`) and the
+    act function's cond."""
+    from rgbs_jax.models.fusion import cond_dim
+    sds = jax.ShapeDtypeStruct
+    step_obs = {k: sds(x.shape[1:] if k in ("rgb", "joints", "tactile") else x.shape, x.dtype)
+                for k, x in obs_spec.items()}
+    T = policy_config.obs_horizon
+    cond = {"g": sds((T, cond_dim(policy_config.fusion)), jnp.float32),
+            "proprio": sds((T, rc.NUM_JOINTS), jnp.float32)}
+    return step_obs, cond
 
 
 def sampler_info(policy_config) -> dict:
@@ -218,7 +276,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
                   joint_ranges=None, extra: Mapping[str, Any] | None = None,
                   dtype: str | None = None, conv1d: str | None = None,
-                  hoist_conditioning: bool | None = None) -> dict:
+                  hoist_conditioning: bool | None = None, streaming: bool | None = None) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -247,6 +305,11 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
       hoist_conditioning: compute the diffusion U-Net's step MLP and FiLM projections once per
         chunk instead of every denoising step (`DiffusionConfig.hoist_conditioning`; default:
         the policy's).
+      streaming: also export the policy in two parts, a per-step encoder (`make_step_fn`, one
+        per variant) and the sampler from the T_o steps' tokens (`make_act_fn`), so that the
+        runtime encodes each observation once, when it arrives, and a prediction encodes only
+        the newest step (`RuntimePolicy(streaming=...)`). Default: whenever the fusion allows it
+        (`Policy.per_step_conditioning`: every fusion but clip); True for clip is refused.
     """
     from rgbs_jax.data.augment import AugmentConfig, crop_size
     from rgbs_jax.policy import Policy
@@ -287,6 +350,13 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         policy_config = policy_config.replace(
             head_config=dataclasses.replace(policy_config.head_config, hoist_conditioning=bool(hoist_conditioning)))
     policy = Policy(policy_config)
+    if streaming is None:
+        streaming = policy.per_step_conditioning
+    elif not isinstance(streaming, bool):
+        raise ValueError(f"streaming must be True, False or None, got streaming={streaming!r}")
+    elif streaming and not policy.per_step_conditioning:
+        raise ValueError(f"streaming=True: fusion {policy_config.fusion.name!r} conditions on a window of "
+                         "steps (its tactile encoder reads past steps), so it cannot be encoded step by step")
     stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
     infer_vars = policy.inference_variables(variables)
     weights = stored if infer_vars is variables else flatten_variables(infer_vars)  # what the function takes
@@ -307,6 +377,20 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                                image_size=image_size, augment=augment)
         exp = jax.export.export(jax.jit(fn), platforms=platforms)(*specs)
         members[art.function_member(v)] = bytes(exp.serialize())
+    stream_info = None
+    if streaming:
+        step_obs, cond = streaming_specs(policy_config, specs[2])
+        for v in variants:
+            fn = make_step_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
+                              image_size=image_size, augment=augment)
+            exp = jax.export.export(jax.jit(fn), platforms=platforms)(specs[0], specs[1], step_obs)
+            members[art.step_member(v)] = bytes(exp.serialize())
+        exp = jax.export.export(jax.jit(make_act_fn(policy)), platforms=platforms)(
+            specs[0], specs[1], cond, specs[3])
+        members[art.ACT_MEMBER] = bytes(exp.serialize())
+        stream_info = {"step_obs": {k: {"shape": list(x.shape), "dtype": str(x.dtype)}
+                                    for k, x in step_obs.items()},
+                       "cond": {k: {"shape": list(x.shape), "dtype": str(x.dtype)} for k, x in cond.items()}}
     s = crop_size(augment, (image_size, image_size))[0]
     fus = policy_config.fusion
     manifest = {
@@ -342,6 +426,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                    "key": {"shape": [2], "dtype": "uint32", "impl": "threefry2x32"}},
         "outputs": {"action": [policy_config.n_action_steps, rc.NUM_JOINTS],
                     "saliency": [policy_config.obs_horizon, len(camera_names), s, s]},
+        "streaming": stream_info,
         **(dict(extra) if extra else {}),
     }
     return art.write_artifact(out_path, manifest, members)
@@ -390,13 +475,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="how the diffusion U-Net's convolutions are computed (default: the run's)")
     p.add_argument("--hoist-conditioning", action="store_true", default=None,
                    help="compute the U-Net's step MLP and FiLM projections once per chunk (same actions)")
+    p.add_argument("--no-streaming", dest="streaming", action="store_false", default=None,
+                   help="leave out the per-step encoder and sampler (the runtime's streaming mode; "
+                        "exported by default for every fusion but clip)")
     a = p.parse_args(argv)
     m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
                           constant_sigma=a.constant_sigma, dtype=a.dtype, conv1d=a.conv1d,
-                          hoist_conditioning=a.hoist_conditioning,
+                          hoist_conditioning=a.hoist_conditioning, streaming=a.streaming,
                           platforms=tuple(s for s in a.platforms.split(",") if s))
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
-          f"variants {m['variants']}, platforms {m['platforms']}, checksum {m['checksum'][:12]}")
+          f"variants {m['variants']}, platforms {m['platforms']}, streaming "
+          f"{'yes' if m['streaming'] else 'no'}, checksum {m['checksum'][:12]}")
     return 0
 
 

@@ -354,12 +354,32 @@ class Policy:
         return self.head.loss(variables["head"], g, batch["action"], k_h, train,
                               proprio=obs["proprio"], action_is_pad=batch.get("action_is_pad"))
 
+    @property
+    def per_step_conditioning(self) -> bool:
+        """Whether the condition token of step t depends on step t's observation only (every
+        registry fusion but ``clip``, whose tactile encoder reads a window of past steps). Then
+        ``encode`` of a one-step observation gives that step's token, and a runtime can encode
+        each observation once, when it arrives (`rgbs_jax.runtime`'s streaming mode)."""
+        return bool(getattr(self.fusion, "per_step", False))
+
+    def sample_from_condition(self, variables, g: Array, proprio: Array, rng: Array) -> Array:
+        """The whole predicted window (B, action_horizon, action_dim), normalized, from the
+        condition tokens g (B, T_o, D_g) of `encode` and the normalized proprio (B, T_o, P).
+        `predict_full_chunk` is `encode` followed by this, with the same use of `rng`."""
+        c = self.config
+        if g.ndim != 3 or g.shape[1] != c.obs_horizon:
+            raise ValueError(f"g must be (B, obs_horizon={c.obs_horizon}, D_g), got shape {tuple(g.shape)}")
+        if tuple(proprio.shape[:2]) != tuple(g.shape[:2]):
+            raise ValueError(f"proprio must be (B, T_o, P) = {tuple(g.shape[:2])} + (P,), got shape "
+                             f"{tuple(proprio.shape)}")
+        _, k_h = jax.random.split(rng)
+        return self.head.sample(variables["head"], g, k_h, proprio=proprio)
+
     def predict_full_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
         """The whole predicted window (B, action_horizon, action_dim), normalized."""
         self._check_obs(obs)
-        k_f, k_h = jax.random.split(rng)
         g = self.encode(variables, obs, train=False)
-        return self.head.sample(variables["head"], g, k_h, proprio=obs["proprio"])
+        return self.sample_from_condition(variables, g, obs["proprio"], rng)
 
     def predict_action_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
         """Actions to execute now: (B, n_action_steps, action_dim), normalized.

@@ -97,6 +97,14 @@ def test_manifest_contents(small_export, model_and_chain):
         assert "custom_call" not in exp.mlir_module()
         obs_avals = {tuple(a.shape) for a in exp.in_avals}
         assert (1, 2, 64, 64, 3) in obs_avals and (2,) in obs_avals
+        # streaming (concat conditions step by step): the per-step encoder of one observation
+        step = jax.export.deserialize(bytearray(members[art.step_member(v)]))
+        assert (2, 64, 64, 3) in {tuple(a.shape) for a in step.in_avals}
+    from rgbs_jax.models.fusion import cond_dim
+    assert m["streaming"]["step_obs"]["rgb"] == {"shape": [2, 64, 64, 3], "dtype": "uint8"}
+    assert m["streaming"]["cond"]["g"]["shape"] == [1, cond_dim(pc.fusion)]
+    act = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
+    assert {(1, cond_dim(pc.fusion)), (1, 22), (2,)} <= {tuple(a.shape) for a in act.in_avals}
     assert not [f for f in os.listdir(path.parent) if f.startswith(".tmp")]
 
 
@@ -118,10 +126,13 @@ def test_bad_arguments_refused(model_and_chain, tmp_path):
         (dict(sampler="ddim"), "apply to the diffusion head only"),
         (dict(constant_sigma=-1.0), "constant_sigma must be a finite number > 0"),
         (dict(joint_ranges=np.zeros((22, 2))), "joint_ranges must be finite"),
+        (dict(streaming="yes"), "streaming must be True, False or None"),
     ]
     for over, match in cases:
         with pytest.raises(ValueError, match=match):
             export_policy(pc, {}, nz, **{**kw, **over})
+    with pytest.raises(ValueError, match="'clip' conditions on a window of steps"):
+        export_policy(tiny_config("bc_mlp", "clip"), {}, nz, **kw, streaming=True)
     from rgbs_jax.data.normalizer import fit_normalizer
     partial = fit_normalizer({"proprio": np.zeros((3, 22), np.float32),
                               "action": np.zeros((3, 22), np.float32)}, keys=("proprio", "action"))

@@ -1,7 +1,7 @@
 """Latency of the deployed policy vs the same inference step run in-process (not a test).
 
     python -m rgbs_jax.bench.runtime [--size tiny|paper] [--steps 10] [--iters 20]
-                                     [--dtype bfloat16] [--conv1d patches]
+                                     [--dtype bfloat16] [--conv1d patches] [--json F]
 
 Exports a policy with random weights, loads it with `RuntimePolicy` and times, per prediction:
 
@@ -9,10 +9,15 @@ Exports a policy with random weights, loads it with `RuntimePolicy` and times, p
   in the training process (no serialization);
 * exported: `RuntimePolicy.infer`, the deserialized StableHLO with the same inputs;
 * act: `RuntimePolicy.act`, adding the host-side conversions (native images cropped and resized,
-  joint conventions) and the observation history.
+  joint conventions) and the observation history;
+* act, streaming: the same prediction in streaming mode (`RuntimePolicy(streaming=True)`), as
+  `step` meets it: the T_o - 1 older steps were encoded when they arrived, so the prediction
+  encodes only the newest step and samples (the latency from the last observation to the chunk);
+* encode one step: `RuntimePolicy.encode_step`, what `step` spends on an arriving observation
+  in the next prediction's window (off the prediction's critical path).
 
-Prints each median (ms) and the ratios exported / baseline and act / baseline, measured in the same
-run. Runs on CPU or GPU (whatever jax's default backend is). Uses the training stack (flax, MuJoCo)
+Prints each median (ms) and the ratios exported / baseline, act / baseline and act streaming /
+act, measured in the same run. Runs on CPU or GPU (whatever jax's default backend is). Uses the training stack (flax, MuJoCo)
 for the baseline; the runtime itself does not.
 """
 
@@ -75,8 +80,9 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
         cam = {"intrinsics": {"width": w, "height": h, "ppx": (w - 1) / 2, "ppy": (h - 1) / 2,
                               "fx": 0.9 * w, "fy": 0.9 * w, "model": "inverse_brown_conrady",
                               "coeffs": [0] * 5}, "Tc_c2b": Tcb.tolist()}
-        rt = RuntimePolicy(path, {"cameras": {n: cam for n in rc.CAMERA_NAMES[:C]}},
-                           saliency_width="force")
+        calib = {"cameras": {n: cam for n in rc.CAMERA_NAMES[:C]}}
+        rt = RuntimePolicy(path, calib, saliency_width="force", streaming=False)
+        rt_s = RuntimePolicy(path, calib, saliency_width="force", streaming=True)
     rgb = rs.integers(0, 256, (T, C, S, S, 3), dtype=np.uint8)
     q = np.tile(np.r_[rc.ARM_HOME, np.zeros(16)], (T, 1)).astype(np.float32)
     tac = rs.uniform(0, 2, (T, 44)).astype(np.float32)
@@ -92,9 +98,19 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
                             for n in rc.CAMERA_NAMES[:C]},
                  "arm": np.rad2deg(rc.ARM_HOME), "hand": np.full(16, math.pi), "tactile": tac[0]}
     act = _median_ms(lambda: rt.act(robot_obs).q, iters)
+
+    def act_streaming():  # the older T_o - 1 steps encoded on arrival, as `step` does
+        for s in rt_s.history.steps[1:]:
+            rt_s._encoded(s)
+        return rt_s.act(robot_obs).q
+    rt_s.act(robot_obs)  # fills the history
+    act_s = _median_ms(act_streaming, iters)
+    enc = _median_ms(lambda: rt_s.encode_step(rgb[0], q[0], tac[0])["g"], iters)
     res = {"backend": jax.default_backend(), "size": size, "ddim_steps": steps, "dtype": dtype, "conv1d": conv1d,
-           "baseline_ms": base, "exported_ms": exported, "act_ms": act,
-           "exported_over_baseline": exported / base, "act_over_baseline": act / base}
+           "obs_horizon": T, "baseline_ms": base, "exported_ms": exported, "act_ms": act,
+           "act_streaming_ms": act_s, "encode_step_ms": enc,
+           "exported_over_baseline": exported / base, "act_over_baseline": act / base,
+           "act_streaming_over_act": act_s / act}
     return res
 
 
@@ -107,13 +123,21 @@ def main(argv=None) -> None:
                    help="the artifact's computation dtype (export --dtype)")
     p.add_argument("--conv1d", choices=("xla", "patches"), default="xla",
                    help="the U-Net's convolutions in the artifact (export --conv1d)")
+    p.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = p.parse_args(argv)
     r = run(a.size, a.steps, a.iters, dtype=a.dtype, conv1d=a.conv1d)
+    if a.json:
+        import json
+        with open(a.json, "w") as f:
+            json.dump(r, f, indent=1)
     print(f"backend {r['backend']}, {r['size']} DP rgbs ({r['dtype']}, conv1d {r['conv1d']}), DDIM "
           f"{r['ddim_steps']} steps, median of {a.iters}")
     print(f"  baseline (in-process jit)   {r['baseline_ms']:9.2f} ms")
     print(f"  exported (RuntimePolicy.infer) {r['exported_ms']:6.2f} ms   ratio {r['exported_over_baseline']:.3f}")
     print(f"  act (+ 640x480 preprocessing)  {r['act_ms']:6.2f} ms   ratio {r['act_over_baseline']:.3f}")
+    print(f"  act, streaming (T_o {r['obs_horizon']}: encodes the newest step only) {r['act_streaming_ms']:6.2f} ms"
+          f"   ratio to act {r['act_streaming_over_act']:.3f}")
+    print(f"  encode one arriving step (off the critical path) {r['encode_step_ms']:6.2f} ms")
 
 
 if __name__ == "__main__":

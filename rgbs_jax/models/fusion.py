@@ -225,6 +225,8 @@ class _Fusion(nn.Module):
 
     config: FusionConfig
     keys: tuple[str, ...] = ()
+    # g[:, t] depends on step t's observation only (see `Policy.per_step_conditioning`)
+    per_step = True
 
     @staticmethod
     def output_dim(config: FusionConfig) -> int:
@@ -359,6 +361,7 @@ class ClipFusion(_Fusion):
     """Frozen VT-CLIP vision and tactile features + proprio (App. D, stage 2)."""
 
     keys: tuple[str, ...] = ("rgb", "proprio", "tactile")
+    per_step = False  # the tactile encoder reads the last clip_tactile_window steps
 
     @staticmethod
     def output_dim(config):

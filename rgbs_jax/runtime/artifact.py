@@ -10,6 +10,10 @@ Contents (all stored members are listed with their sha256 in the manifest):
                              "norm/<key>/<scale|offset>" (normalization statistics)
     policy_<variant>.jaxexport   `jax.export.Exported.serialize()` bytes, one per saliency variant
                              ("force": the training rendering; "constant": equal sigmas)
+    step_<variant>.jaxexport, act.jaxexport   optional (manifest "streaming" not null): the same
+                             policy in two parts, one observation step -> its condition token, and
+                             the T_o tokens -> the actions (`rgbs_jax.export.make_step_fn`,
+                             `make_act_fn`)
 
 Only the standard library and NumPy are used here; `rgbs_jax.runtime.policy` deserializes the
 functions with `jax.export.deserialize`.
@@ -37,8 +41,15 @@ class ArtifactError(ValueError):
     """The artifact is unreadable, corrupted, or of another schema version."""
 
 
+ACT_MEMBER = "act.jaxexport"
+
+
 def function_member(variant: str) -> str:
     return f"policy_{variant}.jaxexport"
+
+
+def step_member(variant: str) -> str:
+    return f"step_{variant}.jaxexport"
 
 
 def sha256(data: bytes) -> str:

@@ -11,6 +11,14 @@ Needs only jax and numpy (the policy, saliency renderer and FK are inside the ex
   conventions with 20 Hz timestamps; `step` returns one action at a time from an `ActionQueue`,
   predicting a new chunk when the queue runs empty (diffusion_policy's `select_action`).
 
+Streaming (the default when the artifact holds its two parts, `export_policy(streaming=...)`):
+each observation step is encoded once (FK, saliency, the visual encoder and fusion -> one
+condition token), and a prediction samples from the T_o cached tokens. `step` encodes an
+observation as it arrives when it will be in the next prediction's window, so the prediction
+itself encodes only its own, newest step: the same actions as the whole function (within float
+rounding), with the encoder of T_o - 1 steps off the critical path (`python -m
+rgbs_jax.bench.runtime` measures both).
+
 An observation (one control step) is a dict:
 
     {"images":  {camera name: uint8 (H, W, 3) at the calibrated native resolution, RGB},
@@ -46,6 +54,7 @@ from rgbs_jax.runtime.images import preprocess_image
 _log = logging.getLogger(__name__)
 
 SALIENCY_WIDTHS = ("constant", "force")
+STEP_KEYS = ("rgb", "joints", "tactile")  # one preprocessed observation step
 
 
 class NonFiniteActionError(RuntimeError):
@@ -105,10 +114,15 @@ class ObservationHistory:
     def __len__(self) -> int:
         return len(self._steps)
 
+    @property
+    def steps(self) -> list:
+        """The T_o steps, oldest first (the first one repeated until T_o have arrived)."""
+        return list(self._steps)
+
     def stacked(self) -> dict[str, np.ndarray]:
         if not self._steps:
             raise RuntimeError("ObservationHistory is empty: push an observation first")
-        return {k: np.stack([s[k] for s in self._steps]) for k in self._steps[0]}
+        return {k: np.stack([s[k] for s in self._steps]) for k in STEP_KEYS}
 
 
 class ActionQueue:
@@ -143,6 +157,14 @@ def _check_readings(name: str, x, n: int) -> np.ndarray:
         i = int(np.argwhere(~np.isfinite(a))[0, 0])
         raise ValueError(f"observation[{name!r}] has a non-finite value {a[i]} at index {i}")
     return a
+
+
+def _check_action(action: np.ndarray) -> None:
+    bad = ~np.isfinite(action)
+    if bad.any():
+        t, j = (int(x) for x in np.argwhere(bad)[0])
+        raise NonFiniteActionError(f"the policy produced a non-finite action ({action[t, j]} at "
+                                   f"chunk step {t}, joint {j}; {int(bad.sum())} values): not sent")
 
 
 def _backend_platform() -> str:
@@ -180,11 +202,15 @@ class RuntimePolicy:
       tactile_max: largest tactile reading (N) accepted; larger ones are refused as a unit or
         wiring error (the simulated taxels read up to tens of N).
       tactile_noise: negative readings down to -tactile_noise N are clipped to 0 with a warning.
+      streaming: encode each observation step once and sample from the cached tokens (module
+        docstring); None: whenever the artifact holds the two parts, True: refuse an artifact
+        without them, False: run the whole function on the T_o steps at every prediction.
     """
 
     def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
                  saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0,
-                 joint_margin: float = 0.05, tactile_max: float = 500.0, tactile_noise: float = 0.5):
+                 joint_margin: float = 0.05, tactile_max: float = 500.0, tactile_noise: float = 0.5,
+                 streaming: bool | None = None):
         self.arm_unit = conv.check_arm_unit(arm_unit)
         for name, v in (("tactile_max", tactile_max), ("tactile_noise", tactile_noise)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
@@ -200,6 +226,20 @@ class RuntimePolicy:
             raise ValueError(f"saliency_width={saliency_width!r}: the artifact holds variants "
                              f"{m['variants']} only")
         self._exported = jax.export.deserialize(bytearray(members[art.function_member(variant)]))
+        has_parts = bool(m.get("streaming")) and art.ACT_MEMBER in members and \
+            art.step_member(variant) in members
+        if streaming is None:
+            streaming = has_parts
+        elif not isinstance(streaming, bool):
+            raise ValueError(f"streaming must be True, False or None, got streaming={streaming!r}")
+        elif streaming and not has_parts:
+            raise ValueError(f"streaming=True: {os.fspath(path)} holds no per-step encoder and sampler "
+                             f"(fusion {m.get('fusion')!r}; exported with --no-streaming, for a fusion "
+                             "that reads a window of steps, or by an older version): pass streaming=False")
+        self.streaming = streaming
+        if streaming:
+            self._step_exported = jax.export.deserialize(bytearray(members[art.step_member(variant)]))
+            self._act_exported = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
         here = _backend_platform()
         if here not in self._exported.platforms:
             raise RuntimeError(f"the artifact was exported for {list(self._exported.platforms)}, "
@@ -235,6 +275,9 @@ class RuntimePolicy:
         # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
         self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
         self._call = jax.jit(self._exported.call)
+        if streaming:
+            self._step_call = jax.jit(self._step_exported.call)
+            self._act_call = jax.jit(self._act_exported.call)
         self._key = jax.random.key_data(jax.random.key(seed, impl="threefry2x32"))
         self.history = ObservationHistory(self.obs_horizon)
         self.queue = ActionQueue(n_execute)
@@ -266,12 +309,57 @@ class RuntimePolicy:
         full = {"rgb": np.asarray(rgb, np.uint8), "joints": np.asarray(joints, np.float32),
                 "tactile": np.asarray(tactile, np.float32), **self._cams}
         out = {k: np.asarray(v) for k, v in self._call(self._weights, self._norm, full, key).items()}
-        bad = ~np.isfinite(out["action"])
-        if bad.any():
-            t, j = (int(x) for x in np.argwhere(bad)[0])
-            raise NonFiniteActionError(f"the policy produced a non-finite action ({out['action'][t, j]} at "
-                                       f"chunk step {t}, joint {j}; {int(bad.sum())} values): not sent")
+        _check_action(out["action"])
         return out
+
+    def encode_step(self, rgb, joints, tactile) -> dict[str, np.ndarray]:
+        """Streaming: one observation step in model units -> {"g": (D_g,) its condition token,
+        "proprio": (22,) normalized, "saliency": (C, s, s) the map the policy sees}.
+
+        Args: rgb uint8 (C, S, S, 3), joints (22,) rad (model convention), tactile (44,) N.
+        """
+        self._need_streaming("encode_step")
+        spec = self.manifest["streaming"]["step_obs"]
+        step = {"rgb": np.asarray(rgb), "joints": np.asarray(joints), "tactile": np.asarray(tactile)}
+        for k, a in step.items():
+            want = tuple(spec[k]["shape"])
+            if a.shape != want:
+                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
+            if k != "rgb" and not np.all(np.isfinite(a)):
+                raise ValueError(f"{k} has non-finite values at {np.argwhere(~np.isfinite(a))[0].tolist()}")
+        if step["rgb"].dtype != np.uint8:
+            raise TypeError(f"rgb must be uint8, got {step['rgb'].dtype}")
+        full = {"rgb": step["rgb"], "joints": step["joints"].astype(np.float32),
+                "tactile": step["tactile"].astype(np.float32), **self._cams}
+        return {k: np.asarray(v) for k, v in self._step_call(self._weights, self._norm, full).items()}
+
+    def infer_from_conditions(self, g, proprio, key) -> dict[str, np.ndarray]:
+        """Streaming: the actions {"action": (n_action_steps, 22) rad} from the T_o steps' tokens
+        g (T_o, D_g) and normalized proprio (T_o, 22) of `encode_step`, oldest first: `infer`'s
+        actions for the same observations and key."""
+        self._need_streaming("infer_from_conditions")
+        spec = self.manifest["streaming"]["cond"]
+        cond = {"g": np.asarray(g, np.float32), "proprio": np.asarray(proprio, np.float32)}
+        for k, a in cond.items():
+            want = tuple(spec[k]["shape"])
+            if a.shape != want:
+                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
+        key = np.asarray(key)
+        if key.shape != (2,) or key.dtype != np.uint32:
+            raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
+        out = {k: np.asarray(v) for k, v in self._act_call(self._weights, self._norm, cond, key).items()}
+        _check_action(out["action"])
+        return out
+
+    def _need_streaming(self, what: str) -> None:
+        if not self.streaming:
+            raise RuntimeError(f"{what} needs streaming=True (this RuntimePolicy runs the whole function)")
+
+    def _encoded(self, step: dict) -> dict:
+        """The step's `encode_step` result, computed once (a repeated first step shares it)."""
+        if "_cond" not in step:
+            step["_cond"] = self.encode_step(step["rgb"], step["joints"], step["tactile"])
+        return step["_cond"]
 
     # -- conversions ----------------------------------------------------------------------------
     def preprocess(self, observation: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -366,21 +454,32 @@ class RuntimePolicy:
         t0 = observation.get("timestamp") if isinstance(observation, Mapping) else None
         step = self.preprocess(observation)
         self.history.push(step)
-        h = self.history.stacked()
         key = self._next_key() if key is None else key
-        out = self.infer(h["rgb"], h["joints"], h["tactile"], key)
-        self.last_saliency = out["saliency"]
+        if self.streaming:
+            conds = [self._encoded(s) for s in self.history.steps]
+            out = self.infer_from_conditions(np.stack([c["g"] for c in conds]),
+                                             np.stack([c["proprio"] for c in conds]), key)
+            self.last_saliency = np.stack([c["saliency"] for c in conds])
+        else:
+            h = self.history.stacked()
+            out = self.infer(h["rgb"], h["joints"], h["tactile"], key)
+            self.last_saliency = out["saliency"]
         return self.to_robot(out["action"], time.monotonic() if t0 is None else float(t0))
 
     def step(self, observation: Mapping[str, Any]) -> Action:
         """One action for this control step (a new chunk is predicted when the queue is empty).
 
-        Every observation enters the history, also while queued actions are being executed.
+        Every observation enters the history, also while queued actions are being executed. In
+        streaming mode one that will be in the next prediction's T_o steps is encoded now.
         """
         if len(self.queue) == 0:
             self.queue.extend(self.act(observation))
         else:
-            self.history.push(self.preprocess(observation))
+            step = self.preprocess(observation)
+            self.history.push(step)
+            # len(queue) more observations arrive up to and including the next prediction's
+            if self.streaming and len(self.queue) <= self.obs_horizon - 1:
+                self._encoded(step)
         return self.queue.pop()
 
 

@@ -59,15 +59,20 @@ def test_every_fusion_shapes_jit_finite(name):
     assert g5.shape == (2, 5, d) and g5.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g5)))
     g1 = apply(v, {k: x[:, :1] for k, x in obs5.items()}, KEY)
     assert g1.shape == (2, 1, d) and g1.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g1)))
-    if name != "clip":  # every step's token depends on that step only (clip: tactile history)
+    # every step's token depends on that step only (clip: tactile history), the flag that
+    # streaming export relies on (`Policy.per_step_conditioning`)
+    assert model.per_step == (name != "clip")
+    if model.per_step:
         np.testing.assert_allclose(g1, g5[:, :1], atol=2e-5, rtol=1e-5)
     # T_o = 2: traced exactly as under jit, not compiled (saves CPU time; values checked above).
     g2 = jax.eval_shape(apply, v, {k: x[:, :2] for k, x in obs5.items()}, KEY)
     assert g2.shape == (2, 2, d) and g2.dtype == jnp.float32
     last = {k: x[:, 4:5] for k, x in obs5.items()}
     g_last = apply(v, last, KEY)
-    if name != "clip":
+    if model.per_step:
         np.testing.assert_allclose(g_last[:, 0], g5[:, 4], atol=2e-5, rtol=1e-5)
+    else:  # the flag is not merely conservative: the last step alone gives another token
+        assert not np.allclose(g_last[:, 0], g5[:, 4], atol=1e-4)
     # The condition depends on the image (not a constant), and on the tactile signal where used.
     other = _obs(cfg, 2, 1, seed=9)
     assert not np.allclose(apply(v, dict(last, rgb=other["rgb"]), KEY), g_last, atol=1e-6)

@@ -161,3 +161,75 @@ def test_runtime_imports_no_training_stack():
             "'mujoco', 'rgbs_jax.policy', 'rgbs_jax.models', 'rgbs_jax.sim', 'rgbs_jax.kinematics',"
             " 'envs') if m in sys.modules]; print(bad); assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _robot_obs(exported, rs, t):
+    q = exported.home + rs.normal(0.0, 0.05, 22)
+    q[6:] = np.abs(q[6:]) + 0.1
+    tactile = np.zeros(44)
+    tactile[:32] = rs.uniform(0.0, 3.0, 32) * (rs.uniform(size=32) < 0.5)
+    return {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
+                       for n in ("front", "side")},
+            "arm": np.rad2deg(q[:6]), "hand": _leap_by_name(q[6:]), "tactile": tactile,
+            "timestamp": t / 20}
+
+
+def test_streaming_step_gives_the_whole_functions_actions(exported):
+    """`step` in streaming mode (each observation encoded once, when it arrives) returns the
+    actions of the whole exported function on the same T_o observations and keys, and each
+    prediction encodes only its own observation."""
+    from rgbs_jax.runtime import RuntimePolicy
+    cams, _ = _sim_scene(exported, [exported.home])
+    calib = _calibration_from_sim(cams)
+    whole = RuntimePolicy(exported.path, calib, n_execute=3, seed=5, streaming=False)
+    stream = RuntimePolicy(exported.path, calib, n_execute=3, seed=5)
+    assert stream.streaming and not whole.streaming  # the default: streaming when exported
+    T = exported.config.obs_horizon
+    encoded = []
+    real_encode = stream.encode_step
+    stream.encode_step = lambda *a: encoded.append(1) or real_encode(*a)
+    rs = np.random.default_rng(11)
+    per_prediction = []
+    for t in range(8):  # predictions at steps 0, 3, 6
+        obs = _robot_obs(exported, rs, t)
+        planning = len(stream.queue) == 0
+        n0 = len(encoded)
+        a_s, a_w = stream.step(obs), whole.step(obs)
+        np.testing.assert_allclose(a_s.q, a_w.q, atol=2e-4, rtol=1e-4)
+        assert a_s.timestamp == a_w.timestamp
+        if planning:
+            per_prediction.append(len(encoded) - n0)
+            np.testing.assert_allclose(stream.last_saliency, whole.last_saliency, atol=2e-5)
+    # the first prediction encodes the one observation it repeats; later ones only the newest
+    # (the T_o - 1 before it were encoded by the steps that received them)
+    assert per_prediction == [1, 1, 1]
+    # observations no prediction sees (outside every T_o window) are never encoded
+    windows = set().union(*(range(max(0, p - T + 1), p + 1) for p in (0, 3, 6)))
+    assert len(encoded) == len(windows) < 8
+    assert stream.last_saliency.shape == whole.last_saliency.shape == tuple(exported.manifest["outputs"]["saliency"])
+
+
+def test_artifact_without_streaming_parts(exported, tmp_path):
+    """An artifact without the per-step parts (an older export, --no-streaming) runs the whole
+    function by default, and streaming=True is refused with the reason."""
+    from rgbs_jax.runtime import RuntimePolicy
+    from rgbs_jax.runtime import artifact as art
+    manifest, members = art.read_artifact(exported.path)
+    assert manifest["streaming"] and art.ACT_MEMBER in members
+    drop = {art.ACT_MEMBER, *(art.step_member(v) for v in manifest["variants"])}
+    old = {k: v for k, v in members.items() if k not in drop}
+    manifest = {k: v for k, v in manifest.items() if k not in ("checksum", "files")}
+    path = tmp_path / "old.rgbs"
+    art.write_artifact(path, dict(manifest, streaming=None), old)
+    cams, _ = _sim_scene(exported, [exported.home])
+    calib = _calibration_from_sim(cams)
+    rt = RuntimePolicy(path, calib)
+    assert not rt.streaming
+    chunk = rt.act(_robot_obs(exported, np.random.default_rng(0), 0))
+    assert np.all(np.isfinite(chunk.q))
+    with pytest.raises(RuntimeError, match="streaming=True"):
+        rt.encode_step(None, None, None)
+    with pytest.raises(ValueError, match="holds no per-step encoder"):
+        RuntimePolicy(path, calib, streaming=True)
+    with pytest.raises(ValueError, match="streaming must be"):
+        RuntimePolicy(exported.path, calib, streaming="yes")
