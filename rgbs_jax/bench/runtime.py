@@ -73,7 +73,8 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
         path = os.path.join(tmp, "bench.rgbs")
         export.export_policy(pc, variables, nz, task="pick_place", saliency_config=sal,
                              image_size=S, camera_names=rc.CAMERA_NAMES[:C], kinematic_chain=chain,
-                             out_path=path, variants=("force",), dtype=dtype, conv1d=conv1d)
+                             out_path=path, variants=("force",), dtype=dtype, conv1d=conv1d,
+                             platforms=({"gpu": "cuda"}.get(jax.default_backend(), jax.default_backend()),))
         w, h = native
         Tcb = np.eye(4)
         Tcb[:3, 3] = [0.0, 0.0, 1.0]
