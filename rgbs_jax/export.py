@@ -139,7 +139,8 @@ def make_step_fn(policy, *, chain, saliency_config, image_size: int, augment):
     """Streaming, part 1: `step_fn(weights, norm, obs) -> {"g", "proprio", "saliency"}`, one
     observation step's condition token (D_g,), normalized proprio (P,) and saliency map
     (C, s, s). `obs` is one step of the inference function's input: rgb (C, S, S, 3) uint8,
-    joints (22,), tactile (44,), K, R, t. For policies with `per_step_conditioning` only."""
+    joints (22,), tactile (44,), K, R, t. `weights` need only the fusion's ("params/fusion/...",
+    `part_weights`). For policies with `per_step_conditioning` only."""
     from rgbs_jax.observation import node_saliency, policy_obs
     from rgbs_jax.saliency.camera import CameraParams
 
@@ -167,7 +168,8 @@ def make_step_fn(policy, *, chain, saliency_config, image_size: int, augment):
 def make_act_fn(policy):
     """Streaming, part 2: `act_fn(weights, norm, cond, key) -> {"action"}` from the T_o steps'
     {"g": (T_o, D_g), "proprio": (T_o, P)} of `make_step_fn` (oldest first): the inference
-    function's actions for the same observations and key, without re-encoding past steps."""
+    function's actions for the same observations and key, without re-encoding past steps.
+    `weights` need only the head's ("params/head/...", `part_weights`)."""
 
     def fn(weights, norm, cond, key):
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
@@ -178,6 +180,14 @@ def make_act_fn(policy):
         return {"action": (act - norm["norm/action/offset"]) / norm["norm/action/scale"]}
 
     return fn
+
+
+def part_weights(weights: Mapping[str, Any], part: str) -> dict:
+    """The flattened weights of one part of the policy, "fusion" or "head" (what the streaming
+    step and act functions take: each call then passes only the buffers it reads)."""
+    if part not in ("fusion", "head"):
+        raise ValueError(f"part must be 'fusion' or 'head', got {part!r}")
+    return {k: v for k, v in weights.items() if k.startswith(f"params/{part}/")}
 
 
 def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: int):
@@ -383,10 +393,11 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         for v in variants:
             fn = make_step_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
                               image_size=image_size, augment=augment)
-            exp = jax.export.export(jax.jit(fn), platforms=platforms)(specs[0], specs[1], step_obs)
+            exp = jax.export.export(jax.jit(fn), platforms=platforms)(
+                part_weights(specs[0], "fusion"), specs[1], step_obs)
             members[art.step_member(v)] = bytes(exp.serialize())
         exp = jax.export.export(jax.jit(make_act_fn(policy)), platforms=platforms)(
-            specs[0], specs[1], cond, specs[3])
+            part_weights(specs[0], "head"), specs[1], cond, specs[3])
         members[art.ACT_MEMBER] = bytes(exp.serialize())
         stream_info = {"step_obs": {k: {"shape": list(x.shape), "dtype": str(x.dtype)}
                                     for k, x in step_obs.items()},

@@ -100,11 +100,15 @@ def test_manifest_contents(small_export, model_and_chain):
         # streaming (concat conditions step by step): the per-step encoder of one observation
         step = jax.export.deserialize(bytearray(members[art.step_member(v)]))
         assert (2, 64, 64, 3) in {tuple(a.shape) for a in step.in_avals}
+        (w_step, *_), _ = jax.tree_util.tree_unflatten(step.in_tree, step.in_avals)
+        assert w_step and all(k.startswith("params/fusion/") for k in w_step)  # only what it reads
     from rgbs_jax.models.fusion import cond_dim
     assert m["streaming"]["step_obs"]["rgb"] == {"shape": [2, 64, 64, 3], "dtype": "uint8"}
     assert m["streaming"]["cond"]["g"]["shape"] == [1, cond_dim(pc.fusion)]
     act = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
     assert {(1, cond_dim(pc.fusion)), (1, 22), (2,)} <= {tuple(a.shape) for a in act.in_avals}
+    (w_act, *_), _ = jax.tree_util.tree_unflatten(act.in_tree, act.in_avals)
+    assert set(w_act) | set(w_step) == set(flat) and all(k.startswith("params/head/") for k in w_act)
     assert not [f for f in os.listdir(path.parent) if f.startswith(".tmp")]
 
 

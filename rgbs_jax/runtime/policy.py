@@ -172,13 +172,20 @@ def _backend_platform() -> str:
     return {"gpu": "cuda"}.get(b, b)
 
 
-def _as_input_dtypes(exported, weights: dict) -> dict:
+def _as_input_dtypes(exported, weights: dict, subset: bool = False) -> dict:
     """`weights` (params.npz stores float32) cast once to the dtypes the exported function takes
-    (bfloat16 for the layers of a policy exported with dtype="bfloat16")."""
+    (bfloat16 for the layers of a policy exported with dtype="bfloat16"). subset: the function
+    takes some of them (a streaming part: the fusion's or the head's), which are picked."""
     (avals, *_), _ = jax.tree_util.tree_unflatten(exported.in_tree, exported.in_avals)
+    missing = sorted(set(avals) - set(weights))
+    if missing:
+        raise ValueError(f"the artifact's params.npz lacks {missing[:3]} ({len(missing)} weights), which "
+                         "its function takes")
     out = {}
     for k, v in weights.items():
         if k not in avals:
+            if subset:
+                continue
             raise ValueError(f"the artifact's params.npz holds {k!r}, which its function does not take")
         out[k] = np.asarray(v).astype(avals[k].dtype) if v.dtype != avals[k].dtype else v
     return out
@@ -245,8 +252,18 @@ class RuntimePolicy:
             raise RuntimeError(f"the artifact was exported for {list(self._exported.platforms)}, "
                                f"this process runs on {here!r}")
         arrays = art.load_npz(members[art.PARAMS])
-        self._weights = _as_input_dtypes(self._exported, {k: v for k, v in arrays.items()
-                                                          if k.startswith("params/")})
+        stored = {k: v for k, v in arrays.items() if k.startswith("params/")}
+        self._weights = _as_input_dtypes(self._exported, stored)
+        part_keys = {}
+        if streaming:  # each part takes only the weights it reads (fewer buffers per call)
+            for name, exp in (("step", self._step_exported), ("act", self._act_exported)):
+                part = _as_input_dtypes(exp, stored, subset=True)
+                bad = [k for k, v in part.items() if v.dtype != self._weights[k].dtype]
+                if bad:
+                    raise art.ArtifactError(f"{os.fspath(path)}: the {name} function takes {bad[0]!r} as "
+                                            f"{part[bad[0]].dtype}, the whole function as "
+                                            f"{self._weights[bad[0]].dtype}: re-export the policy")
+                part_keys[name] = sorted(part)
         self._norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
         self.camera_names = tuple(m["camera_names"])
         self.image_size = int(m["image_size"])
@@ -274,6 +291,8 @@ class RuntimePolicy:
                       for i, k in enumerate(("K", "R", "t"))}
         # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
         self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
+        # the streaming parts share the whole function's device buffers (no second copy)
+        self._part_weights = {n: {k: self._weights[k] for k in keys} for n, keys in part_keys.items()}
         self._call = jax.jit(self._exported.call)
         if streaming:
             self._step_call = jax.jit(self._step_exported.call)
@@ -331,7 +350,7 @@ class RuntimePolicy:
             raise TypeError(f"rgb must be uint8, got {step['rgb'].dtype}")
         full = {"rgb": step["rgb"], "joints": step["joints"].astype(np.float32),
                 "tactile": step["tactile"].astype(np.float32), **self._cams}
-        return {k: np.asarray(v) for k, v in self._step_call(self._weights, self._norm, full).items()}
+        return {k: np.asarray(v) for k, v in self._step_call(self._part_weights["step"], self._norm, full).items()}
 
     def infer_from_conditions(self, g, proprio, key) -> dict[str, np.ndarray]:
         """Streaming: the actions {"action": (n_action_steps, 22) rad} from the T_o steps' tokens
@@ -347,7 +366,7 @@ class RuntimePolicy:
         key = np.asarray(key)
         if key.shape != (2,) or key.dtype != np.uint32:
             raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
-        out = {k: np.asarray(v) for k, v in self._act_call(self._weights, self._norm, cond, key).items()}
+        out = {k: np.asarray(v) for k, v in self._act_call(self._part_weights["act"], self._norm, cond, key).items()}
         _check_action(out["action"])
         return out
 
