@@ -291,8 +291,7 @@ class RuntimePolicy:
                       for i, k in enumerate(("K", "R", "t"))}
         # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
         self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
-        # the streaming parts share the whole function's device buffers (no second copy)
-        self._part_weights = {n: {k: self._weights[k] for k in keys} for n, keys in part_keys.items()}
+        self._part_keys = part_keys
         self._call = jax.jit(self._exported.call)
         if streaming:
             self._step_call = jax.jit(self._step_exported.call)
@@ -350,7 +349,7 @@ class RuntimePolicy:
             raise TypeError(f"rgb must be uint8, got {step['rgb'].dtype}")
         full = {"rgb": step["rgb"], "joints": step["joints"].astype(np.float32),
                 "tactile": step["tactile"].astype(np.float32), **self._cams}
-        return {k: np.asarray(v) for k, v in self._step_call(self._part_weights["step"], self._norm, full).items()}
+        return {k: np.asarray(v) for k, v in self._step_call(self._part("step"), self._norm, full).items()}
 
     def infer_from_conditions(self, g, proprio, key) -> dict[str, np.ndarray]:
         """Streaming: the actions {"action": (n_action_steps, 22) rad} from the T_o steps' tokens
@@ -366,9 +365,13 @@ class RuntimePolicy:
         key = np.asarray(key)
         if key.shape != (2,) or key.dtype != np.uint32:
             raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
-        out = {k: np.asarray(v) for k, v in self._act_call(self._part_weights["act"], self._norm, cond, key).items()}
+        out = {k: np.asarray(v) for k, v in self._act_call(self._part("act"), self._norm, cond, key).items()}
         _check_action(out["action"])
         return out
+
+    def _part(self, name: str) -> dict:
+        """The weights a streaming part takes: the whole function's device buffers (no copy)."""
+        return {k: self._weights[k] for k in self._part_keys[name]}
 
     def _need_streaming(self, what: str) -> None:
         if not self.streaming:

@@ -144,9 +144,10 @@ def test_tactile_range_and_offsets(exported, caplog):
         RuntimePolicy(exported.path, _calibration(), tactile_max=float("nan"))
 
 
-def test_nan_inside_the_policy_never_reaches_the_robot(exported):
+@pytest.mark.parametrize("streaming", [True, False])
+def test_nan_inside_the_policy_never_reaches_the_robot(exported, streaming):
     from rgbs_jax.runtime import NonFiniteActionError
-    rt = RuntimePolicy(exported.path, _calibration())
+    rt = RuntimePolicy(exported.path, _calibration(), streaming=streaming)
     k = sorted(rt._weights)[0]
     w = np.array(rt._weights[k])
     w.reshape(-1)[0] = np.nan
