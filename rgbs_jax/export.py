@@ -107,30 +107,40 @@ def normalizer_arrays(normalizer) -> dict[str, np.ndarray]:
 
 
 # -- the inference function ---------------------------------------------------------------------
+def _policy_inputs(obs, norm, *, chain, saliency_config, image_size: int, augment, fusion):
+    """Model-unit steps (rgb (T, C, S, S, 3) uint8, joints (T, 22), tactile (T, 44), K, R, t) ->
+    the policy's observation at batch 1 (`policy_obs`, evaluation mode: FK of the tactile nodes,
+    saliency, centre crop S -> s, normalization), as training and evaluation build it."""
+    from rgbs_jax.observation import node_saliency, policy_obs
+    from rgbs_jax.saliency.camera import CameraParams
+    cams = CameraParams(obs["K"], obs["R"], obs["t"])
+    q = obs["joints"].astype(jnp.float32)  # (T, 22) rad
+    tactile = obs["tactile"].astype(jnp.float32)  # (T, 44) N
+    sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (T, C, S, S)
+    rgb = obs["rgb"].astype(jnp.float32) / 255.0  # (T, C, S, S, 3)
+    return policy_obs(rgb[None], sal[None],
+                      (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
+                      (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
+                      augment=augment, fusion=fusion, rng=jax.random.PRNGKey(0), train=False)
+
+
+def _to_joint_targets(act, norm):
+    """Normalized actions -> joint targets (rad)."""
+    return (act - norm["norm/action/offset"]) / norm["norm/action/scale"]
+
+
 def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augment):
     """The pure inference step `fn(weights, norm, obs, key) -> {"action", "saliency"}` (module
     docstring). Static: the policy, the kinematic chain, the SaliencyConfig, sizes, augmentation."""
-    from rgbs_jax.observation import node_saliency, policy_obs
-    from rgbs_jax.saliency.camera import CameraParams
-
-    cfg = policy.config
-    fusion = None if cfg.fusion is None else cfg.fusion.name
+    fusion = None if policy.config.fusion is None else policy.config.fusion.name
 
     def fn(weights, norm, obs, key):
-        cams = CameraParams(obs["K"], obs["R"], obs["t"])
-        q = obs["joints"].astype(jnp.float32)  # (T_o, 22) rad
-        tactile = obs["tactile"].astype(jnp.float32)  # (T_o, 44) N
-        sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (T_o, C, S, S)
-        rgb = obs["rgb"].astype(jnp.float32) / 255.0  # (T_o, C, S, S, 3)
-        pobs = policy_obs(rgb[None], sal[None],
-                          (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
-                          (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
-                          augment=augment, fusion=fusion, rng=key, train=False)  # centre crop S -> s
-        variables = unflatten_weights(weights)
+        pobs = _policy_inputs(obs, norm, chain=chain, saliency_config=saliency_config,
+                              image_size=image_size, augment=augment, fusion=fusion)
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
-        act = policy.predict_action_chunk(variables, pobs, rng)[0]  # (n, 22) normalized
-        act = (act - norm["norm/action/offset"]) / norm["norm/action/scale"]
-        return {"action": act, "saliency": pobs["saliency"][0]}  # (T_o, C, s, s): what the policy saw
+        act = policy.predict_action_chunk(unflatten_weights(weights), pobs, rng)[0]  # (n, 22) normalized
+        return {"action": _to_joint_targets(act, norm),
+                "saliency": pobs["saliency"][0]}  # (T_o, C, s, s): what the policy saw
 
     return fn
 
@@ -141,26 +151,17 @@ def make_step_fn(policy, *, chain, saliency_config, image_size: int, augment):
     (C, s, s). `obs` is one step of the inference function's input: rgb (C, S, S, 3) uint8,
     joints (22,), tactile (44,), K, R, t. `weights` need only the fusion's ("params/fusion/...",
     `part_weights`). For policies with `per_step_conditioning` only."""
-    from rgbs_jax.observation import node_saliency, policy_obs
-    from rgbs_jax.saliency.camera import CameraParams
-
     if not policy.per_step_conditioning:
         raise ValueError(f"fusion {policy.config.fusion.name!r} conditions on a window of steps, "
                          "so its steps cannot be encoded one at a time (streaming)")
     fusion = policy.config.fusion.name
 
     def fn(weights, norm, obs):
-        cams = CameraParams(obs["K"], obs["R"], obs["t"])
-        q = obs["joints"].astype(jnp.float32)[None]  # (1, 22) rad
-        tactile = obs["tactile"].astype(jnp.float32)[None]  # (1, 44) N
-        sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (1, C, S, S)
-        rgb = obs["rgb"].astype(jnp.float32)[None] / 255.0
-        proprio = q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"]
-        pobs = policy_obs(rgb[None], sal[None], proprio[None],
-                          (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
-                          augment=augment, fusion=fusion, rng=jax.random.PRNGKey(0), train=False)
+        one = {k: obs[k][None] if k in ("rgb", "joints", "tactile") else obs[k] for k in obs}  # T = 1
+        pobs = _policy_inputs(one, norm, chain=chain, saliency_config=saliency_config,
+                              image_size=image_size, augment=augment, fusion=fusion)
         g = policy.encode(unflatten_weights(weights), pobs, train=False)  # (1, 1, D_g)
-        return {"g": g[0, 0], "proprio": proprio[0], "saliency": pobs["saliency"][0, 0]}
+        return {"g": g[0, 0], "proprio": pobs["proprio"][0, 0], "saliency": pobs["saliency"][0, 0]}
 
     return fn
 
@@ -176,8 +177,7 @@ def make_act_fn(policy):
         full = policy.sample_from_condition(unflatten_weights(weights), cond["g"][None],
                                             cond["proprio"][None], rng)
         s = policy.config.action_start
-        act = full[0, s:s + policy.config.n_action_steps]
-        return {"action": (act - norm["norm/action/offset"]) / norm["norm/action/scale"]}
+        return {"action": _to_joint_targets(full[0, s:s + policy.config.n_action_steps], norm)}
 
     return fn
 
@@ -201,6 +201,11 @@ def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: i
     w = {k: sds(v.shape, v.dtype) for k, v in weights.items()}
     n = {k: sds(v.shape, v.dtype) for k, v in norm.items()}
     return w, n, obs, sds((2,), jnp.uint32)
+
+
+def _specs_json(specs) -> dict:
+    """{name: ShapeDtypeStruct} -> {name: {"shape", "dtype"}} for the manifest."""
+    return {k: {"shape": list(x.shape), "dtype": str(x.dtype)} for k, x in specs.items()}
 
 
 def streaming_specs(policy_config, obs_spec):
@@ -399,9 +404,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         exp = jax.export.export(jax.jit(make_act_fn(policy)), platforms=platforms)(
             part_weights(specs[0], "head"), specs[1], cond, specs[3])
         members[art.ACT_MEMBER] = bytes(exp.serialize())
-        stream_info = {"step_obs": {k: {"shape": list(x.shape), "dtype": str(x.dtype)}
-                                    for k, x in step_obs.items()},
-                       "cond": {k: {"shape": list(x.shape), "dtype": str(x.dtype)} for k, x in cond.items()}}
+        stream_info = {"step_obs": _specs_json(step_obs), "cond": _specs_json(cond)}
     s = crop_size(augment, (image_size, image_size))[0]
     fus = policy_config.fusion
     manifest = {
@@ -432,8 +435,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         "platforms": list(platforms),
         "jax_version": jax.__version__,
         "inputs": {"weights": sorted(weights), "norm": sorted(norm),
-                   "obs": {k: {"shape": list(x.shape), "dtype": str(x.dtype)}
-                           for k, x in specs[2].items()},
+                   "obs": _specs_json(specs[2]),
                    "key": {"shape": [2], "dtype": "uint32", "impl": "threefry2x32"}},
         "outputs": {"action": [policy_config.n_action_steps, rc.NUM_JOINTS],
                     "saliency": [policy_config.obs_horizon, len(camera_names), s, s]},

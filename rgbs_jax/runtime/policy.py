@@ -159,6 +159,34 @@ def _check_readings(name: str, x, n: int) -> np.ndarray:
     return a
 
 
+def _checked_inputs(arrays: Mapping[str, Any], spec: Mapping[str, Any],
+                    finite: bool = True) -> dict[str, np.ndarray]:
+    """Model-unit inputs checked against the manifest's shapes: rgb uint8, the others finite
+    (readings; `finite=False` for the policy's own tokens, whose non-finite values surface as a
+    `NonFiniteActionError`); returned as the exported functions take them (rgb uint8, the rest
+    float32)."""
+    out = {}
+    for k, v in arrays.items():
+        a = np.asarray(v)
+        want = tuple(spec[k]["shape"])
+        if a.shape != want:
+            raise ValueError(f"{k} must have shape {want}, got {a.shape}")
+        if k == "rgb":
+            if a.dtype != np.uint8:
+                raise TypeError(f"rgb must be uint8, got {a.dtype}")
+        elif finite and not np.all(np.isfinite(a)):
+            raise ValueError(f"{k} has non-finite values at {np.argwhere(~np.isfinite(a))[0].tolist()}")
+        out[k] = a if k == "rgb" else a.astype(np.float32)
+    return out
+
+
+def _checked_key(key) -> np.ndarray:
+    key = np.asarray(key)
+    if key.shape != (2,) or key.dtype != np.uint32:
+        raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
+    return key
+
+
 def _check_action(action: np.ndarray) -> None:
     bad = ~np.isfinite(action)
     if bad.any():
@@ -310,22 +338,9 @@ class RuntimePolicy:
         Returns:
           {"action": (n_action_steps, 22) rad (model convention), "saliency": (T_o, C, s, s)}.
         """
-        spec = self.manifest["inputs"]["obs"]
-        obs = {"rgb": rgb, "joints": joints, "tactile": tactile}
-        for k, v in obs.items():
-            a = np.asarray(v)
-            want = tuple(spec[k]["shape"])
-            if a.shape != want:
-                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
-            if k != "rgb" and not np.all(np.isfinite(a)):
-                raise ValueError(f"{k} has non-finite values at {np.argwhere(~np.isfinite(a))[0].tolist()}")
-        if np.asarray(rgb).dtype != np.uint8:
-            raise TypeError(f"rgb must be uint8, got {np.asarray(rgb).dtype}")
-        key = np.asarray(key)
-        if key.shape != (2,) or key.dtype != np.uint32:
-            raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
-        full = {"rgb": np.asarray(rgb, np.uint8), "joints": np.asarray(joints, np.float32),
-                "tactile": np.asarray(tactile, np.float32), **self._cams}
+        full = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile},
+                                  self.manifest["inputs"]["obs"]), **self._cams}
+        key = _checked_key(key)
         out = {k: np.asarray(v) for k, v in self._call(self._weights, self._norm, full, key).items()}
         _check_action(out["action"])
         return out
@@ -337,18 +352,8 @@ class RuntimePolicy:
         Args: rgb uint8 (C, S, S, 3), joints (22,) rad (model convention), tactile (44,) N.
         """
         self._need_streaming("encode_step")
-        spec = self.manifest["streaming"]["step_obs"]
-        step = {"rgb": np.asarray(rgb), "joints": np.asarray(joints), "tactile": np.asarray(tactile)}
-        for k, a in step.items():
-            want = tuple(spec[k]["shape"])
-            if a.shape != want:
-                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
-            if k != "rgb" and not np.all(np.isfinite(a)):
-                raise ValueError(f"{k} has non-finite values at {np.argwhere(~np.isfinite(a))[0].tolist()}")
-        if step["rgb"].dtype != np.uint8:
-            raise TypeError(f"rgb must be uint8, got {step['rgb'].dtype}")
-        full = {"rgb": step["rgb"], "joints": step["joints"].astype(np.float32),
-                "tactile": step["tactile"].astype(np.float32), **self._cams}
+        full = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile},
+                                  self.manifest["streaming"]["step_obs"]), **self._cams}
         return {k: np.asarray(v) for k, v in self._step_call(self._part("step"), self._norm, full).items()}
 
     def infer_from_conditions(self, g, proprio, key) -> dict[str, np.ndarray]:
@@ -356,15 +361,8 @@ class RuntimePolicy:
         g (T_o, D_g) and normalized proprio (T_o, 22) of `encode_step`, oldest first: `infer`'s
         actions for the same observations and key."""
         self._need_streaming("infer_from_conditions")
-        spec = self.manifest["streaming"]["cond"]
-        cond = {"g": np.asarray(g, np.float32), "proprio": np.asarray(proprio, np.float32)}
-        for k, a in cond.items():
-            want = tuple(spec[k]["shape"])
-            if a.shape != want:
-                raise ValueError(f"{k} must have shape {want}, got {a.shape}")
-        key = np.asarray(key)
-        if key.shape != (2,) or key.dtype != np.uint32:
-            raise ValueError(f"key must be uint32 (2,) threefry key data, got {key.dtype} {key.shape}")
+        cond = _checked_inputs({"g": g, "proprio": proprio}, self.manifest["streaming"]["cond"], finite=False)
+        key = _checked_key(key)
         out = {k: np.asarray(v) for k, v in self._act_call(self._part("act"), self._norm, cond, key).items()}
         _check_action(out["action"])
         return out
