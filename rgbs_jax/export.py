@@ -2,7 +2,7 @@
 
     python -m rgbs_jax.export --checkpoint RUN_OR_STEP_DIR --out policy.rgbs [--sampler ddim
         --steps 10] [--constant-sigma 8] [--platforms cpu,cuda] [--dtype bfloat16]
-        [--conv1d patches] [--hoist-conditioning]
+        [--conv1d patches] [--hoist-conditioning] [--int8-weights]
 
 The artifact (format in `rgbs_jax.runtime.artifact`) holds the policy's whole inference step as a
 `jax.export` function (StableHLO, lowered for CPU and CUDA), its EMA weights and normalization
@@ -291,7 +291,8 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
                   joint_ranges=None, extra: Mapping[str, Any] | None = None,
                   dtype: str | None = None, conv1d: str | None = None,
-                  hoist_conditioning: bool | None = None, streaming: bool | None = None) -> dict:
+                  hoist_conditioning: bool | None = None, streaming: bool | None = None,
+                  inference_weights: str | None = None) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -320,6 +321,11 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
       hoist_conditioning: compute the diffusion U-Net's step MLP and FiLM projections once per
         chunk instead of every denoising step (`DiffusionConfig.hoist_conditioning`; default:
         the policy's).
+      inference_weights: "dtype" | "int8": how the diffusion U-Net's weights are stored
+        (`DiffusionConfig.inference_weights`; default: the policy's). With "int8" the artifact's
+        params.npz holds what the function takes: the U-Net's kernels in int8 with their
+        per-output-channel scales (a quarter of float32's bytes); the float32 weights stay in the
+        checkpoint.
       streaming: also export the policy in two parts, a per-step encoder (`make_step_fn`, one
         per variant) and the sampler from the T_o steps' tokens (`make_act_fn`), so that the
         runtime encodes each observation once, when it arrives, and a prediction encodes only
@@ -364,6 +370,12 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
             raise ValueError(f"hoist_conditioning applies to the diffusion head only; head={policy_config.head!r}")
         policy_config = policy_config.replace(
             head_config=dataclasses.replace(policy_config.head_config, hoist_conditioning=bool(hoist_conditioning)))
+    if inference_weights is not None:
+        if policy_config.head != "dp":
+            raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
+                             f"head={policy_config.head!r}")
+        policy_config = policy_config.replace(
+            head_config=dataclasses.replace(policy_config.head_config, inference_weights=inference_weights))
     policy = Policy(policy_config)
     if streaming is None:
         streaming = policy.per_step_conditioning
@@ -375,6 +387,11 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
     stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
     infer_vars = policy.inference_variables(variables)
     weights = stored if infer_vars is variables else flatten_variables(infer_vars)  # what the function takes
+    if getattr(policy_config.head_config, "inference_weights", "dtype") == "int8":
+        # int8 kernels and their scales are not a cast of float32: store them (floats as float32,
+        # cast to the function's dtypes at load like the other exports)
+        stored = {k: (v.astype(np.float32) if jnp.issubdtype(v.dtype, jnp.floating) else v)
+                  for k, v in weights.items()}
     norm = normalizer_arrays(normalizer)
     sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
     if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
@@ -488,6 +505,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="how the diffusion U-Net's convolutions are computed (default: the run's)")
     p.add_argument("--hoist-conditioning", action="store_true", default=None,
                    help="compute the U-Net's step MLP and FiLM projections once per chunk (same actions)")
+    p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
+                   default=None, help="store the diffusion U-Net's kernels in int8 with per-output-channel "
+                                      "scales (a quarter of float32's bytes per denoising step)")
     p.add_argument("--no-streaming", dest="streaming", action="store_false", default=None,
                    help="leave out the per-step encoder and sampler (the runtime's streaming mode; "
                         "exported by default for every fusion but clip)")
@@ -495,6 +515,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
                           constant_sigma=a.constant_sigma, dtype=a.dtype, conv1d=a.conv1d,
                           hoist_conditioning=a.hoist_conditioning, streaming=a.streaming,
+                          inference_weights=a.inference_weights,
                           platforms=tuple(s for s in a.platforms.split(",") if s))
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
           f"variants {m['variants']}, platforms {m['platforms']}, streaming "

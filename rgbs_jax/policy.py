@@ -395,13 +395,19 @@ class Policy:
         """`variables` as inference reads them: with a bfloat16 head (the diffusion U-Net, whose
         weights every denoising step reads), its convolution and dense weights stored in bfloat16
         once (`precision.cast_layer_weights`: half the bytes per step, exactly the actions of the
-        float32 weights under the same config); else unchanged. The fusion, run once per chunk, keeps its
-        float32 weights. Not for training: the optimizer keeps float32 master weights."""
-        if getattr(self.config.head_config, "dtype", "float32") == "float32":
+        float32 weights under the same config); with `DiffusionConfig.inference_weights = "int8"`,
+        its kernels in int8 with per-output-channel scales (`precision.quantize_layer_weights`:
+        a quarter of float32's bytes, actions within the quantization error); else unchanged. The
+        fusion, run once per chunk, keeps its float32 weights. Not for training: the optimizer
+        keeps float32 master weights."""
+        hc = self.config.head_config
+        dt = getattr(hc, "dtype", "float32")
+        int8 = getattr(hc, "inference_weights", "dtype") == "int8"
+        if dt == "float32" and not int8:
             return variables
         from rgbs_jax.models import precision
         params = self.params_of(variables)
-        head = precision.cast_layer_weights(params["head"], self.config.head_config.dtype)
+        head = (precision.quantize_layer_weights if int8 else precision.cast_layer_weights)(params["head"], dt)
         return self.with_params(variables, {"fusion": params["fusion"], "head": head})
 
     # -- parameters ---------------------------------------------------------------------------

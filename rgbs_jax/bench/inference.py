@@ -13,7 +13,9 @@ same run:
   per variant (a dtype, "f32" or "bf16"; a lowering of the U-Net's 1-D convolutions, "xla"
   or "patches" = im2col + one matrix product, `DiffusionConfig.conv1d`; "unroll": ten
   denoising steps per iteration of the sampling loop, `DiffusionConfig.sampler_unroll`; "hoist":
-  the step MLP and the FiLM projections computed once per chunk, `DiffusionConfig.hoist_conditioning`):
+  the step MLP and the FiLM projections computed once per chunk, `DiffusionConfig.hoist_conditioning`;
+  "int8": the U-Net's kernels stored in int8 with per-output-channel scales,
+  `DiffusionConfig.inference_weights`, its floor computed from its own, smaller weight bytes):
            unet    ms per U-Net evaluation (one denoising step), against the floor (ratio = floor / ms)
            encode  ms of the fusion (2 cameras x T_o ResNet-18 passes), once per chunk
            DDPM-100 and DDIM-10: ms per action chunk (`Policy.predict_action_chunk`), median of R
@@ -41,7 +43,7 @@ import numpy as np
 from rgbs_jax.bench import median_ms as _median_ms
 
 VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll",
-            "f32_hoist", "bf16_patches_hoist")
+            "f32_hoist", "bf16_patches_hoist", "bf16_patches_int8", "bf16_patches_hoist_int8")
 
 
 def copy_bandwidth(nbytes: int = 1 << 30, runs: int = 10) -> float:
@@ -60,10 +62,11 @@ def policy_config(res: int, size: str = "paper"):
 
 
 def _variant(name: str):
-    """(dtype, 1-D convs as patches, unrolled sampling loop, hoisted conditioning) of a VARIANTS name."""
+    """(dtype, 1-D convs as patches, unrolled sampling loop, hoisted conditioning, int8 weights)
+    of a VARIANTS name."""
     parts = name.split("_")
     return (("bfloat16" if parts[0] == "bf16" else "float32"), "patches" in parts, "unroll" in parts,
-            "hoist" in parts)
+            "hoist" in parts, "int8" in parts)
 
 
 def kernel_summary(trace_dir: str, calls: int) -> dict:
@@ -93,10 +96,11 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
                   size: str = "paper") -> dict:
     from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy, count_params
-    dtype, patches, unroll, hoist = _variant(name)
+    dtype, patches, unroll, hoist, int8 = _variant(name)
     pc = policy_config(res, size).with_dtype(dtype)
     pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla",
-                                                    hoist_conditioning=hoist))
+                                                    hoist_conditioning=hoist,
+                                                    inference_weights="int8" if int8 else "dtype"))
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
     obs = dict(obs, rgb=jax.random.uniform(jax.random.PRNGKey(3), obs["rgb"].shape),
                proprio=jax.random.normal(jax.random.PRNGKey(4), obs["proprio"].shape))
@@ -106,7 +110,7 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     head_params = variables["head"]["params"]
     unet_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(head_params))
     out = {"variant": name, "dtype": dtype, "conv_1d": "patches" if patches else "xla", "unroll": unroll,
-           "hoist_conditioning": hoist,
+           "hoist_conditioning": hoist, "inference_weights": "int8" if int8 else "dtype",
            "unet_params": count_params(head_params), "unet_weight_bytes": unet_bytes}
     encode = jax.jit(lambda v, o: pol.encode(v, o))
     g = encode(variables, obs)

@@ -11,7 +11,8 @@ matrix product (im2col), and leaves every other case (and every other backend) t
 
 `Conv` is `flax.linen.Conv` with this function: same module name ("Conv_0", ...), same
 parameters ("kernel" (*window, C_in, C_out), "bias"), so checkpoints and the torchvision
-converter are unaffected.
+converter are unaffected. `Conv`, `Dense` and `ConvTranspose` also take an int8 kernel with its
+per-output-channel scale (`precision.quantize_layer_weights`, int8 inference of the U-Net).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 from jax import lax
+
+from rgbs_jax.models.precision import QUANT_SCALE
 
 
 # Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
@@ -98,12 +101,36 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
                                     precision=precision, preferred_element_type=preferred_element_type)
 
 
-Conv = functools.partial(nn.Conv, conv_general_dilated=conv_general_dilated)
+def apply_quant_scale(module: nn.Module, y):
+    """y times the layer's per-output-channel scale where its kernel is stored in int8
+    (`precision.quantize_layer_weights`: the kernel's integers in the computation dtype, the bias
+    divided by the scale); y unchanged for float weights (no scale among the layer's params)."""
+    if module.has_variable("params", QUANT_SCALE):
+        y = y * module.get_variable("params", QUANT_SCALE).astype(y.dtype)
+    return y
+
+
+class Conv(nn.Conv):
+    """`flax.linen.Conv` (same name, parameters and result) that also reads int8 kernels."""
+
+    def __call__(self, inputs):
+        return apply_quant_scale(self, super().__call__(inputs))
+
+
+class Dense(nn.Dense):
+    """`flax.linen.Dense` (same name, parameters and result) that also reads int8 kernels."""
+
+    def __call__(self, inputs):
+        return apply_quant_scale(self, super().__call__(inputs))
+
+
+_ConvLayer = Conv
+Conv = functools.partial(_ConvLayer, conv_general_dilated=conv_general_dilated)
 # The same layer computed as patches x kernel on every backend: one matrix product per convolution.
 # The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run 1.7x faster
 # so on an H200 in bfloat16 than through cuDNN (bench/RESULTS.md, `DiffusionConfig.conv1d`).
 ConvPatches = functools.partial(
-    nn.Conv, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
+    _ConvLayer, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
 
 
 class ConvTranspose(nn.Module):
@@ -133,7 +160,7 @@ class ConvTranspose(nn.Module):
                                  always_patches=self.always_patches)
         if bias is not None:
             y = y + bias
-        return y
+        return apply_quant_scale(self, y)
 
 
 _FLAX_DIMS = {1: ("NWC", "WIO", "NWC"), 2: ("NHWC", "HWIO", "NHWC"), 3: ("NDHWC", "DHWIO", "NDHWC")}

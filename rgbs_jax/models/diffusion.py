@@ -228,10 +228,12 @@ class DiffusionConfig(base.HeadConfig):
     sampler_unroll: int = 1                    # denoising steps per iteration of the sampling loop
     conv1d: str = "xla"                        # "xla" | "patches": how the U-Net's convs are computed
     hoist_conditioning: bool = False           # sampling: step MLP and FiLM projections out of the loop
+    inference_weights: str = "dtype"           # "dtype" | "int8": how inference stores the U-Net's weights
 
     def __post_init__(self):
         super().__post_init__()
         precision.check_dtype("DiffusionConfig", self.dtype)
+        precision.check_weight_format("DiffusionConfig", self.inference_weights)
         if self.conv1d not in CONV1D:
             raise ValueError(f"DiffusionConfig.conv1d must be one of {list(CONV1D)}, got "
                              f"conv1d={self.conv1d!r}")

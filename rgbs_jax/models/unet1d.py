@@ -21,7 +21,8 @@ divisible by 2 ** (len(down_dims) - 1).
 
 Precision: `dtype` is the computation dtype of every convolution, dense layer and GroupNorm
 (flax's convention; parameters stay float32 unless the caller casts them, as
-`Policy.inference_variables` does for bfloat16 inference). GroupNorm statistics are always taken in
+`Policy.inference_variables` does for bfloat16 inference, or quantizes to int8 with
+`DiffusionConfig.inference_weights = "int8"`: every layer here reads an int8 kernel and its scale). GroupNorm statistics are always taken in
 float32 (flax), the step embedding is computed in float32, and the output is returned in float32
 so that the diffusion scheduler's arithmetic stays in float32.
 """
@@ -36,7 +37,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from rgbs_jax.models.conv import Conv, ConvPatches, ConvTranspose
+from rgbs_jax.models import precision
+from rgbs_jax.models.conv import Conv, ConvPatches, ConvTranspose, Dense
 
 Array = jax.Array
 
@@ -105,7 +107,7 @@ class ConditionalResidualBlock1D(nn.Module):
         out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, self.conv1d)(x)
         n = 2 * self.features if self.cond_predict_scale else self.features
         if film is None:
-            film = nn.Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))
+            film = Dense(n, dtype=self.dtype, name="cond_encoder")(mish(cond))
         embed = film[:, None, :]  # (B, 1, n)
         if self.cond_predict_scale:
             # torch reshapes to (B, 2, C, 1): the first C outputs are the scale, the rest the bias.
@@ -162,8 +164,8 @@ class ConditionalUnet1D(nn.Module):
             timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
             d = self.step_embed_dim
             emb = sinusoidal_embedding(timestep, d)
-            emb = nn.Dense(4 * d, dtype=dt, name="step_mlp_0")(emb)
-            emb = nn.Dense(d, dtype=dt, name="step_mlp_1")(mish(emb))
+            emb = Dense(4 * d, dtype=dt, name="step_mlp_0")(emb)
+            emb = Dense(d, dtype=dt, name="step_mlp_1")(mish(emb))
             cond = jnp.concatenate([emb, global_cond.reshape(B, -1).astype(dt)], axis=-1)
         else:
             cond = None
@@ -222,18 +224,20 @@ def film_tables(module: ConditionalUnet1D, params, timesteps: Array, global_cond
 
 
 def _film_kernels(params):
-    """(block name, cond_encoder kernel, bias) of every residual block."""
+    """(block name, cond_encoder kernel, bias) of every residual block (float weights: an int8
+    layer is dequantized, once per chunk)."""
     for name, p in params.items():
         if isinstance(p, Mapping) and "cond_encoder" in p:
-            yield name, p["cond_encoder"]["kernel"], p["cond_encoder"]["bias"]
+            layer = precision.dequantize_layer(p["cond_encoder"])
+            yield name, layer["kernel"], layer["bias"]
 
 
 def film_step_part(module: ConditionalUnet1D, params, timesteps: Array) -> dict:
     """{block name: (n, n_out)} W_t Mish(emb(t)) for each of the n timesteps (`film_tables`)."""
     dt, d = module.dtype, module.step_embed_dim
     emb = sinusoidal_embedding(jnp.asarray(timesteps), d)
-    emb = nn.Dense(4 * d, dtype=dt).apply({"params": params["step_mlp_0"]}, emb)
-    e = mish(nn.Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb)))
+    emb = Dense(4 * d, dtype=dt).apply({"params": params["step_mlp_0"]}, emb)
+    e = mish(Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb)))
     return {name: nn.Dense(k.shape[1], dtype=dt, use_bias=False).apply({"params": {"kernel": k[:d]}}, e)
             for name, k, _ in _film_kernels(params)}
 

@@ -113,3 +113,91 @@ def test_cast_layer_weights_leaves_norms_and_integers():
     assert out["Dense_0"]["kernel"].dtype == out["Dense_0"]["bias"].dtype == jnp.bfloat16
     assert out["GroupNorm_0"]["scale"].dtype == out["GroupNorm_0"]["bias"].dtype == jnp.float32
     assert out["n"].dtype == tree["n"].dtype
+
+
+# -- int8 weights (DiffusionConfig.inference_weights = "int8") ---------------------------------
+
+def test_quantize_kernel_matches_a_numpy_reference():
+    rs = np.random.default_rng(0)
+    k = rs.normal(0, 0.05, (5, 12, 7)).astype(np.float32)
+    k[..., 3] = 0.0                                   # an all-zero output channel
+    q, s = precision.quantize_kernel(jnp.asarray(k))
+    amax = np.abs(k).max(axis=(0, 1))
+    s_ref = np.where(amax > 0, amax / 127, 1.0)
+    q_ref = np.clip(np.rint(k / s_ref), -127, 127)
+    assert q.dtype == jnp.int8 and s.dtype == jnp.float32 and s.shape == (7,)
+    np.testing.assert_allclose(np.asarray(s), s_ref, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(q), q_ref)
+    assert np.abs(np.asarray(q)).max() == 127 and not np.asarray(q)[..., 3].any()
+    err = np.abs(np.asarray(q, np.float32) * np.asarray(s) - k)
+    assert (err <= np.asarray(s) / 2 + 1e-7).all()
+
+
+@pytest.mark.parametrize("layer", ["conv_xla", "conv_patches", "dense", "conv_transpose"])
+def test_int8_layers_equal_the_float_layer_with_the_dequantized_weights(layer):
+    """A layer given int8 params (kernel, scale, bias / scale) computes the float layer of the
+    dequantized weights q * s, b: the same function up to float32 rounding."""
+    from rgbs_jax.models.conv import Conv, ConvPatches, ConvTranspose, Dense
+    mod, shape = {"conv_xla": (Conv(6, (5,), padding=((2, 2),)), (2, 8, 4)),
+                  "conv_patches": (ConvPatches(6, (3,), strides=(2,), padding=((1, 1),)), (2, 8, 4)),
+                  "dense": (Dense(6), (3, 4)),
+                  "conv_transpose": (ConvTranspose(6, (4,), strides=(2,), padding=((2, 2),)), (2, 4, 4))}[layer]
+    x = jax.random.normal(jax.random.PRNGKey(0), shape)
+    p = mod.init(jax.random.PRNGKey(1), x)["params"]
+    p = dict(p, bias=jax.random.normal(jax.random.PRNGKey(2), p["bias"].shape))
+    pq = precision.quantize_layer_weights(p, "float32")
+    assert pq["kernel"].dtype == jnp.int8 and precision.QUANT_SCALE in pq
+    y_q = mod.apply({"params": pq}, x)
+    y_deq = mod.apply({"params": precision.dequantize_layer(pq)}, x)
+    y_f = mod.apply({"params": p}, x)
+    np.testing.assert_allclose(np.asarray(y_q), np.asarray(y_deq), rtol=1e-5, atol=1e-5)
+    assert 0 < float(jnp.abs(y_q - y_f).max()) < 0.05 * float(jnp.abs(y_f).max())
+    # float params: no scale, the flax layer exactly
+    assert precision.QUANT_SCALE not in mod.init(jax.random.PRNGKey(1), x)["params"]
+
+
+def _dequantized_head(params):
+    """Every int8 layer of the nested dicts as float32 q * s, b (`precision.dequantize_layer`)."""
+    if not isinstance(params, dict):
+        return params
+    if precision.QUANT_SCALE in params:
+        return dict(precision.dequantize_layer(params))
+    return {k: _dequantized_head(v) for k, v in params.items()}
+
+
+@pytest.mark.parametrize("hoist", [False, True])
+def test_int8_inference_weights(setup, hoist):
+    """The U-Net's kernels in int8 (a quarter of the float32 bytes; fusion, norms untouched): the
+    actions equal the float32 policy's with the dequantized weights up to float rounding, and stay
+    within the quantization error of the float32 weights' actions for the same noise."""
+    import dataclasses
+    pc32, _, obs, _, v32 = setup
+    base = pc32.with_sampler("ddim", 5).replace(head_config=dataclasses.replace(
+        pc32.with_sampler("ddim", 5).head_config, hoist_conditioning=hoist))
+    pq = base.replace(head_config=dataclasses.replace(base.head_config, inference_weights="int8"))
+    assert type(pq).from_dict(pq.to_dict()) == pq
+    pol = Policy(pq)
+    vq = pol.inference_variables(v32)
+    head = jax.tree_util.tree_leaves_with_path(vq["head"]["params"])
+    kernels = [x for p, x in head if p[-1].key == "kernel"]
+    assert kernels and {x.dtype for x in kernels} == {jnp.dtype(jnp.int8)}
+    assert {x.dtype for p, x in head if p[-1].key == precision.QUANT_SCALE} == {jnp.dtype(jnp.float32)}
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda a, b: a is b, vq["fusion"], v32["fusion"]))
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(tree))  # noqa: E731
+    assert nbytes(vq["head"]) < 0.3 * nbytes(v32["head"])
+    key = jax.random.PRNGKey(5)
+    act_q = np.asarray(jax.jit(pol.predict_action_chunk)(vq, obs, key))
+    deq = Policy.with_params(v32, {"fusion": v32["fusion"]["params"],
+                                   "head": _dequantized_head(vq["head"]["params"])})
+    act_deq = np.asarray(jax.jit(Policy(base).predict_action_chunk)(deq, obs, key))
+    act_32 = np.asarray(jax.jit(Policy(base).predict_action_chunk)(v32, obs, key))
+    np.testing.assert_allclose(act_q, act_deq, atol=1e-4)
+    err = np.abs(act_q - act_32)
+    assert 0 < err.mean() < 0.05 and err.max() < 0.25, (err.mean(), err.max())
+
+
+def test_int8_inference_weights_is_validated():
+    import dataclasses
+    pc = tiny_config("dp", "rgbs")
+    with pytest.raises(ValueError, match="DiffusionConfig.inference_weights.*'fp4'"):
+        dataclasses.replace(pc.head_config, inference_weights="fp4")
