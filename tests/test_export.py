@@ -285,6 +285,55 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
 
 
+def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
+    """--int8-weights: params.npz holds the U-Net's int8 kernels and their scales (the fusion's
+    float32 weights as trained), the runtime's load casts nothing else, and the exported step
+    gives the in-process int8 policy's actions; a non-diffusion head is refused."""
+    import dataclasses
+    from rgbs_jax import export as E
+    from rgbs_jax.data.augment import AugmentConfig
+    from rgbs_jax.models import precision
+    from rgbs_jax.policy import Policy, tiny_config
+    from rgbs_jax.runtime import artifact as art
+    from rgbs_jax.runtime.policy import _as_input_dtypes
+    _, chain = model_and_chain
+    pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, inference_weights="int8")
+    assert m["policy_config"]["head_config"]["inference_weights"] == "int8"
+    _, members = art.read_artifact(tmp_path / "dp.rgbs")
+    arrays = art.load_npz(members[art.PARAMS])
+    flat = E.flatten_variables(variables)
+    int8 = {k for k, v in arrays.items() if v.dtype == np.int8}
+    assert int8 and all(k.startswith("params/head/") and k.endswith("/kernel") for k in int8)
+    scales = {k for k in arrays if k.endswith("/" + precision.QUANT_SCALE)}
+    assert {k.rsplit("/", 1)[0] for k in scales} == {k.rsplit("/", 1)[0] for k in int8}
+    for k, v in flat.items():
+        if k.startswith("params/fusion/"):
+            np.testing.assert_array_equal(arrays[k], v)
+    head_bytes = lambda d: sum(v.nbytes for k, v in d.items() if k.startswith("params/head/"))  # noqa: E731
+    assert head_bytes(arrays) < 0.3 * head_bytes(flat)
+    exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
+    weights = _as_input_dtypes(exp, {k: v for k, v in arrays.items() if k.startswith("params/")})
+    norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
+    obs = _robot_obs(np.random.default_rng(3), pc.obs_horizon)
+    key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
+    out = exp.call(weights, norm, obs, key)
+    pq = pc.replace(head_config=dataclasses.replace(pc.head_config, inference_weights="int8"))
+    pol = Policy(pq)
+    fn = E.make_inference_fn(pol, chain=chain, saliency_config=sal, image_size=64,
+                             augment=AugmentConfig(kind="none"))
+    ref = jax.jit(fn)(E.flatten_variables(pol.inference_variables(variables)), norm, obs, key)
+    np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
+    # the streaming sampler takes the head's int8 weights from the same params.npz
+    act = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
+    part = _as_input_dtypes(act, weights, subset=True)
+    assert {k for k, v in part.items() if v.dtype == np.int8} == int8
+    with pytest.raises(ValueError, match="diffusion head only"):
+        E.export_policy(tiny_config("act", "rgbs"), variables, _normalizer(), task="cube_push",
+                        saliency_config=sal, image_size=64, camera_names=("front", "side"),
+                        kinematic_chain=chain, out_path=tmp_path / "act.rgbs", platforms=("cpu",),
+                        inference_weights="int8")
+
+
 def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, tmp_path):
     """--hoist-conditioning: the exported step (FiLM projections once per chunk) gives the actions
     of the in-process policy that computes them every denoising step, for the same key."""
