@@ -306,12 +306,18 @@ def episode_shift(seed: int, state_index: int, pixels: int) -> tuple[int, int]:
     return (int(round(pixels * np.cos(angle))), int(round(pixels * np.sin(angle))))
 
 
-def eval_dir_name(saliency=None, random_shift: int = 0, conditions: Sequence[str] | None = None) -> str:
+def eval_dir_name(saliency=None, random_shift: int = 0, conditions: Sequence[str] | None = None,
+                  dtype: str | None = None, inference_weights: str | None = None) -> str:
     """A run's evaluation directory: "eval", with the ablation in its name when there is one
     (`saliency`: a SaliencyConfig override; `random_shift`: Table 4's per-episode shift in px;
-    `conditions`: other conditions than the run's own, e.g. "eval_occluded_after_touch", so that
-    such an evaluation never replaces the run's full one in eval/)."""
+    `conditions`: other conditions than the run's own, e.g. "eval_occluded_after_touch";
+    `dtype` / `inference_weights`: the networks' inference precision, e.g. "eval_bfloat16_int8"),
+    so that such an evaluation never replaces the run's full one in eval/."""
     name = "eval"
+    if dtype:
+        name += f"_{dtype}"
+    if inference_weights and inference_weights != "dtype":
+        name += f"_{inference_weights}"
     if saliency is not None:
         name += f"_{saliency.mode}_shift{saliency.shift[0]}_{saliency.shift[1]}"
     if random_shift:
@@ -352,7 +358,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                       num_inference_steps: int | None = None, seed: int | None = None,
                       videos: int | None = None, video_every: int | None = None,
                       progress: bool = True, cache: dict | None = None, devices=None,
-                      states: str | None = None, on_batch=None, random_shift: int = 0) -> list[EvalResult]:
+                      states: str | None = None, on_batch=None, random_shift: int = 0,
+                      dtype: str | None = None, inference_weights: str | None = None) -> list[EvalResult]:
     """Closed-loop success of K trained policies (module docstring), one `EvalResult` each;
     defaults from the first one's EvalConfig. K > 1 policies (seeds of one config: same task,
     data, saliency, evaluation settings, architecture and normalizer) run in the same compiled
@@ -386,6 +393,11 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         policy sees them, by `random_shift` pixels in a random direction, fixed within the
         episode (`episode_shift`: the same shift for a state under both conditions and for
         every policy); recorded per episode as "shift".
+      dtype: the networks' computation dtype at evaluation ("float32" | "bfloat16"; None: the
+        run's).
+      inference_weights: "dtype" | "int8": the U-Net's weights in int8 with per-output-channel
+        scales (`DiffusionConfig.inference_weights`; diffusion heads only; None: the run's), so
+        that a faster inference setting is checked by closed-loop success.
     """
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
@@ -397,6 +409,9 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         raise ValueError(f"random_shift must be an int >= 0 (pixels), got {random_shift!r}")
     n_pol = len(loadeds)
     loaded = loadeds[0]
+    if inference_weights is not None and loaded.policy_config.head != "dp":
+        raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
+                         f"head={loaded.policy_config.head!r}")
     cfg, ec = loaded.config, loaded.config.eval
     conditions = tuple(conditions or ec.conditions)
     bad = [c for c in conditions if c not in CONDITIONS]
@@ -454,6 +469,10 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     per_pol = worlds // n_pol  # episodes of each policy per rollout
     layout = world_layout(worlds, env.worlds_per_shard, n_pol)  # (K, per_pol) world of each slot
     pc = loaded.policy_config.with_sampler(sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
+    if dtype is not None:
+        pc = pc.with_dtype(dtype)
+    if inference_weights is not None:
+        pc = pc.replace(head_config=dataclasses.replace(pc.head_config, inference_weights=inference_weights))
     policy = Policy(pc)
     # Record the first `videos` episodes of each condition (jobs are grouped by condition,
     # `episodes` each) that fall in the first batch, for every policy.
@@ -469,6 +488,11 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     rng = jax.random.PRNGKey(seed)
     variables = (loaded.variables if n_pol == 1 else
                  jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds]))
+    if getattr(pc.head_config, "inference_weights", "dtype") == "int8":
+        # the U-Net's kernels quantized once, each policy's with its own scales (a bfloat16 config
+        # computes in bfloat16 from the float32 weights: the actions of bfloat16-stored ones)
+        quantize = policy.inference_variables if n_pol == 1 else jax.vmap(policy.inference_variables)
+        variables = jax.jit(quantize)(variables)
 
     def batch_inputs(b0):
         batch = jobs[b0:b0 + per_pol]
@@ -679,7 +703,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
             out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0],
-                                   eval_dir_name(sal, kw.get("random_shift") or 0, conds))
+                                   eval_dir_name(sal, kw.get("random_shift") or 0, conds,
+                                                 kw.get("dtype"), kw.get("inference_weights")))
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
     partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
@@ -701,7 +726,10 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     summaries = []
     for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
         extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
-                 "random_shift": int(kw.get("random_shift") or 0)}
+                 "random_shift": int(kw.get("random_shift") or 0),
+                 "inference": {"dtype": kw.get("dtype") or loaded.policy_config.dtype,
+                               "weights": kw.get("inference_weights")
+                               or getattr(loaded.policy_config.head_config, "inference_weights", "dtype")}}
         if len(loadeds) > 1:
             extra["evaluated_with"] = [lp.path for lp in loadeds]
         summary = write_outputs(out_dir, loaded, res, extra)
@@ -738,6 +766,11 @@ def main(argv=None) -> int:
                    "fixed within the episode (Table 4); output in <run>/eval_random_shift<PX>px")
     p.add_argument("--sampler", choices=("ddpm", "ddim"))
     p.add_argument("--inference-steps", type=int)
+    p.add_argument("--dtype", choices=("float32", "bfloat16"),
+                   help="computation dtype of the networks (default: the run's); output in <run>/eval_<dtype>")
+    p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
+                   help="the diffusion U-Net's kernels in int8 with per-output-channel scales (the exported "
+                   "artifact's --int8-weights); output in <run>/eval[_<dtype>]_int8")
     p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
     p.add_argument("--seed", type=int)
     p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all local GPUs, "
@@ -764,7 +797,8 @@ def main(argv=None) -> int:
         evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
                      shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
                      conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                     videos=a.videos, seed=a.seed, devices=devices, states=a.states, random_shift=a.random_shift)
+                     videos=a.videos, seed=a.seed, devices=devices, states=a.states, random_shift=a.random_shift,
+                     dtype=a.dtype, inference_weights=a.inference_weights)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -188,3 +188,20 @@ def test_bad_input(run, env_factory):
         E.evaluate_policy(lp, env=env, worlds=3)
     with pytest.raises(FileNotFoundError, match="neither a run directory"):
         ckpt.load_policy(os.path.dirname(run))
+
+
+def test_int8_weights_evaluation_writes_its_own_directory(result, run, env_factory):
+    """--int8-weights: the rollout runs the U-Net with int8 kernels (quantized once, not per step)
+    on the same episodes, records its precision, and writes eval_int8/ beside the run's eval/."""
+    lp, res = result
+    assert E.eval_dir_name(dtype="bfloat16", inference_weights="int8") == "eval_bfloat16_int8"
+    assert E.eval_dir_name(inference_weights="dtype") == "eval"
+    before = sorted(os.listdir(run))
+    summary = E.evaluate_run(run, env=env_factory("pick_place"), episodes=1, steps=5, videos=0,
+                             progress=False, states="all", inference_weights="int8")
+    assert sorted(os.listdir(run)) == sorted({*before, "eval_int8"})
+    saved = json.loads(open(os.path.join(run, "eval_int8", "results.json")).read())
+    assert saved["inference"] == {"dtype": "float32", "weights": "int8"}
+    assert [(e["condition"], e["index"]) for e in saved["episodes"]] == \
+        [(e["condition"], e["index"]) for e in res.episodes]
+    assert set(summary["success"]) == set(res.success)
