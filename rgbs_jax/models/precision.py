@@ -20,7 +20,8 @@ channel (symmetric, scale = max |w| / 127 over the channel's weights), a quarter
 The layers (`models.conv.Conv`, `Dense`, `ConvTranspose`) compute with the integers in their
 computation dtype (exact in bfloat16: |q| <= 127 < 2^8) and multiply the output by the scale; the
 bias is stored divided by the scale, so y = s * (x * q + b / s) = x * (s q) + b. Weight-only
-quantization: activations stay in the computation dtype.
+quantization: activations stay in the computation dtype, and layers of fewer than
+`QUANT_MIN_WEIGHTS` weights (the U-Net's input and output convolutions) keep the computation dtype.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ DTYPES = ("float32", "bfloat16")
 WEIGHT_FORMATS = ("dtype", "int8")
 QUANT_SCALE = "kernel_scale"   # the per-output-channel scale beside an int8 "kernel"
 _INT8_MAX = 127
+# Layers with fewer kernel weights stay in the computation dtype (`quantize_layer_weights`): in
+# the paper U-Net the first block's two input convolutions and the output convolution, 0.03 % of
+# its weights. The output convolution's error reaches the actions directly: on a trained CPU-preset
+# policy (rotate_cross) quantizing it alone moved the actions by 0.0024 on average of the 0.0029
+# that quantizing every layer did; with the layers under 2^16 weights kept, 0.0003.
+QUANT_MIN_WEIGHTS = 1 << 16
 _ARRAY_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
@@ -96,15 +103,18 @@ def dequantize_layer(node: Mapping) -> Mapping:
     return out
 
 
-def quantize_layer_weights(tree: Any, name: str) -> Any:
+def quantize_layer_weights(tree: Any, name: str, min_weights: int = QUANT_MIN_WEIGHTS) -> Any:
     """Every convolution and dense layer of the nested dicts `tree` (a floating "kernel" of >= 2
-    axes) with its kernel in int8, its per-output-channel scale under `QUANT_SCALE` (float32)
-    and its bias divided by that scale, in the computation dtype `name` (module docstring).
-    Norm layers and other leaves are unchanged. Only the layers of `models.conv` and
-    `models.unet1d` read the scale: use it for the diffusion U-Net."""
+    axes) with at least `min_weights` kernel weights: its kernel in int8, its per-output-channel
+    scale under `QUANT_SCALE` (float32) and its bias divided by that scale, in the computation
+    dtype `name` (module docstring). Smaller layers are cast to that dtype (`cast_layer_weights`;
+    `QUANT_MIN_WEIGHTS` says why), norm layers and other leaves are unchanged. Only the layers of
+    `models.conv` and `models.unet1d` read the scale: use it for the diffusion U-Net."""
     dt = array_dtype(name)
 
     def layer(node):
+        if jnp.size(node["kernel"]) < min_weights:
+            return cast_layer_weights(node, name)
         q, s = quantize_kernel(node["kernel"])
         out = {**node, "kernel": q, QUANT_SCALE: s}
         if "bias" in node:

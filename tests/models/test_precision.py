@@ -145,8 +145,10 @@ def test_int8_layers_equal_the_float_layer_with_the_dequantized_weights(layer):
     x = jax.random.normal(jax.random.PRNGKey(0), shape)
     p = mod.init(jax.random.PRNGKey(1), x)["params"]
     p = dict(p, bias=jax.random.normal(jax.random.PRNGKey(2), p["bias"].shape))
-    pq = precision.quantize_layer_weights(p, "float32")
+    pq = precision.quantize_layer_weights(p, "float32", min_weights=0)
     assert pq["kernel"].dtype == jnp.int8 and precision.QUANT_SCALE in pq
+    small = precision.quantize_layer_weights(p, "bfloat16")   # under QUANT_MIN_WEIGHTS: only cast
+    assert small["kernel"].dtype == jnp.bfloat16 and precision.QUANT_SCALE not in small
     y_q = mod.apply({"params": pq}, x)
     y_deq = mod.apply({"params": precision.dequantize_layer(pq)}, x)
     y_f = mod.apply({"params": p}, x)
@@ -167,7 +169,8 @@ def _dequantized_head(params):
 
 @pytest.mark.parametrize("hoist", [False, True])
 def test_int8_inference_weights(setup, hoist):
-    """The U-Net's kernels in int8 (a quarter of the float32 bytes; fusion, norms untouched): the
+    """The U-Net's kernels in int8 (a quarter of the float32 bytes, all but the layers under
+    QUANT_MIN_WEIGHTS; fusion, norms untouched): the
     actions equal the float32 policy's with the dequantized weights up to float rounding, and stay
     within the quantization error of the float32 weights' actions for the same noise."""
     import dataclasses
@@ -180,11 +183,16 @@ def test_int8_inference_weights(setup, hoist):
     vq = pol.inference_variables(v32)
     head = jax.tree_util.tree_leaves_with_path(vq["head"]["params"])
     kernels = [x for p, x in head if p[-1].key == "kernel"]
-    assert kernels and {x.dtype for x in kernels} == {jnp.dtype(jnp.int8)}
+    big = [x for x in kernels if x.size >= precision.QUANT_MIN_WEIGHTS]
+    assert big and {x.dtype for x in big} == {jnp.dtype(jnp.int8)}
+    assert {x.dtype for x in kernels if x.size < precision.QUANT_MIN_WEIGHTS} == {jnp.dtype(jnp.float32)}
     assert {x.dtype for p, x in head if p[-1].key == precision.QUANT_SCALE} == {jnp.dtype(jnp.float32)}
+    assert "kernel_scale" not in vq["head"]["params"]["final_conv"]      # the output layer stays float
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda a, b: a is b, vq["fusion"], v32["fusion"]))
     nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(tree))  # noqa: E731
-    assert nbytes(vq["head"]) < 0.3 * nbytes(v32["head"])
+    n_scale = sum(x.size for p, x in head if p[-1].key == precision.QUANT_SCALE)
+    # 1 byte instead of 4 per int8 weight, plus a float32 scale per output channel
+    assert nbytes(vq["head"]) == nbytes(v32["head"]) - 3 * sum(x.size for x in big) + 4 * n_scale
     key = jax.random.PRNGKey(5)
     act_q = np.asarray(jax.jit(pol.predict_action_chunk)(vq, obs, key))
     deq = Policy.with_params(v32, {"fusion": v32["fusion"]["params"],
