@@ -1,7 +1,7 @@
 """Latency of the deployed policy vs the same inference step run in-process (not a test).
 
     python -m rgbs_jax.bench.runtime [--size tiny|paper] [--steps 10] [--iters 20]
-                                     [--dtype bfloat16] [--conv1d patches] [--json F]
+                                     [--dtype bfloat16] [--conv1d patches] [--int8-weights] [--json F]
 
 Exports a policy with random weights, loads it with `RuntimePolicy` and times, per prediction:
 
@@ -37,7 +37,7 @@ from rgbs_jax.bench import median_ms as _median_ms
 
 
 def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
-        dtype: str = "float32", conv1d: str = "xla") -> dict:
+        dtype: str = "float32", conv1d: str = "xla", inference_weights: str = "dtype") -> dict:
     from envs.robot import constants as rc
     from envs.tasks import get_task
     from rgbs_jax import export
@@ -53,9 +53,10 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
           paper_config("dp", "rgbs", norm="group"))
     pc = pc.with_sampler("ddim", steps, strict=True)
     S = pc.fusion.image_size[0]
-    # the baseline runs the policy exactly as the artifact does (`export_policy(dtype, conv1d)`)
+    # the baseline runs the policy exactly as the artifact does (`export_policy(dtype, conv1d, ...)`)
     run_pc = pc.with_dtype(dtype)
-    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d))
+    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d,
+                                                            inference_weights=inference_weights))
     policy = Policy(run_pc)
     T, C = pc.obs_horizon, pc.fusion.num_cameras
     example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
@@ -74,6 +75,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
         export.export_policy(pc, variables, nz, task="pick_place", saliency_config=sal,
                              image_size=S, camera_names=rc.CAMERA_NAMES[:C], kinematic_chain=chain,
                              out_path=path, variants=("force",), dtype=dtype, conv1d=conv1d,
+                             inference_weights=inference_weights,
                              platforms=({"gpu": "cuda"}.get(jax.default_backend(), jax.default_backend()),))
         w, h = native
         Tcb = np.eye(4)
@@ -108,6 +110,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
     act_s = _median_ms(act_streaming, iters)
     enc = _median_ms(lambda: rt_s.encode_step(rgb[0], q[0], tac[0])["g"], iters)
     res = {"backend": jax.default_backend(), "size": size, "ddim_steps": steps, "dtype": dtype, "conv1d": conv1d,
+           "inference_weights": inference_weights,
            "obs_horizon": T, "baseline_ms": base, "exported_ms": exported, "act_ms": act,
            "act_streaming_ms": act_s, "encode_step_ms": enc,
            "exported_over_baseline": exported / base, "act_over_baseline": act / base,
@@ -124,9 +127,11 @@ def main(argv=None) -> None:
                    help="the artifact's computation dtype (export --dtype)")
     p.add_argument("--conv1d", choices=("xla", "patches"), default="xla",
                    help="the U-Net's convolutions in the artifact (export --conv1d)")
+    p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
+                   default="dtype", help="the U-Net's kernels in int8 in the artifact (export --int8-weights)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = p.parse_args(argv)
-    r = run(a.size, a.steps, a.iters, dtype=a.dtype, conv1d=a.conv1d)
+    r = run(a.size, a.steps, a.iters, dtype=a.dtype, conv1d=a.conv1d, inference_weights=a.inference_weights)
     if a.json:
         import json
         with open(a.json, "w") as f:
