@@ -409,9 +409,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         raise ValueError(f"random_shift must be an int >= 0 (pixels), got {random_shift!r}")
     n_pol = len(loadeds)
     loaded = loadeds[0]
-    if inference_weights is not None and loaded.policy_config.head != "dp":
-        raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
-                         f"head={loaded.policy_config.head!r}")
+    if inference_weights is not None:   # refused for other heads before the env is built
+        loaded.policy_config.with_inference_weights(inference_weights)
     cfg, ec = loaded.config, loaded.config.eval
     conditions = tuple(conditions or ec.conditions)
     bad = [c for c in conditions if c not in CONDITIONS]
@@ -472,7 +471,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     if dtype is not None:
         pc = pc.with_dtype(dtype)
     if inference_weights is not None:
-        pc = pc.replace(head_config=dataclasses.replace(pc.head_config, inference_weights=inference_weights))
+        pc = pc.with_inference_weights(inference_weights)
     policy = Policy(pc)
     # Record the first `videos` episodes of each condition (jobs are grouped by condition,
     # `episodes` each) that fall in the first batch, for every policy.

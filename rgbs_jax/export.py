@@ -371,11 +371,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         policy_config = policy_config.replace(
             head_config=dataclasses.replace(policy_config.head_config, hoist_conditioning=bool(hoist_conditioning)))
     if inference_weights is not None:
-        if policy_config.head != "dp":
-            raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
-                             f"head={policy_config.head!r}")
-        policy_config = policy_config.replace(
-            head_config=dataclasses.replace(policy_config.head_config, inference_weights=inference_weights))
+        policy_config = policy_config.with_inference_weights(inference_weights)
     policy = Policy(policy_config)
     if streaming is None:
         streaming = policy.per_step_conditioning

@@ -144,6 +144,15 @@ class PolicyConfig:
             kw["head_config"] = dataclasses.replace(self.head_config, dtype=dtype)
         return self.replace(**kw)
 
+    def with_inference_weights(self, inference_weights: str) -> "PolicyConfig":
+        """This config with the diffusion U-Net's inference weights stored as `inference_weights`
+        ("dtype" | "int8", `DiffusionConfig.inference_weights`); refused for other heads."""
+        if self.head != "dp":
+            raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
+                             f"head={self.head!r}")
+        return self.replace(head_config=dataclasses.replace(self.head_config,
+                                                            inference_weights=inference_weights))
+
     # -- serialization ------------------------------------------------------------------------
     def to_dict(self) -> dict:
         fusion = None

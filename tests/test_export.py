@@ -310,7 +310,9 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
         if k.startswith("params/fusion/"):
             np.testing.assert_array_equal(arrays[k], v)
     head_bytes = lambda d: sum(v.nbytes for k, v in d.items() if k.startswith("params/head/"))  # noqa: E731
-    assert head_bytes(arrays) < 0.75 * head_bytes(flat)   # the tiny U-Net: about half of its weights in int8
+    # 1 byte instead of 4 per int8 weight, plus a float32 scale per output channel
+    assert head_bytes(arrays) == head_bytes(flat) - 3 * sum(arrays[k].size for k in int8) + \
+        4 * sum(arrays[k].size for k in scales)
     exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
     weights = _as_input_dtypes(exp, {k: v for k, v in arrays.items() if k.startswith("params/")})
     norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}

@@ -99,8 +99,8 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     dtype, patches, unroll, hoist, int8 = _variant(name)
     pc = policy_config(res, size).with_dtype(dtype)
     pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla",
-                                                    hoist_conditioning=hoist,
-                                                    inference_weights="int8" if int8 else "dtype"))
+                                                    hoist_conditioning=hoist))
+    pc = pc.with_inference_weights("int8" if int8 else "dtype")
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
     obs = dict(obs, rgb=jax.random.uniform(jax.random.PRNGKey(3), obs["rgb"].shape),
                proprio=jax.random.normal(jax.random.PRNGKey(4), obs["proprio"].shape))

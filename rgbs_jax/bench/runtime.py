@@ -55,8 +55,8 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
     S = pc.fusion.image_size[0]
     # the baseline runs the policy exactly as the artifact does (`export_policy(dtype, conv1d, ...)`)
     run_pc = pc.with_dtype(dtype)
-    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d,
-                                                            inference_weights=inference_weights))
+    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d))
+    run_pc = run_pc.with_inference_weights(inference_weights)
     policy = Policy(run_pc)
     T, C = pc.obs_horizon, pc.fusion.num_cameras
     example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
