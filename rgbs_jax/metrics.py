@@ -95,6 +95,9 @@ CURVE_PANELS = (
         ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
         ("val/mean_action_mae_train", "mean action, training", (120, 120, 120)),
         ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180))], False),
+    ("touch effect on actions (mean |a - a without touch|, windows with contact)", [
+        ("val/touch_effect_train", "training windows", (40, 80, 200)),
+        ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30))], False),
     ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
                              ("eval/success_occluded", "occluded", (200, 60, 60)),
                              ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40))], False),

@@ -238,6 +238,29 @@ def mean_action(dd, normalizer) -> jax.Array:
     return jnp.mean(normalizer.normalize("action", dd.data["action"]), axis=0)
 
 
+def reads_touch(fusion: str) -> bool:
+    """Whether the policy of `fusion` sees touch: the saliency maps (RGB-S variants, and the RGB
+    overlay, drawn from them) or the tactile vector (concat, FiLM, cross-attention, CLIP)."""
+    from rgbs_jax.models.fusion import REQUIRED_KEYS
+    return fusion == "rgb_overlay" or bool({"saliency", "tactile"} & set(REQUIRED_KEYS[fusion]))
+
+
+def remove_touch(raw: dict, normalizer) -> dict:
+    """A `gather_windows` result as the sensors would have read it without any contact: no
+    dense contacts (so all-zero saliency maps) and the tactile vector of zero readings
+    (normalized like the rest when `normalizer` holds tactile statistics)."""
+    o = dict(raw["obs"])
+    o["contact_mask"] = jnp.zeros_like(o["contact_mask"])
+    o["contact_mag"] = jnp.zeros_like(o["contact_mag"])
+    if "contact_force" in o:
+        o["contact_force"] = jnp.zeros_like(o["contact_force"])
+    zero = jnp.zeros_like(o["tactile"])
+    if normalizer is not None and "tactile" in normalizer.stats:
+        zero = normalizer.normalize("tactile", zero)
+    o["tactile"] = zero
+    return {**raw, "obs": o}
+
+
 def make_open_loop_error(cfg: TrainConfig) -> Callable:
     """The jitted open-loop error (variables, dd, normalizer, window_ids, mean, rng) -> metrics.
 
@@ -246,18 +269,35 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     normalized units over all positions and dimensions: {"mae", "mse", "mean_mae", "mean_mse"},
     the last two for the predictor that always outputs the dataset's mean action. This is
     diffusion_policy's `train_action_mse_error`, plus the baseline that says whether it is small.
+
+    For a fusion that reads touch (`reads_touch`) also "touch_effect": how much the policy's
+    actions depend on touch, the mean |a - a_without_touch| (normalized units, the same sampling
+    key) over the windows whose observed frames have a contact, "contact_windows" of them; the
+    same windows with touch removed (`remove_touch`) give a_without_touch. Zero at
+    initialization for RGB-S (its saliency weights start at zero) and for as long as the policy
+    does not use its touch input.
     """
     from rgbs_jax.data.loader import gather_windows
     from rgbs_jax.policy import Policy
     sampling = Policy(cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps))
+    touch = reads_touch(cfg.policy.fusion)
 
     def fn(variables, dd, normalizer, ids, mean, rng):
         raw = gather_windows(dd, ids, normalizer)
         batch = batch_from_windows(raw, cfg, rng, train=False)
         pred = sampling.predict_full_chunk(variables, batch["obs"], rng)
         err, base = pred - batch["action"], mean - batch["action"]
-        return {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
-                "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
+        out = {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
+               "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
+        if touch:
+            bare = batch_from_windows(remove_touch(raw, normalizer), cfg, rng, train=False)
+            effect = jnp.mean(jnp.abs(pred - sampling.predict_full_chunk(variables, bare["obs"], rng)),
+                              axis=tuple(range(1, pred.ndim)))
+            contact = jnp.any(raw["obs"]["contact_mask"].reshape(pred.shape[0], -1), axis=1)
+            n = jnp.sum(contact)
+            out["touch_effect"] = jnp.sum(jnp.where(contact, effect, 0.0)) / jnp.maximum(n, 1)
+            out["contact_windows"] = n
+        return out
 
     return jax.jit(fn)
 
@@ -725,7 +765,9 @@ def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: 
 class OpenLoop:
     """Open-loop action error of the EMA weights on fixed training and held-out windows
     (`make_open_loop_error`), built and compiled once per run; calling it returns the `val/*`
-    metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)."""
+    metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)
+    and, for a policy that reads touch, touch_effect_... (on windows with a contact; left out
+    when the split has none)."""
 
     def __init__(self, cfg: TrainConfig, dd, heldout, normalizer, mesh: Mesh):
         self.fn = make_open_loop_error(cfg)
@@ -745,6 +787,8 @@ class OpenLoop:
             out[f"val/open_loop_mse_{split}"] = float(m["mse"])
             out[f"val/mean_action_mae_{split}"] = float(m["mean_mae"])
             out[f"val/mean_action_mse_{split}"] = float(m["mean_mse"])
+            if "touch_effect" in m and int(m["contact_windows"]) > 0:
+                out[f"val/touch_effect_{split}"] = float(m["touch_effect"])
         return out
 
 

@@ -52,3 +52,7 @@ def test_policy_learns_recorded_windows(tmp_path, dataset, head, fusion):
           f"loss {float(first['train/loss_mean']):.4f} -> {float(last['train/loss_mean']):.4f}")
     assert float(last["train/loss_mean"]) < 0.5 * float(first["train/loss_mean"])
     assert err < 0.25 * base, (err, base)
+    # the touch effect is logged for the policy that reads touch, and only for it
+    assert ("val/touch_effect_train" in last) == (fusion != "vision")
+    if fusion != "vision":
+        assert float(last["val/touch_effect_train"]) >= 0

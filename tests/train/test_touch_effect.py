@@ -1,0 +1,104 @@
+"""The open-loop touch effect: how much a policy's actions depend on its touch input.
+
+`make_open_loop_error`'s "touch_effect" is the mean |a - a_without_touch| on windows with a
+contact. Checked against what must hold whatever the implementation: an RGB-S policy at
+initialization computes the RGB network's function (its saliency weights are zero), so the effect
+is exactly 0; with nonzero saliency weights it is not; removing touch leaves all-zero saliency maps
+and the tactile vector of zero readings; vision-only reports none.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from rgbs_train_testutil import tiny_cfg, write_dataset
+
+from rgbs_jax import train as T
+from rgbs_jax.data.loader import gather_windows
+from rgbs_jax.models.fusion import FUSIONS
+from rgbs_jax.observation import window_saliency
+from rgbs_jax.policy import Policy
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return str(write_dataset(tmp_path_factory.mktemp("touch") / "demos.zarr", image_size=40,
+                             episodes=2, length=12))
+
+
+def _setup(tmp_path, dataset, fusion):
+    """(cfg, normalizer, device dataset, freshly initialised variables, 16 window ids)."""
+    cfg = tiny_cfg(tmp_path, dataset, "eval.num_inference_steps=2", fusion=fusion, image_size=40,
+                   name=f"touch_{fusion}")
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
+    variables = T.variables_of(state.ema, state.extra)
+    ids = jnp.asarray(T.open_loop_window_ids(dd, 16, 0))
+    return cfg, normalizer, dd, variables, ids
+
+
+@pytest.fixture(scope="module")
+def rgbs(tmp_path_factory, dataset):
+    return _setup(tmp_path_factory.mktemp("rgbs"), dataset, "rgbs")
+
+
+def _metrics(cfg, variables, dd, normalizer, ids):
+    fn = T.make_open_loop_error(cfg)
+    return jax.device_get(fn(variables, dd, normalizer, ids, T.mean_action(dd, normalizer),
+                             jax.random.PRNGKey(3)))
+
+
+def _with_saliency_weights(variables, seed=1):
+    """The variables with the stem's saliency input slice (input channel 3 of the 4-channel
+    conv1 kernel) set to random values."""
+    found = []
+
+    def fill(path, x):
+        name = jax.tree_util.keystr(path)
+        if "conv1" in name and name.endswith("['kernel']") and x.ndim == 4 and x.shape[2] == 4:
+            found.append(name)
+            noise = 0.5 * jax.random.normal(jax.random.PRNGKey(seed), x[:, :, 3].shape, x.dtype)
+            return x.at[:, :, 3].set(noise)
+        return x
+
+    out = jax.tree_util.tree_map_with_path(fill, variables)
+    assert found, "no 4-channel stem kernel in the RGB-S policy"
+    return out
+
+
+def test_rgbs_touch_effect_is_zero_at_init_and_not_with_saliency_weights(rgbs):
+    cfg, normalizer, dd, variables, ids = rgbs
+    m = _metrics(cfg, variables, dd, normalizer, ids)
+    assert int(m["contact_windows"]) > 0
+    assert float(m["touch_effect"]) == 0.0  # zero-init saliency channel: the RGB network's function
+    m2 = _metrics(cfg, _with_saliency_weights(variables), dd, normalizer, ids)
+    assert float(m2["touch_effect"]) > 1e-3, m2
+    assert int(m2["contact_windows"]) == int(m["contact_windows"])
+    # the open-loop error itself is that of the same (touch-using) variables
+    assert float(m2["mae"]) != float(m["mae"])
+
+
+def test_remove_touch_reads_as_no_contact(rgbs):
+    cfg, normalizer, dd, _, ids = rgbs
+    raw = gather_windows(dd, ids, normalizer)
+    assert bool(jnp.any(raw["obs"]["contact_mask"]))
+    assert float(jnp.max(window_saliency(raw["obs"], raw["camera"], cfg.saliency, cfg.data.image_size))) > 0
+    bare = T.remove_touch(raw, normalizer)
+    sal = window_saliency(bare["obs"], bare["camera"], cfg.saliency, cfg.data.image_size)
+    assert float(jnp.max(jnp.abs(sal))) == 0.0
+    expected = normalizer.normalize("tactile", jnp.zeros_like(raw["obs"]["tactile"]))
+    np.testing.assert_array_equal(np.asarray(bare["obs"]["tactile"]), np.asarray(expected))
+    # everything else is untouched
+    for k in ("rgb", "proprio", "contact_pos"):
+        np.testing.assert_array_equal(np.asarray(bare["obs"][k]), np.asarray(raw["obs"][k]))
+    np.testing.assert_array_equal(np.asarray(bare["action"]), np.asarray(raw["action"]))
+
+
+def test_which_fusions_read_touch(tmp_path, dataset):
+    assert not T.reads_touch("vision")
+    assert all(T.reads_touch(f) for f in FUSIONS if f != "vision")
+    cfg, normalizer, dd, variables, ids = _setup(tmp_path, dataset, "vision")
+    assert "touch_effect" not in _metrics(cfg, variables, dd, normalizer, ids)
+    # concat reads the tactile vector from its first step: a random init already depends on it
+    cfg, normalizer, dd, variables, ids = _setup(tmp_path, dataset, "concat")
+    assert float(_metrics(cfg, variables, dd, normalizer, ids)["touch_effect"]) > 0
