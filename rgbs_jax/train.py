@@ -276,6 +276,7 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     same windows with touch removed (`remove_touch`) give a_without_touch. Zero at
     initialization for RGB-S (its saliency weights start at zero) and for as long as the policy
     does not use its touch input.
+    It costs a second sampling pass over the same windows.
     """
     from rgbs_jax.data.loader import gather_windows
     from rgbs_jax.policy import Policy
