@@ -23,7 +23,7 @@ Sections (TOML tables), with the paper's defaults:
                dense contacts in training and by the env in evaluation)
     [data]     dataset (path; None: <runs_dir>/data/<task>_<image_size>px.zarr), num_demos,
                image_size, augment ("crop" | "shift" | "none"), crop_ratio, pad, proprio_min_range,
-               tactile_min_range, proprio_noise, val_episodes
+               tactile_min_range, proprio_noise, val_episodes, erase_prob, erase_fraction
     [optim]    optimizer ("adam" | "adamw"), lr, weight_decay, warmup_steps, schedule
                ("cosine" | "constant"), grad_clip, ema_decay, ema_power (None = the head's defaults)
     [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success"),
@@ -46,7 +46,7 @@ from typing import Any, Mapping, Sequence
 
 from envs.robot.constants import IMAGE_SIZE
 from envs.tasks import TASKS as _TASK_REGISTRY
-from envs.tasks import get_task
+from envs.tasks import OCCLUSION_FRACTION, get_task
 from envs.tasks.base import EVAL_STATE_SETS
 from rgbs_jax.data.augment import AugmentConfig, crop_size
 from rgbs_jax.saliency.config import SaliencyConfig
@@ -128,6 +128,11 @@ class DataConfig:
       val_episodes: the dataset's last episodes held out of training; the open-loop action error
         is measured on them (`train.open_loop_every`). A missing dataset is collected with
         num_demos + val_episodes episodes, so the policy still trains on num_demos.
+      erase_prob, erase_fraction: random erasing of the training RGB (`erase_images`; not the
+        paper's protocol, so off by default): each camera image of a sample, with probability
+        erase_prob, gets a black square of erase_fraction x its side at a uniform position (the
+        sample's T_o frames alike); the saliency stays. erase_fraction defaults to the
+        evaluation's occlusion size (`envs.tasks.OCCLUSION_FRACTION`, 0.36).
     """
 
     dataset: str | None = None
@@ -142,6 +147,8 @@ class DataConfig:
     crop_ratio: float = 0.95
     pad: int = 4
     collect_worlds: int = 16
+    erase_prob: float = 0.0
+    erase_fraction: float = OCCLUSION_FRACTION
 
     def __post_init__(self):
         if self.dataset is not None and not isinstance(self.dataset, str):
@@ -149,6 +156,8 @@ class DataConfig:
         if self.num_demos is not None:
             _pos_int("data.num_demos", self.num_demos)
         _pos_int("data.image_size", self.image_size, 16)
+        if self.augment is None:  # `--set data.augment=none` parses to None: the same choice
+            object.__setattr__(self, "augment", "none")
         _choice("data.augment", self.augment, ("crop", "shift", "none"))
         if not (isinstance(self.crop_ratio, (int, float)) and 0 < self.crop_ratio <= 1):
             raise _err("data.crop_ratio", self.crop_ratio, "in (0, 1]")
@@ -158,6 +167,12 @@ class DataConfig:
         _pos_float("data.proprio_noise", self.proprio_noise, allow_zero=True)
         _pos_float("data.proprio_min_range", self.proprio_min_range, allow_zero=True)
         _pos_float("data.tactile_min_range", self.tactile_min_range, allow_zero=True)
+        _pos_float("data.erase_prob", self.erase_prob, allow_zero=True)
+        if self.erase_prob > 1:
+            raise _err("data.erase_prob", self.erase_prob, "a probability in [0, 1]")
+        _pos_float("data.erase_fraction", self.erase_fraction)
+        if self.erase_fraction > 1:
+            raise _err("data.erase_fraction", self.erase_fraction, "in (0, 1]")
         if self.collect_steps is not None:
             _pos_int("data.collect_steps", self.collect_steps)
 

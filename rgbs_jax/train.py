@@ -49,6 +49,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax.config import PRESETS, TrainConfig, config_diffs, load_config, resolve_stored
+from rgbs_jax.data.augment import erase_images
 from rgbs_jax.observation import policy_obs, window_saliency
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
@@ -68,7 +69,11 @@ def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> 
     if train and cfg.data.proprio_noise > 0:  # observation noise: the targets stay clean
         noise = jax.random.normal(jax.random.fold_in(rng, 1), proprio.shape, proprio.dtype)
         proprio = proprio + cfg.data.proprio_noise * noise
-    obs = policy_obs(o["rgb"], sal, proprio, o["tactile"], augment=cfg.data.augment_config(),
+    rgb = o["rgb"]
+    if train and cfg.data.erase_prob > 0:  # random erasing of the RGB only (DataConfig)
+        rgb = erase_images(jax.random.fold_in(rng, 2), rgb, prob=cfg.data.erase_prob,
+                           fraction=cfg.data.erase_fraction, shared_axes=(1,))
+    obs = policy_obs(rgb, sal, proprio, o["tactile"], augment=cfg.data.augment_config(),
                      fusion=cfg.policy.fusion, rng=rng, train=train)
     batch = {"obs": obs, "action": raw["action"]}
     if cfg.policy.head == "act":

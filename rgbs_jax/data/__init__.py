@@ -1,7 +1,7 @@
 """Demonstration data: the dataset on disk, normalizer, in-jit loader and image augmentation.
 
 Modules: `storage` (zarr store, DatasetWriter/DatasetReader), `normalizer` (min-max to [-1, 1]),
-`loader` (DeviceDataset, sample_batch), `augment` (aligned RGB + saliency crop/shift);
+`loader` (DeviceDataset, sample_batch), `augment` (aligned RGB + saliency crop/shift, random erasing of the RGB);
 `python -m rgbs_jax.bench.data` times sampling and writing against baselines.
 Names are imported lazily so that `storage` alone (used by collection workers) does not import JAX.
 """
@@ -28,7 +28,7 @@ _EXPORTS = {
         "split_episodes",
         "estimate_footprint",
     ),
-    "augment": ("AugmentConfig", "augment_images", "crop_size"),
+    "augment": ("AugmentConfig", "augment_images", "crop_size", "erase_images"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
 __all__ = sorted(_WHERE)

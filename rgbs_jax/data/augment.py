@@ -8,6 +8,11 @@ Two kinds, both as in the literature the paper builds on:
           random offset in training; the identity at evaluation.
   "none"  the identity in both modes.
 
+Independently of these, `erase_images` is random erasing (Cutout, DeVries & Taylor 2017; Zhong et
+al. 2020) of the RGB only: with a probability per image, a black square at a uniform position. It is
+off in the paper's protocol (its occlusion masks are used only at evaluation) and is the option
+that gives a policy a reason to read its saliency channel when vision fails (bench/RESULTS.md).
+
 For every image (one camera of one sample) one offset (oy, ox) is drawn and applied to both its RGB
 (H, W, 3) and its saliency (H, W): out[i, j] = in[i + oy, j + ox]. Offsets are independent across
 all leading axes except those named in `shared_axes` (e.g. the observation-time axis, so that the
@@ -119,3 +124,54 @@ def augment_images(
     out_rgb = out_rgb.reshape((*lead, h, w, rgb.shape[-1]))
     out_sal = None if out_sal is None else out_sal.reshape((*lead, h, w))
     return out_rgb, out_sal
+
+
+def erase_images(
+    rng: jax.Array,
+    rgb: jax.Array,
+    *,
+    prob: float,
+    fraction: float,
+    shared_axes: Sequence[int] = (),
+) -> jax.Array:
+    """Random erasing: each image, with probability `prob`, gets a black square at a random place.
+
+    Args:
+      rng: PRNG key.
+      rgb: (..., H, W, 3) any dtype; erased pixels become 0 (black).
+      prob: probability in [0, 1] that an image is erased.
+      fraction: the square's side / the image's side (per axis, as the evaluation's occlusion
+        rectangles), in (0, 1]; its position is uniform over the places it fits entirely.
+      shared_axes: leading axes along which the draw is shared (e.g. (1,) for
+        (B, T_o, C, H, W, 3): the T_o frames of a sample are erased alike, so that one frame
+        cannot fill in another).
+
+    Returns:
+      rgb with the erased squares black (same shape and dtype). Saliency is never erased: the
+      point is that touch stays when vision does not.
+    """
+    if rgb.ndim < 3 or rgb.shape[-1] != 3:
+        raise ValueError(f"rgb must have shape (..., H, W, 3), got {rgb.shape}")
+    if isinstance(prob, bool) or not isinstance(prob, (int, float)) or not 0 <= prob <= 1:
+        raise ValueError(f"erase prob must be a number in [0, 1], got {prob!r}")
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
+        raise ValueError(f"erase fraction must be a number in (0, 1], got {fraction!r}")
+    lead, (H, W) = rgb.shape[:-3], rgb.shape[-3:-1]
+    bad = [a for a in shared_axes if not 0 <= a < len(lead)]
+    if bad:
+        raise ValueError(f"shared_axes must index the leading axes {lead} of rgb, got {tuple(shared_axes)}")
+    if prob == 0:
+        return rgb
+    sh, sw = max(1, round(fraction * H)), max(1, round(fraction * W))
+    draw = tuple(1 if a in shared_axes else n for a, n in enumerate(lead))
+    kon, ky, kx = jax.random.split(rng, 3)
+    on = jax.random.bernoulli(kon, prob, draw)
+    y0 = jax.random.randint(ky, draw, 0, H - sh + 1)
+    x0 = jax.random.randint(kx, draw, 0, W - sw + 1)
+    rows = jnp.arange(H)
+    cols = jnp.arange(W)
+    expand = lambda a: a[..., None, None]  # noqa: E731  (..., 1, 1) against (H, W)
+    inside = ((rows[:, None] >= expand(y0)) & (rows[:, None] < expand(y0) + sh)
+              & (cols[None, :] >= expand(x0)) & (cols[None, :] < expand(x0) + sw) & expand(on))
+    inside = jnp.broadcast_to(inside, (*lead, H, W))
+    return jnp.where(inside[..., None], jnp.zeros((), rgb.dtype), rgb)

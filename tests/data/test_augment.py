@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rgbs_jax.data.augment import AugmentConfig, augment_images, crop_size
+from rgbs_jax.data.augment import AugmentConfig, augment_images, crop_size, erase_images
 
 B, T, C, H, W = 6, 2, 2, 20, 24
 
@@ -107,3 +107,60 @@ def test_single_image_without_saliency_and_errors():
         AugmentConfig(kind="rotate")
     with pytest.raises(ValueError, match="crop_ratio"):
         AugmentConfig(crop_ratio=1.5)
+
+
+def _black_square(img):
+    """(y0, x0, h, w) of the bounding box of an image's all-black pixels, or None (NumPy)."""
+    ys, xs = np.nonzero(np.all(img == 0, axis=-1))
+    if ys.size == 0:
+        return None
+    return ys.min(), xs.min(), ys.max() - ys.min() + 1, xs.max() - xs.min() + 1
+
+
+def test_erase_images_blacks_one_square_of_the_given_size():
+    # images of values in [0.1, 1] (no black pixel of their own), (B, T_o, C, H, W, 3)
+    B, T, C, H, W = 64, 2, 2, 20, 30
+    rgb = jax.random.uniform(jax.random.key(0), (B, T, C, H, W, 3), minval=0.1, maxval=1.0)
+    out = np.asarray(erase_images(jax.random.key(1), rgb, prob=0.5, fraction=0.3, shared_axes=(1,)))
+    rgb = np.asarray(rgb)
+    sh, sw = round(0.3 * H), round(0.3 * W)
+    erased = 0
+    for b in range(B):
+        for c in range(C):
+            boxes = [_black_square(out[b, t, c]) for t in range(T)]
+            assert boxes[0] == boxes[1], "the T_o frames of a sample must be erased alike"
+            if boxes[0] is None:
+                np.testing.assert_array_equal(out[b, :, c], rgb[b, :, c])
+                continue
+            erased += 1
+            y0, x0, h, w = boxes[0]
+            assert (h, w) == (sh, sw)
+            expect = rgb[b, :, c].copy()
+            expect[:, y0:y0 + h, x0:x0 + w] = 0
+            np.testing.assert_array_equal(out[b, :, c], expect)  # only the square changed
+    # 128 camera images at p = 0.5: 64 +- 5.7 expected; 4 sigma either way
+    assert 41 <= erased <= 87, erased
+
+
+def test_erase_images_positions_cover_the_image_and_edges():
+    H = W = 10
+    rgb = jnp.ones((400, H, W, 3), jnp.uint8)
+    out = np.asarray(erase_images(jax.random.key(2), rgb, prob=1.0, fraction=0.5))
+    assert out.dtype == np.uint8
+    boxes = [_black_square(o) for o in out]
+    assert all(b is not None and b[2:] == (5, 5) for b in boxes)
+    corners = {(b[0], b[1]) for b in boxes}
+    assert corners == {(y, x) for y in range(6) for x in range(6)}  # every place a 5x5 fits
+
+
+def test_erase_images_off_and_errors():
+    rgb = jnp.ones((2, 8, 8, 3))
+    assert erase_images(jax.random.key(0), rgb, prob=0.0, fraction=0.5) is rgb
+    full = erase_images(jax.random.key(0), rgb, prob=1.0, fraction=1.0)
+    assert float(jnp.abs(full).max()) == 0.0
+    with pytest.raises(ValueError, match="prob"):
+        erase_images(jax.random.key(0), rgb, prob=1.5, fraction=0.5)
+    with pytest.raises(ValueError, match="fraction"):
+        erase_images(jax.random.key(0), rgb, prob=0.5, fraction=0.0)
+    with pytest.raises(ValueError, match="shared_axes"):
+        erase_images(jax.random.key(0), rgb, prob=0.5, fraction=0.5, shared_axes=(3,))

@@ -50,6 +50,10 @@ def test_set_overrides_and_types():
                      "eval": {"sampler": None}, "data": {"crop_ratio": 0.9}, "x": {"flag": True}}
     with pytest.raises(ValueError, match="KEY=VALUE"):
         C.parse_sets(["train.steps"])
+    # a bare `none` parses to None, which for data.augment is its choice "none"
+    cfg = C.load_config(preset="cpu", sets=["data.augment=none", "data.erase_prob=0.25"])
+    assert cfg.data.augment == "none" and cfg.data.augment_config().kind == "none"
+    assert cfg.data.erase_prob == 0.25 and cfg.data.erase_fraction == 0.36
 
 
 def test_file_layers(tmp_path):
@@ -90,6 +94,8 @@ def test_file_layers(tmp_path):
     ("policy.fusion_config.image_size=[40,40]", r"image_size"),
     ("name=a/b", r"name='a/b'"),
     ("data.proprio_noise=-0.1", r"data\.proprio_noise=-0\.1"),
+    ("data.erase_prob=1.5", r"data\.erase_prob=1\.5"),
+    ("data.erase_fraction=0", r"data\.erase_fraction=0"),
     ("data.proprio_min_range=-1", r"data\.proprio_min_range=-1"),
     ("data.tactile_min_range=nan", r"data\.tactile_min_range"),
     ("data.val_episodes=-1", r"data\.val_episodes=-1"),

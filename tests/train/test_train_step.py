@@ -103,6 +103,33 @@ def test_saliency_rendered_from_stored_contacts(tmp_path, dataset):
     assert float(jnp.max(batch["obs"]["saliency"])) > 0.5, "the synthetic contacts must be visible"
 
 
+def test_erase_blacks_training_rgb_only(tmp_path, dataset):
+    """data.erase_prob=1: every training image gets one black square of erase_fraction x side
+    (shared by the T_o frames; the crop then moves it), the saliency is the un-erased one, and the
+    evaluation batch is not erased."""
+    cfg = tiny_cfg(tmp_path, dataset, "data.erase_prob=1.0", "data.erase_fraction=0.25", 'data.augment="none"')
+    plain = tiny_cfg(tmp_path, dataset, 'data.augment="none"')
+    _, normalizer, dd = T.load_data(cfg, dataset)
+    raw = gather_windows(dd, jnp.arange(4), normalizer)
+    key = jax.random.PRNGKey(3)
+    erased = T.batch_from_windows(raw, cfg, key, train=True)["obs"]
+    clean = T.batch_from_windows(raw, plain, key, train=True)["obs"]
+    np.testing.assert_array_equal(np.asarray(erased["saliency"]), np.asarray(clean["saliency"]))
+    rgb, ref = np.asarray(erased["rgb"]), np.asarray(clean["rgb"])
+    side = round(0.25 * cfg.data.image_size)
+    changed = np.any(rgb != ref, axis=-1)  # (B, T, C, H, W)
+    assert np.all(rgb[changed] == 0), "erasing only ever writes black"
+    black = np.all(rgb == 0, axis=-1) & ~np.all(ref == 0, axis=-1)
+    for b in range(rgb.shape[0]):
+        for c in range(rgb.shape[2]):
+            np.testing.assert_array_equal(black[b, 0, c], black[b, 1, c])
+            ys, xs = np.nonzero(np.all(rgb[b, :, c] == 0, axis=(0, -1)))
+            assert ys.max() - ys.min() + 1 == side and xs.max() - xs.min() + 1 == side
+    evaluated = T.batch_from_windows(raw, cfg, key, train=False)["obs"]
+    np.testing.assert_array_equal(np.asarray(evaluated["rgb"]),
+                                  np.asarray(T.batch_from_windows(raw, plain, key, train=False)["obs"]["rgb"]))
+
+
 def _losses(run_dir):
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         return [(int(r["step"]), r["train/loss"]) for r in csv.DictReader(f)]
