@@ -102,6 +102,8 @@ class ImageEncoder(nn.Module):
       width: ResNet base width (64 = ResNet-18; smaller only for fast tests).
       dtype: computation dtype of the trunk (and saliency branch); the spatial softmax and the
         output layer compute in float32.
+      saliency_init: ``"early"`` mode's stem weights on S: ``"zero"`` (the paper's) or
+        ``"kaiming"`` (drawn like the RGB ones; ``ResNet18.extra_init``).
     """
 
     mode: str = "rgb"
@@ -113,6 +115,7 @@ class ImageEncoder(nn.Module):
     mid_stage: str = "layer1"
     width: int = 64
     dtype: Any = jnp.float32
+    saliency_init: str = "zero"
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -129,7 +132,7 @@ class ImageEncoder(nn.Module):
         if self.mode == "early":
             x = rgbs_input(rgb, saliency)
             trunk = ResNet18(in_channels=4, norm=self.norm, width=self.width, dtype=self.dtype,
-                             name="trunk")
+                             extra_init=self.saliency_init, name="trunk")
         else:
             x = normalize_rgb(rgb)
             trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, dtype=self.dtype,
@@ -167,6 +170,7 @@ class MultiCameraEncoder(nn.Module):
     mid_stage: str = "layer1"
     width: int = 64
     dtype: Any = jnp.float32
+    saliency_init: str = "zero"
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -177,7 +181,7 @@ class MultiCameraEncoder(nn.Module):
             mode=self.mode, norm=self.norm, num_keypoints=self.num_keypoints,
             feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
             temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
-            dtype=self.dtype,
+            dtype=self.dtype, saliency_init=self.saliency_init,
         )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])

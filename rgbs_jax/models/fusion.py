@@ -52,7 +52,7 @@ from envs.robot import constants as rc
 from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models import precision
 from rgbs_jax.models.encoder import MultiCameraEncoder
-from rgbs_jax.models.resnet import NORMS, STAGES
+from rgbs_jax.models.resnet import EXTRA_INITS, NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
 
 Array = jax.Array
@@ -86,6 +86,10 @@ class FusionConfig:
       clip_*: ``clip`` sizes (App. D).
       dtype: computation dtype of the ResNet trunks, "float32" or "bfloat16" (mixed precision,
         ``rgbs_jax.models.precision``); the rest of the fusion computes in float32.
+      saliency_init: the RGB-S stem's weights on the saliency channel (``rgbs``): "zero" (the
+        paper's Eq. 4, the encoder starts as the RGB one) or "kaiming" (drawn like the RGB
+        weights). From a random-init trunk the zero slice is hardly learned (bench/RESULTS.md,
+        session 15); pretrained weights are grafted with the zero slice, so they need "zero".
     """
 
     name: str = "rgbs"
@@ -114,9 +118,13 @@ class FusionConfig:
     clip_tactile_window: int = 5
     clip_tactile_hidden: int = 256
     dtype: str = "float32"
+    saliency_init: str = "zero"
 
     def __post_init__(self):
         precision.check_dtype("FusionConfig", self.dtype)
+        if self.saliency_init not in EXTRA_INITS:
+            raise ValueError(f"FusionConfig.saliency_init must be one of {list(EXTRA_INITS)}, got "
+                             f"{self.saliency_init!r}")
         if self.name not in FUSIONS:
             raise ValueError(f"FusionConfig.name must be one of {list_fusions()}, got {self.name!r}")
         if isinstance(self.image_size, list):
@@ -151,6 +159,11 @@ class FusionConfig:
             if self.resnet_width != 64:
                 raise ValueError(
                     f"FusionConfig.pretrained needs resnet_width=64, got resnet_width={self.resnet_width}"
+                )
+            if self.saliency_init != "zero":
+                raise ValueError(
+                    f"FusionConfig.pretrained={self.pretrained!r} is grafted with zero saliency stem "
+                    f"weights; it needs saliency_init='zero', got {self.saliency_init!r}"
                 )
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"FusionConfig.temperature must be > 0, got {self.temperature!r}")
@@ -216,6 +229,7 @@ def _encoder(config: FusionConfig, mode: str, name: str) -> MultiCameraEncoder:
         mid_stage=config.mid_stage,
         width=config.resnet_width,
         dtype=precision.array_dtype(config.dtype),
+        saliency_init=config.saliency_init,
         name=name,
     )
 

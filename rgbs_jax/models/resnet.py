@@ -24,6 +24,7 @@ initialization the 4-channel network computes the RGB network's function for any
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Mapping
 
@@ -75,8 +76,13 @@ def _norm(kind: str, features: int, name: str, dtype=jnp.float32) -> nn.Module:
     raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
 
 
-def _stem_init(key: Array, shape, dtype=jnp.float32) -> Array:
-    """Stem kernel init: torchvision-style on the RGB slice, exactly zero on channels >= 3.
+EXTRA_INITS = ("zero", "kaiming")
+
+
+def _stem_init(key: Array, shape, dtype=jnp.float32, extra_init: str = "zero") -> Array:
+    """Stem kernel init: torchvision-style on the RGB slice; channels >= 3 exactly zero
+    (``extra_init="zero"``, the paper's) or drawn like the RGB slice from another key
+    (``"kaiming"``).
 
     The RGB slice is drawn exactly as a 3-channel stem's would be (fan_out does not depend on the
     input channels), so a 4-channel and a 3-channel trunk initialized with the same key share it.
@@ -84,7 +90,10 @@ def _stem_init(key: Array, shape, dtype=jnp.float32) -> Array:
     if shape[2] <= 3:
         return _conv_init(key, shape, dtype)
     rgb = _conv_init(key, tuple(shape[:2]) + (3,) + tuple(shape[3:]), dtype)
-    return zero_init_stem(rgb, shape[2] - 3)
+    if extra_init == "zero":
+        return zero_init_stem(rgb, shape[2] - 3)
+    extra = _conv_init(jax.random.fold_in(key, 1), tuple(shape[:2]) + (shape[2] - 3,) + tuple(shape[3:]), dtype)
+    return jnp.concatenate([rgb, extra], axis=2)
 
 
 def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init,
@@ -128,6 +137,8 @@ class ResNet18(nn.Module):
     Attributes:
       in_channels: input channels of the stem (3 for RGB, 4 for RGB-S with order [R, G, B, S]);
         channels beyond the first 3 start with exactly zero stem weights (:func:`zero_init_stem`).
+      extra_init: ``"zero"`` (the paper's, above) or ``"kaiming"``: the channels beyond the first 3
+        start like the RGB ones (torchvision's init, another key), so the trunk reads them from step 0.
       norm: ``"batch"`` (frozen statistics) or ``"group"``.
       width: base width (64 is ResNet-18; smaller values exist for fast tests only).
       dtype: computation dtype of the convolutions and norms (`rgbs_jax.models.precision`); the
@@ -138,6 +149,7 @@ class ResNet18(nn.Module):
     norm: str = "batch"
     width: int = 64
     dtype: Any = jnp.float32
+    extra_init: str = "zero"
 
     @nn.compact
     def __call__(
@@ -179,7 +191,10 @@ class ResNet18(nn.Module):
             return h
 
         w, dt = self.width, self.dtype
-        h = _conv(w, 7, 2, 3, "conv1", init=_stem_init, dtype=dt)(x)
+        if self.extra_init not in EXTRA_INITS:
+            raise ValueError(f"extra_init must be one of {EXTRA_INITS}, got {self.extra_init!r}")
+        init = functools.partial(_stem_init, extra_init=self.extra_init)
+        h = _conv(w, 7, 2, 3, "conv1", init=init, dtype=dt)(x)
         h = nn.relu(_norm(self.norm, w, "bn1", dt)(h))
         # torchvision: MaxPool2d(3, stride=2, padding=1); flax pads max_pool with -inf.
         h = nn.max_pool(h, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))

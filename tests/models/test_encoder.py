@@ -289,3 +289,69 @@ def test_encoder_bad_inputs():
         ResNet18().init(KEY, jnp.zeros((1, 32, 32, 3)), stop_at="layer5")
     with pytest.raises(ValueError, match="norm"):
         ResNet18(norm="layer").init(KEY, jnp.zeros((1, 32, 32, 3)))
+
+
+def test_kaiming_saliency_init_draws_the_slice_like_the_rgb_one():
+    rgb, s = _images(KEY)
+    enc = ImageEncoder(mode="early", width=16, norm="group", saliency_init="kaiming")
+    v = enc.init(KEY, rgb, s)
+    k = np.asarray(v["params"]["trunk"]["conv1"]["kernel"])  # (7, 7, 4, 16)
+    k_rgb = np.asarray(ImageEncoder(mode="rgb", width=16, norm="group").init(KEY, rgb)["params"]["trunk"]["conv1"]["kernel"])
+    np.testing.assert_array_equal(k[:, :, :3], k_rgb)  # the RGB slice is the RGB trunk's
+    # torchvision's kaiming_normal_(fan_out, relu): std sqrt(2 / (7 * 7 * 16))
+    assert np.std(k[:, :, 3]) == pytest.approx(np.sqrt(2 / (7 * 7 * 16)), rel=0.1)
+    s2 = jax.random.uniform(jax.random.PRNGKey(4), s.shape)
+    apply = jax.jit(enc.apply)
+    assert not np.allclose(apply(v, rgb, s), apply(v, rgb, s2), atol=1e-4)  # reads S from step 0
+    with pytest.raises(ValueError, match="extra_init"):
+        ImageEncoder(mode="early", width=16, saliency_init="he").init(KEY, rgb, s)
+
+
+def test_rgbs_encoder_learns_where_a_saliency_blob_is():
+    """Learning, not shapes: the target is the (u, v) of a Gaussian blob in S, which the (black)
+    RGB does not show, so the mean prediction's MSE is the variance of U(-1, 1), 1/3. The CPU
+    preset's encoder (width-16 GroupNorm trunk, 8 keypoints) with the kaiming-initialized
+    saliency slice gets below a tenth of that within 250 Adam steps (session 15: 0.0013 at step
+    200; with the zero slice it stayed at 0.34 for 1500 steps,
+    bench/raw/2026-12-17-cpu-session15/saliency_learnability.py)."""
+    import flax.linen as nn
+
+    size, batch = 45, 32
+
+    class Probe(nn.Module):
+        @nn.compact
+        def __call__(self, rgb, sal):
+            f = ImageEncoder(mode="early", norm="group", width=16, num_keypoints=8, feature_dim=16,
+                             saliency_init="kaiming")(rgb, sal)
+            return nn.Dense(2)(f)
+
+    grid = jnp.arange(size, dtype=jnp.float32)
+
+    def sample(k):
+        uv = jax.random.uniform(k, (batch, 2), minval=0.0, maxval=size - 1.0)
+        d2 = (grid[None, None, :] - uv[:, 0, None, None]) ** 2 + (grid[None, :, None] - uv[:, 1, None, None]) ** 2
+        return jnp.zeros((batch, size, size, 3)), jnp.exp(-d2 / (2 * 3.0 ** 2)), uv / (size - 1) * 2 - 1
+
+    model = Probe()
+    rgb, sal, _ = sample(KEY)
+    params = model.init(KEY, rgb, sal)["params"]
+    tx = optax.adam(1e-3)
+
+    def loss_fn(p, k):
+        rgb, sal, uv = sample(k)
+        return jnp.mean((model.apply({"params": p}, rgb, sal) - uv) ** 2)
+
+    @jax.jit
+    def train(p):
+        def body(carry, i):
+            p, o = carry
+            loss, g = jax.value_and_grad(loss_fn)(p, jax.random.fold_in(KEY, i))
+            u, o = tx.update(g, o, p)
+            return (optax.apply_updates(p, u), o), loss
+        (p, _), losses = jax.lax.scan(body, (p, tx.init(p)), jnp.arange(250))
+        return p, losses
+
+    params, losses = train(params)
+    test = float(np.mean([loss_fn(params, jax.random.PRNGKey(10 ** 6 + j)) for j in range(4)]))
+    print(f"\nblob localisation MSE {test:.4f} (mean prediction 0.333; first steps {float(losses[:10].mean()):.3f})")
+    assert test < 1 / 30
