@@ -32,10 +32,11 @@ from rgbs_jax.models.encoder import ImageEncoder
 
 class Probe(nn.Module):
     mode: str
+    norm: str = "group"
 
     @nn.compact
     def __call__(self, rgb, sal):
-        enc = ImageEncoder(mode=self.mode, norm="group", width=16, num_keypoints=8, feature_dim=16)
+        enc = ImageEncoder(mode=self.mode, norm=self.norm, width=16, num_keypoints=8, feature_dim=16)
         f = enc(rgb, sal) if self.mode != "rgb" else enc(rgb)
         return nn.Dense(2)(f)
 
@@ -54,8 +55,9 @@ def main():
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--json", default=None)
     ap.add_argument("--cases", nargs="*", default=None,
-                    help="mode:amp:sigma[:init[:rgb]] with init 'zero' (the paper's) or 'he' (the "
-                         "saliency slice drawn like the RGB ones) and rgb 'frames' or 'black'")
+                    help="mode:amp:sigma[:init[:rgb[:norm]]] with init 'zero' (the paper's) or 'he' (the "
+                         "saliency slice drawn like the RGB ones), rgb 'frames' or 'black' and norm "
+                         "'group' (the CPU preset's) or 'batch' (frozen statistics, the pretrained path)")
     ap.add_argument("--lr", type=float, default=1e-3)
     args = ap.parse_args()
     ds = load_dataset(args.dataset)
@@ -70,11 +72,13 @@ def main():
         mode, amp, sigma = case[0], float(case[1]), float(case[2])
         init = case[3] if len(case) > 3 else "zero"
         rgb_kind = case[4] if len(case) > 4 else "frames"
+        norm = case[5] if len(case) > 5 else "group"
         imgs = frames if rgb_kind == "frames" else jnp.zeros_like(frames)
-        model = Probe(mode)
+        model = Probe(mode, norm)
         key = jax.random.PRNGKey(0)
         sal0, _ = blobs(key, 2, size, amp, sigma)
-        params = model.init(key, imgs[:2], sal0)["params"]
+        variables = model.init(key, imgs[:2], sal0)
+        params, extra = variables["params"], {k: v for k, v in variables.items() if k != "params"}
         if init == "he" and mode == "early":  # the saliency slice drawn like the RGB slices
             k = params["ImageEncoder_0"]["trunk"]["conv1"]["kernel"]
             rgb_std = jnp.std(k[:, :, :3])
@@ -90,7 +94,7 @@ def main():
             return imgs[idx], sal, uv
 
         def loss_fn(p, rgb, sal, uv):
-            return jnp.mean((model.apply({"params": p}, rgb, sal) - uv) ** 2)
+            return jnp.mean((model.apply({"params": p, **extra}, rgb, sal) - uv) ** 2)
 
         @jax.jit
         def step(p, o, k):
@@ -107,7 +111,7 @@ def main():
                 curve.append((i + 1, float(loss)))
         test = [loss_fn(params, *batch(jax.random.PRNGKey(10 ** 6 + j))) for j in range(8)]
         w = params["ImageEncoder_0"]["trunk"]["conv1"]["kernel"]
-        row = dict(mode=mode, amp=amp, sigma=sigma, init=init, rgb=rgb_kind, lr=args.lr, steps=args.steps, test_mse=float(np.mean(test)), mean_baseline=1 / 3,
+        row = dict(mode=mode, amp=amp, sigma=sigma, init=init, rgb=rgb_kind, norm=norm, lr=args.lr, steps=args.steps, test_mse=float(np.mean(test)), mean_baseline=1 / 3,
                    curve=curve, seconds=round(time.time() - t0, 1),
                    stem_abs_w_rgb=float(jnp.abs(w[:, :, :3]).mean()),
                    stem_abs_w_sal=float(jnp.abs(w[:, :, 3]).mean()) if w.shape[2] == 4 else None)
