@@ -10,8 +10,9 @@ Two kinds, both as in the literature the paper builds on:
 
 Independently of these, `erase_images` is random erasing (Cutout, DeVries & Taylor 2017; Zhong et
 al. 2020) of the RGB only: with a probability per image, a black square at a uniform position. It is
-off in the paper's protocol (its occlusion masks are used only at evaluation) and is the option
-that gives a policy a reason to read its saliency channel when vision fails (bench/RESULTS.md).
+off in the paper's protocol (its occlusion masks are used only at evaluation). It was meant to
+give a policy a reason to read its saliency channel when vision fails; on the CPU preset it did
+not (bench/RESULTS.md, session 15).
 
 For every image (one camera of one sample) one offset (oy, ox) is drawn and applied to both its RGB
 (H, W, 3) and its saliency (H, W): out[i, j] = in[i + oy, j + ox]. Offsets are independent across

@@ -181,6 +181,8 @@ def test_trainable_mask_freezes_clip_encoders_only():
         (dict(mid_stage="layer4"), "mid_stage"),
         (dict(attn_dim=130), "attn_dim"),
         (dict(attn_dropout=1.0), "attn_dropout"),
+        (dict(saliency_init="he"), "saliency_init"),
+        (dict(pretrained="x.npz", saliency_init="kaiming"), "pretrained"),
     ],
 )
 def test_config_refuses_bad_values(kwargs, field):
