@@ -12,7 +12,7 @@ import pytest
 
 from rgbs_jax import policy as P
 from rgbs_jax.models import heads
-from rgbs_jax.models.fusion import FusionConfig, example_obs
+from rgbs_jax.models.fusion import example_obs
 
 
 class StandInFusion(nn.Module):

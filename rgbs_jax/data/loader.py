@@ -22,7 +22,7 @@ per epoch; over 120K steps the difference is immaterial, and this keeps the step
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp

@@ -17,7 +17,6 @@ import dataclasses
 
 import flax.linen as nn
 import jax
-import jax.numpy as jnp
 
 from envs.robot import constants as rc
 from rgbs_jax.models import head_base as base

@@ -60,7 +60,6 @@ def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_siz
 def make_checkpoint(cfg, dataset, step: int = 1, seed: int = 0):
     """A run directory with one checkpoint of freshly initialised weights (PRNGKey(seed); no
     training step compiled): config.json, normalizer.json and checkpoints/<step>/."""
-    import json
     import os
 
     import jax

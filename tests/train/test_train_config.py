@@ -133,7 +133,6 @@ def test_presets_hold_out_an_episode_and_measure_open_loop():
 def test_config_written_before_new_fields_still_resumes():
     """A run's stored config from before the networks' dtype fields (or conv1d, sampler_unroll)
     existed compares equal to today's resolution of the same experiment (config.resolve_stored)."""
-    from rgbs_jax import train as T
     cfg = C.load_config("gpu")
     old = cfg.to_dict()
     old["policy"].pop("dtype")
