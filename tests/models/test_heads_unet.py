@@ -1,6 +1,5 @@
 """The DP U-Net: parameter count vs the PyTorch reference's layer shapes, block outputs vs NumPy."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
