@@ -401,8 +401,11 @@ def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (),
 
 def results_dir(out: str, preset: str) -> str:
     """Where a preset's tables go: `out` for the GPU protocol (the committed tables), else
-    `out/<preset>/` (a CPU smoke run never overwrites them)."""
-    return out if preset == "gpu" else os.path.join(out, preset)
+    `out/<preset>/` (a CPU smoke run never overwrites them), unless `out` already is that
+    folder (`--out results/cpu` writes results/cpu/, not results/cpu/cpu/)."""
+    if preset == "gpu" or os.path.basename(os.path.normpath(out)) == preset:
+        return out
+    return os.path.join(out, preset)
 
 
 def _pct(x) -> str:
@@ -496,6 +499,21 @@ def _read_provenance(run_dir: str) -> dict:
         return {}
 
 
+def _wrap_text(draw, text: str, width: float) -> list[str]:
+    """`text` broken at spaces into lines no wider than `width` pixels in `draw`'s font (a word
+    wider than that is cut to fit)."""
+    lines, cur = [], ""
+    for word in text.split():
+        trial = f"{cur} {word}" if cur else word
+        if cur and draw.textlength(trial) > width:
+            lines.append(cur)
+            trial = word
+        while draw.textlength(trial) > width and len(trial) > 1:
+            trial = trial[:-1]
+        cur = trial
+    return lines + [cur] if cur else lines
+
+
 def grouped_bars_png(path: str, results: list[CellResult], title: str,
                      conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
     """Grouped bars (one group per cell, one bar per condition) with interval whiskers (t over
@@ -503,11 +521,12 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
     are labelled so."""
     from PIL import Image, ImageDraw
     n = len(results)
-    gw, top, bottom, left = 74, 40, 70, 44
-    W, H = left + n * gw + 20, 330
+    gw, top, bottom, left = 74, 40, 84, 44
+    W, H = left + n * gw + 20, 344
     img = Image.new("RGB", (W, H), "white")
     d = ImageDraw.Draw(img)
-    d.text((left, 10), title[:110], fill="black")
+    for k, line in enumerate(_wrap_text(d, title, W - left - 10)[:2]):
+        d.text((left, 4 + 12 * k), line, fill="black")
     y0, y1 = H - bottom, top
 
     def y(v):
@@ -537,10 +556,12 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
             if _paper(r.cell, c) is not None:
                 yp = y(_paper(r.cell, c) / 100)
                 d.line([(xa - 1, yp), (xa + bw - 2, yp)], fill="black", width=3)
-        label = r.cell.label if r.cell.table != "table1" else f"{r.cell.label}"
-        d.text((x0, y0 + 6), label[:12], fill="black")
+        lines = _wrap_text(d, r.cell.label, gw - 6)[:3]
+        for k, line in enumerate(lines):
+            d.text((x0, y0 + 4 + 11 * k), line, fill="black")
         if r.cell.table == "table1":
-            d.text((x0, y0 + 20), f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task[:9]}", fill=(80, 80, 80))
+            d.text((x0, y0 + 4 + 11 * len(lines)), f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}"[:14],
+                   fill=(80, 80, 80))
     lx = left
     for c in conditions:
         d.rectangle([lx, H - 22, lx + 10, H - 12], fill=colors.get(c, (120, 120, 120)))
@@ -595,7 +616,8 @@ def main(argv=None) -> int:
                    help="override a field of every cell's config (e.g. eval.episodes=20)")
     p.add_argument("--runs-dir", help="where the runs go (default: the config's, runs/)")
     p.add_argument("--out", default="results",
-                   help="where the tables go (default results/; presets other than gpu in results/<preset>/); "
+                   help="where the tables go (default results/; presets other than gpu in <out>/<preset>/ unless "
+                   "<out> already ends in <preset>); "
                    "finished runs are also looked for in <out>/runs/ (imported ones)")
     p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
     p.add_argument("--no-progress", action="store_true")

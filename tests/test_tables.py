@@ -70,7 +70,7 @@ def test_report_from_runs_on_disk(tmp_path, capsys):
     rec = json.loads((out / "cpu" / "table1" / files[0]).read_text())
     assert rec["seed"] == 0 and rec["cell"]["fusion"] == "rgbs" and len(rec["results"]["episodes"]) == 16
     assert rec["config"]["name"] == f"{cfg_rgbs.name}_seed0"
-    assert Image.open(out / "cpu" / "table1.png").size[1] == 330
+    assert Image.open(out / "cpu" / "table1.png").size[1] == 344
     assert json.loads((out / "cpu" / "table1" / files[2]).read_text())["run_dir"] == str(
         out / "runs" / f"{cfg_rgbs.name}_seed2")
 
@@ -223,3 +223,13 @@ def test_table_job_end_to_end(tmp_path, capsys):
         np.testing.assert_allclose(losses("runs_loop", seed), losses("runs", seed), rtol=2e-4)
         res = json.loads((tmp_path / "runs_loop" / f"pick_place_dp_vision_cpu_seed{seed}" / "eval" / "results.json").read_text())
         assert res["step"] == 2 and len(res["episodes"]) == 2
+
+
+def test_results_dir_keeps_presets_apart_without_nesting_twice():
+    """The GPU protocol's tables go to --out itself, another preset's to <out>/<preset>/, and an
+    --out that already names the preset's folder is used as it is (not results/cpu/cpu/)."""
+    assert TB.results_dir("results", "gpu") == "results"
+    assert TB.results_dir("results", "cpu") == os.path.join("results", "cpu")
+    assert TB.results_dir("results/cpu", "cpu") == "results/cpu"
+    assert TB.results_dir("results/cpu/", "cpu") == "results/cpu/"
+    assert TB.results_dir("cpu_results", "cpu") == os.path.join("cpu_results", "cpu")
