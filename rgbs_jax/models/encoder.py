@@ -34,6 +34,9 @@ Array = jax.Array
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 MODES = ("rgb", "early", "mid")
+# What follows the output Linear of an image encoder: "relu" (paper Sec. 3.3, LeRobot) or "none"
+# (robomimic's VisualCore).
+FEATURE_ACTIVATIONS = ("relu", "none")
 
 
 def normalize_rgb(rgb: Array) -> Array:
@@ -104,6 +107,9 @@ class ImageEncoder(nn.Module):
         output layer compute in float32.
       saliency_init: ``"early"`` mode's stem weights on S: ``"zero"`` (the paper's) or
         ``"kaiming"`` (drawn like the RGB ones; ``ResNet18.extra_init``).
+      feature_activation: after the output Linear, ``"relu"`` (the paper's Sec. 3.3 and
+        LeRobot's DiffusionRgbEncoder) or ``"none"`` (robomimic's VisualCore: the projection
+        alone, so no output unit can die; see :data:`FEATURE_ACTIVATIONS`).
     """
 
     mode: str = "rgb"
@@ -116,9 +122,13 @@ class ImageEncoder(nn.Module):
     width: int = 64
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
+    feature_activation: str = "relu"
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
+        if self.feature_activation not in FEATURE_ACTIVATIONS:
+            raise ValueError(f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got "
+                             f"{self.feature_activation!r}")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if rgb.ndim != 4 or rgb.shape[-1] != 3:
@@ -148,7 +158,8 @@ class ImageEncoder(nn.Module):
         kp = SpatialSoftmax(
             self.num_keypoints, self.temperature, self.learnable_temperature, name="spatial_softmax"
         )(h)
-        return nn.relu(nn.Dense(self.feature_dim, name="out")(kp))
+        f = nn.Dense(self.feature_dim, name="out")(kp)
+        return nn.relu(f) if self.feature_activation == "relu" else f
 
 
 class MultiCameraEncoder(nn.Module):
@@ -171,6 +182,7 @@ class MultiCameraEncoder(nn.Module):
     width: int = 64
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
+    feature_activation: str = "relu"
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -182,6 +194,7 @@ class MultiCameraEncoder(nn.Module):
             feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
             temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
             dtype=self.dtype, saliency_init=self.saliency_init,
+            feature_activation=self.feature_activation,
         )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])

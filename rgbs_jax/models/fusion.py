@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from envs.robot import constants as rc
 from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models import precision
-from rgbs_jax.models.encoder import MultiCameraEncoder
+from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, MultiCameraEncoder
 from rgbs_jax.models.resnet import EXTRA_INITS, NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
 
@@ -90,6 +90,9 @@ class FusionConfig:
         paper's Eq. 4, the encoder starts as the RGB one) or "kaiming" (drawn like the RGB
         weights). From a random-init trunk the zero slice is hardly learned (bench/RESULTS.md,
         session 15); pretrained weights are grafted with the zero slice, so they need "zero".
+      feature_activation: after each image encoder's output Linear: "relu" (the paper's Sec.
+        3.3, LeRobot's) or "none" (robomimic's; no output unit can die: with "relu" most of the
+        CPU preset's 16 units end up dead, bench/RESULTS.md session 16).
     """
 
     name: str = "rgbs"
@@ -119,9 +122,15 @@ class FusionConfig:
     clip_tactile_hidden: int = 256
     dtype: str = "float32"
     saliency_init: str = "zero"
+    feature_activation: str = "relu"
 
     def __post_init__(self):
         precision.check_dtype("FusionConfig", self.dtype)
+        if self.feature_activation is None:  # `--set ...feature_activation=none` parses to None
+            object.__setattr__(self, "feature_activation", "none")
+        if self.feature_activation not in FEATURE_ACTIVATIONS:
+            raise ValueError(f"FusionConfig.feature_activation must be one of {list(FEATURE_ACTIVATIONS)}, "
+                             f"got {self.feature_activation!r}")
         if self.saliency_init not in EXTRA_INITS:
             raise ValueError(f"FusionConfig.saliency_init must be one of {list(EXTRA_INITS)}, got "
                              f"{self.saliency_init!r}")
@@ -230,6 +239,7 @@ def _encoder(config: FusionConfig, mode: str, name: str) -> MultiCameraEncoder:
         width=config.resnet_width,
         dtype=precision.array_dtype(config.dtype),
         saliency_init=config.saliency_init,
+        feature_activation=config.feature_activation,
         name=name,
     )
 

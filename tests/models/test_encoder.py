@@ -277,6 +277,26 @@ def test_multi_camera_shared_and_separate():
         MultiCameraEncoder(num_cameras=3, width=16).init(KEY, rgb)
 
 
+def test_feature_activation_none_is_the_linear_projection_before_the_relu():
+    """feature_activation="none" (robomimic's VisualCore) returns the output Linear itself, the
+    same numbers that "relu" (the paper's, LeRobot's) clips at zero, with the same parameters;
+    so it has negative features, which a dead ReLU unit never passes on."""
+    rgb, s = _images(KEY)
+    relu = ImageEncoder(mode="early", width=16, feature_dim=8, num_keypoints=4)
+    linear = ImageEncoder(mode="early", width=16, feature_dim=8, num_keypoints=4,
+                          feature_activation="none")
+    v = relu.init(KEY, rgb, s)
+    assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(linear.init(KEY, rgb, s))
+    f_relu, f_lin = np.asarray(relu.apply(v, rgb, s)), np.asarray(linear.apply(v, rgb, s))
+    np.testing.assert_array_equal(f_relu, np.maximum(f_lin, 0.0))
+    assert (f_lin < 0).any() and (f_relu >= 0).all()
+    mc = MultiCameraEncoder(num_cameras=2, width=16, feature_dim=8, feature_activation="none")
+    rgb2 = jnp.stack([rgb, rgb], axis=1)
+    assert (np.asarray(mc.apply(mc.init(KEY, rgb2), rgb2)) < 0).any()
+    with pytest.raises(ValueError, match="feature_activation"):
+        ImageEncoder(feature_activation="gelu").init(KEY, rgb)
+
+
 def test_encoder_bad_inputs():
     rgb, s = _images(KEY)
     with pytest.raises(ValueError, match="saliency"):

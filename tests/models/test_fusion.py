@@ -183,6 +183,7 @@ def test_trainable_mask_freezes_clip_encoders_only():
         (dict(attn_dropout=1.0), "attn_dropout"),
         (dict(saliency_init="he"), "saliency_init"),
         (dict(pretrained="x.npz", saliency_init="kaiming"), "pretrained"),
+        (dict(feature_activation="gelu"), "feature_activation"),
     ],
 )
 def test_config_refuses_bad_values(kwargs, field):
