@@ -2,7 +2,8 @@
 `ImageEncoder.out`) are alive in a trained policy: positive for at least one of the run's
 training windows (every 8th window, both cameras, every observed frame). A unit that is dead
 outputs 0 for every image, so the head receives no visual (and for RGB-S no touch) information
-through it. Also how much the encoder output changes when the RGB or the saliency is zeroed.
+through it. (With feature_activation "none" there is no ReLU: "alive" then only counts units
+that are positive somewhere, and the changes are of the Linear's output itself.) Also how much the encoder output changes when the RGB or the saliency is zeroed.
 
     PYTHONPATH=. python bench/raw/2026-12-17-cpu-session16/dead_features.py RUN_DIR...
 """
@@ -38,7 +39,10 @@ def main(run_dirs):
             return leaves[0] if leaves else None
 
         z = pre_relu(obs)
-        rec = {"run": run, "fusion": cfg.policy.fusion, "seed": cfg.train.seed, "step": loaded.step}
+        act = cfg.policy.fusion_config.get("feature_activation", "relu")
+        out_of = (lambda a: np.maximum(a, 0)) if act == "relu" else (lambda a: a)
+        rec = {"run": run, "fusion": cfg.policy.fusion, "seed": cfg.train.seed, "step": loaded.step,
+               "feature_activation": act}
         if z is None:
             rec["note"] = "no visual encoder output layer found"
         else:
@@ -51,7 +55,7 @@ def main(run_dirs):
                     o2[key] = jnp.zeros_like(o2[key])
                     z2 = pre_relu(o2)
                     rec[f"encoder_change_without_{key}"] = float(
-                        np.abs(np.maximum(z, 0) - np.maximum(z2, 0)).mean())
+                        np.abs(out_of(z) - out_of(z2)).mean())
         print(json.dumps(rec), flush=True)
 
 
