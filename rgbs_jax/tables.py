@@ -560,8 +560,9 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
         for k, line in enumerate(lines):
             d.text((x0, y0 + 4 + 11 * k), line, fill="black")
         if r.cell.table == "table1":
-            d.text((x0, y0 + 4 + 11 * len(lines)), f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}"[:14],
-                   fill=(80, 80, 80))
+            sub = _wrap_text(d, f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}", gw - 6)[:2]
+            for k, line in enumerate(sub):
+                d.text((x0, y0 + 4 + 11 * (len(lines) + k)), line, fill=(80, 80, 80))
     lx = left
     for c in conditions:
         d.rectangle([lx, H - 22, lx + 10, H - 12], fill=colors.get(c, (120, 120, 120)))

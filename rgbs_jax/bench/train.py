@@ -206,7 +206,7 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
         return m["train/loss"]
 
     single = _time(run_one, steps)
-    holder = None   # the single-run state is not needed past here
+    del holder
     rows = []
     for k in ks:
         state, tx = T.seed_states(cfg, policy, dd, normalizer, range(k))
