@@ -98,6 +98,10 @@ CURVE_PANELS = (
     ("touch effect on actions (mean |a - a without touch|, windows with contact)", [
         ("val/touch_effect_train", "training windows", (40, 80, 200)),
         ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30))], False),
+    ("visual encoder output units alive (positive for some window's image)", [
+        ("val/encoder_alive_units_train", "training windows", (40, 80, 200)),
+        ("val/encoder_alive_units_heldout", "held-out episodes", (220, 120, 30)),
+        ("val/encoder_units", "all units", (150, 150, 150))], False),
     ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
                              ("eval/success_occluded", "occluded", (200, 60, 60)),
                              ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40))], False),

@@ -282,7 +282,13 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     initialization for RGB-S (its saliency weights start at zero) and for as long as the policy
     does not use its touch input.
     It costs a second sampling pass over the same windows.
+
+    For a fusion with an image encoder (all but ``clip``) also "alive_units" of "units": the
+    visual encoders' output units that are positive for at least one of the windows' images
+    (`fusion.alive_units`). A ReLU unit at 0 for every image is dead and stays so (no gradient);
+    a policy with none left is blind, and its touch effect through RGB-S is exactly 0.
     """
+    from rgbs_jax.models.fusion import alive_units, image_encoder_features
     from rgbs_jax.data.loader import gather_windows
     from rgbs_jax.policy import Policy
     sampling = Policy(cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps))
@@ -295,6 +301,9 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
         err, base = pred - batch["action"], mean - batch["action"]
         out = {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
                "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
+        alive, units = alive_units(image_encoder_features(sampling.fusion, variables["fusion"], batch["obs"]))
+        if units:
+            out["alive_units"], out["units"] = alive, jnp.asarray(units)
         if touch:
             bare = batch_from_windows(remove_touch(raw, normalizer), cfg, rng, train=False)
             effect = jnp.mean(jnp.abs(pred - sampling.predict_full_chunk(variables, bare["obs"], rng)),
@@ -773,7 +782,8 @@ class OpenLoop:
     (`make_open_loop_error`), built and compiled once per run; calling it returns the `val/*`
     metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)
     and, for a policy that reads touch, touch_effect_... (on windows with a contact; left out
-    when the split has none)."""
+    when the split has none); encoder_alive_units_... of encoder_units for a fusion with an image
+    encoder."""
 
     def __init__(self, cfg: TrainConfig, dd, heldout, normalizer, mesh: Mesh):
         self.fn = make_open_loop_error(cfg)
@@ -793,17 +803,22 @@ class OpenLoop:
             out[f"val/open_loop_mse_{split}"] = float(m["mse"])
             out[f"val/mean_action_mae_{split}"] = float(m["mean_mae"])
             out[f"val/mean_action_mse_{split}"] = float(m["mean_mse"])
+            if "alive_units" in m:
+                out[f"val/encoder_alive_units_{split}"] = float(m["alive_units"])
+                out["val/encoder_units"] = float(m["units"])
             if "touch_effect" in m and int(m["contact_windows"]) > 0:
                 out[f"val/touch_effect_{split}"] = float(m["touch_effect"])
         return out
 
 
 def _open_loop_postfix(ol: dict) -> dict:
-    """Progress-bar fields: open-loop MAE / mean-action MAE per split."""
+    """Progress-bar fields: open-loop MAE / mean-action MAE per split, live encoder units."""
     out = {}
     for split, short in (("train", "ol"), ("heldout", "ol_val")):
         if f"val/open_loop_mae_{split}" in ol:
             out[short] = f"{ol[f'val/open_loop_mae_{split}']:.3f}/{ol[f'val/mean_action_mae_{split}']:.3f}"
+    if "val/encoder_alive_units_train" in ol:
+        out["alive"] = f"{ol['val/encoder_alive_units_train']:.0f}/{ol['val/encoder_units']:.0f}"
     return out
 
 

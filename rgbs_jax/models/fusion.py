@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from envs.robot import constants as rc
 from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models import precision
-from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, MultiCameraEncoder
+from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, ImageEncoder, MultiCameraEncoder
 from rgbs_jax.models.resnet import EXTRA_INITS, NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
 
@@ -528,6 +528,29 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     variables, n = graft_resnet18(variables, trunk)
     log.info("loaded ImageNet ResNet-18 weights from %s into %d trunk(s)", config.pretrained, n)
     return variables
+
+
+def image_encoder_features(fusion: nn.Module, variables, obs: Mapping[str, Array]) -> list[Array]:
+    """The output features of every :class:`ImageEncoder` inside ``fusion`` on ``obs``: one
+    ``(N, feature_dim)`` array per encoder instance (N = B * T_o * cameras for a shared encoder,
+    B * T_o per camera otherwise), in the order Flax stores them; empty for a fusion without
+    one (``clip``). With ``feature_activation="relu"`` these are the ReLU's outputs, so a unit
+    that is 0 on every sample is dead: its pre-activation is negative everywhere and it gets no
+    gradient, so it stays dead."""
+    _, inter = fusion.apply(
+        variables, obs, train=False,
+        capture_intermediates=lambda m, method: isinstance(m, ImageEncoder) and method == "__call__")
+    return [x for x in jax.tree_util.tree_leaves(inter.get("intermediates", {}))]
+
+
+def alive_units(features: list[Array]) -> tuple[Array, int]:
+    """(units positive for at least one sample, all units) over ``image_encoder_features``'
+    encoders: the visual encoder's live output units (a ReLU unit that is 0 for every input is
+    dead)."""
+    if not features:
+        return jnp.zeros((), jnp.int32), 0
+    alive = sum(jnp.sum(jnp.any(f > 0, axis=0)) for f in features)
+    return alive.astype(jnp.int32), sum(int(f.shape[-1]) for f in features)
 
 
 def trainable_mask(config: FusionConfig, params: Mapping[str, Any]) -> Any:

@@ -102,3 +102,41 @@ def test_which_fusions_read_touch(tmp_path, dataset):
     # concat reads the tactile vector from its first step: a random init already depends on it
     cfg, normalizer, dd, variables, ids = _setup(tmp_path, dataset, "concat")
     assert float(_metrics(cfg, variables, dd, normalizer, ids)["touch_effect"]) > 0
+
+
+def _with_out_bias(variables, value, units):
+    """The variables with the bias of the visual encoder's output Linear (`ImageEncoder.out`) set to
+    `value` for the first `units` units."""
+    found = []
+
+    def fill(path, x):
+        name = jax.tree_util.keystr(path)
+        if "visual_encoder" in name and name.endswith("['out']['bias']"):
+            found.append(name)
+            return x.at[:units].set(value)
+        return x
+
+    out = jax.tree_util.tree_map_with_path(fill, variables)
+    assert found, "no visual encoder output bias"
+    return out
+
+
+def test_alive_units_count_the_encoder_units_a_bias_kills(rgbs):
+    """A unit whose bias is -1e6 is 0 after the ReLU for every image (dead); +1e6 makes it positive
+    for every image. The count follows exactly, and a policy with every unit dead is blind: its
+    actions no longer depend on the saliency maps even with nonzero saliency weights."""
+    cfg, normalizer, dd, variables, ids = rgbs
+    f = cfg.policy.fusion_config.get("feature_dim", 16)
+    m = _metrics(cfg, variables, dd, normalizer, ids)
+    units = int(m["units"])
+    assert units == f  # one encoder shared by the cameras
+    assert 0 <= int(m["alive_units"]) <= units
+    alive = _with_out_bias(variables, 1e6, units)
+    assert int(_metrics(cfg, alive, dd, normalizer, ids)["alive_units"]) == units
+    for k in (1, units // 2, units):
+        dead = _with_out_bias(alive, -1e6, k)
+        assert int(_metrics(cfg, dead, dd, normalizer, ids)["alive_units"]) == units - k
+    blind = _with_out_bias(_with_saliency_weights(variables), -1e6, units)
+    mb = _metrics(cfg, blind, dd, normalizer, ids)
+    assert int(mb["alive_units"]) == 0
+    assert float(mb["touch_effect"]) == 0.0
