@@ -42,8 +42,11 @@ def rgbs(tmp_path_factory, dataset):
     return _setup(tmp_path_factory.mktemp("rgbs"), dataset, "rgbs")
 
 
+_COMPILED = {}  # one jitted open-loop error per config: the tests call it many times
+
+
 def _metrics(cfg, variables, dd, normalizer, ids):
-    fn = T.make_open_loop_error(cfg)
+    fn = _COMPILED.setdefault(id(cfg), (cfg, T.make_open_loop_error(cfg)))[1]
     return jax.device_get(fn(variables, dd, normalizer, ids, T.mean_action(dd, normalizer),
                              jax.random.PRNGKey(3)))
 
