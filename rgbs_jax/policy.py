@@ -22,6 +22,7 @@ is static (it holds the config and the Flax modules) and its methods are pure, j
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from typing import Any, Mapping
 
@@ -337,7 +338,7 @@ class Policy:
         g = jnp.zeros(g.shape, g.dtype)
         c = self.config
         actions = jnp.zeros((g.shape[0], c.action_horizon, c.action_dim), jnp.float32)
-        hv = self.head.init(k_h, g, actions, proprio=jnp.asarray(example_obs["proprio"]))
+        hv = _jitted_head_init(c.head, c.head_config)(k_h, g, actions, jnp.asarray(example_obs["proprio"]))
         return {"fusion": dict(fv), "head": dict(hv)}
 
     def encode(self, variables, obs, rng: Array | None = None, *, train: bool = False) -> Array:
@@ -438,6 +439,15 @@ class Policy:
         else:
             fmask = jax.tree_util.tree_map(lambda _: True, params["fusion"])
         return {"fusion": fmask, "head": jax.tree_util.tree_map(lambda _: True, params["head"])}
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_head_init(head: str, head_config) -> Any:
+    """The head's jitted ``init`` (rng, g, actions, proprio) -> variables, one per head config, so
+    that the seeds and runs of one config compile it once (op by op, a tiny DP head took about 7 s
+    per call on the 2-core CPU)."""
+    module = heads.make_head(head, head_config)
+    return jax.jit(lambda k, g, a, p: module.init(k, g, a, proprio=p))
 
 
 def make_policy(config: PolicyConfig, fusion_module: nn.Module | None = None) -> Policy:

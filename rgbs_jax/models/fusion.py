@@ -41,6 +41,7 @@ pretrained ResNet-18 weights, when ``config.pretrained`` names a file).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from typing import Any, Mapping
 
@@ -499,6 +500,17 @@ def example_obs(config: FusionConfig, batch: int = 1, obs_steps: int = 1) -> dic
     }
 
 
+@functools.lru_cache(maxsize=16)
+def _jitted_init(config: FusionConfig):
+    """The fusion's jitted ``init`` (rng, obs) -> variables, one per config (a FusionConfig is a
+    frozen dataclass), so that initializing several seeds or runs of one config compiles once
+    (13 s per call for the tests' tiny RGB-S on the 2-core CPU when it compiled every time).
+    ``rng`` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...})."""
+    model = make_fusion(config)
+    return jax.jit(lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o,
+                                           train=False))
+
+
 def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | None = None) -> dict:
     """Initialize a fusion's variables; load pretrained ResNet-18 trunks if ``config.pretrained``.
 
@@ -510,12 +522,8 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     """
     from rgbs_jax.models.convert import graft_resnet18, load_torchvision_resnet18
 
-    model = make_fusion(config)
     obs = example_obs(config) if obs is None else obs
-    # `rng` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...}).
-    variables = jax.jit(
-        lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o, train=False)
-    )(rng, obs)
+    variables = _jitted_init(config)(rng, obs)
     variables = jax.tree_util.tree_map(lambda x: x, dict(variables))
     if config.pretrained is None:
         log.warning(
