@@ -554,7 +554,8 @@ def image_encoder_features(fusion: nn.Module, variables, obs: Mapping[str, Array
 def alive_units(features: list[Array]) -> tuple[Array, int]:
     """(units positive for at least one sample, all units) over ``image_encoder_features``'
     encoders: the visual encoder's live output units (a ReLU unit that is 0 for every input is
-    dead)."""
+    dead). With ``feature_activation="none"`` units cannot die; the count then only says how many
+    are positive somewhere."""
     if not features:
         return jnp.zeros((), jnp.int32), 0
     alive = sum(jnp.sum(jnp.any(f > 0, axis=0)) for f in features)
