@@ -338,7 +338,11 @@ class Policy:
         g = jnp.zeros(g.shape, g.dtype)
         c = self.config
         actions = jnp.zeros((g.shape[0], c.action_horizon, c.action_dim), jnp.float32)
-        hv = _jitted_head_init(c.head, c.head_config)(k_h, g, actions, jnp.asarray(example_obs["proprio"]))
+        try:
+            head_init = _jitted_head_init(c.head, c.head_config)
+        except TypeError:  # a head config that is not hashable (a list from a hand-made config)
+            head_init = _jitted_head_init.__wrapped__(c.head, c.head_config)
+        hv = head_init(k_h, g, actions, jnp.asarray(example_obs["proprio"]))
         return {"fusion": dict(fv), "head": dict(hv)}
 
     def encode(self, variables, obs, rng: Array | None = None, *, train: bool = False) -> Array:

@@ -523,7 +523,11 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     from rgbs_jax.models.convert import graft_resnet18, load_torchvision_resnet18
 
     obs = example_obs(config) if obs is None else obs
-    variables = _jitted_init(config)(rng, obs)
+    try:
+        init = _jitted_init(config)
+    except TypeError:  # a field that is not hashable (a list from a hand-made config): no cache
+        init = _jitted_init.__wrapped__(config)
+    variables = init(rng, obs)
     variables = jax.tree_util.tree_map(lambda x: x, dict(variables))
     if config.pretrained is None:
         log.warning(
