@@ -338,11 +338,7 @@ class Policy:
         g = jnp.zeros(g.shape, g.dtype)
         c = self.config
         actions = jnp.zeros((g.shape[0], c.action_horizon, c.action_dim), jnp.float32)
-        try:
-            head_init = _jitted_head_init(c.head, c.head_config)
-        except TypeError:  # a head config that is not hashable (a list from a hand-made config)
-            head_init = _jitted_head_init.__wrapped__(c.head, c.head_config)
-        hv = head_init(k_h, g, actions, jnp.asarray(example_obs["proprio"]))
+        hv = _jitted_head_init(c.head, c.head_config)(k_h, g, actions, jnp.asarray(example_obs["proprio"]))
         return {"fusion": dict(fv), "head": dict(hv)}
 
     def encode(self, variables, obs, rng: Array | None = None, *, train: bool = False) -> Array:
@@ -447,7 +443,8 @@ class Policy:
 
 @functools.lru_cache(maxsize=16)
 def _jitted_head_init(head: str, head_config) -> Any:
-    """The head's jitted ``init`` (rng, g, actions, proprio) -> variables, one per head config, so
+    """The head's jitted ``init`` (rng, g, actions, proprio) -> variables, one per head config (a
+    frozen dataclass whose list fields become tuples, `head_base.check_int_tuple`), so
     that the seeds and runs of one config compile it once (op by op, a tiny DP head took about 7 s
     per call on the 2-core CPU)."""
     module = heads.make_head(head, head_config)

@@ -288,7 +288,7 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     (`fusion.alive_units`). A ReLU unit at 0 for every image is dead and stays so (no gradient);
     a policy with none left is blind, and its touch effect through RGB-S is exactly 0.
     """
-    from rgbs_jax.models.fusion import alive_units, image_encoder_features
+    from rgbs_jax.models.fusion import alive_units, encode_with_image_features
     from rgbs_jax.data.loader import gather_windows
     from rgbs_jax.policy import Policy
     sampling = Policy(cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps))
@@ -297,11 +297,14 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     def fn(variables, dd, normalizer, ids, mean, rng):
         raw = gather_windows(dd, ids, normalizer)
         batch = batch_from_windows(raw, cfg, rng, train=False)
-        pred = sampling.predict_full_chunk(variables, batch["obs"], rng)
+        # predict_full_chunk = encode + sample_from_condition; encoded here once with the image
+        # encoders' features for the live-unit count
+        g, features = encode_with_image_features(sampling.fusion, variables["fusion"], batch["obs"])
+        pred = sampling.sample_from_condition(variables, g, batch["obs"]["proprio"], rng)
         err, base = pred - batch["action"], mean - batch["action"]
         out = {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
                "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
-        alive, units = alive_units(image_encoder_features(sampling.fusion, variables["fusion"], batch["obs"]))
+        alive, units = alive_units(features)
         if units:
             out["alive_units"], out["units"] = alive, jnp.asarray(units)
         if touch:

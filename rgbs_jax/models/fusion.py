@@ -503,7 +503,7 @@ def example_obs(config: FusionConfig, batch: int = 1, obs_steps: int = 1) -> dic
 @functools.lru_cache(maxsize=16)
 def _jitted_init(config: FusionConfig):
     """The fusion's jitted ``init`` (rng, obs) -> variables, one per config (a FusionConfig is a
-    frozen dataclass), so that initializing several seeds or runs of one config compiles once
+    frozen dataclass whose list fields __post_init__ turns into tuples, so it is hashable), so that initializing several seeds or runs of one config compiles once
     (13 s per call for the tests' tiny RGB-S on the 2-core CPU when it compiled every time).
     ``rng`` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...})."""
     model = make_fusion(config)
@@ -523,11 +523,7 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     from rgbs_jax.models.convert import graft_resnet18, load_torchvision_resnet18
 
     obs = example_obs(config) if obs is None else obs
-    try:
-        init = _jitted_init(config)
-    except TypeError:  # a field that is not hashable (a list from a hand-made config): no cache
-        init = _jitted_init.__wrapped__(config)
-    variables = init(rng, obs)
+    variables = _jitted_init(config)(rng, obs)
     variables = jax.tree_util.tree_map(lambda x: x, dict(variables))
     if config.pretrained is None:
         log.warning(
@@ -542,22 +538,24 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     return variables
 
 
-def image_encoder_features(fusion: nn.Module, variables, obs: Mapping[str, Array]) -> list[Array]:
-    """The output features of every :class:`ImageEncoder` inside ``fusion`` on ``obs``: one
-    ``(N, feature_dim)`` array per encoder instance (N = B * T_o * cameras for a shared encoder,
-    B * T_o per camera otherwise), in the order Flax stores them; empty for a fusion without
-    one (``clip``). With ``feature_activation="relu"`` these are the ReLU's outputs, so a unit
-    that is 0 on every sample is dead: its pre-activation is negative everywhere and it gets no
-    gradient, so it stays dead."""
-    _, inter = fusion.apply(
+def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, Array]
+                               ) -> tuple[Array, list[Array]]:
+    """``fusion.apply(variables, obs, train=False)`` (the condition tokens g) and, from the same
+    pass, the output features of every :class:`ImageEncoder` inside it: one ``(N, feature_dim)``
+    array per encoder instance (N = B * T_o * cameras for a shared encoder, B * T_o per camera
+    otherwise), in the order Flax stores them; empty for a fusion without one (``clip``). With
+    ``feature_activation="relu"`` these are the ReLU's outputs, so a unit that is 0 on every
+    sample is dead: its pre-activation is negative everywhere and it gets no gradient, so it
+    stays dead."""
+    g, inter = fusion.apply(
         variables, obs, train=False,
         capture_intermediates=lambda m, method: isinstance(m, ImageEncoder) and method == "__call__")
-    return [x for x in jax.tree_util.tree_leaves(inter.get("intermediates", {}))]
+    return g, jax.tree_util.tree_leaves(inter.get("intermediates", {}))
 
 
 def alive_units(features: list[Array]) -> tuple[Array, int]:
-    """(units positive for at least one sample, all units) over ``image_encoder_features``'
-    encoders: the visual encoder's live output units (a ReLU unit that is 0 for every input is
+    """(units positive for at least one sample, all units) over the encoders of
+    ``encode_with_image_features``: the visual encoder's live output units (a ReLU unit that is 0 for every input is
     dead). With ``feature_activation="none"`` units cannot die; the count then only says how many
     are positive somewhere."""
     if not features:
