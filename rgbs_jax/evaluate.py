@@ -76,6 +76,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
+from rgbs_jax import provenance
 from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, EVAL_STATES
 from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START, OCCLUDE_NEVER, SHARD_AXIS
 
@@ -677,6 +678,11 @@ def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest"
                          saliency_mode=saliency_mode, shift=shift, env=env, on_batch=per_run, **kw)[0]
 
 
+def _run_dir_of(loaded: ckpt.LoadedPolicy) -> str:
+    """The run directory of a loaded checkpoint (`<run>/checkpoints/<step>` -> `<run>`)."""
+    return loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0]
+
+
 def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: str = "latest",
                   out_dirs: Sequence[str] | None = None, saliency_mode: str | None = None,
                   shift: Sequence[int] | None = None, env=None, **kw) -> list[dict]:
@@ -701,7 +707,7 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     for k, loaded in enumerate(loadeds):
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
-            out_dir = os.path.join(loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0],
+            out_dir = os.path.join(_run_dir_of(loaded),
                                    eval_dir_name(sal, kw.get("random_shift") or 0, conds,
                                                  kw.get("dtype"), kw.get("inference_weights")))
         os.makedirs(out_dir, exist_ok=True)
@@ -722,6 +728,7 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     for loaded in loadeds:
         print(f"evaluating {loaded.path} (step {loaded.step})")
     results = evaluate_policies(loadeds, env=env, saliency=sal, on_batch=on_batch, **kw)
+    job = provenance.job_entry()
     summaries = []
     for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
         extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
@@ -731,7 +738,11 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
                                or getattr(loaded.policy_config.head_config, "inference_weights", "dtype")}}
         if len(loadeds) > 1:
             extra["evaluated_with"] = [lp.path for lp in loadeds]
+        extra["provenance"] = job
         summary = write_outputs(out_dir, loaded, res, extra)
+        run_dir = _run_dir_of(loaded)
+        if os.path.dirname(os.path.abspath(out_dir)) == os.path.abspath(run_dir):  # <run>/eval*/
+            provenance.record([run_dir], os.path.basename(os.path.abspath(out_dir)), job)
         if os.path.exists(partial):
             os.remove(partial)
         print(summary["table_md"])
@@ -793,11 +804,12 @@ def main(argv=None) -> int:
                   f"{a.run}", file=sys.stderr)
             return 2
     try:
-        evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
-                     shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
-                     conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                     videos=a.videos, seed=a.seed, devices=devices, states=a.states, random_shift=a.random_shift,
-                     dtype=a.dtype, inference_weights=a.inference_weights)
+        with provenance.cli_command("rgbs_jax.evaluate", argv):  # recorded with the results
+            evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
+                          shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
+                          conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
+                          videos=a.videos, seed=a.seed, devices=devices, states=a.states,
+                          random_shift=a.random_shift, dtype=a.dtype, inference_weights=a.inference_weights)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -37,8 +37,6 @@ import argparse
 import dataclasses
 import json
 import os
-import shlex
-import subprocess
 import sys
 import time
 from typing import Sequence
@@ -46,13 +44,13 @@ from typing import Sequence
 import numpy as np
 
 from envs.robot.constants import IMAGE_SIZE as PAPER_IMAGE_SIZE  # the paper's 224 px
-from rgbs_jax import stats
+from rgbs_jax import provenance, stats
 from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, DEFAULT_CONDITIONS
 
 TABLES = ("table1", "table3", "table4", "table5")
 TABLE1_FUSIONS = ("vision", "concat", "film", "clip", "cross_attn", "rgbs")
 TABLE4_SHIFTS = (0, 25, 50, 100)  # px of the paper's 224 px images
-PROVENANCE = "provenance.json"  # in each run directory: commit, device, command of its job
+PROVENANCE = provenance.FILE  # in each run directory: commit, device, command of each job (rgbs_jax.provenance)
 TITLES = {"table1": "Table 1: simulation success rates (%)",
           "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",
           "table4": "Table 4: ablation on spatial misalignment (pick_place, DP, RGB-S)",
@@ -162,24 +160,6 @@ def cell_config(cell: Cell, preset: str, runs_dir: str | None = None, sets: Sequ
 
 # ----------------------------------------------------------------------------- running
 
-def _git_commit() -> str:
-    here = os.path.dirname(os.path.abspath(__file__))
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return sha + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def _device() -> str:
-    import jax
-    d = jax.devices()[0]
-    return f"{d.platform}: {getattr(d, 'device_kind', '?')} x {jax.device_count()}"
-
-
 def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
     """The run's finished evaluation in `eval_dir` at its final step (None: not there yet)."""
     path = os.path.join(run_dir, eval_dir, "results.json")
@@ -205,11 +185,12 @@ def extra_conditions(cfg, conditions: Sequence[str]) -> tuple[str, ...]:
     return tuple(c for c in conditions if c not in cfg.eval.conditions)
 
 
-def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, command: str = "",
+def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
              seed_axis: str = "vmap", conditions: Sequence[str] = (), also: Sequence[str] = ()) -> list[str]:
     """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
     Table 4 shift as well); returns the run directories of the seeds not finished in `also`.
-    Writes each run's provenance.
+    Training and each evaluation record their job in the run's provenance.json
+    (`rgbs_jax.provenance`: the command of the enclosing `provenance.cli_command`).
 
     also: directories of finished runs made elsewhere (`results/runs`, where `--import` puts
     them): a seed finished there is not trained again. Such runs (and any without checkpoints)
@@ -246,10 +227,8 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
     if todo and seed_axis == "vmap":
         todo_seeds = [c.train.seed for c in todo]
         print(f"[{cell.table}] {cell.label}: training {cfg.name} seeds {todo_seeds}", flush=True)
-        _write_provenance([c.run_dir for c in todo], command, "train")
         T.train_seeds(cfg, todo_seeds, progress=progress, run_eval=True, export=False)
     elif todo:
-        _write_provenance([c.run_dir for c in todo], command, "train")
         for c in todo:
             print(f"[{cell.table}] {cell.label}: training {c.name} (seed {c.train.seed})", flush=True)
             T.train(c, progress=progress, run_eval=False, export=False)
@@ -265,27 +244,14 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True, co
     if ev != "eval" and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} with {px} px random saliency shifts", flush=True)
-        _write_provenance(dirs, command, ev)
         E.evaluate_runs(dirs, random_shift=px, progress=progress)
     extra = extra_conditions(cfg, conditions)
     ev = cell.eval_dir(cfg.data.image_size, extra)
     if extra and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} under {', '.join(extra)}", flush=True)
-        _write_provenance(dirs, command, ev)
         E.evaluate_runs(dirs, random_shift=px, conditions=extra, progress=progress)
     return [c.run_dir for c in cfgs]
-
-
-def _write_provenance(dirs, command: str, what: str) -> None:
-    from rgbs_jax import checkpoint as ckpt
-    entry = {"commit": _git_commit(), "device": _device(), "command": command,
-             "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    for d in dirs:
-        os.makedirs(d, exist_ok=True)
-        prov = _read_provenance(d)
-        prov[what] = entry
-        ckpt.write_json_atomic(os.path.join(d, PROVENANCE), prov)
 
 
 def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | None, note: str,
@@ -331,7 +297,7 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
                 if os.path.exists(os.path.join(src, entry, name)):
                     shutil.copy2(os.path.join(src, entry, name), os.path.join(dst, entry, name))
     ckpt.write_json_atomic(os.path.join(dst, "config.json"), cfg.to_dict())
-    prov = _read_provenance(src)
+    prov = provenance.read(src)
     prov["imported"] = {"from": os.path.abspath(src), "name": old.get("name"), "note": note,
                         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     ckpt.write_json_atomic(os.path.join(dst, PROVENANCE), prov)
@@ -472,17 +438,7 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
         done = r.done()
         if not done:
             continue
-        origins = []
-        for seed, run_dir, _ in done:
-            prov = _read_provenance(run_dir)
-            if "imported" in prov:
-                o = f"imported: {prov['imported'].get('note') or prov['imported'].get('from')}"
-            elif prov:
-                last = prov.get("train") or next(iter(prov.values()))
-                o = f"{last.get('device', '?')}, commit {last.get('commit', '?')[:12]}: `{last.get('command', '')}`"
-            else:
-                o = "no provenance recorded"
-            origins.append(o)
+        origins = [run_origin(run_dir, res, r.cell.eval_dir(r.image_size)) for _, run_dir, res in done]
         seeds_txt = ", ".join(str(sd) for sd, _, _ in done)
         same = len(set(origins)) == 1
         desc = origins[0] if same else "; ".join(f"seed {sd}: {o}" for (sd, _, _), o in zip(done, origins))
@@ -491,12 +447,17 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
     return "\n".join(lines) + "\n"
 
 
-def _read_provenance(run_dir: str) -> dict:
-    try:
-        with open(os.path.join(run_dir, PROVENANCE)) as f:
-            return json.load(f)
-    except (FileNotFoundError, ValueError):
-        return {}
+def run_origin(run_dir: str, results: dict | None, eval_dir: str = "eval") -> str:
+    """Where one seed's cell comes from, for the tables' "Runs" list: the job that trained it
+    (or the import note), and the job that evaluated it into `eval_dir` when that is another one
+    (results.json's own "provenance", else the run's provenance.json entry of that directory)."""
+    prov = provenance.read(run_dir)
+    trained = prov.get("imported") or prov.get("train")
+    out = f"trained by {provenance.describe(trained)}"
+    evaluated = (results or {}).get("provenance") or prov.get(eval_dir)
+    if evaluated and (not trained or evaluated.get("command") != trained.get("command")):
+        out += f"; evaluated ({eval_dir}) by {provenance.describe(evaluated)}"
+    return out
 
 
 def _wrap_text(draw, text: str, width: float) -> list[str]:
@@ -581,7 +542,7 @@ def write_table(table: str, results: list[CellResult], out_dir: str, preset: str
     os.makedirs(os.path.join(out_dir, table), exist_ok=True)
     for r in results:
         for seed, run_dir, res in r.done():
-            prov = _read_provenance(run_dir)
+            prov = provenance.read(run_dir)
             try:
                 with open(os.path.join(run_dir, "config.json")) as f:
                     config = json.load(f)
@@ -662,7 +623,6 @@ def main(argv=None) -> int:
     except (ValueError, TypeError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    command = "python -m rgbs_jax.tables " + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:]))
     cells = {t: table_cells(t, tasks, heads, a.fusions) for t in tables}
     configs = {}
     try:
@@ -700,8 +660,9 @@ def main(argv=None) -> int:
                 if key in seen:
                     continue
                 seen.add(key)
-                run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, command=command,
-                         seed_axis=a.seed_axis, conditions=conditions, also=[os.path.join(a.out, "runs")])
+                with provenance.cli_command("rgbs_jax.tables", argv):  # what each run records
+                    run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, seed_axis=a.seed_axis,
+                             conditions=conditions, also=[os.path.join(a.out, "runs")])
                 report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0

@@ -48,6 +48,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from rgbs_jax import checkpoint as ckpt
+from rgbs_jax import provenance
 from rgbs_jax.config import PRESETS, TrainConfig, config_diffs, load_config, resolve_stored
 from rgbs_jax.data.augment import erase_images
 from rgbs_jax.observation import policy_obs, window_saliency
@@ -626,6 +627,8 @@ def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: 
     for c in cfgs:
         os.makedirs(c.run_dir, exist_ok=True)
         ckpt.write_json_atomic(os.path.join(c.run_dir, "config.json"), c.to_dict())
+    if jax.process_index() == 0:  # the command, commit and device of this job (provenance.json)
+        provenance.record(run_dirs, "train", resumed_from=start_step, seeds=[c.train.seed for c in cfgs])
 
     mesh = make_mesh(devices)
     n_dev = mesh.devices.size
@@ -916,9 +919,11 @@ def main(argv=None) -> int:
         except ValueError as e:
             print(f"error: --seeds: {e}", file=sys.stderr)
             return 2
-        outs = train_seeds(cfg, args.seeds, **kw)
+        with provenance.cli_command("rgbs_jax.train", argv):  # recorded in <run>/provenance.json
+            outs = train_seeds(cfg, args.seeds, **kw)
     else:
-        outs = [train(cfg, **kw)]
+        with provenance.cli_command("rgbs_jax.train", argv):
+            outs = [train(cfg, **kw)]
     for out in outs:
         if math.isfinite(out["loss"]):
             print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "

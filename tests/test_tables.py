@@ -194,6 +194,9 @@ def test_table_job_end_to_end(tmp_path, capsys):
     rec = json.loads((tmp_path / "results" / "cpu" / "table4" / "pick_place_dp_rgbs_cpu_seed1_random_shift21px.json").read_text())
     assert rec["results"]["random_shift"] == 21 and len(rec["results"]["episodes"]) == 2
     assert rec["provenance"]["train"]["command"].startswith("python -m rgbs_jax.tables table1 table4")
+    assert rec["results"]["provenance"]["command"] == rec["provenance"]["train"]["command"]  # its evaluation
+    assert rec["provenance"]["eval_random_shift21px"]["command"] == rec["provenance"]["train"]["command"]
+    assert "trained by cpu: " in md4 and "`python -m rgbs_jax.tables table1 table4" in md4
     assert TB.main(args) == 0
     assert "training " not in capsys.readouterr().out
     # a third condition later: the trained seeds evaluated under it (one rollout per cell), no training

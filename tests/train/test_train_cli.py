@@ -11,9 +11,10 @@ from rgbs_jax import train as T
 
 def test_default_command_cpu_preset_first_steps(tmp_path, capsys):
     ds = write_dataset(tmp_path / "demos.zarr", image_size=64, episodes=2, length=12)
-    rc = T.main(["--runs-dir", str(tmp_path / "runs"), "--set", f"data.dataset={ds}", "--steps", "2",
-                 "--set", "train.save_every=1", "--set", "train.log_every=1", "--no-eval", "--no-export",
-                 "--no-progress"])
+    argv = ["--runs-dir", str(tmp_path / "runs"), "--set", f"data.dataset={ds}", "--steps", "2",
+            "--set", "train.save_every=1", "--set", "train.log_every=1", "--no-eval", "--no-export",
+            "--no-progress"]
+    rc = T.main(argv)
     assert rc == 0
     out = capsys.readouterr().out
     assert "CPU preset" in out
@@ -24,6 +25,10 @@ def test_default_command_cpu_preset_first_steps(tmp_path, capsys):
     assert sorted(os.listdir(run / "checkpoints")) == ["1", "2"]
     assert (run / "normalizer.json").is_file() and (run / "metrics.csv").read_text().count("\n") == 3
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(run / "tb"))
+    # the run records the command that made it (rgbs_jax.provenance), as typed in a shell
+    prov = json.loads((run / "provenance.json").read_text())
+    assert prov["train"]["command"] == "python -m rgbs_jax.train " + " ".join(argv)
+    assert prov["train"]["resumed_from"] is None and prov["train"]["device"].startswith("cpu")
 
 
 def test_cli_refuses_bad_value(capsys):
