@@ -727,8 +727,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
 
     for loaded in loadeds:
         print(f"evaluating {loaded.path} (step {loaded.step})")
+    job = provenance.job_entry()  # this evaluation's command, commit, device and start time
     results = evaluate_policies(loadeds, env=env, saliency=sal, on_batch=on_batch, **kw)
-    job = provenance.job_entry()
     summaries = []
     for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
         extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
