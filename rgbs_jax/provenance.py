@@ -14,6 +14,8 @@ own entry as well ("provenance").
 """
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import shlex
 import subprocess
@@ -45,39 +47,32 @@ def device_name() -> str:
     return f"{d.platform}: {getattr(d, 'device_kind', '?')} x {jax.device_count()}"
 
 
-def invocation(argv: Sequence[str] | None = None) -> str:
+def invocation() -> str:
     """The command line of this process as a user would type it: `python -m <module> <args>` when
-    it was started with -m (sys.argv[0] is then the module's file), else `python <script> <args>`.
-    `argv` replaces the arguments (a `main(argv)` called from Python)."""
-    args = list(sys.argv[1:] if argv is None else argv)
+    it was started with -m (sys.argv[0] is then the module's file), else `python <script> <args>`."""
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and spec.name:
         name = spec.name[:-len(".__main__")] if spec.name.endswith(".__main__") else spec.name
         head = ["python", "-m", name]
     else:
         head = ["python", sys.argv[0] if sys.argv and sys.argv[0] else "-c"]
-    return " ".join(shlex.quote(x) for x in head + args)
+    return " ".join(shlex.quote(x) for x in head + sys.argv[1:])
 
 
 _COMMAND: list[str] = []  # the command of the CLI running now (`cli_command`), innermost last
 
 
+@contextlib.contextmanager
 def cli_command(module: str, argv: Sequence[str] | None):
-    """Context manager of a CLI's `main(argv)`: inside it, jobs record the command
+    """Context of a CLI's `main(argv)`: inside it, jobs record the command
     `python -m <module> <argv>` (default argv: sys.argv[1:]), also when `main` is called from
-    Python (a test, `rgbs_jax.tables`) rather than from the shell."""
-    import contextlib
-
+    Python (a test, `rgbs_jax.tables`) rather than from the shell. Yields that command."""
     args = list(sys.argv[1:] if argv is None else argv)
-
-    @contextlib.contextmanager
-    def scope():
-        _COMMAND.append(" ".join(shlex.quote(x) for x in ["python", "-m", module, *args]))
-        try:
-            yield _COMMAND[-1]
-        finally:
-            _COMMAND.pop()
-    return scope()
+    _COMMAND.append(" ".join(shlex.quote(x) for x in ["python", "-m", module, *args]))
+    try:
+        yield _COMMAND[-1]
+    finally:
+        _COMMAND.pop()
 
 
 def job_entry(command: str | None = None, **extra) -> dict:
@@ -91,7 +86,6 @@ def job_entry(command: str | None = None, **extra) -> dict:
 
 def read(run_dir: str) -> dict:
     """The run's provenance ({} when it has none or the file is unreadable)."""
-    import json
     try:
         with open(os.path.join(run_dir, FILE)) as f:
             out = json.load(f)

@@ -919,11 +919,8 @@ def main(argv=None) -> int:
         except ValueError as e:
             print(f"error: --seeds: {e}", file=sys.stderr)
             return 2
-        with provenance.cli_command("rgbs_jax.train", argv):  # recorded in <run>/provenance.json
-            outs = train_seeds(cfg, args.seeds, **kw)
-    else:
-        with provenance.cli_command("rgbs_jax.train", argv):
-            outs = [train(cfg, **kw)]
+    with provenance.cli_command("rgbs_jax.train", argv):  # recorded in <run>/provenance.json
+        outs = train_seeds(cfg, args.seeds, **kw) if args.seeds else [train(cfg, **kw)]
     for out in outs:
         if math.isfinite(out["loss"]):
             print(f"done: {out['run_dir']} at step {out['step']} (loss {out['loss']:.4f}, "

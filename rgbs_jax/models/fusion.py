@@ -503,8 +503,9 @@ def example_obs(config: FusionConfig, batch: int = 1, obs_steps: int = 1) -> dic
 @functools.lru_cache(maxsize=16)
 def _jitted_init(config: FusionConfig):
     """The fusion's jitted ``init`` (rng, obs) -> variables, one per config (a FusionConfig is a
-    frozen dataclass whose list fields __post_init__ turns into tuples, so it is hashable), so that initializing several seeds or runs of one config compiles once
-    (13 s per call for the tests' tiny RGB-S on the 2-core CPU when it compiled every time).
+    frozen dataclass whose list fields __post_init__ turns into tuples, so it is hashable), so
+    that initializing several seeds or runs of one config compiles once (13 s per call for the
+    tests' tiny RGB-S on the 2-core CPU when it compiled every time).
     ``rng`` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...})."""
     model = make_fusion(config)
     return jax.jit(lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o,
@@ -555,8 +556,8 @@ def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, A
 
 def alive_units(features: list[Array]) -> tuple[Array, int]:
     """(units positive for at least one sample, all units) over the encoders of
-    ``encode_with_image_features``: the visual encoder's live output units (a ReLU unit that is 0 for every input is
-    dead). With ``feature_activation="none"`` units cannot die; the count then only says how many
+    ``encode_with_image_features``: the visual encoder's live output units (a ReLU unit that is 0
+    for every input is dead). With ``feature_activation="none"`` units cannot die; the count then only says how many
     are positive somewhere."""
     if not features:
         return jnp.zeros((), jnp.int32), 0
