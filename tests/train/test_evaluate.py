@@ -155,7 +155,8 @@ def test_occluded_after_touch_condition(run, result, cache, env_factory):
     summary = E.evaluate_run(run, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
                              states="all", conditions=("normal", "occluded_after_touch"))
     assert set(summary["success"]) == {"normal", "occluded_after_touch"}
-    assert sorted(os.listdir(run)) == sorted({*before, "eval_normal_occluded_after_touch"})
+    assert sorted(os.listdir(run)) == sorted({*before, "eval_normal_occluded_after_touch", "provenance.json"})
+    assert "eval_normal_occluded_after_touch" in json.loads(open(os.path.join(run, "provenance.json")).read())
     assert json.loads(open(os.path.join(run, "eval_normal_occluded_after_touch", "results.json")).read())["episodes"]
     with pytest.raises(ValueError, match="eval.conditions"):
         C.EvalConfig(conditions=("normal", "occluded_late"))
@@ -199,7 +200,8 @@ def test_int8_weights_evaluation_writes_its_own_directory(result, run, env_facto
     before = sorted(os.listdir(run))
     summary = E.evaluate_run(run, env=env_factory("pick_place"), episodes=1, steps=5, videos=0,
                              progress=False, states="all", inference_weights="int8")
-    assert sorted(os.listdir(run)) == sorted({*before, "eval_int8"})
+    assert sorted(os.listdir(run)) == sorted({*before, "eval_int8", "provenance.json"})
+    assert "eval_int8" in json.loads(open(os.path.join(run, "provenance.json")).read())
     saved = json.loads(open(os.path.join(run, "eval_int8", "results.json")).read())
     assert saved["inference"] == {"dtype": "float32", "weights": "int8"}
     assert [(e["condition"], e["index"]) for e in saved["episodes"]] == \
