@@ -27,7 +27,8 @@ Sections (TOML tables), with the paper's defaults:
     [optim]    optimizer ("adam" | "adamw"), lr, weight_decay, warmup_steps, schedule
                ("cosine" | "constant"), grad_clip, ema_decay, ema_power (None = the head's defaults)
     [train]    steps, batch_size, seed, log_every, save_every, keep, best_by ("loss" | "success"),
-               eval_every, open_loop_every, open_loop_windows
+               eval_every, open_loop_every, open_loop_windows, clip_pretrain_steps,
+               clip_pretrain_lr (VT-CLIP stage 1 of the clip fusion)
     [eval]     episodes (None: all evaluation states), steps (None: the task's episode length),
                conditions, sampler, num_inference_steps, videos, video_every, seed,
                solver_iterations, states ("all" | "demo_range" | "outer_ring")
@@ -258,6 +259,12 @@ class LoopConfig:
         (`data.val_episodes`), against the demonstrations and against the mean-action predictor
         (`val/*` in metrics.csv, TensorBoard and the progress bar).
       open_loop_windows: windows per open-loop measurement (each split).
+      clip_pretrain_steps: VT-CLIP stage-1 steps before policy training, for the ``clip`` fusion
+        only (App. D; `train.pretrain_vtclip`): its vision and tactile encoders are trained with
+        the symmetric CLIP loss on the run's own demonstrations, then frozen. 0 leaves them
+        random (an ablation, not the paper's baseline). The paper gives no count; 5000 is ours.
+      clip_pretrain_lr: stage-1 AdamW peak learning rate (linear warmup over the first tenth,
+        cosine to 0; weight decay 1e-4).
     """
 
     steps: int = 120_000
@@ -270,10 +277,14 @@ class LoopConfig:
     eval_every: int = 0
     open_loop_every: int = 0
     open_loop_windows: int = 64
+    clip_pretrain_steps: int = 5000
+    clip_pretrain_lr: float = 3e-4
 
     def __post_init__(self):
         for f in ("steps", "batch_size", "log_every", "save_every", "keep", "open_loop_windows"):
             _pos_int(f"train.{f}", getattr(self, f))
+        _pos_int("train.clip_pretrain_steps", self.clip_pretrain_steps, 0)
+        _pos_float("train.clip_pretrain_lr", self.clip_pretrain_lr)
         _pos_int("train.seed", self.seed, 0)
         _pos_int("train.eval_every", self.eval_every, 0)
         _pos_int("train.open_loop_every", self.open_loop_every, 0)
@@ -557,7 +568,7 @@ CPU_PRESET = {
             "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
             "optim": {"warmup_steps": 100, "ema_decay": 0.999},
             "train": {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2,
-                      "open_loop_every": 250},
+                      "open_loop_every": 250, "clip_pretrain_steps": 500},
             "eval": {"episodes": 8, "states": "demo_range", "steps": 200, "videos": 1,
                      "video_every": 3}},
     "dp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
@@ -584,7 +595,7 @@ GPU_PRESET = {
             "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
             "optim": {"warmup_steps": 500},
             "train": {"steps": 5000, "batch_size": 64, "log_every": 100, "save_every": 1000,
-                      "keep": 2, "open_loop_every": 500, "eval_every": 2500}},
+                      "keep": 2, "open_loop_every": 500, "eval_every": 2500, "clip_pretrain_steps": 1000}},
     "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
            "optim": {"lr": 3e-4},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},

@@ -21,7 +21,11 @@ from rgbs_jax import train as T
 # 0.058 after 1000, 0.032 after 1000 with grad_clip 1; bench/raw/2026-12-15-h200-learn/act.log).
 RECIPE = {"dp": (300, ["optim.lr=1e-3"]), "bc_mlp": (300, ["optim.lr=1e-3"]),
           "act": (900, ["optim.lr=1e-3", "optim.grad_clip=1.0"])}
-CASES = [(head, fusion) for head in ("dp", "act", "bc_mlp") for fusion in ("vision", "rgbs")]
+# Every head with both fusions; two of the six (~130 s each on the 2-core CPU) are `slow`, so the
+# default run still covers each head and each fusion with DP and ACT (CI time, bench/RESULTS.md).
+SLOW_CASES = {("dp", "vision"), ("act", "rgbs")}
+CASES = [pytest.param(head, fusion, marks=[pytest.mark.slow] if (head, fusion) in SLOW_CASES else [])
+         for head in ("dp", "act", "bc_mlp") for fusion in ("vision", "rgbs")]
 
 
 @pytest.fixture(scope="module")

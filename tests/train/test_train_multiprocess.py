@@ -54,6 +54,7 @@ def test_sharded_step_on_4_devices_equals_1(tmp_path):
     assert r["max_abs_diff"] <= 2 * r["lr"] * r["steps"], r
 
 
+@pytest.mark.slow  # ~200 s on the 2-core CPU (a 4-device child process compiles the rollout twice)
 def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
     r = _child_on_4_devices(tmp_path, "eval_shard")
     assert r["moved"] > 0.05, r            # the policy drove the arm
