@@ -518,16 +518,21 @@ def resolve_stored(old: dict) -> dict:
 
 def config_diffs(old: dict, new: dict) -> list[str]:
     """The fields of two config dicts that differ, other than eval, the train fields a resume may
-    change and the run's location (name, runs_dir: a run directory may be moved or copied and
-    resumed there): what makes a stored run another experiment than `new`."""
+    change, the VT-CLIP stage-1 fields of a fusion other than clip (a run stored before they
+    existed resolves them to the class defaults, not its preset's) and the run's location (name,
+    runs_dir: a run directory may be moved or copied and resumed there): what makes a stored run
+    another experiment than `new`."""
     diffs = []
+    free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")}
+    if (new.get("policy") or {}).get("fusion") != "clip":  # VT-CLIP stage 1 runs for clip only
+        free |= {("train", "clip_pretrain_steps"), ("train", "clip_pretrain_lr")}
     for sec in new:
         if sec in ("eval", "name", "runs_dir"):
             continue
         a, b = old.get(sec), new[sec]
         if isinstance(b, dict):
             for k in b:
-                if (sec, k) in (("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")):
+                if (sec, k) in free:
                     continue
                 if (a or {}).get(k) != b[k]:
                     diffs.append(f"{sec}.{k}: {(a or {}).get(k)!r} -> {b[k]!r}")

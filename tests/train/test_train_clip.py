@@ -13,7 +13,7 @@ from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import train as T
-from rgbs_jax.config import load_config
+from rgbs_jax.config import config_diffs, load_config, resolve_stored
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +89,18 @@ def test_clip_pretrain_config_fields():
                        ("train.clip_pretrain_lr=0", "train.clip_pretrain_lr")):
         with pytest.raises(ValueError, match=field):
             load_config("cpu", None, ["policy.fusion=clip", bad])
+
+
+def test_runs_stored_before_the_stage1_fields_still_resume():
+    """A CPU-preset run stored before train.clip_pretrain_* existed resolves them to the class
+    defaults (5000), not the preset's 500: that is no difference for a fusion without stage 1,
+    and one for clip (such a run trained its policy on random frozen encoders)."""
+    for fusion, differs in (("rgbs", False), ("clip", True)):
+        new = load_config("cpu", None, [f"policy.fusion={fusion}"]).to_dict()
+        old = json.loads(json.dumps(new))
+        for k in ("clip_pretrain_steps", "clip_pretrain_lr"):
+            del old["train"][k]
+        diffs = config_diffs(resolve_stored(old), new)
+        assert bool(diffs) == differs, (fusion, diffs)
+        if differs:
+            assert diffs == ["train.clip_pretrain_steps: 5000 -> 500"]
