@@ -475,8 +475,8 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
     retrieval = None
     if heldout is not None:
         ids = jnp.asarray(open_loop_window_ids(heldout, VTCLIP_HELDOUT_PAIRS, cfg.train.seed))
-        one = make_vtclip_retrieval(cfg, model)
-        retrieval = jax.jit(jax.vmap(lambda v: one(v, heldout, normalizer, ids)))
+        # the held-out frames are arguments, not constants baked into the program
+        retrieval = jax.jit(jax.vmap(make_vtclip_retrieval(cfg, model), in_axes=(0, None, None, None)))
     dirs = [os.path.join(c.run_dir, VTCLIP_DIR) for c in cfgs]
     loggers = [None] * len(cfgs)
     if jax.process_index() == 0:  # a stage 1 cut short starts over: its old rows go
@@ -496,7 +496,7 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
         if k % cfg.train.log_every == 0 or k == steps:
             loss = np.mean(np.asarray(jax.device_get(pending)), axis=0)  # (K,)
             pending = []
-            ev = jax.device_get(retrieval(state.variables)) if retrieval is not None else {}
+            ev = {} if retrieval is None else jax.device_get(retrieval(state.variables, heldout, normalizer, ids))
             for r, lg in enumerate(loggers):
                 vals[r] = {"pretrain/loss": float(loss[r]), "pretrain/lr": float(schedule(i)),
                            **{f"pretrain/heldout_{n}": float(v[r]) for n, v in ev.items()}}
