@@ -776,6 +776,20 @@ class DatasetReader:
             raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
         return _read_array(self.path, self._root, f"data/{key}", self.num_frames, self.format_version)
 
+    def rows(self, key: str, start: int, stop: int) -> np.ndarray:
+        """data/<key>[start:stop] of the committed frames (one episode at a time, memory-bounded)."""
+        if key not in STEP_KEYS:
+            raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
+        if not 0 <= start <= stop <= self.num_frames:
+            raise IndexError(f"rows [{start}, {stop}) outside the committed frames [0, {self.num_frames})")
+        try:
+            out = self._root[f"data/{key}"][start:stop]
+        except Exception as e:  # noqa: BLE001  codecs / zarr raise many types on damaged data
+            raise ValueError(f"dataset {self.path}: data/{key} is damaged ({type(e).__name__}: {e})") from None
+        if out.shape[0] != stop - start:
+            raise ValueError(f"dataset {self.path}: data/{key} has fewer rows than committed (damaged store)")
+        return out
+
     def load(self, keys: Sequence[str] | None = None) -> Dataset:
         """Loads committed episodes into host memory (all STEP_KEYS unless `keys` is given)."""
         keys = STEP_KEYS if keys is None else tuple(keys)

@@ -1,0 +1,194 @@
+"""H.264 mp4 files from uint8 RGB frames (PyAV), and back.
+
+One place for the video files the project writes: the LeRobot v3 export's camera streams
+(`rgbs_jax.data.lerobot`) and evaluation / dataset-viewer videos. Frames are (H, W, 3) uint8 RGB;
+H and W must be even (the yuv420p pixel format that every player and LeRobot's decoders read
+halves the chroma planes). Frame i carries the presentation time i / fps exactly (time base
+1 / fps), which LeRobot's timestamp-based frame lookup relies on.
+
+    from rgbs_jax.video import write_mp4
+    write_mp4("episode.mp4", frames, fps=20)          # frames (T, H, W, 3) uint8
+
+    with Mp4Writer("long.mp4", fps=20) as w:          # streaming, memory-bounded
+        for frame in frames:
+            w.write(frame)
+
+Defaults follow LeRobot's encoder settings where they apply to H.264: a keyframe every 2 frames
+(`gop=2`, so a random frame decodes from at most one predecessor), no B-frames; `crf=18` (x264's
+"visually lossless" end; LeRobot's AV1 default crf 30 is a different scale).
+"""
+
+from __future__ import annotations
+
+import os
+from fractions import Fraction
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+DEFAULT_CRF = 18
+DEFAULT_GOP = 2
+
+
+def _check_frame(frame: np.ndarray, shape: tuple[int, int] | None, index: int) -> np.ndarray:
+    x = np.asarray(frame)
+    if x.dtype != np.uint8:
+        raise TypeError(f"video frame {index}: dtype must be uint8, got {x.dtype}")
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise ValueError(f"video frame {index}: shape must be (H, W, 3), got {x.shape}")
+    h, w = x.shape[:2]
+    if h % 2 or w % 2:
+        raise ValueError(f"video frame {index}: height and width must be even for yuv420p, got {h}x{w}")
+    if shape is not None and (h, w) != shape:
+        raise ValueError(f"video frame {index}: shape {x.shape[:2]} differs from the first frame's {shape}")
+    return np.ascontiguousarray(x)
+
+
+class Mp4Writer:
+    """Streams frames into an H.264 mp4 (context manager; `close` finishes the file).
+
+    Args:
+      path: output file (its parent must exist).
+      fps: frames per second (positive int: LeRobot's fps and the time base 1 / fps).
+      crf: x264 constant rate factor (0 lossless luma .. 51; 18 default).
+      gop: keyframe interval in frames.
+      threads: encoder threads (None: x264's choice).
+    """
+
+    def __init__(self, path: str | os.PathLike, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP,
+                 threads: int | None = None):
+        import av  # pylint: disable=import-outside-toplevel
+
+        if isinstance(fps, bool) or not isinstance(fps, (int, np.integer)) or fps <= 0:
+            raise ValueError(f"fps must be a positive int, got {fps!r}")
+        if isinstance(crf, bool) or not isinstance(crf, (int, np.integer)) or not 0 <= crf <= 51:
+            raise ValueError(f"crf must be an int in [0, 51], got {crf!r}")
+        if isinstance(gop, bool) or not isinstance(gop, (int, np.integer)) or gop < 1:
+            raise ValueError(f"gop must be a positive int, got {gop!r}")
+        self.path = Path(path)
+        self.fps = int(fps)
+        self._options = {"crf": str(int(crf)), "g": str(int(gop)), "bf": "0"}
+        if threads is not None:
+            self._options["threads"] = str(int(threads))
+        self._av = av
+        self._container = av.open(str(self.path), mode="w")
+        self._stream = None
+        self._shape: tuple[int, int] | None = None
+        self.num_frames = 0
+
+    def write(self, frame: np.ndarray) -> None:
+        """Appends one (H, W, 3) uint8 RGB frame (all frames of a file share H, W)."""
+        x = _check_frame(frame, self._shape, self.num_frames)
+        if self._stream is None:
+            self._shape = x.shape[:2]
+            s = self._container.add_stream("libx264", rate=self.fps, options=self._options)
+            s.width, s.height = x.shape[1], x.shape[0]
+            s.pix_fmt = "yuv420p"
+            s.time_base = Fraction(1, self.fps)
+            self._stream = s
+        vf = self._av.VideoFrame.from_ndarray(x, format="rgb24")
+        vf.pts = self.num_frames
+        vf.time_base = Fraction(1, self.fps)
+        for packet in self._stream.encode(vf):
+            self._container.mux(packet)
+        self.num_frames += 1
+
+    def write_all(self, frames: Iterable[np.ndarray]) -> None:
+        for f in frames:
+            self.write(f)
+
+    def close(self) -> None:
+        """Flushes the encoder and closes the file (an mp4 without frames is refused)."""
+        if self._container is None:
+            return
+        try:
+            if self._stream is None:
+                raise ValueError(f"{self.path}: no frames were written")
+            for packet in self._stream.encode(None):
+                self._container.mux(packet)
+        finally:
+            self._container.close()
+            self._container = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is None:
+            self.close()
+        elif self._container is not None:  # an error midway: close what there is, raise the error
+            self._container.close()
+            self._container = None
+
+
+def write_mp4(path: str | os.PathLike, frames, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP) -> Path:
+    """Writes (T, H, W, 3) uint8 RGB frames (an array or an iterable of frames) as an H.264 mp4.
+
+    Returns the path. Float frames in [0, 1] must be converted by the caller
+    (`np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)`), so no silent rescaling happens here.
+    """
+    with Mp4Writer(path, fps, crf=crf, gop=gop) as w:
+        w.write_all(frames)
+    return Path(path)
+
+
+def iter_mp4(path: str | os.PathLike) -> Iterator[tuple[int, np.ndarray]]:
+    """(frame number, (H, W, 3) uint8 RGB) of every frame of the first video stream, in order.
+
+    The frame number is round(pts * time_base * fps) with fps the stream's average rate, i.e. the
+    frame's position on the file's time line (LeRobot's `timestamp * fps`).
+    """
+    import av  # pylint: disable=import-outside-toplevel
+
+    with av.open(str(path)) as container:
+        if not container.streams.video:
+            raise ValueError(f"{path}: no video stream")
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.base_rate
+        if not rate:
+            raise ValueError(f"{path}: the video stream has no frame rate")
+        for frame in container.decode(stream):
+            if frame.pts is None:
+                raise ValueError(f"{path}: a decoded frame has no presentation time")
+            yield int(round(float(frame.pts * frame.time_base * rate))), frame.to_ndarray(format="rgb24")
+
+
+def read_mp4(path: str | os.PathLike) -> np.ndarray:
+    """All frames of an mp4, (T, H, W, 3) uint8 RGB; refused if frame numbers are not 0 .. T-1."""
+    numbers, frames = [], []
+    for n, f in iter_mp4(path):
+        numbers.append(n)
+        frames.append(f)
+    if numbers != list(range(len(numbers))):
+        raise ValueError(f"{path}: frame numbers are not consecutive from 0 (got {numbers[:8]}...)")
+    return np.stack(frames) if frames else np.zeros((0, 0, 0, 3), np.uint8)
+
+
+def video_info(path: str | os.PathLike) -> dict:
+    """LeRobot v3's `features[<video key>]["info"]` of an mp4 (lerobot.datasets.video_utils.get_video_info)."""
+    import av  # pylint: disable=import-outside-toplevel
+
+    with av.open(str(path)) as container:
+        s = container.streams.video[0]
+        info = {
+            "video.height": s.height,
+            "video.width": s.width,
+            "video.codec": s.codec_context.codec.canonical_name if hasattr(s, "codec_context") else s.codec.canonical_name,
+            "video.pix_fmt": s.pix_fmt,
+            "video.is_depth_map": False,
+            "video.fps": int(s.base_rate),
+            "video.channels": 3,
+        }
+        has_audio = bool(container.streams.audio)
+    info["has_audio"] = has_audio
+    return info
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio [dB] of two uint8 image arrays of equal shape (inf if equal)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape:
+        raise ValueError(f"psnr: shapes differ, {a.shape} vs {b.shape}")
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
