@@ -133,10 +133,8 @@ def test_stats_json_against_numpy(source, exported):
         np.testing.assert_allclose(s["mean"], x.mean(0), rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(s["std"], x.std(0), rtol=1e-6)
         assert s["count"] == [sum(LENGTHS)]
-        # LeRobot's aggregate: the count-weighted mean of the episodes' quantiles
-        ends = np.cumsum(LENGTHS)
-        q50 = sum(n * np.quantile(x[e - n:e], 0.5, axis=0) for n, e in zip(LENGTHS, ends)) / sum(LENGTHS)
-        np.testing.assert_allclose(s["q50"], q50, rtol=1e-6)
+        q = np.stack([s[k] for k in lr.QUANTILE_KEYS])
+        assert (np.diff(q, axis=0) >= -1e-12).all() and (q[0] >= x.min(0) - 1e-9).all() and (q[-1] <= x.max(0) + 1e-9).all()
     for c, cam in enumerate(CAMS):
         s = stats[f"observation.images.{cam}"]
         img = ds.data["rgb"][:, c].astype(np.float64) / 255.0
@@ -144,10 +142,15 @@ def test_stats_json_against_numpy(source, exported):
         np.testing.assert_allclose(np.asarray(s["mean"])[:, 0, 0], img.mean((0, 1, 2)), rtol=1e-9)
         np.testing.assert_allclose(np.asarray(s["std"])[:, 0, 0], img.std((0, 1, 2)), rtol=1e-6)
         np.testing.assert_allclose(np.asarray(s["max"])[:, 0, 0], img.max((0, 1, 2)))
-        ends = np.cumsum(LENGTHS)
-        q10 = sum(n * np.quantile(img[e - n:e].reshape(-1, 3), 0.1, axis=0) for n, e in zip(LENGTHS, ends))
-        np.testing.assert_allclose(np.asarray(s["q10"])[:, 0, 0], q10 / sum(LENGTHS), rtol=1e-9)
     assert stats["frame_index"]["max"] == [8.0]
+
+
+def test_histogram_quantiles_approach_numpy_on_a_large_sample():
+    x = np.random.default_rng(2).normal(size=(20000, 3))
+    st = lr.vector_stats(x)
+    for k, q in zip(lr.QUANTILE_KEYS, lr.QUANTILES):
+        np.testing.assert_allclose(st[k], np.quantile(x, q, axis=0), atol=5e-3)
+    assert lr.sample_indices(40) == list(range(40)) and len(lr.sample_indices(400)) == 100
 
 
 def test_round_trip_exact_vectors_and_frames_within_codec_error(source, exported, tmp_path):
@@ -215,11 +218,56 @@ def test_crop_resize_moves_the_principal_point_with_the_pixels():
 def test_lerobot_reader_loads_the_export(exported):
     """LeRobot's own LeRobotDataset reads the export (skips where the lerobot package is absent)."""
     pytest.importorskip("lerobot", reason="the lerobot package is not installed in this venv "
-                                          "(it pins torch<2.11; see the NOTES of session 20)")
+                                          "(it pins torch<2.11; bench/raw/2026-12-18-cpu-session20/e-lerobot/NOTES.md runs this check)")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset("local/rgbs_export", root=exported, video_backend="pyav")
+    ds = LeRobotDataset("local/rgbs_export", root=exported)
     assert len(ds) == sum(LENGTHS) and ds.num_episodes == 3
     item = ds[8]
     assert tuple(item["observation.images.front"].shape) == (3, H, W)
     assert int(item["episode_index"]) == 1 and int(item["frame_index"]) == 1
+
+
+@pytest.mark.slow
+def test_node_contacts_render_as_node_saliency(exported, tmp_path):
+    """Imported 'nodes' contacts: FK positions equal MuJoCo's site positions, and the trainer's
+    window_saliency over them equals observation.node_saliency (the runtime's rendering)."""
+    import mujoco
+
+    from envs.tasks import get_task
+    from rgbs_jax.observation import node_saliency, window_saliency
+    from rgbs_jax.saliency.camera import mujoco_camera_params
+    from rgbs_jax.saliency.config import SaliencyConfig
+    from rgbs_jax.sim.model import load_model
+
+    m = load_model(get_task("pick_place"))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-0.3, 0.3, size=(3, 22)).astype(np.float32)
+    tactile = rng.uniform(0, 3, size=(3, 44)).astype(np.float32)
+    tactile[0, :5] = -0.1  # a negative reading is clipped to 0, as in neither rendering it can be drawn
+    nc = lr.node_contacts(lr.task_chain("pick_place"), q, np.maximum(tactile, 0))
+    adr = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in rc.JOINT_NAMES]
+    sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, s) for s in rc.TACTILE_NODE_NAMES]
+    for i in range(3):
+        d.qpos[adr] = q[i]
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(nc["contact_pos"][i], d.site_xpos[sites], atol=2e-5)
+    cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in rc.CAMERA_NAMES]
+    cams = mujoco_camera_params(d.cam_xpos[cam_ids], d.cam_xmat[cam_ids], m.cam_fovy[cam_ids], width=64, height=64)
+    cfg = SaliencyConfig()
+    ours = window_saliency({k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")},
+                           {"K": cams.K[None], "R": cams.R[None], "t": cams.t[None]}, cfg, 64)[0]
+    ref = node_saliency(lr.task_chain("pick_place"), q, np.maximum(tactile, 0), cams, cfg, 64)
+    assert float(np.max(ref)) > 0.1  # nodes are in view: the comparison is not of empty maps
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), atol=1e-6)
+    assert nc["contact_mask"].all() and (nc["contact_force"] == 0).all()
+    # the import of a dataset without dense contacts (a real one) stores exactly these slots
+    real = tmp_path / "real"
+    lr.shutil.copytree(exported, real)
+    lr.shutil.rmtree(real / lr.CONTACTS_DIR)
+    back = storage.load_dataset(lr.import_lerobot(real, tmp_path / "nodes.zarr", progress=False))
+    assert back.schema.num_contacts == 44 and back.metadata["saliency_source"] == "nodes"
+    want = lr.node_contacts(lr.task_chain("pick_place"), back.data["proprio"], back.data["tactile"])
+    for key, value in want.items():
+        np.testing.assert_array_equal(back.data[key], value, err_msg=key)

@@ -44,11 +44,14 @@ joint targets [rad], names `JOINT_NAMES`), and LeRobot's default `timestamp` (fr
 
 Statistics follow `lerobot.datasets.compute_stats`: per episode (the `stats/...` columns) and
 aggregated into stats.json with its count-weighted formulas (mean, the parallel-variance std, min,
-max, and quantiles as the count-weighted mean of the episodes' quantiles). Differences: the
-episode quantiles here are exact (numpy's linear interpolation; LeRobot estimates them from
-5000-bin histograms), and image statistics use every frame of the episode at full resolution (LeRobot
-samples up to ~100 frames an episode and subsamples images of 300 px or more); image statistics
-are of the frames before encoding, per channel, in [0, 1], shape (3, 1, 1), as LeRobot's.
+max, and quantiles as the count-weighted mean of the episodes' quantiles), with its estimators:
+quantiles from 5000-bin histograms (RunningQuantileStats), image statistics per channel in [0, 1],
+shape (3, 1, 1), of the frames before encoding, on LeRobot's sample of an episode's frames
+(`sample_indices`: all of an episode under 100 frames, ~T^0.75 of a longer one). The image
+statistics are computed in floating point: lerobot 0.4.4 squares the uint8 samples in uint8 and
+writes a wrong image std (huggingface/lerobot#3682, fixed by #3697). Later LeRobot releases
+(#3804) aggregate quantiles as conservative bounds (min of the episodes' q01..q50, max of q90..q99)
+instead of 0.4.4's count-weighted mean followed here.
 
 Import reads any LeRobot v3.0 dataset with `observation.state` (22), `observation.tactile` and
 `action` (22) and at least one video camera. Dense contacts come from our side files when the
@@ -129,54 +132,71 @@ def image_key(camera: str) -> str:
 # Statistics (lerobot.datasets.compute_stats)
 
 
+def _quantile_stats(batch: np.ndarray) -> dict[str, np.ndarray]:
+    """lerobot.datasets.compute_stats.get_feature_stats of (N, D) values (one RunningQuantileStats
+    update): min, max, mean, std, and quantiles from 5000-bin histograms between min and max."""
+    batch = np.asarray(batch, np.float64)
+    if batch.shape[0] < 2:  # LeRobot's _compute_basic_stats: quantiles are the mean
+        out = {"min": batch.min(0), "max": batch.max(0), "mean": batch.mean(0), "std": batch.std(0)}
+        return {**out, **{k: out["mean"].copy() for k in QUANTILE_KEYS}}
+    lo, hi = batch.min(0), batch.max(0)
+    mean = batch.mean(0)
+    out = {"min": lo, "max": hi, "mean": mean, "std": np.sqrt(np.maximum(0.0, (batch ** 2).mean(0) - mean ** 2))}
+    qs = {k: np.empty(batch.shape[1]) for k in QUANTILE_KEYS}
+    n = batch.shape[0]
+    for d in range(batch.shape[1]):
+        edges = np.linspace(lo[d] - 1e-10, hi[d] + 1e-10, _NUM_QUANTILE_BINS + 1)
+        cum = np.cumsum(np.histogram(batch[:, d], bins=edges)[0])
+        for k, q in zip(QUANTILE_KEYS, QUANTILES):
+            target = q * n
+            i = int(np.searchsorted(cum, target))
+            if i == 0:
+                v = edges[0]
+            elif i >= len(cum):
+                v = edges[-1]
+            else:
+                before, inside = cum[i - 1], cum[i] - cum[i - 1]
+                v = edges[i] if inside == 0 else edges[i] + (target - before) / inside * (edges[i + 1] - edges[i])
+            qs[k][d] = v
+    return {**out, **qs}
+
+
+_NUM_QUANTILE_BINS = 5000  # RunningQuantileStats' default
+
+
 def vector_stats(x: np.ndarray) -> dict[str, np.ndarray]:
-    """Statistics of one episode's (T, D) or (T,) values over time, as compute_episode_stats keeps them.
+    """One episode's statistics of a (T, D) or (T,) feature, as compute_episode_stats writes them.
 
     A (T,) feature (timestamp, index, ...) gets (1,)-shaped statistics, a (T, D) one (D,)-shaped;
-    count is [T]. Quantiles are exact (numpy's linear interpolation).
+    count is [T]; the quantiles are LeRobot's histogram estimates (`_quantile_stats`).
     """
     x = np.asarray(x, np.float64)
-    flat = x.reshape(x.shape[0], -1)
-    out = {"min": flat.min(0), "max": flat.max(0), "mean": flat.mean(0), "std": flat.std(0),
-           "count": np.array([x.shape[0]], np.int64)}
-    qs = np.quantile(flat, QUANTILES, axis=0)
-    for k, q in zip(QUANTILE_KEYS, qs):
-        out[k] = q
-    return out
+    st = _quantile_stats(x.reshape(x.shape[0], -1))
+    return {"min": st["min"], "max": st["max"], "mean": st["mean"], "std": st["std"],
+            "count": np.array([x.shape[0]], np.int64), **{k: st[k] for k in QUANTILE_KEYS}}
 
 
-def _uint8_quantile(cum: np.ndarray, n: int, q: float) -> float:
-    """np.quantile(x, q) (linear) of n uint8 values given cum = cumsum of their 256-bin counts."""
-    h = (n - 1) * q
-    lo = int(math.floor(h))
-    hi = min(lo + 1, n - 1)
-    v_lo = int(np.searchsorted(cum, lo + 1))  # the value of the lo-th order statistic (0-based)
-    v_hi = int(np.searchsorted(cum, hi + 1))
-    return v_lo + (h - lo) * (v_hi - v_lo)
+def sample_indices(length: int) -> list[int]:
+    """The frames of an episode LeRobot computes image statistics on (compute_stats.sample_indices)."""
+    num = min(length, 100) if length < 100 else max(100, min(int(length ** 0.75), 10_000))
+    return np.round(np.linspace(0, length - 1, num)).astype(int).tolist()
 
 
 def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-channel statistics of (T, H, W, 3) uint8 frames in [0, 1], shapes (3, 1, 1); count [T].
-
-    Exact over every pixel (256-bin counts, so the quantiles equal np.quantile's).
-    """
+    """Per-channel statistics of (T, H, W, 3) uint8 frames in [0, 1], shapes (3, 1, 1), as
+    compute_episode_stats computes them from the frames before encoding: on the frames of
+    `sample_indices` (all of an episode under 100 frames), images of 300 px or more subsampled by
+    int(side / 150); count is the number of sampled frames."""
     x = np.asarray(frames)
     if x.dtype != np.uint8 or x.ndim != 4 or x.shape[-1] != 3:
         raise ValueError(f"image_stats expects (T, H, W, 3) uint8 frames, got {x.shape} {x.dtype}")
-    per = {k: [] for k in ("min", "max", "mean", "std", *QUANTILE_KEYS)}
-    values = np.arange(256, dtype=np.float64)
-    for c in range(3):
-        counts = np.bincount(x[..., c].reshape(-1), minlength=256).astype(np.float64)
-        n = int(counts.sum())
-        cum = np.cumsum(counts)
-        mean = float((counts * values).sum() / n)
-        per["min"].append(float(np.nonzero(counts)[0][0]))
-        per["max"].append(float(np.nonzero(counts)[0][-1]))
-        per["mean"].append(mean)
-        per["std"].append(math.sqrt(max(0.0, float((counts * (values - mean) ** 2).sum() / n))))
-        for k, q in zip(QUANTILE_KEYS, QUANTILES):
-            per[k].append(_uint8_quantile(cum, n, q))
-    out = {k: (np.asarray(v, np.float64) / 255.0).reshape(3, 1, 1) for k, v in per.items()}
+    x = x[sample_indices(x.shape[0])]
+    h, w = x.shape[1:3]
+    if max(h, w) >= 300:  # compute_stats.auto_downsample_height_width
+        f = int(w / 150) if w > h else int(h / 150)
+        x = x[:, ::f, ::f]
+    st = _quantile_stats(x.reshape(-1, 3))
+    out = {k: (np.asarray(st[k]) / 255.0).reshape(3, 1, 1) for k in ("min", "max", "mean", "std", *QUANTILE_KEYS)}
     out["count"] = np.array([x.shape[0]], np.int64)
     return {k: out[k] for k in ("min", "max", "mean", "std", "count", *QUANTILE_KEYS)}
 
@@ -680,24 +700,23 @@ class _VideoCursor:
 def crop_resize(frames: np.ndarray, K: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Centre square crop, then resize to size x size (PIL bilinear); K moved with the pixels.
 
-    frames (T, H, W, 3) uint8, K (3, 3) with pixel centres at integers (saliency.camera): a crop
-    at (x0, y0) and a scale s = size / side map u -> s (u - x0 + 0.5) - 0.5.
+    frames (T, H, W, 3) uint8, K (3, 3) of the full image; the new K is
+    `saliency.camera.crop_resize_intrinsics` of the same crop (`centre_crop_box`) and size.
     """
     from PIL import Image  # pylint: disable=import-outside-toplevel
 
+    from rgbs_jax.saliency.camera import centre_crop_box, crop_resize_intrinsics  # pylint: disable=import-outside-toplevel
+
     t, h, w, _ = frames.shape
-    side = min(h, w)
-    y0, x0 = (h - side) // 2, (w - side) // 2
-    s = size / side
+    x0, y0, side, _ = centre_crop_box(w, h)
     crop = frames[:, y0:y0 + side, x0:x0 + side]
     if side == size:
         out = np.ascontiguousarray(crop)
     else:
         out = np.stack([np.asarray(Image.fromarray(f).resize((size, size), Image.BILINEAR)) for f in crop])
-    K2 = np.asarray(K, np.float64).copy()
-    K2[0] = s * (K2[0] - x0 * K2[2]) + (0.5 * s - 0.5) * K2[2]
-    K2[1] = s * (K2[1] - y0 * K2[2]) + (0.5 * s - 0.5) * K2[2]
-    return out, K2
+    K2 = crop_resize_intrinsics(np.asarray(K, np.float32), width=w, height=h, out_width=size, out_height=size,
+                                crop=(x0, y0, side, side))
+    return out, np.asarray(K2, np.float64)
 
 
 def node_contacts(chain, proprio: np.ndarray, tactile: np.ndarray, batch: int = 256) -> dict[str, np.ndarray]:
