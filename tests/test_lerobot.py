@@ -262,12 +262,39 @@ def test_node_contacts_render_as_node_saliency(exported, tmp_path):
     assert float(np.max(ref)) > 0.1  # nodes are in view: the comparison is not of empty maps
     np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), atol=1e-6)
     assert nc["contact_mask"].all() and (nc["contact_force"] == 0).all()
-    # the import of a dataset without dense contacts (a real one) stores exactly these slots
+    # a dataset as a real robot records it (no rgbs_jax side data: no contacts, seeds or cameras)
     real = tmp_path / "real"
     lr.shutil.copytree(exported, real)
-    lr.shutil.rmtree(real / lr.CONTACTS_DIR)
-    back = storage.load_dataset(lr.import_lerobot(real, tmp_path / "nodes.zarr", progress=False))
+    lr.shutil.rmtree(real / "meta/rgbs_jax")
+    ep_path = real / "meta/episodes/chunk-000/file-000.parquet"
+    eps = pq.read_table(ep_path)
+    pq.write_table(eps.select([c for c in eps.column_names if not c.startswith(("cameras/", "rgbs_jax/"))]), ep_path)
+    with pytest.raises(ValueError, match="task is required"):
+        lr.import_lerobot(real, tmp_path / "nodes.zarr", progress=False)
+    with pytest.raises(ValueError, match="no camera calibration"):
+        lr.import_lerobot(real, tmp_path / "nodes.zarr", task="pick_place", progress=False)
+    cams = {c: dict(zip("KRt", (x.tolist() for x in _camera(i)))) for i, c in enumerate(CAMS)}
+    out = lr.import_lerobot(real, tmp_path / "nodes.zarr", task="pick_place", cameras=cams, image_size=16,
+                            progress=False)
+    back = storage.load_dataset(out)
     assert back.schema.num_contacts == 44 and back.metadata["saliency_source"] == "nodes"
+    assert back.schema.image_size == (16, 16) and back.data["rgb"].shape[2:] == (16, 16, 3)
+    np.testing.assert_array_equal(back.episodes["seed"], [0, 1, 2])
+    np.testing.assert_allclose(back.episodes["K"][0, 0], [[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]], atol=1e-5)
+    np.testing.assert_array_equal(back.episodes["init_state"], back.data["proprio"][[0, 7, 12]])
     want = lr.node_contacts(lr.task_chain("pick_place"), back.data["proprio"], back.data["tactile"])
     for key, value in want.items():
         np.testing.assert_array_equal(back.data[key], value, err_msg=key)
+
+
+def test_cli_refuses_to_clobber_and_overwrites_when_asked(source, exported, tmp_path, capsys):
+    assert lr.main(["export", "--dataset", str(source), "--out", str(exported), "--no-progress"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    out = tmp_path / "cli.zarr"
+    assert lr.main(["import", "--src", str(exported), "--out", str(out), "--no-progress"]) == 0
+    assert lr.main(["import", "--src", str(exported), "--out", str(out), "--no-progress"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert lr.main(["import", "--src", str(exported), "--out", str(out), "--no-progress", "--overwrite"]) == 0
+    assert storage.DatasetReader(out).num_frames == sum(LENGTHS)
+    assert lr.main(["import", "--src", str(tmp_path / "nope"), "--out", str(tmp_path / "y.zarr")]) == 2
+    assert "meta/info.json is missing" in capsys.readouterr().err
