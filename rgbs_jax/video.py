@@ -50,7 +50,8 @@ class Mp4Writer:
 
     Args:
       path: output file (its parent must exist).
-      fps: frames per second (positive int: LeRobot's fps and the time base 1 / fps).
+      fps: frames per second: an int (LeRobot's fps), or a positive float / Fraction for the
+        evaluation videos' 20 / video_every (taken as a fraction with denominator <= 1001).
       crf: x264 constant rate factor (0 lossless luma .. 51; 18 default).
       gop: keyframe interval in frames.
       threads: encoder threads (None: x264's choice).
@@ -60,14 +61,15 @@ class Mp4Writer:
                  threads: int | None = None):
         import av  # pylint: disable=import-outside-toplevel
 
-        if isinstance(fps, bool) or not isinstance(fps, (int, np.integer)) or fps <= 0:
-            raise ValueError(f"fps must be a positive int, got {fps!r}")
+        if isinstance(fps, bool) or not isinstance(fps, (int, np.integer, float, Fraction)) \
+                or not np.isfinite(float(fps)) or fps <= 0:
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
         if isinstance(crf, bool) or not isinstance(crf, (int, np.integer)) or not 0 <= crf <= 51:
             raise ValueError(f"crf must be an int in [0, 51], got {crf!r}")
         if isinstance(gop, bool) or not isinstance(gop, (int, np.integer)) or gop < 1:
             raise ValueError(f"gop must be a positive int, got {gop!r}")
         self.path = Path(path)
-        self.fps = int(fps)
+        self.fps = Fraction(fps).limit_denominator(1001) if not isinstance(fps, (int, np.integer)) else Fraction(int(fps))
         self._options = {"crf": str(int(crf)), "g": str(int(gop)), "bf": "0"}
         if threads is not None:
             self._options["threads"] = str(int(threads))
@@ -85,11 +87,11 @@ class Mp4Writer:
             s = self._container.add_stream("libx264", rate=self.fps, options=self._options)
             s.width, s.height = x.shape[1], x.shape[0]
             s.pix_fmt = "yuv420p"
-            s.time_base = Fraction(1, self.fps)
+            s.time_base = 1 / self.fps
             self._stream = s
         vf = self._av.VideoFrame.from_ndarray(x, format="rgb24")
         vf.pts = self.num_frames
-        vf.time_base = Fraction(1, self.fps)
+        vf.time_base = 1 / self.fps
         for packet in self._stream.encode(vf):
             self._container.mux(packet)
         self.num_frames += 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from fractions import Fraction
 
 import av
 import numpy as np
@@ -201,6 +202,10 @@ def test_write_mp4_round_trip(tmp_path):
     path = write_mp4(tmp_path / "v.mp4", frames, fps=20)
     back = read_mp4(path)
     assert back.shape == frames.shape and psnr(back, frames) > MIN_PSNR_DB
+    slow = read_mp4(write_mp4(tmp_path / "slow.mp4", frames, fps=20 / 3))  # evaluation's 20 / video_every
+    assert slow.shape == frames.shape
+    with av.open(str(tmp_path / "slow.mp4")) as c:
+        assert c.streams.video[0].average_rate == Fraction(20, 3)
     with pytest.raises(ValueError, match="even"):
         write_mp4(tmp_path / "odd.mp4", np.zeros((2, 31, 48, 3), np.uint8), fps=20)
     with pytest.raises(TypeError, match="uint8"):
