@@ -168,6 +168,28 @@ def test_round_trip_exact_vectors_and_frames_within_codec_error(source, exported
     assert b.metadata["saliency_source"] == "contacts" and b.metadata["source"] == "test"
 
 
+def test_import_reads_av1_videos_as_lerobot_encodes_them(source, exported, tmp_path):
+    """LeRobot's default codec is AV1 (libsvtav1, g=2, crf=30, preset 12): re-encode the videos so."""
+    av1 = tmp_path / "av1"
+    lr.shutil.copytree(exported, av1)
+    for path in sorted(av1.glob("videos/*/chunk-*/file-*.mp4")):
+        frames = read_mp4(path)
+        with av.open(str(path), "w") as c:
+            s = c.add_stream("libsvtav1", rate=20, options={"g": "2", "crf": "30", "preset": "12"})
+            s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+            for f in frames:
+                for packet in s.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                    c.mux(packet)
+            for packet in s.encode(None):
+                c.mux(packet)
+    back = storage.load_dataset(lr.import_lerobot(av1, tmp_path / "back.zarr", progress=False))
+    a = storage.load_dataset(source)
+    for c in range(len(CAMS)):
+        assert psnr(back.data["rgb"][:, c], a.data["rgb"][:, c]) > 30.0
+    np.testing.assert_array_equal(back.data["action"], a.data["action"])
+    assert back.metadata["lerobot_tasks"] == ["pick_place"]
+
+
 def test_refusals_name_the_field(source, exported, tmp_path):
     with pytest.raises(FileExistsError, match="exists; pass overwrite"):
         lr.export_lerobot(source, exported, progress=False)

@@ -877,7 +877,8 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
                                    init_state_dim=init_dim, control_hz=float(fps))
     metadata = dict(extras.get("metadata", {})) if extras else {}
     metadata.update({"imported_from": str(src.resolve()), "lerobot_codebase_version": info["codebase_version"],
-                     "saliency_source": source, "lerobot_robot_type": info.get("robot_type")})
+                     "saliency_source": source, "lerobot_robot_type": info.get("robot_type"),
+                     "lerobot_tasks": _read_tasks(src / TASKS_PATH) if (src / TASKS_PATH).is_file() else []})
     if image_size is not None:
         metadata["lerobot_image_size"] = [int(src_h), int(src_w)] if src_h is not None else sorted(map(list, shapes))
     chain = task_chain(task) if source == "nodes" else None
