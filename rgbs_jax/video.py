@@ -78,6 +78,8 @@ class Mp4Writer:
         self._stream = None
         self._shape: tuple[int, int] | None = None
         self.num_frames = 0
+        self.bytes_muxed = 0  # encoded bytes handed to the muxer so far
+        self._packets = 0
 
     def write(self, frame: np.ndarray) -> None:
         """Appends one (H, W, 3) uint8 RGB frame (all frames of a file share H, W)."""
@@ -93,8 +95,22 @@ class Mp4Writer:
         vf.pts = self.num_frames
         vf.time_base = 1 / self.fps
         for packet in self._stream.encode(vf):
-            self._container.mux(packet)
+            self._mux(packet)
         self.num_frames += 1
+
+    def _mux(self, packet) -> None:
+        self.bytes_muxed += packet.size
+        self._packets += 1
+        self._container.mux(packet)
+
+    def estimated_bytes(self) -> float:
+        """The file's size once the frames written so far are encoded (the encoder holds back a
+        look-ahead of frames): frames x the mean packet size so far, or x a 1:50 compression of
+        the raw frame before the first packet."""
+        if self._packets:
+            return self.num_frames * self.bytes_muxed / self._packets
+        h, w = self._shape or (0, 0)
+        return self.num_frames * h * w * 3 / 50.0
 
     def write_all(self, frames: Iterable[np.ndarray]) -> None:
         for f in frames:
@@ -108,7 +124,7 @@ class Mp4Writer:
             if self._stream is None:
                 raise ValueError(f"{self.path}: no frames were written")
             for packet in self._stream.encode(None):
-                self._container.mux(packet)
+                self._mux(packet)
         finally:
             self._container.close()
             self._container = None

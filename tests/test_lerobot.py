@@ -190,6 +190,22 @@ def test_import_reads_av1_videos_as_lerobot_encodes_them(source, exported, tmp_p
     assert back.metadata["lerobot_tasks"] == ["pick_place"]
 
 
+def test_files_roll_over_at_the_size_limits(source, tmp_path, monkeypatch):
+    """Tiny size limits: every episode starts new data / video files, as LeRobot rolls them over."""
+    monkeypatch.setattr(lr, "DATA_FILES_SIZE_IN_MB", 1e-4)
+    monkeypatch.setattr(lr, "VIDEO_FILES_SIZE_IN_MB", 1e-4)
+    out = lr.export_lerobot(source, tmp_path / "rolled", progress=False)
+    assert sorted(p.name for p in (out / "data/chunk-000").iterdir()) == [f"file-00{i}.parquet" for i in range(3)]
+    assert len(list(out.glob("videos/observation.images.side/chunk-000/*.mp4"))) == 3
+    eps = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [e["data/file_index"] for e in eps] == [0, 1, 2]
+    assert [e["videos/observation.images.front/from_timestamp"] for e in eps] == [0.0, 0.0, 0.0]
+    assert [e["dataset_from_index"] for e in eps] == [0, 7, 12]
+    a, b = storage.load_dataset(source), storage.load_dataset(lr.import_lerobot(out, tmp_path / "b.zarr", progress=False))
+    np.testing.assert_array_equal(b.data["contact_pos"], a.data["contact_pos"])
+    assert psnr(b.data["rgb"], a.data["rgb"]) > MIN_PSNR_DB
+
+
 def test_refusals_name_the_field(source, exported, tmp_path):
     with pytest.raises(FileExistsError, match="exists; pass overwrite"):
         lr.export_lerobot(source, exported, progress=False)

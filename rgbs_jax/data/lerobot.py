@@ -72,7 +72,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shutil
 import sys
@@ -436,7 +435,6 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
     tmp = _temp_sibling(path)
     tmp.mkdir()
     video_keys = [image_key(c) for c in schema.camera_names]
-    p = schema.num_contacts
     row_bytes = 4 * (schema.proprio_dim + schema.tactile_dim + schema.action_dim + 1) + 8 * 4
     writers: dict[str, Any] = {}
     data_writer = contacts_writer = None
@@ -479,10 +477,9 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
             for c, key in enumerate(video_keys):
                 vf = video_files[key]
                 cur = writers.get(key)
-                size = cur.path.stat().st_size if cur is not None and cur.path.exists() else 0
-                per_episode = size / max(vf.episodes, 1)
+                size = cur.estimated_bytes() if cur is not None else 0.0
                 vf.bytes = size
-                if vf.before_episode(per_episode) or cur is None:
+                if vf.before_episode(size / max(vf.episodes, 1)) or cur is None:
                     if cur is not None:
                         cur.close()
                     vpath = tmp / VIDEO_PATH.format(video_key=key, chunk_index=vf.chunk, file_index=vf.file)
