@@ -272,7 +272,7 @@ def test_lerobot_reader_loads_the_export(exported):
 
 
 @pytest.mark.slow
-def test_node_contacts_render_as_node_saliency(exported, tmp_path):
+def test_node_contacts_render_as_node_saliency(source, exported, tmp_path):
     """Imported 'nodes' contacts: FK positions equal MuJoCo's site positions, and the trainer's
     window_saliency over them equals observation.node_saliency (the runtime's rendering)."""
     import mujoco
@@ -328,6 +328,15 @@ def test_node_contacts_render_as_node_saliency(exported, tmp_path):
     want = lr.node_contacts(lr.task_chain("pick_place"), back.data["proprio"], back.data["tactile"])
     for key, value in want.items():
         np.testing.assert_array_equal(back.data[key], value, err_msg=key)
+    # the same slots for our own data: in memory (with_node_contacts) and on disk (nodes_dataset)
+    ours = storage.load_dataset(source)
+    mem = lr.with_node_contacts(ours)
+    disk = storage.load_dataset(lr.nodes_dataset(source, tmp_path / "ours_nodes.zarr", progress=False))
+    assert mem.schema == disk.schema and mem.schema.num_contacts == 44
+    for key in storage.STEP_KEYS:
+        np.testing.assert_array_equal(mem.data[key], disk.data[key], err_msg=key)
+    np.testing.assert_array_equal(disk.data["rgb"], ours.data["rgb"])
+    np.testing.assert_array_equal(disk.episodes["K"], ours.episodes["K"])
 
 
 def test_cli_refuses_to_clobber_and_overwrites_when_asked(source, exported, tmp_path, capsys):

@@ -976,6 +976,28 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
     return path
 
 
+def with_node_contacts(dataset: storage.Dataset, chain=None) -> storage.Dataset:
+    """The in-memory dataset with its dense contacts replaced by the 44 FK-placed tactile nodes.
+
+    What a `data.saliency_source = "nodes"` choice in the trainer would apply right after
+    `load_dataset` (train.load_data): the same frames, saliency drawn from the tactile nodes.
+    chain: the robot's KinematicChain (default: the dataset task's model).
+    """
+    if not isinstance(dataset, storage.Dataset):
+        raise TypeError(f"dataset must be a storage.Dataset, got {type(dataset).__name__}")
+    for key in ("proprio", "tactile"):
+        if key not in dataset.data:
+            raise ValueError(f"with_node_contacts needs data[{key!r}]; the dataset holds {sorted(dataset.data)}")
+    if list(dataset.schema.tactile_node_names) != list(rc.TACTILE_NODE_NAMES):
+        raise ValueError("with_node_contacts: the dataset's tactile_node_names are not TACTILE_NODE_NAMES (FK places those)")
+    chain = task_chain(dataset.schema.task) if chain is None else chain
+    data = {k: v for k, v in dataset.data.items() if k not in CONTACT_KEYS}
+    data.update(node_contacts(chain, dataset.data["proprio"], dataset.data["tactile"]))
+    schema = storage.DatasetSchema(**{**dataset.schema.to_dict(), "num_contacts": rc.NUM_TACTILE_NODES})
+    return dataset._replace(data=data, schema=schema,
+                            metadata={**dataset.metadata, "saliency_source": "nodes"})
+
+
 def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwrite: bool = False,
                   progress: bool = True) -> Path:
     """A copy of our dataset whose dense contacts are replaced by the 44 FK-placed tactile nodes.
@@ -991,9 +1013,7 @@ def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwri
     if list(src.tactile_node_names) != list(rc.TACTILE_NODE_NAMES):
         raise ValueError(f"dataset {dataset}: tactile_node_names are not TACTILE_NODE_NAMES; FK places those")
     path = _check_out(out, overwrite, "nodes --out")
-    schema = storage.DatasetSchema(**{**src.to_dict(), "num_contacts": rc.NUM_TACTILE_NODES,
-                                      "camera_names": src.camera_names, "image_size": src.image_size,
-                                      "tactile_node_names": src.tactile_node_names})
+    schema = storage.DatasetSchema(**{**src.to_dict(), "num_contacts": rc.NUM_TACTILE_NODES})
     meta = reader.load(keys=()).episodes
     chain = task_chain(src.task)
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
