@@ -2,8 +2,8 @@
 
 One place for the video files the project writes: the LeRobot v3 export's camera streams
 (`rgbs_jax.data.lerobot`) and evaluation / dataset-viewer videos. Frames are (H, W, 3) uint8 RGB;
-H and W must be even (the yuv420p pixel format that every player and LeRobot's decoders read
-halves the chroma planes). Frame i carries the presentation time i / fps exactly (time base
+with the default yuv420p pixel format (what every player and LeRobot's decoders read; it halves the
+chroma planes) H and W must be even; yuv444p keeps full-resolution colour. Frame i carries the presentation time i / fps exactly (time base
 1 / fps), which LeRobot's timestamp-based frame lookup relies on.
 
     from rgbs_jax.video import write_mp4
@@ -31,14 +31,17 @@ DEFAULT_CRF = 18
 DEFAULT_GOP = 2
 
 
-def _check_frame(frame: np.ndarray, shape: tuple[int, int] | None, index: int) -> np.ndarray:
+PIX_FMTS = ("yuv420p", "yuv444p")
+
+
+def _check_frame(frame: np.ndarray, shape: tuple[int, int] | None, index: int, pix_fmt: str = "yuv420p") -> np.ndarray:
     x = np.asarray(frame)
     if x.dtype != np.uint8:
         raise TypeError(f"video frame {index}: dtype must be uint8, got {x.dtype}")
     if x.ndim != 3 or x.shape[2] != 3:
         raise ValueError(f"video frame {index}: shape must be (H, W, 3), got {x.shape}")
     h, w = x.shape[:2]
-    if h % 2 or w % 2:
+    if pix_fmt == "yuv420p" and (h % 2 or w % 2):
         raise ValueError(f"video frame {index}: height and width must be even for yuv420p, got {h}x{w}")
     if shape is not None and (h, w) != shape:
         raise ValueError(f"video frame {index}: shape {x.shape[:2]} differs from the first frame's {shape}")
@@ -55,10 +58,13 @@ class Mp4Writer:
       crf: x264 constant rate factor (0 lossless luma .. 51; 18 default).
       gop: keyframe interval in frames.
       threads: encoder threads (None: x264's choice).
+      pix_fmt: "yuv420p" (default: every player, LeRobot's default) or "yuv444p" (full-resolution
+        colour, High 4:4:4: +6.6 dB PSNR on 64 px renders at the same size; LeRobot's decoders
+        read it, browsers often do not).
     """
 
     def __init__(self, path: str | os.PathLike, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP,
-                 threads: int | None = None):
+                 threads: int | None = None, pix_fmt: str = "yuv420p"):
         import av  # pylint: disable=import-outside-toplevel
 
         if isinstance(fps, bool) or not isinstance(fps, (int, np.integer, float, Fraction)) \
@@ -68,6 +74,9 @@ class Mp4Writer:
             raise ValueError(f"crf must be an int in [0, 51], got {crf!r}")
         if isinstance(gop, bool) or not isinstance(gop, (int, np.integer)) or gop < 1:
             raise ValueError(f"gop must be a positive int, got {gop!r}")
+        if pix_fmt not in PIX_FMTS:
+            raise ValueError(f"pix_fmt must be one of {list(PIX_FMTS)}, got {pix_fmt!r}")
+        self.pix_fmt = pix_fmt
         self.path = Path(path)
         self.fps = Fraction(fps).limit_denominator(1001) if not isinstance(fps, (int, np.integer)) else Fraction(int(fps))
         self._options = {"crf": str(int(crf)), "g": str(int(gop)), "bf": "0"}
@@ -83,12 +92,12 @@ class Mp4Writer:
 
     def write(self, frame: np.ndarray) -> None:
         """Appends one (H, W, 3) uint8 RGB frame (all frames of a file share H, W)."""
-        x = _check_frame(frame, self._shape, self.num_frames)
+        x = _check_frame(frame, self._shape, self.num_frames, self.pix_fmt)
         if self._stream is None:
             self._shape = x.shape[:2]
             s = self._container.add_stream("libx264", rate=self.fps, options=self._options)
             s.width, s.height = x.shape[1], x.shape[0]
-            s.pix_fmt = "yuv420p"
+            s.pix_fmt = self.pix_fmt
             s.time_base = 1 / self.fps
             self._stream = s
         vf = self._av.VideoFrame.from_ndarray(x, format="rgb24")
@@ -140,13 +149,14 @@ class Mp4Writer:
             self._container = None
 
 
-def write_mp4(path: str | os.PathLike, frames, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP) -> Path:
+def write_mp4(path: str | os.PathLike, frames, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP,
+              pix_fmt: str = "yuv420p") -> Path:
     """Writes (T, H, W, 3) uint8 RGB frames (an array or an iterable of frames) as an H.264 mp4.
 
     Returns the path. Float frames in [0, 1] must be converted by the caller
     (`np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)`), so no silent rescaling happens here.
     """
-    with Mp4Writer(path, fps, crf=crf, gop=gop) as w:
+    with Mp4Writer(path, fps, crf=crf, gop=gop, pix_fmt=pix_fmt) as w:
         w.write_all(frames)
     return Path(path)
 

@@ -244,6 +244,8 @@ def test_write_mp4_round_trip(tmp_path):
     assert slow.shape == frames.shape
     with av.open(str(tmp_path / "slow.mp4")) as c:
         assert c.streams.video[0].average_rate == Fraction(20, 3)
+    full = read_mp4(write_mp4(tmp_path / "444.mp4", frames, fps=20, pix_fmt="yuv444p"))
+    assert psnr(full, frames) > psnr(back, frames)
     with pytest.raises(ValueError, match="even"):
         write_mp4(tmp_path / "odd.mp4", np.zeros((2, 31, 48, 3), np.uint8), fps=20)
     with pytest.raises(TypeError, match="uint8"):

@@ -400,13 +400,16 @@ def lerobot_features(schema: storage.DatasetSchema) -> dict[str, dict]:
 
 
 def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: int = 18,
-                   overwrite: bool = False, progress: bool = True, robot_type: str = "xarm6_leap") -> Path:
+                   pix_fmt: str = "yuv420p", overwrite: bool = False, progress: bool = True,
+                   robot_type: str = "xarm6_leap") -> Path:
     """Writes the zarr dataset at `dataset` as a LeRobotDataset v3.0 directory `out` (module docstring).
 
     Args:
       dataset: our dataset (rgbs_jax.data.storage); its committed episodes are exported.
       out: the output directory; refused if it exists unless overwrite.
       crf: H.264 quality (`rgbs_jax.video.Mp4Writer`).
+      pix_fmt: "yuv420p" (LeRobot's default) or "yuv444p" (full-resolution colour; NOTES of
+        session 20: 32.7 -> 39.3 dB PSNR on 64 px renders at crf 18, same file size).
       progress: a tqdm bar over episodes.
       robot_type: info.json's robot_type.
 
@@ -425,8 +428,9 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
         raise ValueError(f"dataset {dataset}: control_hz = {fps} is not an integer; LeRobot's fps is an int")
     fps = int(round(fps))
     h, w = schema.image_size
-    if h % 2 or w % 2:
-        raise ValueError(f"dataset {dataset}: image_size = {h}x{w}; H.264 in yuv420p needs even sides")
+    if pix_fmt == "yuv420p" and (h % 2 or w % 2):
+        raise ValueError(f"dataset {dataset}: image_size = {h}x{w}; H.264 in yuv420p needs even sides "
+                         f"(export with pix_fmt 'yuv444p')")
     if reader.num_episodes == 0:
         raise ValueError(f"dataset {dataset} has no committed episode to export")
     path = _check_out(out, overwrite, "export --out")
@@ -484,7 +488,7 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
                         cur.close()
                     vpath = tmp / VIDEO_PATH.format(video_key=key, chunk_index=vf.chunk, file_index=vf.file)
                     vpath.parent.mkdir(parents=True, exist_ok=True)
-                    writers[key] = cur = Mp4Writer(vpath, fps, crf=crf)
+                    writers[key] = cur = Mp4Writer(vpath, fps, crf=crf, pix_fmt=pix_fmt)
                     video_frames[key] = 0
                 frames = steps["rgb"][:, c]
                 cur.write_all(frames)
@@ -1047,6 +1051,8 @@ def main(argv=None) -> int:
     e.add_argument("--dataset", required=True, help="our dataset (zarr directory)")
     e.add_argument("--out", required=True, help="LeRobot dataset directory to create")
     e.add_argument("--crf", type=int, default=18, help="H.264 quality, 0 (lossless luma) .. 51 (default 18)")
+    e.add_argument("--pix-fmt", default="yuv420p", choices=("yuv420p", "yuv444p"),
+                   help="yuv420p (default, LeRobot's) or yuv444p (full-resolution colour)")
     i = sub.add_parser("import", help="a LeRobot v3.0 directory -> our zarr dataset")
     i.add_argument("--src", required=True, help="LeRobot dataset directory (local)")
     i.add_argument("--out", required=True, help="our dataset (zarr directory) to create")
@@ -1065,7 +1071,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         if a.cmd == "export":
-            out = export_lerobot(a.dataset, a.out, crf=a.crf, overwrite=a.overwrite, progress=not a.no_progress)
+            out = export_lerobot(a.dataset, a.out, crf=a.crf, pix_fmt=a.pix_fmt, overwrite=a.overwrite,
+                                 progress=not a.no_progress)
         elif a.cmd == "import":
             out = import_lerobot(a.src, a.out, task=a.task, saliency=a.saliency, cameras=a.cameras,
                                  image_size=a.image_size, overwrite=a.overwrite, progress=not a.no_progress)
