@@ -1,7 +1,8 @@
 """Demonstration data: the dataset on disk, normalizer, in-jit loader and image augmentation.
 
 Modules: `storage` (zarr store, DatasetWriter/DatasetReader), `normalizer` (min-max to [-1, 1]),
-`loader` (DeviceDataset, sample_batch), `augment` (aligned RGB + saliency crop/shift, random erasing of the RGB);
+`loader` (DeviceDataset, sample_batch), `augment` (aligned RGB + saliency crop/shift, random erasing of the RGB),
+`lerobot` (LeRobot v3 export / import: `python -m rgbs_jax.data.lerobot`, docs/lerobot.md);
 `python -m rgbs_jax.bench.data` times sampling and writing against baselines.
 Names are imported lazily so that `storage` alone (used by collection workers) does not import JAX.
 """
