@@ -232,6 +232,12 @@ def test_refusals_name_the_field(source, exported, tmp_path):
         lr.import_lerobot(bad, tmp_path / "x.zarr", saliency="contacts", progress=False)
     assert not (tmp_path / "x.zarr").exists()
     assert not list(tmp_path.glob(".x.zarr*"))  # no temp directory left behind
+    held = lr._locked(tmp_path / "busy")  # another process writing the same output
+    try:
+        with pytest.raises(RuntimeError, match="open for writing"):
+            lr.export_lerobot(source, tmp_path / "busy", progress=False)
+    finally:
+        held.close()
 
 
 def test_write_mp4_round_trip(tmp_path):

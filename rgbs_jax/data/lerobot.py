@@ -65,7 +65,8 @@ exported artifact's and the robot runtime's rendering) for the same frames. Came
 episodes' `cameras/...` columns or from `--cameras FILE.json` ({camera: {"K", "R", "t"}}).
 
 Every output is built in a sibling temp directory and renamed into place when whole; an existing
-output is replaced only with `overwrite=True` (`--overwrite`).
+output is replaced only with `overwrite=True` (`--overwrite`); one writer of an output at a time
+(the advisory lock `<out>.lock`, as storage.DatasetWriter's).
 """
 
 from __future__ import annotations
@@ -248,9 +249,16 @@ def _check_out(out: str | os.PathLike, overwrite: bool, what: str) -> Path:
 
 
 def _temp_sibling(path: Path) -> Path:
-    for old in path.parent.glob(f".{path.name}.*{_TMP_SUFFIX}"):  # leftovers of a killed run
+    """A fresh temp directory name beside path; the caller holds path's lock (`_locked`), so
+    leftovers of a killed run are nobody's and are removed."""
+    for old in path.parent.glob(f".{path.name}.*{_TMP_SUFFIX}"):
         shutil.rmtree(old, ignore_errors=True)
     return path.parent / f".{path.name}.{uuid.uuid4().hex}{_TMP_SUFFIX}"
+
+
+def _locked(path: Path):
+    """The advisory lock `<path>.lock` of storage.DatasetWriter: one writer of an output at a time."""
+    return storage._acquire_lock(path)  # pylint: disable=protected-access
 
 
 def _move_into_place(tmp: Path, path: Path) -> None:
@@ -436,6 +444,7 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
     path = _check_out(out, overwrite, "export --out")
     meta = reader.load(keys=()).episodes
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
+    lock = _locked(path)
     tmp = _temp_sibling(path)
     tmp.mkdir()
     video_keys = [image_key(c) for c in schema.camera_names]
@@ -554,6 +563,8 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
                     pass
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        lock.close()
     return path
 
 
@@ -884,6 +895,7 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
         metadata["lerobot_image_size"] = [int(src_h), int(src_w)] if src_h is not None else sorted(map(list, shapes))
     chain = task_chain(task) if source == "nodes" else None
     cursors = {k: _VideoCursor(src, info, k, fps, tuple(info["features"][k]["shape"][:2])) for k in video_keys}
+    lock = _locked(path)
     tmp = _temp_sibling(path)
     tables: dict[str, Any] = {}
 
@@ -977,6 +989,8 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
         shutil.rmtree(tmp, ignore_errors=True)
         Path(f"{tmp}.lock").unlink(missing_ok=True)
         raise
+    finally:
+        lock.close()
     return path
 
 
@@ -1022,6 +1036,7 @@ def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwri
     chain = task_chain(src.task)
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
     metadata = {**reader.metadata, "saliency_source": "nodes", "nodes_of": str(Path(dataset).resolve())}
+    lock = _locked(path)
     tmp = _temp_sibling(path)
     try:
         with storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
@@ -1037,6 +1052,8 @@ def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwri
         shutil.rmtree(tmp, ignore_errors=True)
         Path(f"{tmp}.lock").unlink(missing_ok=True)
         raise
+    finally:
+        lock.close()
     return path
 
 
@@ -1078,7 +1095,7 @@ def main(argv=None) -> int:
                                  image_size=a.image_size, overwrite=a.overwrite, progress=not a.no_progress)
         else:
             out = nodes_dataset(a.dataset, a.out, overwrite=a.overwrite, progress=not a.no_progress)
-    except (ValueError, TypeError, FileExistsError, FileNotFoundError) as err:
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{a.cmd}: wrote {out}")
