@@ -227,6 +227,11 @@ def test_refusals_name_the_field(source, exported, tmp_path):
     with pytest.raises(ValueError, match=r"frame 1 has timestamp 0.050000 s .*fps 30"):
         lr.import_lerobot(bad, tmp_path / "x.zarr", progress=False)
     (bad / "meta/info.json").write_text((exported / "meta/info.json").read_text())
+    extras = (bad / lr.EXTRAS_PATH).read_text()
+    (bad / lr.EXTRAS_PATH).unlink()
+    with pytest.raises(ValueError, match="dataset.json .* is missing"):
+        lr.import_lerobot(bad, tmp_path / "x.zarr", task="pick_place", progress=False)
+    (bad / lr.EXTRAS_PATH).write_text(extras)
     lr.shutil.rmtree(bad / lr.CONTACTS_DIR)
     with pytest.raises(ValueError, match="lacks.*--saliency nodes"):
         lr.import_lerobot(bad, tmp_path / "x.zarr", saliency="contacts", progress=False)

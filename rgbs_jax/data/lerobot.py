@@ -409,7 +409,7 @@ def lerobot_features(schema: storage.DatasetSchema) -> dict[str, dict]:
 
 def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: int = 18,
                    pix_fmt: str = "yuv420p", overwrite: bool = False, progress: bool = True,
-                   robot_type: str = "xarm6_leap") -> Path:
+                   robot_type: str = rc.ROBOT_XML.stem) -> Path:
     """Writes the zarr dataset at `dataset` as a LeRobotDataset v3.0 directory `out` (module docstring).
 
     Args:
@@ -862,6 +862,9 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
                          f"(a real LeRobot dataset has none); import with saliency 'nodes' (--saliency nodes) to "
                          f"render the saliency from the 44 tactile nodes placed by FK")
     source = "contacts" if (saliency == "contacts" or (saliency == "auto" and has_contacts)) else "nodes"
+    if source == "contacts" and stored is None:
+        raise ValueError(f"{src}: {CONTACTS_DIR}/ is there but {EXTRAS_PATH} (the schema of the contacts: "
+                         f"num_contacts) is missing; restore it or import with saliency 'nodes'")
     if task is None:
         if stored is None:
             tasks = _read_tasks(src / TASKS_PATH) if (src / TASKS_PATH).is_file() else []
