@@ -261,8 +261,22 @@ def _locked(path: Path):
     return storage._acquire_lock(path)  # pylint: disable=protected-access
 
 
+def _fsync_tree(root: Path) -> None:
+    """fsync of every file and directory under root (durable before the rename publishes it)."""
+    for d, _, files in os.walk(root):
+        for name in files:
+            fd = os.open(os.path.join(d, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        storage._fsync_dir(Path(d))  # pylint: disable=protected-access
+
+
 def _move_into_place(tmp: Path, path: Path) -> None:
-    """Renames the finished tmp to path; an existing path is removed only after the rename of tmp."""
+    """Renames the finished tmp to path (after an fsync of its files); an existing path is
+    removed only after the rename of tmp."""
+    _fsync_tree(tmp)
     if path.exists():
         old = path.parent / f".{path.name}.{uuid.uuid4().hex}.old{_TMP_SUFFIX}"
         os.replace(path, old)
