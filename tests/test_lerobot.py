@@ -352,6 +352,17 @@ def test_node_contacts_render_as_node_saliency(source, exported, tmp_path):
     np.testing.assert_array_equal(disk.episodes["K"], ours.episodes["K"])
 
 
+def test_a_replacement_killed_between_its_renames_keeps_the_old_output(source, tmp_path):
+    out = lr.export_lerobot(source, tmp_path / "ds", progress=False)
+    lr.os.replace(out, tmp_path / ".ds.0123.old.rgbs-tmp")  # what _move_into_place leaves if killed midway
+    (tmp_path / ".ds.4567.rgbs-tmp").mkdir()  # and the new output's temp directory
+    with pytest.raises(FileExistsError):  # the old output is back: no replacing it without overwrite
+        lr.export_lerobot(source, out, progress=False)
+    assert (out / "meta/info.json").is_file()
+    lr.export_lerobot(source, out, overwrite=True, progress=False)
+    assert (out / "meta/info.json").is_file() and not list(tmp_path.glob(".ds.*"))
+
+
 def test_cli_refuses_to_clobber_and_overwrites_when_asked(source, exported, tmp_path, capsys):
     assert lr.main(["export", "--dataset", str(source), "--out", str(exported), "--no-progress"]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -237,6 +237,10 @@ def _stats_to_json(stats: Mapping[str, Mapping[str, np.ndarray]]) -> dict:
 
 def _check_out(out: str | os.PathLike, overwrite: bool, what: str) -> Path:
     path = Path(out)
+    # an old output moved aside by a replacement killed between its two renames is put back
+    aside = sorted(path.parent.glob(f".{path.name}.*.old{_TMP_SUFFIX}"))
+    if aside and not path.exists():
+        os.replace(aside[0], path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{what} {str(path)!r} exists; pass overwrite=True (--overwrite) to replace it")
     if path.exists() and not path.is_dir():
