@@ -3,11 +3,18 @@
     wilson_interval(k, n)             # one seed: k successes of n episodes (Wilson score interval)
     t_interval(rates)                 # seeds: mean rate +- t_{K-1} * sd / sqrt(K)
     bootstrap_interval(outcomes)      # seeds: resample seeds, then episodes within each seed
+    mcnemar_test(a, b)                # paired: two conditions or policies on the same states
 
 The across-seed intervals answer "what would another training run give": the t interval uses the
 K per-seed rates only (wide for K = 3: t_{0.975, 2} = 4.30); the hierarchical bootstrap also counts
 the episode noise inside each seed, and with few seeds it is too narrow (it cannot see seed
 variation that the K seeds did not show), so tables report both.
+
+The paired test compares two sets of episodes run on the same states (two conditions of one
+policy, e.g. "occluded" and "occluded_no_touch", or two policies under one condition): only the
+discordant states (a success in one and a failure in the other) say anything about a difference,
+and under "no difference" each is equally likely to go either way, so the exact two-sided p-value
+is that of a fair-coin binomial test on them (McNemar's exact test).
 """
 
 from __future__ import annotations
@@ -78,6 +85,59 @@ def bootstrap_interval(outcomes: Sequence[Sequence[bool]], level: float = 0.95, 
     means /= k
     lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
     return float(lo), float(hi)
+
+
+def mcnemar_exact_p(a_only: int, b_only: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant counts: the probability, under a fair
+    coin over the n = a_only + b_only discordant pairs, of a split at least as uneven as the
+    observed one, min(1, 2 P(X <= min(a_only, b_only))) with X ~ Binomial(n, 1/2); 1 when n = 0."""
+    for name, v in (("a_only", a_only), ("b_only", b_only)):
+        if isinstance(v, bool) or int(v) != v or v < 0:
+            raise ValueError(f"{name} must be a count (int >= 0), got {v!r}")
+    a, b = int(a_only), int(b_only)
+    n = a + b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, j) for j in range(min(a, b) + 1)) / 2.0 ** n  # exact in integers, then scaled
+    return min(1.0, 2.0 * tail)
+
+
+def mcnemar_test(a: Sequence[bool], b: Sequence[bool]) -> dict:
+    """McNemar's exact test of two paired sets of outcomes: a[i] and b[i] are the successes of
+    the same state (and sampling noise) under the two conditions or policies compared.
+
+    Returns {"n": pairs, "both", "a_only", "b_only", "neither": the 2 x 2 counts, "rate_a",
+    "rate_b", "diff": rate_a - rate_b, "p_value": `mcnemar_exact_p(a_only, b_only)`}.
+    """
+    x, y = np.asarray(a), np.asarray(b)
+    if x.ndim != 1 or x.shape != y.shape or x.size == 0:
+        raise ValueError(f"a and b must be 1-D sequences of the same non-zero length (paired outcomes), "
+                         f"got shapes {x.shape} and {y.shape}")
+    for name, v in (("a", x), ("b", y)):
+        if not np.all((v == 0) | (v == 1)):
+            raise ValueError(f"{name} must hold successes (bools or 0/1), got values {np.unique(v).tolist()}")
+    x, y = x.astype(bool), y.astype(bool)
+    a_only, b_only = int(np.sum(x & ~y)), int(np.sum(~x & y))
+    return {"n": int(x.size), "both": int(np.sum(x & y)), "a_only": a_only, "b_only": b_only,
+            "neither": int(np.sum(~x & ~y)), "rate_a": float(x.mean()), "rate_b": float(y.mean()),
+            "diff": float(x.mean() - y.mean()), "p_value": mcnemar_exact_p(a_only, b_only)}
+
+
+def paired_episodes(a: Sequence[dict], b: Sequence[dict], key=("index",)) -> tuple[list, list]:
+    """The successes of two lists of per-episode results (`evaluate`'s dicts) paired by `key`
+    (default the state's index; tables pair by (seed, index)): (a's, b's) over the keys both have,
+    in a's order. A key that repeats within a list is an error."""
+    def by_key(episodes, which):
+        out = {}
+        for e in episodes:
+            k = tuple(e[f] for f in key)
+            if k in out:
+                raise ValueError(f"{which} holds two episodes with {dict(zip(key, k))}: cannot pair them")
+            out[k] = bool(e["success"])
+        return out
+    ka, kb = by_key(a, "a"), by_key(b, "b")
+    common = [k for k in ka if k in kb]
+    return [ka[k] for k in common], [kb[k] for k in common]
 
 
 def _normal_quantile(q: float) -> float:

@@ -48,3 +48,49 @@ def test_bad_input():
         stats.t_interval([0.1, 0.2], level=95)
     with pytest.raises(ValueError, match="at least one seed"):
         stats.bootstrap_interval([[]])
+
+
+@pytest.mark.parametrize("a_only,b_only", [(0, 0), (1, 0), (5, 1), (1, 5), (3, 3), (10, 2), (0, 12), (30, 41),
+                                           (48, 9)])
+def test_mcnemar_exact_matches_scipy_binomtest(a_only, b_only):
+    ref = 1.0 if a_only + b_only == 0 else sps.binomtest(a_only, a_only + b_only, 0.5).pvalue
+    assert stats.mcnemar_exact_p(a_only, b_only) == pytest.approx(ref, rel=1e-12, abs=1e-15)
+
+
+def test_mcnemar_by_hand():
+    # 6 discordant states, 5 to 1: P(X <= 1) = (1 + 6) / 64, two-sided 14 / 64 = 0.21875
+    a = [1, 1, 1, 1, 1, 0, 1, 0, 0, 1]
+    b = [0, 0, 0, 0, 0, 1, 1, 0, 0, 1]
+    t = stats.mcnemar_test(a, b)
+    assert (t["n"], t["both"], t["a_only"], t["b_only"], t["neither"]) == (10, 2, 5, 1, 2)
+    assert t["p_value"] == pytest.approx(14 / 64, abs=1e-15)
+    assert t["rate_a"] == 0.7 and t["rate_b"] == 0.3 and t["diff"] == pytest.approx(0.4)
+    # symmetric in the two sides; the concordant states do not change it
+    assert stats.mcnemar_test(b, a)["p_value"] == t["p_value"]
+    assert stats.mcnemar_test(a + [1] * 50, b + [1] * 50)["p_value"] == t["p_value"]
+    # all 8 to 0: 2 / 256; identical outcomes: 1
+    assert stats.mcnemar_exact_p(8, 0) == pytest.approx(2 / 256, abs=1e-15)
+    assert stats.mcnemar_test([True, False], [True, False])["p_value"] == 1.0
+
+
+def test_paired_episodes():
+    a = [{"index": 3, "success": True}, {"index": 1, "success": False}, {"index": 7, "success": True}]
+    b = [{"index": 1, "success": True}, {"index": 3, "success": True}, {"index": 9, "success": False}]
+    assert stats.paired_episodes(a, b) == ([True, False], [True, True])   # states 3 and 1, in a's order
+    two = [{"seed": s, "index": 0, "success": s == 0} for s in (0, 1)]
+    assert stats.paired_episodes(two, two[::-1], key=("seed", "index")) == ([True, False], [True, False])
+    with pytest.raises(ValueError, match="two episodes with"):
+        stats.paired_episodes(two, two)
+
+
+def test_mcnemar_bad_input():
+    with pytest.raises(ValueError, match="same non-zero length"):
+        stats.mcnemar_test([1, 0], [1])
+    with pytest.raises(ValueError, match="same non-zero length"):
+        stats.mcnemar_test([], [])
+    with pytest.raises(ValueError, match="b must hold successes"):
+        stats.mcnemar_test([1, 0], [1, 2])
+    with pytest.raises(ValueError, match="a_only must be a count"):
+        stats.mcnemar_exact_p(-1, 3)
+    with pytest.raises(ValueError, match="b_only must be a count"):
+        stats.mcnemar_exact_p(1, 2.5)
