@@ -66,13 +66,19 @@ SIZES = ("paper", "tiny")
 OPTIMIZERS = ("adam", "adamw")
 SCHEDULES = ("cosine", "constant")
 # Evaluation conditions: full images; the occlusion rectangles black from the first frame (the
-# paper's simulation protocol, Table 1); or black from the first touch on (the paper's real-world
-# "mask after the interaction stage"; `rgbs_jax.sim.env.OCCLUDE_AFTER_TOUCH`). The first two are
-# the default evaluation.
-CONDITIONS = ("normal", "occluded", "occluded_after_touch")
+# paper's simulation protocol, Table 1); black from the first touch on (the paper's real-world
+# "mask after the interaction stage"; `rgbs_jax.sim.env.OCCLUDE_AFTER_TOUCH`); or occluded from the
+# first frame with touch removed from the policy's input only ("occluded_no_touch": all-zero
+# saliency maps and zero tactile readings, as the sensors read without contact; physics, env state
+# and recorded contacts as under "occluded"), so that it differs from "occluded" by touch alone
+# (same states and, per state, the same sampling noise: `rgbs_jax.evaluate`). The first two are the
+# default evaluation.
+CONDITIONS = ("normal", "occluded", "occluded_after_touch", "occluded_no_touch")
 DEFAULT_CONDITIONS = CONDITIONS[:2]
-CONDITION_LABELS = {"normal": "Normal", "occluded": "Occluded", "occluded_after_touch": "Occluded after touch"}
-CONDITION_COLORS = {"normal": (70, 110, 200), "occluded": (200, 90, 70), "occluded_after_touch": (225, 160, 40)}
+CONDITION_LABELS = {"normal": "Normal", "occluded": "Occluded", "occluded_after_touch": "Occluded after touch",
+                    "occluded_no_touch": "Occluded, no touch"}
+CONDITION_COLORS = {"normal": (70, 110, 200), "occluded": (200, 90, 70), "occluded_after_touch": (225, 160, 40),
+                    "occluded_no_touch": (140, 80, 170)}
 EVAL_STATES = EVAL_STATE_SETS  # envs/tasks/base.py's names of the evaluation-state sets
 CONFIG_FORMAT = "rgbs_jax.train_config"
 
@@ -302,8 +308,8 @@ class EvalConfig:
       episodes: evaluation initial states used, the first N of the task's (121 / 60 / 50);
         None: all.
       steps: control steps per episode (None: the task's episode_steps, 300).
-      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch"), all
-        run in one compiled rollout (default: normal and occluded, as the paper's Table 1).
+      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch",
+        "occluded_no_touch"), all run in one compiled rollout (default: normal and occluded, as the paper's Table 1).
       sampler, num_inference_steps: DP sampler at evaluation (None: the head config's).
       videos: episodes per condition saved as GIF (RGB with the saliency overlaid).
       video_every: record every k-th frame for the videos.

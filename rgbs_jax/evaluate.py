@@ -1,7 +1,8 @@
 """`python -m rgbs_jax.evaluate`: batched closed-loop evaluation, normal and occluded (paper Table 1).
 
     python -m rgbs_jax.evaluate --run runs/pick_place_dp_rgbs [runs/<seed 2> ...] [--episodes N] [--worlds W]
-        [--states all|demo_range|outer_ring] [--steps T] [--conditions normal occluded occluded_after_touch]
+        [--states all|demo_range|outer_ring] [--steps T]
+        [--conditions normal occluded occluded_after_touch occluded_no_touch] [--random-shift PX]
         [--saliency-mode force|binary] [--shift DX DY] [--sampler ddpm|ddim] [--inference-steps K]
         [--checkpoint STEP | --which best] [--devices N] [--out DIR]
 
@@ -15,7 +16,18 @@ wrappers do) and the action queue: every `n_action_steps` steps (the same step f
 The episodes are the task's evaluation initial states (121 / 60 / 50) times the conditions:
 "normal", "occluded" (the occlusion rectangles black in both cameras from the first frame, the
 paper's simulation protocol) and, on request, "occluded_after_touch" (black from the first frame in
-which a tactile node reads a force: the paper's real-world "mask after the interaction stage").
+which a tactile node reads a force: the paper's real-world "mask after the interaction stage") and
+"occluded_no_touch" (occluded from the first frame, and the policy's input without touch: all-zero
+saliency maps and zero tactile readings in every frame it observes, `observation.without_touch`,
+so that every fusion, the RGB overlay included, sees no contact; the physics, the env state and
+the recorded frames and contacts are those of "occluded").
+
+Pairing: the episodes of one state share their sampling noise in every condition, and for every
+policy (each world draws its DP noise from a key of the evaluation seed and the state's index,
+`make_rollout`'s noise_id), so "occluded" and "occluded_no_touch" of a state differ by touch
+alone, and two conditions or two policies evaluated with one seed on the same states are paired
+per state. Every pair of conditions that ran is compared by McNemar's exact test on the states
+(`stats.mcnemar_test`), printed and written to results.json ("paired_tests").
 `--states` (`eval.states`) picks a set of them (`envs.tasks.base.select_eval_states`): "all",
 "demo_range" (those inside the task's demonstration rectangle; pick_place: the inner 7 x 7 = 49 of
 its 11 x 11 grid) or "outer_ring" (the others, 72). `--episodes N` takes N of the set: for "all"
@@ -40,23 +52,23 @@ Devices: the worlds are sharded over all local GPUs (`--devices N` takes the fir
 device, or a machine without GPUs: unsharded). Each device runs the whole rollout on its
 `worlds / N` worlds inside a `jax.shard_map` (the env's `SHARD_AXIS`): XLA's SPMD partitioner cannot split MuJoCo Warp's FFI
 calls, so each device simulates, renders and runs the policy on its own shard, and only the
-per-episode results are gathered. `--worlds` is rounded up to a multiple of N. With a diffusion
-head the sampling noise of a world depends on its shard (each shard folds its index into the key),
-so DP episodes are statistically, not bitwise, the same on 1 and N devices; deterministic heads
-(BC-MLP, ACT at evaluation) give the same episodes.
+per-episode results are gathered. `--worlds` is rounded up to a multiple of N. A world's sampling
+noise depends on its state only (above), not on its shard or batch, so the episodes on 1 and N
+devices differ only by floating-point rounding.
 
 Several policies at once: `--run A B C` (`evaluate_runs`, `evaluate_policies`) evaluates the
 seeds of one config (same task, data, saliency, evaluation settings, architecture and
 normalizer, e.g. the run directories of `python -m rgbs_jax.train --seeds ...`) in one compiled
 rollout of K times the worlds: each shard's worlds are K groups, and the K policies' chunks come
 from one `jax.vmap` over their stacked weights. Every run gets its own outputs, as if evaluated
-alone (each policy samples with its own key, so DP episodes are statistically, not bitwise,
-those of a separate evaluation).
+alone (with the same per-state noise as alone).
 
 Ablations at evaluation: `--saliency-mode binary` (Binary RGB-S, Table 3) and `--shift DX DY`
 (one fixed misalignment for every episode) re-render the env's saliency; `--random-shift PX`
 (Table 4: "fixed within each trial and randomly sampled across trials") shifts each episode's maps
-by PX pixels in a direction of its own (`episode_shift`) before the policy sees them; the RGB-overlay variant is the
+by PX pixels in a direction of its own (`episode_shift`) before the policy sees them, in every
+condition asked for (`--random-shift PX --conditions occluded`: the shift under occlusion, written
+to eval_random_shift<PX>px_occluded/, each episode recording its condition and "shift"); the RGB-overlay variant is the
 `rgb_overlay` fusion (trained so; the overlay is drawn on the fly in training and evaluation) and
 the fusion ablations are separate training runs (`train/`).
 """
@@ -82,8 +94,11 @@ from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START, OCCLUDE_NE
 
 PARTIAL_NAME = "results.partial.json"  # episodes finished so far, while an evaluation runs
 REGIONS = ("demo_range", "outer_ring")
-# Each condition's occlusion code for `Env.reset_to` (`rgbs_jax.sim.env.OCCLUDE_*`).
-OCCLUSION_OF = {"normal": OCCLUDE_NEVER, "occluded": OCCLUDE_FROM_START, "occluded_after_touch": OCCLUDE_AFTER_TOUCH}
+# Each condition's occlusion code for `Env.reset_to` (`rgbs_jax.sim.env.OCCLUDE_*`), and the
+# conditions whose policy input has no touch (`make_rollout`'s no_touch; the env is unchanged).
+OCCLUSION_OF = {"normal": OCCLUDE_NEVER, "occluded": OCCLUDE_FROM_START, "occluded_after_touch": OCCLUDE_AFTER_TOUCH,
+                "occluded_no_touch": OCCLUDE_FROM_START}
+NO_TOUCH_CONDITIONS = ("occluded_no_touch",)
 
 FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
                  "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
@@ -97,14 +112,16 @@ class EvalResult:
     Attributes:
       success: {condition: rate in [0, 1]}.
       episodes: per-episode dicts {"condition", "index" (into the task's eval_states), "init"
-        [x, y], "in_demo_range", "success", "error", "solver_limited"} ("error":
+        [x, y], "in_demo_range", "success", "error", "solver_limited", "shift" [dx, dy] (Table 4's
+        saliency shift, [0, 0] without one), "no_touch" (touch removed from the policy's input)} ("error":
         `rgbs_jax.sim.env` ERROR_* bits, such episodes count as failures; "solver_limited": a
         physics step reached the solver's iteration limit, noted only).
       frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
         saliency} of the first episodes of each condition (empty if videos == 0).
       first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
-        "tactile"} (W, ...), "occlusion" (W,) each world's `OCCLUDE_*` code and "occluded" (W,)
-        whether its first frame is blacked out, for checks.
+        "tactile"} (W, ...), "occlusion" (W,) each world's `OCCLUDE_*` code, "occluded" (W,)
+        whether its first frame is blacked out and "no_touch" (W,) whether its policy input has no
+        touch, for checks.
       env_steps_per_s: world-steps per second of the rollouts (all batches, after compilation).
       num_steps: control steps per episode.
       success_by_region: {condition: {"demo_range": rate, "outer_ring": rate}}, a rate None
@@ -126,16 +143,46 @@ class EvalResult:
     states: str = "all"
 
 
+def rollout_observation(obs: dict, normalizer, shift=None, no_touch=None) -> dict:
+    """One step's observation of W worlds as the rollout keeps it for the policy (`policy_obs`
+    then crops it): the env's obs {"rgb", "saliency", "proprio", "tactile"} (W, ...) with each
+    world's saliency maps shifted by shift[w] = (dx, dy) px (None: no shift), the touch of the
+    worlds where no_touch[w] removed (`observation.without_touch`: zero maps, tactile readings of
+    0 N; None: none removed), and proprio and tactile normalized."""
+    from rgbs_jax.observation import without_touch
+    from rgbs_jax.saliency import shift_saliency
+    sal, tactile = obs["saliency"], obs["tactile"]
+    if shift is not None:  # (W, C, H, W) maps, one (dx, dy) per world
+        sal = jax.vmap(lambda m, d: shift_saliency(m, d[0], d[1]))(sal, shift)
+    if no_touch is not None:  # the raw readings: a removed one normalizes as 0 N does
+        sal, tactile = without_touch(sal, tactile, no_touch)
+    return {"rgb": obs["rgb"], "saliency": sal,
+            "proprio": normalizer.normalize("proprio", obs["proprio"]),
+            "tactile": normalizer.normalize("tactile", tactile)}
+
+
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
                  video_every: int = 1, policies: int = 1, per_episode_shift: bool = False):
-    """The rollout (variables, init (W, 2), occluded (W,) bool or `OCCLUDE_*` codes, rng[, shift (W, 2)])
-    -> outputs, a
-    `Rollout`: callable (jitted) and `.compile(...)`-able ahead of time.
+    """The rollout (variables, init (W, 2), occluded (W,) bool or `OCCLUDE_*` codes, rng[, shift (W, 2)
+    [, no_touch (W,) bool[, noise_id (W,) int32]]]) -> outputs, a `Rollout`: callable (jitted) and
+    `.compile(...)`-able ahead of time.
 
     `per_episode_shift`: the policy sees world w's saliency maps shifted by shift[w] = (dx, dy)
     pixels (`saliency.shift_saliency`, wrapping; fixed within the episode; Table 4's
     misalignment), the RGB unchanged; recorded frames and first_obs show the env's aligned maps.
     Without it the shift input is ignored (and may be left out).
+
+    `no_touch[w]`: world w's policy input has no touch (`observation.without_touch`: all-zero
+    saliency maps and zero tactile readings in every observed frame; the "occluded_no_touch"
+    condition); its physics, env state, recorded frames and first_obs are untouched. Default: all
+    False.
+
+    Sampling noise is per world: the policy's key for world w at step t is
+    `fold_in(fold_in(split of rng at t), noise_id[w])`, drawn by `jax.vmap` of the policy over the
+    worlds, so two worlds with the same noise_id (and rng) get the same noise whatever their
+    place in the batch, their shard, their condition or the other worlds (evaluation passes the
+    state's index: "occluded" and "occluded_no_touch" of one state differ only by touch).
+    Default: noise_id[w] = w.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
     "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
@@ -149,7 +196,6 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     own sampling key. K = 1 is the single policy, with variables as they are.
     """
     from rgbs_jax.observation import policy_obs
-    from rgbs_jax.saliency import shift_saliency
     augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
@@ -164,11 +210,18 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
                          f"got {record_worlds}")
 
-    def predict(variables, obs, key):
+    def predict_one(variables, obs, key):  # one world's chunk, from its own key
+        one = jax.tree_util.tree_map(lambda x: x[None], obs)
+        return policy.predict_action_chunk(variables, one, key)[0]
+
+    per_world = jax.vmap(predict_one, in_axes=(None, 0, 0))
+
+    def predict(variables, obs, keys):  # keys (W, 2)
         if n_pol == 1:
-            return policy.predict_action_chunk(variables, obs, key)
-        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]), obs)
-        chunk = jax.vmap(policy.predict_action_chunk)(variables, grouped, jax.random.split(key, n_pol))
+            return per_world(variables, obs, keys)
+        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]),
+                                         (obs, keys))
+        chunk = jax.vmap(per_world)(variables, *grouped)
         return chunk.reshape((-1,) + chunk.shape[2:])
     # Each shard records the same local worlds; the requested ones are picked after the gather.
     per = env.worlds_per_shard
@@ -178,33 +231,26 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     k = max(1, int(video_every))
     n_blocks, tail = divmod(num_steps, k)
 
-    def observe(s, shift):
-        o = s.obs
-        sal = o["saliency"]
-        if per_episode_shift:  # (W, C, H, W) maps, one (dx, dy) per world
-            sal = jax.vmap(lambda m, d: shift_saliency(m, d[0], d[1]))(sal, shift)
-        return {"rgb": o["rgb"], "saliency": sal,
-                "proprio": normalizer.normalize("proprio", o["proprio"]),
-                "tactile": normalizer.normalize("tactile", o["tactile"])}
+    def observe(s, shift, no_touch):
+        return rollout_observation(s.obs, normalizer, shift if per_episode_shift else None, no_touch)
 
-    def run_shard(variables, init, occluded, rng, shift):
-        if env.mesh is not None:  # independent sampling noise per shard
-            rng = jax.random.fold_in(rng, jax.lax.axis_index(SHARD_AXIS))
+    def run_shard(variables, init, occluded, rng, shift, no_touch, noise_id):
         s = jax.vmap(env.reset_to)(init, occluded)
         first = dict(s.obs)
-        hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s, shift))
+        hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s, shift, no_touch))
         queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
 
         def control_step(carry, t):
             s, hist, queue, rng = carry
             hist = jax.tree_util.tree_map(
-                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift))
+                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift, no_touch))
             rng, key = jax.random.split(rng)
 
             def plan(_):
                 obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
                                  augment=augment, fusion=cfg.policy.fusion, rng=key, train=False)
-                chunk = predict(variables, obs, key)  # (W, n_exec, 22) normalized
+                keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(noise_id)  # (W, 2): one stream per world
+                chunk = predict(variables, obs, keys)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
 
             queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
@@ -227,60 +273,67 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 "first_obs": first, "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
-    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w),
+    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w, w, w),
                             out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
                                        "final_qpos": w, "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
-    def run(variables, init, occluded, rng, shift):
-        out = sharded(variables, init, occluded, rng, shift)
+    def run(variables, init, occluded, rng, shift, no_touch, noise_id):
+        out = sharded(variables, init, occluded, rng, shift, no_touch, noise_id)
         out["rgb"], out["saliency"] = out["rgb"][:, pick_arr], out["saliency"][:, pick_arr]
         return out
 
     jitted = jax.jit(run)
     if env.mesh is None:
-        return Rollout(jitted)
+        return Rollout(jitted, per_episode_shift=per_episode_shift)
     repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
 
-    def place_on_mesh(variables, init, occluded, rng, shift):  # inputs placed on the env's devices
+    def place_on_mesh(variables, init, occluded, rng, shift, no_touch, noise_id):  # on the env's devices
         return (jax.device_put(variables, repl), jax.device_put(init, by_world),
-                jax.device_put(occluded, by_world), jax.device_put(rng, repl), jax.device_put(shift, by_world))
+                jax.device_put(occluded, by_world), jax.device_put(rng, repl), jax.device_put(shift, by_world),
+                jax.device_put(no_touch, by_world), jax.device_put(noise_id, by_world))
 
-    return Rollout(jitted, place_on_mesh)
+    return Rollout(jitted, place_on_mesh, per_episode_shift=per_episode_shift)
 
 
 class Rollout:
-    """`make_rollout`'s rollout: `run(variables, init, occluded, rng, shift=None)` (occluded: (W,)
-    bools or `OCCLUDE_*` codes, passed as int32 codes) jits on first
-    use (as a jitted function does); `run.compile(...)` with the same arguments compiles it ahead
-    of time for arguments like these and returns the compiled callable (same arguments, never
-    compiles again). `shift` (W, 2) int32 saliency shifts per world (None: zeros; used only by a
-    rollout made with per_episode_shift). A sharded env's rollout first places the inputs on its
-    mesh, both ways."""
+    """`make_rollout`'s rollout: `run(variables, init, occluded, rng, shift=None, no_touch=None,
+    noise_id=None)` (occluded: (W,) bools or `OCCLUDE_*` codes, passed as int32 codes) jits on
+    first use (as a jitted function does); `run.compile(...)` with the same arguments compiles it
+    ahead of time for arguments like these and returns the compiled callable (same arguments,
+    never compiles again). `shift` (W, 2) int32 saliency shifts per world (None: zeros; used only
+    by a rollout made with per_episode_shift); `no_touch` (W,) bool, touch removed from the
+    policy's input (None: all False); `noise_id` (W,) int32 sampling-noise stream of each world
+    (None: the world's index). A sharded env's rollout first places the inputs on its mesh, both
+    ways. `per_episode_shift`: whether the policy sees the shift input (`make_rollout`)."""
 
-    def __init__(self, jitted, place=None):
+    def __init__(self, jitted, place=None, per_episode_shift: bool = False):
         self.jitted = jitted
         self.place = place or (lambda *args: args)
+        self.per_episode_shift = bool(per_episode_shift)
 
     @staticmethod
-    def _shift(init, shift):
-        return np.zeros((np.shape(init)[0], 2), np.int32) if shift is None else np.asarray(shift, np.int32)
+    def _inputs(variables, init, occluded, rng, shift=None, no_touch=None, noise_id=None):
+        """The jitted function's arguments: occlusion as int32 codes (bools: False never, True from
+        the start), the per-world defaults filled in."""
+        w = np.shape(init)[0]
+        shift = np.zeros((w, 2), np.int32) if shift is None else np.asarray(shift, np.int32)
+        no_touch = np.zeros((w,), bool) if no_touch is None else np.asarray(no_touch, bool)
+        noise_id = np.arange(w, dtype=np.int32) if noise_id is None else np.asarray(noise_id, np.int32)
+        for name, x, shape in (("shift", shift, (w, 2)), ("no_touch", no_touch, (w,)), ("noise_id", noise_id, (w,))):
+            if x.shape != shape:
+                raise ValueError(f"{name} must have shape {shape} (one per world), got {x.shape}")
+        return variables, init, np.asarray(occluded).astype(np.int32), rng, shift, no_touch, noise_id
 
-    @staticmethod
-    def _codes(occluded):
-        """Per-world occlusion as int32 `OCCLUDE_*` codes (bools: False never, True from the start)."""
-        return np.asarray(occluded).astype(np.int32)
+    def __call__(self, *args, **kw):
+        return self.jitted(*self.place(*self._inputs(*args, **kw)))
 
-    def __call__(self, variables, init, occluded, rng, shift=None):
-        return self.jitted(*self.place(variables, init, self._codes(occluded), rng, self._shift(init, shift)))
+    def compile(self, *args, **kw):
+        compiled = self.jitted.lower(*self.place(*self._inputs(*args, **kw))).compile()
+        place, inputs = self.place, self._inputs
 
-    def compile(self, variables, init, occluded, rng, shift=None):
-        compiled = self.jitted.lower(*self.place(variables, init, self._codes(occluded), rng,
-                                                 self._shift(init, shift))).compile()
-        place, fill, codes = self.place, self._shift, self._codes
-
-        def run_compiled(variables, init, occluded, rng, shift=None):
-            return compiled(*place(variables, init, codes(occluded), rng, fill(init, shift)))
+        def run_compiled(*args, **kw):
+            return compiled(*place(*inputs(*args, **kw)))
 
         run_compiled.compiled = compiled
         return run_compiled
@@ -379,8 +432,8 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
       worlds: worlds per rollout, all policies together (None: all episodes x conditions x K in
         one rollout, at most 256; rounded up to a multiple of K x the devices).
       steps: control steps per episode (None: config's, else the task's).
-      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch"; default:
-        the config's eval.conditions).
+      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch",
+        "occluded_no_touch"; default: the config's eval.conditions).
       saliency: a SaliencyConfig for the env (ablations; None: the training one).
       sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
       cache: a dict kept by the caller across calls with the same settings (periodic evaluation
@@ -480,6 +533,10 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
     record = tuple(int(layout[k, j]) for k in range(n_pol) for j in rec_jobs) or (0,)
     if cache is not None and "run" in cache:
         run = cache["run"]
+        if getattr(run, "per_episode_shift", random_shift > 0) != (random_shift > 0):
+            raise ValueError(f"random_shift={random_shift} but the cached rollout was made "
+                             f"{'with' if run.per_episode_shift else 'without'} per-episode saliency shifts: "
+                             f"pass another cache")
     else:
         run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every, policies=n_pol,
                            per_episode_shift=random_shift > 0)
@@ -500,12 +557,18 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         init = np.zeros((worlds, 2), np.float32)
         occl = np.zeros((worlds,), np.int32)
         shift = np.zeros((worlds, 2), np.int32)
+        no_touch = np.zeros((worlds,), bool)
+        noise_id = np.zeros((worlds,), np.int32)
         pad_init = np.stack([task.eval_states[i] for _, i in pad])
         pad_occl = [OCCLUSION_OF[c] for c, _ in pad]
         pad_shift = [episode_shift(seed, i, random_shift) for _, i in pad]
+        pad_touch = [c in NO_TOUCH_CONDITIONS for c, _ in pad]
+        pad_noise = [i for _, i in pad]  # the state: its episodes share their sampling noise
         for k in range(n_pol):  # every policy gets the same episodes
-            init[layout[k]], occl[layout[k]], shift[layout[k]] = pad_init, pad_occl, pad_shift
-        return batch, (variables, init, occl, jax.random.fold_in(rng, b0), shift)
+            ws = layout[k]
+            init[ws], occl[ws], shift[ws], no_touch[ws], noise_id[ws] = (pad_init, pad_occl, pad_shift,
+                                                                         pad_touch, pad_noise)
+        return batch, (variables, init, occl, rng, shift, no_touch, noise_id)
 
     compile_s = 0.0
     if cache is not None and "compiled" in cache:
@@ -537,7 +600,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
             ws = layout[k]
             if b0 == 0:
                 first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occlusion": occl[ws],
-                                "occluded": occl[ws] == OCCLUDE_FROM_START}
+                                "occluded": occl[ws] == OCCLUDE_FROM_START, "no_touch": args[5][ws]}
                 for j in rec_jobs:
                     c = jobs[j][0]
                     r = record.index(int(ws[j]))
@@ -550,7 +613,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                                    "in_demo_range": bool(in_demo[i]),
                                    "success": bool(out["success"][w]) and not err,  # errors are failures
                                    "error": err, "solver_limited": bool(out["solver_limited"][w]),
-                                   "shift": [int(x) for x in args[4][w]]})
+                                   "shift": [int(x) for x in args[4][w]], "no_touch": bool(args[5][w])})
         if on_batch is not None:
             on_batch([[dict(r) for r in res] for res in results])
     n_batches = -(-len(jobs) // per_pol)
@@ -607,6 +670,34 @@ def table_markdown(cfg, success: dict, by_region: dict | None = None) -> str:
     return "\n".join([head, sep, row])
 
 
+def paired_tests(episodes: list, conditions: Sequence[str] | None = None) -> list[dict]:
+    """McNemar's exact test (`stats.mcnemar_test`) of every pair of conditions that ran, the
+    episodes paired by state: [{"a", "b": the conditions (in `CONDITIONS` order), **the test}].
+    `conditions`: which to compare (default: all in `episodes`)."""
+    from rgbs_jax import stats
+    ran = {e["condition"] for e in episodes}
+    conds = [c for c in CONDITIONS if c in ran and (conditions is None or c in conditions)]
+    out = []
+    for j, a in enumerate(conds):
+        for b in conds[j + 1:]:
+            xa, xb = stats.paired_episodes([e for e in episodes if e["condition"] == a],
+                                           [e for e in episodes if e["condition"] == b])
+            if xa:
+                out.append({"a": a, "b": b, **stats.mcnemar_test(xa, xb)})
+    return out
+
+
+def paired_tests_markdown(tests: list[dict]) -> str:
+    """The paired tests as a markdown table (empty string for none)."""
+    if not tests:
+        return ""
+    lines = ["| A | B | states | A only | B only | A - B (points) | McNemar exact p |", "|---|---|---:|---:|---:|---:|---:|"]
+    for t in tests:
+        lines.append(f"| {t['a']} | {t['b']} | {t['n']} | {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} "
+                     f"| {t['p_value']:.3g} |")
+    return "\n".join(lines)
+
+
 def bar_chart_png(path: str, success: dict, title: str) -> None:
     """A bar chart of success rate per condition, drawn with PIL."""
     from PIL import Image, ImageDraw
@@ -644,20 +735,25 @@ def save_gif(path: str, rgb: np.ndarray, saliency: np.ndarray, fps: float = 10.0
 
 
 def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extra: dict | None = None) -> dict:
-    """results.json, results.md, success.png and videos/ in `out_dir`; returns the summary."""
+    """results.json, results.md, success.png and videos/ in `out_dir`; returns the summary (with
+    "table_md" and "paired_md": the paired tests of its conditions, `paired_tests`)."""
     os.makedirs(out_dir, exist_ok=True)
     cfg = loaded.config
     table = table_markdown(cfg, res.success, res.success_by_region)
+    tests = paired_tests(res.episodes)
     summary = {"run": cfg.name, "task": cfg.task, "head": cfg.policy.head, "fusion": cfg.policy.fusion,
                "checkpoint": loaded.path, "step": loaded.step, "num_steps": res.num_steps,
                "states": res.states, "success": res.success, "success_by_region": res.success_by_region,
                "env_steps_per_s": res.env_steps_per_s, "compile_s": res.compile_s, "run_s": res.run_s,
-               "saliency": dataclasses.asdict(cfg.saliency), **(extra or {}),
+               "saliency": dataclasses.asdict(cfg.saliency), "paired_tests": tests, **(extra or {}),
                "episodes": res.episodes}
     ckpt.write_json_atomic(os.path.join(out_dir, "results.json"), summary)
     with open(os.path.join(out_dir, "results.md"), "w") as f:
         f.write(f"# {cfg.name}: success rate (%), step {loaded.step}, "
                 f"{len(res.episodes)} episodes of {res.num_steps} steps\n\n{table}\n")
+        if tests:
+            f.write("\nPaired by state (same initial state and sampling noise; McNemar's exact test on the "
+                    "discordant states):\n\n" + paired_tests_markdown(tests) + "\n")
     bar_chart_png(os.path.join(out_dir, "success.png"), res.success, f"{cfg.name} (step {loaded.step})")
     vdir = os.path.join(out_dir, "videos")
     for c, (rgb, sal) in res.frames.items():
@@ -665,6 +761,7 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
         for i in range(rgb.shape[0]):
             save_gif(os.path.join(vdir, f"{c}_{i}.gif"), rgb[i], sal[i], fps=20.0 / cfg.eval.video_every)
     summary["table_md"] = table
+    summary["paired_md"] = paired_tests_markdown(tests)
     return summary
 
 
@@ -746,6 +843,8 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
         if os.path.exists(partial):
             os.remove(partial)
         print(summary["table_md"])
+        if summary["paired_md"]:
+            print("paired by state (McNemar's exact test):\n" + summary["paired_md"])
         print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
               f"ran in {res.run_s:.1f} s)")
         summaries.append(summary)

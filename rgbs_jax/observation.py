@@ -11,7 +11,10 @@ the three cannot drift apart:
 - `policy_obs`: images and normalized vectors -> the policy's input dict: the crop (random in
   training, centre otherwise) applied to RGB and saliency alike, and the RGB overlay for the
   `rgb_overlay` fusion. Evaluation takes its maps from the env, which renders them like
-  `window_saliency` from the same contacts.
+  `window_saliency` from the same contacts;
+- `without_touch`: the saliency maps and tactile readings of the flagged samples as the sensors
+  read them without any contact (evaluation's "occluded_no_touch" condition, applied to the
+  policy's input only; the trainer's `remove_touch` is the same for stored windows).
 
 Pure functions of arrays and static configs; nothing here imports the trainer.
 """
@@ -19,6 +22,7 @@ Pure functions of arrays and static configs; nothing here imports the trainer.
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 from rgbs_jax import kinematics
 from rgbs_jax.data.augment import AugmentConfig, augment_images
@@ -54,6 +58,27 @@ def node_saliency(chain, joints: jax.Array, tactile: jax.Array, cameras: CameraP
         return saliency_from_contacts(positions, force, cameras, saliency, image_size=image_size)
 
     return jax.vmap(one)(joints, tactile)
+
+
+def without_touch(saliency: jax.Array, tactile: jax.Array, remove: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(saliency, tactile) with the touch of the samples where `remove` is True taken away: their
+    maps all zero and their tactile readings zero (what the sensors read without contact), the
+    others unchanged.
+
+    saliency: (B, ...) maps in [0, 1]; tactile: (B, ...) raw readings in N (before normalization,
+    so that a removed reading normalizes as a reading of 0 N does); remove: (B,) bool. Apply it
+    before `policy_obs`, so that every fusion (the saliency channel, the tactile vector, the RGB
+    overlay drawn from the maps) gets no touch.
+    """
+    remove = jnp.asarray(remove, bool)
+    if remove.ndim != 1 or remove.shape[0] != saliency.shape[0] or remove.shape[0] != tactile.shape[0]:
+        raise ValueError(f"remove must be (B,) with B the batch of saliency {tuple(saliency.shape)} and tactile "
+                         f"{tuple(tactile.shape)}, got shape {tuple(remove.shape)}")
+
+    def drop(x):
+        return jnp.where(remove.reshape((-1,) + (1,) * (x.ndim - 1)), jnp.zeros_like(x), x)
+
+    return drop(saliency), drop(tactile)
 
 
 def policy_obs(rgb, saliency, proprio, tactile, *, augment: AugmentConfig, fusion: str | None,
