@@ -8,7 +8,9 @@
 Every cell is one configuration (task, head, fusion or variant) trained for K seeds in one program
 (`train.train_seeds`, run directories `<runs>/<name>_seed<s>`) with the chosen preset (`--preset`,
 default "gpu": the GPU protocol; "cpu" without a GPU), then evaluated on the task's evaluation
-states, normal and occluded, with the K policies in one batched rollout. Cells shared by several
+states, normal and occluded, with the K policies in one batched rollout; Table 1 also under
+"occluded_no_touch" (occluded, touch removed from the policy's input: `TABLE_CONDITIONS`),
+evaluated after training into `<run>/eval_occluded_no_touch/`. Cells shared by several
 tables (DP x pick_place x RGB-S is Table 1's, Table 3's "force RGB-S", Table 4's 0 px and Table
 5's "early") are trained once. A cell whose runs already hold their final evaluation is not run
 again; a cut job resumes where it stopped (`train_seeds` resumes its checkpoints).
@@ -24,7 +26,9 @@ Outputs in `--out` (default `results/`; a preset other than "gpu" writes to `res
 so a CPU smoke run never overwrites the GPU tables; finished runs are looked for in the runs
 directory, then in `results/runs/`, where `--import` puts runs made elsewhere): `<table>.md` (a summary grid with the paper's number
 beside ours, then per cell and condition: mean over seeds, the 95 % t interval over seeds, the 95 %
-two-level bootstrap interval, each seed's rate with its 95 % Wilson interval), `<table>.png`
+two-level bootstrap interval, each seed's rate with its 95 % Wilson interval; then the paired
+tests: McNemar's exact test per cell of occluded against occluded_no_touch, and per condition of
+RGB-S against every other cell of its task and head, the episodes paired by seed and state), `<table>.png`
 (grouped bars, normal and occluded side by side, whiskers = the t interval, or the bootstrap one
 for a single seed, the paper's value as a black tick), and `<table>/<run>.json` (per-episode
 results, the config, the commit, the GPU model and the command of that run). A cell with no
@@ -50,6 +54,17 @@ from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, DEFA
 TABLES = ("table1", "table3", "table4", "table5")
 TABLE1_FUSIONS = ("vision", "concat", "film", "clip", "cross_attn", "rgbs")
 TABLE4_SHIFTS = (0, 25, 50, 100)  # px of the paper's 224 px images
+# Each table's default conditions (`--conditions` replaces them for every table). Table 1 adds
+# "occluded_no_touch" to the paper's two, on every preset: it is the control that says whether a
+# fusion's occluded success comes from touch (the reproduction criterion "removing touch costs
+# RGB-S at least 10 points"), evaluated once after training into <run>/eval_occluded_no_touch/
+# (one rollout of the occluded states per cell, all seeds batched: about half the final
+# evaluation's cost) and paired per state with "occluded". The ablations keep the paper's two:
+# their question is the variant, and each column would cost every one of their cells a rollout.
+TABLE_CONDITIONS = {"table1": (*DEFAULT_CONDITIONS, "occluded_no_touch"), "table3": DEFAULT_CONDITIONS,
+                    "table4": DEFAULT_CONDITIONS, "table5": DEFAULT_CONDITIONS}
+# Pairs of conditions compared per cell by McNemar's exact test when the table has both.
+PAIRED_CONDITIONS = (("occluded", "occluded_no_touch"), ("occluded", "occluded_after_touch"))
 PROVENANCE = provenance.FILE  # in each run directory: commit, device, command of each job (rgbs_jax.provenance)
 TITLES = {"table1": "Table 1: simulation success rates (%)",
           "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",
@@ -325,6 +340,10 @@ class CellResult:
     def done(self) -> list:
         return [(s, d, r) for s, d, r in self.runs if r is not None]
 
+    def episodes(self, condition: str) -> list[dict]:
+        """The finished seeds' episodes under `condition`, each with its "seed" (for pairing)."""
+        return [{**e, "seed": s} for s, _, r in self.done() for e in r["episodes"] if e["condition"] == condition]
+
     def outcomes(self, condition: str) -> list[np.ndarray]:
         return [np.asarray([e["success"] for e in r["episodes"] if e["condition"] == condition], bool)
                 for _, _, r in self.done()]
@@ -389,6 +408,60 @@ def _paper(cell: Cell, condition: str):
     return cell.paper[DEFAULT_CONDITIONS.index(condition)]
 
 
+def reference_cell(results: list[CellResult], cell: Cell) -> CellResult | None:
+    """The result of the cell that `cell` is compared with in the paired tests: RGB-S (fusion
+    "rgbs", no variant, no shift) of the same task and head; None if there is none or it is `cell`."""
+    for r in results:
+        c = r.cell
+        if (c.task, c.head, c.fusion, c.variant, c.shift_224) == (cell.task, cell.head, "rgbs", "", 0):
+            return None if c == cell else r
+    return None
+
+
+def paired_tests(results: list[CellResult], conditions: Sequence[str]) -> list[dict]:
+    """McNemar's exact tests (`stats.mcnemar_test`) of the table: per cell, each pair of
+    `PAIRED_CONDITIONS` that the table has (e.g. occluded vs occluded_no_touch), and per condition
+    the reference cell (RGB-S, `reference_cell`) against every other cell of its task and head.
+    Episodes are paired by (seed, state): seed s of one side with seed s of the other, pooled over
+    the seeds. [{"task", "head", "a", "b": "<label> <condition>", **the test}], pairs without a
+    common (seed, state) left out."""
+    out = []
+
+    def add(ra, ca, rb, cb):
+        xa, xb = stats.paired_episodes(ra.episodes(ca), rb.episodes(cb), key=("seed", "index"))
+        if xa:
+            out.append({"task": ra.cell.task, "head": ra.cell.head, "a": f"{ra.cell.label} {ca}",
+                        "b": f"{rb.cell.label} {cb}", **stats.mcnemar_test(xa, xb)})
+
+    for r in results:
+        for ca, cb in PAIRED_CONDITIONS:
+            if ca in conditions and cb in conditions:
+                add(r, ca, r, cb)
+    for c in conditions:
+        for r in results:
+            ref = reference_cell(results, r.cell)
+            if ref is not None:
+                add(ref, c, r, c)
+    return out
+
+
+def paired_tests_markdown(tests: list[dict]) -> list[str]:
+    """The "Paired tests" section's lines (none without tests)."""
+    if not tests:
+        return []
+    lines = ["", "## Paired tests", "",
+             "McNemar's exact test (two-sided binomial on the discordant pairs) of A against B on the states "
+             "both ran, paired by (seed, state) and pooled over the seeds: within a seed both sides have the "
+             "same initial states and, per state, the same sampling noise (`rgbs_jax.evaluate`). \"A only\": "
+             "the pairs in which A succeeded and B failed.", "",
+             "| Task | Policy | A | B | pairs | A only | B only | A - B (points) | p |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|"]
+    for t in tests:
+        lines.append(f"| {t['task']} | {HEAD_LABELS.get(t['head'], t['head'])} | {t['a']} | {t['b']} | {t['n']} "
+                     f"| {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} | {t['p_value']:.3g} |")
+    return lines
+
+
 def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Sequence[int],
                    conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
     """The table's markdown: a summary grid, then the intervals of every cell and condition."""
@@ -432,6 +505,7 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
                 per += f"; {s['missing']} seed(s) not run"
             lines.append(f"{pre} {_pct(s['mean'])} | {_interval(s['t'])} | {_interval(s['bootstrap'])} | {per} "
                          f"| {s['n']} | {paper} |")
+    lines += paired_tests_markdown(paired_tests(results, conditions))
     lines += ["", "## Runs", "", "Where each cell's runs come from (`<run>/provenance.json`; the per-run JSON in "
               f"`{table}/` has the full record).", ""]
     for r in results:
@@ -590,16 +664,19 @@ def main(argv=None) -> int:
                    help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
                    "cells whose config they have; implies --report-only")
     p.add_argument("--import-note", default="", help="recorded with each imported run (machine, GPU, commit)")
-    p.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=list(DEFAULT_CONDITIONS),
-                   help="the tables' conditions (default: normal occluded, the paper's); one that the cells' "
-                   "evaluation does not run (occluded_after_touch: the mask from the first touch on) is "
-                   "evaluated after training into <run>/eval_<conditions>/ and gets its own column")
+    p.add_argument("--conditions", nargs="+", choices=CONDITIONS,
+                   help="the tables' conditions (default: Table 1 normal occluded occluded_no_touch, the others "
+                   "normal occluded, the paper's); one that the cells' evaluation does not run (occluded_no_touch: "
+                   "touch removed from the policy's input; occluded_after_touch: the mask from the first touch on) "
+                   "is evaluated after training into <run>/eval_<conditions>/ and gets its own column; the "
+                   "paired tests (McNemar) follow the intervals")
     a = p.parse_args(argv)
     import jax
 
     from rgbs_jax.config import HEADS, PRESETS, TASKS
     tables = list(TABLES) if "all" in a.tables else list(dict.fromkeys(a.tables))
-    conditions = list(dict.fromkeys(a.conditions))
+    given = None if a.conditions is None else list(dict.fromkeys(a.conditions))
+    conditions = {t: given or list(TABLE_CONDITIONS[t]) for t in TABLES}
     tasks = list(TASKS) if a.tasks == ["all"] else a.tasks
     heads = list(HEADS) if a.heads == ["all"] else a.heads
     for name, vals, allowed in (("--tasks", tasks, TASKS), ("--heads", heads, HEADS),
@@ -646,24 +723,28 @@ def main(argv=None) -> int:
 
     def report():
         for t in tables:
-            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")], conditions=conditions)
+            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")], conditions=conditions[t])
                    for c in cells[t]]
-            md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds, conditions)
+            md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds, conditions[t])
+            paired = paired_tests_markdown(paired_tests(res, conditions[t]))
+            if paired:
+                print(f"{t}:" + "\n".join(paired[1:]))
             print(f"wrote {md}")
 
     if not a.report_only:
-        # training order: each distinct configuration once (Table 1's RGB-S serves all four tables)
-        seen = set()
+        # training order: each distinct configuration once (Table 1's RGB-S serves all four tables),
+        # evaluated under the conditions of every table that has it
+        todo: dict = {}
         for t in tables:
             for c in cells[t]:
                 key = (configs[(t, c)].name, c.shift_224)
-                if key in seen:
-                    continue
-                seen.add(key)
-                with provenance.cli_command("rgbs_jax.tables", argv):  # what each run records
-                    run_cell(c, configs[(t, c)], a.seeds, progress=not a.no_progress, seed_axis=a.seed_axis,
-                             conditions=conditions, also=[os.path.join(a.out, "runs")])
-                report()  # after every cell: a cut job leaves the tables of what finished
+                cell, cfg, conds = todo.get(key, (c, configs[(t, c)], []))
+                todo[key] = (cell, cfg, list(dict.fromkeys([*conds, *conditions[t]])))
+        for c, cfg, conds in todo.values():
+            with provenance.cli_command("rgbs_jax.tables", argv):  # what each run records
+                run_cell(c, cfg, a.seeds, progress=not a.no_progress, seed_axis=a.seed_axis,
+                         conditions=conds, also=[os.path.join(a.out, "runs")])
+            report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0
 

@@ -112,6 +112,73 @@ def test_occluded_after_touch_column_from_its_own_evaluation(tmp_path):
     assert "after touch" not in (out / "cpu" / "table1.md").read_text()
 
 
+def _write_eval(run_dir, eval_dir, steps, by_condition):
+    """<run>/<eval_dir>/results.json with these {condition: outcomes} episodes (state i: index i)."""
+    os.makedirs(os.path.join(run_dir, eval_dir), exist_ok=True)
+    eps = [{"condition": c, "index": i, "success": bool(v)} for c, vals in by_condition.items() for i, v in enumerate(vals)]
+    with open(os.path.join(run_dir, eval_dir, "results.json"), "w") as f:
+        json.dump({"step": steps, "episodes": eps, "success": {c: float(np.mean(v)) for c, v in by_condition.items()}}, f)
+
+
+def test_occluded_no_touch_column_and_paired_tests(tmp_path, capsys):
+    """Table 1's default conditions add "occluded_no_touch" (read from eval_occluded_no_touch/), and
+    the table ends with McNemar's exact tests paired by (seed, state): RGB-S occluded against
+    RGB-S occluded_no_touch, and RGB-S against each other fusion per condition; p against
+    scipy.stats.binomtest on the discordant counts counted here."""
+    from scipy.stats import binomtest
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    assert TB.TABLE_CONDITIONS["table1"] == ("normal", "occluded", "occluded_no_touch")
+    cells = TB.table_cells("table1", fusions=["vision", "rgbs"])
+    rng = np.random.default_rng(4)
+    outcome = {}
+    for cell in cells:
+        cfg = TB.cell_config(cell, "cpu", str(runs))
+        for s in range(2):
+            o = {c: rng.random(10) < p for c, p in (("normal", 0.8), ("occluded", 0.6), ("occluded_no_touch", 0.2))}
+            outcome[(cell.fusion, s)] = o
+            d = runs / f"{cfg.name}_seed{s}"
+            _fake_run(d, cfg.train.steps, (o["normal"], o["occluded"]))
+            _write_eval(d, "eval_occluded_no_touch", cfg.train.steps, {"occluded_no_touch": o["occluded_no_touch"]})
+    assert TB.main(["table1", "--fusions", "vision", "rgbs", "--seeds", "0", "1", "--preset", "cpu",
+                    "--runs-dir", str(runs), "--out", str(out), "--report-only"]) == 0
+    printed = capsys.readouterr().out
+    md = (out / "cpu" / "table1.md").read_text()
+    assert "| Policy | Variant | pick_place Normal | pick_place Occluded | pick_place Occluded, no touch |" in md
+    nt = 100 * np.mean([outcome[("rgbs", s)]["occluded_no_touch"].mean() for s in range(2)])
+    assert f"(39.7) | {nt:.1f} |" in md
+    assert "## Paired tests" in md and "## Paired tests" in printed
+
+    def expected(fa, ca, fb, cb):
+        a = np.concatenate([outcome[(fa, s)][ca] for s in range(2)])
+        b = np.concatenate([outcome[(fb, s)][cb] for s in range(2)])
+        k, n = int(np.sum(a & ~b)), int(np.sum(a != b))
+        p = 1.0 if n == 0 else binomtest(k, n, 0.5).pvalue
+        return f"| 20 | {k} | {n - k} | {100 * (a.mean() - b.mean()):+.1f} | {p:.3g} |"
+
+    lines = md.split("## Paired tests")[1].splitlines()
+    row = lambda a, b: next(x for x in lines if f"| {a} | {b} |" in x)  # noqa: E731
+    assert row("Ours (RGB-S) occluded", "Ours (RGB-S) occluded_no_touch").endswith(
+        expected("rgbs", "occluded", "rgbs", "occluded_no_touch"))
+    assert row("Vision-Only occluded", "Vision-Only occluded_no_touch").endswith(
+        expected("vision", "occluded", "vision", "occluded_no_touch"))
+    for c in ("normal", "occluded", "occluded_no_touch"):
+        assert row(f"Ours (RGB-S) {c}", f"Vision-Only {c}").endswith(expected("rgbs", c, "vision", c))
+    assert not any("| Vision-Only normal | Ours" in x for x in lines)   # RGB-S is the reference
+    # the paper's two conditions only: no no-touch column, RGB-S against vision-only per condition
+    assert TB.main(["table1", "--fusions", "vision", "rgbs", "--seeds", "0", "1", "--preset", "cpu",
+                    "--runs-dir", str(runs), "--out", str(out), "--report-only", "--conditions", "normal",
+                    "occluded"]) == 0
+    md2 = (out / "cpu" / "table1.md").read_text()
+    assert "no touch" not in md2 and "occluded_no_touch" not in md2
+    assert "| Ours (RGB-S) occluded | Vision-Only occluded |" in md2
+    # Table 4 compares each shift with 0 px (the reference RGB-S) per condition
+    ref = next(r for r in [TB.collect(c, TB.cell_config(c, "cpu", str(runs)), [0, 1]) for c in cells]
+               if r.cell.fusion == "rgbs")
+    t4 = TB.table_cells("table4")
+    assert TB.reference_cell([ref], t4[1]) is ref    # a shifted cell's reference: the unshifted RGB-S
+    assert TB.reference_cell([ref], ref.cell) is None
+
+
 def test_job_does_not_retrain_runs_finished_elsewhere(tmp_path, capsys):
     """A table job (not --report-only) with every seed of its cell imported into <out>/runs/
     trains nothing; the imported runs have no checkpoints, so a condition beyond their own reads
