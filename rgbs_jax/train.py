@@ -54,6 +54,9 @@ from rgbs_jax.data.augment import erase_images
 from rgbs_jax.observation import policy_obs, window_saliency
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
+# Per-frame dataset arrays put on device too when the dataset has them: "correction" (True while
+# the expert corrects from touch), for the open-loop touch effect on correction windows.
+OPTIONAL_DEVICE_KEYS = ("correction",)
 
 
 # ----------------------------------------------------------------------------- batches
@@ -284,6 +287,11 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     does not use its touch input.
     It costs a second sampling pass over the same windows.
 
+    When the dataset has a per-frame "correction" array (the expert correcting from touch: there
+    touch decides the action), also "touch_effect_correction": the same |a - a_without_touch| over
+    the windows whose current frame (the last observed one) is a correction frame,
+    "correction_windows" of them. Without that array neither is computed (no number stands in).
+
     For a fusion with an image encoder (all but ``clip``) also "alive_units" of "units": the
     visual encoders' output units that are positive for at least one of the windows' images
     (`fusion.alive_units`). A ReLU unit at 0 for every image is dead and stays so (no gradient);
@@ -316,6 +324,12 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
             n = jnp.sum(contact)
             out["touch_effect"] = jnp.sum(jnp.where(contact, effect, 0.0)) / jnp.maximum(n, 1)
             out["contact_windows"] = n
+            if "correction" in dd.data:  # a static pytree key: decided when traced
+                current = dd.episode_start[raw["episode"]] + raw["step"]  # global index of frame t
+                correcting = dd.data["correction"][current].astype(bool)
+                n_corr = jnp.sum(correcting)
+                out["touch_effect_correction"] = jnp.sum(jnp.where(correcting, effect, 0.0)) / jnp.maximum(n_corr, 1)
+                out["correction_windows"] = n_corr
         return out
 
     return jax.jit(fn)
@@ -602,8 +616,9 @@ def load_data(cfg: TrainConfig, path: str, normalizer=None):
 def _device_dataset(cfg: TrainConfig, ds, episodes):
     from rgbs_jax.data import make_device_dataset
     pc = cfg.policy_config
+    keys = DEVICE_KEYS + tuple(k for k in OPTIONAL_DEVICE_KEYS if k in ds.data)
     return make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
-                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=DEVICE_KEYS)
+                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=keys)
 
 
 def heldout_dataset(cfg: TrainConfig, ds):
@@ -959,8 +974,10 @@ class OpenLoop:
     (`make_open_loop_error`), built and compiled once per run; calling it returns the `val/*`
     metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)
     and, for a policy that reads touch, touch_effect_... (on windows with a contact; left out
-    when the split has none); encoder_alive_units_... of encoder_units for a fusion with an image
-    encoder."""
+    when the split has none) and, when the dataset has a "correction" array,
+    touch_effect_correction_... on the windows whose current frame is a correction frame, with
+    correction_windows_... their number (left out when the split has none);
+    encoder_alive_units_... of encoder_units for a fusion with an image encoder."""
 
     def __init__(self, cfg: TrainConfig, dd, heldout, normalizer, mesh: Mesh):
         self.fn = make_open_loop_error(cfg)
@@ -985,6 +1002,9 @@ class OpenLoop:
                 out["val/encoder_units"] = float(m["units"])
             if "touch_effect" in m and int(m["contact_windows"]) > 0:
                 out[f"val/touch_effect_{split}"] = float(m["touch_effect"])
+            if "touch_effect_correction" in m and int(m["correction_windows"]) > 0:
+                out[f"val/touch_effect_correction_{split}"] = float(m["touch_effect_correction"])
+                out[f"val/correction_windows_{split}"] = float(m["correction_windows"])
         return out
 
 

@@ -143,3 +143,47 @@ def test_alive_units_count_the_encoder_units_a_bias_kills(rgbs):
     mb = _metrics(cfg, blind, dd, normalizer, ids)
     assert int(mb["alive_units"]) == 0
     assert float(mb["touch_effect"]) == 0.0
+
+
+def test_touch_effect_on_correction_windows(tmp_path, dataset):
+    """With a per-frame "correction" array in the dataset, "touch_effect_correction" is the touch
+    effect over the open-loop windows whose current frame is a correction frame: with a
+    deterministic head (BC-MLP: a window's actions do not depend on the rest of the batch) it is
+    the touch effect of those windows evaluated on their own. Without the array nothing is
+    computed, and the trainer logs it only where the dataset has it."""
+    from rgbs_jax.data import load_dataset
+    cfg = tiny_cfg(tmp_path, dataset, fusion="concat", head="bc_mlp", image_size=40, name="touch_corr")
+    ds, normalizer, dd = T.load_data(cfg, dataset)
+    assert "correction" not in dd.data
+    state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
+    variables = T.variables_of(state.ema, state.extra)
+    ids = np.asarray(T.open_loop_window_ids(dd, 16, 0))
+    fn = T.make_open_loop_error(cfg)
+    mean, key = T.mean_action(dd, normalizer), jax.random.PRNGKey(3)
+
+    def metrics(d, window_ids):
+        return jax.device_get(fn(variables, d, normalizer, jnp.asarray(window_ids), mean, key))
+
+    base = metrics(dd, ids)
+    assert "touch_effect_correction" not in base and "correction_windows" not in base
+    assert int(base["contact_windows"]) == len(ids)  # every window has a contact: touch_effect averages all
+    # the current frame of each window (the last observed one), by hand from the index tables
+    ep = np.asarray(dd.window_episode)[ids]
+    current = np.asarray(dd.episode_start)[ep] + np.asarray(dd.window_start)[ids] + dd.n_obs_steps - 1
+    chosen = ids[::2]
+    flags = np.zeros(ds.episode_ends[-1], np.uint8)
+    flags[current[::2]] = 1
+    host = load_dataset(dataset)
+    host.data["correction"] = flags
+    corrected = T._device_dataset(cfg, host, np.arange(ds.num_episodes - cfg.data.val_episodes))
+    m = metrics(corrected, ids)
+    alone = metrics(corrected, np.resize(chosen, len(ids)))  # each chosen window twice: same mean, same program
+    assert int(m["correction_windows"]) == len(chosen) and int(alone["correction_windows"]) == len(ids)
+    np.testing.assert_allclose(float(m["touch_effect_correction"]), float(alone["touch_effect"]), rtol=1e-5)
+    np.testing.assert_allclose(float(alone["touch_effect_correction"]), float(alone["touch_effect"]), rtol=1e-6)
+    assert float(m["touch_effect_correction"]) > 0
+    assert float(m["touch_effect_correction"]) != pytest.approx(float(m["touch_effect"]))  # a subset's mean
+    np.testing.assert_allclose(float(m["touch_effect"]), float(base["touch_effect"]), rtol=1e-6)  # unchanged
+    logged = T.OpenLoop(cfg, corrected, None, normalizer, T.make_mesh(None))(variables)
+    assert 0 < logged["val/correction_windows_train"] < cfg.train.open_loop_windows
+    assert logged["val/touch_effect_correction_train"] > 0 and "val/touch_effect_train" in logged
