@@ -185,7 +185,9 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     Default: noise_id[w] = w.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
-    "first_obs": raw obs at reset, "final_qpos": (W, nq) MuJoCo qpos after the last step,
+    "first_obs": raw obs at reset, "first_chunk": (W, n_action_steps, 22) the actions planned at
+    step 0 (before the physics of the worlds can diverge: for checks of the policy's input and
+    noise), "final_qpos": (W, nq) MuJoCo qpos after the last step,
     "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
     after each block of k = `video_every` steps (F = T // k).
 
@@ -241,7 +243,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
 
         def control_step(carry, t):
-            s, hist, queue, rng = carry
+            s, hist, queue, rng, first_chunk = carry
             hist = jax.tree_util.tree_map(
                 lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift, no_touch))
             rng, key = jax.random.split(rng)
@@ -254,8 +256,9 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 return normalizer.unnormalize("action", chunk)
 
             queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
+            first_chunk = jnp.where(t == 0, queue, first_chunk)
             s = vstep(s, queue[:, t % n_exec])
-            return (s, hist, queue, rng), None
+            return (s, hist, queue, rng, first_chunk), None
 
         def block(carry, b):
             carry, _ = jax.lax.scan(control_step, carry, b * k + jnp.arange(k))
@@ -265,17 +268,17 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
             return carry, frame
 
         # num_steps = n_blocks * k + tail: a frame after every block of k steps, then the tail.
-        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng), jnp.arange(n_blocks))
+        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng, queue), jnp.arange(n_blocks))
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
         return {"success": s.ever_success, "error": s.error, "solver_limited": s.solver_limited,
-                "first_obs": first, "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
+                "first_obs": first, "first_chunk": carry[4], "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
     sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w, w, w),
                             out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
-                                       "final_qpos": w, "rgb": frames, "saliency": frames})
+                                       "first_chunk": w, "final_qpos": w, "rgb": frames, "saliency": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
     def run(variables, init, occluded, rng, shift, no_touch, noise_id):

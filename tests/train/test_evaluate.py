@@ -2,9 +2,12 @@
 steps, observations, outputs, evaluation-state sets (all / demo range / outer ring), the compiled
 rollout reused through the cache, the partial results file, bad input."""
 
+import dataclasses
 import json
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
@@ -15,6 +18,7 @@ from envs.tasks.base import EVAL_STATE_SETS, in_demo_range, select_eval_states, 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import config as C
 from rgbs_jax import evaluate as E
+from rgbs_jax.policy import Policy
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +109,13 @@ def test_video_frames_and_outputs(result, tmp_path):
     md = (tmp_path / "results.md").read_text()
     assert "| DP | Ours (RGB-S) |" in md and summary["table_md"] in md
     assert "Demo range (normal / occluded) | Outer ring (normal / occluded) |" in md
-    assert md.rstrip().endswith(" - / - | " + " / ".join(
+    table, paired = md.split("\n\nPaired by state")
+    assert table.rstrip().endswith(" - / - | " + " / ".join(
         f"{100 * res.success_by_region[c]['outer_ring']:.1f}" for c in ("normal", "occluded")) + " |")
+    # the two conditions paired by state (one state: at most one discordant pair, p = 1)
+    (test,) = data["paired_tests"]
+    assert (test["a"], test["b"], test["n"], test["p_value"]) == ("normal", "occluded", 1, 1.0)
+    assert summary["paired_md"] in paired and "| normal | occluded | 1 |" in paired
     assert Image.open(tmp_path / "success.png").size == (360, 260)
     gif = Image.open(tmp_path / "videos" / "occluded_0.gif")
     assert gif.n_frames == 2 and gif.size == (96, 48)
@@ -207,3 +216,128 @@ def test_int8_weights_evaluation_writes_its_own_directory(result, run, env_facto
     assert [(e["condition"], e["index"]) for e in saved["episodes"]] == \
         [(e["condition"], e["index"]) for e in res.episodes]
     assert set(summary["success"]) == set(res.success)
+
+
+def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, cache, env_factory):
+    """"occluded_no_touch" runs in the same compiled rollout: occluded from the first frame, the env
+    (and so first_obs, the recorded contacts) as under "occluded", only the policy's input flagged;
+    and the two episodes of a state share their sampling noise: with no contact (zero touch either
+    way) they plan the same first chunk, while another noise stream plans another. (The worlds'
+    later states are compared with a tolerance elsewhere: two worlds of one batched MuJoCo Warp
+    step with the same actions need not round alike.)"""
+    from rgbs_jax.sim.env import OCCLUDE_FROM_START
+    lp, _ = result
+    env = env_factory("pick_place")
+    res = E.evaluate_policy(lp, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
+                            states="all", conditions=("occluded", "occluded_no_touch"))
+    assert [(e["condition"], e["index"], e["no_touch"]) for e in res.episodes] == [
+        ("occluded", 0, False), ("occluded_no_touch", 0, True)]
+    assert res.episodes[0]["success"] == res.episodes[1]["success"]
+    fo = res.first_obs
+    assert fo["occlusion"].tolist() == [OCCLUDE_FROM_START] * 2 and fo["occluded"].tolist() == [True, True]
+    assert fo["no_touch"].tolist() == [False, True]
+    for k in ("rgb", "saliency", "proprio", "tactile"):
+        np.testing.assert_array_equal(fo[k][0], fo[k][1], err_msg=k)
+    (test,) = E.paired_tests(res.episodes)
+    assert (test["a"], test["b"], test["n"], test["a_only"], test["b_only"]) == (
+        "occluded", "occluded_no_touch", 1, 0, 0)
+    init = np.stack([get_task("pick_place").eval_states[0]] * 2).astype(np.float32)
+    key = jax.random.PRNGKey(0)
+    same = np.asarray(cache["compiled"](lp.variables, init, [1, 1], key, None, [False, True], [4, 4])["first_chunk"])
+    other = np.asarray(cache["compiled"](lp.variables, init, [1, 1], key, None, [False, False], [4, 5])["first_chunk"])
+    noise_gap = np.abs(other[0] - other[1]).max()
+    print(f"first chunk: same noise {np.abs(same[0] - same[1]).max():.3g}, other noise {noise_gap:.3g}")
+    assert noise_gap > 1e-2, "the DP policy's actions must depend on its noise"
+    np.testing.assert_allclose(same[0], same[1], rtol=0, atol=1e-5 * noise_gap)
+    np.testing.assert_allclose(same[0], other[0], rtol=0, atol=1e-5 * noise_gap)  # stream 4, whatever the other world
+
+
+class _TouchedEnv:
+    """The env with a fixed touch added to every observation (a contact blob in the saliency maps,
+    2 N on every tactile node), its physics unchanged: touch the policy can read from the first
+    step, which 5 steps of the real env never give."""
+
+    def __init__(self, env, saliency, tactile):
+        self._env, self._sal, self._tac = env, saliency, tactile
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def _touched(self, s):
+        return s.replace(obs={**s.obs, "saliency": jnp.maximum(s.obs["saliency"], self._sal),
+                              "tactile": s.obs["tactile"] + self._tac})
+
+    def reset_to(self, init, occluded=False):
+        return self._touched(self._env.reset_to(init, occluded))
+
+    def step(self, s, action):
+        return self._touched(self._env.step(s, action))
+
+
+def _with_saliency_weights(variables, seed=1):
+    """The RGB-S stem's saliency input slice (channel 3 of the 4-channel conv1 kernel) set to noise
+    (it starts at zero: an RGB-S policy at initialization reads no touch)."""
+    found = []
+
+    def fill(path, x):
+        name = jax.tree_util.keystr(path)
+        if "conv1" in name and name.endswith("['kernel']") and x.ndim == 4 and x.shape[2] == 4:
+            found.append(name)
+            return x.at[:, :, 3].set(0.5 * jax.random.normal(jax.random.PRNGKey(seed), x[:, :, 3].shape, x.dtype))
+        return x
+
+    out = jax.tree_util.tree_map_with_path(fill, variables)
+    assert found, "no 4-channel stem kernel in the RGB-S policy"
+    return out
+
+
+@pytest.mark.slow
+def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result, cache, env_factory, tmp_path):
+    """With touch in every observation and an RGB-S policy that reads its saliency channel: the
+    "occluded_no_touch" world acts otherwise than the "occluded" one of the same state and noise,
+    and exactly as the policy on the real env (zero touch), while its env state still holds the
+    touch; Table 4's per-episode shift under occlusion changes the actions too, and evaluate
+    records such an evaluation as occluded and shifted (eval_random_shift<PX>px_<conditions>)."""
+    lp, _ = result
+    env = env_factory("pick_place")
+    blob = np.zeros((2, env.image_size, env.image_size), np.float32)
+    blob[:, 16:30, 18:32] = 0.8
+    touched = _TouchedEnv(env, jnp.asarray(blob), jnp.full((44,), 2.0, jnp.float32))
+    pc = lp.policy_config.with_sampler(lp.config.eval.sampler, lp.config.eval.num_inference_steps)
+    roll = E.make_rollout(touched, Policy(pc), lp.config, lp.normalizer, 5, (0,), 5, per_episode_shift=True)
+    v = _with_saliency_weights(lp.variables)
+    init = np.stack([get_task("pick_place").eval_states[0]] * 2).astype(np.float32)
+    key = jax.random.PRNGKey(0)
+    compiled = roll.compile(v, init, [1, 1], key)
+
+    def first_chunk(**kw):  # the actions planned at step 0, before the worlds' physics can diverge
+        out = jax.device_get(compiled(v, init, [1, 1], key, **kw))
+        return np.asarray(out["first_chunk"]), out["first_obs"]
+
+    paired, first = first_chunk(no_touch=[False, True], noise_id=[0, 0])
+    touch_gap = np.abs(paired[0] - paired[1]).max()
+    plain = np.asarray(cache["compiled"](v, init, [1, 1], key, None, [False, False], [0, 0])["first_chunk"])
+    err = np.abs(paired[1] - plain[0]).max()
+    print(f"occluded vs occluded_no_touch {touch_gap:.3g}; no_touch vs zero touch {err:.3g}")
+    assert touch_gap > 1e-3, "the policy must act on touch for this test to mean anything"
+    assert err <= 1e-4 * touch_gap
+    for k in ("saliency", "tactile"):  # the env state keeps the touch in both worlds
+        np.testing.assert_array_equal(first[k][0], first[k][1], err_msg=k)
+    assert float(np.min(first["tactile"])) >= 2.0
+    shifted, _ = first_chunk(shift=[[0, 0], [7, -5]], noise_id=[0, 0])
+    np.testing.assert_allclose(shifted[0], paired[0], rtol=0, atol=1e-4 * touch_gap)
+    assert np.abs(shifted[1] - shifted[0]).max() > 1e-3, "the shifted maps must reach the occluded policy"
+
+    summary = E.evaluate_run(run, env=touched, out_dir=str(tmp_path / "ev"), episodes=1, steps=5, videos=0,
+                             progress=False, cache={"run": roll, "compiled": compiled}, states="all",
+                             conditions=("occluded", "occluded_no_touch"), random_shift=7)
+    saved = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert saved["random_shift"] == 7 and set(saved["success"]) == {"occluded", "occluded_no_touch"}
+    d = list(E.episode_shift(lp.config.eval.seed, 0, 7))
+    assert [(e["condition"], e["shift"], e["no_touch"]) for e in saved["episodes"]] == [
+        ("occluded", d, False), ("occluded_no_touch", d, True)]
+    assert [(t["a"], t["b"]) for t in saved["paired_tests"]] == [("occluded", "occluded_no_touch")]
+    assert summary["paired_md"]
+    assert E.eval_dir_name(random_shift=7, conditions=("occluded",)) == "eval_random_shift7px_occluded"
+    with pytest.raises(ValueError, match="random_shift=0 but the cached rollout was made with per-episode"):
+        E.evaluate_policy(lp, env=touched, episodes=1, steps=5, videos=0, progress=False, cache={"run": roll})
