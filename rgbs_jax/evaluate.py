@@ -177,12 +177,14 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     condition); its physics, env state, recorded frames and first_obs are untouched. Default: all
     False.
 
-    Sampling noise is per world: the policy's key for world w at step t is
-    `fold_in(fold_in(split of rng at t), noise_id[w])`, drawn by `jax.vmap` of the policy over the
-    worlds, so two worlds with the same noise_id (and rng) get the same noise whatever their
-    place in the batch, their shard, their condition or the other worlds (evaluation passes the
-    state's index: "occluded" and "occluded_no_touch" of one state differ only by touch).
-    Default: noise_id[w] = w.
+    Sampling noise is per world: the policy's key for world w at step t is `fold_in(k_t,
+    noise_id[w])` with k_t step t's split of rng (the same in every world and shard), used through
+    `jax.vmap` of the policy over the worlds, so two worlds with the same noise_id get the same
+    noise whatever their place in the batch, their shard, their condition or the other worlds
+    (evaluation passes the state's index: "occluded" and "occluded_no_touch" of one state differ
+    in their input only by touch; their later states may still differ by rounding, as two worlds
+    of one batched physics step with the same actions need not round alike). Default:
+    noise_id[w] = w.
 
     Outputs: {"success": (W,) bool, "error": (W,) int32, "solver_limited": (W,) bool,
     "first_obs": raw obs at reset, "first_chunk": (W, n_action_steps, 22) the actions planned at
