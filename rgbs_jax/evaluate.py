@@ -696,7 +696,8 @@ def paired_tests_markdown(tests: list[dict]) -> str:
     """The paired tests as a markdown table (empty string for none)."""
     if not tests:
         return ""
-    lines = ["| A | B | states | A only | B only | A - B (points) | McNemar exact p |", "|---|---|---:|---:|---:|---:|---:|"]
+    lines = ["| A | B | states | A only | B only | A - B (points) | McNemar exact p |",
+             "|---|---|---:|---:|---:|---:|---:|"]
     for t in tests:
         lines.append(f"| {t['a']} | {t['b']} | {t['n']} | {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} "
                      f"| {t['p_value']:.3g} |")

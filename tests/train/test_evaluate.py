@@ -2,7 +2,6 @@
 steps, observations, outputs, evaluation-state sets (all / demo range / outer ring), the compiled
 rollout reused through the cache, the partial results file, bad input."""
 
-import dataclasses
 import json
 import os
 
