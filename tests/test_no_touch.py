@@ -19,9 +19,9 @@ from rgbs_jax.observation import policy_obs, without_touch
 from rgbs_jax.policy import Policy, tiny_config
 from rgbs_jax.train import reads_touch
 
-# The paper's two mechanisms (the saliency channel, the tactile vector) in the default run; the
-# other fusions are slow (their compilation: ~1 min each on the 2-core CPU under load).
-DEFAULT_FUSIONS = ("rgbs", "concat")
+# RGB-S (the saliency channel) in the default run; the other mechanisms are slow (each fusion's
+# policy compiles for 1-2.5 min on the loaded 2-core CPU; all eight passed, NOTES of session 20).
+DEFAULT_FUSIONS = ("rgbs",)
 TOUCH_FUSIONS = [f if f in DEFAULT_FUSIONS else pytest.param(f, marks=pytest.mark.slow)
                  for f in FUSIONS if reads_touch(f)]
 
