@@ -14,6 +14,8 @@ Layout (a zarr v3 group; paths relative to the dataset directory)::
     data/contact_force         (N, P, 3) float32         contact force vectors, world frame [N]
     data/contact_mag           (N, P) float32            contact force magnitudes [N], >= 0
     data/contact_mask          (N, P) bool               which of the P contact slots are active
+    data/correction            (N,) uint8                optional (schema `extra_steps`): 1 where
+                                                         the expert was in a touch correction
     meta/episode_ends          (E,) int64                cumulative episode ends (diffusion_policy
                                                          ReplayBuffer): episode i is
                                                          data[ends[i-1]:ends[i]], ends[-1] = N
@@ -98,6 +100,11 @@ STEP_KEYS = (
     "contact_mag",
     "contact_mask",
 )
+# Optional per-step arrays a dataset may hold besides STEP_KEYS (named in its schema's
+# `extra_steps`; datasets without them stay readable): name -> (per-step shape, dtype).
+OPTIONAL_STEP_SPECS = {
+    "correction": ((), np.dtype(np.uint8)),  # the expert is in a touch correction (0 / 1)
+}
 EPISODE_KEYS = ("K", "R", "t", "seed", "init_state", "task")
 _EPISODE_ARRAYS = ("length", "seed", "task", "K", "R", "t", "init_state")
 # Paper App. A: simulated demonstrations per task (episodes, frames at 20 Hz).
@@ -125,6 +132,9 @@ class DatasetSchema:
       proprio_dim: proprioception length (22: 6 arm + 16 hand).
       action_dim: action length (22).
       control_hz: control rate [Hz] (20).
+      extra_steps: names of the optional per-step arrays (`OPTIONAL_STEP_SPECS`) it also holds,
+        e.g. ("correction",); () for a dataset without any (left out of `to_dict`, so the schema
+        and checksum of a dataset written before they existed are unchanged).
     """
 
     task: str
@@ -136,6 +146,7 @@ class DatasetSchema:
     proprio_dim: int = rc.NUM_JOINTS
     action_dim: int = rc.NUM_JOINTS
     control_hz: float = 20.0
+    extra_steps: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not isinstance(self.task, str) or not self.task:
@@ -162,6 +173,19 @@ class DatasetSchema:
         if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not math.isfinite(hz) or hz <= 0:
             raise ValueError(f"DatasetSchema.control_hz must be a positive number, got {hz!r}")
         object.__setattr__(self, "control_hz", float(hz))
+        extra = self.extra_steps
+        if isinstance(extra, str) or not isinstance(extra, Sequence):
+            raise TypeError(f"DatasetSchema.extra_steps must be a sequence of names, got {extra!r}")
+        bad = [e for e in extra if e not in OPTIONAL_STEP_SPECS]
+        if bad or len(set(extra)) != len(extra):
+            raise ValueError(f"DatasetSchema.extra_steps must be distinct names among "
+                             f"{sorted(OPTIONAL_STEP_SPECS)}, got {list(extra)!r}")
+        object.__setattr__(self, "extra_steps", tuple(extra))
+
+    @property
+    def step_keys(self) -> tuple[str, ...]:
+        """STEP_KEYS and this dataset's optional per-step arrays."""
+        return STEP_KEYS + self.extra_steps
 
     @property
     def num_cameras(self) -> int:
@@ -184,6 +208,7 @@ class DatasetSchema:
             "contact_force": ((p, 3), f32),
             "contact_mag": ((p,), f32),
             "contact_mask": ((p,), np.dtype(bool)),
+            **{k: OPTIONAL_STEP_SPECS[k] for k in self.extra_steps},
         }
 
     def episode_spec(self) -> dict[str, tuple[tuple[int, ...], Any]]:
@@ -204,12 +229,17 @@ class DatasetSchema:
         d["camera_names"] = list(self.camera_names)
         d["tactile_node_names"] = list(self.tactile_node_names)
         d["image_size"] = list(self.image_size)
+        if self.extra_steps:
+            d["extra_steps"] = list(self.extra_steps)
+        else:
+            del d["extra_steps"]
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "DatasetSchema":
         names = [f.name for f in dataclasses.fields(cls)]
-        missing = [n for n in names if n not in d and n not in ("proprio_dim", "action_dim", "control_hz")]
+        missing = [n for n in names if n not in d and n not in ("proprio_dim", "action_dim", "control_hz",
+                                                                "extra_steps")]
         if missing:
             raise ValueError(f"schema dict lacks fields {missing}; got keys {sorted(d)}")
         return cls(**{n: d[n] for n in names if n in d})
@@ -312,10 +342,11 @@ def _check_jsonable(name: str, value) -> None:
 def _validate_steps(schema: DatasetSchema, steps: Mapping[str, Any]) -> dict[str, np.ndarray]:
     if not isinstance(steps, Mapping):
         raise TypeError(f"steps must be a dict of arrays, got {type(steps).__name__}")
-    missing = [k for k in STEP_KEYS if k not in steps]
-    extra = [k for k in steps if k not in STEP_KEYS]
+    keys = schema.step_keys
+    missing = [k for k in keys if k not in steps]
+    extra = [k for k in steps if k not in keys]
     if missing or extra:
-        raise ValueError(f"steps keys: missing {missing}, unexpected {extra}; expected {list(STEP_KEYS)}")
+        raise ValueError(f"steps keys: missing {missing}, unexpected {extra}; expected {list(keys)}")
     out, length = {}, None
     for key, (shape, dtype) in schema.step_spec().items():
         x = np.asarray(steps[key])
@@ -602,7 +633,7 @@ class DatasetWriter:
         """Validates and appends one whole episode; returns its index.
 
         Args:
-          steps: {key: array (T, ...)} for every key of `STEP_KEYS`, shapes from
+          steps: {key: array (T, ...)} for every key of `schema.step_keys`, shapes from
             `schema.step_spec()`; floats of any precision are stored as float32.
           episode_meta: {"K": (C, 3, 3), "R": (C, 3, 3), "t": (C, 3), "seed": int,
             "init_state": (D,), "task": str (optional, must equal schema.task)}.
@@ -670,7 +701,7 @@ class DatasetWriter:
     def _recover(self) -> None:
         """Truncates every array to the commit record and repairs meta/episode_ends."""
         n, e = self.num_frames, self.num_episodes
-        for key in STEP_KEYS:
+        for key in self.schema.step_keys:
             self._truncate(f"data/{key}", n)
         for key in _EPISODE_ARRAYS:
             self._truncate(f"meta/episodes/{key}", e)
@@ -705,7 +736,8 @@ class Dataset(NamedTuple):
     """A dataset in host memory.
 
     Attributes:
-      data: {key: np.ndarray (N, ...)} for every key of STEP_KEYS (shapes: DatasetSchema.step_spec).
+      data: {key: np.ndarray (N, ...)} for every key loaded (default: the schema's `step_keys`;
+        shapes: DatasetSchema.step_spec).
       episode_ends: (E,) int64 cumulative ends.
       episodes: {"length", "seed": (E,) int64, "task": (E,) str, "K", "R": (E, C, 3, 3) float64,
         "t": (E, C, 3) float64, "init_state": (E, D) float64}.
@@ -772,13 +804,15 @@ class DatasetReader:
 
     def array(self, key: str) -> np.ndarray:
         """data/<key> over the committed frames, (N, ...)."""
-        if key not in STEP_KEYS:
-            raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
+        if key not in self.schema.step_keys:
+            raise KeyError(f"unknown data key {key!r}; this dataset's keys are "
+                           f"{list(self.schema.step_keys)}")
         return _read_array(self.path, self._root, f"data/{key}", self.num_frames, self.format_version)
 
     def load(self, keys: Sequence[str] | None = None) -> Dataset:
-        """Loads committed episodes into host memory (all STEP_KEYS unless `keys` is given)."""
-        keys = STEP_KEYS if keys is None else tuple(keys)
+        """Loads committed episodes into host memory (all of the schema's `step_keys` unless `keys`
+        is given)."""
+        keys = self.schema.step_keys if keys is None else tuple(keys)
         data = {k: self.array(k) for k in keys}
         e = self.num_episodes
         episodes = {k: _read_array(self.path, self._root, f"meta/episodes/{k}", e, self.format_version)

@@ -8,12 +8,17 @@ initial centre (the pivot); the bin waypoints are the bin centre minus the pivot
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.robot import constants as rc
 from envs.tasks import pick_place as task
 from rgbs_jax.experts.script import Plan, Script, hand_pose, jitter_durations
+from rgbs_jax.experts.touch import grasp_features, read_touch
+from rgbs_jax.kinematics import site_pose
 
 OPEN = hand_pose(index=(-0.25, 0, 0, 0), middle=(-0.25, 0, 0, 0), ring=(-0.25, 0, 0, 0),
                  thumb=(0, 0, -0.3, 0))
@@ -68,3 +73,130 @@ def build_plan(rng, qpos, init) -> Plan:
 
 
 SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES)
+
+
+# ---------------------------------------------------------------------------------------------
+# The touch-correcting expert (the default for collection): it aims at an estimate of the cube's
+# position (exact on some episodes, DART-style noisy on the others, or fixed for the blind
+# ceiling), and after closing reads where the cube is from touch alone: if the grasp is off, it
+# opens, moves by the offset the contact implies and grasps again (at most MAX_CORRECTIONS times).
+
+# Touch-variant phases: the two correction phases sit between the grasp and the lift; a normal
+# episode skips them (settle -> lift).
+_TOUCH_PHASES = _PHASES[:4] + (
+    ("reopen", (PALM_X, 0.0, GRASP_Z), OPEN, 10, 0.0, False),  # rel set when a correction starts
+    ("reshift", (PALM_X, 0.0, GRASP_Z + 0.05), OPEN, 16, 0.0, False),
+) + _PHASES[4:]
+TOUCH_PHASE_NAMES = tuple(p[0] for p in _TOUCH_PHASES)
+_T_REL = np.array([p[1] for p in _TOUCH_PHASES], np.float32)
+_T_HAND = np.stack([p[2] for p in _TOUCH_PHASES])
+_T_DUR = np.array([p[3] for p in _TOUCH_PHASES], np.float32)
+_T_NOISE = np.array([p[4] for p in _TOUCH_PHASES], np.float32)
+_T_AT_BIN = np.array([p[5] for p in _TOUCH_PHASES], bool)
+_SETTLE, _REOPEN, _RESHIFT, _LIFT = (TOUCH_PHASE_NAMES.index(n) for n in
+                                     ("settle", "reopen", "reshift", "lift"))
+_DESCEND = TOUCH_PHASE_NAMES.index("descend")
+_T_NEXT = tuple(_LIFT if k == _SETTLE else k + 1 for k in range(len(_TOUCH_PHASES) - 1)) + (
+    len(_TOUCH_PHASES) - 1,)
+
+# The map from a closed grasp's touch (`touch.grasp_features`) to the cube centre minus the pivot
+# (x, y) [m]: ridge regression on MuJoCo C grasps with known aim errors, written by
+# `python -m rgbs_jax.experts.calibrate` (its docstring says how; the fit's accuracy is in
+# bench/raw/2026-12-18-cpu-session20/a-experts/NOTES.md).
+GRASP_MAP = np.array([[ 5.46641e-02, -3.24366e-03,  2.25307e-04, -3.81104e-03, -1.10791e-03,  0.00000e+00,
+      -2.34068e-02, -1.02158e-03, -2.43655e-03,  0.00000e+00, -2.01473e-03,  3.52080e-03,
+      -1.09340e-03,  9.01378e-04,  1.69708e-02, -5.53875e-03,  1.75655e-02,  5.55016e-03,
+       2.47940e-02, -3.64553e-04,  3.32706e-03,  4.09042e-03,  1.28131e-02, -9.12076e-03,
+       1.81728e-02,  7.56801e-03, -1.54762e-03, -2.45393e-04,  2.09022e-02,  4.77783e-03,
+      -3.35077e-02, -9.27995e-05, -2.21779e-03, -5.07218e-03],
+     [-1.84370e-02,  4.43046e-03,  1.58849e-03,  2.05645e-03,  2.01333e-04,  0.00000e+00,
+       4.21848e-03, -3.05353e-02, -3.03402e-02,  0.00000e+00, -3.14923e-02,  5.97635e-04,
+       3.46200e-02,  8.91702e-03,  5.90019e-02,  1.66092e-02,  2.47437e-02, -4.05226e-03,
+       3.90936e-02, -5.31153e-03,  1.37997e-02, -2.14464e-04, -7.33696e-02,  3.42195e-02,
+      -3.38467e-02, -4.25125e-03, -3.36271e-02, -3.59296e-02,  1.59351e-02, -1.05492e-03,
+       3.20221e-02,  1.85847e-02,  2.65530e-02,  2.52984e-02]], np.float32)
+
+MAX_CORRECTIONS = 3
+# Aim noise of the noisy share of the demonstrations: uniform +-x, +-y [m] (issue 33).
+AIM_NOISE = (0.02, 0.03)
+
+
+def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, blind=None) -> Plan:
+    """The perfect-aim plan's waypoints (touch phase table) about an ESTIMATE of the cube centre.
+
+    Args:
+      noise_share: probability that this episode's estimate is off by U(-noise, noise) (else it
+        is the true initial centre).
+      blind: None, or an (x, y) [m] the estimate is fixed at whatever the cube's pose (the blind
+        ceiling: the expert never reads the pose).
+    """
+    del init
+    k_dur, k_xy, k_bin, k_on, k_aim = jax.random.split(rng, 5)
+    true = qpos[task.CUBE_QPOS:task.CUBE_QPOS + 3].astype(jnp.float32)
+    if blind is not None:
+        pivot = jnp.asarray([blind[0], blind[1], task.CUBE_HALF], jnp.float32)
+    else:
+        off = jax.random.uniform(k_aim, (2,), minval=-jnp.asarray(noise, jnp.float32),
+                                 maxval=jnp.asarray(noise, jnp.float32))
+        on = jax.random.uniform(k_on, ()) < noise_share
+        pivot = jnp.concatenate([true[:2] + jnp.where(on, off, 0.0),
+                                 jnp.full((1,), task.CUBE_HALF, jnp.float32)])
+    to_bin = jnp.asarray([task.BIN_CENTRE[0], task.BIN_CENTRE[1], 0.0]) - pivot.at[2].set(0.0)
+    bin_shift = jax.random.uniform(k_bin, (2,), minval=-0.015, maxval=0.015)
+    n = len(_TOUCH_PHASES)
+    xy = jax.random.normal(k_xy, (n, 2)) * _T_NOISE[:, None]
+    xy = xy.at[2:_LIFT + 1].set(xy[1]).at[_LIFT + 2:].set(0.0)
+    rel = jnp.asarray(_T_REL).at[:, :2].add(xy)
+    rel = rel + jnp.asarray(_T_AT_BIN, jnp.float32)[:, None] * (to_bin.at[:2].add(bin_shift))
+    return Plan(pivot=pivot, rel=rel, arc=jnp.zeros(n, jnp.float32),
+                twist=jnp.zeros(n, jnp.float32), hand=jnp.asarray(_T_HAND),
+                dur=jitter_durations(k_dur, _T_DUR))
+
+
+# Grasp check after `settle` [m]: a grasp is accepted when the thumb and at least two fingers touch
+# and the offset touch implies (cube centre minus pivot, with the grasp's usual +x push removed)
+# is within these bounds.
+ACCEPT_Y = 0.010
+ACCEPT_X = 0.015
+# Where the cube sits relative to the pivot in a good grasp (the fingers push it ~1.5 cm to +x).
+GOOD_GRASP_OFFSET = (0.015, 0.0)
+MAX_SHIFT = 0.06  # cap [m] on one correction's move
+# When nothing touches after closing: move the aim by these (x, y) [m], one per correction
+# (a search about the first aim), since touch gives no offset.
+SEARCH_STEPS = ((0.0, 0.045), (0.0, -0.09), (0.03, 0.045))
+
+
+def implied_offset(expert, es, q, tactile):
+    """(cube centre - pivot) (2,) [m] that the closed grasp's touch implies, and the features."""
+    hand_cmd = es.plan.hand[_SETTLE]
+    palm = site_pose(expert.chain, q, rc.PALM_SITE)[0]
+    f = grasp_features(expert.chain, q, hand_cmd, tactile, palm)
+    return jnp.asarray(GRASP_MAP, jnp.float32) @ f, f
+
+
+def correct(expert, es, q, tactile):
+    """The touch-correction rule: at the end of `settle`, from the joint angles and the readings
+    only, accept the grasp or move the pivot to where touch says the cube is."""
+    at_check = (es.phase == _SETTLE) & (es.timer + 1 >= es.plan.dur[_SETTLE])
+    t = read_touch(expert.chain, q, tactile)
+    est, _ = implied_offset(expert, es, q, tactile)
+    err = est - jnp.asarray(GOOD_GRASP_OFFSET, jnp.float32)
+    held = t.touching[3] & (jnp.sum(t.touching[:3]) >= 2)
+    good = held & (jnp.abs(err[1]) < ACCEPT_Y) & (jnp.abs(err[0]) < ACCEPT_X)
+    search = jnp.asarray(SEARCH_STEPS, jnp.float32)[jnp.minimum(es.corrections,
+                                                                len(SEARCH_STEPS) - 1)]
+    shift = jnp.where(t.any, jnp.clip(err, -MAX_SHIFT, MAX_SHIFT), search)
+    new_pivot = es.plan.pivot.at[:2].add(shift)
+    return at_check & ~good, new_pivot
+
+
+def make_touch_script(noise_share: float = 0.5, noise=AIM_NOISE, blind=None,
+                      max_corrections: int = MAX_CORRECTIONS) -> Script:
+    """The touch-correcting pick_place expert (see `build_touch_plan` for the arguments)."""
+    if not 0.0 <= noise_share <= 1.0:
+        raise ValueError(f"noise_share must be in [0, 1], got {noise_share!r}")
+    return Script(build_plan=functools.partial(build_touch_plan, noise_share=noise_share,
+                                               noise=tuple(noise), blind=blind),
+                  phase_names=TOUCH_PHASE_NAMES, next_phase=_T_NEXT, correct=correct,
+                  accept_phase=_SETTLE, reopen_phase=_REOPEN, correct_to=_DESCEND,
+                  max_corrections=max_corrections, absolute=tuple(bool(b) for b in _T_AT_BIN))

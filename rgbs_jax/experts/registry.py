@@ -1,4 +1,14 @@
-"""Task name -> scripted expert."""
+"""Task name -> scripted expert, in two kinds.
+
+- "perfect": the waypoint program aimed at the object's true initial pose, a few mm of noise, no
+  correction (the expert every dataset was collected with before issue 33).
+- "touch": the same program aimed at an estimate of the pose that is DART-style noisy on a share
+  of the episodes (`noise_share`), which corrects its grasp from the tactile readings and joint
+  angles alone (`Script.correct`): it stands in for a teleoperator's contact-rich corrections. With
+  `blind=True` the estimate is fixed at the centre of the demonstration range (the blind ceiling).
+  Tasks without a touch expert yet (`TOUCH_SCRIPTS`) resolve "touch" to "perfect"
+  (`effective_expert`), so their datasets and runs are unchanged.
+"""
 
 from __future__ import annotations
 
@@ -10,18 +20,50 @@ SCRIPTS: dict[str, Script] = {
     "cube_push": cube_push.SCRIPT,
     "rotate_cross": rotate_cross.SCRIPT,
 }
+# task -> (noise_share, blind_at (x, y) or None) -> the touch-correcting Script
+TOUCH_SCRIPTS = {
+    "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(
+        noise_share=noise_share, blind=blind_at),
+}
+EXPERTS = ("touch", "perfect")
+DEFAULT_NOISE_SHARE = 0.5
 
 
-def get_expert(env, **kwargs) -> ScriptedExpert:
+def effective_expert(task: str, expert: str) -> str:
+    """The expert kind that `task` really runs for the requested `expert` ("touch" | "perfect")."""
+    if expert not in EXPERTS:
+        raise ValueError(f"expert must be one of {list(EXPERTS)}, got {expert!r}")
+    return "touch" if expert == "touch" and task in TOUCH_SCRIPTS else "perfect"
+
+
+def get_script(task, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE,
+               blind: bool = False) -> Script:
+    """The `Script` of `task` for the `expert` kind (see the module docstring)."""
+    if task not in SCRIPTS:
+        raise ValueError(f"no scripted expert for task {task!r}; known: {sorted(SCRIPTS)}")
+    kind = effective_expert(task, expert)
+    if blind and kind != "touch":
+        raise ValueError(f"blind=True needs a touch-correcting expert; task {task!r} has none "
+                         f"(touch experts: {sorted(TOUCH_SCRIPTS)})")
+    if kind == "perfect":
+        return SCRIPTS[task]
+    from envs.tasks import get_task  # pylint: disable=import-outside-toplevel
+
+    spec = get_task(task)
+    centre = tuple(0.5 * (lo + hi) for lo, hi in zip(spec.demo_low, spec.demo_high))
+    return TOUCH_SCRIPTS[task](noise_share, centre if blind else None)
+
+
+def get_expert(env, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE,
+               blind: bool = False, **kwargs) -> ScriptedExpert:
     """The `ScriptedExpert` of `env`'s task (kwargs: ScriptedExpert options, e.g. ik_iters)."""
-    name = env.config.task
-    if name not in SCRIPTS:
-        raise ValueError(f"no scripted expert for task {name!r}; known: {sorted(SCRIPTS)}")
-    return ScriptedExpert(env, SCRIPTS[name], **kwargs)
+    script = get_script(env.config.task, expert, noise_share=noise_share, blind=blind)
+    return ScriptedExpert(env, script, **kwargs)
 
 
-def make_expert(env, **kwargs):
+def make_expert(env, expert: str = "perfect", **kwargs):
     """(init_fn(rng, env_state) -> expert_state, act_fn(expert_state, env_state) -> (expert_state,
-    action (22,))): the task's expert as pure one-world functions (vmap over worlds)."""
-    expert = get_expert(env, **kwargs)
-    return expert.init, expert.act
+    action (22,))): the task's expert as pure one-world functions (vmap over worlds). A touch
+    expert's act_fn reads `env_state.obs["tactile"]`."""
+    e = get_expert(env, expert, **kwargs)
+    return e.init, e.act

@@ -29,7 +29,8 @@ def step_summary(state, es, action):
     """Default per-step record: what evaluation needs (cheap)."""
     del action
     return {"phase": es.phase, "retries": es.retries, "finished": es.finished,
-            "success": state.success}
+            "success": state.success, "correcting": es.correcting,
+            "corrections": es.corrections}
 
 
 class ExpertRunner:
@@ -105,8 +106,15 @@ class ExpertRunner:
 _RUNNERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def runner_for(env) -> ExpertRunner:
-    """The env's shared `ExpertRunner` (its compiled rollouts are reused across calls)."""
-    if env not in _RUNNERS:
-        _RUNNERS[env] = ExpertRunner(env)
-    return _RUNNERS[env]
+def runner_for(env, expert: str = "perfect", **options) -> ExpertRunner:
+    """The env's shared `ExpertRunner` of the `expert` kind ("touch" | "perfect"; options:
+    `get_expert`'s noise_share, blind); its compiled rollouts are reused across calls."""
+    per_env = _RUNNERS.setdefault(env, {})
+    key = (expert, tuple(sorted(options.items())))
+    if key not in per_env:
+        expert_obj = get_expert(env, expert, **options)
+        if expert_obj.reads_touch and env.tactile is None:
+            raise ValueError(f"the {expert!r} expert of {env.config.task} corrects from touch: "
+                             f"it needs an env with touch (make_env(..., tactile=True))")
+        per_env[key] = ExpertRunner(env, expert_obj)
+    return per_env[key]

@@ -20,6 +20,14 @@ jumps back to `retry_to` with a new yaw `offset` read from the state (e.g. the c
 angle), which re-targets every later waypoint. The last phase is a hold; `finished` turns True once
 it has run its duration.
 
+Touch corrections (the experts that stand in for a teleoperator's contact-rich corrections): a
+script with a `correct` rule reads, every step, the 44 tactile node readings and the measured joint
+angles (exactly what the policy gets, never the object's pose) and may decide to re-grasp: the
+expert then jumps to the script's `reopen_phase` (open the hand where it is), then to the phase
+after it (move to the pivot the contact implies), then back to `correct_to` (e.g. the descent), with
+the pivot moved to the new estimate and every waypoint marked `absolute` (e.g. the bin) kept where it
+was. `ExpertState.correcting` is True from such a decision until the re-grasp is accepted.
+
 Everything is pure JAX on one world (vmap over worlds at the boundary); the expert state is a pytree.
 """
 
@@ -82,6 +90,9 @@ class ExpertState:
       bias: (3,) palm position correction [m] added to the IK target: an integrator of the
         measured palm error (the position-controlled arm sags under gravity by ~1 cm).
       retries: () int32 retries taken; finished: () bool the last phase has run out.
+      corrections: () int32 touch corrections taken (see `Script.correct`).
+      correcting: () bool the expert is in a touch correction: from the step it decided one until
+        the re-grasp is accepted (or corrections run out).
     """
 
     plan: Plan
@@ -96,6 +107,8 @@ class ExpertState:
     bias: jax.Array
     retries: jax.Array
     finished: jax.Array
+    corrections: jax.Array
+    correcting: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +126,21 @@ class Script:
         pivot from the measured state (e.g. keep the pusher centred on the moving cube).
       bias_limit: cap [m] on each axis of the sag correction (see `ExpertState.bias`); small for
         tasks that press on things (the integrator winds up against a contact).
+      next_phase: optional (P,) successor of each phase (default k + 1); lets a script keep phases
+        that only a correction enters (e.g. `reopen`) out of the normal sequence.
+      correct: optional (expert, expert_state, q (22,), tactile (44,)) -> (decide () bool, new pivot
+        (3,)): the touch-correction rule, called every step with the measured joint angles and the
+        tactile readings only. It must not read the object's pose.
+      accept_phase: phase whose normal end (no correction decided) accepts the grasp and ends a
+        correction (`ExpertState.correcting` turns False).
+      reopen_phase: phase a correction jumps to (its `rel` is overwritten with the palm's current
+        target re-expressed for the new pivot, raised by `reopen_rise`); the phase after it moves
+        to the new pivot and then continues at `correct_to`.
+      correct_to: phase after `reopen_phase + 1`.
+      max_corrections: corrections allowed per episode.
+      absolute: optional (P,) bool, waypoints that stay fixed in the world when a correction moves
+        the pivot (e.g. the bin).
+      reopen_rise: palm rise [m] while reopening.
     """
 
     build_plan: Callable
@@ -123,6 +151,14 @@ class Script:
     max_retries: int = 0
     track: Callable | None = None
     bias_limit: float = 0.03
+    next_phase: tuple[int, ...] | None = None
+    correct: Callable | None = None
+    accept_phase: int = -1
+    reopen_phase: int = -1
+    correct_to: int = 0
+    max_corrections: int = 0
+    absolute: tuple[bool, ...] | None = None
+    reopen_rise: float = 0.02
 
 
 def jitter_durations(rng, dur, low=0.85, high=1.2) -> jax.Array:
@@ -174,11 +210,11 @@ class ScriptedExpert:
             from_arc=jnp.zeros((), jnp.float32), from_twist=jnp.zeros((), jnp.float32),
             from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
             offset=jnp.zeros((), jnp.float32), q_cmd=q_cmd, bias=jnp.zeros(3, jnp.float32),
-            retries=zero,
-            finished=jnp.zeros((), bool))
+            retries=zero, finished=jnp.zeros((), bool), corrections=zero,
+            correcting=jnp.zeros((), bool))
 
-    def targets(self, es: ExpertState):
-        """Palm target (pos (3,), rot (3, 3)) and hand targets (16,) of the current step."""
+    def interpolated(self, es: ExpertState):
+        """(rel (3,), arc (), twist (), hand (16,)) of the current step, before the pivot frame."""
         p, k = es.plan, es.phase
         s = jnp.clip((es.timer + 1).astype(jnp.float32) / p.dur[k].astype(jnp.float32), 0.0, 1.0)
         s = s * s * (3.0 - 2.0 * s)
@@ -186,15 +222,35 @@ class ScriptedExpert:
         arc = es.from_arc + s * (p.arc[k] - es.from_arc)
         twist = es.from_twist + s * (p.twist[k] - es.from_twist)
         hand = es.from_hand + s * (p.hand[k] - es.from_hand)
+        return rel, arc, twist, hand
+
+    def targets(self, es: ExpertState):
+        """Palm target (pos (3,), rot (3, 3)) and hand targets (16,) of the current step."""
+        p = es.plan
+        rel, arc, twist, hand = self.interpolated(es)
         r = rot_z(arc + es.offset)
         return p.pivot + r @ rel, rot_z(arc + es.offset + twist) @ jnp.asarray(R_HOME), hand
 
-    def act(self, es: ExpertState, env_state) -> tuple[ExpertState, jax.Array]:
-        """One control step: (new expert state, (22,) joint targets [rad])."""
-        return self.act_from(es, env_state.data.qpos)
+    @property
+    def reads_touch(self) -> bool:
+        """Whether this expert's actions depend on the tactile readings."""
+        return self.script.correct is not None
 
-    def act_from(self, es: ExpertState, qpos) -> tuple[ExpertState, jax.Array]:
-        """`act` on the raw qpos (nq,) (used by tests and MuJoCo-C prototyping)."""
+    def act(self, es: ExpertState, env_state) -> tuple[ExpertState, jax.Array]:
+        """One control step: (new expert state, (22,) joint targets [rad]). A touch-correcting
+        expert reads the observation's tactile readings (`env_state.obs["tactile"]`)."""
+        return self.act_from(es, env_state.data.qpos, env_state.obs["tactile"])
+
+    def act_from(self, es: ExpertState, qpos, tactile=None) -> tuple[ExpertState, jax.Array]:
+        """`act` on the raw qpos (nq,) and tactile readings (44,) (used by tests and MuJoCo C).
+
+        A touch-correcting script needs `tactile`; its correction reads only qpos[:22] (the joint
+        angles) and `tactile`."""
+        if self.script.correct is not None:
+            if tactile is None:
+                raise ValueError("this expert corrects from touch: act_from needs the (44,) tactile "
+                                 "readings, got tactile=None")
+            es = self._maybe_correct(es, qpos[:rc.NUM_JOINTS], tactile)
         if self.script.track is not None:
             es = es.replace(plan=es.plan.replace(pivot=self.script.track(self, es, qpos)))
         pos, rot, hand = self.targets(es)
@@ -209,17 +265,44 @@ class ScriptedExpert:
         action = jnp.concatenate([q[:rc.NUM_ARM_JOINTS], hand])
         return self._advance(es, qpos).replace(q_cmd=action, bias=bias), action
 
+    def _maybe_correct(self, es: ExpertState, q, tactile) -> ExpertState:
+        """Applies the script's touch-correction rule: on a decision, jump to `reopen_phase` with the
+        pivot moved to the new estimate (the palm's current target kept, absolute waypoints kept)."""
+        sc = self.script
+        decide, new_pivot = sc.correct(self, es, jnp.asarray(q, jnp.float32),
+                                       jnp.asarray(tactile, jnp.float32))
+        decide = decide & (es.corrections < sc.max_corrections)
+        p = es.plan
+        pos, _, hand = self.targets(es)
+        _, arc, twist, _ = self.interpolated(es)
+        yaw = arc + es.offset
+        here = rot_z(-yaw) @ (pos - new_pivot) + jnp.asarray([0.0, 0.0, sc.reopen_rise])
+        delta = rot_z(-yaw) @ (p.pivot - new_pivot)
+        absolute = (jnp.zeros(self.num_phases, bool) if sc.absolute is None
+                    else jnp.asarray(sc.absolute))
+        rel = jnp.where(absolute[:, None], p.rel + delta, p.rel).at[sc.reopen_phase].set(here)
+        moved = p.replace(pivot=new_pivot.astype(jnp.float32), rel=rel)
+        corrected = es.replace(
+            plan=moved, phase=jnp.asarray(sc.reopen_phase, jnp.int32),
+            timer=jnp.zeros((), jnp.int32), from_rel=rot_z(-yaw) @ (pos - new_pivot),
+            from_arc=arc, from_twist=twist,
+            from_hand=hand, corrections=es.corrections + 1, correcting=jnp.ones((), bool))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(decide, a, b), corrected, es)
+
     def _advance(self, es: ExpertState, qpos) -> ExpertState:
         sc, p, k = self.script, es.plan, es.phase
         last = self.num_phases - 1
         ends = es.timer + 1 >= p.dur[k]
         moving = ends & (k < last)
+        succ = k + 1 if sc.next_phase is None else jnp.asarray(sc.next_phase, jnp.int32)[k]
+        if sc.correct is not None:
+            succ = jnp.where(k == sc.reopen_phase + 1, sc.correct_to, succ)
         retry = (moving & (k == sc.retry_phase) & (es.retries < sc.max_retries)
                  & ~self.success_fn(qpos, None))
         new_offset = es.offset
         if sc.retry_offset is not None:
             new_offset = jnp.where(retry, sc.retry_offset(qpos), es.offset)
-        nxt = jnp.where(retry, sc.retry_to, k + 1)
+        nxt = jnp.where(retry, sc.retry_to, succ)
         # The next phase starts where this one ended, re-expressed for the new yaw offset.
         from_arc = p.arc[k] + es.offset - new_offset
         return es.replace(
@@ -231,4 +314,5 @@ class ScriptedExpert:
             from_hand=jnp.where(moving, p.hand[k], es.from_hand),
             offset=new_offset.astype(jnp.float32),
             retries=(es.retries + retry).astype(jnp.int32),
-            finished=es.finished | (ends & (k == last)))
+            finished=es.finished | (ends & (k == last)),
+            correcting=es.correcting & ~(ends & (k == sc.accept_phase)))
