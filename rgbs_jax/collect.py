@@ -1,5 +1,5 @@
 """`python -m rgbs_jax.collect --task pick_place [--episodes N] [--out DIR] [--worlds W]
-[--image-size S] [--seed S]`: scripted demonstrations into a dataset (rgbs_jax.data.storage).
+[--image-size S] [--seed S] [--expert touch|perfect] [--noise-share P]`: scripted demonstrations into a dataset (rgbs_jax.data.storage).
 
 Runs the task's scripted expert in W batched worlds with rendering and touch on, and keeps
 successful episodes only until N are stored (default: the paper's counts, 53 / 32 / 25). Episode
@@ -12,6 +12,13 @@ from it: both cameras' RGB (uint8), proprioception (22), action (22), the 44 tac
 the dense contacts (positions, forces, magnitudes, active mask, P = env.tactile.num_points). Per
 episode: K, R, t of the cameras, the task, the seed and `init_state` = [object init (x, y) (2),
 initial qpos (nq)].
+
+The expert (`--expert`, default "touch"; `rgbs_jax.experts.registry`): the touch-correcting one
+aims at a pose estimate that is noisy on a share of the episodes (`--noise-share`) and re-grasps
+from what touch tells; the dataset then also stores, per step, `correction` (uint8: the expert was
+in a touch correction when it chose that action) and its metadata names the expert
+("expert", "aim_noise_share"). A dataset stored without "expert" in its metadata was collected by
+the perfect-aim expert; appending another expert's episodes to a dataset is refused.
 
 Trimming: an episode ends HOLD_STEPS steps after the expert has finished its script (its final
 hold phase ran out), or at the episode limit, whichever comes first. It is kept if the task's
@@ -53,6 +60,7 @@ def _collect_record(state, es, action):
         "contact_mag": c.magnitudes,
         "contact_mask": c.active,
         "finished": es.finished,
+        "correction": es.correcting,
     }
 
 
@@ -77,8 +85,9 @@ def check_out_dir(out) -> Path:
     return path
 
 
-def make_schema(env):
-    """The `DatasetSchema` of a collection from `env` (touch must be on)."""
+def make_schema(env, expert: str = "perfect"):
+    """The `DatasetSchema` of a collection from `env` (touch must be on) by the (effective)
+    `expert` kind: the touch expert's datasets also hold the per-step `correction`."""
     from rgbs_jax.data.storage import DatasetSchema  # pylint: disable=import-outside-toplevel
 
     if env.tactile is None:
@@ -87,12 +96,28 @@ def make_schema(env):
     return DatasetSchema(task=env.config.task, camera_names=rc.CAMERA_NAMES, image_size=(s, s),
                          num_contacts=env.tactile.num_points,
                          tactile_node_names=rc.TACTILE_NODE_NAMES,
-                         init_state_dim=2 + env.mj_model.nq)
+                         init_state_dim=2 + env.mj_model.nq,
+                         extra_steps=("correction",) if expert == "touch" else ())
+
+
+def check_expert(path, expert: str, noise_share: float) -> None:
+    """Refuses (ValueError) to add `expert`'s episodes to an existing dataset another expert (or
+    noise share) collected; a dataset without "expert" metadata is the perfect-aim expert's."""
+    from rgbs_jax.data.storage import DatasetReader  # pylint: disable=import-outside-toplevel
+
+    if not (Path(path) / "zarr.json").exists():
+        return
+    meta = DatasetReader(path).metadata
+    stored = meta.get("expert", "perfect")
+    if stored != expert or (expert == "touch" and meta.get("aim_noise_share") != noise_share):
+        raise ValueError(f"dataset {str(path)!r} was collected by the {stored!r} expert "
+                         f"(aim_noise_share {meta.get('aim_noise_share')}); this collection "
+                         f"runs {expert!r} (aim_noise_share {noise_share}): use another --out")
 
 
 def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = None,
             require_success: bool = True, max_tries: int | None = None, progress: bool = True,
-            on_batch=None) -> dict:
+            on_batch=None, expert: str = "touch", noise_share: float = 0.5) -> dict:
     """Collects until `episodes` episodes are stored in the dataset at `out` (resuming).
 
     Args:
@@ -104,6 +129,8 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
       require_success: keep successful episodes only (False keeps all: tests and debugging).
       max_tries: give up (RuntimeError) after this many new seeds (default 10 * episodes + W).
       on_batch: optional callback(batch records dict of numpy arrays, seeds) for tests.
+      expert: "touch" (default) | "perfect" (`rgbs_jax.experts.registry`; a task without a touch
+        expert runs "perfect"); noise_share: the touch expert's share of noisy aims.
 
     Returns:
       {"kept": episodes in the store, "tried": seeds tried in this call, "new": episodes added}.
@@ -111,6 +138,7 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
     from tqdm import tqdm  # pylint: disable=import-outside-toplevel
 
     from rgbs_jax.data.storage import DatasetWriter  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.experts.kinds import effective_expert  # pylint: disable=import-outside-toplevel
     from rgbs_jax.experts.rollout import runner_for  # pylint: disable=import-outside-toplevel
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -121,12 +149,18 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
     w = env.config.num_worlds
     steps = num_steps or env.episode_steps
     max_tries = max_tries or 10 * episodes + w
-    runner = runner_for(env)
+    kind = effective_expert(env.config.task, expert)
+    check_expert(path, kind, float(noise_share))
+    runner = runner_for(env, kind, **({"noise_share": float(noise_share)} if kind == "touch" else {}))
     cams = env.cameras
     metadata = {"source": "rgbs_jax.collect scripted expert", "hold_steps": HOLD_STEPS,
                 "require_success": bool(require_success), "control_hz": 20.0}
+    if kind == "touch":  # a perfect-aim dataset keeps the metadata it always had
+        metadata.update(expert=kind, aim_noise_share=float(noise_share))
+    step_keys = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_force",
+                 "contact_mag", "contact_mask") + (("correction",) if kind == "touch" else ())
     tried = new = 0
-    with DatasetWriter(path, make_schema(env), metadata, mode="a") as writer:
+    with DatasetWriter(path, make_schema(env, kind), metadata, mode="a") as writer:
         committed = set(writer.committed_seeds)
         bar = tqdm(total=episodes, initial=min(len(committed), episodes), unit="ep",
                    desc=f"collect {env.config.task}", disable=not progress)
@@ -153,9 +187,9 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
                     continue
                 if writer.num_episodes >= episodes:
                     break
-                steps_i = {k: rec[k][:n, i] for k in ("rgb", "proprio", "action", "tactile",
-                                                       "contact_pos", "contact_force",
-                                                       "contact_mag", "contact_mask")}
+                steps_i = {k: rec[k][:n, i] for k in step_keys}
+                if "correction" in steps_i:
+                    steps_i["correction"] = steps_i["correction"].astype(np.uint8)
                 meta = {"K": np.asarray(cams.K), "R": np.asarray(cams.R), "t": np.asarray(cams.t),
                         "seed": int(s), "task": env.config.task,
                         "init_state": np.concatenate([init0[i], qpos0[i]]).astype(np.float64)}
@@ -178,6 +212,10 @@ def main(argv=None) -> int:
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--steps", type=int, default=None, help="rollout length (default: the task's)")
+    p.add_argument("--expert", choices=("touch", "perfect"), default="touch",
+                   help="scripted expert (default touch: corrects from touch)")
+    p.add_argument("--noise-share", type=float, default=0.5,
+                   help="touch expert: share of episodes with a noisy aim (default 0.5)")
     p.add_argument("--keep-all", action="store_true",
                    help="keep failed episodes too (debugging/tests only)")
     a = p.parse_args(argv)
@@ -190,7 +228,12 @@ def main(argv=None) -> int:
         p.error(f"--worlds must be >= 1, got {a.worlds}")
     if a.seed < 0:
         p.error(f"--seed must be >= 0, got {a.seed}")
-    out = a.out or f"data/{a.task}.zarr"
+    if not 0.0 <= a.noise_share <= 1.0:
+        p.error(f"--noise-share must be in [0, 1], got {a.noise_share}")
+    from rgbs_jax.experts.kinds import effective_expert, expert_suffix  # pylint: disable=import-outside-toplevel
+
+    suffix = expert_suffix(effective_expert(a.task, a.expert), a.noise_share)
+    out = a.out or f"data/{a.task}{suffix}.zarr"
     try:
         check_out_dir(out)
     except ValueError as e:
@@ -199,7 +242,8 @@ def main(argv=None) -> int:
 
     env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=True,
                    render=True, episode_steps=a.steps)
-    res = collect(env, out, episodes, seed=a.seed, require_success=not a.keep_all)
+    res = collect(env, out, episodes, seed=a.seed, require_success=not a.keep_all,
+                  expert=a.expert, noise_share=a.noise_share)
     print(f"{a.task}: {res['kept']} episodes in {out} ({res['new']} new, {res['tried']} seeds "
           f"tried this run)")
     return 0

@@ -50,6 +50,7 @@ from envs.tasks import TASKS as _TASK_REGISTRY
 from envs.tasks import OCCLUSION_FRACTION, get_task
 from envs.tasks.base import EVAL_STATE_SETS
 from rgbs_jax.data.augment import AugmentConfig, crop_size
+from rgbs_jax.experts.kinds import EXPERTS, effective_expert, expert_suffix
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
@@ -129,6 +130,14 @@ class DataConfig:
       val_episodes: the dataset's last episodes held out of training; the open-loop action error
         is measured on them (`train.open_loop_every`). A missing dataset is collected with
         num_demos + val_episodes episodes, so the policy still trains on num_demos.
+      expert: the scripted expert that collects the dataset (`rgbs_jax.experts.registry`):
+        "touch" (default): aims at a pose estimate that is DART-style noisy on a share of the
+        episodes and corrects its grasp from the tactile readings and joint angles, standing in
+        for a teleoperator's contact-rich corrections (issue 33); "perfect": aims at the true
+        pose, never corrects (every dataset before issue 33; a stored run without this field
+        resolves to it). A task without a touch expert yet (cube_push, rotate_cross) collects
+        with "perfect" either way, and its dataset keeps the old name.
+      aim_noise_share: the touch expert's share of noisy-aim episodes (0: every aim exact).
       erase_prob, erase_fraction: random erasing of the training RGB (`erase_images`; not the
         paper's protocol, so off by default): each camera image of a sample, with probability
         erase_prob, gets a black square of erase_fraction x its side at a uniform position (the
@@ -139,6 +148,8 @@ class DataConfig:
     dataset: str | None = None
     num_demos: int | None = None
     collect_steps: int | None = None
+    expert: str = "touch"
+    aim_noise_share: float = 0.5
     proprio_min_range: float = 0.2
     tactile_min_range: float = 1.0
     proprio_noise: float = 0.0
@@ -176,6 +187,10 @@ class DataConfig:
             raise _err("data.erase_fraction", self.erase_fraction, "in (0, 1]")
         if self.collect_steps is not None:
             _pos_int("data.collect_steps", self.collect_steps)
+        _choice("data.expert", self.expert, EXPERTS)
+        _pos_float("data.aim_noise_share", self.aim_noise_share, allow_zero=True)
+        if self.aim_noise_share > 1:
+            raise _err("data.aim_noise_share", self.aim_noise_share, "a probability in [0, 1]")
 
     def augment_config(self) -> AugmentConfig:
         return AugmentConfig(kind=self.augment, crop_ratio=float(self.crop_ratio), pad=self.pad)
@@ -301,7 +316,8 @@ class EvalConfig:
     Attributes:
       episodes: evaluation initial states used, the first N of the task's (121 / 60 / 50);
         None: all.
-      steps: control steps per episode (None: the task's episode_steps, 300).
+      steps: control steps per episode (None: the task's episode_steps: 400 for pick_place, 300
+        for the others).
       conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch"), all
         run in one compiled rollout (default: normal and occluded, as the paper's Table 1).
       sampler, num_inference_steps: DP sampler at evaluation (None: the head config's).
@@ -446,9 +462,20 @@ class TrainConfig:
 
     @property
     def dataset_path(self) -> str:
+        """`data.dataset`, or the default `<runs_dir>/data/<task>_<size>px[_<expert>].zarr`: the
+        perfect-aim expert's keeps the name it had before the touch expert existed, the touch
+        expert's ends in `_touch` (`_touch<share %>` for a noise share other than 0.5), so a
+        cached dataset of the other expert is never reused (collection also checks the stored
+        expert: `rgbs_jax.collect`)."""
         if self.data.dataset is not None:
             return self.data.dataset
-        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px.zarr")
+        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px"
+                            f"{expert_suffix(self.expert, self.data.aim_noise_share)}.zarr")
+
+    @property
+    def expert(self) -> str:
+        """The expert kind collection really runs for this task ("touch" | "perfect")."""
+        return effective_expert(self.task, self.data.expert)
 
     @property
     def num_demos(self) -> int:
@@ -508,12 +535,29 @@ class TrainConfig:
 
 def resolve_stored(old: dict) -> dict:
     """A stored config as this version resolves it: fields added since it was written (e.g.
-    the networks' `dtype`) get their defaults, so an older run still resumes. A config this
-    version cannot read is compared as it is (its fields are then reported as differences)."""
+    the networks' `dtype`) get their defaults, so an older run still resumes, except
+    `data.expert`, which a run stored before it existed resolves to "perfect" (the expert that
+    collected its data; the default is now "touch"). A config this version cannot read is
+    compared as it is (its fields are then reported as differences)."""
+    if isinstance(old, Mapping) and isinstance(old.get("data"), Mapping) and "expert" not in old["data"]:
+        old = {**old, "data": {**old["data"], "expert": "perfect"}}
     try:
         return TrainConfig.from_dict(old).to_dict()
     except (TypeError, ValueError):
         return old
+
+
+def _with_effective_expert(d: dict) -> dict:
+    """`d` with data.expert resolved for its task (a task without a touch expert runs "perfect")."""
+    data = d.get("data")
+    if not isinstance(data, Mapping) or data.get("expert") not in EXPERTS:
+        return d
+    task = d.get("task")
+    kind = effective_expert(task, data["expert"]) if task in _TASK_REGISTRY else data["expert"]
+    out = {**d, "data": {**data, "expert": kind}}
+    if kind == "perfect":  # the noise share means nothing to the perfect-aim expert
+        out["data"].pop("aim_noise_share", None)
+    return out
 
 
 def config_diffs(old: dict, new: dict) -> list[str]:
@@ -523,6 +567,7 @@ def config_diffs(old: dict, new: dict) -> list[str]:
     runs_dir: a run directory may be moved or copied and resumed there): what makes a stored run
     another experiment than `new`."""
     diffs = []
+    old, new = _with_effective_expert(old), _with_effective_expert(new)
     free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")}
     if (new.get("policy") or {}).get("fusion") != "clip":  # VT-CLIP stage 1 runs for clip only
         free |= {("train", "clip_pretrain_steps"), ("train", "clip_pretrain_lr")}
@@ -581,7 +626,10 @@ CPU_PRESET = {
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
     "act": {"optim": {"lr": 1e-4}},   # 1e-5 is too slow to learn anything in 2000 steps
-    "task:pick_place": {"data": {"collect_steps": 200}},
+    # The touch expert (data.expert) takes ~60 steps per correction on top of its ~200 (up to 3
+    # corrections: collection trims each episode after its end, so 450 only bounds simulation).
+    # Evaluation is cut at 300 here (the task's 400 elsewhere) for the CPU job's time.
+    "task:pick_place": {"data": {"collect_steps": 450}, "eval": {"steps": 300}},
 }
 
 # The GPU preset: one GPU run of at most 9 minutes, MuJoCo Warp's first kernel compilation
@@ -606,7 +654,7 @@ GPU_PRESET = {
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
     "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 1e-4}},
     "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 1, "n_action_steps": 1}},
-    "task:pick_place": {"data": {"collect_steps": 200}},
+    "task:pick_place": {"data": {"collect_steps": 450}},  # the touch expert's corrections
 }
 
 

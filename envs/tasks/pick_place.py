@@ -38,7 +38,9 @@ _eval = centred(CENTRE, (0.16, 0.16))
 TASK = TaskSpec(
     name="pick_place",
     xml=XML_DIR / "pick_place.xml",
-    episode_steps=300,
+    # 20 s at 20 Hz: the touch expert's corrections (paper: 381 frames per demonstration on
+    # average); 300 before issue 33.
+    episode_steps=400,
     num_demos=53,
     demo_low=_demo[0],
     demo_high=_demo[1],

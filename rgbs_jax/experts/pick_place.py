@@ -82,24 +82,35 @@ SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES)
 # opens, moves by the offset the contact implies and grasps again (at most MAX_CORRECTIONS times).
 
 # Touch-variant phases: the two correction phases sit between the grasp and the lift; a normal
-# episode skips them (settle -> lift).
-_TOUCH_PHASES = _PHASES[:4] + (
-    ("reopen", (PALM_X, 0.0, GRASP_Z), OPEN, 10, 0.0, False),  # rel set when a correction starts
-    ("reshift", (PALM_X, 0.0, GRASP_Z + 0.05), OPEN, 16, 0.0, False),
-) + _PHASES[4:]
+# episode skips them (settle -> lift). The lift and carry are slower than the perfect-aim
+# expert's (TOUCH_DURATIONS): a grasp off the cube's centre line holds it less firmly.
+TOUCH_DURATIONS = {"lift": 26, "carry": 50}
+# The hand first closes half-way (`feel`): the finger pads and the thumb just touch the cube,
+# which has not yet been squeezed and spun; the grasp is judged there from touch, and only an
+# accepted one is closed fully (`close`). A squeeze off the cube's centre line spins it by up to
+# 90 deg, so judging after the full close (tried first) left the re-grasp a disturbed cube.
+FEEL = OPEN + 0.5 * (CLOSED - OPEN)
+_TOUCH_PHASES = tuple(
+    (n, rel, hand, TOUCH_DURATIONS.get(n, dur), noise, at_bin)
+    for n, rel, hand, dur, noise, at_bin in _PHASES[:2] + (
+        ("feel", (PALM_X, 0.0, GRASP_Z), FEEL, 10, 0.0, False),
+    ) + _PHASES[2:4] + (
+        ("reopen", (PALM_X, 0.0, GRASP_Z), OPEN, 10, 0.0, False),  # rel set by a correction
+        ("reshift", (PALM_X, 0.0, GRASP_Z + 0.05), OPEN, 16, 0.0, False),
+    ) + _PHASES[4:])
 TOUCH_PHASE_NAMES = tuple(p[0] for p in _TOUCH_PHASES)
 _T_REL = np.array([p[1] for p in _TOUCH_PHASES], np.float32)
 _T_HAND = np.stack([p[2] for p in _TOUCH_PHASES])
 _T_DUR = np.array([p[3] for p in _TOUCH_PHASES], np.float32)
 _T_NOISE = np.array([p[4] for p in _TOUCH_PHASES], np.float32)
 _T_AT_BIN = np.array([p[5] for p in _TOUCH_PHASES], bool)
-_SETTLE, _REOPEN, _RESHIFT, _LIFT = (TOUCH_PHASE_NAMES.index(n) for n in
-                                     ("settle", "reopen", "reshift", "lift"))
+_FEEL, _SETTLE, _REOPEN, _RESHIFT, _LIFT = (TOUCH_PHASE_NAMES.index(n) for n in
+                                            ("feel", "settle", "reopen", "reshift", "lift"))
 _DESCEND = TOUCH_PHASE_NAMES.index("descend")
 _T_NEXT = tuple(_LIFT if k == _SETTLE else k + 1 for k in range(len(_TOUCH_PHASES) - 1)) + (
     len(_TOUCH_PHASES) - 1,)
 
-# The map from a closed grasp's touch (`touch.grasp_features`) to the cube centre minus the pivot
+# The map from the half-closed grasp's touch (end of `feel`) (`touch.grasp_features`) to the cube centre minus the pivot
 # (x, y) [m]: ridge regression on MuJoCo C grasps with known aim errors, written by
 # `python -m rgbs_jax.experts.calibrate` (its docstring says how; the fit's accuracy is in
 # bench/raw/2026-12-18-cpu-session20/a-experts/NOTES.md).
@@ -153,7 +164,7 @@ def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, bl
                 dur=jitter_durations(k_dur, _T_DUR))
 
 
-# Grasp check after `settle` [m]: a grasp is accepted when the thumb and at least two fingers touch
+# Grasp check after `feel` [m]: a grasp is accepted when the thumb and at least two fingers touch
 # and the offset touch implies (cube centre minus pivot, with the grasp's usual +x push removed)
 # is within these bounds.
 ACCEPT_Y = 0.010
@@ -168,16 +179,16 @@ SEARCH_STEPS = ((0.0, 0.045), (0.0, -0.09), (0.03, 0.045))
 
 def implied_offset(expert, es, q, tactile):
     """(cube centre - pivot) (2,) [m] that the closed grasp's touch implies, and the features."""
-    hand_cmd = es.plan.hand[_SETTLE]
+    hand_cmd = es.plan.hand[_FEEL]
     palm = site_pose(expert.chain, q, rc.PALM_SITE)[0]
     f = grasp_features(expert.chain, q, hand_cmd, tactile, palm)
     return jnp.asarray(GRASP_MAP, jnp.float32) @ f, f
 
 
 def correct(expert, es, q, tactile):
-    """The touch-correction rule: at the end of `settle`, from the joint angles and the readings
+    """The touch-correction rule: at the end of `feel`, from the joint angles and the readings
     only, accept the grasp or move the pivot to where touch says the cube is."""
-    at_check = (es.phase == _SETTLE) & (es.timer + 1 >= es.plan.dur[_SETTLE])
+    at_check = (es.phase == _FEEL) & (es.timer + 1 >= es.plan.dur[_FEEL])
     t = read_touch(expert.chain, q, tactile)
     est, _ = implied_offset(expert, es, q, tactile)
     err = est - jnp.asarray(GOOD_GRASP_OFFSET, jnp.float32)
@@ -198,5 +209,5 @@ def make_touch_script(noise_share: float = 0.5, noise=AIM_NOISE, blind=None,
     return Script(build_plan=functools.partial(build_touch_plan, noise_share=noise_share,
                                                noise=tuple(noise), blind=blind),
                   phase_names=TOUCH_PHASE_NAMES, next_phase=_T_NEXT, correct=correct,
-                  accept_phase=_SETTLE, reopen_phase=_REOPEN, correct_to=_DESCEND,
+                  accept_phase=_FEEL, reopen_phase=_REOPEN, correct_to=_DESCEND,
                   max_corrections=max_corrections, absolute=tuple(bool(b) for b in _T_AT_BIN))

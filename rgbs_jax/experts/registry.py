@@ -13,6 +13,8 @@
 from __future__ import annotations
 
 from rgbs_jax.experts import cube_push, pick_place, rotate_cross
+from rgbs_jax.experts.kinds import (DEFAULT_NOISE_SHARE, EXPERTS, TOUCH_EXPERT_TASKS,  # noqa: F401
+                                    effective_expert)
 from rgbs_jax.experts.script import Script, ScriptedExpert
 
 SCRIPTS: dict[str, Script] = {
@@ -25,15 +27,7 @@ TOUCH_SCRIPTS = {
     "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(
         noise_share=noise_share, blind=blind_at),
 }
-EXPERTS = ("touch", "perfect")
-DEFAULT_NOISE_SHARE = 0.5
-
-
-def effective_expert(task: str, expert: str) -> str:
-    """The expert kind that `task` really runs for the requested `expert` ("touch" | "perfect")."""
-    if expert not in EXPERTS:
-        raise ValueError(f"expert must be one of {list(EXPERTS)}, got {expert!r}")
-    return "touch" if expert == "touch" and task in TOUCH_SCRIPTS else "perfect"
+assert set(TOUCH_SCRIPTS) == set(TOUCH_EXPERT_TASKS), "kinds.TOUCH_EXPERT_TASKS is out of date"
 
 
 def get_script(task, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE,

@@ -1,0 +1,91 @@
+"""The touch-correcting expert (issue 33): expert kinds in the config, the per-step `correction`
+array in datasets, the collection guard, and (slow, MuJoCo C) that its actions depend on touch,
+not on the hidden pose."""
+
+import numpy as np
+import pytest
+
+from rgbs_jax.config import TrainConfig, config_diffs, preset_dict, resolve_stored
+from rgbs_jax.data.storage import DatasetReader, DatasetSchema, DatasetWriter
+from rgbs_jax.experts.kinds import effective_expert, expert_suffix
+from tests.data.rgbs_data_testutil import make_episode, tiny_schema
+
+
+def _without_expert(d):
+    return {**d, "data": {k: v for k, v in d["data"].items()
+                          if k not in ("expert", "aim_noise_share")}}
+
+
+def test_effective_expert_and_dataset_names():
+    assert effective_expert("pick_place", "touch") == "touch"
+    assert effective_expert("cube_push", "touch") == "perfect"  # no touch expert yet
+    assert effective_expert("pick_place", "perfect") == "perfect"
+    with pytest.raises(ValueError, match="expert must be one of"):
+        effective_expert("pick_place", "teleop")
+    assert expert_suffix("perfect") == "" and expert_suffix("touch") == "_touch"
+    assert expert_suffix("touch", 0.25) == "_touch25"
+    cfg = TrainConfig.from_dict(preset_dict("cpu"))
+    assert cfg.data.expert == "touch" and cfg.expert == "touch"
+    assert cfg.dataset_path.endswith("pick_place_64px_touch.zarr")
+    perfect = TrainConfig.from_dict({**preset_dict("cpu"), "data": {
+        **preset_dict("cpu")["data"], "expert": "perfect"}})
+    assert perfect.dataset_path.endswith("pick_place_64px.zarr")  # the old cached name
+    push = TrainConfig.from_dict(preset_dict("cpu", task="cube_push"))
+    assert push.expert == "perfect" and push.dataset_path.endswith("cube_push_64px.zarr")
+    with pytest.raises(ValueError, match="data.expert"):
+        TrainConfig.from_dict({**preset_dict("cpu"), "data": {"expert": "oracle"}})
+    with pytest.raises(ValueError, match="data.aim_noise_share"):
+        TrainConfig.from_dict({**preset_dict("cpu"), "data": {"aim_noise_share": 1.5}})
+
+
+def test_a_run_stored_before_the_expert_field_is_the_perfect_experts():
+    new = TrainConfig.from_dict(preset_dict("cpu")).to_dict()
+    old = resolve_stored(_without_expert(new))
+    assert old["data"]["expert"] == "perfect"
+    assert any(d.startswith("data.expert: 'perfect' -> 'touch'") for d in config_diffs(old, new))
+    again = {**new, "data": {**new["data"], "expert": "perfect"}}
+    assert config_diffs(old, again) == []  # resumed with data.expert=perfect: the same experiment
+    # a task without a touch expert collects the same data under the new default: no difference
+    push = TrainConfig.from_dict(preset_dict("cpu", task="cube_push")).to_dict()
+    assert config_diffs(resolve_stored(_without_expert(push)), push) == []
+
+
+def test_correction_is_an_optional_step_array(tmp_path):
+    plain = tiny_schema()
+    assert "extra_steps" not in plain.to_dict()  # an old dataset's schema (and checksum) unchanged
+    assert DatasetSchema.from_dict(plain.to_dict()) == plain
+    schema = DatasetSchema(**{**plain.__dict__, "extra_steps": ("correction",)})
+    assert schema.step_keys[-1] == "correction"
+    assert DatasetSchema.from_dict(schema.to_dict()) == schema
+    with pytest.raises(ValueError, match="extra_steps"):
+        DatasetSchema(**{**plain.__dict__, "extra_steps": ("nonsense",)})
+    steps, meta = make_episode(0, 5, schema)
+    steps["correction"] = np.array([0, 1, 1, 0, 0], np.uint8)
+    with DatasetWriter(tmp_path / "touch.zarr", schema, {"expert": "touch"}) as w:
+        missing = {k: v for k, v in steps.items() if k != "correction"}
+        with pytest.raises(ValueError, match="missing \\['correction'\\]"):
+            w.append_episode(missing, meta)
+        w.append_episode(steps, meta)
+    r = DatasetReader(tmp_path / "touch.zarr")
+    np.testing.assert_array_equal(r.array("correction"), [0, 1, 1, 0, 0])
+    assert "correction" in r.load().data
+    # a dataset without it stays readable, and says it has no such array
+    steps, meta = make_episode(1, 4)
+    with DatasetWriter(tmp_path / "old.zarr", plain, {}) as w:
+        w.append_episode(steps, meta)
+    old = DatasetReader(tmp_path / "old.zarr")
+    assert "correction" not in old.load().data
+    with pytest.raises(KeyError, match="correction"):
+        old.array("correction")
+
+
+def test_collection_refuses_to_mix_experts(tmp_path):
+    from rgbs_jax.collect import check_expert
+
+    steps, meta = make_episode(0, 4)
+    with DatasetWriter(tmp_path / "perfect.zarr", tiny_schema(), {"source": "x"}) as w:
+        w.append_episode(steps, meta)
+    check_expert(tmp_path / "perfect.zarr", "perfect", 0.5)  # no "expert" metadata: perfect-aim
+    with pytest.raises(ValueError, match="collected by the 'perfect' expert"):
+        check_expert(tmp_path / "perfect.zarr", "touch", 0.5)
+    check_expert(tmp_path / "missing.zarr", "touch", 0.5)  # a new dataset: nothing to check
