@@ -7,7 +7,8 @@ the cube centre minus the pivot it aimed at. That map is a ridge regression fitt
 C grasps whose aim is off by a known amount: N episodes, the cube uniform in the demonstration
 range, the aim off by U(+-3 cm) in x and U(+-5.5 cm) in y (wider than the demonstrations' noise,
 so the map also covers the blind ceiling's large offsets), each run until the check and labelled
-with the cube's measured position then. It prints the held-out error and `GRASP_MAP` to paste into
+with the cube's measured position then. Grasps in which nothing touches are left out of the fit
+(touch gives no offset there; the expert searches instead). It prints the held-out error and `GRASP_MAP` to paste into
 `rgbs_jax/experts/pick_place.py`. The labels use the true pose; the expert only ever uses the
 fitted map, on touch.
 """
@@ -25,6 +26,7 @@ import numpy as np
 from envs.tasks import pick_place as task
 from rgbs_jax.experts import mujoco_check as mc
 from rgbs_jax.experts import pick_place as pp
+from rgbs_jax.experts.touch import TOUCHING_FEATURES
 
 CALIBRATION_NOISE = (0.03, 0.055)
 
@@ -73,12 +75,20 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ridge", type=float, default=0.1)
     p.add_argument("--save", default=None, help="also save the samples (.npz)")
+    p.add_argument("--load", default=None, help="fit the samples of an earlier --save instead")
     a = p.parse_args(argv)
     if a.episodes < 10:
         p.error(f"--episodes must be >= 10, got {a.episodes}")
-    x, y = grasp_samples(a.episodes, a.seed)
+    if a.load:
+        with np.load(a.load) as f:
+            x, y = f["x"], f["y"]
+    else:
+        x, y = grasp_samples(a.episodes, a.seed)
     if a.save:
         np.savez(a.save, x=x, y=y)
+    touched = x[:, TOUCHING_FEATURES].sum(1) > 0
+    print(f"{len(x)} grasps, {int(touched.sum())} with a contact (fitted)")
+    x, y = x[touched], y[touched]
     n = len(x)
     train = np.arange(n) < int(0.8 * n)
     w = fit_map(x[train], y[train], a.ridge)

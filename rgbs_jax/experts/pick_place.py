@@ -110,22 +110,18 @@ _DESCEND = TOUCH_PHASE_NAMES.index("descend")
 _T_NEXT = tuple(_LIFT if k == _SETTLE else k + 1 for k in range(len(_TOUCH_PHASES) - 1)) + (
     len(_TOUCH_PHASES) - 1,)
 
-# The map from the half-closed grasp's touch (end of `feel`) (`touch.grasp_features`) to the cube centre minus the pivot
-# (x, y) [m]: ridge regression on MuJoCo C grasps with known aim errors, written by
-# `python -m rgbs_jax.experts.calibrate` (its docstring says how; the fit's accuracy is in
-# bench/raw/2026-12-18-cpu-session20/a-experts/NOTES.md).
-GRASP_MAP = np.array([[ 5.46641e-02, -3.24366e-03,  2.25307e-04, -3.81104e-03, -1.10791e-03,  0.00000e+00,
-      -2.34068e-02, -1.02158e-03, -2.43655e-03,  0.00000e+00, -2.01473e-03,  3.52080e-03,
-      -1.09340e-03,  9.01378e-04,  1.69708e-02, -5.53875e-03,  1.75655e-02,  5.55016e-03,
-       2.47940e-02, -3.64553e-04,  3.32706e-03,  4.09042e-03,  1.28131e-02, -9.12076e-03,
-       1.81728e-02,  7.56801e-03, -1.54762e-03, -2.45393e-04,  2.09022e-02,  4.77783e-03,
-      -3.35077e-02, -9.27995e-05, -2.21779e-03, -5.07218e-03],
-     [-1.84370e-02,  4.43046e-03,  1.58849e-03,  2.05645e-03,  2.01333e-04,  0.00000e+00,
-       4.21848e-03, -3.05353e-02, -3.03402e-02,  0.00000e+00, -3.14923e-02,  5.97635e-04,
-       3.46200e-02,  8.91702e-03,  5.90019e-02,  1.66092e-02,  2.47437e-02, -4.05226e-03,
-       3.90936e-02, -5.31153e-03,  1.37997e-02, -2.14464e-04, -7.33696e-02,  3.42195e-02,
-      -3.38467e-02, -4.25125e-03, -3.36271e-02, -3.59296e-02,  1.59351e-02, -1.05492e-03,
-       3.20221e-02,  1.85847e-02,  2.65530e-02,  2.52984e-02]], np.float32)
+# The map from the half-closed grasp's touch (end of `feel`; `touch.grasp_features`) to the cube
+# centre minus the pivot (x, y) [m]: ridge regression on 258 MuJoCo C grasps with known aim
+# errors that touched, written by `python -m rgbs_jax.experts.calibrate --episodes 300` (held
+# out: rmse 0.40 cm in x, 0.85 cm in y, against label spreads of 0.72 and 3.01 cm).
+GRASP_MAP = np.array([[-0.00052, -0.00082, -0.00085, -0.00212, -0.00152,  0.00000, -0.00233,  0.00000,  0.00000,
+       0.00000, -0.00347, -0.00623, -0.00057,  0.00014,  0.01554, -0.01088,  0.00294, -0.00220,
+       0.01138,  0.00638,  0.00523,  0.00119,  0.00881,  0.00219,  0.00493,  0.00300,  0.00495,
+       0.00942, -0.02592, -0.01565,  0.06005, -0.00231,  0.01523,  0.00637],
+     [ 0.00106,  0.00705,  0.00229, -0.00934,  0.00781,  0.00000, -0.01488,  0.00000,  0.00000,
+       0.00000, -0.01023, -0.00139,  0.00349,  0.01123,  0.00989, -0.03250,  0.00479,  0.00177,
+       0.01026,  0.00934, -0.00450, -0.00860, -0.01217, -0.00375, -0.01406, -0.01141,  0.00851,
+       0.01523,  0.00883,  0.00470,  0.02530,  0.12917, -0.02210,  0.00762]], np.float32)
 
 MAX_CORRECTIONS = 3
 # Aim noise of the noisy share of the demonstrations: uniform +-x, +-y [m] (issue 33).
@@ -169,8 +165,9 @@ def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, bl
 # is within these bounds.
 ACCEPT_Y = 0.010
 ACCEPT_X = 0.015
-# Where the cube sits relative to the pivot in a good grasp (the fingers push it ~1.5 cm to +x).
-GOOD_GRASP_OFFSET = (0.015, 0.0)
+# Where the cube sits relative to the pivot in a well-aimed half-closed grasp (the thumb pushes
+# it ~8 mm towards the finger pads, -x; calibration grasps with all four digits touching).
+GOOD_GRASP_OFFSET = (-0.008, 0.0)
 MAX_SHIFT = 0.06  # cap [m] on one correction's move
 # When nothing touches after closing: move the aim by these (x, y) [m], one per correction
 # (a search about the first aim), since touch gives no offset.
@@ -196,7 +193,8 @@ def correct(expert, es, q, tactile):
     good = held & (jnp.abs(err[1]) < ACCEPT_Y) & (jnp.abs(err[0]) < ACCEPT_X)
     search = jnp.asarray(SEARCH_STEPS, jnp.float32)[jnp.minimum(es.corrections,
                                                                 len(SEARCH_STEPS) - 1)]
-    shift = jnp.where(t.any, jnp.clip(err, -MAX_SHIFT, MAX_SHIFT), search)
+    # aim at where touch says the cube is (the next grasp pushes it by GOOD_GRASP_OFFSET again)
+    shift = jnp.where(t.any, jnp.clip(est, -MAX_SHIFT, MAX_SHIFT), search)
     new_pivot = es.plan.pivot.at[:2].add(shift)
     return at_check & ~good, new_pivot
 

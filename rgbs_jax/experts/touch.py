@@ -109,3 +109,4 @@ def grasp_features(chain, q, hand_cmd, readings, palm, threshold: float = 0.05) 
 
 
 NUM_GRASP_FEATURES = 1 + 4 + 4 + 1 + 4 + 16 + 2 + 2
+TOUCHING_FEATURES = slice(10, 14)  # which digits touch, in `grasp_features`

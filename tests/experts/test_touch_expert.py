@@ -89,3 +89,33 @@ def test_collection_refuses_to_mix_experts(tmp_path):
     with pytest.raises(ValueError, match="collected by the 'perfect' expert"):
         check_expert(tmp_path / "perfect.zarr", "touch", 0.5)
     check_expert(tmp_path / "missing.zarr", "touch", 0.5)  # a new dataset: nothing to check
+
+
+@pytest.mark.slow
+def test_actions_depend_on_touch_not_on_the_hidden_pose():
+    """Two worlds whose cubes differ by 1.5 cm in y, the touch expert with the same estimate (the
+    blind one: aimed at the demonstration range's centre): identical actions up to and including
+    the step of the first contact, and different ones after it (the correction reads touch)."""
+    import jax
+
+    from rgbs_jax.experts.mujoco_check import make_host_expert, run_mujoco_episode
+
+    env, expert = make_host_expert("pick_place", "touch", blind=True)
+    key = jax.random.PRNGKey(3)
+    runs = []
+    for init in ((0.45, -0.04), (0.45, -0.025)):
+        ctrl, touched = [], []  # ctrl before each step's action: the previous step's action
+
+        def on_step(t, d, es, readings):
+            ctrl.append(np.array(d.ctrl))
+            touched.append(bool(np.asarray(readings).sum() > 0))
+
+        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 110,
+                                     on_step=on_step)
+        actions = np.asarray(ctrl[1:] + [np.array(d.ctrl)])  # actions[t]: step t's action
+        runs.append((actions, np.asarray(touched)))
+    (a0, t0), (a1, t1) = runs
+    first = int(min(np.argmax(t0), np.argmax(t1)))
+    assert t0.any() and t1.any() and first > 20  # the reach is long; touch starts at the cube
+    np.testing.assert_array_equal(a0[:first + 1], a1[:first + 1])
+    assert np.abs(a0[first + 1:] - a1[first + 1:]).max() > 1e-3
