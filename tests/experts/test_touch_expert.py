@@ -119,3 +119,23 @@ def test_actions_depend_on_touch_not_on_the_hidden_pose():
     assert t0.any() and t1.any() and first > 20  # the reach is long; touch starts at the cube
     np.testing.assert_array_equal(a0[:first + 1], a1[:first + 1])
     assert np.abs(a0[first + 1:] - a1[first + 1:]).max() > 1e-3
+
+
+@pytest.mark.slow
+def test_touch_collection_stores_correction_and_names_its_expert(env_factory, tmp_path):
+    """A tiny pick_place collection by the touch expert (the default) in the MJX env: the
+    dataset holds the per-step `correction` (uint8) and says which expert made it."""
+    from rgbs_jax import collect as collect_lib
+
+    env = env_factory("pick_place")
+    out = tmp_path / "touch.zarr"
+    res = collect_lib.collect(env, out, 1, seed=0, num_steps=12, require_success=False,
+                              progress=False)
+    assert res["kept"] == 1
+    r = DatasetReader(out)
+    assert r.metadata["expert"] == "touch" and r.metadata["aim_noise_share"] == 0.5
+    corr = r.array("correction")
+    assert corr.dtype == np.uint8 and corr.shape == (12,) and not corr.any()  # still reaching
+    with pytest.raises(ValueError, match="collected by the 'touch' expert"):
+        collect_lib.collect(env, out, 2, seed=0, num_steps=12, require_success=False,
+                            progress=False, expert="perfect")
