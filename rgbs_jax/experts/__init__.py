@@ -3,11 +3,15 @@
 `make_expert(env) -> (init_fn, act_fn)`: pure one-world functions,
   init_fn(rng, env_state) -> expert_state
   act_fn(expert_state, env_state) -> (expert_state, action (22,))
-to vmap over worlds inside a scan-of-vmap rollout (`rollout.ExpertRunner`). Modules: `ik` (DLS
-inverse kinematics of the palm), `script` (the waypoint phase machine shared by all tasks), one
-module per task with its waypoints (`pick_place`, `cube_push`, `rotate_cross`), `registry`,
-`rollout` (batched seeded expert rollouts), `evaluate` (success-rate CLI). Collection into a
-dataset is `rgbs_jax.collect`.
+to vmap over worlds inside a scan-of-vmap rollout (`rollout.ExpertRunner`). Two kinds
+(`kinds`, `registry`): "perfect" aims at the true pose; "touch" (pick_place; the default for
+collection) aims at a noisy estimate and re-grasps from the tactile readings and joint angles
+(its act_fn reads `env_state.obs["tactile"]`). Modules: `ik` (DLS inverse kinematics of the palm),
+`script` (the waypoint phase machine shared by all tasks, with touch corrections), `touch` (what
+touch tells the experts), one module per task with its waypoints (`pick_place`, `cube_push`,
+`rotate_cross`), `registry`, `rollout` (batched seeded expert rollouts), `evaluate`
+(success-rate CLI, `--blind` ceiling), `mujoco_check` (the same on MuJoCo C), `calibrate`
+(pick_place's grasp map). Collection into a dataset is `rgbs_jax.collect`.
 """
 
 from rgbs_jax.experts.registry import SCRIPTS, get_expert, make_expert  # noqa: F401

@@ -25,13 +25,13 @@ def _episode(task, seed):
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_succeeds_from_a_seeded_demo_state(task):
     env, d, log, es = _episode(task, seed=11)
-    phases = [p for p, _, _ in log]
+    phases = [p for p, *_ in log]
     assert bool(es.finished), f"{task}: script did not finish, phases {sorted(set(phases))}"
     assert log[-1][1], f"{task}: not successful at the end (object qpos {d.qpos[22:25]})"
     # the phases run in order (a retry may jump back, rotate_cross only)
     if task != "rotate_cross":
         assert phases == sorted(phases)
-    first = next(t for t, (_, s, _) in enumerate(log) if s)
+    first = next(t for t, (_, s, *_) in enumerate(log) if s)
     assert first < env.task.episode_steps - 20, "success reached with too little margin"
 
 
@@ -65,3 +65,18 @@ def test_expert_success_rate_over_100_seeds(task):
     res = evaluate_expert_mujoco(task, 100, progress=False)
     fails = [s for s, ok in zip(res["seeds"], res["successes"]) if not ok]
     assert sum(res["successes"]) >= MIN_SUCCESSES_OF_100[task], f"{task}: failed seeds {fails}"
+
+
+@pytest.mark.slow
+def test_touch_expert_success_and_blind_ceiling():
+    """The touch-correcting pick_place expert (issue 33; rates measured in
+    bench/raw/2026-12-18-cpu-session20/a-experts/NOTES.md): >= 95 % of 40 seeded demonstrations
+    with some corrections, and, blind (aimed at the demonstration range's centre), >= 40 % of
+    the 121 evaluation states."""
+    from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco
+    res = evaluate_expert_mujoco("pick_place", 40, expert="touch", progress=False)
+    assert sum(res["successes"]) >= 38, res["successes"]
+    assert 0 < sum(c > 0 for c in res["corrections"]) < 40
+    blind = evaluate_expert_mujoco("pick_place", expert="touch", blind=True, states="all",
+                                   progress=False)
+    assert blind["episodes"] == 121 and sum(blind["successes"]) >= 49, sum(blind["successes"])
