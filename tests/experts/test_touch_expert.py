@@ -94,8 +94,9 @@ def test_collection_refuses_to_mix_experts(tmp_path):
 @pytest.mark.slow
 def test_actions_depend_on_touch_not_on_the_hidden_pose():
     """Two worlds whose cubes differ by 1.5 cm in y, the touch expert with the same estimate (the
-    blind one: aimed at the demonstration range's centre): identical actions up to and including
-    the step of the first contact, and different ones after it (the correction reads touch)."""
+    blind one: aimed at the demonstration range's centre): identical actions on every step before
+    the first contact (the first step whose readings, and joint angles, show it), different ones
+    from it on (the correction reads touch)."""
     import jax
 
     from rgbs_jax.experts.mujoco_check import make_host_expert, run_mujoco_episode
@@ -117,8 +118,8 @@ def test_actions_depend_on_touch_not_on_the_hidden_pose():
     (a0, t0), (a1, t1) = runs
     first = int(min(np.argmax(t0), np.argmax(t1)))
     assert t0.any() and t1.any() and first > 20  # the reach is long; touch starts at the cube
-    np.testing.assert_array_equal(a0[:first + 1], a1[:first + 1])
-    assert np.abs(a0[first + 1:] - a1[first + 1:]).max() > 1e-3
+    np.testing.assert_array_equal(a0[:first], a1[:first])
+    assert np.abs(a0[first:] - a1[first:]).max() > 1e-3
 
 
 @pytest.mark.slow
