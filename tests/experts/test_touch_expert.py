@@ -91,6 +91,18 @@ def test_collection_refuses_to_mix_experts(tmp_path):
     check_expert(tmp_path / "missing.zarr", "touch", 0.5)  # a new dataset: nothing to check
 
 
+def test_blind_cli_refuses_what_it_cannot_run(capsys):
+    from rgbs_jax.experts import evaluate
+
+    for argv, msg in ((["--task", "pick_place", "--blind", "--expert", "perfect"], "drop --expert"),
+                      (["--task", "cube_push", "--blind"], "no touch-correcting expert"),
+                      (["--task", "pick_place", "--blind"], "add --physics mujoco"),
+                      (["--task", "pick_place", "--noise-share", "2"], "--noise-share")):
+        with pytest.raises(SystemExit):
+            evaluate.main(argv)
+        assert msg in capsys.readouterr().err, argv
+
+
 @pytest.mark.slow
 def test_actions_depend_on_touch_not_on_the_hidden_pose():
     """Two worlds whose cubes differ by 1.5 cm in y, the touch expert with the same estimate (the
