@@ -78,8 +78,9 @@ SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES)
 # ---------------------------------------------------------------------------------------------
 # The touch-correcting expert (the default for collection): it aims at an estimate of the cube's
 # position (exact on some episodes, DART-style noisy on the others, or fixed for the blind
-# ceiling), and after closing reads where the cube is from touch alone: if the grasp is off, it
-# opens, moves by the offset the contact implies and grasps again (at most MAX_CORRECTIONS times).
+# ceiling), and with the hand half closed reads where the cube is from touch alone: if the grasp
+# is off, it opens, moves by the offset the contact implies and grasps again (at most
+# MAX_CORRECTIONS times).
 
 # Touch-variant phases: the two correction phases sit between the grasp and the lift; a normal
 # episode skips them (settle -> lift). The lift and carry are slower than the perfect-aim
@@ -161,21 +162,23 @@ def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, bl
 
 
 # Grasp check after `feel` [m]: a grasp is accepted when the thumb and at least two fingers touch
-# and the offset touch implies (cube centre minus pivot, with the grasp's usual +x push removed)
-# is within these bounds.
+# and the offset touch implies (cube centre minus pivot, less GOOD_GRASP_OFFSET, the grasp's
+# usual push) is within these bounds.
 ACCEPT_Y = 0.010
 ACCEPT_X = 0.015
 # Where the cube sits relative to the pivot in a well-aimed half-closed grasp (the thumb pushes
 # it ~8 mm towards the finger pads, -x; calibration grasps with all four digits touching).
 GOOD_GRASP_OFFSET = (-0.008, 0.0)
 MAX_SHIFT = 0.06  # cap [m] on one correction's move
-# When nothing touches after closing: move the aim by these (x, y) [m], one per correction
+# When nothing touches at the end of `feel`: move the aim by these (x, y) [m], one per correction
 # (a search about the first aim), since touch gives no offset.
 SEARCH_STEPS = ((0.0, 0.045), (0.0, -0.09), (0.03, 0.045))
 
 
 def implied_offset(expert, es, q, tactile):
-    """(cube centre - pivot) (2,) [m] that the closed grasp's touch implies, and the features."""
+    """(cube centre - pivot) (2,) [m] that the half-closed grasp's touch implies (`GRASP_MAP` of
+    `touch.grasp_features`, from the joint angles q (22,) and the readings (44,)), and the
+    features."""
     hand_cmd = es.plan.hand[_FEEL]
     palm = site_pose(expert.chain, q, rc.PALM_SITE)[0]
     f = grasp_features(expert.chain, q, hand_cmd, tactile, palm)
