@@ -4,6 +4,10 @@ With the palm at its home orientation (palm facing +x, fingers down) the three f
 +x and the thumb, mounted in front of the palm, flexes towards -x: the cube is pinched between the
 finger pads (on its -x face) and the thumb pad (+x face). Waypoints are relative to the cube's
 initial centre (the pivot); the bin waypoints are the bin centre minus the pivot.
+
+Two experts: `SCRIPT`, aimed at the true initial centre (the perfect-aim expert), and
+`make_touch_script()`, aimed at an estimate (noisy on a share of the episodes, or fixed: blind)
+that feels the cube with the hand half closed and re-grasps where touch says it is (below).
 """
 
 from __future__ import annotations
