@@ -1,7 +1,10 @@
 """The batched simulated world: pure `reset` / `step` on one world's pytree state.
 
-Physics and rendering run on MJX's MuJoCo Warp backend (`impl="warp"`). `reset(rng)` and
-`step(state, action)` are written for ONE world and are meant to be batched as
+Rendering runs on MJX's MuJoCo Warp backend (`impl="warp"`); the physics on MuJoCo Warp too
+(`EnvConfig.physics="warp"`, the GPU's default) or on MuJoCo C on the host through a callback
+(`"mujoco"`, the CPU's default, `rgbs_jax.sim.cphysics`): the state stays an MJX `Data` either way.
+
+`reset(rng)` and `step(state, action)` are written for ONE world and are meant to be batched as
 `jax.jit(jax.vmap(env.step))` over exactly `num_worlds` worlds: the batch renderer's buffers are
 sized for that many worlds (Warp allocates them outside JAX). Roll out as `lax.scan` over time of
 the vmapped step (`rollout`), not `vmap` of a scan: `mjx.render` misbehaves under
@@ -42,6 +45,7 @@ from envs.robot import constants as rc
 from envs.tasks import OCCLUSION_FRACTION, TaskSpec, get_task
 from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
 from rgbs_jax.saliency.projection import project_points
+from rgbs_jax.sim import cphysics
 from rgbs_jax.sim import model as model_lib
 
 CONTROL_HZ = rc.CONTROL_HZ
@@ -89,6 +93,10 @@ class EnvConfig:
       episode_steps: episode length in control steps (None: the task's).
       solver_iterations: the constraint solver's iteration limit (None: the model's,
         `opt.iterations` = 100); a step that reaches it sets `EnvState.solver_limited`.
+      physics: who steps the physics: "warp" (MuJoCo Warp, on the device, vmapped) or "mujoco"
+        (MuJoCo C on the host through a callback, `rgbs_jax.sim.cphysics`; rendering, touch and
+        the state stay MJX's). None: "mujoco" on a CPU backend, "warp" on a GPU
+        (`cphysics.default_physics`); the config always holds the resolved name.
     """
 
     task: str = "pick_place"
@@ -100,9 +108,13 @@ class EnvConfig:
     contacts_per_world: int | None = None
     episode_steps: int | None = None
     solver_iterations: int | None = None
+    physics: str | None = None
 
     def __post_init__(self):
         get_task(self.task)
+        if self.physics is None:
+            object.__setattr__(self, "physics", cphysics.default_physics())
+        cphysics.check_physics(self.physics, "physics")
         if isinstance(self.num_worlds, bool) or not isinstance(self.num_worlds, int) or self.num_worlds < 1:
             raise ValueError(f"num_worlds must be a positive int, got {self.num_worlds!r}")
         if (isinstance(self.image_size, bool) or not isinstance(self.image_size, int)
@@ -249,6 +261,8 @@ class Env:
                 cam_res=(config.image_size, config.image_size), render_rgb=True,
                 render_depth=False, use_textures=True, use_shadows=False,
                 enabled_geom_groups=[0, 1, 2])
+        # MuJoCo C stepping the worlds on the host (physics="mujoco"), built after the solver options
+        self.cphysics = cphysics.CPhysics(self.mj_model) if config.physics == "mujoco" else None
         self.tactile = tactile  # set by `make_env` (rgbs_jax.sim.touch.TouchModel) or None
 
     # ------------------------------------------------------------------ cameras
@@ -302,12 +316,17 @@ class Env:
             ctrl=self.qpos_home[:rc.NUM_JOINTS])
         if self.mocap_home.shape[0]:
             d = d.replace(mocap_pos=mocap_pos)
-        d = mjx.forward(self.mjx_model, d)
+        if self.cphysics is not None:
+            d, status = self.cphysics.step(d, 0)
+            limited = (status & cphysics.STATUS_SOLVER_LIMIT) != 0
+        else:
+            d = mjx.forward(self.mjx_model, d)
+            limited = _solver_limited(d)
         zero = jnp.zeros((), jnp.int32)
         state = EnvState(data=d, obs={}, contacts=None, init=init, occlusion=occlusion,
                          occluded=occlusion == OCCLUDE_FROM_START, step=zero,
                          success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
-                         done=jnp.zeros((), bool), error=zero, solver_limited=_solver_limited(d))
+                         done=jnp.zeros((), bool), error=zero, solver_limited=limited)
         return self.observe(state)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -318,15 +337,22 @@ class Env:
         ctrl = jnp.where(finite, jnp.clip(action, self.ctrl_low, self.ctrl_high), state.data.ctrl)
         d = state.data.replace(ctrl=ctrl)
 
-        def substep(d, _):
-            return mjx.step(self.mjx_model, d), None
+        if self.cphysics is not None:  # MuJoCo C: all substeps of all worlds in one host callback
+            d, status = self.cphysics.step(d, self.config.substeps)
+            overflowed = (status & cphysics.STATUS_OVERFLOW) != 0
+            limited = (status & cphysics.STATUS_SOLVER_LIMIT) != 0
+            bad_state = (status & cphysics.STATUS_BAD_STATE) != 0
+        else:
+            def substep(d, _):
+                return mjx.step(self.mjx_model, d), None
 
-        d, _ = jax.lax.scan(substep, d, None, length=self.config.substeps)
+            d, _ = jax.lax.scan(substep, d, None, length=self.config.substeps)
+            overflowed, limited, bad_state = _overflowed(d), _solver_limited(d), jnp.zeros((), bool)
         error = state.error | jnp.where(finite, 0, ERROR_NONFINITE_ACTION)
-        error = error | jnp.where(_overflowed(d), ERROR_PHYSICS_OVERFLOW, 0)
-        error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)), 0, ERROR_NONFINITE_STATE)
+        error = error | jnp.where(overflowed, ERROR_PHYSICS_OVERFLOW, 0)
+        error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)) & ~bad_state, 0, ERROR_NONFINITE_STATE)
         new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32),
-                            solver_limited=state.solver_limited | _solver_limited(d))
+                            solver_limited=state.solver_limited | limited)
         return self.observe(new)
 
     def _check_action(self, action) -> jax.Array:
@@ -404,11 +430,15 @@ class Env:
         """Host-side: raises if any world flagged an error (call outside jit, e.g. after a rollout)."""
         err = np.asarray(state.error).reshape(-1)
         msgs = []
+        if self.cphysics is not None:
+            overflow = (f"filled MuJoCo C's MjData arena ({self.cphysics.mj_model.narena} bytes; "
+                        f"contacts or constraints were dropped); raise the model's <size memory=...>")
+        else:
+            overflow = (f"overflowed MuJoCo Warp's contact/constraint buffers (naconmax="
+                        f"{self.contacts_per_world} per world, njmax={self.config.njmax}); "
+                        f"raise EnvConfig.contacts_per_world / njmax")
         for bit, what in ((ERROR_NONFINITE_ACTION, "received a non-finite (NaN/Inf) action"),
-                          (ERROR_PHYSICS_OVERFLOW,
-                           f"overflowed MuJoCo Warp's contact/constraint buffers (naconmax="
-                           f"{self.contacts_per_world} per world, njmax={self.config.njmax}); "
-                           f"raise EnvConfig.contacts_per_world / njmax"),
+                          (ERROR_PHYSICS_OVERFLOW, overflow),
                           (ERROR_NONFINITE_STATE, "reached a non-finite physics state")):
             worlds = np.flatnonzero(err & bit)
             if worlds.size:
