@@ -16,6 +16,10 @@ Sections (TOML tables), with the paper's defaults:
     name = "pick_place_dp_rgbs"     run name: outputs in <runs_dir>/<name>/
     preset = "paper"                 "paper" (Table 6) or "cpu" (tiny, a 2-core CPU in < 1 h)
     task = "pick_place"              "pick_place" | "cube_push" | "rotate_cross"
+    physics = "mujoco" | "warp"      who steps the simulation in collection and evaluation
+                                     (`rgbs_jax.sim.EnvConfig.physics`); a preset takes the
+                                     machine's default ("mujoco" on a CPU backend, "warp" on a
+                                     GPU); a run stored before the field used "warp"
     [policy]   head = "dp", fusion = "rgbs", size = "paper" | "tiny", obs_horizon, action_horizon,
                n_action_steps (None: the size's), [policy.head_config] / [policy.fusion_config]
                overrides of the head / fusion config fields
@@ -54,6 +58,9 @@ from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
 PRESETS = ("paper", "gpu", "cpu")
+# `rgbs_jax.sim.cphysics.PHYSICS_BACKENDS`, stated here so that reading a config does not import the
+# simulator (tests/sim/test_cphysics.py keeps the two equal).
+PHYSICS_BACKENDS = ("warp", "mujoco")
 TASKS = tuple(_TASK_REGISTRY)  # the task registry's names (envs/tasks)
 # The head registry (`rgbs_jax.models.heads.HEADS`) imports every network; its names are stated here
 # so that reading a config does not, and tests/train/test_train_config.py keeps the two equal.
@@ -399,7 +406,7 @@ class PolicySpec:
 
 _SECTIONS = {"policy": PolicySpec, "saliency": SaliencyConfig, "data": DataConfig,
              "optim": OptimConfig, "train": LoopConfig, "eval": EvalConfig}
-_TOP = ("name", "preset", "task", "runs_dir")
+_TOP = ("name", "preset", "task", "runs_dir", "physics")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -413,6 +420,8 @@ class TrainConfig:
     preset: str = "paper"
     task: str = "pick_place"
     runs_dir: str = "runs"
+    # "warp": what every run stored before this field simulated with (presets set the machine's)
+    physics: str = "warp"
     policy: PolicySpec = dataclasses.field(default_factory=PolicySpec)
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     data: DataConfig = dataclasses.field(default_factory=DataConfig)
@@ -425,6 +434,7 @@ class TrainConfig:
             raise _err("name", self.name, "a non-empty file name")
         _choice("preset", self.preset, PRESETS)
         _choice("task", self.task, TASKS)
+        _choice("physics", self.physics, PHYSICS_BACKENDS)
         if not isinstance(self.runs_dir, str) or not self.runs_dir:
             raise _err("runs_dir", self.runs_dir, "a directory path")
         for sec, cls in _SECTIONS.items():
@@ -448,7 +458,9 @@ class TrainConfig:
     def dataset_path(self) -> str:
         if self.data.dataset is not None:
             return self.data.dataset
-        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px.zarr")
+        # MuJoCo C's demonstrations apart from Warp's (the Warp name is the one of older runs)
+        suffix = "_mujoco" if self.physics == "mujoco" else ""
+        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px{suffix}.zarr")
 
     @property
     def num_demos(self) -> int:
@@ -541,6 +553,13 @@ def config_diffs(old: dict, new: dict) -> list[str]:
     return diffs
 
 
+def default_physics() -> str:
+    """The simulation backend of this machine: "mujoco" (MuJoCo C) on a CPU backend, "warp" on a
+    GPU (`rgbs_jax.sim.cphysics.default_physics`, the env's own default)."""
+    import jax  # pylint: disable=import-outside-toplevel
+    return "mujoco" if jax.default_backend() == "cpu" else "warp"
+
+
 def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion: str = "rgbs") -> dict:
     """The preset's layer (nested dict) for (task, head, fusion).
 
@@ -548,11 +567,12 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     "gpu": one GPU run meant to fit 9 minutes, collection, compilation, training and evaluation
     included (`GPU_PRESET`; deviations from Table 6 are listed there).
     "cpu": the default job without a GPU (`CPU_PRESET`; 28 minutes measured on 2 CPU cores).
+    Every preset records the machine's simulation backend (`default_physics`) as `physics`.
     """
     _choice("preset", preset, PRESETS)
     suffix = "" if preset == "paper" else f"_{preset}"
     base = {"name": f"{task}_{head}_{fusion}{suffix}", "preset": preset, "task": task,
-            "policy": {"head": head, "fusion": fusion}}
+            "physics": default_physics(), "policy": {"head": head, "fusion": fusion}}
     if preset == "paper":  # diffusion_policy's val_ratio 0.02: one of 54 episodes held out
         return merge(base, {"policy": {"size": "paper"}, "data": {"val_episodes": 1},
                             "train": {"open_loop_every": 5000}})
