@@ -20,8 +20,10 @@ Per world the callback also returns status bits (`STATUS_*`), which the env turn
   STATUS_OVERFLOW      MuJoCo C has no fixed contact / constraint buffer: contacts and constraint
                        rows are allocated in the MjData arena (`<size memory=...>`, 14 MiB for these
                        models), and only when the arena is full does MuJoCo drop them
-                       (mjWARN_CONTACTFULL / mjWARN_CNSTRFULL). That is what `ERROR_PHYSICS_OVERFLOW`
-                       means on this backend; Warp's `contacts_per_world` / `njmax` do not apply.
+                       (mjWARN_CONTACTFULL / mjWARN_CNSTRFULL) or stops the step (its stack ran out,
+                       `mujoco.FatalError`: that world keeps the state of its last whole substep).
+                       That is what `ERROR_PHYSICS_OVERFLOW` means on this backend; Warp's
+                       `contacts_per_world` / `njmax` do not apply.
   STATUS_BAD_STATE     MuJoCo C found a non-finite qpos / qvel / qacc (mjWARN_BADQPOS/BADQVEL/
                        BADQACC). Its automatic reset to qpos0 is disabled, so the NaN stays in the
                        state as with Warp (`ERROR_NONFINITE_STATE`).
@@ -137,16 +139,19 @@ class CPhysics:
                 else:
                     getattr(d, k)[:] = flat[k][w]
             d.warning.number[:] = 0
-            limited = False
-            if nsteps == 0:
-                mujoco.mj_forward(m, d)
-            for _ in range(nsteps):
-                mujoco.mj_step(m, d)
-                if not limited:
-                    limited = _solver_limited(d, iterations, ls_iterations)
+            limited = full = False
+            try:
+                if nsteps == 0:
+                    mujoco.mj_forward(m, d)
+                for _ in range(nsteps):
+                    mujoco.mj_step(m, d)
+                    if not limited:
+                        limited = _solver_limited(d, iterations, ls_iterations)
+            except mujoco.FatalError:  # the arena's stack ran out mid-step: this world only
+                full = True
             warnings = d.warning.number
-            status[w] = ((STATUS_SOLVER_LIMIT if limited else 0)
-                         | (STATUS_OVERFLOW if any(warnings[i] for i in _FULL_WARNINGS) else 0)
+            full = full or any(warnings[i] for i in _FULL_WARNINGS)
+            status[w] = ((STATUS_SOLVER_LIMIT if limited else 0) | (STATUS_OVERFLOW if full else 0)
                          | (STATUS_BAD_STATE if any(warnings[i] for i in _BAD_STATE_WARNINGS) else 0))
             for k in out_names:
                 if k == "time":
