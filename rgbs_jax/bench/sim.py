@@ -1,13 +1,17 @@
-"""Simulation throughput: MJX (MuJoCo Warp) physics and physics + render (+ touch) env steps/s.
+"""Simulation throughput: physics and physics + render (+ touch) env steps/s, per physics backend.
 
     python -m rgbs_jax.bench.sim [--task pick_place] [--worlds 1 256 1024] [--sizes 96 128 224]
-                                 [--steps 20] [--quick] [--out FILE.md|FILE.json]
+                                 [--steps 20] [--physics warp mujoco] [--quick] [--out FILE.md|FILE.json]
 
 Rows:
   physics    batched physics only (render and touch off): physics steps/s = worlds x substeps x
              control steps / s.
   env        a full control step (25 physics substeps, batch render of both cameras, tactile
              simulation and saliency): env steps/s = worlds x control steps / s.
+Each row is run with each `--physics` backend (`EnvConfig.physics`: "warp" = MuJoCo Warp; "mujoco" =
+MuJoCo C on the host inside the control step, rendering and touch unchanged; default: both on a
+CPU, warp on a GPU); the "x warp" column is a row's env steps/s over the warp row of the same
+shape in the same run.
 The baseline, measured in the same run, is MuJoCo C (`mujoco.mj_step`, one world, one CPU thread)
 on the same model: the ratio column is each row's physics steps/s over it.
 Timings: the median of `--repeats` timed rollouts (`lax.scan` over the vmapped step, compiled
@@ -50,12 +54,13 @@ def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
 
 
 def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *, render: bool,
-                 tactile: bool) -> dict:
+                 tactile: bool, physics: str = "warp") -> dict:
     """Times `steps` control steps of `worlds` worlds (a sinusoidal arm motion)."""
     from rgbs_jax.sim.env import make_env, rollout  # pylint: disable=import-outside-toplevel
 
     t_build = time.perf_counter()
-    env = make_env(task, num_worlds=worlds, image_size=size, tactile=tactile, render=render)
+    env = make_env(task, num_worlds=worlds, image_size=size, tactile=tactile, render=render,
+                   physics=physics)
     inits = jnp.asarray(env.task.eval_states[np.arange(worlds) % len(env.task.eval_states)])
     state = env.batch_reset_to(inits)
     home = env.qpos_home[:rc.NUM_JOINTS]
@@ -77,7 +82,7 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
         times.append(time.perf_counter() - t0)
     dt = statistics.median(times)
     substeps = env.config.substeps
-    return {"kind": "env" if render else "physics", "task": task, "worlds": worlds,
+    return {"kind": "env" if render else "physics", "physics": physics, "task": task, "worlds": worlds,
             "image_size": size if render else None, "touch": tactile, "steps": steps,
             "seconds": dt, "env_steps_per_s": worlds * steps / dt,
             "physics_steps_per_s": worlds * steps * substeps / dt, "build_compile_s": compile_s}
@@ -86,13 +91,18 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
 def format_table(rows: list[dict], baseline: float, device: str) -> str:
     lines = [f"Device: {device}. Baseline: MuJoCo C, 1 world, 1 CPU thread: "
              f"{baseline:,.0f} physics steps/s.", "",
-             "| rows | task | worlds | image | touch | env steps/s | physics steps/s | x MuJoCo C |",
-             "|---|---|---:|---:|---|---:|---:|---:|"]
+             "| rows | physics | task | worlds | image | touch | env steps/s | physics steps/s | x MuJoCo C "
+             "| x warp |",
+             "|---|---|---|---:|---:|---|---:|---:|---:|---:|"]
+    shape = ("kind", "task", "worlds", "image_size", "touch", "steps")
+    warp = {tuple(r[k] for k in shape): r for r in rows if r.get("physics", "warp") == "warp"}
     for r in rows:
         img = f"{r['image_size']}^2" if r["image_size"] else "-"
-        lines.append(f"| {r['kind']} | {r['task']} | {r['worlds']} | {img} | "
-                     f"{'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.0f} | "
-                     f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} |")
+        ref = warp.get(tuple(r[k] for k in shape))
+        ratio = f"{r['env_steps_per_s'] / ref['env_steps_per_s']:.1f}" if ref else "-"
+        lines.append(f"| {r['kind']} | {r.get('physics', 'warp')} | {r['task']} | {r['worlds']} | {img} | "
+                     f"{'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.1f} | "
+                     f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} | {ratio} |")
     return "\n".join(lines)
 
 
@@ -104,6 +114,8 @@ def main(argv=None) -> str:
     p.add_argument("--sizes", type=int, nargs="+", default=None)
     p.add_argument("--steps", type=int, default=None, help="control steps per timed rollout")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--physics", nargs="+", choices=("warp", "mujoco"), default=None,
+                   help="backends to time (default: warp and mujoco on a CPU, warp on a GPU)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (CPU smoke run)")
     p.add_argument("--out", default=None, help="write the table (.md) or the rows (.json)")
     args = p.parse_args(argv)
@@ -124,14 +136,19 @@ def main(argv=None) -> str:
             raise SystemExit(f"--{name} values must be positive, got {vals}")
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
     baseline = mujoco_c_steps_per_s(args.task)
+    backends = args.physics or (["warp"] if gpu else ["warp", "mujoco"])
     rows = []
     for w in worlds:
-        rows.append(time_rollout(args.task, w, 16, steps, args.repeats, render=False, tactile=False))
-        print(format_table(rows[-1:], baseline, device).splitlines()[-1], flush=True)
+        for phys in backends:
+            rows.append(time_rollout(args.task, w, 16, steps, args.repeats, render=False, tactile=False,
+                                     physics=phys))
+            print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
     for size in sizes:
         for w in rworlds:
-            rows.append(time_rollout(args.task, w, size, steps, args.repeats, render=True, tactile=True))
-            print(format_table(rows[-1:], baseline, device).splitlines()[-1], flush=True)
+            for phys in backends:
+                rows.append(time_rollout(args.task, w, size, steps, args.repeats, render=True, tactile=True,
+                                         physics=phys))
+                print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
     table = format_table(rows, baseline, device)
     print(table)
     if args.out:
