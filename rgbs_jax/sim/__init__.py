@@ -1,4 +1,5 @@
-"""The MJX (MuJoCo Warp) world: batched pure reset/step, cameras, rendering, occlusion, touch."""
+"""The MJX (MuJoCo Warp) world: batched pure reset/step, cameras, rendering, occlusion, touch; the
+physics on MuJoCo Warp or, on a CPU, MuJoCo C (`EnvConfig.physics`, `rgbs_jax.sim.cphysics`)."""
 
 import os as _os
 

@@ -535,7 +535,8 @@ def make_env(task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tac
         default device); see the module docstring.
       image_size: square image side (pixels).
       tactile: simulate touch (tactile readings and saliency maps); False gives zeros.
-      **overrides: other `EnvConfig` fields (render, physics_dt, njmax, ...) and
+      **overrides: other `EnvConfig` fields (render, physics ("warp" | "mujoco"; default: the
+        machine's, see `EnvConfig`), physics_dt, njmax, ...) and
         `tactile_config` (a `rgbs_jax.tactile.TactileConfig`) / `saliency_config`
         (a `rgbs_jax.saliency.config.SaliencyConfig`).
 
