@@ -111,6 +111,17 @@ def load_safetensors(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def _file_sha256_hex(path: str | Path) -> str:
+    """sha256 of a file's bytes (hex), read in 4 MiB blocks."""
+    import hashlib  # pylint: disable=import-outside-toplevel
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 # ----------------------------------------------------------------------------- state dicts
 
 
@@ -209,6 +220,50 @@ def torchvision_to_flax(sd: Mapping[str, np.ndarray]) -> dict[str, dict]:
             node = node.setdefault(p, {})
         node[name] = jnp.asarray(v)
     return out
+
+
+def flax_to_torchvision(variables: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """The inverse of :func:`torchvision_to_flax`: ``ResNet18`` variables -> a torchvision
+    resnet18 state dict (``layer1.0.conv1.weight`` ..., OIHW kernels, float32 numpy).
+
+    ``variables``: ``{"params": ..., "batch_stats": ...}`` of one trunk (a GroupNorm trunk has no
+    ``batch_stats``; its norm layers give ``weight``/``bias`` only). A 4-channel stem is refused
+    (torchvision's takes 3).
+    """
+    inv_bn = {v: k for k, v in _BN_LEAF.items()}
+    sd: dict[str, np.ndarray] = {}
+
+    def torch_module(path: tuple[str, ...]) -> str:
+        if len(path) == 1:
+            return path[0]
+        m = re.match(r"^layer([1-4])_([01])$", path[0])
+        if len(path) != 2 or not m:
+            raise ValueError(f"trunk entry {'/'.join(path)!r} is not part of a ResNet-18")
+        module = {"downsample_conv": "downsample.0", "downsample_bn": "downsample.1"}.get(path[1], path[1])
+        return f"layer{m.group(1)}.{m.group(2)}.{module}"
+
+    def walk(col: str, node: Mapping, path: tuple[str, ...]) -> None:
+        for k, v in node.items():
+            if isinstance(v, Mapping):
+                walk(col, v, path + (k,))
+                continue
+            a = np.asarray(v, np.float32)
+            base = torch_module(path)
+            if k == "kernel":
+                if a.ndim != 4:
+                    raise ValueError(f"{'/'.join(path)}/kernel: expected HWIO, got shape {a.shape}")
+                if path == ("conv1",) and a.shape[2] != 3:
+                    raise ValueError(f"conv1/kernel takes {a.shape[2]} input channels; torchvision's "
+                                     f"resnet18 stem takes 3 (convert the RGB trunk, not an RGB-S one)")
+                sd[f"{base}.weight"] = a.transpose(3, 2, 0, 1)  # HWIO -> OIHW
+            elif (col, k) in inv_bn:
+                sd[f"{base}.{inv_bn[(col, k)]}"] = a
+            else:
+                raise ValueError(f"trunk entry {col}:{'/'.join(path + (k,))} has no torchvision counterpart")
+
+    for col, tree in variables.items():
+        walk(col, tree, ())
+    return sd
 
 
 def load_torchvision_resnet18(path: str | Path) -> dict[str, dict]:

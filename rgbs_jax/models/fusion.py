@@ -60,6 +60,7 @@ Array = jax.Array
 log = logging.getLogger(__name__)
 
 OBS_KEYS = ("rgb", "saliency", "proprio", "tactile")
+RGB_INIT_PRETRAINED = "pretrained:"  # FusionConfig.rgb_init's prefix of a weights path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +82,13 @@ class FusionConfig:
         groups, for training from scratch).
       pretrained: path of torchvision ResNet-18 weights (.pth needs torch; .npz/.safetensors from
         ``python -m rgbs_jax.models.convert``). None: random init (a notice is logged).
+      rgb_init: where every ResNet-18 trunk's RGB weights start: "random" (init from the params
+        key; the committed tables' runs) or "pretrained:PATH", PATH a trunk directory made by
+        ``python -m rgbs_jax.pretrain`` (in-domain keypoint pretraining, the stand-in for
+        ImageNet; its width and norm must equal ``resnet_width`` / ``norm``) or a torchvision
+        resnet18 weight file (.pth/.npz/.safetensors; needs norm "batch" and width 64). The
+        saliency weights stay exactly zero either way (``saliency_init`` "zero"), so at init the
+        encoder computes the RGB-only encoder's function with the same weights.
       mid_stage: trunk stage receiving the saliency residual in ``rgbs_mid``.
       resnet_width: ResNet base width; 64 is ResNet-18 (smaller values only for fast tests).
       attn_*: ``cross_attn`` sizes (App. D).
@@ -108,6 +116,7 @@ class FusionConfig:
     share_encoder_across_cameras: bool = True
     norm: str = "batch"
     pretrained: str | None = None
+    rgb_init: str = "random"
     mid_stage: str = "layer1"
     resnet_width: int = 64
     attn_dim: int = 128
@@ -175,6 +184,19 @@ class FusionConfig:
                     f"FusionConfig.pretrained={self.pretrained!r} is grafted with zero saliency stem "
                     f"weights; it needs saliency_init='zero', got {self.saliency_init!r}"
                 )
+        if not isinstance(self.rgb_init, str) or not (
+                self.rgb_init == "random" or (self.rgb_init.startswith(RGB_INIT_PRETRAINED)
+                                              and len(self.rgb_init) > len(RGB_INIT_PRETRAINED))):
+            raise ValueError(f"FusionConfig.rgb_init must be 'random' or 'pretrained:PATH', got "
+                             f"{self.rgb_init!r}")
+        if self.rgb_init != "random":
+            if self.pretrained is not None:
+                raise ValueError(f"FusionConfig.rgb_init={self.rgb_init!r} and pretrained="
+                                 f"{self.pretrained!r} both name trunk weights; set one")
+            if self.saliency_init != "zero":
+                raise ValueError(f"FusionConfig.rgb_init={self.rgb_init!r} keeps the saliency stem "
+                                 f"weights at zero; it needs saliency_init='zero', got "
+                                 f"{self.saliency_init!r}")
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"FusionConfig.temperature must be > 0, got {self.temperature!r}")
         if self.mid_stage not in STAGES[:-1]:
@@ -515,17 +537,24 @@ def _jitted_init(config: FusionConfig):
 def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | None = None) -> dict:
     """Initialize a fusion's variables; load pretrained ResNet-18 trunks if ``config.pretrained``.
 
-    Every ResNet-18 in the module (``rgbs_late`` and ``clip`` hold several) receives the same
-    torchvision weights; 4-channel stems get them on R, G, B and zeros on S. Without a file the
+    ``config.rgb_init = "pretrained:PATH"`` grafts the trunk PATH names (``load_rgb_init``)
+    likewise. Every ResNet-18 in the module (``rgbs_late`` and ``clip`` hold several) receives the
+    same weights; 4-channel stems get them on R, G, B and zeros on S. Without a file the
     trunks keep their random init and a notice is logged. Nothing is downloaded.
 
     Returns ``{"params", "batch_stats"}`` (norm="batch") or ``{"params"}`` (norm="group").
     """
     from rgbs_jax.models.convert import graft_resnet18, load_torchvision_resnet18
 
+    # rgb_init's weights are read and checked first: a missing or damaged file fails at once.
+    trunk, source = load_rgb_init(config) if config.rgb_init != "random" else (None, None)
     obs = example_obs(config) if obs is None else obs
     variables = _jitted_init(config)(rng, obs)
     variables = jax.tree_util.tree_map(lambda x: x, dict(variables))
+    if trunk is not None:
+        variables, n = graft_resnet18(variables, trunk)
+        log.info("rgb_init: loaded %s into %d trunk(s) of fusion %r", source, n, config.name)
+        return variables
     if config.pretrained is None:
         log.warning(
             "FusionConfig.pretrained is None: ResNet-18 trunks of fusion %r use random init "
@@ -537,6 +566,60 @@ def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | Non
     variables, n = graft_resnet18(variables, trunk)
     log.info("loaded ImageNet ResNet-18 weights from %s into %d trunk(s)", config.pretrained, n)
     return variables
+
+
+def rgb_init_path(config: FusionConfig) -> str | None:
+    """The weights path of ``config.rgb_init`` ("pretrained:PATH" -> PATH; "random" -> None)."""
+    if config.rgb_init == "random":
+        return None
+    return config.rgb_init[len(RGB_INIT_PRETRAINED):]
+
+
+def load_rgb_init(config: FusionConfig) -> tuple[dict, str]:
+    """The trunk variables ``config.rgb_init`` names, checked against the fusion's trunk, and a
+    line saying what they are (path, sha256 of the weights, the pretraining's held-out error).
+
+    A directory is a ``python -m rgbs_jax.pretrain`` checkpoint (``rgbs_jax.pretrain.load_trunk``:
+    checksums verified; its width and norm must equal the fusion's); a file is torchvision's
+    resnet18 (``load_torchvision_resnet18``; norm "batch", width 64). A missing path raises
+    FileNotFoundError with the one command that makes it.
+    """
+    import os
+
+    from rgbs_jax.models.convert import _file_sha256_hex, load_torchvision_resnet18
+
+    path = rgb_init_path(config)
+    if os.path.isdir(path):
+        from rgbs_jax import pretrain  # pylint: disable=import-outside-toplevel
+
+        trunk, meta = pretrain.load_trunk(path)
+        t = meta["trunk"]
+        for field, want, got in (("resnet_width", config.resnet_width, t["width"]),
+                                 ("norm", config.norm, t["norm"])):
+            if want != got:
+                raise ValueError(f"FusionConfig.rgb_init={config.rgb_init!r} is a trunk of {field}="
+                                 f"{got!r}; the fusion has {field}={want!r}")
+        made_at = meta.get("pretrain", {}).get("image_size")
+        expect = round(config.image_size[0] / meta.get("pretrain", {}).get("crop_ratio", 1.0))
+        if made_at is not None and made_at != expect:
+            log.warning("rgb_init trunk %s was pretrained on %d px frames; this fusion sees %s px",
+                        path, made_at, config.image_size)
+        res = meta.get("result", {})
+        err = (f", held-out keypoint error {res['heldout_px']:.2f} px (mean predictor "
+               f"{res['heldout_mean_predictor_px']:.2f} px)" if "heldout_px" in res else "")
+        sha = _file_sha256_hex(os.path.join(path, pretrain.TRUNK_FILE))
+        return trunk, f"pretrained trunk {path} (sha256 {sha[:12]}{err})"
+    if os.path.isfile(path):
+        if config.norm != "batch" or config.resnet_width != 64:
+            raise ValueError(f"FusionConfig.rgb_init={config.rgb_init!r} is a torchvision resnet18 "
+                             f"file (BatchNorm, width 64); the fusion has norm={config.norm!r}, "
+                             f"resnet_width={config.resnet_width}")
+        return load_torchvision_resnet18(path), f"torchvision resnet18 {path} (sha256 {_file_sha256_hex(path)[:12]})"
+    size = round(config.image_size[0] / 0.95)
+    raise FileNotFoundError(
+        f"FusionConfig.rgb_init: {path} does not exist; make it with `python -m rgbs_jax.pretrain "
+        f"--image-size {size} --width {config.resnet_width} --out {path}` (or set "
+        f"policy.fusion_config.rgb_init=random)")
 
 
 def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, Array]

@@ -260,3 +260,30 @@ def test_cli_runs_as_module(tmp_path):
         capture_output=True, text=True, check=True,
     )
     assert "trunk params" in r.stdout and out.is_file()
+
+
+def test_trunk_made_here_round_trips_through_torchvision_layout(tmp_path):
+    """A ResNet-18 made here (width 64, frozen BatchNorm: the layout of ImageNet's file) written
+    as a torchvision state dict and loaded back by the torchvision loader: every variable equal
+    and in its place (same tree)."""
+    from rgbs_jax.models.convert import flax_to_torchvision
+    from rgbs_jax.models.resnet import ResNet18
+
+    x = jnp.zeros((1, 64, 64, 3))
+    shapes = jax.eval_shape(ResNet18(in_channels=3, norm="batch").init, jax.random.PRNGKey(2), x)
+    # Random values everywhere (BN statistics too), so a swapped or transposed entry is caught.
+    leaves, tree = jax.tree_util.tree_flatten(dict(shapes))
+    rng = np.random.default_rng(0)
+    v = jax.tree_util.tree_unflatten(tree, [rng.normal(size=s.shape).astype(np.float32) for s in leaves])
+    sd = flax_to_torchvision(v)
+    assert len(sd) == 122 - 2 - 20  # torchvision's 122 tensors without fc (2) and num_batches_tracked (20)
+    assert sd["layer2.0.downsample.0.weight"].shape == (128, 64, 1, 1)
+    for suffix in (".npz", ".safetensors"):
+        path = tmp_path / f"trunk{suffix}"
+        convert.save_state_dict(path, sd)
+        back = load_torchvision_resnet18(path)
+        for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(v)):
+            np.testing.assert_array_equal(a, b)
+        assert jax.tree_util.tree_structure(back) == tree
+    with pytest.raises(ValueError, match="input channels"):
+        flax_to_torchvision({"params": {"conv1": {"kernel": np.zeros((7, 7, 4, 64))}}})

@@ -216,3 +216,78 @@ def test_config_json_round_trip():
     back = FusionConfig(**json.loads(json.dumps(dataclasses.asdict(cfg))))
     assert back == cfg and back.image_size == (96, 128)
     assert hash(back) == hash(cfg)  # usable as a static (hashable) module attribute
+
+
+def _trunk_dir(tmp_path, width=16, seed=5):
+    """A trunk checkpoint as `python -m rgbs_jax.pretrain` writes it, with random weights."""
+    from rgbs_jax.models.resnet import ResNet18
+    from rgbs_jax.pretrain import PretrainConfig, save_trunk
+
+    shapes = jax.eval_shape(ResNet18(in_channels=3, norm="group", width=width).init, KEY,
+                            jnp.zeros((1, 61, 61, 3)))
+    leaves, tree = jax.tree_util.tree_flatten(dict(shapes)["params"])
+    rng = np.random.default_rng(seed)
+    trunk = jax.tree_util.tree_unflatten(tree, [0.1 * rng.normal(size=s.shape).astype(np.float32)
+                                                for s in leaves])
+    return save_trunk(tmp_path / "trunk", {"params": {"trunk": trunk}}, PretrainConfig(width=width)), trunk
+
+
+def test_rgb_init_pretrained_trunk_keeps_rgbs_equal_to_vision(tmp_path, caplog):
+    """rgb_init="pretrained:DIR" puts the trunk into the RGB part of every fusion's encoder (the
+    vision-only one too) with the saliency stem weights exactly zero, so at init RGB-S's tokens
+    equal vision-only's with the same weights for any saliency map."""
+    path, trunk = _trunk_dir(tmp_path)
+    kw = {**TINY, "num_cameras": 1, "norm": "group", "rgb_init": f"pretrained:{path}"}
+    cfg_v, cfg_s = FusionConfig(name="vision", **kw), FusionConfig(name="rgbs", **kw)
+    obs = _obs(cfg_s, 2, 1, seed=1)
+    with caplog.at_level(logging.INFO):
+        v_v = init_fusion(cfg_v, KEY, obs)
+        v_s = init_fusion(cfg_s, KEY, obs)
+    assert "pretrained trunk" in caplog.text and "1 trunk" in caplog.text
+    t_v = v_v["params"]["visual_encoder"]["encoder"]["trunk"]
+    t_s = v_s["params"]["visual_encoder"]["encoder"]["trunk"]
+    for a, b in zip(jax.tree_util.tree_leaves(t_v), jax.tree_util.tree_leaves(trunk)):
+        np.testing.assert_array_equal(a, b)  # the file's weights, not the random init
+    np.testing.assert_array_equal(t_s["conv1"]["kernel"][:, :, :3], trunk["conv1"]["kernel"])
+    assert np.all(np.asarray(t_s["conv1"]["kernel"][:, :, 3]) == 0)
+    apply_v, apply_s = _apply(make_fusion(cfg_v)), _apply(make_fusion(cfg_s))
+    g_v = apply_v(v_v, obs, KEY)
+    # Once the saliency weights move, the map matters (the check below can fail).
+    bumped = jax.tree_util.tree_map(lambda a: a, v_s)
+    k = bumped["params"]["visual_encoder"]["encoder"]["trunk"]["conv1"]["kernel"]
+    bumped["params"]["visual_encoder"]["encoder"]["trunk"]["conv1"]["kernel"] = k.at[:, :, 3].set(0.1)
+    assert not np.allclose(apply_s(bumped, obs, KEY), g_v, atol=1e-4)
+    for seed in (3, 4):
+        o = dict(obs, saliency=_obs(cfg_s, 2, 1, seed)["saliency"])
+        np.testing.assert_allclose(apply_s(v_s, o, KEY), g_v, atol=1e-5, rtol=1e-5)
+
+
+def test_rgb_init_errors(tmp_path):
+    from rgbs_jax.checkpoint import CheckpointError
+
+    path, _ = _trunk_dir(tmp_path)
+    kw = {**TINY, "norm": "group"}
+    with pytest.raises(ValueError, match="rgb_init"):
+        FusionConfig(name="rgbs", rgb_init="imagenet", **kw)
+    with pytest.raises(ValueError, match="rgb_init"):
+        FusionConfig(name="rgbs", rgb_init="pretrained:", **kw)
+    with pytest.raises(ValueError, match="saliency_init"):
+        FusionConfig(name="rgbs", rgb_init=f"pretrained:{path}", saliency_init="kaiming", **kw)
+    with pytest.raises(ValueError, match="both name trunk weights"):
+        FusionConfig(name="rgbs", rgb_init=f"pretrained:{path}", pretrained="x.npz", num_cameras=1,
+                     image_size=(64, 64))
+    missing = tmp_path / "nothing"
+    with pytest.raises(FileNotFoundError, match="python -m rgbs_jax.pretrain --image-size 67 --width 16"):
+        init_fusion(FusionConfig(name="vision", rgb_init=f"pretrained:{missing}", **kw), KEY)
+    wide = FusionConfig(name="vision", **{**kw, "resnet_width": 32, "rgb_init": f"pretrained:{path}"})
+    with pytest.raises(ValueError, match="resnet_width=16"):
+        init_fusion(wide, KEY)
+    with pytest.raises(ValueError, match="norm='group'"):
+        init_fusion(FusionConfig(name="vision", **{**TINY, "rgb_init": f"pretrained:{path}"}), KEY)
+    with open(path / "trunk.safetensors", "r+b") as f:  # one flipped byte in the weights
+        f.seek(-3, 2)
+        b = f.read(1)
+        f.seek(-3, 2)
+        f.write(bytes([b[0] ^ 1]))
+    with pytest.raises(CheckpointError, match="trunk.safetensors"):
+        init_fusion(FusionConfig(name="vision", rgb_init=f"pretrained:{path}", **kw), KEY)
