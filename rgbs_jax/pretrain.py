@@ -435,7 +435,7 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
     try:
         for i in range(cfg.steps):
             params, opt, loss = step(params, opt, jax.random.fold_in(key, i + 1))
-            if (i + 1) % log_every == 0 or i + 1 == cfg.steps:
+            if i == 0 or (i + 1) % log_every == 0 or i + 1 == cfg.steps:
                 lv = float(loss)
                 if not math.isfinite(lv):
                     raise FloatingPointError(f"pretraining loss became {lv} at step {i + 1}; lower --lr "
@@ -569,6 +569,41 @@ def load_trunk(path: str | os.PathLike) -> tuple[dict, dict]:
 
 def _tree_map(fn, tree):
     return {k: _tree_map(fn, v) if isinstance(v, Mapping) else fn(v) for k, v in tree.items()}
+
+
+def ensure_rgb_init(cfg) -> str | None:
+    """The trunk directory a training job's `policy.fusion_config.rgb_init` names, made first when
+    it is missing and is this job's default trunk (`default_trunk_dir(runs_dir, data.image_size,
+    resnet_width)`: `PretrainConfig` defaults at the job's image size and trunk width, with a
+    progress bar; on the 2-core CPU about 6 minutes for the CPU preset's unloaded, NOTES.md).
+    Another missing path raises FileNotFoundError with the command that makes it. None for
+    rgb_init "random" or a torchvision file (`init_fusion` reads those).
+
+    Args:
+      cfg: a `rgbs_jax.config.TrainConfig`.
+    """
+    from rgbs_jax.models.fusion import rgb_init_path  # pylint: disable=import-outside-toplevel
+
+    fusion = cfg.policy_config.fusion
+    path = None if fusion is None else rgb_init_path(fusion)
+    if path is None or os.path.isfile(path):
+        return None
+    if os.path.isdir(path):
+        return path
+    size, width = cfg.data.image_size, fusion.resnet_width
+    default = default_trunk_dir(cfg.runs_dir, size, width, fusion.norm)
+    if os.path.abspath(path) != os.path.abspath(default) or fusion.norm != "group":
+        raise FileNotFoundError(
+            f"config field policy.fusion_config.rgb_init: {path} does not exist; make it with "
+            f"`python -m rgbs_jax.pretrain --image-size {size} --width {width} --out {path}`")
+    pcfg = PretrainConfig(image_size=size, width=width, crop_ratio=cfg.data.crop_ratio)
+    print(f"pretrained trunk {path} is missing: making it first (python -m rgbs_jax.pretrain "
+          f"--image-size {size} --width {width})", flush=True)
+    trunk, result = pretrain(pcfg)
+    save_trunk(path, trunk, pcfg, result)
+    print(f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px (mean predictor "
+          f"{result['heldout_mean_predictor_px']:.2f} px)", flush=True)
+    return path
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -815,6 +815,8 @@ def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: 
             if side is not None and side != stored[0]:
                 print(f"warning: {d}/normalizer.json differs from checkpoint {start_step}'s normalizer; "
                       f"it is rewritten from the checkpoint")
+    from rgbs_jax.pretrain import ensure_rgb_init
+    ensure_rgb_init(cfg)  # a missing default trunk of rgb_init is made first
     path = ensure_dataset(cfg)
     ds, normalizer, dd = load_data(cfg, path, normalizer)
     for d in run_dirs:
