@@ -218,7 +218,10 @@ def main(argv=None) -> int:
     m.add_argument("--unscaled-sigma", action="store_true", help="scale_sigma_with_image=False")
     m.add_argument("--image-size", type=int, default=None)
     p = sub.add_parser("probe", help="the blob read-out probe")
-    p.add_argument("--dataset", required=True)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--dataset", help="a collected dataset: its camera-0 demonstration frames")
+    src.add_argument("--rendered", help="a `python -m rgbs_jax.pretrain --frames` cache: its held-out "
+                     "scenes' camera-0 frames (when no dataset is at hand; not demonstrations)")
     p.add_argument("--trunk", nargs="+", default=["random"], help="'random' and/or trunk directories")
     p.add_argument("--amp", type=float, default=0.15)
     p.add_argument("--sigma", type=float, default=1.1)
@@ -227,7 +230,7 @@ def main(argv=None) -> int:
     for a in (m, p):
         a.add_argument("--json", default=None, help="append each result as a JSON line here")
     args = ap.parse_args(argv)
-    ds = load_dataset(args.dataset)
+    ds = load_dataset(args.dataset) if args.dataset else None
     rows = []
     if args.cmd == "maps":
         for g in args.gamma:
@@ -235,7 +238,15 @@ def main(argv=None) -> int:
             rows.append(contact_map_stats(ds, cfg, args.image_size))
             print(json.dumps(rows[-1]), flush=True)
     else:
-        frames = demo_frames(ds)
+        if ds is not None:
+            frames = demo_frames(ds)
+        else:
+            with np.load(args.rendered, allow_pickle=False) as z:
+                rgb = z["rgb"][z["held_out"], 0].astype(np.float32) / 255.0
+            size = rgb.shape[1]
+            crop = int(round(0.95 * size))
+            off = (size - crop) // 2
+            frames = rgb[:, off:off + crop, off:off + crop]
         for trunk in args.trunk:
             rows.append(blob_probe(frames, amp=args.amp, sigma=args.sigma, trunk=trunk,
                                    steps=args.steps, seed=args.seed, progress=True))

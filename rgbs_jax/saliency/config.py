@@ -16,6 +16,17 @@ from rgbs_jax.saliency.gaussian import MODES, SIGMA_MAX, SIGMA_MIN
 # the real-robot runtime imports this module and ships without the simulator's `envs` package.
 REFERENCE_IMAGE_SIZE = 224
 
+# The force scale and the sigma rule, chosen so that a trunk can see the maps (session 20, measured
+# on a 24-episode pick_place dataset at 64 px, `python -m rgbs_jax.bench.saliency_readout maps`;
+# bench/raw/2026-12-18-cpu-session20/d-pretrain/NOTES.md): the largest contact force of a frame with
+# contact has a median of 0.37 N (the dense points' median is 0.21 N), so gamma 1 gave a median map
+# peak of 0.35 and gamma 1.5 gives 0.5; the paper's 4-12 px widths, scaled to a 64 px image, were
+# 1.1-3.4 px, narrower than the stem's stride-4 output grid, and unscaled they cover about 10 % of
+# the pixels of a frame with contact instead of 1.6 %. Runs stored before keep the values their
+# config.json holds (gamma 1, scale_sigma_with_image true).
+DEFAULT_GAMMA = 1.5
+DEFAULT_SCALE_SIGMA_WITH_IMAGE = False
+
 
 @dataclasses.dataclass(frozen=True)
 class SaliencyConfig:
@@ -25,19 +36,22 @@ class SaliencyConfig:
       mode: "force" (force-modulated RGB-S) or "binary" (Binary RGB-S ablation, Table 3).
       sigma_min, sigma_max: Gaussian widths (pixels at 224 x 224); sim default 4 / 12
         (force-dependent width); equal values give the constant width of the real robot.
-      gamma: force scale in tanh(gamma f / f_limit).
+      gamma: force scale in tanh(gamma f / f_limit); 1.5 (`DEFAULT_GAMMA`: a median map peak of
+        0.5 on the simulator's contacts; it was 1 before session 20, a median peak of 0.35).
       f_limit: saturation force (N) of one rendered contact.
       scale_sigma_with_image: multiply the sigmas by image_size / 224 so that a smaller image
-        (CPU presets) shows the same blobs relative to the scene.
+        (CPU presets) shows the same blobs relative to the scene. Default False: the sigmas are
+        pixels at every image size (the paper's 4-12 px), so the stem sees them at 64 and 96 px
+        (True, the default before session 20, gave 1.1-3.4 px at 64 px).
       shift: (dx, dy) integer pixel shift of the map (misalignment ablation, Table 4); (0, 0) off.
     """
 
     mode: str = "force"
     sigma_min: float = SIGMA_MIN
     sigma_max: float = SIGMA_MAX
-    gamma: float = 1.0
+    gamma: float = DEFAULT_GAMMA
     f_limit: float = 1.0
-    scale_sigma_with_image: bool = True
+    scale_sigma_with_image: bool = DEFAULT_SCALE_SIGMA_WITH_IMAGE
     shift: tuple[int, int] = (0, 0)
 
     def __post_init__(self):

@@ -299,10 +299,12 @@ def test_sigma_reference_size_is_the_env_image_size():
     from rgbs_jax.saliency.config import REFERENCE_IMAGE_SIZE, SaliencyConfig
 
     assert REFERENCE_IMAGE_SIZE == IMAGE_SIZE
-    cfg = SaliencyConfig()
+    cfg = SaliencyConfig(scale_sigma_with_image=True)
     assert cfg.sigmas(IMAGE_SIZE) == (cfg.sigma_min, cfg.sigma_max)
     small = cfg.sigmas(IMAGE_SIZE // 2)
     assert small == pytest.approx((cfg.sigma_min / 2, cfg.sigma_max / 2))
+    # The default (session 20): the paper's pixel widths at every image size.
+    assert SaliencyConfig().sigmas(64) == (SaliencyConfig().sigma_min, SaliencyConfig().sigma_max)
 
 
 def test_pallas_kernel_lowers_through_triton_for_a_gpu():
