@@ -18,7 +18,10 @@ Sections (TOML tables), with the paper's defaults:
     task = "pick_place"              "pick_place" | "cube_push" | "rotate_cross"
     [policy]   head = "dp", fusion = "rgbs", size = "paper" | "tiny", obs_horizon, action_horizon,
                n_action_steps (None: the size's), [policy.head_config] / [policy.fusion_config]
-               overrides of the head / fusion config fields
+               overrides of the head / fusion config fields; policy.fusion_config.rgb_init =
+               "random" (default) | "pretrained:DIR" (a `python -m rgbs_jax.pretrain` trunk, the
+               stand-in for ImageNet; the job makes its default DIR
+               <runs_dir>/pretrained/trunk_w<width>_group_<image_size>px first when missing)
     [saliency] rgbs_jax.saliency.config.SaliencyConfig fields (rendered on the fly from the stored
                dense contacts in training and by the env in evaluation)
     [data]     dataset (path; None: <runs_dir>/data/<task>_<image_size>px.zarr), num_demos,
