@@ -149,6 +149,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     own sampling key. K = 1 is the single policy, with variables as they are.
     """
     from rgbs_jax.observation import policy_obs
+    from rgbs_jax.policy import temporal_ensemble_init, temporal_ensemble_step
     from rgbs_jax.saliency import shift_saliency
     augment = cfg.data.augment_config()
     pc = policy.config
@@ -164,11 +165,16 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
                          f"got {record_worlds}")
 
+    # Temporal ensembling (ACT's option, `rgbs_jax.policy.temporal_ensemble_step`): a window
+    # predicted every step and the overlapping predictions averaged, instead of the action queue.
+    ensemble = policy.temporal_ensemble_coeff
+    predict_fn = policy.predict_action_chunk if ensemble is None else policy.predict_ensemble_window
+
     def predict(variables, obs, key):
         if n_pol == 1:
-            return policy.predict_action_chunk(variables, obs, key)
+            return predict_fn(variables, obs, key)
         grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]), obs)
-        chunk = jax.vmap(policy.predict_action_chunk)(variables, grouped, jax.random.split(key, n_pol))
+        chunk = jax.vmap(predict_fn)(variables, grouped, jax.random.split(key, n_pol))
         return chunk.reshape((-1,) + chunk.shape[2:])
     # Each shard records the same local worlds; the requested ones are picked after the gather.
     per = env.worlds_per_shard
@@ -194,6 +200,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         first = dict(s.obs)
         hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s, shift))
         queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
+        if ensemble is not None:  # the ensemble's state takes the queue's place in the carry
+            queue = temporal_ensemble_init(init.shape[0], pc.action_horizon - pc.action_start, pc.action_dim)
 
         def control_step(carry, t):
             s, hist, queue, rng = carry
@@ -207,6 +215,10 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 chunk = predict(variables, obs, key)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
 
+            if ensemble is not None:
+                queue, action = temporal_ensemble_step(queue, plan(None), ensemble)
+                s = vstep(s, action)
+                return (s, hist, queue, rng), None
             queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
             s = vstep(s, queue[:, t % n_exec])
             return (s, hist, queue, rng), None

@@ -401,6 +401,19 @@ class Policy:
         s = self.config.action_start
         return full[:, s:s + self.config.n_action_steps]
 
+    @property
+    def temporal_ensemble_coeff(self) -> float | None:
+        """m of the head's temporal ensembling (ACT's `temporal_ensemble_coeff`), or None: then a
+        chunk of `n_action_steps` is executed per prediction; with m, a window is predicted at
+        every step and the overlapping predictions are averaged (`temporal_ensemble_step`)."""
+        m = getattr(self.config.head_config, "temporal_ensemble_coeff", None)
+        return None if m is None else float(m)
+
+    def predict_ensemble_window(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
+        """The actions predicted from now to the window's end, (B, action_horizon - obs_horizon + 1,
+        action_dim), normalized: what temporal ensembling averages (`temporal_ensemble_step`)."""
+        return self.predict_full_chunk(variables, obs, rng)[:, self.config.action_start:]
+
     def inference_variables(self, variables) -> dict:
         """`variables` as inference reads them: with a bfloat16 head (the diffusion U-Net, whose
         weights every denoising step reads), its convolution and dense weights stored in bfloat16
@@ -439,6 +452,38 @@ class Policy:
         else:
             fmask = jax.tree_util.tree_map(lambda _: True, params["fusion"])
         return {"fusion": fmask, "head": jax.tree_util.tree_map(lambda _: True, params["head"])}
+
+
+def temporal_ensemble_init(batch: int, window: int, action_dim: int) -> dict:
+    """The empty state of `temporal_ensemble_step` for `batch` worlds and windows of `window`
+    actions: {"sum": (batch, window, action_dim), "weight": (batch, window)} zeros, index j the
+    step j ahead of the next one to execute."""
+    return {"sum": jnp.zeros((batch, window, action_dim), jnp.float32),
+            "weight": jnp.zeros((batch, window), jnp.float32)}
+
+
+def temporal_ensemble_step(state: dict, window_actions: Array, coeff: float) -> tuple[dict, Array]:
+    """One control step of ACT's temporal ensembling (Zhao et al. 2023, Alg. 2; LeRobot's
+    `ACTTemporalEnsembler`): `window_actions` (B, window, A), predicted now for this step and the
+    next window - 1, join the predictions made earlier; the action for this step is returned,
+    (B, A), the average of every prediction made for it, the i-th oldest weighted exp(-coeff i)
+    (coeff > 0 favours the older ones, the original's 0.01).
+
+    Pure and exact: a prediction made k steps before the step it is executed at has index
+    i = n - 1 - k among that step's n predictions, so its weight exp(-coeff i) is proportional to
+    exp(coeff k), and k is the prediction's index in its window; the state keeps, per step ahead,
+    the sum of weighted predictions and of weights, shifted by one step per call.
+    """
+    window = window_actions.shape[1]
+    if state["sum"].shape != window_actions.shape:
+        raise ValueError(f"window_actions must be {tuple(state['sum'].shape)} like the ensemble "
+                         f"state, got {tuple(window_actions.shape)}")
+    w = jnp.exp(coeff * jnp.arange(window, dtype=jnp.float32))              # (window,)
+    total = state["sum"] + w[None, :, None] * window_actions
+    weight = state["weight"] + w[None]
+    action = total[:, 0] / weight[:, :1]
+    shift = lambda x: jnp.concatenate([x[:, 1:], jnp.zeros_like(x[:, :1])], axis=1)  # noqa: E731
+    return {"sum": shift(total), "weight": shift(weight)}, action
 
 
 @functools.lru_cache(maxsize=16)

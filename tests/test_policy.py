@@ -200,3 +200,55 @@ def test_real_rgbs_fusion_with_other_heads(head):
 @pytest.mark.slow
 def test_real_cross_attn_fusion_with_dp():
     _real_end_to_end("dp", fusion="cross_attn")       # a fusion with dropout
+
+
+# --- temporal ensembling (ACT) -------------------------------------------------------------------
+
+def _offline_ensemble(windows, m):
+    """The original ACT's evaluation loop (imitate_episodes.py, temporal_agg): every prediction
+    written into an all_time_actions table, the populated ones for step t averaged with
+    exp(-m i) weights, i = 0 the oldest."""
+    T, H, A = windows.shape
+    table = np.full((T, T + H, A), np.nan)
+    out = []
+    for t in range(T):
+        table[t, t:t + H] = windows[t]
+        preds = table[:, t]
+        preds = preds[~np.isnan(preds[:, 0])]                 # oldest first
+        w = np.exp(-m * np.arange(len(preds)))
+        out.append((w[:, None] * preds).sum(0) / w.sum())
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("m", [0.01, 0.5, 0.0, -0.2])
+def test_temporal_ensemble_equals_the_original_acts_loop(m):
+    T, H, A = 12, 5, 3
+    windows = np.random.default_rng(0).normal(size=(T, H, A)).astype(np.float32)
+    state = P.temporal_ensemble_init(2, H, A)
+    step = jax.jit(P.temporal_ensemble_step, static_argnums=2)
+    got = []
+    for t in range(T):
+        batch = jnp.stack([jnp.asarray(windows[t]), jnp.asarray(windows[t]) * 2])  # two worlds
+        state, action = step(state, batch, m)
+        got.append(np.asarray(action))
+    got = np.stack(got)                                        # (T, 2, A)
+    want = _offline_ensemble(windows.astype(np.float64), m)
+    np.testing.assert_allclose(got[:, 0], want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got[:, 1], 2 * want, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(want, windows[:, 0])                # the ensemble is not the newest
+    with pytest.raises(ValueError, match="window_actions"):
+        P.temporal_ensemble_step(state, jnp.zeros((2, H + 1, A)), m)
+
+
+def test_temporal_ensemble_option_of_the_act_policy():
+    pc = _tiny("act", temporal_ensemble_coeff=0.01)
+    pol = P.Policy(pc, StandInFusion())
+    assert pol.temporal_ensemble_coeff == 0.01 and P.Policy(_tiny("act"), StandInFusion()).temporal_ensemble_coeff is None
+    v = pol.init(jax.random.key(0), _obs(2, 1))
+    win = pol.predict_ensemble_window(v, _obs(2, 1), jax.random.key(1))
+    assert win.shape == (2, pc.action_horizon - pc.action_start, 22)
+    np.testing.assert_allclose(win[:, :pc.n_action_steps],
+                               pol.predict_action_chunk(v, _obs(2, 1), jax.random.key(1)), rtol=1e-6)
+    assert P.PolicyConfig.from_json(pc.to_json()) == pc
+    with pytest.raises(ValueError, match="temporal_ensemble_coeff"):
+        heads.head_config("act", temporal_ensemble_coeff="0.01")

@@ -16,6 +16,12 @@ replaced by the fused condition tokens g (one per observation step):
 
 proprio_t is the last observation step's proprioception (ACT observes one step; with T_o > 1 the
 g tokens carry the history).
+
+Temporal ensembling (the original ACT's evaluation, Zhao et al. 2023, Alg. 2), when
+`temporal_ensemble_coeff` = m is set: at evaluation a window is predicted at every control step and
+the action executed at step t is the average of all predictions made for t so far, the i-th oldest
+weighted exp(-m i) (the original's m = 0.01; `rgbs_jax.policy.temporal_ensemble_step`).
+`n_action_steps` then only sets the training windows (their end padding); training is unchanged.
 """
 
 from __future__ import annotations
@@ -59,6 +65,7 @@ class ACTConfig(base.HeadConfig):
     dropout: float = 0.1
     kl_weight: float = 10.0
     use_vae: bool = True
+    temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
 
     def __post_init__(self):
         super().__post_init__()
@@ -70,6 +77,11 @@ class ACTConfig(base.HeadConfig):
                              f"dim_model={self.dim_model} and n_heads={self.n_heads}")
         base.check_rate(self, "dropout")
         base.check_nonneg_float(self, "kl_weight")
+        m = self.temporal_ensemble_coeff
+        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.floating))
+                              or not np.isfinite(m)):
+            raise ValueError(f"ACTConfig.temporal_ensemble_coeff must be None or a finite float, got "
+                             f"temporal_ensemble_coeff={m!r}")
 
 
 class _FFN(nn.Module):
