@@ -580,7 +580,18 @@ CPU_PRESET = {
                       "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
-    "act": {"optim": {"lr": 1e-4}},   # 1e-5 is too slow to learn anything in 2000 steps
+    # ACT and BC-MLP (session 20, bench/raw/2026-12-18-cpu-session20/f-act/NOTES.md): ACT at lr
+    # 1e-4 spends its first ~500 steps on the KL term (x10: 60 % of the loss at step 250, gradient
+    # norms 40-300) and was at open-loop MAE 0.43 (mean action 0.54) at step 250; lr 1e-3 with
+    # the gradient clipped at 1 had collapsed the KL by step 250 (MAE 0.17). Chunk 16 / execute 8
+    # as DP. BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352
+    # outputs): a one-step BC-MLP's next-action error (GPU 0.0145) is that of repeating the previous
+    # action (0.0146 on these demonstrations), i.e. nothing learnt beyond the current targets.
+    "act": {"policy": {"action_horizon": 16, "n_action_steps": 8},
+            "optim": {"lr": 1e-3, "grad_clip": 1.0}},
+    "bc_mlp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
+                          "head_config": {"hidden_dims": [256, 256]}},
+               "optim": {"lr": 1e-3}},
     "task:pick_place": {"data": {"collect_steps": 200}},
 }
 
@@ -604,8 +615,13 @@ GPU_PRESET = {
     "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
            "optim": {"lr": 3e-4},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
-    "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 1e-4}},
-    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 1, "n_action_steps": 1}},
+    # ACT and BC-MLP: the CPU preset's recipes (session 20) scaled, NOT measured on a GPU yet: lr
+    # 3e-4 (DP's here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient
+    # clipped at 1 for ACT (lr 1e-4 without clipping reached 3.3 %, open-loop MAE 0.078); BC-MLP
+    # with chunks of 16, executing 8 (the one-step BC-MLP reached 5.0 %).
+    "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 3e-4, "grad_clip": 1.0}},
+    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8},
+               "optim": {"lr": 3e-4}},
     "task:pick_place": {"data": {"collect_steps": 200}},
 }
 

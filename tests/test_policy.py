@@ -241,14 +241,16 @@ def test_temporal_ensemble_equals_the_original_acts_loop(m):
 
 
 def test_temporal_ensemble_option_of_the_act_policy():
-    pc = _tiny("act", temporal_ensemble_coeff=0.01)
+    small = dict(dim_model=8, n_heads=2, dim_feedforward=16, n_encoder_layers=1, n_vae_encoder_layers=1,
+                 latent_dim=2)  # ACT's compilation dominates this test: the smallest transformer
+    pc = _tiny("act", temporal_ensemble_coeff=0.01, **small)
     pol = P.Policy(pc, StandInFusion())
     assert pol.temporal_ensemble_coeff == 0.01 and P.Policy(_tiny("act"), StandInFusion()).temporal_ensemble_coeff is None
     v = pol.init(jax.random.key(0), _obs(2, 1))
-    win = pol.predict_ensemble_window(v, _obs(2, 1), jax.random.key(1))
+    both = jax.jit(lambda v, o, k: (pol.predict_ensemble_window(v, o, k), pol.predict_action_chunk(v, o, k)))
+    win, chunk = both(v, _obs(2, 1), jax.random.key(1))
     assert win.shape == (2, pc.action_horizon - pc.action_start, 22)
-    np.testing.assert_allclose(win[:, :pc.n_action_steps],
-                               pol.predict_action_chunk(v, _obs(2, 1), jax.random.key(1)), rtol=1e-6)
+    np.testing.assert_allclose(win[:, :pc.n_action_steps], chunk, rtol=1e-6)
     assert P.PolicyConfig.from_json(pc.to_json()) == pc
     with pytest.raises(ValueError, match="temporal_ensemble_coeff"):
         heads.head_config("act", temporal_ensemble_coeff="0.01")

@@ -46,10 +46,14 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
 
 
 def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_size=48, name="t"):
-    """The CPU preset shrunk further: 48 px, batch 4, 4 steps, width-16 ResNet; DP with `tiny_config`'s
-    U-Net (32, 64, 128) and horizon 8 / execute 4 whatever the preset's sizes are."""
-    dp = ["policy.action_horizon=8", "policy.n_action_steps=4",
-          "policy.head_config.down_dims=[32, 64, 128]"] if head == "dp" else []
+    """The CPU preset shrunk further: 48 px, batch 4, 4 steps, width-16 ResNet; every head at
+    `tiny_config`'s sizes and horizons whatever the preset's are (DP: U-Net (32, 64, 128), horizon
+    8 / execute 4; ACT 8 / 4; BC-MLP hidden (64, 32), 1 / 1)."""
+    dp = {"dp": ["policy.action_horizon=8", "policy.n_action_steps=4",
+                 "policy.head_config.down_dims=[32, 64, 128]"],
+          "act": ["policy.action_horizon=8", "policy.n_action_steps=4"],
+          "bc_mlp": ["policy.action_horizon=1", "policy.n_action_steps=1",
+                     "policy.head_config.hidden_dims=[64, 32]"]}[head]
     sets = [f"name={name}", f"runs_dir={tmp_path}", f"data.dataset={dataset}",
             f"data.image_size={image_size}", f"policy.head={head}", f"policy.fusion={fusion}",
             "train.steps=4", "train.batch_size=4", "train.log_every=1", "train.save_every=2",
