@@ -581,9 +581,10 @@ CPU_PRESET = {
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
     # ACT and BC-MLP (session 20, bench/raw/2026-12-18-cpu-session20/f-act/NOTES.md): ACT at lr
-    # 1e-4 spends its first ~500 steps on the KL term (x10: 60 % of the loss at step 250, gradient
-    # norms 40-300) and was at open-loop MAE 0.43 (mean action 0.54) at step 250; lr 1e-3 with
-    # the gradient clipped at 1 had collapsed the KL by step 250 (MAE 0.17). Chunk 16 / execute 8
+    # 1e-4 spends its first 500+ steps on the KL term (x10: over 90 % of the loss at steps 250 and
+    # 500, gradient norms 40-300), open-loop MAE 0.20 at step 500 (mean action 0.54, repeating the
+    # previous action 0.065 over its 8 steps); lr 1e-3 with the gradient clipped at 1 had the KL
+    # down to 0.005 by step 500 (MAE 0.115 over 16 steps, repeating 0.12). Chunk 16 / execute 8
     # as DP. BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352
     # outputs): a one-step BC-MLP's next-action error (GPU 0.0145) is that of repeating the previous
     # action (0.0146 on these demonstrations), i.e. nothing learnt beyond the current targets.
