@@ -8,9 +8,9 @@ replaced by the fused condition tokens g (one per observation step):
     z = mu + sigma * N(0, I) with train=True; z = 0 (the prior mean) otherwise, and then the KL
     term is 0 (LeRobot's eval behaviour).
   Encoder, tokens [Linear(z), Linear(proprio_t), Linear(g_1) .. Linear(g_{T_o})] + learned
-    positions -> 4 post-norm layers (hidden 512, 8 heads, feedforward 3200, ReLU, dropout 0.1).
-  Decoder: `chunk` learned query positions on zero inputs, self-attention, cross-attention to the
-    encoder output, feedforward; 1 post-norm layer, final LayerNorm -> Linear -> (B, chunk, A).
+    positions (initialized N(0, 1) as torch's nn.Embedding in both references) -> 4 post-norm layers (hidden 512, 8 heads, feedforward 3200, ReLU, dropout 0.1).
+  Decoder: `chunk` learned query positions (N(0, 1)) on zero inputs, self-attention, cross-attention
+    to the encoder output, feedforward; 1 post-norm layer, final LayerNorm -> Linear -> (B, chunk, A).
   Loss: L1 (padded steps zeroed) + kl_weight * KL(q(z | a, s) || N(0, I)), KL summed over latent
     dims and averaged over the batch.
 
@@ -66,6 +66,7 @@ class ACTConfig(base.HeadConfig):
     kl_weight: float = 10.0
     use_vae: bool = True
     temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
+    position_init_std: float = 1.0      # learned positions ~ N(0, s^2): torch nn.Embedding's N(0, 1)
 
     def __post_init__(self):
         super().__post_init__()
@@ -77,6 +78,7 @@ class ACTConfig(base.HeadConfig):
                              f"dim_model={self.dim_model} and n_heads={self.n_heads}")
         base.check_rate(self, "dropout")
         base.check_nonneg_float(self, "kl_weight")
+        base.check_nonneg_float(self, "position_init_std")
         m = self.temporal_ensemble_coeff
         if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.floating))
                               or not np.isfinite(m)):
@@ -175,12 +177,12 @@ class ACTModule(nn.Module):
             nn.Dense(D, name="latent_proj")(z)[:, None],
             nn.Dense(D, name="proprio_proj")(proprio)[:, None],
             nn.Dense(D, name="g_proj")(g)], axis=1)                        # (B, 2 + T_o, D)
-        enc_pos = self.param("encoder_pos", nn.initializers.normal(0.02), (1, 2 + T_o, D))
+        enc_pos = self.param("encoder_pos", nn.initializers.normal(c.position_init_std), (1, 2 + T_o, D))
         h = tokens
         for i in range(c.n_encoder_layers):
             h = _EncoderLayer(**layer_kw, name=f"encoder_{i}")(h, enc_pos, train)
 
-        query_pos = self.param("query_pos", nn.initializers.normal(0.02), (1, c.horizon, D))
+        query_pos = self.param("query_pos", nn.initializers.normal(c.position_init_std), (1, c.horizon, D))
         x = jnp.zeros((B, c.horizon, D), g.dtype)
         for i in range(c.n_decoder_layers):
             x = _DecoderLayer(**layer_kw, name=f"decoder_{i}")(x, h, query_pos, enc_pos, train)

@@ -163,8 +163,8 @@ def test_config_name_lists_are_the_registries():
 @pytest.mark.parametrize("preset", ["cpu", "gpu"])
 def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ensembling_resumes(preset):
     """The session-20 recipes: ACT and BC-MLP predict chunks of 16 and execute 8 (T_o 1), ACT's
-    gradient is clipped; a stored ACT run from before `temporal_ensemble_coeff` existed is the
-    same experiment as today's resolution of its config."""
+    gradient is clipped; a stored ACT run from before `temporal_ensemble_coeff` and
+    `position_init_std` existed is the same experiment as today's resolution of its config."""
     act = C.load_config(preset, sets=["policy.head=act"])
     bc = C.load_config(preset, sets=["policy.head=bc_mlp"])
     for c in (act, bc):
@@ -173,5 +173,6 @@ def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ense
     assert act.optim.grad_clip == 1.0 and act.policy_config.head_config.temporal_ensemble_coeff is None
     assert act.optim.lr == {"cpu": 1e-3, "gpu": 3e-4}[preset] == bc.optim.lr
     old = act.to_dict()
-    old["policy"]["head_config"].pop("temporal_ensemble_coeff")
+    for k in ("temporal_ensemble_coeff", "position_init_std"):
+        old["policy"]["head_config"].pop(k)
     assert C.config_diffs(C.resolve_stored(old), act.to_dict()) == []
