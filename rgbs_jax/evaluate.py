@@ -200,6 +200,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     own sampling key. K = 1 is the single policy, with variables as they are.
     """
     from rgbs_jax.observation import policy_obs
+    from rgbs_jax.policy import temporal_ensemble_init, temporal_ensemble_step
     augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
@@ -214,9 +215,14 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
                          f"got {record_worlds}")
 
+    # Temporal ensembling (ACT's option, `rgbs_jax.policy.temporal_ensemble_step`): a window
+    # predicted every step and the overlapping predictions averaged, instead of the action queue.
+    ensemble = policy.temporal_ensemble_coeff
+    predict_fn = policy.predict_action_chunk if ensemble is None else policy.predict_ensemble_window
+
     def predict_one(variables, obs, key):  # one world's chunk, from its own key
         one = jax.tree_util.tree_map(lambda x: x[None], obs)
-        return policy.predict_action_chunk(variables, one, key)[0]
+        return predict_fn(variables, one, key)[0]
 
     per_world = jax.vmap(predict_one, in_axes=(None, 0, 0))
 
@@ -243,6 +249,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         first = dict(s.obs)
         hist = jax.tree_util.tree_map(lambda x: jnp.repeat(x[:, None], t_o, axis=1), observe(s, shift, no_touch))
         queue = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
+        if ensemble is not None:  # the ensemble's state takes the queue's place in the carry
+            queue = temporal_ensemble_init(init.shape[0], pc.action_horizon - pc.action_start, pc.action_dim)
 
         def control_step(carry, t):
             s, hist, queue, rng, first_chunk = carry
@@ -257,6 +265,12 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 chunk = predict(variables, obs, keys)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
 
+            if ensemble is not None:
+                window = plan(None)
+                queue, action = temporal_ensemble_step(queue, window, ensemble)
+                first_chunk = jnp.where(t == 0, window[:, :n_exec], first_chunk)
+                s = vstep(s, action)
+                return (s, hist, queue, rng, first_chunk), None
             queue = jax.lax.cond(t % n_exec == 0, plan, lambda _: queue, None)
             first_chunk = jnp.where(t == 0, queue, first_chunk)
             s = vstep(s, queue[:, t % n_exec])
@@ -270,7 +284,8 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
             return carry, frame
 
         # num_steps = n_blocks * k + tail: a frame after every block of k steps, then the tail.
-        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng, queue), jnp.arange(n_blocks))
+        first_chunk = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
+        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng, first_chunk), jnp.arange(n_blocks))
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
