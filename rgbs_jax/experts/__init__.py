@@ -14,8 +14,19 @@ touch tells the experts), one module per task with its waypoints (`pick_place`, 
 (pick_place's grasp map). Collection into a dataset is `rgbs_jax.collect`.
 """
 
-from rgbs_jax.experts.registry import SCRIPTS, get_expert, make_expert  # noqa: F401
-from rgbs_jax.experts.script import ExpertState, Plan, Script, ScriptedExpert  # noqa: F401
+import importlib
+
+# Loaded on first use, so that the light `rgbs_jax.experts.kinds` (read by `rgbs_jax.config`)
+# does not pull in the experts' kinematics.
+_LAZY = {"SCRIPTS": "registry", "get_expert": "registry", "make_expert": "registry",
+         "ExpertState": "script", "Plan": "script", "Script": "script",
+         "ScriptedExpert": "script"}
 
 __all__ = ["SCRIPTS", "get_expert", "make_expert", "ExpertState", "Plan", "Script",
            "ScriptedExpert"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"rgbs_jax.experts.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'rgbs_jax.experts' has no attribute {name!r}")
