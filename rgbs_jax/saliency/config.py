@@ -21,8 +21,8 @@ REFERENCE_IMAGE_SIZE = 224
 # bench/raw/2026-12-18-cpu-session20/d-pretrain/NOTES.md): the largest contact force of a frame with
 # contact has a median of 0.37 N (the dense points' median is 0.21 N), so gamma 1 gave a median map
 # peak of 0.35 and gamma 1.5 gives 0.5; the paper's 4-12 px widths, scaled to a 64 px image, were
-# 1.1-3.4 px, narrower than the stem's stride-4 output grid, and unscaled they cover about 10 % of
-# the pixels of a frame with contact instead of 1.6 %. Runs stored before keep the values their
+# 1.1-3.4 px, narrower than the stem's stride-4 output grid; with both changes 17.7 % of the pixels
+# of a frame with contact are above 0.1 (median), against 1.6 % before. Runs stored before keep the values their
 # config.json holds (gamma 1, scale_sigma_with_image true).
 DEFAULT_GAMMA = 1.5
 DEFAULT_SCALE_SIGMA_WITH_IMAGE = False
