@@ -216,6 +216,8 @@ def main(argv=None) -> int:
                    help="scripted expert (default touch: corrects from touch)")
     p.add_argument("--noise-share", type=float, default=0.5,
                    help="touch expert: share of episodes with a noisy aim (default 0.5)")
+    p.add_argument("--physics", choices=("warp", "mujoco"), default=None,
+                   help="who steps the physics (default: mujoco on a CPU, warp on a GPU)")
     p.add_argument("--keep-all", action="store_true",
                    help="keep failed episodes too (debugging/tests only)")
     a = p.parse_args(argv)
@@ -241,7 +243,7 @@ def main(argv=None) -> int:
     from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
 
     env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=True,
-                   render=True, episode_steps=a.steps)
+                   render=True, episode_steps=a.steps, physics=a.physics)
     res = collect(env, out, episodes, seed=a.seed, require_success=not a.keep_all,
                   expert=a.expert, noise_share=a.noise_share)
     print(f"{a.task}: {res['kept']} episodes in {out} ({res['new']} new, {res['tried']} seeds "

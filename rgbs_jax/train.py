@@ -580,7 +580,7 @@ def ensure_dataset(cfg: TrainConfig) -> str:
     print(f"dataset {path} {what}: collecting up to {cfg.num_demos}{held} demonstrations of "
           f"{cfg.task} at {cfg.data.image_size} px in {worlds} worlds ({cfg.expert} expert)")
     env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, tactile=True, render=True,
-                   episode_steps=cfg.data.collect_steps)
+                   episode_steps=cfg.data.collect_steps, physics=cfg.physics)
     collect_lib.collect(env, path, n, seed=cfg.train.seed, expert=cfg.data.expert,
                         noise_share=cfg.data.aim_noise_share)
     return path
