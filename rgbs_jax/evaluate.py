@@ -525,7 +525,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
         worlds = -(-worlds // unit) * unit  # a multiple of the devices x the policies
         env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
                        saliency_config=saliency or cfg.saliency, devices=devices,
-                       solver_iterations=ec.solver_iterations)
+                       solver_iterations=ec.solver_iterations, physics=cfg.physics)
         if cache is not None:
             cache["env"] = env
     else:

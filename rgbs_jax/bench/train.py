@@ -244,7 +244,7 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     from rgbs_jax.sim import make_env
     pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
     env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
-                   devices=devices)
+                   devices=devices, physics=cfg.physics)
     from envs.tasks import get_task
     states = get_task(cfg.task).eval_states
     init = jnp.asarray(np.resize(states, (worlds, 2)), jnp.float32)
@@ -283,7 +283,8 @@ def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=
     rows, single = [], None
     for k in sorted(set([1, *ks])):
         n = k * worlds
-        env = make_env(cfg.task, num_worlds=n, image_size=cfg.data.image_size, saliency_config=cfg.saliency)
+        env = make_env(cfg.task, num_worlds=n, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
+                       physics=cfg.physics)
         init = jnp.asarray(np.resize(states, (n, 2)), jnp.float32)
         occl = jnp.asarray(np.arange(n) % 2 == 1)
         run = E.make_rollout(env, Policy(pc), cfg, normalizer, steps, (0,), steps, policies=k)
