@@ -24,13 +24,15 @@ def test_effective_expert_and_dataset_names():
         effective_expert("pick_place", "teleop")
     assert expert_suffix("perfect") == "" and expert_suffix("touch") == "_touch"
     assert expert_suffix("touch", 0.25) == "_touch25"
-    cfg = TrainConfig.from_dict(preset_dict("cpu"))
+    cfg = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "warp"})
     assert cfg.data.expert == "touch" and cfg.expert == "touch"
     assert cfg.dataset_path.endswith("pick_place_64px_touch.zarr")
-    perfect = TrainConfig.from_dict({**preset_dict("cpu"), "data": {
+    perfect = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "warp", "data": {
         **preset_dict("cpu")["data"], "expert": "perfect"}})
     assert perfect.dataset_path.endswith("pick_place_64px.zarr")  # the old cached name
-    push = TrainConfig.from_dict(preset_dict("cpu", task="cube_push"))
+    mujoco = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "mujoco"})
+    assert mujoco.dataset_path.endswith("pick_place_64px_mujoco_touch.zarr")  # backend, then expert
+    push = TrainConfig.from_dict({**preset_dict("cpu", task="cube_push"), "physics": "warp"})
     assert push.expert == "perfect" and push.dataset_path.endswith("cube_push_64px.zarr")
     with pytest.raises(ValueError, match="data.expert"):
         TrainConfig.from_dict({**preset_dict("cpu"), "data": {"expert": "oracle"}})

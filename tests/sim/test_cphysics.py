@@ -42,8 +42,8 @@ def test_backend_names_default_and_refusal():
 def test_run_config_records_the_backend_and_keeps_its_data_apart():
     cfg = config_lib.load_config("cpu")
     assert cfg.physics == config_lib.default_physics() and cfg.to_dict()["physics"] == cfg.physics
-    warp = config_lib.load_config("cpu", sets=["physics=warp"])
-    mj = config_lib.load_config("cpu", sets=["physics=mujoco"])
+    warp = config_lib.load_config("cpu", sets=["physics=warp", "data.expert=perfect"])
+    mj = config_lib.load_config("cpu", sets=["physics=mujoco", "data.expert=perfect"])
     assert warp.dataset_path.endswith("pick_place_64px.zarr")  # the name older runs collected to
     assert mj.dataset_path.endswith("pick_place_64px_mujoco.zarr")
     with pytest.raises(ValueError, match="physics"):
