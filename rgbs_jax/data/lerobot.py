@@ -72,6 +72,7 @@ output is replaced only with `overwrite=True` (`--overwrite`); one writer of an 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -289,6 +290,25 @@ def _move_into_place(tmp: Path, path: Path) -> None:
     else:
         os.replace(tmp, path)
     storage._fsync_dir(path.parent)  # pylint: disable=protected-access
+
+
+@contextlib.contextmanager
+def _published(path: Path) -> Iterator[Path]:
+    """Builds an output in a fresh temp sibling of `path` under path's lock (`_locked`): yields the
+    temp directory; when the block ends without error it moves it into place (`_move_into_place`),
+    on any error (a kill's KeyboardInterrupt included) it removes it, leaving `path` as it was."""
+    lock = _locked(path)
+    tmp = _temp_sibling(path)
+    try:
+        yield tmp
+        Path(f"{tmp}.lock").unlink(missing_ok=True)  # storage.DatasetWriter's lock of the temp store
+        _move_into_place(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        Path(f"{tmp}.lock").unlink(missing_ok=True)
+        raise
+    finally:
+        lock.close()
 
 
 def _write_json(path: Path, doc: Any) -> None:
@@ -916,8 +936,6 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
         metadata["lerobot_image_size"] = [int(src_h), int(src_w)] if src_h is not None else sorted(map(list, shapes))
     chain = task_chain(task) if source == "nodes" else None
     cursors = {k: _VideoCursor(src, info, k, fps, tuple(info["features"][k]["shape"][:2])) for k in video_keys}
-    lock = _locked(path)
-    tmp = _temp_sibling(path)
     tables: dict[str, Any] = {}
 
     def table_of(template: str, chunk: int, file: int, what: str):
@@ -930,88 +948,79 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
             tables[p] = pq.read_table(p)
         return p, tables[p]
 
-    try:
-        with storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
-            bar = tqdm(total=len(episodes), unit="ep", desc="import lerobot", disable=not progress)
-            for ep in episodes:
-                e, n = int(ep["episode_index"]), int(ep["length"])
-                where = f"episode {e}"
-                p, table = table_of(info["data_path"], ep["data/chunk_index"], ep["data/file_index"], "data")
-                index = _column(table, "index", str(p)).to_numpy()
-                a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
-                if b - a != n:
-                    raise ValueError(f"{src / EPISODES_DIR}: {where} has length {n} but dataset_from/to_index {a}, {b}")
-                rows = np.nonzero((index >= a) & (index < b))[0]
-                if rows.size != n or not np.array_equal(index[rows], np.arange(a, b)):
-                    raise ValueError(f"{p}: {where} should hold index {a} .. {b - 1} ({n} rows), found {rows.size} rows")
-                part = table.take(rows)
-                ep_idx = _column(part, "episode_index", str(p)).to_numpy()
-                if (ep_idx != e).any():
-                    raise ValueError(f"{p}: rows of index {a} .. {b - 1} carry episode_index {np.unique(ep_idx).tolist()}, expected {e}")
-                frame_index = _column(part, "frame_index", str(p)).to_numpy()
-                if not np.array_equal(frame_index, np.arange(n)):
-                    raise ValueError(f"{p}: {where} frame_index is not 0 .. {n - 1} (got {frame_index[:5].tolist()}...)")
-                ts = _column(part, "timestamp", str(p)).to_numpy().astype(np.float64)
-                bad = np.abs(ts - frame_index / fps) > TIMESTAMP_TOLERANCE_S
-                if bad.any():
-                    i = int(np.argmax(bad))
-                    raise ValueError(f"{p}: {where} frame {i} has timestamp {ts[i]:.6f} s but frame_index / fps = "
-                                     f"{i / fps:.6f} s (fps {fps} in meta/info.json; an fps mismatch or dropped frames)")
-                steps = {
-                    "proprio": _list_column(part, STATE_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
-                    "action": _list_column(part, ACTION_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
-                    "tactile": _list_column(part, TACTILE_KEY, (len(tactile_names),), np.float32, str(p)),
-                }
-                K, R, t, rgb = [], [], [], []
-                for key, cam in zip(video_keys, camera_names):
-                    col = f"videos/{key}/from_timestamp"
-                    if col not in ep:
-                        raise ValueError(f"{src / EPISODES_DIR}: {where} lacks the column {col!r}")
-                    start = ep[col] * fps
-                    if abs(start - round(start)) > TIMESTAMP_TOLERANCE_S * fps:
-                        raise ValueError(f"{src / EPISODES_DIR}: {where} {col} = {ep[col]} s is not on the {fps} fps frame grid")
-                    frames = cursors[key].frames(ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"],
-                                                 int(round(start)), n, e)
-                    if has_cam_cols and cams_given is None:
-                        k_, r_, t_ = (np.asarray(ep[f"cameras/{cam}/{x}"], np.float64) for x in ("K", "R", "t"))
-                    else:
-                        k_, r_, t_ = (cams_given[cam][x] for x in ("K", "R", "t"))
-                    if image_size is not None:
-                        frames, k_ = crop_resize(frames, k_, image_size)
-                    rgb.append(frames)
-                    K.append(k_)
-                    R.append(r_)
-                    t.append(t_)
-                steps["rgb"] = np.stack(rgb, axis=1)
-                if source == "contacts":
-                    cp, ctable = table_of(CONTACTS_PATH, ep["data/chunk_index"], ep["data/file_index"], "contacts")
-                    cidx = _column(ctable, "index", str(cp)).to_numpy()
-                    crow = np.nonzero((cidx >= a) & (cidx < b))[0]
-                    if crow.size != n or not np.array_equal(cidx[crow], np.arange(a, b)):
-                        raise ValueError(f"{cp}: {where} should hold index {a} .. {b - 1}, found {crow.size} rows")
-                    cpart = ctable.take(crow)
-                    P = num_contacts
-                    steps["contact_pos"] = _list_column(cpart, "contact_pos", (P, 3), np.float32, str(cp))
-                    steps["contact_force"] = _list_column(cpart, "contact_force", (P, 3), np.float32, str(cp))
-                    steps["contact_mag"] = _list_column(cpart, "contact_mag", (P,), np.float32, str(cp))
-                    steps["contact_mask"] = _list_column(cpart, "contact_mask", (P,), bool, str(cp))
+    with _published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
+        bar = tqdm(total=len(episodes), unit="ep", desc="import lerobot", disable=not progress)
+        for ep in episodes:
+            e, n = int(ep["episode_index"]), int(ep["length"])
+            where = f"episode {e}"
+            p, table = table_of(info["data_path"], ep["data/chunk_index"], ep["data/file_index"], "data")
+            index = _column(table, "index", str(p)).to_numpy()
+            a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
+            if b - a != n:
+                raise ValueError(f"{src / EPISODES_DIR}: {where} has length {n} but dataset_from/to_index {a}, {b}")
+            rows = np.nonzero((index >= a) & (index < b))[0]
+            if rows.size != n or not np.array_equal(index[rows], np.arange(a, b)):
+                raise ValueError(f"{p}: {where} should hold index {a} .. {b - 1} ({n} rows), found {rows.size} rows")
+            part = table.take(rows)
+            ep_idx = _column(part, "episode_index", str(p)).to_numpy()
+            if (ep_idx != e).any():
+                raise ValueError(f"{p}: rows of index {a} .. {b - 1} carry episode_index {np.unique(ep_idx).tolist()}, expected {e}")
+            frame_index = _column(part, "frame_index", str(p)).to_numpy()
+            if not np.array_equal(frame_index, np.arange(n)):
+                raise ValueError(f"{p}: {where} frame_index is not 0 .. {n - 1} (got {frame_index[:5].tolist()}...)")
+            ts = _column(part, "timestamp", str(p)).to_numpy().astype(np.float64)
+            bad = np.abs(ts - frame_index / fps) > TIMESTAMP_TOLERANCE_S
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"{p}: {where} frame {i} has timestamp {ts[i]:.6f} s but frame_index / fps = "
+                                 f"{i / fps:.6f} s (fps {fps} in meta/info.json; an fps mismatch or dropped frames)")
+            steps = {
+                "proprio": _list_column(part, STATE_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
+                "action": _list_column(part, ACTION_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
+                "tactile": _list_column(part, TACTILE_KEY, (len(tactile_names),), np.float32, str(p)),
+            }
+            K, R, t, rgb = [], [], [], []
+            for key, cam in zip(video_keys, camera_names):
+                col = f"videos/{key}/from_timestamp"
+                if col not in ep:
+                    raise ValueError(f"{src / EPISODES_DIR}: {where} lacks the column {col!r}")
+                start = ep[col] * fps
+                if abs(start - round(start)) > TIMESTAMP_TOLERANCE_S * fps:
+                    raise ValueError(f"{src / EPISODES_DIR}: {where} {col} = {ep[col]} s is not on the {fps} fps frame grid")
+                frames = cursors[key].frames(ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"],
+                                             int(round(start)), n, e)
+                if has_cam_cols and cams_given is None:
+                    k_, r_, t_ = (np.asarray(ep[f"cameras/{cam}/{x}"], np.float64) for x in ("K", "R", "t"))
                 else:
-                    steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
-                init = (np.asarray(ep["rgbs_jax/init_state"], np.float64) if "rgbs_jax/init_state" in ep
-                        else steps["proprio"][0].astype(np.float64))
-                seed = int(ep["rgbs_jax/seed"]) if "rgbs_jax/seed" in ep else e
-                writer.append_episode(steps, {"K": np.stack(K), "R": np.stack(R), "t": np.stack(t),
-                                              "seed": seed, "init_state": init, "task": task})
-                bar.update(1)
-            bar.close()
-        Path(f"{tmp}.lock").unlink(missing_ok=True)
-        _move_into_place(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        Path(f"{tmp}.lock").unlink(missing_ok=True)
-        raise
-    finally:
-        lock.close()
+                    k_, r_, t_ = (cams_given[cam][x] for x in ("K", "R", "t"))
+                if image_size is not None:
+                    frames, k_ = crop_resize(frames, k_, image_size)
+                rgb.append(frames)
+                K.append(k_)
+                R.append(r_)
+                t.append(t_)
+            steps["rgb"] = np.stack(rgb, axis=1)
+            if source == "contacts":
+                cp, ctable = table_of(CONTACTS_PATH, ep["data/chunk_index"], ep["data/file_index"], "contacts")
+                cidx = _column(ctable, "index", str(cp)).to_numpy()
+                crow = np.nonzero((cidx >= a) & (cidx < b))[0]
+                if crow.size != n or not np.array_equal(cidx[crow], np.arange(a, b)):
+                    raise ValueError(f"{cp}: {where} should hold index {a} .. {b - 1}, found {crow.size} rows")
+                cpart = ctable.take(crow)
+                P = num_contacts
+                steps["contact_pos"] = _list_column(cpart, "contact_pos", (P, 3), np.float32, str(cp))
+                steps["contact_force"] = _list_column(cpart, "contact_force", (P, 3), np.float32, str(cp))
+                steps["contact_mag"] = _list_column(cpart, "contact_mag", (P,), np.float32, str(cp))
+                steps["contact_mask"] = _list_column(cpart, "contact_mask", (P,), bool, str(cp))
+            else:
+                steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
+            init = (np.asarray(ep["rgbs_jax/init_state"], np.float64) if "rgbs_jax/init_state" in ep
+                    else steps["proprio"][0].astype(np.float64))
+            seed = int(ep["rgbs_jax/seed"]) if "rgbs_jax/seed" in ep else e
+            writer.append_episode(steps, {"K": np.stack(K), "R": np.stack(R), "t": np.stack(t),
+                                          "seed": seed, "init_state": init, "task": task})
+            bar.update(1)
+        bar.close()
     return path
 
 
@@ -1057,24 +1066,13 @@ def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwri
     chain = task_chain(src.task)
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
     metadata = {**reader.metadata, "saliency_source": "nodes", "nodes_of": str(Path(dataset).resolve())}
-    lock = _locked(path)
-    tmp = _temp_sibling(path)
-    try:
-        with storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
-            for e in tqdm(range(reader.num_episodes), unit="ep", desc="nodes dataset", disable=not progress):
-                a, b = int(starts[e]), int(reader.episode_ends[e])
-                steps = {k: reader.rows(k, a, b) for k in ("rgb", "proprio", "action", "tactile")}
-                steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
-                writer.append_episode(steps, {k: meta[k][e] for k in ("K", "R", "t", "init_state")}
-                                      | {"seed": int(meta["seed"][e]), "task": src.task})
-        Path(f"{tmp}.lock").unlink(missing_ok=True)
-        _move_into_place(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        Path(f"{tmp}.lock").unlink(missing_ok=True)
-        raise
-    finally:
-        lock.close()
+    with _published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
+        for e in tqdm(range(reader.num_episodes), unit="ep", desc="nodes dataset", disable=not progress):
+            a, b = int(starts[e]), int(reader.episode_ends[e])
+            steps = {k: reader.rows(k, a, b) for k in ("rgb", "proprio", "action", "tactile")}
+            steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
+            writer.append_episode(steps, {k: meta[k][e] for k in ("K", "R", "t", "init_state")}
+                                  | {"seed": int(meta["seed"][e]), "task": src.task})
     return path
 
 
