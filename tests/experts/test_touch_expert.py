@@ -2,13 +2,20 @@
 array in datasets, the collection guard, and (slow, MuJoCo C) that its actions depend on touch,
 not on the hidden pose."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from rgbs_jax.config import TrainConfig, config_diffs, preset_dict, resolve_stored
 from rgbs_jax.data.storage import DatasetReader, DatasetSchema, DatasetWriter
 from rgbs_jax.experts.kinds import effective_expert, expert_suffix
-from tests.data.rgbs_data_testutil import make_episode, tiny_schema
+
+# the data tests' helpers live beside them in tests/data (pytest's rootdir-less "prepend" import
+# mode puts only this file's folder on sys.path, and CI runs from a non-editable install)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+from rgbs_data_testutil import make_episode, tiny_schema  # noqa: E402
 
 
 def _without_expert(d):
