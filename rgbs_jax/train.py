@@ -55,7 +55,8 @@ from rgbs_jax.observation import policy_obs, window_saliency
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
 # Per-frame dataset arrays put on device too when the dataset has them: "correction" (True while
-# the expert corrects from touch), for the open-loop touch effect on correction windows.
+# the expert corrects from touch), to check the decision windows of the open-loop metrics
+# (`rgbs_jax.diagnostics`).
 OPTIONAL_DEVICE_KEYS = ("correction",)
 
 
@@ -275,9 +276,14 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
 
     Samples the full action window of each window's observations with the policy's sampler (the
     evaluation sampler of the config for DP) and compares it with the demonstration's, in
-    normalized units over all positions and dimensions: {"mae", "mse", "mean_mae", "mean_mse"},
-    the last two for the predictor that always outputs the dataset's mean action. This is
-    diffusion_policy's `train_action_mse_error`, plus the baseline that says whether it is small.
+    normalized units over all positions and dimensions: {"mae", "mse", "mean_mae", "mean_mse",
+    "hold_mae", "hold_mse"}, "mean_*" for the predictor that always outputs the dataset's mean
+    action and "hold_*" for the one that repeats the last executed action (the action of frame
+    t - 1, t the current frame; the episode's first action at its first frame) over the window.
+    This is diffusion_policy's `train_action_mse_error`, plus the baselines that say whether it is
+    small. Per window (B,) also "window_mae", "window_mean_mae", "window_hold_mae" and, for a
+    policy that reads touch, "window_effect" and "window_contact" (`diagnostics.summarize` takes
+    means over any subset of the windows, e.g. the decision windows).
 
     For a fusion that reads touch (`reads_touch`) also "touch_effect": how much the policy's
     actions depend on touch, the mean |a - a_without_touch| (normalized units, the same sampling
@@ -286,11 +292,6 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
     initialization for RGB-S (its saliency weights start at zero) and for as long as the policy
     does not use its touch input.
     It costs a second sampling pass over the same windows.
-
-    When the dataset has a per-frame "correction" array (the expert correcting from touch: there
-    touch decides the action), also "touch_effect_correction": the same |a - a_without_touch| over
-    the windows whose current frame (the last observed one) is a correction frame,
-    "correction_windows" of them. Without that array neither is computed (no number stands in).
 
     For a fusion with an image encoder (all but ``clip``) also "alive_units" of "units": the
     visual encoders' output units that are positive for at least one of the windows' images
@@ -310,9 +311,17 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
         # encoders' features for the live-unit count
         g, features = encode_with_image_features(sampling.fusion, variables["fusion"], batch["obs"])
         pred = sampling.sample_from_condition(variables, g, batch["obs"]["proprio"], rng)
-        err, base = pred - batch["action"], mean - batch["action"]
+        start = dd.episode_start[raw["episode"]]
+        prev = dd.data["action"][jnp.maximum(start + raw["step"] - 1, start)]  # (B, 22) frame t - 1
+        if normalizer is not None and "action" in normalizer.stats:
+            prev = normalizer.normalize("action", prev)
+        err, base, hold = pred - batch["action"], mean - batch["action"], prev[:, None] - batch["action"]
+        per_window = lambda x: jnp.mean(x, axis=tuple(range(1, x.ndim)))  # noqa: E731
         out = {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
-               "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2)}
+               "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2),
+               "hold_mae": jnp.mean(jnp.abs(hold)), "hold_mse": jnp.mean(hold ** 2),
+               "window_mae": per_window(jnp.abs(err)), "window_mean_mae": per_window(jnp.abs(base)),
+               "window_hold_mae": per_window(jnp.abs(hold))}
         alive, units = alive_units(features)
         if units:
             out["alive_units"], out["units"] = alive, jnp.asarray(units)
@@ -324,12 +333,7 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
             n = jnp.sum(contact)
             out["touch_effect"] = jnp.sum(jnp.where(contact, effect, 0.0)) / jnp.maximum(n, 1)
             out["contact_windows"] = n
-            if "correction" in dd.data:  # a static pytree key: decided when traced
-                current = dd.episode_start[raw["episode"]] + raw["step"]  # global index of frame t
-                correcting = dd.data["correction"][current].astype(bool)
-                n_corr = jnp.sum(correcting)
-                out["touch_effect_correction"] = jnp.sum(jnp.where(correcting, effect, 0.0)) / jnp.maximum(n_corr, 1)
-                out["correction_windows"] = n_corr
+            out["window_effect"], out["window_contact"] = effect, contact
         return out
 
     return jax.jit(fn)
@@ -975,12 +979,17 @@ def _train_runs(cfgs: list[TrainConfig], *, stacked: bool, resume: bool, fresh: 
 class OpenLoop:
     """Open-loop action error of the EMA weights on fixed training and held-out windows
     (`make_open_loop_error`), built and compiled once per run; calling it returns the `val/*`
-    metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... (the baseline)
-    and, for a policy that reads touch, touch_effect_... (on windows with a contact; left out
-    when the split has none) and, when the dataset has a "correction" array,
-    touch_effect_correction_... on the windows whose current frame is a correction frame, with
-    correction_windows_... their number (left out when the split has none);
-    encoder_alive_units_... of encoder_units for a fusion with an image encoder."""
+    metrics: open_loop_mae_{train,heldout}, open_loop_mse_..., mean_action_mae_... and
+    hold_action_mae_... (the baselines) and, for a policy that reads touch, touch_effect_... (on
+    windows with a contact; left out when the split has none); encoder_alive_units_... of
+    encoder_units for a fusion with an image encoder.
+
+    When the dataset holds the touch expert's "correction" array, also the same on the decision
+    windows (`diagnostics.dd_decision_windows`: the n_action_steps windows up to each frame at
+    which the expert accepted or corrected a grasp from touch, with a contact), up to
+    open_loop_windows of them per split in one more batch: for each of decision_correct and
+    decision_accept, open_loop_mae_<set>_..., hold_action_mae_<set>_..., <set>_windows_... and
+    touch_effect_<set>_... (left out where the split has none)."""
 
     def __init__(self, cfg: TrainConfig, dd, heldout, normalizer, mesh: Mesh):
         self.fn = make_open_loop_error(cfg)
@@ -988,11 +997,20 @@ class OpenLoop:
         self.splits = {"train": dd} if heldout is None else {"train": dd, "heldout": replicate(heldout, mesh)}
         self.ids = {k: replicate(jnp.asarray(open_loop_window_ids(d, n, seed + j)), mesh)
                     for j, (k, d) in enumerate(self.splits.items())}
+        self.decisions = {}  # split -> (ids (n,), {set: (n,) bool}): `diagnostics.decision_batch`
+        from rgbs_jax import diagnostics
+        if "correction" in dd.data and cfg.task in diagnostics.DECISION_SPECS:
+            spec = diagnostics.decision_spec(cfg.task)
+            for j, (k, d) in enumerate(self.splits.items()):
+                ids, masks = diagnostics.decision_batch(d, spec, n, seed + j)
+                if masks is not None:
+                    self.decisions[k] = (replicate(jnp.asarray(ids), mesh), masks)
         self.mean = replicate(mean_action(dd, normalizer), mesh)  # the training set's mean action
         self.normalizer = normalizer
         self.rng = replicate(jax.random.PRNGKey(seed + 7), mesh)
 
     def __call__(self, variables) -> dict:
+        from rgbs_jax.diagnostics import summarize
         out = {}
         for split, d in self.splits.items():
             m = jax.device_get(self.fn(variables, d, self.normalizer, self.ids[split], self.mean, self.rng))
@@ -1000,14 +1018,23 @@ class OpenLoop:
             out[f"val/open_loop_mse_{split}"] = float(m["mse"])
             out[f"val/mean_action_mae_{split}"] = float(m["mean_mae"])
             out[f"val/mean_action_mse_{split}"] = float(m["mean_mse"])
+            out[f"val/hold_action_mae_{split}"] = float(m["hold_mae"])
             if "alive_units" in m:
                 out[f"val/encoder_alive_units_{split}"] = float(m["alive_units"])
                 out["val/encoder_units"] = float(m["units"])
             if "touch_effect" in m and int(m["contact_windows"]) > 0:
                 out[f"val/touch_effect_{split}"] = float(m["touch_effect"])
-            if "touch_effect_correction" in m and int(m["correction_windows"]) > 0:
-                out[f"val/touch_effect_correction_{split}"] = float(m["touch_effect_correction"])
-                out[f"val/correction_windows_{split}"] = float(m["correction_windows"])
+            if split in self.decisions:
+                ids, masks = self.decisions[split]
+                m = jax.device_get(self.fn(variables, d, self.normalizer, ids, self.mean, self.rng))
+                for name, mask in masks.items():
+                    r = summarize(m, mask)
+                    if r["windows"]:
+                        out[f"val/decision_{name}_windows_{split}"] = float(r["windows"])
+                        out[f"val/open_loop_mae_decision_{name}_{split}"] = r["mae"]
+                        out[f"val/hold_action_mae_decision_{name}_{split}"] = r["hold_mae"]
+                        if r.get("contact_windows"):
+                            out[f"val/touch_effect_decision_{name}_{split}"] = r["touch_effect"]
         return out
 
 

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from rgbs_decision_testutil import write_decision_dataset
 from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import train as T
@@ -145,45 +146,88 @@ def test_alive_units_count_the_encoder_units_a_bias_kills(rgbs):
     assert float(mb["touch_effect"]) == 0.0
 
 
-def test_touch_effect_on_correction_windows(tmp_path, dataset):
-    """With a per-frame "correction" array in the dataset, "touch_effect_correction" is the touch
-    effect over the open-loop windows whose current frame is a correction frame: with a
-    deterministic head (BC-MLP: a window's actions do not depend on the rest of the batch) it is
-    the touch effect of those windows evaluated on their own. Without the array nothing is
-    computed, and the trainer logs it only where the dataset has it."""
-    from rgbs_jax.data import load_dataset
-    cfg = tiny_cfg(tmp_path, dataset, fusion="concat", head="bc_mlp", image_size=40, name="touch_corr")
-    ds, normalizer, dd = T.load_data(cfg, dataset)
-    assert "correction" not in dd.data
+@pytest.fixture(scope="module")
+def decided(tmp_path_factory):
+    """(cfg (BC-MLP + concat: deterministic, reads touch), normalizer, device dataset of the
+    training episodes, variables, built episodes) on a dataset of hand-built touch-expert episodes
+    (`rgbs_decision_testutil`: 1, 0 and 2 corrections; the last one held out)."""
+    path, built = write_decision_dataset(tmp_path_factory.mktemp("decided") / "demos.zarr")
+    cfg = tiny_cfg(tmp_path_factory.mktemp("decided_runs"), str(path), fusion="concat", head="bc_mlp",
+                   image_size=40, name="touch_dec")
+    assert cfg.data.val_episodes == 1
+    _, normalizer, dd = T.load_data(cfg, str(path))
+    assert "correction" in dd.data
     state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
-    variables = T.variables_of(state.ema, state.extra)
+    return cfg, normalizer, dd, T.variables_of(state.ema, state.extra), built
+
+
+def test_hold_baseline_repeats_the_previous_action(decided):
+    """"hold_mae" is the MAE of repeating frame t - 1's action (t the current frame; the first
+    frame's own action at an episode's start) over the window, by hand from the host arrays; the
+    per-window outputs average to the scalars."""
+    cfg, normalizer, dd, variables, _ = decided
     ids = np.asarray(T.open_loop_window_ids(dd, 16, 0))
-    fn = T.make_open_loop_error(cfg)
-    mean, key = T.mean_action(dd, normalizer), jax.random.PRNGKey(3)
-
-    def metrics(d, window_ids):
-        return jax.device_get(fn(variables, d, normalizer, jnp.asarray(window_ids), mean, key))
-
-    base = metrics(dd, ids)
-    assert "touch_effect_correction" not in base and "correction_windows" not in base
-    assert int(base["contact_windows"]) == len(ids)  # every window has a contact: touch_effect averages all
-    # the current frame of each window (the last observed one), by hand from the index tables
+    ids[0] = 0  # the first window: current frame 0 of episode 0 (pad_before = T_o - 1)
+    m = _metrics(cfg, variables, dd, normalizer, jnp.asarray(ids))
+    actions = np.asarray(dd.data["action"])
     ep = np.asarray(dd.window_episode)[ids]
-    current = np.asarray(dd.episode_start)[ep] + np.asarray(dd.window_start)[ids] + dd.n_obs_steps - 1
-    chosen = ids[::2]
-    flags = np.zeros(ds.episode_ends[-1], np.uint8)
-    flags[current[::2]] = 1
-    host = load_dataset(dataset)
-    host.data["correction"] = flags
-    corrected = T._device_dataset(cfg, host, np.arange(ds.num_episodes - cfg.data.val_episodes))
-    m = metrics(corrected, ids)
-    alone = metrics(corrected, np.resize(chosen, len(ids)))  # each chosen window twice: same mean, same program
-    assert int(m["correction_windows"]) == len(chosen) and int(alone["correction_windows"]) == len(ids)
-    np.testing.assert_allclose(float(m["touch_effect_correction"]), float(alone["touch_effect"]), rtol=1e-5)
-    np.testing.assert_allclose(float(alone["touch_effect_correction"]), float(alone["touch_effect"]), rtol=1e-6)
-    assert float(m["touch_effect_correction"]) > 0
-    assert float(m["touch_effect_correction"]) != pytest.approx(float(m["touch_effect"]))  # a subset's mean
-    np.testing.assert_allclose(float(m["touch_effect"]), float(base["touch_effect"]), rtol=1e-6)  # unchanged
-    logged = T.OpenLoop(cfg, corrected, None, normalizer, T.make_mesh(None))(variables)
-    assert 0 < logged["val/correction_windows_train"] < cfg.train.open_loop_windows
-    assert logged["val/touch_effect_correction_train"] > 0 and "val/touch_effect_train" in logged
+    start = np.asarray(dd.episode_start)[ep]
+    current = np.asarray(dd.window_start)[ids] + dd.n_obs_steps - 1
+    assert current[0] == start[0] == 0
+    prev = normalizer.normalize("action", actions[np.maximum(current - 1, start)])
+    target = np.asarray(gather_windows(dd, jnp.asarray(ids), normalizer)["action"])
+    np.testing.assert_allclose(float(m["hold_mae"]), np.mean(np.abs(np.asarray(prev)[:, None] - target)),
+                               rtol=1e-5)
+    for k in ("mae", "mean_mae", "hold_mae"):
+        np.testing.assert_allclose(np.mean(m[f"window_{k}"]), float(m[k]), rtol=1e-5)
+    c = np.asarray(m["window_contact"])
+    np.testing.assert_allclose(np.mean(np.asarray(m["window_effect"])[c]), float(m["touch_effect"]), rtol=1e-5)
+
+
+def test_open_loop_on_decision_windows(decided):
+    """With the touch expert's dataset, OpenLoop also logs the decision windows
+    (`diagnostics.dd_decision_windows`): their counts, and (a deterministic head: a window's actions
+    do not depend on the rest of the batch) their touch effect and action error equal those of the
+    same windows evaluated on their own."""
+    from rgbs_jax import diagnostics as D
+    cfg, normalizer, dd, variables, built = decided
+    sets = D.dd_decision_windows(dd, D.decision_spec("pick_place"))
+    before = dd.n_action_steps
+    assert sets["correct"].size and sets["accept"].size
+    assert sets["correct"].size <= 1 * before and sets["accept"].size <= 2 * before  # 1 correction, 2 accepts
+    logged = T.OpenLoop(cfg, dd, None, normalizer, T.make_mesh(None))(variables)
+    n = cfg.train.open_loop_windows
+    assert sets["correct"].size + sets["accept"].size <= n
+    for name, ids in sets.items():
+        assert logged[f"val/decision_{name}_windows_train"] == ids.size
+        alone = _metrics(cfg, variables, dd, normalizer, jnp.asarray(np.resize(ids, n)))
+        np.testing.assert_allclose(logged[f"val/touch_effect_decision_{name}_train"],
+                                   float(alone["touch_effect"]), rtol=1e-5)
+        np.testing.assert_allclose(logged[f"val/open_loop_mae_decision_{name}_train"], float(alone["mae"]),
+                                   rtol=1e-5)
+        np.testing.assert_allclose(logged[f"val/hold_action_mae_decision_{name}_train"],
+                                   float(alone["hold_mae"]), rtol=1e-5)
+    assert logged["val/touch_effect_decision_correct_train"] > 0
+    assert "val/hold_action_mae_train" in logged and "val/touch_effect_train" in logged
+
+
+def test_diagnostics_of_a_run_directory(tmp_path, decided):
+    """`python -m rgbs_jax.diagnostics RUN_DIR` on a checkpoint of the decided dataset: the decision
+    counts by split, and every decision window measured (the split's `dd_decision_windows`)."""
+    import json
+    from rgbs_jax import diagnostics as D
+    from rgbs_train_testutil import make_checkpoint
+    cfg, _, dd, _, built = decided
+    run = make_checkpoint(cfg, cfg.data.dataset)
+    out = tmp_path / "diag.json"
+    assert D.main([run, "--windows", "8", "--batch", "8", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    train, held = res["splits"]["train"], res["splits"]["heldout"]
+    assert train["decisions"] == {"correct": 1, "accept": 2, "forced_accept": 0}
+    assert held["decisions"] == {"correct": 2, "accept": 1, "forced_accept": 0}
+    sets = D.dd_decision_windows(dd, D.decision_spec("pick_place"))
+    assert train["decision_correct"]["windows"] == sets["correct"].size
+    assert train["decision_accept"]["windows"] == sets["accept"].size
+    assert train["all"]["windows"] == 8 and res["before"] == dd.n_action_steps
+    for r in (train["decision_correct"], held["decision_correct"]):
+        assert r["touch_effect"] > 0 and r["mae"] > 0 and r["hold_mae"] >= 0
