@@ -94,10 +94,14 @@ CURVE_PANELS = (
         ("val/open_loop_mae_train", "policy, training windows", (40, 80, 200)),
         ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
         ("val/mean_action_mae_train", "mean action, training", (120, 120, 120)),
-        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180))], False),
+        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180)),
+        ("val/hold_action_mae_train", "hold the last action, training", (90, 160, 90)),
+        ("val/hold_action_mae_heldout", "hold the last action, held-out", (150, 200, 150))], False),
     ("touch effect on actions (mean |a - a without touch|, windows with contact)", [
         ("val/touch_effect_train", "training windows", (40, 80, 200)),
-        ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30))], False),
+        ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30)),
+        ("val/touch_effect_decision_correct_train", "before a correction (training)", (200, 60, 60)),
+        ("val/touch_effect_decision_accept_train", "before an accept (training)", (140, 60, 160))], False),
     ("visual encoder output units alive (positive for some window's image)", [
         ("val/encoder_alive_units_train", "training windows", (40, 80, 200)),
         ("val/encoder_alive_units_heldout", "held-out episodes", (220, 120, 30)),
