@@ -220,6 +220,31 @@ def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None) -> di
     return {k: decision_windows(*tables, dec[k], before, contact) for k in ("correct", "accept")}
 
 
+def decision_gap(actions: np.ndarray, episode_start: np.ndarray, episode_end: np.ndarray,
+                 correct: np.ndarray, accept: np.ndarray, n_obs_steps: int, horizon: int,
+                 before: int) -> float:
+    """The scale of what touch decides: mean |C - A| over the window positions and action
+    dimensions, where C (A) is the demonstrations' action window (`loader.gather_windows`' frames,
+    normalized `actions` (N, D)) averaged over the correct (accept) decision frames, for each
+    current frame 0 .. before - 1 steps before the decision (then averaged over those). A policy
+    that told the two apart from touch alone would change its actions by about this much when
+    touch is removed; nan if either set is empty."""
+    correct, accept = np.asarray(correct, np.int64), np.asarray(accept, np.int64)
+    if correct.size == 0 or accept.size == 0:
+        return float("nan")
+    starts, ends = np.asarray(episode_start, np.int64), np.asarray(episode_end, np.int64)
+    actions = np.asarray(actions, np.float64)
+
+    def mean_windows(frames):
+        e = np.searchsorted(ends, frames, side="right")  # the episode of each frame
+        k = np.arange(before)[:, None, None]  # current = frame - k
+        pos = frames[None, :, None] - k - (n_obs_steps - 1) + np.arange(horizon)[None, None]
+        idx = np.clip(pos, starts[e][None, :, None], ends[e][None, :, None] - 1)
+        return actions[idx].mean(axis=1)  # (before, horizon, D)
+
+    return float(np.mean(np.abs(mean_windows(correct) - mean_windows(accept))))
+
+
 def decision_batch(dd, spec: DecisionSpec, n: int, seed: int, before: int | None = None):
     """(ids (n,) int32, {"correct": (n,) bool, "accept": (n,) bool}) of up to `n` decision windows
     of `dd` (`dd_decision_windows`), a seeded choice that gives each set half of `n` and the
@@ -292,6 +317,7 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     trainer's open-loop error), "decision_correct", "decision_accept" (every decision window, see
     the module docstring), each a `summarize` dict; plus "decisions" (counts) and the settings."""
     import jax  # pylint: disable=import-outside-toplevel
+    import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
 
     from rgbs_jax import checkpoint as ckpt  # pylint: disable=import-outside-toplevel
     from rgbs_jax import train as T  # pylint: disable=import-outside-toplevel
@@ -319,8 +345,11 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
         ends = np.asarray(d.episode_end)
         dec = dataset_decisions(np.asarray(d.data["action"]), ends, spec)
         ids_all = T.open_loop_window_ids(d, min(windows, d.num_windows), cfg.train.seed + j)
+        norm = np.asarray(normalizer.normalize("action", jnp.asarray(d.data["action"])))
         res = {"episodes": int(ends.size),
                "decisions": {k: int(v.size) for k, v in dec.items()},
+               "decision_gap": decision_gap(norm, np.asarray(d.episode_start), ends, dec["correct"],
+                                            dec["accept"], d.n_obs_steps, d.horizon, before),
                "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch)}
         for k, ids in sets.items():
             res[f"decision_{k}"] = measure(fn, loaded.variables, d, normalizer, ids, mean, rng, batch)
@@ -337,7 +366,9 @@ def format_report(res: dict) -> str:
     for split, r in res["splits"].items():
         d = r["decisions"]
         lines.append(f"{split}: {r['episodes']} episodes, decisions: {d['correct']} correct, "
-                     f"{d['accept']} accept, {d['forced_accept']} forced accept")
+                     f"{d['accept']} accept, {d['forced_accept']} forced accept; the demonstrations' "
+                     f"mean windows before a correction and before an accept differ by "
+                     f"{r['decision_gap']:.4f} (MAE)")
         for k in ("all", "decision_correct", "decision_accept"):
             m = r[k]
             if not m.get("windows"):

@@ -104,6 +104,20 @@ def test_decision_windows_by_hand():
         D.decision_windows(we, ws, starts, ends, n_obs, np.array([6]), 0, contact)
 
 
+def test_decision_gap_by_hand():
+    """Episodes [0, 6) and [6, 12) of 1-D actions; decision frames 3 (correct) and 9 (accept);
+    T_o = 1, horizon 2, before 2: the windows at current frames 3, 2 and 9, 8 read frames (3, 4),
+    (2, 3) and (9, 10), (8, 9), clipped at the episode ends."""
+    a = np.arange(12, dtype=np.float64)[:, None] ** 2
+    gap = D.decision_gap(a, [0, 6], [6, 12], [3], [9], n_obs_steps=1, horizon=2, before=2)
+    expect = np.mean(np.abs(np.array([[9, 16], [4, 9]]) - np.array([[81, 100], [64, 81]])))
+    assert gap == pytest.approx(expect)
+    # at an episode's last frame the window repeats it (not the next episode's first frame)
+    gap = D.decision_gap(a, [0, 6], [6, 12], [5], [11], n_obs_steps=1, horizon=2, before=1)
+    assert gap == pytest.approx(np.mean(np.abs(np.array([25, 25]) - np.array([121, 121]))))
+    assert np.isnan(D.decision_gap(a, [0, 6], [6, 12], [], [9], 1, 2, 2))
+
+
 def test_summarize_and_padded():
     m = {"window_mae": np.array([1.0, 2.0, 3.0, 4.0]), "window_mean_mae": np.array([2.0, 2, 2, 6]),
          "window_hold_mae": np.array([0.5, 0.5, 1.0, 1.0]), "window_effect": np.array([0.1, 0.2, 0.3, 0.4]),
