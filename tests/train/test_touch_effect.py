@@ -166,7 +166,7 @@ def test_hold_baseline_repeats_the_previous_action(decided):
     frame's own action at an episode's start) over the window, by hand from the host arrays; the
     per-window outputs average to the scalars."""
     cfg, normalizer, dd, variables, _ = decided
-    ids = np.asarray(T.open_loop_window_ids(dd, 16, 0))
+    ids = np.asarray(T.open_loop_window_ids(dd, cfg.train.open_loop_windows, 0))  # the decision tests' size
     ids[0] = 0  # the first window: current frame 0 of episode 0 (pad_before = T_o - 1)
     m = _metrics(cfg, variables, dd, normalizer, jnp.asarray(ids))
     actions = np.asarray(dd.data["action"])
@@ -195,7 +195,10 @@ def test_open_loop_on_decision_windows(decided):
     before = dd.n_action_steps
     assert sets["correct"].size and sets["accept"].size
     assert sets["correct"].size <= 1 * before and sets["accept"].size <= 2 * before  # 1 correction, 2 accepts
-    logged = T.OpenLoop(cfg, dd, None, normalizer, T.make_mesh(None))(variables)
+    open_loop = T.OpenLoop(cfg, dd, None, normalizer, T.make_mesh(None))
+    # the same `make_open_loop_error(cfg)` as the other tests' (one program: every call has n windows)
+    open_loop.fn = _COMPILED.setdefault(id(cfg), (cfg, T.make_open_loop_error(cfg)))[1]
+    logged = open_loop(variables)
     n = cfg.train.open_loop_windows
     assert sets["correct"].size + sets["accept"].size <= n
     for name, ids in sets.items():
@@ -211,6 +214,7 @@ def test_open_loop_on_decision_windows(decided):
     assert "val/hold_action_mae_train" in logged and "val/touch_effect_train" in logged
 
 
+@pytest.mark.slow  # compiles the open-loop error once more (~1 min on a loaded 2-core CPU)
 def test_diagnostics_of_a_run_directory(tmp_path, decided):
     """`python -m rgbs_jax.diagnostics RUN_DIR` on a checkpoint of the decided dataset: the decision
     counts by split, and every decision window measured (the split's `dd_decision_windows`)."""
