@@ -315,7 +315,8 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     """The open-loop diagnostics of a trained run (its EMA weights, `step` or the latest) on its
     dataset's training and held-out episodes: per split, "all" (`windows` seeded windows, as the
     trainer's open-loop error), "decision_correct", "decision_accept" (every decision window, see
-    the module docstring), each a `summarize` dict; plus "decisions" (counts) and the settings."""
+    the module docstring), each a `summarize` dict, plus "decisions" (counts) and "decision_gap"
+    (`decision_gap`), the decision entries only for a touch expert's dataset; and the settings."""
     import jax  # pylint: disable=import-outside-toplevel
     import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
 
@@ -328,7 +329,9 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     if not os.path.exists(os.path.join(path, "zarr.json")):
         raise FileNotFoundError(f"dataset {path!r} of run {run_dir} is missing (pass --dataset)")
     ds, normalizer, dd = T.load_data(cfg, path, loaded.normalizer)
-    spec = decision_spec(cfg.task)
+    # a dataset of the perfect-aim expert (or of a task without a touch expert) has no decisions:
+    # only the "all" windows are measured
+    spec = decision_spec(cfg.task) if cfg.task in DECISION_SPECS and "correction" in dd.data else None
     before = dd.n_action_steps if before is None else int(before)
     fn = T.make_open_loop_error(cfg)
     mean = T.mean_action(dd, normalizer)
@@ -341,18 +344,19 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     if heldout is not None:
         splits["heldout"] = heldout
     for j, (name, d) in enumerate(splits.items()):
-        sets = dd_decision_windows(d, spec, before)
         ends = np.asarray(d.episode_end)
-        dec = dataset_decisions(np.asarray(d.data["action"]), ends, spec)
         ids_all = T.open_loop_window_ids(d, min(windows, d.num_windows), cfg.train.seed + j)
-        norm = np.asarray(normalizer.normalize("action", jnp.asarray(d.data["action"])))
         res = {"episodes": int(ends.size),
-               "decisions": {k: int(v.size) for k, v in dec.items()},
-               "decision_gap": decision_gap(norm, np.asarray(d.episode_start), ends, dec["correct"],
-                                            dec["accept"], d.n_obs_steps, d.horizon, before),
                "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch)}
-        for k, ids in sets.items():
-            res[f"decision_{k}"] = measure(fn, loaded.variables, d, normalizer, ids, mean, rng, batch)
+        if spec is not None:
+            sets = dd_decision_windows(d, spec, before)
+            dec = dataset_decisions(np.asarray(d.data["action"]), ends, spec)
+            norm = np.asarray(normalizer.normalize("action", jnp.asarray(d.data["action"])))
+            res["decisions"] = {k: int(v.size) for k, v in dec.items()}
+            res["decision_gap"] = decision_gap(norm, np.asarray(d.episode_start), ends, dec["correct"],
+                                               dec["accept"], d.n_obs_steps, d.horizon, before)
+            for k, ids in sets.items():
+                res[f"decision_{k}"] = measure(fn, loaded.variables, d, normalizer, ids, mean, rng, batch)
         out["splits"][name] = res
     return out
 
@@ -364,12 +368,17 @@ def format_report(res: dict) -> str:
     lines.append(f"{'split':8s} {'windows':24s} {'n':>5s} {'mae':>7s} {'mean':>7s} {'hold':>7s} "
                  f"{'touch_eff':>10s} {'n_contact':>9s}")
     for split, r in res["splits"].items():
-        d = r["decisions"]
-        lines.append(f"{split}: {r['episodes']} episodes, decisions: {d['correct']} correct, "
-                     f"{d['accept']} accept, {d['forced_accept']} forced accept; the demonstrations' "
-                     f"mean windows before a correction and before an accept differ by "
-                     f"{r['decision_gap']:.4f} (MAE)")
+        if "decisions" not in r:
+            lines.append(f"{split}: {r['episodes']} episodes; no touch-expert decisions in its dataset")
+        else:
+            d = r["decisions"]
+            lines.append(f"{split}: {r['episodes']} episodes, decisions: {d['correct']} correct, "
+                         f"{d['accept']} accept, {d['forced_accept']} forced accept; the demonstrations' "
+                         f"mean windows before a correction and before an accept differ by "
+                         f"{r['decision_gap']:.4f} (MAE)")
         for k in ("all", "decision_correct", "decision_accept"):
+            if k not in r:
+                continue
             m = r[k]
             if not m.get("windows"):
                 lines.append(f"{split:8s} {k:24s} {0:5d}")

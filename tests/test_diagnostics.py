@@ -131,6 +131,20 @@ def test_summarize_and_padded():
     assert D.padded(np.array([5]), 4)[1].sum() == 1
 
 
+def test_format_report_with_and_without_decisions():
+    m = {"windows": 4, "mae": 0.1, "mean_mae": 0.5, "hold_mae": 0.2}
+    res = {"run_dir": "/r", "step": 7, "head": "dp", "fusion": "rgbs", "before": 8, "splits": {
+        "train": {"episodes": 3, "decisions": {"correct": 1, "accept": 2, "forced_accept": 0},
+                  "decision_gap": 0.25, "all": {**m, "touch_effect": 0.001, "contact_windows": 3},
+                  "decision_correct": {"windows": 0}, "decision_accept": m},
+        "heldout": {"episodes": 1, "all": m}}}
+    text = D.format_report(res)
+    assert "1 correct, 2 accept, 0 forced accept" in text and "differ by 0.2500" in text
+    assert "train    all                          4  0.1000  0.5000  0.2000    0.00100         3" in text
+    assert "heldout: 1 episodes; no touch-expert decisions" in text
+    assert "heldout  decision" not in text
+
+
 def test_unknown_task_is_refused():
     with pytest.raises(ValueError, match="task 'cube_push' has no touch expert"):
         D.decision_spec("cube_push")
