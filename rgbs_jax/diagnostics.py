@@ -205,6 +205,14 @@ def decision_windows(window_episode: np.ndarray, window_start: np.ndarray, episo
     return np.flatnonzero(near & touched).astype(np.int32)
 
 
+def _host(x) -> np.ndarray:
+    """A (replicated) device array on the host: its local copy when other processes hold the
+    rest of a multi-process mesh (`train.replicate`)."""
+    if not getattr(x, "is_fully_addressable", True):
+        x = x.addressable_data(0)
+    return np.asarray(x)
+
+
 def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None) -> dict:
     """{"correct", "accept"} decision window ids of a `loader.DeviceDataset` holding the touch
     expert's "correction" array (checked against it), `before` defaulting to dd.n_action_steps."""
@@ -212,11 +220,11 @@ def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None) -> di
         raise ValueError("the dataset has no per-frame 'correction' array: it was not collected by "
                          "a touch-correcting expert")
     before = dd.n_action_steps if before is None else before
-    ends = np.asarray(dd.episode_end)
-    dec = dataset_decisions(np.asarray(dd.data["action"]), ends, spec, np.asarray(dd.data["correction"]))
-    contact = np.asarray(dd.data["contact_mask"]).reshape(ends[-1], -1).any(axis=1)
-    tables = (np.asarray(dd.window_episode), np.asarray(dd.window_start), np.asarray(dd.episode_start),
-              ends, dd.n_obs_steps)
+    ends = _host(dd.episode_end)
+    dec = dataset_decisions(_host(dd.data["action"]), ends, spec, _host(dd.data["correction"]))
+    contact = _host(dd.data["contact_mask"]).reshape(ends[-1], -1).any(axis=1)
+    tables = (_host(dd.window_episode), _host(dd.window_start), _host(dd.episode_start), ends,
+              dd.n_obs_steps)
     return {k: decision_windows(*tables, dec[k], before, contact) for k in ("correct", "accept")}
 
 
