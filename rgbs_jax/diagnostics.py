@@ -147,8 +147,9 @@ def check_against_correction(decisions: dict, correction: np.ndarray, episode: i
     offsets = np.flatnonzero(np.diff(c) == -1) + 1
     accepts = np.concatenate([decisions["accept"], decisions["forced_accept"]])
     problems = []
-    if np.any(c[decisions["correct"]] != 1):
-        problems.append(f"correction is 0 at correct decisions {decisions['correct'][c[decisions['correct']] != 1].tolist()}")
+    zero = decisions["correct"][c[decisions["correct"]] != 1]
+    if zero.size:
+        problems.append(f"correction is 0 at correct decisions {zero.tolist()}")
     if np.any(c[accepts] != 0):
         problems.append(f"correction is 1 at accepts {accepts[c[accepts] != 0].tolist()}")
     if not np.isin(onsets, decisions["correct"]).all():
@@ -391,7 +392,8 @@ def format_report(res: dict) -> str:
             if not m.get("windows"):
                 lines.append(f"{split:8s} {k:24s} {0:5d}")
                 continue
-            eff = f"{m['touch_effect']:10.5f} {m['contact_windows']:9d}" if "touch_effect" in m else f"{'-':>10s} {'-':>9s}"
+            eff = (f"{m['touch_effect']:10.5f} {m['contact_windows']:9d}" if "touch_effect" in m
+                   else f"{'-':>10s} {'-':>9s}")
             lines.append(f"{split:8s} {k:24s} {m['windows']:5d} {m['mae']:7.4f} {m['mean_mae']:7.4f} "
                          f"{m['hold_mae']:7.4f} {eff}")
     return "\n".join(lines)

@@ -68,7 +68,7 @@ def test_correction_flags_that_disagree_are_refused():
 
 
 def test_dataset_decisions_are_global_frames():
-    (a0, c0, k0, acc0, _), (a1, c1, k1, acc1, _) = episode(corrections=1), episode(corrections=0)
+    (a0, c0, k0, acc0, _), (a1, c1, _, acc1, _) = episode(corrections=1), episode(corrections=0)
     ends = np.array([len(a0), len(a0) + len(a1)])
     dec = D.dataset_decisions(np.concatenate([a0, a1]), ends, SPEC, np.concatenate([c0, c1]))
     assert dec["correct"].tolist() == k0
