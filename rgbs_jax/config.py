@@ -671,6 +671,10 @@ CPU_PRESET = {
     # corrections: collection trims each episode after its end, so 450 only bounds simulation).
     # Evaluation is cut at 300 here (the task's 400 elsewhere) for the CPU job's time.
     "task:pick_place": {"data": {"collect_steps": 450}, "eval": {"steps": 300}},
+    # rotate_cross's touch expert: one approach and sweep takes ~135 steps, each re-sweep ~110 and
+    # each landing correction ~40 more (up to 3 corrections: ~500 at most); evaluation cut at 350
+    # here for the CPU job's time (450, the paper's mean demonstration, in the GPU preset).
+    "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 350}},
 }
 
 # The GPU preset: one GPU run of at most 9 minutes, MuJoCo Warp's first kernel compilation
@@ -701,6 +705,8 @@ GPU_PRESET = {
     "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8},
                "optim": {"lr": 3e-4}},
     "task:pick_place": {"data": {"collect_steps": 450}},  # the touch expert's corrections
+    # the touch expert's re-sweeps (CPU_PRESET); 450 steps of evaluation (the paper's ~440 frames)
+    "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 450}},
 }
 
 

@@ -26,6 +26,8 @@ SCRIPTS: dict[str, Script] = {
 TOUCH_SCRIPTS = {
     "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(
         noise_share=noise_share, blind=blind_at),
+    "rotate_cross": lambda noise_share, blind_at: rotate_cross.make_touch_script(
+        noise_share=noise_share, blind=blind_at),
 }
 assert set(TOUCH_SCRIPTS) == set(TOUCH_EXPERT_TASKS), "kinds.TOUCH_EXPERT_TASKS is out of date"
 

@@ -93,6 +93,8 @@ class ExpertState:
       corrections: () int32 touch corrections taken (see `Script.correct`).
       correcting: () bool the expert is in a touch correction: from the step it decided one until
         the re-grasp is accepted (or corrections run out).
+      memory: (Script.memory_size,) what the script's `remember` rule keeps from touch (e.g. the
+        palm's yaw at the last finger contact); empty for scripts without one.
     """
 
     plan: Plan
@@ -109,6 +111,7 @@ class ExpertState:
     finished: jax.Array
     corrections: jax.Array
     correcting: jax.Array
+    memory: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,6 +144,14 @@ class Script:
       absolute: optional (P,) bool, waypoints that stay fixed in the world when a correction moves
         the pivot (e.g. the bin).
       reopen_rise: palm rise [m] while reopening.
+      memory_size: length of `ExpertState.memory`.
+      remember: optional (expert, expert_state, q (22,), tactile (44,)) -> (memory_size,) new
+        memory, called every step before `correct` (joint angles and readings only).
+      retry_test: optional (expert, expert_state, q (22,), tactile (44,)) -> (retry () bool,
+        offset () rad, pivot (3,)): decides at the end of `retry_phase`, from what the policy also gets,
+        whether to retry, from which yaw and about which pivot, instead of the task's success test on the true state
+        and `retry_offset`. Such a retry counts as a touch correction (`corrections`,
+        `correcting` until `accept_phase` next ends) and needs corrections left.
     """
 
     build_plan: Callable
@@ -159,6 +170,9 @@ class Script:
     max_corrections: int = 0
     absolute: tuple[bool, ...] | None = None
     reopen_rise: float = 0.02
+    memory_size: int = 0
+    remember: Callable | None = None
+    retry_test: Callable | None = None
 
 
 def jitter_durations(rng, dur, low=0.85, high=1.2) -> jax.Array:
@@ -211,7 +225,8 @@ class ScriptedExpert:
             from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
             offset=jnp.zeros((), jnp.float32), q_cmd=q_cmd, bias=jnp.zeros(3, jnp.float32),
             retries=zero, finished=jnp.zeros((), bool), corrections=zero,
-            correcting=jnp.zeros((), bool))
+            correcting=jnp.zeros((), bool),
+            memory=jnp.zeros((self.script.memory_size,), jnp.float32))
 
     def interpolated(self, es: ExpertState):
         """(rel (3,), arc (), twist (), hand (16,)) of the current step, before the pivot frame."""
@@ -234,7 +249,8 @@ class ScriptedExpert:
     @property
     def reads_touch(self) -> bool:
         """Whether this expert's actions depend on the tactile readings."""
-        return self.script.correct is not None
+        sc = self.script
+        return sc.correct is not None or sc.remember is not None or sc.retry_test is not None
 
     def act(self, es: ExpertState, env_state) -> tuple[ExpertState, jax.Array]:
         """One control step: (new expert state, (22,) joint targets [rad]). A touch-correcting
@@ -246,11 +262,17 @@ class ScriptedExpert:
 
         A touch-correcting script needs `tactile`; its correction reads only qpos[:22] (the joint
         angles) and `tactile`."""
-        if self.script.correct is not None:
+        sc = self.script
+        if self.reads_touch:
             if tactile is None:
                 raise ValueError("this expert corrects from touch: act_from needs the (44,) tactile "
                                  "readings, got tactile=None")
-            es = self._maybe_correct(es, qpos[:rc.NUM_JOINTS], tactile)
+            q = jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32)
+            tactile = jnp.asarray(tactile, jnp.float32)
+            if sc.remember is not None:
+                es = es.replace(memory=sc.remember(self, es, q, tactile).astype(jnp.float32))
+            if sc.correct is not None:
+                es = self._maybe_correct(es, q, tactile)
         if self.script.track is not None:
             es = es.replace(plan=es.plan.replace(pivot=self.script.track(self, es, qpos)))
         pos, rot, hand = self.targets(es)
@@ -263,7 +285,7 @@ class ScriptedExpert:
         q = solve_ik(self.chain, es.q_cmd, pos + bias, rot, iters=self.ik_iters,
                      joint_low=self.joint_low, joint_high=self.joint_high)
         action = jnp.concatenate([q[:rc.NUM_ARM_JOINTS], hand])
-        return self._advance(es, qpos).replace(q_cmd=action, bias=bias), action
+        return self._advance(es, qpos, tactile).replace(q_cmd=action, bias=bias), action
 
     def _maybe_correct(self, es: ExpertState, q, tactile) -> ExpertState:
         """Applies the script's touch-correction rule: on a decision, jump to `reopen_phase` with the
@@ -289,7 +311,7 @@ class ScriptedExpert:
             from_hand=hand, corrections=es.corrections + 1, correcting=jnp.ones((), bool))
         return jax.tree_util.tree_map(lambda a, b: jnp.where(decide, a, b), corrected, es)
 
-    def _advance(self, es: ExpertState, qpos) -> ExpertState:
+    def _advance(self, es: ExpertState, qpos, tactile=None) -> ExpertState:
         sc, p, k = self.script, es.plan, es.phase
         last = self.num_phases - 1
         ends = es.timer + 1 >= p.dur[k]
@@ -297,22 +319,35 @@ class ScriptedExpert:
         succ = k + 1 if sc.next_phase is None else jnp.asarray(sc.next_phase, jnp.int32)[k]
         if sc.correct is not None:
             succ = jnp.where(k == sc.reopen_phase + 1, sc.correct_to, succ)
-        retry = (moving & (k == sc.retry_phase) & (es.retries < sc.max_retries)
-                 & ~self.success_fn(qpos, None))
-        new_offset = es.offset
-        if sc.retry_offset is not None:
-            new_offset = jnp.where(retry, sc.retry_offset(qpos), es.offset)
+        at_retry = moving & (k == sc.retry_phase) & (es.retries < sc.max_retries)
+        new_offset, pivot = es.offset, p.pivot
+        touch_retry = jnp.zeros((), bool)
+        if sc.retry_test is not None:  # decided from touch and the joint angles only
+            failed, offset, new_pivot = sc.retry_test(
+                self, es, jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32), tactile)
+            retry = at_retry & failed & (es.corrections < sc.max_corrections)
+            new_offset = jnp.where(retry, offset, es.offset)
+            pivot = jnp.where(retry, new_pivot.astype(jnp.float32), p.pivot)
+            touch_retry = retry
+        else:
+            retry = at_retry & ~self.success_fn(qpos, None)
+            if sc.retry_offset is not None:
+                new_offset = jnp.where(retry, sc.retry_offset(qpos), es.offset)
         nxt = jnp.where(retry, sc.retry_to, succ)
-        # The next phase starts where this one ended, re-expressed for the new yaw offset.
+        # The next phase starts where this one ended, re-expressed for the new yaw offset (and
+        # pivot: a touch retry may move it).
         from_arc = p.arc[k] + es.offset - new_offset
+        end_rel = p.rel[k] + rot_z(-(p.arc[k] + es.offset)) @ (p.pivot - pivot)
         return es.replace(
+            plan=p.replace(pivot=pivot),
             phase=jnp.where(moving, nxt, k).astype(jnp.int32),
             timer=jnp.where(moving, 0, es.timer + 1).astype(jnp.int32),
-            from_rel=jnp.where(moving, p.rel[k], es.from_rel),
+            from_rel=jnp.where(moving, end_rel, es.from_rel),
             from_arc=jnp.where(moving, from_arc, es.from_arc),
             from_twist=jnp.where(moving, p.twist[k], es.from_twist),
             from_hand=jnp.where(moving, p.hand[k], es.from_hand),
             offset=new_offset.astype(jnp.float32),
             retries=(es.retries + retry).astype(jnp.int32),
             finished=es.finished | (ends & (k == last)),
-            correcting=es.correcting & ~(ends & (k == sc.accept_phase)))
+            corrections=(es.corrections + touch_retry).astype(jnp.int32),
+            correcting=(es.correcting & ~(ends & (k == sc.accept_phase))) | touch_retry)

@@ -25,7 +25,9 @@ def _without_expert(d):
 
 def test_effective_expert_and_dataset_names():
     assert effective_expert("pick_place", "touch") == "touch"
-    assert effective_expert("cube_push", "touch") == "perfect"  # no touch expert yet
+    assert effective_expert("cube_push", "touch") == "perfect"  # no touch expert (see docs)
+    assert effective_expert("rotate_cross", "touch") == "touch"
+    assert effective_expert("rotate_cross", "perfect") == "perfect"
     assert effective_expert("pick_place", "perfect") == "perfect"
     with pytest.raises(ValueError, match="expert must be one of"):
         effective_expert("pick_place", "teleop")
@@ -41,6 +43,14 @@ def test_effective_expert_and_dataset_names():
     assert mujoco.dataset_path.endswith("pick_place_64px_mujoco_touch.zarr")  # backend, then expert
     push = TrainConfig.from_dict({**preset_dict("cpu", task="cube_push"), "physics": "warp"})
     assert push.expert == "perfect" and push.dataset_path.endswith("cube_push_64px.zarr")
+    for preset, eval_steps in (("cpu", 350), ("gpu", 450)):
+        cross = TrainConfig.from_dict({**preset_dict(preset, task="rotate_cross"), "physics": "warp"})
+        assert cross.expert == "touch"
+        assert cross.dataset_path.endswith(f"rotate_cross_{cross.data.image_size}px_touch.zarr")
+        assert cross.data.collect_steps == 550 and cross.eval.steps == eval_steps  # re-sweeps
+    old_cross = TrainConfig.from_dict({**preset_dict("cpu", task="rotate_cross"), "physics": "warp",
+                                       "data": {**preset_dict("cpu")["data"], "expert": "perfect"}})
+    assert old_cross.dataset_path.endswith("rotate_cross_64px.zarr")  # the perfect-aim data's name
     with pytest.raises(ValueError, match="data.expert"):
         TrainConfig.from_dict({**preset_dict("cpu"), "data": {"expert": "oracle"}})
     with pytest.raises(ValueError, match="data.aim_noise_share"):
@@ -57,6 +67,10 @@ def test_a_run_stored_before_the_expert_field_is_the_perfect_experts():
     # a task without a touch expert collects the same data under the new default: no difference
     push = TrainConfig.from_dict(preset_dict("cpu", task="cube_push")).to_dict()
     assert config_diffs(resolve_stored(_without_expert(push)), push) == []
+    # rotate_cross has one now: a run stored before it is the perfect expert's
+    cross = TrainConfig.from_dict(preset_dict("cpu", task="rotate_cross")).to_dict()
+    assert any(d.startswith("data.expert: 'perfect' -> 'touch'")
+               for d in config_diffs(resolve_stored(_without_expert(cross)), cross))
 
 
 def test_correction_is_an_optional_step_array(tmp_path):
@@ -106,6 +120,7 @@ def test_blind_cli_refuses_what_it_cannot_run(capsys):
     for argv, msg in ((["--task", "pick_place", "--blind", "--expert", "perfect"], "drop --expert"),
                       (["--task", "cube_push", "--blind"], "no touch-correcting expert"),
                       (["--task", "pick_place", "--blind"], "add --physics mujoco"),
+                      (["--task", "rotate_cross", "--blind"], "add --physics mujoco"),
                       (["--task", "pick_place", "--noise-share", "2"], "--noise-share")):
         with pytest.raises(SystemExit):
             evaluate.main(argv)
@@ -161,3 +176,100 @@ def test_touch_collection_stores_correction_and_names_its_expert(env_factory, tm
     with pytest.raises(ValueError, match="collected by the 'touch' expert"):
         collect_lib.collect(env, out, 2, seed=0, num_steps=12, require_success=False,
                             progress=False, expert="perfect")
+
+
+def test_rotate_cross_retry_is_decided_from_the_touched_yaw():
+    """rotate_cross's touch expert: after a sweep, the bar's angle is read from the palm's yaw at
+    the last finger contact (the expert's memory, less CONTACT_LAG), never from the hinge; that
+    angle decides a re-sweep and its yaw offset; a sweep that touched nothing searches nearer the
+    bar."""
+    import math
+    import types
+
+    import jax
+    import jax.numpy as jnp
+
+    from rgbs_jax.experts import rotate_cross as rcx
+
+    plan = rcx.build_touch_plan(jax.random.PRNGKey(0), None, jnp.asarray([0.45, 0.0]),
+                                noise_share=0.0)
+    assert float(plan.arc[0]) == 0.0 and plan.rel.shape == (len(rcx.TOUCH_PHASE_NAMES), 3)
+
+    def test(yaw_deg, seen):
+        es = types.SimpleNamespace(plan=plan, offset=jnp.zeros(()),
+                                   memory=jnp.asarray([math.radians(yaw_deg), float(seen)]))
+        retry, offset, pivot = rcx.retry_test(None, es, None, None)
+        return bool(retry), math.degrees(float(offset)), np.asarray(pivot)
+
+    lag = math.degrees(rcx.CONTACT_LAG)
+    threshold = 60.0 + math.degrees(rcx.SUCCESS_MARGIN) + lag  # yaw above which it stops
+    retry, offset, pivot = test(threshold - 5.0, True)
+    assert retry and offset == pytest.approx(threshold - 5.0 - lag, abs=1e-3)
+    np.testing.assert_allclose(pivot, np.asarray(plan.pivot))
+    assert not test(threshold + 5.0, True)[0]
+    retry, offset, pivot = test(80.0, False)  # nothing touched: search, same yaw
+    assert retry and offset == 0.0
+    np.testing.assert_allclose(pivot - np.asarray(plan.pivot), [-rcx.SEARCH_SHIFT, 0.0, 0.0],
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="noise_share"):
+        rcx.make_touch_script(noise_share=-0.1)
+
+
+@pytest.mark.slow
+def test_rotate_cross_remembers_the_yaw_of_touching_sweep_steps():
+    """`remember` keeps the palm's yaw (FK of the joint angles) of sweep steps whose fingers touch
+    and forgets it on the next approach; zero readings leave it unchanged."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs.robot import constants as rc
+    from rgbs_jax.experts import rotate_cross as rcx
+    from rgbs_jax.experts.mujoco_check import host_env
+    from rgbs_jax.experts.script import ScriptedExpert
+
+    expert = ScriptedExpert(host_env("rotate_cross"), rcx.make_touch_script())
+    q = expert.q_home
+    es = expert.init_from(jax.random.PRNGKey(0), jnp.zeros(rc.NUM_JOINTS + 1).at[:22].set(q),
+                          jnp.asarray([0.45, 0.0]))
+    assert es.memory.shape == (2,)
+    remember = jax.jit(lambda e, r: rcx.remember(expert, e, q, r))
+    sweeping = es.replace(phase=jnp.asarray(rcx._SWEEP), memory=jnp.asarray([1.0, 1.0]))
+    zeros = jnp.zeros(rc.NUM_TACTILE_NODES)
+    np.testing.assert_allclose(remember(sweeping, zeros), [1.0, 1.0])
+    np.testing.assert_allclose(remember(sweeping.replace(phase=jnp.asarray(0)), zeros), [0.0, 0.0])
+    touching = zeros.at[rc.TACTILE_NODE_NAMES.index("middle_tip_7")].set(1.0)
+    yaw = float(rcx.palm_yaw(expert, q))
+    assert abs(yaw) < 1e-3  # home: the palm's yaw is 0
+    np.testing.assert_allclose(remember(sweeping, touching), [yaw, 1.0], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_rotate_cross_actions_depend_on_touch_not_on_the_hidden_pose():
+    """rotate_cross: two worlds whose crosses' hubs differ by 1.5 cm in x, the blind touch expert
+    (aimed at the demonstration range's centre): identical actions on every step before the first
+    finger contact, different ones after it (the landing check, the re-sweep test and its angle
+    read touch and the joint angles, never the hinge)."""
+    import jax
+
+    from rgbs_jax.experts.mujoco_check import make_host_expert, run_mujoco_episode
+
+    env, expert = make_host_expert("rotate_cross", "touch", blind=True)
+    key = jax.random.PRNGKey(5)
+    runs = []
+    for init in ((0.45, 0.0), (0.465, 0.0)):
+        ctrl, touched = [], []
+
+        def on_step(t, d, es, readings):
+            ctrl.append(np.array(d.ctrl))
+            touched.append(bool(np.asarray(readings).sum() > 0))
+
+        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 260,
+                                     on_step=on_step)
+        actions = np.asarray(ctrl[1:] + [np.array(d.ctrl)])
+        runs.append((actions, np.asarray(touched), float(d.qpos[22])))
+    (a0, t0, h0), (a1, t1, h1) = runs
+    first = int(min(np.argmax(t0), np.argmax(t1)))
+    assert t0.any() and t1.any() and first > 20
+    np.testing.assert_array_equal(a0[:first], a1[:first])
+    assert np.abs(a0[first:] - a1[first:]).max() > 1e-3
+    assert h0 != h1  # and the crosses end differently
