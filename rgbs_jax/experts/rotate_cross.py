@@ -90,7 +90,12 @@ _T_NEXT = tuple(_LIFT if k == _SWEEP else min(k + 1, len(_TOUCH_PHASES) - 1)
 MAX_CORRECTIONS = 3
 # Aim noise of the noisy share of the demonstrations: the hub uniform +-x, +-y [m] and the hinge
 # angle uniform +- [rad] (issue 33: a few cm / a hinge-angle offset).
-AIM_NOISE = (0.02, 0.02, math.radians(15.0))
+AIM_NOISE = (0.015, 0.015, math.radians(15.0))
+# The palm sits further out along the bar than the perfect-aim expert's (ALONG): with the hub
+# estimate off towards the palm, the finger nearest the hub met the neighbouring bar's face and
+# flicked the cross clockwise (hinge -80 deg), which touch cannot tell from +10 deg (the cross is
+# 4-fold symmetric): 2 of 40 MuJoCo C demonstrations failed so with ALONG and +-2 cm of noise.
+TOUCH_ALONG = 0.058
 # A finger contact whose force-weighted centre (the tip taxels) is this high [m] at the end of the
 # descent is on a bar's top face (0.087 m; the taxels sit ~9 mm above the tip's end). A descent
 # that ends on the bar's top edge, which the fingers push aside as the sweep begins, leaves them at
@@ -101,7 +106,7 @@ LAND_SHIFT = 0.025  # a landing moves the aim this far off the bar (paddle frame
 # The pushed bar trails the palm's yaw by about asin(1 cm / 5 cm): the fingers' row is 2.2 cm from
 # the bar's axis at the start, its face 1.2 cm.
 CONTACT_LAG = math.radians(11.0)
-SUCCESS_MARGIN = math.radians(8.0)  # sweep again unless the bar is read past 60 + this [deg]
+SUCCESS_MARGIN = math.radians(12.0)  # sweep again unless the bar is read past 60 + this [deg]
 SEARCH_SHIFT = 0.02  # no contact in a sweep: retry this much nearer the bar (paddle frame -x) [m]
 
 
@@ -124,7 +129,7 @@ def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, bl
         on = jax.random.uniform(k_on, ()) < noise_share
         est = true + jnp.where(on, off, 0.0)
     pivot = jnp.concatenate([est[:2], jnp.asarray([HUB_Z], jnp.float32)])
-    along = ALONG + jax.random.uniform(k_al, (), minval=-0.005, maxval=0.005)
+    along = TOUCH_ALONG + jax.random.uniform(k_al, (), minval=-0.005, maxval=0.005)
     sweep = TOUCH_SWEEP + jax.random.uniform(k_sw, (), minval=-0.08, maxval=0.08)
     z_low, z_high = PALM_Z - HUB_Z, PALM_Z + LIFT - HUB_Z
     low = jnp.stack([jnp.asarray(BESIDE), along, z_low])
