@@ -151,8 +151,9 @@ class DataConfig:
         episodes and corrects its grasp from the tactile readings and joint angles, standing in
         for a teleoperator's contact-rich corrections (issue 33); "perfect": aims at the true
         pose, never corrects (every dataset before issue 33; a stored run without this field
-        resolves to it). A task without a touch expert yet (cube_push, rotate_cross) collects
-        with "perfect" either way, and its dataset keeps the old name.
+        resolves to it). A task without a touch expert (cube_push: its pusher, the backs of the
+        fingers, carries no tactile node) collects with "perfect" either way, and its dataset
+        keeps the old name.
       aim_noise_share: the touch expert's share of noisy-aim episodes (0: every aim exact).
       erase_prob, erase_fraction: random erasing of the training RGB (`erase_images`; not the
         paper's protocol, so off by default): each camera image of a sample, with probability

@@ -4,9 +4,10 @@
   init_fn(rng, env_state) -> expert_state
   act_fn(expert_state, env_state) -> (expert_state, action (22,))
 to vmap over worlds inside a scan-of-vmap rollout (`rollout.ExpertRunner`). Two kinds
-(`kinds`, `registry`): "perfect" aims at the true pose; "touch" (pick_place; the default for
-collection) aims at a noisy estimate and re-grasps from the tactile readings and joint angles
-(its act_fn reads `env_state.obs["tactile"]`). Modules: `ik` (DLS inverse kinematics of the palm),
+(`kinds`, `registry`): "perfect" aims at the true pose; "touch" (pick_place and rotate_cross; the
+default for collection) aims at a noisy estimate and corrects from the tactile readings and joint
+angles: pick_place re-grasps, rotate_cross re-lands and re-sweeps (its act_fn reads
+`env_state.obs["tactile"]`). Modules: `ik` (DLS inverse kinematics of the palm),
 `script` (the waypoint phase machine shared by all tasks, with touch corrections), `touch` (what
 touch tells the experts), one module per task with its waypoints (`pick_place`, `cube_push`,
 `rotate_cross`), `registry`, `rollout` (batched seeded expert rollouts), `evaluate`

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 EXPERTS = ("touch", "perfect")
-TOUCH_EXPERT_TASKS = ("pick_place", "rotate_cross")  # tasks whose "touch" expert exists (others run "perfect")
+TOUCH_EXPERT_TASKS = ("pick_place", "rotate_cross")  # tasks whose "touch" expert exists (cube_push runs "perfect")
 DEFAULT_NOISE_SHARE = 0.5
 
 

@@ -6,7 +6,7 @@
   of the episodes (`noise_share`), which corrects its grasp from the tactile readings and joint
   angles alone (`Script.correct`): it stands in for a teleoperator's contact-rich corrections. With
   `blind=True` the estimate is fixed at the centre of the demonstration range (the blind ceiling).
-  Tasks without a touch expert yet (`TOUCH_SCRIPTS`) resolve "touch" to "perfect"
+  Tasks without a touch expert (`TOUCH_SCRIPTS`; cube_push) resolve "touch" to "perfect"
   (`effective_expert`), so their datasets and runs are unchanged.
 """
 
