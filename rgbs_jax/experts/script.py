@@ -148,10 +148,11 @@ class Script:
       remember: optional (expert, expert_state, q (22,), tactile (44,)) -> (memory_size,) new
         memory, called every step before `correct` (joint angles and readings only).
       retry_test: optional (expert, expert_state, q (22,), tactile (44,)) -> (retry () bool,
-        offset () rad, pivot (3,)): decides at the end of `retry_phase`, from what the policy also gets,
-        whether to retry, from which yaw and about which pivot, instead of the task's success test on the true state
-        and `retry_offset`. Such a retry counts as a touch correction (`corrections`,
-        `correcting` until `accept_phase` next ends) and needs corrections left.
+        offset () rad, pivot (3,)): decides at the end of `retry_phase`, from what the policy
+        also gets, whether to retry, from which yaw and about which pivot, instead of the task's
+        success test on the true state and `retry_offset`. Such a retry counts as a touch
+        correction (`corrections`, `correcting` until `accept_phase` next ends) and needs
+        corrections left.
     """
 
     build_plan: Callable

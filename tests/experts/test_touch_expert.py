@@ -44,7 +44,8 @@ def test_effective_expert_and_dataset_names():
     push = TrainConfig.from_dict({**preset_dict("cpu", task="cube_push"), "physics": "warp"})
     assert push.expert == "perfect" and push.dataset_path.endswith("cube_push_64px.zarr")
     for preset, eval_steps in (("cpu", 350), ("gpu", 450)):
-        cross = TrainConfig.from_dict({**preset_dict(preset, task="rotate_cross"), "physics": "warp"})
+        cross = TrainConfig.from_dict({**preset_dict(preset, task="rotate_cross"),
+                                       "physics": "warp"})
         assert cross.expert == "touch"
         assert cross.dataset_path.endswith(f"rotate_cross_{cross.data.image_size}px_touch.zarr")
         assert cross.data.collect_steps == 550 and cross.eval.steps == eval_steps  # re-sweeps
