@@ -6,7 +6,7 @@
   of the episodes (`noise_share`), which corrects its grasp from the tactile readings and joint
   angles alone (`Script.correct`): it stands in for a teleoperator's contact-rich corrections. With
   `blind=True` the estimate is fixed at the centre of the demonstration range (the blind ceiling).
-  Tasks without a touch expert yet (`TOUCH_SCRIPTS`) resolve "touch" to "perfect"
+  Tasks without a touch expert (`TOUCH_SCRIPTS`; cube_push) resolve "touch" to "perfect"
   (`effective_expert`), so their datasets and runs are unchanged.
 """
 
@@ -25,6 +25,8 @@ SCRIPTS: dict[str, Script] = {
 # task -> (noise_share, blind_at (x, y) or None) -> the touch-correcting Script
 TOUCH_SCRIPTS = {
     "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(
+        noise_share=noise_share, blind=blind_at),
+    "rotate_cross": lambda noise_share, blind_at: rotate_cross.make_touch_script(
         noise_share=noise_share, blind=blind_at),
 }
 assert set(TOUCH_SCRIPTS) == set(TOUCH_EXPERT_TASKS), "kinds.TOUCH_EXPERT_TASKS is out of date"
