@@ -1,6 +1,8 @@
 """The batched simulated world: pure `reset` / `step` on one world's pytree state.
 
-Rendering runs on MJX's MuJoCo Warp backend (`impl="warp"`); the physics on MuJoCo Warp too
+Rendering runs MuJoCo Warp's ray-cast renderer, through MJX's FFI (`EnvConfig.renderer="mjx"`, the
+GPU's default) or from a host callback over the CPU's cores (`"host"`, the CPU's default,
+`rgbs_jax.sim.crender`; the same kernels and images); the physics on MuJoCo Warp too
 (`EnvConfig.physics="warp"`, the GPU's default) or on MuJoCo C on the host through a callback
 (`"mujoco"`, the CPU's default, `rgbs_jax.sim.cphysics`): the state stays an MJX `Data` either way.
 
@@ -46,6 +48,7 @@ from envs.tasks import OCCLUSION_FRACTION, TaskSpec, get_task
 from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
 from rgbs_jax.saliency.projection import project_points
 from rgbs_jax.sim import cphysics
+from rgbs_jax.sim import crender
 from rgbs_jax.sim import model as model_lib
 
 CONTROL_HZ = rc.CONTROL_HZ
@@ -97,6 +100,11 @@ class EnvConfig:
         (MuJoCo C on the host through a callback, `rgbs_jax.sim.cphysics`; rendering, touch and
         the state stay MJX's). None: "mujoco" on a CPU backend, "warp" on a GPU
         (`cphysics.default_physics`); the config always holds the resolved name.
+      renderer: who runs MuJoCo Warp's ray-cast renderer: "mjx" (MJX's FFI, one kernel launch over
+        all worlds on the device) or "host" (the same kernels on the host's CPU cores from a
+        callback, the worlds split over `render_threads` threads, `rgbs_jax.sim.crender`; the same
+        images). None: "host" on a CPU backend, "mjx" on a GPU; the config holds the resolved name.
+      render_threads: threads of the "host" renderer (None: one per available CPU core).
     """
 
     task: str = "pick_place"
@@ -109,12 +117,18 @@ class EnvConfig:
     episode_steps: int | None = None
     solver_iterations: int | None = None
     physics: str | None = None
+    renderer: str | None = None
+    render_threads: int | None = None
 
     def __post_init__(self):
         get_task(self.task)
         if self.physics is None:
             object.__setattr__(self, "physics", cphysics.default_physics())
         cphysics.check_physics(self.physics, "physics")
+        if self.renderer is None:
+            object.__setattr__(self, "renderer", crender.default_renderer())
+        crender.check_renderer(self.renderer, "renderer")
+        crender.check_render_threads(self.render_threads, "render_threads")
         if isinstance(self.num_worlds, bool) or not isinstance(self.num_worlds, int) or self.num_worlds < 1:
             raise ValueError(f"num_worlds must be a positive int, got {self.num_worlds!r}")
         if (isinstance(self.image_size, bool) or not isinstance(self.image_size, int)
@@ -248,7 +262,15 @@ class Env:
         self.occlusion_mask = jnp.asarray(occlusion_masks(
             self.cameras, self.task.focus_point, height=config.image_size, width=config.image_size))
         self._render_ctx = None
-        if config.render:
+        self.host_renderer = None
+        render_kwargs = dict(cam_res=(config.image_size, config.image_size), render_rgb=True,
+                             render_depth=False, use_textures=True, use_shadows=False,
+                             enabled_geom_groups=[0, 1, 2])
+        if config.render and config.renderer == "host":
+            # MuJoCo Warp's kernels on the host's cores, one render context per thread's worlds
+            self.host_renderer = crender.HostRenderer(self.mj_model, self.worlds_per_shard,
+                                                      threads=config.render_threads, **render_kwargs)
+        elif config.render:
             if self.mesh is not None and any(d.platform != "gpu" for d in self.devices):
                 raise ValueError(
                     f"rendering worlds sharded over non-GPU devices {list(self.devices)} is not "
@@ -258,9 +280,7 @@ class Env:
             self._render_ctx = mjx.create_render_context(
                 self.mj_model, nworld=self.worlds_per_shard,
                 devices=[_warp_device(d) for d in self.devices] if self.mesh is not None else None,
-                cam_res=(config.image_size, config.image_size), render_rgb=True,
-                render_depth=False, use_textures=True, use_shadows=False,
-                enabled_geom_groups=[0, 1, 2])
+                **render_kwargs)
         # MuJoCo C stepping the worlds on the host (physics="mujoco"), built after the solver options
         self.cphysics = cphysics.CPhysics(self.mj_model) if config.physics == "mujoco" else None
         self.tactile = tactile  # set by `make_env` (rgbs_jax.sim.touch.TouchModel) or None
@@ -380,6 +400,8 @@ class Env:
             d = mjx.refit_bvh(self.mjx_model, d, ctx)
             packed, _, d = mjx.render(self.mjx_model, d, ctx)
             rgb = jnp.stack([mjx.get_rgb(ctx, c, packed) for c in range(len(rc.CAMERA_NAMES))])
+        elif self.host_renderer is not None:
+            rgb = self.host_renderer.render(d)
         else:
             s = self.image_size
             rgb = jnp.zeros((len(rc.CAMERA_NAMES), s, s, 3), jnp.float32)
@@ -536,7 +558,7 @@ def make_env(task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tac
       image_size: square image side (pixels).
       tactile: simulate touch (tactile readings and saliency maps); False gives zeros.
       **overrides: other `EnvConfig` fields (render, physics ("warp" | "mujoco"; default: the
-        machine's, see `EnvConfig`), physics_dt, njmax, ...) and
+        machine's, see `EnvConfig`), renderer ("mjx" | "host"; likewise), physics_dt, njmax, ...) and
         `tactile_config` (a `rgbs_jax.tactile.TactileConfig`) / `saliency_config`
         (a `rgbs_jax.saliency.config.SaliencyConfig`).
 
