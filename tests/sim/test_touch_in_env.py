@@ -25,10 +25,15 @@ def middle_tip_and_inits(env):
 
 def with_cube_z(env, s, z):
     """The batched state `s` with world 0's cube (a 5 cm cube: qpos[24] its centre height) at z,
+    its kinematics recomputed by the env's physics backend (MuJoCo C's `mj_forward` on the CPU:
+    MuJoCo Warp's forward, each kernel a serial loop there, was most of this file's time) and
     observed again."""
     qpos = s.data.qpos.at[0, 24].set(z)
-    data = jax.vmap(lambda dd, q: mjx.forward(env.mjx_model, dd.replace(qpos=q)))(s.data, qpos)
-    return jax.jit(jax.vmap(env.observe))(s.replace(data=data))
+
+    def forward(dd, q):
+        dd = dd.replace(qpos=q)
+        return env.cphysics.step(dd, 0)[0] if env.cphysics is not None else mjx.forward(env.mjx_model, dd)
+    return jax.jit(jax.vmap(lambda st, q: env.observe(st.replace(data=forward(st.data, q)))))(s, qpos)
 
 
 def test_fingertip_press_reads_and_draws_at_the_fingertip(pick_env):
