@@ -1,7 +1,8 @@
 """Simulation throughput: physics and physics + render (+ touch) env steps/s, per physics backend.
 
     python -m rgbs_jax.bench.sim [--task pick_place] [--worlds 1 256 1024] [--sizes 96 128 224]
-                                 [--steps 20] [--physics warp mujoco] [--quick] [--out FILE.md|FILE.json]
+                                 [--steps 20] [--physics warp mujoco] [--renderers mjx host]
+                                 [--render-threads N] [--quick] [--out FILE.md|FILE.json]
 
 Rows:
   physics    batched physics only (render and touch off): physics steps/s = worlds x substeps x
@@ -12,6 +13,10 @@ Each row is run with each `--physics` backend (`EnvConfig.physics`: "warp" = MuJ
 MuJoCo C on the host inside the control step, rendering and touch unchanged; default: both on a
 CPU, warp on a GPU); the "x warp" column is a row's env steps/s over the warp row of the same
 shape in the same run.
+Each env row is also run with each `--renderers` renderer (`EnvConfig.renderer`: "mjx" = MuJoCo
+Warp's renderer through MJX's FFI, one serial kernel launch on a CPU; "host" = the same kernels from
+a host callback over `--render-threads` CPU threads, `rgbs_jax.sim.crender`; default: both on a CPU,
+mjx on a GPU); the "x mjx render" column is a row's env steps/s over the same row rendered by mjx.
 The baseline, measured in the same run, is MuJoCo C (`mujoco.mj_step`, one world, one CPU thread)
 on the same model: the ratio column is each row's physics steps/s over it.
 Timings: the median of `--repeats` timed rollouts (`lax.scan` over the vmapped step, compiled
@@ -54,13 +59,14 @@ def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
 
 
 def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *, render: bool,
-                 tactile: bool, physics: str = "warp") -> dict:
+                 tactile: bool, physics: str = "warp", renderer: str = "mjx",
+                 render_threads: int | None = None) -> dict:
     """Times `steps` control steps of `worlds` worlds (a sinusoidal arm motion)."""
     from rgbs_jax.sim.env import make_env, rollout  # pylint: disable=import-outside-toplevel
 
     t_build = time.perf_counter()
     env = make_env(task, num_worlds=worlds, image_size=size, tactile=tactile, render=render,
-                   physics=physics)
+                   physics=physics, renderer=renderer, render_threads=render_threads)
     inits = jnp.asarray(env.task.eval_states[np.arange(worlds) % len(env.task.eval_states)])
     state = env.batch_reset_to(inits)
     home = env.qpos_home[:rc.NUM_JOINTS]
@@ -82,7 +88,9 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
         times.append(time.perf_counter() - t0)
     dt = statistics.median(times)
     substeps = env.config.substeps
-    return {"kind": "env" if render else "physics", "physics": physics, "task": task, "worlds": worlds,
+    threads = env.host_renderer.threads if env.host_renderer is not None else None
+    return {"kind": "env" if render else "physics", "physics": physics,
+            "renderer": (renderer if render else None), "render_threads": threads, "task": task, "worlds": worlds,
             "image_size": size if render else None, "touch": tactile, "steps": steps,
             "seconds": dt, "env_steps_per_s": worlds * steps / dt,
             "physics_steps_per_s": worlds * steps * substeps / dt, "build_compile_s": compile_s}
@@ -91,18 +99,27 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
 def format_table(rows: list[dict], baseline: float, device: str) -> str:
     lines = [f"Device: {device}. Baseline: MuJoCo C, 1 world, 1 CPU thread: "
              f"{baseline:,.0f} physics steps/s.", "",
-             "| rows | physics | task | worlds | image | touch | env steps/s | physics steps/s | x MuJoCo C "
-             "| x warp |",
-             "|---|---|---|---:|---:|---|---:|---:|---:|---:|"]
+             "| rows | physics | renderer | task | worlds | image | touch | env steps/s | physics steps/s "
+             "| x MuJoCo C | x warp | x mjx render |",
+             "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|"]
     shape = ("kind", "task", "worlds", "image_size", "touch", "steps")
-    warp = {tuple(r[k] for k in shape): r for r in rows if r.get("physics", "warp") == "warp"}
+    warp = {tuple(r[k] for k in shape) + (r.get("renderer"),): r for r in rows
+            if r.get("physics", "warp") == "warp"}
+    mjx_render = {tuple(r[k] for k in shape) + (r.get("physics", "warp"),): r for r in rows
+                  if r.get("renderer") == "mjx"}
     for r in rows:
         img = f"{r['image_size']}^2" if r["image_size"] else "-"
-        ref = warp.get(tuple(r[k] for k in shape))
+        ref = warp.get(tuple(r[k] for k in shape) + (r.get("renderer"),))
         ratio = f"{r['env_steps_per_s'] / ref['env_steps_per_s']:.1f}" if ref else "-"
-        lines.append(f"| {r['kind']} | {r.get('physics', 'warp')} | {r['task']} | {r['worlds']} | {img} | "
-                     f"{'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.1f} | "
-                     f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} | {ratio} |")
+        ref = mjx_render.get(tuple(r[k] for k in shape) + (r.get("physics", "warp"),)) if r.get("renderer") else None
+        render_ratio = f"{r['env_steps_per_s'] / ref['env_steps_per_s']:.2f}" if ref else "-"
+        renderer = r.get("renderer") or "-"
+        if r.get("render_threads"):
+            renderer += f" ({r['render_threads']} thr)"
+        lines.append(f"| {r['kind']} | {r.get('physics', 'warp')} | {renderer} | {r['task']} | {r['worlds']} | "
+                     f"{img} | {'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.1f} | "
+                     f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} | {ratio} | "
+                     f"{render_ratio} |")
     return "\n".join(lines)
 
 
@@ -116,6 +133,10 @@ def main(argv=None) -> str:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--physics", nargs="+", choices=("warp", "mujoco"), default=None,
                    help="backends to time (default: warp and mujoco on a CPU, warp on a GPU)")
+    p.add_argument("--renderers", nargs="+", choices=("mjx", "host"), default=None,
+                   help="renderers of the env rows (default: mjx and host on a CPU, mjx on a GPU)")
+    p.add_argument("--render-threads", type=int, default=None,
+                   help="threads of the host renderer (default: one per available CPU core)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (CPU smoke run)")
     p.add_argument("--out", default=None, help="write the table (.md) or the rows (.json)")
     args = p.parse_args(argv)
@@ -137,6 +158,9 @@ def main(argv=None) -> str:
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()})"
     baseline = mujoco_c_steps_per_s(args.task)
     backends = args.physics or (["warp"] if gpu else ["warp", "mujoco"])
+    renderers = args.renderers or (["mjx"] if gpu else ["mjx", "host"])
+    if args.render_threads is not None and args.render_threads < 1:
+        raise SystemExit(f"--render-threads must be positive, got {args.render_threads}")
     rows = []
     for w in worlds:
         for phys in backends:
@@ -146,9 +170,11 @@ def main(argv=None) -> str:
     for size in sizes:
         for w in rworlds:
             for phys in backends:
-                rows.append(time_rollout(args.task, w, size, steps, args.repeats, render=True, tactile=True,
-                                         physics=phys))
-                print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
+                for renderer in renderers:
+                    rows.append(time_rollout(args.task, w, size, steps, args.repeats, render=True, tactile=True,
+                                             physics=phys, renderer=renderer,
+                                             render_threads=args.render_threads))
+                    print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
     table = format_table(rows, baseline, device)
     print(table)
     if args.out:
