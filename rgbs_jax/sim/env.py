@@ -18,8 +18,9 @@ Warp's FFI calls cannot be partitioned by XLA's SPMD partitioner, so the batched
 `jax.shard_map`s over that axis: `env.shard_map`, `env.batch_*`, `rollout`). Inside a shard the
 one-world functions are vmapped over `worlds_per_shard` worlds. The render context holds one
 renderer per GPU (MJX's `create_render_context(devices=...)`); each shard's call uses its GPU's.
-Rendering sharded over host CPU devices is refused: Warp has one CPU device, so the shards would
-share one renderer's buffers (outside JAX) and race; physics and touch shard there as on GPUs.
+MJX's renderer sharded over host CPU devices is refused: Warp has one CPU device, so the shards
+would share one renderer's buffers (outside JAX) and race; physics and touch shard there as on
+GPUs. The host renderer (`renderer="host"`) serializes its calls, so its shards take turns.
 
 Observations (`state.obs`):
   proprio   (22,)        joint positions (rad) in `envs.robot.constants.JOINT_NAMES` order
