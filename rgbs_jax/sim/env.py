@@ -18,9 +18,9 @@ Warp's FFI calls cannot be partitioned by XLA's SPMD partitioner, so the batched
 `jax.shard_map`s over that axis: `env.shard_map`, `env.batch_*`, `rollout`). Inside a shard the
 one-world functions are vmapped over `worlds_per_shard` worlds. The render context holds one
 renderer per GPU (MJX's `create_render_context(devices=...)`); each shard's call uses its GPU's.
-MJX's renderer sharded over host CPU devices is refused: Warp has one CPU device, so the shards
-would share one renderer's buffers (outside JAX) and race; physics and touch shard there as on
-GPUs. The host renderer (`renderer="host"`) serializes its calls, so its shards take turns.
+Rendering sharded over host CPU devices is refused: Warp has one CPU device, so MJX's shards would
+share one renderer's buffers (outside JAX) and race (the host renderer, `renderer="host"`, already
+spreads one batch over the cores); physics and touch shard there as on GPUs.
 
 Observations (`state.obs`):
   proprio   (22,)        joint positions (rad) in `envs.robot.constants.JOINT_NAMES` order
@@ -267,16 +267,17 @@ class Env:
         render_kwargs = dict(cam_res=(config.image_size, config.image_size), render_rgb=True,
                              render_depth=False, use_textures=True, use_shadows=False,
                              enabled_geom_groups=[0, 1, 2])
+        if config.render and self.mesh is not None and any(d.platform != "gpu" for d in self.devices):
+            raise ValueError(
+                f"rendering worlds sharded over non-GPU devices {list(self.devices)} is not "
+                "supported: Warp has one CPU device, so the shards would share (and race on) one "
+                "renderer's buffers; pass render=False or shard over GPUs (on one CPU device the "
+                "host renderer spreads the worlds over the cores)")
         if config.render and config.renderer == "host":
             # MuJoCo Warp's kernels on the host's cores, one render context per thread's worlds
             self.host_renderer = crender.HostRenderer(self.mj_model, self.worlds_per_shard,
                                                       threads=config.render_threads, **render_kwargs)
         elif config.render:
-            if self.mesh is not None and any(d.platform != "gpu" for d in self.devices):
-                raise ValueError(
-                    f"rendering worlds sharded over non-GPU devices {list(self.devices)} is not "
-                    "supported: Warp has one CPU device, so the shards would share (and race on) one "
-                    "renderer's buffers; pass render=False or shard over GPUs")
             # One context holding a renderer per shard's GPU; each shard's FFI call picks its own.
             self._render_ctx = mjx.create_render_context(
                 self.mj_model, nworld=self.worlds_per_shard,
