@@ -620,7 +620,7 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     "paper": Table 6 / App. E (224 px, paper sizes, 120K steps, batch 64, all evaluation states).
     "gpu": one GPU run meant to fit 9 minutes, collection, compilation, training and evaluation
     included (`GPU_PRESET`; deviations from Table 6 are listed there).
-    "cpu": the default job without a GPU (`CPU_PRESET`; 28 minutes measured on 2 CPU cores).
+    "cpu": the default job without a GPU (`CPU_PRESET`; its cost is noted there).
     Every preset records the machine's simulation backend (`default_physics`) as `physics`.
     """
     _choice("preset", preset, PRESETS)
@@ -638,17 +638,23 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 
 # The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet) with, for DP, a
 # U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
-# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16, evaluation on 8 states
-# inside the demonstration range: collection + training + evaluation took 28 minutes on the
-# 2-core development CPU (bench/RESULTS.md). (With U-Net (32, 64, 128) and horizon 8 / execute 4 the same data gave 0 / 8: the
-# policy stalled above the cube.)
+# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16. (With U-Net (32, 64, 128)
+# and horizon 8 / execute 4 the same data gave 0 / 8: the policy stalled above the cube.)
+# Evaluation on all 49 states inside the demonstration range, normal and occluded (pick_place:
+# 300 steps, 29,400 env steps; a 95 % interval of about +-14 points at 50 %, against +-30 for the
+# 8 states before session 21). Its cost on the 2-core CPU with MuJoCo C physics: a DP policy's
+# closed-loop evaluation ran at 99 env-steps/s with MJX's renderer (session 20, 48 worlds), i.e.
+# about 5 minutes for the 49 states, about what the 8 states cost on MuJoCo Warp (3,200 env steps
+# at 10.9 env-steps/s, 4:55); the host renderer (`EnvConfig.renderer`, session 21) spends a
+# quarter less CPU per env step. The whole job took 19:41 with MuJoCo Warp and 8 states
+# (bench/RESULTS.md, session 14); not re-timed since.
 CPU_PRESET = {
     "all": {"policy": {"size": "tiny"},
             "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
             "optim": {"warmup_steps": 100, "ema_decay": 0.999},
             "train": {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2,
                       "open_loop_every": 250, "clip_pretrain_steps": 500},
-            "eval": {"episodes": 8, "states": "demo_range", "steps": 200, "videos": 1,
+            "eval": {"episodes": 49, "states": "demo_range", "steps": 200, "videos": 1,
                      "video_every": 3}},
     "dp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
                       "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
