@@ -107,10 +107,11 @@ class HostRenderer:
         return d, rc
 
     def _warm_up(self):
-        # Warp compiles / loads its kernel modules at the first launch: do it once, on this thread.
-        d, rc = self._chunks[0]
-        mjw.refit_bvh(self._model, d, rc)
-        mjw.render(self._model, d, rc)
+        # Warp builds each context's specialised render kernel and loads its modules at the first
+        # launch: do it here, one context after the other, not in the render threads at once.
+        for d, rc in self._chunks:
+            mjw.refit_bvh(self._model, d, rc)
+            mjw.render(self._model, d, rc)
 
     # ------------------------------------------------------------------ host side
     def _render_chunk(self, chunk: int, poses: dict, lo: int, hi: int) -> np.ndarray:
