@@ -97,7 +97,7 @@ class HostRenderer:
 
     @staticmethod
     def _make_chunk(mj_model, n, context_kwargs):
-        rc = mjw.create_render_context(mjm=mj_model, nworld=n, **context_kwargs)
+        rc = mjw.create_render_context(mjm=mj_model, nworld=n, **context_kwargs)  # on the scoped CPU
         d = types.SimpleNamespace(nworld=n, flexvert_xpos=wp.zeros((n, mj_model.nflexvert), dtype=wp.vec3))
         d0 = mujoco.MjData(mj_model)
         mujoco.mj_forward(mj_model, d0)
@@ -109,9 +109,10 @@ class HostRenderer:
     def _warm_up(self):
         # Warp builds each context's specialised render kernel and loads its modules at the first
         # launch: do it here, one context after the other, not in the render threads at once.
-        for d, rc in self._chunks:
-            mjw.refit_bvh(self._model, d, rc)
-            mjw.render(self._model, d, rc)
+        with wp.ScopedDevice("cpu"):
+            for d, rc in self._chunks:
+                mjw.refit_bvh(self._model, d, rc)
+                mjw.render(self._model, d, rc)
 
     # ------------------------------------------------------------------ host side
     def _render_chunk(self, chunk: int, poses: dict, lo: int, hi: int) -> np.ndarray:
@@ -121,8 +122,9 @@ class HostRenderer:
             arr = getattr(d, name).numpy()  # a view of the Warp CPU buffer
             arr[:k] = poses[name][lo:hi].reshape((k,) + arr.shape[1:])
         d.nworld = k  # the kernels launch over the first k worlds
-        mjw.refit_bvh(self._model, d, rc)
-        mjw.render(self._model, d, rc)
+        with wp.ScopedDevice("cpu"):  # also on a machine whose default Warp device is a GPU
+            mjw.refit_bvh(self._model, d, rc)
+            mjw.render(self._model, d, rc)
         return rc.rgb_data.numpy()[:k]
 
     def host_render(self, *arrays) -> np.ndarray:
@@ -138,7 +140,7 @@ class HostRenderer:
         counts = [len(c) for c in np.array_split(np.arange(n), self.threads)]
         bounds = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         jobs = [(c, int(bounds[c]), int(bounds[c + 1])) for c in range(self.threads) if counts[c]]
-        with self._lock, wp.ScopedDevice("cpu"):
+        with self._lock:
             if self._pool is None or len(jobs) == 1:
                 parts = [self._render_chunk(c, poses, lo, hi) for c, lo, hi in jobs]
             else:
