@@ -642,12 +642,12 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 # and horizon 8 / execute 4 the same data gave 0 / 8: the policy stalled above the cube.)
 # Evaluation on all 49 states inside the demonstration range, normal and occluded (pick_place:
 # 300 steps, 29,400 env steps; a 95 % interval of about +-14 points at 50 %, against +-30 for the
-# 8 states before session 21). Its cost on the 2-core CPU with MuJoCo C physics: a DP policy's
-# closed-loop evaluation ran at 99 env-steps/s with MJX's renderer (session 20, 48 worlds), i.e.
-# about 5 minutes for the 49 states, about what the 8 states cost on MuJoCo Warp (3,200 env steps
-# at 10.9 env-steps/s, 4:55); the host renderer (`EnvConfig.renderer`, session 21) spends a
-# quarter less CPU per env step. The whole job took 19:41 with MuJoCo Warp and 8 states
-# (bench/RESULTS.md, session 14); not re-timed since.
+# 8 states before session 21). Its cost on the 2-core CPU with MuJoCo C physics and the host
+# renderer: 8.6 CPU-ms per env step for a DP policy in closed loop (session 21, 242 worlds), so
+# about 4.5 CPU-minutes for the 49 states (at most that in wall time on the idle machine; session
+# 20's unniced rate, 99 env-steps/s with MJX's renderer, gives 5 minutes), about what the 8 states
+# cost on MuJoCo Warp (3,200 env steps at 10.9 env-steps/s, 4:55). The whole job took 19:41 with
+# MuJoCo Warp and 8 states (bench/RESULTS.md, session 14); not re-timed since.
 CPU_PRESET = {
     "all": {"policy": {"size": "tiny"},
             "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
