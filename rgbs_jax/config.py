@@ -90,6 +90,7 @@ CONDITION_LABELS = {"normal": "Normal", "occluded": "Occluded", "occluded_after_
                     "occluded_no_touch": "Occluded, no touch"}
 CONDITION_COLORS = {"normal": (70, 110, 200), "occluded": (200, 90, 70), "occluded_after_touch": (225, 160, 40),
                     "occluded_no_touch": (140, 80, 170)}
+SALIENCY_SOURCES = ("contacts", "nodes")  # DataConfig.saliency_source: dense contacts or the 44 FK-placed nodes
 EVAL_STATES = EVAL_STATE_SETS  # envs/tasks/base.py's names of the evaluation-state sets
 CONFIG_FORMAT = "rgbs_jax.train_config"
 
@@ -159,6 +160,13 @@ class DataConfig:
         erase_prob, gets a black square of erase_fraction x its side at a uniform position (the
         sample's T_o frames alike); the saliency stays. erase_fraction defaults to the
         evaluation's occlusion size (`envs.tasks.OCCLUSION_FRACTION`, 0.36).
+      saliency_source: which contacts the training saliency is rendered from. "contacts"
+        (default): the simulator's dense contacts stored with the dataset. "nodes": the 44 tactile
+        nodes placed by forward kinematics from the stored joint angles, their readings as
+        magnitudes (`rgbs_jax.data.lerobot.with_node_contacts`, applied by `train.load_data`):
+        what the exported artifact and the robot runtime render (`observation.node_saliency`), and
+        all a real (LeRobot) dataset has. A dataset imported with `--saliency nodes` already holds
+        the nodes as its contacts, so either choice trains on node saliency there.
     """
 
     dataset: str | None = None
@@ -177,6 +185,7 @@ class DataConfig:
     collect_worlds: int = 16
     erase_prob: float = 0.0
     erase_fraction: float = OCCLUSION_FRACTION
+    saliency_source: str = "contacts"
 
     def __post_init__(self):
         if self.dataset is not None and not isinstance(self.dataset, str):
@@ -204,6 +213,7 @@ class DataConfig:
         if self.collect_steps is not None:
             _pos_int("data.collect_steps", self.collect_steps)
         _choice("data.expert", self.expert, EXPERTS)
+        _choice("data.saliency_source", self.saliency_source, SALIENCY_SOURCES)
         _pos_float("data.aim_noise_share", self.aim_noise_share, allow_zero=True)
         if self.aim_noise_share > 1:
             raise _err("data.aim_noise_share", self.aim_noise_share, "a probability in [0, 1]")

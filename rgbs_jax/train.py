@@ -589,12 +589,18 @@ def ensure_dataset(cfg: TrainConfig) -> str:
 def load_data(cfg: TrainConfig, path: str, normalizer=None):
     """(host Dataset, Normalizer, DeviceDataset of the training episodes on the default device).
 
+    With `data.saliency_source = "nodes"` the dataset's dense contacts are replaced by the 44
+    FK-placed tactile nodes (`data.lerobot.with_node_contacts`) before anything else reads it.
+
     The last `data.val_episodes` episodes are held out (`heldout_dataset`); the normalizer (when
     not given) is fitted on the training episodes only.
     """
     from rgbs_jax.data import fit_normalizer, load_dataset
     from rgbs_jax.data.normalizer import DEFAULT_KEYS
     ds = load_dataset(path)
+    if cfg.data.saliency_source == "nodes":  # saliency from the 44 FK-placed tactile nodes
+        from rgbs_jax.data.lerobot import with_node_contacts
+        ds = with_node_contacts(ds)
     h, w = ds.schema.image_size
     if (h, w) != (cfg.data.image_size, cfg.data.image_size):
         raise ValueError(f"dataset {path} has images of {h}x{w} px but config field "

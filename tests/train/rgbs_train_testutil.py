@@ -11,8 +11,11 @@ from rgbs_jax.data.storage import DatasetSchema, DatasetWriter
 NUM_CONTACTS = 12
 
 
-def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 14, seed: int = 0):
-    """A pick_place-schema dataset of smooth random episodes whose contacts project into view."""
+def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 14, seed: int = 0, cameras=None):
+    """A pick_place-schema dataset of smooth random episodes whose contacts project into view.
+
+    cameras: (K (C, 3, 3), R (C, 3, 3), t (C, 3)) of every episode (default: two synthetic
+    cameras looking along +z from 1 m, into which the random contacts project)."""
     schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
                            image_size=(image_size, image_size), num_contacts=NUM_CONTACTS,
                            tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
@@ -38,8 +41,9 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
                 "contact_mag": mag * mask,
                 "contact_mask": mask,
             }
-            meta = {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2),
-                    "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]]), "seed": 100 + e,
+            cams = ((np.stack([K, K]), np.stack([np.eye(3)] * 2), np.array([[0, 0, 1.0], [0.05, 0, 1.0]]))
+                    if cameras is None else tuple(np.asarray(x, np.float64) for x in cameras))
+            meta = {"K": cams[0], "R": cams[1], "t": cams[2], "seed": 100 + e,
                     "init_state": rng.normal(size=(2,)), "task": "pick_place"}
             w.append_episode(steps, meta)
     return path
