@@ -87,21 +87,21 @@ def read_metrics(run_dir: str) -> list[dict]:
         return [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in csv.DictReader(f)]
 
 
-# (panel title, [(metric, label, colour)], log scale)
+# (panel title, [(metric, label, colour[, line style])], log scale); baselines dashed
 CURVE_PANELS = (
     ("training loss", [("train/loss_mean", "loss (mean over the log interval)", (40, 80, 200))], True),
     ("open-loop action error (MAE, normalized)", [
         ("val/open_loop_mae_train", "policy, training windows", (40, 80, 200)),
         ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
-        ("val/mean_action_mae_train", "mean action, training", (120, 120, 120)),
-        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180))], False),
+        ("val/mean_action_mae_train", "mean action, training", (120, 120, 120), "--"),
+        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180), "--")], False),
     ("touch effect on actions (mean |a - a without touch|, windows with contact)", [
         ("val/touch_effect_train", "training windows", (40, 80, 200)),
         ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30))], False),
     ("visual encoder output units alive (positive for some window's image)", [
         ("val/encoder_alive_units_train", "training windows", (40, 80, 200)),
         ("val/encoder_alive_units_heldout", "held-out episodes", (220, 120, 30)),
-        ("val/encoder_units", "all units", (150, 150, 150))], False),
+        ("val/encoder_units", "all units", (150, 150, 150), "--")], False),
     ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
                              ("eval/success_occluded", "occluded", (200, 60, 60)),
                              ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40))], False),
@@ -109,7 +109,7 @@ CURVE_PANELS = (
 
 
 def plot_curves(run_dir: str, out: str | None = None) -> str | None:
-    """Learning curves of a run as a PNG (default `<run>/curves.png`), drawn with PIL: the loss,
+    """Learning curves of a run as a PNG (default `<run>/curves.png`, matplotlib): the loss,
     the open-loop action error beside the mean-action baseline, and closed-loop success when
     the run evaluated during training. Panels without data are left out; returns the path, or
     None when metrics.csv has no rows."""
@@ -117,50 +117,39 @@ def plot_curves(run_dir: str, out: str | None = None) -> str | None:
 
 
 def plot_panels(rows: list[dict], panels, out: str) -> str | None:
-    """Line panels as a PNG drawn with PIL: `rows` are dicts with "step" and metric values,
-    `panels` (title, [(metric, label, RGB colour)], log scale) like `CURVE_PANELS`. Series without
-    data are left out; returns `out`, or None when nothing is left to draw."""
-    from PIL import Image, ImageDraw
-    panels = [(t, [(k, lab, c) for k, lab, c in series if any(k in r for r in rows)], log)
-              for t, series, log in panels]
+    """Line panels, one above the other on a shared step axis, as a PNG (`rgbs_jax.plots`):
+    `rows` are dicts with "step" and metric values, `panels` (title, [(metric, label, RGB
+    colour[, matplotlib line style])], log scale) like `CURVE_PANELS`. A panel whose title
+    starts with "closed-loop" is drawn in % on 0-100. Series without data are left out (as are non-positive values on a log
+    axis); returns `out`, or None when nothing is left to draw."""
+    from rgbs_jax import plots
+    panels = [(t, [s for s in series if any(s[0] in r for r in rows)], log) for t, series, log in panels]
     panels = [p for p in panels if p[1]]
     if not rows or not panels:
         return None
-    W, H, ml, mr, mt, mb = 640, 220, 64, 16, 28, 58
-    img = Image.new("RGB", (W, H * len(panels)), "white")
-    d = ImageDraw.Draw(img)
-    steps = [r["step"] for r in rows]
-    x_max = max(steps) or 1
-    for j, (title, series, log) in enumerate(panels):
-        y0 = j * H
-        vals = [r[k] for k, _, _ in series for r in rows if k in r]
-        lo, hi = (min(vals), max(vals))
+    fig, axes = plots.figure(7.5, 2.3 * len(panels) + 0.3, nrows=len(panels), sharex=True)
+    axes = axes[:, 0]
+    for ax, (title, series, log) in zip(axes, panels):
+        success = title.startswith("closed-loop")
+        for k, lab, colour, *style in series:
+            pts = [(r["step"], r[k]) for r in rows if k in r and math.isfinite(r[k]) and (not log or r[k] > 0)]
+            if not pts:
+                continue
+            x, y = zip(*pts)
+            y = [100 * v for v in y] if success else list(y)
+            ax.plot(x, y, style[0] if style else "-", color=plots.rgb(colour), linewidth=1.6, label=lab,
+                    marker="o" if len(pts) <= 20 else None, markersize=3.5)
         if log:
-            vals_pos = [v for v in vals if v > 0] or [1.0]
-            lo, hi = math.log10(min(vals_pos)), math.log10(max(vals_pos))
-        if title.startswith("closed"):
-            lo, hi = 0.0, 1.0
+            ax.set_yscale("log")
+        if success:
+            plots.percent_axis(ax, "success")
         elif not log:
-            lo = 0.0
-        if hi - lo < 1e-12:
-            hi = lo + 1.0
-        sx = lambda s: ml + (W - ml - mr) * s / x_max  # noqa: E731
-        sy = lambda v: y0 + mt + (H - mt - mb) * (1 - ((math.log10(v) if log else v) - lo) / (hi - lo))  # noqa: E731
-        d.text((ml, y0 + 6), title, fill="black")
-        d.rectangle([ml, y0 + mt, W - mr, y0 + H - mb], outline="black")
-        for f in (0.0, 0.5, 1.0):
-            v = lo + f * (hi - lo)
-            label = f"{10 ** v:.3g}" if log else f"{v:.3g}"
-            y = y0 + mt + (H - mt - mb) * (1 - f)
-            d.text((4, y - 6), label, fill="black")
-        d.text((ml, y0 + H - mb + 4), "0", fill="black")
-        d.text((W - mr - 40, y0 + H - mb + 4), f"step {int(x_max)}", fill="black")
-        for i, (k, lab, colour) in enumerate(series):
-            pts = [(sx(r["step"]), sy(r[k])) for r in rows if k in r and (not log or r[k] > 0)]
-            if len(pts) > 1:
-                d.line(pts, fill=colour, width=2)
-            for x, y in pts[-1:] if len(pts) > 1 else pts:
-                d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
-            d.text((ml + 8 + (i % 2) * 290, y0 + H - mb + 18 + (i // 2) * 14), f"- {lab}", fill=colour)
-    img.save(out)
-    return out
+            ax.set_ylim(bottom=0)
+        ax.set_title(title, fontsize=10, loc="left")
+        ax.grid(color="0.9", linewidth=0.7)
+        ax.legend(fontsize=8, loc="best", frameon=False, ncols=2 if len(series) > 2 else 1)
+    from matplotlib.ticker import MaxNLocator
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[-1].set_xlabel("training step")
+    axes[-1].set_xlim(left=0)
+    return plots.save_png(fig, out)

@@ -534,79 +534,59 @@ def run_origin(run_dir: str, results: dict | None, eval_dir: str = "eval") -> st
     return out
 
 
-def _wrap_text(draw, text: str, width: float) -> list[str]:
-    """`text` broken at spaces into lines no wider than `width` pixels in `draw`'s font (a word
-    wider than that is cut to fit)."""
-    lines, cur = [], ""
-    for word in text.split():
-        trial = f"{cur} {word}" if cur else word
-        if cur and draw.textlength(trial) > width:
-            lines.append(cur)
-            trial = word
-        while draw.textlength(trial) > width and len(trial) > 1:
-            trial = trial[:-1]
-        cur = trial
-    return lines + [cur] if cur else lines
-
-
 def grouped_bars_png(path: str, results: list[CellResult], title: str,
                      conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
-    """Grouped bars (one group per cell, one bar per condition) with interval whiskers (t over
-    seeds, else the bootstrap interval), the paper's number as a black tick; "not run" cells
-    are labelled so."""
-    from PIL import Image, ImageDraw
-    n = len(results)
-    gw, top, bottom, left = 74, 40, 84, 44
-    W, H = left + n * gw + 20, 344
-    img = Image.new("RGB", (W, H), "white")
-    d = ImageDraw.Draw(img)
-    for k, line in enumerate(_wrap_text(d, title, W - left - 10)[:2]):
-        d.text((left, 4 + 12 * k), line, fill="black")
-    y0, y1 = H - bottom, top
+    """Grouped bars (one group per cell, one bar per condition: the mean over seeds) with
+    interval whiskers (the t interval over seeds, else the bootstrap interval), each seed's rate
+    as a dot, the paper's number as a black tick; "not run" cells are labelled so (matplotlib,
+    `rgbs_jax.plots`). Returns the path."""
+    import textwrap
 
-    def y(v):
-        return y0 - (y0 - y1) * v
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
-    d.line([(left, y0), (W - 10, y0)], fill="black")
-    d.line([(left, y1), (left, y0)], fill="black")
-    for pct in (0, 25, 50, 75, 100):
-        d.text((6, y(pct / 100) - 6), f"{pct}%", fill="black")
-        d.line([(left - 3, y(pct / 100)), (W - 10, y(pct / 100))], fill=(225, 225, 225))
-    colors = CONDITION_COLORS
-    bw = (gw - 14) / len(conditions)
+    from rgbs_jax import plots
+    n, k = len(results), max(len(conditions), 1)
+    width = max(6.0, 0.42 * k * n + 2.0)
+    fig, axes = plots.figure(width, 4.4)
+    ax = axes[0, 0]
+    bw = 0.8 / k
+    labels = []
     for i, r in enumerate(results):
-        x0 = left + 8 + i * gw
         for j, c in enumerate(conditions):
+            x = i - 0.4 + bw * (j + 0.5)
             s = r.summary(c)
-            xa = x0 + j * bw
             if s is None:
-                d.text((xa, y0 - 14), "n/r", fill=(120, 120, 120))
+                ax.text(x, 1.5, "not run", rotation=90, ha="center", va="bottom", fontsize=7, color="0.45")
             else:
-                d.rectangle([xa, y(s["mean"]), xa + bw - 3, y0], fill=colors.get(c, (120, 120, 120)))
+                ax.bar(x, 100 * s["mean"], width=bw * 0.92, color=plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120))))
                 iv = s["t"] or s["bootstrap"]
-                xm = xa + (bw - 3) / 2
-                d.line([(xm, y(iv[0])), (xm, y(iv[1]))], fill="black", width=1)
-                for v in iv:
-                    d.line([(xm - 3, y(v)), (xm + 3, y(v))], fill="black")
+                ax.errorbar(x, 100 * s["mean"], yerr=[[100 * (s["mean"] - iv[0])], [100 * (iv[1] - s["mean"])]],
+                            fmt="none", ecolor="black", elinewidth=1.0, capsize=2.5)
+                if len(s["seeds"]) > 1:
+                    ax.plot([x] * len(s["seeds"]), [100 * rate for _, rate, _ in s["seeds"]], "o", markersize=2.5,
+                            color="white", markeredgecolor="black", markeredgewidth=0.6)
             if _paper(r.cell, c) is not None:
-                yp = y(_paper(r.cell, c) / 100)
-                d.line([(xa - 1, yp), (xa + bw - 2, yp)], fill="black", width=3)
-        lines = _wrap_text(d, r.cell.label, gw - 6)[:3]
-        for k, line in enumerate(lines):
-            d.text((x0, y0 + 4 + 11 * k), line, fill="black")
+                ax.plot([x - bw * 0.46, x + bw * 0.46], [_paper(r.cell, c)] * 2, color="black", linewidth=2.5,
+                        solid_capstyle="butt")
+        label = textwrap.fill(r.cell.label, 14)
         if r.cell.table == "table1":
-            sub = _wrap_text(d, f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}", gw - 6)[:2]
-            for k, line in enumerate(sub):
-                d.text((x0, y0 + 4 + 11 * (len(lines) + k)), line, fill=(80, 80, 80))
-    lx = left
-    for c in conditions:
-        d.rectangle([lx, H - 22, lx + 10, H - 12], fill=colors.get(c, (120, 120, 120)))
-        d.text((lx + 14, H - 24), c, fill="black")
-        lx += 30 + 6 * len(c)
-    d.line([(lx, H - 17), (lx + 14, H - 17)], fill="black", width=3)
-    d.text((lx + 18, H - 24), "paper", fill="black")
-    img.save(path)
-    return path
+            label += "\n" + textwrap.fill(f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}", 14)
+        labels.append(label)
+    ax.set_xticks(range(n), labels, fontsize=8)
+    ax.set_xlim(-0.6, n - 0.4)
+    plots.percent_axis(ax)
+    ax.set_title(textwrap.fill(title, int(width * 11)), fontsize=10, loc="left")
+    handles = [Patch(color=plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120))), label=CONDITION_LABELS.get(c, c))
+               for c in conditions]
+    handles += [Line2D([], [], color="black", linewidth=2.5, label="paper"),
+                Line2D([], [], color="black", linewidth=1.0, marker="_", markersize=6,
+                       label="95 % interval (t over seeds; bootstrap if one)"),
+                Line2D([], [], linestyle="none", marker="o", markersize=3.5, color="white", markeredgecolor="black",
+                       label="one seed")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=3 if width < 8 else len(handles), fontsize=7.5,
+               frameon=False)
+    return plots.save_png(fig, path)
 
 
 def write_table(table: str, results: list[CellResult], out_dir: str, preset: str, seeds: Sequence[int],

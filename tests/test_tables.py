@@ -70,7 +70,8 @@ def test_report_from_runs_on_disk(tmp_path, capsys):
     rec = json.loads((out / "cpu" / "table1" / files[0]).read_text())
     assert rec["seed"] == 0 and rec["cell"]["fusion"] == "rgbs" and len(rec["results"]["episodes"]) == 16
     assert rec["config"]["name"] == f"{cfg_rgbs.name}_seed0"
-    assert Image.open(out / "cpu" / "table1.png").size[1] == 344
+    with Image.open(out / "cpu" / "table1.png") as im:  # matplotlib's grouped bars (tests/test_plots.py)
+        assert im.format == "PNG" and im.size[1] == 440
     assert json.loads((out / "cpu" / "table1" / files[2]).read_text())["run_dir"] == str(
         out / "runs" / f"{cfg_rgbs.name}_seed2")
 

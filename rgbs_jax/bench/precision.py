@@ -64,16 +64,20 @@ def compare(curves: dict[tuple[str, int], dict[int, float]], seeds: list[int]) -
 
 
 _COLOURS = [(40, 80, 200), (220, 120, 30), (40, 160, 60), (200, 60, 60), (120, 60, 160), (90, 90, 90)]
+_STYLES = {"float32": "-", "bfloat16": "--"}  # one colour per seed, one line style per dtype
 
 
 def plot(curves, path: str) -> str | None:
-    """The loss curves of every run in one log-scale panel (`metrics.plot_panels`)."""
+    """The loss curves of every run in one log-scale panel (`metrics.plot_panels`): a colour per
+    seed, float32 solid and bfloat16 dashed (so that curves which coincide stay visible)."""
     from rgbs_jax.metrics import plot_panels
-    keys = sorted(curves)
+    keys = sorted(curves, key=lambda k: (k[1], k[0] != "float32", k[0]))
     steps = sorted(set().union(*(curves[k] for k in keys))) if keys else []
     rows = [{"step": s, **{f"{d}_s{e}": curves[(d, e)][s] for d, e in keys if s in curves[(d, e)]}}
             for s in steps]
-    series = [(f"{d}_s{e}", f"{d}, seed {e}", _COLOURS[i % len(_COLOURS)]) for i, (d, e) in enumerate(keys)]
+    seeds = sorted({e for _, e in keys})
+    series = [(f"{d}_s{e}", f"{d}, seed {e}", _COLOURS[seeds.index(e) % len(_COLOURS)], _STYLES.get(d, ":"))
+              for d, e in keys]
     return plot_panels(rows, [("training loss, float32 and bfloat16 mixed precision", series, True)], path)
 
 
