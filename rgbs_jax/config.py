@@ -347,7 +347,8 @@ class EvalConfig:
       conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch",
         "occluded_no_touch"), all run in one compiled rollout (default: normal and occluded, as the paper's Table 1).
       sampler, num_inference_steps: DP sampler at evaluation (None: the head config's).
-      videos: episodes per condition saved as GIF (RGB with the saliency overlaid).
+      videos: episodes per condition saved as mp4 (`<eval>/videos/<condition>_<i>.mp4`: RGB with the
+        saliency overlaid in a colour map, condition, step and success written on the frame).
       video_every: record every k-th frame for the videos.
       seed: sampling noise of the policy.
       solver_iterations: MuJoCo's constraint solver iteration limit in the evaluation env (None:

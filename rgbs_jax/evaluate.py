@@ -43,8 +43,10 @@ counted). The rollout is compiled once ahead of time (`compile_s`), then every b
 Outputs in `<run>/eval/` (`<run>/eval_<conditions>/` for conditions other than the run's own,
 or `--out`): `results.json` (rates per condition and per region,
 compile and run times, per-episode results), `results.md` (a Table-1-style row plus the demo-range
-and outer-ring rates), `success.png` (bar chart) and `videos/<condition>_<i>.gif` (both cameras
-side by side, RGB with the saliency drawn in red). While it runs, `results.partial.json` holds the
+and outer-ring rates), `success.png` (bars with 95 % Wilson whiskers, matplotlib) and
+`videos/<condition>_<i>.mp4` (H.264: both cameras side by side, the saliency overlaid in a colour
+map, a caption with the condition, the step and whether the episode has succeeded so far;
+`video.episode_frames`). While it runs, `results.partial.json` holds the
 episodes finished so far (rewritten atomically after every batch, removed once `results.json` is
 written), so a killed evaluation leaves them on disk.
 
@@ -118,6 +120,9 @@ class EvalResult:
         physics step reached the solver's iteration limit, noted only).
       frames: {condition: (n_videos, F, C, H, W, 3) uint8 rgb, (n_videos, F, C, H, W) uint8
         saliency} of the first episodes of each condition (empty if videos == 0).
+      frame_success: {condition: (n_videos, F) bool}: whether the recorded episode had succeeded
+        by each frame (`EnvState.ever_success`), for the videos' captions.
+      video_every: control steps between two recorded frames (frame f shows step (f + 1) x this).
       first_obs: raw observations at reset of the first batch {"rgb", "saliency", "proprio",
         "tactile"} (W, ...), "occlusion" (W,) each world's `OCCLUDE_*` code, "occluded" (W,)
         whether its first frame is blacked out and "no_touch" (W,) whether its policy input has no
@@ -141,6 +146,8 @@ class EvalResult:
     compile_s: float = 0.0
     run_s: float = 0.0
     states: str = "all"
+    frame_success: dict = dataclasses.field(default_factory=dict)
+    video_every: int = 1
 
 
 def rollout_observation(obs: dict, normalizer, shift=None, no_touch=None) -> dict:
@@ -161,11 +168,33 @@ def rollout_observation(obs: dict, normalizer, shift=None, no_touch=None) -> dic
             "tactile": normalizer.normalize("tactile", tactile)}
 
 
+def node_saliency_maps(env):
+    """obs {"proprio" (W, 22), "tactile" (W, 44)} -> (W, C, H, W) saliency of the 44 tactile nodes
+    placed by forward kinematics (`observation.node_saliency`; readings clipped at 0, as
+    `data.lerobot.node_contacts` stores them for training) in the env's cameras, with the env's
+    saliency config and image size: what a `data.saliency_source = "nodes"` policy is trained on."""
+    from rgbs_jax.kinematics import KinematicChain
+    from rgbs_jax.observation import node_saliency
+    chain = KinematicChain.from_mujoco(env.mj_model)
+    config, cameras, size = env.tactile.saliency_config, env.cameras, env.image_size
+
+    def maps(obs):
+        return node_saliency(chain, obs["proprio"], jnp.maximum(obs["tactile"], 0.0), cameras, config, size)
+
+    return maps
+
+
 def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
                  video_every: int = 1, policies: int = 1, per_episode_shift: bool = False):
     """The rollout (variables, init (W, 2), occluded (W,) bool or `OCCLUDE_*` codes, rng[, shift (W, 2)
     [, no_touch (W,) bool[, noise_id (W,) int32]]]) -> outputs, a `Rollout`: callable (jitted) and
     `.compile(...)`-able ahead of time.
+
+    A run trained with `data.saliency_source = "nodes"` sees, as its saliency, the maps of the 44
+    tactile nodes placed by forward kinematics from the worlds' joint angles, their readings as
+    magnitudes (`observation.node_saliency` with the env's cameras and saliency config: what the
+    exported artifact and the robot runtime render), not the env's dense-contact maps; the
+    recorded frames show those node maps too, first_obs keeps the env's.
 
     `per_episode_shift`: the policy sees world w's saliency maps shifted by shift[w] = (dx, dy)
     pixels (`saliency.shift_saliency`, wrapping; fixed within the episode; Table 4's
@@ -190,8 +219,9 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     "first_obs": raw obs at reset, "first_chunk": (W, n_action_steps, 22) the actions planned at
     step 0 (before the physics of the worlds can diverge: for checks of the policy's input and
     noise), "final_qpos": (W, nq) MuJoCo qpos after the last step,
-    "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8} for the R = len(record_worlds) recorded worlds, one frame
-    after each block of k = `video_every` steps (F = T // k).
+    "rgb": (F, R, C, H, W, 3) uint8, "saliency": (F, R, C, H, W) uint8, "frame_success": (F, R) bool
+    (succeeded by that frame)} for the R = len(record_worlds) recorded worlds, one frame after each
+    block of k = `video_every` steps (F = T // k).
 
     `policies` = K > 1 rolls out K policies of one architecture at once (K seeds of a config):
     `variables` then carry a leading axis of K, and each shard's worlds are K equal consecutive
@@ -241,8 +271,14 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     k = max(1, int(video_every))
     n_blocks, tail = divmod(num_steps, k)
 
+    node_maps = None
+    if cfg.data.saliency_source == "nodes" and getattr(env, "tactile", None) is not None:
+        # a policy trained on node saliency sees node saliency (the exported artifact's rendering)
+        node_maps = node_saliency_maps(env)
+
     def observe(s, shift, no_touch):
-        return rollout_observation(s.obs, normalizer, shift if per_episode_shift else None, no_touch)
+        obs = s.obs if node_maps is None else {**s.obs, "saliency": node_maps(s.obs)}
+        return rollout_observation(obs, normalizer, shift if per_episode_shift else None, no_touch)
 
     def run_shard(variables, init, occluded, rng, shift, no_touch, noise_id):
         s = jax.vmap(env.reset_to)(init, occluded)
@@ -279,28 +315,32 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         def block(carry, b):
             carry, _ = jax.lax.scan(control_step, carry, b * k + jnp.arange(k))
             o = carry[0].obs
+            sal = o["saliency"][rec] if node_maps is None else node_maps({k: o[k][rec] for k in ("proprio", "tactile")})
             frame = (jnp.round(o["rgb"][rec] * 255).astype(jnp.uint8),
-                     jnp.round(o["saliency"][rec] * 255).astype(jnp.uint8))
+                     jnp.round(sal * 255).astype(jnp.uint8), carry[0].ever_success[rec])
             return carry, frame
 
         # num_steps = n_blocks * k + tail: a frame after every block of k steps, then the tail.
         first_chunk = jnp.zeros((init.shape[0], n_exec, pc.action_dim), jnp.float32)
-        carry, (rgb, sal) = jax.lax.scan(block, (s, hist, queue, rng, first_chunk), jnp.arange(n_blocks))
+        carry, (rgb, sal, frame_success) = jax.lax.scan(block, (s, hist, queue, rng, first_chunk), jnp.arange(n_blocks))
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
         return {"success": s.ever_success, "error": s.error, "solver_limited": s.solver_limited,
-                "first_obs": first, "first_chunk": carry[4], "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal}
+                "first_obs": first, "first_chunk": carry[4], "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal,
+                "frame_success": frame_success}
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
     sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w, w, w),
                             out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
-                                       "first_chunk": w, "final_qpos": w, "rgb": frames, "saliency": frames})
+                                       "first_chunk": w, "final_qpos": w, "rgb": frames, "saliency": frames,
+                                       "frame_success": frames})
     pick_arr = jnp.asarray(pick, jnp.int32)
 
     def run(variables, init, occluded, rng, shift, no_touch, noise_id):
         out = sharded(variables, init, occluded, rng, shift, no_touch, noise_id)
-        out["rgb"], out["saliency"] = out["rgb"][:, pick_arr], out["saliency"][:, pick_arr]
+        for key in ("rgb", "saliency", "frame_success"):
+            out[key] = out[key][:, pick_arr]
         return out
 
     jitted = jax.jit(run)
@@ -604,6 +644,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
             print(f"  compiled the rollout ({what} worlds x {steps} steps) in {compile_s:.1f} s")
     results = [[] for _ in range(n_pol)]
     frames = [{} for _ in range(n_pol)]
+    frame_success = [{} for _ in range(n_pol)]
     first_obs = [None] * n_pol
     run_s = 0.0
     for b0 in range(0, len(jobs), per_pol):
@@ -626,6 +667,7 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                     r = record.index(int(ws[j]))
                     rgb_f, sal_f = frames[k].get(c, ([], []))
                     frames[k][c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
+                    frame_success[k][c] = frame_success[k].get(c, []) + [out["frame_success"][:, r]]
             for slot, (c, i) in enumerate(batch):
                 w = int(ws[slot])
                 err = int(out["error"][w])
@@ -655,7 +697,10 @@ def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episode
                                      and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
                      for c in conditions}
         fr = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames[k].items()}
-        out_results.append(EvalResult(success=success, episodes=res, frames=fr, first_obs=first_obs[k],
+        fs = {c: np.stack(v).astype(bool) for c, v in frame_success[k].items()}
+        out_results.append(EvalResult(success=success, episodes=res, frames=fr, frame_success=fs,
+                                      video_every=max(1, int(video_every)),
+                                      first_obs=first_obs[k],
                                       env_steps_per_s=n_batches * worlds * steps / run_s, num_steps=steps,
                                       success_by_region=by_region, compile_s=compile_s, run_s=run_s,
                                       states=states))
@@ -719,40 +764,70 @@ def paired_tests_markdown(tests: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def bar_chart_png(path: str, success: dict, title: str) -> None:
-    """A bar chart of success rate per condition, drawn with PIL."""
-    from PIL import Image, ImageDraw
-    W, H, m = 360, 260, 40
-    img = Image.new("RGB", (W, H), "white")
-    d = ImageDraw.Draw(img)
-    d.text((m, 8), title[:56], fill="black")
-    d.line([(m, H - m), (W - 10, H - m)], fill="black")
-    d.line([(m, 30), (m, H - m)], fill="black")
-    for pct in (0, 50, 100):
-        y = H - m - (H - m - 30) * pct / 100
-        d.text((4, y - 6), f"{pct}%", fill="black")
-        d.line([(m - 3, y), (m, y)], fill="black")
-    colors = CONDITION_COLORS
-    n = len(success)
-    bw = (W - m - 20) / max(n, 1)
-    for j, (c, v) in enumerate(success.items()):
-        x0 = m + 10 + j * bw
-        y = H - m - (H - m - 30) * v
-        d.rectangle([x0, y, x0 + bw * 0.6, H - m], fill=colors.get(c, (120, 120, 120)))
-        d.text((x0, H - m + 6), c, fill="black")
-        d.text((x0, y - 14), f"{100 * v:.1f}", fill="black")
-    img.save(path)
+def bar_chart_png(path: str, success: dict, title: str, episodes: Sequence[dict] | None = None) -> str:
+    """Success rate per condition as bars (matplotlib, `rgbs_jax.plots`), each labelled with its
+    rate and, given the `episodes` (`EvalResult.episodes`), its episode count and whiskers of the
+    95 % Wilson interval (`stats.wilson_interval`). A condition without episodes (rate None) is
+    labelled "not run". Returns the path."""
+    from rgbs_jax import plots, stats
+    conds = list(success)
+    fig, axes = plots.figure(max(3.6, 1.1 * len(conds) + 1.6), 3.4)
+    ax = axes[0, 0]
+    labels = [CONDITION_LABELS.get(c, c) for c in conds]
+    for j, c in enumerate(conds):
+        v = success[c]
+        colour = plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120)))
+        if v is None:
+            ax.text(j, 2, "not run", ha="center", va="bottom", fontsize=8, color="0.4")
+            continue
+        ax.bar(j, 100 * v, width=0.62, color=colour)
+        top = 100 * v
+        if episodes is not None:
+            ran = [e for e in episodes if e["condition"] == c]
+            if ran:
+                lo, hi = stats.wilson_interval(sum(bool(e["success"]) for e in ran), len(ran))
+                ax.errorbar(j, 100 * v, yerr=[[100 * (v - lo)], [100 * (hi - v)]], fmt="none", ecolor="black",
+                            elinewidth=1.1, capsize=5)
+                top = 100 * hi
+                labels[j] += f"\n{len(ran)} episodes"
+        ax.text(j, top + 1.5, f"{100 * v:.1f}", ha="center", va="bottom", fontsize=9)
+    ax.set_xticks(range(len(conds)), labels, fontsize=8.5)
+    ax.set_xlim(-0.6, len(conds) - 0.4)
+    plots.percent_axis(ax)
+    ax.set_ylim(0, 112)
+    whisk = ", whiskers: 95 % Wilson interval" if episodes is not None else ""
+    ax.set_title(f"{title}{whisk}", fontsize=9, loc="left", wrap=True)
+    return plots.save_png(fig, path)
 
 
-def save_gif(path: str, rgb: np.ndarray, saliency: np.ndarray, fps: float = 10.0) -> None:
-    """Animated GIF of (F, C, H, W, 3) uint8 frames, cameras side by side, saliency in red."""
-    from PIL import Image
-    a = saliency.astype(np.float32)[..., None] / 255.0
-    red = np.array([255.0, 0.0, 0.0], np.float32)
-    over = ((1 - a) * rgb.astype(np.float32) + a * red).round().astype(np.uint8)  # (F, C, H, W, 3)
-    tiles = np.concatenate(list(np.moveaxis(over, 1, 0)), axis=2)  # (F, H, C*W, 3)
-    ims = [Image.fromarray(f) for f in tiles]
-    ims[0].save(path, save_all=True, append_images=ims[1:], duration=int(1000 / fps), loop=0)
+def episode_captions(condition: str, num_frames: int, video_every: int, num_steps: int,
+                     frame_success=None) -> list:
+    """The caption of each frame of an evaluation video (`video.episode_frames`): the condition,
+    the control step the frame shows ((f + 1) x video_every) of num_steps, and the success so
+    far: "success" from the frame the task first succeeded, before it "not yet", on the last
+    frame of an episode that never succeeded "failed" (frame_success: (F,) bool, None: unknown)."""
+    label = CONDITION_LABELS.get(condition, condition)
+    caps = []
+    for f in range(num_frames):
+        line = [(f"{label}  |  step {(f + 1) * video_every}/{num_steps}  |  ", "text")]
+        if frame_success is None:
+            pass
+        elif frame_success[f]:
+            line.append(("success", "good"))
+        elif f == num_frames - 1:
+            line.append(("failed", "bad"))
+        else:
+            line.append(("not yet", "dim"))
+        caps.append([line])
+    return caps
+
+
+def save_episode_video(path: str, rgb: np.ndarray, saliency: np.ndarray, captions, fps: float = 10.0) -> str:
+    """An H.264 mp4 (`video.write_mp4`) of (F, C, H, W, 3) uint8 frames: the cameras side by side,
+    the (F, C, H, W) uint8 saliency overlaid in a colour map, `captions` above
+    (`video.episode_frames`). Returns the path."""
+    from rgbs_jax.video import episode_frames, write_mp4
+    return str(write_mp4(path, episode_frames(rgb, saliency, captions), fps=fps))
 
 
 def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extra: dict | None = None) -> dict:
@@ -775,12 +850,15 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
         if tests:
             f.write("\nPaired by state (same initial state and sampling noise; McNemar's exact test on the "
                     "discordant states):\n\n" + paired_tests_markdown(tests) + "\n")
-    bar_chart_png(os.path.join(out_dir, "success.png"), res.success, f"{cfg.name} (step {loaded.step})")
+    bar_chart_png(os.path.join(out_dir, "success.png"), res.success, f"{cfg.name} (step {loaded.step})", res.episodes)
     vdir = os.path.join(out_dir, "videos")
+    every = res.video_every
     for c, (rgb, sal) in res.frames.items():
         os.makedirs(vdir, exist_ok=True)
+        succ = res.frame_success.get(c)
         for i in range(rgb.shape[0]):
-            save_gif(os.path.join(vdir, f"{c}_{i}.gif"), rgb[i], sal[i], fps=20.0 / cfg.eval.video_every)
+            caps = episode_captions(c, rgb.shape[1], every, res.num_steps, None if succ is None else succ[i])
+            save_episode_video(os.path.join(vdir, f"{c}_{i}.mp4"), rgb[i], sal[i], caps, fps=20.0 / every)
     summary["table_md"] = table
     summary["paired_md"] = paired_tests_markdown(tests)
     return summary
@@ -901,7 +979,7 @@ def main(argv=None) -> int:
     p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
                    help="the diffusion U-Net's kernels in int8 with per-output-channel scales (the exported "
                    "artifact's --int8-weights); output in <run>/eval[_<dtype>]_int8")
-    p.add_argument("--videos", type=int, help="episodes per condition saved as GIF")
+    p.add_argument("--videos", type=int, help="episodes per condition saved as mp4 videos")
     p.add_argument("--seed", type=int)
     p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all local GPUs, "
                    "else one device)")

@@ -1,7 +1,9 @@
-"""H.264 mp4 files from uint8 RGB frames (PyAV), and back.
+"""H.264 mp4 files from uint8 RGB frames (PyAV), and back; annotated episode videos.
 
 One place for the video files the project writes: the LeRobot v3 export's camera streams
-(`rgbs_jax.data.lerobot`) and evaluation / dataset-viewer videos. Frames are (H, W, 3) uint8 RGB;
+(`rgbs_jax.data.lerobot`) and the evaluation / dataset-viewer videos (`episode_frames`: the
+cameras side by side, the saliency overlaid in a colour map, a caption band with the condition,
+step and success; `rgbs_jax.evaluate`, `rgbs_jax.data.viewer`). Frames are (H, W, 3) uint8 RGB;
 with the default yuv420p pixel format (what every player and LeRobot's decoders read; it halves the
 chroma planes) H and W must be even; yuv444p keeps full-resolution colour. Frame i carries the presentation time i / fps exactly (time base
 1 / fps), which LeRobot's timestamp-based frame lookup relies on.
@@ -20,6 +22,7 @@ Defaults follow LeRobot's encoder settings where they apply to H.264: a keyframe
 
 from __future__ import annotations
 
+import functools
 import os
 from fractions import Fraction
 from pathlib import Path
@@ -220,3 +223,113 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
         raise ValueError(f"psnr: shapes differ, {a.shape} vs {b.shape}")
     mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
     return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+
+
+# --------------------------------------------------------------------------------------------
+# Annotated episode videos (evaluation, dataset viewer)
+
+SALIENCY_CMAP = "turbo"  # matplotlib colour map of the saliency overlay
+SALIENCY_ALPHA = 0.65  # overlay weight at saliency 1 (the weight is alpha x saliency)
+MIN_TILE_SIDE = 192  # camera tiles are enlarged (nearest, integer factor) to at least this side
+CAPTION_LINE_PX = 14  # caption band: this many px per line (at the font's 11 px)
+CAPTION_COLOURS = {"text": (235, 235, 235), "good": (90, 220, 110), "bad": (255, 110, 90), "dim": (160, 160, 160)}
+
+
+@functools.lru_cache(maxsize=8)
+def colour_map_lut(name: str = SALIENCY_CMAP) -> np.ndarray:
+    """(256, 3) uint8 RGB lookup table of a matplotlib colour map (read-only, cached)."""
+    import matplotlib  # pylint: disable=import-outside-toplevel
+
+    try:
+        cmap = matplotlib.colormaps[name]
+    except KeyError:
+        raise ValueError(f"unknown colour map {name!r} (matplotlib.colormaps)") from None
+    lut = np.round(cmap(np.linspace(0.0, 1.0, 256))[:, :3] * 255).astype(np.uint8)
+    lut.flags.writeable = False
+    return lut
+
+
+def overlay_saliency(rgb: np.ndarray, saliency: np.ndarray, *, cmap: str = SALIENCY_CMAP,
+                     alpha: float = SALIENCY_ALPHA) -> np.ndarray:
+    """RGB with the saliency drawn over it in a colour map: out = (1 - w) rgb + w cmap(s), w = alpha s.
+
+    rgb: (..., H, W, 3) uint8; saliency: (..., H, W) uint8 (0..255, as the evaluation records it)
+    or float in [0, 1]. Where the saliency is 0 the image is unchanged. Returns uint8 like rgb.
+    """
+    rgb = np.asarray(rgb)
+    sal = np.asarray(saliency)
+    if rgb.dtype != np.uint8 or rgb.shape[-1] != 3:
+        raise ValueError(f"overlay_saliency: rgb must be (..., H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    if sal.shape != rgb.shape[:-1]:
+        raise ValueError(f"overlay_saliency: saliency must have shape {rgb.shape[:-1]}, got {sal.shape}")
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"overlay_saliency: alpha must be in [0, 1], got {alpha!r}")
+    level = sal if sal.dtype == np.uint8 else np.round(np.clip(sal, 0.0, 1.0) * 255).astype(np.uint8)
+    w = alpha * level.astype(np.float32)[..., None] / 255.0
+    out = (1.0 - w) * rgb.astype(np.float32) + w * colour_map_lut(cmap)[level].astype(np.float32)
+    return np.round(out).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=1)
+def _font():
+    """DejaVu Sans at 11 px (shipped with matplotlib; Pillow's default font has hair-thin spaces
+    at this size), else Pillow's default."""
+    from PIL import ImageFont  # pylint: disable=import-outside-toplevel
+
+    try:
+        from matplotlib import font_manager  # pylint: disable=import-outside-toplevel
+        return ImageFont.truetype(font_manager.findfont("DejaVu Sans", fallback_to_default=True), 11)
+    except (ImportError, OSError):
+        return ImageFont.load_default()
+
+
+def episode_frames(rgb: np.ndarray, saliency: np.ndarray, captions, *, cmap: str = SALIENCY_CMAP,
+                   alpha: float = SALIENCY_ALPHA, scale: int | None = None) -> np.ndarray:
+    """An episode's video frames: a caption band above the cameras side by side, saliency overlaid.
+
+    Args:
+      rgb: (F, C, H, W, 3) uint8; saliency: (F, C, H, W) uint8 or float in [0, 1].
+      captions: one caption per frame, each a list of lines, each line a list of (text, colour)
+        pieces (colour an RGB triple or a `CAPTION_COLOURS` name) written one after another.
+      scale: integer enlargement of the camera tiles (nearest neighbour); None: the smallest that
+        makes a tile side at least `MIN_TILE_SIDE` (so that the caption fits and small renders
+        can be watched).
+
+    Returns (F, L * CAPTION_LINE_PX + 4 + s H, C s W, 3) uint8 (L: the most lines of any caption),
+    height and width even (yuv420p).
+    """
+    from PIL import Image, ImageDraw  # pylint: disable=import-outside-toplevel
+
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 5:
+        raise ValueError(f"episode_frames: rgb must be (F, C, H, W, 3), got {rgb.shape}")
+    f, c, h, w = rgb.shape[:4]
+    if len(captions) != f:
+        raise ValueError(f"episode_frames: {len(captions)} captions for {f} frames")
+    if scale is None:
+        scale = max(1, -(-MIN_TILE_SIDE // min(h, w)))
+    if isinstance(scale, bool) or not isinstance(scale, (int, np.integer)) or scale < 1:
+        raise ValueError(f"episode_frames: scale must be a positive int, got {scale!r}")
+    over = overlay_saliency(rgb, saliency, cmap=cmap, alpha=alpha)  # (F, C, H, W, 3)
+    tiles = np.concatenate(list(np.moveaxis(over, 1, 0)), axis=2)  # (F, H, C W, 3)
+    tiles = tiles.repeat(scale, axis=1).repeat(scale, axis=2)
+    lines = max((len(cap) for cap in captions), default=0)
+    band = lines * CAPTION_LINE_PX + 4 if lines else 0
+    height, width = band + tiles.shape[1], tiles.shape[2]
+    height, width = height + height % 2, width + width % 2
+    out = np.zeros((f, height, width, 3), np.uint8)
+    out[:, band:band + tiles.shape[1], : tiles.shape[2]] = tiles
+    font = _font()
+    for i, cap in enumerate(captions):
+        if not cap:
+            continue
+        img = Image.fromarray(out[i, :band])
+        draw = ImageDraw.Draw(img)
+        for k, line in enumerate(cap):
+            x = 4.0
+            for text, colour in line:
+                fill = tuple(CAPTION_COLOURS[colour]) if isinstance(colour, str) else tuple(int(v) for v in colour)
+                draw.text((x, 2 + k * CAPTION_LINE_PX), text, fill=fill, font=font)
+                x += draw.textlength(text, font=font)
+        out[i, :band] = np.asarray(img)
+    return out

@@ -1027,8 +1027,8 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
 def with_node_contacts(dataset: storage.Dataset, chain=None) -> storage.Dataset:
     """The in-memory dataset with its dense contacts replaced by the 44 FK-placed tactile nodes.
 
-    What a `data.saliency_source = "nodes"` choice in the trainer would apply right after
-    `load_dataset` (train.load_data): the same frames, saliency drawn from the tactile nodes.
+    What `data.saliency_source = "nodes"` applies right after `load_dataset` (train.load_data):
+    the same frames, saliency drawn from the tactile nodes.
     chain: the robot's KinematicChain (default: the dataset task's model).
     """
     if not isinstance(dataset, storage.Dataset):

@@ -49,6 +49,23 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
     return path
 
 
+def robot_cameras(size: int):
+    """(K, R, t) of the pick_place robot's cameras at size x size px (MuJoCo's, at the model's
+    initial pose): a dataset written with them has its tactile nodes in view."""
+    import mujoco
+
+    from envs.tasks import get_task
+    from rgbs_jax.saliency.camera import mujoco_camera_params
+    from rgbs_jax.sim.model import load_model
+
+    m = load_model(get_task("pick_place"))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in rc.CAMERA_NAMES]
+    cams = mujoco_camera_params(d.cam_xpos[ids], d.cam_xmat[ids], m.cam_fovy[ids], width=size, height=size)
+    return tuple(np.asarray(x) for x in cams)
+
+
 def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_size=48, name="t"):
     """The CPU preset shrunk further: 48 px, batch 4, 4 steps, width-16 ResNet; every head at
     `tiny_config`'s sizes and horizons whatever the preset's are (DP: U-Net (32, 64, 128), horizon

@@ -5,6 +5,7 @@ rollout reused through the cache, the partial results file, bad input."""
 import json
 import os
 
+import av
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +18,7 @@ from envs.tasks.base import EVAL_STATE_SETS, in_demo_range, select_eval_states, 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import config as C
 from rgbs_jax import evaluate as E
+from rgbs_jax import video as V
 from rgbs_jax.policy import Policy
 
 
@@ -115,9 +117,24 @@ def test_video_frames_and_outputs(result, tmp_path):
     (test,) = data["paired_tests"]
     assert (test["a"], test["b"], test["n"], test["p_value"]) == ("normal", "occluded", 1, 1.0)
     assert summary["paired_md"] in paired and "| normal | occluded | 1 |" in paired
-    assert Image.open(tmp_path / "success.png").size == (360, 260)
-    gif = Image.open(tmp_path / "videos" / "occluded_0.gif")
-    assert gif.n_frames == 2 and gif.size == (96, 48)
+    with Image.open(tmp_path / "success.png") as im:
+        assert im.format == "PNG" and im.size[0] >= 300
+    # the videos: H.264 mp4 decoded by PyAV, 5 // 2 frames, the 48 px cameras enlarged 4x under a
+    # one-line caption, the recorded frames (saliency overlaid) inside
+    assert sorted(os.listdir(tmp_path / "videos")) == ["normal_0.mp4", "occluded_0.mp4"]
+    for c in ("normal", "occluded"):
+        assert res.frame_success[c].shape == (1, 2) and res.frame_success[c].dtype == bool
+        with av.open(str(tmp_path / "videos" / f"{c}_0.mp4")) as container:
+            stream = container.streams.video[0]
+            assert float(stream.average_rate) == 20.0 / res.video_every
+            frames = [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+        band = V.CAPTION_LINE_PX + 4
+        assert len(frames) == 2 and frames[0].shape == (band + 192, 384, 3)
+        rgb, sal = res.frames[c]
+        caps = E.episode_captions(c, 2, res.video_every, res.num_steps, res.frame_success[c][0])
+        want = V.episode_frames(rgb[0], sal[0], caps)
+        for got, ref in zip(frames, want):
+            assert V.psnr(got[band:], ref[band:]) > 28.0
 
 
 def test_evaluate_run_demo_range(run, result, cache, env_factory, tmp_path):
@@ -340,3 +357,23 @@ def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result
     assert E.eval_dir_name(random_shift=7, conditions=("occluded",)) == "eval_random_shift7px_occluded"
     with pytest.raises(ValueError, match="random_shift=0 but the cached rollout was made with per-episode"):
         E.evaluate_policy(lp, env=touched, episodes=1, steps=5, videos=0, progress=False, cache={"run": roll})
+
+
+def test_node_saliency_maps_are_what_a_nodes_run_trained_on(env_factory):
+    """A `data.saliency_source = "nodes"` policy sees in the rollout (`node_saliency_maps`) the maps
+    the trainer rendered for it: `window_saliency` over `lerobot.node_contacts` of the same joints
+    and readings, in the env's cameras."""
+    from rgbs_jax.data import lerobot
+    from rgbs_jax.observation import window_saliency
+    env = env_factory("pick_place")
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-0.3, 0.3, (2, 22)).astype(np.float32)
+    tactile = rng.uniform(0.0, 3.0, (2, 44)).astype(np.float32)
+    tactile[0, :4] = -0.2  # clipped at 0 in both
+    got = np.asarray(jax.jit(E.node_saliency_maps(env))({"proprio": q, "tactile": tactile}))
+    nc = lerobot.node_contacts(lerobot.task_chain("pick_place"), q, tactile)
+    cams = {k: np.asarray(getattr(env.cameras, k))[None] for k in ("K", "R", "t")}
+    want = window_saliency({k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")}, cams,
+                           env.tactile.saliency_config, env.image_size)[0]
+    assert got.shape == (2, 2, env.image_size, env.image_size) and got.max() > 0.1
+    np.testing.assert_allclose(got, np.asarray(want), atol=1e-5)

@@ -8,37 +8,25 @@ window's stored joint angles and readings, which this file computes independentl
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
-from rgbs_train_testutil import tiny_cfg, write_dataset
+from rgbs_train_testutil import robot_cameras, tiny_cfg, write_dataset
 
 from envs.robot import constants as rc
-from envs.tasks import get_task
 from rgbs_jax import train as T
 from rgbs_jax.config import load_config
 from rgbs_jax.data import lerobot
 from rgbs_jax.data.loader import gather_windows
 from rgbs_jax.observation import node_saliency
-from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
-from rgbs_jax.sim.model import load_model
+from rgbs_jax.saliency.camera import CameraParams
 
 IMAGE = 48
-
-
-def _robot_cameras(size):
-    m = load_model(get_task("pick_place"))
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in rc.CAMERA_NAMES]
-    cams = mujoco_camera_params(d.cam_xpos[ids], d.cam_xmat[ids], m.cam_fovy[ids], width=size, height=size)
-    return tuple(np.asarray(x) for x in cams)
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     return str(write_dataset(tmp_path_factory.mktemp("ds") / "demos.zarr", image_size=IMAGE,
-                             cameras=_robot_cameras(IMAGE)))
+                             cameras=robot_cameras(IMAGE)))
 
 
 def test_saliency_source_is_validated_and_recorded(tmp_path, dataset):

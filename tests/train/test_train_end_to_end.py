@@ -25,7 +25,7 @@ def test_train_evaluate_export(tmp_path, env_factory):
     res = json.loads((run / "eval" / "results.json").read_text())
     assert set(res["success"]) == {"normal", "occluded"} and res["step"] == cfg.train.steps
     assert "| DP | Ours (RGB-S) |" in out["eval"]["table_md"]
-    assert sorted(os.listdir(run / "eval" / "videos")) == ["normal_0.gif", "occluded_0.gif"]
+    assert sorted(os.listdir(run / "eval" / "videos")) == ["normal_0.mp4", "occluded_0.mp4"]
     # periodic evaluation at steps 2 and 4: success recorded in those checkpoints and the CSV
     metas = {s: ckpt.read_meta(run / "checkpoints" / str(s)) for s in (2, 4) if (run / "checkpoints" / str(s)).is_dir()}
     assert 4 in metas and all(m["success"] is not None for m in metas.values())
