@@ -377,3 +377,21 @@ def test_node_saliency_maps_are_what_a_nodes_run_trained_on(env_factory):
                            env.tactile.saliency_config, env.image_size)[0]
     assert got.shape == (2, 2, env.image_size, env.image_size) and got.max() > 0.1
     np.testing.assert_allclose(got, np.asarray(want), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_nodes_run_evaluates_through_node_saliency(tmp_path, env_factory):
+    """A `data.saliency_source = "nodes"` run's rollout (node maps in place of the env's) compiles
+    and runs; its recorded frames are those maps: all zero while no node reads a force, as the
+    first steps of an episode (the maps' values are `test_node_saliency_maps_...`'s)."""
+    ds = str(write_dataset(tmp_path / "demos.zarr"))
+    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "data.saliency_source=nodes",
+                   name="evn")
+    lp = ckpt.load_policy(make_checkpoint(cfg, ds))
+    assert lp.config.data.saliency_source == "nodes"
+    res = E.evaluate_policy(lp, env=env_factory("pick_place"), episodes=1, steps=2, videos=1, video_every=1,
+                            progress=False, states="all", conditions=("normal", "occluded"))
+    rgb, sal = res.frames["normal"]
+    assert rgb.shape[:2] == (1, 2) and sal.shape == (1, 2, 2, 48, 48)
+    assert float(res.first_obs["tactile"].max()) == 0.0 and int(sal.max()) == 0
+    assert set(res.success) == {"normal", "occluded"} and res.frame_success["normal"].shape == (1, 2)
