@@ -771,7 +771,7 @@ def bar_chart_png(path: str, success: dict, title: str, episodes: Sequence[dict]
     labelled "not run". Returns the path."""
     from rgbs_jax import plots, stats
     conds = list(success)
-    fig, axes = plots.figure(max(3.6, 1.1 * len(conds) + 1.6), 3.4)
+    fig, axes = plots.figure(max(3.6, 1.4 * len(conds) + 1.2), 3.4)
     ax = axes[0, 0]
     labels = [CONDITION_LABELS.get(c, c) for c in conds]
     for j, c in enumerate(conds):
