@@ -618,8 +618,12 @@ def _device_dataset(cfg: TrainConfig, ds, episodes):
     from rgbs_jax.data import make_device_dataset
     pc = cfg.policy_config
     keys = DEVICE_KEYS + tuple(k for k in OPTIONAL_DEVICE_KEYS if k in ds.data)
+    # ACT trains on every frame as the original (its L1 masks the padded chunk end); DP / BC-MLP
+    # keep diffusion_policy's pad_after = n_action_steps - 1
+    pad_after = pc.action_horizon - 1 if cfg.policy.head == "act" else None
     return make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
-                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=keys)
+                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=keys,
+                               pad_after=pad_after)
 
 
 def heldout_dataset(cfg: TrainConfig, ds):

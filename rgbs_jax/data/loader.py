@@ -154,6 +154,7 @@ def make_device_dataset(
     episodes: Sequence[int] | None = None,
     keys: Sequence[str] | None = None,
     device: Any = None,
+    pad_after: int | None = None,
 ) -> DeviceDataset:
     """Copies (a selection of) a host dataset to device and builds the window tables.
 
@@ -165,6 +166,10 @@ def make_device_dataset(
       episodes: episode indices to include (e.g. a train split); all by default.
       keys: data keys to put on device (must include "action"); all by default.
       device: jax device (default device if None).
+      pad_after: frames a window may extend after its episode; None: n_action_steps - 1
+        (diffusion_policy's). ACT takes horizon - 1 (the original ACT and LeRobot's: every frame
+        is an observed step, the chunk past the episode's end padded and masked by `is_pad`);
+        at most horizon - 1.
     """
     if not isinstance(dataset, storage.Dataset):
         raise TypeError(f"dataset must be a storage.Dataset, got {type(dataset).__name__}")
@@ -176,6 +181,11 @@ def make_device_dataset(
             f"horizon must be >= n_obs_steps + n_action_steps - 1 (executed actions lie in the window), "
             f"got {horizon=}, {n_obs_steps=}, {n_action_steps=}"
         )
+    if pad_after is None:
+        pad_after = n_action_steps - 1
+    elif (not isinstance(pad_after, (int, np.integer)) or isinstance(pad_after, bool)
+          or not 0 <= pad_after <= horizon - 1):
+        raise ValueError(f"pad_after must be an int in [0, horizon - 1 = {horizon - 1}], got {pad_after!r}")
     keys = tuple(dataset.data) if keys is None else tuple(keys)
     unknown = [k for k in keys if k not in dataset.data]
     if unknown or "action" not in keys:
@@ -187,11 +197,11 @@ def make_device_dataset(
     starts, ends = dataset.episode_starts[ids], dataset.episode_ends[ids]
     frames = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends)])
     new_ends = np.cumsum(ends - starts)
-    win_ep, win_start = window_indices(new_ends, horizon, n_obs_steps - 1, n_action_steps - 1)
+    win_ep, win_start = window_indices(new_ends, horizon, n_obs_steps - 1, pad_after)
     if win_ep.size == 0:
         raise ValueError(
             f"no windows: every selected episode is shorter than horizon - pad_before - pad_after = "
-            f"{horizon - n_obs_steps - n_action_steps + 2} frames (lengths {(ends - starts).tolist()})"
+            f"{horizon - n_obs_steps - pad_after + 1} frames (lengths {(ends - starts).tolist()})"
         )
     contiguous = np.array_equal(frames, np.arange(frames.size))
     put = lambda x: jax.device_put(x, device)  # noqa: E731

@@ -166,3 +166,25 @@ def test_bad_arguments(dataset):
         make_device_dataset(dataset, keys=("rgb",))
     train, val = split_episodes(10, 0.2, seed=0)
     assert len(val) == 2 and sorted(np.concatenate([train, val]).tolist()) == list(range(10))
+
+
+def test_pad_after_horizon_minus_one_makes_every_frame_an_observed_step(dataset):
+    """ACT's windows (pad_after = horizon - 1, T_o 1): one per frame, as the original ACT's
+    `start_ts` over the whole episode; diffusion_policy's (n_action_steps - 1) never observe the
+    last horizon - n_action_steps frames. The padded chunk end repeats the last action, is_pad."""
+    horizon, n_act = 8, 4
+    dp = make_device_dataset(dataset, 1, horizon, n_act)
+    act = make_device_dataset(dataset, 1, horizon, n_act, pad_after=horizon - 1)
+    lengths = np.diff(np.concatenate([[0], dataset.episode_ends]))
+    assert act.num_windows == lengths.sum()
+    assert dp.num_windows == np.maximum(lengths - horizon + n_act, 0).sum()
+    b = jax.jit(gather_windows)(act, jnp.arange(act.num_windows))
+    observed = np.asarray(act.episode_start)[np.asarray(b["episode"])] + np.asarray(b["step"])
+    np.testing.assert_array_equal(observed, np.arange(lengths.sum()))   # every frame, once
+    last = int(dataset.episode_ends[-1]) - 1                             # last frame of the last episode
+    w = int(np.flatnonzero(observed == last)[0])
+    np.testing.assert_array_equal(np.asarray(b["is_pad"][w]), np.arange(horizon) >= 1)
+    np.testing.assert_array_equal(np.asarray(b["action"][w]),
+                                  np.broadcast_to(dataset.data["action"][last], (horizon,) + dataset.data["action"].shape[1:]))
+    with pytest.raises(ValueError, match="pad_after must be an int in"):
+        make_device_dataset(dataset, 1, horizon, n_act, pad_after=horizon)
