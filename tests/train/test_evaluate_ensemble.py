@@ -33,8 +33,8 @@ def original_act_ensemble(windows: np.ndarray, t: int, coeff: float) -> np.ndarr
 def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_factory):
     """The compiled rollout with temporal_ensemble_coeff 0.01 (a fresh tiny ACT: its z = 0 window
     is deterministic) ends in the state that the original's loop reaches on the same env: a window
-    predicted every step, the executed action the weighted mean of every prediction for that step.
-    And that action is not the action queue's (the ensemble changes what is executed)."""
+    predicted every step, the executed action the weighted mean of every prediction for that step;
+    the action queue's actions end elsewhere. (8.5 min on the loaded 2-core CPU: slow.)"""
     ds = str(write_dataset(tmp_path / "demos.zarr"))
     cfg = tiny_cfg(tmp_path, ds, f"policy.head_config.temporal_ensemble_coeff={COEFF}", head="act",
                    name="te")
@@ -77,4 +77,7 @@ def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_fac
     assert gap > 1e-4, f"ensembled actions equal the first chunk's (gap {gap:.2g}): the test cannot tell"
     np.testing.assert_allclose(np.asarray(out["first_chunk"]), windows[0][:, :lp.policy_config.n_action_steps],
                                rtol=0, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(out["final_qpos"]), np.asarray(s.data.qpos), rtol=0, atol=1e-4)
+    # measured: 6e-4 against 0.99 for the queue (float32 differences of the batched and per-world
+    # prediction, grown by 6 steps of physics)
+    assert np.abs(got - want).max() < 1e-2 * np.abs(other - want).max()
+    np.testing.assert_allclose(got, want, rtol=0, atol=3e-3)
