@@ -654,14 +654,15 @@ CPU_PRESET = {
                       "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
-    # ACT and BC-MLP (session 20, bench/raw/2026-12-18-cpu-session20/f-act/NOTES.md): ACT at lr
-    # 1e-4 spends its first 500+ steps on the KL term (x10: over 90 % of the loss at steps 250 and
-    # 500, gradient norms 40-300), open-loop MAE 0.20 at step 500 (mean action 0.54, repeating the
-    # previous action 0.065 over its 8 steps); lr 1e-3 with the gradient clipped at 1 had the KL
-    # down to 0.005 by step 500 (MAE 0.115 over 16 steps, repeating 0.12). Chunk 16 / execute 8
-    # as DP. BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352
-    # outputs): a one-step BC-MLP's next-action error (GPU 0.0145) is that of repeating the previous
-    # action (0.0146 on these demonstrations), i.e. nothing learnt beyond the current targets.
+    # ACT and BC-MLP (sessions 20-21, bench/raw/2026-12-18-cpu-session2{0/f-act,1/s21-act}/NOTES.md).
+    # ACT at lr 1e-4 spent its first 500+ steps on the KL term (x10: over 90 % of the loss, gradient
+    # norms 40-300); lr 1e-3 with the gradient clipped at 1 brings the KL share from 94 % (step 50)
+    # to 38 % (step 500). On the touch expert's data, open-loop MAE (16-step window, held-out; mean
+    # action 0.55, repeating the previous action 0.111): ACT (dim 128, 8 heads, ffn 512) 0.096 at
+    # step 500; BC-MLP 0.067 at 500, 0.045 at 2000 (DP 0.043). The ACT head alone on the state
+    # matches the BC-MLP head (0.069 vs 0.064 after 600 steps, with or without the CVAE). BC-MLP
+    # predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352 outputs): a
+    # one-step BC-MLP only matched repeating the previous action. Closed-loop numbers: the notes.
     "act": {"policy": {"action_horizon": 16, "n_action_steps": 8},
             "optim": {"lr": 1e-3, "grad_clip": 1.0}},
     "bc_mlp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
