@@ -662,7 +662,9 @@ CPU_PRESET = {
     # step 500; BC-MLP 0.067 at 500, 0.045 at 2000 (DP 0.043). The ACT head alone on the state
     # matches the BC-MLP head (0.069 vs 0.064 after 600 steps, with or without the CVAE). BC-MLP
     # predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352 outputs): a
-    # one-step BC-MLP only matched repeating the previous action. Closed-loop numbers: the notes.
+    # one-step BC-MLP only matched repeating the previous action. Closed loop (24 demo-range states,
+    # normal): BC-MLP 0 / 24 at step 2000, ACT 0 / 24 at step 500 with the queue and with temporal
+    # ensembling (DP 5 / 24 on the same data): neither recipe works closed loop on the CPU yet.
     "act": {"policy": {"action_horizon": 16, "n_action_steps": 8},
             "optim": {"lr": 1e-3, "grad_clip": 1.0}},
     "bc_mlp": {"policy": {"action_horizon": 16, "n_action_steps": 8,

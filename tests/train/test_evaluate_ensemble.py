@@ -34,7 +34,7 @@ def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_fac
     """The compiled rollout with temporal_ensemble_coeff 0.01 (a fresh tiny ACT: its z = 0 window
     is deterministic) ends in the state that the original's loop reaches on the same env: a window
     predicted every step, the executed action the weighted mean of every prediction for that step;
-    the action queue's actions end elsewhere. (8.5 min on the loaded 2-core CPU: slow.)"""
+    the action queue's actions end elsewhere. (81 s to 8.5 min on the shared 2-core CPU: slow.)"""
     ds = str(write_dataset(tmp_path / "demos.zarr"))
     cfg = tiny_cfg(tmp_path, ds, f"policy.head_config.temporal_ensemble_coeff={COEFF}", head="act",
                    name="te")
