@@ -37,6 +37,7 @@ refused. A non-finite action out of the policy raises `NonFiniteActionError` and
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import logging
 import os
@@ -324,6 +325,7 @@ class RuntimePolicy:
         if streaming:
             self._step_call = jax.jit(self._step_exported.call)
             self._act_call = jax.jit(self._act_exported.call)
+        self.seed = seed
         self._key = jax.random.key_data(jax.random.key(seed, impl="threefry2x32"))
         self.history = ObservationHistory(self.obs_horizon)
         self.queue = ActionQueue(n_execute)
@@ -451,6 +453,22 @@ class RuntimePolicy:
         return ActionChunk(arm=arm, hand=hand, timestamps=ts, q=q, arm_unit=self.arm_unit)
 
     # -- stateful -------------------------------------------------------------------------------
+    def session(self, seed: int | None = None) -> "RuntimePolicy":
+        """A policy with its own episode state (observation history, action queue, sampling key
+        from `seed`, default this policy's seed) sharing this one's loaded functions, weights and
+        calibration: what a policy server gives each connected client (`rgbs_jax.runtime.serve`).
+        A session of seed s returns the actions of a freshly loaded `RuntimePolicy(seed=s)`."""
+        other = copy.copy(self)
+        seed = self.seed if seed is None else seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed must be an int, got seed={seed!r}")
+        other.seed = int(seed)
+        other._key = jax.random.key_data(jax.random.key(other.seed, impl="threefry2x32"))
+        other.history = ObservationHistory(self.obs_horizon)
+        other.queue = ActionQueue(self.queue.n_execute)
+        other.__dict__.pop("last_saliency", None)
+        return other
+
     def reset(self) -> None:
         """Clears the observation history and the action queue (call at the start of an episode)."""
         self.history.reset()
