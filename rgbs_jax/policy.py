@@ -372,32 +372,46 @@ class Policy:
         each observation once, when it arrives (`rgbs_jax.runtime`'s streaming mode)."""
         return bool(getattr(self.fusion, "per_step", False))
 
-    def sample_from_condition(self, variables, g: Array, proprio: Array, rng: Array) -> Array:
+    def sample_from_condition(self, variables, g: Array, proprio: Array, rng: Array,
+                              noise: Mapping[str, Array] | None = None) -> Array:
         """The whole predicted window (B, action_horizon, action_dim), normalized, from the
         condition tokens g (B, T_o, D_g) of `encode` and the normalized proprio (B, T_o, P).
-        `predict_full_chunk` is `encode` followed by this, with the same use of `rng`."""
+        `predict_full_chunk` is `encode` followed by this, with the same use of `rng`. noise:
+        the sampler's random numbers given instead of drawn from rng (`sampler_noise(rng, B)`
+        gives the same actions; rng is then unused)."""
         c = self.config
         if g.ndim != 3 or g.shape[1] != c.obs_horizon:
             raise ValueError(f"g must be (B, obs_horizon={c.obs_horizon}, D_g), got shape {tuple(g.shape)}")
         if tuple(proprio.shape[:2]) != tuple(g.shape[:2]):
             raise ValueError(f"proprio must be (B, T_o, P) = {tuple(g.shape[:2])} + (P,), got shape "
                              f"{tuple(proprio.shape)}")
+        if noise is not None:
+            return self.head.sample(variables["head"], g, None, proprio=proprio, noise=noise)
         _, k_h = jax.random.split(rng)
         return self.head.sample(variables["head"], g, k_h, proprio=proprio)
 
-    def predict_full_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
+    def sampler_noise(self, rng: Array, batch: int) -> dict[str, Array]:
+        """The head's random numbers that `sample_from_condition(..., rng)` draws, as arrays
+        (`Head.sampler_noise`; {} for a deterministic head): passed as `noise=`, the same actions."""
+        _, k_h = jax.random.split(rng)
+        return self.head.sampler_noise(k_h, batch)
+
+    def predict_full_chunk(self, variables, obs: Mapping[str, Array], rng: Array,
+                           noise: Mapping[str, Array] | None = None) -> Array:
         """The whole predicted window (B, action_horizon, action_dim), normalized."""
         self._check_obs(obs)
         g = self.encode(variables, obs, train=False)
-        return self.sample_from_condition(variables, g, obs["proprio"], rng)
+        return self.sample_from_condition(variables, g, obs["proprio"], rng, noise)
 
-    def predict_action_chunk(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
+    def predict_action_chunk(self, variables, obs: Mapping[str, Array], rng: Array,
+                             noise: Mapping[str, Array] | None = None) -> Array:
         """Actions to execute now: (B, n_action_steps, action_dim), normalized.
 
         Indices [obs_horizon - 1, obs_horizon - 1 + n_action_steps) of the predicted window. The
         sampler (DDPM/DDIM and its number of steps) is the head config's, static under jit.
+        noise: the sampler's random numbers given (`sampler_noise`), rng then unused.
         """
-        full = self.predict_full_chunk(variables, obs, rng)
+        full = self.predict_full_chunk(variables, obs, rng, noise)
         s = self.config.action_start
         return full[:, s:s + self.config.n_action_steps]
 

@@ -234,7 +234,7 @@ class ACTHead(base.Head):
         loss = l1 + self.config.kl_weight * kl
         return loss, {"loss": loss, "l1": l1, "kl": kl}
 
-    def sample(self, variables, g, rng, *, proprio=None):
+    def sample(self, variables, g, rng, *, proprio=None, noise=None):
         """Deterministic chunk with z = 0: g (B, T_o, D_g), proprio (B, T_o, P) -> (B, chunk, A).
         rng is unused (kept for the common head interface)."""
         self._check_g(g)

@@ -78,7 +78,7 @@ class BCMLPHead(base.Head):
         loss = base.masked_mean((pred - actions) ** 2, action_is_pad)
         return loss, {"loss": loss, "mse": loss}
 
-    def sample(self, variables, g, rng, *, proprio=None):
+    def sample(self, variables, g, rng, *, proprio=None, noise=None):
         """g (B, T_o, D_g) -> (B, horizon, A); deterministic, rng unused."""
         self._check_g(g)
         return self.module.apply(variables, g, train=False)

@@ -157,7 +157,7 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
                 x_init: Array, rng: Array, *, sampler: str = "ddpm",
                 num_inference_steps: int | None = None, eta: float = 0.0,
                 prediction_type: str = "epsilon", clip_range: float | None = 1.0,
-                unroll: int = 1, per_step=None) -> Array:
+                unroll: int = 1, per_step=None, step_noise: Array | None = None) -> Array:
     """Run the reverse chain from x_init (pure noise, any shape) to a sample, in one lax.scan.
 
     Args:
@@ -168,6 +168,8 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
         compilation time.
       per_step: None, or a function of the chain's timesteps (n,) returning a pytree with a
         leading axis of n; then `model_fn(x_t, t, per_step_k)` gets step k's slice.
+      step_noise: None (each step's noise drawn from `rng`), or the n steps' noise (n, *x_init.shape)
+        given (`step_noises(rng, ...)` draws what `rng` would give; rng is then unused).
     Returns:
       The final sample, shape of x_init.
     """
@@ -184,19 +186,30 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
             clip_range=clip_range)
     else:
         raise ValueError(f"unknown sampler={sampler!r}; choose from {SAMPLERS}")
-    keys = jax.random.split(rng, n)
+    if step_noise is None:
+        keys = jax.random.split(rng, n)
+    elif tuple(step_noise.shape) != (n, *x_init.shape):
+        raise ValueError(f"step_noise must have shape (num_inference_steps, *x_init.shape) = "
+                         f"{(n, *x_init.shape)}, got {tuple(step_noise.shape)}")
 
     extra = None if per_step is None else per_step(jnp.asarray(ts))
 
     def body(x, inp):
-        t, p, key, e = inp
+        t, p, z, e = inp
         out = model_fn(x, t) if per_step is None else model_fn(x, t, e)
-        noise = jax.random.normal(key, x.shape, x.dtype)
+        noise = jax.random.normal(z, x.shape, x.dtype) if step_noise is None else z
         return step(out, t, p, x, noise), None
 
-    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), keys, extra),
+    zs = keys if step_noise is None else step_noise.astype(x_init.dtype)
+    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), zs, extra),
                         unroll=max(1, min(int(unroll), n)))
     return x
+
+
+def step_noises(rng: Array, shape, num_steps: int, dtype=jnp.float32) -> Array:
+    """(num_steps, *shape) standard normal draws: the noise `sample_loop` draws from `rng` at each
+    of its num_steps steps (the same bits), for passing it in as `step_noise`."""
+    return jax.vmap(lambda k: jax.random.normal(k, tuple(shape), dtype))(jax.random.split(rng, num_steps))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -332,21 +345,56 @@ class DiffusionHead(base.Head):
         loss = base.masked_mean((pred - target) ** 2, action_is_pad)
         return loss, {"loss": loss, "mse": loss}
 
-    def sample(self, variables, g, rng, *, proprio=None):
+    @property
+    def uses_step_noise(self) -> bool:
+        """Whether a denoising step adds noise (DDPM, DDIM with eta > 0) or only the start is
+        random (DDIM with eta = 0)."""
+        return self.config.sampler == "ddpm" or self.config.ddim_eta > 0
+
+    def sampler_noise(self, rng, batch: int) -> dict[str, Array]:
+        """The Gaussian noise `sample` draws from `rng` (the same values), for passing it in as
+        `sample(..., noise=...)`: {"init": (B, horizon, A)} and, when a step adds noise
+        (`uses_step_noise`), {"steps": (num_inference_steps, B, horizon, A)}."""
+        c = self.config
+        shape = (batch, c.horizon, c.action_dim)
+        k_init, k_loop = jax.random.split(rng)
+        out = {"init": jax.random.normal(k_init, shape, jnp.float32)}
+        if self.uses_step_noise:
+            n = c.num_inference_steps or c.num_train_timesteps
+            out["steps"] = step_noises(k_loop, shape, n)
+        return out
+
+    def sample(self, variables, g, rng, *, proprio=None, noise=None):
         """Reverse diffusion from N(0, I): g (B, T_o, D_g) -> actions (B, horizon, A).
 
         The last update (t = 0, abar_prev = 1) returns the x0 estimate itself, so with clip_sample
         the actions lie in [-clip_sample_range, clip_sample_range]. rng: initial noise and the
-        DDPM (or eta > 0 DDIM) step noise.
+        DDPM (or eta > 0 DDIM) step noise; or `noise` (`sampler_noise`'s dict) given, and rng
+        unused (an ONNX graph has no keyed random numbers: the noise is one of its inputs).
         """
         self._check_g(g)
         c = self.config
         B = g.shape[0]
-        k_init, k_loop = jax.random.split(rng)
-        x = jax.random.normal(k_init, (B, c.horizon, c.action_dim), jnp.float32)
+        shape = (B, c.horizon, c.action_dim)
+        step_noise = None
+        if noise is None:
+            k_init, k_loop = jax.random.split(rng)
+            x = jax.random.normal(k_init, shape, jnp.float32)
+        else:
+            want = {"init", "steps"} if self.uses_step_noise else {"init"}
+            if set(noise) != want or tuple(noise["init"].shape) != shape:
+                raise ValueError(f"noise must be {{{', '.join(sorted(want))}}} with init of shape {shape} "
+                                 f"(sampler {c.sampler!r}, ddim_eta {c.ddim_eta}), got "
+                                 f"{ {k: tuple(v.shape) for k, v in noise.items()} }")
+            x, k_loop = noise["init"].astype(jnp.float32), None
+            step_noise = noise.get("steps")
+            if step_noise is None:  # DDIM, eta = 0: the steps add no noise
+                n = c.num_inference_steps or c.num_train_timesteps
+                step_noise = jnp.zeros((n, *shape), jnp.float32)
         cond = g.reshape(B, -1)
         kw = dict(sampler=c.sampler, num_inference_steps=c.num_inference_steps, eta=c.ddim_eta,
-                  prediction_type=c.prediction_type, clip_range=self._clip, unroll=c.sampler_unroll)
+                  prediction_type=c.prediction_type, clip_range=self._clip, unroll=c.sampler_unroll,
+                  step_noise=step_noise)
         if not c.hoist_conditioning:
             model_fn = lambda x_t, t: self.module.apply(  # noqa: E731
                 variables, x_t, jnp.full((B,), t, jnp.int32), cond)

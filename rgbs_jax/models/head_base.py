@@ -152,8 +152,14 @@ class Head:
         raise NotImplementedError
 
     def sample(self, variables: Variables, g: Array, rng: Array, *,
-               proprio: Array | None = None) -> Array:
+               proprio: Array | None = None, noise: Mapping[str, Array] | None = None) -> Array:
         raise NotImplementedError
+
+    def sampler_noise(self, rng: Array, batch: int) -> dict[str, Array]:
+        """The random numbers `sample` draws from rng, as arrays to pass in as `sample(noise=...)`
+        (e.g. as inputs of an ONNX graph, which has no keyed random numbers). Deterministic
+        heads draw none: {}."""
+        return {}
 
 
 def masked_mean(err: Array, action_is_pad: Array | None) -> Array:

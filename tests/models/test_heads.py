@@ -262,3 +262,31 @@ def test_act_kl_matches_closed_form():
     np.testing.assert_allclose(float(m["loss"]), float(m["l1"]) + 10.0 * ref_kl, rtol=1e-4)
     _, m_eval = head.loss(v, g, actions, jax.random.key(0), False, proprio=proprio)
     assert float(m_eval["kl"]) == 0.0
+
+
+@pytest.mark.parametrize("sampler,eta", [("ddpm", 0.0),
+                                         pytest.param("ddim", 0.0, marks=pytest.mark.slow),
+                                         pytest.param("ddim", 0.5, marks=pytest.mark.slow)])
+def test_dp_noise_given_as_input_gives_the_keyed_actions(sampler, eta):
+    """`sample(noise=sampler_noise(rng))` (the ONNX export's path: the noise is an input) gives
+    `sample(rng)`'s actions; DDIM with eta = 0 draws only the start; wrong noise is refused."""
+    cfg = DiffusionConfig(**TINY["dp"], sampler=sampler, num_inference_steps=4, ddim_eta=eta)
+    head = heads.make_head("dp", cfg)
+    g, proprio, actions = _inputs("dp", 2, 2)
+    v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+    rng = jax.random.key(7)
+    noise = head.sampler_noise(rng, 2)
+    assert set(noise) == ({"init"} if (sampler, eta) == ("ddim", 0.0) else {"init", "steps"})
+    assert noise["init"].shape == (2, 8, A)
+    if "steps" in noise:
+        assert noise["steps"].shape == (4, 2, 8, A)
+    keyed = jax.jit(head.sample)(v, g, rng, proprio=proprio)
+    with_noise = jax.jit(lambda v, g, n: head.sample(v, g, None, proprio=proprio, noise=n))
+    given = with_noise(v, g, noise)
+    np.testing.assert_allclose(given, keyed, atol=1e-6)
+    other = with_noise(v, g, head.sampler_noise(jax.random.key(8), 2))
+    assert np.abs(np.asarray(other) - np.asarray(keyed)).max() > 1e-3
+    with pytest.raises(ValueError, match="noise must be"):
+        head.sample(v, g, None, proprio=proprio, noise={"init": noise["init"][:1]})
+    for name in ("act", "bc_mlp"):  # deterministic heads draw nothing
+        assert heads.make_head(name, heads.head_config(name).__class__(**TINY[name])).sampler_noise(rng, 2) == {}
