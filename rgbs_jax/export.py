@@ -27,16 +27,12 @@ sim, training and runtime), the evaluation-mode augmentation (centre crop S -> s
 `Policy.predict_action_chunk`, unnormalization. Two variants are exported: "force" (the training
 SaliencyConfig) and "constant" (sigma_min = sigma_max, the real robot's constant width; App. A.2).
 
-ONNX (LeRobot issues #3146, #3493) is not produced. The only JAX -> ONNX converter on PyPI,
-`jax2onnx` 0.17.1, needs flax, equinox, dm-pix, onnx, onnx-ir, onnxruntime, orbax-export,
-huggingface-hub and netron and pins orbax-checkpoint < 0.11.37 (0.12 is installed here), so it is
-not a dependency of this package. What it could not express faithfully even when installed: the
-sampler's noise. The DDPM/DDIM chain draws from threefry2x32 keys (`random_bits`), which jax2onnx
-lowers to ONNX `RandomUniform` with no key, so an ONNX graph would not reproduce the JAX actions
-for a given key (the round-trip test's criterion). The rest of the step (FK, projection, saliency
-rendering, ResNet, U-Net denoiser, the `lax.scan` of the sampler as an ONNX `Loop`) uses ordinary
-ops (the exported StableHLO has no custom calls); exporting it to ONNX would need the noise passed
-in as an input.
+ONNX (LeRobot issues #3146, #3493): `rgbs_jax.onnx_export` converts `make_noise_inference_fn`,
+this step with the sampler's noise an input instead of a key (an ONNX graph has no keyed random
+numbers: jax2onnx lowers threefry draws to `RandomUniform`, which ignores the key), and the runtime
+draws the noise on the host from its key (`make_noise_fn`), so the ONNX actions for a key are this
+function's (tests/runtime/test_runtime_onnx.py). jax2onnx pins orbax-checkpoint < 0.11.37, so it is
+the `onnx` extra, installed in an environment of its own (docs/deploy.md).
 """
 
 from __future__ import annotations
@@ -141,6 +137,35 @@ def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augmen
         act = policy.predict_action_chunk(unflatten_weights(weights), pobs, rng)[0]  # (n, 22) normalized
         return {"action": _to_joint_targets(act, norm),
                 "saliency": pobs["saliency"][0]}  # (T_o, C, s, s): what the policy saw
+
+    return fn
+
+
+def make_noise_inference_fn(policy, *, chain, saliency_config, image_size: int, augment):
+    """The inference step with the sampler's noise an input instead of a key:
+    `fn(weights, norm, obs, noise) -> {"action", "saliency"}`, noise `Policy.sampler_noise`'s dict
+    at batch 1 ({"init": (1, horizon, 22)} and, for DDPM or DDIM with eta > 0, {"steps":
+    (n, 1, horizon, 22)}; {} for a deterministic head). With `make_noise_fn`'s noise of a key,
+    `make_inference_fn`'s actions for that key. What the ONNX export converts (`rgbs_jax.onnx_export`):
+    an ONNX graph has no keyed random numbers."""
+    fusion = None if policy.config.fusion is None else policy.config.fusion.name
+
+    def fn(weights, norm, obs, noise):
+        pobs = _policy_inputs(obs, norm, chain=chain, saliency_config=saliency_config,
+                              image_size=image_size, augment=augment, fusion=fusion)
+        act = policy.predict_action_chunk(unflatten_weights(weights), pobs, None, noise=noise)[0]
+        return {"action": _to_joint_targets(act, norm), "saliency": pobs["saliency"][0]}
+
+    return fn
+
+
+def make_noise_fn(policy):
+    """`noise_fn(key) -> noise`: uint32 (2,) threefry key data -> the noise `make_inference_fn`
+    draws from that key at batch 1 (`Policy.sampler_noise`), the input of
+    `make_noise_inference_fn`."""
+
+    def fn(key):
+        return policy.sampler_noise(jax.random.wrap_key_data(key, impl="threefry2x32"), 1)
 
     return fn
 
