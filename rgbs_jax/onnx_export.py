@@ -70,8 +70,8 @@ def _eval_unrolled(jaxpr, consts, *args):
             inner = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
             outs = _eval_unrolled(inner.jaxpr, inner.consts, *invals)
         else:
-            subfuns, bind_params = eqn.primitive.get_bind_params(eqn.params)
-            outs = eqn.primitive.bind(*subfuns, *invals, **bind_params)
+            with eqn.ctx.manager:
+                outs = eqn.primitive.bind(*invals, **eqn.primitive.get_bind_params(eqn.params))
             if not eqn.primitive.multiple_results:
                 outs = [outs]
         for v, x in zip(eqn.outvars, outs):
