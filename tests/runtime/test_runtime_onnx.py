@@ -12,7 +12,7 @@ pytest.importorskip("jax2onnx", reason="the ONNX export needs the 'onnx' extra (
                     "environment of its own: jax2onnx pins orbax-checkpoint < 0.11.37 (docs/deploy.md)")
 pytest.importorskip("onnxruntime", reason="running the ONNX export needs onnxruntime (the 'onnx' extra)")
 
-# Measured: max |ONNX - jax.export| of the actions 2.4e-07 rad, of the saliency 0 (NOTES of session 21).
+# Measured differences: bench/raw/2026-12-18-cpu-session21/s21-server/NOTES.md.
 ACTION_TOL = 2e-4  # rad, the runtime round trip's tolerance
 
 
