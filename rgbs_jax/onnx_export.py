@@ -25,13 +25,15 @@ FK's vmapped (3, 3) @ (3,) products (`dot_general requires contracting dimension
 shape`). Its lowering of `lax.scan` to an ONNX `Loop` (the sampler's chain) gives a loop body that
 onnxruntime refuses (`Slice ... Unexpected axis value`, the body's shapes unknown), so every scan
 is unrolled (`unrolled_fn`): the graph holds num_inference_steps copies of the denoiser, all
-reading the same weight initializers.
+reading the same weight initializers; and the saliency is rendered with the loop-free "reduce"
+renderer (the same maps; the default "fold" has a `while` of traced trip count).
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import dataclasses
 import json
 import math
@@ -97,10 +99,27 @@ def _scan_unrolled(params, invals):
     return [*carry, *stacked]
 
 
+@contextlib.contextmanager
+def _loop_free_saliency():
+    """Saliency rendered with `renderer="reduce"` (one max-reduction over the nodes, the same maps
+    as the default "fold") while tracing: "fold" skips inactive nodes with a `fori_loop` of traced
+    trip count, a `while` that cannot be unrolled and that jax2onnx lowers to the same refused
+    ONNX `Loop`."""
+    from rgbs_jax.saliency import gaussian
+    old = gaussian._DEFAULT_RENDERER  # noqa: SLF001
+    gaussian._DEFAULT_RENDERER = "reduce"  # noqa: SLF001
+    try:
+        yield
+    finally:
+        gaussian._DEFAULT_RENDERER = old  # noqa: SLF001
+
+
 def unrolled_fn(fn, *specs):
     """`fn` as a function of the same arguments whose trace has no `scan` (every loop unrolled),
-    by evaluating its jaxpr (traced with standard JAX) step by step."""
-    closed = jax.make_jaxpr(fn)(*specs)
+    by evaluating its jaxpr (traced with standard JAX, saliency by `_loop_free_saliency`) step by
+    step."""
+    with _loop_free_saliency():
+        closed = jax.make_jaxpr(fn)(*specs)
     out_tree = jax.tree_util.tree_structure(jax.eval_shape(fn, *specs))
 
     def run(*args):
