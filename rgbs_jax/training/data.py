@@ -12,12 +12,15 @@ from rgbs_jax.config import TrainConfig
 from rgbs_jax.data import fit_normalizer, load_dataset, make_device_dataset
 from rgbs_jax.data.normalizer import DEFAULT_KEYS
 from rgbs_jax.data.storage import DatasetReader
-from rgbs_jax.sim import make_env
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
 # Per-frame dataset arrays put on device too when the dataset has them: "correction" (True while
 # the expert corrects from touch), for the open-loop touch effect on correction windows.
 OPTIONAL_DEVICE_KEYS = ("correction",)
+# SIM_IMPORT: the simulator (rgbs_jax.sim, rgbs_jax.evaluate: MuJoCo, MJX and MuJoCo Warp) is
+# imported in the functions that collect or evaluate, not at import: it is most of the import
+# time of the package (measured 2.3x), which `--print-config`, `--help` and a training job
+# without evaluation never use.
 
 
 def ensure_dataset(cfg: TrainConfig) -> str:
@@ -39,6 +42,7 @@ def ensure_dataset(cfg: TrainConfig) -> str:
     except ImportError as e:
         raise FileNotFoundError(f"dataset {path!r} is missing and rgbs_jax.collect is not available "
                                 f"to collect it ({e})") from None
+    from rgbs_jax.sim import make_env  # SIM_IMPORT
     worlds = min(cfg.data.collect_worlds, n - have)
     held = f" (+{cfg.data.val_episodes} held out)" if cfg.data.val_episodes else ""
     what = f"has {have} episodes" if have else "missing"

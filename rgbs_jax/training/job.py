@@ -11,7 +11,6 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from rgbs_jax import evaluate as evaluate_lib
 from rgbs_jax.config import TrainConfig
 from rgbs_jax.metrics import MetricsLogger, plot_curves
 from rgbs_jax.pretrain import ensure_rgb_init
@@ -123,6 +122,7 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
         print(f"stopped at step {step} of {cfg.train.steps} (resume to continue)")
         return outs
     if run_eval:
+        from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
         # the periodic evaluations' env and compiled rollout serve the final one (same settings)
         evals = evaluate_lib.evaluate_runs(runs.run_dirs, cache=evaluation.cache or None, **(eval_overrides or {}))
         for out, ev in zip(outs, evals):

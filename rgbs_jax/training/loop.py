@@ -19,7 +19,6 @@ import jax
 import numpy as np
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_jax import evaluate as evaluate_lib
 from rgbs_jax.config import TrainConfig
 from rgbs_jax.training.open_loop import OpenLoop, open_loop_postfix
 from rgbs_jax.training.runs import RunSet
@@ -174,6 +173,7 @@ def periodic_eval(cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int
     """Closed-loop success (mean over conditions) of each run's EMA weights during training, all
     runs in one rollout (`evaluate_policies`); the env and its compiled rollout are built once
     per job (`cache`). Logged as eval/success_<condition>."""
+    from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
     kw = {**(eval_overrides or {}), "progress": False}  # the final evaluation's settings: it reuses `cache`
     loadeds = [ckpt.LoadedPolicy(config=c, policy_config=c.policy_config, variables=v, normalizer=normalizer,
                                  step=step, path=c.run_dir) for c, v in zip(cfgs, ema_vars)]
