@@ -221,6 +221,7 @@ class CheckpointHook:
 
     def __init__(self, cfg: TrainConfig, runs: RunSet, normalizer, loggers: list, losses: LossWindow, end: int):
         self.cfg, self.runs, self.loggers, self.losses, self.end = cfg, runs, loggers, losses, end
+        self.managers = runs.managers  # made here (before the first step) if `restore` did not
         self.committed = [set(ckpt.committed_steps(d)) for d in runs.run_dirs]
         self.cfg_dicts, self.norm_dict = [c.to_dict() for c in runs.cfgs], normalizer.to_dict()
 
@@ -231,7 +232,7 @@ class CheckpointHook:
         loss_for_best = self.losses.current()
         ema_vars = self.runs.ema_variables(ctx.state)
         success = ctx.success if ctx.success is not None else [None] * self.runs.size
-        for r, mgr in enumerate(self.runs.managers):
+        for r, mgr in enumerate(self.managers):
             if ctx.k in self.committed[r]:  # written before a kill that stopped the other seeds' writes
                 continue
             ckpt.save(mgr, ctx.k, unstack_state(ctx.state, r), ema_vars[r], self.cfg_dicts[r], self.norm_dict,
