@@ -51,7 +51,7 @@ from rgbs_jax.training.open_loop import (OpenLoop, make_open_loop_error, mean_ac
                                          open_loop_window_ids, reads_touch, remove_touch)
 from rgbs_jax.training.runs import RunSet, check_same_run, common_start, read_run_json, seed_configs
 from rgbs_jax.training.state import (TrainState, ema_decay, example_batch, init_train_state, lr_schedule,
-                                     make_optimizer, run_count, seed_states, stack_states, unstack_state,
+                                     make_optimizer, seed_states, stack_states, unstack_state,
                                      variables_of)
 from rgbs_jax.training.step import (build, compile_train_step, make_mesh, make_seeds_step, make_train_step,
                                     make_update, replicate)
@@ -69,7 +69,7 @@ __all__ = [
     "make_open_loop_error", "make_optimizer", "make_seeds_step", "make_train_step", "make_update",
     "make_vtclip_retrieval", "make_vtclip_step", "mean_action", "open_loop_postfix", "open_loop_window_ids",
     "parse_args", "periodic_eval", "pretrain_vtclip", "read_run_json", "reads_touch", "remove_touch",
-    "replicate", "run_count", "run_loop", "seed_configs", "seed_states", "stack_states", "train", "train_runs",
+    "replicate", "run_loop", "seed_configs", "seed_states", "stack_states", "train", "train_runs",
     "train_seeds", "unstack_state", "variables_of", "vtclip_model", "vtclip_optimizer", "vtclip_pairs",
     "vtclip_schedule",
 ]

@@ -94,7 +94,7 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
     if runs.start_step is None and cfg.policy.fusion == "clip" and cfg.train.clip_pretrain_steps:
         # stage 1 (App. D); a resumed run's checkpoint already holds the frozen encoders
         clip_vars = pretrain_vtclip(runs.cfgs, dd, heldout, normalizer, progress=progress)
-        state = replicate(graft_pretrained_vtclip(state, clip_vars), mesh)
+        state = replicate(graft_pretrained_vtclip(state, runs.from_run_axis(clip_vars)), mesh)
     state = runs.restore(state, mesh)
     start = runs.start_step or 0
 

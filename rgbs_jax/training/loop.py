@@ -22,7 +22,7 @@ from rgbs_jax import checkpoint as ckpt
 from rgbs_jax.config import TrainConfig
 from rgbs_jax.training.open_loop import OpenLoop, open_loop_postfix
 from rgbs_jax.training.runs import RunSet
-from rgbs_jax.training.state import TrainState, unstack_state
+from rgbs_jax.training.state import TrainState
 
 
 class Clock:
@@ -98,7 +98,7 @@ class Progress:
 @dataclasses.dataclass
 class StepContext:
     """What the hooks of one step see: the total step count `k` done, the stacked state and the
-    step's metrics (device values, run axis first); `success` is set by `EvalHook` (each run's
+    step's metrics (device values; both in the run set's layout, `RunSet`); `success` is set by `EvalHook` (each run's
     mean success) for `CheckpointHook`."""
 
     k: int
@@ -232,10 +232,11 @@ class CheckpointHook:
         loss_for_best = self.losses.current()
         ema_vars = self.runs.ema_variables(ctx.state)
         success = ctx.success if ctx.success is not None else [None] * self.runs.size
+        run_states = self.runs.split(ctx.state)
         for r, mgr in enumerate(self.managers):
             if ctx.k in self.committed[r]:  # written before a kill that stopped the other seeds' writes
                 continue
-            ckpt.save(mgr, ctx.k, unstack_state(ctx.state, r), ema_vars[r], self.cfg_dicts[r], self.norm_dict,
+            ckpt.save(mgr, ctx.k, run_states[r], ema_vars[r], self.cfg_dicts[r], self.norm_dict,
                       loss=float(loss_for_best[r]), success=success[r])
             ckpt.prune(mgr, self.cfg.train.keep, self.cfg.train.best_by)
             if self.loggers[r] is not None:

@@ -1,6 +1,6 @@
 """The run set: K >= 1 runs of one config that differ only in train.seed (and the name), trained
-together as one state with a leading run axis. One run is K = 1; `seed_configs` makes the K of
-`--seeds`. `RunSet.open` owns the run directories before training: moving one aside (`fresh`),
+together as one state (`RunSet`'s layout: a leading run axis for K > 1). One run is K = 1;
+`seed_configs` makes the K of `--seeds`. `RunSet.open` owns the run directories before training: moving one aside (`fresh`),
 the resume checks (the stored config against the requested one, the step all runs committed) and
 the side files (config.json, provenance.json, normalizer.json); `restore` puts the checkpoints of
 that step back into the stacked state."""
@@ -91,7 +91,14 @@ def common_start(cfgs: list[TrainConfig], latest: list) -> int | None:
 
 @dataclasses.dataclass
 class RunSet:
-    """K >= 1 runs trained as one state with a leading run axis of length K.
+    """K >= 1 runs of one config trained as one state.
+
+    State layout: for K > 1 one TrainState with a leading run axis of length K (`seed_states`,
+    stepped by the vmap of `make_seeds_step`); for K = 1 the run's own TrainState, stepped by the
+    run's own compiled step (`build` with one seed). A unit run axis would change how XLA fuses
+    the step, and with it the float rounding (20 steps of the tests' tiny config: the losses
+    left the single run's in the 7th digit at step 3), so one run keeps its exact program.
+    `split`, `join` and `from_run_axis` are the only places that know the layout.
 
     Attributes:
       cfgs: the runs' configs; everything but the name and train.seed is the same for all.
@@ -177,8 +184,8 @@ class RunSet:
         here."""
         if self.start_step is None:
             return state
-        target = unstack_state(state, 0)
-        state = replicate(stack_states([
+        target = self.split(state)[0]
+        state = replicate(self.join([
             ckpt.restore_train_state(m, self.start_step, target, check=self.start_step != last)
             for m, last in zip(self.managers, self.latest)]), mesh)
         ahead = [d for d, last in zip(self.run_dirs, self.latest) if last != self.start_step]
@@ -197,7 +204,21 @@ class RunSet:
             return ""
         return f"{self.size} seeds ({', '.join(str(s) for s in self.seeds)}) of "
 
+    def split(self, tree) -> list:
+        """Each run's part of `tree` (a state or a part of one, in this run set's layout)."""
+        if self.size == 1:
+            return [tree]
+        return [unstack_state(tree, r) for r in range(self.size)]
+
+    def join(self, trees: list):
+        """Per-run trees (`split`'s result, or checkpoints restored one run at a time) -> this
+        run set's layout."""
+        return trees[0] if self.size == 1 else stack_states(trees)
+
+    def from_run_axis(self, tree):
+        """A tree with a leading run axis of length K (e.g. `pretrain_vtclip`'s) -> this layout."""
+        return unstack_state(tree, 0) if self.size == 1 else tree
+
     def ema_variables(self, state: TrainState) -> list[dict]:
         """Each run's EMA policy variables (the weights evaluated, exported and checkpointed)."""
-        return [variables_of(*jax.tree_util.tree_map(lambda x: x[r], (state.ema, state.extra)))
-                for r in range(self.size)]
+        return [variables_of(e, x) for e, x in zip(self.split(state.ema), self.split(state.extra))]

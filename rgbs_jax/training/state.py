@@ -122,7 +122,3 @@ def unstack_state(state: TrainState, i: int) -> TrainState:
     """Seed i of a stacked TrainState: a TrainState like one run's (checkpoint, export, evaluate)."""
     return jax.tree_util.tree_map(lambda x: x[i], state)
 
-
-def run_count(stacked) -> int:
-    """K of a pytree stacked on a leading run axis (the length of its first leaf's axis 0)."""
-    return int(jax.tree_util.tree_leaves(stacked)[0].shape[0])

@@ -13,6 +13,7 @@ XLA inserts the gradient all-reduce.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import Callable
 
@@ -26,8 +27,8 @@ from rgbs_jax.config import TrainConfig
 from rgbs_jax.data.loader import sample_batch
 from rgbs_jax.policy import Policy
 from rgbs_jax.training.batch import batch_from_windows
-from rgbs_jax.training.state import (TrainState, ema_decay, init_train_state, lr_schedule, run_count,
-                                     seed_states, variables_of)
+from rgbs_jax.training.state import (TrainState, ema_decay, init_train_state, lr_schedule, seed_states,
+                                     variables_of)
 
 
 def make_mesh(devices=None) -> Mesh:
@@ -99,20 +100,10 @@ def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
 
 
 def make_seeds_step(step_fn: Callable) -> Callable:
-    """`make_train_step`'s pure step over a state stacked on a leading run axis (`seed_states`):
-    every run takes one step on its own batch (sampled with its own key) from the shared dataset
-    and normalizer, in one program (`jax.vmap` over the run axis). Metrics come back with the run
-    axis. A unit axis (K = 1, one run) takes `step_fn` itself between dropping and restoring the
-    axis: the program of one run, whose convolutions a vmap of size 1 would batch differently."""
-    batched = jax.vmap(step_fn, in_axes=(0, None, None))
-
-    def seeds_step(state: TrainState, dd, normalizer):
-        if run_count(state) > 1:
-            return batched(state, dd, normalizer)
-        new, metrics = step_fn(jax.tree_util.tree_map(lambda x: x[0], state), dd, normalizer)
-        return jax.tree_util.tree_map(lambda x: x[None], (new, metrics))
-
-    return seeds_step
+    """`make_train_step`'s pure step over a stacked state (`seed_states`): every seed takes one
+    step on its own batch (sampled with its own key) from the shared dataset and normalizer, in
+    one program (`jax.vmap` over the seed axis). Metrics come back with the seed axis."""
+    return jax.vmap(step_fn, in_axes=(0, None, None))
 
 
 def compile_train_step(step_fn: Callable, mesh: Mesh) -> Callable:
@@ -143,11 +134,14 @@ def build(cfg: TrainConfig, dd, normalizer, mesh: Mesh, seeds=None):
 
     The initial state depends only on the config (seed included) and the observation shapes, and
     the compiled step on the config and the mesh, so repeated runs in one process (tests,
-    benchmarks, sweeps) initialise and compile once. The host copy is never donated. With
-    `seeds` (a run set's, K >= 1), the state is those seeds' stacked on a leading axis
-    (`seed_states`) and the step takes a step of all of them (`make_seeds_step`); without, one
-    run's state (PRNGKey(train.seed)) and step.
+    benchmarks, sweeps) initialise and compile once. The host copy is never donated. With K > 1
+    `seeds`, the state is those seeds' stacked on a leading axis (`seed_states`) and the step
+    takes a step of all of them (`make_seeds_step`); without (or with one seed, which is
+    train.seed), one run's state (PRNGKey(train.seed)) and its own step: the state layout of a
+    `RunSet`, so that `train(cfg)` and this call share the entry.
     """
+    if seeds is not None and len(seeds) == 1:  # one run: its own program (see RunSet)
+        cfg, seeds = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=int(seeds[0]))), None
     key = _build_key(cfg, mesh) + ("" if seeds is None else json.dumps(["seeds", list(seeds)]))
     if key not in _BUILD_CACHE:
         policy = Policy(cfg.policy_config)

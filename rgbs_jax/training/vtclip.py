@@ -161,9 +161,9 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
 
 
 def graft_pretrained_vtclip(state: TrainState, clip_variables) -> TrainState:
-    """The TrainState of a run set (a leading run axis) with stage 1's encoders in its fusion
-    (params and EMA; BatchNorm statistics in `extra`): `models.clip.graft_vtclip` of
-    `clip_variables`, which carry the same run axis (`pretrain_vtclip`)."""
+    """`state` with stage 1's encoders in its fusion (params and EMA; BatchNorm statistics in
+    `extra`): `models.clip.graft_vtclip` of `clip_variables`, in the same layout as `state` (one
+    run's, or both with a leading run axis: `RunSet.from_run_axis` of `pretrain_vtclip`'s)."""
 
     def graft(params):
         fused = graft_vtclip(variables_of(params, state.extra)["fusion"], clip_variables)

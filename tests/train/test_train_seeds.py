@@ -114,26 +114,19 @@ def test_seeds_cli_refuses_repeated_seeds(capsys):
     assert "--seeds" in capsys.readouterr().err
 
 
-def test_seeds_step_of_one_run_is_the_run_step():
-    """`make_seeds_step` on a unit run axis (the run set of `train(cfg)`, K = 1) computes the one
-    run's step itself, bit for bit, with the axis put back; K = 2 is each run's step (a vmap)."""
+
+def test_run_set_layout_one_run_is_its_own_state():
+    """`RunSet`'s state layout: K = 1 is the run's own tree (no run axis), K = 2 a leading axis;
+    `split` and `join` are inverse, `from_run_axis` takes a K-axis tree (`pretrain_vtclip`'s)."""
     import jax.numpy as jnp
 
-    def step_fn(state, dd, normalizer):
-        y = jax.lax.conv(state["x"], state["w"], (1, 1), "SAME")
-        return {"x": y * normalizer, "w": state["w"] + dd}, {"loss": jnp.mean(y ** 2)}
-
-    rng = np.random.default_rng(0)
-    runs = [{"x": jnp.asarray(rng.normal(size=(2, 3, 8, 8)), jnp.float32),
-             "w": jnp.asarray(rng.normal(size=(3, 3, 3, 3)), jnp.float32)} for _ in range(2)]
-    seeds_step, one_step = jax.jit(T.make_seeds_step(step_fn)), jax.jit(step_fn)
-    dd, normalizer = jnp.float32(0.5), jnp.float32(1.5)
-    got = seeds_step(T.stack_states(runs[:1]), dd, normalizer)
-    assert T.run_count(got[0]) == 1
-    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(one_step(runs[0], dd, normalizer))):
-        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(b))
-    got = seeds_step(T.stack_states(runs), dd, normalizer)
-    for r in range(2):
-        want = one_step(runs[r], dd, normalizer)
-        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
-            np.testing.assert_allclose(np.asarray(a)[r], np.asarray(b), rtol=1e-5, atol=1e-5)
+    runs = [{"w": jnp.full((2, 3), float(r)), "step": jnp.int32(r)} for r in range(2)]
+    one = T.RunSet(cfgs=[None], latest=[None], start_step=None)
+    assert one.join(runs[:1]) is runs[0] and one.split(runs[0]) == [runs[0]]
+    assert one.from_run_axis(T.stack_states(runs[:1]))["w"].shape == (2, 3)
+    two = T.RunSet(cfgs=[None, None], latest=[None, None], start_step=None)
+    both = two.join(runs)
+    assert both["w"].shape == (2, 2, 3) and two.from_run_axis(both) is both
+    for a, b in zip(two.split(both), runs):
+        np.testing.assert_array_equal(a["w"], b["w"])
+        assert int(a["step"]) == int(b["step"])

@@ -34,29 +34,27 @@ def test_one_step_ema_and_schedule(tmp_path, dataset):
     _, normalizer, dd = T.load_data(cfg, dataset)
     mesh = T.make_mesh()
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
-    # the build of `train(cfg)`: a run set of one run (a leading run axis of 1), compiled once here
-    _, init_host, step_fn = T._build(cfg, dd, normalizer, mesh, [cfg.train.seed])
+    _, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
+    # the build that train(cfg) uses (a run set of one run: its own state and step, memoized)
+    assert T._build(cfg, dd, normalizer, mesh, [cfg.train.seed])[2] is step_fn
     s0 = T.replicate(init_host, mesh)
-    assert int(s0.step.shape[0]) == 1
     p0 = _leaves(s0.params)
     s1, m1 = step_fn(s0, dd, normalizer)
-    m1 = {k: float(v[0]) for k, v in m1.items()}
-    assert int(s1.step[0]) == 1 and np.isfinite(m1["train/loss"])
+    assert int(s1.step) == 1 and np.isfinite(float(m1["train/loss"]))
     p1 = _leaves(s1.params)
     assert any(not np.array_equal(a, b) for a, b in zip(p0, p1)), "a step must change the params"
     # EMA after the first update is the params (decay 0), then decay_1 = 1 - 2 ** -0.75.
     for e, p in zip(_leaves(s1.ema), p1):
         np.testing.assert_array_equal(e, p)
     s2, m2 = step_fn(s1, dd, normalizer)
-    m2 = {k: float(v[0]) for k, v in m2.items()}
     d1 = 1.0 - 2.0 ** -0.75
-    assert m2["train/ema_decay"] == pytest.approx(d1, rel=1e-6)
+    assert float(m2["train/ema_decay"]) == pytest.approx(d1, rel=1e-6)
     for e, e1, p in zip(_leaves(s2.ema), p1, _leaves(s2.params)):
         np.testing.assert_allclose(e, d1 * e1 + (1 - d1) * p, rtol=1e-5, atol=1e-7)
     # Cosine schedule with no warmup: lr_k = lr (1 + cos(pi k / steps)) / 2.
     lr = cfg.optim.lr
-    assert m1["train/lr"] == pytest.approx(lr)
-    assert m2["train/lr"] == pytest.approx(lr * (1 + np.cos(np.pi / 4)) / 2, rel=1e-5)
+    assert float(m1["train/lr"]) == pytest.approx(lr)
+    assert float(m2["train/lr"]) == pytest.approx(lr * (1 + np.cos(np.pi / 4)) / 2, rel=1e-5)
     assert float(T.lr_schedule(cfg)(4)) == pytest.approx(0.0, abs=1e-12)
 
 
