@@ -15,7 +15,8 @@ from rgbs_jax.data.storage import DatasetReader
 
 DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_mag", "contact_mask")
 # Per-frame dataset arrays put on device too when the dataset has them: "correction" (True while
-# the expert corrects from touch), for the open-loop touch effect on correction windows.
+# the expert corrects from touch), to check the decision windows of the open-loop metrics
+# (`rgbs_jax.diagnostics`).
 OPTIONAL_DEVICE_KEYS = ("correction",)
 # SIM_IMPORT: the simulator (rgbs_jax.sim, rgbs_jax.evaluate: MuJoCo, MJX and MuJoCo Warp) is
 # imported in the functions that collect or evaluate, not at import: it is most of the import
