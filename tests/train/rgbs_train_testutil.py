@@ -11,8 +11,11 @@ from rgbs_jax.data.storage import DatasetSchema, DatasetWriter
 NUM_CONTACTS = 12
 
 
-def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 14, seed: int = 0):
-    """A pick_place-schema dataset of smooth random episodes whose contacts project into view."""
+def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 14, seed: int = 0, cameras=None):
+    """A pick_place-schema dataset of smooth random episodes whose contacts project into view.
+
+    cameras: (K (C, 3, 3), R (C, 3, 3), t (C, 3)) of every episode (default: two synthetic
+    cameras looking along +z from 1 m, into which the random contacts project)."""
     schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
                            image_size=(image_size, image_size), num_contacts=NUM_CONTACTS,
                            tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
@@ -38,11 +41,29 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
                 "contact_mag": mag * mask,
                 "contact_mask": mask,
             }
-            meta = {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2),
-                    "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]]), "seed": 100 + e,
+            cams = ((np.stack([K, K]), np.stack([np.eye(3)] * 2), np.array([[0, 0, 1.0], [0.05, 0, 1.0]]))
+                    if cameras is None else tuple(np.asarray(x, np.float64) for x in cameras))
+            meta = {"K": cams[0], "R": cams[1], "t": cams[2], "seed": 100 + e,
                     "init_state": rng.normal(size=(2,)), "task": "pick_place"}
             w.append_episode(steps, meta)
     return path
+
+
+def robot_cameras(size: int):
+    """(K, R, t) of the pick_place robot's cameras at size x size px (MuJoCo's, at the model's
+    initial pose): a dataset written with them has its tactile nodes in view."""
+    import mujoco
+
+    from envs.tasks import get_task
+    from rgbs_jax.saliency.camera import mujoco_camera_params
+    from rgbs_jax.sim.model import load_model
+
+    m = load_model(get_task("pick_place"))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in rc.CAMERA_NAMES]
+    cams = mujoco_camera_params(d.cam_xpos[ids], d.cam_xmat[ids], m.cam_fovy[ids], width=size, height=size)
+    return tuple(np.asarray(x) for x in cams)
 
 
 def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_size=48, name="t"):
