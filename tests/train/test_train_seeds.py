@@ -112,3 +112,21 @@ def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, d
 def test_seeds_cli_refuses_repeated_seeds(capsys):
     assert T.main(["--preset", "cpu", "--seeds", "1", "1", "--no-progress"]) == 2
     assert "--seeds" in capsys.readouterr().err
+
+
+
+def test_run_set_layout_one_run_is_its_own_state():
+    """`RunSet`'s state layout: K = 1 is the run's own tree (no run axis), K = 2 a leading axis;
+    `split` and `join` are inverse, `from_run_axis` takes a K-axis tree (`pretrain_vtclip`'s)."""
+    import jax.numpy as jnp
+
+    runs = [{"w": jnp.full((2, 3), float(r)), "step": jnp.int32(r)} for r in range(2)]
+    one = T.RunSet(cfgs=[None], latest=[None], start_step=None)
+    assert one.join(runs[:1]) is runs[0] and one.split(runs[0]) == [runs[0]]
+    assert one.from_run_axis(T.stack_states(runs[:1]))["w"].shape == (2, 3)
+    two = T.RunSet(cfgs=[None, None], latest=[None, None], start_step=None)
+    both = two.join(runs)
+    assert both["w"].shape == (2, 2, 3) and two.from_run_axis(both) is both
+    for a, b in zip(two.split(both), runs):
+        np.testing.assert_array_equal(a["w"], b["w"])
+        assert int(a["step"]) == int(b["step"])

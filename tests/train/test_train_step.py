@@ -35,6 +35,8 @@ def test_one_step_ema_and_schedule(tmp_path, dataset):
     mesh = T.make_mesh()
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     _, init_host, step_fn = T._build(cfg, dd, normalizer, mesh)
+    # the build that train(cfg) uses (a run set of one run: its own state and step, memoized)
+    assert T._build(cfg, dd, normalizer, mesh, [cfg.train.seed])[2] is step_fn
     s0 = T.replicate(init_host, mesh)
     p0 = _leaves(s0.params)
     s1, m1 = step_fn(s0, dd, normalizer)
