@@ -73,6 +73,14 @@ def main():
             s1, recs = jax.jit(lambda st: rollout(env, st, pol, 3, record=lambda st: st.data.qpos))(s0)
             s2 = env.batch_step(s1, jnp.broadcast_to(env.qpos_home[:22], (4, 22)))
             outs[f"env{n}"] = jax.device_get((recs, s2.data.qpos, s2.obs["tactile"]))
+            # open loop: the 1-device rollout's first actions held for 6 steps (the same numbers on
+            # both envs), records of qpos, saliency maps and tactile readings per step
+            held = jnp.asarray(outs[1]["first_chunk"][:, 0])
+            s, opened = s0, []
+            for _ in range(6):
+                s = env.batch_step(s, held)
+                opened.append(jax.device_get((s.data.qpos, s.obs["saliency"], s.obs["tactile"])))
+            outs[f"open{n}"] = [np.stack(r) for r in zip(*opened)]
         try:
             make_env("pick_place", num_worlds=4, image_size=16, tactile=False, devices=devs)
             refused = ""
@@ -83,11 +91,18 @@ def main():
                  for k, x, y in [("final_qpos", a["final_qpos"], b["final_qpos"]),
                                  ("saliency_frames", a["saliency"], b["saliency"]),
                                  *[(f"env_{i}", x, y) for i, (x, y) in enumerate(zip(outs["env1"], outs["env4"]))],
-                                 *[(f"first_{k}", a["first_obs"][k], b["first_obs"][k]) for k in a["first_obs"]]]}
+                                 *[(f"first_{k}", a["first_obs"][k], b["first_obs"][k]) for k in a["first_obs"]],
+                                 ("first_chunk", a["first_chunk"], b["first_chunk"]),
+                                 *[(f"open_{k}", x, y) for k, x, y in zip(("qpos", "saliency", "tactile"),
+                                                                          outs["open1"], outs["open4"])]]}
+        frames_differing = float(np.mean(a["saliency"] != b["saliency"]))
+        open_saliency_max = float(np.max(outs["open1"][1]))
         moved = float(np.max(np.abs(a["final_qpos"][:, :22] - a["first_obs"]["proprio"])))
         print(json.dumps({"diffs": diffs, "shapes": [list(b["saliency"].shape), list(b["final_qpos"].shape),
                                                      list(outs["env4"][0].shape)],
                           "success_equal": outs["success1"] == outs["success4"],
+                          "saliency_frames_differing": frames_differing,
+                          "saliency_frames_max": int(np.max(a["saliency"])), "open_saliency_max": open_saliency_max,
                           "render_refused": refused,
                           "moved": moved, "error": [int(x) for x in b["error"]]}))
     else:
