@@ -100,3 +100,47 @@ def test_faulty_world_is_flagged_and_the_others_unchanged():
     # the callback is a pure function of its input state: the same step twice gives the same bits
     again = env.batch_step(s0, home)
     assert np.asarray(again.data.qpos).tobytes() == np.asarray(clean.data.qpos).tobytes()
+
+
+def _host_args(cp, mj_data):
+    """The callback's (in_names, out_names, out_shapes) for one world's MjData, as `CPhysics.step` makes them."""
+    present = lambda k: k == "time" or np.size(getattr(mj_data, k))
+    outs = tuple(k for k in cp._out_names if present(k))
+    return (tuple(k for k in cphysics.STATE_FIELDS if present(k)), outs,
+            {k: np.shape(getattr(mj_data, k)) if k != "time" else () for k in outs})
+
+
+def test_world_step_does_not_depend_on_its_scratch_mjdata():
+    # A sharded env steps each shard's worlds in its own callback: a world's MuJoCo C step must be a
+    # function of its state fields only, not of what the scratch MjData it lands in stepped before.
+    # 4 worlds under random actions (contacts with the table and the object) stepped as one batch
+    # (world w always in scratch slot w) and as 4 batches of 1 in a shuffled order (one MjData
+    # reused by all): bit for bit. A state field missing from STATE_FIELDS (qacc_warmstart, say)
+    # fails this at the first contact-free step already.
+    import mujoco
+
+    from envs.tasks import get_task
+    from rgbs_jax.sim import model as model_lib
+
+    cfg = env_lib.EnvConfig(task="pick_place", num_worlds=4, render=False)
+    m = model_lib.load_model(get_task("pick_place"))
+    m.opt.timestep = cfg.physics_dt
+    batched, single = cphysics.CPhysics(m), cphysics.CPhysics(m)
+    d0 = mujoco.MjData(m)  # the model's defaults (mocap poses), the arm at home
+    ins, outs, shapes = _host_args(batched, d0)
+    home = model_lib.home_qpos(m)
+    state = {k: np.stack([np.asarray(d0.time if k == "time" else getattr(d0, k), np.float32)] * 4) for k in ins}
+    state["qpos"][:] = home
+    rng = np.random.default_rng(0)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    order, contacts = (3, 1, 0, 2), 0
+    for _ in range(30):
+        state["ctrl"] = np.clip(home[:m.nu] + rng.normal(0, 0.6, (4, m.nu)), lo, hi).astype(np.float32)
+        args = [state[k] for k in ins]
+        a = batched.host_step(cfg.substeps, ins, outs, shapes, *args)
+        b = {w: single.host_step(cfg.substeps, ins, outs, shapes, *[x[w:w + 1] for x in args]) for w in order}
+        for i, k in enumerate(outs + ("status",)):
+            np.testing.assert_array_equal(a[i], np.concatenate([b[w][i] for w in range(4)]), err_msg=k)
+        state.update({k: v for k, v in zip(outs, a) if k in ins})
+        contacts += sum(int(d.ncon) for d in batched._free[0])
+    assert contacts > 0, "the worlds should touch something"
