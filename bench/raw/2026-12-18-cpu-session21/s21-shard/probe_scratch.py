@@ -39,4 +39,4 @@ for t in range(60):
     dd = cp_batch._free[0][0]
     ncon.append(int(dd.ncon))
 print("max |batch of 4 - batches of 1| over 60 control steps, all outputs:", worst,
-      "contacts in world 3's MjData per step (last call):", ncon[-10:], "max", max(ncon))
+      "contacts of world 0 in the last 10 steps:", ncon[-10:], "max", max(ncon))
