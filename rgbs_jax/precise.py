@@ -22,3 +22,18 @@ def matmul(a, b) -> jax.Array:
 def einsum(subscripts: str, *operands) -> jax.Array:
     """`jnp.einsum` at full float32 precision."""
     return jnp.einsum(subscripts, *operands, precision=HIGHEST)
+
+
+def dot_last(a, b) -> jax.Array:
+    """Sum of `a * b` over the last (short, static) axis, added left to right as elementwise ops.
+
+    A world's result is then the same bits whatever batch a `vmap` or a shard puts it in: XLA:CPU
+    rounds a reduce over a short axis differently with the batch size (`jnp.sum(x * y, -1)` of
+    3-vectors: 9.5e-7 apart for 4 worlds per call vs 1), so touch computed with it differed between
+    1 and 4 sharded devices for the same physics (the NOTES of session 21, s21-shard)."""
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * b[..., i]
+    return out
+

@@ -66,3 +66,26 @@ def test_forward_kinematics_products_are_full_precision():
     q = jnp.zeros((rc.NUM_JOINTS,), jnp.float32)
     _assert_highest(_dots(lambda q: kin.tactile_node_positions(chain, q), q), "tactile_node_positions")
     _assert_highest(_dots(lambda q: kin.site_jacobian(chain, q, rc.PALM_SITE), q), "site_jacobian")
+
+
+def test_tactile_readings_are_the_same_bits_whatever_the_batch():
+    # A sharded env computes touch for each shard's worlds alone: a world's readings must not depend
+    # on how many worlds share its vmapped call. XLA:CPU's reduce over a short axis rounds with the
+    # batch size (jnp.sum(x * y, -1) of 3-vectors: up to 9.5e-7 apart), hence `precise.dot_last`.
+    from rgbs_jax import precise
+
+    x, y = (np.random.default_rng(s).normal(size=(4, 300, 3)).astype(np.float32) for s in (0, 1))
+    dot = jax.jit(jax.vmap(precise.dot_last))
+    four, one = np.asarray(dot(x, y)), np.concatenate([np.asarray(dot(x[w:w + 1], y[w:w + 1])) for w in range(4)])
+    assert four.tobytes() == one.tobytes()
+    np.testing.assert_allclose(four, np.sum(x.astype(np.float64) * y, axis=-1), rtol=0, atol=1e-5)
+    m, rc_, samples, cube = tactile_bench._robot_setup(512)
+    st = tactile_bench._random_states(m, rc_, 4, 0)
+    cfg = contact_lib.TactileConfig()
+    step = jax.jit(jax.vmap(lambda xp, xm, cv, sc: contact_lib.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)))
+    args = [jnp.asarray(st[k]) for k in ("xpos", "xmat", "cvel", "subtree_com")]
+    four = jax.tree_util.tree_leaves(step(*args))
+    one = [jax.tree_util.tree_leaves(step(*[a[w:w + 1] for a in args])) for w in range(4)]
+    assert max(float(np.max(np.abs(np.asarray(v)))) for v in four) > 0, "the hand should touch the cube"
+    for i, v in enumerate(four):
+        assert np.asarray(v).tobytes() == np.concatenate([np.asarray(o[i]) for o in one]).tobytes(), i

@@ -47,6 +47,7 @@ import numpy as np
 from flax import struct
 
 from envs.robot import constants as rc
+from rgbs_jax import precise
 from rgbs_jax.tactile import sample_points as sp
 from rgbs_jax.tactile import sdf as sdf_lib
 
@@ -156,15 +157,15 @@ def compute_contacts(points: jax.Array, point_vel: jax.Array, sdf_dist: jax.Arra
     active = sdf_dist < cfg.band
     delta = jnp.where(active, cfg.band - sdf_dist, 0.0)
     v_rel = point_vel - obj_point_vel                                          # hand rel. object
-    v_n = jnp.sum(v_rel * sdf_normal, axis=-1)                                 # > 0: separating
+    v_n = precise.dot_last(v_rel, sdf_normal)                                  # > 0: separating
     f_n = jnp.where(active, jnp.maximum(0.0, cfg.stiffness * delta - cfg.damping * v_n), 0.0)
     v_t = v_rel - v_n[:, None] * sdf_normal
-    slip = jnp.sqrt(jnp.sum(v_t * v_t, axis=-1) + cfg.slip_velocity**2)      # > 0 always
+    slip = jnp.sqrt(precise.dot_last(v_t, v_t) + cfg.slip_velocity**2)       # > 0 always
     f_t = -(cfg.friction * f_n / slip)[:, None] * v_t
     forces = f_n[:, None] * sdf_normal + f_t
     # |F| = F_n sqrt(1 + (mu |v_t| / slip)^2) since F_t is orthogonal to n; written so that it
     # stays differentiable at F = 0
-    tan_ratio_sq = cfg.friction**2 * jnp.sum(v_t * v_t, axis=-1) / slip**2
+    tan_ratio_sq = cfg.friction**2 * precise.dot_last(v_t, v_t) / slip**2
     mag = f_n * jnp.sqrt(1.0 + tan_ratio_sq)
     return DenseContacts(positions=points, forces=forces, magnitudes=mag, normal_force=f_n,
                          normals=sdf_normal, distance=sdf_dist, active=active)

@@ -45,7 +45,7 @@ _MJ_KIND = {
 
 def _safe_norm(x: jax.Array) -> jax.Array:
     """|x| over the last axis; its gradient at x = 0 is 0 instead of NaN."""
-    sq = jnp.sum(x * x, axis=-1)
+    sq = precise.dot_last(x, x)
     pos = sq > 0.0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 

@@ -57,10 +57,10 @@ def test_sharded_step_on_4_devices_equals_1(tmp_path):
 @pytest.mark.slow  # ~200 s on the 2-core CPU (a 4-device child process compiles the rollout twice)
 def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
     """What sharding the worlds guarantees (MuJoCo C physics, the CPU default): the same actions give
-    bit-equal physics on 1 and 4 devices, and touch and saliency equal to float32 round-off (the
-    touch pipeline's XLA code rounds differently for 4 worlds per call than for 1: measured 6e-8 /
-    1.8e-7); a world's MuJoCo C step does not depend on the scratch MjData it lands in
-    (tests/sim/test_cphysics.py). The policy, given bit-equal first observations, plans actions that
+    bit-equal physics, touch and saliency on 1 and 4 devices (a world's MuJoCo C step does not
+    depend on the scratch MjData it lands in, tests/sim/test_cphysics.py; touch sums its short
+    axes with `precise.dot_last`, as XLA:CPU's reduce rounds with the batch size: 6e-8 in the
+    tactile readings before). The policy, given bit-equal first observations, plans actions that
     differ by round-off (2.3e-7; its float32 convolutions and matmuls run on a batch of 4 or 1), so
     the closed loop diverges by round-off only: final qpos 1.3e-6 apart, and 3 of the 27648 recorded
     saliency pixels 1/255 apart (a value at a rounding boundary of uint8). A sharding bug (worlds
@@ -73,11 +73,9 @@ def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
     assert r["shapes"] == [[3, 2, 2, 48, 48], [4, 29], [3, 4, 29]], r
     d = r["diffs"]
     for k in ("first_proprio", "first_rgb", "first_saliency", "first_tactile", "env_0", "env_1", "env_2",
-              "open_qpos"):
+              "open_qpos", "open_saliency", "open_tactile"):
         assert d[k] == 0.0, (k, r)
-    # open loop, the same actions on both: the hand touched something, touch within round-off
-    assert r["open_saliency_max"] > 0.5, r
-    assert d["open_saliency"] <= 1e-5 and d["open_tactile"] <= 1e-5, r
+    assert r["open_saliency_max"] > 0.5, r  # in that open loop the hand touched something
     # closed loop: the policy's round-off, then its divergence
     assert d["first_chunk"] <= 1e-5, r
     assert d["final_qpos"] < 1e-3, r
