@@ -32,7 +32,7 @@ Decision windows: the windows whose current frame t (the last observed one) lies
 contact; `before` defaults to the policy's n_action_steps, the windows whose executed chunk holds
 the decision step (8 in the CPU and GPU presets, T_o = 2). Their touch effect and open-loop error
 (with the mean-action and hold-the-last-action baselines) are measured by
-`train.make_open_loop_error`'s per-window outputs; `OpenLoop` logs them during training
+`training.open_loop.make_open_loop_error`'s per-window outputs; `OpenLoop` logs them during training
 (`val/touch_effect_decision_{correct,accept}_<split>` ...), this module's CLI for a finished run.
 """
 
@@ -208,7 +208,7 @@ def decision_windows(window_episode: np.ndarray, window_start: np.ndarray, episo
 
 def _host(x) -> np.ndarray:
     """A (replicated) device array on the host: its local copy when other processes hold the
-    rest of a multi-process mesh (`train.replicate`)."""
+    rest of a multi-process mesh (`training.step.replicate`)."""
     if not getattr(x, "is_fully_addressable", True):
         x = x.addressable_data(0)
     return np.asarray(x)
@@ -258,7 +258,7 @@ def decision_batch(dd, spec: DecisionSpec, n: int, seed: int, before: int | None
     """(ids (n,) int32, {"correct": (n,) bool, "accept": (n,) bool}) of up to `n` decision windows
     of `dd` (`dd_decision_windows`), a seeded choice that gives each set half of `n` and the
     other set what one of them lacks (the rest of the ids padding), or (None, None) if `dd` has
-    none. The trainer's open-loop metrics measure them in one batch (`train.OpenLoop`)."""
+    none. The trainer's open-loop metrics measure them in one batch (`training.open_loop.OpenLoop`)."""
     sets = dd_decision_windows(dd, spec, before)
     c, a = sets["correct"].size, sets["accept"].size
     take = {"correct": min(c, max(n // 2, n - a)), "accept": min(a, max(n - n // 2, n - c))}
@@ -274,7 +274,7 @@ def decision_batch(dd, spec: DecisionSpec, n: int, seed: int, before: int | None
 
 
 def summarize(m: Mapping, mask=None) -> dict:
-    """Means over the windows `mask` selects (all by default) of `train.make_open_loop_error`'s
+    """Means over the windows `mask` selects (all by default) of `training.open_loop.make_open_loop_error`'s
     per-window outputs: {"windows", "mae", "mean_mae", "hold_mae"} and, for a policy that reads
     touch, "touch_effect" over those of them with a contact ("contact_windows"; nan if none)."""
     mae = np.asarray(m["window_mae"], np.float64)
@@ -302,7 +302,7 @@ def padded(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def measure(fn, variables, dd, normalizer, ids: np.ndarray, mean, rng, batch: int) -> dict:
-    """`summarize` of `fn` (`train.make_open_loop_error`) over all `ids`, in batches of `batch`
+    """`summarize` of `fn` (`training.open_loop.make_open_loop_error`) over all `ids`, in batches of `batch`
     windows (the last padded; every batch drawn with the same key)."""
     import jax  # pylint: disable=import-outside-toplevel
     import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
