@@ -234,22 +234,12 @@ def jsonable_saliency(cfg) -> dict:
 
 
 def _write_atomic(path, data: bytes) -> None:
-    import os
-    import tempfile
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-" + os.path.basename(path) + "-", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    """`data` at `path`, a crash leaving the old file or the new one (the dataset writer's
+    temp-file / fsync / rename / directory-fsync sequence)."""
+    from pathlib import Path
+
+    from rgbs_jax.data.storage import _write_file_atomic
+    _write_file_atomic(Path(path), data)
 
 
 def export_checkpoint(checkpoint, out_path, **kw) -> dict:
