@@ -60,8 +60,9 @@ def test_collection_round_trip_and_resume(env_factory, tmp_path):
         # the first stored proprio is the reset state's joints, the first action the expert's
         np.testing.assert_allclose(steps["proprio"][0], init_state[2:24], atol=1e-6)
     # the episodes of one seed are the same whatever batch they ran in: re-run seed 6 first
-    _, _, _, again = runner_for(env).run(np.asarray([6, 7]), STEPS,
-                                                     record=collect_lib._collect_record)
+    # (the runner collect used: its default expert, "touch", with its default noise share)
+    _, _, _, again = runner_for(env, "touch", noise_share=0.5).run(np.asarray([6, 7]), STEPS,
+                                                                   record=collect_lib._collect_record)
     np.testing.assert_allclose(np.asarray(again["action"])[:, 0], rec["action"][:, 1], atol=1e-5)
 
     # resume: asking for 3 adds one new seed, the committed episodes stay as they were

@@ -1,5 +1,5 @@
 """The ``clip`` fusion's two stages in the training job (App. D): `python -m rgbs_jax.train` with
-fusion=clip first trains VT-CLIP on the run's own windows (`train.pretrain_vtclip`), then hands the
+fusion=clip first trains VT-CLIP on the run's own windows (`training.vtclip.pretrain_vtclip`), then hands the
 encoders to the policy, where they stay frozen; a resumed run does not train stage 1 again."""
 
 import csv
@@ -13,6 +13,7 @@ from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import train as T
+from rgbs_jax.training import job as training_job
 from rgbs_jax.config import config_diffs, load_config, resolve_stored
 
 
@@ -24,19 +25,19 @@ def clip_run(tmp_path_factory):
     dataset = str(write_dataset(root / "demos.zarr"))
     cfg = tiny_cfg(root, dataset, "train.clip_pretrain_steps=20", "train.log_every=5", fusion="clip", name="c")
     stage1 = []
-    real = T.pretrain_vtclip
+    real = training_job.pretrain_vtclip  # looked up where the job calls it
 
     def recording(*args, **kwargs):
         out = real(*args, **kwargs)
         stage1.append(jax.device_get(out))
         return out
 
-    T.pretrain_vtclip = recording
+    training_job.pretrain_vtclip = recording
     try:
         T.train(cfg, stop_after=2, run_eval=False, export=False, progress=False)
         T.train(cfg, run_eval=False, export=False, progress=False)
     finally:
-        T.pretrain_vtclip = real
+        training_job.pretrain_vtclip = real
     return cfg, dataset, stage1
 
 
