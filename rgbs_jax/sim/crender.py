@@ -115,7 +115,8 @@ class HostRenderer:
                 mjw.render(self._model, d, rc)
 
     # ------------------------------------------------------------------ host side
-    def _render_chunk(self, chunk: int, poses: dict, lo: int, hi: int) -> np.ndarray:
+    def _render_chunk(self, chunk: int, poses: dict, lo: int, hi: int, out: np.ndarray) -> None:
+        """Renders worlds lo:hi in chunk `chunk`'s context into out[lo:hi]."""
         d, rc = self._chunks[chunk]
         k = hi - lo
         for name, _ in POSE_FIELDS:
@@ -125,7 +126,7 @@ class HostRenderer:
         with wp.ScopedDevice("cpu"):  # also on a machine whose default Warp device is a GPU
             mjw.refit_bvh(self._model, d, rc)
             mjw.render(self._model, d, rc)
-        return rc.rgb_data.numpy()[:k]
+        out[lo:hi] = rc.rgb_data.numpy()[:k]  # copied out of the context's (reused) buffer
 
     def host_render(self, *arrays) -> np.ndarray:
         """Numpy in, numpy out: the packed uint32 pixels (batch..., total_pixels) of the worlds
@@ -140,13 +141,14 @@ class HostRenderer:
         counts = [len(c) for c in np.array_split(np.arange(n), self.threads)]
         bounds = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         jobs = [(c, int(bounds[c]), int(bounds[c + 1])) for c in range(self.threads) if counts[c]]
-        with self._lock:
+        out = np.empty((n, self.total_pixels), np.uint32)
+        with self._lock:  # every chunk's pixels are in `out` before another call may reuse them
             if self._pool is None or len(jobs) == 1:
-                parts = [self._render_chunk(c, poses, lo, hi) for c, lo, hi in jobs]
+                for c, lo, hi in jobs:
+                    self._render_chunk(c, poses, lo, hi, out)
             else:
-                parts = list(self._pool.map(lambda j: self._render_chunk(j[0], poses, j[1], j[2]), jobs))
-        out = np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0]
-        return np.ascontiguousarray(out, np.uint32).reshape(batch + (self.total_pixels,))
+                list(self._pool.map(lambda j: self._render_chunk(j[0], poses, j[1], j[2], out), jobs))
+        return out.reshape(batch + (self.total_pixels,))
 
     # ------------------------------------------------------------------ JAX side
     def render(self, d) -> jax.Array:
