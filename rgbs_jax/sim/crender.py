@@ -154,11 +154,15 @@ class HostRenderer:
     def render(self, d) -> jax.Array:
         """(ncam, H, W, 3) float32 RGB in [0, 1] of one world's MJX data (vmappable: a vmapped
         call renders the whole batch in one callback)."""
-        args = tuple(jnp.asarray(getattr(d._impl, k) if k.startswith("light_") else getattr(d, k),
-                                 jnp.float32) for k, _ in POSE_FIELDS)
+        args = tuple(jnp.asarray(a, jnp.float32) for a in pose_arrays(d))
         packed = jax.pure_callback(self.host_render, jax.ShapeDtypeStruct((self.total_pixels,), jnp.uint32),
                                    *args, vmap_method="broadcast_all")
         return jnp.stack([unpack_rgb(packed, adr, res) for adr, res in zip(self.rgb_adr, self.cam_res)])
+
+
+def pose_arrays(d) -> tuple:
+    """MJX data's `POSE_FIELDS`, in that order (MJX keeps the lights' in `Data._impl`)."""
+    return tuple(getattr(d._impl, k) if k.startswith("light_") else getattr(d, k) for k, _ in POSE_FIELDS)
 
 
 def unpack_rgb(packed: jax.Array, adr: int, res: tuple[int, int]) -> jax.Array:

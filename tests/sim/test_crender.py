@@ -54,9 +54,7 @@ def test_host_renderer_matches_mjx_world_by_world(moved, threads):
     host_rgb = np.asarray(jax.jit(jax.vmap(renderer.render))(state.data))
     np.testing.assert_allclose(host_rgb, mjx_rgb, rtol=0, atol=1 / 255 + 1e-6)
     # fewer worlds than the renderer holds (split over the threads): the same images
-    first_two = jax.tree.map(lambda x: x[:2], [getattr(state.data, k) if not k.startswith("light_")
-                                                else getattr(state.data._impl, k)
-                                                for k, _ in crender.POSE_FIELDS])
+    first_two = [a[:2] for a in crender.pose_arrays(state.data)]
     packed = renderer.host_render(*[np.asarray(a) for a in first_two])
     two = np.stack([np.asarray(crender.unpack_rgb(jnp.asarray(packed), a, r))
                     for a, r in zip(renderer.rgb_adr, renderer.cam_res)], axis=1)
