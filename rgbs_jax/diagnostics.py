@@ -214,15 +214,24 @@ def _host(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None) -> dict:
-    """{"correct", "accept"} decision window ids of a `loader.DeviceDataset` holding the touch
-    expert's "correction" array (checked against it), `before` defaulting to dd.n_action_steps."""
+def dd_decisions(dd, spec: DecisionSpec) -> dict:
+    """`dataset_decisions` of a `loader.DeviceDataset` holding the touch expert's "correction"
+    array, checked against it."""
     if "correction" not in dd.data:
         raise ValueError("the dataset has no per-frame 'correction' array: it was not collected by "
                          "a touch-correcting expert")
+    return dataset_decisions(_host(dd.data["action"]), _host(dd.episode_end), spec,
+                             _host(dd.data["correction"]))
+
+
+def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None,
+                        decisions: dict | None = None) -> dict:
+    """{"correct", "accept"} decision window ids of a `loader.DeviceDataset` holding the touch
+    expert's "correction" array, `before` defaulting to dd.n_action_steps; `decisions` its
+    `dd_decisions` (derived here when not given)."""
+    dec = dd_decisions(dd, spec) if decisions is None else decisions
     before = dd.n_action_steps if before is None else before
     ends = _host(dd.episode_end)
-    dec = dataset_decisions(_host(dd.data["action"]), ends, spec, _host(dd.data["correction"]))
     contact = _host(dd.data["contact_mask"]).reshape(ends[-1], -1).any(axis=1)
     tables = (_host(dd.window_episode), _host(dd.window_start), _host(dd.episode_start), ends,
               dd.n_obs_steps)
@@ -358,8 +367,8 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
         res = {"episodes": int(ends.size),
                "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch)}
         if spec is not None:
-            sets = dd_decision_windows(d, spec, before)
-            dec = dataset_decisions(np.asarray(d.data["action"]), ends, spec)
+            dec = dd_decisions(d, spec)
+            sets = dd_decision_windows(d, spec, before, dec)
             norm = np.asarray(normalizer.normalize("action", jnp.asarray(d.data["action"])))
             res["decisions"] = {k: int(v.size) for k, v in dec.items()}
             res["decision_gap"] = decision_gap(norm, np.asarray(d.episode_start), ends, dec["correct"],
