@@ -162,7 +162,7 @@ def make_device_dataset(
       dataset: from storage.load_dataset.
       n_obs_steps: T_o (5); pad_before = T_o - 1.
       horizon: action steps per window (24).
-      n_action_steps: actions executed per chunk (16); pad_after = n_action_steps - 1.
+      n_action_steps: actions executed per chunk (16); the default pad_after is n_action_steps - 1.
       episodes: episode indices to include (e.g. a train split); all by default.
       keys: data keys to put on device (must include "action"); all by default.
       device: jax device (default device if None).
