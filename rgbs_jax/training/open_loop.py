@@ -1,6 +1,6 @@
 """Open-loop diagnostics of a policy during training: the action error on fixed training and
 held-out windows against the mean-action baseline, the touch effect (how much the actions depend
-on touch, on contact windows and on the expert's correction windows) and the live encoder units.
+on touch, on contact windows and on the touch expert's decision windows) and the live encoder units.
 `make_open_loop_error` is the jitted measurement, `OpenLoop` the per-run object the training loop
 calls for its `val/*` metrics."""
 
