@@ -275,6 +275,18 @@ def world_from_base(chain) -> np.ndarray:
     return T
 
 
+def saliency_variants(saliency_config, constant_sigma: float | None = None) -> dict:
+    """{"force": the training SaliencyConfig, "constant": sigma_min = sigma_max = constant_sigma
+    (default the training sigma_min), the real robot's constant width}."""
+    sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
+    if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
+            math.isfinite(sigma_c) and sigma_c > 0):
+        raise ValueError(f"constant_sigma must be a finite number > 0, got {constant_sigma!r}")
+    return {"force": saliency_config,
+            "constant": dataclasses.replace(saliency_config, sigma_min=float(sigma_c),
+                                            sigma_max=float(sigma_c))}
+
+
 def _check_args(policy_config, *, task, image_size, camera_names, augment, platforms, variants):
     from envs.tasks import TASKS
     from rgbs_jax.data.augment import crop_size
@@ -414,13 +426,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         stored = {k: (v.astype(np.float32) if jnp.issubdtype(v.dtype, jnp.floating) else v)
                   for k, v in weights.items()}
     norm = normalizer_arrays(normalizer)
-    sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
-    if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
-            math.isfinite(sigma_c) and sigma_c > 0):
-        raise ValueError(f"constant_sigma must be a finite number > 0, got {constant_sigma!r}")
-    sal_cfgs = {"force": saliency_config,
-                "constant": dataclasses.replace(saliency_config, sigma_min=float(sigma_c),
-                                                sigma_max=float(sigma_c))}
+    sal_cfgs = saliency_variants(saliency_config, constant_sigma)
     specs = input_specs(policy_config, weights, norm, num_cameras=len(camera_names),
                         image_size=image_size)
     # the runtime casts params.npz's float32 to the function's input dtypes once, at load

@@ -36,7 +36,6 @@ import base64
 import contextlib
 import dataclasses
 import json
-import math
 import sys
 from typing import Any, Mapping, Sequence
 
@@ -174,12 +173,7 @@ def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_con
                                   variants=(variant,))
     policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
     policy = Policy(policy_config)
-    sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
-    if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
-            math.isfinite(sigma_c) and sigma_c > 0):
-        raise ValueError(f"constant_sigma must be a finite number > 0, got {constant_sigma!r}")
-    sal = saliency_config if variant == "force" else dataclasses.replace(
-        saliency_config, sigma_min=float(sigma_c), sigma_max=float(sigma_c))
+    sal = ex.saliency_variants(saliency_config, constant_sigma)[variant]
     weights = ex.flatten_variables(variables)
     norm = ex.normalizer_arrays(normalizer)
     _, _, obs_spec, key_spec = ex.input_specs(policy_config, weights, norm,
