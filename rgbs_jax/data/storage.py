@@ -811,8 +811,9 @@ class DatasetReader:
 
     def rows(self, key: str, start: int, stop: int) -> np.ndarray:
         """data/<key>[start:stop] of the committed frames (one episode at a time, memory-bounded)."""
-        if key not in STEP_KEYS:
-            raise KeyError(f"unknown data key {key!r}; keys are {list(STEP_KEYS)}")
+        if key not in self.schema.step_keys:
+            raise KeyError(f"unknown data key {key!r}; this dataset's keys are "
+                           f"{list(self.schema.step_keys)}")
         if not 0 <= start <= stop <= self.num_frames:
             raise IndexError(f"rows [{start}, {stop}) outside the committed frames [0, {self.num_frames})")
         try:

@@ -97,7 +97,7 @@ def episode_video(dataset: str | os.PathLike, episode: int, out: str | os.PathLi
     cams = {k: meta[k][episode] for k in ("K", "R", "t")}
     cfg = SaliencyConfig() if saliency_config is None else saliency_config
     sal = episode_saliency(contacts, cams, cfg, schema.image_size[0])
-    correction = reader.array("correction")[a:b] if "correction" in schema.step_keys else None  # (N,) uint8
+    correction = reader.rows("correction", a, b) if "correction" in schema.step_keys else None  # (N,) uint8
     caps = episode_captions(schema.task, episode, int(meta["seed"][episode]), saliency_source, steps["tactile"],
                             correction, every)
     frames = episode_frames(steps["rgb"][::every], sal[::every], caps)

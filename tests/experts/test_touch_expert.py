@@ -92,6 +92,7 @@ def test_correction_is_an_optional_step_array(tmp_path):
         w.append_episode(steps, meta)
     r = DatasetReader(tmp_path / "touch.zarr")
     np.testing.assert_array_equal(r.array("correction"), [0, 1, 1, 0, 0])
+    np.testing.assert_array_equal(r.rows("correction", 1, 3), [1, 1])
     assert "correction" in r.load().data
     # a dataset without it stays readable, and says it has no such array
     steps, meta = make_episode(1, 4)
@@ -101,6 +102,8 @@ def test_correction_is_an_optional_step_array(tmp_path):
     assert "correction" not in old.load().data
     with pytest.raises(KeyError, match="correction"):
         old.array("correction")
+    with pytest.raises(KeyError, match="correction"):
+        old.rows("correction", 0, 4)
 
 
 def test_collection_refuses_to_mix_experts(tmp_path):
