@@ -19,8 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
-from rgbs_jax.runtime import calibration as calib
-from rgbs_jax.runtime.policy import _check_action, _checked_inputs, _checked_key
+from rgbs_jax.runtime.policy import _check_action, _checked_inputs, _checked_key, _policy_cameras
 
 ONNX_FORMAT = "rgbs_jax.policy_onnx"
 METADATA_KEY = "rgbs_jax.manifest"
@@ -49,14 +48,7 @@ class OnnxPolicy:
             raise ValueError(f"{os.fspath(path)}: format must be {ONNX_FORMAT!r}, got {m.get('format')!r}")
         self.camera_names = tuple(m["camera_names"])
         self.noise_names = tuple(k[len("noise_"):] for k in m["inputs"] if k.startswith("noise_"))
-        if isinstance(calibration, Mapping):
-            cal = calib.parse_calibration(calibration, self.camera_names)
-        else:
-            cal = calib.load_calibration(calibration, self.camera_names)
-        wfb = np.asarray(m["world_from_base"], np.float64)
-        cams = [cal[n].policy_camera(int(m["image_size"]), wfb) for n in self.camera_names]
-        self.cameras = {k: np.stack([np.asarray(c[i], np.float32) for c in cams])
-                        for i, k in enumerate(("K", "R", "t"))}
+        _, self.cameras = _policy_cameras(calibration, self.camera_names, m["image_size"], m["world_from_base"])
         self._noise_fn = None
 
     def sampler_noise(self, key) -> dict[str, np.ndarray]:

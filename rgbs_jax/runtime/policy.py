@@ -220,6 +220,18 @@ def _as_input_dtypes(exported, weights: dict, subset: bool = False) -> dict:
     return out
 
 
+def _policy_cameras(calibration, camera_names, image_size: int, world_from_base):
+    """(the parsed calibration {name: CameraCalibration}, the policy's cameras {"K", "R" (C, 3, 3),
+    "t" (C, 3)} float32 at the policy image size) of a calibration JSON path or dict."""
+    if isinstance(calibration, Mapping):
+        cal = calib.parse_calibration(calibration, camera_names)
+    else:
+        cal = calib.load_calibration(calibration, camera_names)
+    wfb = np.asarray(world_from_base, np.float64)
+    cams = [cal[n].policy_camera(int(image_size), wfb) for n in camera_names]
+    return cal, {k: np.stack([np.asarray(c[i], np.float32) for c in cams]) for i, k in enumerate(("K", "R", "t"))}
+
+
 class RuntimePolicy:
     """A deployed policy (see module docstring).
 
@@ -310,14 +322,8 @@ class RuntimePolicy:
                 1 <= n_execute <= self.n_action_steps):
             raise ValueError(f"n_execute must be an int in [1, n_action_steps={self.n_action_steps}]"
                              f", got n_execute={n_execute!r}")
-        if isinstance(calibration, Mapping):
-            self.calibration = calib.parse_calibration(calibration, self.camera_names)
-        else:
-            self.calibration = calib.load_calibration(calibration, self.camera_names)
-        wfb = np.asarray(m["world_from_base"], np.float64)
-        cams = [self.calibration[n].policy_camera(self.image_size, wfb) for n in self.camera_names]
-        self._cams = {k: np.stack([np.asarray(c[i], np.float32) for c in cams])
-                      for i, k in enumerate(("K", "R", "t"))}
+        self.calibration, self._cams = _policy_cameras(calibration, self.camera_names, self.image_size,
+                                                       m["world_from_base"])
         # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
         self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
         self._part_keys = part_keys
