@@ -8,10 +8,18 @@ the EMA weights on 32 training windows beside the mean-action predictor's. Its H
 (bench/raw/2026-12-15-h200-learn/act.log) holds the first four ACT variants, the rest cut by that
 run's time limit; they chose the ACT recipe of tests/train/test_learning.py.
 """
-import sys, os, csv, tempfile, json, time
+import csv
+import json
+import os
+import sys
+import tempfile
+import time
+
 sys.path.insert(0, "tests/train")
-from rgbs_train_testutil import write_dataset, tiny_cfg
+from rgbs_train_testutil import tiny_cfg, write_dataset
+
 from rgbs_jax import train as T
+
 d = tempfile.mkdtemp()
 ds = str(write_dataset(os.path.join(d, "ds.zarr"), image_size=40, episodes=2, length=12))
 V = [("act", ["optim.lr=1e-3"], 300), ("act", ["optim.lr=1e-3"], 1000), ("act", ["optim.lr=3e-4"], 1000),

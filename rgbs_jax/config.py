@@ -50,11 +50,12 @@ import json
 import math
 import os
 import tomllib
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from envs.robot.constants import IMAGE_SIZE
-from envs.tasks import TASKS as _TASK_REGISTRY
 from envs.tasks import OCCLUSION_FRACTION, get_task
+from envs.tasks import TASKS as _TASK_REGISTRY
 from envs.tasks.base import EVAL_STATE_SETS
 from rgbs_jax.data.augment import AugmentConfig, crop_size
 from rgbs_jax.experts.kinds import EXPERTS, effective_expert, expert_suffix
@@ -277,7 +278,7 @@ class OptimConfig:
                 raise _err(f"optim.{f}", v, "in [0, 1)")
         _pos_float("optim.eps", self.eps)
 
-    def resolved(self, head: str) -> "OptimConfig":
+    def resolved(self, head: str) -> OptimConfig:
         base = PAPER_OPTIM[head]
         return dataclasses.replace(self, **{k: v for k, v in base.items() if getattr(self, k) is None})
 
@@ -534,7 +535,7 @@ class TrainConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
         """Validated config from nested dicts (unknown keys are refused, naming them)."""
         if not isinstance(d, Mapping):
             raise TypeError(f"config must be a mapping, got {type(d).__name__}")

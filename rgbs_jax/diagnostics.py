@@ -43,7 +43,7 @@ import dataclasses
 import json
 import os
 import sys
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 

@@ -41,7 +41,8 @@ import argparse
 import dataclasses
 import math
 import sys
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -492,10 +493,10 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
 # -- command line -------------------------------------------------------------------------------
 def export_checkpoint(checkpoint, out_path, **kw) -> dict:
     """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
+    from envs.tasks import get_task
     from rgbs_jax.checkpoint import load_policy  # training stack, only needed here
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.sim.model import joint_ranges, load_model
-    from envs.tasks import get_task
 
     lp = load_policy(checkpoint)
     cfg = lp.config

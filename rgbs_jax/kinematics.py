@@ -48,7 +48,7 @@ class KinematicChain:
 
     @classmethod
     def from_mujoco(cls, mj_model, site_names=rc.TACTILE_NODE_NAMES + rc.FINGERTIP_SITES
-                    + (rc.PALM_SITE,)) -> "KinematicChain":
+                    + (rc.PALM_SITE,)) -> KinematicChain:
         """Reads the robot's subtree (the body holding joint1 and everything below) from a model."""
         import mujoco  # pylint: disable=import-outside-toplevel
 
@@ -94,7 +94,7 @@ class KinematicChain:
                 for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "KinematicChain":
+    def from_dict(cls, d: dict) -> KinematicChain:
         names = {f.name for f in dataclasses.fields(cls)}
         if set(d) != names:
             raise ValueError(f"kinematic chain fields must be {sorted(names)}, got {sorted(d)}")

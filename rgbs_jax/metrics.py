@@ -10,7 +10,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from typing import Mapping
+from collections.abc import Mapping
 
 
 class MetricsLogger:
@@ -71,7 +71,7 @@ class MetricsLogger:
         if self._tb is not None:
             self._tb.close()
 
-    def __enter__(self) -> "MetricsLogger":
+    def __enter__(self) -> MetricsLogger:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -37,13 +37,15 @@ import contextlib
 import dataclasses
 import json
 import sys
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import numpy as np
 
 from envs.robot import constants as rc
 from rgbs_jax.runtime.onnx import METADATA_KEY, ONNX_FORMAT  # noqa: F401  (the reader's names)
+
 OBS_INPUTS = ("rgb", "joints", "tactile", "K", "R", "t")
 NOISE_INPUTS = ("init", "steps")
 

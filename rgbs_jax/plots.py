@@ -12,7 +12,7 @@ half a PNG.
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 DPI = 100
 

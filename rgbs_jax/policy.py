@@ -24,7 +24,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -106,11 +107,11 @@ class PolicyConfig:
         """Index in the predicted window of the first action to execute (obs_horizon - 1)."""
         return self.obs_horizon - 1
 
-    def replace(self, **kw) -> "PolicyConfig":
+    def replace(self, **kw) -> PolicyConfig:
         return dataclasses.replace(self, **kw)
 
     def with_sampler(self, sampler: str | None = None, num_inference_steps: int | None = None, *,
-                     strict: bool = False) -> "PolicyConfig":
+                     strict: bool = False) -> PolicyConfig:
         """This config with the DP head's sampler / inference steps replaced (None: unchanged).
         Other heads have no sampler: they are returned as they are, or, with `strict` (the
         exporter: a sampler asked for explicitly), refused with a ValueError."""
@@ -133,7 +134,7 @@ class PolicyConfig:
         names = {getattr(self.fusion, "dtype", "float32"), getattr(self.head_config, "dtype", "float32")}
         return "bfloat16" if "bfloat16" in names else "float32"
 
-    def with_dtype(self, dtype: str) -> "PolicyConfig":
+    def with_dtype(self, dtype: str) -> PolicyConfig:
         """This config with the computation dtype of the fusion's trunks and of the head (where
         its config has one: the diffusion head) set to `dtype` ("float32" | "bfloat16")."""
         from rgbs_jax.models import precision
@@ -145,7 +146,7 @@ class PolicyConfig:
             kw["head_config"] = dataclasses.replace(self.head_config, dtype=dtype)
         return self.replace(**kw)
 
-    def with_inference_weights(self, inference_weights: str) -> "PolicyConfig":
+    def with_inference_weights(self, inference_weights: str) -> PolicyConfig:
         """This config with the diffusion U-Net's inference weights stored as `inference_weights`
         ("dtype" | "int8", `DiffusionConfig.inference_weights`); refused for other heads."""
         if self.head != "dp":
@@ -165,7 +166,7 @@ class PolicyConfig:
                 "n_action_steps": self.n_action_steps}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "PolicyConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> PolicyConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -182,7 +183,7 @@ class PolicyConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_json(cls, s: str) -> "PolicyConfig":
+    def from_json(cls, s: str) -> PolicyConfig:
         return cls.from_dict(json.loads(s))
 
 

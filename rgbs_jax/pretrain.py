@@ -50,8 +50,9 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -170,6 +171,7 @@ def _use_egl() -> None:
 def _random_scene(task_name: str, mj_model, data, rng: np.random.Generator, base: dict) -> None:
     """Writes one random scene of `task_name` into `data` (and randomizes `mj_model`'s looks)."""
     import mujoco  # pylint: disable=import-outside-toplevel
+
     from rgbs_jax.sim import model as model_lib  # pylint: disable=import-outside-toplevel
 
     task = get_task(task_name)
@@ -220,6 +222,7 @@ def render_frames(task_name: str, n_scenes: int, image_size: int, seed: int, pro
       front of the camera.
     """
     import mujoco  # pylint: disable=import-outside-toplevel
+
     from rgbs_jax.saliency.camera import mujoco_camera_params  # pylint: disable=import-outside-toplevel
     from rgbs_jax.sim import model as model_lib  # pylint: disable=import-outside-toplevel
 

@@ -21,7 +21,7 @@ import shlex
 import subprocess
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 FILE = "provenance.json"
 

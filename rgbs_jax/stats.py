@@ -20,7 +20,7 @@ is that of a fair-coin binomial test on them (McNemar's exact test).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -43,7 +43,7 @@ import json
 import os
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -221,8 +221,8 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
     than K runs, see `python -m rgbs_jax.bench.train --seeds`), then evaluates the K policies in
     one batched rollout (`evaluate.evaluate_runs`). Both give every seed the same run directory,
     checkpoints and evaluation."""
-    from rgbs_jax import evaluate as E
     from rgbs_jax import checkpoint as ckpt
+    from rgbs_jax import evaluate as E
     from rgbs_jax import train as T
     if seed_axis not in SEED_AXES:
         raise ValueError(f"seed_axis must be one of {SEED_AXES}, got {seed_axis!r}")

@@ -10,9 +10,9 @@ import sys
 
 from rgbs_jax.training import *  # noqa: F401,F403  (the package's public names)
 from rgbs_jax.training import __all__  # noqa: F401
+from rgbs_jax.training.cli import main
 from rgbs_jax.training.data import device_dataset as _device_dataset  # noqa: F401  (tests)
 from rgbs_jax.training.step import build as _build  # noqa: F401  (tests, rgbs_jax.bench.train)
-from rgbs_jax.training.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -290,6 +290,7 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
     float32 weights as trained), the runtime's load casts nothing else, and the exported step
     gives the in-process int8 policy's actions; a non-diffusion head is refused."""
     import dataclasses
+
     from rgbs_jax import export as E
     from rgbs_jax.data.augment import AugmentConfig
     from rgbs_jax.models import precision

@@ -15,12 +15,12 @@ import numpy as np
 from envs.robot import constants as rc
 from envs.tasks import get_task
 from rgbs_jax import kinematics as kin
+from rgbs_jax.bench import tactile as tactile_bench
 from rgbs_jax.saliency import CameraParams, project_points
 from rgbs_jax.saliency.camera import mujoco_camera_params
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.saliency.contacts import saliency_from_contacts
 from rgbs_jax.sim.model import load_model
-from rgbs_jax.bench import tactile as tactile_bench
 from rgbs_jax.tactile import contact as contact_lib
 
 DOT = re.compile(r"stablehlo\.dot_general[^\n]*")

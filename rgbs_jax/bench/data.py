@@ -28,7 +28,7 @@ def synthetic_dataset(schema: storage.DatasetSchema, num_frames: int, episode_le
     for key, (shape, dtype) in schema.step_spec().items():
         if dtype == np.uint8:
             data[key] = rng.integers(0, 256, (num_frames, *shape), dtype=np.uint8)
-        elif dtype == bool:
+        elif dtype == np.dtype(bool):
             data[key] = rng.random((num_frames, *shape)) < 0.1
         else:
             data[key] = rng.random((num_frames, *shape), dtype=np.float32)

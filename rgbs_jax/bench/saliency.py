@@ -23,7 +23,7 @@ import functools
 import json
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -70,7 +70,7 @@ class BenchConfig:
             raise ValueError(f"cameras and repeats must be > 0, got {self.cameras=} {self.repeats=}")
 
     @classmethod
-    def quick(cls) -> "BenchConfig":
+    def quick(cls) -> BenchConfig:
         return cls(worlds=(1, 8), contacts=(44, 256), resolutions=(96, 224), contacts_per_step=(16,),
                    renderers=("fold", "reduce"), repeats=3, dense_max_bytes=2e9)
 

@@ -199,14 +199,14 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
     mesh = T.make_mesh(None)
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
     policy, init_host, one_step = T._build(cfg, dd, normalizer, mesh)   # one run's own step
-    holder = {"s": T.replicate(init_host, mesh)}
+    one_holder = {"s": T.replicate(init_host, mesh)}
 
     def run_one():
-        holder["s"], m = one_step(holder["s"], dd, normalizer)
+        one_holder["s"], m = one_step(one_holder["s"], dd, normalizer)
         return m["train/loss"]
 
     single = _time(run_one, steps)
-    del holder
+    one_holder.clear()  # frees the one run's state before the K-seed states
     rows = []
     for k in ks:
         state, tx = T.seed_states(cfg, policy, dd, normalizer, range(k))
@@ -223,7 +223,7 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
                      "sequential_step_s": k * single, "ratio": k * single / sec})
         print(f"[seeds] {k} seed(s): {k / sec:.2f} seed-steps/s ({1 / sec:.2f} steps/s); "
               f"{k} sequential runs: {1 / single:.2f} seed-steps/s; ratio {k * single / sec:.2f}x", flush=True)
-        del holder
+        holder.clear()  # frees these K states before the next K's
     return rows
 
 
@@ -274,10 +274,10 @@ def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=
     rollouts of one policy on `worlds` worlds, measured in the same run (ratio > 1: batching the
     seeds' evaluations saves time). The K policies are copies of one set of weights (the speed
     does not depend on their values)."""
+    from envs.tasks import get_task
     from rgbs_jax import evaluate as E
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
-    from envs.tasks import get_task
     pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
     states = get_task(cfg.task).eval_states
     rows, single = [], None

@@ -23,7 +23,7 @@ T_o frames of one sample are cropped alike). Output size is the same in train an
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp

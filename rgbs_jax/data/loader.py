@@ -22,7 +22,8 @@ per epoch; over 120K steps the difference is immaterial, and this keeps the step
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp

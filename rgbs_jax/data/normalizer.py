@@ -20,7 +20,8 @@ in the dataset (`save_normalizer` -> the attributes of the zarr group meta/norma
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -82,7 +83,7 @@ class Normalizer:
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Normalizer":
+    def from_dict(cls, d: Mapping[str, Any]) -> Normalizer:
         if d.get("format") != NORMALIZER_FORMAT or d.get("version") != NORMALIZER_VERSION:
             raise ValueError(
                 f"not a normalizer dict of format {NORMALIZER_FORMAT!r} v{NORMALIZER_VERSION}: "

@@ -72,8 +72,9 @@ import math
 import os
 import shutil
 import uuid
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 import zarr
@@ -236,7 +237,7 @@ class DatasetSchema:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "DatasetSchema":
+    def from_dict(cls, d: Mapping[str, Any]) -> DatasetSchema:
         names = [f.name for f in dataclasses.fields(cls)]
         missing = [n for n in names if n not in d and n not in ("proprio_dim", "action_dim", "control_hz",
                                                                 "extra_steps")]

@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.tasks import cube_push as task
 from envs.robot.constants import NUM_JOINTS
+from envs.tasks import cube_push as task
 from rgbs_jax.experts.script import Plan, Script, hand_pose, jitter_durations
 from rgbs_jax.kinematics import site_positions
 

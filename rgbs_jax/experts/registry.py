@@ -13,8 +13,7 @@
 from __future__ import annotations
 
 from rgbs_jax.experts import cube_push, pick_place, rotate_cross
-from rgbs_jax.experts.kinds import (DEFAULT_NOISE_SHARE, EXPERTS, TOUCH_EXPERT_TASKS,  # noqa: F401
-                                    effective_expert)
+from rgbs_jax.experts.kinds import DEFAULT_NOISE_SHARE, EXPERTS, TOUCH_EXPERT_TASKS, effective_expert  # noqa: F401
 from rgbs_jax.experts.script import Script, ScriptedExpert
 
 SCRIPTS: dict[str, Script] = {

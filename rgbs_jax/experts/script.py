@@ -34,7 +34,7 @@ Everything is pure JAX on one world (vmap over worlds at the boundary); the expe
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

@@ -28,7 +28,6 @@ import numpy as np
 from rgbs_jax.faults import GroupResult, Outcome
 from rgbs_jax.faults.workspace import Workspace
 
-
 # -- ways to damage a file ------------------------------------------------------------------------
 
 def truncate(path: Path, rng: random.Random, frac: float | None = None) -> str:
@@ -227,7 +226,7 @@ def side_file_cases(ws: Workspace, rng: random.Random) -> list[Outcome]:
 # -- calibration.json and policy.rgbs ---------------------------------------------------------------
 
 def _calibration() -> dict:
-    from rgbs_jax.runtime.calibration import parse_calibration, calibration_dict
+    from rgbs_jax.runtime.calibration import calibration_dict, parse_calibration
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.0, 1.5]
     e = {"intrinsics": {"width": 96, "height": 72, "ppx": 47.5, "ppy": 35.5, "fx": 80.0, "fy": 80.0,

@@ -17,7 +17,8 @@ Shapes: ``rgb`` ``(N, C, H, W, 3)`` float32 in [0, 1] (RGB order; ImageNet-norma
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import flax.linen as nn
 import flax.struct

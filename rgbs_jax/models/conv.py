@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -27,7 +28,6 @@ import jax.numpy as jnp
 from jax import lax
 
 from rgbs_jax.models.precision import QUANT_SCALE
-
 
 # Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
 ENABLED = True

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import flax.struct
 import jax
@@ -77,7 +77,7 @@ class NoiseSchedule:
 
     @classmethod
     def create(cls, num_timesteps: int, schedule: str = "squaredcos_cap_v2",
-               beta_start: float = 1e-4, beta_end: float = 2e-2) -> "NoiseSchedule":
+               beta_start: float = 1e-4, beta_end: float = 2e-2) -> NoiseSchedule:
         betas = make_betas(num_timesteps, schedule, beta_start, beta_end)
         # diffusers stores betas as float32 and takes the cumprod in float32; we take it in float64
         # and round once (differences ~1e-7 relative).

@@ -43,15 +43,16 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from envs.robot import constants as rc
-from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models import precision
+from rgbs_jax.models.clip import VTClip, tactile_windows
 from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, ImageEncoder, MultiCameraEncoder
 from rgbs_jax.models.resnet import EXTRA_INITS, NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
@@ -208,7 +209,7 @@ class FusionConfig:
         if not 0.0 <= self.attn_dropout < 1.0:
             raise ValueError(f"FusionConfig.attn_dropout must be in [0, 1), got {self.attn_dropout!r}")
 
-    def replace(self, **kw) -> "FusionConfig":
+    def replace(self, **kw) -> FusionConfig:
         return dataclasses.replace(self, **kw)
 
 

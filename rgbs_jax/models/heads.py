@@ -9,7 +9,8 @@ Registered heads (`HEADS`): "dp" (diffusion U-Net, `diffusion.py`), "act" (ACT C
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from rgbs_jax.models.act import ACTHead
 from rgbs_jax.models.bc_mlp import BCMLPHead

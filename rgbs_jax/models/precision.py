@@ -26,7 +26,8 @@ quantization: activations stay in the computation dtype, and layers of fewer tha
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax.numpy as jnp
 

@@ -30,8 +30,8 @@ so that the diffusion scheduler's arithmetic stays in float32.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Any, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax

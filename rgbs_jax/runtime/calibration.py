@@ -33,12 +33,12 @@ import hashlib
 import json
 import math
 import os
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from rgbs_jax.saliency.camera import (CameraParams, crop_resize_intrinsics, make_camera_params,
-                                      realsense_intrinsics)
+from rgbs_jax.saliency.camera import CameraParams, crop_resize_intrinsics, make_camera_params, realsense_intrinsics
 
 DISTORTION_MODELS = ("none", "brown_conrady", "inverse_brown_conrady", "modified_brown_conrady")
 _INTRINSIC_FIELDS = ("width", "height", "ppx", "ppy", "fx", "fy", "model", "coeffs")

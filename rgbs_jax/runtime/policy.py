@@ -42,7 +42,8 @@ import dataclasses
 import logging
 import os
 import time
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import numpy as np
@@ -84,7 +85,7 @@ class ActionChunk:
     def __len__(self) -> int:
         return int(self.q.shape[0])
 
-    def __getitem__(self, k: int) -> "Action":
+    def __getitem__(self, k: int) -> Action:
         return Action(self.arm[k], self.hand[k], float(self.timestamps[k]), self.q[k])
 
 
@@ -459,7 +460,7 @@ class RuntimePolicy:
         return ActionChunk(arm=arm, hand=hand, timestamps=ts, q=q, arm_unit=self.arm_unit)
 
     # -- stateful -------------------------------------------------------------------------------
-    def session(self, seed: int | None = None) -> "RuntimePolicy":
+    def session(self, seed: int | None = None) -> RuntimePolicy:
         """A policy with its own episode state (observation history, action queue, sampling key
         from `seed`, default this policy's seed) sharing this one's loaded functions, weights and
         calibration: what a policy server gives each connected client (`rgbs_jax.runtime.serve`).

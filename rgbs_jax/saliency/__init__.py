@@ -20,7 +20,6 @@ from rgbs_jax.saliency.camera import (
 )
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.saliency.contacts import saliency_from_contacts
-from rgbs_jax.saliency.projection import project_points, project_points_camera
 from rgbs_jax.saliency.gaussian import (
     RENDERERS,
     contact_amplitude_sigma,
@@ -30,6 +29,7 @@ from rgbs_jax.saliency.gaussian import (
     render_saliency_dense,
     render_saliency_views,
 )
+from rgbs_jax.saliency.projection import project_points, project_points_camera
 from rgbs_jax.saliency.variants import render_rgb_overlay, shift_saliency
 
 __all__ = [

@@ -233,9 +233,11 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
                                               sigma.reshape((-1, m)))
         return out.reshape(batch + (height, width))
     if renderer == "reduce":
-        render = lambda a, b, c: _render_reduce(a, b, c, height, width)
+        def render(a, b, c):
+            return _render_reduce(a, b, c, height, width)
     else:
-        render = lambda a, b, c: _render_one(a, b, c, height, width, contacts_per_step)
+        def render(a, b, c):
+            return _render_one(a, b, c, height, width, contacts_per_step)
     if not batch:
         return render(uv, amp, sigma)
     out = jax.vmap(render)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)))

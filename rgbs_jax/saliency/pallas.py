@@ -62,13 +62,14 @@ def pack_contacts(uv, amp, sigma) -> Array:
     """
     m = amp.shape[-1]
     order = jnp.argsort(jnp.where(amp > 0, 0, 1), axis=-1, stable=True)
-    take = lambda a: jnp.take_along_axis(a, order, axis=-1)
+    def take(a):
+        return jnp.take_along_axis(a, order, axis=-1)
     rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))],
                      axis=1).astype(jnp.float32)  # (N, 4, M)
     return jnp.pad(rows, ((0, 0), (0, 0), (0, pl.next_power_of_2(m) - m)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def batched_renderer(height: int, width: int, interpret: bool | None = None):
     """:func:`render_maps_pallas` at one size as a function of ``(uv, amp, sigma)`` whose ``jax.vmap``
     folds the mapped axis into the maps' axis (``jax.custom_batching.custom_vmap``): one kernel grid

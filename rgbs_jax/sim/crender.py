@@ -29,7 +29,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import warp as wp
-
 from mujoco.mjx.third_party import mujoco_warp as mjw
 
 # What the renderer (and its BVH refit) reads from a world's data, as (field, Warp dtype).

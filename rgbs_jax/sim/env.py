@@ -34,22 +34,23 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 from mujoco import mjx
 
 from envs.robot import constants as rc
 from envs.tasks import OCCLUSION_FRACTION, TaskSpec, get_task
 from rgbs_jax.saliency.camera import CameraParams, mujoco_camera_params
 from rgbs_jax.saliency.projection import project_points
-from rgbs_jax.sim import cphysics
-from rgbs_jax.sim import crender
+from rgbs_jax.sim import cphysics, crender
 from rgbs_jax.sim import model as model_lib
 
 CONTROL_HZ = rc.CONTROL_HZ

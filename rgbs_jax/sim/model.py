@@ -12,7 +12,7 @@ from envs.robot import constants as rc
 from envs.tasks import TaskSpec
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load(xml_path: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(xml_path)
 

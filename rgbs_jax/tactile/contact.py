@@ -39,7 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Sequence, Tuple, Union
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -72,7 +72,7 @@ class TactileConfig:
     friction: float = 0.5
     band: float = 0.002
     slip_velocity: float = 0.005
-    node_limit: Union[float, Tuple[float, ...]] = 10.0
+    node_limit: float | tuple[float, ...] = 10.0
     num_nodes: int = rc.NUM_TACTILE_NODES
     reading: str = "total"
     saturation: str = "clip"
@@ -186,7 +186,7 @@ def node_readings(contacts: DenseContacts, node_index: jax.Array, cfg: TactileCo
     return limit * jnp.tanh(total / limit)
 
 
-def _as_tuple(shapes) -> Tuple[sdf_lib.Shape, ...]:
+def _as_tuple(shapes) -> tuple[sdf_lib.Shape, ...]:
     shapes = (shapes,) if isinstance(shapes, sdf_lib.Shape) else tuple(shapes)
     if not shapes:
         raise ValueError("simulate_tactile: shapes is empty")
@@ -199,7 +199,7 @@ def _as_tuple(shapes) -> Tuple[sdf_lib.Shape, ...]:
     return shapes
 
 
-def nearest_object(points: jax.Array, shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
+def nearest_object(points: jax.Array, shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
                    xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array):
     """Signed distance (P,), normal (P, 3) and object material velocity (P, 3) of the nearest object.
 
@@ -221,9 +221,9 @@ def nearest_object(points: jax.Array, shapes: Union[sdf_lib.Shape, Sequence[sdf_
 
 
 def simulate_tactile(samples: sp.SurfaceSamples,
-                     shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
+                     shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
                      xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array,
-                     cfg: TactileConfig) -> Tuple[DenseContacts, jax.Array]:
+                     cfg: TactileConfig) -> tuple[DenseContacts, jax.Array]:
     """The whole tactile pipeline for one world, on MuJoCo/MJX data fields.
 
     Args:
@@ -254,8 +254,8 @@ def simulate_tactile(samples: sp.SurfaceSamples,
 
 
 def simulate_tactile_from_data(samples: sp.SurfaceSamples,
-                               shapes: Union[sdf_lib.Shape, Sequence[sdf_lib.Shape]],
-                               data, cfg: TactileConfig) -> Tuple[DenseContacts, jax.Array]:
+                               shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
+                               data, cfg: TactileConfig) -> tuple[DenseContacts, jax.Array]:
     """``simulate_tactile`` reading ``xpos``, ``xmat``, ``cvel``, ``subtree_com`` off an
     ``mjx.Data`` (or ``mujoco.MjData``, or any object with those attributes)."""
     return simulate_tactile(samples, shapes, jnp.asarray(data.xpos), jnp.asarray(data.xmat),

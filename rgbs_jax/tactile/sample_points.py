@@ -26,7 +26,8 @@ rigidly attached to body ``b`` is therefore ``cvel[b,3:] + cvel[b,:3] x (p - sub
 from __future__ import annotations
 
 import re
-from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -70,7 +71,7 @@ class NodeSites(NamedTuple):
     """Tactile node sites in node order: body (N,) int, local position (N, 3) m, names (N,)."""
     body_id: np.ndarray
     local_pos: np.ndarray
-    names: Tuple[str, ...]
+    names: tuple[str, ...]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -90,7 +91,7 @@ def _fib_sphere(n: int, z_lo: float = -1.0, z_hi: float = 1.0) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
 
 
-def _side(radius: float, half: float, spacing: float) -> Tuple[np.ndarray, np.ndarray]:
+def _side(radius: float, half: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Staggered rings on the lateral surface of a z-aligned cylinder of half-height ``half``."""
     n_around = max(4, int(round(2 * np.pi * radius / spacing)))
     n_rows = max(1, int(round(2 * half / spacing)))
@@ -147,7 +148,7 @@ def _surface_box(half, spacing):
     return np.concatenate(pts), np.concatenate(nrm)
 
 
-def geom_surface_points(kind: str, size, spacing: float) -> Tuple[np.ndarray, np.ndarray]:
+def geom_surface_points(kind: str, size, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Points (n, 3) and outward normals (n, 3) on a primitive, in its geom frame (MJCF sizes)."""
     if not spacing > 0:
         raise ValueError(f"spacing must be > 0 m, got {spacing}")
@@ -167,7 +168,7 @@ def geom_surface_points(kind: str, size, spacing: float) -> Tuple[np.ndarray, np
 # set-up from an MjModel
 
 
-def tactile_node_sites(mj_model: mujoco.MjModel, names: Optional[Sequence[str]] = None, *,
+def tactile_node_sites(mj_model: mujoco.MjModel, names: Sequence[str] | None = None, *,
                        prefix: str = "tactile_") -> NodeSites:
     """Tactile node sites in node order.
 
@@ -213,10 +214,10 @@ def tactile_node_sites(mj_model: mujoco.MjModel, names: Optional[Sequence[str]] 
 
 
 def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
-                 max_node_distance: Optional[float] = None, *,
-                 local_normal: Optional[np.ndarray] = None,
-                 node_normal: Optional[np.ndarray] = None,
-                 min_normal_dot: Optional[float] = None) -> np.ndarray:
+                 max_node_distance: float | None = None, *,
+                 local_normal: np.ndarray | None = None,
+                 node_normal: np.ndarray | None = None,
+                 min_normal_dot: float | None = None) -> np.ndarray:
     """Node of each point: the nearest node site on the same body (body-frame distance), else -1.
 
     Args:
@@ -281,11 +282,11 @@ def node_surface_normals(mj_model: mujoco.MjModel, nodes: NodeSites, *,
 
 def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *,
                           spacing: float = 0.008,
-                          body_spacing: Optional[Mapping[str, float]] = None,
-                          max_points: Optional[int] = 600,
-                          nodes: Optional[NodeSites] = None,
-                          max_node_distance: Optional[float] = None,
-                          min_normal_dot: Optional[float] = None,
+                          body_spacing: Mapping[str, float] | None = None,
+                          max_points: int | None = 600,
+                          nodes: NodeSites | None = None,
+                          max_node_distance: float | None = None,
+                          min_normal_dot: float | None = None,
                           collision_only: bool = True) -> SurfaceSamples:
     """Sample the collision-geom surfaces of ``body_names`` (NumPy, set-up time; deterministic).
 

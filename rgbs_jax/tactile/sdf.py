@@ -18,8 +18,6 @@ forces, which only need shallow penetrations).
 
 from __future__ import annotations
 
-from typing import Tuple
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -66,14 +64,14 @@ def _sign(x: jax.Array) -> jax.Array:
 # primitives in their own frame; p: (..., 3) metres
 
 
-def sdf_sphere(p: jax.Array, radius) -> Tuple[jax.Array, jax.Array]:
+def sdf_sphere(p: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
     """Sphere of ``radius`` (m) centred at the origin. At the centre the normal is +z."""
     d = _safe_norm(p) - radius
     n = _safe_unit(p, jnp.array([0.0, 0.0, 1.0], p.dtype))
     return d, n
 
 
-def sdf_capsule(p: jax.Array, radius, half_length) -> Tuple[jax.Array, jax.Array]:
+def sdf_capsule(p: jax.Array, radius, half_length) -> tuple[jax.Array, jax.Array]:
     """Capsule along z: segment z in [-half_length, half_length], swept by ``radius`` (m).
 
     On the axis the normal is +x.
@@ -85,7 +83,7 @@ def sdf_capsule(p: jax.Array, radius, half_length) -> Tuple[jax.Array, jax.Array
     return d, n
 
 
-def sdf_box(p: jax.Array, half_extents) -> Tuple[jax.Array, jax.Array]:
+def sdf_box(p: jax.Array, half_extents) -> tuple[jax.Array, jax.Array]:
     """Axis-aligned box with ``half_extents`` (3,) (m), centred at the origin.
 
     Outside: Euclidean distance to the box; inside: minus the distance to the nearest face, whose
@@ -104,7 +102,7 @@ def sdf_box(p: jax.Array, half_extents) -> Tuple[jax.Array, jax.Array]:
     return d, n
 
 
-def sdf_cylinder(p: jax.Array, radius, half_height) -> Tuple[jax.Array, jax.Array]:
+def sdf_cylinder(p: jax.Array, radius, half_height) -> tuple[jax.Array, jax.Array]:
     """Solid cylinder along z: radius ``radius``, z in [-half_height, half_height] (m).
 
     On the axis the radial direction is taken as +x.
@@ -128,7 +126,7 @@ def sdf_cylinder(p: jax.Array, radius, half_height) -> Tuple[jax.Array, jax.Arra
     return d, n
 
 
-def sdf_plane(p: jax.Array) -> Tuple[jax.Array, jax.Array]:
+def sdf_plane(p: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Half-space z <= 0 (a MuJoCo plane geom, infinite): distance = z, normal = +z."""
     d = p[..., 2]
     n = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], p.dtype), p.shape)
@@ -177,7 +175,7 @@ class Shape:
     ``xpos``/``xmat``/``cvel``. The sizes and poses are arrays, so a batch of randomised objects of the
     same structure can be vmapped over.
     """
-    parts: Tuple[Primitive, ...]
+    parts: tuple[Primitive, ...]
     body_id: int = struct.field(pytree_node=False, default=-1)
     root_id: int = struct.field(pytree_node=False, default=-1)
 
@@ -219,7 +217,7 @@ def union_of_boxes(half_extents, poses=None) -> Shape:
     return Shape(parts=tuple(make_primitive("box", h, p, q) for h, (p, q) in zip(half_extents, poses)))
 
 
-def primitive_sdf(p_local: jax.Array, part: Primitive) -> Tuple[jax.Array, jax.Array]:
+def primitive_sdf(p_local: jax.Array, part: Primitive) -> tuple[jax.Array, jax.Array]:
     """SDF of one part at points given in the object body frame: (distance (...,), normal (...,3))."""
     rot = quat_to_mat(jnp.asarray(part.quat, p_local.dtype))             # part -> body
     q = precise.matmul(p_local - jnp.asarray(part.pos, p_local.dtype), rot)  # = rot^T (p - pos)
@@ -239,7 +237,7 @@ def primitive_sdf(p_local: jax.Array, part: Primitive) -> Tuple[jax.Array, jax.A
     return d, precise.matmul(n, rot.T)                                # normal back to body frame
 
 
-def shape_sdf(p_local: jax.Array, shape: Shape) -> Tuple[jax.Array, jax.Array]:
+def shape_sdf(p_local: jax.Array, shape: Shape) -> tuple[jax.Array, jax.Array]:
     """SDF of a union at body-frame points (...,3): min over parts, normal of the argmin part.
 
     The loop over parts is a Python loop over a handful of static parts, not over points.
@@ -256,7 +254,7 @@ def shape_sdf(p_local: jax.Array, shape: Shape) -> Tuple[jax.Array, jax.Array]:
 
 
 def object_sdf(points_world: jax.Array, obj_pos: jax.Array, obj_mat: jax.Array,
-               shape: Shape) -> Tuple[jax.Array, jax.Array]:
+               shape: Shape) -> tuple[jax.Array, jax.Array]:
     """SDF of an object at world-frame points.
 
     Args:

@@ -15,8 +15,7 @@ from rgbs_jax.config import TrainConfig
 from rgbs_jax.metrics import MetricsLogger, plot_curves
 from rgbs_jax.pretrain import ensure_rgb_init
 from rgbs_jax.training.data import ensure_dataset, heldout_dataset, load_data
-from rgbs_jax.training.loop import (CheckpointHook, Clock, EvalHook, LossWindow, MetricsHook, Progress,
-                                    run_loop)
+from rgbs_jax.training.loop import CheckpointHook, Clock, EvalHook, LossWindow, MetricsHook, Progress, run_loop
 from rgbs_jax.training.open_loop import OpenLoop
 from rgbs_jax.training.runs import RunSet, seed_configs
 from rgbs_jax.training.step import build, make_mesh, replicate

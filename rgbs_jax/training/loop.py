@@ -13,7 +13,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import jax
 import numpy as np

@@ -128,7 +128,7 @@ class RunSet:
         return [c.train.seed for c in self.cfgs]
 
     @classmethod
-    def open(cls, cfgs: list[TrainConfig], *, resume: bool, fresh: bool) -> "RunSet":
+    def open(cls, cfgs: list[TrainConfig], *, resume: bool, fresh: bool) -> RunSet:
         """The run set of `cfgs` ready to train: `fresh` moves existing run directories aside
         (to `<run>.old-<time>`); a directory with checkpoints is refused unless `resume`, and one
         holding another config always (`check_same_run`); config.json is (re)written and, on

@@ -15,20 +15,20 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from rgbs_jax.config import TrainConfig
 from rgbs_jax.data.loader import sample_batch
 from rgbs_jax.policy import Policy
 from rgbs_jax.training.batch import batch_from_windows
-from rgbs_jax.training.state import (TrainState, ema_decay, init_train_state, lr_schedule, seed_states,
-                                     variables_of)
+from rgbs_jax.training.state import TrainState, ema_decay, init_train_state, lr_schedule, seed_states, variables_of
 
 
 def make_mesh(devices=None) -> Mesh:

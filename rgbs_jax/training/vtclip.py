@@ -5,7 +5,7 @@ then grafted into the policy's fusion before policy training (`graft_pretrained_
 from __future__ import annotations
 
 import os
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -17,8 +17,7 @@ from rgbs_jax import checkpoint as ckpt
 from rgbs_jax.config import TrainConfig
 from rgbs_jax.data.loader import gather_windows, sample_batch
 from rgbs_jax.metrics import MetricsLogger
-from rgbs_jax.models.clip import (VTClip, clip_loss, graft_vtclip, init_clip_state, make_clip_train_step,
-                                  tactile_windows)
+from rgbs_jax.models.clip import VTClip, clip_loss, graft_vtclip, init_clip_state, make_clip_train_step, tactile_windows
 from rgbs_jax.training.batch import batch_from_windows
 from rgbs_jax.training.open_loop import open_loop_window_ids
 from rgbs_jax.training.state import TrainState, example_batch, variables_of

@@ -36,7 +36,7 @@ def make_episode(seed: int, length: int, schema: DatasetSchema | None = None):
     for key, (shape, dtype) in schema.step_spec().items():
         if dtype == np.uint8:
             steps[key] = rng.integers(0, 256, (length, *shape), dtype=np.uint8)
-        elif dtype == bool:
+        elif dtype == np.dtype(bool):
             steps[key] = rng.random((length, *shape)) < 0.3
         else:
             steps[key] = rng.normal(size=(length, *shape)).astype(np.float32)

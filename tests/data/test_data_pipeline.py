@@ -8,8 +8,8 @@ before and after augmentation.
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from rgbs_data_testutil import make_episode, tiny_schema
+
 from rgbs_jax.data.augment import AugmentConfig, augment_images
 from rgbs_jax.data.loader import gather_windows, make_device_dataset
 from rgbs_jax.data.storage import DatasetSchema, DatasetWriter, load_dataset

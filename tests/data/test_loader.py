@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from rgbs_data_testutil import make_episode, tiny_schema
+
 from rgbs_jax.data.loader import (
     estimate_footprint,
     gather_windows,

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from rgbs_data_testutil import make_episode, tiny_schema
+
 from rgbs_jax.data.normalizer import Normalizer, fit_normalizer, load_normalizer, save_normalizer
 from rgbs_jax.data.storage import DatasetWriter, load_dataset
 

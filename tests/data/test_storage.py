@@ -5,7 +5,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-
 from rgbs_data_testutil import (
     CHUNK_BYTES,
     TASK,
@@ -15,6 +14,7 @@ from rgbs_data_testutil import (
     tiny_schema,
     write_seeds,
 )
+
 from rgbs_jax.data import storage
 from rgbs_jax.data.storage import DatasetReader, DatasetSchema, DatasetWriter, load_dataset
 

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-
 from rgbs_data_testutil import (
     CHUNK_BYTES,
     assert_episode_equals,
     tiny_schema,
     write_seeds,
 )
+
 from rgbs_jax.data import storage
 from rgbs_jax.data.storage import STEP_KEYS, DatasetWriter, load_dataset
 

@@ -5,8 +5,8 @@ import shutil
 
 import numpy as np
 import pytest
-
 from rgbs_data_testutil import CHUNK_BYTES, assert_episode_equals, tiny_schema, write_seeds
+
 from rgbs_jax.data import storage
 from rgbs_jax.data.storage import DatasetWriter, load_dataset
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from rgbs_jax import collect as collect_lib
-from rgbs_jax.experts.rollout import runner_for
 from rgbs_jax.data.storage import load_dataset
+from rgbs_jax.experts.rollout import runner_for
 
 TASK = "rotate_cross"
 STEPS = 10  # tiny episodes: the expert has not finished, so each is stored full length

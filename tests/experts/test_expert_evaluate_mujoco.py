@@ -4,10 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.tasks import get_task
 from rgbs_jax.experts import evaluate
 from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco
 from rgbs_jax.experts.rollout import episode_keys
-from envs.tasks import get_task
 
 
 def test_cli_reports_rate_over_seeded_episodes(capsys):

@@ -6,9 +6,9 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
+from mujoco_expert_util import make_host_expert, run_mujoco_episode
 
 from envs.tasks import TASKS
-from mujoco_expert_util import make_host_expert, run_mujoco_episode
 
 TASK_NAMES = sorted(TASKS)
 

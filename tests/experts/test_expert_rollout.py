@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from envs.tasks import TASKS
-from rgbs_jax.experts import make_expert
 from rgbs_jax.experts import evaluate as evaluate_lib
+from rgbs_jax.experts import make_expert
 from rgbs_jax.experts.rollout import runner_for
 from rgbs_jax.sim import make_env
 

@@ -10,7 +10,6 @@ import pytest
 
 from rgbs_jax.models import diffusion as D
 
-
 # --- NumPy references (written from the papers / diffusers source, not from our module) ---------
 
 def np_cosine_betas(n, max_beta=0.999, s=0.008):

@@ -33,6 +33,7 @@ def test_sampler_unroll_is_validated():
 
 def test_conv1d_patches_same_parameters_and_output():
     import jax.numpy as jnp
+
     from rgbs_jax.models.unet1d import ConditionalUnet1D
     kw = dict(input_dim=5, down_dims=(16, 32, 64), kernel_size=5, n_groups=8, step_embed_dim=16)
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 5))
@@ -51,6 +52,7 @@ def test_film_tables_reproduce_the_blocks_projections():
     """film_tables' step part + observation part = each block's own FiLM projection of
     Mish(concat(step embedding, condition)) (the split of W into its step and condition rows)."""
     import jax.numpy as jnp
+
     from rgbs_jax.models.unet1d import ConditionalUnet1D, film_tables
     m = ConditionalUnet1D(input_dim=5, down_dims=(16, 32, 64), kernel_size=5, n_groups=8, step_embed_dim=16)
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 5))

@@ -10,6 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from rgbs_fusion_testutil import KEY, TINY  # noqa: E402
+from rgbs_fusion_testutil import jit_apply as _apply  # noqa: E402
+from rgbs_fusion_testutil import random_obs as _obs  # noqa: E402
 
 from rgbs_jax.models.fusion import (
     REQUIRED_KEYS,
@@ -21,10 +24,6 @@ from rgbs_jax.models.fusion import (
     trainable_mask,
 )
 from rgbs_jax.models.resnet import zero_init_stem
-
-from rgbs_fusion_testutil import KEY, TINY  # noqa: E402
-from rgbs_fusion_testutil import jit_apply as _apply  # noqa: E402
-from rgbs_fusion_testutil import random_obs as _obs  # noqa: E402
 
 _CACHE: dict = {}
 

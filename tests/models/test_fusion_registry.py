@@ -6,6 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from rgbs_fusion_testutil import KEY, TINY  # noqa: E402
+from rgbs_fusion_testutil import jit_apply as _apply  # noqa: E402
+from rgbs_fusion_testutil import random_obs as _obs  # noqa: E402
 
 from rgbs_jax.models.fusion import (
     FUSIONS,
@@ -17,10 +20,6 @@ from rgbs_jax.models.fusion import (
     make_fusion,
 )
 from rgbs_jax.models.resnet import count_params
-
-from rgbs_fusion_testutil import KEY, TINY  # noqa: E402
-from rgbs_fusion_testutil import jit_apply as _apply  # noqa: E402
-from rgbs_fusion_testutil import random_obs as _obs  # noqa: E402
 
 _CACHE: dict = {}
 

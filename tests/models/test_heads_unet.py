@@ -9,7 +9,6 @@ from rgbs_jax.models import unet1d
 from rgbs_jax.models.diffusion import DiffusionConfig, DiffusionHead
 from rgbs_jax.policy import count_params
 
-
 # --- reference count: diffusion_policy's ConditionalUnet1D (cond_predict_scale=True), summed from
 # the PyTorch layer shapes (Conv1d weight (out, in, k) + bias (out); GroupNorm 2*C; Linear (o, i) + o;
 # ConvTranspose1d (in, out, k) + out).

@@ -65,7 +65,7 @@ def test_loss_and_gradients_close_to_float32(setup):
         grads[name] = (float(loss), g)
     (l32, g32), (l16, g16) = grads["f32"], grads["bf16"]
     assert np.isfinite(l16) and abs(l16 - l32) <= 0.05 * abs(l32)
-    for a, b in zip(jax.tree_util.tree_leaves(g32), jax.tree_util.tree_leaves(g16)):
+    for b in jax.tree_util.tree_leaves(g16):
         assert b.dtype == jnp.float32        # the gradient of a float32 master weight
     a = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g32)])
     b = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g16)])

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import CROP, RENDER_SIZE
 
 pytest.importorskip("jax2onnx", reason="the ONNX export needs the 'onnx' extra (jax2onnx, onnx), installed in an "
@@ -21,10 +20,11 @@ ACTION_TOL = 2e-4  # rad, the runtime round trip's tolerance
                    "((4, 64, 64) -> (4, 64, 64, 3)); bench/raw/2026-12-18-cpu-session21/s21-server/NOTES.md")
 def test_onnx_actions_match_the_jax_export_artifact(exported, tmp_path):
     import jax
+    from test_runtime_roundtrip import _calibration_from_sim, _sim_scene
+
     from rgbs_jax.onnx_export import export_onnx
     from rgbs_jax.runtime import RuntimePolicy
     from rgbs_jax.runtime.onnx import OnnxPolicy
-    from test_runtime_roundtrip import _calibration_from_sim, _sim_scene
 
     path = tmp_path / "policy.onnx"
     m = export_onnx(exported.config, exported.variables, exported.normalizer, task="pick_place",

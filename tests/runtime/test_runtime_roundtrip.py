@@ -13,7 +13,6 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import CROP, RENDER_SIZE
 
 NATIVE_W, NATIVE_H = 268, 201  # 4:3-ish stream; centre square 201 = 3 x RENDER_SIZE
@@ -77,6 +76,7 @@ def _native(img, rs):
 def _in_process(exported, rgb, qs, tactile, positions, cams, saliency_cfg, key):
     """The reference: sim-convention inputs through the training code path (no export)."""
     import jax.numpy as jnp
+
     from rgbs_jax.data.augment import AugmentConfig, augment_images
     from rgbs_jax.saliency.contacts import saliency_from_contacts
     sal = jnp.stack([saliency_from_contacts(p, f, cams, saliency_cfg, image_size=RENDER_SIZE)
@@ -130,7 +130,7 @@ def test_runtime_matches_in_process_policy(exported, variant):
     # the tactile channel matters: other readings give other actions
     obs["tactile"] = np.zeros(44)
     rt.history.reset()
-    for t in range(T):
+    for _ in range(T):
         rt.history.push(rt.preprocess(dict(obs, tactile=np.zeros(44))))
     other = rt.infer(*(rt.history.stacked()[k] for k in ("rgb", "joints", "tactile")), np.asarray(key))
     assert np.abs(other["saliency"]).max() == 0.0

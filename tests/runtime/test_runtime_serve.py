@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("websockets", reason="the policy server needs websockets (pip install '.[serve]')")
 pytest.importorskip("msgpack", reason="the policy server needs msgpack (pip install '.[serve]')")
 
-from test_runtime_roundtrip import _calibration_from_sim, _leap_by_name, _sim_scene, NATIVE_H, NATIVE_W  # noqa: E402
+from test_runtime_roundtrip import NATIVE_H, NATIVE_W, _calibration_from_sim, _leap_by_name, _sim_scene  # noqa: E402
 
 SEED, N_EXECUTE, STEPS, SUBSTEPS = 3, 2, 6, 25  # 6 control steps at 20 Hz: 3 predictions
 

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rgbs_jax.saliency.gaussian import MODES
 from rgbs_jax.saliency import (
     RENDERERS,
     CameraParams,
@@ -19,6 +18,7 @@ from rgbs_jax.saliency import (
     render_saliency_dense,
     render_saliency_views,
 )
+from rgbs_jax.saliency.gaussian import MODES
 
 H, W = 20, 28
 
@@ -83,7 +83,7 @@ def test_sparse_contacts_in_a_batch_match_numpy_eq4():
     rng = np.random.default_rng(11)
     m, maps = 50, 4
     uvs, valids, forces = [], [], []
-    for b, n_drawn in enumerate((0, 3, 9, 50)):
+    for n_drawn in (0, 3, 9, 50):
         uv, _, force = _random_contacts(rng, m)
         force = np.abs(force) + 0.1
         drawn = np.zeros(m, bool)

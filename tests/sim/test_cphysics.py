@@ -11,9 +11,8 @@ import pytest
 
 from envs.robot import constants as rc
 from rgbs_jax import config as config_lib
-from rgbs_jax.sim import cphysics
+from rgbs_jax.sim import cphysics, make_env
 from rgbs_jax.sim import env as env_lib
-from rgbs_jax.sim import make_env
 
 # Contact-free agreement with MuJoCo Warp: joint positions (rad / m) after each control step. Both
 # step the same model; Warp in float32, MuJoCo C in float64 with the state rounded to float32
@@ -104,7 +103,8 @@ def test_faulty_world_is_flagged_and_the_others_unchanged():
 
 def _host_args(cp, mj_data):
     """The callback's (in_names, out_names, out_shapes) for one world's MjData, as `CPhysics.step` makes them."""
-    present = lambda k: k == "time" or np.size(getattr(mj_data, k))
+    def present(k):
+        return k == "time" or np.size(getattr(mj_data, k))
     outs = tuple(k for k in cp._out_names if present(k))
     return (tuple(k for k in cphysics.STATE_FIELDS if present(k)), outs,
             {k: np.shape(getattr(mj_data, k)) if k != "time" else () for k in outs})

@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 
 from envs.robot import constants as rc
-from rgbs_jax.sim import crender
+from rgbs_jax.sim import crender, make_env
 from rgbs_jax.sim import env as env_lib
-from rgbs_jax.sim import make_env
 
 WORLDS, SIZE = 3, 32
 

@@ -11,9 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rgbs_jax.sim import cphysics
+from rgbs_jax.sim import cphysics, make_env
 from rgbs_jax.sim import env as env_lib
-from rgbs_jax.sim import make_env
 
 # mujoco_warp.OverflowType, written out: the test checks the env's reading of the library's bits.
 NARROWPHASE, NEFC, ITERATIONS, LS_ITERATIONS = 1 << 3, 1 << 0, 1 << 9, 1 << 10

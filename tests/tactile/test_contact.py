@@ -299,7 +299,8 @@ def test_jit_vmap_over_worlds(scene):
     cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, damping=0.0)
     rng = np.random.default_rng(3)
     ds = [_pressed_state(m, depth, rng) for depth in (1e-3, 2e-3, -5e-3)]
-    stack = lambda name: jnp.asarray(np.stack([getattr(d, name) for d in ds]), jnp.float32)
+    def stack(name):
+        return jnp.asarray(np.stack([getattr(d, name) for d in ds]), jnp.float32)
     fn = jax.jit(jax.vmap(lambda xp, xm, cv, sc: T.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)))
     contacts, readings = fn(stack("xpos"), stack("xmat"), stack("cvel"), stack("subtree_com"))
     assert readings.shape == (3, 4) and contacts.forces.shape == (3, samples.num_points, 3)
@@ -330,7 +331,8 @@ def test_pipeline_gradients_are_finite(scene):
     cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, saturation="smooth")
     d = _pressed_state(m, 1e-3, RNG)
     args = [jnp.asarray(getattr(d, f), jnp.float32) for f in ("xpos", "xmat", "cvel", "subtree_com")]
-    loss = lambda xp, cv: jnp.sum(T.simulate_tactile(samples, cube, xp, args[1], cv, args[3], cfg)[1])
+    def loss(xp, cv):
+        return jnp.sum(T.simulate_tactile(samples, cube, xp, args[1], cv, args[3], cfg)[1])
     g_pos, g_vel = jax.jit(jax.grad(loss, argnums=(0, 1)))(args[0], args[2])
     assert np.all(np.isfinite(np.asarray(g_pos))) and np.all(np.isfinite(np.asarray(g_vel)))
     cube_b = m.body("cube").id
@@ -361,6 +363,7 @@ def test_resting_contact_in_mujoco_reads_nonzero():
     """A cube dropped onto a fixed palm and left to settle (MuJoCo physics): the band makes the
     resting contact read, the force on the hand points down, and the cube at rest adds no damping."""
     import re  # pylint: disable=import-outside-toplevel
+
     from tactile_test_scene import HAND_XML  # pylint: disable=import-outside-toplevel
     xml = re.sub(r'<joint name="(px|pz|prot|ptilt|f1|f1tip|f2)"[^>]*/>', "", HAND_XML)
     xml = xml.replace('<body name="cube" pos="0 0 0.1">', '<body name="cube" pos="0.005 0 0.25">')

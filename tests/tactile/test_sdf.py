@@ -9,7 +9,6 @@ from tactile_test_scene import rng_for
 
 from rgbs_jax.tactile import sdf
 
-
 # ---------------------------------------------------------------------------------------------
 # independent NumPy references: dense parametric surface samples + inside tests
 

@@ -68,7 +68,8 @@ def main():
                                     cache={"run": run})
             outs[f"success{n}"] = [e["success"] for e in res.episodes]
             # the env's own batched helpers and `rollout` (records time-major) on the same env
-            pol = lambda st, t: jnp.broadcast_to(env.qpos_home[:22].at[0].add(0.1 * t), (st.step.shape[0], 22))
+            def pol(st, t):
+                return jnp.broadcast_to(env.qpos_home[:22].at[0].add(0.1 * t), (st.step.shape[0], 22))
             s0 = env.batch_reset_to(init, occl)
             s1, recs = jax.jit(lambda st: rollout(env, st, pol, 3, record=lambda st: st.data.qpos))(s0)
             s2 = env.batch_step(s1, jnp.broadcast_to(env.qpos_home[:22], (4, 22)))

@@ -7,9 +7,9 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from rgbs_train_testutil import make_checkpoint, tiny_cfg, write_dataset
 
 from rgbs_jax import checkpoint as ckpt
-from rgbs_train_testutil import make_checkpoint, tiny_cfg, write_dataset
 
 
 @pytest.fixture(scope="module")

@@ -219,8 +219,10 @@ def test_diagnostics_of_a_run_directory(tmp_path, decided):
     """`python -m rgbs_jax.diagnostics RUN_DIR` on a checkpoint of the decided dataset: the decision
     counts by split, and every decision window measured (the split's `dd_decision_windows`)."""
     import json
-    from rgbs_jax import diagnostics as D
+
     from rgbs_train_testutil import make_checkpoint
+
+    from rgbs_jax import diagnostics as D
     cfg, _, dd, _, built = decided
     run = make_checkpoint(cfg, cfg.data.dataset)
     out = tmp_path / "diag.json"

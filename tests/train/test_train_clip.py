@@ -13,8 +13,8 @@ from rgbs_train_testutil import tiny_cfg, write_dataset
 
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import train as T
-from rgbs_jax.training import job as training_job
 from rgbs_jax.config import config_diffs, load_config, resolve_stored
+from rgbs_jax.training import job as training_job
 
 
 @pytest.fixture(scope="module")
