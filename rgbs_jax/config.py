@@ -651,16 +651,10 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 
 # The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet) with, for DP, a
 # U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
-# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16. (With U-Net (32, 64, 128)
-# and horizon 8 / execute 4 the same data gave 0 / 8: the policy stalled above the cube.)
-# Evaluation on all 49 states inside the demonstration range, normal and occluded (pick_place:
-# 300 steps, 29,400 env steps; a 95 % interval of about +-14 points at 50 %, against +-30 for the
-# 8 states before session 21). Its cost on the 2-core CPU with MuJoCo C physics and the host
-# renderer: 8.6 CPU-ms per env step for a DP policy in closed loop (session 21, 242 worlds), so
-# about 4.5 CPU-minutes for the 49 states (at most that in wall time on the idle machine; session
-# 20's unniced rate, 99 env-steps/s with MJX's renderer, gives 5 minutes), about what the 8 states
-# cost on MuJoCo Warp (3,200 env steps at 10.9 env-steps/s, 4:55). The whole job took 19:41 with
-# MuJoCo Warp and 8 states (bench/RESULTS.md, session 14); not re-timed since.
+# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16 (a smaller U-Net and horizon
+# stalled above the cube). Evaluation on all 49 states inside the demonstration range, normal and
+# occluded. What each choice was measured against, and what the job costs:
+# docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 CPU_PRESET = {
     "all": {"policy": {"size": "tiny"},
             "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
@@ -673,17 +667,10 @@ CPU_PRESET = {
                       "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
            "optim": {"lr": 1e-3},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
-    # ACT and BC-MLP (sessions 20-21, bench/raw/2026-12-18-cpu-session2{0/f-act,1/s21-act}/NOTES.md).
-    # ACT at lr 1e-4 spent its first 500+ steps on the KL term (x10: over 90 % of the loss, gradient
-    # norms 40-300); lr 1e-3 with the gradient clipped at 1 brings the KL share from 94 % (step 50)
-    # to 38 % (step 500). On the touch expert's data, open-loop MAE (16-step window, held-out; mean
-    # action 0.55, repeating the previous action 0.111): ACT (dim 128, 8 heads, ffn 512) 0.096 at
-    # step 500; BC-MLP 0.067 at 500, 0.045 at 2000 (DP 0.043). The ACT head alone on the state
-    # matches the BC-MLP head (0.069 vs 0.064 after 600 steps, with or without the CVAE). BC-MLP
-    # predicts and executes chunks like ACT (16 / 8, hidden (256, 256) for the 352 outputs): a
-    # one-step BC-MLP only matched repeating the previous action. Closed loop (24 demo-range states,
-    # normal): BC-MLP 0 / 24 at step 2000, ACT 0 / 24 at step 500 with the queue and with temporal
-    # ensembling (DP 5 / 24 on the same data): neither recipe works closed loop on the CPU yet.
+    # ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first
+    # steps on the KL term); BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256)),
+    # as a one-step BC-MLP only matched repeating the previous action. Neither recipe works closed
+    # loop on the CPU yet; the measurements: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
     "act": {"policy": {"action_horizon": 16, "n_action_steps": 8},
             "optim": {"lr": 1e-3, "grad_clip": 1.0}},
     "bc_mlp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
@@ -699,17 +686,12 @@ CPU_PRESET = {
     "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 350}},
 }
 
-# The GPU preset: one GPU run of at most 9 minutes, MuJoCo Warp's first kernel compilation
-# included. Deviations from Table 6 (`paper_config`), each for time: 96 px images instead of 224;
-# U-Net (256, 512, 1024) instead of (512, 1024, 2048); T_o 2 / horizon 16 / execute 8 instead of
-# 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM 100; 5000 training steps, not 120K. One
-# deviation for success, not time: 100 demonstrations (plus one held out) instead of the task's
-# paper count (53 for pick_place): with 53 the policy reached 78.5 % (all 49 demo-range states, 64 %
-# of the outer ring; H200, session 4), with 100 it reached 94.2 % at step 5000 and 92.6 % at step
-# 10000 of a 10000-step schedule (H100, session 5), and collecting 101 episodes in 101 worlds costs
-# seconds once MuJoCo Warp has compiled. Measured on a fresh H100 (session 6): 8:03 in all (2:51
-# collection, 2:35 of it Warp's compilation; 3:23 for the 5000 steps with success at 2500), 87.6 %
-# normal; over seeds 0-2, 89.0 +- 4.7 % (bench/RESULTS.md).
+# The GPU preset: one short GPU run, MuJoCo Warp's first kernel compilation included. Deviations
+# from Table 6 (`paper_config`), each for time: 96 px images instead of 224; U-Net (256, 512, 1024)
+# instead of (512, 1024, 2048); T_o 2 / horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at
+# evaluation instead of DDPM 100; 5000 training steps, not 120K. One deviation for success, not
+# time: 100 demonstrations (plus one held out) instead of the task's paper count (53 for
+# pick_place). Its time and success, and the runs behind each choice: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 GPU_PRESET = {
     "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
             "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
@@ -719,10 +701,9 @@ GPU_PRESET = {
     "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
            "optim": {"lr": 3e-4},
            "eval": {"sampler": "ddim", "num_inference_steps": 10}},
-    # ACT and BC-MLP: the CPU preset's recipes (session 20) scaled, NOT measured on a GPU yet: lr
-    # 3e-4 (DP's here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient
-    # clipped at 1 for ACT (lr 1e-4 without clipping reached 3.3 %, open-loop MAE 0.078); BC-MLP
-    # with chunks of 16, executing 8 (the one-step BC-MLP reached 5.0 %).
+    # ACT and BC-MLP: the CPU preset's recipes scaled, NOT measured on a GPU yet: lr 3e-4 (DP's
+    # here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient clipped at 1
+    # for ACT; BC-MLP with chunks of 16, executing 8 (docs/findings.md, "ACT and BC-MLP").
     "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 3e-4, "grad_clip": 1.0}},
     "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8},
                "optim": {"lr": 3e-4}},

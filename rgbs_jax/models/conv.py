@@ -127,8 +127,9 @@ class Dense(nn.Dense):
 _ConvLayer = Conv
 Conv = functools.partial(_ConvLayer, conv_general_dilated=conv_general_dilated)
 # The same layer computed as patches x kernel on every backend: one matrix product per convolution.
-# The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run 1.7x faster
-# so on an H200 in bfloat16 than through cuDNN (bench/RESULTS.md, `DiffusionConfig.conv1d`).
+# The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run faster so on
+# a GPU in bfloat16 than through cuDNN (`DiffusionConfig.conv1d`; measured in
+# docs/findings.md#presets-and-constants-why-they-are-what-they-are).
 ConvPatches = functools.partial(
     _ConvLayer, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
 

@@ -37,10 +37,9 @@ WEIGHT_FORMATS = ("dtype", "int8")
 QUANT_SCALE = "kernel_scale"   # the per-output-channel scale beside an int8 "kernel"
 _INT8_MAX = 127
 # Layers with fewer kernel weights stay in the computation dtype (`quantize_layer_weights`): in
-# the paper U-Net the first block's two input convolutions and the output convolution, 0.03 % of
-# its weights. The output convolution's error reaches the actions directly: on a trained CPU-preset
-# policy (rotate_cross) quantizing it alone moved the actions by 0.0024 on average of the 0.0029
-# that quantizing every layer did; with the layers under 2^16 weights kept, 0.0003.
+# the paper U-Net the first block's two input convolutions and the output convolution, a tiny share
+# of its weights. The output convolution's error reaches the actions directly: it was most of the
+# action error of quantizing every layer (measured: docs/findings.md#presets-and-constants-why-they-are-what-they-are).
 QUANT_MIN_WEIGHTS = 1 << 16
 _ARRAY_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 

@@ -16,14 +16,11 @@ from rgbs_jax.saliency.gaussian import MODES, SIGMA_MAX, SIGMA_MIN
 # the real-robot runtime imports this module and ships without the simulator's `envs` package.
 REFERENCE_IMAGE_SIZE = 224
 
-# The force scale and the sigma rule, chosen so that a trunk can see the maps (session 20, measured
-# on a 24-episode pick_place dataset at 64 px, `python -m rgbs_jax.bench.saliency_readout maps`;
-# bench/raw/2026-12-18-cpu-session20/d-pretrain/NOTES.md): the largest contact force of a frame with
-# contact has a median of 0.37 N (the dense points' median is 0.21 N), so gamma 1 gave a median map
-# peak of 0.35 and gamma 1.5 gives 0.5; the paper's 4-12 px widths, scaled to a 64 px image, were
-# 1.1-3.4 px, narrower than the stem's stride-4 output grid; with both changes 17.7 % of the pixels
-# of a frame with contact are above 0.1 (median), against 1.6 % before. Runs stored before keep the values their
-# config.json holds (gamma 1, scale_sigma_with_image true).
+# The force scale and the sigma rule, chosen so that a trunk can see the maps: gamma 1.5 lifts the
+# typical map peak, and the paper's 4-12 px widths kept at every image size stay wider than the
+# stem's stride-4 output grid at 64 px (`python -m rgbs_jax.bench.saliency_readout maps` measures
+# both; the numbers: docs/findings.md#presets-and-constants-why-they-are-what-they-are). Runs stored before keep the values their config.json holds (gamma 1,
+# scale_sigma_with_image true).
 DEFAULT_GAMMA = 1.5
 DEFAULT_SCALE_SIGMA_WITH_IMAGE = False
 

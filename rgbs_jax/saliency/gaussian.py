@@ -39,10 +39,10 @@ MODES = ("force", "binary")
 SIGMA_MIN = 4.0
 SIGMA_MAX = 12.0
 # Contacts folded into the running max per scan step (``contacts_per_step=None``), per backend.
-# CPU, measured on 2 cores (224^2, XLA 0.10): 16..32 and 1 are fast, 2..12 were 4-7x slower (XLA CPU
-# fusion heuristics). GPU: each step reads and writes the (H, W) running max once and does 2 flops
-# per pixel and contact, so 16 contacts per step are memory-bound on an H100 (~4 flop/byte) and 64
-# are not; `python -m rgbs_jax.bench.saliency` measures 1/16/64/256 to confirm on the device.
+# CPU: XLA's CPU fusion heuristics make some chunk sizes much slower than 16. GPU: each step reads
+# and writes the (H, W) running max once and does 2 flops per pixel and contact, so a few contacts
+# per step are memory-bound and 64 are not; `python -m rgbs_jax.bench.saliency` measures
+# 1/16/64/256 on the device (the measurements: docs/findings.md#presets-and-constants-why-they-are-what-they-are).
 _CONTACTS_PER_STEP_BY_BACKEND = {"cpu": 16}
 _CONTACTS_PER_STEP_OTHERWISE = 64
 # How the running max is computed (``renderer=None``: the default); all give the same maps:

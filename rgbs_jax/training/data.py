@@ -21,8 +21,8 @@ DEVICE_KEYS = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_ma
 OPTIONAL_DEVICE_KEYS = ("correction",)
 # SIM_IMPORT: the simulator (rgbs_jax.sim, rgbs_jax.evaluate: MuJoCo, MJX and MuJoCo Warp) is
 # imported in the functions that collect or evaluate, not at import: it is most of the import
-# time of the package (measured 2.3x), which `--print-config`, `--help` and a training job
-# without evaluation never use.
+# time of the package, which `--print-config`, `--help` and a training job without evaluation
+# never use.
 
 
 def ensure_dataset(cfg: TrainConfig) -> str:
