@@ -578,7 +578,7 @@ def ensure_rgb_init(cfg) -> str | None:
     """The trunk directory a training job's `policy.fusion_config.rgb_init` names, made first when
     it is missing and is this job's default trunk (`default_trunk_dir(runs_dir, data.image_size,
     resnet_width)`: `PretrainConfig` defaults at the job's image size and trunk width, with a
-    progress bar; on the 2-core CPU about 6 minutes for the CPU preset's unloaded, NOTES.md).
+    progress bar; its time on the CPU is in docs/findings.md, "Presets and constants").
     Another missing path raises FileNotFoundError with the command that makes it. None for
     rgb_init "random" or a torchvision file (`init_fusion` reads those).
 

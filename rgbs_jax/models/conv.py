@@ -84,7 +84,7 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
                          precision=None, preferred_element_type=None, *, always_patches=False):
     """`lax.conv_general_dilated`, computed by `conv_patches` where that is faster (module
     docstring): on the CPU, an input smaller than the window, or a dilated input (a transposed
-    convolution, whose gradient XLA's CPU backend computes 10-25x slower than this); with
+    convolution, whose gradient XLA's CPU backend computes many times slower than this); with
     `always_patches`, on every backend (`ConvPatches`)."""
     plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
              and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)

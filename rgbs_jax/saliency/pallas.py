@@ -9,9 +9,9 @@ with ``c_k = 1 / (2 sigma_k^2)``, but as one kernel: one program per (map, block
 ``(block_rows, W)`` tile in registers, loops over the map's drawn contacts (those with amplitude > 0,
 moved to the front beforehand, so that the many inactive simulated contacts cost nothing) and
 stores the tile once: the only memory traffic is the output and the contacts' 4 numbers each. Why:
-the XLA renderer took 2.80 ms for 1024 worlds x 2 cameras of 224^2 with 44 contacts on an H200
-(bench/RESULTS.md), about 20x the time to write those 411 MB once, so its chain of maxima is not
-one pass over the map (how XLA splits it was not profiled).
+the XLA renderer takes many times the time of writing its output once on a GPU, so its chain of
+maxima is not one pass over the map (how XLA splits it was not profiled; the measurement is in
+docs/findings.md, "Presets and constants").
 
 On a GPU the kernel lowers through Triton, whose blocks must have power-of-two sides: the tile is
 ``block_rows x next_power_of_2(W)`` and the padded rows and columns are sliced off. Elsewhere (CPU

@@ -1,7 +1,7 @@
 """MuJoCo C physics for the env's worlds on the host, called from jitted code (`EnvConfig.physics`).
 
-On a CPU, MuJoCo Warp runs every kernel as a serial loop (about 10 env steps/s in closed loop);
-MuJoCo C steps the same model ~100x faster. With `physics="mujoco"` the env's control step hands
+On a CPU, MuJoCo Warp runs every kernel as a serial loop; MuJoCo C steps the same model much
+faster (measured: docs/findings.md, "Presets and constants"). With `physics="mujoco"` the env's control step hands
 the physics to `CPhysics.step`, a `jax.pure_callback` that steps every world of the batch with
 `mujoco.mj_step` and writes the result back into the world's MJX (Warp) `Data`: the state
 (`STATE_FIELDS`) and what the rest of the step reads from it (`KINEMATIC_FIELDS`: the poses the
@@ -30,9 +30,9 @@ Per world the callback also returns status bits (`STATUS_*`), which the env turn
 
 Why a Python loop over worlds and not `mujoco.rollout`: the solver limit needs each physics step's
 iteration count, which `mujoco.rollout` does not return; and on the 2-core development CPU a
-threaded `rollout` was not faster than this loop (17.7k physics steps/s with 1 thread, 16.6k with
-2, against 25.4k for the loop, 16 worlds; `mj_step` holds Python's lock, so Python threads give
-nothing either). The physics is then ~15 % of a rendered control step (the NOTES of session 20).
+threaded `rollout` was not faster than this loop (`mj_step` holds Python's lock, so Python threads
+give nothing either); the physics is then a small part of a rendered control step (both measured
+in docs/findings.md, "Presets and constants").
 The callback is neither differentiable nor shardable by XLA (under `shard_map` each shard calls it
 with its own worlds); nothing here needs either.
 """
