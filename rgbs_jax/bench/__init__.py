@@ -10,6 +10,11 @@
     python -m rgbs_jax.bench.runtime    the exported policy's latency vs in-process jit
     python -m rgbs_jax.bench.conv       the CPU convolution lowering vs XLA's
 
+Probes (what a trained policy or the simulator does, not how fast):
+
+    python -m rgbs_jax.bench.occlusion         what the occluded evaluation hides before the first touch
+    python -m rgbs_jax.bench.saliency_readout  whether a trunk can read the saliency maps (blob read-out)
+
 GPU results, with the card, go to bench/RESULTS.md; `bash bench/gpu_suite.sh` runs them there.
 """
 

@@ -1,16 +1,19 @@
-"""What the occluded evaluation hides, and when touch could tell: `python bench/occlusion_probe.py`.
+"""What the occluded evaluation hides, and when touch could tell: `python -m rgbs_jax.bench.occlusion`.
 
-Tests the README's explanation of why RGB-S does not rescue occluded pick_place in our simulator
-("saliency appears only once the hand touches the cube, so it cannot guide the reach"). For each
-of the task's evaluation states it runs the scripted expert (whose path the policies imitate) on
-MuJoCo C physics, one world at a time (`rgbs_jax.experts.mujoco_check`), and records per control
-step: whether the object's corners (those of its box geoms) and its centre project inside each
-camera's occlusion rectangle (the one `rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU
-preset's image size), and whether any hand or arm geom touches the object (MuJoCo's contact list,
-standing in for the tactile model's contacts, which need the hand within 2 mm of the object). Prints, over the states (all / inside the demonstration range / outer
-ring): the step of first contact, the share of the steps before it during which the whole object
-is hidden in both cameras, and whether it is hidden at the start; `--json` keeps every
-state's numbers.
+Tests the explanation of why RGB-S does not rescue occluded pick_place in our simulator
+("saliency appears only once the hand touches the cube, so it cannot guide the reach";
+docs/findings.md). For each of the task's evaluation states it runs a scripted expert (whose path
+the policies imitate; `--expert`, default the perfect-aim one) on MuJoCo C physics, one world at a
+time (`rgbs_jax.experts.mujoco_check`), and records per control step: whether the object's corners
+(those of its box geoms) and its centre project inside each camera's occlusion rectangle (the one
+`rgbs_jax.sim.env.occlusion_masks` blacks out, at the GPU preset's image size), and whether any
+hand or arm geom touches the object (MuJoCo's contact list, standing in for the tactile model's
+contacts, which need the hand within 2 mm of the object). Prints, over the states (all / inside
+the demonstration range / outer ring): the step of first contact, the share of the steps before
+it during which the whole object is hidden in both cameras, and whether it is hidden at the
+start; `--json` keeps every state's numbers.
+
+    python -m rgbs_jax.bench.occlusion [--task pick_place] [--image-size 96] [--states N] [--json F]
 """
 
 from __future__ import annotations
@@ -87,14 +90,59 @@ def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num
             "success": bool(spec.success(jnp.asarray(d.qpos), None))}
 
 
+def summary(rows: list[dict], inside) -> list[dict]:
+    """Per group of states ("all", "demo range", "outer ring"; empty groups left out): n, the
+    shares hidden at the start (whole object, centre), the mean share of the reach hidden (over the
+    states touched after step 0), the first-contact steps' median / min / max (None if never
+    touched) and the expert's success rate."""
+    inside = np.asarray(inside, bool)
+    out = []
+    for name, sel in (("all", np.ones(len(rows), bool)), ("demo range", inside), ("outer ring", ~inside)):
+        r = [x for x, s in zip(rows, sel) if s]
+        if not r:
+            continue
+        fc = np.array([x["first_contact_step"] for x in r])
+        share = [x["hidden_share_before_contact"] for x in r if x["hidden_share_before_contact"] is not None]
+        touched = fc[fc >= 0]
+        out.append({"states": name, "n": len(r),
+                    "hidden_at_start": float(np.mean([x["hidden_at_start"] for x in r])),
+                    "centre_hidden_at_start": float(np.mean([x["centre_hidden_at_start"] for x in r])),
+                    "hidden_share_of_reach": float(np.mean(share)) if share else None,
+                    "first_contact": ({"median": int(np.median(touched)), "min": int(touched.min()),
+                                       "max": int(touched.max())} if len(touched) else None),
+                    "expert_success": float(np.mean([x["success"] for x in r]))})
+    return out
+
+
+def summary_markdown(rows: list[dict], inside) -> str:
+    """`summary` as a Markdown table."""
+    def pct(v):
+        return "-" if v is None else f"{v:.0%}"
+
+    lines = ["| states | n | object fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
+             "share of the reach (steps before first contact) with the object fully hidden | first hand-object "
+             "contact, step (median, range) | expert success |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for g in summary(rows, inside):
+        fc = g["first_contact"]
+        fc_txt = f"{fc['median']} ({fc['min']}-{fc['max']})" if fc else "never"
+        lines.append(f"| {g['states']} | {g['n']} | {pct(g['hidden_at_start'])} | {pct(g['centre_hidden_at_start'])} | "
+                     f"{pct(g['hidden_share_of_reach'])} | {fc_txt} | {pct(g['expert_success'])} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="pick_place")
     p.add_argument("--image-size", type=int, default=96, help="the GPU preset's (default 96)")
     p.add_argument("--states", type=int, default=None, help="the first N evaluation states (default all)")
+    p.add_argument("--steps", type=int, default=None, help="control steps per state (default: the task's episode)")
+    p.add_argument("--expert", default="perfect", help="the scripted expert's kind (default: perfect)")
     p.add_argument("--json")
     a = p.parse_args(argv)
-    env, expert = make_host_expert(a.task)
+    for name in ("image_size", "states", "steps"):
+        if getattr(a, name) is not None and getattr(a, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    env, expert = make_host_expert(a.task, a.expert)
     m, spec = env.mj_model, env.task
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
@@ -103,34 +151,22 @@ def main(argv=None) -> int:
     masks = occlusion_masks(cams, spec.focus_point, height=a.image_size, width=a.image_size)
     states = np.asarray(spec.eval_states)[: a.states]
     inside = in_demo_range(spec)[: a.states]
+    steps = a.steps or spec.episode_steps
     rows = []
     for i, init in enumerate(states):
-        rows.append(probe_state(env, expert, i, init, a.image_size, masks, cams, spec.episode_steps))
+        rows.append(probe_state(env, expert, i, init, a.image_size, masks, cams, steps))
         rows[-1]["in_demo_range"] = bool(inside[i])
         print(f"state {i:3d} {tuple(round(float(v), 3) for v in init)}: first contact at step "
               f"{rows[-1]['first_contact_step']}, object hidden at start {rows[-1]['hidden_at_start']}, "
               f"hidden {rows[-1]['hidden_share_before_contact']} of the reach, expert success "
               f"{rows[-1]['success']}", flush=True)
     print(f"\n{a.task}, {len(rows)} evaluation states, occlusion rectangles at {a.image_size} px, "
-          f"episodes of {spec.episode_steps} steps (20 Hz):\n")
-    print("| states | n | object fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
-          "share of the reach (steps before first contact) with the object fully hidden | first hand-object "
-          "contact, step (median, range) | expert success |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, sel in (("all", np.ones(len(rows), bool)), ("demo range", inside), ("outer ring", ~inside)):
-        r = [x for x, s in zip(rows, sel) if s]
-        if not r:
-            continue
-        fc = np.array([x["first_contact_step"] for x in r])
-        share = [x["hidden_share_before_contact"] for x in r if x["hidden_share_before_contact"] is not None]
-        touched = fc[fc >= 0]
-        fc_txt = (f"{int(np.median(touched))} ({touched.min()}-{touched.max()})" if len(touched) else "never")
-        print(f"| {name} | {len(r)} | {np.mean([x['hidden_at_start'] for x in r]):.0%} | "
-              f"{np.mean([x['centre_hidden_at_start'] for x in r]):.0%} | "
-              f"{np.mean(share):.0%} | {fc_txt} | {np.mean([x['success'] for x in r]):.0%} |")
+          f"{steps} control steps (20 Hz) per state:\n")
+    print(summary_markdown(rows, inside))
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"task": a.task, "image_size": a.image_size, "rows": rows}, f, indent=1)
+            json.dump({"task": a.task, "image_size": a.image_size, "expert": a.expert, "steps": steps,
+                       "rows": rows}, f, indent=1)
     return 0
 
 
