@@ -34,6 +34,12 @@ the decision step (8 in the CPU and GPU presets, T_o = 2). Their touch effect an
 (with the mean-action and hold-the-last-action baselines) are measured by
 `training.open_loop.make_open_loop_error`'s per-window outputs; `OpenLoop` logs them during training
 (`val/touch_effect_decision_{correct,accept}_<split>` ...), this module's CLI for a finished run.
+
+What the image encoder passes on (`encoder_dependence`, on the same "all" windows): its output
+units alive (positive for at least one image; a ReLU unit at 0 for every image is dead and gets no
+gradient), and how much its output changes when the RGB or the saliency input is zeroed: a policy
+whose encoder output hardly changes without the RGB is blind, one whose output does not change
+without the saliency cannot read touch through it.
 """
 
 from __future__ import annotations
@@ -327,6 +333,40 @@ def measure(fn, variables, dd, normalizer, ids: np.ndarray, mean, rng, batch: in
     return summarize(cat, valid)
 
 
+IMAGE_INPUTS = ("rgb", "saliency")  # the image encoders' inputs that `encoder_dependence` zeroes
+
+
+def encoder_dependence(fusion, fusion_variables, obs: Mapping) -> dict:
+    """The image encoders' output features (`models.fusion.encode_with_image_features`: after the
+    ReLU, or the Linear itself with feature_activation "none") over a batch of observations:
+    {"units", "alive_units" (units positive for at least one sample, `fusion.alive_units`),
+    "positive_fraction"} and, for each of `IMAGE_INPUTS` in `obs`, "change_without_<input>": the
+    mean |features - features with that input zeroed| (0 for an input the fusion does not read).
+    {} for a fusion without an image encoder."""
+    import jax  # pylint: disable=import-outside-toplevel
+    import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+
+    from rgbs_jax.models.fusion import alive_units, encode_with_image_features  # pylint: disable=import-outside-toplevel
+
+    encode = jax.jit(lambda v, o: encode_with_image_features(fusion, v, o)[1])  # one program for all passes
+
+    def features(o):
+        return [np.asarray(f, np.float64) for f in encode(fusion_variables, o)]
+
+    base = features(obs)
+    if not base:
+        return {}
+    alive, units = alive_units(base)
+    out = {"units": units, "alive_units": int(alive),
+           "positive_fraction": float(np.mean(np.concatenate([(f > 0).ravel() for f in base])))}
+    for key in IMAGE_INPUTS:
+        if key in obs:
+            zeroed = features({**obs, key: jnp.zeros_like(obs[key])})
+            out[f"change_without_{key}"] = float(np.mean(np.concatenate(
+                [np.abs(a - b).ravel() for a, b in zip(base, zeroed)])))
+    return out
+
+
 def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | None = None,
                     windows: int = 256, before: int | None = None, batch: int = 64,
                     seed: int = 0) -> dict:
@@ -340,6 +380,8 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
 
     from rgbs_jax import checkpoint as ckpt  # pylint: disable=import-outside-toplevel
     from rgbs_jax import train as T  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.data.loader import gather_windows  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.policy import Policy  # pylint: disable=import-outside-toplevel
 
     loaded = ckpt.load_policy(run_dir, step=step)
     cfg = loaded.config
@@ -352,6 +394,7 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     spec = decision_spec(cfg.task) if cfg.task in DECISION_SPECS and "correction" in dd.data else None
     before = dd.n_action_steps if before is None else int(before)
     fn = T.make_open_loop_error(cfg)
+    policy = Policy(cfg.policy_config)
     mean = T.mean_action(dd, normalizer)
     rng = jax.random.PRNGKey(cfg.train.seed + 7)  # the trainer's open-loop key (`OpenLoop`)
     out = {"run_dir": os.path.abspath(run_dir), "step": loaded.step, "dataset": path,
@@ -366,6 +409,9 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
         ids_all = T.open_loop_window_ids(d, min(windows, d.num_windows), cfg.train.seed + j)
         res = {"episodes": int(ends.size),
                "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch)}
+        obs = T.batch_from_windows(gather_windows(d, jnp.asarray(ids_all), normalizer), cfg, rng,
+                                   train=False)["obs"]
+        res["encoder"] = encoder_dependence(policy.fusion, loaded.variables["fusion"], obs)
         if spec is not None:
             dec = dd_decisions(d, spec)
             sets = dd_decision_windows(d, spec, before, dec)
@@ -405,6 +451,12 @@ def format_report(res: dict) -> str:
                    else f"{'-':>10s} {'-':>9s}")
             lines.append(f"{split:8s} {k:24s} {m['windows']:5d} {m['mae']:7.4f} {m['mean_mae']:7.4f} "
                          f"{m['hold_mae']:7.4f} {eff}")
+        enc = r.get("encoder")
+        if enc:
+            changes = ", ".join(f"without {k} {enc[f'change_without_{k}']:.4g}" for k in IMAGE_INPUTS
+                                if f"change_without_{k}" in enc)
+            lines.append(f"{split}: image encoder {enc['alive_units']} / {enc['units']} output units alive "
+                         f"(positive fraction {enc['positive_fraction']:.3f}); its output changes by {changes}")
     return "\n".join(lines)
 
 
