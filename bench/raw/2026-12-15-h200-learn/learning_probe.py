@@ -1,6 +1,8 @@
-"""Probe: how many steps and which optimiser settings each head needs to learn a few recorded windows.
+"""Archived one-off probe (session 4): its output here (act.log) was made at commit 2f04e18, from bench/learning_probe.py; the package has changed since.
 
-    PYTHONPATH=. python bench/learning_probe.py      # prints one ROW json line per variant
+Probe: how many steps and which optimiser settings each head needs to learn a few recorded windows.
+
+    PYTHONPATH=. python bench/raw/2026-12-15-h200-learn/learning_probe.py      # prints one ROW json line per variant
 
 Trains the tiny CPU-preset policies (RGB-S fusion, 40 px) on the synthetic 2-episode dataset of
 tests/train/rgbs_train_testutil.py for each variant below and prints the open-loop action error of

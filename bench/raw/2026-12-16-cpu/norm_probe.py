@@ -1,7 +1,9 @@
-"""Probe: GroupNorm against frozen BatchNorm for encoders trained from random weights (issue 13,
+"""Archived one-off probe (session 5): its output here (norm_probe.jsonl) was made at commit 6edf755, from bench/norm_probe.py; the package has changed since.
+
+Probe: GroupNorm against frozen BatchNorm for encoders trained from random weights (issue 13,
 item 5), measured by the open-loop action error.
 
-    python bench/norm_probe.py DATASET [STEPS] [OUT_DIR]
+    python bench/raw/2026-12-16-cpu/norm_probe.py DATASET [STEPS] [OUT_DIR]
 
 Trains the CPU preset (DP + RGB-S, 64 px, width-16 ResNet-18) on DATASET (e.g. the default job's
 runs/data/pick_place_64px.zarr: 23 training episodes + 1 held out) twice, with
