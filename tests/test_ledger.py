@@ -131,7 +131,8 @@ def test_bad_records_are_named(tmp_path):
 def test_committed_results_give_the_gpu_imports():
     """results/ holds the six GPU runs of Table 1 imported from session 6 (H100, commit b21be05)."""
     rows, _ = ledger.collect([os.path.join(ROOT, "results")])
-    imported = [r for r in rows if r.job == "imported"]
-    assert len(imported) == 6
+    gpu = [f"pick_place_dp_{f}_gpu_seed{s}" for f in ("rgbs", "vision") for s in range(3)]
+    imported = [r for r in rows if r.job == "imported" and r.run in gpu]
+    assert sorted(r.run for r in imported) == sorted(gpu)
     assert {(r.commit, r.device) for r in imported} == {("b21be05", "NVIDIA H100 80GB HBM3")}
     assert all(len(r.records) == 2 for r in imported)  # results/runs/<run>/ and results/table1/<run>.json
