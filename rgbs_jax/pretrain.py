@@ -50,8 +50,9 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -170,6 +171,7 @@ def _use_egl() -> None:
 def _random_scene(task_name: str, mj_model, data, rng: np.random.Generator, base: dict) -> None:
     """Writes one random scene of `task_name` into `data` (and randomizes `mj_model`'s looks)."""
     import mujoco  # pylint: disable=import-outside-toplevel
+
     from rgbs_jax.sim import model as model_lib  # pylint: disable=import-outside-toplevel
 
     task = get_task(task_name)
@@ -220,6 +222,7 @@ def render_frames(task_name: str, n_scenes: int, image_size: int, seed: int, pro
       front of the camera.
     """
     import mujoco  # pylint: disable=import-outside-toplevel
+
     from rgbs_jax.saliency.camera import mujoco_camera_params  # pylint: disable=import-outside-toplevel
     from rgbs_jax.sim import model as model_lib  # pylint: disable=import-outside-toplevel
 
@@ -575,7 +578,7 @@ def ensure_rgb_init(cfg) -> str | None:
     """The trunk directory a training job's `policy.fusion_config.rgb_init` names, made first when
     it is missing and is this job's default trunk (`default_trunk_dir(runs_dir, data.image_size,
     resnet_width)`: `PretrainConfig` defaults at the job's image size and trunk width, with a
-    progress bar; on the 2-core CPU about 6 minutes for the CPU preset's unloaded, NOTES.md).
+    progress bar; its time on the CPU is in docs/findings.md, "Presets and constants").
     Another missing path raises FileNotFoundError with the command that makes it. None for
     rgb_init "random" or a torchvision file (`init_fusion` reads those).
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -27,7 +28,6 @@ import jax.numpy as jnp
 from jax import lax
 
 from rgbs_jax.models.precision import QUANT_SCALE
-
 
 # Read when a function is traced: `rgbs_jax.bench.conv` turns it off for its baseline.
 ENABLED = True
@@ -84,7 +84,7 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
                          precision=None, preferred_element_type=None, *, always_patches=False):
     """`lax.conv_general_dilated`, computed by `conv_patches` where that is faster (module
     docstring): on the CPU, an input smaller than the window, or a dilated input (a transposed
-    convolution, whose gradient XLA's CPU backend computes 10-25x slower than this); with
+    convolution, whose gradient XLA's CPU backend computes many times slower than this); with
     `always_patches`, on every backend (`ConvPatches`)."""
     plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
              and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
@@ -127,8 +127,9 @@ class Dense(nn.Dense):
 _ConvLayer = Conv
 Conv = functools.partial(_ConvLayer, conv_general_dilated=conv_general_dilated)
 # The same layer computed as patches x kernel on every backend: one matrix product per convolution.
-# The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run 1.7x faster
-# so on an H200 in bfloat16 than through cuDNN (bench/RESULTS.md, `DiffusionConfig.conv1d`).
+# The diffusion U-Net's 1-D convolutions at batch 1 (T <= 24, up to 2048 channels) run faster so on
+# a GPU in bfloat16 than through cuDNN (`DiffusionConfig.conv1d`; measured in
+# docs/findings.md#presets-and-constants-why-they-are-what-they-are).
 ConvPatches = functools.partial(
     _ConvLayer, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
 

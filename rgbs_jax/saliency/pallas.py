@@ -9,9 +9,9 @@ with ``c_k = 1 / (2 sigma_k^2)``, but as one kernel: one program per (map, block
 ``(block_rows, W)`` tile in registers, loops over the map's drawn contacts (those with amplitude > 0,
 moved to the front beforehand, so that the many inactive simulated contacts cost nothing) and
 stores the tile once: the only memory traffic is the output and the contacts' 4 numbers each. Why:
-the XLA renderer took 2.80 ms for 1024 worlds x 2 cameras of 224^2 with 44 contacts on an H200
-(bench/RESULTS.md), about 20x the time to write those 411 MB once, so its chain of maxima is not
-one pass over the map (how XLA splits it was not profiled).
+the XLA renderer takes many times the time of writing its output once on a GPU, so its chain of
+maxima is not one pass over the map (how XLA splits it was not profiled; the measurement is in
+docs/findings.md, "Presets and constants").
 
 On a GPU the kernel lowers through Triton, whose blocks must have power-of-two sides: the tile is
 ``block_rows x next_power_of_2(W)`` and the padded rows and columns are sliced off. Elsewhere (CPU
@@ -62,13 +62,14 @@ def pack_contacts(uv, amp, sigma) -> Array:
     """
     m = amp.shape[-1]
     order = jnp.argsort(jnp.where(amp > 0, 0, 1), axis=-1, stable=True)
-    take = lambda a: jnp.take_along_axis(a, order, axis=-1)
+    def take(a):
+        return jnp.take_along_axis(a, order, axis=-1)
     rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))],
                      axis=1).astype(jnp.float32)  # (N, 4, M)
     return jnp.pad(rows, ((0, 0), (0, 0), (0, pl.next_power_of_2(m) - m)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def batched_renderer(height: int, width: int, interpret: bool | None = None):
     """:func:`render_maps_pallas` at one size as a function of ``(uv, amp, sigma)`` whose ``jax.vmap``
     folds the mapped axis into the maps' axis (``jax.custom_batching.custom_vmap``): one kernel grid
