@@ -356,16 +356,20 @@ def _to_unit(uv, size: int):
 
 
 def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, progress: bool = True,
-             log_every: int = 100) -> tuple[dict, dict]:
+             log_every: int = 100, max_seconds: float | None = None) -> tuple[dict, dict]:
     """Trains the trunk on `data` (default: `make_dataset(cfg)`); returns (trunk variables, result).
 
     `result`: held-out mean keypoint error (px of the rendered image) of the trained model and of
-    the mean predictor, per keypoint too, the training curve, and the time spent.
+    the mean predictor, per keypoint too, the training curve, the steps trained ("steps_trained":
+    `cfg.steps`, or fewer when `max_seconds` of training (compilation included) ran out first;
+    "stopped_by_time" says which) and the time spent.
     """
     import jax  # pylint: disable=import-outside-toplevel
     import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
     import optax  # pylint: disable=import-outside-toplevel
 
+    if max_seconds is not None and not max_seconds > 0:
+        raise ValueError(f"max_seconds must be > 0 or None, got {max_seconds!r}")
     t_start = time.time()
     if data is None:
         data = make_dataset(cfg, progress)
@@ -431,11 +435,13 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
     if progress:
         from tqdm import tqdm  # pylint: disable=import-outside-toplevel
         bar = tqdm(total=cfg.steps, unit="step", desc="pretrain", file=sys.stderr, dynamic_ncols=True)
-    curve, t_train = [], time.time()
+    curve, t_train, done, stopped = [], time.time(), 0, False
     try:
         for i in range(cfg.steps):
             params, opt, loss = step(params, opt, jax.random.fold_in(key, i + 1))
-            if i == 0 or (i + 1) % log_every == 0 or i + 1 == cfg.steps:
+            done = i + 1
+            stopped = max_seconds is not None and time.time() - t_train > max_seconds and done < cfg.steps
+            if i == 0 or (i + 1) % log_every == 0 or i + 1 == cfg.steps or stopped:
                 lv = float(loss)
                 if not math.isfinite(lv):
                     raise FloatingPointError(f"pretraining loss became {lv} at step {i + 1}; lower --lr "
@@ -445,6 +451,8 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
                     bar.set_postfix(loss=f"{lv:.4f}")
             if bar is not None:
                 bar.update(1)
+            if stopped:
+                break
     finally:
         if bar is not None:
             bar.close()
@@ -469,7 +477,8 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
         heldout_px=e_te, heldout_mean_predictor_px=m_te, heldout_points=n_te,
         heldout_per_keypoint_px={k: {"model": a, "mean_predictor": b} for k, (a, b) in per_te.items()},
         train_px=e_tr, train_mean_predictor_px=m_tr,
-        train_views=int(tr.size), heldout_views=int(te.size), curve=curve,
+        train_views=int(tr.size), heldout_views=int(te.size), curve=curve, steps_trained=done,
+        stopped_by_time=bool(stopped),
         seconds_render=round(t_data, 1), seconds_train=round(t_train, 1))
     return {"params": {"trunk": params["trunk"]}}, result
 
@@ -627,6 +636,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None)
     ap.add_argument("--frames", default=None, help="cache of the rendered frames (.npz): read when "
                     "it was rendered with the same image size, tasks, scenes and seed, else written")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop training after this many "
+                    "minutes (compilation included) even if --steps are not done; the checkpoint's "
+                    "result says how many steps ran (steps_trained)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     kw: dict[str, Any] = dict(PRESET_TRUNKS.get(args.preset, {}))
@@ -640,11 +652,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     out = args.out or default_trunk_dir(args.runs_dir, cfg.image_size, cfg.width, cfg.norm)
     data = load_or_make_dataset(cfg, args.frames, progress=not args.no_progress)
-    trunk, result = pretrain(cfg, data, progress=not args.no_progress)
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        ap.error(f"--max-minutes must be > 0, got {args.max_minutes}")
+    trunk, result = pretrain(cfg, data, progress=not args.no_progress,
+                             max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
     path = save_trunk(out, trunk, cfg, result)
     print(json.dumps({k: v for k, v in result.items() if k != "curve"}, indent=1))
     print(f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px "
-          f"(mean predictor {result['heldout_mean_predictor_px']:.2f} px) at {cfg.image_size} px; "
+          f"(mean predictor {result['heldout_mean_predictor_px']:.2f} px) at {cfg.image_size} px after "
+          f"{result['steps_trained']} of {cfg.steps} steps; "
           f"use it with --set policy.fusion_config.rgb_init=pretrained:{path}")
     return 0
 

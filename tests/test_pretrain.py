@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -69,3 +70,39 @@ def test_ensure_rgb_init_names_the_command_or_passes_through(tmp_path):
     assert pretrain.ensure_rgb_init(cfg(f"pretrained:{tmp_path / 'made'}")) == str(tmp_path / "made")
     c = cfg(f"pretrained:{pretrain.default_trunk_dir(str(tmp_path), 64, 16)}")
     assert c.to_dict()["policy"]["fusion_config"]["rgb_init"].endswith("trunk_w16_group_64px")
+
+
+def _square_frames(n: int, size: int, seed: int) -> dict:
+    """Frames `make_dataset` would give, drawn here without a renderer: grey noise with one
+    bright 6 px square per view, every keypoint at the square's centre (known exactly), so only
+    a network that finds the square beats the mean predictor."""
+    rng = np.random.default_rng(seed)
+    P = len(pretrain.KEYPOINT_NAMES)
+    rgb = rng.integers(60, 100, (n, 2, size, size, 3)).astype(np.uint8)
+    centre = rng.uniform(6, size - 7, (n, 2, 2)).astype(np.float32)  # (u, v) per view
+    for i in range(n):
+        for c in range(2):
+            u, v = np.round(centre[i, c]).astype(int)
+            rgb[i, c, v - 3:v + 3, u - 3:u + 3] = 250
+    uv = np.repeat(np.round(centre)[:, :, None] - 0.5, P, axis=2).astype(np.float32)
+    held = np.zeros(n, bool)
+    held[-n // 5:] = True
+    return dict(rgb=rgb, uv=uv, inside=np.ones((n, 2, P), bool), task=np.zeros(n, np.int32), held_out=held)
+
+
+def test_pretrain_learns_keypoints_of_known_frames_and_stops_on_time():
+    """A few Adam steps on a tiny size: the loss falls, the held-out keypoint error ends below the
+    mean predictor's, and `max_seconds` stops the training early and says so."""
+    cfg = pretrain.PretrainConfig(image_size=36, crop_ratio=1.0, scenes=50, held_out=0.2, steps=150,
+                                  batch_size=16, lr=2e-3, tasks=("pick_place",))
+    data = _square_frames(50, 36, seed=0)
+    _, result = pretrain.pretrain(cfg, data, progress=False, log_every=50)
+    (_, first), (_, last) = result["curve"][0], result["curve"][-1]
+    assert last < 0.5 * first, result["curve"]
+    assert result["steps_trained"] == 150 and not result["stopped_by_time"]
+    assert result["heldout_px"] < 0.8 * result["heldout_mean_predictor_px"], result
+    _, early = pretrain.pretrain(dataclasses.replace(cfg, steps=5), data, progress=False,
+                                 max_seconds=1e-9)
+    assert early["steps_trained"] == 1 and early["stopped_by_time"], early
+    with pytest.raises(ValueError, match="max_seconds"):
+        pretrain.pretrain(cfg, data, progress=False, max_seconds=0)

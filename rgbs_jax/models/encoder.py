@@ -110,6 +110,10 @@ class ImageEncoder(nn.Module):
       feature_activation: after the output Linear, ``"relu"`` (the paper's Sec. 3.3 and
         LeRobot's DiffusionRgbEncoder) or ``"none"`` (robomimic's VisualCore: the projection
         alone, so no output unit can die; see :data:`FEATURE_ACTIVATIONS`).
+      saliency_scale: the saliency map is multiplied by this before it enters the network
+        (``"early"`` and ``"mid"``): 1 feeds S in [0, 1] as it is; ``1 / 0.226`` (the mean of
+        ImageNet's RGB std) gives S the scale of the normalized RGB channels beside it. 0 stays
+        0, so the zero-init stem still makes the encoder the RGB one at init.
     """
 
     mode: str = "rgb"
@@ -123,6 +127,7 @@ class ImageEncoder(nn.Module):
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
     feature_activation: str = "relu"
+    saliency_scale: float = 1.0
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -139,6 +144,8 @@ class ImageEncoder(nn.Module):
             if saliency.shape != rgb.shape[:-1]:
                 raise ValueError(f"saliency must be {rgb.shape[:-1]}, got {saliency.shape}")
         add_to = None
+        if self.mode != "rgb" and self.saliency_scale != 1.0:
+            saliency = saliency * jnp.asarray(self.saliency_scale, saliency.dtype)
         if self.mode == "early":
             x = rgbs_input(rgb, saliency)
             trunk = ResNet18(in_channels=4, norm=self.norm, width=self.width, dtype=self.dtype,
@@ -183,6 +190,7 @@ class MultiCameraEncoder(nn.Module):
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
     feature_activation: str = "relu"
+    saliency_scale: float = 1.0
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
@@ -194,7 +202,7 @@ class MultiCameraEncoder(nn.Module):
             feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
             temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
             dtype=self.dtype, saliency_init=self.saliency_init,
-            feature_activation=self.feature_activation,
+            feature_activation=self.feature_activation, saliency_scale=self.saliency_scale,
         )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])

@@ -102,6 +102,12 @@ class FusionConfig:
       feature_activation: after each image encoder's output Linear: "relu" (the paper's Sec.
         3.3, LeRobot's) or "none" (robomimic's; no output unit can die: with "relu" most of the
         CPU preset's 16 units end up dead, bench/RESULTS.md session 16).
+      saliency_scale: the factor on the saliency map where it enters an encoder (``rgbs``,
+        ``rgbs_mid``): 1 (S in [0, 1] as rendered, the committed runs') or e.g. 1 / 0.226, the
+        scale of the ImageNet-normalized RGB channels beside it (under Adam a weight moves about
+        lr per step whatever its input's scale, so a channel 10x smaller than its neighbours
+        learns its contribution 10x slower; bench/raw/2026-12-18-cpu-session22/s22-encoder).
+        Zero stays zero, so the zero-init stem still starts as the RGB encoder.
     """
 
     name: str = "rgbs"
@@ -133,6 +139,7 @@ class FusionConfig:
     dtype: str = "float32"
     saliency_init: str = "zero"
     feature_activation: str = "relu"
+    saliency_scale: float = 1.0
 
     def __post_init__(self):
         precision.check_dtype("FusionConfig", self.dtype)
@@ -199,6 +206,10 @@ class FusionConfig:
                                  f"{self.saliency_init!r}")
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"FusionConfig.temperature must be > 0, got {self.temperature!r}")
+        if isinstance(self.saliency_scale, bool) or not (
+                isinstance(self.saliency_scale, (int, float)) and 0 < self.saliency_scale < float("inf")):
+            raise ValueError(f"FusionConfig.saliency_scale must be a finite number > 0, got "
+                             f"{self.saliency_scale!r}")
         if self.mid_stage not in STAGES[:-1]:
             raise ValueError(f"FusionConfig.mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
         if self.attn_dim % self.attn_heads:
@@ -263,6 +274,7 @@ def _encoder(config: FusionConfig, mode: str, name: str) -> MultiCameraEncoder:
         dtype=precision.array_dtype(config.dtype),
         saliency_init=config.saliency_init,
         feature_activation=config.feature_activation,
+        saliency_scale=config.saliency_scale,
         name=name,
     )
 

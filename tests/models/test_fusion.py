@@ -113,6 +113,24 @@ def test_rgbs_variants_equal_vision_at_init(name):
     assert not np.allclose(apply_s(bumped, last, KEY), g_last, atol=1e-4)
 
 
+def test_saliency_scale_multiplies_the_map_where_it_enters():
+    """saliency_scale c on S equals scale 1 on c S (non-zero S weights, so the test can fail), and
+    with the zero-init stem the encoder is still the RGB one whatever c."""
+    cfg, _, v, apply1, obs5, g0 = _built("rgbs")
+    c = 1 / 0.226
+    scaled = make_fusion(FusionConfig(name="rgbs", **{**TINY, "saliency_scale": c}))
+    apply_c = _apply(scaled)
+    obs = {k: x[:, :1] for k, x in obs5.items()}
+    np.testing.assert_allclose(apply_c(v, obs, KEY), g0[:, :1], atol=1e-5, rtol=1e-5)
+    bumped = jax.tree_util.tree_map(lambda a: a, v)
+    e = bumped["params"]["visual_encoder"]["encoder"]
+    e["trunk"]["conv1"]["kernel"] = e["trunk"]["conv1"]["kernel"].at[:, :, 3].set(0.1)
+    g_c = apply_c(bumped, obs, KEY)
+    np.testing.assert_allclose(g_c, apply1(bumped, dict(obs, saliency=obs["saliency"] * c), KEY),
+                               atol=1e-5, rtol=1e-5)
+    assert not np.allclose(g_c, apply1(bumped, obs, KEY), atol=1e-4)
+
+
 def test_rgbs_late_uses_saliency():
     cfg, _, v, apply, obs5, _ = _built("rgbs_late")
     obs = {k: x[:, :1] for k, x in obs5.items()}
@@ -184,6 +202,9 @@ def test_trainable_mask_freezes_clip_encoders_only():
         (dict(saliency_init="he"), "saliency_init"),
         (dict(pretrained="x.npz", saliency_init="kaiming"), "pretrained"),
         (dict(feature_activation="gelu"), "feature_activation"),
+        (dict(saliency_scale=0.0), "saliency_scale"),
+        (dict(saliency_scale=True), "saliency_scale"),
+        (dict(saliency_scale=float("inf")), "saliency_scale"),
     ],
 )
 def test_config_refuses_bad_values(kwargs, field):
