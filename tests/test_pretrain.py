@@ -29,6 +29,10 @@ def test_pretrain_tiny_error_falls_and_checkpoint_round_trips(tmp_path):
     trunk, result = pretrain.pretrain(cfg, data, progress=False, log_every=20)
     (_, first), (_, last) = result["curve"][0], result["curve"][-1]
     assert last < 0.5 * first, result["curve"]
+    assert result["steps_trained"] == cfg.steps and not result["stopped_by_time"]
+    # A wall-time budget stops the training early (the first step, compiled, exceeds it) and says so.
+    _, early = pretrain.pretrain(dataclasses.replace(cfg, steps=5), data, progress=False, max_seconds=1e-9)
+    assert early["steps_trained"] == 1 and early["stopped_by_time"], early
     assert result["heldout_px"] > 0 and result["heldout_mean_predictor_px"] > 0
     out = pretrain.save_trunk(tmp_path / "t", trunk, cfg, result)
     assert not (tmp_path / "t.tmp").exists()
@@ -90,9 +94,10 @@ def _square_frames(n: int, size: int, seed: int) -> dict:
     return dict(rgb=rgb, uv=uv, inside=np.ones((n, 2, P), bool), task=np.zeros(n, np.int32), held_out=held)
 
 
-def test_pretrain_learns_keypoints_of_known_frames_and_stops_on_time():
-    """A few Adam steps on a tiny size: the loss falls, the held-out keypoint error ends below the
-    mean predictor's, and `max_seconds` stops the training early and says so."""
+@pytest.mark.slow  # two ResNet-18 compilations (step, predict): 26 min at nice 10 under load 20-44
+def test_pretrain_learns_keypoints_of_known_frames():
+    """A few Adam steps on a tiny size: the loss falls and the held-out keypoint error ends below
+    the mean predictor's (no renderer: the slow test renders)."""
     cfg = pretrain.PretrainConfig(image_size=36, crop_ratio=1.0, scenes=50, held_out=0.2, steps=150,
                                   batch_size=16, lr=2e-3, tasks=("pick_place",))
     data = _square_frames(50, 36, seed=0)
@@ -101,8 +106,5 @@ def test_pretrain_learns_keypoints_of_known_frames_and_stops_on_time():
     assert last < 0.5 * first, result["curve"]
     assert result["steps_trained"] == 150 and not result["stopped_by_time"]
     assert result["heldout_px"] < 0.8 * result["heldout_mean_predictor_px"], result
-    _, early = pretrain.pretrain(dataclasses.replace(cfg, steps=5), data, progress=False,
-                                 max_seconds=1e-9)
-    assert early["steps_trained"] == 1 and early["stopped_by_time"], early
     with pytest.raises(ValueError, match="max_seconds"):
         pretrain.pretrain(cfg, data, progress=False, max_seconds=0)
