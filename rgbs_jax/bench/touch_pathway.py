@@ -141,7 +141,6 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
     g_grad_fn = jax.jit(jax.grad(g_loss))
 
     stem_path = _stem_kernel_path(variables["fusion"]["params"])
-    acc = {"stages": {}, "n": 0}
     stage_num, stage_den = {}, {}
     peaks, above, any_s, s_sq, rgb_sq, pix = [], [], [], 0.0, np.zeros(3), 0
     eff_sum, g_diff_sum, cnt = 0.0, 0.0, 0
