@@ -254,3 +254,21 @@ def test_temporal_ensemble_option_of_the_act_policy():
     assert P.PolicyConfig.from_json(pc.to_json()) == pc
     with pytest.raises(ValueError, match="temporal_ensemble_coeff"):
         heads.head_config("act", temporal_ensemble_coeff="0.01")
+
+
+def test_temporal_ensemble_option_of_the_chunked_bc_mlp_policy():
+    """BC-MLP with a chunk takes the same evaluation option as ACT: the window it averages is its
+    prediction from the current step on, whose first n_action_steps are the queue's chunk."""
+    pc = _tiny("bc_mlp", horizon=16, temporal_ensemble_coeff=0.01).replace(action_horizon=16, n_action_steps=8)
+    pol = P.Policy(pc, StandInFusion())
+    assert pol.temporal_ensemble_coeff == 0.01
+    assert P.Policy(_tiny("bc_mlp"), StandInFusion()).temporal_ensemble_coeff is None
+    v = pol.init(jax.random.key(0), _obs(2, 1))
+    both = jax.jit(lambda v, o, k: (pol.predict_ensemble_window(v, o, k), pol.predict_action_chunk(v, o, k)))
+    win, chunk = both(v, _obs(2, 1), jax.random.key(1))
+    assert win.shape == (2, 16, 22)
+    np.testing.assert_allclose(win[:, :8], chunk, rtol=1e-6)
+    assert P.PolicyConfig.from_json(pc.to_json()) == pc
+    for bad in ("0.01", True, float("nan")):
+        with pytest.raises(ValueError, match="BCMLPConfig.temporal_ensemble_coeff"):
+            heads.head_config("bc_mlp", temporal_ensemble_coeff=bad)

@@ -79,11 +79,7 @@ class ACTConfig(base.HeadConfig):
         base.check_rate(self, "dropout")
         base.check_nonneg_float(self, "kl_weight")
         base.check_nonneg_float(self, "position_init_std")
-        m = self.temporal_ensemble_coeff
-        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float, np.floating))
-                              or not np.isfinite(m)):
-            raise ValueError(f"ACTConfig.temporal_ensemble_coeff must be None or a finite float, got "
-                             f"temporal_ensemble_coeff={m!r}")
+        base.check_optional_float(self, "temporal_ensemble_coeff")
 
 
 class _FFN(nn.Module):

@@ -6,6 +6,11 @@ the observation history. Here the modalities have already been fused into one to
 concatenates over T_o, and regresses the actions with an MLP [512, 256] (ReLU, dropout 0.1) under
 an MSE loss. Default: T_o 1, horizon 1 (the next action only).
 
+With a chunk (horizon > 1) the policy can be evaluated with the original ACT's temporal ensembling
+(`temporal_ensemble_coeff` = m, as `ACTConfig`'s: a window predicted every control step, the
+overlapping predictions averaged with weights exp(-m i), i = 0 the oldest;
+`rgbs_jax.policy.temporal_ensemble_step`); training is unchanged.
+
     g (B, T_o, D_g) -> Linear(256) per step -> flatten (B, T_o * 256)
       -> [Linear(512) ReLU Dropout] -> [Linear(256) ReLU Dropout] -> Linear(horizon * A)
       -> (B, horizon, A)
@@ -33,12 +38,14 @@ class BCMLPConfig(base.HeadConfig):
     feature_dim: int = 256
     hidden_dims: tuple[int, ...] = (512, 256)
     dropout: float = 0.1
+    temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
 
     def __post_init__(self):
         super().__post_init__()
         base.check_positive_int(self, "feature_dim")
         base.check_int_tuple(self, "hidden_dims")
         base.check_rate(self, "dropout")
+        base.check_optional_float(self, "temporal_ensemble_coeff")
 
 
 class BCMLPModule(nn.Module):

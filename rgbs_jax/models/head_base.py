@@ -84,6 +84,14 @@ def check_nonneg_float(cfg, name: str):
         raise ValueError(f"{type(cfg).__name__}.{name} must be a float >= 0, got {name}={v!r}")
 
 
+def check_optional_float(cfg, name: str):
+    """Refuses cfg.<name> unless None or a finite number (not a bool)."""
+    v = getattr(cfg, name)
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.floating))
+                          or not np.isfinite(v)):
+        raise ValueError(f"{type(cfg).__name__}.{name} must be None or a finite float, got {name}={v!r}")
+
+
 def check_rate(cfg, name: str):
     """Refuses cfg.<name> unless in [0, 1)."""
     v = getattr(cfg, name)

@@ -176,3 +176,6 @@ def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ense
     for k in ("temporal_ensemble_coeff", "position_init_std"):
         old["policy"]["head_config"].pop(k)
     assert C.config_diffs(C.resolve_stored(old), act.to_dict()) == []
+    old = bc.to_dict()  # a BC-MLP run from before its temporal_ensemble_coeff
+    old["policy"]["head_config"].pop("temporal_ensemble_coeff")
+    assert C.config_diffs(C.resolve_stored(old), bc.to_dict()) == []
