@@ -9,7 +9,7 @@ replaced by the fused condition tokens g (one per observation step):
     term is 0 (LeRobot's eval behaviour).
   Encoder, tokens [Linear(z), Linear(proprio_t), Linear(g_1) .. Linear(g_{T_o})] + learned
     positions (initialized N(0, 1) as torch's nn.Embedding in both references) -> 4 post-norm layers (hidden 512, 8 heads, feedforward 3200, ReLU, dropout 0.1).
-  Decoder: `chunk` learned query positions (N(0, 1)) on zero inputs, self-attention, cross-attention
+  Decoder: `chunk` learned query positions (N(0, 1)) on zero inputs (`decoder_input`), self-attention, cross-attention
     to the encoder output, feedforward; 1 post-norm layer, final LayerNorm -> Linear -> (B, chunk, A).
   Loss: L1 (padded steps zeroed) + kl_weight * KL(q(z | a, s) || N(0, I)), KL summed over latent
     dims and averaged over the batch.
@@ -49,6 +49,15 @@ def sinusoidal_positions(n: int, dim: int) -> np.ndarray:
     return table.astype(np.float32)
 
 
+# The decoder's input: "zeros" (DETR's, kept by the original ACT and LeRobot: the query positions
+# enter only the attention's queries and keys) or "query_pos" (the query positions are also the
+# decoder's input, so each chunk position has its own residual stream). With zeros, everything
+# that tells chunk position j from k after the decoder is the cross-attention's mix of the memory's
+# value vectors; LeRobot's memory has hundreds of image feature-map tokens, ours 2 + T_o tokens
+# (z, proprio, one g per step), so per head a position's output is a convex mix of 3 vectors.
+DECODER_INPUTS = ("zeros", "query_pos")
+
+
 @dataclasses.dataclass(frozen=True)
 class ACTConfig(base.HeadConfig):
     """ACT head. Defaults: the paper's ACT (App. E, Table 6): chunk 16 (execute 8)."""
@@ -67,6 +76,7 @@ class ACTConfig(base.HeadConfig):
     use_vae: bool = True
     temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
     position_init_std: float = 1.0      # learned positions ~ N(0, s^2): torch nn.Embedding's N(0, 1)
+    decoder_input: str = "zeros"        # DECODER_INPUTS: the decoder's input stream
 
     def __post_init__(self):
         super().__post_init__()
@@ -80,6 +90,9 @@ class ACTConfig(base.HeadConfig):
         base.check_nonneg_float(self, "kl_weight")
         base.check_nonneg_float(self, "position_init_std")
         base.check_optional_float(self, "temporal_ensemble_coeff")
+        if self.decoder_input not in DECODER_INPUTS:
+            raise ValueError(f"ACTConfig.decoder_input must be one of {list(DECODER_INPUTS)}, got "
+                             f"decoder_input={self.decoder_input!r}")
 
 
 class _FFN(nn.Module):
@@ -179,7 +192,10 @@ class ACTModule(nn.Module):
             h = _EncoderLayer(**layer_kw, name=f"encoder_{i}")(h, enc_pos, train)
 
         query_pos = self.param("query_pos", nn.initializers.normal(c.position_init_std), (1, c.horizon, D))
-        x = jnp.zeros((B, c.horizon, D), g.dtype)
+        if c.decoder_input == "zeros":
+            x = jnp.zeros((B, c.horizon, D), g.dtype)
+        else:
+            x = jnp.broadcast_to(query_pos.astype(g.dtype), (B, c.horizon, D))
         for i in range(c.n_decoder_layers):
             x = _DecoderLayer(**layer_kw, name=f"decoder_{i}")(x, h, query_pos, enc_pos, train)
         x = nn.LayerNorm(name="decoder_norm")(x)

@@ -264,6 +264,29 @@ def test_act_kl_matches_closed_form():
     assert float(m_eval["kl"]) == 0.0
 
 
+def test_act_decoder_input_query_pos_gives_each_chunk_position_its_own_stream():
+    """With the DETR decoder input (zeros) the chunk positions differ only through which memory
+    tokens they attend to: when the memory's tokens are all alike (here: input projections and
+    encoder positions zeroed, so every encoder token is the same LayerNorm bias), all positions
+    predict the same action, whatever the query positions. With decoder_input="query_pos" they do not."""
+    g, proprio, actions = _inputs("act", 2, 1)
+    outs = {}
+    for kind in ("zeros", "query_pos"):
+        head = heads.make_head("act", heads.head_config("act", **{**TINY["act"], "dropout": 0.0,
+                                                                  "decoder_input": kind}))
+        v = head.init(jax.random.key(0), g, actions, proprio=proprio)
+        p = dict(v["params"])
+        for name in ("latent_proj", "proprio_proj", "g_proj"):
+            p[name] = jax.tree_util.tree_map(jnp.zeros_like, p[name])
+        p["encoder_pos"] = jnp.zeros_like(p["encoder_pos"])
+        outs[kind] = np.asarray(head.sample({"params": p}, g, jax.random.key(1), proprio=proprio))
+    spread = {k: float(np.abs(o - o[:, :1]).max()) for k, o in outs.items()}
+    assert spread["zeros"] < 1e-5 and spread["query_pos"] > 1e-2, spread
+    assert ACTConfig().decoder_input == "zeros"                      # the references' default
+    with pytest.raises(ValueError, match="decoder_input"):
+        ACTConfig(decoder_input="ones")
+
+
 @pytest.mark.parametrize("sampler,eta", [("ddpm", 0.0),
                                          pytest.param("ddim", 0.0, marks=pytest.mark.slow),
                                          pytest.param("ddim", 0.5, marks=pytest.mark.slow)])

@@ -173,7 +173,7 @@ def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ense
     assert act.optim.grad_clip == 1.0 and act.policy_config.head_config.temporal_ensemble_coeff is None
     assert act.optim.lr == {"cpu": 1e-3, "gpu": 3e-4}[preset] == bc.optim.lr
     old = act.to_dict()
-    for k in ("temporal_ensemble_coeff", "position_init_std"):
+    for k in ("temporal_ensemble_coeff", "position_init_std", "decoder_input"):
         old["policy"]["head_config"].pop(k)
     assert C.config_diffs(C.resolve_stored(old), act.to_dict()) == []
     old = bc.to_dict()  # a BC-MLP run from before its temporal_ensemble_coeff
