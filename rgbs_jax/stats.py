@@ -46,7 +46,11 @@ def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float,
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # at 0 (n) successes the lower (upper) bound is exactly 0 (1): centre and half are then equal,
+    # and their rounded difference (e.g. 1.4e-17 for 0 / 24) would put p outside its own interval
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 def t_interval(rates: Sequence[float], level: float = 0.95) -> tuple[float, float] | None:

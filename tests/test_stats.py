@@ -94,3 +94,13 @@ def test_mcnemar_bad_input():
         stats.mcnemar_exact_p(-1, 3)
     with pytest.raises(ValueError, match="b_only must be a count"):
         stats.mcnemar_exact_p(1, 2.5)
+
+
+def test_wilson_interval_holds_its_rate_exactly_at_zero_and_all_successes():
+    """0 / n and n / n give bounds of exactly 0 and 1 (0 / 24 gave a lower bound of 1.4e-17 by
+    round-off, above the rate itself, which crashed `evaluate.bar_chart_png`'s error bars)."""
+    for n in range(1, 301):
+        assert stats.wilson_interval(0, n)[0] == 0.0 and stats.wilson_interval(n, n)[1] == 1.0
+        for k in (0, 1, n // 2, n - 1, n):
+            lo, hi = stats.wilson_interval(k, n)
+            assert lo <= k / n <= hi
