@@ -109,14 +109,16 @@ def augment_images(
         max_y, max_x = 2 * p, 2 * p
     else:
         max_y, max_x = H - h, W - w
-    if train:
-        draw = tuple(1 if a in shared_axes else n for a, n in enumerate(lead))
-        ky, kx = jax.random.split(rng)
-        oy = jnp.broadcast_to(jax.random.randint(ky, draw, 0, max_y + 1), lead)
-        ox = jnp.broadcast_to(jax.random.randint(kx, draw, 0, max_x + 1), lead)
-    else:
-        oy = jnp.full(lead, max_y // 2, jnp.int32)
-        ox = jnp.full(lead, max_x // 2, jnp.int32)
+    if not train:
+        # the centre crop, a static slice: no per-image gather (which jax2onnx 0.17.1 lowers to a
+        # GatherND of the wrong output shape, rgbs_jax.onnx_export)
+        y0, x0 = max_y // 2, max_x // 2
+        out_rgb = rgb[..., y0:y0 + h, x0:x0 + w, :]
+        return out_rgb, None if saliency is None else saliency[..., y0:y0 + h, x0:x0 + w]
+    draw = tuple(1 if a in shared_axes else n for a, n in enumerate(lead))
+    ky, kx = jax.random.split(rng)
+    oy = jnp.broadcast_to(jax.random.randint(ky, draw, 0, max_y + 1), lead)
+    ox = jnp.broadcast_to(jax.random.randint(kx, draw, 0, max_x + 1), lead)
     # one image per row: vmap over the flattened leading axes
     rgb_f = rgb.reshape((-1, *rgb.shape[len(lead) :]))
     sal_f = None if saliency is None else saliency.reshape((-1, *saliency.shape[len(lead) :]))
