@@ -490,8 +490,12 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
 
 
 # -- command line -------------------------------------------------------------------------------
-def export_checkpoint(checkpoint, out_path, **kw) -> dict:
-    """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
+def checkpoint_export_args(checkpoint, **kw) -> dict:
+    """The keyword arguments of `export_policy` but `out_path` for a checkpoint (a run directory
+    or <run>/checkpoints/<step>, loaded with `rgbs_jax.checkpoint.load_policy`): its EMA policy,
+    normalizer, task, saliency, image size, cameras, the task's kinematic chain and joint ranges,
+    and a diffusion policy's sampler defaulting to the run's `eval.sampler` and
+    `eval.num_inference_steps`; then `kw`. `rgbs_jax.onnx_export.export_onnx` takes the same."""
     from rgbs_jax.checkpoint import load_policy  # training stack, only needed here
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.sim.model import joint_ranges, load_model
@@ -505,14 +509,17 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
         if kw.get("num_inference_steps") is None:
             kw["num_inference_steps"] = cfg.eval.num_inference_steps
     mj_model = load_model(get_task(cfg.task))
-    chain = KinematicChain.from_mujoco(mj_model)
-    return export_policy(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
-                         saliency_config=cfg.saliency, image_size=cfg.data.image_size,
-                         camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
-                         kinematic_chain=chain, out_path=out_path,
-                         augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
-                         extra={"checkpoint": {"path": lp.path, "step": lp.step,
-                                               "run_name": cfg.name}}, **kw)
+    return dict(policy_config=lp.policy_config, variables=lp.variables, normalizer=lp.normalizer,
+                task=cfg.task, saliency_config=cfg.saliency, image_size=cfg.data.image_size,
+                camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
+                kinematic_chain=KinematicChain.from_mujoco(mj_model),
+                augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
+                extra={"checkpoint": {"path": lp.path, "step": lp.step, "run_name": cfg.name}}, **kw)
+
+
+def export_checkpoint(checkpoint, out_path, **kw) -> dict:
+    """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
+    return export_policy(out_path=out_path, **checkpoint_export_args(checkpoint, **kw))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

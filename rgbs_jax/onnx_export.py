@@ -237,27 +237,10 @@ def _write_atomic(path, data: bytes) -> None:
 
 
 def export_checkpoint(checkpoint, out_path, **kw) -> dict:
-    """Loads a checkpoint (`rgbs_jax.checkpoint.load_policy`) and converts it (`export_onnx`)."""
-    from envs.tasks import get_task
-    from rgbs_jax.checkpoint import load_policy
-    from rgbs_jax.kinematics import KinematicChain
-    from rgbs_jax.sim.model import joint_ranges, load_model
-
-    lp = load_policy(checkpoint)
-    cfg = lp.config
-    if lp.policy_config.head == "dp":
-        if kw.get("sampler") is None:
-            kw["sampler"] = cfg.eval.sampler
-        if kw.get("num_inference_steps") is None:
-            kw["num_inference_steps"] = cfg.eval.num_inference_steps
-    mj_model = load_model(get_task(cfg.task))
-    return export_onnx(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
-                       saliency_config=cfg.saliency, image_size=cfg.data.image_size,
-                       camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
-                       kinematic_chain=KinematicChain.from_mujoco(mj_model), out_path=out_path,
-                       augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
-                       extra={"checkpoint": {"path": lp.path, "step": lp.step, "run_name": cfg.name}},
-                       **kw)
+    """Loads a checkpoint and converts it: `export_onnx` with
+    `rgbs_jax.export.checkpoint_export_args` (what `python -m rgbs_jax.export` exports)."""
+    from rgbs_jax.export import checkpoint_export_args
+    return export_onnx(out_path=out_path, **checkpoint_export_args(checkpoint, **kw))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
