@@ -307,6 +307,9 @@ class LoopConfig:
         random (an ablation, not the paper's baseline). The paper gives no count; 5000 is ours.
       clip_pretrain_lr: stage-1 AdamW peak learning rate (linear warmup over the first tenth,
         cosine to 0; weight decay 1e-4).
+      wandb: a Weights & Biases project to log to beside TensorBoard (config, metrics, the final
+        evaluation's videos; `rgbs_jax.metrics.open_wandb`, the `wandb` extra), or None (the
+        default: no W&B). A resume may change it.
     """
 
     steps: int = 120_000
@@ -321,8 +324,11 @@ class LoopConfig:
     open_loop_windows: int = 64
     clip_pretrain_steps: int = 5000
     clip_pretrain_lr: float = 3e-4
+    wandb: str | None = None
 
     def __post_init__(self):
+        if self.wandb is not None and (not isinstance(self.wandb, str) or not self.wandb.strip()):
+            raise _err("train.wandb", self.wandb, "a W&B project name or None")
         for f in ("steps", "batch_size", "log_every", "save_every", "keep", "open_loop_windows"):
             _pos_int(f"train.{f}", getattr(self, f))
         _pos_int("train.clip_pretrain_steps", self.clip_pretrain_steps, 0)
@@ -601,7 +607,8 @@ def config_diffs(old: dict, new: dict) -> list[str]:
     another experiment than `new`."""
     diffs = []
     old, new = _with_effective_expert(old), _with_effective_expert(new)
-    free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows")}
+    free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows"),
+            ("train", "wandb")}
     if (new.get("policy") or {}).get("fusion") != "clip":  # VT-CLIP stage 1 runs for clip only
         free |= {("train", "clip_pretrain_steps"), ("train", "clip_pretrain_lr")}
     for sec in new:

@@ -861,6 +861,7 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
             save_episode_video(os.path.join(vdir, f"{c}_{i}.mp4"), rgb[i], sal[i], caps, fps=20.0 / every)
     summary["table_md"] = table
     summary["paired_md"] = paired_tests_markdown(tests)
+    summary["out_dir"] = out_dir
     return summary
 
 

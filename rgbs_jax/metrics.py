@@ -1,16 +1,29 @@
-"""Training metrics: `<run>/metrics.csv` (one row per log step) and TensorBoard events `<run>/tb/`.
+"""Training metrics: `<run>/metrics.csv` (one row per log step), TensorBoard events `<run>/tb/`
+and, optionally, a Weights & Biases run (`open_wandb`, `train.wandb`).
 
 Host-side only (called from the Python training loop, never inside jit). TensorBoard needs
 `tensorboardX`; without it only the CSV is written (a notice is printed once). On resume, rows at
 after the resumed step (the checkpoint's) are dropped from the CSV, so it never holds a step twice.
+
+Weights & Biases (the `wandb` extra, off by default): with `train.wandb = "<project>"` (or
+`python -m rgbs_jax.train --wandb <project>`) each run directory also logs to a W&B run of that
+project: the resolved config, every metric row, and after the final evaluation its videos and
+success chart (`log_eval_media`). The W&B run's files go to `<run>/wandb/`, its id is kept in
+`<run>/wandb_id` so that a resumed training continues the same W&B run, and wandb's own settings
+apply (`WANDB_MODE=offline` logs without a network, `wandb sync <run>/wandb/offline-run-*` uploads
+later; `WANDB_ENTITY`, `WANDB_API_KEY`).
 """
 
 from __future__ import annotations
 
 import csv
+import glob
 import math
 import os
-from typing import Mapping
+import secrets
+from typing import Any, Mapping
+
+WANDB_ID_FILE = "wandb_id"  # <run>/wandb_id: the W&B run id, reused on resume
 
 
 class MetricsLogger:
@@ -19,9 +32,12 @@ class MetricsLogger:
     Args:
       run_dir: the run directory.
       resume_step: drop CSV rows with step > this (None: keep all).
+      wandb_run: a W&B run (`open_wandb`) that gets every row too, or None. The logger does not
+        finish it (its owner does, after the final evaluation's media).
     """
 
-    def __init__(self, run_dir: str, resume_step: int | None = None):
+    def __init__(self, run_dir: str, resume_step: int | None = None, wandb_run=None):
+        self._wandb = wandb_run
         self.csv_path = os.path.join(run_dir, "metrics.csv")
         self._fields: list[str] | None = None
         if os.path.exists(self.csv_path):
@@ -62,6 +78,8 @@ class MetricsLogger:
         if self._tb is not None:
             for k, v in values.items():
                 self._tb.add_scalar(k, float(v), int(step))
+        if self._wandb is not None:
+            self._wandb.log({k: float(v) for k, v in values.items()}, step=int(step))
 
     def flush(self) -> None:
         if self._tb is not None:
@@ -76,6 +94,58 @@ class MetricsLogger:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _import_wandb(project):
+    try:
+        import wandb  # pylint: disable=import-outside-toplevel
+    except ImportError as e:
+        raise ImportError(f"config field train.wandb={project!r} asks for Weights & Biases logging, but wandb "
+                          f"cannot be imported ({e}): pip install '.[wandb]' (or leave train.wandb unset)") from None
+    return wandb
+
+
+def open_wandb(project: str | None, run_dir: str, *, name: str, config: Mapping[str, Any]):
+    """The W&B run of a run directory (`wandb.init` in project `project`, named `name`, with the
+    resolved `config`), or None when `project` is None (the default). Its files go to
+    `<run_dir>/wandb/`; the id stored in `<run_dir>/wandb_id` is reused, so that a resumed training
+    appends to the same W&B run (steps already logged there are not logged again: W&B ignores
+    rows of a step below its last). ImportError naming the extra when wandb is not installed."""
+    if project is None:
+        return None
+    wandb = _import_wandb(project)
+    id_path = os.path.join(run_dir, WANDB_ID_FILE)
+    run_id = None
+    if os.path.exists(id_path):
+        with open(id_path) as f:
+            run_id = f.read().strip() or None
+    if run_id is None:
+        run_id = secrets.token_hex(4)  # W&B ids: letters and digits; 8 like wandb's own
+        tmp = id_path + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(run_id + "\n")
+        os.replace(tmp, id_path)
+    return wandb.init(project=project, name=name, id=run_id, resume="allow", dir=run_dir,
+                      config=dict(config), reinit="create_new")
+
+
+def log_eval_media(wandb_run, eval_dir: str, step: int) -> list[str]:
+    """Logs an evaluation directory's videos (`videos/<condition>_<i>.mp4`, as
+    `eval/video/<condition>_<i>`) and success chart (`success.png`, as `eval/success_chart`) to a
+    W&B run at `step`; returns the keys logged (none without media or without a run)."""
+    if wandb_run is None:
+        return []
+    wandb = _import_wandb(wandb_run.project)
+    media = {}
+    for path in sorted(glob.glob(os.path.join(eval_dir, "videos", "*.mp4"))):
+        name = os.path.splitext(os.path.basename(path))[0]
+        media[f"eval/video/{name}"] = wandb.Video(path, format="mp4", caption=name)
+    chart = os.path.join(eval_dir, "success.png")
+    if os.path.exists(chart):
+        media["eval/success_chart"] = wandb.Image(chart)
+    if media:
+        wandb_run.log(media, step=int(step))
+    return sorted(media)
 
 
 def read_metrics(run_dir: str) -> list[dict]:

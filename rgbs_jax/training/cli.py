@@ -36,6 +36,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, help="= --set train.steps=N")
     p.add_argument("--eval-episodes", type=int,
                    help="evaluate on the first N evaluation states (= --set eval.episodes=N)")
+    p.add_argument("--wandb", metavar="PROJECT",
+                   help="also log to this Weights & Biases project (= --set train.wandb=PROJECT; the "
+                        "'wandb' extra; WANDB_MODE=offline logs without a network)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run (the default when its directory has checkpoints)")
     p.add_argument("--fresh", action="store_true", help="move an existing run directory aside first")
@@ -52,7 +55,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     sets = list(args.sets)
     for flag, key in ((args.name, "name"), (args.runs_dir, "runs_dir"), (args.steps, "train.steps"),
-                      (args.eval_episodes, "eval.episodes")):
+                      (args.eval_episodes, "eval.episodes"), (args.wandb, "train.wandb")):
         if flag is not None:
             sets.append(f"{key}={json.dumps(flag)}")
     default = "paper"

@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rgbs_jax.config import TrainConfig
-from rgbs_jax.metrics import MetricsLogger, plot_curves
+from rgbs_jax.metrics import MetricsLogger, log_eval_media, open_wandb, plot_curves
 from rgbs_jax.pretrain import ensure_rgb_init
 from rgbs_jax.training.data import ensure_dataset, heldout_dataset, load_data
 from rgbs_jax.training.loop import (CheckpointHook, Clock, EvalHook, LossWindow, MetricsHook, Progress,
@@ -98,8 +98,28 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
     state = runs.restore(state, mesh)
     start = runs.start_step or 0
 
-    loggers = ([MetricsLogger(d, resume_step=start) for d in runs.run_dirs] if jax.process_index() == 0
-               else [None] * runs.size)
+    # the W&B runs (train.wandb; None when off) outlive the loop's loggers: the final evaluation's
+    # success and media go to them too, and they are finished last, also when training fails
+    trackers = ([open_wandb(c.train.wandb, d, name=c.name, config=c.to_dict())
+                 for c, d in zip(runs.cfgs, runs.run_dirs)] if jax.process_index() == 0 else [None] * runs.size)
+    failed = True
+    try:
+        outs = _train_loop(cfg, runs, dd, normalizer, heldout, open_loop, step_fn, state, start, trackers,
+                           stop_after=stop_after, progress=progress, run_eval=run_eval, export=export,
+                           eval_overrides=eval_overrides, n_dev=n_dev)
+        failed = False
+        return outs
+    finally:
+        for t in trackers:
+            if t is not None:
+                t.finish(exit_code=1 if failed else 0)
+
+
+def _train_loop(cfg, runs, dd, normalizer, heldout, open_loop, step_fn, state, start, trackers, *,
+                stop_after, progress, run_eval, export, eval_overrides, n_dev) -> list[dict]:
+    """`train_runs` from its loop on: train, evaluate, plot, export (W&B runs `trackers` open)."""
+    loggers = ([MetricsLogger(d, resume_step=start, wandb_run=t) for d, t in zip(runs.run_dirs, trackers)]
+               if jax.process_index() == 0 else [None] * runs.size)
     end = cfg.train.steps if stop_after is None else min(stop_after, cfg.train.steps)
     print(f"training {runs.describe()}{cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps "
           f"of batch {cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir "
@@ -125,11 +145,13 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
         from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
         # the periodic evaluations' env and compiled rollout serve the final one (same settings)
         evals = evaluate_lib.evaluate_runs(runs.run_dirs, cache=evaluation.cache or None, **(eval_overrides or {}))
-        for out, ev in zip(outs, evals):
+        for out, ev, tracker in zip(outs, evals, trackers):
             out["eval"] = ev
             if jax.process_index() == 0 and ev.get("step") == step != evaluation.logged_at:
-                with MetricsLogger(out["run_dir"]) as final_log:
+                with MetricsLogger(out["run_dir"], wandb_run=tracker) as final_log:
                     final_log.log(step, {f"eval/success_{c}": v for c, v in ev["success"].items()})
+            if ev.get("out_dir"):
+                log_eval_media(tracker, ev["out_dir"], step)
     if jax.process_index() == 0:
         for d in runs.run_dirs:
             curves = plot_curves(d)
