@@ -26,7 +26,13 @@ shape`). Its lowering of `lax.scan` to an ONNX `Loop` (the sampler's chain) give
 onnxruntime refuses (`Slice ... Unexpected axis value`, the body's shapes unknown), so every scan
 is unrolled (`unrolled_fn`): the graph holds num_inference_steps copies of the denoiser, all
 reading the same weight initializers; and the saliency is rendered with the loop-free "reduce"
-renderer (the same maps; the default "fold" has a `while` of traced trip count).
+renderer (the same maps; the default "fold" has a `while` of traced trip count). Two more
+jax2onnx 0.17.1 lowerings that onnxruntime 1.32 refuses are avoided: the ResNet stem's max pool
+(`reduce_window_max` on NHWC becomes a MaxPool over all four axes, "Unsupported pooling size") is
+evaluated as the maximum of its window's strided slices (`_max_pool_by_slices`, the same values),
+and the eval centre crop is a static slice (`data.augment.augment_images`; as a vmapped
+`dynamic_slice` it was a gather that became a GatherND of the wrong output shape, failing in the
+Reshape after it).
 """
 
 from __future__ import annotations
@@ -67,6 +73,8 @@ def _eval_unrolled(jaxpr, consts, *args):
         name = eqn.primitive.name
         if name == "scan":
             outs = _scan_unrolled(eqn.params, invals)
+        elif name == "reduce_window_max":
+            outs = [_max_pool_by_slices(invals[0], **eqn.params)]
         elif name in ("pjit", "jit", "closed_call", "core_call"):
             inner = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
             outs = _eval_unrolled(inner.jaxpr, inner.consts, *invals)
@@ -96,6 +104,26 @@ def _scan_unrolled(params, invals):
     n_ys = len(body.jaxpr.outvars) - n_carry
     stacked = [jnp.stack([y[k] for y in ys]) for k in range(n_ys)]
     return [*carry, *stacked]
+
+
+def _max_pool_by_slices(x, *, window_dimensions, window_strides, padding, base_dilation, window_dilation):
+    """`lax.reduce_window_max` (the ResNet stem's 3x3 / 2 max pool on NHWC) as the maximum of its
+    window's strided slices of the -inf-padded input: the same values. jax2onnx 0.17.1 lowers the
+    primitive to an ONNX MaxPool whose kernel spans all four NHWC axes ((1, 3, 3, 1) on a
+    (1, 1, N, H, W, C) view), which onnxruntime refuses (`MaxPool ... Unsupported pooling size`:
+    it pools over 1 to 3 spatial axes); slices and Max convert as they are."""
+    import itertools
+
+    import jax.numpy as jnp
+    if any(d != 1 for d in (*base_dilation, *window_dilation)):
+        raise NotImplementedError(f"reduce_window_max with dilations {base_dilation} / {window_dilation}")
+    x = jnp.pad(x, [(int(lo), int(hi)) for lo, hi in padding], constant_values=-jnp.inf)
+    out = [(n - k) // s + 1 for n, k, s in zip(x.shape, window_dimensions, window_strides)]
+    best = None
+    for offset in itertools.product(*(range(k) for k in window_dimensions)):
+        tap = x[tuple(slice(o, o + s * (n - 1) + 1, s) for o, s, n in zip(offset, window_strides, out))]
+        best = tap if best is None else jnp.maximum(best, tap)
+    return best
 
 
 @contextlib.contextmanager

@@ -12,13 +12,12 @@ pytest.importorskip("jax2onnx", reason="the ONNX export needs the 'onnx' extra (
                     "environment of its own: jax2onnx pins orbax-checkpoint < 0.11.37 (docs/deploy.md)")
 pytest.importorskip("onnxruntime", reason="running the ONNX export needs onnxruntime (the 'onnx' extra)")
 
-# Measured differences: bench/raw/2026-12-18-cpu-session21/s21-server/NOTES.md.
+# Measured: actions within 4.2e-6 rad, saliency within 2.4e-7 of the jax.export artifact's (float32
+# rounding); bench/raw/2026-12-18-cpu-session22/s22-users/NOTES.md.
 ACTION_TOL = 2e-4  # rad, the runtime round trip's tolerance
 
 
 @pytest.mark.slow  # the conversion unrolls the denoising chain: minutes on the 2-core CPU
-@pytest.mark.xfail(strict=True, reason="onnxruntime fails in a Reshape that jax2onnx 0.17.1 emitted "
-                   "((4, 64, 64) -> (4, 64, 64, 3)); bench/raw/2026-12-18-cpu-session21/s21-server/NOTES.md")
 def test_onnx_actions_match_the_jax_export_artifact(exported, tmp_path):
     import jax
     from rgbs_jax.onnx_export import export_onnx
