@@ -9,7 +9,7 @@ from rgbs_jax.runtime.onnx import OnnxPolicy
 from test_runtime_roundtrip import _calibration_from_sim, _sim_scene
 cams, _ = _sim_scene(v, [v.home])
 op = OnnxPolicy(sys.argv[2], _calibration_from_sim(cams))
-assert op.manifest["sampler"]["name"] == "ddim" and list(op.manifest["inputs"])[-1] == "noise_init"
+assert op.manifest["sampler"]["name"] == "ddim" and [k for k in op.manifest["inputs"] if k.startswith("noise")] == ["noise_init"]  # metadata JSON is key-sorted
 rs = np.random.default_rng(0); T = v.config.obs_horizon
 q = (v.home + rs.normal(0, 0.05, (T, 22))).astype(np.float32)
 tac = np.zeros((T, 44), np.float32); tac[:, :32] = rs.uniform(0.2, 3.0, (T, 32))
