@@ -26,7 +26,13 @@ shape`). Its lowering of `lax.scan` to an ONNX `Loop` (the sampler's chain) give
 onnxruntime refuses (`Slice ... Unexpected axis value`, the body's shapes unknown), so every scan
 is unrolled (`unrolled_fn`): the graph holds num_inference_steps copies of the denoiser, all
 reading the same weight initializers; and the saliency is rendered with the loop-free "reduce"
-renderer (the same maps; the default "fold" has a `while` of traced trip count).
+renderer (the same maps; the default "fold" has a `while` of traced trip count). Two more
+jax2onnx 0.17.1 lowerings that onnxruntime 1.32 refuses are avoided: the ResNet stem's max pool
+(`reduce_window_max` on NHWC becomes a MaxPool over all four axes, "Unsupported pooling size") is
+evaluated as the maximum of its window's strided slices (`_max_pool_by_slices`, the same values),
+and the eval centre crop is a static slice (`data.augment.augment_images`; as a vmapped
+`dynamic_slice` it was a gather that became a GatherND of the wrong output shape, failing in the
+Reshape after it).
 """
 
 from __future__ import annotations
@@ -69,6 +75,8 @@ def _eval_unrolled(jaxpr, consts, *args):
         name = eqn.primitive.name
         if name == "scan":
             outs = _scan_unrolled(eqn.params, invals)
+        elif name == "reduce_window_max":
+            outs = [_max_pool_by_slices(invals[0], **eqn.params)]
         elif name in ("pjit", "jit", "closed_call", "core_call"):
             inner = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
             outs = _eval_unrolled(inner.jaxpr, inner.consts, *invals)
@@ -98,6 +106,26 @@ def _scan_unrolled(params, invals):
     n_ys = len(body.jaxpr.outvars) - n_carry
     stacked = [jnp.stack([y[k] for y in ys]) for k in range(n_ys)]
     return [*carry, *stacked]
+
+
+def _max_pool_by_slices(x, *, window_dimensions, window_strides, padding, base_dilation, window_dilation):
+    """`lax.reduce_window_max` (the ResNet stem's 3x3 / 2 max pool on NHWC) as the maximum of its
+    window's strided slices of the -inf-padded input: the same values. jax2onnx 0.17.1 lowers the
+    primitive to an ONNX MaxPool whose kernel spans all four NHWC axes ((1, 3, 3, 1) on a
+    (1, 1, N, H, W, C) view), which onnxruntime refuses (`MaxPool ... Unsupported pooling size`:
+    it pools over 1 to 3 spatial axes); slices and Max convert as they are."""
+    import itertools
+
+    import jax.numpy as jnp
+    if any(d != 1 for d in (*base_dilation, *window_dilation)):
+        raise NotImplementedError(f"reduce_window_max with dilations {base_dilation} / {window_dilation}")
+    x = jnp.pad(x, [(int(lo), int(hi)) for lo, hi in padding], constant_values=-jnp.inf)
+    out = [(n - k) // s + 1 for n, k, s in zip(x.shape, window_dimensions, window_strides)]
+    best = None
+    for offset in itertools.product(*(range(k) for k in window_dimensions)):
+        tap = x[tuple(slice(o, o + s * (n - 1) + 1, s) for o, s, n in zip(offset, window_strides, out))]
+        best = tap if best is None else jnp.maximum(best, tap)
+    return best
 
 
 @contextlib.contextmanager
@@ -239,27 +267,10 @@ def _write_atomic(path, data: bytes) -> None:
 
 
 def export_checkpoint(checkpoint, out_path, **kw) -> dict:
-    """Loads a checkpoint (`rgbs_jax.checkpoint.load_policy`) and converts it (`export_onnx`)."""
-    from envs.tasks import get_task
-    from rgbs_jax.checkpoint import load_policy
-    from rgbs_jax.kinematics import KinematicChain
-    from rgbs_jax.sim.model import joint_ranges, load_model
-
-    lp = load_policy(checkpoint)
-    cfg = lp.config
-    if lp.policy_config.head == "dp":
-        if kw.get("sampler") is None:
-            kw["sampler"] = cfg.eval.sampler
-        if kw.get("num_inference_steps") is None:
-            kw["num_inference_steps"] = cfg.eval.num_inference_steps
-    mj_model = load_model(get_task(cfg.task))
-    return export_onnx(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
-                       saliency_config=cfg.saliency, image_size=cfg.data.image_size,
-                       camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
-                       kinematic_chain=KinematicChain.from_mujoco(mj_model), out_path=out_path,
-                       augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
-                       extra={"checkpoint": {"path": lp.path, "step": lp.step, "run_name": cfg.name}},
-                       **kw)
+    """Loads a checkpoint and converts it: `export_onnx` with
+    `rgbs_jax.export.checkpoint_export_args` (what `python -m rgbs_jax.export` exports)."""
+    from rgbs_jax.export import checkpoint_export_args
+    return export_onnx(out_path=out_path, **checkpoint_export_args(checkpoint, **kw))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
