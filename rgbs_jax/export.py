@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.robot import constants as rc
+from rgbs_jax.inference import InferenceSettings, inference_settings
 from rgbs_jax.runtime import artifact as art
 from rgbs_jax.serialize import jsonable
 
@@ -323,13 +324,10 @@ def _check_args(policy_config, *, task, image_size, camera_names, augment, platf
 
 def export_policy(policy_config, variables, normalizer, *, task: str, saliency_config,
                   image_size: int, camera_names: Sequence[str], kinematic_chain, out_path,
-                  augment=None, sampler: str | None = None,
-                  num_inference_steps: int | None = None, constant_sigma: float | None = None,
+                  augment=None, constant_sigma: float | None = None,
                   platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
-                  joint_ranges=None, extra: Mapping[str, Any] | None = None,
-                  dtype: str | None = None, conv1d: str | None = None,
-                  hoist_conditioning: bool | None = None, streaming: bool | None = None,
-                  inference_weights: str | None = None) -> dict:
+                  joint_ranges=None, extra: Mapping[str, Any] | None = None, streaming: bool | None = None,
+                  inference: InferenceSettings | None = None, **inference_fields) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -341,7 +339,6 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
       camera_names: the C cameras, in the policy's camera order.
       kinematic_chain: `kinematics.KinematicChain` of the robot (the world frame of the cameras).
       out_path: artifact file to write.
-      sampler, num_inference_steps: diffusion sampler override ("ddpm" | "ddim", steps).
       constant_sigma: width (px at 224, scaled like the training sigmas) of the "constant" variant;
         default the training sigma_min.
       platforms: lowering platforms of the exported functions.
@@ -349,20 +346,24 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
       joint_ranges: optional (22, 2) joint limits (rad, JOINT_NAMES order, e.g.
         `rgbs_jax.sim.model.joint_ranges(mj_model)`); the runtime refuses readings outside them.
       extra: JSON-able additions to the manifest (e.g. the checkpoint's step).
-      dtype: "float32" | "bfloat16": the networks' computation dtype in the artifact (default:
-        the policy's). With bfloat16 the function takes the U-Net's layer weights in bfloat16
+      inference: the `InferenceSettings` the artifact's functions run with (None fields, or
+        None: the policy's own), applied strictly (`InferenceSettings.apply(strict=True)`: a
+        sampler for a head without one is refused, like the diffusion-only settings):
+        sampler / num_inference_steps: the diffusion sampler ("ddpm" | "ddim") and its steps.
+        dtype: "float32" | "bfloat16", the networks' computation dtype in the artifact. With
+        bfloat16 the function takes the U-Net's layer weights in bfloat16
         (`Policy.inference_variables`); params.npz keeps the float32 weights and the runtime casts
         them once when it loads the file.
-      conv1d: "xla" | "patches": how the diffusion U-Net's convolutions are computed (default:
-        the policy's; "patches" is the faster one at batch 1 on a GPU, bench/RESULTS.md).
-      hoist_conditioning: compute the diffusion U-Net's step MLP and FiLM projections once per
-        chunk instead of every denoising step (`DiffusionConfig.hoist_conditioning`; default:
-        the policy's).
-      inference_weights: "dtype" | "int8": how the diffusion U-Net's weights are stored
-        (`DiffusionConfig.inference_weights`; default: the policy's). With "int8" the artifact's
-        params.npz holds what the function takes: the U-Net's kernels in int8 with their
-        per-output-channel scales (a quarter of float32's bytes); the float32 weights stay in the
-        checkpoint.
+        conv1d: "xla" | "patches", how the diffusion U-Net's convolutions are computed ("patches"
+        is the faster one at batch 1 on a GPU, bench/RESULTS.md).
+        hoist_conditioning: compute the diffusion U-Net's step MLP and FiLM projections once per
+        chunk instead of every denoising step (`DiffusionConfig.hoist_conditioning`).
+        inference_weights: "dtype" | "int8", how the diffusion U-Net's weights are stored
+        (`DiffusionConfig.inference_weights`). With "int8" the artifact's params.npz holds what
+        the function takes: the U-Net's kernels in int8 with their per-output-channel scales (a
+        quarter of float32's bytes); the float32 weights stay in the checkpoint.
+      inference_fields: the settings by name (sampler=, dtype=, ...; None: not given), over
+        `inference` (`rgbs_jax.inference.inference_settings`).
       streaming: also export the policy in two parts, a per-step encoder (`make_step_fn`, one
         per variant) and the sampler from the T_o steps' tokens (`make_act_fn`), so that the
         runtime encodes each observation once, when it arrives, and a prediction encodes only
@@ -394,21 +395,7 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
             raise ValueError(f"joint_ranges must be finite (22, 2) [lo, hi] rows with lo < hi, got "
                              f"{joint_ranges.tolist()}")
         joint_ranges = joint_ranges.tolist()
-    policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
-    if dtype is not None:
-        policy_config = policy_config.with_dtype(dtype)
-    if conv1d is not None:
-        if policy_config.head != "dp":
-            raise ValueError(f"conv1d={conv1d!r} applies to the diffusion head only; head={policy_config.head!r}")
-        policy_config = policy_config.replace(
-            head_config=dataclasses.replace(policy_config.head_config, conv1d=conv1d))
-    if hoist_conditioning is not None:
-        if policy_config.head != "dp":
-            raise ValueError(f"hoist_conditioning applies to the diffusion head only; head={policy_config.head!r}")
-        policy_config = policy_config.replace(
-            head_config=dataclasses.replace(policy_config.head_config, hoist_conditioning=bool(hoist_conditioning)))
-    if inference_weights is not None:
-        policy_config = policy_config.with_inference_weights(inference_weights)
+    policy_config = inference_settings(inference, **inference_fields).apply(policy_config, strict=True)
     policy = Policy(policy_config)
     if streaming is None:
         streaming = policy.per_step_conditioning
@@ -490,8 +477,10 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
 
 
 # -- command line -------------------------------------------------------------------------------
-def export_checkpoint(checkpoint, out_path, **kw) -> dict:
-    """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it."""
+def export_checkpoint(checkpoint, out_path, *, inference: InferenceSettings | None = None, **kw) -> dict:
+    """Loads a checkpoint with `rgbs_jax.checkpoint.load_policy` and exports it (`export_policy`)
+    with the run's inference settings (`InferenceSettings.for_run`: a diffusion head samples as
+    the run is evaluated) under `inference` and the settings named in `kw`."""
     from rgbs_jax.checkpoint import load_policy  # training stack, only needed here
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.sim.model import joint_ranges, load_model
@@ -499,11 +488,9 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
 
     lp = load_policy(checkpoint)
     cfg = lp.config
-    if lp.policy_config.head == "dp":  # default: the sampler the run is evaluated with
-        if kw.get("sampler") is None:
-            kw["sampler"] = cfg.eval.sampler
-        if kw.get("num_inference_steps") is None:
-            kw["num_inference_steps"] = cfg.eval.num_inference_steps
+    names = [f.name for f in dataclasses.fields(InferenceSettings)]
+    named = inference_settings(inference, **{k: kw.pop(k) for k in names if k in kw})
+    kw["inference"] = InferenceSettings.for_run(cfg, **named.to_dict())
     mj_model = load_model(get_task(cfg.task))
     chain = KinematicChain.from_mujoco(mj_model)
     return export_policy(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
@@ -539,11 +526,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="leave out the per-step encoder and sampler (the runtime's streaming mode; "
                         "exported by default for every fusion but clip)")
     a = p.parse_args(argv)
-    m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
-                          constant_sigma=a.constant_sigma, dtype=a.dtype, conv1d=a.conv1d,
-                          hoist_conditioning=a.hoist_conditioning, streaming=a.streaming,
-                          inference_weights=a.inference_weights,
-                          platforms=tuple(s for s in a.platforms.split(",") if s))
+    inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.steps, dtype=a.dtype, conv1d=a.conv1d,
+                                  hoist_conditioning=a.hoist_conditioning, inference_weights=a.inference_weights)
+    m = export_checkpoint(a.checkpoint, a.out, inference=inference, constant_sigma=a.constant_sigma,
+                          streaming=a.streaming, platforms=tuple(s for s in a.platforms.split(",") if s))
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
           f"variants {m['variants']}, platforms {m['platforms']}, streaming "
           f"{'yes' if m['streaming'] else 'no'}, checksum {m['checksum'][:12]}")

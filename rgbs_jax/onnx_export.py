@@ -43,8 +43,10 @@ import jax
 import numpy as np
 
 from envs.robot import constants as rc
+from rgbs_jax.inference import InferenceSettings, inference_settings
 from rgbs_jax.runtime.onnx import METADATA_KEY, ONNX_FORMAT  # noqa: F401  (the reader's names)
 OBS_INPUTS = ("rgb", "joints", "tactile", "K", "R", "t")
+ONNX_SETTINGS = ("sampler", "num_inference_steps")  # the InferenceSettings the ONNX export offers
 NOISE_INPUTS = ("init", "steps")
 
 
@@ -142,16 +144,17 @@ def _jax2onnx():
 
 def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_config, image_size: int,
                 camera_names: Sequence[str], kinematic_chain, out_path, augment=None,
-                sampler: str | None = None, num_inference_steps: int | None = None,
                 variant: str = "constant", constant_sigma: float | None = None, joint_ranges=None,
-                extra: Mapping[str, Any] | None = None) -> dict:
+                extra: Mapping[str, Any] | None = None, inference: InferenceSettings | None = None,
+                **inference_fields) -> dict:
     """Converts the policy's noise-input inference step to an ONNX file; returns its manifest
     (also stored in the model's metadata under `METADATA_KEY`).
 
     Arguments as `rgbs_jax.export.export_policy`'s, for one saliency `variant` ("constant": equal
     sigmas of `constant_sigma`, default the training sigma_min; "force": the training rendering).
-    The networks compute in float32 with the float32 weights (the artifact's bfloat16 / int8 /
-    conv1d options are not offered here).
+    Of the `InferenceSettings` only the sampler and its steps: the networks compute in float32
+    with the float32 weights (the artifact's dtype / int8 / conv1d / hoisting options are refused
+    with a ValueError naming them).
     """
     from rgbs_jax import export as ex
     from rgbs_jax.data.augment import AugmentConfig, crop_size
@@ -171,7 +174,13 @@ def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_con
     camera_names = ex._check_args(policy_config, task=task, image_size=image_size,  # noqa: SLF001
                                   camera_names=camera_names, augment=augment, platforms=("cpu",),
                                   variants=(variant,))
-    policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
+    settings = inference_settings(inference, **inference_fields)
+    others = {k: v for k, v in settings.to_dict().items() if v is not None and k not in ONNX_SETTINGS}
+    if others:
+        name, value = next(iter(others.items()))
+        raise ValueError(f"the ONNX export runs the networks in float32 with the float32 weights: "
+                         f"{name}={value!r} is not offered (only {list(ONNX_SETTINGS)})")
+    policy_config = settings.apply(policy_config, strict=True)
     policy = Policy(policy_config)
     sal = ex.saliency_variants(saliency_config, constant_sigma)[variant]
     weights = ex.flatten_variables(variables)
@@ -236,8 +245,10 @@ def _write_atomic(path, data: bytes) -> None:
     _write_file_atomic(Path(path), data)
 
 
-def export_checkpoint(checkpoint, out_path, **kw) -> dict:
-    """Loads a checkpoint (`rgbs_jax.checkpoint.load_policy`) and converts it (`export_onnx`)."""
+def export_checkpoint(checkpoint, out_path, *, inference: InferenceSettings | None = None, **kw) -> dict:
+    """Loads a checkpoint (`rgbs_jax.checkpoint.load_policy`) and converts it (`export_onnx`) with
+    the run's inference settings (`InferenceSettings.for_run`) under `inference` and the settings
+    named in `kw`."""
     from envs.tasks import get_task
     from rgbs_jax.checkpoint import load_policy
     from rgbs_jax.kinematics import KinematicChain
@@ -245,11 +256,9 @@ def export_checkpoint(checkpoint, out_path, **kw) -> dict:
 
     lp = load_policy(checkpoint)
     cfg = lp.config
-    if lp.policy_config.head == "dp":
-        if kw.get("sampler") is None:
-            kw["sampler"] = cfg.eval.sampler
-        if kw.get("num_inference_steps") is None:
-            kw["num_inference_steps"] = cfg.eval.num_inference_steps
+    names = [f.name for f in dataclasses.fields(InferenceSettings)]
+    named = inference_settings(inference, **{k: kw.pop(k) for k in names if k in kw})
+    kw["inference"] = InferenceSettings.for_run(cfg, **named.to_dict())
     mj_model = load_model(get_task(cfg.task))
     return export_onnx(lp.policy_config, lp.variables, lp.normalizer, task=cfg.task,
                        saliency_config=cfg.saliency, image_size=cfg.data.image_size,
@@ -270,8 +279,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="saliency width: constant (the real robot's) or force (the training rendering)")
     p.add_argument("--constant-sigma", type=float, default=None)
     a = p.parse_args(argv)
-    m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
-                          variant=a.variant, constant_sigma=a.constant_sigma)
+    inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.steps)
+    m = export_checkpoint(a.checkpoint, a.out, inference=inference, variant=a.variant,
+                          constant_sigma=a.constant_sigma)
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, variant "
           f"{m['saliency_variant']}, sampler {m['sampler']}, inputs {list(m['inputs'])}")
     return 0

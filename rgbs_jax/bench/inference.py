@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax.bench import median_ms as _median_ms
+from rgbs_jax.inference import InferenceSettings
 
 VARIANTS = ("f32", "bf16", "f32_patches", "bf16_patches", "bf16_unroll", "bf16_patches_unroll",
             "f32_hoist", "bf16_patches_hoist", "bf16_patches_int8", "bf16_patches_hoist_int8")
@@ -97,10 +98,8 @@ def bench_variant(name: str, res: int, runs: int, reference: dict | None, profil
     from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy, count_params
     dtype, patches, unroll, hoist, int8 = _variant(name)
-    pc = policy_config(res, size).with_dtype(dtype)
-    pc = pc.replace(head_config=dataclasses.replace(pc.head_config, conv1d="patches" if patches else "xla",
-                                                    hoist_conditioning=hoist))
-    pc = pc.with_inference_weights("int8" if int8 else "dtype")
+    pc = InferenceSettings(dtype=dtype, conv1d="patches" if patches else "xla", hoist_conditioning=hoist,
+                           inference_weights="int8" if int8 else "dtype").apply(policy_config(res, size))
     obs = F.example_obs(pc.fusion, batch=1, obs_steps=pc.obs_horizon)
     obs = dict(obs, rgb=jax.random.uniform(jax.random.PRNGKey(3), obs["rgb"].shape),
                proprio=jax.random.normal(jax.random.PRNGKey(4), obs["proprio"].shape))

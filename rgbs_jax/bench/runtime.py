@@ -24,7 +24,6 @@ for the baseline; the runtime itself does not.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import tempfile
@@ -34,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rgbs_jax.bench import median_ms as _median_ms
+from rgbs_jax.inference import InferenceSettings
 
 
 def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
@@ -53,11 +53,9 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
           paper_config("dp", "rgbs", norm="group"))
     pc = pc.with_sampler("ddim", steps, strict=True)
     S = pc.fusion.image_size[0]
-    # the baseline runs the policy exactly as the artifact does (`export_policy(dtype, conv1d, ...)`)
-    run_pc = pc.with_dtype(dtype)
-    run_pc = run_pc.replace(head_config=dataclasses.replace(run_pc.head_config, conv1d=conv1d))
-    run_pc = run_pc.with_inference_weights(inference_weights)
-    policy = Policy(run_pc)
+    # the baseline runs the policy exactly as the artifact does (one InferenceSettings for both)
+    inference = InferenceSettings(dtype=dtype, conv1d=conv1d, inference_weights=inference_weights)
+    policy = Policy(inference.apply(pc, strict=True))
     T, C = pc.obs_horizon, pc.fusion.num_cameras
     example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
                "proprio": jnp.zeros((1, T, 22)), "tactile": jnp.zeros((1, T, 44))}
@@ -74,8 +72,7 @@ def run(size: str = "tiny", steps: int = 10, iters: int = 20, native=(640, 480),
         path = os.path.join(tmp, "bench.rgbs")
         export.export_policy(pc, variables, nz, task="pick_place", saliency_config=sal,
                              image_size=S, camera_names=rc.CAMERA_NAMES[:C], kinematic_chain=chain,
-                             out_path=path, variants=("force",), dtype=dtype, conv1d=conv1d,
-                             inference_weights=inference_weights,
+                             out_path=path, variants=("force",), inference=inference,
                              platforms=({"gpu": "cuda"}.get(jax.default_backend(), jax.default_backend()),))
         w, h = native
         Tcb = np.eye(4)

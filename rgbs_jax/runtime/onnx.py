@@ -19,6 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
+from rgbs_jax.inference import InferenceSettings
 from rgbs_jax.runtime.policy import _check_action, _checked_inputs, _checked_key, _policy_cameras
 
 ONNX_FORMAT = "rgbs_jax.policy_onnx"
@@ -31,6 +32,9 @@ class OnnxPolicy:
     Args:
       path: the .onnx file. calibration: a calibration JSON path or dict (docs/deploy.md).
       providers: onnxruntime execution providers.
+
+    Attributes:
+      inference: the `InferenceSettings` the file was exported with (sampler, its steps; float32).
     """
 
     def __init__(self, path: str | os.PathLike, calibration, providers=("CPUExecutionProvider",)):
@@ -47,6 +51,7 @@ class OnnxPolicy:
         if m.get("format") != ONNX_FORMAT:
             raise ValueError(f"{os.fspath(path)}: format must be {ONNX_FORMAT!r}, got {m.get('format')!r}")
         self.camera_names = tuple(m["camera_names"])
+        self.inference = InferenceSettings.from_policy_config_dict(m["policy_config"])  # what it was exported with
         self.noise_names = tuple(k[len("noise_"):] for k in m["inputs"] if k.startswith("noise_"))
         _, self.cameras = _policy_cameras(calibration, self.camera_names, m["image_size"], m["world_from_base"])
         self._noise_fn = None

@@ -47,6 +47,7 @@ from typing import Any, Mapping
 import jax
 import numpy as np
 
+from rgbs_jax.inference import InferenceSettings
 from rgbs_jax.runtime import artifact as art
 from rgbs_jax.runtime import calibration as calib
 from rgbs_jax.runtime import conventions as conv
@@ -253,6 +254,10 @@ class RuntimePolicy:
       streaming: encode each observation step once and sample from the cached tokens (module
         docstring); None: whenever the artifact holds the two parts, True: refuse an artifact
         without them, False: run the whole function on the T_o steps at every prediction.
+
+    Attributes:
+      inference: the `rgbs_jax.inference.InferenceSettings` the artifact was exported with (its
+        sampler and steps, dtype, weight format, conv1d lowering, hoisting), every field given.
     """
 
     def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
@@ -307,6 +312,7 @@ class RuntimePolicy:
                 part_keys[name] = sorted(part)
         self._norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
         self.camera_names = tuple(m["camera_names"])
+        self.inference = InferenceSettings.from_policy_config_dict(m["policy_config"])
         self.image_size = int(m["image_size"])
         self.obs_horizon = int(m["obs_horizon"])
         self.n_action_steps = int(m["n_action_steps"])

@@ -9,6 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from rgbs_jax.inference import InferenceSettings
 from rgbs_jax.runtime import ArtifactError, CalibrationError, RuntimePolicy
 from rgbs_jax.runtime import artifact as art
 
@@ -36,7 +37,11 @@ def rt(exported):
     return RuntimePolicy(exported.path, _calibration())
 
 
-def test_good_observation_preprocesses(rt):
+def test_good_observation_preprocesses(rt, exported):
+    # the settings the artifact was exported with, read back from its manifest (conftest: DDIM 3, float32)
+    assert rt.inference == InferenceSettings.from_policy_config_dict(exported.config.to_dict()) == InferenceSettings(
+        sampler="ddim", num_inference_steps=3, dtype="float32", inference_weights="dtype", conv1d="xla",
+        hoist_conditioning=False)
     step = rt.preprocess(_obs())
     assert step["rgb"].shape == (2, 67, 67, 3) and step["rgb"].dtype == np.uint8
     np.testing.assert_allclose(step["joints"], 0.0, atol=1e-6)
