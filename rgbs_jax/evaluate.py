@@ -58,7 +58,7 @@ per-episode results are gathered. `--worlds` is rounded up to a multiple of N. A
 noise depends on its state only (above), not on its shard or batch, so the episodes on 1 and N
 devices differ only by floating-point rounding.
 
-Several policies at once: `--run A B C` (`evaluate_runs`, `evaluate_policies`) evaluates the
+Several policies at once: `--run A B C` (`evaluate_runs`, `Evaluator`) evaluates the
 seeds of one config (same task, data, saliency, evaluation settings, architecture and
 normalizer, e.g. the run directories of `python -m rgbs_jax.train --seeds ...`) in one compiled
 rollout of K times the worlds: each shard's worlds are K groups, and the K policies' chunks come
@@ -92,6 +92,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from rgbs_jax import checkpoint as ckpt
 from rgbs_jax import provenance
 from rgbs_jax.config import CONDITION_COLORS, CONDITION_LABELS, CONDITIONS, EVAL_STATES
+from rgbs_jax.inference import InferenceSettings
 from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START, OCCLUDE_NEVER, SHARD_AXIS
 
 PARTIAL_NAME = "results.partial.json"  # episodes finished so far, while an evaluation runs
@@ -131,7 +132,7 @@ class EvalResult:
       num_steps: control steps per episode.
       success_by_region: {condition: {"demo_range": rate, "outer_ring": rate}}, a rate None
         where no episode of that region ran.
-      compile_s: seconds to compile the rollout (0 when the caller's cache had it).
+      compile_s: seconds to compile the rollout (0 when the `Evaluator` had it compiled).
       run_s: seconds the batches ran (sum over batches, compilation excluded).
       states: the set of evaluation states ("all" | "demo_range" | "outer_ring").
     """
@@ -344,8 +345,10 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         return out
 
     jitted = jax.jit(run)
+    made_for = dict(per_episode_shift=per_episode_shift, num_steps=num_steps, record_worlds=record_worlds,
+                    video_every=k, policies=n_pol)
     if env.mesh is None:
-        return Rollout(jitted, per_episode_shift=per_episode_shift)
+        return Rollout(jitted, **made_for)
     repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
 
     def place_on_mesh(variables, init, occluded, rng, shift, no_touch, noise_id):  # on the env's devices
@@ -353,7 +356,7 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
                 jax.device_put(occluded, by_world), jax.device_put(rng, repl), jax.device_put(shift, by_world),
                 jax.device_put(no_touch, by_world), jax.device_put(noise_id, by_world))
 
-    return Rollout(jitted, place_on_mesh, per_episode_shift=per_episode_shift)
+    return Rollout(jitted, place_on_mesh, **made_for)
 
 
 class Rollout:
@@ -365,12 +368,29 @@ class Rollout:
     by a rollout made with per_episode_shift); `no_touch` (W,) bool, touch removed from the
     policy's input (None: all False); `noise_id` (W,) int32 sampling-noise stream of each world
     (None: the world's index). A sharded env's rollout first places the inputs on its mesh, both
-    ways. `per_episode_shift`: whether the policy sees the shift input (`make_rollout`)."""
+    ways. What it was made for (`make_rollout`'s arguments): `per_episode_shift` (whether the
+    policy sees the shift input), `num_steps`, `record_worlds`, `video_every` and `policies` (K);
+    `serves` tells whether it runs an evaluation's episodes as a rollout made for that would."""
 
-    def __init__(self, jitted, place=None, per_episode_shift: bool = False):
+    def __init__(self, jitted, place=None, per_episode_shift: bool = False, num_steps: int | None = None,
+                 record_worlds: Sequence[int] = (), video_every: int = 1, policies: int = 1):
         self.jitted = jitted
         self.place = place or (lambda *args: args)
         self.per_episode_shift = bool(per_episode_shift)
+        self.num_steps = num_steps
+        self.record_worlds = tuple(int(j) for j in record_worlds)
+        self.video_every = int(video_every)
+        self.policies = int(policies)
+
+    def serves(self, num_steps: int, record_worlds: Sequence[int], video_every: int, per_episode_shift: bool,
+               policies: int) -> bool:
+        """Whether this rollout runs episodes of `num_steps` steps of `policies` policies, with
+        (per_episode_shift) or without per-episode saliency shifts, recording at least the worlds
+        `record_worlds` every `video_every` steps (nothing recorded: any recording will do)."""
+        record_worlds = [int(j) for j in record_worlds]
+        return (self.num_steps == num_steps and self.per_episode_shift == bool(per_episode_shift)
+                and self.policies == policies and set(record_worlds) <= set(self.record_worlds)
+                and (not record_worlds or self.video_every == max(1, int(video_every))))
 
     @staticmethod
     def _inputs(variables, init, occluded, rng, shift=None, no_touch=None, noise_id=None):
@@ -441,22 +461,438 @@ def eval_dir_name(saliency=None, random_shift: int = 0, conditions: Sequence[str
     return name
 
 
-def _check_same_setup(loadeds) -> None:
+def _check_same_setup(loadeds, config=None, normalizer=None) -> None:
     """K policies evaluated in one rollout must share everything but their seed and name: the
     task, the data and observation settings, the network and the normalizer (ValueError naming
-    the first field that differs)."""
+    the first field that differs). `config` / `normalizer`: those of the `Evaluator` they run
+    on (None: the first policy's)."""
     ref = loadeds[0]
-    ref_cfg = ref.config.to_dict()
-    ref_norm = ref.normalizer.to_dict()
-    for lp in loadeds[1:]:
+    ref_name = ref.path if config is None else "the evaluator"
+    ref_cfg = (ref.config if config is None else config).to_dict()
+    ref_normalizer = ref.normalizer if normalizer is None else normalizer
+    ref_norm = None
+    for lp in loadeds[0 if config is not None else 1:]:
         d = lp.config.to_dict()
         for sec in ("task", "policy", "data", "saliency", "eval"):
             if d.get(sec) != ref_cfg.get(sec):
                 raise ValueError(f"policies evaluated together must share config field {sec!r}: "
-                                 f"{ref.path} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}")
+                                 f"{ref_name} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}")
+        if lp.normalizer is ref_normalizer:
+            continue
+        ref_norm = ref_normalizer.to_dict() if ref_norm is None else ref_norm
         if lp.normalizer.to_dict() != ref_norm:
             raise ValueError(f"policies evaluated together must share their normalizer (one dataset): "
-                             f"{ref.path} and {lp.path} differ")
+                             f"{ref_name} and {lp.path} differ")
+
+
+def _positive_int(name: str, value, low: int = 1) -> None:
+    """Refuses a value that is not None or an int >= low (ValueError naming the field and value)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low):
+        raise ValueError(f"EvalRequest.{name} must be None or an int >= {low}, got {name}={value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalRequest:
+    """What one closed-loop evaluation runs (module docstring): which episodes, how long, what is
+    recorded. Each field None where the run's EvalConfig (`config.eval`) decides (`resolved`).
+
+    Attributes:
+      conditions: distinct names from `CONDITIONS` ("normal", "occluded", "occluded_after_touch",
+        "occluded_no_touch"), all run in one compiled rollout.
+      states: "all" | "demo_range" | "outer_ring" (`envs.tasks.base.select_eval_states`).
+      episodes: N of the selected states (None: all of them): for states="all" the first N, else
+        N spread over the selection.
+      steps: control steps per episode (None: the config's, else the task's episode_steps).
+      seed: the evaluation seed (>= 0) of the sampling noise and of random_shift's directions.
+      videos: episodes per condition recorded for the videos (those of the first batch).
+      video_every: control steps between two recorded frames.
+      random_shift: Table 4's misalignment: > 0 shifts each episode's saliency maps, as the
+        policy sees them, by that many pixels in a random direction, fixed within the episode
+        (`episode_shift`: the same shift for a state under every condition and for every
+        policy); recorded per episode as "shift". 0: none (not a config field).
+    """
+
+    conditions: tuple[str, ...] | None = None
+    states: str | None = None
+    episodes: int | None = None
+    steps: int | None = None
+    seed: int | None = None
+    videos: int | None = None
+    video_every: int | None = None
+    random_shift: int = 0
+
+    def __post_init__(self):
+        if self.conditions is not None:
+            conds = tuple(self.conditions) if isinstance(self.conditions, (list, tuple)) else self.conditions
+            if not isinstance(conds, tuple) or not conds or any(c not in CONDITIONS for c in conds) \
+                    or len(set(conds)) != len(conds):
+                raise ValueError(f"EvalRequest.conditions must be distinct names from {list(CONDITIONS)}, got "
+                                 f"conditions={self.conditions!r}")
+            object.__setattr__(self, "conditions", conds)
+        if self.states is not None and self.states not in EVAL_STATES:
+            raise ValueError(f"EvalRequest.states must be one of {list(EVAL_STATES)}, got states={self.states!r}")
+        for name in ("episodes", "steps", "video_every"):
+            _positive_int(name, getattr(self, name))
+        for name in ("seed", "videos"):
+            _positive_int(name, getattr(self, name), 0)
+        rs = self.random_shift
+        if isinstance(rs, bool) or not isinstance(rs, (int, np.integer)) or rs < 0:
+            raise ValueError(f"EvalRequest.random_shift must be an int >= 0 (pixels), got random_shift={rs!r}")
+
+    def replace(self, **kw) -> "EvalRequest":
+        return dataclasses.replace(self, **kw)
+
+    def resolved(self, eval_config) -> "EvalRequest":
+        """This request with the fields left None taken from `eval_config` (an EvalConfig);
+        episodes and steps stay None where the config has none (all states; the task's steps)."""
+        ec = eval_config
+        pick = lambda mine, theirs: theirs if mine is None else mine  # noqa: E731
+        return EvalRequest(conditions=pick(self.conditions, ec.conditions), states=pick(self.states, ec.states),
+                           episodes=pick(self.episodes, ec.episodes), steps=pick(self.steps, ec.steps),
+                           seed=pick(self.seed, ec.seed), videos=pick(self.videos, ec.videos),
+                           video_every=pick(self.video_every, ec.video_every), random_shift=self.random_shift)
+
+
+REQUEST_FIELDS = tuple(f.name for f in dataclasses.fields(EvalRequest))
+EVALUATOR_OPTIONS = ("env", "worlds", "devices", "saliency")
+
+
+def split_options(options: dict) -> tuple[dict, InferenceSettings, EvalRequest]:
+    """The keyword options of `evaluate_policies` / `evaluate_runs` (and of the training job's
+    eval_overrides) as (the `Evaluator`'s env options {env, worlds, devices, saliency}, its
+    InferenceSettings overrides, the EvalRequest); a None value leaves its default. TypeError
+    naming an unknown option."""
+    settings = tuple(f.name for f in dataclasses.fields(InferenceSettings))
+    unknown = sorted(set(options) - set(REQUEST_FIELDS) - set(settings) - set(EVALUATOR_OPTIONS))
+    if unknown:
+        raise TypeError(f"unknown evaluation option {unknown[0]!r}; known: "
+                        f"{sorted([*EVALUATOR_OPTIONS, *settings, *REQUEST_FIELDS])}")
+    given = {k: v for k, v in options.items() if v is not None}
+    return ({k: v for k, v in given.items() if k in EVALUATOR_OPTIONS},
+            InferenceSettings(**{k: v for k, v in given.items() if k in settings}),
+            EvalRequest(**{k: v for k, v in given.items() if k in REQUEST_FIELDS}))
+
+
+@dataclasses.dataclass
+class CompiledRollout:
+    """An `Evaluator`'s rollout and its ahead-of-time compiled callable (`Rollout.compile`; None
+    until first used)."""
+
+    rollout: Rollout
+    compiled: object = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """One request's episodes: the task, the evaluation states' indices, whether each state lies
+    in the demonstration range, the steps and the (condition, state index) jobs, grouped by
+    condition (`episodes` each)."""
+
+    task: object
+    state_idx: np.ndarray
+    in_demo: np.ndarray
+    episodes: int
+    steps: int
+    jobs: list
+
+
+class Evaluator:
+    """The closed-loop evaluation of K policies of one setup (module docstring; K > 1: seeds of
+    one config, same task, data, saliency, evaluation settings, architecture and normalizer, in
+    one compiled rollout of K times the worlds, each policy on its own copy of the episodes,
+    `make_rollout(policies=K)`). It owns the env, the policy with its inference settings and the
+    compiled rollouts: each is built on first use and serves every later `run` it fits
+    (`Rollout.serves`: same steps, shifts and K, the recorded worlds among its own), so periodic
+    evaluations during training and the final one compile once.
+
+    Args:
+      config: the runs' TrainConfig (the first policy's); normalizer: their Normalizer.
+      policy_config: the PolicyConfig the checkpoints hold (default config.policy_config).
+      policies: K, the number of policies of every `run`.
+      env: an `Env` to use (its num_worlds is the batch, for all K policies together; built on
+        the first `run` if None).
+      worlds: worlds per rollout when the env is built here (None: all episodes x conditions x K
+        of the first run, at most 256; rounded up to a multiple of K x the devices).
+      devices: devices to shard the worlds over when the env is built here (None: all local
+        GPUs, else the first local device).
+      saliency: a SaliencyConfig for the env (ablations; None: the training one; needs env=None).
+      inference: `InferenceSettings` overrides (None fields, or None: the run's,
+        `InferenceSettings.for_run`).
+    """
+
+    def __init__(self, config, normalizer, *, policy_config=None, policies: int = 1, env=None,
+                 worlds: int | None = None, devices=None, saliency=None, inference=None):
+        from rgbs_jax.policy import Policy
+        if isinstance(policies, bool) or not isinstance(policies, int) or policies < 1:
+            raise ValueError(f"policies must be a positive int, got policies={policies!r}")
+        self.config, self.normalizer, self.num_policies = config, normalizer, policies
+        overrides = InferenceSettings() if inference is None else inference
+        self.inference = InferenceSettings.for_run(config, **overrides.to_dict())
+        # refuses the diffusion-only settings for other heads before an env is built
+        self.policy_config = self.inference.apply(config.policy_config if policy_config is None else policy_config)
+        self.policy = Policy(self.policy_config)
+        self.saliency, self.devices, self.worlds = saliency, devices, worlds
+        self.env = None
+        self.rollouts: list[CompiledRollout] = []
+        self._quantize = None
+        if env is not None:
+            self._check_env(env)
+            self.env = env
+        elif worlds is not None and (isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1):
+            raise ValueError(f"worlds must be positive, got {worlds}")
+
+    @classmethod
+    def for_policies(cls, loadeds: Sequence[ckpt.LoadedPolicy], **kw) -> "Evaluator":
+        """The evaluator of these K loaded policies (`checkpoint.load_policy`; checked to share
+        their setup), made from the first one's config, normalizer and policy config."""
+        loadeds = list(loadeds)
+        if not loadeds:
+            raise ValueError("an evaluation needs at least one policy, got none")
+        _check_same_setup(loadeds)
+        lp = loadeds[0]
+        return cls(lp.config, lp.normalizer, policy_config=lp.policy_config, policies=len(loadeds), **kw)
+
+    def check_options(self, inference: InferenceSettings | None = None, *, env=None, **env_options) -> None:
+        """Refuses (ValueError naming them) env or inference options that this evaluator was not
+        made with: a caller that keeps it across calls may repeat them (its env, adopted if it
+        had none yet; worlds, devices and saliency as it was made with; inference overrides that
+        resolve to its own)."""
+        for name, value in env_options.items():
+            if name not in ("worlds", "devices", "saliency"):
+                raise TypeError(f"unknown evaluator option {name!r}")
+            if value != getattr(self, name):
+                raise ValueError(f"{name}={value!r} but the given evaluator (or cache) was made with "
+                                 f"{name}={getattr(self, name)!r}: pass a new one")
+        if env is not None and env is not self.env:
+            if self.env is not None:
+                raise ValueError("env is not the env of the given evaluator (or cache): pass a new one")
+            self._check_env(env)
+            self.env = env
+        if inference is not None and InferenceSettings.for_run(self.config, **inference.to_dict()) != self.inference:
+            raise ValueError(f"inference settings {inference} differ from the given evaluator's {self.inference}: "
+                             "pass a new one")
+
+    @property
+    def inference_record(self) -> dict:
+        """The networks' precision as results.json records it: {"dtype", "weights"}."""
+        pc = self.policy_config
+        return {"dtype": pc.dtype, "weights": getattr(pc.head_config, "inference_weights", "dtype")}
+
+    def _check_env(self, env) -> None:
+        cfg, n_pol = self.config, self.num_policies
+        if self.saliency is not None:
+            raise ValueError("saliency overrides need a new env: pass env=None")
+        if env.image_size != cfg.data.image_size:
+            raise ValueError(f"env image_size {env.image_size} != the run's data.image_size {cfg.data.image_size}")
+        if self.worlds is not None and self.worlds != env.config.num_worlds:
+            raise ValueError(f"worlds={self.worlds} but the given env has num_worlds={env.config.num_worlds}")
+        if env.worlds_per_shard % n_pol:
+            raise ValueError(f"{n_pol} policies need an env whose worlds per shard ({env.worlds_per_shard}) "
+                             f"divide by {n_pol}")
+
+    def _env_for(self, num_jobs: int):
+        """The env, built on the first run: `worlds` (default all of its jobs x K, at most 256)
+        rounded up to a multiple of the devices x K."""
+        if self.env is not None:
+            return self.env
+        from rgbs_jax.sim import make_env
+        cfg, n_pol, devices = self.config, self.num_policies, self.devices
+        if devices is None:  # all local GPUs; one device otherwise (host devices can't shard rendering)
+            devices = jax.local_devices()
+            if any(d.platform != "gpu" for d in devices):
+                devices = devices[:1]
+        devices = list(devices)
+        if not devices:
+            raise ValueError("devices must name at least one device, got []")
+        unit = len(devices) * n_pol
+        worlds = self.worlds or min(num_jobs * n_pol, max(256, unit))
+        worlds = -(-worlds // unit) * unit  # a multiple of the devices x the policies
+        self.env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
+                            saliency_config=self.saliency or cfg.saliency, devices=devices,
+                            solver_iterations=cfg.eval.solver_iterations, physics=cfg.physics)
+        return self.env
+
+    def _plan(self, request: EvalRequest) -> _Plan:
+        """The episodes of a resolved request: its states' indices (ValueError for more
+        episodes than the set has), the steps, the jobs."""
+        from envs.tasks import get_task
+        from envs.tasks.base import in_demo_range, select_eval_states, take_eval_states
+        task = get_task(self.config.task)
+        selected = select_eval_states(task, request.states)
+        episodes = request.episodes or len(selected)
+        if not 1 <= episodes <= len(selected):
+            raise ValueError(f"episodes must be in [1, {len(selected)}] (the task's {request.states!r} evaluation "
+                             f"states: {len(selected)} of {len(task.eval_states)}), got {episodes}")
+        state_idx = take_eval_states(selected, episodes, spread=request.states != "all")
+        jobs = [(c, int(i)) for c in request.conditions for i in state_idx]  # (condition, index into eval_states)
+        return _Plan(task=task, state_idx=state_idx, in_demo=in_demo_range(task), episodes=episodes,
+                     steps=request.steps or task.episode_steps, jobs=jobs)
+
+    def rollout_for(self, steps: int, record: Sequence[int], video_every: int, per_episode_shift: bool,
+                    make: bool = True) -> CompiledRollout | None:
+        """The rollout serving these settings (`Rollout.serves`): the first one that does, else
+        (make) a new one (`make_rollout`, recording `record` or world 0), kept for later runs."""
+        for cr in self.rollouts:
+            if cr.rollout.serves(steps, record, video_every, per_episode_shift, self.num_policies):
+                return cr
+        if not make:
+            return None
+        run = make_rollout(self.env, self.policy, self.config, self.normalizer, steps, tuple(record) or (0,),
+                           video_every, policies=self.num_policies, per_episode_shift=per_episode_shift)
+        return self.add_rollout(run)
+
+    def add_rollout(self, rollout: Rollout, compiled=None) -> CompiledRollout:
+        """Adds a rollout made for this evaluator's env and policies (`make_rollout`; `compiled`:
+        its `Rollout.compile` callable, if already compiled), tried before those built here."""
+        cr = CompiledRollout(rollout, compiled)
+        self.rollouts.insert(0, cr)
+        return cr
+
+    def _variables(self, loadeds):
+        """The K policies' variables as the rollout takes them: stacked on a leading axis for
+        K > 1, the U-Net's kernels quantized once for int8 inference (each policy's with its own
+        scales; a bfloat16 config computes in bfloat16 from the float32 weights: the actions of
+        bfloat16-stored ones)."""
+        n_pol = self.num_policies
+        variables = (loadeds[0].variables if n_pol == 1 else
+                     jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds]))
+        if getattr(self.policy_config.head_config, "inference_weights", "dtype") == "int8":
+            if self._quantize is None:
+                quantize = self.policy.inference_variables
+                self._quantize = jax.jit(quantize if n_pol == 1 else jax.vmap(quantize))
+            variables = self._quantize(variables)
+        return variables
+
+    def run(self, loadeds: Sequence[ckpt.LoadedPolicy], request: EvalRequest | None = None, *,
+            progress: bool = True, on_batch=None) -> list[EvalResult]:
+        """Closed-loop success of the K policies `loadeds` (`checkpoint.load_policy`, or the EMA
+        weights during training) on `request` (None: the config's evaluation), one `EvalResult`
+        each. Each policy samples with its own key (a split of the rollout's). `on_batch` is
+        called after every batch with the per-episode results so far, a list per policy
+        (copies)."""
+        loadeds = list(loadeds)
+        if len(loadeds) != self.num_policies:
+            raise ValueError(f"this evaluator runs {self.num_policies} policies at once, got {len(loadeds)}")
+        _check_same_setup(loadeds, self.config, self.normalizer)
+        req = (request or EvalRequest()).resolved(self.config.eval)
+        plan = self._plan(req)
+        env = self._env_for(len(plan.jobs))
+        n_pol, worlds = self.num_policies, env.config.num_worlds
+        per_pol = worlds // n_pol  # episodes of each policy per rollout
+        layout = world_layout(worlds, env.worlds_per_shard, n_pol)  # (K, per_pol) world of each slot
+        # Record the first `videos` episodes of each condition (jobs are grouped by condition,
+        # `episodes` each) that fall in the first batch, for every policy.
+        rec_jobs = [j for j in range(len(plan.jobs)) if j % plan.episodes < req.videos and j < per_pol]
+        needed = tuple(int(layout[k, j]) for k in range(n_pol) for j in rec_jobs)
+        cr = self.rollout_for(plan.steps, needed, req.video_every, req.random_shift > 0)
+        record = cr.rollout.record_worlds
+        variables, rng = self._variables(loadeds), jax.random.PRNGKey(req.seed)
+        batches = _Batches(plan, req, layout, worlds, per_pol, variables, rng)
+        compile_s = 0.0
+        if cr.compiled is None:  # compiled once, ahead of time, so that every batch's run below is timed alone
+            t0 = time.perf_counter()
+            cr.compiled = cr.rollout.compile(*batches.inputs(0)[1])
+            compile_s = time.perf_counter() - t0
+            if progress:
+                what = f"{n_pol} policies x {per_pol}" if n_pol > 1 else f"{worlds}"
+                print(f"  compiled the rollout ({what} worlds x {plan.steps} steps) in {compile_s:.1f} s")
+        results = [[] for _ in range(n_pol)]
+        frames = [{} for _ in range(n_pol)]
+        frame_success = [{} for _ in range(n_pol)]
+        first_obs = [None] * n_pol
+        run_s = 0.0
+        jobs = plan.jobs
+        for b0 in range(0, len(jobs), per_pol):
+            batch, args = batches.inputs(b0)
+            init, occl = args[1], args[2]
+            t0 = time.perf_counter()
+            out = jax.device_get(cr.compiled(*args))
+            dt = time.perf_counter() - t0
+            run_s += dt
+            if progress:
+                who = f" x {n_pol} policies" if n_pol > 1 else ""
+                print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)}{who} in {dt:.1f} s", flush=True)
+            for k in range(n_pol):
+                ws = layout[k]
+                if b0 == 0:
+                    first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occlusion": occl[ws],
+                                    "occluded": occl[ws] == OCCLUDE_FROM_START, "no_touch": args[5][ws]}
+                    for j in rec_jobs:
+                        c = jobs[j][0]
+                        r = record.index(int(ws[j]))
+                        rgb_f, sal_f = frames[k].get(c, ([], []))
+                        frames[k][c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
+                        frame_success[k][c] = frame_success[k].get(c, []) + [out["frame_success"][:, r]]
+                for slot, (c, i) in enumerate(batch):
+                    w = int(ws[slot])
+                    err = int(out["error"][w])
+                    results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
+                                       "in_demo_range": bool(plan.in_demo[i]),
+                                       "success": bool(out["success"][w]) and not err,  # errors are failures
+                                       "error": err, "solver_limited": bool(out["solver_limited"][w]),
+                                       "shift": [int(x) for x in args[4][w]], "no_touch": bool(args[5][w])})
+            if on_batch is not None:
+                on_batch([[dict(r) for r in res] for res in results])
+        n_batches = -(-len(jobs) // per_pol)
+        speed = n_batches * worlds * plan.steps / run_s
+        return [_eval_result(res, frames[k], frame_success[k], first_obs[k], req, plan, speed, compile_s, run_s,
+                             f" ({lp.path})" if n_pol > 1 else "", progress)
+                for k, (lp, res) in enumerate(zip(loadeds, results))]
+
+
+class _Batches:
+    """The rollout's inputs for each batch of a plan's jobs: `per_pol` episodes per policy (the
+    last batch padded with repeats), every policy on the same episodes."""
+
+    def __init__(self, plan: _Plan, req: EvalRequest, layout, worlds: int, per_pol: int, variables, rng):
+        self.plan, self.req, self.layout, self.worlds, self.per_pol = plan, req, layout, worlds, per_pol
+        self.variables, self.rng = variables, rng
+
+    def inputs(self, b0: int):
+        """(the batch's jobs, the rollout's arguments) of the batch starting at job b0."""
+        worlds, req, task = self.worlds, self.req, self.plan.task
+        batch = self.plan.jobs[b0:b0 + self.per_pol]
+        pad = batch + [batch[-1]] * (self.per_pol - len(batch))
+        init = np.zeros((worlds, 2), np.float32)
+        occl = np.zeros((worlds,), np.int32)
+        shift = np.zeros((worlds, 2), np.int32)
+        no_touch = np.zeros((worlds,), bool)
+        noise_id = np.zeros((worlds,), np.int32)
+        pad_init = np.stack([task.eval_states[i] for _, i in pad])
+        pad_occl = [OCCLUSION_OF[c] for c, _ in pad]
+        pad_shift = [episode_shift(req.seed, i, req.random_shift) for _, i in pad]
+        pad_touch = [c in NO_TOUCH_CONDITIONS for c, _ in pad]
+        pad_noise = [i for _, i in pad]  # the state: its episodes share their sampling noise
+        for ws in self.layout:  # every policy gets the same episodes
+            init[ws], occl[ws], shift[ws], no_touch[ws], noise_id[ws] = (pad_init, pad_occl, pad_shift,
+                                                                         pad_touch, pad_noise)
+        return batch, (self.variables, init, occl, self.rng, shift, no_touch, noise_id)
+
+
+def _eval_result(res: list, frames: dict, frame_success: dict, first_obs, req: EvalRequest, plan: _Plan,
+                 env_steps_per_s: float, compile_s: float, run_s: float, who: str, progress: bool) -> EvalResult:
+    """One policy's EvalResult from its per-episode results and recorded frames; warns of its
+    episodes with simulator errors and notes (progress) those that reached the solver's limit."""
+    errs = [r for r in res if r["error"]]
+    if errs:
+        print(f"warning: {len(errs)} episode(s){who} raised simulator errors (counted as failures): "
+              f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
+    limited = [r for r in res if r["solver_limited"]]
+    if limited and progress:
+        print(f"note: {len(limited)} episode(s){who} had physics steps that stopped at MuJoCo's solver "
+              f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
+              f"{[(r['condition'], r['index']) for r in limited[:8]]}")
+    conditions = req.conditions
+    success = {c: _rate([r for r in res if r["condition"] == c]) for c in conditions}
+    by_region = {c: {reg: _rate([r for r in res if r["condition"] == c
+                                 and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
+                 for c in conditions}
+    fr = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
+    fs = {c: np.stack(v).astype(bool) for c, v in frame_success.items()}
+    return EvalResult(success=success, episodes=res, frames=fr, frame_success=fs,
+                      video_every=max(1, int(req.video_every)), first_obs=first_obs,
+                      env_steps_per_s=env_steps_per_s, num_steps=plan.steps, success_by_region=by_region,
+                      compile_s=compile_s, run_s=run_s, states=req.states)
 
 
 def evaluate_policy(loaded: ckpt.LoadedPolicy, *, on_batch=None, **kw) -> EvalResult:
@@ -466,245 +902,55 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, on_batch=None, **kw) -> EvalRe
     return evaluate_policies([loaded], on_batch=per_policy, **kw)[0]
 
 
-def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, env=None, episodes: int | None = None,
-                      worlds: int | None = None, steps: int | None = None,
-                      conditions: Sequence[str] | None = None, saliency=None, sampler: str | None = None,
-                      num_inference_steps: int | None = None, seed: int | None = None,
-                      videos: int | None = None, video_every: int | None = None,
-                      progress: bool = True, cache: dict | None = None, devices=None,
-                      states: str | None = None, on_batch=None, random_shift: int = 0,
-                      dtype: str | None = None, inference_weights: str | None = None) -> list[EvalResult]:
-    """Closed-loop success of K trained policies (module docstring), one `EvalResult` each;
-    defaults from the first one's EvalConfig. K > 1 policies (seeds of one config: same task,
-    data, saliency, evaluation settings, architecture and normalizer) run in the same compiled
-    rollout, each on its own copy of the episodes (`make_rollout(policies=K)`), so K policies
-    cost one rollout of K times the worlds. Each policy samples with its own key (a split of the
-    rollout's).
+def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, evaluator: Evaluator | None = None,
+                      request: EvalRequest | None = None, inference=None, progress: bool = True,
+                      on_batch=None, cache: dict | None = None, **options) -> list[EvalResult]:
+    """Closed-loop success of K trained policies (module docstring), one `EvalResult` each:
+    `evaluator.run(loadeds, request)`, the evaluator made here (`Evaluator.for_policies`) unless
+    given. K > 1 policies (seeds of one config) run in the same compiled rollout.
 
     Args:
       loadeds: from `checkpoint.load_policy`.
-      env: an `Env` to use (its num_worlds is the batch, for all K policies together; built
-        from the config if None).
-      episodes: N of the selected evaluation states (None: config's, else all of them): for
-        states="all" the first N, else N spread over the selection.
-      states: "all" | "demo_range" | "outer_ring" (`envs.tasks.base.select_eval_states`;
-        None: the config's eval.states).
-      worlds: worlds per rollout, all policies together (None: all episodes x conditions x K in
-        one rollout, at most 256; rounded up to a multiple of K x the devices).
-      steps: control steps per episode (None: config's, else the task's).
-      conditions: subset of `CONDITIONS` ("normal", "occluded", "occluded_after_touch",
-        "occluded_no_touch"; default: the config's eval.conditions).
-      saliency: a SaliencyConfig for the env (ablations; None: the training one).
-      sampler, num_inference_steps: DP sampler at evaluation (None: config's, else the head's).
-      cache: a dict kept by the caller across calls with the same settings (periodic evaluation
-        during training): the env, the rollout ("run") and its compiled callable ("compiled")
-        are built on the first call only.
-      devices: devices to shard the worlds over when the env is built here (None: all local
-        GPUs, else the first local device; a given env brings its own).
-      on_batch: called after every batch with the per-episode results so far, a list per policy
-        (copies).
-      random_shift: Table 4's misalignment: > 0 shifts each episode's saliency maps, as the
-        policy sees them, by `random_shift` pixels in a random direction, fixed within the
-        episode (`episode_shift`: the same shift for a state under both conditions and for
-        every policy); recorded per episode as "shift".
-      dtype: the networks' computation dtype at evaluation ("float32" | "bfloat16"; None: the
-        run's).
-      inference_weights: "dtype" | "int8": the U-Net's weights in int8 with per-output-channel
-        scales (`DiffusionConfig.inference_weights`; diffusion heads only; None: the run's), so
-        that a faster inference setting is checked by closed-loop success.
+      evaluator: an `Evaluator` of these policies' setup kept across calls (periodic evaluation
+        during training: the env and compiled rollouts built once); None: a new one.
+      request: the `EvalRequest` (None: the config's evaluation).
+      inference: `InferenceSettings` overrides for a new evaluator (None: the run's).
+      cache: a dict kept by the caller across calls instead of an evaluator (it keeps the one made
+        on the first call under "evaluator").
+      options: the request's, the inference settings' and the new evaluator's fields by name
+        (episodes=, steps=, conditions=, states=, seed=, videos=, video_every=, random_shift=;
+        sampler=, num_inference_steps=, dtype=, inference_weights=, conv1d=,
+        hoist_conditioning=; env=, worlds=, devices=, saliency=), over `request` and `inference`
+        (None values: not given).
     """
-    from rgbs_jax.policy import Policy
-    from rgbs_jax.sim import make_env
-    loadeds = list(loadeds)
-    if not loadeds:
-        raise ValueError("evaluate_policies needs at least one policy, got none")
-    _check_same_setup(loadeds)
-    if isinstance(random_shift, bool) or not isinstance(random_shift, (int, np.integer)) or random_shift < 0:
-        raise ValueError(f"random_shift must be an int >= 0 (pixels), got {random_shift!r}")
-    n_pol = len(loadeds)
-    loaded = loadeds[0]
-    if inference_weights is not None:   # refused for other heads before the env is built
-        loaded.policy_config.with_inference_weights(inference_weights)
-    cfg, ec = loaded.config, loaded.config.eval
-    conditions = tuple(conditions or ec.conditions)
-    bad = [c for c in conditions if c not in CONDITIONS]
-    if bad or not conditions:
-        raise ValueError(f"conditions must be among {CONDITIONS}, got {conditions}")
-    from envs.tasks import get_task
-    from envs.tasks.base import in_demo_range, select_eval_states, take_eval_states
-    task = get_task(cfg.task)
-    states = states or ec.states
-    if states not in EVAL_STATES:
-        raise ValueError(f"states must be one of {list(EVAL_STATES)}, got {states!r}")
-    selected = select_eval_states(task, states)
-    episodes = episodes or ec.episodes or len(selected)
-    if not 1 <= episodes <= len(selected):
-        raise ValueError(f"episodes must be in [1, {len(selected)}] (the task's {states!r} evaluation "
-                         f"states: {len(selected)} of {len(task.eval_states)}), got {episodes}")
-    state_idx = take_eval_states(selected, episodes, spread=states != "all")
-    in_demo = in_demo_range(task)
-    steps = steps or ec.steps or task.episode_steps
-    videos = ec.videos if videos is None else videos
-    video_every = video_every or ec.video_every
-    seed = ec.seed if seed is None else seed
-    jobs = [(c, int(i)) for c in conditions for i in state_idx]  # (condition, index into eval_states)
-    if env is None and cache is not None and "env" in cache:
-        env = cache["env"]
-    if env is None:
-        if devices is None:  # all local GPUs; one device otherwise (host devices can't shard rendering)
-            devices = jax.local_devices()
-            if any(d.platform != "gpu" for d in devices):
-                devices = devices[:1]
-        devices = list(devices)
-        if not devices:
-            raise ValueError("devices must name at least one device, got []")
-        unit = len(devices) * n_pol
-        worlds = worlds or min(len(jobs) * n_pol, max(256, unit))
-        if worlds < 1:
-            raise ValueError(f"worlds must be positive, got {worlds}")
-        worlds = -(-worlds // unit) * unit  # a multiple of the devices x the policies
-        env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
-                       saliency_config=saliency or cfg.saliency, devices=devices,
-                       solver_iterations=ec.solver_iterations, physics=cfg.physics)
-        if cache is not None:
-            cache["env"] = env
-    else:
-        if saliency is not None:
-            raise ValueError("saliency overrides need a new env: pass env=None")
-        if env.image_size != cfg.data.image_size:
-            raise ValueError(f"env image_size {env.image_size} != the run's data.image_size {cfg.data.image_size}")
-        if worlds is not None and worlds != env.config.num_worlds:
-            raise ValueError(f"worlds={worlds} but the given env has num_worlds={env.config.num_worlds}")
-        worlds = env.config.num_worlds
-        if env.worlds_per_shard % n_pol:
-            raise ValueError(f"{n_pol} policies need an env whose worlds per shard ({env.worlds_per_shard}) "
-                             f"divide by {n_pol}")
-    per_pol = worlds // n_pol  # episodes of each policy per rollout
-    layout = world_layout(worlds, env.worlds_per_shard, n_pol)  # (K, per_pol) world of each slot
-    pc = loaded.policy_config.with_sampler(sampler or ec.sampler, num_inference_steps or ec.num_inference_steps)
-    if dtype is not None:
-        pc = pc.with_dtype(dtype)
-    if inference_weights is not None:
-        pc = pc.with_inference_weights(inference_weights)
-    policy = Policy(pc)
-    # Record the first `videos` episodes of each condition (jobs are grouped by condition,
-    # `episodes` each) that fall in the first batch, for every policy.
-    rec_jobs = [j for j in range(len(jobs)) if j % episodes < videos and j < per_pol]
-    record = tuple(int(layout[k, j]) for k in range(n_pol) for j in rec_jobs) or (0,)
-    if cache is not None and "run" in cache:
-        run = cache["run"]
-        if getattr(run, "per_episode_shift", random_shift > 0) != (random_shift > 0):
-            raise ValueError(f"random_shift={random_shift} but the cached rollout was made "
-                             f"{'with' if run.per_episode_shift else 'without'} per-episode saliency shifts: "
-                             f"pass another cache")
-    else:
-        run = make_rollout(env, policy, cfg, loaded.normalizer, steps, record, video_every, policies=n_pol,
-                           per_episode_shift=random_shift > 0)
-        if cache is not None:
-            cache["run"] = run
-    rng = jax.random.PRNGKey(seed)
-    variables = (loaded.variables if n_pol == 1 else
-                 jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds]))
-    if getattr(pc.head_config, "inference_weights", "dtype") == "int8":
-        # the U-Net's kernels quantized once, each policy's with its own scales (a bfloat16 config
-        # computes in bfloat16 from the float32 weights: the actions of bfloat16-stored ones)
-        quantize = policy.inference_variables if n_pol == 1 else jax.vmap(policy.inference_variables)
-        variables = jax.jit(quantize)(variables)
+    env_kw, named_settings, named_request = split_options(options)
+    request, inference = _merged(request, named_request), _merged(inference, named_settings)
+    evaluator = _evaluator_for(loadeds, evaluator, cache, inference, env_kw)
+    return evaluator.run(loadeds, request, progress=progress, on_batch=on_batch)
 
-    def batch_inputs(b0):
-        batch = jobs[b0:b0 + per_pol]
-        pad = batch + [batch[-1]] * (per_pol - len(batch))
-        init = np.zeros((worlds, 2), np.float32)
-        occl = np.zeros((worlds,), np.int32)
-        shift = np.zeros((worlds, 2), np.int32)
-        no_touch = np.zeros((worlds,), bool)
-        noise_id = np.zeros((worlds,), np.int32)
-        pad_init = np.stack([task.eval_states[i] for _, i in pad])
-        pad_occl = [OCCLUSION_OF[c] for c, _ in pad]
-        pad_shift = [episode_shift(seed, i, random_shift) for _, i in pad]
-        pad_touch = [c in NO_TOUCH_CONDITIONS for c, _ in pad]
-        pad_noise = [i for _, i in pad]  # the state: its episodes share their sampling noise
-        for k in range(n_pol):  # every policy gets the same episodes
-            ws = layout[k]
-            init[ws], occl[ws], shift[ws], no_touch[ws], noise_id[ws] = (pad_init, pad_occl, pad_shift,
-                                                                         pad_touch, pad_noise)
-        return batch, (variables, init, occl, rng, shift, no_touch, noise_id)
 
-    compile_s = 0.0
-    if cache is not None and "compiled" in cache:
-        compiled = cache["compiled"]
-    else:  # compiled once, ahead of time, so that every batch's run below is timed alone
-        t0 = time.perf_counter()
-        compiled = run.compile(*batch_inputs(0)[1])
-        compile_s = time.perf_counter() - t0
-        if cache is not None:
-            cache["compiled"] = compiled
-        if progress:
-            what = f"{n_pol} policies x {per_pol}" if n_pol > 1 else f"{worlds}"
-            print(f"  compiled the rollout ({what} worlds x {steps} steps) in {compile_s:.1f} s")
-    results = [[] for _ in range(n_pol)]
-    frames = [{} for _ in range(n_pol)]
-    frame_success = [{} for _ in range(n_pol)]
-    first_obs = [None] * n_pol
-    run_s = 0.0
-    for b0 in range(0, len(jobs), per_pol):
-        batch, args = batch_inputs(b0)
-        init, occl = args[1], args[2]
-        t0 = time.perf_counter()
-        out = jax.device_get(compiled(*args))
-        dt = time.perf_counter() - t0
-        run_s += dt
-        if progress:
-            who = f" x {n_pol} policies" if n_pol > 1 else ""
-            print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)}{who} in {dt:.1f} s", flush=True)
-        for k in range(n_pol):
-            ws = layout[k]
-            if b0 == 0:
-                first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occlusion": occl[ws],
-                                "occluded": occl[ws] == OCCLUDE_FROM_START, "no_touch": args[5][ws]}
-                for j in rec_jobs:
-                    c = jobs[j][0]
-                    r = record.index(int(ws[j]))
-                    rgb_f, sal_f = frames[k].get(c, ([], []))
-                    frames[k][c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
-                    frame_success[k][c] = frame_success[k].get(c, []) + [out["frame_success"][:, r]]
-            for slot, (c, i) in enumerate(batch):
-                w = int(ws[slot])
-                err = int(out["error"][w])
-                results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                                   "in_demo_range": bool(in_demo[i]),
-                                   "success": bool(out["success"][w]) and not err,  # errors are failures
-                                   "error": err, "solver_limited": bool(out["solver_limited"][w]),
-                                   "shift": [int(x) for x in args[4][w]], "no_touch": bool(args[5][w])})
-        if on_batch is not None:
-            on_batch([[dict(r) for r in res] for res in results])
-    n_batches = -(-len(jobs) // per_pol)
-    out_results = []
-    for k, lp in enumerate(loadeds):
-        res = results[k]
-        who = f" ({lp.path})" if n_pol > 1 else ""
-        errs = [r for r in res if r["error"]]
-        if errs:
-            print(f"warning: {len(errs)} episode(s){who} raised simulator errors (counted as failures): "
-                  f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
-        limited = [r for r in res if r["solver_limited"]]
-        if limited and progress:
-            print(f"note: {len(limited)} episode(s){who} had physics steps that stopped at MuJoCo's solver "
-                  f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
-                  f"{[(r['condition'], r['index']) for r in limited[:8]]}")
-        success = {c: _rate([r for r in res if r["condition"] == c]) for c in conditions}
-        by_region = {c: {reg: _rate([r for r in res if r["condition"] == c
-                                     and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
-                     for c in conditions}
-        fr = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames[k].items()}
-        fs = {c: np.stack(v).astype(bool) for c, v in frame_success[k].items()}
-        out_results.append(EvalResult(success=success, episodes=res, frames=fr, frame_success=fs,
-                                      video_every=max(1, int(video_every)),
-                                      first_obs=first_obs[k],
-                                      env_steps_per_s=n_batches * worlds * steps / run_s, num_steps=steps,
-                                      success_by_region=by_region, compile_s=compile_s, run_s=run_s,
-                                      states=states))
-    return out_results
+def _evaluator_for(loadeds, evaluator: Evaluator | None, cache: dict | None, inference, env_kw: dict) -> Evaluator:
+    """The evaluator given (or kept in `cache["evaluator"]`), checked to have been made with the
+    options given again, else a new one for `loadeds` (kept in `cache`)."""
+    if evaluator is None and cache is not None:
+        evaluator = cache.get("evaluator")
+    if evaluator is not None:
+        evaluator.check_options(inference, **env_kw)
+        return evaluator
+    evaluator = Evaluator.for_policies(loadeds, inference=inference, **env_kw)
+    if cache is not None:
+        cache["evaluator"] = evaluator
+    return evaluator
+
+
+def _merged(base, named):
+    """`named` (a dataclass whose fields other than their defaults were given by name) over
+    `base`; None where neither says anything (base None and nothing named)."""
+    if base is None:
+        return None if named == type(named)() else named
+    given = {f.name: getattr(named, f.name) for f in dataclasses.fields(named)
+             if getattr(named, f.name) != f.default}
+    return dataclasses.replace(base, **given)
 
 
 def _rate(episodes: list) -> float | None:
@@ -865,13 +1111,13 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
 
 
 def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest", out_dir: str | None = None,
-                 saliency_mode: str | None = None, shift: Sequence[int] | None = None, env=None, **kw) -> dict:
+                 saliency_mode: str | None = None, shift: Sequence[int] | None = None, **kw) -> dict:
     """Loads a run's checkpoint, evaluates it and writes the outputs; returns the summary
     (with "table_md"): `evaluate_runs([run_dir], ...)[0]`."""
     on_batch = kw.pop("on_batch", None)
     per_run = None if on_batch is None else (lambda lists: on_batch(lists[0]))
     return evaluate_runs([run_dir], step=step, which=which, out_dirs=None if out_dir is None else [out_dir],
-                         saliency_mode=saliency_mode, shift=shift, env=env, on_batch=per_run, **kw)[0]
+                         saliency_mode=saliency_mode, shift=shift, on_batch=per_run, **kw)[0]
 
 
 def _run_dir_of(loaded: ckpt.LoadedPolicy) -> str:
@@ -879,59 +1125,73 @@ def _run_dir_of(loaded: ckpt.LoadedPolicy) -> str:
     return loaded.path.split(os.sep + ckpt.CHECKPOINT_DIR + os.sep)[0]
 
 
-def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: str = "latest",
-                  out_dirs: Sequence[str] | None = None, saliency_mode: str | None = None,
-                  shift: Sequence[int] | None = None, env=None, **kw) -> list[dict]:
-    """Loads each run's checkpoint, evaluates them together (`evaluate_policies`: one rollout
-    for all, so the runs must be seeds of one config) and writes each run's outputs to its
-    `eval/` directory (or `out_dirs`); returns the summaries (with "table_md"). `kw` go to
-    `evaluate_policies`. After every batch the episodes finished so far are written
-    (atomically) to `<out_dir>/results.partial.json`, removed once results.json is written."""
-    run_dirs = list(run_dirs)
-    if out_dirs is not None and len(out_dirs) != len(run_dirs):
-        raise ValueError(f"out_dirs must name one directory per run ({len(run_dirs)}), got {len(out_dirs)}")
-    loadeds = [ckpt.load_policy(r, step=step, which=which) for r in run_dirs]
-    sal = None
-    if saliency_mode is not None or shift is not None:
-        sal = dataclasses.replace(loadeds[0].config.saliency,
-                                  **({"mode": saliency_mode} if saliency_mode else {}),
-                                  **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
-    conds = kw.get("conditions")
+def _out_dirs(loadeds, out_dirs, saliency, request: EvalRequest, inference: InferenceSettings) -> list[str]:
+    """Each run's output directory (made): `out_dirs`, else `<run>/<eval_dir_name>` (conditions
+    named only where they are not the run's own)."""
+    conds = request.conditions
     if conds is not None and tuple(conds) == tuple(loadeds[0].config.eval.conditions):
         conds = None  # the run's own conditions: its eval/ directory
     outs = []
     for k, loaded in enumerate(loadeds):
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
-            out_dir = os.path.join(_run_dir_of(loaded),
-                                   eval_dir_name(sal, kw.get("random_shift") or 0, conds,
-                                                 kw.get("dtype"), kw.get("inference_weights")))
+            out_dir = os.path.join(_run_dir_of(loaded), eval_dir_name(saliency, request.random_shift, conds,
+                                                                      inference.dtype, inference.inference_weights))
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
-    partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
-    user_on_batch = kw.pop("on_batch", None)
+    return outs
 
-    def on_batch(lists):
+
+def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: str = "latest",
+                  out_dirs: Sequence[str] | None = None, saliency_mode: str | None = None,
+                  shift: Sequence[int] | None = None, request: EvalRequest | None = None,
+                  inference: InferenceSettings | None = None, evaluator: Evaluator | None = None,
+                  progress: bool = True, on_batch=None, cache: dict | None = None, **options) -> list[dict]:
+    """Loads each run's checkpoint, evaluates them together (`Evaluator.run`: one rollout for
+    all, so the runs must be seeds of one config) and writes each run's outputs to its `eval/`
+    directory (or `out_dirs`); returns the summaries (with "table_md"). `request`, `inference`,
+    `evaluator`, `cache` and `options` as `evaluate_policies`'s; `saliency_mode` / `shift`
+    re-render the env's saliency (a new evaluator's). After every batch the episodes finished so
+    far are written (atomically) to `<out_dir>/results.partial.json`, removed once results.json is
+    written."""
+    run_dirs = list(run_dirs)
+    if out_dirs is not None and len(out_dirs) != len(run_dirs):
+        raise ValueError(f"out_dirs must name one directory per run ({len(run_dirs)}), got {len(out_dirs)}")
+    env_kw, named_settings, named_request = split_options(options)
+    request = _merged(request, named_request) or EvalRequest()
+    inference = _merged(inference, named_settings)
+    loadeds = [ckpt.load_policy(r, step=step, which=which) for r in run_dirs]
+    sal = None
+    if saliency_mode is not None or shift is not None:
+        if "saliency" in env_kw:
+            raise ValueError("pass saliency_mode / shift or saliency, not both")
+        sal = dataclasses.replace(loadeds[0].config.saliency,
+                                  **({"mode": saliency_mode} if saliency_mode else {}),
+                                  **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
+        env_kw["saliency"] = sal
+    evaluator = _evaluator_for(loadeds, evaluator, cache, inference, env_kw)
+    sal = evaluator.saliency
+    outs = _out_dirs(loadeds, out_dirs, sal, request, evaluator.inference)
+    partials = [os.path.join(d, PARTIAL_NAME) for d in outs]
+
+    def write_partials(lists):
         for loaded, partial, episodes in zip(loadeds, partials, lists):
             ckpt.write_json_atomic(partial, {
                 "partial": True, "run": loaded.config.name, "task": loaded.config.task,
                 "checkpoint": loaded.path, "step": loaded.step,
-                "states": kw.get("states") or loaded.config.eval.states,
+                "states": request.states or loaded.config.eval.states,
                 "episodes_done": len(episodes), "episodes": episodes})
-        if user_on_batch is not None:
-            user_on_batch(lists)
+        if on_batch is not None:
+            on_batch(lists)
 
     for loaded in loadeds:
         print(f"evaluating {loaded.path} (step {loaded.step})")
     job = provenance.job_entry()  # this evaluation's command, commit, device and start time
-    results = evaluate_policies(loadeds, env=env, saliency=sal, on_batch=on_batch, **kw)
+    results = evaluator.run(loadeds, request, progress=progress, on_batch=write_partials)
     summaries = []
     for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
         extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
-                 "random_shift": int(kw.get("random_shift") or 0),
-                 "inference": {"dtype": kw.get("dtype") or loaded.policy_config.dtype,
-                               "weights": kw.get("inference_weights")
-                               or getattr(loaded.policy_config.head_config, "inference_weights", "dtype")}}
+                 "random_shift": int(request.random_shift), "inference": evaluator.inference_record}
         if len(loadeds) > 1:
             extra["evaluated_with"] = [lp.path for lp in loadeds]
         extra["provenance"] = job
@@ -1002,12 +1262,13 @@ def main(argv=None) -> int:
                   f"{a.run}", file=sys.stderr)
             return 2
     try:
+        request = EvalRequest(conditions=a.conditions, states=a.states, episodes=a.episodes, steps=a.steps,
+                              seed=a.seed, videos=a.videos, random_shift=a.random_shift)
+        inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.inference_steps, dtype=a.dtype,
+                                      inference_weights=a.inference_weights)
         with provenance.cli_command("rgbs_jax.evaluate", argv):  # recorded with the results
             evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
-                          shift=a.shift, episodes=a.episodes, worlds=a.worlds, steps=a.steps,
-                          conditions=a.conditions, sampler=a.sampler, num_inference_steps=a.inference_steps,
-                          videos=a.videos, seed=a.seed, devices=devices, states=a.states,
-                          random_shift=a.random_shift, dtype=a.dtype, inference_weights=a.inference_weights)
+                          shift=a.shift, request=request, inference=inference, worlds=a.worlds, devices=devices)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

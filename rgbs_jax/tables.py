@@ -259,13 +259,13 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
     if ev != "eval" and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} with {px} px random saliency shifts", flush=True)
-        E.evaluate_runs(dirs, random_shift=px, progress=progress)
+        E.evaluate_runs(dirs, request=E.EvalRequest(random_shift=px), progress=progress)
     extra = extra_conditions(cfg, conditions)
     ev = cell.eval_dir(cfg.data.image_size, extra)
     if extra and not all(_final_results(d, ev, steps) for d in dirs):
         px = cell.shift_px(cfg.data.image_size)
         print(f"[{cell.table}] {cell.label}: evaluating {cfg.name} under {', '.join(extra)}", flush=True)
-        E.evaluate_runs(dirs, random_shift=px, conditions=extra, progress=progress)
+        E.evaluate_runs(dirs, request=E.EvalRequest(random_shift=px, conditions=extra), progress=progress)
     return [c.run_dir for c in cfgs]
 
 

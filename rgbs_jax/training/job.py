@@ -36,7 +36,8 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
       stop_after: stop after this many total steps (tests; the schedule still spans train.steps).
       run_eval: evaluate normal / occluded after training (`rgbs_jax.evaluate`).
       export: write `<run>/policy.rgbs` through `rgbs_jax.export` when that module exists.
-      eval_overrides: EvalConfig field overrides for the final evaluation.
+      eval_overrides: the periodic and final evaluations' options by name (`evaluate.split_options`:
+        the EvalRequest's and InferenceSettings' fields, env, worlds, devices, saliency).
       devices: devices of the mesh (default: all).
 
     Returns:
@@ -57,7 +58,7 @@ def train_seeds(cfg: TrainConfig, seeds, *, resume: bool = True, fresh: bool = F
     evaluation and policy.rgbs), loadable, evaluable and exportable on its own; seed s starts from
     exactly the state of `train` with train.seed = s. The open-loop error uses the first seed's
     windows for all. Periodic and final evaluations evaluate the K policies in one batched
-    rollout (`evaluate.evaluate_policies`).
+    rollout (`evaluate.Evaluator`).
 
     Resume: the seeds restart together from the last step that all of them have committed (a
     kill between the K checkpoint writes leaves some seeds one save ahead; their existing
@@ -123,8 +124,8 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
         return outs
     if run_eval:
         from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
-        # the periodic evaluations' env and compiled rollout serve the final one (same settings)
-        evals = evaluate_lib.evaluate_runs(runs.run_dirs, cache=evaluation.cache or None, **(eval_overrides or {}))
+        # the periodic evaluations' evaluator (env and compiled rollout) serves the final one (same settings)
+        evals = evaluate_lib.evaluate_runs(runs.run_dirs, evaluator=evaluation.evaluator, **(eval_overrides or {}))
         for out, ev in zip(outs, evals):
             out["eval"] = ev
             if jax.process_index() == 0 and ev.get("step") == step != evaluation.logged_at:

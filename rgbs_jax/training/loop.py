@@ -168,16 +168,15 @@ class MetricsHook:
         self.progress.show(**fields, loss="/".join(f"{x:.4f}" for x in last_loss))
 
 
-def periodic_eval(cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int, eval_overrides, loggers,
-                  cache) -> list[float]:
+def periodic_eval(evaluator, request, cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int,
+                  loggers) -> list[float]:
     """Closed-loop success (mean over conditions) of each run's EMA weights during training, all
-    runs in one rollout (`evaluate_policies`); the env and its compiled rollout are built once
-    per job (`cache`). Logged as eval/success_<condition>."""
-    from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
-    kw = {**(eval_overrides or {}), "progress": False}  # the final evaluation's settings: it reuses `cache`
+    runs in one rollout (`evaluate.Evaluator.run` of `request`, an `EvalRequest`): the evaluator
+    keeps the env and its compiled rollout from one call to the next. Logged as
+    eval/success_<condition>."""
     loadeds = [ckpt.LoadedPolicy(config=c, policy_config=c.policy_config, variables=v, normalizer=normalizer,
                                  step=step, path=c.run_dir) for c, v in zip(cfgs, ema_vars)]
-    results = evaluate_lib.evaluate_policies(loadeds, cache=cache, **kw)
+    results = evaluator.run(loadeds, request, progress=False)
     for res, logger in zip(results, loggers):
         if logger is not None:
             logger.log(step, {f"eval/success_{c}": v for c, v in res.success.items()})
@@ -188,14 +187,16 @@ class EvalHook:
     """Every train.eval_every steps: `periodic_eval` of every run (not counted as training time);
     its success goes into that step's checkpoints (`StepContext.success`). The last step is left to
     the final evaluation when there is one, unless train.best_by is "success" (its checkpoint
-    needs the number). `cache` (the env and compiled rollout) and `logged_at` (the last step whose
-    success is in metrics.csv) serve the final evaluation."""
+    needs the number). `evaluator` (the env and compiled rollout, made at the first periodic
+    evaluation from `eval_overrides`, `evaluate.split_options`) and `logged_at` (the last step
+    whose success is in metrics.csv) serve the final evaluation."""
 
     def __init__(self, cfg: TrainConfig, runs: RunSet, normalizer, loggers: list, eval_overrides,
                  clock: Clock, progress: Progress, run_eval: bool):
         self.cfg, self.runs, self.normalizer, self.loggers = cfg, runs, normalizer, loggers
         self.eval_overrides, self.clock, self.progress, self.run_eval = eval_overrides, clock, progress, run_eval
-        self.cache: dict = {}
+        self.evaluator = None  # an `evaluate.Evaluator`, made at the first periodic evaluation
+        self.request = None
         self.logged_at: int | None = None
 
     def due(self, ctx: StepContext) -> bool:
@@ -205,10 +206,19 @@ class EvalHook:
         # at the last step the final evaluation below measures this step (and logs it)
         return not (ctx.k == t.steps and self.run_eval and t.best_by != "success")
 
+    def make_evaluator(self):
+        """The runs' evaluator with the final evaluation's settings (`eval_overrides`), once."""
+        if self.evaluator is None:
+            from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
+            env_kw, inference, self.request = evaluate_lib.split_options(self.eval_overrides or {})
+            self.evaluator = evaluate_lib.Evaluator(self.runs.cfgs[0], self.normalizer, policies=self.runs.size,
+                                                    inference=inference, **env_kw)
+        return self.evaluator
+
     def __call__(self, ctx: StepContext) -> None:
         with self.clock.paused():
-            ctx.success = periodic_eval(self.runs.cfgs, self.runs.ema_variables(ctx.state), self.normalizer,
-                                        ctx.k, self.eval_overrides, self.loggers, self.cache)
+            ctx.success = periodic_eval(self.make_evaluator(), self.request, self.runs.cfgs,
+                                        self.runs.ema_variables(ctx.state), self.normalizer, ctx.k, self.loggers)
         self.logged_at = ctx.k
         self.progress.show(success="/".join(f"{x:.2f}" for x in ctx.success))
 

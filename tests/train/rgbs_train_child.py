@@ -59,13 +59,15 @@ def main():
         for n in (1, 4):
             env = make_env("pick_place", num_worlds=4, image_size=cfg.data.image_size, render=False,
                            devices=devs[:n])
-            # worlds 0 and 2 are what evaluate_policy records below (the first episode of each
-            # condition), so it reuses this compiled rollout through its cache
+            # worlds 0 and 2 are what the evaluator records below (the first episode of each
+            # condition), so it reuses this rollout (`Evaluator.add_rollout`)
             run = E.make_rollout(env, Policy(lp.policy_config), cfg, lp.normalizer, 6, record_worlds=(0, 2),
                                  video_every=2)
             outs[n] = jax.device_get(run(lp.variables, init, occl, jax.random.PRNGKey(0)))
-            res = E.evaluate_policy(lp, env=env, episodes=2, steps=6, videos=1, video_every=2, progress=False,
-                                    cache={"run": run})
+            evaluator = E.Evaluator.for_policies([lp], env=env)
+            evaluator.add_rollout(run)
+            (res,) = evaluator.run([lp], E.EvalRequest(episodes=2, steps=6, videos=1, video_every=2), progress=False)
+            assert [cr.rollout for cr in evaluator.rollouts] == [run]
             outs[f"success{n}"] = [e["success"] for e in res.episodes]
             # the env's own batched helpers and `rollout` (records time-major) on the same env
             pol = lambda st, t: jnp.broadcast_to(env.qpos_home[:22].at[0].add(0.1 * t), (st.step.shape[0], 22))

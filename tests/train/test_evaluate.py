@@ -1,6 +1,6 @@
 """Batched jitted evaluation: 2 worlds (one normal, one occluded) of the shared 48 px env for a few
 steps, observations, outputs, evaluation-state sets (all / demo range / outer ring), the compiled
-rollout reused through the cache, the partial results file, bad input."""
+rollout reused through the Evaluator, the partial results file, bad input."""
 
 import json
 import os
@@ -31,17 +31,18 @@ def run(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cache():
-    """The compiled rollout of `result`, reused by the evaluate_run test (same settings)."""
-    return {}
+def evaluator(run, env_factory):
+    """The env and compiled rollout of `result`, reused by the later tests (same steps)."""
+    return E.Evaluator.for_policies([ckpt.load_policy(run)], env=env_factory("pick_place"))
 
 
 @pytest.fixture(scope="module")
-def result(run, env_factory, cache):
+def result(run, evaluator):
     lp = ckpt.load_policy(run)
     # states="all" explicitly: the preset's eval.states may differ
-    return lp, E.evaluate_policy(lp, env=env_factory("pick_place"), episodes=1, steps=5, videos=1,
-                                 video_every=2, progress=False, cache=cache, states="all")
+    (res,) = evaluator.run([lp], E.EvalRequest(episodes=1, steps=5, videos=1, video_every=2, states="all"),
+                           progress=False)
+    return lp, res
 
 
 def test_eval_state_regions():
@@ -137,17 +138,17 @@ def test_video_frames_and_outputs(result, tmp_path):
             assert V.psnr(got[band:], ref[band:]) > 28.0
 
 
-def test_evaluate_run_demo_range(run, result, cache, env_factory, tmp_path):
-    """Demo-range states, through evaluate_run: the cached compiled rollout is reused (no second
-    compilation), the partial file exists after every batch and is gone once results.json is."""
+def test_evaluate_run_demo_range(run, result, evaluator, tmp_path):
+    """Demo-range states, through evaluate_run: the evaluator's compiled rollout is reused (no
+    second compilation), the partial file exists after every batch and is gone once results.json is."""
     lp, _ = result
     out, seen = tmp_path / "ev", []
 
     def on_batch(episodes):
         seen.append((len(episodes), (out / E.PARTIAL_NAME).exists()))
 
-    summary = E.evaluate_run(run, env=env_factory("pick_place"), out_dir=str(out), episodes=1, steps=5, videos=1,
-                             video_every=2, progress=False, cache=cache, states="demo_range", on_batch=on_batch)
+    summary = E.evaluate_run(run, evaluator=evaluator, out_dir=str(out), episodes=1, steps=5, videos=1,
+                             video_every=2, progress=False, states="demo_range", on_batch=on_batch)
     assert seen == [(2, True)] and not (out / E.PARTIAL_NAME).exists()
     data = json.loads((out / "results.json").read_text())
     assert data["compile_s"] == 0.0 and data["run_s"] > 0 and data["states"] == "demo_range"
@@ -160,15 +161,16 @@ def test_evaluate_run_demo_range(run, result, cache, env_factory, tmp_path):
     assert summary["success"] == {e["condition"]: float(e["success"]) for e in eps}
 
 
-def test_occluded_after_touch_condition(run, result, cache, env_factory):
+def test_occluded_after_touch_condition(run, result, evaluator, env_factory):
     """The third condition runs in the same compiled rollout (codes, not bools): not blacked out
     before a touch (none in 5 steps from a corner state), and evaluated through evaluate_run it
     goes to eval_<conditions>/, never replacing the run's own eval/."""
     from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_NEVER
     lp, _ = result
     env = env_factory("pick_place")
-    res = E.evaluate_policy(lp, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
+    res = E.evaluate_policy(lp, evaluator=evaluator, env=env, episodes=1, steps=5, videos=0, progress=False,
                             states="all", conditions=("normal", "occluded_after_touch"))
+    assert res.compile_s == 0.0 and len(evaluator.rollouts) == 1  # nothing recorded: the first rollout serves
     assert [(e["condition"], e["index"]) for e in res.episodes] == [("normal", 0), ("occluded_after_touch", 0)]
     fo = res.first_obs
     assert fo["occlusion"].tolist() == [OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH] and fo["occluded"].tolist() == [False, False]
@@ -177,6 +179,7 @@ def test_occluded_after_touch_condition(run, result, cache, env_factory):
     assert E.eval_dir_name(random_shift=11, conditions=("occluded_after_touch",)) == \
         "eval_random_shift11px_occluded_after_touch"
     before = sorted(os.listdir(run))
+    cache = {"evaluator": evaluator}  # the dict callers kept before the Evaluator: still served
     summary = E.evaluate_run(run, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
                              states="all", conditions=("normal", "occluded_after_touch"))
     assert set(summary["success"]) == {"normal", "occluded_after_touch"}
@@ -185,6 +188,26 @@ def test_occluded_after_touch_condition(run, result, cache, env_factory):
     assert json.loads(open(os.path.join(run, "eval_normal_occluded_after_touch", "results.json")).read())["episodes"]
     with pytest.raises(ValueError, match="eval.conditions"):
         C.EvalConfig(conditions=("normal", "occluded_late"))
+
+
+def test_eval_request_fields_are_checked_and_resolved_from_the_config():
+    """An EvalRequest refuses bad fields naming field and value, and takes what it leaves None from
+    the run's EvalConfig (episodes and steps stay None where the config has none)."""
+    for kw, match in ((dict(conditions=("normal", "normal")), r"EvalRequest\.conditions.*'normal', 'normal'"),
+                      (dict(conditions=()), "conditions=()"), (dict(states="middle"), "states='middle'"),
+                      (dict(episodes=0), "episodes=0"), (dict(steps=2.5), "steps=2.5"),
+                      (dict(seed=-1), "seed=-1"), (dict(videos=True), "videos=True"),
+                      (dict(video_every=0), "video_every=0"), (dict(random_shift=-3), "random_shift=-3")):
+        with pytest.raises(ValueError, match=match):
+            E.EvalRequest(**kw)
+    ec = C.EvalConfig(episodes=5, conditions=("normal", "occluded_no_touch"), seed=4, videos=0)
+    assert E.EvalRequest(steps=7, conditions=["occluded"]).resolved(ec) == E.EvalRequest(
+        conditions=("occluded",), states="all", episodes=5, steps=7, seed=4, videos=0, video_every=2)
+    assert E.EvalRequest().resolved(C.EvalConfig()).episodes is None
+    env_kw, settings, request = E.split_options({"episodes": 3, "dtype": "bfloat16", "worlds": 4, "seed": None})
+    assert env_kw == {"worlds": 4} and settings.dtype == "bfloat16" and request == E.EvalRequest(episodes=3)
+    with pytest.raises(TypeError, match="unknown evaluation option 'episode'"):
+        E.split_options({"episode": 3})
 
 
 def test_table_markdown_rates():
@@ -234,7 +257,7 @@ def test_int8_weights_evaluation_writes_its_own_directory(result, run, env_facto
     assert set(summary["success"]) == set(res.success)
 
 
-def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, cache, env_factory):
+def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, evaluator):
     """"occluded_no_touch" runs in the same compiled rollout: occluded from the first frame, the env
     (and so first_obs, the recorded contacts) as under "occluded", only the policy's input flagged;
     and the two episodes of a state share their sampling noise: with no contact (zero touch either
@@ -243,9 +266,8 @@ def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, cache,
     step with the same actions need not round alike.)"""
     from rgbs_jax.sim.env import OCCLUDE_FROM_START
     lp, _ = result
-    env = env_factory("pick_place")
-    res = E.evaluate_policy(lp, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
-                            states="all", conditions=("occluded", "occluded_no_touch"))
+    (res,) = evaluator.run([lp], E.EvalRequest(episodes=1, steps=5, videos=0, states="all",
+                                               conditions=("occluded", "occluded_no_touch")), progress=False)
     assert [(e["condition"], e["index"], e["no_touch"]) for e in res.episodes] == [
         ("occluded", 0, False), ("occluded_no_touch", 0, True)]
     assert res.episodes[0]["success"] == res.episodes[1]["success"]
@@ -259,8 +281,9 @@ def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, cache,
         "occluded", "occluded_no_touch", 1, 0, 0)
     init = np.stack([get_task("pick_place").eval_states[0]] * 2).astype(np.float32)
     key = jax.random.PRNGKey(0)
-    same = np.asarray(cache["compiled"](lp.variables, init, [1, 1], key, None, [False, True], [4, 4])["first_chunk"])
-    other = np.asarray(cache["compiled"](lp.variables, init, [1, 1], key, None, [False, False], [4, 5])["first_chunk"])
+    compiled = evaluator.rollout_for(5, (), 2, False, make=False).compiled
+    same = np.asarray(compiled(lp.variables, init, [1, 1], key, None, [False, True], [4, 4])["first_chunk"])
+    other = np.asarray(compiled(lp.variables, init, [1, 1], key, None, [False, False], [4, 5])["first_chunk"])
     noise_gap = np.abs(other[0] - other[1]).max()
     print(f"first chunk: same noise {np.abs(same[0] - same[1]).max():.3g}, other noise {noise_gap:.3g}")
     assert noise_gap > 1e-2, "the DP policy's actions must depend on its noise"
@@ -308,7 +331,7 @@ def _with_saliency_weights(variables, seed=1):
 
 
 @pytest.mark.slow
-def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result, cache, env_factory, tmp_path):
+def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result, evaluator, env_factory, tmp_path):
     """With touch in every observation and an RGB-S policy that reads its saliency channel: the
     "occluded_no_touch" world acts otherwise than the "occluded" one of the same state and noise,
     and exactly as the policy on the real env (zero touch), while its env state still holds the
@@ -332,7 +355,8 @@ def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result
 
     paired, first = first_chunk(no_touch=[False, True], noise_id=[0, 0])
     touch_gap = np.abs(paired[0] - paired[1]).max()
-    plain = np.asarray(cache["compiled"](v, init, [1, 1], key, None, [False, False], [0, 0])["first_chunk"])
+    plain_compiled = evaluator.rollout_for(5, (), 2, False, make=False).compiled
+    plain = np.asarray(plain_compiled(v, init, [1, 1], key, None, [False, False], [0, 0])["first_chunk"])
     err = np.abs(paired[1] - plain[0]).max()
     print(f"occluded vs occluded_no_touch {touch_gap:.3g}; no_touch vs zero touch {err:.3g}")
     assert touch_gap > 1e-3, "the policy must act on touch for this test to mean anything"
@@ -344,9 +368,12 @@ def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result
     np.testing.assert_allclose(shifted[0], paired[0], rtol=0, atol=1e-4 * touch_gap)
     assert np.abs(shifted[1] - shifted[0]).max() > 1e-3, "the shifted maps must reach the occluded policy"
 
-    summary = E.evaluate_run(run, env=touched, out_dir=str(tmp_path / "ev"), episodes=1, steps=5, videos=0,
-                             progress=False, cache={"run": roll, "compiled": compiled}, states="all",
-                             conditions=("occluded", "occluded_no_touch"), random_shift=7)
+    on_touched = E.Evaluator.for_policies([lp], env=touched)
+    on_touched.add_rollout(roll, compiled)
+    summary = E.evaluate_run(run, evaluator=on_touched, out_dir=str(tmp_path / "ev"), episodes=1, steps=5,
+                             videos=0, progress=False, states="all", conditions=("occluded", "occluded_no_touch"),
+                             random_shift=7)
+    assert summary["compile_s"] == 0.0 and len(on_touched.rollouts) == 1
     saved = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert saved["random_shift"] == 7 and set(saved["success"]) == {"occluded", "occluded_no_touch"}
     d = list(E.episode_shift(lp.config.eval.seed, 0, 7))
@@ -355,8 +382,9 @@ def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result
     assert [(t["a"], t["b"]) for t in saved["paired_tests"]] == [("occluded", "occluded_no_touch")]
     assert summary["paired_md"]
     assert E.eval_dir_name(random_shift=7, conditions=("occluded",)) == "eval_random_shift7px_occluded"
-    with pytest.raises(ValueError, match="random_shift=0 but the cached rollout was made with per-episode"):
-        E.evaluate_policy(lp, env=touched, episodes=1, steps=5, videos=0, progress=False, cache={"run": roll})
+    # a rollout that shifts the maps never serves an evaluation without shifts (nor the converse)
+    assert roll.serves(5, (), 2, True, 1) and not roll.serves(5, (), 2, False, 1)
+    assert on_touched.rollout_for(5, (), 2, False, make=False) is None
 
 
 def test_node_saliency_maps_are_what_a_nodes_run_trained_on(env_factory):

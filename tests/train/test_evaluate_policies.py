@@ -1,4 +1,4 @@
-"""K policies in one rollout (`evaluate_policies`, `make_rollout(policies=K)`): each policy's worlds
+"""K policies in one rollout (`Evaluator`, `make_rollout(policies=K)`): each policy's worlds
 move exactly as in a rollout of that policy alone, every policy gets its own results, and policies
 that are not seeds of one config are refused."""
 
@@ -47,9 +47,10 @@ def test_two_policies_in_one_rollout_match_each_alone(runs, env_factory):
     _, _, (run0, run1) = runs
     lp0, lp1 = ckpt.load_policy(run0), ckpt.load_policy(run1)
     env = env_factory("pick_place")  # 2 worlds: one per policy
-    cache = {}
-    res = E.evaluate_policies([lp0, lp1], env=env, episodes=2, steps=STEPS, conditions=("normal", "occluded"),
-                              videos=1, video_every=2, progress=False, cache=cache, states="all", random_shift=3)
+    evaluator = E.Evaluator.for_policies([lp0, lp1], env=env)
+    request = E.EvalRequest(episodes=2, steps=STEPS, conditions=("normal", "occluded"), videos=1, video_every=2,
+                            states="all", random_shift=3)
+    res = evaluator.run([lp0, lp1], request, progress=False)
     assert len(res) == 2
     for r in res:  # 2 states x 2 conditions, one slot per policy: 4 batches
         assert [(e["condition"], e["index"]) for e in r.episodes] == [
@@ -67,7 +68,8 @@ def test_two_policies_in_one_rollout_match_each_alone(runs, env_factory):
     occl = np.array([False, True])
     key = np.asarray([0, 7], np.uint32)
     stacked = E.jax.tree_util.tree_map(lambda a, b: np.stack([a, b]), lp0.variables, lp1.variables)
-    both = cache["compiled"](stacked, init, occl, key)
+    (compiled,) = [cr.compiled for cr in evaluator.rollouts]
+    both = compiled(stacked, init, occl, key)
     alone = E.make_rollout(env, Policy(lp0.policy_config), lp0.config, lp0.normalizer, STEPS, (0,), STEPS)
     q0 = np.asarray(alone(lp0.variables, init, occl, key)["final_qpos"])
     q1 = np.asarray(alone(lp1.variables, init, occl, key)["final_qpos"])
@@ -91,3 +93,7 @@ def test_policies_of_different_configs_are_refused(runs, env_factory):
     lp0 = ckpt.load_policy(run0)
     with pytest.raises(ValueError, match="3 policies need an env"):
         E.evaluate_policies([lp0, lp0, lp0], env=env_factory("pick_place"))
+    with pytest.raises(ValueError, match="runs 2 policies at once, got 1"):
+        E.Evaluator.for_policies([lp0, lp0], env=env_factory("pick_place")).run([lp0])
+    with pytest.raises(ValueError, match="must share config field 'policy': the evaluator"):
+        E.Evaluator.for_policies([lp0], env=env_factory("pick_place")).run([ckpt.load_policy(other)])
