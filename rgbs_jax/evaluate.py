@@ -785,59 +785,84 @@ class Evaluator:
         rec_jobs = [j for j in range(len(plan.jobs)) if j % plan.episodes < req.videos and j < per_pol]
         needed = tuple(int(layout[k, j]) for k in range(n_pol) for j in rec_jobs)
         cr = self.rollout_for(plan.steps, needed, req.video_every, req.random_shift > 0)
-        record = cr.rollout.record_worlds
         variables, rng = self._variables(loadeds), jax.random.PRNGKey(req.seed)
         batches = _Batches(plan, req, layout, worlds, per_pol, variables, rng)
-        compile_s = 0.0
-        if cr.compiled is None:  # compiled once, ahead of time, so that every batch's run below is timed alone
-            t0 = time.perf_counter()
-            cr.compiled = cr.rollout.compile(*batches.inputs(0)[1])
-            compile_s = time.perf_counter() - t0
-            if progress:
-                what = f"{n_pol} policies x {per_pol}" if n_pol > 1 else f"{worlds}"
-                print(f"  compiled the rollout ({what} worlds x {plan.steps} steps) in {compile_s:.1f} s")
-        results = [[] for _ in range(n_pol)]
-        frames = [{} for _ in range(n_pol)]
-        frame_success = [{} for _ in range(n_pol)]
-        first_obs = [None] * n_pol
+        what = f"{n_pol} policies x {per_pol}" if n_pol > 1 else f"{worlds}"
+        compile_s = _compile(cr, batches.inputs(0)[1], f"{what} worlds x {plan.steps} steps", progress)
+        got = _Collected(plan, layout, rec_jobs, cr.rollout.record_worlds)
         run_s = 0.0
-        jobs = plan.jobs
-        for b0 in range(0, len(jobs), per_pol):
+        for b0 in range(0, len(plan.jobs), per_pol):
             batch, args = batches.inputs(b0)
-            init, occl = args[1], args[2]
             t0 = time.perf_counter()
             out = jax.device_get(cr.compiled(*args))
             dt = time.perf_counter() - t0
             run_s += dt
             if progress:
                 who = f" x {n_pol} policies" if n_pol > 1 else ""
-                print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(jobs)}{who} in {dt:.1f} s", flush=True)
-            for k in range(n_pol):
-                ws = layout[k]
-                if b0 == 0:
-                    first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]), "occlusion": occl[ws],
-                                    "occluded": occl[ws] == OCCLUDE_FROM_START, "no_touch": args[5][ws]}
-                    for j in rec_jobs:
-                        c = jobs[j][0]
-                        r = record.index(int(ws[j]))
-                        rgb_f, sal_f = frames[k].get(c, ([], []))
-                        frames[k][c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
-                        frame_success[k][c] = frame_success[k].get(c, []) + [out["frame_success"][:, r]]
-                for slot, (c, i) in enumerate(batch):
-                    w = int(ws[slot])
-                    err = int(out["error"][w])
-                    results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                                       "in_demo_range": bool(plan.in_demo[i]),
-                                       "success": bool(out["success"][w]) and not err,  # errors are failures
-                                       "error": err, "solver_limited": bool(out["solver_limited"][w]),
-                                       "shift": [int(x) for x in args[4][w]], "no_touch": bool(args[5][w])})
+                print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(plan.jobs)}{who} in {dt:.1f} s",
+                      flush=True)
+            got.add(b0, batch, args, out)
             if on_batch is not None:
-                on_batch([[dict(r) for r in res] for res in results])
-        n_batches = -(-len(jobs) // per_pol)
+                on_batch([[dict(r) for r in res] for res in got.results])
+        n_batches = -(-len(plan.jobs) // per_pol)
         speed = n_batches * worlds * plan.steps / run_s
-        return [_eval_result(res, frames[k], frame_success[k], first_obs[k], req, plan, speed, compile_s, run_s,
-                             f" ({lp.path})" if n_pol > 1 else "", progress)
-                for k, (lp, res) in enumerate(zip(loadeds, results))]
+        return [_eval_result(got.results[k], got.frames[k], got.frame_success[k], got.first_obs[k], req, plan, speed,
+                             compile_s, run_s, f" ({lp.path})" if n_pol > 1 else "", progress)
+                for k, lp in enumerate(loadeds)]
+
+
+def _compile(cr: CompiledRollout, args, what: str, progress: bool) -> float:
+    """Compiles the rollout ahead of time for arguments like `args` unless it was (so that every
+    batch's run is timed alone); returns the seconds it took (0: compiled before)."""
+    if cr.compiled is not None:
+        return 0.0
+    t0 = time.perf_counter()
+    cr.compiled = cr.rollout.compile(*args)
+    compile_s = time.perf_counter() - t0
+    if progress:
+        print(f"  compiled the rollout ({what}) in {compile_s:.1f} s")
+    return compile_s
+
+
+class _Collected:
+    """What a run's batches gave, per policy: the per-episode results, the recorded frames and
+    their success flags per condition (first batch), the first observations (first batch)."""
+
+    def __init__(self, plan: _Plan, layout, rec_jobs: list, record: tuple):
+        n_pol = len(layout)
+        self.plan, self.layout, self.rec_jobs, self.record = plan, layout, rec_jobs, record
+        self.results = [[] for _ in range(n_pol)]
+        self.frames = [{} for _ in range(n_pol)]
+        self.frame_success = [{} for _ in range(n_pol)]
+        self.first_obs = [None] * n_pol
+
+    def add(self, b0: int, batch: list, args, out: dict) -> None:
+        """One batch's outputs (`out`, on the host) for its jobs `batch` run with `args`."""
+        init, occl, shift, no_touch = args[1], args[2], args[4], args[5]
+        for k, ws in enumerate(self.layout):
+            if b0 == 0:
+                self.first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]),
+                                     "occlusion": occl[ws], "occluded": occl[ws] == OCCLUDE_FROM_START,
+                                     "no_touch": no_touch[ws]}
+                self._add_frames(k, ws, out)
+            for slot, (c, i) in enumerate(batch):
+                w = int(ws[slot])
+                err = int(out["error"][w])
+                self.results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
+                                        "in_demo_range": bool(self.plan.in_demo[i]),
+                                        "success": bool(out["success"][w]) and not err,  # errors are failures
+                                        "error": err, "solver_limited": bool(out["solver_limited"][w]),
+                                        "shift": [int(x) for x in shift[w]], "no_touch": bool(no_touch[w])})
+
+    def _add_frames(self, k: int, ws, out: dict) -> None:
+        """Policy k's recorded episodes of the first batch, by condition."""
+        frames, success = self.frames[k], self.frame_success[k]
+        for j in self.rec_jobs:
+            c = self.plan.jobs[j][0]
+            r = self.record.index(int(ws[j]))
+            rgb_f, sal_f = frames.get(c, ([], []))
+            frames[c] = (rgb_f + [out["rgb"][:, r]], sal_f + [out["saliency"][:, r]])
+            success[c] = success.get(c, []) + [out["frame_success"][:, r]]
 
 
 class _Batches:
@@ -1188,26 +1213,31 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
         print(f"evaluating {loaded.path} (step {loaded.step})")
     job = provenance.job_entry()  # this evaluation's command, commit, device and start time
     results = evaluator.run(loadeds, request, progress=progress, on_batch=write_partials)
-    summaries = []
-    for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials):
-        extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
-                 "random_shift": int(request.random_shift), "inference": evaluator.inference_record}
-        if len(loadeds) > 1:
-            extra["evaluated_with"] = [lp.path for lp in loadeds]
-        extra["provenance"] = job
-        summary = write_outputs(out_dir, loaded, res, extra)
-        run_dir = _run_dir_of(loaded)
-        if os.path.dirname(os.path.abspath(out_dir)) == os.path.abspath(run_dir):  # <run>/eval*/
-            provenance.record([run_dir], os.path.basename(os.path.abspath(out_dir)), job)
-        if os.path.exists(partial):
-            os.remove(partial)
-        print(summary["table_md"])
-        if summary["paired_md"]:
-            print("paired by state (McNemar's exact test):\n" + summary["paired_md"])
-        print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
-              f"ran in {res.run_s:.1f} s)")
-        summaries.append(summary)
-    return summaries
+    extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
+             "random_shift": int(request.random_shift), "inference": evaluator.inference_record}
+    if len(loadeds) > 1:
+        extra["evaluated_with"] = [lp.path for lp in loadeds]
+    extra["provenance"] = job
+    return [_finish_run(loaded, res, out_dir, partial, extra)
+            for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials)]
+
+
+def _finish_run(loaded: ckpt.LoadedPolicy, res: EvalResult, out_dir: str, partial: str, extra: dict) -> dict:
+    """One run's evaluation written (`write_outputs`, with `extra`), its job recorded in the run's
+    provenance when out_dir is one of its eval*/ directories, the partial file removed, the
+    tables printed; returns the summary."""
+    summary = write_outputs(out_dir, loaded, res, dict(extra))
+    run_dir = _run_dir_of(loaded)
+    if os.path.dirname(os.path.abspath(out_dir)) == os.path.abspath(run_dir):  # <run>/eval*/
+        provenance.record([run_dir], os.path.basename(os.path.abspath(out_dir)), extra["provenance"])
+    if os.path.exists(partial):
+        os.remove(partial)
+    print(summary["table_md"])
+    if summary["paired_md"]:
+        print("paired by state (McNemar's exact test):\n" + summary["paired_md"])
+    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
+          f"ran in {res.run_s:.1f} s)")
+    return summary
 
 
 def main(argv=None) -> int:
