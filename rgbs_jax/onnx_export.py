@@ -50,9 +50,11 @@ import jax
 import numpy as np
 
 from envs.robot import constants as rc
+from rgbs_jax.inference import InferenceSettings, inference_settings
 from rgbs_jax.runtime.onnx import METADATA_KEY, ONNX_FORMAT  # noqa: F401  (the reader's names)
 
 OBS_INPUTS = ("rgb", "joints", "tactile", "K", "R", "t")
+ONNX_SETTINGS = ("sampler", "num_inference_steps")  # the InferenceSettings the ONNX export offers
 NOISE_INPUTS = ("init", "steps")
 
 
@@ -172,16 +174,17 @@ def _jax2onnx():
 
 def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_config, image_size: int,
                 camera_names: Sequence[str], kinematic_chain, out_path, augment=None,
-                sampler: str | None = None, num_inference_steps: int | None = None,
                 variant: str = "constant", constant_sigma: float | None = None, joint_ranges=None,
-                extra: Mapping[str, Any] | None = None) -> dict:
+                extra: Mapping[str, Any] | None = None, inference: InferenceSettings | None = None,
+                **inference_fields) -> dict:
     """Converts the policy's noise-input inference step to an ONNX file; returns its manifest
     (also stored in the model's metadata under `METADATA_KEY`).
 
     Arguments as `rgbs_jax.export.export_policy`'s, for one saliency `variant` ("constant": equal
     sigmas of `constant_sigma`, default the training sigma_min; "force": the training rendering).
-    The networks compute in float32 with the float32 weights (the artifact's bfloat16 / int8 /
-    conv1d options are not offered here).
+    Of the `InferenceSettings` only the sampler and its steps: the networks compute in float32
+    with the float32 weights (the artifact's dtype / int8 / conv1d / hoisting options are refused
+    with a ValueError naming them).
     """
     from rgbs_jax import export as ex
     from rgbs_jax.data.augment import AugmentConfig, crop_size
@@ -201,7 +204,13 @@ def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_con
     camera_names = ex._check_args(policy_config, task=task, image_size=image_size,  # noqa: SLF001
                                   camera_names=camera_names, augment=augment, platforms=("cpu",),
                                   variants=(variant,))
-    policy_config = policy_config.with_sampler(sampler, num_inference_steps, strict=True)
+    settings = inference_settings(inference, **inference_fields)
+    others = {k: v for k, v in settings.to_dict().items() if v is not None and k not in ONNX_SETTINGS}
+    if others:
+        name, value = next(iter(others.items()))
+        raise ValueError(f"the ONNX export runs the networks in float32 with the float32 weights: "
+                         f"{name}={value!r} is not offered (only {list(ONNX_SETTINGS)})")
+    policy_config = settings.apply(policy_config, strict=True)
     policy = Policy(policy_config)
     sal = ex.saliency_variants(saliency_config, constant_sigma)[variant]
     weights = ex.flatten_variables(variables)
@@ -266,11 +275,12 @@ def _write_atomic(path, data: bytes) -> None:
     _write_file_atomic(Path(path), data)
 
 
-def export_checkpoint(checkpoint, out_path, **kw) -> dict:
+def export_checkpoint(checkpoint, out_path, *, inference: InferenceSettings | None = None, **kw) -> dict:
     """Loads a checkpoint and converts it: `export_onnx` with
-    `rgbs_jax.export.checkpoint_export_args` (what `python -m rgbs_jax.export` exports)."""
+    `rgbs_jax.export.checkpoint_export_args` (what `python -m rgbs_jax.export` exports: the run's
+    inference settings under `inference` and the settings named in `kw`)."""
     from rgbs_jax.export import checkpoint_export_args
-    return export_onnx(out_path=out_path, **checkpoint_export_args(checkpoint, **kw))
+    return export_onnx(out_path=out_path, **checkpoint_export_args(checkpoint, inference=inference, **kw))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -283,8 +293,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="saliency width: constant (the real robot's) or force (the training rendering)")
     p.add_argument("--constant-sigma", type=float, default=None)
     a = p.parse_args(argv)
-    m = export_checkpoint(a.checkpoint, a.out, sampler=a.sampler, num_inference_steps=a.steps,
-                          variant=a.variant, constant_sigma=a.constant_sigma)
+    inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.steps)
+    m = export_checkpoint(a.checkpoint, a.out, inference=inference, variant=a.variant,
+                          constant_sigma=a.constant_sigma)
     print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, variant "
           f"{m['saliency_variant']}, sampler {m['sampler']}, inputs {list(m['inputs'])}")
     return 0
