@@ -322,6 +322,10 @@ def main(argv=None) -> int:
     p.add_argument("--scales", type=float, nargs="+", default=[1.0, 3.0, 10.0, 30.0])
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    if a.grad_keys < 1:
+        raise SystemExit(f"--grad-keys must be >= 1, got {a.grad_keys}")
+    if any(not x > 0 for x in a.scales):
+        raise SystemExit(f"--scales must all be > 0, got {a.scales}")
     res = []
     for d in a.run_dirs:
         r = pathway(d, a.dataset, a.grad_keys, scales=a.scales)
