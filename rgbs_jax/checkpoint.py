@@ -81,6 +81,7 @@ class LoadedPolicy:
     def make_policy(self):
         """The `rgbs_jax.policy.Policy` for `variables`."""
         from rgbs_jax.policy import Policy
+
         return Policy(self.policy_config)
 
 
@@ -94,17 +95,34 @@ def manager(run_dir) -> ocp.CheckpointManager:
     return ocp.CheckpointManager(_abs(run_dir) / CHECKPOINT_DIR, options=opts)
 
 
-def save(mgr: ocp.CheckpointManager, step: int, train_state, ema_variables, config_dict: dict,
-         normalizer_dict: dict, *, loss: float | None = None, success: float | None = None) -> None:
+def save(
+    mgr: ocp.CheckpointManager,
+    step: int,
+    train_state,
+    ema_variables,
+    config_dict: dict,
+    normalizer_dict: dict,
+    *,
+    loss: float | None = None,
+    success: float | None = None,
+) -> None:
     """Writes checkpoint `step` (blocking until it is committed)."""
-    meta = {"step": int(step), "loss": None if loss is None else float(loss),
-            "success": None if success is None else float(success)}
-    mgr.save(int(step), args=ocp.args.Composite(
-        train_state=ocp.args.StandardSave(train_state),
-        ema_variables=ocp.args.StandardSave(ema_variables),
-        config=ocp.args.JsonSave(config_dict),
-        normalizer=ocp.args.JsonSave(normalizer_dict),
-        meta=ocp.args.JsonSave(meta)), force=True)
+    meta = {
+        "step": int(step),
+        "loss": None if loss is None else float(loss),
+        "success": None if success is None else float(success),
+    }
+    mgr.save(
+        int(step),
+        args=ocp.args.Composite(
+            train_state=ocp.args.StandardSave(train_state),
+            ema_variables=ocp.args.StandardSave(ema_variables),
+            config=ocp.args.JsonSave(config_dict),
+            normalizer=ocp.args.JsonSave(normalizer_dict),
+            meta=ocp.args.JsonSave(meta),
+        ),
+        force=True,
+    )
     mgr.wait_until_finished()
     write_checksums(Path(mgr.directory) / str(int(step)))
 
@@ -118,8 +136,11 @@ def _file_sha256(path: Path) -> str:
 
 
 def _step_files(step_dir: Path) -> list[str]:
-    return sorted(str(p.relative_to(step_dir)) for p in step_dir.rglob("*")
-                  if p.is_file() and p.name != CHECKSUMS and not p.name.endswith(".tmp"))
+    return sorted(
+        str(p.relative_to(step_dir))
+        for p in step_dir.rglob("*")
+        if p.is_file() and p.name != CHECKSUMS and not p.name.endswith(".tmp")
+    )
 
 
 def write_checksums(step_dir) -> dict:
@@ -160,8 +181,9 @@ def verify(step_dir) -> bool:
             raise CheckpointError(f"checkpoint file {f} is missing (listed in {path})")
         got = _file_sha256(f)
         if got != want:
-            raise CheckpointError(f"checkpoint file {f} is damaged: sha256 {got[:12]}... differs from "
-                                  f"{want[:12]}... recorded in {path}")
+            raise CheckpointError(
+                f"checkpoint file {f} is damaged: sha256 {got[:12]}... differs from {want[:12]}... recorded in {path}"
+            )
     extra = sorted(set(_step_files(step_dir)) - set(sums))
     if extra:
         raise CheckpointError(f"checkpoint {step_dir} has files that {path} does not list: {extra[:5]}")
@@ -260,19 +282,24 @@ def _step_dir(run_or_step_dir, step: int | None, which: str) -> Path:
     if (d / "ema_variables").is_dir() and (d / "meta").is_dir():
         return d
     if not (d / CHECKPOINT_DIR).is_dir():
-        raise FileNotFoundError(f"{d} is neither a run directory (no {CHECKPOINT_DIR}/) nor a "
-                                f"checkpoint step directory (no ema_variables/)")
+        raise FileNotFoundError(
+            f"{d} is neither a run directory (no {CHECKPOINT_DIR}/) nor a checkpoint step directory (no ema_variables/)"
+        )
     if step is None:
-        step = best_step(d, "success" if which == "best_success" else "loss") if which.startswith("best") \
+        step = (
+            best_step(d, "success" if which == "best_success" else "loss")
+            if which.startswith("best")
             else latest_step(d)
+        )
         if which == "best_success" and step is None:
             step = latest_step(d)
     if step is None:
         raise FileNotFoundError(f"run directory {d} has no committed checkpoint")
     out = d / CHECKPOINT_DIR / str(step)
     if not (out / "ema_variables").is_dir():
-        raise FileNotFoundError(f"no checkpoint for step {step} in {d / CHECKPOINT_DIR} "
-                                f"(have {_committed_steps(d / CHECKPOINT_DIR)})")
+        raise FileNotFoundError(
+            f"no checkpoint for step {step} in {d / CHECKPOINT_DIR} (have {_committed_steps(d / CHECKPOINT_DIR)})"
+        )
     return out
 
 
@@ -291,6 +318,7 @@ def load_policy(run_or_step_dir, step: int | None = None, which: str = "latest")
     """
     from rgbs_jax.config import TrainConfig
     from rgbs_jax.data.normalizer import Normalizer
+
     if which not in ("latest", "best", "best_success"):
         raise ValueError(f"which must be 'latest', 'best' or 'best_success', got {which!r}")
     sd = _step_dir(run_or_step_dir, step, which)
@@ -300,8 +328,14 @@ def load_policy(run_or_step_dir, step: int | None = None, which: str = "latest")
     variables = ocp.StandardCheckpointer().restore(sd / "ema_variables")
     variables = jax.tree_util.tree_map(jax.numpy.asarray, variables)
     meta = read_meta(sd)
-    return LoadedPolicy(config=config, policy_config=config.policy_config, variables=variables,
-                        normalizer=normalizer, step=int(meta["step"]), path=str(sd))
+    return LoadedPolicy(
+        config=config,
+        policy_config=config.policy_config,
+        variables=variables,
+        normalizer=normalizer,
+        step=int(meta["step"]),
+        path=str(sd),
+    )
 
 
 def write_json_atomic(path, obj) -> None:

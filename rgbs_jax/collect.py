@@ -93,11 +93,15 @@ def make_schema(env, expert: str = "perfect"):
     if env.tactile is None:
         raise ValueError("collection needs an env with touch (make_env(..., tactile=True))")
     s = env.image_size
-    return DatasetSchema(task=env.config.task, camera_names=rc.CAMERA_NAMES, image_size=(s, s),
-                         num_contacts=env.tactile.num_points,
-                         tactile_node_names=rc.TACTILE_NODE_NAMES,
-                         init_state_dim=2 + env.mj_model.nq,
-                         extra_steps=("correction",) if expert == "touch" else ())
+    return DatasetSchema(
+        task=env.config.task,
+        camera_names=rc.CAMERA_NAMES,
+        image_size=(s, s),
+        num_contacts=env.tactile.num_points,
+        tactile_node_names=rc.TACTILE_NODE_NAMES,
+        init_state_dim=2 + env.mj_model.nq,
+        extra_steps=("correction",) if expert == "touch" else (),
+    )
 
 
 def check_expert(path, expert: str, noise_share: float) -> None:
@@ -110,14 +114,27 @@ def check_expert(path, expert: str, noise_share: float) -> None:
     meta = DatasetReader(path).metadata
     stored = meta.get("expert", "perfect")
     if stored != expert or (expert == "touch" and meta.get("aim_noise_share") != noise_share):
-        raise ValueError(f"dataset {str(path)!r} was collected by the {stored!r} expert "
-                         f"(aim_noise_share {meta.get('aim_noise_share')}); this collection "
-                         f"runs {expert!r} (aim_noise_share {noise_share}): use another --out")
+        raise ValueError(
+            f"dataset {str(path)!r} was collected by the {stored!r} expert "
+            f"(aim_noise_share {meta.get('aim_noise_share')}); this collection "
+            f"runs {expert!r} (aim_noise_share {noise_share}): use another --out"
+        )
 
 
-def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = None,
-            require_success: bool = True, max_tries: int | None = None, progress: bool = True,
-            on_batch=None, expert: str = "touch", noise_share: float = 0.5) -> dict:
+def collect(
+    env,
+    out,
+    episodes: int,
+    *,
+    seed: int = 0,
+    num_steps: int | None = None,
+    require_success: bool = True,
+    max_tries: int | None = None,
+    progress: bool = True,
+    on_batch=None,
+    expert: str = "touch",
+    noise_share: float = 0.5,
+) -> dict:
     """Collects until `episodes` episodes are stored in the dataset at `out` (resuming).
 
     Args:
@@ -153,22 +170,41 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
     check_expert(path, kind, float(noise_share))
     runner = runner_for(env, kind, **({"noise_share": float(noise_share)} if kind == "touch" else {}))
     cams = env.cameras
-    metadata = {"source": "rgbs_jax.collect scripted expert", "hold_steps": HOLD_STEPS,
-                "require_success": bool(require_success), "control_hz": 20.0}
+    metadata = {
+        "source": "rgbs_jax.collect scripted expert",
+        "hold_steps": HOLD_STEPS,
+        "require_success": bool(require_success),
+        "control_hz": 20.0,
+    }
     if kind == "touch":  # a perfect-aim dataset keeps the metadata it always had
         metadata.update(expert=kind, aim_noise_share=float(noise_share))
-    step_keys = ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_force",
-                 "contact_mag", "contact_mask") + (("correction",) if kind == "touch" else ())
+    step_keys = (
+        "rgb",
+        "proprio",
+        "action",
+        "tactile",
+        "contact_pos",
+        "contact_force",
+        "contact_mag",
+        "contact_mask",
+    ) + (("correction",) if kind == "touch" else ())
     tried = new = 0
     with DatasetWriter(path, make_schema(env, kind), metadata, mode="a") as writer:
         committed = set(writer.committed_seeds)
-        bar = tqdm(total=episodes, initial=min(len(committed), episodes), unit="ep",
-                   desc=f"collect {env.config.task}", disable=not progress)
+        bar = tqdm(
+            total=episodes,
+            initial=min(len(committed), episodes),
+            unit="ep",
+            desc=f"collect {env.config.task}",
+            disable=not progress,
+        )
         nxt = seed
         while writer.num_episodes < episodes:
             if tried >= max_tries:
-                raise RuntimeError(f"gave up after {tried} tried seeds: {writer.num_episodes} of "
-                                   f"{episodes} episodes kept (expert success too low?)")
+                raise RuntimeError(
+                    f"gave up after {tried} tried seeds: {writer.num_episodes} of "
+                    f"{episodes} episodes kept (expert success too low?)"
+                )
             batch = []
             while len(batch) < w:
                 if nxt not in committed:
@@ -190,9 +226,14 @@ def collect(env, out, episodes: int, *, seed: int = 0, num_steps: int | None = N
                 steps_i = {k: rec[k][:n, i] for k in step_keys}
                 if "correction" in steps_i:
                     steps_i["correction"] = steps_i["correction"].astype(np.uint8)
-                meta = {"K": np.asarray(cams.K), "R": np.asarray(cams.R), "t": np.asarray(cams.t),
-                        "seed": int(s), "task": env.config.task,
-                        "init_state": np.concatenate([init0[i], qpos0[i]]).astype(np.float64)}
+                meta = {
+                    "K": np.asarray(cams.K),
+                    "R": np.asarray(cams.R),
+                    "t": np.asarray(cams.t),
+                    "seed": int(s),
+                    "task": env.config.task,
+                    "init_state": np.concatenate([init0[i], qpos0[i]]).astype(np.float64),
+                }
                 writer.append_episode(steps_i, meta)
                 committed.add(s)
                 new += 1
@@ -212,14 +253,22 @@ def main(argv=None) -> int:
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--steps", type=int, default=None, help="rollout length (default: the task's)")
-    p.add_argument("--expert", choices=("touch", "perfect"), default="touch",
-                   help="scripted expert (default touch: corrects from touch)")
-    p.add_argument("--noise-share", type=float, default=0.5,
-                   help="touch expert: share of episodes with a noisy aim (default 0.5)")
-    p.add_argument("--physics", choices=("warp", "mujoco"), default=None,
-                   help="who steps the physics (default: mujoco on a CPU, warp on a GPU)")
-    p.add_argument("--keep-all", action="store_true",
-                   help="keep failed episodes too (debugging/tests only)")
+    p.add_argument(
+        "--expert",
+        choices=("touch", "perfect"),
+        default="touch",
+        help="scripted expert (default touch: corrects from touch)",
+    )
+    p.add_argument(
+        "--noise-share", type=float, default=0.5, help="touch expert: share of episodes with a noisy aim (default 0.5)"
+    )
+    p.add_argument(
+        "--physics",
+        choices=("warp", "mujoco"),
+        default=None,
+        help="who steps the physics (default: mujoco on a CPU, warp on a GPU)",
+    )
+    p.add_argument("--keep-all", action="store_true", help="keep failed episodes too (debugging/tests only)")
     a = p.parse_args(argv)
     if a.task not in TASKS:
         p.error(f"unknown --task {a.task!r}; known: {sorted(TASKS)}")
@@ -242,12 +291,19 @@ def main(argv=None) -> int:
         p.error(str(e))
     from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
 
-    env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=True,
-                   render=True, episode_steps=a.steps, physics=a.physics)
-    res = collect(env, out, episodes, seed=a.seed, require_success=not a.keep_all,
-                  expert=a.expert, noise_share=a.noise_share)
-    print(f"{a.task}: {res['kept']} episodes in {out} ({res['new']} new, {res['tried']} seeds "
-          f"tried this run)")
+    env = make_env(
+        a.task,
+        num_worlds=a.worlds,
+        image_size=a.image_size,
+        tactile=True,
+        render=True,
+        episode_steps=a.steps,
+        physics=a.physics,
+    )
+    res = collect(
+        env, out, episodes, seed=a.seed, require_success=not a.keep_all, expert=a.expert, noise_share=a.noise_share
+    )
+    print(f"{a.task}: {res['kept']} episodes in {out} ({res['new']} new, {res['tried']} seeds tried this run)")
     return 0
 
 

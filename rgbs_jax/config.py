@@ -87,10 +87,18 @@ SCHEDULES = ("cosine", "constant")
 # default evaluation.
 CONDITIONS = ("normal", "occluded", "occluded_after_touch", "occluded_no_touch")
 DEFAULT_CONDITIONS = CONDITIONS[:2]
-CONDITION_LABELS = {"normal": "Normal", "occluded": "Occluded", "occluded_after_touch": "Occluded after touch",
-                    "occluded_no_touch": "Occluded, no touch"}
-CONDITION_COLORS = {"normal": (70, 110, 200), "occluded": (200, 90, 70), "occluded_after_touch": (225, 160, 40),
-                    "occluded_no_touch": (140, 80, 170)}
+CONDITION_LABELS = {
+    "normal": "Normal",
+    "occluded": "Occluded",
+    "occluded_after_touch": "Occluded after touch",
+    "occluded_no_touch": "Occluded, no touch",
+}
+CONDITION_COLORS = {
+    "normal": (70, 110, 200),
+    "occluded": (200, 90, 70),
+    "occluded_after_touch": (225, 160, 40),
+    "occluded_no_touch": (140, 80, 170),
+}
 SALIENCY_SOURCES = ("contacts", "nodes")  # DataConfig.saliency_source: dense contacts or the 44 FK-placed nodes
 EVAL_STATES = EVAL_STATE_SETS  # envs/tasks/base.py's names of the evaluation-state sets
 CONFIG_FORMAT = "rgbs_jax.train_config"
@@ -98,8 +106,8 @@ CONFIG_FORMAT = "rgbs_jax.train_config"
 # Table 6 (App. E): optimiser, learning rate, weight decay per head (sim rows). Warmup 500 steps and
 # cosine decay as diffusion_policy / LeRobot; EMA as diffusion_policy (power 0.75, max 0.9999).
 PAPER_OPTIM = {
-    "dp": dict(optimizer="adam", lr=1e-4, weight_decay=1e-6, b1=0.95),       # diffusion_policy betas
-    "act": dict(optimizer="adamw", lr=1e-5, weight_decay=1e-4, b1=0.9),      # torch AdamW defaults
+    "dp": dict(optimizer="adam", lr=1e-4, weight_decay=1e-6, b1=0.95),  # diffusion_policy betas
+    "act": dict(optimizer="adamw", lr=1e-5, weight_decay=1e-4, b1=0.9),  # torch AdamW defaults
     "bc_mlp": dict(optimizer="adamw", lr=1e-4, weight_decay=1e-4, b1=0.9),
 }
 
@@ -114,8 +122,13 @@ def _pos_int(field, v, minimum=1):
 
 
 def _pos_float(field, v, allow_zero=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 \
-            or (v == 0 and not allow_zero):
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, (int, float))
+        or not math.isfinite(v)
+        or v < 0
+        or (v == 0 and not allow_zero)
+    ):
         raise _err(field, v, "a finite number " + (">= 0" if allow_zero else "> 0"))
 
 
@@ -339,8 +352,7 @@ class LoopConfig:
         _pos_int("train.open_loop_every", self.open_loop_every, 0)
         _choice("train.best_by", self.best_by, ("loss", "success"))
         if self.best_by == "success" and self.eval_every == 0:
-            raise ValueError("config field train.best_by='success' needs train.eval_every > 0, got "
-                             "train.eval_every=0")
+            raise ValueError("config field train.best_by='success' needs train.eval_every > 0, got train.eval_every=0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -383,8 +395,12 @@ class EvalConfig:
         if self.steps is not None:
             _pos_int("eval.steps", self.steps)
         conds = tuple(self.conditions) if isinstance(self.conditions, (list, tuple)) else self.conditions
-        if not isinstance(conds, tuple) or not conds or any(c not in CONDITIONS for c in conds) \
-                or len(set(conds)) != len(conds):
+        if (
+            not isinstance(conds, tuple)
+            or not conds
+            or any(c not in CONDITIONS for c in conds)
+            or len(set(conds)) != len(conds)
+        ):
             raise _err("eval.conditions", self.conditions, f"distinct names from {list(CONDITIONS)}")
         object.__setattr__(self, "conditions", conds)
         if self.sampler is not None:
@@ -438,18 +454,27 @@ class PolicySpec:
             if not isinstance(getattr(self, f), Mapping):
                 raise _err(f"policy.{f}", getattr(self, f), "a table of field overrides")
         if "name" in self.fusion_config:
-            raise ValueError("config field policy.fusion_config.name is set by policy.fusion; got "
-                             f"policy.fusion_config.name={self.fusion_config['name']!r}")
+            raise ValueError(
+                "config field policy.fusion_config.name is set by policy.fusion; got "
+                f"policy.fusion_config.name={self.fusion_config['name']!r}"
+            )
 
     def build(self, image_size: int):
         """The `PolicyConfig` (fusion image (image_size, image_size)):
         `rgbs_jax.policy.policy_config_from_spec`, where the derivation lives."""
         from rgbs_jax.policy import policy_config_from_spec
+
         return policy_config_from_spec(self, image_size)
 
 
-_SECTIONS = {"policy": PolicySpec, "saliency": SaliencyConfig, "data": DataConfig,
-             "optim": OptimConfig, "train": LoopConfig, "eval": EvalConfig}
+_SECTIONS = {
+    "policy": PolicySpec,
+    "saliency": SaliencyConfig,
+    "data": DataConfig,
+    "optim": OptimConfig,
+    "train": LoopConfig,
+    "eval": EvalConfig,
+}
 _TOP = ("name", "preset", "task", "runs_dir", "physics")
 
 
@@ -483,8 +508,9 @@ class TrainConfig:
             raise _err("runs_dir", self.runs_dir, "a directory path")
         for sec, cls in _SECTIONS.items():
             if not isinstance(getattr(self, sec), cls):
-                raise TypeError(f"config section {sec} must be a {cls.__name__}, got "
-                                f"{type(getattr(self, sec)).__name__}")
+                raise TypeError(
+                    f"config section {sec} must be a {cls.__name__}, got {type(getattr(self, sec)).__name__}"
+                )
         object.__setattr__(self, "optim", self.optim.resolved(self.policy.head))
         self.policy_config  # noqa: B018  (built now, so that a bad policy is refused at load time)
 
@@ -509,8 +535,12 @@ class TrainConfig:
             return self.data.dataset
         # MuJoCo C's demonstrations apart from Warp's (the Warp name is the one of older runs)
         physics = "_mujoco" if self.physics == "mujoco" else ""
-        return os.path.join(self.runs_dir, "data", f"{self.task}_{self.data.image_size}px{physics}"
-                            f"{expert_suffix(self.expert, self.data.aim_noise_share)}.zarr")
+        return os.path.join(
+            self.runs_dir,
+            "data",
+            f"{self.task}_{self.data.image_size}px{physics}"
+            f"{expert_suffix(self.expert, self.data.aim_noise_share)}.zarr",
+        )
 
     @property
     def expert(self) -> str:
@@ -557,10 +587,10 @@ class TrainConfig:
             names = {f.name for f in dataclasses.fields(sub_cls)}
             bad = sorted(set(sub) - names)
             if bad:
-                raise ValueError(f"unknown config field(s) {[f'{sec}.{b}' for b in bad]}; known in "
-                                 f"[{sec}]: {sorted(names)}")
-            sub = {k: tuple(v) if isinstance(v, list) and k in ("shift", "conditions") else v
-                   for k, v in sub.items()}
+                raise ValueError(
+                    f"unknown config field(s) {[f'{sec}.{b}' for b in bad]}; known in [{sec}]: {sorted(names)}"
+                )
+            sub = {k: tuple(v) if isinstance(v, list) and k in ("shift", "conditions") else v for k, v in sub.items()}
             try:
                 kw[sec] = sub_cls(**sub)
             except ValueError as e:
@@ -572,6 +602,7 @@ class TrainConfig:
 
 
 # ----------------------------------------------------------------------------- presets / layers
+
 
 def resolve_stored(old: dict) -> dict:
     """A stored config as this version resolves it: fields added since it was written (e.g.
@@ -608,8 +639,7 @@ def config_diffs(old: dict, new: dict) -> list[str]:
     another experiment than `new`."""
     diffs = []
     old, new = _with_effective_expert(old), _with_effective_expert(new)
-    free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows"),
-            ("train", "wandb")}
+    free = {("train", "steps"), ("train", "open_loop_every"), ("train", "open_loop_windows"), ("train", "wandb")}
     if (new.get("policy") or {}).get("fusion") != "clip":  # VT-CLIP stage 1 runs for clip only
         free |= {("train", "clip_pretrain_steps"), ("train", "clip_pretrain_lr")}
     for sec in new:
@@ -631,6 +661,7 @@ def default_physics() -> str:
     """The simulation backend of this machine: "mujoco" (MuJoCo C) on a CPU backend, "warp" on a
     GPU (`rgbs_jax.sim.cphysics.default_physics`, the env's own default)."""
     import jax  # pylint: disable=import-outside-toplevel
+
     return "mujoco" if jax.default_backend() == "cpu" else "warp"
 
 
@@ -645,11 +676,17 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
     """
     _choice("preset", preset, PRESETS)
     suffix = "" if preset == "paper" else f"_{preset}"
-    base = {"name": f"{task}_{head}_{fusion}{suffix}", "preset": preset, "task": task,
-            "physics": default_physics(), "policy": {"head": head, "fusion": fusion}}
+    base = {
+        "name": f"{task}_{head}_{fusion}{suffix}",
+        "preset": preset,
+        "task": task,
+        "physics": default_physics(),
+        "policy": {"head": head, "fusion": fusion},
+    }
     if preset == "paper":  # diffusion_policy's val_ratio 0.02: one of 54 episodes held out
-        return merge(base, {"policy": {"size": "paper"}, "data": {"val_episodes": 1},
-                            "train": {"open_loop_every": 5000}})
+        return merge(
+            base, {"policy": {"size": "paper"}, "data": {"val_episodes": 1}, "train": {"open_loop_every": 5000}}
+        )
     layer = GPU_PRESET if preset == "gpu" else CPU_PRESET
     out = merge(base, layer["all"])
     out = merge(out, layer.get(head, {}))
@@ -663,26 +700,39 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 # occluded. What each choice was measured against, and what the job costs:
 # docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 CPU_PRESET = {
-    "all": {"policy": {"size": "tiny"},
-            "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
-            "optim": {"warmup_steps": 100, "ema_decay": 0.999},
-            "train": {"steps": 2000, "batch_size": 16, "log_every": 50, "save_every": 500, "keep": 2,
-                      "open_loop_every": 250, "clip_pretrain_steps": 500},
-            "eval": {"episodes": 49, "states": "demo_range", "steps": 200, "videos": 1,
-                     "video_every": 3}},
-    "dp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
-                      "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"}},
-           "optim": {"lr": 1e-3},
-           "eval": {"sampler": "ddim", "num_inference_steps": 10}},
+    "all": {
+        "policy": {"size": "tiny"},
+        "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
+        "optim": {"warmup_steps": 100, "ema_decay": 0.999},
+        "train": {
+            "steps": 2000,
+            "batch_size": 16,
+            "log_every": 50,
+            "save_every": 500,
+            "keep": 2,
+            "open_loop_every": 250,
+            "clip_pretrain_steps": 500,
+        },
+        "eval": {"episodes": 49, "states": "demo_range", "steps": 200, "videos": 1, "video_every": 3},
+    },
+    "dp": {
+        "policy": {
+            "action_horizon": 16,
+            "n_action_steps": 8,
+            "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"},
+        },
+        "optim": {"lr": 1e-3},
+        "eval": {"sampler": "ddim", "num_inference_steps": 10},
+    },
     # ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first
     # steps on the KL term); BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256)),
     # as a one-step BC-MLP only matched repeating the previous action. Neither recipe works closed
     # loop on the CPU yet; the measurements: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
-    "act": {"policy": {"action_horizon": 16, "n_action_steps": 8},
-            "optim": {"lr": 1e-3, "grad_clip": 1.0}},
-    "bc_mlp": {"policy": {"action_horizon": 16, "n_action_steps": 8,
-                          "head_config": {"hidden_dims": [256, 256]}},
-               "optim": {"lr": 1e-3}},
+    "act": {"policy": {"action_horizon": 16, "n_action_steps": 8}, "optim": {"lr": 1e-3, "grad_clip": 1.0}},
+    "bc_mlp": {
+        "policy": {"action_horizon": 16, "n_action_steps": 8, "head_config": {"hidden_dims": [256, 256]}},
+        "optim": {"lr": 1e-3},
+    },
     # The touch expert (data.expert) takes ~60 steps per correction on top of its ~200 (up to 3
     # corrections: collection trims each episode after its end, so 450 only bounds simulation).
     # Evaluation is cut at 300 here (the task's 400 elsewhere) for the CPU job's time.
@@ -700,20 +750,31 @@ CPU_PRESET = {
 # time: 100 demonstrations (plus one held out) instead of the task's paper count (53 for
 # pick_place). Its time and success, and the runs behind each choice: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 GPU_PRESET = {
-    "all": {"policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
-            "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
-            "optim": {"warmup_steps": 500},
-            "train": {"steps": 5000, "batch_size": 64, "log_every": 100, "save_every": 1000,
-                      "keep": 2, "open_loop_every": 500, "eval_every": 2500, "clip_pretrain_steps": 1000}},
-    "dp": {"policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
-           "optim": {"lr": 3e-4},
-           "eval": {"sampler": "ddim", "num_inference_steps": 10}},
+    "all": {
+        "policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
+        "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
+        "optim": {"warmup_steps": 500},
+        "train": {
+            "steps": 5000,
+            "batch_size": 64,
+            "log_every": 100,
+            "save_every": 1000,
+            "keep": 2,
+            "open_loop_every": 500,
+            "eval_every": 2500,
+            "clip_pretrain_steps": 1000,
+        },
+    },
+    "dp": {
+        "policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
+        "optim": {"lr": 3e-4},
+        "eval": {"sampler": "ddim", "num_inference_steps": 10},
+    },
     # ACT and BC-MLP: the CPU preset's recipes scaled, NOT measured on a GPU yet: lr 3e-4 (DP's
     # here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient clipped at 1
     # for ACT; BC-MLP with chunks of 16, executing 8 (docs/findings.md, "ACT and BC-MLP").
     "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 3e-4, "grad_clip": 1.0}},
-    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8},
-               "optim": {"lr": 3e-4}},
+    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8}, "optim": {"lr": 3e-4}},
     "task:pick_place": {"data": {"collect_steps": 450}},  # the touch expert's corrections
     # the touch expert's re-sweeps (CPU_PRESET); 450 steps of evaluation (the paper's ~440 frames)
     "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 450}},
@@ -781,8 +842,12 @@ def parse_sets(items: Sequence[str]) -> dict:
     return out
 
 
-def load_config(preset: str | None = None, file: str | os.PathLike | None = None,
-                sets: Sequence[str] = (), default_preset: str = "paper") -> TrainConfig:
+def load_config(
+    preset: str | None = None,
+    file: str | os.PathLike | None = None,
+    sets: Sequence[str] = (),
+    default_preset: str = "paper",
+) -> TrainConfig:
     """preset <- file <- --set overrides, validated.
 
     The preset, task, head and fusion of the preset layer are taken from the layers above it when

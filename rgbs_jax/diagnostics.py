@@ -71,9 +71,12 @@ class DecisionSpec:
 
 def _pick_place_spec() -> DecisionSpec:
     from rgbs_jax.experts import pick_place as pp  # pylint: disable=import-outside-toplevel
-    return DecisionSpec(open_hand=np.asarray(pp.OPEN, np.float64),
-                        feel_hand=np.asarray(pp.FEEL, np.float64),
-                        max_corrections=int(pp.MAX_CORRECTIONS))
+
+    return DecisionSpec(
+        open_hand=np.asarray(pp.OPEN, np.float64),
+        feel_hand=np.asarray(pp.FEEL, np.float64),
+        max_corrections=int(pp.MAX_CORRECTIONS),
+    )
 
 
 # task -> the DecisionSpec of its touch expert (`experts.registry.TOUCH_SCRIPTS`)
@@ -85,8 +88,9 @@ MAX_REOPEN_STEPS = 256
 
 def decision_spec(task: str) -> DecisionSpec:
     if task not in DECISION_SPECS:
-        raise ValueError(f"task {task!r} has no touch expert whose decisions are known; known: "
-                         f"{sorted(DECISION_SPECS)}")
+        raise ValueError(
+            f"task {task!r} has no touch expert whose decisions are known; known: {sorted(DECISION_SPECS)}"
+        )
     return DECISION_SPECS[task]()
 
 
@@ -127,8 +131,7 @@ def episode_decisions(actions: np.ndarray, spec: DecisionSpec, tol: float = TOL)
     # on the open-feel line
     n = np.arange(3, MAX_REOPEN_STEPS + 1, dtype=np.float64)
     u = 1.0 - p
-    on_line = np.max(np.abs(hand - (spec.feel_hand + u[:, None] * (spec.open_hand - spec.feel_hand))),
-                     axis=1) < tol
+    on_line = np.max(np.abs(hand - (spec.feel_hand + u[:, None] * (spec.open_hand - spec.feel_hand))), axis=1) < tol
     corrects = []
     for t in range(T - 2):
         if not (on_line[t] and 0.0 < u[t] < 1.0):
@@ -141,8 +144,11 @@ def episode_decisions(actions: np.ndarray, spec: DecisionSpec, tol: float = TOL)
     corrects = np.asarray(corrects, np.int64)
     before = np.searchsorted(corrects, accepts)  # corrections taken before each accept
     forced = before >= spec.max_corrections
-    return {"correct": corrects, "accept": accepts[~forced].astype(np.int64),
-            "forced_accept": accepts[forced].astype(np.int64)}
+    return {
+        "correct": corrects,
+        "accept": accepts[~forced].astype(np.int64),
+        "forced_accept": accepts[forced].astype(np.int64),
+    }
 
 
 def check_against_correction(decisions: dict, correction: np.ndarray, episode: int = 0) -> None:
@@ -159,17 +165,21 @@ def check_against_correction(decisions: dict, correction: np.ndarray, episode: i
     if np.any(c[accepts] != 0):
         problems.append(f"correction is 1 at accepts {accepts[c[accepts] != 0].tolist()}")
     if not np.isin(onsets, decisions["correct"]).all():
-        problems.append(f"correction onsets {onsets.tolist()} are not all correct decisions "
-                        f"{decisions['correct'].tolist()}")
+        problems.append(
+            f"correction onsets {onsets.tolist()} are not all correct decisions {decisions['correct'].tolist()}"
+        )
     if not np.isin(offsets, accepts).all():
         problems.append(f"correction ends {offsets.tolist()} are not all accepts {accepts.tolist()}")
     if problems:
-        raise ValueError(f"episode {episode}: the decisions derived from the hand commands disagree "
-                         f"with the stored correction flags: " + "; ".join(problems))
+        raise ValueError(
+            f"episode {episode}: the decisions derived from the hand commands disagree "
+            f"with the stored correction flags: " + "; ".join(problems)
+        )
 
 
-def dataset_decisions(actions: np.ndarray, episode_ends: np.ndarray, spec: DecisionSpec,
-                      correction: np.ndarray | None = None) -> dict:
+def dataset_decisions(
+    actions: np.ndarray, episode_ends: np.ndarray, spec: DecisionSpec, correction: np.ndarray | None = None
+) -> dict:
     """`episode_decisions` of every episode, as global frame indices {"correct", "accept",
     "forced_accept"}, each checked against `correction` (N,) when given."""
     ends = np.asarray(episode_ends, np.int64)
@@ -184,9 +194,16 @@ def dataset_decisions(actions: np.ndarray, episode_ends: np.ndarray, spec: Decis
     return {k: np.concatenate(v).astype(np.int64) if v else np.zeros(0, np.int64) for k, v in out.items()}
 
 
-def decision_windows(window_episode: np.ndarray, window_start: np.ndarray, episode_start: np.ndarray,
-                     episode_end: np.ndarray, n_obs_steps: int, frames: np.ndarray, before: int,
-                     contact: np.ndarray) -> np.ndarray:
+def decision_windows(
+    window_episode: np.ndarray,
+    window_start: np.ndarray,
+    episode_start: np.ndarray,
+    episode_end: np.ndarray,
+    n_obs_steps: int,
+    frames: np.ndarray,
+    before: int,
+    contact: np.ndarray,
+) -> np.ndarray:
     """Window ids (ascending) whose current frame t (global: window_start + n_obs_steps - 1)
     lies in (f - before, f] for one of the global decision `frames` f of the same episode and
     whose observed frames (clipped to the episode, as `loader.gather_windows`) hold a contact.
@@ -224,14 +241,13 @@ def dd_decisions(dd, spec: DecisionSpec) -> dict:
     """`dataset_decisions` of a `loader.DeviceDataset` holding the touch expert's "correction"
     array, checked against it."""
     if "correction" not in dd.data:
-        raise ValueError("the dataset has no per-frame 'correction' array: it was not collected by "
-                         "a touch-correcting expert")
-    return dataset_decisions(_host(dd.data["action"]), _host(dd.episode_end), spec,
-                             _host(dd.data["correction"]))
+        raise ValueError(
+            "the dataset has no per-frame 'correction' array: it was not collected by a touch-correcting expert"
+        )
+    return dataset_decisions(_host(dd.data["action"]), _host(dd.episode_end), spec, _host(dd.data["correction"]))
 
 
-def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None,
-                        decisions: dict | None = None) -> dict:
+def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None, decisions: dict | None = None) -> dict:
     """{"correct", "accept"} decision window ids of a `loader.DeviceDataset` holding the touch
     expert's "correction" array, `before` defaulting to dd.n_action_steps; `decisions` its
     `dd_decisions` (derived here when not given)."""
@@ -239,14 +255,20 @@ def dd_decision_windows(dd, spec: DecisionSpec, before: int | None = None,
     before = dd.n_action_steps if before is None else before
     ends = _host(dd.episode_end)
     contact = _host(dd.data["contact_mask"]).reshape(ends[-1], -1).any(axis=1)
-    tables = (_host(dd.window_episode), _host(dd.window_start), _host(dd.episode_start), ends,
-              dd.n_obs_steps)
+    tables = (_host(dd.window_episode), _host(dd.window_start), _host(dd.episode_start), ends, dd.n_obs_steps)
     return {k: decision_windows(*tables, dec[k], before, contact) for k in ("correct", "accept")}
 
 
-def decision_gap(actions: np.ndarray, episode_start: np.ndarray, episode_end: np.ndarray,
-                 correct: np.ndarray, accept: np.ndarray, n_obs_steps: int, horizon: int,
-                 before: int) -> float:
+def decision_gap(
+    actions: np.ndarray,
+    episode_start: np.ndarray,
+    episode_end: np.ndarray,
+    correct: np.ndarray,
+    accept: np.ndarray,
+    n_obs_steps: int,
+    horizon: int,
+    before: int,
+) -> float:
     """The scale of what touch decides: mean |C - A| over the window positions and action
     dimensions, where C (A) is the demonstrations' action window (`loader.gather_windows`' frames,
     normalized `actions` (N, D)) averaged over the correct (accept) decision frames, for each
@@ -284,8 +306,7 @@ def decision_batch(dd, spec: DecisionSpec, n: int, seed: int, before: int | None
         return None, None
     full, _ = padded(ids, n)
     at = np.arange(n)
-    return full, {"correct": at < take["correct"],
-                  "accept": (at >= take["correct"]) & (at < ids.size)}
+    return full, {"correct": at < take["correct"], "accept": (at >= take["correct"]) & (at < ids.size)}
 
 
 def summarize(m: Mapping, mask=None) -> dict:
@@ -295,14 +316,17 @@ def summarize(m: Mapping, mask=None) -> dict:
     mae = np.asarray(m["window_mae"], np.float64)
     mask = np.ones(mae.shape, bool) if mask is None else np.asarray(mask, bool)
     n = int(mask.sum())
-    mean = (lambda x: float(np.mean(np.asarray(x, np.float64)[mask])) if n else float("nan"))  # noqa: E731
-    out = {"windows": n, "mae": mean(mae), "mean_mae": mean(m["window_mean_mae"]),
-           "hold_mae": mean(m["window_hold_mae"])}
+    mean = lambda x: float(np.mean(np.asarray(x, np.float64)[mask])) if n else float("nan")  # noqa: E731
+    out = {
+        "windows": n,
+        "mae": mean(mae),
+        "mean_mae": mean(m["window_mean_mae"]),
+        "hold_mae": mean(m["window_hold_mae"]),
+    }
     if "window_effect" in m:
         c = mask & np.asarray(m["window_contact"], bool)
         out["contact_windows"] = int(c.sum())
-        out["touch_effect"] = float(np.mean(np.asarray(m["window_effect"], np.float64)[c])) if c.any() \
-            else float("nan")
+        out["touch_effect"] = float(np.mean(np.asarray(m["window_effect"], np.float64)[c])) if c.any() else float("nan")
     return out
 
 
@@ -312,7 +336,7 @@ def padded(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     ids = np.asarray(ids, np.int32)
     total = max(n, -(-ids.size // n) * n)
     out = np.full(total, ids[0] if ids.size else 0, np.int32)
-    out[:ids.size] = ids
+    out[: ids.size] = ids
     return out, np.arange(total) < ids.size
 
 
@@ -327,7 +351,7 @@ def measure(fn, variables, dd, normalizer, ids: np.ndarray, mean, rng, batch: in
     full, valid = padded(ids, batch)
     parts = []
     for i in range(0, full.size, batch):
-        m = jax.device_get(fn(variables, dd, normalizer, jnp.asarray(full[i:i + batch]), mean, rng))
+        m = jax.device_get(fn(variables, dd, normalizer, jnp.asarray(full[i : i + batch]), mean, rng))
         parts.append({k: np.asarray(v) for k, v in m.items() if k.startswith("window_")})
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return summarize(cat, valid)
@@ -357,19 +381,30 @@ def encoder_dependence(fusion, fusion_variables, obs: Mapping) -> dict:
     if not base:
         return {}
     alive, units = alive_units(base)
-    out = {"units": units, "alive_units": int(alive),
-           "positive_fraction": float(np.mean(np.concatenate([(f > 0).ravel() for f in base])))}
+    out = {
+        "units": units,
+        "alive_units": int(alive),
+        "positive_fraction": float(np.mean(np.concatenate([(f > 0).ravel() for f in base]))),
+    }
     for key in IMAGE_INPUTS:
         if key in obs:
             zeroed = features({**obs, key: jnp.zeros_like(obs[key])})
-            out[f"change_without_{key}"] = float(np.mean(np.concatenate(
-                [np.abs(a - b).ravel() for a, b in zip(base, zeroed)])))
+            out[f"change_without_{key}"] = float(
+                np.mean(np.concatenate([np.abs(a - b).ravel() for a, b in zip(base, zeroed)]))
+            )
     return out
 
 
-def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | None = None,
-                    windows: int = 256, before: int | None = None, batch: int = 64,
-                    seed: int = 0) -> dict:
+def run_diagnostics(
+    run_dir: str,
+    *,
+    dataset: str | None = None,
+    step: int | None = None,
+    windows: int = 256,
+    before: int | None = None,
+    batch: int = 64,
+    seed: int = 0,
+) -> dict:
     """The open-loop diagnostics of a trained run (its EMA weights, `step` or the latest) on its
     dataset's training and held-out episodes: per split, "all" (`windows` seeded windows, as the
     trainer's open-loop error), "decision_correct", "decision_accept" (every decision window, see
@@ -397,9 +432,17 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     policy = Policy(cfg.policy_config)
     mean = T.mean_action(dd, normalizer)
     rng = jax.random.PRNGKey(cfg.train.seed + 7)  # the trainer's open-loop key (`OpenLoop`)
-    out = {"run_dir": os.path.abspath(run_dir), "step": loaded.step, "dataset": path,
-           "fusion": cfg.policy.fusion, "head": cfg.policy.head, "before": before,
-           "n_obs_steps": dd.n_obs_steps, "n_action_steps": dd.n_action_steps, "splits": {}}
+    out = {
+        "run_dir": os.path.abspath(run_dir),
+        "step": loaded.step,
+        "dataset": path,
+        "fusion": cfg.policy.fusion,
+        "head": cfg.policy.head,
+        "before": before,
+        "n_obs_steps": dd.n_obs_steps,
+        "n_action_steps": dd.n_action_steps,
+        "splits": {},
+    }
     splits = {"train": dd}
     heldout = T.heldout_dataset(cfg, ds)
     if heldout is not None:
@@ -407,18 +450,20 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
     for j, (name, d) in enumerate(splits.items()):
         ends = np.asarray(d.episode_end)
         ids_all = T.open_loop_window_ids(d, min(windows, d.num_windows), cfg.train.seed + j)
-        res = {"episodes": int(ends.size),
-               "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch)}
-        obs = T.batch_from_windows(gather_windows(d, jnp.asarray(ids_all), normalizer), cfg, rng,
-                                   train=False)["obs"]
+        res = {
+            "episodes": int(ends.size),
+            "all": measure(fn, loaded.variables, d, normalizer, ids_all, mean, rng, batch),
+        }
+        obs = T.batch_from_windows(gather_windows(d, jnp.asarray(ids_all), normalizer), cfg, rng, train=False)["obs"]
         res["encoder"] = encoder_dependence(policy.fusion, loaded.variables["fusion"], obs)
         if spec is not None:
             dec = dd_decisions(d, spec)
             sets = dd_decision_windows(d, spec, before, dec)
             norm = np.asarray(normalizer.normalize("action", jnp.asarray(d.data["action"])))
             res["decisions"] = {k: int(v.size) for k, v in dec.items()}
-            res["decision_gap"] = decision_gap(norm, np.asarray(d.episode_start), ends, dec["correct"],
-                                               dec["accept"], d.n_obs_steps, d.horizon, before)
+            res["decision_gap"] = decision_gap(
+                norm, np.asarray(d.episode_start), ends, dec["correct"], dec["accept"], d.n_obs_steps, d.horizon, before
+            )
             for k, ids in sets.items():
                 res[f"decision_{k}"] = measure(fn, loaded.variables, d, normalizer, ids, mean, rng, batch)
         out["splits"][name] = res
@@ -427,19 +472,25 @@ def run_diagnostics(run_dir: str, *, dataset: str | None = None, step: int | Non
 
 def format_report(res: dict) -> str:
     """A few lines per split: windows, open-loop MAE against the baselines, touch effect."""
-    lines = [f"{res['run_dir']} step {res['step']} ({res['head']} + {res['fusion']}); decision windows: "
-             f"current frame within {res['before']} frames up to a decision, with a contact"]
-    lines.append(f"{'split':8s} {'windows':24s} {'n':>5s} {'mae':>7s} {'mean':>7s} {'hold':>7s} "
-                 f"{'touch_eff':>10s} {'n_contact':>9s}")
+    lines = [
+        f"{res['run_dir']} step {res['step']} ({res['head']} + {res['fusion']}); decision windows: "
+        f"current frame within {res['before']} frames up to a decision, with a contact"
+    ]
+    lines.append(
+        f"{'split':8s} {'windows':24s} {'n':>5s} {'mae':>7s} {'mean':>7s} {'hold':>7s} "
+        f"{'touch_eff':>10s} {'n_contact':>9s}"
+    )
     for split, r in res["splits"].items():
         if "decisions" not in r:
             lines.append(f"{split}: {r['episodes']} episodes; no touch-expert decisions in its dataset")
         else:
             d = r["decisions"]
-            lines.append(f"{split}: {r['episodes']} episodes, decisions: {d['correct']} correct, "
-                         f"{d['accept']} accept, {d['forced_accept']} forced accept; the demonstrations' "
-                         f"mean windows before a correction and before an accept differ by "
-                         f"{r['decision_gap']:.4f} (MAE)")
+            lines.append(
+                f"{split}: {r['episodes']} episodes, decisions: {d['correct']} correct, "
+                f"{d['accept']} accept, {d['forced_accept']} forced accept; the demonstrations' "
+                f"mean windows before a correction and before an accept differ by "
+                f"{r['decision_gap']:.4f} (MAE)"
+            )
         for k in ("all", "decision_correct", "decision_accept"):
             if k not in r:
                 continue
@@ -447,25 +498,34 @@ def format_report(res: dict) -> str:
             if not m.get("windows"):
                 lines.append(f"{split:8s} {k:24s} {0:5d}")
                 continue
-            eff = (f"{m['touch_effect']:10.5f} {m['contact_windows']:9d}" if "touch_effect" in m
-                   else f"{'-':>10s} {'-':>9s}")
-            lines.append(f"{split:8s} {k:24s} {m['windows']:5d} {m['mae']:7.4f} {m['mean_mae']:7.4f} "
-                         f"{m['hold_mae']:7.4f} {eff}")
+            eff = (
+                f"{m['touch_effect']:10.5f} {m['contact_windows']:9d}"
+                if "touch_effect" in m
+                else f"{'-':>10s} {'-':>9s}"
+            )
+            lines.append(
+                f"{split:8s} {k:24s} {m['windows']:5d} {m['mae']:7.4f} {m['mean_mae']:7.4f} {m['hold_mae']:7.4f} {eff}"
+            )
         enc = r.get("encoder")
         if enc:
-            changes = ", ".join(f"without {k} {enc[f'change_without_{k}']:.4g}" for k in IMAGE_INPUTS
-                                if f"change_without_{k}" in enc)
-            lines.append(f"{split}: image encoder {enc['alive_units']} / {enc['units']} output units alive "
-                         f"(positive fraction {enc['positive_fraction']:.3f}); its output changes by {changes}")
+            changes = ", ".join(
+                f"without {k} {enc[f'change_without_{k}']:.4g}" for k in IMAGE_INPUTS if f"change_without_{k}" in enc
+            )
+            lines.append(
+                f"{split}: image encoder {enc['alive_units']} / {enc['units']} output units alive "
+                f"(positive fraction {enc['positive_fraction']:.3f}); its output changes by {changes}"
+            )
     return "\n".join(lines)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m rgbs_jax.diagnostics",
-                                description="Open-loop touch effect and action error of a trained run "
-                                            "on the windows where the touch expert decides (accept or "
-                                            "correct), beside all windows, with the mean-action and "
-                                            "hold-the-last-action baselines.")
+    p = argparse.ArgumentParser(
+        prog="python -m rgbs_jax.diagnostics",
+        description="Open-loop touch effect and action error of a trained run "
+        "on the windows where the touch expert decides (accept or "
+        "correct), beside all windows, with the mean-action and "
+        "hold-the-last-action baselines.",
+    )
     p.add_argument("run_dir", help="a run directory (<runs>/<name>) or a checkpoint step directory")
     p.add_argument("--dataset", help="the dataset (default: the run's data.dataset / default path)")
     p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
@@ -481,8 +541,9 @@ def main(argv=None) -> int:
     for name in ("windows", "batch"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be >= 1, got {getattr(args, name)}")
-    res = run_diagnostics(args.run_dir, dataset=args.dataset, step=args.step, windows=args.windows,
-                          before=args.before, batch=args.batch)
+    res = run_diagnostics(
+        args.run_dir, dataset=args.dataset, step=args.step, windows=args.windows, before=args.before, batch=args.batch
+    )
     print(format_report(res))
     if args.json:
         with open(args.json, "w") as f:

@@ -100,13 +100,25 @@ PARTIAL_NAME = "results.partial.json"  # episodes finished so far, while an eval
 REGIONS = ("demo_range", "outer_ring")
 # Each condition's occlusion code for `Env.reset_to` (`rgbs_jax.sim.env.OCCLUDE_*`), and the
 # conditions whose policy input has no touch (`make_rollout`'s no_touch; the env is unchanged).
-OCCLUSION_OF = {"normal": OCCLUDE_NEVER, "occluded": OCCLUDE_FROM_START, "occluded_after_touch": OCCLUDE_AFTER_TOUCH,
-                "occluded_no_touch": OCCLUDE_FROM_START}
+OCCLUSION_OF = {
+    "normal": OCCLUDE_NEVER,
+    "occluded": OCCLUDE_FROM_START,
+    "occluded_after_touch": OCCLUDE_AFTER_TOUCH,
+    "occluded_no_touch": OCCLUDE_FROM_START,
+}
 NO_TOUCH_CONDITIONS = ("occluded_no_touch",)
 
-FUSION_LABELS = {"vision": "Vision-Only", "concat": "Concat", "film": "FiLM", "clip": "CLiP",
-                 "cross_attn": "Cross-Attn", "rgbs": "Ours (RGB-S)", "rgbs_late": "RGB-S late",
-                 "rgbs_mid": "RGB-S mid", "rgb_overlay": "RGB Overlay"}
+FUSION_LABELS = {
+    "vision": "Vision-Only",
+    "concat": "Concat",
+    "film": "FiLM",
+    "clip": "CLiP",
+    "cross_attn": "Cross-Attn",
+    "rgbs": "Ours (RGB-S)",
+    "rgbs_late": "RGB-S late",
+    "rgbs_mid": "RGB-S mid",
+    "rgb_overlay": "RGB Overlay",
+}
 
 
 @dataclasses.dataclass
@@ -160,14 +172,18 @@ def rollout_observation(obs: dict, normalizer, shift=None, no_touch=None) -> dic
     0 N; None: none removed), and proprio and tactile normalized."""
     from rgbs_jax.observation import without_touch
     from rgbs_jax.saliency import shift_saliency
+
     sal, tactile = obs["saliency"], obs["tactile"]
     if shift is not None:  # (W, C, H, W) maps, one (dx, dy) per world
         sal = jax.vmap(lambda m, d: shift_saliency(m, d[0], d[1]))(sal, shift)
     if no_touch is not None:  # the raw readings: a removed one normalizes as 0 N does
         sal, tactile = without_touch(sal, tactile, no_touch)
-    return {"rgb": obs["rgb"], "saliency": sal,
-            "proprio": normalizer.normalize("proprio", obs["proprio"]),
-            "tactile": normalizer.normalize("tactile", tactile)}
+    return {
+        "rgb": obs["rgb"],
+        "saliency": sal,
+        "proprio": normalizer.normalize("proprio", obs["proprio"]),
+        "tactile": normalizer.normalize("tactile", tactile),
+    }
 
 
 def node_saliency_maps(env):
@@ -177,6 +193,7 @@ def node_saliency_maps(env):
     saliency config and image size: what a `data.saliency_source = "nodes"` policy is trained on."""
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.observation import node_saliency
+
     chain = KinematicChain.from_mujoco(env.mj_model)
     config, cameras, size = env.tactile.saliency_config, env.cameras, env.image_size
 
@@ -186,8 +203,17 @@ def node_saliency_maps(env):
     return maps
 
 
-def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Sequence[int] = (),
-                 video_every: int = 1, policies: int = 1, per_episode_shift: bool = False):
+def make_rollout(
+    env,
+    policy,
+    cfg,
+    normalizer,
+    num_steps: int,
+    record_worlds: Sequence[int] = (),
+    video_every: int = 1,
+    policies: int = 1,
+    per_episode_shift: bool = False,
+):
     """The rollout (variables, init (W, 2), occluded (W,) bool or `OCCLUDE_*` codes, rng[, shift (W, 2)
     [, no_touch (W,) bool[, noise_id (W,) int32]]]) -> outputs, a `Rollout`: callable (jitted) and
     `.compile(...)`-able ahead of time.
@@ -233,19 +259,22 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     """
     from rgbs_jax.observation import policy_obs
     from rgbs_jax.policy import temporal_ensemble_init, temporal_ensemble_step
+
     augment = cfg.data.augment_config()
     pc = policy.config
     t_o, n_exec = pc.obs_horizon, pc.n_action_steps
     vstep = jax.vmap(env.step)
     n_pol = int(policies)
     if n_pol < 1 or env.worlds_per_shard % n_pol:
-        raise ValueError(f"policies must be a positive divisor of the worlds per shard "
-                         f"({env.worlds_per_shard}), got {policies}")
+        raise ValueError(
+            f"policies must be a positive divisor of the worlds per shard ({env.worlds_per_shard}), got {policies}"
+        )
     record_worlds = [int(j) for j in record_worlds]
     bad = [j for j in record_worlds if not 0 <= j < env.config.num_worlds]
     if bad or not record_worlds:
-        raise ValueError(f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), "
-                         f"got {record_worlds}")
+        raise ValueError(
+            f"record_worlds must be non-empty indices in [0, {env.config.num_worlds}), got {record_worlds}"
+        )
 
     # Temporal ensembling (ACT's option, `rgbs_jax.policy.temporal_ensemble_step`): a window
     # predicted every step and the overlapping predictions averaged, instead of the action queue.
@@ -261,10 +290,10 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
     def predict(variables, obs, keys):  # keys (W, 2)
         if n_pol == 1:
             return per_world(variables, obs, keys)
-        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]),
-                                         (obs, keys))
+        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n_pol, x.shape[0] // n_pol) + x.shape[1:]), (obs, keys))
         chunk = jax.vmap(per_world)(variables, *grouped)
         return chunk.reshape((-1,) + chunk.shape[2:])
+
     # Each shard records the same local worlds; the requested ones are picked after the gather.
     per = env.worlds_per_shard
     local = sorted({j % per for j in record_worlds})
@@ -293,12 +322,21 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         def control_step(carry, t):
             s, hist, queue, rng, first_chunk = carry
             hist = jax.tree_util.tree_map(
-                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift, no_touch))
+                lambda h, c: jnp.concatenate([h[:, 1:], c[:, None]], axis=1), hist, observe(s, shift, no_touch)
+            )
             rng, key = jax.random.split(rng)
 
             def plan(_):
-                obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
-                                 augment=augment, fusion=cfg.policy.fusion, rng=key, train=False)
+                obs = policy_obs(
+                    hist["rgb"],
+                    hist["saliency"],
+                    hist["proprio"],
+                    hist["tactile"],
+                    augment=augment,
+                    fusion=cfg.policy.fusion,
+                    rng=key,
+                    train=False,
+                )
                 keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(noise_id)  # (W, 2): one stream per world
                 chunk = predict(variables, obs, keys)  # (W, n_exec, 22) normalized
                 return normalizer.unnormalize("action", chunk)
@@ -318,8 +356,11 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
             carry, _ = jax.lax.scan(control_step, carry, b * k + jnp.arange(k))
             o = carry[0].obs
             sal = o["saliency"][rec] if node_maps is None else node_maps({k: o[k][rec] for k in ("proprio", "tactile")})
-            frame = (jnp.round(o["rgb"][rec] * 255).astype(jnp.uint8),
-                     jnp.round(sal * 255).astype(jnp.uint8), carry[0].ever_success[rec])
+            frame = (
+                jnp.round(o["rgb"][rec] * 255).astype(jnp.uint8),
+                jnp.round(sal * 255).astype(jnp.uint8),
+                carry[0].ever_success[rec],
+            )
             return carry, frame
 
         # num_steps = n_blocks * k + tail: a frame after every block of k steps, then the tail.
@@ -328,15 +369,34 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         if tail:
             carry, _ = jax.lax.scan(control_step, carry, n_blocks * k + jnp.arange(tail))
         s = carry[0]
-        return {"success": s.ever_success, "error": s.error, "solver_limited": s.solver_limited,
-                "first_obs": first, "first_chunk": carry[4], "final_qpos": s.data.qpos, "rgb": rgb, "saliency": sal,
-                "frame_success": frame_success}
+        return {
+            "success": s.ever_success,
+            "error": s.error,
+            "solver_limited": s.solver_limited,
+            "first_obs": first,
+            "first_chunk": carry[4],
+            "final_qpos": s.data.qpos,
+            "rgb": rgb,
+            "saliency": sal,
+            "frame_success": frame_success,
+        }
 
     w, r, frames = P(SHARD_AXIS), P(), P(None, SHARD_AXIS)  # frames are (F, recorded worlds, ...)
-    sharded = env.shard_map(run_shard, in_specs=(r, w, w, r, w, w, w),
-                            out_specs={"success": w, "error": w, "solver_limited": w, "first_obs": w,
-                                       "first_chunk": w, "final_qpos": w, "rgb": frames, "saliency": frames,
-                                       "frame_success": frames})
+    sharded = env.shard_map(
+        run_shard,
+        in_specs=(r, w, w, r, w, w, w),
+        out_specs={
+            "success": w,
+            "error": w,
+            "solver_limited": w,
+            "first_obs": w,
+            "first_chunk": w,
+            "final_qpos": w,
+            "rgb": frames,
+            "saliency": frames,
+            "frame_success": frames,
+        },
+    )
     pick_arr = jnp.asarray(pick, jnp.int32)
 
     def run(variables, init, occluded, rng, shift, no_touch, noise_id):
@@ -346,16 +406,27 @@ def make_rollout(env, policy, cfg, normalizer, num_steps: int, record_worlds: Se
         return out
 
     jitted = jax.jit(run)
-    made_for = dict(per_episode_shift=per_episode_shift, num_steps=num_steps, record_worlds=record_worlds,
-                    video_every=k, policies=n_pol)
+    made_for = dict(
+        per_episode_shift=per_episode_shift,
+        num_steps=num_steps,
+        record_worlds=record_worlds,
+        video_every=k,
+        policies=n_pol,
+    )
     if env.mesh is None:
         return Rollout(jitted, **made_for)
     repl, by_world = NamedSharding(env.mesh, r), NamedSharding(env.mesh, w)
 
     def place_on_mesh(variables, init, occluded, rng, shift, no_touch, noise_id):  # on the env's devices
-        return (jax.device_put(variables, repl), jax.device_put(init, by_world),
-                jax.device_put(occluded, by_world), jax.device_put(rng, repl), jax.device_put(shift, by_world),
-                jax.device_put(no_touch, by_world), jax.device_put(noise_id, by_world))
+        return (
+            jax.device_put(variables, repl),
+            jax.device_put(init, by_world),
+            jax.device_put(occluded, by_world),
+            jax.device_put(rng, repl),
+            jax.device_put(shift, by_world),
+            jax.device_put(no_touch, by_world),
+            jax.device_put(noise_id, by_world),
+        )
 
     return Rollout(jitted, place_on_mesh, **made_for)
 
@@ -373,8 +444,16 @@ class Rollout:
     policy sees the shift input), `num_steps`, `record_worlds`, `video_every` and `policies` (K);
     `serves` tells whether it runs an evaluation's episodes as a rollout made for that would."""
 
-    def __init__(self, jitted, place=None, per_episode_shift: bool = False, num_steps: int | None = None,
-                 record_worlds: Sequence[int] = (), video_every: int = 1, policies: int = 1):
+    def __init__(
+        self,
+        jitted,
+        place=None,
+        per_episode_shift: bool = False,
+        num_steps: int | None = None,
+        record_worlds: Sequence[int] = (),
+        video_every: int = 1,
+        policies: int = 1,
+    ):
         self.jitted = jitted
         self.place = place or (lambda *args: args)
         self.per_episode_shift = bool(per_episode_shift)
@@ -383,15 +462,20 @@ class Rollout:
         self.video_every = int(video_every)
         self.policies = int(policies)
 
-    def serves(self, num_steps: int, record_worlds: Sequence[int], video_every: int, per_episode_shift: bool,
-               policies: int) -> bool:
+    def serves(
+        self, num_steps: int, record_worlds: Sequence[int], video_every: int, per_episode_shift: bool, policies: int
+    ) -> bool:
         """Whether this rollout runs episodes of `num_steps` steps of `policies` policies, with
         (per_episode_shift) or without per-episode saliency shifts, recording at least the worlds
         `record_worlds` every `video_every` steps (nothing recorded: any recording will do)."""
         record_worlds = [int(j) for j in record_worlds]
-        return (self.num_steps == num_steps and self.per_episode_shift == bool(per_episode_shift)
-                and self.policies == policies and set(record_worlds) <= set(self.record_worlds)
-                and (not record_worlds or self.video_every == max(1, int(video_every))))
+        return (
+            self.num_steps == num_steps
+            and self.per_episode_shift == bool(per_episode_shift)
+            and self.policies == policies
+            and set(record_worlds) <= set(self.record_worlds)
+            and (not record_worlds or self.video_every == max(1, int(video_every)))
+        )
 
     @staticmethod
     def _inputs(variables, init, occluded, rng, shift=None, no_touch=None, noise_id=None):
@@ -441,8 +525,13 @@ def episode_shift(seed: int, state_index: int, pixels: int) -> tuple[int, int]:
     return (int(round(pixels * np.cos(angle))), int(round(pixels * np.sin(angle))))
 
 
-def eval_dir_name(saliency=None, random_shift: int = 0, conditions: Sequence[str] | None = None,
-                  dtype: str | None = None, inference_weights: str | None = None) -> str:
+def eval_dir_name(
+    saliency=None,
+    random_shift: int = 0,
+    conditions: Sequence[str] | None = None,
+    dtype: str | None = None,
+    inference_weights: str | None = None,
+) -> str:
     """A run's evaluation directory: "eval", with the ablation in its name when there is one
     (`saliency`: a SaliencyConfig override; `random_shift`: Table 4's per-episode shift in px;
     `conditions`: other conditions than the run's own, e.g. "eval_occluded_after_touch";
@@ -472,18 +561,22 @@ def _check_same_setup(loadeds, config=None, normalizer=None) -> None:
     ref_cfg = (ref.config if config is None else config).to_dict()
     ref_normalizer = ref.normalizer if normalizer is None else normalizer
     ref_norm = None
-    for lp in loadeds[0 if config is not None else 1:]:
+    for lp in loadeds[0 if config is not None else 1 :]:
         d = lp.config.to_dict()
         for sec in ("task", "policy", "data", "saliency", "eval"):
             if d.get(sec) != ref_cfg.get(sec):
-                raise ValueError(f"policies evaluated together must share config field {sec!r}: "
-                                 f"{ref_name} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}")
+                raise ValueError(
+                    f"policies evaluated together must share config field {sec!r}: "
+                    f"{ref_name} has {ref_cfg.get(sec)!r}, {lp.path} has {d.get(sec)!r}"
+                )
         if lp.normalizer is ref_normalizer:
             continue
         ref_norm = ref_normalizer.to_dict() if ref_norm is None else ref_norm
         if lp.normalizer.to_dict() != ref_norm:
-            raise ValueError(f"policies evaluated together must share their normalizer (one dataset): "
-                             f"{ref_name} and {lp.path} differ")
+            raise ValueError(
+                f"policies evaluated together must share their normalizer (one dataset): "
+                f"{ref_name} and {lp.path} differ"
+            )
 
 
 def _positive_int(name: str, value, low: int = 1) -> None:
@@ -525,10 +618,16 @@ class EvalRequest:
     def __post_init__(self):
         if self.conditions is not None:
             conds = tuple(self.conditions) if isinstance(self.conditions, (list, tuple)) else self.conditions
-            if not isinstance(conds, tuple) or not conds or any(c not in CONDITIONS for c in conds) \
-                    or len(set(conds)) != len(conds):
-                raise ValueError(f"EvalRequest.conditions must be distinct names from {list(CONDITIONS)}, got "
-                                 f"conditions={self.conditions!r}")
+            if (
+                not isinstance(conds, tuple)
+                or not conds
+                or any(c not in CONDITIONS for c in conds)
+                or len(set(conds)) != len(conds)
+            ):
+                raise ValueError(
+                    f"EvalRequest.conditions must be distinct names from {list(CONDITIONS)}, got "
+                    f"conditions={self.conditions!r}"
+                )
             object.__setattr__(self, "conditions", conds)
         if self.states is not None and self.states not in EVAL_STATES:
             raise ValueError(f"EvalRequest.states must be one of {list(EVAL_STATES)}, got states={self.states!r}")
@@ -548,10 +647,16 @@ class EvalRequest:
         episodes and steps stay None where the config has none (all states; the task's steps)."""
         ec = eval_config
         pick = lambda mine, theirs: theirs if mine is None else mine  # noqa: E731
-        return EvalRequest(conditions=pick(self.conditions, ec.conditions), states=pick(self.states, ec.states),
-                           episodes=pick(self.episodes, ec.episodes), steps=pick(self.steps, ec.steps),
-                           seed=pick(self.seed, ec.seed), videos=pick(self.videos, ec.videos),
-                           video_every=pick(self.video_every, ec.video_every), random_shift=self.random_shift)
+        return EvalRequest(
+            conditions=pick(self.conditions, ec.conditions),
+            states=pick(self.states, ec.states),
+            episodes=pick(self.episodes, ec.episodes),
+            steps=pick(self.steps, ec.steps),
+            seed=pick(self.seed, ec.seed),
+            videos=pick(self.videos, ec.videos),
+            video_every=pick(self.video_every, ec.video_every),
+            random_shift=self.random_shift,
+        )
 
 
 REQUEST_FIELDS = tuple(f.name for f in dataclasses.fields(EvalRequest))
@@ -566,12 +671,16 @@ def split_options(options: dict) -> tuple[dict, InferenceSettings, EvalRequest]:
     settings = tuple(f.name for f in dataclasses.fields(InferenceSettings))
     unknown = sorted(set(options) - set(REQUEST_FIELDS) - set(settings) - set(EVALUATOR_OPTIONS))
     if unknown:
-        raise TypeError(f"unknown evaluation option {unknown[0]!r}; known: "
-                        f"{sorted([*EVALUATOR_OPTIONS, *settings, *REQUEST_FIELDS])}")
+        raise TypeError(
+            f"unknown evaluation option {unknown[0]!r}; known: "
+            f"{sorted([*EVALUATOR_OPTIONS, *settings, *REQUEST_FIELDS])}"
+        )
     given = {k: v for k, v in options.items() if v is not None}
-    return ({k: v for k, v in given.items() if k in EVALUATOR_OPTIONS},
-            InferenceSettings(**{k: v for k, v in given.items() if k in settings}),
-            EvalRequest(**{k: v for k, v in given.items() if k in REQUEST_FIELDS}))
+    return (
+        {k: v for k, v in given.items() if k in EVALUATOR_OPTIONS},
+        InferenceSettings(**{k: v for k, v in given.items() if k in settings}),
+        EvalRequest(**{k: v for k, v in given.items() if k in REQUEST_FIELDS}),
+    )
 
 
 @dataclasses.dataclass
@@ -621,9 +730,21 @@ class Evaluator:
         `InferenceSettings.for_run`).
     """
 
-    def __init__(self, config, normalizer, *, policy_config=None, policies: int = 1, env=None,
-                 worlds: int | None = None, devices=None, saliency=None, inference=None):
+    def __init__(
+        self,
+        config,
+        normalizer,
+        *,
+        policy_config=None,
+        policies: int = 1,
+        env=None,
+        worlds: int | None = None,
+        devices=None,
+        saliency=None,
+        inference=None,
+    ):
         from rgbs_jax.policy import Policy
+
         if isinstance(policies, bool) or not isinstance(policies, int) or policies < 1:
             raise ValueError(f"policies must be a positive int, got policies={policies!r}")
         self.config, self.normalizer, self.num_policies = config, normalizer, policies
@@ -662,16 +783,19 @@ class Evaluator:
             if name not in ("worlds", "devices", "saliency"):
                 raise TypeError(f"unknown evaluator option {name!r}")
             if value != getattr(self, name):
-                raise ValueError(f"{name}={value!r} but the given evaluator (or cache) was made with "
-                                 f"{name}={getattr(self, name)!r}: pass a new one")
+                raise ValueError(
+                    f"{name}={value!r} but the given evaluator (or cache) was made with "
+                    f"{name}={getattr(self, name)!r}: pass a new one"
+                )
         if env is not None and env is not self.env:
             if self.env is not None:
                 raise ValueError("env is not the env of the given evaluator (or cache): pass a new one")
             self._check_env(env)
             self.env = env
         if inference is not None and InferenceSettings.for_run(self.config, **inference.to_dict()) != self.inference:
-            raise ValueError(f"inference settings {inference} differ from the given evaluator's {self.inference}: "
-                             "pass a new one")
+            raise ValueError(
+                f"inference settings {inference} differ from the given evaluator's {self.inference}: pass a new one"
+            )
 
     @property
     def inference_record(self) -> dict:
@@ -688,8 +812,9 @@ class Evaluator:
         if self.worlds is not None and self.worlds != env.config.num_worlds:
             raise ValueError(f"worlds={self.worlds} but the given env has num_worlds={env.config.num_worlds}")
         if env.worlds_per_shard % n_pol:
-            raise ValueError(f"{n_pol} policies need an env whose worlds per shard ({env.worlds_per_shard}) "
-                             f"divide by {n_pol}")
+            raise ValueError(
+                f"{n_pol} policies need an env whose worlds per shard ({env.worlds_per_shard}) divide by {n_pol}"
+            )
 
     def _env_for(self, num_jobs: int):
         """The env, built on the first run: `worlds` (default all of its jobs x K, at most 256)
@@ -697,6 +822,7 @@ class Evaluator:
         if self.env is not None:
             return self.env
         from rgbs_jax.sim import make_env
+
         cfg, n_pol, devices = self.config, self.num_policies, self.devices
         if devices is None:  # all local GPUs; one device otherwise (host devices can't shard rendering)
             devices = jax.local_devices()
@@ -708,9 +834,15 @@ class Evaluator:
         unit = len(devices) * n_pol
         worlds = self.worlds or min(num_jobs * n_pol, max(256, unit))
         worlds = -(-worlds // unit) * unit  # a multiple of the devices x the policies
-        self.env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size,
-                            saliency_config=self.saliency or cfg.saliency, devices=devices,
-                            solver_iterations=cfg.eval.solver_iterations, physics=cfg.physics)
+        self.env = make_env(
+            cfg.task,
+            num_worlds=worlds,
+            image_size=cfg.data.image_size,
+            saliency_config=self.saliency or cfg.saliency,
+            devices=devices,
+            solver_iterations=cfg.eval.solver_iterations,
+            physics=cfg.physics,
+        )
         return self.env
 
     def _plan(self, request: EvalRequest) -> _Plan:
@@ -718,19 +850,29 @@ class Evaluator:
         episodes than the set has), the steps, the jobs."""
         from envs.tasks import get_task
         from envs.tasks.base import in_demo_range, select_eval_states, take_eval_states
+
         task = get_task(self.config.task)
         selected = select_eval_states(task, request.states)
         episodes = request.episodes or len(selected)
         if not 1 <= episodes <= len(selected):
-            raise ValueError(f"episodes must be in [1, {len(selected)}] (the task's {request.states!r} evaluation "
-                             f"states: {len(selected)} of {len(task.eval_states)}), got {episodes}")
+            raise ValueError(
+                f"episodes must be in [1, {len(selected)}] (the task's {request.states!r} evaluation "
+                f"states: {len(selected)} of {len(task.eval_states)}), got {episodes}"
+            )
         state_idx = take_eval_states(selected, episodes, spread=request.states != "all")
         jobs = [(c, int(i)) for c in request.conditions for i in state_idx]  # (condition, index into eval_states)
-        return _Plan(task=task, state_idx=state_idx, in_demo=in_demo_range(task), episodes=episodes,
-                     steps=request.steps or task.episode_steps, jobs=jobs)
+        return _Plan(
+            task=task,
+            state_idx=state_idx,
+            in_demo=in_demo_range(task),
+            episodes=episodes,
+            steps=request.steps or task.episode_steps,
+            jobs=jobs,
+        )
 
-    def rollout_for(self, steps: int, record: Sequence[int], video_every: int, per_episode_shift: bool,
-                    make: bool = True) -> CompiledRollout | None:
+    def rollout_for(
+        self, steps: int, record: Sequence[int], video_every: int, per_episode_shift: bool, make: bool = True
+    ) -> CompiledRollout | None:
         """The rollout serving these settings (`Rollout.serves`): the first one that does, else
         (make) a new one (`make_rollout`, recording `record` or world 0), kept for later runs."""
         for cr in self.rollouts:
@@ -738,8 +880,17 @@ class Evaluator:
                 return cr
         if not make:
             return None
-        run = make_rollout(self.env, self.policy, self.config, self.normalizer, steps, tuple(record) or (0,),
-                           video_every, policies=self.num_policies, per_episode_shift=per_episode_shift)
+        run = make_rollout(
+            self.env,
+            self.policy,
+            self.config,
+            self.normalizer,
+            steps,
+            tuple(record) or (0,),
+            video_every,
+            policies=self.num_policies,
+            per_episode_shift=per_episode_shift,
+        )
         return self.add_rollout(run)
 
     def add_rollout(self, rollout: Rollout, compiled=None) -> CompiledRollout:
@@ -755,8 +906,11 @@ class Evaluator:
         scales; a bfloat16 config computes in bfloat16 from the float32 weights: the actions of
         bfloat16-stored ones)."""
         n_pol = self.num_policies
-        variables = (loadeds[0].variables if n_pol == 1 else
-                     jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds]))
+        variables = (
+            loadeds[0].variables
+            if n_pol == 1
+            else jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lp.variables for lp in loadeds])
+        )
         if getattr(self.policy_config.head_config, "inference_weights", "dtype") == "int8":
             if self._quantize is None:
                 quantize = self.policy.inference_variables
@@ -764,8 +918,14 @@ class Evaluator:
             variables = self._quantize(variables)
         return variables
 
-    def run(self, loadeds: Sequence[ckpt.LoadedPolicy], request: EvalRequest | None = None, *,
-            progress: bool = True, on_batch=None) -> list[EvalResult]:
+    def run(
+        self,
+        loadeds: Sequence[ckpt.LoadedPolicy],
+        request: EvalRequest | None = None,
+        *,
+        progress: bool = True,
+        on_batch=None,
+    ) -> list[EvalResult]:
         """Closed-loop success of the K policies `loadeds` (`checkpoint.load_policy`, or the EMA
         weights during training) on `request` (None: the config's evaluation), one `EvalResult`
         each. Each policy samples with its own key (a split of the rollout's). `on_batch` is
@@ -800,16 +960,31 @@ class Evaluator:
             run_s += dt
             if progress:
                 who = f" x {n_pol} policies" if n_pol > 1 else ""
-                print(f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(plan.jobs)}{who} in {dt:.1f} s",
-                      flush=True)
+                print(
+                    f"  evaluated episodes {b0 + 1}-{b0 + len(batch)} of {len(plan.jobs)}{who} in {dt:.1f} s",
+                    flush=True,
+                )
             got.add(b0, batch, args, out)
             if on_batch is not None:
                 on_batch([[dict(r) for r in res] for res in got.results])
         n_batches = -(-len(plan.jobs) // per_pol)
         speed = n_batches * worlds * plan.steps / run_s
-        return [_eval_result(got.results[k], got.frames[k], got.frame_success[k], got.first_obs[k], req, plan, speed,
-                             compile_s, run_s, f" ({lp.path})" if n_pol > 1 else "", progress)
-                for k, lp in enumerate(loadeds)]
+        return [
+            _eval_result(
+                got.results[k],
+                got.frames[k],
+                got.frame_success[k],
+                got.first_obs[k],
+                req,
+                plan,
+                speed,
+                compile_s,
+                run_s,
+                f" ({lp.path})" if n_pol > 1 else "",
+                progress,
+            )
+            for k, lp in enumerate(loadeds)
+        ]
 
 
 def _compile(cr: CompiledRollout, args, what: str, progress: bool) -> float:
@@ -842,18 +1017,29 @@ class _Collected:
         init, occl, shift, no_touch = args[1], args[2], args[4], args[5]
         for k, ws in enumerate(self.layout):
             if b0 == 0:
-                self.first_obs[k] = {**jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]),
-                                     "occlusion": occl[ws], "occluded": occl[ws] == OCCLUDE_FROM_START,
-                                     "no_touch": no_touch[ws]}
+                self.first_obs[k] = {
+                    **jax.tree_util.tree_map(lambda x: x[ws], out["first_obs"]),
+                    "occlusion": occl[ws],
+                    "occluded": occl[ws] == OCCLUDE_FROM_START,
+                    "no_touch": no_touch[ws],
+                }
                 self._add_frames(k, ws, out)
             for slot, (c, i) in enumerate(batch):
                 w = int(ws[slot])
                 err = int(out["error"][w])
-                self.results[k].append({"condition": c, "index": i, "init": [float(x) for x in init[w]],
-                                        "in_demo_range": bool(self.plan.in_demo[i]),
-                                        "success": bool(out["success"][w]) and not err,  # errors are failures
-                                        "error": err, "solver_limited": bool(out["solver_limited"][w]),
-                                        "shift": [int(x) for x in shift[w]], "no_touch": bool(no_touch[w])})
+                self.results[k].append(
+                    {
+                        "condition": c,
+                        "index": i,
+                        "init": [float(x) for x in init[w]],
+                        "in_demo_range": bool(self.plan.in_demo[i]),
+                        "success": bool(out["success"][w]) and not err,  # errors are failures
+                        "error": err,
+                        "solver_limited": bool(out["solver_limited"][w]),
+                        "shift": [int(x) for x in shift[w]],
+                        "no_touch": bool(no_touch[w]),
+                    }
+                )
 
     def _add_frames(self, k: int, ws, out: dict) -> None:
         """Policy k's recorded episodes of the first batch, by condition."""
@@ -877,7 +1063,7 @@ class _Batches:
     def inputs(self, b0: int):
         """(the batch's jobs, the rollout's arguments) of the batch starting at job b0."""
         worlds, req, task = self.worlds, self.req, self.plan.task
-        batch = self.plan.jobs[b0:b0 + self.per_pol]
+        batch = self.plan.jobs[b0 : b0 + self.per_pol]
         pad = batch + [batch[-1]] * (self.per_pol - len(batch))
         init = np.zeros((worlds, 2), np.float32)
         occl = np.zeros((worlds,), np.int32)
@@ -890,35 +1076,69 @@ class _Batches:
         pad_touch = [c in NO_TOUCH_CONDITIONS for c, _ in pad]
         pad_noise = [i for _, i in pad]  # the state: its episodes share their sampling noise
         for ws in self.layout:  # every policy gets the same episodes
-            init[ws], occl[ws], shift[ws], no_touch[ws], noise_id[ws] = (pad_init, pad_occl, pad_shift,
-                                                                         pad_touch, pad_noise)
+            init[ws], occl[ws], shift[ws], no_touch[ws], noise_id[ws] = (
+                pad_init,
+                pad_occl,
+                pad_shift,
+                pad_touch,
+                pad_noise,
+            )
         return batch, (self.variables, init, occl, self.rng, shift, no_touch, noise_id)
 
 
-def _eval_result(res: list, frames: dict, frame_success: dict, first_obs, req: EvalRequest, plan: _Plan,
-                 env_steps_per_s: float, compile_s: float, run_s: float, who: str, progress: bool) -> EvalResult:
+def _eval_result(
+    res: list,
+    frames: dict,
+    frame_success: dict,
+    first_obs,
+    req: EvalRequest,
+    plan: _Plan,
+    env_steps_per_s: float,
+    compile_s: float,
+    run_s: float,
+    who: str,
+    progress: bool,
+) -> EvalResult:
     """One policy's EvalResult from its per-episode results and recorded frames; warns of its
     episodes with simulator errors and notes (progress) those that reached the solver's limit."""
     errs = [r for r in res if r["error"]]
     if errs:
-        print(f"warning: {len(errs)} episode(s){who} raised simulator errors (counted as failures): "
-              f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}")
+        print(
+            f"warning: {len(errs)} episode(s){who} raised simulator errors (counted as failures): "
+            f"{[(r['condition'], r['index'], r['error']) for r in errs[:8]]}"
+        )
     limited = [r for r in res if r["solver_limited"]]
     if limited and progress:
-        print(f"note: {len(limited)} episode(s){who} had physics steps that stopped at MuJoCo's solver "
-              f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
-              f"{[(r['condition'], r['index']) for r in limited[:8]]}")
+        print(
+            f"note: {len(limited)} episode(s){who} had physics steps that stopped at MuJoCo's solver "
+            f"iteration limit (approximate, not failures; raise eval.solver_iterations): "
+            f"{[(r['condition'], r['index']) for r in limited[:8]]}"
+        )
     conditions = req.conditions
     success = {c: _rate([r for r in res if r["condition"] == c]) for c in conditions}
-    by_region = {c: {reg: _rate([r for r in res if r["condition"] == c
-                                 and r["in_demo_range"] == (reg == "demo_range")]) for reg in REGIONS}
-                 for c in conditions}
+    by_region = {
+        c: {
+            reg: _rate([r for r in res if r["condition"] == c and r["in_demo_range"] == (reg == "demo_range")])
+            for reg in REGIONS
+        }
+        for c in conditions
+    }
     fr = {c: (np.stack(v[0]), np.stack(v[1])) for c, v in frames.items()}
     fs = {c: np.stack(v).astype(bool) for c, v in frame_success.items()}
-    return EvalResult(success=success, episodes=res, frames=fr, frame_success=fs,
-                      video_every=max(1, int(req.video_every)), first_obs=first_obs,
-                      env_steps_per_s=env_steps_per_s, num_steps=plan.steps, success_by_region=by_region,
-                      compile_s=compile_s, run_s=run_s, states=req.states)
+    return EvalResult(
+        success=success,
+        episodes=res,
+        frames=fr,
+        frame_success=fs,
+        video_every=max(1, int(req.video_every)),
+        first_obs=first_obs,
+        env_steps_per_s=env_steps_per_s,
+        num_steps=plan.steps,
+        success_by_region=by_region,
+        compile_s=compile_s,
+        run_s=run_s,
+        states=req.states,
+    )
 
 
 def evaluate_policy(loaded: ckpt.LoadedPolicy, *, on_batch=None, **kw) -> EvalResult:
@@ -928,9 +1148,17 @@ def evaluate_policy(loaded: ckpt.LoadedPolicy, *, on_batch=None, **kw) -> EvalRe
     return evaluate_policies([loaded], on_batch=per_policy, **kw)[0]
 
 
-def evaluate_policies(loadeds: Sequence[ckpt.LoadedPolicy], *, evaluator: Evaluator | None = None,
-                      request: EvalRequest | None = None, inference=None, progress: bool = True,
-                      on_batch=None, cache: dict | None = None, **options) -> list[EvalResult]:
+def evaluate_policies(
+    loadeds: Sequence[ckpt.LoadedPolicy],
+    *,
+    evaluator: Evaluator | None = None,
+    request: EvalRequest | None = None,
+    inference=None,
+    progress: bool = True,
+    on_batch=None,
+    cache: dict | None = None,
+    **options,
+) -> list[EvalResult]:
     """Closed-loop success of K trained policies (module docstring), one `EvalResult` each:
     `evaluator.run(loadeds, request)`, the evaluator made here (`Evaluator.for_policies`) unless
     given. K > 1 policies (seeds of one config) run in the same compiled rollout.
@@ -974,8 +1202,7 @@ def _merged(base, named):
     `base`; None where neither says anything (base None and nothing named)."""
     if base is None:
         return None if named == type(named)() else named
-    given = {f.name: getattr(named, f.name) for f in dataclasses.fields(named)
-             if getattr(named, f.name) != f.default}
+    given = {f.name: getattr(named, f.name) for f in dataclasses.fields(named) if getattr(named, f.name) != f.default}
     return dataclasses.replace(base, **given)
 
 
@@ -986,6 +1213,7 @@ def _rate(episodes: list) -> float | None:
 
 # ----------------------------------------------------------------------------- outputs
 
+
 def table_markdown(cfg, success: dict, by_region: dict | None = None) -> str:
     """A Table-1-style row: | Policy | Fusion | <task> Normal | Occlud. | Avg. | (rates in %);
     with `by_region` ({condition: {"demo_range", "outer_ring"}}) two more columns, the rates of
@@ -995,8 +1223,11 @@ def table_markdown(cfg, success: dict, by_region: dict | None = None) -> str:
     head = f"| Policy | Fusion Mechanism | {cfg.task} " + " | ".join(CONDITION_LABELS[c] for c in conds) + " | Avg. |"
     sep = "|---|---|" + "---:|" * (len(conds) + 1)
     vals = [100 * success[c] for c in conds]
-    row = (f"| {cfg.policy.head.upper().replace('_', '-')} | {FUSION_LABELS.get(cfg.policy.fusion, cfg.policy.fusion)} | "
-           + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    row = (
+        f"| {cfg.policy.head.upper().replace('_', '-')} | {FUSION_LABELS.get(cfg.policy.fusion, cfg.policy.fusion)} | "
+        + " | ".join(f"{v:.1f}" for v in vals)
+        + f" | {np.mean(vals):.1f} |"
+    )
     if by_region is not None:
         which = " / ".join(conds)
         head += f" Demo range ({which}) | Outer ring ({which}) |"
@@ -1012,13 +1243,15 @@ def paired_tests(episodes: list, conditions: Sequence[str] | None = None) -> lis
     episodes paired by state: [{"a", "b": the conditions (in `CONDITIONS` order), **the test}].
     `conditions`: which to compare (default: all in `episodes`)."""
     from rgbs_jax import stats
+
     ran = {e["condition"] for e in episodes}
     conds = [c for c in CONDITIONS if c in ran and (conditions is None or c in conditions)]
     out = []
     for j, a in enumerate(conds):
-        for b in conds[j + 1:]:
-            xa, xb = stats.paired_episodes([e for e in episodes if e["condition"] == a],
-                                           [e for e in episodes if e["condition"] == b])
+        for b in conds[j + 1 :]:
+            xa, xb = stats.paired_episodes(
+                [e for e in episodes if e["condition"] == a], [e for e in episodes if e["condition"] == b]
+            )
             if xa:
                 out.append({"a": a, "b": b, **stats.mcnemar_test(xa, xb)})
     return out
@@ -1028,11 +1261,15 @@ def paired_tests_markdown(tests: list[dict]) -> str:
     """The paired tests as a markdown table (empty string for none)."""
     if not tests:
         return ""
-    lines = ["| A | B | states | A only | B only | A - B (points) | McNemar exact p |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| A | B | states | A only | B only | A - B (points) | McNemar exact p |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for t in tests:
-        lines.append(f"| {t['a']} | {t['b']} | {t['n']} | {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} "
-                     f"| {t['p_value']:.3g} |")
+        lines.append(
+            f"| {t['a']} | {t['b']} | {t['n']} | {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} "
+            f"| {t['p_value']:.3g} |"
+        )
     return "\n".join(lines)
 
 
@@ -1042,6 +1279,7 @@ def bar_chart_png(path: str, success: dict, title: str, episodes: Sequence[dict]
     95 % Wilson interval (`stats.wilson_interval`). A condition without episodes (rate None) is
     labelled "not run". Returns the path."""
     from rgbs_jax import plots, stats
+
     conds = list(success)
     fig, axes = plots.figure(max(3.6, 1.4 * len(conds) + 1.2), 3.4)
     ax = axes[0, 0]
@@ -1058,8 +1296,15 @@ def bar_chart_png(path: str, success: dict, title: str, episodes: Sequence[dict]
             ran = [e for e in episodes if e["condition"] == c]
             if ran:
                 lo, hi = stats.wilson_interval(sum(bool(e["success"]) for e in ran), len(ran))
-                ax.errorbar(j, 100 * v, yerr=[[100 * (v - lo)], [100 * (hi - v)]], fmt="none", ecolor="black",
-                            elinewidth=1.1, capsize=5)
+                ax.errorbar(
+                    j,
+                    100 * v,
+                    yerr=[[100 * (v - lo)], [100 * (hi - v)]],
+                    fmt="none",
+                    ecolor="black",
+                    elinewidth=1.1,
+                    capsize=5,
+                )
                 top = 100 * hi
                 labels[j] += f"\n{len(ran)} episodes"
         ax.text(j, top + 1.5, f"{100 * v:.1f}", ha="center", va="bottom", fontsize=9)
@@ -1072,8 +1317,7 @@ def bar_chart_png(path: str, success: dict, title: str, episodes: Sequence[dict]
     return plots.save_png(fig, path)
 
 
-def episode_captions(condition: str, num_frames: int, video_every: int, num_steps: int,
-                     frame_success=None) -> list:
+def episode_captions(condition: str, num_frames: int, video_every: int, num_steps: int, frame_success=None) -> list:
     """The caption of each frame of an evaluation video (`video.episode_frames`): the condition,
     the control step the frame shows ((f + 1) x video_every) of num_steps, and the success so
     far: "success" from the frame the task first succeeded, before it "not yet", on the last
@@ -1099,6 +1343,7 @@ def save_episode_video(path: str, rgb: np.ndarray, saliency: np.ndarray, caption
     the (F, C, H, W) uint8 saliency overlaid in a colour map, `captions` above
     (`video.episode_frames`). Returns the path."""
     from rgbs_jax.video import episode_frames, write_mp4
+
     return str(write_mp4(path, episode_frames(rgb, saliency, captions), fps=fps))
 
 
@@ -1109,19 +1354,36 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
     cfg = loaded.config
     table = table_markdown(cfg, res.success, res.success_by_region)
     tests = paired_tests(res.episodes)
-    summary = {"run": cfg.name, "task": cfg.task, "head": cfg.policy.head, "fusion": cfg.policy.fusion,
-               "checkpoint": loaded.path, "step": loaded.step, "num_steps": res.num_steps,
-               "states": res.states, "success": res.success, "success_by_region": res.success_by_region,
-               "env_steps_per_s": res.env_steps_per_s, "compile_s": res.compile_s, "run_s": res.run_s,
-               "saliency": dataclasses.asdict(cfg.saliency), "paired_tests": tests, **(extra or {}),
-               "episodes": res.episodes}
+    summary = {
+        "run": cfg.name,
+        "task": cfg.task,
+        "head": cfg.policy.head,
+        "fusion": cfg.policy.fusion,
+        "checkpoint": loaded.path,
+        "step": loaded.step,
+        "num_steps": res.num_steps,
+        "states": res.states,
+        "success": res.success,
+        "success_by_region": res.success_by_region,
+        "env_steps_per_s": res.env_steps_per_s,
+        "compile_s": res.compile_s,
+        "run_s": res.run_s,
+        "saliency": dataclasses.asdict(cfg.saliency),
+        "paired_tests": tests,
+        **(extra or {}),
+        "episodes": res.episodes,
+    }
     ckpt.write_json_atomic(os.path.join(out_dir, "results.json"), summary)
     with open(os.path.join(out_dir, "results.md"), "w") as f:
-        f.write(f"# {cfg.name}: success rate (%), step {loaded.step}, "
-                f"{len(res.episodes)} episodes of {res.num_steps} steps\n\n{table}\n")
+        f.write(
+            f"# {cfg.name}: success rate (%), step {loaded.step}, "
+            f"{len(res.episodes)} episodes of {res.num_steps} steps\n\n{table}\n"
+        )
         if tests:
-            f.write("\nPaired by state (same initial state and sampling noise; McNemar's exact test on the "
-                    "discordant states):\n\n" + paired_tests_markdown(tests) + "\n")
+            f.write(
+                "\nPaired by state (same initial state and sampling noise; McNemar's exact test on the "
+                "discordant states):\n\n" + paired_tests_markdown(tests) + "\n"
+            )
     bar_chart_png(os.path.join(out_dir, "success.png"), res.success, f"{cfg.name} (step {loaded.step})", res.episodes)
     vdir = os.path.join(out_dir, "videos")
     every = res.video_every
@@ -1137,14 +1399,30 @@ def write_outputs(out_dir: str, loaded: ckpt.LoadedPolicy, res: EvalResult, extr
     return summary
 
 
-def evaluate_run(run_dir: str, *, step: int | None = None, which: str = "latest", out_dir: str | None = None,
-                 saliency_mode: str | None = None, shift: Sequence[int] | None = None, **kw) -> dict:
+def evaluate_run(
+    run_dir: str,
+    *,
+    step: int | None = None,
+    which: str = "latest",
+    out_dir: str | None = None,
+    saliency_mode: str | None = None,
+    shift: Sequence[int] | None = None,
+    **kw,
+) -> dict:
     """Loads a run's checkpoint, evaluates it and writes the outputs; returns the summary
     (with "table_md"): `evaluate_runs([run_dir], ...)[0]`."""
     on_batch = kw.pop("on_batch", None)
     per_run = None if on_batch is None else (lambda lists: on_batch(lists[0]))
-    return evaluate_runs([run_dir], step=step, which=which, out_dirs=None if out_dir is None else [out_dir],
-                         saliency_mode=saliency_mode, shift=shift, on_batch=per_run, **kw)[0]
+    return evaluate_runs(
+        [run_dir],
+        step=step,
+        which=which,
+        out_dirs=None if out_dir is None else [out_dir],
+        saliency_mode=saliency_mode,
+        shift=shift,
+        on_batch=per_run,
+        **kw,
+    )[0]
 
 
 def _run_dir_of(loaded: ckpt.LoadedPolicy) -> str:
@@ -1162,18 +1440,31 @@ def _out_dirs(loadeds, out_dirs, saliency, request: EvalRequest, inference: Infe
     for k, loaded in enumerate(loadeds):
         out_dir = None if out_dirs is None else out_dirs[k]
         if out_dir is None:
-            out_dir = os.path.join(_run_dir_of(loaded), eval_dir_name(saliency, request.random_shift, conds,
-                                                                      inference.dtype, inference.inference_weights))
+            out_dir = os.path.join(
+                _run_dir_of(loaded),
+                eval_dir_name(saliency, request.random_shift, conds, inference.dtype, inference.inference_weights),
+            )
         os.makedirs(out_dir, exist_ok=True)
         outs.append(out_dir)
     return outs
 
 
-def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: str = "latest",
-                  out_dirs: Sequence[str] | None = None, saliency_mode: str | None = None,
-                  shift: Sequence[int] | None = None, request: EvalRequest | None = None,
-                  inference: InferenceSettings | None = None, evaluator: Evaluator | None = None,
-                  progress: bool = True, on_batch=None, cache: dict | None = None, **options) -> list[dict]:
+def evaluate_runs(
+    run_dirs: Sequence[str],
+    *,
+    step: int | None = None,
+    which: str = "latest",
+    out_dirs: Sequence[str] | None = None,
+    saliency_mode: str | None = None,
+    shift: Sequence[int] | None = None,
+    request: EvalRequest | None = None,
+    inference: InferenceSettings | None = None,
+    evaluator: Evaluator | None = None,
+    progress: bool = True,
+    on_batch=None,
+    cache: dict | None = None,
+    **options,
+) -> list[dict]:
     """Loads each run's checkpoint, evaluates them together (`Evaluator.run`: one rollout for
     all, so the runs must be seeds of one config) and writes each run's outputs to its `eval/`
     directory (or `out_dirs`); returns the summaries (with "table_md"). `request`, `inference`,
@@ -1192,9 +1483,11 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
     if saliency_mode is not None or shift is not None:
         if "saliency" in env_kw:
             raise ValueError("pass saliency_mode / shift or saliency, not both")
-        sal = dataclasses.replace(loadeds[0].config.saliency,
-                                  **({"mode": saliency_mode} if saliency_mode else {}),
-                                  **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}))
+        sal = dataclasses.replace(
+            loadeds[0].config.saliency,
+            **({"mode": saliency_mode} if saliency_mode else {}),
+            **({"shift": tuple(int(s) for s in shift)} if shift is not None else {}),
+        )
         env_kw["saliency"] = sal
     evaluator = _evaluator_for(loadeds, evaluator, cache, inference, env_kw)
     sal = evaluator.saliency
@@ -1203,11 +1496,19 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
 
     def write_partials(lists):
         for loaded, partial, episodes in zip(loadeds, partials, lists):
-            ckpt.write_json_atomic(partial, {
-                "partial": True, "run": loaded.config.name, "task": loaded.config.task,
-                "checkpoint": loaded.path, "step": loaded.step,
-                "states": request.states or loaded.config.eval.states,
-                "episodes_done": len(episodes), "episodes": episodes})
+            ckpt.write_json_atomic(
+                partial,
+                {
+                    "partial": True,
+                    "run": loaded.config.name,
+                    "task": loaded.config.task,
+                    "checkpoint": loaded.path,
+                    "step": loaded.step,
+                    "states": request.states or loaded.config.eval.states,
+                    "episodes_done": len(episodes),
+                    "episodes": episodes,
+                },
+            )
         if on_batch is not None:
             on_batch(lists)
 
@@ -1215,13 +1516,18 @@ def evaluate_runs(run_dirs: Sequence[str], *, step: int | None = None, which: st
         print(f"evaluating {loaded.path} (step {loaded.step})")
     job = provenance.job_entry()  # this evaluation's command, commit, device and start time
     results = evaluator.run(loadeds, request, progress=progress, on_batch=write_partials)
-    extra = {"saliency_override": None if sal is None else dataclasses.asdict(sal),
-             "random_shift": int(request.random_shift), "inference": evaluator.inference_record}
+    extra = {
+        "saliency_override": None if sal is None else dataclasses.asdict(sal),
+        "random_shift": int(request.random_shift),
+        "inference": evaluator.inference_record,
+    }
     if len(loadeds) > 1:
         extra["evaluated_with"] = [lp.path for lp in loadeds]
     extra["provenance"] = job
-    return [_finish_run(loaded, res, out_dir, partial, extra)
-            for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials)]
+    return [
+        _finish_run(loaded, res, out_dir, partial, extra)
+        for loaded, res, out_dir, partial in zip(loadeds, results, outs, partials)
+    ]
 
 
 def _finish_run(loaded: ckpt.LoadedPolicy, res: EvalResult, out_dir: str, partial: str, extra: dict) -> dict:
@@ -1237,70 +1543,129 @@ def _finish_run(loaded: ckpt.LoadedPolicy, res: EvalResult, out_dir: str, partia
     print(summary["table_md"])
     if summary["paired_md"]:
         print("paired by state (McNemar's exact test):\n" + summary["paired_md"])
-    print(f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
-          f"ran in {res.run_s:.1f} s)")
+    print(
+        f"results in {out_dir} ({res.env_steps_per_s:.1f} env-steps/s; compiled in {res.compile_s:.1f} s, "
+        f"ran in {res.run_s:.1f} s)"
+    )
     return summary
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", required=True, nargs="+",
-                   help="run directory (runs/<name>) or a checkpoint step directory; several runs (seeds of one "
-                   "config) are evaluated together in one batched rollout")
+    p.add_argument(
+        "--run",
+        required=True,
+        nargs="+",
+        help="run directory (runs/<name>) or a checkpoint step directory; several runs (seeds of one "
+        "config) are evaluated together in one batched rollout",
+    )
     p.add_argument("--checkpoint", type=int, help="step to evaluate (default: --which)")
     p.add_argument("--which", default="latest", choices=("latest", "best", "best_success"))
-    p.add_argument("--episodes", type=int, help="N of the selected evaluation states (default: config, else all "
-                   "of them): the first N of 'all', else N spread over the set")
-    p.add_argument("--states", choices=EVAL_STATES, help="evaluation states: all, those inside the demonstration "
-                   "range, or the outer ring outside it (default: config's eval.states)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        help="N of the selected evaluation states (default: config, else all "
+        "of them): the first N of 'all', else N spread over the set",
+    )
+    p.add_argument(
+        "--states",
+        choices=EVAL_STATES,
+        help="evaluation states: all, those inside the demonstration "
+        "range, or the outer ring outside it (default: config's eval.states)",
+    )
     p.add_argument("--worlds", type=int, help="worlds per compiled rollout (default: all, at most 256)")
     p.add_argument("--steps", type=int, help="control steps per episode (default: config, else the task's)")
-    p.add_argument("--conditions", nargs="+", choices=CONDITIONS,
-                   help="evaluation conditions (default: the run's eval.conditions, normal and occluded); others than "
-                   "the run's write <run>/eval_<conditions> (e.g. eval_occluded_after_touch: the occlusion mask from "
-                   "the first touch on)")
+    p.add_argument(
+        "--conditions",
+        nargs="+",
+        choices=CONDITIONS,
+        help="evaluation conditions (default: the run's eval.conditions, normal and occluded); others than "
+        "the run's write <run>/eval_<conditions> (e.g. eval_occluded_after_touch: the occlusion mask from "
+        "the first touch on)",
+    )
     p.add_argument("--saliency-mode", choices=("force", "binary"), help="re-render saliency (Table 3)")
     p.add_argument("--shift", type=int, nargs=2, metavar=("DX", "DY"), help="saliency pixel shift (Table 4)")
-    p.add_argument("--random-shift", type=int, default=0, metavar="PX",
-                   help="shift each episode's saliency by PX pixels (of the run's image size) in a random direction, "
-                   "fixed within the episode (Table 4); output in <run>/eval_random_shift<PX>px")
+    p.add_argument(
+        "--random-shift",
+        type=int,
+        default=0,
+        metavar="PX",
+        help="shift each episode's saliency by PX pixels (of the run's image size) in a random direction, "
+        "fixed within the episode (Table 4); output in <run>/eval_random_shift<PX>px",
+    )
     p.add_argument("--sampler", choices=("ddpm", "ddim"))
     p.add_argument("--inference-steps", type=int)
-    p.add_argument("--dtype", choices=("float32", "bfloat16"),
-                   help="computation dtype of the networks (default: the run's); output in <run>/eval_<dtype>")
-    p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
-                   help="the diffusion U-Net's kernels in int8 with per-output-channel scales (the exported "
-                   "artifact's --int8-weights); output in <run>/eval[_<dtype>]_int8")
+    p.add_argument(
+        "--dtype",
+        choices=("float32", "bfloat16"),
+        help="computation dtype of the networks (default: the run's); output in <run>/eval_<dtype>",
+    )
+    p.add_argument(
+        "--int8-weights",
+        dest="inference_weights",
+        action="store_const",
+        const="int8",
+        help="the diffusion U-Net's kernels in int8 with per-output-channel scales (the exported "
+        "artifact's --int8-weights); output in <run>/eval[_<dtype>]_int8",
+    )
     p.add_argument("--videos", type=int, help="episodes per condition saved as mp4 videos")
     p.add_argument("--seed", type=int)
-    p.add_argument("--devices", type=int, help="shard the worlds over the first N local devices (default: all local GPUs, "
-                   "else one device)")
+    p.add_argument(
+        "--devices",
+        type=int,
+        help="shard the worlds over the first N local devices (default: all local GPUs, else one device)",
+    )
     p.add_argument("--out", help="output directory (default <run>/eval; with several runs, <out>/<run name>)")
     a = p.parse_args(argv)
     devices = None
     if a.devices is not None:
         local = jax.local_devices()
         if not 1 <= a.devices <= len(local):
-            print(f"error: --devices must be in [1, {len(local)}] (the local devices), got {a.devices}",
-                  file=sys.stderr)
+            print(
+                f"error: --devices must be in [1, {len(local)}] (the local devices), got {a.devices}", file=sys.stderr
+            )
             return 2
-        devices = local[:a.devices]
+        devices = local[: a.devices]
     out_dirs = None
     if a.out is not None:
-        out_dirs = ([a.out] if len(a.run) == 1 else
-                    [os.path.join(a.out, os.path.basename(os.path.normpath(r))) for r in a.run])
+        out_dirs = (
+            [a.out] if len(a.run) == 1 else [os.path.join(a.out, os.path.basename(os.path.normpath(r))) for r in a.run]
+        )
         if len(set(out_dirs)) != len(out_dirs):
-            print(f"error: --out with several runs writes <out>/<run directory name>, and these names repeat: "
-                  f"{a.run}", file=sys.stderr)
+            print(
+                f"error: --out with several runs writes <out>/<run directory name>, and these names repeat: {a.run}",
+                file=sys.stderr,
+            )
             return 2
     try:
-        request = EvalRequest(conditions=a.conditions, states=a.states, episodes=a.episodes, steps=a.steps,
-                              seed=a.seed, videos=a.videos, random_shift=a.random_shift)
-        inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.inference_steps, dtype=a.dtype,
-                                      inference_weights=a.inference_weights)
+        request = EvalRequest(
+            conditions=a.conditions,
+            states=a.states,
+            episodes=a.episodes,
+            steps=a.steps,
+            seed=a.seed,
+            videos=a.videos,
+            random_shift=a.random_shift,
+        )
+        inference = InferenceSettings(
+            sampler=a.sampler,
+            num_inference_steps=a.inference_steps,
+            dtype=a.dtype,
+            inference_weights=a.inference_weights,
+        )
         with provenance.cli_command("rgbs_jax.evaluate", argv):  # recorded with the results
-            evaluate_runs(a.run, step=a.checkpoint, which=a.which, out_dirs=out_dirs, saliency_mode=a.saliency_mode,
-                          shift=a.shift, request=request, inference=inference, worlds=a.worlds, devices=devices)
+            evaluate_runs(
+                a.run,
+                step=a.checkpoint,
+                which=a.which,
+                out_dirs=out_dirs,
+                saliency_mode=a.saliency_mode,
+                shift=a.shift,
+                request=request,
+                inference=inference,
+                worlds=a.worlds,
+                devices=devices,
+            )
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

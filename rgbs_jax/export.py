@@ -68,8 +68,7 @@ def flatten_variables(variables: Mapping[str, Any], prefix: str = "params") -> d
         if isinstance(d, Mapping):
             for k, v in d.items():
                 if not isinstance(k, str) or "/" in k or not k:
-                    raise ValueError(f"variables key {k!r} at {path!r} must be a non-empty str "
-                                     "without '/'")
+                    raise ValueError(f"variables key {k!r} at {path!r} must be a non-empty str without '/'")
                 rec(v, f"{path}/{k}")
         else:
             out[path] = np.asarray(d)
@@ -97,8 +96,10 @@ def normalizer_arrays(normalizer) -> dict[str, np.ndarray]:
     out = {}
     for key in NORM_KEYS:
         if key not in normalizer.stats:
-            raise ValueError(f"normalizer lacks key {key!r} (has {list(normalizer.stats)}); the "
-                             f"exported policy normalizes {list(NORM_KEYS)}")
+            raise ValueError(
+                f"normalizer lacks key {key!r} (has {list(normalizer.stats)}); the "
+                f"exported policy normalizes {list(NORM_KEYS)}"
+            )
         for f in ("scale", "offset"):
             out[f"norm/{key}/{f}"] = np.asarray(normalizer.stats[key][f], np.float32)
     return out
@@ -111,15 +112,22 @@ def _policy_inputs(obs, norm, *, chain, saliency_config, image_size: int, augmen
     saliency, centre crop S -> s, normalization), as training and evaluation build it."""
     from rgbs_jax.observation import node_saliency, policy_obs
     from rgbs_jax.saliency.camera import CameraParams
+
     cams = CameraParams(obs["K"], obs["R"], obs["t"])
     q = obs["joints"].astype(jnp.float32)  # (T, 22) rad
     tactile = obs["tactile"].astype(jnp.float32)  # (T, 44) N
     sal = node_saliency(chain, q, tactile, cams, saliency_config, image_size)  # (T, C, S, S)
     rgb = obs["rgb"].astype(jnp.float32) / 255.0  # (T, C, S, S, 3)
-    return policy_obs(rgb[None], sal[None],
-                      (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
-                      (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
-                      augment=augment, fusion=fusion, rng=jax.random.PRNGKey(0), train=False)
+    return policy_obs(
+        rgb[None],
+        sal[None],
+        (q * norm["norm/proprio/scale"] + norm["norm/proprio/offset"])[None],
+        (tactile * norm["norm/tactile/scale"] + norm["norm/tactile/offset"])[None],
+        augment=augment,
+        fusion=fusion,
+        rng=jax.random.PRNGKey(0),
+        train=False,
+    )
 
 
 def _to_joint_targets(act, norm):
@@ -133,12 +141,21 @@ def make_inference_fn(policy, *, chain, saliency_config, image_size: int, augmen
     fusion = None if policy.config.fusion is None else policy.config.fusion.name
 
     def fn(weights, norm, obs, key):
-        pobs = _policy_inputs(obs, norm, chain=chain, saliency_config=saliency_config,
-                              image_size=image_size, augment=augment, fusion=fusion)
+        pobs = _policy_inputs(
+            obs,
+            norm,
+            chain=chain,
+            saliency_config=saliency_config,
+            image_size=image_size,
+            augment=augment,
+            fusion=fusion,
+        )
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
         act = policy.predict_action_chunk(unflatten_weights(weights), pobs, rng)[0]  # (n, 22) normalized
-        return {"action": _to_joint_targets(act, norm),
-                "saliency": pobs["saliency"][0]}  # (T_o, C, s, s): what the policy saw
+        return {
+            "action": _to_joint_targets(act, norm),
+            "saliency": pobs["saliency"][0],
+        }  # (T_o, C, s, s): what the policy saw
 
     return fn
 
@@ -153,8 +170,15 @@ def make_noise_inference_fn(policy, *, chain, saliency_config, image_size: int, 
     fusion = None if policy.config.fusion is None else policy.config.fusion.name
 
     def fn(weights, norm, obs, noise):
-        pobs = _policy_inputs(obs, norm, chain=chain, saliency_config=saliency_config,
-                              image_size=image_size, augment=augment, fusion=fusion)
+        pobs = _policy_inputs(
+            obs,
+            norm,
+            chain=chain,
+            saliency_config=saliency_config,
+            image_size=image_size,
+            augment=augment,
+            fusion=fusion,
+        )
         act = policy.predict_action_chunk(unflatten_weights(weights), pobs, None, noise=noise)[0]
         return {"action": _to_joint_targets(act, norm), "saliency": pobs["saliency"][0]}
 
@@ -179,14 +203,23 @@ def make_step_fn(policy, *, chain, saliency_config, image_size: int, augment):
     joints (22,), tactile (44,), K, R, t. `weights` need only the fusion's ("params/fusion/...",
     `part_weights`). For policies with `per_step_conditioning` only."""
     if not policy.per_step_conditioning:
-        raise ValueError(f"fusion {policy.config.fusion.name!r} conditions on a window of steps, "
-                         "so its steps cannot be encoded one at a time (streaming)")
+        raise ValueError(
+            f"fusion {policy.config.fusion.name!r} conditions on a window of steps, "
+            "so its steps cannot be encoded one at a time (streaming)"
+        )
     fusion = policy.config.fusion.name
 
     def fn(weights, norm, obs):
         one = {k: obs[k][None] if k in ("rgb", "joints", "tactile") else obs[k] for k in obs}  # T = 1
-        pobs = _policy_inputs(one, norm, chain=chain, saliency_config=saliency_config,
-                              image_size=image_size, augment=augment, fusion=fusion)
+        pobs = _policy_inputs(
+            one,
+            norm,
+            chain=chain,
+            saliency_config=saliency_config,
+            image_size=image_size,
+            augment=augment,
+            fusion=fusion,
+        )
         g = policy.encode(unflatten_weights(weights), pobs, train=False)  # (1, 1, D_g)
         return {"g": g[0, 0], "proprio": pobs["proprio"][0, 0], "saliency": pobs["saliency"][0, 0]}
 
@@ -201,10 +234,9 @@ def make_act_fn(policy):
 
     def fn(weights, norm, cond, key):
         rng = jax.random.wrap_key_data(key, impl="threefry2x32")
-        full = policy.sample_from_condition(unflatten_weights(weights), cond["g"][None],
-                                            cond["proprio"][None], rng)
+        full = policy.sample_from_condition(unflatten_weights(weights), cond["g"][None], cond["proprio"][None], rng)
         s = policy.config.action_start
-        return {"action": _to_joint_targets(full[0, s:s + policy.config.n_action_steps], norm)}
+        return {"action": _to_joint_targets(full[0, s : s + policy.config.n_action_steps], norm)}
 
     return fn
 
@@ -222,9 +254,14 @@ def input_specs(policy_config, weights, norm, *, num_cameras: int, image_size: i
     T, C, S = policy_config.obs_horizon, num_cameras, image_size
     f32 = jnp.float32
     sds = jax.ShapeDtypeStruct
-    obs = {"rgb": sds((T, C, S, S, 3), jnp.uint8), "joints": sds((T, rc.NUM_JOINTS), f32),
-           "tactile": sds((T, rc.NUM_TACTILE_NODES), f32), "K": sds((C, 3, 3), f32),
-           "R": sds((C, 3, 3), f32), "t": sds((C, 3), f32)}
+    obs = {
+        "rgb": sds((T, C, S, S, 3), jnp.uint8),
+        "joints": sds((T, rc.NUM_JOINTS), f32),
+        "tactile": sds((T, rc.NUM_TACTILE_NODES), f32),
+        "K": sds((C, 3, 3), f32),
+        "R": sds((C, 3, 3), f32),
+        "t": sds((C, 3), f32),
+    }
     w = {k: sds(v.shape, v.dtype) for k, v in weights.items()}
     n = {k: sds(v.shape, v.dtype) for k, v in norm.items()}
     return w, n, obs, sds((2,), jnp.uint32)
@@ -239,12 +276,13 @@ def streaming_specs(policy_config, obs_spec):
     """jax.ShapeDtypeStruct pytrees of the step function's obs (one step of `obs_spec`) and the
     act function's cond."""
     from rgbs_jax.models.fusion import cond_dim
+
     sds = jax.ShapeDtypeStruct
-    step_obs = {k: sds(x.shape[1:] if k in ("rgb", "joints", "tactile") else x.shape, x.dtype)
-                for k, x in obs_spec.items()}
+    step_obs = {
+        k: sds(x.shape[1:] if k in ("rgb", "joints", "tactile") else x.shape, x.dtype) for k, x in obs_spec.items()
+    }
     T = policy_config.obs_horizon
-    cond = {"g": sds((T, cond_dim(policy_config.fusion)), jnp.float32),
-            "proprio": sds((T, rc.NUM_JOINTS), jnp.float32)}
+    cond = {"g": sds((T, cond_dim(policy_config.fusion)), jnp.float32), "proprio": sds((T, rc.NUM_JOINTS), jnp.float32)}
     return step_obs, cond
 
 
@@ -253,8 +291,7 @@ def sampler_info(policy_config) -> dict:
     if not hasattr(hc, "sampler"):
         return {"name": "deterministic", "num_inference_steps": 0}
     n = hc.num_inference_steps or hc.num_train_timesteps
-    return {"name": hc.sampler, "num_inference_steps": int(n),
-            "num_train_timesteps": int(hc.num_train_timesteps)}
+    return {"name": hc.sampler, "num_inference_steps": int(n), "num_train_timesteps": int(hc.num_train_timesteps)}
 
 
 def tactile_nodes(chain) -> list[dict]:
@@ -262,14 +299,20 @@ def tactile_nodes(chain) -> list[dict]:
     out = []
     for name in rc.TACTILE_NODE_NAMES:
         i = chain.site_index(name)
-        out.append({"name": name, "link": chain.body_names[int(chain.site_body[i])],
-                    "offset": np.asarray(chain.site_pos[i], np.float64).tolist()})
+        out.append(
+            {
+                "name": name,
+                "link": chain.body_names[int(chain.site_body[i])],
+                "offset": np.asarray(chain.site_pos[i], np.float64).tolist(),
+            }
+        )
     return out
 
 
 def world_from_base(chain) -> np.ndarray:
     """(4, 4) pose of the robot's base link (chain body 1, welded) in the model's world frame."""
     from rgbs_jax import kinematics
+
     xpos, xmat = kinematics.forward_kinematics(chain, jnp.zeros(rc.NUM_JOINTS))
     T = np.eye(4)
     T[:3, :3] = np.asarray(xmat[1], np.float64)
@@ -281,17 +324,22 @@ def saliency_variants(saliency_config, constant_sigma: float | None = None) -> d
     """{"force": the training SaliencyConfig, "constant": sigma_min = sigma_max = constant_sigma
     (default the training sigma_min), the real robot's constant width}."""
     sigma_c = saliency_config.sigma_min if constant_sigma is None else constant_sigma
-    if isinstance(sigma_c, bool) or not isinstance(sigma_c, (int, float)) or not (
-            math.isfinite(sigma_c) and sigma_c > 0):
+    if (
+        isinstance(sigma_c, bool)
+        or not isinstance(sigma_c, (int, float))
+        or not (math.isfinite(sigma_c) and sigma_c > 0)
+    ):
         raise ValueError(f"constant_sigma must be a finite number > 0, got {constant_sigma!r}")
-    return {"force": saliency_config,
-            "constant": dataclasses.replace(saliency_config, sigma_min=float(sigma_c),
-                                            sigma_max=float(sigma_c))}
+    return {
+        "force": saliency_config,
+        "constant": dataclasses.replace(saliency_config, sigma_min=float(sigma_c), sigma_max=float(sigma_c)),
+    }
 
 
 def _check_args(policy_config, *, task, image_size, camera_names, augment, platforms, variants):
     from envs.tasks import TASKS
     from rgbs_jax.data.augment import crop_size
+
     if task not in TASKS:
         raise ValueError(f"task must be one of {sorted(TASKS)}, got task={task!r}")
     fus = policy_config.fusion
@@ -299,21 +347,28 @@ def _check_args(policy_config, *, task, image_size, camera_names, augment, platf
         raise ValueError("policy_config.fusion is None: only registry fusions can be exported")
     names = tuple(camera_names)
     if len(names) != fus.num_cameras or len(set(names)) != len(names):
-        raise ValueError(f"camera_names must be {fus.num_cameras} distinct names (fusion "
-                         f"num_cameras), got camera_names={list(names)}")
+        raise ValueError(
+            f"camera_names must be {fus.num_cameras} distinct names (fusion "
+            f"num_cameras), got camera_names={list(names)}"
+        )
     if fus.proprio_dim != rc.NUM_JOINTS or fus.tactile_dim != rc.NUM_TACTILE_NODES:
-        raise ValueError(f"the runtime feeds proprio {rc.NUM_JOINTS} and tactile "
-                         f"{rc.NUM_TACTILE_NODES}; fusion has proprio_dim={fus.proprio_dim}, "
-                         f"tactile_dim={fus.tactile_dim}")
+        raise ValueError(
+            f"the runtime feeds proprio {rc.NUM_JOINTS} and tactile "
+            f"{rc.NUM_TACTILE_NODES}; fusion has proprio_dim={fus.proprio_dim}, "
+            f"tactile_dim={fus.tactile_dim}"
+        )
     if policy_config.action_dim != rc.NUM_JOINTS:
-        raise ValueError(f"actions must be the {rc.NUM_JOINTS} joint targets, got action_dim="
-                         f"{policy_config.action_dim}")
+        raise ValueError(
+            f"actions must be the {rc.NUM_JOINTS} joint targets, got action_dim={policy_config.action_dim}"
+        )
     if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 1:
         raise ValueError(f"image_size must be a positive int, got image_size={image_size!r}")
     seen = crop_size(augment, (image_size, image_size))
     if tuple(seen) != tuple(fus.image_size):
-        raise ValueError(f"image_size={image_size} with augmentation {augment} gives policy images "
-                         f"{tuple(seen)}, but the fusion expects {tuple(fus.image_size)}")
+        raise ValueError(
+            f"image_size={image_size} with augmentation {augment} gives policy images "
+            f"{tuple(seen)}, but the fusion expects {tuple(fus.image_size)}"
+        )
     bad = [p for p in platforms if p not in PLATFORMS]
     if bad or not platforms:
         raise ValueError(f"platforms must be a non-empty subset of {PLATFORMS}, got {list(platforms)}")
@@ -323,12 +378,27 @@ def _check_args(policy_config, *, task, image_size, camera_names, augment, platf
     return names
 
 
-def export_policy(policy_config, variables, normalizer, *, task: str, saliency_config,
-                  image_size: int, camera_names: Sequence[str], kinematic_chain, out_path,
-                  augment=None, constant_sigma: float | None = None,
-                  platforms: Sequence[str] = PLATFORMS, variants: Sequence[str] = VARIANTS,
-                  joint_ranges=None, extra: Mapping[str, Any] | None = None, streaming: bool | None = None,
-                  inference: InferenceSettings | None = None, **inference_fields) -> dict:
+def export_policy(
+    policy_config,
+    variables,
+    normalizer,
+    *,
+    task: str,
+    saliency_config,
+    image_size: int,
+    camera_names: Sequence[str],
+    kinematic_chain,
+    out_path,
+    augment=None,
+    constant_sigma: float | None = None,
+    platforms: Sequence[str] = PLATFORMS,
+    variants: Sequence[str] = VARIANTS,
+    joint_ranges=None,
+    extra: Mapping[str, Any] | None = None,
+    streaming: bool | None = None,
+    inference: InferenceSettings | None = None,
+    **inference_fields,
+) -> dict:
     """Exports a policy to one artifact file (written atomically) and returns its manifest.
 
     Args:
@@ -376,25 +446,35 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
     from rgbs_jax.saliency.config import SaliencyConfig
 
     if isinstance(saliency_config, Mapping):
-        saliency_config = SaliencyConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                            for k, v in saliency_config.items()})
+        saliency_config = SaliencyConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in saliency_config.items()}
+        )
     if not isinstance(saliency_config, SaliencyConfig):
-        raise TypeError(f"saliency_config must be a SaliencyConfig or dict, got "
-                        f"{type(saliency_config).__name__}")
+        raise TypeError(f"saliency_config must be a SaliencyConfig or dict, got {type(saliency_config).__name__}")
     if augment is None:
         augment = AugmentConfig(kind="none")
     elif isinstance(augment, Mapping):
         augment = AugmentConfig(**augment)
     platforms, variants = tuple(platforms), tuple(variants)
-    camera_names = _check_args(policy_config, task=task, image_size=image_size,
-                               camera_names=camera_names, augment=augment, platforms=platforms,
-                               variants=variants)
+    camera_names = _check_args(
+        policy_config,
+        task=task,
+        image_size=image_size,
+        camera_names=camera_names,
+        augment=augment,
+        platforms=platforms,
+        variants=variants,
+    )
     if joint_ranges is not None:
         joint_ranges = np.asarray(joint_ranges, np.float64)
-        if joint_ranges.shape != (rc.NUM_JOINTS, 2) or not np.all(np.isfinite(joint_ranges)) or \
-                np.any(joint_ranges[:, 0] >= joint_ranges[:, 1]):
-            raise ValueError(f"joint_ranges must be finite (22, 2) [lo, hi] rows with lo < hi, got "
-                             f"{joint_ranges.tolist()}")
+        if (
+            joint_ranges.shape != (rc.NUM_JOINTS, 2)
+            or not np.all(np.isfinite(joint_ranges))
+            or np.any(joint_ranges[:, 0] >= joint_ranges[:, 1])
+        ):
+            raise ValueError(
+                f"joint_ranges must be finite (22, 2) [lo, hi] rows with lo < hi, got {joint_ranges.tolist()}"
+            )
         joint_ranges = joint_ranges.tolist()
     policy_config = inference_settings(inference, **inference_fields).apply(policy_config, strict=True)
     policy = Policy(policy_config)
@@ -403,38 +483,42 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
     elif not isinstance(streaming, bool):
         raise ValueError(f"streaming must be True, False or None, got streaming={streaming!r}")
     elif streaming and not policy.per_step_conditioning:
-        raise ValueError(f"streaming=True: fusion {policy_config.fusion.name!r} conditions on a window of "
-                         "steps (its tactile encoder reads past steps), so it cannot be encoded step by step")
-    stored = flatten_variables(variables)            # params.npz: the float32 weights as trained
+        raise ValueError(
+            f"streaming=True: fusion {policy_config.fusion.name!r} conditions on a window of "
+            "steps (its tactile encoder reads past steps), so it cannot be encoded step by step"
+        )
+    stored = flatten_variables(variables)  # params.npz: the float32 weights as trained
     infer_vars = policy.inference_variables(variables)
     weights = stored if infer_vars is variables else flatten_variables(infer_vars)  # what the function takes
     if getattr(policy_config.head_config, "inference_weights", "dtype") == "int8":
         # int8 kernels and their scales are not a cast of float32: store them (floats as float32,
         # cast to the function's dtypes at load like the other exports)
-        stored = {k: (v.astype(np.float32) if jnp.issubdtype(v.dtype, jnp.floating) else v)
-                  for k, v in weights.items()}
+        stored = {k: (v.astype(np.float32) if jnp.issubdtype(v.dtype, jnp.floating) else v) for k, v in weights.items()}
     norm = normalizer_arrays(normalizer)
     sal_cfgs = saliency_variants(saliency_config, constant_sigma)
-    specs = input_specs(policy_config, weights, norm, num_cameras=len(camera_names),
-                        image_size=image_size)
+    specs = input_specs(policy_config, weights, norm, num_cameras=len(camera_names), image_size=image_size)
     # the runtime casts params.npz's float32 to the function's input dtypes once, at load
     members = {art.PARAMS: art.npz_bytes({**stored, **norm})}
     for v in variants:
-        fn = make_inference_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
-                               image_size=image_size, augment=augment)
+        fn = make_inference_fn(
+            policy, chain=kinematic_chain, saliency_config=sal_cfgs[v], image_size=image_size, augment=augment
+        )
         exp = jax.export.export(jax.jit(fn), platforms=platforms)(*specs)
         members[art.function_member(v)] = bytes(exp.serialize())
     stream_info = None
     if streaming:
         step_obs, cond = streaming_specs(policy_config, specs[2])
         for v in variants:
-            fn = make_step_fn(policy, chain=kinematic_chain, saliency_config=sal_cfgs[v],
-                              image_size=image_size, augment=augment)
+            fn = make_step_fn(
+                policy, chain=kinematic_chain, saliency_config=sal_cfgs[v], image_size=image_size, augment=augment
+            )
             exp = jax.export.export(jax.jit(fn), platforms=platforms)(
-                part_weights(specs[0], "fusion"), specs[1], step_obs)
+                part_weights(specs[0], "fusion"), specs[1], step_obs
+            )
             members[art.step_member(v)] = bytes(exp.serialize())
         exp = jax.export.export(jax.jit(make_act_fn(policy)), platforms=platforms)(
-            part_weights(specs[0], "head"), specs[1], cond, specs[3])
+            part_weights(specs[0], "head"), specs[1], cond, specs[3]
+        )
         members[art.ACT_MEMBER] = bytes(exp.serialize())
         stream_info = {"step_obs": _specs_json(step_obs), "cond": _specs_json(cond)}
     s = crop_size(augment, (image_size, image_size))[0]
@@ -466,11 +550,16 @@ def export_policy(policy_config, variables, normalizer, *, task: str, saliency_c
         "normalizer": normalizer.to_dict(),
         "platforms": list(platforms),
         "jax_version": jax.__version__,
-        "inputs": {"weights": sorted(weights), "norm": sorted(norm),
-                   "obs": _specs_json(specs[2]),
-                   "key": {"shape": [2], "dtype": "uint32", "impl": "threefry2x32"}},
-        "outputs": {"action": [policy_config.n_action_steps, rc.NUM_JOINTS],
-                    "saliency": [policy_config.obs_horizon, len(camera_names), s, s]},
+        "inputs": {
+            "weights": sorted(weights),
+            "norm": sorted(norm),
+            "obs": _specs_json(specs[2]),
+            "key": {"shape": [2], "dtype": "uint32", "impl": "threefry2x32"},
+        },
+        "outputs": {
+            "action": [policy_config.n_action_steps, rc.NUM_JOINTS],
+            "saliency": [policy_config.obs_horizon, len(camera_names), s, s],
+        },
         "streaming": stream_info,
         **(dict(extra) if extra else {}),
     }
@@ -496,12 +585,20 @@ def checkpoint_export_args(checkpoint, *, inference: InferenceSettings | None = 
     named = inference_settings(inference, **{k: kw.pop(k) for k in names if k in kw})
     kw["inference"] = InferenceSettings.for_run(cfg, **named.to_dict())
     mj_model = load_model(get_task(cfg.task))
-    return dict(policy_config=lp.policy_config, variables=lp.variables, normalizer=lp.normalizer,
-                task=cfg.task, saliency_config=cfg.saliency, image_size=cfg.data.image_size,
-                camera_names=rc.CAMERA_NAMES[:lp.policy_config.fusion.num_cameras],
-                kinematic_chain=KinematicChain.from_mujoco(mj_model),
-                augment=cfg.data.augment_config(), joint_ranges=joint_ranges(mj_model),
-                extra={"checkpoint": {"path": lp.path, "step": lp.step, "run_name": cfg.name}}, **kw)
+    return dict(
+        policy_config=lp.policy_config,
+        variables=lp.variables,
+        normalizer=lp.normalizer,
+        task=cfg.task,
+        saliency_config=cfg.saliency,
+        image_size=cfg.data.image_size,
+        camera_names=rc.CAMERA_NAMES[: lp.policy_config.fusion.num_cameras],
+        kinematic_chain=KinematicChain.from_mujoco(mj_model),
+        augment=cfg.data.augment_config(),
+        joint_ranges=joint_ranges(mj_model),
+        extra={"checkpoint": {"path": lp.path, "step": lp.step, "run_name": cfg.name}},
+        **kw,
+    )
 
 
 def export_checkpoint(checkpoint, out_path, *, inference: InferenceSettings | None = None, **kw) -> dict:
@@ -514,33 +611,82 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.export", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True, help="run directory or <run>/checkpoints/<step>")
     p.add_argument("--out", required=True, help="artifact file to write (e.g. policy.rgbs)")
-    p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None,
-                   help="diffusion sampler (default: the run's eval.sampler, else the head's)")
-    p.add_argument("--steps", type=int, default=None,
-                   help="diffusion inference steps (default: eval.num_inference_steps, else the head's)")
-    p.add_argument("--constant-sigma", type=float, default=None,
-                   help="width of the constant-width variant (px at 224; default sigma_min)")
+    p.add_argument(
+        "--sampler",
+        choices=("ddpm", "ddim"),
+        default=None,
+        help="diffusion sampler (default: the run's eval.sampler, else the head's)",
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="diffusion inference steps (default: eval.num_inference_steps, else the head's)",
+    )
+    p.add_argument(
+        "--constant-sigma",
+        type=float,
+        default=None,
+        help="width of the constant-width variant (px at 224; default sigma_min)",
+    )
     p.add_argument("--platforms", default=",".join(PLATFORMS), help="comma-separated")
-    p.add_argument("--dtype", choices=("float32", "bfloat16"), default=None,
-                   help="computation dtype of the networks in the artifact (default: the run's)")
-    p.add_argument("--conv1d", choices=("xla", "patches"), default=None,
-                   help="how the diffusion U-Net's convolutions are computed (default: the run's)")
-    p.add_argument("--hoist-conditioning", action="store_true", default=None,
-                   help="compute the U-Net's step MLP and FiLM projections once per chunk (same actions)")
-    p.add_argument("--int8-weights", dest="inference_weights", action="store_const", const="int8",
-                   default=None, help="store the diffusion U-Net's kernels in int8 with per-output-channel "
-                                      "scales (a quarter of float32's bytes per denoising step)")
-    p.add_argument("--no-streaming", dest="streaming", action="store_false", default=None,
-                   help="leave out the per-step encoder and sampler (the runtime's streaming mode; "
-                        "exported by default for every fusion but clip)")
+    p.add_argument(
+        "--dtype",
+        choices=("float32", "bfloat16"),
+        default=None,
+        help="computation dtype of the networks in the artifact (default: the run's)",
+    )
+    p.add_argument(
+        "--conv1d",
+        choices=("xla", "patches"),
+        default=None,
+        help="how the diffusion U-Net's convolutions are computed (default: the run's)",
+    )
+    p.add_argument(
+        "--hoist-conditioning",
+        action="store_true",
+        default=None,
+        help="compute the U-Net's step MLP and FiLM projections once per chunk (same actions)",
+    )
+    p.add_argument(
+        "--int8-weights",
+        dest="inference_weights",
+        action="store_const",
+        const="int8",
+        default=None,
+        help="store the diffusion U-Net's kernels in int8 with per-output-channel "
+        "scales (a quarter of float32's bytes per denoising step)",
+    )
+    p.add_argument(
+        "--no-streaming",
+        dest="streaming",
+        action="store_false",
+        default=None,
+        help="leave out the per-step encoder and sampler (the runtime's streaming mode; "
+        "exported by default for every fusion but clip)",
+    )
     a = p.parse_args(argv)
-    inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.steps, dtype=a.dtype, conv1d=a.conv1d,
-                                  hoist_conditioning=a.hoist_conditioning, inference_weights=a.inference_weights)
-    m = export_checkpoint(a.checkpoint, a.out, inference=inference, constant_sigma=a.constant_sigma,
-                          streaming=a.streaming, platforms=tuple(s for s in a.platforms.split(",") if s))
-    print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
-          f"variants {m['variants']}, platforms {m['platforms']}, streaming "
-          f"{'yes' if m['streaming'] else 'no'}, checksum {m['checksum'][:12]}")
+    inference = InferenceSettings(
+        sampler=a.sampler,
+        num_inference_steps=a.steps,
+        dtype=a.dtype,
+        conv1d=a.conv1d,
+        hoist_conditioning=a.hoist_conditioning,
+        inference_weights=a.inference_weights,
+    )
+    m = export_checkpoint(
+        a.checkpoint,
+        a.out,
+        inference=inference,
+        constant_sigma=a.constant_sigma,
+        streaming=a.streaming,
+        platforms=tuple(s for s in a.platforms.split(",") if s),
+    )
+    print(
+        f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, "
+        f"variants {m['variants']}, platforms {m['platforms']}, streaming "
+        f"{'yes' if m['streaming'] else 'no'}, checksum {m['checksum'][:12]}"
+    )
     return 0
 
 

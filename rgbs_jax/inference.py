@@ -60,14 +60,17 @@ class InferenceSettings:
         _choice("sampler", self.sampler, SAMPLERS)
         n = self.num_inference_steps
         if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise ValueError(f"InferenceSettings.num_inference_steps must be None or a positive int, got "
-                             f"num_inference_steps={n!r}")
+            raise ValueError(
+                f"InferenceSettings.num_inference_steps must be None or a positive int, got num_inference_steps={n!r}"
+            )
         _choice("dtype", self.dtype, DTYPES)
         _choice("inference_weights", self.inference_weights, WEIGHT_FORMATS)
         _choice("conv1d", self.conv1d, CONV1D)
         if self.hoist_conditioning is not None and not isinstance(self.hoist_conditioning, bool):
-            raise ValueError(f"InferenceSettings.hoist_conditioning must be None, True or False, got "
-                             f"hoist_conditioning={self.hoist_conditioning!r}")
+            raise ValueError(
+                f"InferenceSettings.hoist_conditioning must be None, True or False, got "
+                f"hoist_conditioning={self.hoist_conditioning!r}"
+            )
 
     @classmethod
     def for_run(cls, config, **overrides) -> InferenceSettings:
@@ -77,8 +80,9 @@ class InferenceSettings:
         fields = {k: v for k, v in overrides.items() if v is not None}
         unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
-            raise TypeError(f"InferenceSettings has no field {unknown[0]!r} (fields: "
-                            f"{[f.name for f in dataclasses.fields(cls)]})")
+            raise TypeError(
+                f"InferenceSettings has no field {unknown[0]!r} (fields: {[f.name for f in dataclasses.fields(cls)]})"
+            )
         if config.policy.head == "dp":
             fields.setdefault("sampler", config.eval.sampler)
             fields.setdefault("num_inference_steps", config.eval.num_inference_steps)
@@ -118,13 +122,18 @@ class InferenceSettings:
         hc = d.get("head_config") or {}
         fusion = d.get("fusion") or {}
         dtypes = {fusion.get("dtype", "float32"), hc.get("dtype", "float32")}
-        dtype = "bfloat16" if "bfloat16" in dtypes else "float32"   # as `PolicyConfig.dtype`
+        dtype = "bfloat16" if "bfloat16" in dtypes else "float32"  # as `PolicyConfig.dtype`
         if d.get("head") != "dp":
             return cls(dtype=dtype)
         steps = hc.get("num_inference_steps") or hc.get("num_train_timesteps")
-        return cls(sampler=hc.get("sampler"), num_inference_steps=None if steps is None else int(steps),
-                   dtype=dtype, inference_weights=hc.get("inference_weights", "dtype"),
-                   conv1d=hc.get("conv1d", "xla"), hoist_conditioning=bool(hc.get("hoist_conditioning", False)))
+        return cls(
+            sampler=hc.get("sampler"),
+            num_inference_steps=None if steps is None else int(steps),
+            dtype=dtype,
+            inference_weights=hc.get("inference_weights", "dtype"),
+            conv1d=hc.get("conv1d", "xla"),
+            hoist_conditioning=bool(hc.get("hoist_conditioning", False)),
+        )
 
 
 def inference_settings(inference: InferenceSettings | None = None, **fields) -> InferenceSettings:

@@ -47,13 +47,13 @@ class KinematicChain:
     site_pos: np.ndarray
 
     @classmethod
-    def from_mujoco(cls, mj_model, site_names=rc.TACTILE_NODE_NAMES + rc.FINGERTIP_SITES
-                    + (rc.PALM_SITE,)) -> KinematicChain:
+    def from_mujoco(
+        cls, mj_model, site_names=rc.TACTILE_NODE_NAMES + rc.FINGERTIP_SITES + (rc.PALM_SITE,)
+    ) -> KinematicChain:
         """Reads the robot's subtree (the body holding joint1 and everything below) from a model."""
         import mujoco  # pylint: disable=import-outside-toplevel
 
-        root = int(mj_model.jnt_bodyid[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT,
-                                                         rc.JOINT_NAMES[0])])
+        root = int(mj_model.jnt_bodyid[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, rc.JOINT_NAMES[0])])
         root = int(mj_model.body_parentid[root])  # the robot's base body
         keep = [0] + [b for b in range(1, mj_model.nbody) if _descends(mj_model, b, root)]
         index = {b: i for i, b in enumerate(keep)}
@@ -83,15 +83,21 @@ class KinematicChain:
             parent=np.array([-1] + [index[int(mj_model.body_parentid[b])] for b in keep[1:]], np.int32),
             body_pos=np.asarray(mj_model.body_pos[keep], np.float32),
             body_quat=np.asarray(mj_model.body_quat[keep], np.float32),
-            joint_index=joint_index, jnt_axis=axis, jnt_pos=anchor,
+            joint_index=joint_index,
+            jnt_axis=axis,
+            jnt_pos=anchor,
             site_names=tuple(site_names),
             site_body=np.array([index[int(mj_model.site_bodyid[s])] for s in site_ids], np.int32),
-            site_pos=np.asarray(mj_model.site_pos[site_ids], np.float32))
+            site_pos=np.asarray(mj_model.site_pos[site_ids], np.float32),
+        )
 
     def to_dict(self) -> dict:
         """JSON-able form (for manifests)."""
-        return {f.name: (list(v) if isinstance(v, tuple) else np.asarray(v).tolist())
-                for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        return {
+            f.name: (list(v) if isinstance(v, tuple) else np.asarray(v).tolist())
+            for f in dataclasses.fields(self)
+            for v in [getattr(self, f.name)]
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> KinematicChain:
@@ -99,8 +105,10 @@ class KinematicChain:
         if set(d) != names:
             raise ValueError(f"kinematic chain fields must be {sorted(names)}, got {sorted(d)}")
         ints = {"parent", "joint_index", "site_body"}
-        kw = {k: (tuple(v) if k in ("body_names", "site_names")
-                  else np.asarray(v, np.int32 if k in ints else np.float32)) for k, v in d.items()}
+        kw = {
+            k: (tuple(v) if k in ("body_names", "site_names") else np.asarray(v, np.int32 if k in ints else np.float32))
+            for k, v in d.items()
+        }
         return cls(**kw)
 
     def site_index(self, name: str) -> int:
@@ -123,15 +131,22 @@ def _axis_rotation(axis: np.ndarray, angle):
     axis = axis / np.linalg.norm(axis)
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     kk = k @ k
-    return (jnp.eye(3) + jnp.sin(angle) * jnp.asarray(k, jnp.float32)
-            + (1.0 - jnp.cos(angle)) * jnp.asarray(kk, jnp.float32))
+    return (
+        jnp.eye(3)
+        + jnp.sin(angle) * jnp.asarray(k, jnp.float32)
+        + (1.0 - jnp.cos(angle)) * jnp.asarray(kk, jnp.float32)
+    )
 
 
 def _quat_to_mat_np(q: np.ndarray) -> np.ndarray:
     w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def forward_kinematics(chain: KinematicChain, q):
@@ -166,8 +181,7 @@ def forward_kinematics(chain: KinematicChain, q):
 def site_positions(chain: KinematicChain, q, sites=None):
     """(S, 3) world positions of the chain's sites (default: all, in `chain.site_names` order)."""
     xpos, xmat = forward_kinematics(chain, q)
-    idx = np.arange(len(chain.site_names)) if sites is None else np.asarray(
-        [chain.site_index(s) for s in sites])
+    idx = np.arange(len(chain.site_names)) if sites is None else np.asarray([chain.site_index(s) for s in sites])
     body = chain.site_body[idx]
     return xpos[body] + precise.einsum("sij,sj->si", xmat[body], jnp.asarray(chain.site_pos[idx]))
 

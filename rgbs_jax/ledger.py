@@ -142,8 +142,10 @@ def train_headline(metrics_csv: str | None, results: Mapping | None = None) -> s
     if "train/loss" in last:
         step, loss = last["train/loss"]
         parts.append(f"step {step}, loss {float(loss):.4g}")
-    for key, label in (("val/open_loop_mae_heldout", "open-loop MAE (held-out)"),
-                       ("val/touch_effect_heldout", "touch effect (held-out)")):
+    for key, label in (
+        ("val/open_loop_mae_heldout", "open-loop MAE (held-out)"),
+        ("val/touch_effect_heldout", "touch effect (held-out)"),
+    ):
         if key in last:
             parts.append(f"{label} {float(last[key][1]):.3g}")
     if parts:
@@ -184,7 +186,7 @@ def _results_files(run_dir: str) -> dict[str, dict]:
         elif name == "results.json":
             out.setdefault("eval", path)
         elif name.startswith("results_") and name.endswith(".json"):
-            out.setdefault("eval_" + name[len("results_"):-len(".json")], path)
+            out.setdefault("eval_" + name[len("results_") : -len(".json")], path)
     return out
 
 
@@ -216,8 +218,9 @@ def _run_dir_jobs(run_dir: str) -> tuple[list[_Job], set[str]]:
         elif job in files and not superseded:
             results = _load_dict(files[job])
             used.add(files[job])
-        jobs.append(_Job(run, job, entry, superseded, config, results,
-                         metrics if os.path.exists(metrics) else None, prov_path))
+        jobs.append(
+            _Job(run, job, entry, superseded, config, results, metrics if os.path.exists(metrics) else None, prov_path)
+        )
     used.update(files.values())
     return jobs, used
 
@@ -281,8 +284,7 @@ def collect(dirs: Sequence[str]) -> tuple[list[Row], list[Unrecorded]]:
         elif isinstance(data.get("provenance"), Mapping) and "success" in data:
             run_dir = os.path.dirname(path)
             key = os.path.basename(run_dir) if os.path.basename(run_dir).startswith("eval") else "eval"
-            jobs.append(_Job(str(data.get("run") or "?"), key, dict(data["provenance"]), False, None, data, None,
-                             path))
+            jobs.append(_Job(str(data.get("run") or "?"), key, dict(data["provenance"]), False, None, data, None, path))
             used.add(path)
     rows = _rows(jobs)
     imported_from = {_tail(j.entry.get("from", "")) for j in jobs if j.job == "imported"}
@@ -294,8 +296,11 @@ def collect(dirs: Sequence[str]) -> tuple[list[Row], list[Unrecorded]]:
             continue
         config = _load_dict(os.path.join(d, "config.json"))
         res = _load_dict(files["eval"]) if "eval" in files else None
-        unrecorded.append(Unrecorded(d, str((config or {}).get("name") or os.path.basename(d)),
-                                     config_hash(config), eval_headline(res)))
+        unrecorded.append(
+            Unrecorded(
+                d, str((config or {}).get("name") or os.path.basename(d)), config_hash(config), eval_headline(res)
+            )
+        )
     for path in sorted(set(candidates) - used - set(unrecorded_dirs)):
         data = _load_json(path)
         if isinstance(data, dict) and "success" in data and not isinstance(data.get("provenance"), Mapping):
@@ -323,8 +328,11 @@ def _rows(jobs: list[_Job]) -> list[Row]:
             command = f"imported from {e.get('from', '?')}"
             headline = eval_headline(j.results)
         else:
-            commit, device, command = str(e.get("commit", "not recorded")), str(e.get("device", "?")), \
-                str(e.get("command", ""))
+            commit, device, command = (
+                str(e.get("commit", "not recorded")),
+                str(e.get("device", "?")),
+                str(e.get("command", "")),
+            )
             if j.superseded:
                 headline = "an earlier job of this key (resumed or repeated: the later row holds the outputs)"
             elif j.job == "train":
@@ -332,9 +340,20 @@ def _rows(jobs: list[_Job]) -> list[Row]:
             else:
                 headline = eval_headline(j.results)
         when = str(e.get("time") or "")  # an entry recorded afterwards may lack it
-        merged[key] = Row(id="", date=when[:10] or "not recorded", time=when, run=j.run, job=j.job,
-                          commit=commit, device=device, command=command, config_hash=config_hash(j.config),
-                          headline=headline, records=[j.record], note=str(e.get("note") or ""))
+        merged[key] = Row(
+            id="",
+            date=when[:10] or "not recorded",
+            time=when,
+            run=j.run,
+            job=j.job,
+            commit=commit,
+            device=device,
+            command=command,
+            config_hash=config_hash(j.config),
+            headline=headline,
+            records=[j.record],
+            note=str(e.get("note") or ""),
+        )
     rows = sorted(merged.values(), key=lambda r: (r.time, r.run, r.job))
     seen: dict[str, int] = {}
     for r in rows:
@@ -346,8 +365,20 @@ def _rows(jobs: list[_Job]) -> list[Row]:
 
 # ----------------------------------------------------------------------------- writing
 
-FIELDS = ("id", "date", "commit", "device", "command", "config_hash", "headline", "run", "job", "time",
-          "records", "note")
+FIELDS = (
+    "id",
+    "date",
+    "commit",
+    "device",
+    "command",
+    "config_hash",
+    "headline",
+    "run",
+    "job",
+    "time",
+    "records",
+    "note",
+)
 
 
 def _cell(text: str) -> str:
@@ -361,23 +392,35 @@ def _link(path: str, base: str) -> str:
 
 def ledger_markdown(rows: Sequence[Row], unrecorded: Sequence[Unrecorded], dirs: Sequence[str], base: str) -> str:
     """The ledger as Markdown; record links relative to `base` (the output file's directory)."""
-    lines = ["# Ledger of experiments", "",
-             f"Written by `python -m rgbs_jax.ledger {' '.join(dirs)}` from the runs' `provenance.json` "
-             "(`rgbs_jax/ledger.py` says what is read); do not edit by hand. One row per job; the config "
-             "hash is the stored config.json's without name and runs_dir (equal hashes: the same config).", "",
-             "| id | date | commit | machine | command | config | headline result | record |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Ledger of experiments",
+        "",
+        f"Written by `python -m rgbs_jax.ledger {' '.join(dirs)}` from the runs' `provenance.json` "
+        "(`rgbs_jax/ledger.py` says what is read); do not edit by hand. One row per job; the config "
+        "hash is the stored config.json's without name and runs_dir (equal hashes: the same config).",
+        "",
+        "| id | date | commit | machine | command | config | headline result | record |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         cmd = (f"`{_cell(r.command)}`" if r.command else "") + (f" ({_cell(r.note)})" if r.note else "")
         recs = "; ".join(_link(p, base) for p in r.records)
         commit = r.commit[:12] + ("+dirty" if r.commit.endswith("+dirty") else "")
-        lines.append(f"| {_cell(r.id)} | {r.date} | {_cell(commit)} | {_cell(r.device)} | {cmd} | {r.config_hash} "
-                     f"| {_cell(r.headline)} | {recs} |")
+        lines.append(
+            f"| {_cell(r.id)} | {r.date} | {_cell(commit)} | {_cell(r.device)} | {cmd} | {r.config_hash} "
+            f"| {_cell(r.headline)} | {recs} |"
+        )
     if unrecorded:
-        lines += ["", "## Without provenance", "",
-                  "Runs and evaluations written before runs recorded their provenance: no commit, machine or "
-                  "command on record (`bench/RESULTS.md` has them by session).", "",
-                  "| record | run | config | headline result |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "## Without provenance",
+            "",
+            "Runs and evaluations written before runs recorded their provenance: no commit, machine or "
+            "command on record (`bench/RESULTS.md` has them by session).",
+            "",
+            "| record | run | config | headline result |",
+            "|---|---|---|---|",
+        ]
         for u in unrecorded:
             lines.append(f"| {_link(u.path, base)} | {_cell(u.run)} | {u.config_hash} | {_cell(u.headline)} |")
     return "\n".join(lines) + "\n"
@@ -398,10 +441,19 @@ def write_ledger(out_md: str, dirs: Sequence[str] = DEFAULT_DIRS) -> tuple[str, 
     row_dicts = [_row_dict(r, base) for r in rows]
     outputs = {
         out_md: ledger_markdown(rows, unrecorded, dirs, base),
-        stem + ".json": json.dumps({"format": "rgbs_jax.ledger", "dirs": list(dirs), "rows": row_dicts,
-                                    "unrecorded": [{**dataclasses.asdict(u),
-                                                    "path": os.path.relpath(u.path, base).replace(os.sep, "/")}
-                                                   for u in unrecorded]}, indent=1) + "\n",
+        stem + ".json": json.dumps(
+            {
+                "format": "rgbs_jax.ledger",
+                "dirs": list(dirs),
+                "rows": row_dicts,
+                "unrecorded": [
+                    {**dataclasses.asdict(u), "path": os.path.relpath(u.path, base).replace(os.sep, "/")}
+                    for u in unrecorded
+                ],
+            },
+            indent=1,
+        )
+        + "\n",
     }
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\n")
@@ -420,19 +472,23 @@ def write_ledger(out_md: str, dirs: Sequence[str] = DEFAULT_DIRS) -> tuple[str, 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.ledger", description=__doc__.split("\n")[0])
-    p.add_argument("dirs", nargs="*", default=list(DEFAULT_DIRS),
-                   help=f"directories to read (default: {' '.join(DEFAULT_DIRS)})")
+    p.add_argument(
+        "dirs", nargs="*", default=list(DEFAULT_DIRS), help=f"directories to read (default: {' '.join(DEFAULT_DIRS)})"
+    )
     p.add_argument("--out", default="results/ledger.md", help="the Markdown ledger; .json and .csv go beside it")
-    p.add_argument("--check", action="store_true",
-                   help="write nothing; exit 1 if --out differs from what the records give")
+    p.add_argument(
+        "--check", action="store_true", help="write nothing; exit 1 if --out differs from what the records give"
+    )
     args = p.parse_args(argv)
     if args.check:
         rows, unrecorded = collect(args.dirs)
         want = ledger_markdown(rows, unrecorded, args.dirs, os.path.dirname(os.path.abspath(args.out)))
         have = open(args.out).read() if os.path.exists(args.out) else ""
         if have != want:
-            print(f"{args.out} is out of date: run python -m rgbs_jax.ledger {' '.join(args.dirs)} --out {args.out}",
-                  file=sys.stderr)
+            print(
+                f"{args.out} is out of date: run python -m rgbs_jax.ledger {' '.join(args.dirs)} --out {args.out}",
+                file=sys.stderr,
+            )
             return 1
         print(f"{args.out}: up to date ({len(rows)} jobs)")
         return 0

@@ -51,6 +51,7 @@ class MetricsLogger:
             self._rewrite(rows)
         try:
             from tensorboardX import SummaryWriter
+
             self._tb = SummaryWriter(os.path.join(run_dir, "tb"))
         except ImportError:  # optional dependency
             print("tensorboardX not installed: metrics go to metrics.csv only")
@@ -101,8 +102,10 @@ def _import_wandb(project):
     try:
         import wandb  # pylint: disable=import-outside-toplevel
     except ImportError as e:
-        raise ImportError(f"config field train.wandb={project!r} asks for Weights & Biases logging, but wandb "
-                          f"cannot be imported ({e}): pip install '.[wandb]' (or leave train.wandb unset)") from None
+        raise ImportError(
+            f"config field train.wandb={project!r} asks for Weights & Biases logging, but wandb "
+            f"cannot be imported ({e}): pip install '.[wandb]' (or leave train.wandb unset)"
+        ) from None
     return wandb
 
 
@@ -126,8 +129,9 @@ def open_wandb(project: str | None, run_dir: str, *, name: str, config: Mapping[
         with open(tmp, "w") as f:
             f.write(run_id + "\n")
         os.replace(tmp, id_path)
-    return wandb.init(project=project, name=name, id=run_id, resume="allow", dir=run_dir,
-                      config=dict(config), reinit="create_new")
+    return wandb.init(
+        project=project, name=name, id=run_id, resume="allow", dir=run_dir, config=dict(config), reinit="create_new"
+    )
 
 
 def log_eval_media(wandb_run, eval_dir: str, step: int) -> list[str]:
@@ -161,25 +165,46 @@ def read_metrics(run_dir: str) -> list[dict]:
 # (panel title, [(metric, label, colour[, line style])], log scale); baselines dashed
 CURVE_PANELS = (
     ("training loss", [("train/loss_mean", "loss (mean over the log interval)", (40, 80, 200))], True),
-    ("open-loop action error (MAE, normalized)", [
-        ("val/open_loop_mae_train", "policy, training windows", (40, 80, 200)),
-        ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
-        ("val/mean_action_mae_train", "mean action, training", (120, 120, 120), "--"),
-        ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180), "--"),
-        ("val/hold_action_mae_train", "hold the last action, training", (90, 160, 90), ":"),
-        ("val/hold_action_mae_heldout", "hold the last action, held-out", (150, 200, 150), ":")], False),
-    ("touch effect on actions (mean |a - a without touch|, windows with contact)", [
-        ("val/touch_effect_train", "training windows", (40, 80, 200)),
-        ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30)),
-        ("val/touch_effect_decision_correct_train", "before a correction (training)", (200, 60, 60)),
-        ("val/touch_effect_decision_accept_train", "before an accept (training)", (140, 60, 160))], False),
-    ("visual encoder output units alive (positive for some window's image)", [
-        ("val/encoder_alive_units_train", "training windows", (40, 80, 200)),
-        ("val/encoder_alive_units_heldout", "held-out episodes", (220, 120, 30)),
-        ("val/encoder_units", "all units", (150, 150, 150), "--")], False),
-    ("closed-loop success", [("eval/success_normal", "normal", (40, 80, 200)),
-                             ("eval/success_occluded", "occluded", (200, 60, 60)),
-                             ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40))], False),
+    (
+        "open-loop action error (MAE, normalized)",
+        [
+            ("val/open_loop_mae_train", "policy, training windows", (40, 80, 200)),
+            ("val/open_loop_mae_heldout", "policy, held-out episodes", (220, 120, 30)),
+            ("val/mean_action_mae_train", "mean action, training", (120, 120, 120), "--"),
+            ("val/mean_action_mae_heldout", "mean action, held-out", (180, 180, 180), "--"),
+            ("val/hold_action_mae_train", "hold the last action, training", (90, 160, 90), ":"),
+            ("val/hold_action_mae_heldout", "hold the last action, held-out", (150, 200, 150), ":"),
+        ],
+        False,
+    ),
+    (
+        "touch effect on actions (mean |a - a without touch|, windows with contact)",
+        [
+            ("val/touch_effect_train", "training windows", (40, 80, 200)),
+            ("val/touch_effect_heldout", "held-out episodes", (220, 120, 30)),
+            ("val/touch_effect_decision_correct_train", "before a correction (training)", (200, 60, 60)),
+            ("val/touch_effect_decision_accept_train", "before an accept (training)", (140, 60, 160)),
+        ],
+        False,
+    ),
+    (
+        "visual encoder output units alive (positive for some window's image)",
+        [
+            ("val/encoder_alive_units_train", "training windows", (40, 80, 200)),
+            ("val/encoder_alive_units_heldout", "held-out episodes", (220, 120, 30)),
+            ("val/encoder_units", "all units", (150, 150, 150), "--"),
+        ],
+        False,
+    ),
+    (
+        "closed-loop success",
+        [
+            ("eval/success_normal", "normal", (40, 80, 200)),
+            ("eval/success_occluded", "occluded", (200, 60, 60)),
+            ("eval/success_occluded_after_touch", "occluded after touch", (225, 160, 40)),
+        ],
+        False,
+    ),
 )
 
 
@@ -198,6 +223,7 @@ def plot_panels(rows: list[dict], panels, out: str) -> str | None:
     starts with "closed-loop" is drawn in % on 0-100. Series without data are left out (as are non-positive values on a log
     axis); returns `out`, or None when nothing is left to draw."""
     from rgbs_jax import plots
+
     panels = [(t, [s for s in series if any(s[0] in r for r in rows)], log) for t, series, log in panels]
     panels = [p for p in panels if p[1]]
     if not rows or not panels:
@@ -212,8 +238,16 @@ def plot_panels(rows: list[dict], panels, out: str) -> str | None:
                 continue
             x, y = zip(*pts)
             y = [100 * v for v in y] if success else list(y)
-            ax.plot(x, y, style[0] if style else "-", color=plots.rgb(colour), linewidth=1.6, label=lab,
-                    marker="o" if len(pts) <= 20 else None, markersize=3.5)
+            ax.plot(
+                x,
+                y,
+                style[0] if style else "-",
+                color=plots.rgb(colour),
+                linewidth=1.6,
+                label=lab,
+                marker="o" if len(pts) <= 20 else None,
+                markersize=3.5,
+            )
         if log:
             ax.set_yscale("log")
         if success:
@@ -224,6 +258,7 @@ def plot_panels(rows: list[dict], panels, out: str) -> str | None:
         ax.grid(color="0.9", linewidth=0.7)
         ax.legend(fontsize=8, loc="best", frameon=False, ncols=2 if len(series) > 2 else 1)
     from matplotlib.ticker import MaxNLocator
+
     axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[-1].set_xlabel("training step")
     axes[-1].set_xlim(left=0)

@@ -38,21 +38,24 @@ def window_saliency(obs: dict, camera: dict, saliency: SaliencyConfig, image_siz
     obs: {"contact_pos": (B, T_o, P, 3) m, "contact_mag": (B, T_o, P) N, "contact_mask":
     (B, T_o, P) bool}; camera: {"K", "R": (B, C, 3, 3), "t": (B, C, 3)} of each window's episode.
     """
+
     def one(pos, mag, active, K, R, t):
-        return saliency_from_contacts(pos, mag, CameraParams(K, R, t), saliency,
-                                      image_size=image_size, active=active)
+        return saliency_from_contacts(pos, mag, CameraParams(K, R, t), saliency, image_size=image_size, active=active)
 
     over_time = jax.vmap(one, in_axes=(0, 0, 0, None, None, None))
-    return jax.vmap(over_time)(obs["contact_pos"], obs["contact_mag"], obs["contact_mask"],
-                               camera["K"], camera["R"], camera["t"])
+    return jax.vmap(over_time)(
+        obs["contact_pos"], obs["contact_mag"], obs["contact_mask"], camera["K"], camera["R"], camera["t"]
+    )
 
 
-def node_saliency(chain, joints: jax.Array, tactile: jax.Array, cameras: CameraParams,
-                  saliency: SaliencyConfig, image_size: int) -> jax.Array:
+def node_saliency(
+    chain, joints: jax.Array, tactile: jax.Array, cameras: CameraParams, saliency: SaliencyConfig, image_size: int
+) -> jax.Array:
     """(T, C, S, S) saliency of the 44 tactile nodes, placed by forward kinematics.
 
     joints: (T, 22) rad; tactile: (T, 44) N; chain: `rgbs_jax.kinematics` chain of the robot.
     """
+
     def one(q, force):
         positions = kinematics.tactile_node_positions(chain, q)  # (44, 3) world, m
         return saliency_from_contacts(positions, force, cameras, saliency, image_size=image_size)
@@ -72,8 +75,10 @@ def without_touch(saliency: jax.Array, tactile: jax.Array, remove: jax.Array) ->
     """
     remove = jnp.asarray(remove, bool)
     if remove.ndim != 1 or remove.shape[0] != saliency.shape[0] or remove.shape[0] != tactile.shape[0]:
-        raise ValueError(f"remove must be (B,) with B the batch of saliency {tuple(saliency.shape)} and tactile "
-                         f"{tuple(tactile.shape)}, got shape {tuple(remove.shape)}")
+        raise ValueError(
+            f"remove must be (B,) with B the batch of saliency {tuple(saliency.shape)} and tactile "
+            f"{tuple(tactile.shape)}, got shape {tuple(remove.shape)}"
+        )
 
     def drop(x):
         return jnp.where(remove.reshape((-1,) + (1,) * (x.ndim - 1)), jnp.zeros_like(x), x)
@@ -81,8 +86,9 @@ def without_touch(saliency: jax.Array, tactile: jax.Array, remove: jax.Array) ->
     return drop(saliency), drop(tactile)
 
 
-def policy_obs(rgb, saliency, proprio, tactile, *, augment: AugmentConfig, fusion: str | None,
-               rng, train: bool) -> dict:
+def policy_obs(
+    rgb, saliency, proprio, tactile, *, augment: AugmentConfig, fusion: str | None, rng, train: bool
+) -> dict:
     """The policy's observation from images and normalized vectors.
 
     Args:

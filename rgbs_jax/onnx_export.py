@@ -63,6 +63,7 @@ def _eval_unrolled(jaxpr, consts, *args):
     """`jax.core.eval_jaxpr` that runs every `scan` as a Python loop over its steps (and inlines
     the jit calls around them), so that the trace has no loop primitive left."""
     from jax.extend import core
+
     env = {}
 
     def read(v):
@@ -94,9 +95,10 @@ def _eval_unrolled(jaxpr, consts, *args):
 
 def _scan_unrolled(params, invals):
     import jax.numpy as jnp
+
     body = params["jaxpr"]
     n_consts, n_carry, length = params["num_consts"], params["num_carry"], params["length"]
-    consts, carry, xs = invals[:n_consts], invals[n_consts:n_consts + n_carry], invals[n_consts + n_carry:]
+    consts, carry, xs = invals[:n_consts], invals[n_consts : n_consts + n_carry], invals[n_consts + n_carry :]
     ys = []
     steps = range(length - 1, -1, -1) if params["reverse"] else range(length)
     for i in steps:
@@ -119,6 +121,7 @@ def _max_pool_by_slices(x, *, window_dimensions, window_strides, padding, base_d
     import itertools
 
     import jax.numpy as jnp
+
     if any(d != 1 for d in (*base_dilation, *window_dilation)):
         raise NotImplementedError(f"reduce_window_max with dilations {base_dilation} / {window_dilation}")
     x = jnp.pad(x, [(int(lo), int(hi)) for lo, hi in padding], constant_values=-jnp.inf)
@@ -137,6 +140,7 @@ def _loop_free_saliency():
     trip count, a `while` that cannot be unrolled and that jax2onnx lowers to the same refused
     ONNX `Loop`."""
     from rgbs_jax.saliency import gaussian
+
     old = gaussian._DEFAULT_RENDERER  # noqa: SLF001
     gaussian._DEFAULT_RENDERER = "reduce"  # noqa: SLF001
     try:
@@ -166,17 +170,33 @@ def _jax2onnx():
         import jax2onnx  # noqa: F401  pylint: disable=import-outside-toplevel
         import onnx  # noqa: F401  pylint: disable=import-outside-toplevel
     except ImportError as e:
-        raise ImportError(f"the ONNX export needs jax2onnx and onnx ({e}): install the 'onnx' extra in an "
-                          "environment of its own (jax2onnx pins orbax-checkpoint < 0.11.37; "
-                          "docs/deploy.md)") from None
+        raise ImportError(
+            f"the ONNX export needs jax2onnx and onnx ({e}): install the 'onnx' extra in an "
+            "environment of its own (jax2onnx pins orbax-checkpoint < 0.11.37; "
+            "docs/deploy.md)"
+        ) from None
     return jax2onnx
 
 
-def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_config, image_size: int,
-                camera_names: Sequence[str], kinematic_chain, out_path, augment=None,
-                variant: str = "constant", constant_sigma: float | None = None, joint_ranges=None,
-                extra: Mapping[str, Any] | None = None, inference: InferenceSettings | None = None,
-                **inference_fields) -> dict:
+def export_onnx(
+    policy_config,
+    variables,
+    normalizer,
+    *,
+    task: str,
+    saliency_config,
+    image_size: int,
+    camera_names: Sequence[str],
+    kinematic_chain,
+    out_path,
+    augment=None,
+    variant: str = "constant",
+    constant_sigma: float | None = None,
+    joint_ranges=None,
+    extra: Mapping[str, Any] | None = None,
+    inference: InferenceSettings | None = None,
+    **inference_fields,
+) -> dict:
     """Converts the policy's noise-input inference step to an ONNX file; returns its manifest
     (also stored in the model's metadata under `METADATA_KEY`).
 
@@ -193,64 +213,90 @@ def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_con
 
     jax2onnx = _jax2onnx()
     if isinstance(saliency_config, Mapping):
-        saliency_config = SaliencyConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                            for k, v in saliency_config.items()})
+        saliency_config = SaliencyConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in saliency_config.items()}
+        )
     if augment is None:
         augment = AugmentConfig(kind="none")
     elif isinstance(augment, Mapping):
         augment = AugmentConfig(**augment)
     if variant not in ex.VARIANTS:
         raise ValueError(f"variant must be one of {ex.VARIANTS}, got variant={variant!r}")
-    camera_names = ex._check_args(policy_config, task=task, image_size=image_size,  # noqa: SLF001
-                                  camera_names=camera_names, augment=augment, platforms=("cpu",),
-                                  variants=(variant,))
+    camera_names = ex._check_args(
+        policy_config,
+        task=task,
+        image_size=image_size,  # noqa: SLF001
+        camera_names=camera_names,
+        augment=augment,
+        platforms=("cpu",),
+        variants=(variant,),
+    )
     settings = inference_settings(inference, **inference_fields)
     others = {k: v for k, v in settings.to_dict().items() if v is not None and k not in ONNX_SETTINGS}
     if others:
         name, value = next(iter(others.items()))
-        raise ValueError(f"the ONNX export runs the networks in float32 with the float32 weights: "
-                         f"{name}={value!r} is not offered (only {list(ONNX_SETTINGS)})")
+        raise ValueError(
+            f"the ONNX export runs the networks in float32 with the float32 weights: "
+            f"{name}={value!r} is not offered (only {list(ONNX_SETTINGS)})"
+        )
     policy_config = settings.apply(policy_config, strict=True)
     policy = Policy(policy_config)
     sal = ex.saliency_variants(saliency_config, constant_sigma)[variant]
     weights = ex.flatten_variables(variables)
     norm = ex.normalizer_arrays(normalizer)
-    _, _, obs_spec, key_spec = ex.input_specs(policy_config, weights, norm,
-                                              num_cameras=len(camera_names), image_size=image_size)
+    _, _, obs_spec, key_spec = ex.input_specs(
+        policy_config, weights, norm, num_cameras=len(camera_names), image_size=image_size
+    )
     noise_fn = ex.make_noise_fn(policy)
     noise_spec = jax.eval_shape(noise_fn, key_spec)
     noise_names = [k for k in NOISE_INPUTS if k in noise_spec]
-    fn = ex.make_noise_inference_fn(policy, chain=kinematic_chain, saliency_config=sal,
-                                    image_size=image_size, augment=augment)
+    fn = ex.make_noise_inference_fn(
+        policy, chain=kinematic_chain, saliency_config=sal, image_size=image_size, augment=augment
+    )
 
     def flat(*args):  # positional ONNX inputs -> (action, saliency); weights and norm constants
-        obs = dict(zip(OBS_INPUTS, args[:len(OBS_INPUTS)]))
-        noise = dict(zip(noise_names, args[len(OBS_INPUTS):]))
+        obs = dict(zip(OBS_INPUTS, args[: len(OBS_INPUTS)]))
+        noise = dict(zip(noise_names, args[len(OBS_INPUTS) :]))
         out = fn(weights, norm, obs, noise)
         return out["action"], out["saliency"]
 
     specs = [obs_spec[k] for k in OBS_INPUTS] + [noise_spec[k] for k in noise_names]
-    model = jax2onnx.to_onnx(unrolled_fn(flat, *specs), specs, model_name="rgbs_policy",
-                             input_names=[*OBS_INPUTS, *(f"noise_{k}" for k in noise_names)],
-                             output_names=["action", "saliency"])
+    model = jax2onnx.to_onnx(
+        unrolled_fn(flat, *specs),
+        specs,
+        model_name="rgbs_policy",
+        input_names=[*OBS_INPUTS, *(f"noise_{k}" for k in noise_names)],
+        output_names=["action", "saliency"],
+    )
     noise_exported = jax.export.export(jax.jit(noise_fn), platforms=("cpu",))(key_spec)
     s = crop_size(augment, (image_size, image_size))[0]
     manifest = {
-        "format": ONNX_FORMAT, "task": task, "head": policy_config.head,
-        "fusion": policy_config.fusion.name, "policy_config": policy_config.to_dict(),
-        "image_size": int(image_size), "policy_image_size": int(s),
-        "camera_names": list(camera_names), "joint_names": list(rc.JOINT_NAMES),
+        "format": ONNX_FORMAT,
+        "task": task,
+        "head": policy_config.head,
+        "fusion": policy_config.fusion.name,
+        "policy_config": policy_config.to_dict(),
+        "image_size": int(image_size),
+        "policy_image_size": int(s),
+        "camera_names": list(camera_names),
+        "joint_names": list(rc.JOINT_NAMES),
         "joint_ranges": None if joint_ranges is None else np.asarray(joint_ranges, float).tolist(),
         "tactile_nodes": ex.tactile_nodes(kinematic_chain),
         "world_from_base": ex.world_from_base(kinematic_chain).tolist(),
-        "saliency_variant": variant, "saliency": jsonable_saliency(sal),
-        "obs_horizon": policy_config.obs_horizon, "n_action_steps": policy_config.n_action_steps,
-        "sampler": ex.sampler_info(policy_config), "control_hz": ex.CONTROL_HZ,
-        "inputs": {**ex._specs_json(obs_spec),  # noqa: SLF001
-                   **{f"noise_{k}": {"shape": list(noise_spec[k].shape), "dtype": "float32"}
-                      for k in noise_names}},
-        "outputs": {"action": [policy_config.n_action_steps, rc.NUM_JOINTS],
-                    "saliency": [policy_config.obs_horizon, len(camera_names), s, s]},
+        "saliency_variant": variant,
+        "saliency": jsonable_saliency(sal),
+        "obs_horizon": policy_config.obs_horizon,
+        "n_action_steps": policy_config.n_action_steps,
+        "sampler": ex.sampler_info(policy_config),
+        "control_hz": ex.CONTROL_HZ,
+        "inputs": {
+            **ex._specs_json(obs_spec),  # noqa: SLF001
+            **{f"noise_{k}": {"shape": list(noise_spec[k].shape), "dtype": "float32"} for k in noise_names},
+        },
+        "outputs": {
+            "action": [policy_config.n_action_steps, rc.NUM_JOINTS],
+            "saliency": [policy_config.obs_horizon, len(camera_names), s, s],
+        },
         "noise_fn": base64.b64encode(bytes(noise_exported.serialize())).decode(),
         "jax_version": jax.__version__,
         **(dict(extra) if extra else {}),
@@ -263,6 +309,7 @@ def export_onnx(policy_config, variables, normalizer, *, task: str, saliency_con
 
 def jsonable_saliency(cfg) -> dict:
     from rgbs_jax.serialize import jsonable
+
     return jsonable(dataclasses.asdict(cfg))
 
 
@@ -272,6 +319,7 @@ def _write_atomic(path, data: bytes) -> None:
     from pathlib import Path
 
     from rgbs_jax.data.storage import _write_file_atomic
+
     _write_file_atomic(Path(path), data)
 
 
@@ -280,6 +328,7 @@ def export_checkpoint(checkpoint, out_path, *, inference: InferenceSettings | No
     `rgbs_jax.export.checkpoint_export_args` (what `python -m rgbs_jax.export` exports: the run's
     inference settings under `inference` and the settings named in `kw`)."""
     from rgbs_jax.export import checkpoint_export_args
+
     return export_onnx(out_path=out_path, **checkpoint_export_args(checkpoint, inference=inference, **kw))
 
 
@@ -289,15 +338,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="ONNX file to write (e.g. policy.onnx)")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None)
     p.add_argument("--steps", type=int, default=None, help="diffusion inference steps")
-    p.add_argument("--variant", choices=("constant", "force"), default="constant",
-                   help="saliency width: constant (the real robot's) or force (the training rendering)")
+    p.add_argument(
+        "--variant",
+        choices=("constant", "force"),
+        default="constant",
+        help="saliency width: constant (the real robot's) or force (the training rendering)",
+    )
     p.add_argument("--constant-sigma", type=float, default=None)
     a = p.parse_args(argv)
     inference = InferenceSettings(sampler=a.sampler, num_inference_steps=a.steps)
-    m = export_checkpoint(a.checkpoint, a.out, inference=inference, variant=a.variant,
-                          constant_sigma=a.constant_sigma)
-    print(f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, variant "
-          f"{m['saliency_variant']}, sampler {m['sampler']}, inputs {list(m['inputs'])}")
+    m = export_checkpoint(a.checkpoint, a.out, inference=inference, variant=a.variant, constant_sigma=a.constant_sigma)
+    print(
+        f"wrote {a.out}: task {m['task']}, head {m['head']}, fusion {m['fusion']}, variant "
+        f"{m['saliency_variant']}, sampler {m['sampler']}, inputs {list(m['inputs'])}"
+    )
     return 0
 
 

@@ -43,6 +43,7 @@ PAPER_HORIZONS = {"dp": (5, 24, 16), "act": (1, 16, 8), "bc_mlp": (1, 1, 1)}
 def _fusion_module():
     # Imported lazily: the fusion module (and its ResNet) is only needed when a real fusion is used.
     from rgbs_jax.models import fusion
+
     return fusion
 
 
@@ -73,30 +74,34 @@ class PolicyConfig:
 
     def __post_init__(self):
         if self.head not in heads.head_names():
-            raise ValueError(f"PolicyConfig.head must be one of {list(heads.head_names())}, "
-                             f"got head={self.head!r}")
+            raise ValueError(f"PolicyConfig.head must be one of {list(heads.head_names())}, got head={self.head!r}")
         for f in ("obs_horizon", "action_horizon", "n_action_steps"):
             head_base.check_positive_int(self, f)
         cls = heads.head_class(self.head).config_cls
         if self.head_config is None:
             object.__setattr__(self, "head_config", cls(horizon=self.action_horizon))
         elif not isinstance(self.head_config, cls):
-            raise TypeError(f"PolicyConfig.head_config for head={self.head!r} must be a "
-                            f"{cls.__name__}, got {type(self.head_config).__name__}")
+            raise TypeError(
+                f"PolicyConfig.head_config for head={self.head!r} must be a "
+                f"{cls.__name__}, got {type(self.head_config).__name__}"
+            )
         if self.head_config.horizon != self.action_horizon:
-            raise ValueError(f"PolicyConfig.action_horizon must equal head_config.horizon. Got "
-                             f"action_horizon={self.action_horizon} and head_config.horizon="
-                             f"{self.head_config.horizon}")
+            raise ValueError(
+                f"PolicyConfig.action_horizon must equal head_config.horizon. Got "
+                f"action_horizon={self.action_horizon} and head_config.horizon="
+                f"{self.head_config.horizon}"
+            )
         need = self.obs_horizon - 1 + self.n_action_steps
         if self.action_horizon < need:
-            raise ValueError(f"PolicyConfig.action_horizon must be >= obs_horizon - 1 + "
-                             f"n_action_steps = {need} (executed actions start at index "
-                             f"obs_horizon - 1). Got action_horizon={self.action_horizon}, "
-                             f"obs_horizon={self.obs_horizon}, n_action_steps="
-                             f"{self.n_action_steps}")
+            raise ValueError(
+                f"PolicyConfig.action_horizon must be >= obs_horizon - 1 + "
+                f"n_action_steps = {need} (executed actions start at index "
+                f"obs_horizon - 1). Got action_horizon={self.action_horizon}, "
+                f"obs_horizon={self.obs_horizon}, n_action_steps="
+                f"{self.n_action_steps}"
+            )
         if self.fusion is not None and not dataclasses.is_dataclass(self.fusion):
-            raise TypeError(f"PolicyConfig.fusion must be a FusionConfig or None, got "
-                            f"{type(self.fusion).__name__}")
+            raise TypeError(f"PolicyConfig.fusion must be a FusionConfig or None, got {type(self.fusion).__name__}")
 
     @property
     def action_dim(self) -> int:
@@ -110,8 +115,9 @@ class PolicyConfig:
     def replace(self, **kw) -> PolicyConfig:
         return dataclasses.replace(self, **kw)
 
-    def with_sampler(self, sampler: str | None = None, num_inference_steps: int | None = None, *,
-                     strict: bool = False) -> PolicyConfig:
+    def with_sampler(
+        self, sampler: str | None = None, num_inference_steps: int | None = None, *, strict: bool = False
+    ) -> PolicyConfig:
         """This config with the DP head's sampler / inference steps replaced (None: unchanged).
         Other heads have no sampler: they are returned as they are, or, with `strict` (the
         exporter: a sampler asked for explicitly), refused with a ValueError."""
@@ -119,12 +125,15 @@ class PolicyConfig:
             return self
         if self.head != "dp":
             if strict:
-                raise ValueError(f"sampler={sampler!r} / num_inference_steps={num_inference_steps!r} "
-                                 f"apply to the diffusion head only; head={self.head!r}")
+                raise ValueError(
+                    f"sampler={sampler!r} / num_inference_steps={num_inference_steps!r} "
+                    f"apply to the diffusion head only; head={self.head!r}"
+                )
             return self
         hc = self.head_config
-        hc = dataclasses.replace(hc, sampler=sampler or hc.sampler,
-                                 num_inference_steps=num_inference_steps or hc.num_inference_steps)
+        hc = dataclasses.replace(
+            hc, sampler=sampler or hc.sampler, num_inference_steps=num_inference_steps or hc.num_inference_steps
+        )
         return self.replace(head_config=hc)
 
     @property
@@ -138,6 +147,7 @@ class PolicyConfig:
         """This config with the computation dtype of the fusion's trunks and of the head (where
         its config has one: the diffusion head) set to `dtype` ("float32" | "bfloat16")."""
         from rgbs_jax.models import precision
+
         precision.check_dtype("PolicyConfig", dtype)
         kw = {}
         if self.fusion is not None:
@@ -150,20 +160,24 @@ class PolicyConfig:
         """This config with the diffusion U-Net's inference weights stored as `inference_weights`
         ("dtype" | "int8", `DiffusionConfig.inference_weights`); refused for other heads."""
         if self.head != "dp":
-            raise ValueError(f"inference_weights={inference_weights!r} applies to the diffusion head only; "
-                             f"head={self.head!r}")
-        return self.replace(head_config=dataclasses.replace(self.head_config,
-                                                            inference_weights=inference_weights))
+            raise ValueError(
+                f"inference_weights={inference_weights!r} applies to the diffusion head only; head={self.head!r}"
+            )
+        return self.replace(head_config=dataclasses.replace(self.head_config, inference_weights=inference_weights))
 
     # -- serialization ------------------------------------------------------------------------
     def to_dict(self) -> dict:
         fusion = None
         if self.fusion is not None:
-            fusion = {k: list(v) if isinstance(v, tuple) else v
-                      for k, v in dataclasses.asdict(self.fusion).items()}
-        return {"fusion": fusion, "head": self.head, "head_config": self.head_config.to_dict(),
-                "obs_horizon": self.obs_horizon, "action_horizon": self.action_horizon,
-                "n_action_steps": self.n_action_steps}
+            fusion = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self.fusion).items()}
+        return {
+            "fusion": fusion,
+            "head": self.head,
+            "head_config": self.head_config.to_dict(),
+            "obs_horizon": self.obs_horizon,
+            "action_horizon": self.action_horizon,
+            "n_action_steps": self.n_action_steps,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PolicyConfig:
@@ -207,15 +221,28 @@ def paper_config(head: str = "dp", fusion: str = "rgbs", **fusion_overrides) -> 
         raise ValueError(f"head={head!r}; paper configs exist for {sorted(PAPER_HORIZONS)}")
     t_o, horizon, n_exec = PAPER_HORIZONS[head]
     fcfg = _fusion_module().FusionConfig(name=fusion, **with_encoder_norm(fusion_overrides))
-    return PolicyConfig(fusion=fcfg, head=head, head_config=heads.head_config(head, horizon=horizon),
-                        obs_horizon=t_o, action_horizon=horizon, n_action_steps=n_exec)
+    return PolicyConfig(
+        fusion=fcfg,
+        head=head,
+        head_config=heads.head_config(head, horizon=horizon),
+        obs_horizon=t_o,
+        action_horizon=horizon,
+        n_action_steps=n_exec,
+    )
 
 
 # Small sizes for tests and CPU runs ("used for testing only").
 _TINY_HEADS = {
     "dp": dict(down_dims=(32, 64, 128), step_embed_dim=32, kernel_size=5, n_groups=8),
-    "act": dict(dim_model=32, n_heads=4, dim_feedforward=64, n_encoder_layers=2,
-                n_decoder_layers=1, n_vae_encoder_layers=2, latent_dim=8),
+    "act": dict(
+        dim_model=32,
+        n_heads=4,
+        dim_feedforward=64,
+        n_encoder_layers=2,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=2,
+        latent_dim=8,
+    ),
     "bc_mlp": dict(feature_dim=32, hidden_dims=(64, 32)),
 }
 _TINY_HORIZONS = {"dp": (2, 8, 4), "act": (1, 8, 4), "bc_mlp": (1, 1, 1)}
@@ -231,26 +258,42 @@ def tiny_config(head: str = "dp", fusion: str | None = "rgbs", **head_overrides)
     kw.update(head_overrides)
     fcfg = None
     if fusion is not None:
-        fcfg = _fusion_module().FusionConfig(name=fusion, image_size=(64, 64), resnet_width=16,
-                                             norm="group", feature_dim=16, num_keypoints=8,
-                                             attn_dim=32, attn_out_dim=32, clip_embed_dim=32,
-                                             clip_proj_dim=16, clip_tactile_hidden=32)
-    return PolicyConfig(fusion=fcfg, head=head, head_config=heads.head_config(head, **kw),
-                        obs_horizon=t_o, action_horizon=kw["horizon"], n_action_steps=n_exec)
+        fcfg = _fusion_module().FusionConfig(
+            name=fusion,
+            image_size=(64, 64),
+            resnet_width=16,
+            norm="group",
+            feature_dim=16,
+            num_keypoints=8,
+            attn_dim=32,
+            attn_out_dim=32,
+            clip_embed_dim=32,
+            clip_proj_dim=16,
+            clip_tactile_hidden=32,
+        )
+    return PolicyConfig(
+        fusion=fcfg,
+        head=head,
+        head_config=heads.head_config(head, **kw),
+        obs_horizon=t_o,
+        action_horizon=kw["horizon"],
+        n_action_steps=n_exec,
+    )
 
 
 def policy_config_from_spec(spec, image_size: int) -> PolicyConfig:
     """The `PolicyConfig` an experiment config's policy section (`rgbs_jax.config.PolicySpec`:
     head, fusion, size, horizons, field overrides, dtype) describes, for square fusion images of
     `image_size` px; a bad override raises ValueError naming the config field."""
-    base = (paper_config(spec.head, spec.fusion) if spec.size == "paper"
-            else tiny_config(spec.head, spec.fusion))
+    base = paper_config(spec.head, spec.fusion) if spec.size == "paper" else tiny_config(spec.head, spec.fusion)
     try:
         fover = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.fusion_config.items()}
         want = tuple(fover.get("image_size", (image_size, image_size)))
         if want != (image_size, image_size):
-            raise ValueError(f"config field policy.fusion_config.image_size must equal the "
-                             f"augmented data image ({image_size}, {image_size}), got {want}")
+            raise ValueError(
+                f"config field policy.fusion_config.image_size must equal the "
+                f"augmented data image ({image_size}, {image_size}), got {want}"
+            )
         fover["image_size"] = (image_size, image_size)
         if fover.get("pretrained") and "norm" not in fover:
             fover = with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
@@ -260,22 +303,29 @@ def policy_config_from_spec(spec, image_size: int) -> PolicyConfig:
     horizon = spec.action_horizon or base.action_horizon
     hdict = {**base.head_config.to_dict(), "horizon": horizon, **dict(spec.head_config)}
     if hdict["horizon"] != horizon:
-        raise ValueError(f"config field policy.head_config.horizon ({hdict['horizon']}) must "
-                         f"equal policy.action_horizon ({horizon})")
+        raise ValueError(
+            f"config field policy.head_config.horizon ({hdict['horizon']}) must equal policy.action_horizon ({horizon})"
+        )
     try:
         hcfg = heads.head_config_from_dict(spec.head, hdict)
     except TypeError as e:
         raise ValueError(f"config field policy.head_config: {e}") from None
     pc = PolicyConfig(
-        fusion=fusion, head=spec.head, head_config=hcfg,
-        obs_horizon=spec.obs_horizon or base.obs_horizon, action_horizon=horizon,
-        n_action_steps=spec.n_action_steps or base.n_action_steps)
+        fusion=fusion,
+        head=spec.head,
+        head_config=hcfg,
+        obs_horizon=spec.obs_horizon or base.obs_horizon,
+        action_horizon=horizon,
+        n_action_steps=spec.n_action_steps or base.n_action_steps,
+    )
     if spec.dtype is None:
         return pc
     for sec, over in (("fusion_config", spec.fusion_config), ("head_config", spec.head_config)):
         if over.get("dtype", spec.dtype) != spec.dtype:
-            raise ValueError(f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
-                             f"policy.dtype ({spec.dtype!r}); set one of them")
+            raise ValueError(
+                f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
+                f"policy.dtype ({spec.dtype!r}); set one of them"
+            )
     return pc.with_dtype(spec.dtype)
 
 
@@ -307,8 +357,7 @@ class Policy:
             raise ValueError(f"obs must be a dict with at least 'proprio', got {keys}")
         shape = tuple(obs["proprio"].shape)
         if len(shape) != 3 or shape[1] != self.config.obs_horizon:
-            raise ValueError(f"obs['proprio'] must be (B, obs_horizon={self.config.obs_horizon}, "
-                             f"P), got shape {shape}")
+            raise ValueError(f"obs['proprio'] must be (B, obs_horizon={self.config.obs_horizon}, P), got shape {shape}")
         return shape[0], shape[1]
 
     def _check_batch(self, batch: Mapping[str, Any]) -> None:
@@ -319,8 +368,10 @@ class Policy:
         c = self.config
         want = (B, c.action_horizon, c.action_dim)
         if tuple(batch["action"].shape) != want:
-            raise ValueError(f"batch['action'] must be (B, action_horizon, action_dim)={want}, "
-                             f"got shape {tuple(batch['action'].shape)}")
+            raise ValueError(
+                f"batch['action'] must be (B, action_horizon, action_dim)={want}, "
+                f"got shape {tuple(batch['action'].shape)}"
+            )
 
     # -- pure functions -----------------------------------------------------------------------
     def init(self, rng: Array, example_obs: Mapping[str, Array]) -> dict:
@@ -347,8 +398,9 @@ class Policy:
         rngs = {"dropout": rng} if rng is not None else {}
         return self.fusion.apply(variables["fusion"], obs, train=train, rngs=rngs)
 
-    def compute_loss(self, variables, batch: Mapping[str, Any], rng: Array, *,
-                     train: bool = True) -> tuple[Array, dict[str, Array]]:
+    def compute_loss(
+        self, variables, batch: Mapping[str, Any], rng: Array, *, train: bool = True
+    ) -> tuple[Array, dict[str, Array]]:
         """Training loss on a batch.
 
         Args:
@@ -362,8 +414,15 @@ class Policy:
         k_f, k_h = jax.random.split(rng)
         obs = batch["obs"]
         g = self.encode(variables, obs, k_f, train=train)
-        return self.head.loss(variables["head"], g, batch["action"], k_h, train,
-                              proprio=obs["proprio"], action_is_pad=batch.get("action_is_pad"))
+        return self.head.loss(
+            variables["head"],
+            g,
+            batch["action"],
+            k_h,
+            train,
+            proprio=obs["proprio"],
+            action_is_pad=batch.get("action_is_pad"),
+        )
 
     @property
     def per_step_conditioning(self) -> bool:
@@ -373,8 +432,9 @@ class Policy:
         each observation once, when it arrives (`rgbs_jax.runtime`'s streaming mode)."""
         return bool(getattr(self.fusion, "per_step", False))
 
-    def sample_from_condition(self, variables, g: Array, proprio: Array, rng: Array,
-                              noise: Mapping[str, Array] | None = None) -> Array:
+    def sample_from_condition(
+        self, variables, g: Array, proprio: Array, rng: Array, noise: Mapping[str, Array] | None = None
+    ) -> Array:
         """The whole predicted window (B, action_horizon, action_dim), normalized, from the
         condition tokens g (B, T_o, D_g) of `encode` and the normalized proprio (B, T_o, P).
         `predict_full_chunk` is `encode` followed by this, with the same use of `rng`. noise:
@@ -384,8 +444,9 @@ class Policy:
         if g.ndim != 3 or g.shape[1] != c.obs_horizon:
             raise ValueError(f"g must be (B, obs_horizon={c.obs_horizon}, D_g), got shape {tuple(g.shape)}")
         if tuple(proprio.shape[:2]) != tuple(g.shape[:2]):
-            raise ValueError(f"proprio must be (B, T_o, P) = {tuple(g.shape[:2])} + (P,), got shape "
-                             f"{tuple(proprio.shape)}")
+            raise ValueError(
+                f"proprio must be (B, T_o, P) = {tuple(g.shape[:2])} + (P,), got shape {tuple(proprio.shape)}"
+            )
         if noise is not None:
             return self.head.sample(variables["head"], g, None, proprio=proprio, noise=noise)
         _, k_h = jax.random.split(rng)
@@ -397,15 +458,17 @@ class Policy:
         _, k_h = jax.random.split(rng)
         return self.head.sampler_noise(k_h, batch)
 
-    def predict_full_chunk(self, variables, obs: Mapping[str, Array], rng: Array,
-                           noise: Mapping[str, Array] | None = None) -> Array:
+    def predict_full_chunk(
+        self, variables, obs: Mapping[str, Array], rng: Array, noise: Mapping[str, Array] | None = None
+    ) -> Array:
         """The whole predicted window (B, action_horizon, action_dim), normalized."""
         self._check_obs(obs)
         g = self.encode(variables, obs, train=False)
         return self.sample_from_condition(variables, g, obs["proprio"], rng, noise)
 
-    def predict_action_chunk(self, variables, obs: Mapping[str, Array], rng: Array,
-                             noise: Mapping[str, Array] | None = None) -> Array:
+    def predict_action_chunk(
+        self, variables, obs: Mapping[str, Array], rng: Array, noise: Mapping[str, Array] | None = None
+    ) -> Array:
         """Actions to execute now: (B, n_action_steps, action_dim), normalized.
 
         Indices [obs_horizon - 1, obs_horizon - 1 + n_action_steps) of the predicted window. The
@@ -414,7 +477,7 @@ class Policy:
         """
         full = self.predict_full_chunk(variables, obs, rng, noise)
         s = self.config.action_start
-        return full[:, s:s + self.config.n_action_steps]
+        return full[:, s : s + self.config.n_action_steps]
 
     @property
     def temporal_ensemble_coeff(self) -> float | None:
@@ -427,7 +490,7 @@ class Policy:
     def predict_ensemble_window(self, variables, obs: Mapping[str, Array], rng: Array) -> Array:
         """The actions predicted from now to the window's end, (B, action_horizon - obs_horizon + 1,
         action_dim), normalized: what temporal ensembling averages (`temporal_ensemble_step`)."""
-        return self.predict_full_chunk(variables, obs, rng)[:, self.config.action_start:]
+        return self.predict_full_chunk(variables, obs, rng)[:, self.config.action_start :]
 
     def inference_variables(self, variables) -> dict:
         """`variables` as inference reads them: with a bfloat16 head (the diffusion U-Net, whose
@@ -444,6 +507,7 @@ class Policy:
         if dt == "float32" and not int8:
             return variables
         from rgbs_jax.models import precision
+
         params = self.params_of(variables)
         head = (precision.quantize_layer_weights if int8 else precision.cast_layer_weights)(params["head"], dt)
         return self.with_params(variables, {"fusion": params["fusion"], "head": head})
@@ -457,8 +521,10 @@ class Policy:
     @staticmethod
     def with_params(variables, params) -> dict:
         """variables with its "params" collections replaced by `params` (from `params_of`)."""
-        return {"fusion": {**variables["fusion"], "params": params["fusion"]},
-                "head": {**variables["head"], "params": params["head"]}}
+        return {
+            "fusion": {**variables["fusion"], "params": params["fusion"]},
+            "head": {**variables["head"], "params": params["head"]},
+        }
 
     def trainable_mask(self, params) -> Any:
         """Bools like `params_of(variables)`: False for frozen weights (the VT-CLIP encoders)."""
@@ -473,8 +539,10 @@ def temporal_ensemble_init(batch: int, window: int, action_dim: int) -> dict:
     """The empty state of `temporal_ensemble_step` for `batch` worlds and windows of `window`
     actions: {"sum": (batch, window, action_dim), "weight": (batch, window)} zeros, index j the
     step j ahead of the next one to execute."""
-    return {"sum": jnp.zeros((batch, window, action_dim), jnp.float32),
-            "weight": jnp.zeros((batch, window), jnp.float32)}
+    return {
+        "sum": jnp.zeros((batch, window, action_dim), jnp.float32),
+        "weight": jnp.zeros((batch, window), jnp.float32),
+    }
 
 
 def temporal_ensemble_step(state: dict, window_actions: Array, coeff: float) -> tuple[dict, Array]:
@@ -491,9 +559,11 @@ def temporal_ensemble_step(state: dict, window_actions: Array, coeff: float) -> 
     """
     window = window_actions.shape[1]
     if state["sum"].shape != window_actions.shape:
-        raise ValueError(f"window_actions must be {tuple(state['sum'].shape)} like the ensemble "
-                         f"state, got {tuple(window_actions.shape)}")
-    w = jnp.exp(coeff * jnp.arange(window, dtype=jnp.float32))              # (window,)
+        raise ValueError(
+            f"window_actions must be {tuple(state['sum'].shape)} like the ensemble "
+            f"state, got {tuple(window_actions.shape)}"
+        )
+    w = jnp.exp(coeff * jnp.arange(window, dtype=jnp.float32))  # (window,)
     total = state["sum"] + w[None, :, None] * window_actions
     weight = state["weight"] + w[None]
     action = total[:, 0] / weight[:, :1]
@@ -518,5 +588,3 @@ def make_policy(config: PolicyConfig, fusion_module: nn.Module | None = None) ->
 def init_policy(config: PolicyConfig, rng: Array, example_obs: Mapping[str, Array]) -> dict:
     """Variables of `Policy(config)` (registry fusion). Use `Policy(...).init` for a custom one."""
     return Policy(config).init(rng, example_obs)
-
-

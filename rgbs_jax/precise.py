@@ -36,4 +36,3 @@ def dot_last(a, b) -> jax.Array:
     for i in range(1, a.shape[-1]):
         out = out + a[..., i] * b[..., i]
     return out
-

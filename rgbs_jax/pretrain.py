@@ -107,16 +107,20 @@ class PretrainConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"PretrainConfig.{f} must be a positive int, got {v!r}")
         if self.image_size < 33:
-            raise ValueError(f"PretrainConfig.image_size must be >= 33 (the trunk's map needs 2 "
-                             f"cells), got {self.image_size!r}")
+            raise ValueError(
+                f"PretrainConfig.image_size must be >= 33 (the trunk's map needs 2 cells), got {self.image_size!r}"
+            )
         if self.width % 16:
             raise ValueError(f"PretrainConfig.width must be a multiple of 16, got {self.width!r}")
         if self.norm != "group":
-            raise ValueError(f"PretrainConfig.norm must be 'group' (ResNet18's BatchNorm is frozen, "
-                             f"it cannot learn statistics), got {self.norm!r}")
+            raise ValueError(
+                f"PretrainConfig.norm must be 'group' (ResNet18's BatchNorm is frozen, "
+                f"it cannot learn statistics), got {self.norm!r}"
+            )
         if not self.tasks or any(t not in TASKS for t in self.tasks):
-            raise ValueError(f"PretrainConfig.tasks must be a non-empty subset of {sorted(TASKS)}, "
-                             f"got {list(self.tasks)}")
+            raise ValueError(
+                f"PretrainConfig.tasks must be a non-empty subset of {sorted(TASKS)}, got {list(self.tasks)}"
+            )
         if not (isinstance(self.crop_ratio, (int, float)) and 0.5 <= self.crop_ratio <= 1):
             raise ValueError(f"PretrainConfig.crop_ratio must be in [0.5, 1], got {self.crop_ratio!r}")
         if not (isinstance(self.held_out, (int, float)) and 0 < self.held_out < 1):
@@ -124,8 +128,7 @@ class PretrainConfig:
         if not (isinstance(self.lr, (int, float)) and self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"PretrainConfig.lr must be a finite number > 0, got {self.lr!r}")
         if self.scenes * self.held_out < 1:
-            raise ValueError(f"PretrainConfig.held_out={self.held_out} of scenes={self.scenes} keeps "
-                             f"no held-out scene")
+            raise ValueError(f"PretrainConfig.held_out={self.held_out} of scenes={self.scenes} keeps no held-out scene")
 
     @property
     def crop_size(self) -> int:
@@ -138,8 +141,11 @@ class PretrainConfig:
 
 
 # The presets' trunks: (image size, width, norm) of each preset's fusion.
-PRESET_TRUNKS = {"cpu": dict(image_size=64, width=16), "gpu": dict(image_size=96, width=64),
-                 "paper": dict(image_size=224, width=64)}
+PRESET_TRUNKS = {
+    "cpu": dict(image_size=64, width=16),
+    "gpu": dict(image_size=96, width=64),
+    "paper": dict(image_size=224, width=64),
+}
 
 
 def default_trunk_dir(runs_dir: str, image_size: int, width: int, norm: str = "group") -> str:
@@ -160,11 +166,14 @@ def _use_egl() -> None:
     if os.environ.get("MUJOCO_GL"):
         return
     from mujoco.rendering.classic import gl_context  # pylint: disable=import-outside-toplevel
+
     try:
         from mujoco.egl import GLContext  # pylint: disable=import-outside-toplevel
     except (ImportError, RuntimeError) as e:
-        raise RuntimeError(f"headless rendering needs EGL (libEGL and PyOpenGL): {e}; or set "
-                           f"MUJOCO_GL to a working backend (egl, osmesa, glfw)") from None
+        raise RuntimeError(
+            f"headless rendering needs EGL (libEGL and PyOpenGL): {e}; or set "
+            f"MUJOCO_GL to a working backend (egl, osmesa, glfw)"
+        ) from None
     gl_context.GLContext = GLContext
 
 
@@ -179,9 +188,11 @@ def _random_scene(task_name: str, mj_model, data, rng: np.random.Generator, base
     centre, half = (lo + hi) / 2, (hi - lo) / 2 * 1.5
     init = rng.uniform(centre - half, centre + half).astype(np.float32)
     qpos = model_lib.home_qpos(mj_model).astype(np.float64)
-    mocap = np.array([mj_model.body_pos[b] for b in np.flatnonzero(mj_model.body_mocapid >= 0)],
-                     np.float64).reshape(-1, 3)
+    mocap = np.array([mj_model.body_pos[b] for b in np.flatnonzero(mj_model.body_mocapid >= 0)], np.float64).reshape(
+        -1, 3
+    )
     import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
+
     q, m = task.place(jnp.asarray(qpos, jnp.float32), jnp.asarray(mocap, jnp.float32), jnp.asarray(init))
     qpos, mocap = np.asarray(q, np.float64), np.asarray(m, np.float64)
     obj_jnt = [j for j in range(mj_model.njnt) if mj_model.jnt_bodyid[j] == base["object_id"]]
@@ -189,14 +200,14 @@ def _random_scene(task_name: str, mj_model, data, rng: np.random.Generator, base
         adr = mj_model.jnt_qposadr[j]
         if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
             yaw = rng.uniform(-np.pi, np.pi)
-            qpos[adr + 3:adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+            qpos[adr + 3 : adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
         elif mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
             qpos[adr] = rng.uniform(-np.pi / 4, np.pi / 2)
     arm = np.asarray(rc.ARM_HOME) + rng.uniform(ARM_OFFSET_LOW, ARM_OFFSET_HIGH)
     rng_lo, rng_hi = base["hand_range"][:, 0], base["hand_range"][:, 1]
     hand = rng.uniform(rng_lo, rng_hi) * (rng.uniform() < 0.8)  # 20 %: the open home hand
-    qpos[:rc.NUM_ARM_JOINTS] = arm
-    qpos[rc.NUM_ARM_JOINTS:rc.NUM_JOINTS] = hand
+    qpos[: rc.NUM_ARM_JOINTS] = arm
+    qpos[rc.NUM_ARM_JOINTS : rc.NUM_JOINTS] = hand
     data.qpos[:] = qpos
     if mocap.size:
         data.mocap_pos[:] = mocap
@@ -230,29 +241,39 @@ def render_frames(task_name: str, n_scenes: int, image_size: int, seed: int, pro
     mj_model = model_lib.load_model(task)
     data = mujoco.MjData(mj_model)
     mujoco.mj_forward(mj_model, data)
-    cams = mujoco_camera_params(data.cam_xpos.copy(), data.cam_xmat.copy(), mj_model.cam_fovy.copy(),
-                                width=image_size, height=image_size)
+    cams = mujoco_camera_params(
+        data.cam_xpos.copy(), data.cam_xmat.copy(), mj_model.cam_fovy.copy(), width=image_size, height=image_size
+    )
     K, R, t = (np.asarray(a, np.float64) for a in cams)
     object_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, task.object_body)
-    robot_root = mj_model.jnt_bodyid[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT,
-                                                       rc.JOINT_NAMES[0])]
+    robot_root = mj_model.jnt_bodyid[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, rc.JOINT_NAMES[0])]
+
     def descends(b, root):
         while b > 0:
             if b == root:
                 return True
             b = mj_model.body_parentid[b]
         return False
+
     object_geoms = [g for g in range(mj_model.ngeom) if descends(mj_model.geom_bodyid[g], object_id)]
     robot_geoms = {g for g in range(mj_model.ngeom) if descends(mj_model.geom_bodyid[g], robot_root)}
-    scene_geoms = [g for g in range(mj_model.ngeom) if g not in robot_geoms and g not in object_geoms
-                   and mj_model.geom_matid[g] < 0]
-    base = dict(object_id=object_id, object_geoms=object_geoms, scene_geoms=scene_geoms,
-                geom_rgba=mj_model.geom_rgba.copy(), light_diffuse=mj_model.light_diffuse.copy(),
-                light_dir=mj_model.light_dir.copy(), ambient=mj_model.vis.headlight.ambient.copy(),
-                head_diffuse=mj_model.vis.headlight.diffuse.copy(),
-                hand_range=np.asarray(mj_model.jnt_range[rc.NUM_ARM_JOINTS:rc.NUM_JOINTS], np.float64))
-    site_ids = [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, s)
-                for s in rc.FINGERTIP_SITES + (rc.PALM_SITE,)]
+    scene_geoms = [
+        g
+        for g in range(mj_model.ngeom)
+        if g not in robot_geoms and g not in object_geoms and mj_model.geom_matid[g] < 0
+    ]
+    base = dict(
+        object_id=object_id,
+        object_geoms=object_geoms,
+        scene_geoms=scene_geoms,
+        geom_rgba=mj_model.geom_rgba.copy(),
+        light_diffuse=mj_model.light_diffuse.copy(),
+        light_dir=mj_model.light_dir.copy(),
+        ambient=mj_model.vis.headlight.ambient.copy(),
+        head_diffuse=mj_model.vis.headlight.diffuse.copy(),
+        hand_range=np.asarray(mj_model.jnt_range[rc.NUM_ARM_JOINTS : rc.NUM_JOINTS], np.float64),
+    )
+    site_ids = [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, s) for s in rc.FINGERTIP_SITES + (rc.PALM_SITE,)]
     _use_egl()
     renderer = mujoco.Renderer(mj_model, image_size, image_size)
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0  # the env's renderer has no shadows
@@ -273,8 +294,9 @@ def render_frames(task_name: str, n_scenes: int, image_size: int, seed: int, pro
                 u = K[c, 0, 0] * x[:, 0] / z + K[c, 0, 2]
                 v = K[c, 1, 1] * x[:, 1] / z + K[c, 1, 2]
                 uv[i, c] = np.stack([u, v], -1)
-                inside[i, c] = ((x[:, 2] > 1e-6) & (u >= -0.5) & (u < image_size - 0.5)
-                                & (v >= -0.5) & (v < image_size - 0.5))
+                inside[i, c] = (
+                    (x[:, 2] > 1e-6) & (u >= -0.5) & (u < image_size - 0.5) & (v >= -0.5) & (v < image_size - 0.5)
+                )
             if progress is not None:
                 progress.update(1)
     finally:
@@ -288,8 +310,8 @@ def make_dataset(cfg: PretrainConfig, progress: bool = True) -> dict[str, np.nda
     bar = None
     if progress:
         from tqdm import tqdm  # pylint: disable=import-outside-toplevel
-        bar = tqdm(total=cfg.scenes * len(cfg.tasks), unit="scene", desc="render",
-                   file=sys.stderr, dynamic_ncols=True)
+
+        bar = tqdm(total=cfg.scenes * len(cfg.tasks), unit="scene", desc="render", file=sys.stderr, dynamic_ncols=True)
     parts = []
     try:
         for k, name in enumerate(cfg.tasks):
@@ -297,8 +319,7 @@ def make_dataset(cfg: PretrainConfig, progress: bool = True) -> dict[str, np.nda
             n_hold = max(1, int(round(cfg.held_out * cfg.scenes)))
             held = np.zeros(cfg.scenes, bool)
             held[-n_hold:] = True
-            parts.append(dict(rgb=rgb, uv=uv, inside=inside, task=np.full(cfg.scenes, k, np.int32),
-                              held_out=held))
+            parts.append(dict(rgb=rgb, uv=uv, inside=inside, task=np.full(cfg.scenes, k, np.int32), held_out=held))
     finally:
         if bar is not None:
             bar.close()
@@ -306,12 +327,21 @@ def make_dataset(cfg: PretrainConfig, progress: bool = True) -> dict[str, np.nda
 
 
 def _data_key(cfg: PretrainConfig) -> str:
-    return json.dumps({"image_size": cfg.image_size, "tasks": list(cfg.tasks), "scenes": cfg.scenes,
-                       "held_out": cfg.held_out, "seed": cfg.seed}, sort_keys=True)
+    return json.dumps(
+        {
+            "image_size": cfg.image_size,
+            "tasks": list(cfg.tasks),
+            "scenes": cfg.scenes,
+            "held_out": cfg.held_out,
+            "seed": cfg.seed,
+        },
+        sort_keys=True,
+    )
 
 
-def load_or_make_dataset(cfg: PretrainConfig, cache: str | os.PathLike | None,
-                         progress: bool = True) -> dict[str, np.ndarray]:
+def load_or_make_dataset(
+    cfg: PretrainConfig, cache: str | os.PathLike | None, progress: bool = True
+) -> dict[str, np.ndarray]:
     """`make_dataset(cfg)`, read from the `.npz` `cache` when it holds the same frames (same image
     size, tasks, scenes, held-out share and seed), else rendered and written there (atomically)."""
     if cache is not None and os.path.isfile(cache):
@@ -358,8 +388,13 @@ def _to_unit(uv, size: int):
     return (uv + 0.5) / size * 2.0 - 1.0
 
 
-def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, progress: bool = True,
-             log_every: int = 100, max_seconds: float | None = None) -> tuple[dict, dict]:
+def pretrain(
+    cfg: PretrainConfig,
+    data: Mapping[str, np.ndarray] | None = None,
+    progress: bool = True,
+    log_every: int = 100,
+    max_seconds: float | None = None,
+) -> tuple[dict, dict]:
     """Trains the trunk on `data` (default: `make_dataset(cfg)`); returns (trunk variables, result).
 
     `result`: held-out mean keypoint error (px of the rendered image) of the trained model and of
@@ -390,9 +425,12 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
         raise ValueError(f"pretraining needs training and held-out scenes; got {tr.size} and {te.size} views")
     # The mean predictor: per camera and keypoint, the mean of the training labels (centre crop).
     off_c = (size - crop) // 2
-    mean_uv = np.stack([np.nanmean(np.where(inside[tr][cam[tr] == c][..., None],
-                                            uv[tr][cam[tr] == c], np.nan), axis=0)
-                        for c in range(ncam)])  # (C, P, 2)
+    mean_uv = np.stack(
+        [
+            np.nanmean(np.where(inside[tr][cam[tr] == c][..., None], uv[tr][cam[tr] == c], np.nan), axis=0)
+            for c in range(ncam)
+        ]
+    )  # (C, P, 2)
     mean_uv = np.nan_to_num(mean_uv, nan=(size - 1) / 2)
 
     model = _keypoint_model(cfg)
@@ -411,6 +449,7 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
             p = uv_dev[i] - o.astype(jnp.float32)
             ok = inside_dev[i] & (p[:, 0] >= -0.5) & (p[:, 0] < crop - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < crop - 0.5)
             return img.astype(jnp.float32) / 255.0, _to_unit(p, crop), ok
+
         return jax.vmap(one)(idx, offsets)
 
     def loss_fn(p, img, target, ok):
@@ -437,6 +476,7 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
     bar = None
     if progress:
         from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+
         bar = tqdm(total=cfg.steps, unit="step", desc="pretrain", file=sys.stderr, dynamic_ncols=True)
     curve, t_train, done, stopped = [], time.time(), 0, False
     try:
@@ -447,8 +487,7 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
             if i == 0 or (i + 1) % log_every == 0 or i + 1 == cfg.steps or stopped:
                 lv = float(loss)
                 if not math.isfinite(lv):
-                    raise FloatingPointError(f"pretraining loss became {lv} at step {i + 1}; lower --lr "
-                                             f"(now {cfg.lr})")
+                    raise FloatingPointError(f"pretraining loss became {lv} at step {i + 1}; lower --lr (now {cfg.lr})")
                 curve.append((i + 1, lv))
                 if bar is not None:
                     bar.set_postfix(loss=f"{lv:.4f}")
@@ -462,27 +501,39 @@ def pretrain(cfg: PretrainConfig, data: Mapping[str, np.ndarray] | None = None, 
     t_train = time.time() - t_train
 
     def errors(idx):
-        preds = np.concatenate([np.asarray(predict(params, jnp.asarray(idx[a:a + 256])))
-                                for a in range(0, len(idx), 256)])
+        preds = np.concatenate(
+            [np.asarray(predict(params, jnp.asarray(idx[a : a + 256]))) for a in range(0, len(idx), 256)]
+        )
         ok = inside[idx]
         # Only points inside the evaluation's centre crop count (the model cannot see the others).
         inc = (uv[idx] - off_c >= -0.5) & (uv[idx] - off_c < crop - 0.5)
         ok = ok & inc.all(-1)
         e_model = np.linalg.norm(preds - uv[idx], axis=-1)
         e_mean = np.linalg.norm(mean_uv[cam[idx]] - uv[idx], axis=-1)
-        per = {name: (float(e_model[:, k][ok[:, k]].mean()), float(e_mean[:, k][ok[:, k]].mean()))
-               for k, name in enumerate(KEYPOINT_NAMES) if ok[:, k].any()}
+        per = {
+            name: (float(e_model[:, k][ok[:, k]].mean()), float(e_mean[:, k][ok[:, k]].mean()))
+            for k, name in enumerate(KEYPOINT_NAMES)
+            if ok[:, k].any()
+        }
         return float(e_model[ok].mean()), float(e_mean[ok].mean()), per, int(ok.sum())
 
     e_te, m_te, per_te, n_te = errors(te)
-    e_tr, m_tr, _, _ = errors(tr[:len(te)])
+    e_tr, m_tr, _, _ = errors(tr[: len(te)])
     result = dict(
-        heldout_px=e_te, heldout_mean_predictor_px=m_te, heldout_points=n_te,
+        heldout_px=e_te,
+        heldout_mean_predictor_px=m_te,
+        heldout_points=n_te,
         heldout_per_keypoint_px={k: {"model": a, "mean_predictor": b} for k, (a, b) in per_te.items()},
-        train_px=e_tr, train_mean_predictor_px=m_tr,
-        train_views=int(tr.size), heldout_views=int(te.size), curve=curve, steps_trained=done,
+        train_px=e_tr,
+        train_mean_predictor_px=m_tr,
+        train_views=int(tr.size),
+        heldout_views=int(te.size),
+        curve=curve,
+        steps_trained=done,
         stopped_by_time=bool(stopped),
-        seconds_render=round(t_data, 1), seconds_train=round(t_train, 1))
+        seconds_render=round(t_data, 1),
+        seconds_train=round(t_train, 1),
+    )
     return {"params": {"trunk": params["trunk"]}}, result
 
 
@@ -511,8 +562,9 @@ def _unflatten(flat: Mapping[str, np.ndarray]) -> dict:
     return out
 
 
-def save_trunk(out_dir: str | os.PathLike, trunk_variables: Mapping, cfg: PretrainConfig,
-               result: Mapping | None = None) -> Path:
+def save_trunk(
+    out_dir: str | os.PathLike, trunk_variables: Mapping, cfg: PretrainConfig, result: Mapping | None = None
+) -> Path:
     """Writes a trunk checkpoint directory (module docstring) atomically; returns its path.
 
     `trunk_variables`: `{"params": {"trunk": ...}}` (and `"batch_stats"` for a BatchNorm trunk),
@@ -532,9 +584,13 @@ def save_trunk(out_dir: str | os.PathLike, trunk_variables: Mapping, cfg: Pretra
             raise ValueError(f"trunk variables' {col!r} collection has no 'trunk' entry: {sorted(tree)}")
         flat.update(_flatten(tree["trunk"], col))
     save_safetensors(tmp / TRUNK_FILE, flat, metadata={"format": str(FORMAT)})
-    meta = {"format": FORMAT, "keypoints": list(KEYPOINT_NAMES),
-            "trunk": {"width": cfg.width, "norm": cfg.norm, "in_channels": 3},
-            "pretrain": cfg.to_dict(), "result": dict(result or {})}
+    meta = {
+        "format": FORMAT,
+        "keypoints": list(KEYPOINT_NAMES),
+        "trunk": {"width": cfg.width, "norm": cfg.norm, "in_channels": 3},
+        "pretrain": cfg.to_dict(),
+        "result": dict(result or {}),
+    }
     checkpoint.write_json_atomic(tmp / CONFIG_FILE, meta)
     checkpoint.write_checksums(tmp)
     if out.exists():
@@ -553,11 +609,14 @@ def read_trunk_config(path: str | os.PathLike) -> dict:
     """config.json of a trunk checkpoint directory (no checksum check)."""
     p = Path(path) / CONFIG_FILE
     if not p.is_file():
-        raise FileNotFoundError(f"{path} is not a pretrained trunk directory (no {CONFIG_FILE}); make "
-                                f"one with `python -m rgbs_jax.pretrain --out {path}`")
+        raise FileNotFoundError(
+            f"{path} is not a pretrained trunk directory (no {CONFIG_FILE}); make "
+            f"one with `python -m rgbs_jax.pretrain --out {path}`"
+        )
     meta = json.loads(p.read_text())
     if meta.get("format") != FORMAT:
         from rgbs_jax.checkpoint import CheckpointError  # pylint: disable=import-outside-toplevel
+
         raise CheckpointError(f"{p}: format={meta.get('format')!r}; this code reads {FORMAT}")
     return meta
 
@@ -607,14 +666,21 @@ def ensure_rgb_init(cfg) -> str | None:
     if os.path.abspath(path) != os.path.abspath(default) or fusion.norm != "group":
         raise FileNotFoundError(
             f"config field policy.fusion_config.rgb_init: {path} does not exist; make it with "
-            f"`python -m rgbs_jax.pretrain --image-size {size} --width {width} --out {path}`")
+            f"`python -m rgbs_jax.pretrain --image-size {size} --width {width} --out {path}`"
+        )
     pcfg = PretrainConfig(image_size=size, width=width, crop_ratio=cfg.data.crop_ratio)
-    print(f"pretrained trunk {path} is missing: making it first (python -m rgbs_jax.pretrain "
-          f"--image-size {size} --width {width})", flush=True)
+    print(
+        f"pretrained trunk {path} is missing: making it first (python -m rgbs_jax.pretrain "
+        f"--image-size {size} --width {width})",
+        flush=True,
+    )
     trunk, result = pretrain(pcfg)
     save_trunk(path, trunk, pcfg, result)
-    print(f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px (mean predictor "
-          f"{result['heldout_mean_predictor_px']:.2f} px)", flush=True)
+    print(
+        f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px (mean predictor "
+        f"{result['heldout_mean_predictor_px']:.2f} px)",
+        flush=True,
+    )
     return path
 
 
@@ -625,23 +691,40 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m rgbs_jax.pretrain",
         description="Pretrain the RGB ResNet-18 trunk on simulator frames (keypoints of the object, "
-                    "fingertips and palm in both cameras) and write a checkpoint that "
-                    "policy.fusion_config.rgb_init='pretrained:DIR' loads; stands in for ImageNet.")
-    ap.add_argument("--preset", choices=sorted(PRESET_TRUNKS), default=None,
-                    help="image size and trunk width of a preset's fusion (cpu: 64 px, width 16)")
-    ap.add_argument("--out", default=None, help="checkpoint directory (default: "
-                    "<runs-dir>/pretrained/trunk_w<width>_group_<size>px)")
+        "fingertips and palm in both cameras) and write a checkpoint that "
+        "policy.fusion_config.rgb_init='pretrained:DIR' loads; stands in for ImageNet.",
+    )
+    ap.add_argument(
+        "--preset",
+        choices=sorted(PRESET_TRUNKS),
+        default=None,
+        help="image size and trunk width of a preset's fusion (cpu: 64 px, width 16)",
+    )
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="checkpoint directory (default: <runs-dir>/pretrained/trunk_w<width>_group_<size>px)",
+    )
     ap.add_argument("--runs-dir", default="runs")
     for f in dataclasses.fields(PretrainConfig):
         if f.name == "tasks":
             ap.add_argument("--tasks", nargs="+", default=None)
         else:
             ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=None)
-    ap.add_argument("--frames", default=None, help="cache of the rendered frames (.npz): read when "
-                    "it was rendered with the same image size, tasks, scenes and seed, else written")
-    ap.add_argument("--max-minutes", type=float, default=None, help="stop training after this many "
-                    "minutes (compilation included) even if --steps are not done; the checkpoint's "
-                    "result says how many steps ran (steps_trained)")
+    ap.add_argument(
+        "--frames",
+        default=None,
+        help="cache of the rendered frames (.npz): read when "
+        "it was rendered with the same image size, tasks, scenes and seed, else written",
+    )
+    ap.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="stop training after this many "
+        "minutes (compilation included) even if --steps are not done; the checkpoint's "
+        "result says how many steps ran (steps_trained)",
+    )
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     kw: dict[str, Any] = dict(PRESET_TRUNKS.get(args.preset, {}))
@@ -657,14 +740,20 @@ def main(argv: list[str] | None = None) -> int:
     data = load_or_make_dataset(cfg, args.frames, progress=not args.no_progress)
     if args.max_minutes is not None and not args.max_minutes > 0:
         ap.error(f"--max-minutes must be > 0, got {args.max_minutes}")
-    trunk, result = pretrain(cfg, data, progress=not args.no_progress,
-                             max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
+    trunk, result = pretrain(
+        cfg,
+        data,
+        progress=not args.no_progress,
+        max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
+    )
     path = save_trunk(out, trunk, cfg, result)
     print(json.dumps({k: v for k, v in result.items() if k != "curve"}, indent=1))
-    print(f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px "
-          f"(mean predictor {result['heldout_mean_predictor_px']:.2f} px) at {cfg.image_size} px after "
-          f"{result['steps_trained']} of {cfg.steps} steps; "
-          f"use it with --set policy.fusion_config.rgb_init=pretrained:{path}")
+    print(
+        f"wrote {path}: held-out keypoint error {result['heldout_px']:.2f} px "
+        f"(mean predictor {result['heldout_mean_predictor_px']:.2f} px) at {cfg.image_size} px after "
+        f"{result['steps_trained']} of {cfg.steps} steps; "
+        f"use it with --set policy.fusion_config.rgb_init=pretrained:{path}"
+    )
     return 0
 
 

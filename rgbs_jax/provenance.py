@@ -12,6 +12,7 @@ own entry as well ("provenance").
     provenance.record([run_dir], "train", resumed_from=1000)
     provenance.read(run_dir)["train"]["command"]
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,10 +32,16 @@ def git_commit() -> str:
     "unknown" outside a git checkout (an installed wheel)."""
     here = os.path.dirname(os.path.abspath(__file__))
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -43,6 +50,7 @@ def git_commit() -> str:
 def device_name() -> str:
     """The default backend's first device and the device count, e.g. "gpu: NVIDIA H100 80GB HBM3 x 1"."""
     import jax
+
     d = jax.devices()[0]
     return f"{d.platform}: {getattr(d, 'device_kind', '?')} x {jax.device_count()}"
 
@@ -52,7 +60,7 @@ def invocation() -> str:
     it was started with -m (sys.argv[0] is then the module's file), else `python <script> <args>`."""
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and spec.name:
-        name = spec.name[:-len(".__main__")] if spec.name.endswith(".__main__") else spec.name
+        name = spec.name[: -len(".__main__")] if spec.name.endswith(".__main__") else spec.name
         head = ["python", "-m", name]
     else:
         head = ["python", sys.argv[0] if sys.argv and sys.argv[0] else "-c"]
@@ -80,8 +88,13 @@ def job_entry(command: str | None = None, **extra) -> dict:
     `invocation()`), commit, device, time, and `extra`."""
     if command is None:
         command = _COMMAND[-1] if _COMMAND else invocation()
-    return {"command": command, "commit": git_commit(), "device": device_name(),
-            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
+    return {
+        "command": command,
+        "commit": git_commit(),
+        "device": device_name(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **extra,
+    }
 
 
 def read(run_dir: str) -> dict:
@@ -98,6 +111,7 @@ def record(run_dirs: Sequence[str], what: str, entry: dict | None = None, **extr
     """Writes `entry` (default: `job_entry(**extra)`) as key `what` of each run's provenance.json
     (atomically); an entry already there is kept under the new one's "previous". Returns the entry."""
     from rgbs_jax import checkpoint as ckpt
+
     entry = dict(entry) if entry is not None else job_entry(**extra)
     for d in run_dirs:
         os.makedirs(d, exist_ok=True)

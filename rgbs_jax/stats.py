@@ -63,13 +63,15 @@ def t_interval(rates: Sequence[float], level: float = 0.95) -> tuple[float, floa
     if len(r) < 2:
         return None
     from scipy import stats
+
     half = stats.t.ppf(0.5 + level / 2, len(r) - 1) * r.std(ddof=1) / math.sqrt(len(r))
     m = float(r.mean())
     return max(0.0, m - half), min(1.0, m + half)
 
 
-def bootstrap_interval(outcomes: Sequence[Sequence[bool]], level: float = 0.95, n_boot: int = 10000,
-                       seed: int = 0) -> tuple[float, float]:
+def bootstrap_interval(
+    outcomes: Sequence[Sequence[bool]], level: float = 0.95, n_boot: int = 10000, seed: int = 0
+) -> tuple[float, float]:
     """Percentile interval of the mean success rate over seeds by a two-level bootstrap: each
     resample draws K seeds with replacement, then each drawn seed's episodes with replacement,
     and takes the mean of those seeds' rates. `outcomes`: per seed, its episodes' successes.
@@ -102,7 +104,7 @@ def mcnemar_exact_p(a_only: int, b_only: int) -> float:
     n = a + b
     if n == 0:
         return 1.0
-    tail = sum(math.comb(n, j) for j in range(min(a, b) + 1)) / 2.0 ** n  # exact in integers, then scaled
+    tail = sum(math.comb(n, j) for j in range(min(a, b) + 1)) / 2.0**n  # exact in integers, then scaled
     return min(1.0, 2.0 * tail)
 
 
@@ -115,22 +117,33 @@ def mcnemar_test(a: Sequence[bool], b: Sequence[bool]) -> dict:
     """
     x, y = np.asarray(a), np.asarray(b)
     if x.ndim != 1 or x.shape != y.shape or x.size == 0:
-        raise ValueError(f"a and b must be 1-D sequences of the same non-zero length (paired outcomes), "
-                         f"got shapes {x.shape} and {y.shape}")
+        raise ValueError(
+            f"a and b must be 1-D sequences of the same non-zero length (paired outcomes), "
+            f"got shapes {x.shape} and {y.shape}"
+        )
     for name, v in (("a", x), ("b", y)):
         if not np.all((v == 0) | (v == 1)):
             raise ValueError(f"{name} must hold successes (bools or 0/1), got values {np.unique(v).tolist()}")
     x, y = x.astype(bool), y.astype(bool)
     a_only, b_only = int(np.sum(x & ~y)), int(np.sum(~x & y))
-    return {"n": int(x.size), "both": int(np.sum(x & y)), "a_only": a_only, "b_only": b_only,
-            "neither": int(np.sum(~x & ~y)), "rate_a": float(x.mean()), "rate_b": float(y.mean()),
-            "diff": float(x.mean() - y.mean()), "p_value": mcnemar_exact_p(a_only, b_only)}
+    return {
+        "n": int(x.size),
+        "both": int(np.sum(x & y)),
+        "a_only": a_only,
+        "b_only": b_only,
+        "neither": int(np.sum(~x & ~y)),
+        "rate_a": float(x.mean()),
+        "rate_b": float(y.mean()),
+        "diff": float(x.mean() - y.mean()),
+        "p_value": mcnemar_exact_p(a_only, b_only),
+    }
 
 
 def paired_episodes(a: Sequence[dict], b: Sequence[dict], key=("index",)) -> tuple[list, list]:
     """The successes of two lists of per-episode results (`evaluate`'s dicts) paired by `key`
     (default the state's index; tables pair by (seed, index)): (a's, b's) over the keys both have,
     in a's order. A key that repeats within a list is an error."""
+
     def by_key(episodes, which):
         out = {}
         for e in episodes:
@@ -139,6 +152,7 @@ def paired_episodes(a: Sequence[dict], b: Sequence[dict], key=("index",)) -> tup
                 raise ValueError(f"{which} holds two episodes with {dict(zip(key, k))}: cannot pair them")
             out[k] = bool(e["success"])
         return out
+
     ka, kb = by_key(a, "a"), by_key(b, "b")
     common = [k for k in ka if k in kb]
     return [ka[k] for k in common], [kb[k] for k in common]
@@ -148,4 +162,5 @@ def _normal_quantile(q: float) -> float:
     if abs(q - 0.975) < 1e-12:
         return Z95
     from scipy import stats
+
     return float(stats.norm.ppf(q))

@@ -61,15 +61,21 @@ TABLE4_SHIFTS = (0, 25, 50, 100)  # px of the paper's 224 px images
 # (one rollout of the occluded states per cell, all seeds batched: about half the final
 # evaluation's cost) and paired per state with "occluded". The ablations keep the paper's two:
 # their question is the variant, and each column would cost every one of their cells a rollout.
-TABLE_CONDITIONS = {"table1": (*DEFAULT_CONDITIONS, "occluded_no_touch"), "table3": DEFAULT_CONDITIONS,
-                    "table4": DEFAULT_CONDITIONS, "table5": DEFAULT_CONDITIONS}
+TABLE_CONDITIONS = {
+    "table1": (*DEFAULT_CONDITIONS, "occluded_no_touch"),
+    "table3": DEFAULT_CONDITIONS,
+    "table4": DEFAULT_CONDITIONS,
+    "table5": DEFAULT_CONDITIONS,
+}
 # Pairs of conditions compared per cell by McNemar's exact test when the table has both.
 PAIRED_CONDITIONS = (("occluded", "occluded_no_touch"), ("occluded", "occluded_after_touch"))
 PROVENANCE = provenance.FILE  # in each run directory: commit, device, command of each job (rgbs_jax.provenance)
-TITLES = {"table1": "Table 1: simulation success rates (%)",
-          "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",
-          "table4": "Table 4: ablation on spatial misalignment (pick_place, DP, RGB-S)",
-          "table5": "Table 5: architecture ablation (pick_place, DP)"}
+TITLES = {
+    "table1": "Table 1: simulation success rates (%)",
+    "table3": "Table 3: ablation on tactile saliency rendering (pick_place, DP)",
+    "table4": "Table 4: ablation on spatial misalignment (pick_place, DP, RGB-S)",
+    "table5": "Table 5: architecture ablation (pick_place, DP)",
+}
 
 # The paper's numbers (normal, occluded) in %: Table 1 by (head, fusion, task), the ablations by row.
 PAPER_TABLE1 = {
@@ -133,30 +139,45 @@ class Cell:
     def eval_dir(self, image_size: int, conditions: Sequence[str] | None = None) -> str:
         """Where its runs' evaluation is (`conditions`: the extra ones, evaluated apart)."""
         from rgbs_jax.evaluate import eval_dir_name
+
         return eval_dir_name(random_shift=self.shift_px(image_size), conditions=conditions)
 
 
-def table_cells(table: str, tasks: Sequence[str] = ("pick_place",), heads: Sequence[str] = ("dp",),
-                fusions: Sequence[str] = TABLE1_FUSIONS) -> list[Cell]:
+def table_cells(
+    table: str,
+    tasks: Sequence[str] = ("pick_place",),
+    heads: Sequence[str] = ("dp",),
+    fusions: Sequence[str] = TABLE1_FUSIONS,
+) -> list[Cell]:
     """The rows of `table`; Table 1 over tasks x heads x fusions, the ablations on pick_place with
     DP (as in the paper)."""
     from rgbs_jax.evaluate import FUSION_LABELS
+
     if table == "table1":
-        return [Cell("table1", FUSION_LABELS[f], t, h, f, paper=PAPER_TABLE1.get((h, f), {}).get(t))
-                for t in tasks for h in heads for f in fusions]
+        return [
+            Cell("table1", FUSION_LABELS[f], t, h, f, paper=PAPER_TABLE1.get((h, f), {}).get(t))
+            for t in tasks
+            for h in heads
+            for f in fusions
+        ]
     if table == "table3":
-        return [Cell("table3", "Vision-only", "pick_place", "dp", "vision", paper=PAPER_TABLE3["vision"]),
-                Cell("table3", "RGB Overlay", "pick_place", "dp", "rgb_overlay", paper=PAPER_TABLE3["rgb_overlay"]),
-                Cell("table3", "Binary RGB-S", "pick_place", "dp", "rgbs", variant="binary",
-                     paper=PAPER_TABLE3["binary"]),
-                Cell("table3", "Ours (Force-aware RGB-S)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE3["force"])]
+        return [
+            Cell("table3", "Vision-only", "pick_place", "dp", "vision", paper=PAPER_TABLE3["vision"]),
+            Cell("table3", "RGB Overlay", "pick_place", "dp", "rgb_overlay", paper=PAPER_TABLE3["rgb_overlay"]),
+            Cell("table3", "Binary RGB-S", "pick_place", "dp", "rgbs", variant="binary", paper=PAPER_TABLE3["binary"]),
+            Cell("table3", "Ours (Force-aware RGB-S)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE3["force"]),
+        ]
     if table == "table4":
-        return [Cell("table4", f"{d} px", "pick_place", "dp", "rgbs", shift_224=d, paper=PAPER_TABLE4[d])
-                for d in TABLE4_SHIFTS]
+        return [
+            Cell("table4", f"{d} px", "pick_place", "dp", "rgbs", shift_224=d, paper=PAPER_TABLE4[d])
+            for d in TABLE4_SHIFTS
+        ]
     if table == "table5":
-        return [Cell("table5", "Late Fusion", "pick_place", "dp", "rgbs_late", paper=PAPER_TABLE5["late"]),
-                Cell("table5", "Intermediate", "pick_place", "dp", "rgbs_mid", paper=PAPER_TABLE5["mid"]),
-                Cell("table5", "Ours (Early)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE5["early"])]
+        return [
+            Cell("table5", "Late Fusion", "pick_place", "dp", "rgbs_late", paper=PAPER_TABLE5["late"]),
+            Cell("table5", "Intermediate", "pick_place", "dp", "rgbs_mid", paper=PAPER_TABLE5["mid"]),
+            Cell("table5", "Ours (Early)", "pick_place", "dp", "rgbs", paper=PAPER_TABLE5["early"]),
+        ]
     raise ValueError(f"table must be one of {TABLES}, got {table!r}")
 
 
@@ -164,16 +185,18 @@ def cell_config(cell: Cell, preset: str, runs_dir: str | None = None, sets: Sequ
     """The cell's TrainConfig: the preset's layer for (task, head, fusion), the variant, `sets`;
     named `<task>_<head>_<fusion>[_binary][_<preset>]` (the seeds add `_seed<s>`)."""
     from rgbs_jax.config import load_config
+
     extra = [f"runs_dir={json.dumps(runs_dir)}"] if runs_dir is not None else []
     cfg = load_config(preset, None, [*cell.train_sets(), *extra, *sets])
     if cell.variant and not any(s.startswith("name=") for s in sets):
         suffix = "" if preset == "paper" else f"_{preset}"
-        base = cfg.name[:-len(suffix)] if suffix and cfg.name.endswith(suffix) else cfg.name
+        base = cfg.name[: -len(suffix)] if suffix and cfg.name.endswith(suffix) else cfg.name
         cfg = dataclasses.replace(cfg, name=f"{base}_{cell.variant}{suffix}")
     return cfg
 
 
 # ----------------------------------------------------------------------------- running
+
 
 def _final_results(run_dir: str, eval_dir: str, steps: int) -> dict | None:
     """The run's finished evaluation in `eval_dir` at its final step (None: not there yet)."""
@@ -200,8 +223,16 @@ def extra_conditions(cfg, conditions: Sequence[str]) -> tuple[str, ...]:
     return tuple(c for c in conditions if c not in cfg.eval.conditions)
 
 
-def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
-             seed_axis: str = "vmap", conditions: Sequence[str] = (), also: Sequence[str] = ()) -> list[str]:
+def run_cell(
+    cell: Cell,
+    cfg,
+    seeds: Sequence[int],
+    *,
+    progress: bool = True,
+    seed_axis: str = "vmap",
+    conditions: Sequence[str] = (),
+    also: Sequence[str] = (),
+) -> list[str]:
     """Trains the cell's seeds (if their final evaluation is missing) and evaluates them (the
     Table 4 shift as well); returns the run directories of the seeds not finished in `also`.
     Training and each evaluation record their job in the run's provenance.json
@@ -224,6 +255,7 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
     from rgbs_jax import checkpoint as ckpt
     from rgbs_jax import evaluate as E
     from rgbs_jax import train as T
+
     if seed_axis not in SEED_AXES:
         raise ValueError(f"seed_axis must be one of {SEED_AXES}, got {seed_axis!r}")
     cfgs = T.seed_configs(cfg, seeds)
@@ -235,8 +267,11 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
             if found:
                 elsewhere[c.train.seed] = found
     if elsewhere:
-        print(f"[{cell.table}] {cell.label}: seed(s) {sorted(elsewhere)} finished in "
-              f"{', '.join(sorted(set(os.path.dirname(p) for p in elsewhere.values())))}: not trained again", flush=True)
+        print(
+            f"[{cell.table}] {cell.label}: seed(s) {sorted(elsewhere)} finished in "
+            f"{', '.join(sorted(set(os.path.dirname(p) for p in elsewhere.values())))}: not trained again",
+            flush=True,
+        )
     cfgs = [c for c in cfgs if c.train.seed not in elsewhere]
     todo = [c for c in cfgs if not _final_results(c.run_dir, "eval", steps)]
     if todo and seed_axis == "vmap":
@@ -251,8 +286,11 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
         E.evaluate_runs([c.run_dir for c in todo], progress=progress)
     dirs = [c.run_dir for c in cfgs if ckpt.committed_steps(c.run_dir)]  # those that can be evaluated again
     if len(dirs) < len(cfgs):
-        print(f"[{cell.table}] {cell.label}: {len(cfgs) - len(dirs)} finished run(s) without checkpoints "
-              f"here: only their own evaluation counts", flush=True)
+        print(
+            f"[{cell.table}] {cell.label}: {len(cfgs) - len(dirs)} finished run(s) without checkpoints "
+            f"here: only their own evaluation counts",
+            flush=True,
+        )
     if not dirs:
         return [c.run_dir for c in cfgs]
     ev = cell.eval_dir(cfg.data.image_size)
@@ -269,8 +307,9 @@ def run_cell(cell: Cell, cfg, seeds: Sequence[int], *, progress: bool = True,
     return [c.run_dir for c in cfgs]
 
 
-def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | None, note: str,
-               sets: Sequence[str] = ()) -> str:
+def import_run(
+    src: str, cells: Sequence[Cell], preset: str, runs_dir: str | None, note: str, sets: Sequence[str] = ()
+) -> str:
     """Makes a run trained elsewhere (`python -m rgbs_jax.train ... --set train.seed=S`, another
     machine's outputs) a seed of the cell whose config it has: its config must equal the cell's
     (all but name and runs_dir; ValueError naming the fields otherwise) and its evaluation be
@@ -282,6 +321,7 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
     from rgbs_jax import checkpoint as ckpt
     from rgbs_jax import train as T
     from rgbs_jax.config import resolve_stored
+
     with open(os.path.join(src, "config.json")) as f:
         old = json.load(f)
     seed = int(old.get("train", {}).get("seed", 0))
@@ -291,8 +331,10 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
         if _same_experiment(resolve_stored(old), cfg.to_dict()):
             matches.append(cfg)
     if not matches:
-        raise ValueError(f"{src}: its config is none of the cells' (preset {preset!r}, with {list(sets)}); "
-                         f"compare it with `python -m rgbs_jax.train --preset {preset} --print-config`")
+        raise ValueError(
+            f"{src}: its config is none of the cells' (preset {preset!r}, with {list(sets)}); "
+            f"compare it with `python -m rgbs_jax.train --preset {preset} --print-config`"
+        )
     cfg = matches[0]
     if not _final_results(src, "eval", cfg.train.steps):
         raise ValueError(f"{src}: no final evaluation (eval/results.json at step {cfg.train.steps})")
@@ -313,8 +355,12 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
                     shutil.copy2(os.path.join(src, entry, name), os.path.join(dst, entry, name))
     ckpt.write_json_atomic(os.path.join(dst, "config.json"), cfg.to_dict())
     prov = provenance.read(src)
-    prov["imported"] = {"from": os.path.abspath(src), "name": old.get("name"), "note": note,
-                        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    prov["imported"] = {
+        "from": os.path.abspath(src),
+        "name": old.get("name"),
+        "note": note,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
     ckpt.write_json_atomic(os.path.join(dst, PROVENANCE), prov)
     return dst
 
@@ -322,19 +368,22 @@ def import_run(src: str, cells: Sequence[Cell], preset: str, runs_dir: str | Non
 def _same_experiment(a: dict, b: dict) -> bool:
     """Two resolved configs describe the same run: every field equal but the name and the
     runs directory (train.steps included: the schedule spans it)."""
+
     def strip(d):
         return {k: v for k, v in d.items() if k not in ("name", "runs_dir")}
+
     return strip(a) == strip(b)
 
 
 # ----------------------------------------------------------------------------- results
+
 
 @dataclasses.dataclass
 class CellResult:
     """A cell's measured outcome per condition: per seed the episodes' successes."""
 
     cell: Cell
-    runs: list            # [(seed, run_dir, results dict | None)]
+    runs: list  # [(seed, run_dir, results dict | None)]
     image_size: int
 
     def done(self) -> list:
@@ -345,8 +394,10 @@ class CellResult:
         return [{**e, "seed": s} for s, _, r in self.done() for e in r["episodes"] if e["condition"] == condition]
 
     def outcomes(self, condition: str) -> list[np.ndarray]:
-        return [np.asarray([e["success"] for e in r["episodes"] if e["condition"] == condition], bool)
-                for _, _, r in self.done()]
+        return [
+            np.asarray([e["success"] for e in r["episodes"] if e["condition"] == condition], bool)
+            for _, _, r in self.done()
+        ]
 
     def summary(self, condition: str) -> dict | None:
         """{"mean", "t", "bootstrap", "seeds": [(seed, rate, wilson)], "n"} in [0, 1]; None if not run."""
@@ -356,18 +407,25 @@ class CellResult:
         outs = [o for _, o in pairs]
         rates = [float(o.mean()) for o in outs]
         seeds = [(s, float(o.mean()), stats.wilson_interval(int(o.sum()), o.size)) for s, o in pairs]
-        return {"mean": float(np.mean(rates)), "t": stats.t_interval(rates),
-                "bootstrap": stats.bootstrap_interval(outs), "seeds": seeds, "n": int(outs[0].size),
-                "missing": len(self.runs) - len(outs)}
+        return {
+            "mean": float(np.mean(rates)),
+            "t": stats.t_interval(rates),
+            "bootstrap": stats.bootstrap_interval(outs),
+            "seeds": seeds,
+            "n": int(outs[0].size),
+            "missing": len(self.runs) - len(outs),
+        }
 
 
-def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (),
-            conditions: Sequence[str] = ()) -> CellResult:
+def collect(
+    cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (), conditions: Sequence[str] = ()
+) -> CellResult:
     """The cell's finished runs: each seed's run directory in the config's runs_dir, else in the
     directories `also` (e.g. `results/runs`, where runs made elsewhere were imported). The
     `conditions` that the run's own evaluation lacks are read from its `eval_<conditions>/`
     and their episodes added to its results (a seed without that evaluation lacks them)."""
     from rgbs_jax import train as T
+
     ev = cell.eval_dir(cfg.data.image_size)
     extra = extra_conditions(cfg, conditions)
     ev_extra = cell.eval_dir(cfg.data.image_size, extra)
@@ -377,9 +435,14 @@ def collect(cell: Cell, cfg, seeds: Sequence[int], also: Sequence[str] = (),
         place, res = _first_finished(places, ev, cfg.train.steps)
         more = _final_results(place, ev_extra, cfg.train.steps) if extra and res else None
         if more is not None:
-            res = {**res, "success": {**res.get("success", {}),
-                                      **{k: v for k, v in more.get("success", {}).items() if k in extra}},
-                   "episodes": res["episodes"] + [e for e in more["episodes"] if e["condition"] in extra]}
+            res = {
+                **res,
+                "success": {
+                    **res.get("success", {}),
+                    **{k: v for k, v in more.get("success", {}).items() if k in extra},
+                },
+                "episodes": res["episodes"] + [e for e in more["episodes"] if e["condition"] in extra],
+            }
         runs.append((c.train.seed, place or c.run_dir, res))
     return CellResult(cell, runs, cfg.data.image_size)
 
@@ -430,8 +493,15 @@ def paired_tests(results: list[CellResult], conditions: Sequence[str]) -> list[d
     def add(ra, ca, rb, cb):
         xa, xb = stats.paired_episodes(ra.episodes(ca), rb.episodes(cb), key=("seed", "index"))
         if xa:
-            out.append({"task": ra.cell.task, "head": ra.cell.head, "a": f"{ra.cell.label} {ca}",
-                        "b": f"{rb.cell.label} {cb}", **stats.mcnemar_test(xa, xb)})
+            out.append(
+                {
+                    "task": ra.cell.task,
+                    "head": ra.cell.head,
+                    "a": f"{ra.cell.label} {ca}",
+                    "b": f"{rb.cell.label} {cb}",
+                    **stats.mcnemar_test(xa, xb),
+                }
+            )
 
     for r in results:
         for ca, cb in PAIRED_CONDITIONS:
@@ -449,37 +519,54 @@ def paired_tests_markdown(tests: list[dict]) -> list[str]:
     """The "Paired tests" section's lines (none without tests)."""
     if not tests:
         return []
-    lines = ["", "## Paired tests", "",
-             "McNemar's exact test (two-sided binomial on the discordant pairs) of A against B on the states "
-             "both ran, paired by (seed, state) and pooled over the seeds: within a seed both sides have the "
-             "same initial states and, per state, the same sampling noise (`rgbs_jax.evaluate`). \"A only\": "
-             "the pairs in which A succeeded and B failed.", "",
-             "| Task | Policy | A | B | pairs | A only | B only | A - B (points) | p |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        "",
+        "## Paired tests",
+        "",
+        "McNemar's exact test (two-sided binomial on the discordant pairs) of A against B on the states "
+        "both ran, paired by (seed, state) and pooled over the seeds: within a seed both sides have the "
+        'same initial states and, per state, the same sampling noise (`rgbs_jax.evaluate`). "A only": '
+        "the pairs in which A succeeded and B failed.",
+        "",
+        "| Task | Policy | A | B | pairs | A only | B only | A - B (points) | p |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|",
+    ]
     for t in tests:
-        lines.append(f"| {t['task']} | {HEAD_LABELS.get(t['head'], t['head'])} | {t['a']} | {t['b']} | {t['n']} "
-                     f"| {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} | {t['p_value']:.3g} |")
+        lines.append(
+            f"| {t['task']} | {HEAD_LABELS.get(t['head'], t['head'])} | {t['a']} | {t['b']} | {t['n']} "
+            f"| {t['a_only']} | {t['b_only']} | {100 * t['diff']:+.1f} | {t['p_value']:.3g} |"
+        )
     return lines
 
 
-def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Sequence[int],
-                   conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
+def table_markdown(
+    table: str,
+    results: list[CellResult],
+    preset: str,
+    seeds: Sequence[int],
+    conditions: Sequence[str] = DEFAULT_CONDITIONS,
+) -> str:
     """The table's markdown: a summary grid, then the intervals of every cell and condition."""
-    lines = [f"# {TITLES[table]}", "",
-             f"Preset `{preset}`, seeds {', '.join(map(str, seeds))}; success rate in %, mean over seeds "
-             f"(the paper's single-run number in parentheses). Written by `python -m rgbs_jax.tables` "
-             f"({time.strftime('%Y-%m-%d')}); per-episode results in `{table}/`.", ""]
+    lines = [
+        f"# {TITLES[table]}",
+        "",
+        f"Preset `{preset}`, seeds {', '.join(map(str, seeds))}; success rate in %, mean over seeds "
+        f"(the paper's single-run number in parentheses). Written by `python -m rgbs_jax.tables` "
+        f"({time.strftime('%Y-%m-%d')}); per-episode results in `{table}/`.",
+        "",
+    ]
     tasks = list(dict.fromkeys(r.cell.task for r in results))
     by_task = table == "table1"
     head = "| Policy | Variant |" + "".join(
-        f" {t if by_task else ''} {CONDITION_LABELS[c]} |" for t in (tasks if by_task else [""]) for c in conditions)
+        f" {t if by_task else ''} {CONDITION_LABELS[c]} |" for t in (tasks if by_task else [""]) for c in conditions
+    )
     lines += [head.replace("  ", " "), "|---|---|" + "---:|" * (len(conditions) * (len(tasks) if by_task else 1))]
     rows: dict = {}
     for r in results:
         rows.setdefault((r.cell.head, r.cell.label), {})[r.cell.task] = r
     for (h, label), per_task in rows.items():
         cells = []
-        for t in (tasks if by_task else [next(iter(per_task))]):
+        for t in tasks if by_task else [next(iter(per_task))]:
             r = per_task.get(t)
             for c in conditions:
                 s = None if r is None else r.summary(c)
@@ -487,11 +574,17 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
                 ours = "not run" if s is None else _pct(s["mean"])
                 cells.append(ours + ("" if paper is None else f" ({paper:.1f})"))
         lines.append(f"| {HEAD_LABELS.get(h, h)} | {label} | " + " | ".join(cells) + " |")
-    lines += ["", "## Intervals", "",
-              "95 % intervals: t over the seeds' rates, a two-level bootstrap (seeds, then episodes), "
-              "and each seed's rate with its Wilson interval.", "",
-              "| Task | Policy | Variant | Condition | Ours | t (seeds) | bootstrap | per seed: rate [Wilson] "
-              "| episodes | Paper |", "|---|---|---|---|---:|---|---|---|---:|---:|"]
+    lines += [
+        "",
+        "## Intervals",
+        "",
+        "95 % intervals: t over the seeds' rates, a two-level bootstrap (seeds, then episodes), "
+        "and each seed's rate with its Wilson interval.",
+        "",
+        "| Task | Policy | Variant | Condition | Ours | t (seeds) | bootstrap | per seed: rate [Wilson] "
+        "| episodes | Paper |",
+        "|---|---|---|---|---:|---|---|---|---:|---:|",
+    ]
     for r in results:
         for c in conditions:
             s = r.summary(c)
@@ -503,11 +596,19 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
             per = "; ".join(f"s{sd}: {_pct(rate)} {_interval(w)}" for sd, rate, w in s["seeds"])
             if s["missing"]:
                 per += f"; {s['missing']} seed(s) not run"
-            lines.append(f"{pre} {_pct(s['mean'])} | {_interval(s['t'])} | {_interval(s['bootstrap'])} | {per} "
-                         f"| {s['n']} | {paper} |")
+            lines.append(
+                f"{pre} {_pct(s['mean'])} | {_interval(s['t'])} | {_interval(s['bootstrap'])} | {per} "
+                f"| {s['n']} | {paper} |"
+            )
     lines += paired_tests_markdown(paired_tests(results, conditions))
-    lines += ["", "## Runs", "", "Where each cell's runs come from (`<run>/provenance.json`; the per-run JSON in "
-              f"`{table}/` has the full record).", ""]
+    lines += [
+        "",
+        "## Runs",
+        "",
+        "Where each cell's runs come from (`<run>/provenance.json`; the per-run JSON in "
+        f"`{table}/` has the full record).",
+        "",
+    ]
     for r in results:
         done = r.done()
         if not done:
@@ -516,8 +617,9 @@ def table_markdown(table: str, results: list[CellResult], preset: str, seeds: Se
         seeds_txt = ", ".join(str(sd) for sd, _, _ in done)
         same = len(set(origins)) == 1
         desc = origins[0] if same else "; ".join(f"seed {sd}: {o}" for (sd, _, _), o in zip(done, origins))
-        lines.append(f"- {r.cell.task} {HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.label} "
-                     f"(seeds {seeds_txt}): {desc}")
+        lines.append(
+            f"- {r.cell.task} {HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.label} (seeds {seeds_txt}): {desc}"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -534,8 +636,9 @@ def run_origin(run_dir: str, results: dict | None, eval_dir: str = "eval") -> st
     return out
 
 
-def grouped_bars_png(path: str, results: list[CellResult], title: str,
-                     conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
+def grouped_bars_png(
+    path: str, results: list[CellResult], title: str, conditions: Sequence[str] = DEFAULT_CONDITIONS
+) -> str:
     """Grouped bars (one group per cell, one bar per condition: the mean over seeds) with
     interval whiskers (the t interval over seeds, else the bootstrap interval), each seed's rate
     as a dot, the paper's number as a black tick; "not run" cells are labelled so (matplotlib,
@@ -546,6 +649,7 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
     from matplotlib.patches import Patch
 
     from rgbs_jax import plots
+
     n, k = len(results), max(len(conditions), 1)
     width = max(6.0, 0.42 * k * n + 2.0)
     fig, axes = plots.figure(width, 4.4)
@@ -561,14 +665,33 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
             else:
                 ax.bar(x, 100 * s["mean"], width=bw * 0.92, color=plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120))))
                 iv = s["t"] or s["bootstrap"]
-                ax.errorbar(x, 100 * s["mean"], yerr=[[100 * (s["mean"] - iv[0])], [100 * (iv[1] - s["mean"])]],
-                            fmt="none", ecolor="black", elinewidth=1.0, capsize=2.5)
+                ax.errorbar(
+                    x,
+                    100 * s["mean"],
+                    yerr=[[100 * (s["mean"] - iv[0])], [100 * (iv[1] - s["mean"])]],
+                    fmt="none",
+                    ecolor="black",
+                    elinewidth=1.0,
+                    capsize=2.5,
+                )
                 if len(s["seeds"]) > 1:
-                    ax.plot([x] * len(s["seeds"]), [100 * rate for _, rate, _ in s["seeds"]], "o", markersize=2.5,
-                            color="white", markeredgecolor="black", markeredgewidth=0.6)
+                    ax.plot(
+                        [x] * len(s["seeds"]),
+                        [100 * rate for _, rate, _ in s["seeds"]],
+                        "o",
+                        markersize=2.5,
+                        color="white",
+                        markeredgecolor="black",
+                        markeredgewidth=0.6,
+                    )
             if _paper(r.cell, c) is not None:
-                ax.plot([x - bw * 0.46, x + bw * 0.46], [_paper(r.cell, c)] * 2, color="black", linewidth=2.5,
-                        solid_capstyle="butt")
+                ax.plot(
+                    [x - bw * 0.46, x + bw * 0.46],
+                    [_paper(r.cell, c)] * 2,
+                    color="black",
+                    linewidth=2.5,
+                    solid_capstyle="butt",
+                )
         label = textwrap.fill(r.cell.label, 14)
         if r.cell.table == "table1":
             label += "\n" + textwrap.fill(f"{HEAD_LABELS.get(r.cell.head, r.cell.head)} {r.cell.task}", 14)
@@ -577,22 +700,49 @@ def grouped_bars_png(path: str, results: list[CellResult], title: str,
     ax.set_xlim(-0.6, n - 0.4)
     plots.percent_axis(ax)
     ax.set_title(textwrap.fill(title, int(width * 11)), fontsize=10, loc="left")
-    handles = [Patch(color=plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120))), label=CONDITION_LABELS.get(c, c))
-               for c in conditions]
-    handles += [Line2D([], [], color="black", linewidth=2.5, label="paper"),
-                Line2D([], [], color="black", linewidth=1.0, marker="_", markersize=6,
-                       label="95 % interval (t over seeds; bootstrap if one)"),
-                Line2D([], [], linestyle="none", marker="o", markersize=3.5, color="white", markeredgecolor="black",
-                       label="one seed")]
-    fig.legend(handles=handles, loc="outside lower center", ncols=3 if width < 8 else len(handles), fontsize=7.5,
-               frameon=False)
+    handles = [
+        Patch(color=plots.rgb(CONDITION_COLORS.get(c, (120, 120, 120))), label=CONDITION_LABELS.get(c, c))
+        for c in conditions
+    ]
+    handles += [
+        Line2D([], [], color="black", linewidth=2.5, label="paper"),
+        Line2D(
+            [],
+            [],
+            color="black",
+            linewidth=1.0,
+            marker="_",
+            markersize=6,
+            label="95 % interval (t over seeds; bootstrap if one)",
+        ),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="o",
+            markersize=3.5,
+            color="white",
+            markeredgecolor="black",
+            label="one seed",
+        ),
+    ]
+    fig.legend(
+        handles=handles, loc="outside lower center", ncols=3 if width < 8 else len(handles), fontsize=7.5, frameon=False
+    )
     return plots.save_png(fig, path)
 
 
-def write_table(table: str, results: list[CellResult], out_dir: str, preset: str, seeds: Sequence[int],
-                conditions: Sequence[str] = DEFAULT_CONDITIONS) -> str:
+def write_table(
+    table: str,
+    results: list[CellResult],
+    out_dir: str,
+    preset: str,
+    seeds: Sequence[int],
+    conditions: Sequence[str] = DEFAULT_CONDITIONS,
+) -> str:
     """`<out>/<table>.md`, `<out>/<table>.png` and `<out>/<table>/<run>.json`; returns the .md path."""
     from rgbs_jax import checkpoint as ckpt
+
     os.makedirs(os.path.join(out_dir, table), exist_ok=True)
     for r in results:
         for seed, run_dir, res in r.done():
@@ -605,9 +755,18 @@ def write_table(table: str, results: list[CellResult], out_dir: str, preset: str
             name = os.path.basename(os.path.normpath(run_dir))
             if r.cell.shift_224:
                 name += f"_random_shift{r.cell.shift_px(r.image_size)}px"
-            ckpt.write_json_atomic(os.path.join(out_dir, table, f"{name}.json"), {
-                "table": table, "cell": dataclasses.asdict(r.cell), "seed": seed, "run_dir": run_dir,
-                "provenance": prov, "config": config, "results": res})
+            ckpt.write_json_atomic(
+                os.path.join(out_dir, table, f"{name}.json"),
+                {
+                    "table": table,
+                    "cell": dataclasses.asdict(r.cell),
+                    "seed": seed,
+                    "run_dir": run_dir,
+                    "provenance": prov,
+                    "config": config,
+                    "results": res,
+                },
+            )
     md = os.path.join(out_dir, f"{table}.md")
     tmp = md + ".tmp"
     with open(tmp, "w") as f:
@@ -619,62 +778,97 @@ def write_table(table: str, results: list[CellResult], out_dir: str, preset: str
 
 # ----------------------------------------------------------------------------- CLI
 
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rgbs_jax.tables", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m rgbs_jax.tables",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("tables", nargs="+", choices=(*TABLES, "all"), help="which tables")
     p.add_argument("--tasks", nargs="+", default=["pick_place"], help="Table 1's tasks (or 'all')")
     p.add_argument("--heads", nargs="+", default=["dp"], help="Table 1's heads (or 'all')")
     p.add_argument("--fusions", nargs="+", default=list(TABLE1_FUSIONS), help="Table 1's fusions")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds of every cell (default 0 1 2)")
     p.add_argument("--preset", help="training protocol (default: 'gpu' on a GPU, 'cpu' without one)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field of every cell's config (e.g. eval.episodes=20)")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field of every cell's config (e.g. eval.episodes=20)",
+    )
     p.add_argument("--runs-dir", help="where the runs go (default: the config's, runs/)")
-    p.add_argument("--out", default="results",
-                   help="where the tables go (default results/; presets other than gpu in <out>/<preset>/ unless "
-                   "<out> already ends in <preset>); "
-                   "finished runs are also looked for in <out>/runs/ (imported ones)")
+    p.add_argument(
+        "--out",
+        default="results",
+        help="where the tables go (default results/; presets other than gpu in <out>/<preset>/ unless "
+        "<out> already ends in <preset>); "
+        "finished runs are also looked for in <out>/runs/ (imported ones)",
+    )
     p.add_argument("--report-only", action="store_true", help="write the tables from the runs on disk; train nothing")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--seed-axis", choices=SEED_AXES, default="vmap",
-                   help="train a cell's seeds in one program (vmap, default) or one after the other "
-                        "(loop), evaluated in one rollout either way")
-    p.add_argument("--import", dest="imports", nargs="+", default=[], metavar="RUN",
-                   help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
-                   "cells whose config they have; implies --report-only")
+    p.add_argument(
+        "--seed-axis",
+        choices=SEED_AXES,
+        default="vmap",
+        help="train a cell's seeds in one program (vmap, default) or one after the other "
+        "(loop), evaluated in one rollout either way",
+    )
+    p.add_argument(
+        "--import",
+        dest="imports",
+        nargs="+",
+        default=[],
+        metavar="RUN",
+        help="first make these run directories (trained elsewhere, with a final evaluation) seeds of the "
+        "cells whose config they have; implies --report-only",
+    )
     p.add_argument("--import-note", default="", help="recorded with each imported run (machine, GPU, commit)")
-    p.add_argument("--conditions", nargs="+", choices=CONDITIONS,
-                   help="the tables' conditions (default: Table 1 normal occluded occluded_no_touch, the others "
-                   "normal occluded, the paper's); one that the cells' evaluation does not run (occluded_no_touch: "
-                   "touch removed from the policy's input; occluded_after_touch: the mask from the first touch on) "
-                   "is evaluated after training into <run>/eval_<conditions>/ and gets its own column; the "
-                   "paired tests (McNemar) follow the intervals")
+    p.add_argument(
+        "--conditions",
+        nargs="+",
+        choices=CONDITIONS,
+        help="the tables' conditions (default: Table 1 normal occluded occluded_no_touch, the others "
+        "normal occluded, the paper's); one that the cells' evaluation does not run (occluded_no_touch: "
+        "touch removed from the policy's input; occluded_after_touch: the mask from the first touch on) "
+        "is evaluated after training into <run>/eval_<conditions>/ and gets its own column; the "
+        "paired tests (McNemar) follow the intervals",
+    )
     a = p.parse_args(argv)
     import jax
 
     from rgbs_jax.config import HEADS, PRESETS, TASKS
+
     tables = list(TABLES) if "all" in a.tables else list(dict.fromkeys(a.tables))
     given = None if a.conditions is None else list(dict.fromkeys(a.conditions))
     conditions = {t: given or list(TABLE_CONDITIONS[t]) for t in TABLES}
     tasks = list(TASKS) if a.tasks == ["all"] else a.tasks
     heads = list(HEADS) if a.heads == ["all"] else a.heads
-    for name, vals, allowed in (("--tasks", tasks, TASKS), ("--heads", heads, HEADS),
-                                ("--fusions", a.fusions, TABLE1_FUSIONS)):
+    for name, vals, allowed in (
+        ("--tasks", tasks, TASKS),
+        ("--heads", heads, HEADS),
+        ("--fusions", a.fusions, TABLE1_FUSIONS),
+    ):
         bad = [v for v in vals if v not in allowed]
         if bad:
             print(f"error: {name} must be among {list(allowed)}, got {bad}", file=sys.stderr)
             return 2
     named = [x for x in a.sets if x.split("=", 1)[0].strip() == "name"]
     if named:
-        print(f"error: --set {named[0]}: every cell names its own runs (<task>_<head>_<fusion>...); "
-              f"use --runs-dir to keep a job's runs apart", file=sys.stderr)
+        print(
+            f"error: --set {named[0]}: every cell names its own runs (<task>_<head>_<fusion>...); "
+            f"use --runs-dir to keep a job's runs apart",
+            file=sys.stderr,
+        )
         return 2
     preset = a.preset or ("cpu" if jax.default_backend() == "cpu" else "gpu")
     if preset not in PRESETS:
         print(f"error: --preset must be one of {PRESETS}, got {preset!r}", file=sys.stderr)
         return 2
     from rgbs_jax import train as T
+
     try:
         T.seed_configs(_probe_config(preset, a.sets), a.seeds)
     except (ValueError, TypeError, FileNotFoundError) as e:
@@ -703,8 +897,10 @@ def main(argv=None) -> int:
 
     def report():
         for t in tables:
-            res = [collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")], conditions=conditions[t])
-                   for c in cells[t]]
+            res = [
+                collect(c, configs[(t, c)], a.seeds, also=[os.path.join(a.out, "runs")], conditions=conditions[t])
+                for c in cells[t]
+            ]
             md = write_table(t, res, results_dir(a.out, preset), preset, a.seeds, conditions[t])
             paired = paired_tests_markdown(paired_tests(res, conditions[t]))
             if paired:
@@ -722,8 +918,15 @@ def main(argv=None) -> int:
                 todo[key] = (cell, cfg, list(dict.fromkeys([*conds, *conditions[t]])))
         for c, cfg, conds in todo.values():
             with provenance.cli_command("rgbs_jax.tables", argv):  # what each run records
-                run_cell(c, cfg, a.seeds, progress=not a.no_progress, seed_axis=a.seed_axis,
-                         conditions=conds, also=[os.path.join(a.out, "runs")])
+                run_cell(
+                    c,
+                    cfg,
+                    a.seeds,
+                    progress=not a.no_progress,
+                    seed_axis=a.seed_axis,
+                    conditions=conds,
+                    also=[os.path.join(a.out, "runs")],
+                )
             report()  # after every cell: a cut job leaves the tables of what finished
     report()
     return 0
@@ -732,6 +935,7 @@ def main(argv=None) -> int:
 def _probe_config(preset: str, sets: Sequence[str]):
     """The base config with the user's --set (validates them once, with a clear error)."""
     from rgbs_jax.config import load_config
+
     return load_config(preset, None, list(sets))
 
 

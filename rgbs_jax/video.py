@@ -66,12 +66,24 @@ class Mp4Writer:
         read it, browsers often do not).
     """
 
-    def __init__(self, path: str | os.PathLike, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP,
-                 threads: int | None = None, pix_fmt: str = "yuv420p"):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        fps: int,
+        *,
+        crf: int = DEFAULT_CRF,
+        gop: int = DEFAULT_GOP,
+        threads: int | None = None,
+        pix_fmt: str = "yuv420p",
+    ):
         import av  # pylint: disable=import-outside-toplevel
 
-        if isinstance(fps, bool) or not isinstance(fps, (int, np.integer, float, Fraction)) \
-                or not np.isfinite(float(fps)) or fps <= 0:
+        if (
+            isinstance(fps, bool)
+            or not isinstance(fps, (int, np.integer, float, Fraction))
+            or not np.isfinite(float(fps))
+            or fps <= 0
+        ):
             raise ValueError(f"fps must be a positive number, got {fps!r}")
         if isinstance(crf, bool) or not isinstance(crf, (int, np.integer)) or not 0 <= crf <= 51:
             raise ValueError(f"crf must be an int in [0, 51], got {crf!r}")
@@ -81,7 +93,9 @@ class Mp4Writer:
             raise ValueError(f"pix_fmt must be one of {list(PIX_FMTS)}, got {pix_fmt!r}")
         self.pix_fmt = pix_fmt
         self.path = Path(path)
-        self.fps = Fraction(fps).limit_denominator(1001) if not isinstance(fps, (int, np.integer)) else Fraction(int(fps))
+        self.fps = (
+            Fraction(fps).limit_denominator(1001) if not isinstance(fps, (int, np.integer)) else Fraction(int(fps))
+        )
         self._options = {"crf": str(int(crf)), "g": str(int(gop)), "bf": "0"}
         if threads is not None:
             self._options["threads"] = str(int(threads))
@@ -152,8 +166,15 @@ class Mp4Writer:
             self._container = None
 
 
-def write_mp4(path: str | os.PathLike, frames, fps: int, *, crf: int = DEFAULT_CRF, gop: int = DEFAULT_GOP,
-              pix_fmt: str = "yuv420p") -> Path:
+def write_mp4(
+    path: str | os.PathLike,
+    frames,
+    fps: int,
+    *,
+    crf: int = DEFAULT_CRF,
+    gop: int = DEFAULT_GOP,
+    pix_fmt: str = "yuv420p",
+) -> Path:
     """Writes (T, H, W, 3) uint8 RGB frames (an array or an iterable of frames) as an H.264 mp4.
 
     Returns the path. Float frames in [0, 1] must be converted by the caller
@@ -205,7 +226,9 @@ def video_info(path: str | os.PathLike) -> dict:
         info = {
             "video.height": s.height,
             "video.width": s.width,
-            "video.codec": s.codec_context.codec.canonical_name if hasattr(s, "codec_context") else s.codec.canonical_name,
+            "video.codec": s.codec_context.codec.canonical_name
+            if hasattr(s, "codec_context")
+            else s.codec.canonical_name,
             "video.pix_fmt": s.pix_fmt,
             "video.is_depth_map": False,
             "video.fps": int(s.base_rate),
@@ -222,7 +245,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     if a.shape != b.shape:
         raise ValueError(f"psnr: shapes differ, {a.shape} vs {b.shape}")
     mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
 
 
 # --------------------------------------------------------------------------------------------
@@ -249,8 +272,9 @@ def colour_map_lut(name: str = SALIENCY_CMAP) -> np.ndarray:
     return lut
 
 
-def overlay_saliency(rgb: np.ndarray, saliency: np.ndarray, *, cmap: str = SALIENCY_CMAP,
-                     alpha: float = SALIENCY_ALPHA) -> np.ndarray:
+def overlay_saliency(
+    rgb: np.ndarray, saliency: np.ndarray, *, cmap: str = SALIENCY_CMAP, alpha: float = SALIENCY_ALPHA
+) -> np.ndarray:
     """RGB with the saliency drawn over it in a colour map: out = (1 - w) rgb + w cmap(s), w = alpha s.
 
     rgb: (..., H, W, 3) uint8; saliency: (..., H, W) uint8 (0..255, as the evaluation records it)
@@ -278,13 +302,21 @@ def _font():
 
     try:
         from matplotlib import font_manager  # pylint: disable=import-outside-toplevel
+
         return ImageFont.truetype(font_manager.findfont("DejaVu Sans", fallback_to_default=True), 11)
     except (ImportError, OSError):
         return ImageFont.load_default()
 
 
-def episode_frames(rgb: np.ndarray, saliency: np.ndarray, captions, *, cmap: str = SALIENCY_CMAP,
-                   alpha: float = SALIENCY_ALPHA, scale: int | None = None) -> np.ndarray:
+def episode_frames(
+    rgb: np.ndarray,
+    saliency: np.ndarray,
+    captions,
+    *,
+    cmap: str = SALIENCY_CMAP,
+    alpha: float = SALIENCY_ALPHA,
+    scale: int | None = None,
+) -> np.ndarray:
     """An episode's video frames: a caption band above the cameras side by side, saliency overlaid.
 
     Args:
@@ -318,7 +350,7 @@ def episode_frames(rgb: np.ndarray, saliency: np.ndarray, captions, *, cmap: str
     height, width = band + tiles.shape[1], tiles.shape[2]
     height, width = height + height % 2, width + width % 2
     out = np.zeros((f, height, width, 3), np.uint8)
-    out[:, band:band + tiles.shape[1], : tiles.shape[2]] = tiles
+    out[:, band : band + tiles.shape[1], : tiles.shape[2]] = tiles
     font = _font()
     for i, cap in enumerate(captions):
         if not cap:

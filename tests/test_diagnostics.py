@@ -63,8 +63,9 @@ def test_correction_flags_that_disagree_are_refused():
     # over a whole dataset, the episode is named by its index
     a0, c0 = episode(corrections=0)[:2]
     with pytest.raises(ValueError, match="episode 1:"):
-        D.dataset_decisions(np.concatenate([a0, actions]), [len(a0), len(a0) + len(actions)], SPEC,
-                            np.concatenate([c0, late]))
+        D.dataset_decisions(
+            np.concatenate([a0, actions]), [len(a0), len(a0) + len(actions)], SPEC, np.concatenate([c0, late])
+        )
 
 
 def test_dataset_decisions_are_global_frames():
@@ -82,6 +83,7 @@ def test_decision_windows_by_hand():
     in episode 0 and 10 in episode 1 (not 8, 9: episode 0's), less those whose observed frames
     hold no contact."""
     from rgbs_jax.data.loader import window_indices
+
     ends = np.array([10, 18])
     we, ws = window_indices(ends, horizon=5, pad_before=1, pad_after=3)
     starts, n_obs = np.array([0, 10]), 2
@@ -119,12 +121,22 @@ def test_decision_gap_by_hand():
 
 
 def test_summarize_and_padded():
-    m = {"window_mae": np.array([1.0, 2.0, 3.0, 4.0]), "window_mean_mae": np.array([2.0, 2, 2, 6]),
-         "window_hold_mae": np.array([0.5, 0.5, 1.0, 1.0]), "window_effect": np.array([0.1, 0.2, 0.3, 0.4]),
-         "window_contact": np.array([True, False, True, True])}
+    m = {
+        "window_mae": np.array([1.0, 2.0, 3.0, 4.0]),
+        "window_mean_mae": np.array([2.0, 2, 2, 6]),
+        "window_hold_mae": np.array([0.5, 0.5, 1.0, 1.0]),
+        "window_effect": np.array([0.1, 0.2, 0.3, 0.4]),
+        "window_contact": np.array([True, False, True, True]),
+    }
     r = D.summarize(m, np.array([True, True, True, False]))
-    assert r == {"windows": 3, "mae": 2.0, "mean_mae": 2.0, "hold_mae": pytest.approx(2 / 3),
-                 "contact_windows": 2, "touch_effect": pytest.approx(0.2)}
+    assert r == {
+        "windows": 3,
+        "mae": 2.0,
+        "mean_mae": 2.0,
+        "hold_mae": pytest.approx(2 / 3),
+        "contact_windows": 2,
+        "touch_effect": pytest.approx(0.2),
+    }
     assert D.summarize(m)["mae"] == 2.5
     ids, valid = D.padded(np.array([5, 7, 9]), 2)
     assert ids.tolist() == [5, 7, 9, 5] and valid.tolist() == [True, True, True, False]
@@ -133,11 +145,24 @@ def test_summarize_and_padded():
 
 def test_format_report_with_and_without_decisions():
     m = {"windows": 4, "mae": 0.1, "mean_mae": 0.5, "hold_mae": 0.2}
-    res = {"run_dir": "/r", "step": 7, "head": "dp", "fusion": "rgbs", "before": 8, "splits": {
-        "train": {"episodes": 3, "decisions": {"correct": 1, "accept": 2, "forced_accept": 0},
-                  "decision_gap": 0.25, "all": {**m, "touch_effect": 0.001, "contact_windows": 3},
-                  "decision_correct": {"windows": 0}, "decision_accept": m},
-        "heldout": {"episodes": 1, "all": m}}}
+    res = {
+        "run_dir": "/r",
+        "step": 7,
+        "head": "dp",
+        "fusion": "rgbs",
+        "before": 8,
+        "splits": {
+            "train": {
+                "episodes": 3,
+                "decisions": {"correct": 1, "accept": 2, "forced_accept": 0},
+                "decision_gap": 0.25,
+                "all": {**m, "touch_effect": 0.001, "contact_windows": 3},
+                "decision_correct": {"windows": 0},
+                "decision_accept": m,
+            },
+            "heldout": {"episodes": 1, "all": m},
+        },
+    }
     text = D.format_report(res)
     assert "1 correct, 2 accept, 0 forced accept" in text and "differ by 0.2500" in text
     assert "train    all                          4  0.1000  0.5000  0.2000    0.00100         3" in text

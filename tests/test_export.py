@@ -17,22 +17,33 @@ from envs.robot import constants as rc
 def _random_variables(policy, image_size, obs_horizon, seed=0):
     """Variables with the init's structure, all weights random and non-zero (no eager init)."""
     T, S = obs_horizon, image_size
-    example = {"rgb": jnp.zeros((1, T, 2, S, S, 3)), "saliency": jnp.zeros((1, T, 2, S, S)),
-               "proprio": jnp.zeros((1, T, 22)), "tactile": jnp.zeros((1, T, 44))}
+    example = {
+        "rgb": jnp.zeros((1, T, 2, S, S, 3)),
+        "saliency": jnp.zeros((1, T, 2, S, S)),
+        "proprio": jnp.zeros((1, T, 22)),
+        "tactile": jnp.zeros((1, T, 44)),
+    }
     shapes = jax.eval_shape(policy.init, jax.random.PRNGKey(0), example)
     flat, tree = jax.tree_util.tree_flatten_with_path(shapes)
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), len(flat))
-    leaves = [0.2 * jax.random.normal(k, x.shape, x.dtype) + ("scale" in jax.tree_util.keystr(p))
-              for (p, x), k in zip(flat, keys)]
+    leaves = [
+        0.2 * jax.random.normal(k, x.shape, x.dtype) + ("scale" in jax.tree_util.keystr(p))
+        for (p, x), k in zip(flat, keys)
+    ]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), leaves)
 
 
 def _normalizer():
     from rgbs_jax.data.normalizer import fit_normalizer
+
     rs = np.random.default_rng(0)
-    return fit_normalizer({"proprio": rs.normal(0, 0.5, (50, 22)).astype(np.float32),
-                           "action": rs.normal(0, 0.5, (50, 22)).astype(np.float32),
-                           "tactile": rs.uniform(0, 3, (50, 44)).astype(np.float32)})
+    return fit_normalizer(
+        {
+            "proprio": rs.normal(0, 0.5, (50, 22)).astype(np.float32),
+            "action": rs.normal(0, 0.5, (50, 22)).astype(np.float32),
+            "tactile": rs.uniform(0, 3, (50, 44)).astype(np.float32),
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +51,7 @@ def model_and_chain():
     from envs.tasks import get_task
     from rgbs_jax.kinematics import KinematicChain
     from rgbs_jax.sim.model import load_model
+
     m = load_model(get_task("cube_push"))
     return m, KinematicChain.from_mujoco(m)
 
@@ -49,20 +61,30 @@ def small_export(model_and_chain, tmp_path_factory):
     from rgbs_jax.export import export_policy
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.saliency.config import SaliencyConfig
+
     _, chain = model_and_chain
     pc = tiny_config("bc_mlp", "concat")
     policy = Policy(pc)
     variables = _random_variables(policy, 64, pc.obs_horizon)
     path = tmp_path_factory.mktemp("exp") / "bc.rgbs"
-    m = export_policy(pc, variables, _normalizer(), task="cube_push",
-                      saliency_config=SaliencyConfig(sigma_min=3.0, sigma_max=9.0), image_size=64,
-                      camera_names=("front", "side"), kinematic_chain=chain, out_path=path,
-                      extra={"note": "test"})
+    m = export_policy(
+        pc,
+        variables,
+        _normalizer(),
+        task="cube_push",
+        saliency_config=SaliencyConfig(sigma_min=3.0, sigma_max=9.0),
+        image_size=64,
+        camera_names=("front", "side"),
+        kinematic_chain=chain,
+        out_path=path,
+        extra={"note": "test"},
+    )
     return path, m, pc, variables
 
 
 def test_manifest_contents(small_export, model_and_chain):
     from rgbs_jax.runtime import artifact as art
+
     path, m, pc, variables = small_export
     mj, _ = model_and_chain
     m2, members = art.read_artifact(path)
@@ -85,6 +107,7 @@ def test_manifest_contents(small_export, model_and_chain):
     # weights are inputs: params.npz holds them, the StableHLO stays small
     arrays = art.load_npz(members[art.PARAMS])
     from rgbs_jax.export import flatten_variables
+
     flat = flatten_variables(variables)
     assert set(flat) == {k for k in arrays if k.startswith("params/")}
     for k, v in flat.items():
@@ -103,6 +126,7 @@ def test_manifest_contents(small_export, model_and_chain):
         (w_step, *_), _ = jax.tree_util.tree_unflatten(step.in_tree, step.in_avals)
         assert w_step and all(k.startswith("params/fusion/") for k in w_step)  # only what it reads
     from rgbs_jax.models.fusion import cond_dim
+
     assert m["streaming"]["step_obs"]["rgb"] == {"shape": [2, 64, 64, 3], "dtype": "uint8"}
     assert m["streaming"]["cond"]["g"]["shape"] == [1, cond_dim(pc.fusion)]
     act = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
@@ -116,10 +140,17 @@ def test_bad_arguments_refused(model_and_chain, tmp_path):
     from rgbs_jax.export import export_policy
     from rgbs_jax.policy import tiny_config
     from rgbs_jax.saliency.config import SaliencyConfig
+
     _, chain = model_and_chain
     pc = tiny_config("bc_mlp", "concat")
-    kw = dict(task="cube_push", saliency_config=SaliencyConfig(), image_size=64,
-              camera_names=("front", "side"), kinematic_chain=chain, out_path=tmp_path / "x.rgbs")
+    kw = dict(
+        task="cube_push",
+        saliency_config=SaliencyConfig(),
+        image_size=64,
+        camera_names=("front", "side"),
+        kinematic_chain=chain,
+        out_path=tmp_path / "x.rgbs",
+    )
     nz = _normalizer()
     cases = [
         (dict(task="fold_laundry"), "task must be one of"),
@@ -138,8 +169,10 @@ def test_bad_arguments_refused(model_and_chain, tmp_path):
     with pytest.raises(ValueError, match="'clip' conditions on a window of steps"):
         export_policy(tiny_config("bc_mlp", "clip"), {}, nz, **kw, streaming=True)
     from rgbs_jax.data.normalizer import fit_normalizer
-    partial = fit_normalizer({"proprio": np.zeros((3, 22), np.float32),
-                              "action": np.zeros((3, 22), np.float32)}, keys=("proprio", "action"))
+
+    partial = fit_normalizer(
+        {"proprio": np.zeros((3, 22), np.float32), "action": np.zeros((3, 22), np.float32)}, keys=("proprio", "action")
+    )
     with pytest.raises(ValueError, match="normalizer lacks key 'tactile'"):
         export_policy(pc, {"fusion": {}, "head": {}}, partial, **kw)
     assert not os.listdir(tmp_path)
@@ -147,6 +180,7 @@ def test_bad_arguments_refused(model_and_chain, tmp_path):
 
 def test_flatten_round_trip_and_bad_keys():
     from rgbs_jax.export import flatten_variables, unflatten_weights
+
     v = {"fusion": {"params": {"a": np.ones(2), "b": {"c": np.zeros((1, 3))}}}, "head": {"params": {"w": np.ones(1)}}}
     flat = flatten_variables(v)
     assert sorted(flat) == ["params/fusion/params/a", "params/fusion/params/b/c", "params/head/params/w"]
@@ -179,12 +213,17 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     out = tmp_path / "policy.rgbs"
     assert export.main(["--checkpoint", cfg.run_dir, "--out", str(out), "--platforms", "cpu"]) == 0
     from rgbs_jax.runtime import read_artifact
+
     m, _ = read_artifact(out)
     assert m["checkpoint"]["step"] == 7 and m["task"] == "cube_push" and m["platforms"] == ["cpu"]
     from rgbs_jax.sim.model import joint_ranges
+
     np.testing.assert_allclose(m["joint_ranges"], joint_ranges(model_and_chain[0]), atol=1e-6)
-    assert m["sampler"] == {"name": cfg.eval.sampler, "num_inference_steps": cfg.eval.num_inference_steps,
-                            "num_train_timesteps": pc.head_config.num_train_timesteps}
+    assert m["sampler"] == {
+        "name": cfg.eval.sampler,
+        "num_inference_steps": cfg.eval.num_inference_steps,
+        "num_train_timesteps": pc.head_config.num_train_timesteps,
+    }
     assert (m["image_size"], m["policy_image_size"]) == (S, s)
 
     # model-unit inputs; cameras of the S x S sim image (calibration = the sim's own camera)
@@ -197,9 +236,19 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
         K = np.asarray(cams.K[i], np.float64)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = np.asarray(cams.R[i]), np.asarray(cams.t[i])
-        calib["cameras"][n] = {"intrinsics": {"width": S, "height": S, "ppx": K[0, 2], "ppy": K[1, 2],
-                                              "fx": K[0, 0], "fy": K[1, 1], "model": "none",
-                                              "coeffs": [0] * 5}, "Tc_c2b": T.tolist()}
+        calib["cameras"][n] = {
+            "intrinsics": {
+                "width": S,
+                "height": S,
+                "ppx": K[0, 2],
+                "ppy": K[1, 2],
+                "fx": K[0, 0],
+                "fy": K[1, 1],
+                "model": "none",
+                "coeffs": [0] * 5,
+            },
+            "Tc_c2b": T.tolist(),
+        }
     rt = RuntimePolicy(out, calib, saliency_width="force")
     rs = np.random.default_rng(2)
     T_o = pc.obs_horizon
@@ -209,13 +258,22 @@ def test_cli_exports_a_training_checkpoint(tmp_path, model_and_chain):
     key = jax.random.PRNGKey(11)
     got = rt.infer(rgb, q, tac, np.asarray(key))
 
-    sal = jnp.stack([saliency_from_contacts(kinematics.tactile_node_positions(chain, q[t]), tac[t],
-                                            cams, cfg.saliency, image_size=S) for t in range(T_o)])
-    rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255, sal,
-                                cfg.data.augment_config(), train=False)
+    sal = jnp.stack(
+        [
+            saliency_from_contacts(
+                kinematics.tactile_node_positions(chain, q[t]), tac[t], cams, cfg.saliency, image_size=S
+            )
+            for t in range(T_o)
+        ]
+    )
+    rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255, sal, cfg.data.augment_config(), train=False)
     pc_eval = pc.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
-    obs = {"rgb": rgb_f[None], "saliency": sal[None], "proprio": nz.normalize("proprio", q)[None],
-           "tactile": nz.normalize("tactile", tac)[None]}
+    obs = {
+        "rgb": rgb_f[None],
+        "saliency": sal[None],
+        "proprio": nz.normalize("proprio", q)[None],
+        "tactile": nz.normalize("tactile", tac)[None],
+    }
     want = nz.unnormalize("action", jax.jit(Policy(pc_eval).predict_action_chunk)(variables, obs, key)[0])
     assert float(sal.max()) > 0.1
     np.testing.assert_allclose(got["saliency"], np.asarray(sal), atol=2e-4)
@@ -229,23 +287,37 @@ def _export_tiny_dp(chain, tmp_path, **kw):
     from rgbs_jax import export as E
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.saliency.config import SaliencyConfig
+
     pc = tiny_config("dp", "rgbs").with_sampler("ddim", 3)
     variables = _random_variables(Policy(pc), 64, pc.obs_horizon)
     sal = SaliencyConfig()
-    m = E.export_policy(pc, variables, _normalizer(), task="cube_push", saliency_config=sal,
-                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
-                        out_path=tmp_path / "dp.rgbs", platforms=("cpu",), variants=("force",), **kw)
+    m = E.export_policy(
+        pc,
+        variables,
+        _normalizer(),
+        task="cube_push",
+        saliency_config=sal,
+        image_size=64,
+        camera_names=("front", "side"),
+        kinematic_chain=chain,
+        out_path=tmp_path / "dp.rgbs",
+        platforms=("cpu",),
+        variants=("force",),
+        **kw,
+    )
     return pc, variables, sal, m
 
 
 def _robot_obs(rs, T: int) -> dict:
     """A random runtime observation of T steps: 2 cameras of 64 px with their calibration."""
-    return {"rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
-            "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
-            "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
-            "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
-            "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
-            "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32)}
+    return {
+        "rgb": rs.integers(0, 256, (T, 2, 64, 64, 3), dtype=np.uint8),
+        "joints": rs.normal(0, 0.3, (T, 22)).astype(np.float32),
+        "tactile": rs.uniform(0, 2, (T, 44)).astype(np.float32),
+        "K": np.stack([np.array([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]], np.float32)] * 2),
+        "R": np.stack([np.eye(3, dtype=np.float32)] * 2),
+        "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]], np.float32),
+    }
 
 
 def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
@@ -257,6 +329,7 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     from rgbs_jax.policy import Policy
     from rgbs_jax.runtime import artifact as art
     from rgbs_jax.runtime.policy import _as_input_dtypes
+
     _, chain = model_and_chain
     pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, dtype="bfloat16", conv1d="patches")
     assert m["policy_config"]["head_config"]["dtype"] == "bfloat16"
@@ -264,7 +337,7 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     _, members = art.read_artifact(tmp_path / "dp.rgbs")
     arrays = art.load_npz(members[art.PARAMS])
     flat = E.flatten_variables(variables)
-    for k, v in flat.items():   # stored losslessly, in numpy's own float32
+    for k, v in flat.items():  # stored losslessly, in numpy's own float32
         assert arrays[k].dtype == np.float32
         np.testing.assert_array_equal(arrays[k], v)
     exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
@@ -277,10 +350,10 @@ def test_bfloat16_export_takes_bf16_layer_weights(model_and_chain, tmp_path):
     key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
     out = exp.call(weights, norm, obs, key)
     pc16 = pc.with_dtype("bfloat16").replace(
-        head_config=__import__("dataclasses").replace(pc.with_dtype("bfloat16").head_config, conv1d="patches"))
+        head_config=__import__("dataclasses").replace(pc.with_dtype("bfloat16").head_config, conv1d="patches")
+    )
     pol16 = Policy(pc16)
-    fn = E.make_inference_fn(pol16, chain=chain, saliency_config=sal, image_size=64,
-                             augment=AugmentConfig(kind="none"))
+    fn = E.make_inference_fn(pol16, chain=chain, saliency_config=sal, image_size=64, augment=AugmentConfig(kind="none"))
     ref = jax.jit(fn)(E.flatten_variables(pol16.inference_variables(variables)), norm, obs, key)
     np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
 
@@ -297,6 +370,7 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.runtime import artifact as art
     from rgbs_jax.runtime.policy import _as_input_dtypes
+
     _, chain = model_and_chain
     pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, inference_weights="int8")
     assert m["policy_config"]["head_config"]["inference_weights"] == "int8"
@@ -312,8 +386,9 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
             np.testing.assert_array_equal(arrays[k], v)
     head_bytes = lambda d: sum(v.nbytes for k, v in d.items() if k.startswith("params/head/"))  # noqa: E731
     # 1 byte instead of 4 per int8 weight, plus a float32 scale per output channel
-    assert head_bytes(arrays) == head_bytes(flat) - 3 * sum(arrays[k].size for k in int8) + \
-        4 * sum(arrays[k].size for k in scales)
+    assert head_bytes(arrays) == head_bytes(flat) - 3 * sum(arrays[k].size for k in int8) + 4 * sum(
+        arrays[k].size for k in scales
+    )
     exp = jax.export.deserialize(bytearray(members[art.function_member("force")]))
     weights = _as_input_dtypes(exp, {k: v for k, v in arrays.items() if k.startswith("params/")})
     norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
@@ -322,8 +397,7 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
     out = exp.call(weights, norm, obs, key)
     pq = pc.replace(head_config=dataclasses.replace(pc.head_config, inference_weights="int8"))
     pol = Policy(pq)
-    fn = E.make_inference_fn(pol, chain=chain, saliency_config=sal, image_size=64,
-                             augment=AugmentConfig(kind="none"))
+    fn = E.make_inference_fn(pol, chain=chain, saliency_config=sal, image_size=64, augment=AugmentConfig(kind="none"))
     ref = jax.jit(fn)(E.flatten_variables(pol.inference_variables(variables)), norm, obs, key)
     np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
     # the streaming sampler takes the head's int8 weights from the same params.npz
@@ -331,10 +405,19 @@ def test_int8_export_stores_what_its_function_takes(model_and_chain, tmp_path):
     part = _as_input_dtypes(act, weights, subset=True)
     assert {k for k, v in part.items() if v.dtype == np.int8} == int8
     with pytest.raises(ValueError, match="diffusion head only"):
-        E.export_policy(tiny_config("act", "rgbs"), variables, _normalizer(), task="cube_push",
-                        saliency_config=sal, image_size=64, camera_names=("front", "side"),
-                        kinematic_chain=chain, out_path=tmp_path / "act.rgbs", platforms=("cpu",),
-                        inference_weights="int8")
+        E.export_policy(
+            tiny_config("act", "rgbs"),
+            variables,
+            _normalizer(),
+            task="cube_push",
+            saliency_config=sal,
+            image_size=64,
+            camera_names=("front", "side"),
+            kinematic_chain=chain,
+            out_path=tmp_path / "act.rgbs",
+            platforms=("cpu",),
+            inference_weights="int8",
+        )
 
 
 def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, tmp_path):
@@ -344,6 +427,7 @@ def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, 
     from rgbs_jax.data.augment import AugmentConfig
     from rgbs_jax.policy import Policy, tiny_config
     from rgbs_jax.runtime import artifact as art
+
     _, chain = model_and_chain
     pc, variables, sal, m = _export_tiny_dp(chain, tmp_path, hoist_conditioning=True)
     assert m["policy_config"]["head_config"]["hoist_conditioning"] is True
@@ -355,11 +439,22 @@ def test_hoisted_conditioning_export_gives_the_in_loop_actions(model_and_chain, 
     obs = _robot_obs(np.random.default_rng(2), pc.obs_horizon)
     key = np.asarray(jax.random.key_data(jax.random.key(4, impl="threefry2x32")))
     out = exp.call(weights, norm, obs, key)
-    fn = E.make_inference_fn(Policy(pc), chain=chain, saliency_config=sal, image_size=64,
-                             augment=AugmentConfig(kind="none"))
+    fn = E.make_inference_fn(
+        Policy(pc), chain=chain, saliency_config=sal, image_size=64, augment=AugmentConfig(kind="none")
+    )
     ref = jax.jit(fn)(E.flatten_variables(variables), norm, obs, key)
     np.testing.assert_allclose(np.asarray(out["action"]), np.asarray(ref["action"]), atol=1e-5)
     with pytest.raises(ValueError, match="diffusion head only"):
-        E.export_policy(tiny_config("bc_mlp", "rgbs"), None, _normalizer(), task="cube_push", saliency_config=sal,
-                        image_size=64, camera_names=("front", "side"), kinematic_chain=chain,
-                        out_path=tmp_path / "x.rgbs", platforms=("cpu",), hoist_conditioning=True)
+        E.export_policy(
+            tiny_config("bc_mlp", "rgbs"),
+            None,
+            _normalizer(),
+            task="cube_push",
+            saliency_config=sal,
+            image_size=64,
+            camera_names=("front", "side"),
+            kinematic_chain=chain,
+            out_path=tmp_path / "x.rgbs",
+            platforms=("cpu",),
+            hoist_conditioning=True,
+        )

@@ -15,24 +15,30 @@ KNOWN_FAILURES = {"contact buffer 4 per world, world 0 swinging"}
 
 
 def test_table_counts_trials_and_failures():
-    g = GroupResult("x", "a fault", [Outcome("a", True), Outcome("b", False, "why")], lost="0", checked="c",
-                    seconds=1.2)
+    g = GroupResult(
+        "x", "a fault", [Outcome("a", True), Outcome("b", False, "why")], lost="0", checked="c", seconds=1.2
+    )
     table = format_table([g])
     assert "| a fault | 2 | 1 | 0 | c | 1 s |" in table
     assert format_failures([g]) == "- x: b: why"
 
 
 def test_bad_arguments_are_refused():
-    p = subprocess.run([sys.executable, "-m", "rgbs_jax.faults", "--only", "collect,nope"], capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "rgbs_jax.faults", "--only", "collect,nope"], capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 2 and "unknown groups ['nope']" in p.stderr
 
 
 @pytest.mark.slow
 def test_quick_fault_suite(tmp_path):
     out = tmp_path / "faults.json"
-    p = subprocess.run([sys.executable, "-m", "rgbs_jax.faults", "--quick", "--dir", str(tmp_path / "ws"),
-                        "--json", str(out)], capture_output=True, text=True, timeout=5400)
+    p = subprocess.run(
+        [sys.executable, "-m", "rgbs_jax.faults", "--quick", "--dir", str(tmp_path / "ws"), "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=5400,
+    )
     groups = json.loads(out.read_text())
     assert [g["group"] for g in groups] == ["collect", "train", "files", "inputs", "physics"], p.stdout[-3000:]
     failed = {t["case"] for g in groups for t in g["trials"] if not t["ok"]}

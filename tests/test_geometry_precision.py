@@ -42,8 +42,9 @@ def test_tactile_step_products_are_full_precision():
     st = tactile_bench._random_states(m, rc_, 2, 0)
     cfg = contact_lib.TactileConfig()
     step = jax.vmap(lambda xp, xm, cv, sc: contact_lib.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg))
-    _assert_highest(_dots(step, *[jnp.asarray(st[k]) for k in ("xpos", "xmat", "cvel", "subtree_com")]),
-                    "simulate_tactile")
+    _assert_highest(
+        _dots(step, *[jnp.asarray(st[k]) for k in ("xpos", "xmat", "cvel", "subtree_com")]), "simulate_tactile"
+    )
 
 
 def test_projection_and_camera_products_are_full_precision():
@@ -51,14 +52,23 @@ def test_projection_and_camera_products_are_full_precision():
     K = jnp.asarray([[200.0, 0, 111.5], [0, 200.0, 111.5], [0, 0, 1]], jnp.float32)
     cams = CameraParams(K[None].repeat(2, 0), jnp.eye(3)[None].repeat(2, 0), jnp.asarray([[0, 0, 1.0]] * 2))
     pts = jnp.asarray(rng.normal(size=(2, 44, 3)), jnp.float32)
-    _assert_highest(_dots(lambda p: project_points(p, cams.K, cams.R, cams.t, height=224, width=224), pts),
-                    "project_points")
+    _assert_highest(
+        _dots(lambda p: project_points(p, cams.K, cams.R, cams.t, height=224, width=224), pts), "project_points"
+    )
     cfg = SaliencyConfig()
-    _assert_highest(_dots(lambda p, f: saliency_from_contacts(p, f, cams, cfg, image_size=32), pts[0],
-                          jnp.ones(44)), "saliency_from_contacts")
+    _assert_highest(
+        _dots(lambda p, f: saliency_from_contacts(p, f, cams, cfg, image_size=32), pts[0], jnp.ones(44)),
+        "saliency_from_contacts",
+    )
     xmat = jnp.asarray(np.eye(3)[None].repeat(2, 0).reshape(2, 9), jnp.float32)
-    _assert_highest(_dots(lambda x, r: mujoco_camera_params(x, r, np.array([42.0, 42.0]), width=32, height=32).t,
-                          jnp.zeros((2, 3)), xmat), "mujoco_camera_params")
+    _assert_highest(
+        _dots(
+            lambda x, r: mujoco_camera_params(x, r, np.array([42.0, 42.0]), width=32, height=32).t,
+            jnp.zeros((2, 3)),
+            xmat,
+        ),
+        "mujoco_camera_params",
+    )
 
 
 def test_forward_kinematics_products_are_full_precision():
@@ -76,7 +86,7 @@ def test_tactile_readings_are_the_same_bits_whatever_the_batch():
 
     x, y = (np.random.default_rng(s).normal(size=(4, 300, 3)).astype(np.float32) for s in (0, 1))
     dot = jax.jit(jax.vmap(precise.dot_last))
-    four, one = np.asarray(dot(x, y)), np.concatenate([np.asarray(dot(x[w:w + 1], y[w:w + 1])) for w in range(4)])
+    four, one = np.asarray(dot(x, y)), np.concatenate([np.asarray(dot(x[w : w + 1], y[w : w + 1])) for w in range(4)])
     assert four.tobytes() == one.tobytes()
     np.testing.assert_allclose(four, np.sum(x.astype(np.float64) * y, axis=-1), rtol=0, atol=1e-5)
     m, rc_, samples, cube = tactile_bench._robot_setup(512)
@@ -85,7 +95,7 @@ def test_tactile_readings_are_the_same_bits_whatever_the_batch():
     step = jax.jit(jax.vmap(lambda xp, xm, cv, sc: contact_lib.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)))
     args = [jnp.asarray(st[k]) for k in ("xpos", "xmat", "cvel", "subtree_com")]
     four = jax.tree_util.tree_leaves(step(*args))
-    one = [jax.tree_util.tree_leaves(step(*[a[w:w + 1] for a in args])) for w in range(4)]
+    one = [jax.tree_util.tree_leaves(step(*[a[w : w + 1] for a in args])) for w in range(4)]
     assert max(float(np.max(np.abs(np.asarray(v)))) for v in four) > 0, "the hand should touch the cube"
     for i, v in enumerate(four):
         assert np.asarray(v).tobytes() == np.concatenate([np.asarray(o[i]) for o in one]).tobytes(), i

@@ -59,11 +59,13 @@ def test_site_jacobian_matches_mj_jacsite(model_and_chain):
 
 def test_chain_round_trips_through_json(model_and_chain):
     import json
+
     _, chain = model_and_chain
     again = kin.KinematicChain.from_dict(json.loads(json.dumps(chain.to_dict())))
     q = jnp.zeros(22)
-    np.testing.assert_array_equal(np.asarray(kin.tactile_node_positions(chain, q)),
-                                  np.asarray(kin.tactile_node_positions(again, q)))
+    np.testing.assert_array_equal(
+        np.asarray(kin.tactile_node_positions(chain, q)), np.asarray(kin.tactile_node_positions(again, q))
+    )
     with pytest.raises(ValueError, match="fields"):
         kin.KinematicChain.from_dict({"parent": []})
     with pytest.raises(ValueError, match="shape"):

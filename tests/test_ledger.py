@@ -38,8 +38,12 @@ def records(tmp_path):
     evaluation, an imported run and its unrecorded source, an unrecorded run and result."""
     runs, raw, out = tmp_path / "runs", tmp_path / "raw", tmp_path / "out"
     cfg = {"name": "a", "runs_dir": str(runs), "train": {"seed": 1, "steps": 20}}
-    train = _entry("python -m rgbs_jax.train --seeds 1 | tee log", "2026-12-18T10:00:00+0000", resumed_from=10,
-                   previous=_entry("python -m rgbs_jax.train --seeds 1", "2026-12-18T09:00:00+0000"))
+    train = _entry(
+        "python -m rgbs_jax.train --seeds 1 | tee log",
+        "2026-12-18T10:00:00+0000",
+        resumed_from=10,
+        previous=_entry("python -m rgbs_jax.train --seeds 1", "2026-12-18T09:00:00+0000"),
+    )
     ev = _entry("python -m rgbs_jax.evaluate --run runs/a", "2026-12-18T11:00:00+0000")
     ev2 = _entry("python -m rgbs_jax.evaluate --run runs/a --conditions occluded_no_touch", "2026-12-18T11:30:00+0000")
     prov = {"train": train, "eval": ev, "eval_no_touch": ev2}
@@ -49,16 +53,30 @@ def records(tmp_path):
     res = _results({"normal": 1, "occluded": 0}, 2, 20)
     _write(str(runs / "a" / "eval" / "results.json"), res)
     _write(str(runs / "a" / "eval_no_touch" / "results.json"), _results({"occluded_no_touch": 2}, 2, 20))
-    _write(str(out / "table1" / "a.json"), {"table": "table1", "run_dir": str(runs / "a"), "seed": 1,
-                                            "provenance": prov, "config": cfg, "results": res})
-    _write(str(raw / "s1" / "eval_all" / "results.json"),
-           {**_results({"normal": 3}, 4, 20), "provenance": _entry("python -m rgbs_jax.evaluate --states all",
-                                                                   "2026-12-18T12:00:00+0000")})
+    _write(
+        str(out / "table1" / "a.json"),
+        {"table": "table1", "run_dir": str(runs / "a"), "seed": 1, "provenance": prov, "config": cfg, "results": res},
+    )
+    _write(
+        str(raw / "s1" / "eval_all" / "results.json"),
+        {
+            **_results({"normal": 3}, 4, 20),
+            "provenance": _entry("python -m rgbs_jax.evaluate --states all", "2026-12-18T12:00:00+0000"),
+        },
+    )
     _write(str(raw / "old" / "proto" / "config.json"), {"name": "proto", "train": {"seed": 0}})
     _write(str(raw / "old" / "proto" / "eval" / "results.json"), _results({"normal": 2}, 2, 5))
-    _write(str(runs / "b" / "provenance.json"), {"imported": {
-        "from": "/elsewhere/raw/old/proto", "name": "proto", "time": "2026-12-17T08:00:00+0000",
-        "note": "NVIDIA H100 80GB HBM3 (jax 0.11.2), session 6, code at commit b21be05, one run per seed"}})
+    _write(
+        str(runs / "b" / "provenance.json"),
+        {
+            "imported": {
+                "from": "/elsewhere/raw/old/proto",
+                "name": "proto",
+                "time": "2026-12-17T08:00:00+0000",
+                "note": "NVIDIA H100 80GB HBM3 (jax 0.11.2), session 6, code at commit b21be05, one run per seed",
+            }
+        },
+    )
     _write(str(runs / "b" / "config.json"), {"name": "b", "runs_dir": "/other", "train": {"seed": 0}})
     _write(str(runs / "b" / "eval" / "results.json"), _results({"normal": 2}, 2, 5))
     _write(str(raw / "old" / "other" / "config.json"), {"name": "other"})
@@ -69,14 +87,22 @@ def records(tmp_path):
 def test_rows_from_run_dirs_table_records_and_standalone_results(records):
     rows, unrecorded = ledger.collect([str(records / "runs"), str(records / "out"), str(records / "raw")])
     by_id = {r.id: r for r in rows}
-    assert [r.id for r in rows] == ["20261217T0800-b-imported", "20261218T0900-a-train", "20261218T1000-a-train",
-                                    "20261218T1100-a-eval", "20261218T1130-a-eval_no_touch",
-                                    "20261218T1200-a-eval_all"]
+    assert [r.id for r in rows] == [
+        "20261217T0800-b-imported",
+        "20261218T0900-a-train",
+        "20261218T1000-a-train",
+        "20261218T1100-a-eval",
+        "20261218T1130-a-eval_no_touch",
+        "20261218T1200-a-eval_all",
+    ]
     a_train = by_id["20261218T1000-a-train"]
     assert a_train.headline == "step 20, loss 0.01, open-loop MAE (held-out) 0.05"
     assert a_train.commit == "0123456789abcdef0123" and a_train.device == "cpu: cpu x 1"
     # the run directory and the table's record hold the same jobs: one row each, both records listed
-    assert a_train.records == [str(records / "runs" / "a" / "provenance.json"), str(records / "out" / "table1" / "a.json")]
+    assert a_train.records == [
+        str(records / "runs" / "a" / "provenance.json"),
+        str(records / "out" / "table1" / "a.json"),
+    ]
     assert by_id["20261218T0900-a-train"].headline.startswith("an earlier job of this key")
     assert by_id["20261218T1100-a-eval"].headline == "normal 50.0 % (1 / 2), occluded 0.0 % (0 / 2); step 20"
     assert by_id["20261218T1130-a-eval_no_touch"].headline == "occluded_no_touch 100.0 % (2 / 2); step 20"
@@ -86,7 +112,9 @@ def test_rows_from_run_dirs_table_records_and_standalone_results(records):
     assert imp.command == "imported from /elsewhere/raw/old/proto"
     # the import's source is accounted for; the other old run and the lone result are listed apart
     assert sorted(os.path.relpath(u.path, records) for u in unrecorded) == [
-        os.path.join("raw", "old", "lone", "results.json"), os.path.join("raw", "old", "other")]
+        os.path.join("raw", "old", "lone", "results.json"),
+        os.path.join("raw", "old", "other"),
+    ]
 
 
 def test_config_hash_ignores_name_and_runs_dir_only():

@@ -50,20 +50,37 @@ def _camera(c):
 def source(tmp_path_factory):
     """A 3-episode dataset of our format (random vectors, smooth frames, P = 6 contacts)."""
     path = tmp_path_factory.mktemp("lerobot") / "src.zarr"
-    schema = storage.DatasetSchema(task="pick_place", camera_names=CAMS, image_size=(H, W), num_contacts=P,
-                                   tactile_node_names=rc.TACTILE_NODE_NAMES, init_state_dim=5)
+    schema = storage.DatasetSchema(
+        task="pick_place",
+        camera_names=CAMS,
+        image_size=(H, W),
+        num_contacts=P,
+        tactile_node_names=rc.TACTILE_NODE_NAMES,
+        init_state_dim=5,
+    )
     rng = np.random.default_rng(0)
     with storage.DatasetWriter(path, schema, {"source": "test"}, mode="x") as w:
         for e, t in enumerate(LENGTHS):
             cams = [_camera(c) for c in range(len(CAMS))]
-            w.append_episode({
-                "rgb": _frames(rng, t, 10 * e),
-                "proprio": rng.normal(size=(t, 22)), "action": rng.normal(size=(t, 22)),
-                "tactile": rng.uniform(0, 3, size=(t, 44)),
-                "contact_pos": rng.normal(size=(t, P, 3)), "contact_force": rng.normal(size=(t, P, 3)),
-                "contact_mag": rng.uniform(0, 2, size=(t, P)), "contact_mask": rng.uniform(size=(t, P)) > 0.5,
-            }, {"K": np.stack([c[0] for c in cams]), "R": np.stack([c[1] for c in cams]),
-                "t": np.stack([c[2] for c in cams]), "seed": 100 + e, "init_state": rng.normal(size=5)})
+            w.append_episode(
+                {
+                    "rgb": _frames(rng, t, 10 * e),
+                    "proprio": rng.normal(size=(t, 22)),
+                    "action": rng.normal(size=(t, 22)),
+                    "tactile": rng.uniform(0, 3, size=(t, 44)),
+                    "contact_pos": rng.normal(size=(t, P, 3)),
+                    "contact_force": rng.normal(size=(t, P, 3)),
+                    "contact_mag": rng.uniform(0, 2, size=(t, P)),
+                    "contact_mask": rng.uniform(size=(t, P)) > 0.5,
+                },
+                {
+                    "K": np.stack([c[0] for c in cams]),
+                    "R": np.stack([c[1] for c in cams]),
+                    "t": np.stack([c[2] for c in cams]),
+                    "seed": 100 + e,
+                    "init_state": rng.normal(size=5),
+                },
+            )
     return path
 
 
@@ -135,7 +152,11 @@ def test_stats_json_against_numpy(source, exported):
         np.testing.assert_allclose(s["std"], x.std(0), rtol=1e-6)
         assert s["count"] == [sum(LENGTHS)]
         q = np.stack([s[k] for k in lr.QUANTILE_KEYS])
-        assert (np.diff(q, axis=0) >= -1e-12).all() and (q[0] >= x.min(0) - 1e-9).all() and (q[-1] <= x.max(0) + 1e-9).all()
+        assert (
+            (np.diff(q, axis=0) >= -1e-12).all()
+            and (q[0] >= x.min(0) - 1e-9).all()
+            and (q[-1] <= x.max(0) + 1e-9).all()
+        )
     for c, cam in enumerate(CAMS):
         s = stats[f"observation.images.{cam}"]
         img = ds.data["rgb"][:, c].astype(np.float64) / 255.0
@@ -201,7 +222,10 @@ def test_files_roll_over_at_the_size_limits(source, tmp_path, monkeypatch):
     assert [e["data/file_index"] for e in eps] == [0, 1, 2]
     assert [e["videos/observation.images.front/from_timestamp"] for e in eps] == [0.0, 0.0, 0.0]
     assert [e["dataset_from_index"] for e in eps] == [0, 7, 12]
-    a, b = storage.load_dataset(source), storage.load_dataset(lr.import_lerobot(out, tmp_path / "b.zarr", progress=False))
+    a, b = (
+        storage.load_dataset(source),
+        storage.load_dataset(lr.import_lerobot(out, tmp_path / "b.zarr", progress=False)),
+    )
     np.testing.assert_array_equal(b.data["contact_pos"], a.data["contact_pos"])
     assert psnr(b.data["rgb"], a.data["rgb"]) > MIN_PSNR_DB
 
@@ -273,8 +297,11 @@ def test_crop_resize_moves_the_principal_point_with_the_pixels():
 
 def test_lerobot_reader_loads_the_export(exported):
     """LeRobot's own LeRobotDataset reads the export (skips where the lerobot package is absent)."""
-    pytest.importorskip("lerobot", reason="the lerobot package is not installed in this venv "
-                                          "(it pins torch<2.11; bench/raw/2026-12-18-cpu-session20/e-lerobot/NOTES.md runs this check)")
+    pytest.importorskip(
+        "lerobot",
+        reason="the lerobot package is not installed in this venv "
+        "(it pins torch<2.11; bench/raw/2026-12-18-cpu-session20/e-lerobot/NOTES.md runs this check)",
+    )
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset("local/rgbs_export", root=exported)
@@ -312,8 +339,12 @@ def test_node_contacts_render_as_node_saliency(source, exported, tmp_path):
     cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in rc.CAMERA_NAMES]
     cams = mujoco_camera_params(d.cam_xpos[cam_ids], d.cam_xmat[cam_ids], m.cam_fovy[cam_ids], width=64, height=64)
     cfg = SaliencyConfig()
-    ours = window_saliency({k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")},
-                           {"K": cams.K[None], "R": cams.R[None], "t": cams.t[None]}, cfg, 64)[0]
+    ours = window_saliency(
+        {k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")},
+        {"K": cams.K[None], "R": cams.R[None], "t": cams.t[None]},
+        cfg,
+        64,
+    )[0]
     ref = node_saliency(lr.task_chain("pick_place"), q, np.maximum(tactile, 0), cams, cfg, 64)
     assert float(np.max(ref)) > 0.1  # nodes are in view: the comparison is not of empty maps
     np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), atol=1e-6)
@@ -330,8 +361,9 @@ def test_node_contacts_render_as_node_saliency(source, exported, tmp_path):
     with pytest.raises(ValueError, match="no camera calibration"):
         lr.import_lerobot(real, tmp_path / "nodes.zarr", task="pick_place", progress=False)
     cams = {c: dict(zip("KRt", (x.tolist() for x in _camera(i)))) for i, c in enumerate(CAMS)}
-    out = lr.import_lerobot(real, tmp_path / "nodes.zarr", task="pick_place", cameras=cams, image_size=16,
-                            progress=False)
+    out = lr.import_lerobot(
+        real, tmp_path / "nodes.zarr", task="pick_place", cameras=cams, image_size=16, progress=False
+    )
     back = storage.load_dataset(out)
     assert back.schema.num_contacts == 44 and back.metadata["saliency_source"] == "nodes"
     assert back.schema.image_size == (16, 16) and back.data["rgb"].shape[2:] == (16, 16, 3)

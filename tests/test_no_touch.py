@@ -22,14 +22,15 @@ from rgbs_jax.train import reads_touch
 # RGB-S (the saliency channel) in the default run; the other mechanisms are slow (each fusion's
 # policy compiles for 1-2.5 min on the loaded 2-core CPU; all eight passed, NOTES of session 20).
 DEFAULT_FUSIONS = ("rgbs",)
-TOUCH_FUSIONS = [f if f in DEFAULT_FUSIONS else pytest.param(f, marks=pytest.mark.slow)
-                 for f in FUSIONS if reads_touch(f)]
+TOUCH_FUSIONS = [
+    f if f in DEFAULT_FUSIONS else pytest.param(f, marks=pytest.mark.slow) for f in FUSIONS if reads_touch(f)
+]
 
 
 def test_without_touch_zeroes_the_flagged_samples_only():
     k = jax.random.split(jax.random.PRNGKey(0), 2)
-    sal = jax.random.uniform(k[0], (3, 2, 2, 8, 8))      # (B, T_o, C, H, W)
-    tac = 1.0 + jax.random.uniform(k[1], (3, 2, 44))      # every reading > 0
+    sal = jax.random.uniform(k[0], (3, 2, 2, 8, 8))  # (B, T_o, C, H, W)
+    tac = 1.0 + jax.random.uniform(k[1], (3, 2, 44))  # every reading > 0
     remove = jnp.array([False, True, False])
     s2, t2 = without_touch(sal, tac, remove)
     assert float(jnp.max(jnp.abs(s2[1]))) == 0.0 and float(jnp.max(jnp.abs(t2[1]))) == 0.0
@@ -41,8 +42,11 @@ def test_without_touch_zeroes_the_flagged_samples_only():
 
 
 def _normalizer(rng):
-    data = {"proprio": rng.normal(size=(50, 22)), "action": rng.normal(size=(50, 22)),
-            "tactile": np.abs(rng.normal(size=(50, 44))) * 3}
+    data = {
+        "proprio": rng.normal(size=(50, 22)),
+        "action": rng.normal(size=(50, 22)),
+        "tactile": np.abs(rng.normal(size=(50, 44))) * 3,
+    }
     return fit_normalizer({k: v.astype(np.float32) for k, v in data.items()}, keys=("proprio", "action", "tactile"))
 
 
@@ -51,8 +55,10 @@ def _perturbed(variables, seed):
     with zero saliency weights, which would read no touch by construction)."""
     leaves, tree = jax.tree_util.tree_flatten(variables)
     keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
-    out = [x + 0.2 * jax.random.normal(k, x.shape, x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
-           for x, k in zip(leaves, keys)]
+    out = [
+        x + 0.2 * jax.random.normal(k, x.shape, x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+        for x, k in zip(leaves, keys)
+    ]
     return jax.tree_util.tree_unflatten(tree, out)
 
 
@@ -72,11 +78,22 @@ def test_no_touch_input_is_the_all_zero_touch_input_for_every_fusion(fusion):
     sal = jnp.asarray(np.stack([touch_map, 0 * touch_map, touch_map]))
     tac = jnp.asarray(np.stack([touch_vec, 0 * touch_vec, touch_vec]))
     normalizer = _normalizer(rng)
-    step = rollout_observation({"rgb": rgb, "saliency": sal, "proprio": proprio, "tactile": tac}, normalizer,
-                               no_touch=jnp.array([True, False, False]))
+    step = rollout_observation(
+        {"rgb": rgb, "saliency": sal, "proprio": proprio, "tactile": tac},
+        normalizer,
+        no_touch=jnp.array([True, False, False]),
+    )
     hist = {k: jnp.repeat(v[:, None], t_o, axis=1) for k, v in step.items()}
-    obs = policy_obs(hist["rgb"], hist["saliency"], hist["proprio"], hist["tactile"],
-                     augment=AugmentConfig(kind="none"), fusion=fusion, rng=None, train=False)
+    obs = policy_obs(
+        hist["rgb"],
+        hist["saliency"],
+        hist["proprio"],
+        hist["tactile"],
+        augment=AugmentConfig(kind="none"),
+        fusion=fusion,
+        rng=None,
+        train=False,
+    )
     # what the fusions get: world 0's touch is world 1's, the 0 N reading normalized (not 0)
     np.testing.assert_array_equal(np.asarray(obs["saliency"][0]), np.asarray(obs["saliency"][1]))
     np.testing.assert_array_equal(np.asarray(obs["tactile"][0]), np.asarray(obs["tactile"][1]))
@@ -89,7 +106,9 @@ def test_no_touch_input_is_the_all_zero_touch_input_for_every_fusion(fusion):
     variables = _perturbed(policy.init(jax.random.PRNGKey(0), {k: v[:1] for k, v in obs.items()}), 3)
     act = np.asarray(jax.jit(policy.predict_action_chunk)(variables, obs, jax.random.PRNGKey(5)))
     gap = np.abs(act[2] - act[1]).max()
-    print(f"{fusion}: |a(touch) - a(zero touch)| = {gap:.3g}, |a(no_touch) - a(zero touch)| = "
-          f"{np.abs(act[0] - act[1]).max():.3g}")
+    print(
+        f"{fusion}: |a(touch) - a(zero touch)| = {gap:.3g}, |a(no_touch) - a(zero touch)| = "
+        f"{np.abs(act[0] - act[1]).max():.3g}"
+    )
     assert gap > 1e-3, f"{fusion}: the test policy must depend on touch"
     np.testing.assert_allclose(act[0], act[1], rtol=0, atol=1e-6 * max(1.0, float(np.abs(act).max())))

@@ -31,6 +31,7 @@ def _bar_heights(img: np.ndarray, colour) -> list[int]:
     The regions of that colour that stand on the common baseline (the legend's patch does not)
     are the bars; a bar cut in two by its whisker is one bar (same top, a gap of a few px)."""
     from scipy import ndimage
+
     labels, n = ndimage.label(np.all(img == np.asarray(colour, np.uint8), axis=-1))
     boxes = [(sl[0].start, sl[0].stop, sl[1].start, sl[1].stop) for sl in ndimage.find_objects(labels)]
     if not boxes:
@@ -72,9 +73,14 @@ def _write_metrics(run_dir, loss_scale: float):
         w = csv.DictWriter(f, ["step", "train/loss_mean", "val/open_loop_mae_train", "eval/success_normal"])
         w.writeheader()
         for s in range(10, 210, 10):
-            w.writerow({"step": s, "train/loss_mean": loss_scale / s,
-                        "val/open_loop_mae_train": 0.5 / (1 + s / 50) if s % 50 == 0 else "",
-                        "eval/success_normal": min(1.0, s / 200) if s % 100 == 0 else ""})
+            w.writerow(
+                {
+                    "step": s,
+                    "train/loss_mean": loss_scale / s,
+                    "val/open_loop_mae_train": 0.5 / (1 + s / 50) if s % 50 == 0 else "",
+                    "eval/success_normal": min(1.0, s / 200) if s % 100 == 0 else "",
+                }
+            )
 
 
 def test_learning_curves_are_drawn_from_metrics_csv(tmp_path):
@@ -86,32 +92,48 @@ def test_learning_curves_are_drawn_from_metrics_csv(tmp_path):
     np.testing.assert_array_equal(imgs[0], imgs[1])  # the same data, the same picture
     assert not np.array_equal(imgs[0], imgs[2])
     # three panels (loss, open-loop error, success): taller than one panel
-    one = metrics.plot_panels(metrics.read_metrics(str(tmp_path / "a")), metrics.CURVE_PANELS[:1],
-                              str(tmp_path / "one.png"))
+    one = metrics.plot_panels(
+        metrics.read_metrics(str(tmp_path / "a")), metrics.CURVE_PANELS[:1], str(tmp_path / "one.png")
+    )
     assert imgs[0].shape[0] > 2 * _png(one).shape[0]
     assert metrics.plot_panels([], metrics.CURVE_PANELS, str(tmp_path / "none.png")) is None
     assert not (tmp_path / "none.png").exists()
 
 
 def test_precision_plot(tmp_path):
-    curves = {(d, s): {k: (1.0 + 0.1 * s) / k for k in range(5, 25, 5)} for d in ("float32", "bfloat16") for s in (0, 1)}
+    curves = {
+        (d, s): {k: (1.0 + 0.1 * s) / k for k in range(5, 25, 5)} for d in ("float32", "bfloat16") for s in (0, 1)
+    }
     img = _png(precision.plot(curves, str(tmp_path / "p.png")))
     curves[("bfloat16", 1)] = {k: 5.0 / k for k in range(5, 25, 5)}
     assert not np.array_equal(img, _png(precision.plot(curves, str(tmp_path / "q.png"))))
 
 
 def _cell_result(cell, rates_per_seed, n=40):
-    runs = [(s, f"run{s}", {"episodes": [{"condition": c, "index": i, "success": i < round(r * n)}
-                                         for c, r in rates.items() for i in range(n)]})
-            for s, rates in enumerate(rates_per_seed)]
+    runs = [
+        (
+            s,
+            f"run{s}",
+            {
+                "episodes": [
+                    {"condition": c, "index": i, "success": i < round(r * n)}
+                    for c, r in rates.items()
+                    for i in range(n)
+                ]
+            },
+        )
+        for s, rates in enumerate(rates_per_seed)
+    ]
     return TB.CellResult(cell, runs, 64)
 
 
 def test_table_bars_are_the_seed_means(tmp_path):
     vision, rgbs = TB.table_cells("table1", fusions=["vision", "rgbs"])
-    results = [_cell_result(vision, [{"normal": 0.3, "occluded": 0.1}, {"normal": 0.5, "occluded": 0.1}]),
-               _cell_result(rgbs, [{"normal": 0.8, "occluded": 0.6}] * 3),
-               TB.CellResult(TB.table_cells("table1", fusions=["film"])[0], [(0, "x", None)], 64)]  # not run
+    results = [
+        _cell_result(vision, [{"normal": 0.3, "occluded": 0.1}, {"normal": 0.5, "occluded": 0.1}]),
+        _cell_result(rgbs, [{"normal": 0.8, "occluded": 0.6}] * 3),
+        TB.CellResult(TB.table_cells("table1", fusions=["film"])[0], [(0, "x", None)], 64),
+    ]  # not run
     img = _png(TB.grouped_bars_png(str(tmp_path / "t.png"), results, "Table 1, preset test"))
     normal = _bar_heights(img, CONDITION_COLORS["normal"])
     occluded = _bar_heights(img, CONDITION_COLORS["occluded"])

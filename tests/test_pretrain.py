@@ -15,8 +15,9 @@ from rgbs_jax.checkpoint import CheckpointError
 
 @pytest.mark.slow  # renders 20 scenes and trains a ResNet-18: 200 s on the loaded 2-core CPU
 def test_pretrain_tiny_error_falls_and_checkpoint_round_trips(tmp_path):
-    cfg = pretrain.PretrainConfig(image_size=40, scenes=10, steps=60, batch_size=16, lr=1e-3,
-                                  tasks=("pick_place", "rotate_cross"), held_out=0.2)
+    cfg = pretrain.PretrainConfig(
+        image_size=40, scenes=10, steps=60, batch_size=16, lr=1e-3, tasks=("pick_place", "rotate_cross"), held_out=0.2
+    )
     data = pretrain.make_dataset(cfg, progress=False)
     n = 2 * cfg.scenes
     assert data["rgb"].shape == (n, 2, 40, 40, 3) and data["rgb"].dtype == np.uint8
@@ -87,10 +88,10 @@ def _square_frames(n: int, size: int, seed: int) -> dict:
     for i in range(n):
         for c in range(2):
             u, v = np.round(centre[i, c]).astype(int)
-            rgb[i, c, v - 3:v + 3, u - 3:u + 3] = 250
+            rgb[i, c, v - 3 : v + 3, u - 3 : u + 3] = 250
     uv = np.repeat(np.round(centre)[:, :, None] - 0.5, P, axis=2).astype(np.float32)
     held = np.zeros(n, bool)
-    held[-n // 5:] = True
+    held[-n // 5 :] = True
     return dict(rgb=rgb, uv=uv, inside=np.ones((n, 2, P), bool), task=np.zeros(n, np.int32), held_out=held)
 
 
@@ -98,8 +99,9 @@ def _square_frames(n: int, size: int, seed: int) -> dict:
 def test_pretrain_learns_keypoints_of_known_frames():
     """A few Adam steps on a tiny size: the loss falls and the held-out keypoint error ends below
     the mean predictor's (no renderer: the slow test renders)."""
-    cfg = pretrain.PretrainConfig(image_size=36, crop_ratio=1.0, scenes=50, held_out=0.2, steps=150,
-                                  batch_size=16, lr=2e-3, tasks=("pick_place",))
+    cfg = pretrain.PretrainConfig(
+        image_size=36, crop_ratio=1.0, scenes=50, held_out=0.2, steps=150, batch_size=16, lr=2e-3, tasks=("pick_place",)
+    )
     data = _square_frames(50, 36, seed=0)
     _, result = pretrain.pretrain(cfg, data, progress=False, log_every=50)
     (_, first), (_, last) = result["curve"][0], result["curve"][-1]

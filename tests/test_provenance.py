@@ -34,7 +34,7 @@ def test_record_keeps_the_earlier_entry(tmp_path):
     assert prov["train"]["command"] == "resumed" and prov["train"]["previous"] == first
     assert prov["eval"] == {"command": "ev", "commit": "b"} and provenance.read(run) == prov
     (tmp_path / "run" / provenance.FILE).write_text("{not json")
-    assert provenance.read(run) == {}           # unreadable: nothing recorded (the table says so)
+    assert provenance.read(run) == {}  # unreadable: nothing recorded (the table says so)
     assert provenance.read(str(tmp_path / "missing")) == {}
 
 
@@ -43,14 +43,20 @@ def test_run_origin_names_training_and_a_different_evaluation(tmp_path):
     assert run_origin(run, None) == "trained by not recorded"
     train = {"command": "python -m rgbs_jax.train --seeds 1 2", "commit": "0123456789abcdef", "device": "cpu: cpu x 1"}
     provenance.record([run], "train", train)
-    assert run_origin(run, {"provenance": train}) == \
-        "trained by cpu: cpu x 1, commit 0123456789ab: `python -m rgbs_jax.train --seeds 1 2`"
+    assert (
+        run_origin(run, {"provenance": train})
+        == "trained by cpu: cpu x 1, commit 0123456789ab: `python -m rgbs_jax.train --seeds 1 2`"
+    )
     ev = dict(train, command="python -m rgbs_jax.evaluate --run r --random-shift 7")
     provenance.record([run], "eval_random_shift7px", ev)
-    got = run_origin(run, {}, "eval_random_shift7px")   # an older results.json: the run's entry of that directory
-    assert got.endswith("; evaluated (eval_random_shift7px) by cpu: cpu x 1, commit 0123456789ab: "
-                        "`python -m rgbs_jax.evaluate --run r --random-shift 7`")
+    got = run_origin(run, {}, "eval_random_shift7px")  # an older results.json: the run's entry of that directory
+    assert got.endswith(
+        "; evaluated (eval_random_shift7px) by cpu: cpu x 1, commit 0123456789ab: "
+        "`python -m rgbs_jax.evaluate --run r --random-shift 7`"
+    )
     provenance.record([run], "imported", {"from": "/elsewhere/run", "note": "H100, session 6"})
-    assert run_origin(run, {"provenance": train}).startswith("trained by imported: H100, session 6; evaluated (eval) by")
+    assert run_origin(run, {"provenance": train}).startswith(
+        "trained by imported: H100, session 6; evaluated (eval) by"
+    )
     noted = provenance.describe(dict(train, note="recorded afterwards"))
     assert noted.endswith("(recorded afterwards)")

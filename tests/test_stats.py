@@ -19,7 +19,7 @@ def test_t_interval_by_hand():
     # mean 0.85, sd 0.05, t_{0.975, 2} = 4.302653: half width 0.124207
     lo, hi = stats.t_interval([0.8, 0.9, 0.85])
     assert lo == pytest.approx(0.85 - 0.124207, abs=1e-6) and hi == pytest.approx(0.85 + 0.124207, abs=1e-6)
-    assert stats.t_interval([0.97, 0.99, 1.0])[1] == 1.0   # clipped to [0, 1]
+    assert stats.t_interval([0.97, 0.99, 1.0])[1] == 1.0  # clipped to [0, 1]
     assert stats.t_interval([0.5]) is None
 
 
@@ -35,8 +35,8 @@ def test_bootstrap_counts_the_seed_spread():
     spread = [np.r_[np.ones(n), np.zeros(121 - n)] for n in (30, 60, 90)]
     w_same = np.diff(stats.bootstrap_interval(same))[0]
     w_spread = np.diff(stats.bootstrap_interval(spread))[0]
-    assert w_spread > 2 * w_same   # seeds that disagree widen the interval
-    assert stats.bootstrap_interval(spread) == stats.bootstrap_interval(spread)   # reproducible
+    assert w_spread > 2 * w_same  # seeds that disagree widen the interval
+    assert stats.bootstrap_interval(spread) == stats.bootstrap_interval(spread)  # reproducible
 
 
 def test_bad_input():
@@ -50,8 +50,7 @@ def test_bad_input():
         stats.bootstrap_interval([[]])
 
 
-@pytest.mark.parametrize("a_only,b_only", [(0, 0), (1, 0), (5, 1), (1, 5), (3, 3), (10, 2), (0, 12), (30, 41),
-                                           (48, 9)])
+@pytest.mark.parametrize("a_only,b_only", [(0, 0), (1, 0), (5, 1), (1, 5), (3, 3), (10, 2), (0, 12), (30, 41), (48, 9)])
 def test_mcnemar_exact_matches_scipy_binomtest(a_only, b_only):
     ref = 1.0 if a_only + b_only == 0 else sps.binomtest(a_only, a_only + b_only, 0.5).pvalue
     assert stats.mcnemar_exact_p(a_only, b_only) == pytest.approx(ref, rel=1e-12, abs=1e-15)
@@ -76,7 +75,7 @@ def test_mcnemar_by_hand():
 def test_paired_episodes():
     a = [{"index": 3, "success": True}, {"index": 1, "success": False}, {"index": 7, "success": True}]
     b = [{"index": 1, "success": True}, {"index": 3, "success": True}, {"index": 9, "success": False}]
-    assert stats.paired_episodes(a, b) == ([True, False], [True, True])   # states 3 and 1, in a's order
+    assert stats.paired_episodes(a, b) == ([True, False], [True, True])  # states 3 and 1, in a's order
     two = [{"seed": s, "index": 0, "success": s == 0} for s in (0, 1)]
     assert stats.paired_episodes(two, two[::-1], key=("seed", "index")) == ([True, False], [True, False])
     with pytest.raises(ValueError, match="two episodes with"):

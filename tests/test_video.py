@@ -19,7 +19,7 @@ def _episode(seed=0):
     sal = np.zeros((F, C, H, W), np.uint8)
     for f in range(F):  # a bright saliency square that moves, camera 0 only
         y, x = 8 + 4 * f, 10
-        sal[f, 0, y:y + 12, x:x + 12] = 255
+        sal[f, 0, y : y + 12, x : x + 12] = 255
     return rgb, sal, rng
 
 
@@ -61,10 +61,15 @@ def test_evaluation_video_is_a_real_mp4_with_overlay_and_caption(tmp_path):
         assert V.psnr(got, ref[f]) > 30.0
         tiles = got[band:].astype(np.float32)
         y, x = (8 + 4 * f) * scale, 10 * scale
-        inside = tiles[y + 8:y + 12 * scale - 8, x + 8:x + 12 * scale - 8]  # the square, off its edges
+        inside = tiles[y + 8 : y + 12 * scale - 8, x + 8 : x + 12 * scale - 8]  # the square, off its edges
         assert np.abs(inside - overlay_colour).max() < 12, f"frame {f}: the overlay colour is there"
-        assert np.abs(tiles[:, scale * W + 8:] - rgb[0, 1, 0, 0]).max() < 12, "camera 1: no saliency"
+        assert np.abs(tiles[:, scale * W + 8 :] - rgb[0, 1, 0, 0]).max() < 12, "camera 1: no saliency"
         assert got[:band].max() > 150, f"frame {f}: the caption is written"
     # the overlay moves with the saliency: frame 0's square is not where frame 5's is
-    assert np.abs(frames[0][band + (8 + 20) * scale + 10, 10 * scale + 10].astype(int)
-                  - frames[5][band + (8 + 20) * scale + 10, 10 * scale + 10].astype(int)).max() > 40
+    assert (
+        np.abs(
+            frames[0][band + (8 + 20) * scale + 10, 10 * scale + 10].astype(int)
+            - frames[5][band + (8 + 20) * scale + 10, 10 * scale + 10].astype(int)
+        ).max()
+        > 40
+    )

@@ -18,7 +18,8 @@ FINGER_NAMES = ("index", "middle", "ring")
 FINGER_JOINTS = ("mcp", "rot", "pip", "dip")
 THUMB_JOINTS = ("cmc", "axl", "mcp", "ipl")
 HAND_JOINT_NAMES = tuple(f"{f}_{j}" for f in FINGER_NAMES for j in FINGER_JOINTS) + tuple(
-    f"thumb_{j}" for j in THUMB_JOINTS)
+    f"thumb_{j}" for j in THUMB_JOINTS
+)
 JOINT_NAMES = ARM_JOINT_NAMES + HAND_JOINT_NAMES  # (22,)
 ACTUATOR_NAMES = tuple(f"act_{j}" for j in JOINT_NAMES)
 NUM_JOINTS = len(JOINT_NAMES)
@@ -29,19 +30,28 @@ TIP_NAMES = ("index", "middle", "ring", "thumb")
 TAXELS_PER_TIP = 8
 TAXEL_NAMES = tuple(f"{f}_tip_{k}" for f in TIP_NAMES for k in range(TAXELS_PER_TIP))  # (32,)
 FSR_NAMES = (
-    "index_proximal_fsr", "index_middle_fsr",
-    "middle_proximal_fsr", "middle_middle_fsr",
-    "ring_proximal_fsr", "ring_middle_fsr",
-    "thumb_proximal_fsr", "thumb_middle_fsr",
-    "palm_fsr_0", "palm_fsr_1", "palm_fsr_2", "palm_fsr_3",
+    "index_proximal_fsr",
+    "index_middle_fsr",
+    "middle_proximal_fsr",
+    "middle_middle_fsr",
+    "ring_proximal_fsr",
+    "ring_middle_fsr",
+    "thumb_proximal_fsr",
+    "thumb_middle_fsr",
+    "palm_fsr_0",
+    "palm_fsr_1",
+    "palm_fsr_2",
+    "palm_fsr_3",
 )  # (12,)
 TACTILE_NODE_NAMES = TAXEL_NAMES + FSR_NAMES  # (44,)
 NUM_TACTILE_NODES = len(TACTILE_NODE_NAMES)
 
 # Links whose surfaces carry the dense tactile sample points (every hand link with a collision geom).
-HAND_BODY_NAMES = ("palm",) + tuple(
-    f"{f}_{s}" for f in FINGER_NAMES for s in ("proximal", "middle", "distal")) + (
-    "thumb_cmc_link", "thumb_proximal", "thumb_middle", "thumb_distal")
+HAND_BODY_NAMES = (
+    ("palm",)
+    + tuple(f"{f}_{s}" for f in FINGER_NAMES for s in ("proximal", "middle", "distal"))
+    + ("thumb_cmc_link", "thumb_proximal", "thumb_middle", "thumb_distal")
+)
 
 CAMERA_NAMES = ("front", "side")
 IMAGE_SIZE = 224  # the paper's camera images (px, square): the default of the env, data and encoder

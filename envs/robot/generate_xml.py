@@ -38,10 +38,8 @@ PI = math.pi
 ROLL_M90 = "0.70710678 -0.70710678 0 0"  # rpy (-pi/2, 0, 0)
 ROLL_P90 = "0.70710678 0.70710678 0 0"  # rpy (pi/2, 0, 0)
 
-FINGER_RANGES = {"mcp": (-0.314, 2.23), "rot": (-1.047, 1.047), "pip": (-0.506, 1.885),
-                 "dip": (-0.366, 2.042)}
-THUMB_RANGES = {"cmc": (-0.349, 2.094), "axl": (-0.47, 2.443), "mcp": (-1.20, 1.90),
-                "ipl": (-1.34, 1.88)}
+FINGER_RANGES = {"mcp": (-0.314, 2.23), "rot": (-1.047, 1.047), "pip": (-0.506, 1.885), "dip": (-0.366, 2.042)}
+THUMB_RANGES = {"cmc": (-0.349, 2.094), "axl": (-0.47, 2.443), "mcp": (-1.20, 1.90), "ipl": (-1.34, 1.88)}
 FINGERS = (("index", 0.036), ("middle", 0.0), ("ring", -0.036))  # (name, y of the MCP on the palm)
 PROX, MID, DIST = 0.050, 0.035, 0.030  # phalanx lengths (m); the distal carries a 12 mm tip sphere
 RAD = 0.0105  # phalanx capsule radius (m)
@@ -66,21 +64,21 @@ def _finger(name: str, y: float) -> str:
     r = FINGER_RANGES
     return f"""
         <body name="{name}_mcp_link" pos="0 {y} {MCP_Z}">
-          <joint name="{name}_mcp" axis="0 1 0" range="{r['mcp'][0]} {r['mcp'][1]}" class="hand"/>
+          <joint name="{name}_mcp" axis="0 1 0" range="{r["mcp"][0]} {r["mcp"][1]}" class="hand"/>
           <inertial pos="0 0 0.004" mass="0.03" diaginertia="4e-6 4e-6 3e-6"/>
           <geom class="hand_visual" type="box" size="0.011 0.012 0.008" pos="0 0 0.002"/>
           <body name="{name}_proximal" pos="0 0 0.008">
-            <joint name="{name}_rot" axis="1 0 0" range="{r['rot'][0]} {r['rot'][1]}" class="hand"/>
-            <inertial pos="0 0 {PROX/2}" mass="0.045" diaginertia="1.2e-5 1.2e-5 3e-6"/>
+            <joint name="{name}_rot" axis="1 0 0" range="{r["rot"][0]} {r["rot"][1]}" class="hand"/>
+            <inertial pos="0 0 {PROX / 2}" mass="0.045" diaginertia="1.2e-5 1.2e-5 3e-6"/>
             <geom class="hand_col" type="capsule" fromto="0 0 0.004 0 0 {PROX - 0.004}" size="{RAD}"/>
-            <site name="{name}_proximal_fsr" class="fsr" pos="{RAD:.4f} 0 {PROX/2:.4f}"/>
+            <site name="{name}_proximal_fsr" class="fsr" pos="{RAD:.4f} 0 {PROX / 2:.4f}"/>
             <body name="{name}_middle" pos="0 0 {PROX}">
-              <joint name="{name}_pip" axis="0 1 0" range="{r['pip'][0]} {r['pip'][1]}" class="hand"/>
-              <inertial pos="0 0 {MID/2}" mass="0.03" diaginertia="5e-6 5e-6 2e-6"/>
+              <joint name="{name}_pip" axis="0 1 0" range="{r["pip"][0]} {r["pip"][1]}" class="hand"/>
+              <inertial pos="0 0 {MID / 2}" mass="0.03" diaginertia="5e-6 5e-6 2e-6"/>
               <geom class="hand_col" type="capsule" fromto="0 0 0.004 0 0 {MID - 0.004}" size="{RAD}"/>
-              <site name="{name}_middle_fsr" class="fsr" pos="{RAD:.4f} 0 {MID/2:.4f}"/>
+              <site name="{name}_middle_fsr" class="fsr" pos="{RAD:.4f} 0 {MID / 2:.4f}"/>
               <body name="{name}_distal" pos="0 0 {MID}">
-                <joint name="{name}_dip" axis="0 1 0" range="{r['dip'][0]} {r['dip'][1]}" class="hand"/>
+                <joint name="{name}_dip" axis="0 1 0" range="{r["dip"][0]} {r["dip"][1]}" class="hand"/>
                 <inertial pos="0 0 0.02" mass="0.025" diaginertia="4e-6 4e-6 1.5e-6"/>
                 <geom class="hand_col" type="capsule" fromto="0 0 0.004 0 0 {DIST}" size="{RAD}"/>
                 <geom class="pad" type="sphere" pos="0 0 {DIST}" size="{TIP_R}"/>
@@ -98,23 +96,23 @@ def _thumb() -> str:
     # (+x) so that the flexing thumb opposes the fingers across the palm.
     return f"""
         <body name="thumb_cmc_link" pos="0.014 0.0 0.104">
-          <joint name="thumb_cmc" axis="0 0 -1" range="{r['cmc'][0]} {r['cmc'][1]}" class="hand"/>
+          <joint name="thumb_cmc" axis="0 0 -1" range="{r["cmc"][0]} {r["cmc"][1]}" class="hand"/>
           <inertial pos="0.025 0 0" mass="0.04" diaginertia="4e-6 1e-5 1e-5"/>
           <geom class="hand_col" type="capsule" fromto="0.008 0 0 0.054 0 0" size="0.011"/>
           <body name="thumb_axl_link" pos="0.064 0 0">
-            <joint name="thumb_axl" axis="1 0 0" range="{r['axl'][0]} {r['axl'][1]}" class="hand"/>
+            <joint name="thumb_axl" axis="1 0 0" range="{r["axl"][0]} {r["axl"][1]}" class="hand"/>
             <inertial pos="0 0 0.005" mass="0.02" diaginertia="2e-6 2e-6 2e-6"/>
             <geom class="hand_visual" type="box" size="0.011 0.011 0.008" pos="0 0 0.004"/>
             <body name="thumb_proximal" pos="0 0 0.010">
-              <joint name="thumb_mcp" axis="0 -1 0" range="{r['mcp'][0]} {r['mcp'][1]}" class="hand"/>
-              <inertial pos="0 0 {PROX/2}" mass="0.045" diaginertia="1.2e-5 1.2e-5 3e-6"/>
+              <joint name="thumb_mcp" axis="0 -1 0" range="{r["mcp"][0]} {r["mcp"][1]}" class="hand"/>
+              <inertial pos="0 0 {PROX / 2}" mass="0.045" diaginertia="1.2e-5 1.2e-5 3e-6"/>
               <geom class="hand_col" type="capsule" fromto="0 0 0.004 0 0 {PROX - 0.004}" size="{RAD}"/>
-              <site name="thumb_proximal_fsr" class="fsr" pos="{-RAD:.4f} 0 {PROX/2:.4f}"/>
+              <site name="thumb_proximal_fsr" class="fsr" pos="{-RAD:.4f} 0 {PROX / 2:.4f}"/>
               <body name="thumb_middle" pos="0 0 {PROX}">
-                <joint name="thumb_ipl" axis="0 -1 0" range="{r['ipl'][0]} {r['ipl'][1]}" class="hand"/>
+                <joint name="thumb_ipl" axis="0 -1 0" range="{r["ipl"][0]} {r["ipl"][1]}" class="hand"/>
                 <inertial pos="0 0 0.025" mass="0.035" diaginertia="6e-6 6e-6 2e-6"/>
                 <geom class="hand_col" type="capsule" fromto="0 0 0.004 0 0 {MID - 0.004}" size="{RAD}"/>
-                <site name="thumb_middle_fsr" class="fsr" pos="{-RAD:.4f} 0 {MID/2:.4f}"/>
+                <site name="thumb_middle_fsr" class="fsr" pos="{-RAD:.4f} 0 {MID / 2:.4f}"/>
                 <body name="thumb_distal" pos="0 0 {MID}">
                   <inertial pos="0 0 0.02" mass="0.02" diaginertia="3e-6 3e-6 1e-6"/>
                   <geom class="hand_col" type="capsule" fromto="0 0 0.002 0 0 {DIST}" size="{RAD}"/>
@@ -167,7 +165,7 @@ HAND = f"""<body name="palm" pos="0 0 0">
   <site name="palm_fsr_1" class="fsr" pos="0.013 -0.024 0.086"/>
   <site name="palm_fsr_2" class="fsr" pos="0.013 0.024 0.040"/>
   <site name="palm_fsr_3" class="fsr" pos="0.013 -0.024 0.040"/>
-  {''.join(_finger(n, y) for n, y in FINGERS)}
+  {"".join(_finger(n, y) for n, y in FINGERS)}
   {_thumb()}
 </body>"""
 

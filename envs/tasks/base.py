@@ -113,4 +113,4 @@ def take_eval_states(selected, n: int, spread: bool, seed: int = SPREAD_SEED) ->
 def set_free_joint_xy(qpos, qpos_adr: int, init, z: float):
     """qpos with the free joint at `qpos_adr` placed at (init[0], init[1], z), identity rotation."""
     pose = jnp.concatenate([init[:2], jnp.array([z]), jnp.array([1.0, 0.0, 0.0, 0.0])])
-    return qpos.at[qpos_adr:qpos_adr + 7].set(pose.astype(qpos.dtype))
+    return qpos.at[qpos_adr : qpos_adr + 7].set(pose.astype(qpos.dtype))

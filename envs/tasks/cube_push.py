@@ -26,9 +26,8 @@ def place(qpos, mocap_pos, init):
 def success(qpos, xpos):
     """The cube is inside the slot: at least 80 % of its depth past the entrance, on the table."""
     del xpos
-    p = qpos[CUBE_QPOS:CUBE_QPOS + 3]
-    return (p[1] > SLOT_ENTRANCE_Y + 0.6 * CUBE_HALF * 2) & (jnp.abs(p[0] - SLOT_X) < 0.03) & (
-        p[2] < 0.04)
+    p = qpos[CUBE_QPOS : CUBE_QPOS + 3]
+    return (p[1] > SLOT_ENTRANCE_Y + 0.6 * CUBE_HALF * 2) & (jnp.abs(p[0] - SLOT_X) < 0.03) & (p[2] < 0.04)
 
 
 _demo = centred((0.45, -0.06), (0.02, 0.08))

@@ -26,9 +26,10 @@ def place(qpos, mocap_pos, init):
 def success(qpos, xpos):
     """The cube rests inside the bin: centre within the bin floor (less half a cube), low."""
     del xpos
-    p = qpos[CUBE_QPOS:CUBE_QPOS + 3]
+    p = qpos[CUBE_QPOS : CUBE_QPOS + 3]
     inside = (jnp.abs(p[0] - BIN_CENTRE[0]) < BIN_HALF - 0.5 * CUBE_HALF) & (
-        jnp.abs(p[1] - BIN_CENTRE[1]) < BIN_HALF - 0.5 * CUBE_HALF)
+        jnp.abs(p[1] - BIN_CENTRE[1]) < BIN_HALF - 0.5 * CUBE_HALF
+    )
     return inside & (p[2] < 0.045)
 
 

@@ -26,6 +26,7 @@ def median_ms(fn, runs: int) -> float:
     """Median wall time (ms) of `fn()` over `runs` calls after one warm-up call (which compiles);
     `fn` returns arrays to block on."""
     import jax
+
     jax.block_until_ready(fn())
     times = []
     for _ in range(runs):

@@ -32,16 +32,23 @@ def _measure(make, x, *extra, iters: int) -> tuple[float, float]:
 
 def rows(iters: int = 20) -> list[dict]:
     from rgbs_jax.models.unet1d import ConditionalUnet1D
+
     rng = np.random.default_rng(0)
     arr = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
     B = 16
     cases = [
         ("ResNet layer4 conv 3x3, 64 maps of 2x2x128", lambda: C.Conv(128, (3, 3), padding=1), (arr(64, 2, 2, 128),)),
         ("U-Net conv k5, T=4, 256 ch (batch 16)", lambda: C.Conv(256, (5,), padding=((2, 2),)), (arr(B, 4, 256),)),
-        ("U-Net upsampling, T=4 -> 8, 128 ch", lambda: C.ConvTranspose(128, (4,), strides=(2,), padding=((2, 2),)),
-         (arr(B, 4, 128),)),
-        ("U-Net (64, 128, 256), horizon 16, batch 16", lambda: ConditionalUnet1D(22, (64, 128, 256), step_embed_dim=32),
-         (arr(B, 16, 22), jnp.zeros((B,), jnp.int32), arr(B, 420))),
+        (
+            "U-Net upsampling, T=4 -> 8, 128 ch",
+            lambda: C.ConvTranspose(128, (4,), strides=(2,), padding=((2, 2),)),
+            (arr(B, 4, 128),),
+        ),
+        (
+            "U-Net (64, 128, 256), horizon 16, batch 16",
+            lambda: ConditionalUnet1D(22, (64, 128, 256), step_embed_dim=32),
+            (arr(B, 16, 22), jnp.zeros((B,), jnp.int32), arr(B, 420)),
+        ),
     ]
     out = []
     for name, make, args in cases:
@@ -53,8 +60,17 @@ def rows(iters: int = 20) -> list[dict]:
             finally:
                 C.ENABLED = True
         (bf, bb), (of, ob) = res[False], res[True]
-        out.append({"case": name, "xla_fwd_ms": bf, "ours_fwd_ms": of, "fwd_ratio": bf / of,
-                    "xla_fwdbwd_ms": bb, "ours_fwdbwd_ms": ob, "fwdbwd_ratio": bb / ob})
+        out.append(
+            {
+                "case": name,
+                "xla_fwd_ms": bf,
+                "ours_fwd_ms": of,
+                "fwd_ratio": bf / of,
+                "xla_fwdbwd_ms": bb,
+                "ours_fwdbwd_ms": ob,
+                "fwdbwd_ratio": bb / ob,
+            }
+        )
     return out
 
 
@@ -66,8 +82,11 @@ def main(argv=None) -> int:
     print("| case | XLA fwd ms | ours fwd ms | ratio | XLA fwd+bwd ms | ours fwd+bwd ms | ratio |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows(a.iters):
-        print(f"| {r['case']} | {r['xla_fwd_ms']:.2f} | {r['ours_fwd_ms']:.2f} | {r['fwd_ratio']:.1f}x | "
-              f"{r['xla_fwdbwd_ms']:.2f} | {r['ours_fwdbwd_ms']:.2f} | {r['fwdbwd_ratio']:.1f}x |", flush=True)
+        print(
+            f"| {r['case']} | {r['xla_fwd_ms']:.2f} | {r['ours_fwd_ms']:.2f} | {r['fwd_ratio']:.1f}x | "
+            f"{r['xla_fwdbwd_ms']:.2f} | {r['ours_fwdbwd_ms']:.2f} | {r['fwdbwd_ratio']:.1f}x |",
+            flush=True,
+        )
     return 0
 
 

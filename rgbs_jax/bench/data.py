@@ -83,8 +83,10 @@ def bench_sampling(ds, batch_size, repeats, n_obs=5, horizon=24, n_act=16):
     t_host = _time(
         lambda: _host_batch(ds, win_ep, win_start, rng.integers(0, len(win_ep), batch_size), n_obs, horizon), repeats
     )
-    print(f"sampling, batch {batch_size}: device sample_batch {t_dev * 1e3:.2f} ms, "
-          f"host NumPy + device_put baseline {t_host * 1e3:.2f} ms, speed-up x{t_host / t_dev:.1f}")
+    print(
+        f"sampling, batch {batch_size}: device sample_batch {t_dev * 1e3:.2f} ms, "
+        f"host NumPy + device_put baseline {t_host * 1e3:.2f} ms, speed-up x{t_host / t_dev:.1f}"
+    )
 
 
 def bench_writing(ds, num_episodes):
@@ -103,8 +105,9 @@ def bench_writing(ds, num_episodes):
         t0 = time.perf_counter()
         root = zarr.open_group(str(Path(tmp) / "plain.zarr"), mode="w")
         arrays = {
-            k: root.create_array(f"data/{k}", shape=(0, *shape), dtype=dtype,
-                                 chunks=(storage._chunk_len(shape, dtype, 1 << 20), *shape))
+            k: root.create_array(
+                f"data/{k}", shape=(0, *shape), dtype=dtype, chunks=(storage._chunk_len(shape, dtype, 1 << 20), *shape)
+            )
             for k, (shape, dtype) in ds.schema.step_spec().items()
         }
         ends, n = [], 0
@@ -117,8 +120,10 @@ def bench_writing(ds, num_episodes):
             ends.append(n)
         root.create_array("meta/episode_ends", data=np.asarray(ends, np.int64))
         t_plain = time.perf_counter() - t0
-    print(f"writing {len(episodes)} episodes / {frames} frames: crash-safe writer {frames / t_safe:.0f} frames/s, "
-          f"plain zarr baseline {frames / t_plain:.0f} frames/s, overhead x{t_safe / t_plain:.2f}")
+    print(
+        f"writing {len(episodes)} episodes / {frames} frames: crash-safe writer {frames / t_safe:.0f} frames/s, "
+        f"plain zarr baseline {frames / t_plain:.0f} frames/s, overhead x{t_safe / t_plain:.2f}"
+    )
 
 
 def main(argv=None):
@@ -134,8 +139,12 @@ def main(argv=None):
     if a.paper:
         a.frames, a.image, a.contacts = storage.PAPER_DEMOS["pick_place"][1], 224, 256
     schema = storage.DatasetSchema(
-        task="bench", camera_names=("front", "side"), image_size=(a.image, a.image), num_contacts=a.contacts,
-        tactile_node_names=tuple(f"n{i}" for i in range(44)), init_state_dim=30,
+        task="bench",
+        camera_names=("front", "side"),
+        image_size=(a.image, a.image),
+        num_contacts=a.contacts,
+        tactile_node_names=tuple(f"n{i}" for i in range(44)),
+        init_state_dim=30,
     )
     print(f"device: {jax.devices()[0]}; estimated footprint {loader.estimate_footprint(schema, a.frames) / 1e9:.2f} GB")
     ds = synthetic_dataset(schema, a.frames, episode_len=381)  # 20212 / 53 frames per paper episode

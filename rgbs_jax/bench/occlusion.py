@@ -68,8 +68,14 @@ def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num
     hidden_all, hidden_centre, touch = [], [], []
     for _ in range(num_steps):
         pts = object_points(m, d, body)
-        uv, _, valid = project_points(jnp.asarray(pts, jnp.float32)[None], cams.K[:, None], cams.R[:, None],
-                                      cams.t[:, None], height=image_size, width=image_size)
+        uv, _, valid = project_points(
+            jnp.asarray(pts, jnp.float32)[None],
+            cams.K[:, None],
+            cams.R[:, None],
+            cams.t[:, None],
+            height=image_size,
+            width=image_size,
+        )
         uv, valid = np.asarray(uv)[:, 0], np.asarray(valid)[:, 0]  # (C, P + 1, 2), (C, P + 1)
         px = np.clip(np.round(uv).astype(int), 0, image_size - 1)
         inside = np.stack([masks[c][px[c, :, 1], px[c, :, 0]] & valid[c] for c in range(len(masks))])
@@ -83,11 +89,16 @@ def probe_state(env, expert, index: int, init, image_size: int, masks, cams, num
     touch = np.array(touch)
     first = int(np.argmax(touch)) if touch.any() else -1
     before = slice(0, first if first >= 0 else num_steps)
-    return {"index": index, "init": [float(v) for v in init], "first_contact_step": first,
-            "hidden_at_start": hidden_all[0], "centre_hidden_at_start": hidden_centre[0],
-            "hidden_share_before_contact": float(np.mean(hidden_all[before])) if first != 0 else None,
-            "centre_hidden_share_before_contact": float(np.mean(hidden_centre[before])) if first != 0 else None,
-            "success": bool(spec.success(jnp.asarray(d.qpos), None))}
+    return {
+        "index": index,
+        "init": [float(v) for v in init],
+        "first_contact_step": first,
+        "hidden_at_start": hidden_all[0],
+        "centre_hidden_at_start": hidden_centre[0],
+        "hidden_share_before_contact": float(np.mean(hidden_all[before])) if first != 0 else None,
+        "centre_hidden_share_before_contact": float(np.mean(hidden_centre[before])) if first != 0 else None,
+        "success": bool(spec.success(jnp.asarray(d.qpos), None)),
+    }
 
 
 def summary(rows: list[dict], inside) -> list[dict]:
@@ -104,29 +115,43 @@ def summary(rows: list[dict], inside) -> list[dict]:
         fc = np.array([x["first_contact_step"] for x in r])
         share = [x["hidden_share_before_contact"] for x in r if x["hidden_share_before_contact"] is not None]
         touched = fc[fc >= 0]
-        out.append({"states": name, "n": len(r),
-                    "hidden_at_start": float(np.mean([x["hidden_at_start"] for x in r])),
-                    "centre_hidden_at_start": float(np.mean([x["centre_hidden_at_start"] for x in r])),
-                    "hidden_share_of_reach": float(np.mean(share)) if share else None,
-                    "first_contact": ({"median": int(np.median(touched)), "min": int(touched.min()),
-                                       "max": int(touched.max())} if len(touched) else None),
-                    "expert_success": float(np.mean([x["success"] for x in r]))})
+        out.append(
+            {
+                "states": name,
+                "n": len(r),
+                "hidden_at_start": float(np.mean([x["hidden_at_start"] for x in r])),
+                "centre_hidden_at_start": float(np.mean([x["centre_hidden_at_start"] for x in r])),
+                "hidden_share_of_reach": float(np.mean(share)) if share else None,
+                "first_contact": (
+                    {"median": int(np.median(touched)), "min": int(touched.min()), "max": int(touched.max())}
+                    if len(touched)
+                    else None
+                ),
+                "expert_success": float(np.mean([x["success"] for x in r])),
+            }
+        )
     return out
 
 
 def summary_markdown(rows: list[dict], inside) -> str:
     """`summary` as a Markdown table."""
+
     def pct(v):
         return "-" if v is None else f"{v:.0%}"
 
-    lines = ["| states | n | object fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
-             "share of the reach (steps before first contact) with the object fully hidden | first hand-object "
-             "contact, step (median, range) | expert success |", "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| states | n | object fully hidden in both cameras at step 0 | its centre hidden at step 0 | "
+        "share of the reach (steps before first contact) with the object fully hidden | first hand-object "
+        "contact, step (median, range) | expert success |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for g in summary(rows, inside):
         fc = g["first_contact"]
         fc_txt = f"{fc['median']} ({fc['min']}-{fc['max']})" if fc else "never"
-        lines.append(f"| {g['states']} | {g['n']} | {pct(g['hidden_at_start'])} | {pct(g['centre_hidden_at_start'])} | "
-                     f"{pct(g['hidden_share_of_reach'])} | {fc_txt} | {pct(g['expert_success'])} |")
+        lines.append(
+            f"| {g['states']} | {g['n']} | {pct(g['hidden_at_start'])} | {pct(g['centre_hidden_at_start'])} | "
+            f"{pct(g['hidden_share_of_reach'])} | {fc_txt} | {pct(g['expert_success'])} |"
+        )
     return "\n".join(lines)
 
 
@@ -146,8 +171,9 @@ def main(argv=None) -> int:
     m, spec = env.mj_model, env.task
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    cams = mujoco_camera_params(d.cam_xpos.copy(), d.cam_xmat.copy(), m.cam_fovy.copy(),
-                                width=a.image_size, height=a.image_size)
+    cams = mujoco_camera_params(
+        d.cam_xpos.copy(), d.cam_xmat.copy(), m.cam_fovy.copy(), width=a.image_size, height=a.image_size
+    )
     masks = occlusion_masks(cams, spec.focus_point, height=a.image_size, width=a.image_size)
     states = np.asarray(spec.eval_states)[: a.states]
     inside = in_demo_range(spec)[: a.states]
@@ -156,17 +182,25 @@ def main(argv=None) -> int:
     for i, init in enumerate(states):
         rows.append(probe_state(env, expert, i, init, a.image_size, masks, cams, steps))
         rows[-1]["in_demo_range"] = bool(inside[i])
-        print(f"state {i:3d} {tuple(round(float(v), 3) for v in init)}: first contact at step "
-              f"{rows[-1]['first_contact_step']}, object hidden at start {rows[-1]['hidden_at_start']}, "
-              f"hidden {rows[-1]['hidden_share_before_contact']} of the reach, expert success "
-              f"{rows[-1]['success']}", flush=True)
-    print(f"\n{a.task}, {len(rows)} evaluation states, occlusion rectangles at {a.image_size} px, "
-          f"{steps} control steps (20 Hz) per state:\n")
+        print(
+            f"state {i:3d} {tuple(round(float(v), 3) for v in init)}: first contact at step "
+            f"{rows[-1]['first_contact_step']}, object hidden at start {rows[-1]['hidden_at_start']}, "
+            f"hidden {rows[-1]['hidden_share_before_contact']} of the reach, expert success "
+            f"{rows[-1]['success']}",
+            flush=True,
+        )
+    print(
+        f"\n{a.task}, {len(rows)} evaluation states, occlusion rectangles at {a.image_size} px, "
+        f"{steps} control steps (20 Hz) per state:\n"
+    )
     print(summary_markdown(rows, inside))
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"task": a.task, "image_size": a.image_size, "expert": a.expert, "steps": steps,
-                       "rows": rows}, f, indent=1)
+            json.dump(
+                {"task": a.task, "image_size": a.image_size, "expert": a.expert, "steps": steps, "rows": rows},
+                f,
+                indent=1,
+            )
     return 0
 
 

@@ -28,7 +28,7 @@ def run_backend(task: str, physics: str, seeds: np.ndarray, worlds: int, steps: 
     runner = runner_for(env)
     success, ever, obj_pos, seconds = [], [], [], []
     for b in range(0, len(seeds), worlds):
-        batch = seeds[b:b + worlds]
+        batch = seeds[b : b + worlds]
         pad = np.concatenate([batch, batch[-1] + 1 + np.arange(worlds - len(batch))])
         t0 = time.perf_counter()
         _, final, _, rec = runner.run(pad, steps)
@@ -39,9 +39,14 @@ def run_backend(task: str, physics: str, seeds: np.ndarray, worlds: int, steps: 
         ever += np.asarray(rec["next_success"]).any(axis=0)[:n].astype(bool).tolist()
         body = env.mj_model.body(env.task.object_body).id
         obj_pos.append(np.asarray(final.data.xpos)[:n, body])
-    return {"physics": physics, "success": success, "ever_success": ever,
-            "object_pos": np.concatenate(obj_pos).tolist(), "seconds_per_batch": seconds,
-            "success_rate": float(np.mean(success))}
+    return {
+        "physics": physics,
+        "success": success,
+        "ever_success": ever,
+        "object_pos": np.concatenate(obj_pos).tolist(),
+        "seconds_per_batch": seconds,
+        "success_rate": float(np.mean(success)),
+    }
 
 
 def main(argv=None) -> int:
@@ -59,17 +64,22 @@ def main(argv=None) -> int:
     for phys in a.backends:
         res[phys] = run_backend(a.task, phys, seeds, a.worlds, a.steps)
         r = res[phys]
-        print(f"{a.task} {phys}: success {sum(r['success'])}/{a.episodes}, ever {sum(r['ever_success'])}; "
-              f"seconds per batch {[round(s, 1) for s in r['seconds_per_batch']]}", flush=True)
+        print(
+            f"{a.task} {phys}: success {sum(r['success'])}/{a.episodes}, ever {sum(r['ever_success'])}; "
+            f"seconds per batch {[round(s, 1) for s in r['seconds_per_batch']]}",
+            flush=True,
+        )
     if len(a.backends) >= 2:
         x, y = (res[b] for b in a.backends[:2])
         agree = np.mean(np.asarray(x["success"]) == np.asarray(y["success"]))
         dpos = np.linalg.norm(np.asarray(x["object_pos"]) - np.asarray(y["object_pos"]), axis=-1)
-        res["compare"] = {"success_agreement": float(agree),
-                          "success_rate_difference": x["success_rate"] - y["success_rate"],
-                          "object_pos_diff_mean_m": float(dpos.mean()),
-                          "object_pos_diff_median_m": float(np.median(dpos)),
-                          "object_pos_diff_max_m": float(dpos.max())}
+        res["compare"] = {
+            "success_agreement": float(agree),
+            "success_rate_difference": x["success_rate"] - y["success_rate"],
+            "object_pos_diff_mean_m": float(dpos.mean()),
+            "object_pos_diff_median_m": float(np.median(dpos)),
+            "object_pos_diff_max_m": float(dpos.max()),
+        }
         print(f"{a.backends[0]} vs {a.backends[1]}: {json.dumps(res['compare'])}")
     if a.out:
         with open(a.out, "w") as f:

@@ -71,8 +71,15 @@ class BenchConfig:
 
     @classmethod
     def quick(cls) -> BenchConfig:
-        return cls(worlds=(1, 8), contacts=(44, 256), resolutions=(96, 224), contacts_per_step=(16,),
-                   renderers=("fold", "reduce"), repeats=3, dense_max_bytes=2e9)
+        return cls(
+            worlds=(1, 8),
+            contacts=(44, 256),
+            resolutions=(96, 224),
+            contacts_per_step=(16,),
+            renderers=("fold", "reduce"),
+            repeats=3,
+            dense_max_bytes=2e9,
+        )
 
 
 @dataclasses.dataclass
@@ -113,8 +120,11 @@ def _scene(rng: np.random.Generator, worlds: int, contacts: int, resolution: int
         R = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
         Rs.append(R)
         ts.append(np.array([0.0, 0.0, 1.0]))  # origin is 1 m in front
-    cams = CameraParams(jnp.broadcast_to(K, (cameras, 3, 3)), jnp.asarray(np.stack(Rs), jnp.float32),
-                        jnp.asarray(np.stack(ts), jnp.float32))
+    cams = CameraParams(
+        jnp.broadcast_to(K, (cameras, 3, 3)),
+        jnp.asarray(np.stack(Rs), jnp.float32),
+        jnp.asarray(np.stack(ts), jnp.float32),
+    )
     points = jnp.asarray(rng.uniform(-0.15, 0.15, size=(worlds, contacts, 3)), jnp.float32)
     force = rng.exponential(1.0, size=(worlds, contacts)).astype(np.float32)
     force[rng.uniform(size=force.shape) < 0.2] = 0.0
@@ -149,13 +159,28 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                 if dense_bytes <= config.dense_max_bytes:
                     impls.append(("dense (baseline)", _views_dense))
                 else:
-                    group.append(Row("saliency_views", "dense (baseline)", w, config.cameras, m, res, None,
-                                     None, note=f"skipped: {dense_bytes / 1e9:.0f} GB dense array"))
+                    group.append(
+                        Row(
+                            "saliency_views",
+                            "dense (baseline)",
+                            w,
+                            config.cameras,
+                            m,
+                            res,
+                            None,
+                            None,
+                            note=f"skipped: {dense_bytes / 1e9:.0f} GB dense array",
+                        )
+                    )
                 for renderer in renderers:
                     if renderer == "fold":
-                        impls += [(f"chunked cps={cps}", functools.partial(
-                            render_saliency_views, contacts_per_step=cps, renderer="fold"))
-                            for cps in config.contacts_per_step]
+                        impls += [
+                            (
+                                f"chunked cps={cps}",
+                                functools.partial(render_saliency_views, contacts_per_step=cps, renderer="fold"),
+                            )
+                            for cps in config.contacts_per_step
+                        ]
                     else:
                         impls.append((renderer, functools.partial(render_saliency_views, renderer=renderer)))
                 reference = None
@@ -168,10 +193,23 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                         if not (_is_oom(err) or name == "pallas"):
                             raise
                         first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
-                        group.append(Row("saliency_views", name, w, config.cameras, m, res, None, None,
-                                         note="OOM" if _is_oom(err) else f"failed: {type(err).__name__}: {first}"))
-                        print(f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
-                              f"{group[-1].note}", flush=True)
+                        group.append(
+                            Row(
+                                "saliency_views",
+                                name,
+                                w,
+                                config.cameras,
+                                m,
+                                res,
+                                None,
+                                None,
+                                note="OOM" if _is_oom(err) else f"failed: {type(err).__name__}: {first}",
+                            )
+                        )
+                        print(
+                            f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: {group[-1].note}",
+                            flush=True,
+                        )
                         continue
                     # every implementation's maps against the first one's (the dense baseline where run)
                     maps = fn(points, force)  # compared on the device: no map leaves it
@@ -181,17 +219,18 @@ def bench_saliency_views(config: BenchConfig) -> list[Row]:
                     else:
                         err = float(jnp.max(jnp.abs(maps - reference[1])))
                         note = f"max diff vs {reference[0].split(' ')[0]} {err:.1e}"
-                    row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec,
-                              note=note)
+                    row = Row("saliency_views", name, w, config.cameras, m, res, 1e3 * sec, n_maps / sec, note=note)
                     group.append(row)
                     # progress: a run stopped by a time limit still shows what it measured
-                    print(f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
-                          f"{1e3 * sec:.3f} ms, {n_maps / sec:,.0f} maps/s", flush=True)
+                    print(
+                        f"  {name}: {w} worlds x {config.cameras} cams, {m} contacts, {res}^2: "
+                        f"{1e3 * sec:.3f} ms, {n_maps / sec:,.0f} maps/s",
+                        flush=True,
+                    )
                     if name.startswith("dense"):
                         best_dense = max(best_dense or 0.0, row.maps_per_s)
             # Speed-ups against the baseline at the same batch, else its best throughput (marked *).
-            dense_at = {r.worlds: r.maps_per_s for r in group
-                        if r.impl.startswith("dense") and r.maps_per_s}
+            dense_at = {r.worlds: r.maps_per_s for r in group if r.impl.startswith("dense") and r.maps_per_s}
             for r in group:
                 if r.maps_per_s is None or r.impl.startswith("dense"):
                     continue
@@ -209,14 +248,24 @@ def bench_tactile(config: BenchConfig) -> list[Row]:
     ~500 hand points, vmapped over worlds; baseline: the same model in NumPy (one world at a time).
     The ``maps / s`` column holds tactile world-steps per second, ``contacts`` the sample points."""
     from rgbs_jax.bench import tactile as tactile_bench  # pylint: disable=import-outside-toplevel
+
     rows = []
-    for r in tactile_bench.run(worlds=config.worlds, max_points=(512,),
-                               repeats=max(1, config.repeats // 2)):
-        rows.append(Row(bench="tactile_step", impl="jax", worlds=r["worlds"], cameras=0,
-                        contacts=r["points"], resolution=0, ms_per_call=r["jax_ms"],
-                        maps_per_s=r["worlds"] / (r["jax_ms"] * 1e-3), speedup=r["ratio"],
-                        speedup_note=" (vs NumPy)",
-                        note=f"max |jax - numpy| {r['max_abs_diff']:.1e} N"))
+    for r in tactile_bench.run(worlds=config.worlds, max_points=(512,), repeats=max(1, config.repeats // 2)):
+        rows.append(
+            Row(
+                bench="tactile_step",
+                impl="jax",
+                worlds=r["worlds"],
+                cameras=0,
+                contacts=r["points"],
+                resolution=0,
+                ms_per_call=r["jax_ms"],
+                maps_per_s=r["worlds"] / (r["jax_ms"] * 1e-3),
+                speedup=r["ratio"],
+                speedup_note=" (vs NumPy)",
+                note=f"max |jax - numpy| {r['max_abs_diff']:.1e} N",
+            )
+        )
     return rows
 
 
@@ -236,8 +285,10 @@ def format_markdown(rows: list[Row], header: str = "") -> str:
         ms = f"{r.ms_per_call:.3f}" if r.ms_per_call is not None else "-"
         mps = f"{r.maps_per_s:,.0f}" if r.maps_per_s is not None else "-"
         sp = f"{r.speedup:.1f}{r.speedup_note}" if r.speedup is not None else "-"
-        lines.append(f"| {r.bench} | {r.impl} | {r.worlds} x {r.cameras} | {r.contacts} | "
-                     f"{r.resolution}^2 | {ms} | {mps} | {sp} | {r.note} |")
+        lines.append(
+            f"| {r.bench} | {r.impl} | {r.worlds} x {r.cameras} | {r.contacts} | "
+            f"{r.resolution}^2 | {ms} | {mps} | {sp} | {r.note} |"
+        )
     return "\n".join(lines)
 
 
@@ -266,21 +317,32 @@ def main(argv=None) -> None:
     p.add_argument("--contacts", type=_ints, help="comma-separated, e.g. 44,256,512")
     p.add_argument("--resolutions", type=_ints, help="comma-separated, e.g. 96,224")
     p.add_argument("--contacts-per-step", type=_ints, help="comma-separated, e.g. 1,16,64")
-    p.add_argument("--renderers", type=lambda t: tuple(v for v in t.split(",") if v),
-                   help=f"comma-separated subset of {list(RENDERERS)}")
+    p.add_argument(
+        "--renderers",
+        type=lambda t: tuple(v for v in t.split(",") if v),
+        help=f"comma-separated subset of {list(RENDERERS)}",
+    )
     p.add_argument("--repeats", type=int)
-    p.add_argument("--dense-max-gb", type=float,
-                   help="skip the dense baseline above this array size (default 8; 0 skips it)")
+    p.add_argument(
+        "--dense-max-gb", type=float, help="skip the dense baseline above this array size (default 8; 0 skips it)"
+    )
     p.add_argument("--only", default="", help=f"comma-separated subset of {list(BENCHMARKS)}")
     p.add_argument("--out", help="write the table to FILE (.json: rows as JSON; else markdown)")
     args = p.parse_args(argv)
     config = BenchConfig.quick() if args.quick else BenchConfig()
-    overrides = {k: v for k, v in (("worlds", args.worlds), ("contacts", args.contacts),
-                                   ("resolutions", args.resolutions),
-                                   ("contacts_per_step", args.contacts_per_step),
-                                   ("renderers", args.renderers), ("repeats", args.repeats),
-                                   ("dense_max_bytes", None if args.dense_max_gb is None
-                                    else args.dense_max_gb * 1e9)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (
+            ("worlds", args.worlds),
+            ("contacts", args.contacts),
+            ("resolutions", args.resolutions),
+            ("contacts_per_step", args.contacts_per_step),
+            ("renderers", args.renderers),
+            ("repeats", args.repeats),
+            ("dense_max_bytes", None if args.dense_max_gb is None else args.dense_max_gb * 1e9),
+        )
+        if v is not None
+    }
     try:
         config = dataclasses.replace(config, **overrides)
     except ValueError as err:
@@ -296,8 +358,15 @@ def main(argv=None) -> None:
     if args.out:
         with open(args.out, "w") as f:
             if args.out.endswith(".json"):
-                json.dump({"device": device_description(), "config": dataclasses.asdict(config),
-                           "rows": [dataclasses.asdict(r) for r in rows]}, f, indent=1)
+                json.dump(
+                    {
+                        "device": device_description(),
+                        "config": dataclasses.asdict(config),
+                        "rows": [dataclasses.asdict(r) for r in rows],
+                    },
+                    f,
+                    indent=1,
+                )
             else:
                 f.write(table + "\n")
 

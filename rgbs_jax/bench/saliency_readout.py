@@ -37,8 +37,9 @@ import numpy as np
 MEAN_PREDICTOR_MSE = 1.0 / 3.0
 
 
-def contact_map_stats(dataset, saliency, image_size: int | None = None, max_frames: int = 4000,
-                      batch: int = 64) -> dict:
+def contact_map_stats(
+    dataset, saliency, image_size: int | None = None, max_frames: int = 4000, batch: int = 64
+) -> dict:
     """Statistics of the saliency maps of `dataset`'s stored contacts under `saliency`.
 
     Args:
@@ -75,11 +76,16 @@ def contact_map_stats(dataset, saliency, image_size: int | None = None, max_fram
 
     peaks, above = [], []
     for a in range(0, pick.size, batch):
-        idx = pick[a:a + batch]
+        idx = pick[a : a + batch]
         sl = slice(a, a + batch)
-        p, f = render(jnp.asarray(d["contact_pos"][idx], jnp.float32),
-                      jnp.asarray(d["contact_mag"][idx], jnp.float32),
-                      jnp.asarray(mask[idx]), cams["K"][sl], cams["R"][sl], cams["t"][sl])
+        p, f = render(
+            jnp.asarray(d["contact_pos"][idx], jnp.float32),
+            jnp.asarray(d["contact_mag"][idx], jnp.float32),
+            jnp.asarray(mask[idx]),
+            cams["K"][sl],
+            cams["R"][sl],
+            cams["t"][sl],
+        )
         peaks.append(np.asarray(p))
         above.append(np.asarray(f))
     peaks, above = np.concatenate(peaks), np.concatenate(above)  # (n, C)
@@ -87,14 +93,23 @@ def contact_map_stats(dataset, saliency, image_size: int | None = None, max_fram
     seen = peaks[peaks > 0]
     q = lambda x, p: float(np.percentile(x, p)) if x.size else float("nan")  # noqa: E731
     return dict(
-        frames=int(d["contact_mask"].shape[0]), frames_with_contact=float(touch.size / mask.shape[0]),
-        rendered=int(pick.size), image_size=size, saliency=dataclasses.asdict(saliency),
+        frames=int(d["contact_mask"].shape[0]),
+        frames_with_contact=float(touch.size / mask.shape[0]),
+        rendered=int(pick.size),
+        image_size=size,
+        saliency=dataclasses.asdict(saliency),
         sigmas_px=list(saliency.sigmas(size)),
-        peak_median=q(peaks, 50), peak_p25=q(peaks, 25), peak_p75=q(peaks, 75),
-        peak_where_seen_median=q(seen, 50), seen_share=float(seen.size / peaks.size),
-        max_force_median_N=q(fmax, 50), max_force_p25_N=q(fmax, 25), max_force_p75_N=q(fmax, 75),
+        peak_median=q(peaks, 50),
+        peak_p25=q(peaks, 25),
+        peak_p75=q(peaks, 75),
+        peak_where_seen_median=q(seen, 50),
+        seen_share=float(seen.size / peaks.size),
+        max_force_median_N=q(fmax, 50),
+        max_force_p25_N=q(fmax, 25),
+        max_force_p75_N=q(fmax, 75),
         point_force_median_N=q(np.asarray(d["contact_mag"])[mask], 50),
-        above_0p1_share_median=q(above[peaks > 0], 50))
+        above_0p1_share_median=q(above[peaks > 0], 50),
+    )
 
 
 def blobs(key, n: int, size: int, amp: float, sigma: float):
@@ -105,12 +120,23 @@ def blobs(key, n: int, size: int, amp: float, sigma: float):
     uv = jax.random.uniform(key, (n, 2), minval=0.0, maxval=size - 1.0)
     g = jnp.arange(size, dtype=jnp.float32)
     d2 = (g[None, None, :] - uv[:, 0, None, None]) ** 2 + (g[None, :, None] - uv[:, 1, None, None]) ** 2
-    return amp * jnp.exp(-d2 / (2 * sigma ** 2)), uv / (size - 1) * 2 - 1
+    return amp * jnp.exp(-d2 / (2 * sigma**2)), uv / (size - 1) * 2 - 1
 
 
-def blob_probe(frames: np.ndarray, *, amp: float, sigma: float, trunk: str = "random",
-               steps: int = 1500, batch: int = 32, lr: float = 1e-3, width: int = 16,
-               seed: int = 0, log_every: int = 50, progress: bool = False) -> dict:
+def blob_probe(
+    frames: np.ndarray,
+    *,
+    amp: float,
+    sigma: float,
+    trunk: str = "random",
+    steps: int = 1500,
+    batch: int = 32,
+    lr: float = 1e-3,
+    width: int = 16,
+    seed: int = 0,
+    log_every: int = 50,
+    progress: bool = False,
+) -> dict:
     """Trains the zero-init RGB-S encoder + linear read-out on the blob task; returns the result.
 
     Args:
@@ -129,8 +155,9 @@ def blob_probe(frames: np.ndarray, *, amp: float, sigma: float, trunk: str = "ra
     class Probe(nn.Module):
         @nn.compact
         def __call__(self, rgb, sal):
-            f = ImageEncoder(mode="early", norm="group", width=width, num_keypoints=8, feature_dim=16,
-                             name="encoder")(rgb, sal)
+            f = ImageEncoder(mode="early", norm="group", width=width, num_keypoints=8, feature_dim=16, name="encoder")(
+                rgb, sal
+            )
             return nn.Dense(2, name="readout")(f)
 
     frames = jnp.asarray(frames, jnp.float32)
@@ -142,6 +169,7 @@ def blob_probe(frames: np.ndarray, *, amp: float, sigma: float, trunk: str = "ra
     source = "random"
     if trunk != "random":
         from rgbs_jax import pretrain  # pylint: disable=import-outside-toplevel
+
         weights, meta = pretrain.load_trunk(trunk)
         if meta["trunk"]["width"] != width:
             raise ValueError(f"trunk {trunk} has width {meta['trunk']['width']}; the probe's is {width}")
@@ -174,26 +202,38 @@ def blob_probe(frames: np.ndarray, *, amp: float, sigma: float, trunk: str = "ra
     bar = None
     if progress:
         from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+
         bar = tqdm(total=steps, unit="step", desc=f"probe {source[-24:]}", file=sys.stderr)
     t0, curve = time.time(), []
     for i in range(steps):
         params, opt, loss = step(params, opt, jax.random.fold_in(key, 1000 + i))
         if (i + 1) % log_every == 0:
-            test = float(np.mean([test_loss(params, jax.random.PRNGKey(10 ** 6 + j)) for j in range(2)]))
+            test = float(np.mean([test_loss(params, jax.random.PRNGKey(10**6 + j)) for j in range(2)]))
             curve.append((i + 1, float(loss), test))
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    test = float(np.mean([test_loss(params, jax.random.PRNGKey(10 ** 6 + j)) for j in range(8)]))
+    test = float(np.mean([test_loss(params, jax.random.PRNGKey(10**6 + j)) for j in range(8)]))
     w = np.asarray(params["encoder"]["trunk"]["conv1"]["kernel"])
     first_below = next((s for s, _, t in curve if t < MEAN_PREDICTOR_MSE / 30), None)
-    return dict(trunk=source, amp=amp, sigma=sigma, size=size, steps=steps, lr=lr, batch=batch,
-                test_mse=test, mean_predictor_mse=MEAN_PREDICTOR_MSE,
-                ratio_to_mean=test / MEAN_PREDICTOR_MSE, first_step_below_mean_over_30=first_below,
-                curve=curve, seconds=round(time.time() - t0, 1),
-                stem_abs_w_rgb=float(np.abs(w[:, :, :3]).mean()),
-                stem_abs_w_sal=float(np.abs(w[:, :, 3]).mean()))
+    return dict(
+        trunk=source,
+        amp=amp,
+        sigma=sigma,
+        size=size,
+        steps=steps,
+        lr=lr,
+        batch=batch,
+        test_mse=test,
+        mean_predictor_mse=MEAN_PREDICTOR_MSE,
+        ratio_to_mean=test / MEAN_PREDICTOR_MSE,
+        first_step_below_mean_over_30=first_below,
+        curve=curve,
+        seconds=round(time.time() - t0, 1),
+        stem_abs_w_rgb=float(np.abs(w[:, :, :3]).mean()),
+        stem_abs_w_sal=float(np.abs(w[:, :, 3]).mean()),
+    )
 
 
 def demo_frames(dataset, crop_ratio: float = 0.95, every: int = 3) -> np.ndarray:
@@ -202,7 +242,7 @@ def demo_frames(dataset, crop_ratio: float = 0.95, every: int = 3) -> np.ndarray
     size = rgb.shape[1]
     crop = int(round(crop_ratio * size))
     off = (size - crop) // 2
-    return rgb[:, off:off + crop, off:off + crop]
+    return rgb[:, off : off + crop, off : off + crop]
 
 
 def main(argv=None) -> int:
@@ -220,8 +260,11 @@ def main(argv=None) -> int:
     p = sub.add_parser("probe", help="the blob read-out probe")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", help="a collected dataset: its camera-0 demonstration frames")
-    src.add_argument("--rendered", help="a `python -m rgbs_jax.pretrain --frames` cache: its held-out "
-                     "scenes' camera-0 frames (when no dataset is at hand; not demonstrations)")
+    src.add_argument(
+        "--rendered",
+        help="a `python -m rgbs_jax.pretrain --frames` cache: its held-out "
+        "scenes' camera-0 frames (when no dataset is at hand; not demonstrations)",
+    )
     p.add_argument("--trunk", nargs="+", default=["random"], help="'random' and/or trunk directories")
     p.add_argument("--amp", type=float, default=0.15)
     p.add_argument("--sigma", type=float, default=1.1)
@@ -246,10 +289,13 @@ def main(argv=None) -> int:
             size = rgb.shape[1]
             crop = int(round(0.95 * size))
             off = (size - crop) // 2
-            frames = rgb[:, off:off + crop, off:off + crop]
+            frames = rgb[:, off : off + crop, off : off + crop]
         for trunk in args.trunk:
-            rows.append(blob_probe(frames, amp=args.amp, sigma=args.sigma, trunk=trunk,
-                                   steps=args.steps, seed=args.seed, progress=True))
+            rows.append(
+                blob_probe(
+                    frames, amp=args.amp, sigma=args.sigma, trunk=trunk, steps=args.steps, seed=args.seed, progress=True
+                )
+            )
             print(json.dumps(rows[-1]), flush=True)
     if args.json:
         with open(args.json, "a") as f:

@@ -48,7 +48,7 @@ def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(env.qpos_home)
-    d.ctrl[:] = d.qpos[:rc.NUM_JOINTS]
+    d.ctrl[:] = d.qpos[: rc.NUM_JOINTS]
     mujoco.mj_forward(m, d)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -58,18 +58,36 @@ def mujoco_c_steps_per_s(task: str, seconds: float = 2.0) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *, render: bool,
-                 tactile: bool, physics: str = "warp", renderer: str = "mjx",
-                 render_threads: int | None = None) -> dict:
+def time_rollout(
+    task: str,
+    worlds: int,
+    size: int,
+    steps: int,
+    repeats: int,
+    *,
+    render: bool,
+    tactile: bool,
+    physics: str = "warp",
+    renderer: str = "mjx",
+    render_threads: int | None = None,
+) -> dict:
     """Times `steps` control steps of `worlds` worlds (a sinusoidal arm motion)."""
     from rgbs_jax.sim.env import make_env, rollout  # pylint: disable=import-outside-toplevel
 
     t_build = time.perf_counter()
-    env = make_env(task, num_worlds=worlds, image_size=size, tactile=tactile, render=render,
-                   physics=physics, renderer=renderer, render_threads=render_threads)
+    env = make_env(
+        task,
+        num_worlds=worlds,
+        image_size=size,
+        tactile=tactile,
+        render=render,
+        physics=physics,
+        renderer=renderer,
+        render_threads=render_threads,
+    )
     inits = jnp.asarray(env.task.eval_states[np.arange(worlds) % len(env.task.eval_states)])
     state = env.batch_reset_to(inits)
-    home = env.qpos_home[:rc.NUM_JOINTS]
+    home = env.qpos_home[: rc.NUM_JOINTS]
 
     def policy(s, t):
         wiggle = 0.15 * jnp.sin(0.2 * t.astype(jnp.float32))
@@ -89,24 +107,36 @@ def time_rollout(task: str, worlds: int, size: int, steps: int, repeats: int, *,
     dt = statistics.median(times)
     substeps = env.config.substeps
     threads = env.host_renderer.threads if env.host_renderer is not None else None
-    return {"kind": "env" if render else "physics", "physics": physics,
-            "renderer": (renderer if render else None), "render_threads": threads, "task": task, "worlds": worlds,
-            "image_size": size if render else None, "touch": tactile, "steps": steps,
-            "seconds": dt, "env_steps_per_s": worlds * steps / dt,
-            "physics_steps_per_s": worlds * steps * substeps / dt, "build_compile_s": compile_s}
+    return {
+        "kind": "env" if render else "physics",
+        "physics": physics,
+        "renderer": (renderer if render else None),
+        "render_threads": threads,
+        "task": task,
+        "worlds": worlds,
+        "image_size": size if render else None,
+        "touch": tactile,
+        "steps": steps,
+        "seconds": dt,
+        "env_steps_per_s": worlds * steps / dt,
+        "physics_steps_per_s": worlds * steps * substeps / dt,
+        "build_compile_s": compile_s,
+    }
 
 
 def format_table(rows: list[dict], baseline: float, device: str) -> str:
-    lines = [f"Device: {device}. Baseline: MuJoCo C, 1 world, 1 CPU thread: "
-             f"{baseline:,.0f} physics steps/s.", "",
-             "| rows | physics | renderer | task | worlds | image | touch | env steps/s | physics steps/s "
-             "| x MuJoCo C | x warp | x mjx render |",
-             "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"Device: {device}. Baseline: MuJoCo C, 1 world, 1 CPU thread: {baseline:,.0f} physics steps/s.",
+        "",
+        "| rows | physics | renderer | task | worlds | image | touch | env steps/s | physics steps/s "
+        "| x MuJoCo C | x warp | x mjx render |",
+        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|",
+    ]
     shape = ("kind", "task", "worlds", "image_size", "touch", "steps")
-    warp = {tuple(r[k] for k in shape) + (r.get("renderer"),): r for r in rows
-            if r.get("physics", "warp") == "warp"}
-    mjx_render = {tuple(r[k] for k in shape) + (r.get("physics", "warp"),): r for r in rows
-                  if r.get("renderer") == "mjx"}
+    warp = {tuple(r[k] for k in shape) + (r.get("renderer"),): r for r in rows if r.get("physics", "warp") == "warp"}
+    mjx_render = {
+        tuple(r[k] for k in shape) + (r.get("physics", "warp"),): r for r in rows if r.get("renderer") == "mjx"
+    }
     for r in rows:
         img = f"{r['image_size']}^2" if r["image_size"] else "-"
         ref = warp.get(tuple(r[k] for k in shape) + (r.get("renderer"),))
@@ -116,10 +146,12 @@ def format_table(rows: list[dict], baseline: float, device: str) -> str:
         renderer = r.get("renderer") or "-"
         if r.get("render_threads"):
             renderer += f" ({r['render_threads']} thr)"
-        lines.append(f"| {r['kind']} | {r.get('physics', 'warp')} | {renderer} | {r['task']} | {r['worlds']} | "
-                     f"{img} | {'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.1f} | "
-                     f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} | {ratio} | "
-                     f"{render_ratio} |")
+        lines.append(
+            f"| {r['kind']} | {r.get('physics', 'warp')} | {renderer} | {r['task']} | {r['worlds']} | "
+            f"{img} | {'on' if r['touch'] else 'off'} | {r['env_steps_per_s']:,.1f} | "
+            f"{r['physics_steps_per_s']:,.0f} | {r['physics_steps_per_s'] / baseline:.1f} | {ratio} | "
+            f"{render_ratio} |"
+        )
     return "\n".join(lines)
 
 
@@ -131,12 +163,26 @@ def main(argv=None) -> str:
     p.add_argument("--sizes", type=int, nargs="+", default=None)
     p.add_argument("--steps", type=int, default=None, help="control steps per timed rollout")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--physics", nargs="+", choices=("warp", "mujoco"), default=None,
-                   help="backends to time (default: warp and mujoco on a CPU, warp on a GPU)")
-    p.add_argument("--renderers", nargs="+", choices=("mjx", "host"), default=None,
-                   help="renderers of the env rows (default: mjx and host on a CPU, mjx on a GPU)")
-    p.add_argument("--render-threads", type=int, default=None,
-                   help="threads of the host renderer (default: one per available CPU core)")
+    p.add_argument(
+        "--physics",
+        nargs="+",
+        choices=("warp", "mujoco"),
+        default=None,
+        help="backends to time (default: warp and mujoco on a CPU, warp on a GPU)",
+    )
+    p.add_argument(
+        "--renderers",
+        nargs="+",
+        choices=("mjx", "host"),
+        default=None,
+        help="renderers of the env rows (default: mjx and host on a CPU, mjx on a GPU)",
+    )
+    p.add_argument(
+        "--render-threads",
+        type=int,
+        default=None,
+        help="threads of the host renderer (default: one per available CPU core)",
+    )
     p.add_argument("--quick", action="store_true", help="tiny sizes (CPU smoke run)")
     p.add_argument("--out", default=None, help="write the table (.md) or the rows (.json)")
     args = p.parse_args(argv)
@@ -164,16 +210,26 @@ def main(argv=None) -> str:
     rows = []
     for w in worlds:
         for phys in backends:
-            rows.append(time_rollout(args.task, w, 16, steps, args.repeats, render=False, tactile=False,
-                                     physics=phys))
+            rows.append(time_rollout(args.task, w, 16, steps, args.repeats, render=False, tactile=False, physics=phys))
             print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
     for size in sizes:
         for w in rworlds:
             for phys in backends:
                 for renderer in renderers:
-                    rows.append(time_rollout(args.task, w, size, steps, args.repeats, render=True, tactile=True,
-                                             physics=phys, renderer=renderer,
-                                             render_threads=args.render_threads))
+                    rows.append(
+                        time_rollout(
+                            args.task,
+                            w,
+                            size,
+                            steps,
+                            args.repeats,
+                            render=True,
+                            tactile=True,
+                            physics=phys,
+                            renderer=renderer,
+                            render_threads=args.render_threads,
+                        )
+                    )
                     print(format_table(rows, baseline, device).splitlines()[-1], flush=True)
     table = format_table(rows, baseline, device)
     print(table)

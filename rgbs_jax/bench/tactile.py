@@ -33,11 +33,13 @@ from rgbs_jax.tactile import sdf as sdf_lib
 
 def _robot_setup(max_points: int):
     from envs.robot import constants as rc  # pylint: disable=import-outside-toplevel
+
     m = mujoco.MjModel.from_xml_path(str(rc.XML_DIR / "pick_place.xml"))
     nodes = sp.tactile_node_sites(m, rc.TACTILE_NODE_NAMES)
     tips = {f"{f}_distal": 0.006 for f in rc.TIP_NAMES}
-    samples = sp.build_surface_samples(m, rc.HAND_BODY_NAMES, spacing=0.010, body_spacing=tips,
-                                       max_points=max_points, nodes=nodes)
+    samples = sp.build_surface_samples(
+        m, rc.HAND_BODY_NAMES, spacing=0.010, body_spacing=tips, max_points=max_points, nodes=nodes
+    )
     cube = sdf_lib.shape_from_mujoco_geoms(m, "cube")
     return m, rc, samples, cube
 
@@ -50,18 +52,18 @@ def _random_states(m, rc, worlds: int, seed: int):
     out = {k: [] for k in ("xpos", "xmat", "cvel", "subtree_com")}
     for _ in range(worlds):
         d.qpos[:] = m.qpos0
-        d.qpos[:rc.NUM_ARM_JOINTS] = rc.ARM_HOME
-        d.qpos[rc.NUM_ARM_JOINTS:rc.NUM_JOINTS] = rng.uniform(0.0, 0.3, rc.NUM_HAND_JOINTS)
+        d.qpos[: rc.NUM_ARM_JOINTS] = rc.ARM_HOME
+        d.qpos[rc.NUM_ARM_JOINTS : rc.NUM_JOINTS] = rng.uniform(0.0, 0.3, rc.NUM_HAND_JOINTS)
         d.qvel[:] = rng.normal(size=m.nv) * 0.05
         mujoco.mj_kinematics(m, d)
         tip = rc.TIP_NAMES[rng.integers(len(rc.TIP_NAMES))]
         b = m.body(f"{tip}_distal").id
         rot = d.xmat[b].reshape(3, 3)
         out_dir = (-1.0 if tip == "thumb" else 1.0) * rot[:, 0]
-        d.qpos[q_cube:q_cube + 3] = d.xpos[b] + rot @ [0, 0, 0.03] + out_dir * (0.037 - rng.uniform(0, 0.002))
+        d.qpos[q_cube : q_cube + 3] = d.xpos[b] + rot @ [0, 0, 0.03] + out_dir * (0.037 - rng.uniform(0, 0.002))
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, rot.reshape(-1))
-        d.qpos[q_cube + 3:q_cube + 7] = quat
+        d.qpos[q_cube + 3 : q_cube + 7] = quat
         mujoco.mj_forward(m, d)
         for k in out:
             out[k].append(np.array(getattr(d, k)))
@@ -122,34 +124,52 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def run(worlds=(1, 16, 256), max_points=(256, 512), repeats: int = 10, physics: bool = False,
-        seed: int = 0) -> list[dict]:
+def run(
+    worlds=(1, 16, 256), max_points=(256, 512), repeats: int = 10, physics: bool = False, seed: int = 0
+) -> list[dict]:
     """Time the tactile step for each (points, worlds); prints a table and returns its rows."""
     cfg = contact_lib.TactileConfig()
     rows = []
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()})")
-    print(f"{'points':>6} {'worlds':>6} {'jax ms':>9} {'numpy ms':>9} {'ratio':>7} "
-          f"{'max|dr| N':>9}" + (f" {'mjx.step ms':>11}" if physics else ""))
+    print(
+        f"{'points':>6} {'worlds':>6} {'jax ms':>9} {'numpy ms':>9} {'ratio':>7} "
+        f"{'max|dr| N':>9}" + (f" {'mjx.step ms':>11}" if physics else "")
+    )
     for mp in max_points:
         m, rc, samples, cube = _robot_setup(mp)
-        step_fn = jax.jit(jax.vmap(
-            lambda xp, xm, cv, sc: contact_lib.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)[1]))
+        step_fn = jax.jit(
+            jax.vmap(lambda xp, xm, cv, sc: contact_lib.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)[1])
+        )
         for w in worlds:
             st = _random_states(m, rc, w, seed)
             args = [jnp.asarray(st[k], jnp.float32) for k in ("xpos", "xmat", "cvel", "subtree_com")]
-            jax_out = np.asarray(jax.block_until_ready(step_fn(*args)))          # compile
+            jax_out = np.asarray(jax.block_until_ready(step_fn(*args)))  # compile
             t_jax = _median_time(lambda: step_fn(*args), repeats)
 
             def baseline():
-                return np.stack([numpy_tactile(samples, cube, st["xpos"][i], st["xmat"][i], st["cvel"][i],
-                                               st["subtree_com"][i], cfg) for i in range(w)])
+                return np.stack(
+                    [
+                        numpy_tactile(
+                            samples, cube, st["xpos"][i], st["xmat"][i], st["cvel"][i], st["subtree_com"][i], cfg
+                        )
+                        for i in range(w)
+                    ]
+                )
 
             ref = baseline()
             t_np = _median_time(baseline, max(1, repeats // 2))
-            row = dict(points=samples.num_points, worlds=w, jax_ms=1e3 * t_jax, numpy_ms=1e3 * t_np,
-                       ratio=t_np / t_jax, max_abs_diff=float(np.abs(jax_out - ref).max()))
-            line = (f"{row['points']:>6} {w:>6} {row['jax_ms']:>9.3f} {row['numpy_ms']:>9.3f} "
-                    f"{row['ratio']:>7.1f} {row['max_abs_diff']:>9.2e}")
+            row = dict(
+                points=samples.num_points,
+                worlds=w,
+                jax_ms=1e3 * t_jax,
+                numpy_ms=1e3 * t_np,
+                ratio=t_np / t_jax,
+                max_abs_diff=float(np.abs(jax_out - ref).max()),
+            )
+            line = (
+                f"{row['points']:>6} {w:>6} {row['jax_ms']:>9.3f} {row['numpy_ms']:>9.3f} "
+                f"{row['ratio']:>7.1f} {row['max_abs_diff']:>9.2e}"
+            )
             if physics:
                 row["mjx_step_ms"] = 1e3 * _mjx_step_time(m, w, repeats)
                 line += f" {row['mjx_step_ms']:>11.3f}"
@@ -160,6 +180,7 @@ def run(worlds=(1, 16, 256), max_points=(256, 512), repeats: int = 10, physics: 
 
 def _mjx_step_time(m, worlds: int, repeats: int) -> float:
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
     mx = mjx.put_model(m, impl="warp")
     dx = jax.vmap(lambda _: mjx.make_data(mx, impl="warp"))(jnp.arange(worlds))
     step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))

@@ -64,16 +64,24 @@ def _rel(a, b) -> float:
 def _stem_kernel_path(params) -> tuple | None:
     """Path (tuple of keys) of the 4-channel (RGB-S) stem kernel of the fusion's first
     ImageEncoder; None for a fusion without one."""
+
     def walk(t, path):
         if hasattr(t, "items"):
             for k, v in t.items():
                 r = walk(v, path + (k,))
                 if r is not None:
                     return r
-        elif path[-2:] == ("conv1", "kernel") and "trunk" in path and len(path) >= 3 \
-                and path[-3] == "trunk" and t.ndim == 4 and t.shape[2] == 4:
+        elif (
+            path[-2:] == ("conv1", "kernel")
+            and "trunk" in path
+            and len(path) >= 3
+            and path[-3] == "trunk"
+            and t.ndim == 4
+            and t.shape[2] == 4
+        ):
             return path
         return None
+
     return walk(params, ())
 
 
@@ -91,8 +99,9 @@ def _set(tree, path, value):
     return out
 
 
-def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch: int = 64,
-            scales=(1.0, 3.0, 10.0, 30.0)) -> dict:
+def pathway(
+    run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch: int = 64, scales=(1.0, 3.0, 10.0, 30.0)
+) -> dict:
     """The measurements of the module docstring for one run (dict)."""
     import jax
     import jax.numpy as jnp
@@ -135,8 +144,7 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
     grad_fn = jax.jit(jax.grad(loss_fn))
 
     def g_loss(g, v, b, key):
-        return policy.head.loss(v["head"], g, b["action"], key, True,
-                                proprio=b["obs"]["proprio"])[0]
+        return policy.head.loss(v["head"], g, b["action"], key, True, proprio=b["obs"]["proprio"])[0]
 
     g_grad_fn = jax.jit(jax.grad(g_loss))
 
@@ -150,18 +158,23 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
     pre_alive_any = None
     pre_diff_dead, pre_diff_all = 0.0, 0.0
     scaled = {float(s): {"effect": 0.0, "g_diff": 0.0} for s in scales}
-    P, F, C = cfg.policy_config.fusion.proprio_dim, cfg.policy_config.fusion.feature_dim, \
-        cfg.policy_config.fusion.num_cameras
+    P, F, C = (
+        cfg.policy_config.fusion.proprio_dim,
+        cfg.policy_config.fusion.feature_dim,
+        cfg.policy_config.fusion.num_cameras,
+    )
     for i in range(0, full.size, batch):
-        sel = full[i:i + batch]
-        m = valid[i:i + batch]
+        sel = full[i : i + batch]
+        m = valid[i : i + batch]
         raw = gather_windows(dd, jnp.asarray(sel), normalizer)
         b = batch_from_windows(raw, cfg, rng, train=False)
         bb = batch_from_windows(remove_touch(raw, normalizer), cfg, rng, train=False)
         g, inter = encode_all(variables["fusion"], b["obs"])
         g0, inter0 = encode_all(variables["fusion"], bb["obs"])
-        fi, fi0 = _flat_intermediates(jax.device_get(inter)["intermediates"]), \
-            _flat_intermediates(jax.device_get(inter0)["intermediates"])
+        fi, fi0 = (
+            _flat_intermediates(jax.device_get(inter)["intermediates"]),
+            _flat_intermediates(jax.device_get(inter0)["intermediates"]),
+        )
         for k in fi:
             a, a0 = np.asarray(fi[k], np.float64), np.asarray(fi0[k], np.float64)
             # per window: the leading axis is the batch (B) or B * T_o * C images
@@ -182,7 +195,7 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
             peaks.append(flat.max(1))
             above.append((flat > 0.1).mean(1))
             any_s.append(flat.max(1) > 0)
-            s_sq += float((flat ** 2).sum())
+            s_sq += float((flat**2).sum())
             pix += flat.size
             r = np.asarray(normalize_rgb(jnp.asarray(np.asarray(b["obs"]["rgb"])[m])))
             rgb_sq += (r.reshape(-1, 3) ** 2).sum(0)
@@ -208,13 +221,13 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
             gr = grad_fn(Policy.params_of(variables), variables, b, key)
             if stem_path is not None:
                 gk = np.asarray(_get(gr["fusion"], stem_path))
-                grads_sum = (gk ** 2) if grads_sum is None else grads_sum + gk ** 2
+                grads_sum = (gk**2) if grads_sum is None else grads_sum + gk**2
                 grads_lin = gk if grads_lin is None else grads_lin + gk
             dg = np.abs(np.asarray(g_grad_fn(g, variables, b, key)))  # (B, T_o, D_g)
             gg["proprio"] += float(dg[m][..., :P].mean())
-            gg["vis"] += float(dg[m][..., P:P + C * F].mean())
+            gg["vis"] += float(dg[m][..., P : P + C * F].mean())
             if fusion == "concat":
-                gg["tactile"] += float(dg[m][..., P + C * F:].mean())
+                gg["tactile"] += float(dg[m][..., P + C * F :].mean())
         # the trained network with a larger saliency slice
         if stem_path is not None:
             k0 = _get(variables["fusion"]["params"], stem_path)
@@ -228,22 +241,29 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
                 scaled[float(s)]["effect"] += float(e1[m].sum())
                 scaled[float(s)]["g_diff"] += float(np.abs(np.asarray(g1) - np.asarray(g10)).mean(axis=(1, 2))[m].sum())
     nb = -(-full.size // batch)
-    out = {"run_dir": run_dir, "fusion": fusion, "step": loaded.step,
-           "rgb_init": getattr(cfg.policy_config.fusion, "rgb_init", "random"),
-           "windows": {"correct": int(sets["correct"].size), "accept": int(sets["accept"].size)},
-           "touch_effect": eff_sum / cnt, "g_abs_change": g_diff_sum / cnt,
-           "head_gain": (eff_sum / g_diff_sum) if g_diff_sum > 0 else float("nan"),
-           "stages": {k: stage_num[k] / stage_den[k] if stage_den[k] > 0 else float("nan")
-                      for k in stage_num}}
+    out = {
+        "run_dir": run_dir,
+        "fusion": fusion,
+        "step": loaded.step,
+        "rgb_init": getattr(cfg.policy_config.fusion, "rgb_init", "random"),
+        "windows": {"correct": int(sets["correct"].size), "accept": int(sets["accept"].size)},
+        "touch_effect": eff_sum / cnt,
+        "g_abs_change": g_diff_sum / cnt,
+        "head_gain": (eff_sum / g_diff_sum) if g_diff_sum > 0 else float("nan"),
+        "stages": {k: stage_num[k] / stage_den[k] if stage_den[k] > 0 else float("nan") for k in stage_num},
+    }
     out["g_grad"] = {k: v / (nb * grad_keys) for k, v in gg.items() if fusion == "concat" or k != "tactile"}
     if peaks:
         p, a, z = np.concatenate(peaks), np.concatenate(above), np.concatenate(any_s)
-        out["maps"] = {"images": int(p.size), "share_with_saliency": float(z.mean()),
-                       "peak_median_where_any": float(np.median(p[z])) if z.any() else 0.0,
-                       "peak_p90": float(np.percentile(p, 90)),
-                       "above_0.1_median_where_any": float(np.median(a[z])) if z.any() else 0.0,
-                       "s_rms": float(np.sqrt(s_sq / pix)),
-                       "rgb_normalized_rms": np.sqrt(rgb_sq / (pix)).tolist()}
+        out["maps"] = {
+            "images": int(p.size),
+            "share_with_saliency": float(z.mean()),
+            "peak_median_where_any": float(np.median(p[z])) if z.any() else 0.0,
+            "peak_p90": float(np.percentile(p, 90)),
+            "above_0.1_median_where_any": float(np.median(a[z])) if z.any() else 0.0,
+            "s_rms": float(np.sqrt(s_sq / pix)),
+            "rgb_normalized_rms": np.sqrt(rgb_sq / (pix)).tolist(),
+        }
     if stem_path is not None:
         k0 = np.asarray(_get(variables["fusion"]["params"], stem_path))
         grms = np.sqrt(grads_sum / (nb * grad_keys))
@@ -255,59 +275,91 @@ def pathway(run_dir: str, dataset: str | None = None, grad_keys: int = 8, batch:
         # where it is noise: |mean gradient| / RMS gradient over the draws, median per slice
         nk = nb * grad_keys
         cons = np.abs(grads_lin / nk) / np.maximum(np.sqrt(grads_sum / nk), 1e-30)
-        out["stem_grad_consistency"] = {"draws": int(nk), "rgb_median": float(np.median(cons[:, :, :3, :])),
-                                        "s_median": float(np.median(cons[:, :, 3:, :])),
-                                        "noise_floor": float(1 / np.sqrt(nk))}
-        out["stem"] = {"kernel_shape": list(k0.shape), "w_rms_rgb_per_channel": w_rgb, "w_rms_s": w_s,
-                       "w_ratio_s_over_rgb": w_s / w_rgb, "grad_rms_rgb": g_rgb, "grad_rms_s": g_s,
-                       "grad_ratio_s_over_rgb": g_s / g_rgb if g_rgb > 0 else float("nan")}
+        out["stem_grad_consistency"] = {
+            "draws": int(nk),
+            "rgb_median": float(np.median(cons[:, :, :3, :])),
+            "s_median": float(np.median(cons[:, :, 3:, :])),
+            "noise_floor": float(1 / np.sqrt(nk)),
+        }
+        out["stem"] = {
+            "kernel_shape": list(k0.shape),
+            "w_rms_rgb_per_channel": w_rgb,
+            "w_rms_s": w_s,
+            "w_ratio_s_over_rgb": w_s / w_rgb,
+            "grad_rms_rgb": g_rgb,
+            "grad_rms_s": g_s,
+            "grad_ratio_s_over_rgb": g_s / g_rgb if g_rgb > 0 else float("nan"),
+        }
         if "maps" in out:
             rgb_in = float(np.sqrt(np.mean(np.asarray(out["maps"]["rgb_normalized_rms"]) ** 2)))
             out["stem"]["input_rms_rgb"] = rgb_in
             out["stem"]["input_rms_s"] = out["maps"]["s_rms"]
             out["stem"]["drive_ratio_s_over_rgb"] = (w_s * out["maps"]["s_rms"]) / (w_rgb * rgb_in)
-        out["scaled"] = {str(s): {"touch_effect": v["effect"] / cnt, "g_abs_change": v["g_diff"] / cnt}
-                         for s, v in scaled.items()}
+        out["scaled"] = {
+            str(s): {"touch_effect": v["effect"] / cnt, "g_abs_change": v["g_diff"] / cnt} for s, v in scaled.items()
+        }
     if pre_alive_any is not None:
-        out["units"] = {"alive": int(pre_alive_any.sum()), "units": int(pre_alive_any.size),
-                        "pre_activation_touch_change_on_dead_units": pre_diff_dead / pre_diff_all
-                        if pre_diff_all > 0 else float("nan")}
+        out["units"] = {
+            "alive": int(pre_alive_any.sum()),
+            "units": int(pre_alive_any.size),
+            "pre_activation_touch_change_on_dead_units": pre_diff_dead / pre_diff_all
+            if pre_diff_all > 0
+            else float("nan"),
+        }
     if kp_maxatt:
         ma = np.concatenate(kp_maxatt)
-        out["keypoints"] = {"map_hw": list(kp_hw), "max_attention_median": float(np.median(ma)),
-                            "max_attention_p10": float(np.percentile(ma, 10)),
-                            "uniform": 1.0 / (kp_hw[0] * kp_hw[1])}
+        out["keypoints"] = {
+            "map_hw": list(kp_hw),
+            "max_attention_median": float(np.median(ma)),
+            "max_attention_p10": float(np.percentile(ma, 10)),
+            "uniform": 1.0 / (kp_hw[0] * kp_hw[1]),
+        }
     return out
 
 
 def format_report(r: dict) -> str:
-    lines = [f"{r['run_dir']} ({r['fusion']}, step {r['step']}, rgb_init {r['rgb_init']}); decision "
-             f"windows {r['windows']}",
-             f"  touch effect {r['touch_effect']:.5f}; mean |g - g_bare| {r['g_abs_change']:.5f}; head gain "
-             f"{r['head_gain']:.3f}; mean |dL/dg| " + ", ".join(f"{k} {v:.2e}" for k, v in r["g_grad"].items())]
+    lines = [
+        f"{r['run_dir']} ({r['fusion']}, step {r['step']}, rgb_init {r['rgb_init']}); decision windows {r['windows']}",
+        f"  touch effect {r['touch_effect']:.5f}; mean |g - g_bare| {r['g_abs_change']:.5f}; head gain "
+        f"{r['head_gain']:.3f}; mean |dL/dg| " + ", ".join(f"{k} {v:.2e}" for k, v in r["g_grad"].items()),
+    ]
     if "maps" in r:
         m = r["maps"]
-        lines.append(f"  maps: {m['share_with_saliency']:.2f} of {m['images']} images with saliency, peak "
-                     f"median {m['peak_median_where_any']:.3f}, >0.1 median {m['above_0.1_median_where_any']:.3f}, "
-                     f"S rms {m['s_rms']:.4f}, normalized RGB rms {np.round(m['rgb_normalized_rms'], 3).tolist()}")
+        lines.append(
+            f"  maps: {m['share_with_saliency']:.2f} of {m['images']} images with saliency, peak "
+            f"median {m['peak_median_where_any']:.3f}, >0.1 median {m['above_0.1_median_where_any']:.3f}, "
+            f"S rms {m['s_rms']:.4f}, normalized RGB rms {np.round(m['rgb_normalized_rms'], 3).tolist()}"
+        )
     if "stem" in r:
         s = r["stem"]
-        lines.append(f"  stem {s['kernel_shape']}: w rms RGB {s['w_rms_rgb_per_channel']:.4f} S {s['w_rms_s']:.5f} "
-                     f"(S/RGB {s['w_ratio_s_over_rgb']:.3f}); drive S/RGB {s.get('drive_ratio_s_over_rgb', float('nan')):.5f}; "
-                     f"grad rms RGB {s['grad_rms_rgb']:.2e} S {s['grad_rms_s']:.2e} (S/RGB {s['grad_ratio_s_over_rgb']:.3f})")
+        lines.append(
+            f"  stem {s['kernel_shape']}: w rms RGB {s['w_rms_rgb_per_channel']:.4f} S {s['w_rms_s']:.5f} "
+            f"(S/RGB {s['w_ratio_s_over_rgb']:.3f}); drive S/RGB {s.get('drive_ratio_s_over_rgb', float('nan')):.5f}; "
+            f"grad rms RGB {s['grad_rms_rgb']:.2e} S {s['grad_rms_s']:.2e} (S/RGB {s['grad_ratio_s_over_rgb']:.3f})"
+        )
         c = r["stem_grad_consistency"]
-        lines.append(f"  stem gradient consistency |mean| / rms over {c['draws']} draws (median per weight): RGB "
-                     f"{c['rgb_median']:.3f}, S {c['s_median']:.3f} (pure noise ~{c['noise_floor']:.3f})")
-        lines.append("  S slice scaled: " + "; ".join(
-            f"x{k}: effect {v['touch_effect']:.4f}, |dg| {v['g_abs_change']:.4f}" for k, v in r["scaled"].items()))
+        lines.append(
+            f"  stem gradient consistency |mean| / rms over {c['draws']} draws (median per weight): RGB "
+            f"{c['rgb_median']:.3f}, S {c['s_median']:.3f} (pure noise ~{c['noise_floor']:.3f})"
+        )
+        lines.append(
+            "  S slice scaled: "
+            + "; ".join(
+                f"x{k}: effect {v['touch_effect']:.4f}, |dg| {v['g_abs_change']:.4f}" for k, v in r["scaled"].items()
+            )
+        )
     if "units" in r:
         u = r["units"]
-        lines.append(f"  live units {u['alive']}/{u['units']}; share of the pre-activation touch change on dead "
-                     f"units {u['pre_activation_touch_change_on_dead_units']:.3f}")
+        lines.append(
+            f"  live units {u['alive']}/{u['units']}; share of the pre-activation touch change on dead "
+            f"units {u['pre_activation_touch_change_on_dead_units']:.3f}"
+        )
     if "keypoints" in r:
         k = r["keypoints"]
-        lines.append(f"  spatial softmax on a {k['map_hw']} map: max attention median {k['max_attention_median']:.3f} "
-                     f"(p10 {k['max_attention_p10']:.3f}; uniform {k['uniform']:.3f})")
+        lines.append(
+            f"  spatial softmax on a {k['map_hw']} map: max attention median {k['max_attention_median']:.3f} "
+            f"(p10 {k['max_attention_p10']:.3f}; uniform {k['uniform']:.3f})"
+        )
     lines.append("  relative change |h - h_bare| / |h| per module:")
     for k, v in r["stages"].items():
         lines.append(f"    {k:60s} {v:.2e}")

@@ -54,26 +54,41 @@ PAPER_DP_MS = 85.0  # paper Sec. 5 / App.: DP inference per step, RTX 4090
 def _synthetic_dataset(path: str, image_size: int, episodes: int = 3, length: int = 40, contacts: int = 64):
     from envs.robot import constants as rc
     from rgbs_jax.data.storage import DatasetSchema, DatasetWriter
-    schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
-                           image_size=(image_size, image_size), num_contacts=contacts,
-                           tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
+
+    schema = DatasetSchema(
+        task="pick_place",
+        camera_names=tuple(rc.CAMERA_NAMES),
+        image_size=(image_size, image_size),
+        num_contacts=contacts,
+        tactile_node_names=tuple(rc.TACTILE_NODE_NAMES),
+        init_state_dim=2,
+    )
     rng = np.random.default_rng(0)
     f, c = 1.2 * image_size, (image_size - 1) / 2
     K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
     with DatasetWriter(path, schema, {"collector": "bench"}) as w:
         for e in range(episodes):
             mask = rng.random((length, contacts)) < 0.3
-            w.append_episode({
-                "rgb": rng.integers(0, 256, (length, 2, image_size, image_size, 3), dtype=np.uint8),
-                "proprio": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
-                "action": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
-                "tactile": np.abs(rng.normal(size=(length, rc.NUM_TACTILE_NODES))).astype(np.float32),
-                "contact_pos": rng.uniform(-0.2, 0.2, (length, contacts, 3)).astype(np.float32),
-                "contact_force": np.zeros((length, contacts, 3), np.float32),
-                "contact_mag": (np.abs(rng.normal(size=(length, contacts))) * mask).astype(np.float32),
-                "contact_mask": mask,
-            }, {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2), "t": np.array([[0, 0, 1.0]] * 2),
-                "seed": e, "init_state": np.zeros(2), "task": "pick_place"})
+            w.append_episode(
+                {
+                    "rgb": rng.integers(0, 256, (length, 2, image_size, image_size, 3), dtype=np.uint8),
+                    "proprio": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
+                    "action": rng.normal(size=(length, rc.NUM_JOINTS)).astype(np.float32),
+                    "tactile": np.abs(rng.normal(size=(length, rc.NUM_TACTILE_NODES))).astype(np.float32),
+                    "contact_pos": rng.uniform(-0.2, 0.2, (length, contacts, 3)).astype(np.float32),
+                    "contact_force": np.zeros((length, contacts, 3), np.float32),
+                    "contact_mag": (np.abs(rng.normal(size=(length, contacts))) * mask).astype(np.float32),
+                    "contact_mask": mask,
+                },
+                {
+                    "K": np.stack([K, K]),
+                    "R": np.stack([np.eye(3)] * 2),
+                    "t": np.array([[0, 0, 1.0]] * 2),
+                    "seed": e,
+                    "init_state": np.zeros(2),
+                    "task": "pick_place",
+                },
+            )
     return path
 
 
@@ -98,9 +113,12 @@ def step_flops(step_fn, *args) -> float | None:
     else of the compiled program (on the GPU; a hit in the persistent compilation cache once the
     step has run), else of the step lowered for the CPU. None where XLA gives none."""
     lowered = step_fn.lower(*args)
-    analyses = (lowered.cost_analysis, lambda: lowered.compile().cost_analysis(),
-                # the same HLO lowered for the CPU, whose client always analyses it
-                lambda: step_fn.trace(*args).lower(lowering_platforms=("cpu",)).cost_analysis())
+    analyses = (
+        lowered.cost_analysis,
+        lambda: lowered.compile().cost_analysis(),
+        # the same HLO lowered for the CPU, whose client always analyses it
+        lambda: step_fn.trace(*args).lower(lowering_platforms=("cpu",)).cost_analysis(),
+    )
     for analyse in analyses:
         try:
             cost = analyse()
@@ -139,14 +157,22 @@ def _host_batch(host, ids, normalizer, n_obs):
     of = frames[:, :n_obs]
     stats = {k: {n: np.asarray(v) for n, v in d.items()} for k, d in normalizer.stats.items()}
     norm = lambda k, x: x * stats[k]["scale"] + stats[k]["offset"]  # noqa: E731
-    obs = {"rgb": host["rgb"][of].astype(np.float32) / 255.0,
-           "proprio": norm("proprio", host["proprio"][of]), "tactile": norm("tactile", host["tactile"][of]),
-           "contact_pos": host["contact_pos"][of], "contact_mag": host["contact_mag"][of],
-           "contact_mask": host["contact_mask"][of]}
-    return {"obs": obs, "action": norm("action", host["action"][frames]),
-            "is_pad": (pos < s[:, None]) | (pos >= end[:, None]),
-            "camera": {"K": host["K"][e], "R": host["R"][e], "t": host["t"][e]},
-            "episode": e, "step": pos[:, n_obs - 1] - s}
+    obs = {
+        "rgb": host["rgb"][of].astype(np.float32) / 255.0,
+        "proprio": norm("proprio", host["proprio"][of]),
+        "tactile": norm("tactile", host["tactile"][of]),
+        "contact_pos": host["contact_pos"][of],
+        "contact_mag": host["contact_mag"][of],
+        "contact_mask": host["contact_mask"][of],
+    }
+    return {
+        "obs": obs,
+        "action": norm("action", host["action"][frames]),
+        "is_pad": (pos < s[:, None]) | (pos >= end[:, None]),
+        "camera": {"K": host["K"][e], "R": host["R"][e], "t": host["t"][e]},
+        "episode": e,
+        "step": pos[:, n_obs - 1] - s,
+    }
 
 
 def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = True) -> dict:
@@ -163,11 +189,14 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
     sec = _time(device_step, steps)
     flops = step_flops(step_fn, holder["s"], dd, normalizer)
     kind = jax.devices()[0].device_kind
-    speed = {"steps_per_s": 1 / sec, "flops_per_step": flops, "mfu": mfu(flops, 1 / sec, kind),
-             "dtype": cfg.policy_config.dtype}
+    speed = {
+        "steps_per_s": 1 / sec,
+        "flops_per_step": flops,
+        "mfu": mfu(flops, 1 / sec, kind),
+        "dtype": cfg.policy_config.dtype,
+    }
     if not baseline:
-        return {**speed, "ema_variables": T.variables_of(init_host.ema, init_host.extra),
-                "normalizer": normalizer}
+        return {**speed, "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
     # baseline: host loader + the same update, jitted with the state donated
     tx = T.make_optimizer(cfg, policy.trainable_mask(init_host.params))
     update = jax.jit(T.make_update(cfg, policy, tx), donate_argnums=(0,))
@@ -186,8 +215,13 @@ def bench_train(cfg, dataset: str, steps: int, devices=None, baseline: bool = Tr
         return m["train/loss"]
 
     base = _time(host_step, steps)
-    return {**speed, "baseline_steps_per_s": 1 / base, "ratio": base / sec,
-            "ema_variables": T.variables_of(init_host.ema, init_host.extra), "normalizer": normalizer}
+    return {
+        **speed,
+        "baseline_steps_per_s": 1 / base,
+        "ratio": base / sec,
+        "ema_variables": T.variables_of(init_host.ema, init_host.extra),
+        "normalizer": normalizer,
+    }
 
 
 def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
@@ -198,7 +232,7 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
     _, normalizer, dd = T.load_data(cfg, dataset)
     mesh = T.make_mesh(None)
     dd, normalizer = T.replicate(dd, mesh), T.replicate(normalizer, mesh)
-    policy, init_host, one_step = T._build(cfg, dd, normalizer, mesh)   # one run's own step
+    policy, init_host, one_step = T._build(cfg, dd, normalizer, mesh)  # one run's own step
     one_holder = {"s": T.replicate(init_host, mesh)}
 
     def run_one():
@@ -219,10 +253,20 @@ def bench_seeds(cfg, dataset: str, steps: int, ks=(1, 2, 3, 4)) -> list[dict]:
             return m["train/loss"]
 
         sec = _time(run, steps)
-        rows.append({"seeds": k, "step_s": sec, "seed_steps_per_s": k / sec,
-                     "sequential_step_s": k * single, "ratio": k * single / sec})
-        print(f"[seeds] {k} seed(s): {k / sec:.2f} seed-steps/s ({1 / sec:.2f} steps/s); "
-              f"{k} sequential runs: {1 / single:.2f} seed-steps/s; ratio {k * single / sec:.2f}x", flush=True)
+        rows.append(
+            {
+                "seeds": k,
+                "step_s": sec,
+                "seed_steps_per_s": k / sec,
+                "sequential_step_s": k * single,
+                "ratio": k * single / sec,
+            }
+        )
+        print(
+            f"[seeds] {k} seed(s): {k / sec:.2f} seed-steps/s ({1 / sec:.2f} steps/s); "
+            f"{k} sequential runs: {1 / single:.2f} seed-steps/s; ratio {k * single / sec:.2f}x",
+            flush=True,
+        )
         holder.clear()  # frees these K states before the next K's
     return rows
 
@@ -242,10 +286,18 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import env as env_lib
     from rgbs_jax.sim import make_env
+
     pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
-    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
-                   devices=devices, physics=cfg.physics)
+    env = make_env(
+        cfg.task,
+        num_worlds=worlds,
+        image_size=cfg.data.image_size,
+        saliency_config=cfg.saliency,
+        devices=devices,
+        physics=cfg.physics,
+    )
     from envs.tasks import get_task
+
     states = get_task(cfg.task).eval_states
     init = jnp.asarray(np.resize(states, (worlds, 2)), jnp.float32)
     occl = jnp.asarray(np.arange(worlds) % 2 == 1)
@@ -255,7 +307,8 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
     if not baseline:
         return {"env_steps_per_s": worlds * steps / with_policy, "policy": policy_name}
     from envs.robot import constants as rc
-    home = env.qpos_home[:rc.NUM_JOINTS]
+
+    home = env.qpos_home[: rc.NUM_JOINTS]
 
     @jax.jit
     def physics_only(s0):
@@ -264,8 +317,12 @@ def bench_eval(cfg, variables, normalizer, worlds: int, steps: int, devices=None
 
     s0 = env.batch_reset_to(init, occl)
     base = _time(lambda: physics_only(s0), 1)
-    return {"env_steps_per_s": worlds * steps / with_policy, "baseline_env_steps_per_s": worlds * steps / base,
-            "ratio": base / with_policy, "policy": policy_name}
+    return {
+        "env_steps_per_s": worlds * steps / with_policy,
+        "baseline_env_steps_per_s": worlds * steps / base,
+        "ratio": base / with_policy,
+        "policy": policy_name,
+    }
 
 
 def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=(1, 3)) -> list[dict]:
@@ -278,13 +335,15 @@ def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=
     from rgbs_jax import evaluate as E
     from rgbs_jax.policy import Policy
     from rgbs_jax.sim import make_env
+
     pc = cfg.policy_config.with_sampler(cfg.eval.sampler, cfg.eval.num_inference_steps)
     states = get_task(cfg.task).eval_states
     rows, single = [], None
     for k in sorted(set([1, *ks])):
         n = k * worlds
-        env = make_env(cfg.task, num_worlds=n, image_size=cfg.data.image_size, saliency_config=cfg.saliency,
-                       physics=cfg.physics)
+        env = make_env(
+            cfg.task, num_worlds=n, image_size=cfg.data.image_size, saliency_config=cfg.saliency, physics=cfg.physics
+        )
         init = jnp.asarray(np.resize(states, (n, 2)), jnp.float32)
         occl = jnp.asarray(np.arange(n) % 2 == 1)
         run = E.make_rollout(env, Policy(pc), cfg, normalizer, steps, (0,), steps, policies=k)
@@ -293,16 +352,28 @@ def bench_eval_policies(cfg, variables, normalizer, worlds: int, steps: int, ks=
         sec = _time(lambda: compiled(v, init, occl, jax.random.PRNGKey(0))["success"], 2)
         if k == 1:
             single = sec
-        rows.append({"policies": k, "worlds": n, "run_s": sec, "env_steps_per_s": n * steps / sec,
-                     "sequential_s": k * single, "ratio": k * single / sec})
-        print(f"[eval-policies] {k} policies x {worlds} worlds: {sec:.2f} s per rollout; {k} sequential "
-              f"rollouts: {k * single:.2f} s; ratio {k * single / sec:.2f}x", flush=True)
+        rows.append(
+            {
+                "policies": k,
+                "worlds": n,
+                "run_s": sec,
+                "env_steps_per_s": n * steps / sec,
+                "sequential_s": k * single,
+                "ratio": k * single / sec,
+            }
+        )
+        print(
+            f"[eval-policies] {k} policies x {worlds} worlds: {sec:.2f} s per rollout; {k} sequential "
+            f"rollouts: {k * single:.2f} s; ratio {k * single / sec:.2f}x",
+            flush=True,
+        )
     return rows
 
 
 def bench_latency(cfg, runs: int) -> list[dict]:
     from rgbs_jax.models import fusion as F
     from rgbs_jax.policy import Policy
+
     out = []
     pc0 = cfg.policy_config
     obs = F.example_obs(pc0.fusion, batch=1, obs_steps=pc0.obs_horizon)
@@ -310,7 +381,7 @@ def bench_latency(cfg, runs: int) -> list[dict]:
     for sampler, k in (("ddpm", 100), ("ddim", 10)):
         pc = pc0.replace(head_config=dataclasses.replace(pc0.head_config, sampler=sampler, num_inference_steps=k))
         pol = Policy(pc)
-        if variables is None:   # as inference reads them (bf16 layer weights for a bf16 head)
+        if variables is None:  # as inference reads them (bf16 layer weights for a bf16 head)
             variables = pol.inference_variables(jax.jit(pol.init)(jax.random.PRNGKey(0), obs))
         fn = jax.jit(pol.predict_action_chunk)
         key = jax.random.PRNGKey(1)
@@ -326,8 +397,7 @@ def _device_counts(n: int) -> list[int]:
     return counts + ([n] if counts[-1] != n else [])
 
 
-def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_steps: int,
-                  skip_eval: bool) -> list[dict]:
+def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_steps: int, skip_eval: bool) -> list[dict]:
     """Data-parallel training steps/s at the config's global batch (strong scaling) and sharded
     evaluation env-steps/s at a fixed number of worlds per device (weak scaling) on 1, 2, 4, ...
     of the local devices; baseline: 1 device in the same run."""
@@ -345,8 +415,15 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
             tr = bench_train(cfg, ds, train_steps, devices=devs[:n], baseline=False)
             row = {"devices": n, "train_steps_per_s": tr["steps_per_s"]}
             if can_eval:
-                ev = bench_eval(cfg, tr["ema_variables"], tr["normalizer"], worlds_per_device * n, eval_steps,
-                                devices=devs[:n], baseline=False)
+                ev = bench_eval(
+                    cfg,
+                    tr["ema_variables"],
+                    tr["normalizer"],
+                    worlds_per_device * n,
+                    eval_steps,
+                    devices=devs[:n],
+                    baseline=False,
+                )
                 row["eval_worlds"] = worlds_per_device * n
                 row["eval_env_steps_per_s"] = ev["env_steps_per_s"]
             base = rows[0] if rows else row
@@ -356,19 +433,33 @@ def bench_scaling(name: str, train_steps: int, worlds_per_device: int, eval_step
                 row["eval_speedup"] = row["eval_env_steps_per_s"] / base["eval_env_steps_per_s"]
                 row["eval_efficiency"] = row["eval_speedup"] / n
             rows.append(row)
-            print(f"[{name}] {n} device(s): train {row['train_steps_per_s']:.3f} steps/s "
-                  f"(x{row['train_speedup']:.2f}, efficiency {row['train_efficiency']:.2f})"
-                  + (f"; eval {row['eval_worlds']} worlds {row['eval_env_steps_per_s']:.1f} env-steps/s "
-                     f"(x{row['eval_speedup']:.2f}, efficiency {row['eval_efficiency']:.2f})"
-                     if "eval_speedup" in row else ""), flush=True)
-    print(f"\n| devices | train steps/s (batch {cfg.train.batch_size}) | speed-up | efficiency | "
-          f"eval worlds | eval env-steps/s | speed-up | efficiency |")
+            print(
+                f"[{name}] {n} device(s): train {row['train_steps_per_s']:.3f} steps/s "
+                f"(x{row['train_speedup']:.2f}, efficiency {row['train_efficiency']:.2f})"
+                + (
+                    f"; eval {row['eval_worlds']} worlds {row['eval_env_steps_per_s']:.1f} env-steps/s "
+                    f"(x{row['eval_speedup']:.2f}, efficiency {row['eval_efficiency']:.2f})"
+                    if "eval_speedup" in row
+                    else ""
+                ),
+                flush=True,
+            )
+    print(
+        f"\n| devices | train steps/s (batch {cfg.train.batch_size}) | speed-up | efficiency | "
+        f"eval worlds | eval env-steps/s | speed-up | efficiency |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        ev = (f"{r['eval_worlds']} | {r['eval_env_steps_per_s']:.1f} | {r['eval_speedup']:.2f}x | "
-              f"{r['eval_efficiency']:.2f}" if "eval_speedup" in r else "- | - | - | -")
-        print(f"| {r['devices']} | {r['train_steps_per_s']:.3f} | {r['train_speedup']:.2f}x | "
-              f"{r['train_efficiency']:.2f} | {ev} |")
+        ev = (
+            f"{r['eval_worlds']} | {r['eval_env_steps_per_s']:.1f} | {r['eval_speedup']:.2f}x | "
+            f"{r['eval_efficiency']:.2f}"
+            if "eval_speedup" in r
+            else "- | - | - | -"
+        )
+        print(
+            f"| {r['devices']} | {r['train_steps_per_s']:.3f} | {r['train_speedup']:.2f}x | "
+            f"{r['train_efficiency']:.2f} | {ev} |"
+        )
     return rows
 
 
@@ -401,24 +492,50 @@ def main(argv=None) -> int:
     p.add_argument("--eval-worlds", type=int, default=None, help="default 8 on CPU, 64 on GPU")
     p.add_argument("--eval-steps", type=int, default=None, help="default 16 on CPU, 64 on GPU")
     p.add_argument("--latency-runs", type=int, default=5)
-    p.add_argument("--skip-train", action="store_true",
-                   help="no training rows: evaluate freshly initialised weights (saves two compilations)")
+    p.add_argument(
+        "--skip-train",
+        action="store_true",
+        help="no training rows: evaluate freshly initialised weights (saves two compilations)",
+    )
     p.add_argument("--skip-eval", action="store_true")
     p.add_argument("--skip-latency", action="store_true")
-    p.add_argument("--scaling", action="store_true",
-                   help="instead: training and sharded evaluation on 1, 2, 4, ... local devices")
-    p.add_argument("--dtypes", nargs="+", choices=("float32", "bfloat16"),
-                   help="the networks' computation dtype(s) to measure (policy.dtype; default: the preset's)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config overrides of every measured config (as python -m rgbs_jax.train)")
-    p.add_argument("--no-host-baseline", action="store_true",
-                   help="skip the host-loader baseline (one compilation fewer per config)")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="K",
-                   help="instead: K seeds trained in one program (the seed axis vmapped) against "
-                        "K sequential runs, for each K given (issue 14)")
-    p.add_argument("--eval-policies", type=int, nargs="+", metavar="K",
-                   help="instead: closed-loop evaluation of K policies in one rollout against K sequential "
-                        "rollouts, for each K given (issue 14; --eval-worlds worlds per policy)")
+    p.add_argument(
+        "--scaling", action="store_true", help="instead: training and sharded evaluation on 1, 2, 4, ... local devices"
+    )
+    p.add_argument(
+        "--dtypes",
+        nargs="+",
+        choices=("float32", "bfloat16"),
+        help="the networks' computation dtype(s) to measure (policy.dtype; default: the preset's)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config overrides of every measured config (as python -m rgbs_jax.train)",
+    )
+    p.add_argument(
+        "--no-host-baseline",
+        action="store_true",
+        help="skip the host-loader baseline (one compilation fewer per config)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="instead: K seeds trained in one program (the seed axis vmapped) against "
+        "K sequential runs, for each K given (issue 14)",
+    )
+    p.add_argument(
+        "--eval-policies",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="instead: closed-loop evaluation of K policies in one rollout against K sequential "
+        "rollouts, for each K given (issue 14; --eval-worlds worlds per policy)",
+    )
     p.add_argument("--json", help="also write the results here")
     a = p.parse_args(argv)
     if a.eval_policies:
@@ -427,28 +544,50 @@ def main(argv=None) -> int:
 
         def measure(cfg, ds, gpu):
             variables, normalizer = initial_variables(cfg, ds)
-            return bench_eval_policies(cfg, variables, normalizer, a.eval_worlds or (64 if gpu else 2),
-                                       a.eval_steps or (64 if gpu else 4), a.eval_policies)
+            return bench_eval_policies(
+                cfg,
+                variables,
+                normalizer,
+                a.eval_worlds or (64 if gpu else 2),
+                a.eval_steps or (64 if gpu else 4),
+                a.eval_policies,
+            )
 
-        return _per_config_table(a, measure, "| config | policies K | worlds | s per rollout | K sequential rollouts, s "
-                                 "| ratio |", lambda r: f"{r['policies']} | {r['worlds']} | {r['run_s']:.2f} | "
-                                 f"{r['sequential_s']:.2f} | {r['ratio']:.2f}x")
+        return _per_config_table(
+            a,
+            measure,
+            "| config | policies K | worlds | s per rollout | K sequential rollouts, s | ratio |",
+            lambda r: (
+                f"{r['policies']} | {r['worlds']} | {r['run_s']:.2f} | {r['sequential_s']:.2f} | {r['ratio']:.2f}x"
+            ),
+        )
     if a.seeds:
         if min(a.seeds) < 1:
             p.error(f"--seeds must be >= 1, got {a.seeds}")
         return _per_config_table(
-            a, lambda cfg, ds, gpu: bench_seeds(cfg, ds, a.train_steps, sorted(set([1] + a.seeds))),
+            a,
+            lambda cfg, ds, gpu: bench_seeds(cfg, ds, a.train_steps, sorted(set([1] + a.seeds))),
             "| config | seeds K | seed-steps/s | K sequential runs, seed-steps/s | ratio |",
-            lambda r: f"{r['seeds']} | {r['seed_steps_per_s']:.2f} | "
-                      f"{1 / (r['sequential_step_s'] / r['seeds']):.2f} | {r['ratio']:.2f}x")
+            lambda r: (
+                f"{r['seeds']} | {r['seed_steps_per_s']:.2f} | "
+                f"{1 / (r['sequential_step_s'] / r['seeds']):.2f} | {r['ratio']:.2f}x"
+            ),
+        )
     if a.scaling:
         dev = jax.devices()[0]
-        print(f"device: {len(jax.local_devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+        print(
+            f"device: {len(jax.local_devices())} x {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}"
+        )
         gpu = jax.default_backend() != "cpu"
         out = {"device": dev.device_kind, "configs": {}}
         for name in a.configs or (["paper"] if gpu else ["cpu"]):
-            out["configs"][name] = bench_scaling(name, a.train_steps, a.eval_worlds or (64 if gpu else 4),
-                                                 a.eval_steps or (64 if gpu else 4), a.skip_eval)
+            out["configs"][name] = bench_scaling(
+                name,
+                a.train_steps,
+                a.eval_worlds or (64 if gpu else 4),
+                a.eval_steps or (64 if gpu else 4),
+                a.skip_eval,
+            )
         if a.json:
             with open(a.json, "w") as f:
                 json.dump(out, f, indent=2)
@@ -472,38 +611,61 @@ def main(argv=None) -> int:
                     r["train"] = bench_train(cfg, ds, a.train_steps, baseline=not a.no_host_baseline)
                     variables, normalizer = r["train"].pop("ema_variables"), r["train"].pop("normalizer")
                     tr = r["train"]
-                    base = (f"host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x"
-                            if "ratio" in tr else "no host-loader baseline")
-                    util = (f", {tr['flops_per_step'] / 1e12:.2f} TFLOP per step, MFU {100 * tr['mfu']:.1f} % "
-                            f"of the bf16 peak" if tr["mfu"] is not None else "")
-                    print(f"[{label}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
-                          f"({base}){util}", flush=True)
+                    base = (
+                        f"host-loader baseline {tr['baseline_steps_per_s']:.3f}; ratio {tr['ratio']:.2f}x"
+                        if "ratio" in tr
+                        else "no host-loader baseline"
+                    )
+                    util = (
+                        f", {tr['flops_per_step'] / 1e12:.2f} TFLOP per step, MFU {100 * tr['mfu']:.1f} % "
+                        f"of the bf16 peak"
+                        if tr["mfu"] is not None
+                        else ""
+                    )
+                    print(
+                        f"[{label}] train  batch {cfg.train.batch_size}: {tr['steps_per_s']:.3f} steps/s "
+                        f"({base}){util}",
+                        flush=True,
+                    )
                 if not a.skip_eval:
                     r["eval"] = bench_eval(cfg, variables, normalizer, worlds, esteps)
                     ev = r["eval"]
-                    print(f"[{label}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
-                          f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
-                          f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})", flush=True)
+                    print(
+                        f"[{label}] eval   {worlds} worlds x {esteps} steps, {ev['policy']}: "
+                        f"{ev['env_steps_per_s']:.1f} env-steps/s (physics-only baseline "
+                        f"{ev['baseline_env_steps_per_s']:.1f}; ratio {ev['ratio']:.2f})",
+                        flush=True,
+                    )
                 if not a.skip_latency:
                     r["latency"] = bench_latency(cfg, a.latency_runs)
                     for row in r["latency"]:
-                        print(f"[{label}] latency {row['sampler']:>8s}: {row['ms']:.1f} ms per chunk "
-                              f"(paper {PAPER_DP_MS:.0f} ms on RTX 4090; ratio {row['ratio_vs_paper']:.2f}x)")
+                        print(
+                            f"[{label}] latency {row['sampler']:>8s}: {row['ms']:.1f} ms per chunk "
+                            f"(paper {PAPER_DP_MS:.0f} ms on RTX 4090; ratio {row['ratio_vs_paper']:.2f}x)"
+                        )
                 results["configs"][label] = r
-    print("\n| config | train steps/s | MFU (bf16 peak) | host-loader | ratio | eval env-steps/s | physics-only | "
-          "ratio | DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |")
+    print(
+        "\n| config | train steps/s | MFU (bf16 peak) | host-loader | ratio | eval env-steps/s | physics-only | "
+        "ratio | DDPM-100 ms | DDIM-10 ms | vs 85 ms (DDPM / DDIM) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results["configs"].items():
         tr, ev, lat = r.get("train"), r.get("eval"), r.get("latency")
         trs = "- | - | - | -"
         if tr:
             m = f"{100 * tr['mfu']:.1f} %" if tr["mfu"] is not None else "-"
-            hb = (f"{tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x" if "ratio" in tr else "- | -")
+            hb = f"{tr['baseline_steps_per_s']:.3f} | {tr['ratio']:.2f}x" if "ratio" in tr else "- | -"
             trs = f"{tr['steps_per_s']:.3f} | {m} | {hb}"
-        evs = (f"{ev['env_steps_per_s']:.1f} | {ev['baseline_env_steps_per_s']:.1f} | {ev['ratio']:.2f}"
-               if ev else "- | - | -")
-        ls = (f"{lat[0]['ms']:.1f} | {lat[1]['ms']:.1f} | {lat[0]['ratio_vs_paper']:.2f}x / {lat[1]['ratio_vs_paper']:.2f}x"
-              if lat else "- | - | -")
+        evs = (
+            f"{ev['env_steps_per_s']:.1f} | {ev['baseline_env_steps_per_s']:.1f} | {ev['ratio']:.2f}"
+            if ev
+            else "- | - | -"
+        )
+        ls = (
+            f"{lat[0]['ms']:.1f} | {lat[1]['ms']:.1f} | {lat[0]['ratio_vs_paper']:.2f}x / {lat[1]['ratio_vs_paper']:.2f}x"
+            if lat
+            else "- | - | -"
+        )
         print(f"| {name} | {trs} | {evs} | {ls} |")
     if a.json:
         with open(a.json, "w") as f:

@@ -113,8 +113,8 @@ def augment_images(
         # the centre crop, a static slice: no per-image gather (which jax2onnx 0.17.1 lowers to a
         # GatherND of the wrong output shape, rgbs_jax.onnx_export)
         y0, x0 = max_y // 2, max_x // 2
-        out_rgb = rgb[..., y0:y0 + h, x0:x0 + w, :]
-        return out_rgb, None if saliency is None else saliency[..., y0:y0 + h, x0:x0 + w]
+        out_rgb = rgb[..., y0 : y0 + h, x0 : x0 + w, :]
+        return out_rgb, None if saliency is None else saliency[..., y0 : y0 + h, x0 : x0 + w]
     draw = tuple(1 if a in shared_axes else n for a, n in enumerate(lead))
     ky, kx = jax.random.split(rng)
     oy = jnp.broadcast_to(jax.random.randint(ky, draw, 0, max_y + 1), lead)
@@ -174,7 +174,12 @@ def erase_images(
     rows = jnp.arange(H)
     cols = jnp.arange(W)
     expand = lambda a: a[..., None, None]  # noqa: E731  (..., 1, 1) against (H, W)
-    inside = ((rows[:, None] >= expand(y0)) & (rows[:, None] < expand(y0) + sh)
-              & (cols[None, :] >= expand(x0)) & (cols[None, :] < expand(x0) + sw) & expand(on))
+    inside = (
+        (rows[:, None] >= expand(y0))
+        & (rows[:, None] < expand(y0) + sh)
+        & (cols[None, :] >= expand(x0))
+        & (cols[None, :] < expand(x0) + sw)
+        & expand(on)
+    )
     inside = jnp.broadcast_to(inside, (*lead, H, W))
     return jnp.where(inside[..., None], jnp.zeros((), rgb.dtype), rgb)

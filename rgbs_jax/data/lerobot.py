@@ -143,7 +143,7 @@ def _quantile_stats(batch: np.ndarray) -> dict[str, np.ndarray]:
         return {**out, **{k: out["mean"].copy() for k in QUANTILE_KEYS}}
     lo, hi = batch.min(0), batch.max(0)
     mean = batch.mean(0)
-    out = {"min": lo, "max": hi, "mean": mean, "std": np.sqrt(np.maximum(0.0, (batch ** 2).mean(0) - mean ** 2))}
+    out = {"min": lo, "max": hi, "mean": mean, "std": np.sqrt(np.maximum(0.0, (batch**2).mean(0) - mean**2))}
     qs = {k: np.empty(batch.shape[1]) for k in QUANTILE_KEYS}
     n = batch.shape[0]
     for d in range(batch.shape[1]):
@@ -174,13 +174,19 @@ def vector_stats(x: np.ndarray) -> dict[str, np.ndarray]:
     """
     x = np.asarray(x, np.float64)
     st = _quantile_stats(x.reshape(x.shape[0], -1))
-    return {"min": st["min"], "max": st["max"], "mean": st["mean"], "std": st["std"],
-            "count": np.array([x.shape[0]], np.int64), **{k: st[k] for k in QUANTILE_KEYS}}
+    return {
+        "min": st["min"],
+        "max": st["max"],
+        "mean": st["mean"],
+        "std": st["std"],
+        "count": np.array([x.shape[0]], np.int64),
+        **{k: st[k] for k in QUANTILE_KEYS},
+    }
 
 
 def sample_indices(length: int) -> list[int]:
     """The frames of an episode LeRobot computes image statistics on (compute_stats.sample_indices)."""
-    num = min(length, 100) if length < 100 else max(100, min(int(length ** 0.75), 10_000))
+    num = min(length, 100) if length < 100 else max(100, min(int(length**0.75), 10_000))
     return np.round(np.linspace(0, length - 1, num)).astype(int).tolist()
 
 
@@ -219,9 +225,13 @@ def aggregate_stats(stats_list: Sequence[Mapping[str, Mapping[str, np.ndarray]]]
             counts = counts[..., None]
         mean = (means * counts).sum(0) / total
         var = ((variances + (means - mean) ** 2) * counts).sum(0) / total
-        agg = {"min": np.min(np.stack([f["min"] for f in fts]), 0),
-               "max": np.max(np.stack([f["max"] for f in fts]), 0),
-               "mean": mean, "std": np.sqrt(var), "count": total.astype(np.int64)}
+        agg = {
+            "min": np.min(np.stack([f["min"] for f in fts]), 0),
+            "max": np.max(np.stack([f["max"] for f in fts]), 0),
+            "mean": mean,
+            "std": np.sqrt(var),
+            "count": total.astype(np.int64),
+        }
         for q in QUANTILE_KEYS:
             if all(q in f for f in fts):
                 agg[q] = (np.stack([f[q] for f in fts]) * counts).sum(0) / total
@@ -347,14 +357,17 @@ def _list_column(table, name: str, shape: tuple[int, ...], dtype, where: str) ->
     n = len(col)
     arr = col
     for _ in shape:
-        if not (pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type)
-                or pa.types.is_large_list(arr.type)):
+        if not (
+            pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or pa.types.is_large_list(arr.type)
+        ):
             raise ValueError(f"{where}: column {name!r} has type {col.type}, expected a list of shape {shape}")
         arr = arr.flatten()
     flat = arr.to_numpy(zero_copy_only=False)
     if flat.size != n * int(np.prod(shape)):
-        raise ValueError(f"{where}: column {name!r} has {flat.size} values in {n} rows, expected shape "
-                         f"(N, {', '.join(map(str, shape))})")
+        raise ValueError(
+            f"{where}: column {name!r} has {flat.size} values in {n} rows, expected shape "
+            f"(N, {', '.join(map(str, shape))})"
+        )
     return flat.reshape(n, *shape).astype(dtype)
 
 
@@ -365,21 +378,34 @@ def _write_tasks(path: Path, tasks: Sequence[str]) -> None:
 
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-             "metadata": None},
-            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-             "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.3",
     }
-    schema = pa.schema([("task_index", pa.int64()), ("task", pa.string())],
-                       metadata={b"pandas": json.dumps(pandas_meta).encode()})
-    table = pa.Table.from_arrays([pa.array(range(len(tasks)), pa.int64()), pa.array(list(tasks), pa.string())],
-                                 schema=schema)
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("task", pa.string())], metadata={b"pandas": json.dumps(pandas_meta).encode()}
+    )
+    table = pa.Table.from_arrays(
+        [pa.array(range(len(tasks)), pa.int64()), pa.array(list(tasks), pa.string())], schema=schema
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
 
@@ -439,16 +465,26 @@ def lerobot_features(schema: storage.DatasetSchema) -> dict[str, dict]:
     for cam in schema.camera_names:
         features[image_key(cam)] = {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"]}
     features[STATE_KEY] = {"dtype": "float32", "shape": [schema.proprio_dim], "names": joint_names}
-    features[TACTILE_KEY] = {"dtype": "float32", "shape": [schema.tactile_dim],
-                             "names": list(schema.tactile_node_names)}
+    features[TACTILE_KEY] = {
+        "dtype": "float32",
+        "shape": [schema.tactile_dim],
+        "names": list(schema.tactile_node_names),
+    }
     features[ACTION_KEY] = {"dtype": "float32", "shape": [schema.action_dim], "names": action_names}
     features.update(json.loads(json.dumps(DEFAULT_FEATURES)))
     return features
 
 
-def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: int = 18,
-                   pix_fmt: str = "yuv420p", overwrite: bool = False, progress: bool = True,
-                   robot_type: str = rc.ROBOT_XML.stem) -> Path:
+def export_lerobot(
+    dataset: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    crf: int = 18,
+    pix_fmt: str = "yuv420p",
+    overwrite: bool = False,
+    progress: bool = True,
+    robot_type: str = rc.ROBOT_XML.stem,
+) -> Path:
     """Writes the zarr dataset at `dataset` as a LeRobotDataset v3.0 directory `out` (module docstring).
 
     Args:
@@ -476,8 +512,10 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
     fps = int(round(fps))
     h, w = schema.image_size
     if pix_fmt == "yuv420p" and (h % 2 or w % 2):
-        raise ValueError(f"dataset {dataset}: image_size = {h}x{w}; H.264 in yuv420p needs even sides "
-                         f"(export with pix_fmt 'yuv444p')")
+        raise ValueError(
+            f"dataset {dataset}: image_size = {h}x{w}; H.264 in yuv420p needs even sides "
+            f"(export with pix_fmt 'yuv444p')"
+        )
     if reader.num_episodes == 0:
         raise ValueError(f"dataset {dataset} has no committed episode to export")
     path = _check_out(out, overwrite, "export --out")
@@ -512,17 +550,28 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
             frame_index = np.arange(n, dtype=np.int64)
             timestamp = (frame_index / fps).astype(np.float32)
             cols = {
-                STATE_KEY: steps["proprio"], TACTILE_KEY: steps["tactile"], ACTION_KEY: steps["action"],
-                "timestamp": timestamp, "frame_index": frame_index,
-                "episode_index": np.full(n, e, np.int64), "index": np.arange(a, b, dtype=np.int64),
+                STATE_KEY: steps["proprio"],
+                TACTILE_KEY: steps["tactile"],
+                ACTION_KEY: steps["action"],
+                "timestamp": timestamp,
+                "frame_index": frame_index,
+                "episode_index": np.full(n, e, np.int64),
+                "index": np.arange(a, b, dtype=np.int64),
                 "task_index": np.zeros(n, np.int64),
             }
             data_writer.write(pa.table({k: _fixed_list(v) if v.ndim > 1 else pa.array(v) for k, v in cols.items()}))
-            contacts_writer.write(pa.table({"index": pa.array(cols["index"]),
-                                            **{k: _fixed_list(steps[k]) for k in CONTACT_KEYS}}))
-            row = {"episode_index": e, "tasks": [schema.task], "length": n,
-                   "data/chunk_index": data_files.chunk, "data/file_index": data_files.file,
-                   "dataset_from_index": a, "dataset_to_index": b}
+            contacts_writer.write(
+                pa.table({"index": pa.array(cols["index"]), **{k: _fixed_list(steps[k]) for k in CONTACT_KEYS}})
+            )
+            row = {
+                "episode_index": e,
+                "tasks": [schema.task],
+                "length": n,
+                "data/chunk_index": data_files.chunk,
+                "data/file_index": data_files.file,
+                "dataset_from_index": a,
+                "dataset_to_index": b,
+            }
             data_files.after_episode(n * row_bytes)
             # -- videos
             stats = {}
@@ -576,22 +625,35 @@ def export_lerobot(dataset: str | os.PathLike, out: str | os.PathLike, *, crf: i
         for key in video_keys:
             features[key]["info"] = video_info(tmp / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0))
         info = {
-            "codebase_version": CODEBASE_VERSION, "robot_type": robot_type,
-            "total_episodes": reader.num_episodes, "total_frames": reader.num_frames, "total_tasks": 1,
-            "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
-            "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB, "fps": fps,
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": robot_type,
+            "total_episodes": reader.num_episodes,
+            "total_frames": reader.num_frames,
+            "total_tasks": 1,
+            "chunks_size": CHUNKS_SIZE,
+            "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
+            "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB,
+            "fps": fps,
             "splits": {"train": f"0:{reader.num_episodes}"},
-            "data_path": DATA_PATH, "video_path": VIDEO_PATH, "features": features,
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH,
+            "features": features,
         }
         _write_json(tmp / INFO_PATH, info)
         _write_json(tmp / STATS_PATH, _stats_to_json(aggregate_stats(episode_stats)))
-        _write_json(tmp / EXTRAS_PATH, {
-            "format": EXTRAS_FORMAT, "format_version": EXTRAS_VERSION, "schema": schema.to_dict(),
-            "metadata": reader.metadata, "source": str(Path(dataset).resolve()),
-            "contacts_path": CONTACTS_PATH,
-            "note": "rgbs_jax extras: the dense contacts per frame (split like data/) and our schema; "
-                    "per-episode seed, init_state and camera K, R, t are columns of meta/episodes",
-        })
+        _write_json(
+            tmp / EXTRAS_PATH,
+            {
+                "format": EXTRAS_FORMAT,
+                "format_version": EXTRAS_VERSION,
+                "schema": schema.to_dict(),
+                "metadata": reader.metadata,
+                "source": str(Path(dataset).resolve()),
+                "contacts_path": CONTACTS_PATH,
+                "note": "rgbs_jax extras: the dense contacts per frame (split like data/) and our schema; "
+                "per-episode seed, init_state and camera K, R, t are columns of meta/episodes",
+            },
+        )
         _move_into_place(tmp, path)
     except BaseException:
         for wr in (data_writer, contacts_writer, *writers.values()):
@@ -643,8 +705,10 @@ def _read_info(src: Path) -> dict:
         raise ValueError(f"{path} is not valid JSON ({e})") from None
     version = info.get("codebase_version")
     if not isinstance(version, str) or not version.startswith("v3"):
-        raise ValueError(f"{path}: codebase_version = {version!r}; this importer reads LeRobot v3.0 datasets "
-                         f"(convert older ones with lerobot's convert_dataset_v21_to_v30)")
+        raise ValueError(
+            f"{path}: codebase_version = {version!r}; this importer reads LeRobot v3.0 datasets "
+            f"(convert older ones with lerobot's convert_dataset_v21_to_v30)"
+        )
     fps = info.get("fps")
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps <= 0 or fps != round(fps):
         raise ValueError(f"{path}: fps = {fps!r}, expected a positive integer")
@@ -659,7 +723,9 @@ def _read_info(src: Path) -> dict:
 def _feature(info: dict, key: str, shape: tuple[int, ...] | None, src: Path, why: str) -> dict:
     ft = info["features"].get(key)
     if ft is None:
-        raise ValueError(f"{src / INFO_PATH}: feature {key!r} is missing ({why}); features are {sorted(info['features'])}")
+        raise ValueError(
+            f"{src / INFO_PATH}: feature {key!r} is missing ({why}); features are {sorted(info['features'])}"
+        )
     got = tuple(ft.get("shape", ()))
     if shape is not None and got != shape:
         raise ValueError(f"{src / INFO_PATH}: feature {key!r} has shape {list(got)}, expected {list(shape)} ({why})")
@@ -697,7 +763,9 @@ def _load_cameras(cameras: str | os.PathLike | Mapping | None, names: Sequence[s
         for k, shape in (("K", (3, 3)), ("R", (3, 3)), ("t", (3,))):
             x = np.asarray(c.get(k) if isinstance(c, Mapping) else None, dtype=np.float64)
             if x.shape != shape:
-                raise ValueError(f"cameras file: {cam}.{k} must have shape {list(shape)}, got {c.get(k) if isinstance(c, Mapping) else c!r}")
+                raise ValueError(
+                    f"cameras file: {cam}.{k} must have shape {list(shape)}, got {c.get(k) if isinstance(c, Mapping) else c!r}"
+                )
         out[cam] = {k: np.asarray(c[k], np.float64) for k in ("K", "R", "t")}
     return out
 
@@ -720,8 +788,10 @@ class _VideoCursor:
         if vi["video.fps"] != self.fps:
             raise ValueError(f"{path}: frame rate {vi['video.fps']} but meta/info.json fps = {self.fps}")
         if (vi["video.height"], vi["video.width"]) != self.shape:
-            raise ValueError(f"{path}: frames of {vi['video.height']}x{vi['video.width']} but feature {self.key!r} "
-                             f"has shape {list(self.shape)} x 3")
+            raise ValueError(
+                f"{path}: frames of {vi['video.height']}x{vi['video.width']} but feature {self.key!r} "
+                f"has shape {list(self.shape)} x 3"
+            )
         self._path, self._it, self._next = path, iter_mp4(path), None
 
     def frames(self, chunk: int, file: int, first: int, count: int, episode: int) -> np.ndarray:
@@ -734,15 +804,18 @@ class _VideoCursor:
                 try:
                     self._next = next(self._it)
                 except StopIteration:
-                    raise ValueError(f"{path}: episode {episode} needs frames {first} .. {first + count - 1} "
-                                     f"of {self.key} but the video ends at frame {len(out) + first - 1}") from None
+                    raise ValueError(
+                        f"{path}: episode {episode} needs frames {first} .. {first + count - 1} "
+                        f"of {self.key} but the video ends at frame {len(out) + first - 1}"
+                    ) from None
             num, frame = self._next
             if num < first + len(out):
                 self._next = None
                 continue
             if num > first + len(out):
-                raise ValueError(f"{path}: frame {first + len(out)} (episode {episode}) is missing; the next "
-                                 f"decoded frame is {num}")
+                raise ValueError(
+                    f"{path}: frame {first + len(out)} (episode {episode}) is missing; the next decoded frame is {num}"
+                )
             out.append(frame)
             self._next = None
         return np.stack(out)
@@ -760,13 +833,14 @@ def crop_resize(frames: np.ndarray, K: np.ndarray, size: int) -> tuple[np.ndarra
 
     t, h, w, _ = frames.shape
     x0, y0, side, _ = centre_crop_box(w, h)
-    crop = frames[:, y0:y0 + side, x0:x0 + side]
+    crop = frames[:, y0 : y0 + side, x0 : x0 + side]
     if side == size:
         out = np.ascontiguousarray(crop)
     else:
         out = np.stack([np.asarray(Image.fromarray(f).resize((size, size), Image.BILINEAR)) for f in crop])
-    K2 = crop_resize_intrinsics(np.asarray(K, np.float32), width=w, height=h, out_width=size, out_height=size,
-                                crop=(x0, y0, side, side))
+    K2 = crop_resize_intrinsics(
+        np.asarray(K, np.float32), width=w, height=h, out_width=size, out_height=size, crop=(x0, y0, side, side)
+    )
     return out, np.asarray(K2, np.float64)
 
 
@@ -791,17 +865,23 @@ def node_contacts(chain, proprio: np.ndarray, tactile: np.ndarray, batch: int = 
     if proprio.ndim != 2 or proprio.shape[1] != rc.NUM_JOINTS:
         raise ValueError(f"node_contacts: proprio must be (T, {rc.NUM_JOINTS}), got {proprio.shape}")
     if tactile.shape != (proprio.shape[0], rc.NUM_TACTILE_NODES):
-        raise ValueError(f"node_contacts: tactile must be ({proprio.shape[0]}, {rc.NUM_TACTILE_NODES}), got {tactile.shape}")
+        raise ValueError(
+            f"node_contacts: tactile must be ({proprio.shape[0]}, {rc.NUM_TACTILE_NODES}), got {tactile.shape}"
+        )
     fk = _fk_fn(chain, jax, jnp, kinematics)
     t = proprio.shape[0]
     pos = np.empty((t, rc.NUM_TACTILE_NODES, 3), np.float32)
     for i in range(0, t, batch):
-        q = proprio[i:i + batch]
+        q = proprio[i : i + batch]
         pad = np.zeros((batch, rc.NUM_JOINTS), np.float32)
         pad[: q.shape[0]] = q
-        pos[i:i + batch] = np.asarray(fk(pad))[: q.shape[0]]
-    return {"contact_pos": pos, "contact_force": np.zeros_like(pos),
-            "contact_mag": np.maximum(tactile, 0.0), "contact_mask": np.ones(tactile.shape, bool)}
+        pos[i : i + batch] = np.asarray(fk(pad))[: q.shape[0]]
+    return {
+        "contact_pos": pos,
+        "contact_force": np.zeros_like(pos),
+        "contact_mag": np.maximum(tactile, 0.0),
+        "contact_mask": np.ones(tactile.shape, bool),
+    }
 
 
 _FK_CACHE: dict[int, Any] = {}
@@ -824,9 +904,17 @@ def task_chain(task: str):
     return KinematicChain.from_mujoco(load_model(get_task(task)))
 
 
-def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str | None = None,
-                   saliency: str = "auto", cameras: str | os.PathLike | Mapping | None = None,
-                   image_size: int | None = None, overwrite: bool = False, progress: bool = True) -> Path:
+def import_lerobot(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    task: str | None = None,
+    saliency: str = "auto",
+    cameras: str | os.PathLike | Mapping | None = None,
+    image_size: int | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
     """Reads the LeRobot v3.0 dataset at `src` into a new zarr dataset `out` (module docstring).
 
     Args:
@@ -850,8 +938,7 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
     src = Path(src)
     if saliency not in SALIENCY_SOURCES:
         raise ValueError(f"saliency must be one of {list(SALIENCY_SOURCES)}, got {saliency!r}")
-    if image_size is not None and (isinstance(image_size, bool) or not isinstance(image_size, int)
-                                   or image_size < 16):
+    if image_size is not None and (isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 16):
         raise ValueError(f"image_size must be an int >= 16 or None, got {image_size!r}")
     info = _read_info(src)
     fps = int(round(info["fps"]))
@@ -860,24 +947,36 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
         with open(src / EXTRAS_PATH) as f:
             extras = json.load(f)
         if extras.get("format") != EXTRAS_FORMAT or extras.get("format_version") != EXTRAS_VERSION:
-            raise ValueError(f"{src / EXTRAS_PATH}: format {extras.get('format')!r} version "
-                             f"{extras.get('format_version')!r}, expected {EXTRAS_FORMAT!r} {EXTRAS_VERSION}")
+            raise ValueError(
+                f"{src / EXTRAS_PATH}: format {extras.get('format')!r} version "
+                f"{extras.get('format_version')!r}, expected {EXTRAS_FORMAT!r} {EXTRAS_VERSION}"
+            )
     stored = storage.DatasetSchema.from_dict(extras["schema"]) if extras else None
     state_ft = _feature(info, STATE_KEY, (rc.NUM_JOINTS,), src, "the 22 joint positions, JOINT_NAMES order")
     action_ft = _feature(info, ACTION_KEY, (rc.NUM_JOINTS,), src, "the 22 joint targets, JOINT_NAMES order")
     tactile_ft = _feature(info, TACTILE_KEY, None, src, "the tactile node readings the saliency is drawn from")
     for key, ft in ((STATE_KEY, state_ft), (ACTION_KEY, action_ft)):
         if ft.get("names") is not None and list(ft["names"]) != list(rc.JOINT_NAMES):
-            raise ValueError(f"{src / INFO_PATH}: feature {key!r} names {ft['names']} are not JOINT_NAMES "
-                             f"{list(rc.JOINT_NAMES)} (reorder the joints before importing)")
+            raise ValueError(
+                f"{src / INFO_PATH}: feature {key!r} names {ft['names']} are not JOINT_NAMES "
+                f"{list(rc.JOINT_NAMES)} (reorder the joints before importing)"
+            )
     tactile_names = tactile_ft.get("names") or (list(stored.tactile_node_names) if stored else None)
-    if tactile_names is None or len(tactile_names) != int(np.prod(tactile_ft["shape"])) or len(tactile_ft["shape"]) != 1:
-        raise ValueError(f"{src / INFO_PATH}: feature {TACTILE_KEY!r} needs shape [n] and n names, got shape "
-                         f"{tactile_ft['shape']} names {tactile_ft.get('names')}")
+    if (
+        tactile_names is None
+        or len(tactile_names) != int(np.prod(tactile_ft["shape"]))
+        or len(tactile_ft["shape"]) != 1
+    ):
+        raise ValueError(
+            f"{src / INFO_PATH}: feature {TACTILE_KEY!r} needs shape [n] and n names, got shape "
+            f"{tactile_ft['shape']} names {tactile_ft.get('names')}"
+        )
     image_fts = [k for k, ft in info["features"].items() if ft.get("dtype") == "image"]
     if image_fts:
-        raise ValueError(f"{src / INFO_PATH}: features {image_fts} are stored as images in parquet; this importer "
-                         f"reads cameras stored as video (dtype 'video') only")
+        raise ValueError(
+            f"{src / INFO_PATH}: features {image_fts} are stored as images in parquet; this importer "
+            f"reads cameras stored as video (dtype 'video') only"
+        )
     video_keys = [k for k, ft in info["features"].items() if ft.get("dtype") == "video" and k.startswith(IMAGE_PREFIX)]
     if stored is not None:
         video_keys = [image_key(c) for c in stored.camera_names]
@@ -885,54 +984,81 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
         if missing:
             raise ValueError(f"{src / INFO_PATH}: video features {missing} of meta/rgbs_jax/dataset.json are missing")
     if not video_keys:
-        raise ValueError(f"{src / INFO_PATH}: no video feature {IMAGE_PREFIX}<camera>; features are {sorted(info['features'])}")
-    camera_names = [k[len(IMAGE_PREFIX):] for k in video_keys]
+        raise ValueError(
+            f"{src / INFO_PATH}: no video feature {IMAGE_PREFIX}<camera>; features are {sorted(info['features'])}"
+        )
+    camera_names = [k[len(IMAGE_PREFIX) :] for k in video_keys]
     shapes = {tuple(info["features"][k]["shape"]) for k in video_keys}
     bad = [list(s) for s in shapes if len(s) != 3 or s[2] != 3]
     if bad:
         raise ValueError(f"{src / INFO_PATH}: camera features {video_keys} have shapes {bad}, expected [H, W, 3]")
     if len(shapes) != 1 and image_size is None:
-        raise ValueError(f"{src / INFO_PATH}: cameras {video_keys} have shapes {sorted(map(list, shapes))}; our "
-                         f"store needs one size: pass image_size (--image-size S) to crop and resize them")
+        raise ValueError(
+            f"{src / INFO_PATH}: cameras {video_keys} have shapes {sorted(map(list, shapes))}; our "
+            f"store needs one size: pass image_size (--image-size S) to crop and resize them"
+        )
     src_h, src_w, _ = next(iter(shapes)) if len(shapes) == 1 else (None, None, 3)
     has_contacts = (src / CONTACTS_DIR).is_dir()
     if saliency == "contacts" and not has_contacts:
-        raise ValueError(f"{src}: saliency 'contacts' needs dense contacts ({CONTACTS_DIR}/), which this dataset lacks "
-                         f"(a real LeRobot dataset has none); import with saliency 'nodes' (--saliency nodes) to "
-                         f"render the saliency from the 44 tactile nodes placed by FK")
+        raise ValueError(
+            f"{src}: saliency 'contacts' needs dense contacts ({CONTACTS_DIR}/), which this dataset lacks "
+            f"(a real LeRobot dataset has none); import with saliency 'nodes' (--saliency nodes) to "
+            f"render the saliency from the 44 tactile nodes placed by FK"
+        )
     source = "contacts" if (saliency == "contacts" or (saliency == "auto" and has_contacts)) else "nodes"
     if source == "contacts" and stored is None:
-        raise ValueError(f"{src}: {CONTACTS_DIR}/ is there but {EXTRAS_PATH} (the schema of the contacts: "
-                         f"num_contacts) is missing; restore it or import with saliency 'nodes'")
+        raise ValueError(
+            f"{src}: {CONTACTS_DIR}/ is there but {EXTRAS_PATH} (the schema of the contacts: "
+            f"num_contacts) is missing; restore it or import with saliency 'nodes'"
+        )
     if task is None:
         if stored is None:
             tasks = _read_tasks(src / TASKS_PATH) if (src / TASKS_PATH).is_file() else []
             from envs.tasks import TASKS  # pylint: disable=import-outside-toplevel
-            raise ValueError(f"{src}: task is required for a dataset not exported by rgbs_jax (its tasks are "
-                             f"{tasks}); pass task= (--task) one of {sorted(TASKS)}")
+
+            raise ValueError(
+                f"{src}: task is required for a dataset not exported by rgbs_jax (its tasks are "
+                f"{tasks}); pass task= (--task) one of {sorted(TASKS)}"
+            )
         task = stored.task
     if source == "nodes" and list(tactile_names) != list(rc.TACTILE_NODE_NAMES):
-        raise ValueError(f"{src / INFO_PATH}: saliency 'nodes' places the nodes TACTILE_NODE_NAMES by FK, but feature "
-                         f"{TACTILE_KEY!r} names are {list(tactile_names)[:6]}... ({len(tactile_names)})")
+        raise ValueError(
+            f"{src / INFO_PATH}: saliency 'nodes' places the nodes TACTILE_NODE_NAMES by FK, but feature "
+            f"{TACTILE_KEY!r} names are {list(tactile_names)[:6]}... ({len(tactile_names)})"
+        )
     episodes = _read_episodes(src)
     cams_given = _load_cameras(cameras, camera_names)
     first = episodes[0]
     has_cam_cols = all(f"cameras/{c}/{k}" in first for c in camera_names for k in ("K", "R", "t"))
     if cams_given is None and not has_cam_cols:
-        raise ValueError(f"{src}: no camera calibration: the episodes lack the columns cameras/<camera>/K, R, t for "
-                         f"cameras {camera_names} and no cameras file was given (--cameras FILE.json with "
-                         f"{{camera: {{K, R, t}}}}); the saliency projection needs them")
+        raise ValueError(
+            f"{src}: no camera calibration: the episodes lack the columns cameras/<camera>/K, R, t for "
+            f"cameras {camera_names} and no cameras file was given (--cameras FILE.json with "
+            f"{{camera: {{K, R, t}}}}); the saliency projection needs them"
+        )
     path = _check_out(out, overwrite, "import --out")
     h, w = (image_size, image_size) if image_size is not None else (int(src_h), int(src_w))
     num_contacts = stored.num_contacts if source == "contacts" else rc.NUM_TACTILE_NODES
     init_dim = len(first["rgbs_jax/init_state"]) if "rgbs_jax/init_state" in first else rc.NUM_JOINTS
-    schema = storage.DatasetSchema(task=task, camera_names=tuple(camera_names), image_size=(h, w),
-                                   num_contacts=num_contacts, tactile_node_names=tuple(tactile_names),
-                                   init_state_dim=init_dim, control_hz=float(fps))
+    schema = storage.DatasetSchema(
+        task=task,
+        camera_names=tuple(camera_names),
+        image_size=(h, w),
+        num_contacts=num_contacts,
+        tactile_node_names=tuple(tactile_names),
+        init_state_dim=init_dim,
+        control_hz=float(fps),
+    )
     metadata = dict(extras.get("metadata", {})) if extras else {}
-    metadata.update({"imported_from": str(src.resolve()), "lerobot_codebase_version": info["codebase_version"],
-                     "saliency_source": source, "lerobot_robot_type": info.get("robot_type"),
-                     "lerobot_tasks": _read_tasks(src / TASKS_PATH) if (src / TASKS_PATH).is_file() else []})
+    metadata.update(
+        {
+            "imported_from": str(src.resolve()),
+            "lerobot_codebase_version": info["codebase_version"],
+            "saliency_source": source,
+            "lerobot_robot_type": info.get("robot_type"),
+            "lerobot_tasks": _read_tasks(src / TASKS_PATH) if (src / TASKS_PATH).is_file() else [],
+        }
+    )
     if image_size is not None:
         metadata["lerobot_image_size"] = [int(src_h), int(src_w)] if src_h is not None else sorted(map(list, shapes))
     chain = task_chain(task) if source == "nodes" else None
@@ -965,7 +1091,9 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
             part = table.take(rows)
             ep_idx = _column(part, "episode_index", str(p)).to_numpy()
             if (ep_idx != e).any():
-                raise ValueError(f"{p}: rows of index {a} .. {b - 1} carry episode_index {np.unique(ep_idx).tolist()}, expected {e}")
+                raise ValueError(
+                    f"{p}: rows of index {a} .. {b - 1} carry episode_index {np.unique(ep_idx).tolist()}, expected {e}"
+                )
             frame_index = _column(part, "frame_index", str(p)).to_numpy()
             if not np.array_equal(frame_index, np.arange(n)):
                 raise ValueError(f"{p}: {where} frame_index is not 0 .. {n - 1} (got {frame_index[:5].tolist()}...)")
@@ -973,8 +1101,10 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
             bad = np.abs(ts - frame_index / fps) > TIMESTAMP_TOLERANCE_S
             if bad.any():
                 i = int(np.argmax(bad))
-                raise ValueError(f"{p}: {where} frame {i} has timestamp {ts[i]:.6f} s but frame_index / fps = "
-                                 f"{i / fps:.6f} s (fps {fps} in meta/info.json; an fps mismatch or dropped frames)")
+                raise ValueError(
+                    f"{p}: {where} frame {i} has timestamp {ts[i]:.6f} s but frame_index / fps = "
+                    f"{i / fps:.6f} s (fps {fps} in meta/info.json; an fps mismatch or dropped frames)"
+                )
             steps = {
                 "proprio": _list_column(part, STATE_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
                 "action": _list_column(part, ACTION_KEY, (rc.NUM_JOINTS,), np.float32, str(p)),
@@ -987,9 +1117,12 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
                     raise ValueError(f"{src / EPISODES_DIR}: {where} lacks the column {col!r}")
                 start = ep[col] * fps
                 if abs(start - round(start)) > TIMESTAMP_TOLERANCE_S * fps:
-                    raise ValueError(f"{src / EPISODES_DIR}: {where} {col} = {ep[col]} s is not on the {fps} fps frame grid")
-                frames = cursors[key].frames(ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"],
-                                             int(round(start)), n, e)
+                    raise ValueError(
+                        f"{src / EPISODES_DIR}: {where} {col} = {ep[col]} s is not on the {fps} fps frame grid"
+                    )
+                frames = cursors[key].frames(
+                    ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"], int(round(start)), n, e
+                )
                 if has_cam_cols and cams_given is None:
                     k_, r_, t_ = (np.asarray(ep[f"cameras/{cam}/{x}"], np.float64) for x in ("K", "R", "t"))
                 else:
@@ -1015,11 +1148,16 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike, *, task: str 
                 steps["contact_mask"] = _list_column(cpart, "contact_mask", (P,), bool, str(cp))
             else:
                 steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
-            init = (np.asarray(ep["rgbs_jax/init_state"], np.float64) if "rgbs_jax/init_state" in ep
-                    else steps["proprio"][0].astype(np.float64))
+            init = (
+                np.asarray(ep["rgbs_jax/init_state"], np.float64)
+                if "rgbs_jax/init_state" in ep
+                else steps["proprio"][0].astype(np.float64)
+            )
             seed = int(ep["rgbs_jax/seed"]) if "rgbs_jax/seed" in ep else e
-            writer.append_episode(steps, {"K": np.stack(K), "R": np.stack(R), "t": np.stack(t),
-                                          "seed": seed, "init_state": init, "task": task})
+            writer.append_episode(
+                steps,
+                {"K": np.stack(K), "R": np.stack(R), "t": np.stack(t), "seed": seed, "init_state": init, "task": task},
+            )
             bar.update(1)
         bar.close()
     return path
@@ -1038,17 +1176,19 @@ def with_node_contacts(dataset: storage.Dataset, chain=None) -> storage.Dataset:
         if key not in dataset.data:
             raise ValueError(f"with_node_contacts needs data[{key!r}]; the dataset holds {sorted(dataset.data)}")
     if list(dataset.schema.tactile_node_names) != list(rc.TACTILE_NODE_NAMES):
-        raise ValueError("with_node_contacts: the dataset's tactile_node_names are not TACTILE_NODE_NAMES (FK places those)")
+        raise ValueError(
+            "with_node_contacts: the dataset's tactile_node_names are not TACTILE_NODE_NAMES (FK places those)"
+        )
     chain = task_chain(dataset.schema.task) if chain is None else chain
     data = {k: v for k, v in dataset.data.items() if k not in CONTACT_KEYS}
     data.update(node_contacts(chain, dataset.data["proprio"], dataset.data["tactile"]))
     schema = storage.DatasetSchema(**{**dataset.schema.to_dict(), "num_contacts": rc.NUM_TACTILE_NODES})
-    return dataset._replace(data=data, schema=schema,
-                            metadata={**dataset.metadata, "saliency_source": "nodes"})
+    return dataset._replace(data=data, schema=schema, metadata={**dataset.metadata, "saliency_source": "nodes"})
 
 
-def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwrite: bool = False,
-                  progress: bool = True) -> Path:
+def nodes_dataset(
+    dataset: str | os.PathLike, out: str | os.PathLike, *, overwrite: bool = False, progress: bool = True
+) -> Path:
     """A copy of our dataset whose dense contacts are replaced by the 44 FK-placed tactile nodes.
 
     Training on it is training with `saliency_source = "nodes"` (what a real LeRobot dataset
@@ -1072,8 +1212,11 @@ def nodes_dataset(dataset: str | os.PathLike, out: str | os.PathLike, *, overwri
             a, b = int(starts[e]), int(reader.episode_ends[e])
             steps = {k: reader.rows(k, a, b) for k in ("rgb", "proprio", "action", "tactile")}
             steps.update(node_contacts(chain, steps["proprio"], steps["tactile"]))
-            writer.append_episode(steps, {k: meta[k][e] for k in ("K", "R", "t", "init_state")}
-                                  | {"seed": int(meta["seed"][e]), "task": src.task})
+            writer.append_episode(
+                steps,
+                {k: meta[k][e] for k in ("K", "R", "t", "init_state")}
+                | {"seed": int(meta["seed"][e]), "task": src.task},
+            )
     return path
 
 
@@ -1088,15 +1231,23 @@ def main(argv=None) -> int:
     e.add_argument("--dataset", required=True, help="our dataset (zarr directory)")
     e.add_argument("--out", required=True, help="LeRobot dataset directory to create")
     e.add_argument("--crf", type=int, default=18, help="H.264 quality, 0 (lossless luma) .. 51 (default 18)")
-    e.add_argument("--pix-fmt", default="yuv420p", choices=("yuv420p", "yuv444p"),
-                   help="yuv420p (default, LeRobot's) or yuv444p (full-resolution colour)")
+    e.add_argument(
+        "--pix-fmt",
+        default="yuv420p",
+        choices=("yuv420p", "yuv444p"),
+        help="yuv420p (default, LeRobot's) or yuv444p (full-resolution colour)",
+    )
     i = sub.add_parser("import", help="a LeRobot v3.0 directory -> our zarr dataset")
     i.add_argument("--src", required=True, help="LeRobot dataset directory (local)")
     i.add_argument("--out", required=True, help="our dataset (zarr directory) to create")
     i.add_argument("--task", default=None, help="our task name (required unless the dataset is our export)")
-    i.add_argument("--saliency", default="auto", choices=SALIENCY_SOURCES,
-                   help="contacts: our export's dense contacts; nodes: the 44 tactile nodes placed by FK "
-                        "(real data); auto: contacts if present (default)")
+    i.add_argument(
+        "--saliency",
+        default="auto",
+        choices=SALIENCY_SOURCES,
+        help="contacts: our export's dense contacts; nodes: the 44 tactile nodes placed by FK "
+        "(real data); auto: contacts if present (default)",
+    )
     i.add_argument("--cameras", default=None, help="JSON {camera: {K, R, t}} for datasets without calibration")
     i.add_argument("--image-size", type=int, default=None, help="resize cameras to SxS (centre crop, K adjusted)")
     nd = sub.add_parser("nodes", help="our dataset -> a copy with the FK tactile nodes as its contacts")
@@ -1108,11 +1259,20 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     try:
         if a.cmd == "export":
-            out = export_lerobot(a.dataset, a.out, crf=a.crf, pix_fmt=a.pix_fmt, overwrite=a.overwrite,
-                                 progress=not a.no_progress)
+            out = export_lerobot(
+                a.dataset, a.out, crf=a.crf, pix_fmt=a.pix_fmt, overwrite=a.overwrite, progress=not a.no_progress
+            )
         elif a.cmd == "import":
-            out = import_lerobot(a.src, a.out, task=a.task, saliency=a.saliency, cameras=a.cameras,
-                                 image_size=a.image_size, overwrite=a.overwrite, progress=not a.no_progress)
+            out = import_lerobot(
+                a.src,
+                a.out,
+                task=a.task,
+                saliency=a.saliency,
+                cameras=a.cameras,
+                image_size=a.image_size,
+                overwrite=a.overwrite,
+                progress=not a.no_progress,
+            )
         else:
             out = nodes_dataset(a.dataset, a.out, overwrite=a.overwrite, progress=not a.no_progress)
     except (ValueError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as err:

@@ -111,7 +111,16 @@ class DeviceDataset:
     def nbytes(self) -> dict[str, int]:
         """Device bytes per array ("data/<key>", "index" for all tables)."""
         out = {f"data/{k}": int(v.size) * v.dtype.itemsize for k, v in self.data.items()}
-        tables = (self.episode_start, self.episode_end, self.K, self.R, self.t, self.seed, self.window_episode, self.window_start)
+        tables = (
+            self.episode_start,
+            self.episode_end,
+            self.K,
+            self.R,
+            self.t,
+            self.seed,
+            self.window_episode,
+            self.window_start,
+        )
         out["index"] = sum(int(a.size) * a.dtype.itemsize for a in tables)
         return out
 
@@ -184,8 +193,9 @@ def make_device_dataset(
         )
     if pad_after is None:
         pad_after = n_action_steps - 1
-    elif (not isinstance(pad_after, (int, np.integer)) or isinstance(pad_after, bool)
-          or not 0 <= pad_after <= horizon - 1):
+    elif (
+        not isinstance(pad_after, (int, np.integer)) or isinstance(pad_after, bool) or not 0 <= pad_after <= horizon - 1
+    ):
         raise ValueError(f"pad_after must be an int in [0, horizon - 1 = {horizon - 1}], got {pad_after!r}")
     keys = tuple(dataset.data) if keys is None else tuple(keys)
     unknown = [k for k in keys if k not in dataset.data]
@@ -265,9 +275,7 @@ def gather_windows(dd: DeviceDataset, window_ids: jax.Array, normalizer: Normali
     }
 
 
-def sample_batch(
-    dd: DeviceDataset, rng: jax.Array, batch_size: int, normalizer: Normalizer | None = None
-) -> dict:
+def sample_batch(dd: DeviceDataset, rng: jax.Array, batch_size: int, normalizer: Normalizer | None = None) -> dict:
     """`batch_size` windows drawn uniformly with replacement (see gather_windows for the batch).
 
     Pure: `jax.jit(sample_batch, static_argnames="batch_size")`.

@@ -144,7 +144,9 @@ def fit_normalizer(
             raise ValueError(f"fit_normalizer: dataset has no key {key!r}; keys are {list(data)}")
         x = np.asarray(data[key])
         if x.ndim < 2 or x.shape[0] == 0 or not np.issubdtype(x.dtype, np.floating):
-            raise ValueError(f"fit_normalizer: {key!r} must be a non-empty float array (N, ..., D), got {x.shape} {x.dtype}")
+            raise ValueError(
+                f"fit_normalizer: {key!r} must be a non-empty float array (N, ..., D), got {x.shape} {x.dtype}"
+            )
         x = x.reshape(-1, x.shape[-1])
         finite = np.isfinite(x)
         if not finite.all():

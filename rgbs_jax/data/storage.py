@@ -179,8 +179,10 @@ class DatasetSchema:
             raise TypeError(f"DatasetSchema.extra_steps must be a sequence of names, got {extra!r}")
         bad = [e for e in extra if e not in OPTIONAL_STEP_SPECS]
         if bad or len(set(extra)) != len(extra):
-            raise ValueError(f"DatasetSchema.extra_steps must be distinct names among "
-                             f"{sorted(OPTIONAL_STEP_SPECS)}, got {list(extra)!r}")
+            raise ValueError(
+                f"DatasetSchema.extra_steps must be distinct names among "
+                f"{sorted(OPTIONAL_STEP_SPECS)}, got {list(extra)!r}"
+            )
         object.__setattr__(self, "extra_steps", tuple(extra))
 
     @property
@@ -239,8 +241,9 @@ class DatasetSchema:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DatasetSchema:
         names = [f.name for f in dataclasses.fields(cls)]
-        missing = [n for n in names if n not in d and n not in ("proprio_dim", "action_dim", "control_hz",
-                                                                "extra_steps")]
+        missing = [
+            n for n in names if n not in d and n not in ("proprio_dim", "action_dim", "control_hz", "extra_steps")
+        ]
         if missing:
             raise ValueError(f"schema dict lacks fields {missing}; got keys {sorted(d)}")
         return cls(**{n: d[n] for n in names if n in d})
@@ -449,12 +452,16 @@ def _create_store(
     checked = [ZstdCodec(level=0), Crc32cCodec()]  # zarr's default compression, then a checksum
     for key, (shape, dtype) in schema.step_spec().items():
         root.create_array(
-            f"data/{key}", shape=(0, *shape), dtype=dtype, chunks=(_chunk_len(shape, dtype, chunk_bytes), *shape),
+            f"data/{key}",
+            shape=(0, *shape),
+            dtype=dtype,
+            chunks=(_chunk_len(shape, dtype, chunk_bytes), *shape),
             compressors=checked,
         )
     for key, (shape, dtype) in schema.episode_spec().items():
-        root.create_array(f"meta/episodes/{key}", shape=(0, *shape), dtype=dtype, chunks=(64, *shape),
-                          compressors=checked)
+        root.create_array(
+            f"meta/episodes/{key}", shape=(0, *shape), dtype=dtype, chunks=(64, *shape), compressors=checked
+        )
     # One uncompressed value per chunk: the chunk bytes of episode i are `int64(end_i)` little-endian,
     # which `DatasetWriter._sync_episode_ends` writes before growing the shape.
     root.create_array(
@@ -500,16 +507,20 @@ def _read_schema(attrs: Mapping[str, Any], path) -> DatasetSchema:
     if attrs.get("format") != FORMAT:
         raise ValueError(f"{path} is not an rgbs_jax dataset (root attribute format = {attrs.get('format')!r})")
     if attrs.get("format_version") not in READABLE_VERSIONS:
-        raise ValueError(f"{path} has format_version {attrs.get('format_version')!r}; this code reads "
-                         f"{' and '.join(map(str, READABLE_VERSIONS))}")
+        raise ValueError(
+            f"{path} has format_version {attrs.get('format_version')!r}; this code reads "
+            f"{' and '.join(map(str, READABLE_VERSIONS))}"
+        )
     try:
         schema = DatasetSchema.from_dict(attrs)
     except (ValueError, TypeError, KeyError) as e:
         raise ValueError(f"{path}/zarr.json: the schema in the root attributes is invalid ({e})") from None
     rec = _read_group_attrs(Path(path), _COMMIT_GROUP)
     if "schema_sha256" in rec and rec["schema_sha256"] != _schema_sha256(schema):
-        raise ValueError(f"{path}: the schema in zarr.json does not match the checksum in {_COMMIT_GROUP}/zarr.json "
-                         f"(one of the two files is damaged or was edited)")
+        raise ValueError(
+            f"{path}: the schema in zarr.json does not match the checksum in {_COMMIT_GROUP}/zarr.json "
+            f"(one of the two files is damaged or was edited)"
+        )
     return schema
 
 
@@ -806,15 +817,13 @@ class DatasetReader:
     def array(self, key: str) -> np.ndarray:
         """data/<key> over the committed frames, (N, ...)."""
         if key not in self.schema.step_keys:
-            raise KeyError(f"unknown data key {key!r}; this dataset's keys are "
-                           f"{list(self.schema.step_keys)}")
+            raise KeyError(f"unknown data key {key!r}; this dataset's keys are {list(self.schema.step_keys)}")
         return _read_array(self.path, self._root, f"data/{key}", self.num_frames, self.format_version)
 
     def rows(self, key: str, start: int, stop: int) -> np.ndarray:
         """data/<key>[start:stop] of the committed frames (one episode at a time, memory-bounded)."""
         if key not in self.schema.step_keys:
-            raise KeyError(f"unknown data key {key!r}; this dataset's keys are "
-                           f"{list(self.schema.step_keys)}")
+            raise KeyError(f"unknown data key {key!r}; this dataset's keys are {list(self.schema.step_keys)}")
         if not 0 <= start <= stop <= self.num_frames:
             raise IndexError(f"rows [{start}, {stop}) outside the committed frames [0, {self.num_frames})")
         try:
@@ -831,8 +840,9 @@ class DatasetReader:
         keys = self.schema.step_keys if keys is None else tuple(keys)
         data = {k: self.array(k) for k in keys}
         e = self.num_episodes
-        episodes = {k: _read_array(self.path, self._root, f"meta/episodes/{k}", e, self.format_version)
-                    for k in _EPISODE_ARRAYS}
+        episodes = {
+            k: _read_array(self.path, self._root, f"meta/episodes/{k}", e, self.format_version) for k in _EPISODE_ARRAYS
+        }
         if not np.array_equal(episodes["seed"], self.seeds) or not np.array_equal(
             np.cumsum(episodes["length"]), self.episode_ends
         ):

@@ -49,30 +49,46 @@ def episode_saliency(contacts: dict, cameras: dict, saliency_config, image_size:
 
     @jax.jit
     def render(pos, mag, mask):
-        maps = jax.vmap(lambda p, m, a: saliency_from_contacts(p, m, cams, saliency_config, image_size=image_size,
-                                                               active=a))(pos, mag, mask)
+        maps = jax.vmap(
+            lambda p, m, a: saliency_from_contacts(p, m, cams, saliency_config, image_size=image_size, active=a)
+        )(pos, mag, mask)
         return jnp.round(jnp.clip(maps, 0.0, 1.0) * 255).astype(jnp.uint8)
 
-    return np.asarray(render(jnp.asarray(contacts["contact_pos"], jnp.float32),
-                             jnp.asarray(contacts["contact_mag"], jnp.float32),
-                             jnp.asarray(contacts["contact_mask"], bool)))
+    return np.asarray(
+        render(
+            jnp.asarray(contacts["contact_pos"], jnp.float32),
+            jnp.asarray(contacts["contact_mag"], jnp.float32),
+            jnp.asarray(contacts["contact_mask"], bool),
+        )
+    )
 
 
-def episode_captions(task: str, episode: int, seed: int, source: str, tactile: np.ndarray,
-                     correction: np.ndarray | None, every: int = 1) -> list:
+def episode_captions(
+    task: str, episode: int, seed: int, source: str, tactile: np.ndarray, correction: np.ndarray | None, every: int = 1
+) -> list:
     """Two caption lines per shown frame (every `every`-th of the episode's T frames)."""
     t_all = tactile.shape[0]
     caps = []
     for t in range(0, t_all, every):
-        line2 = [(f"saliency: {SOURCE_LABELS[source]}  |  touch {float(np.maximum(tactile[t], 0).sum()):.1f} N", "text")]
+        line2 = [
+            (f"saliency: {SOURCE_LABELS[source]}  |  touch {float(np.maximum(tactile[t], 0).sum()):.1f} N", "text")
+        ]
         if correction is not None and correction[t]:
             line2.append(("  |  correcting", "good"))
         caps.append([[(f"{task}  episode {episode} (seed {seed})  |  step {t}/{t_all - 1}", "text")], line2])
     return caps
 
 
-def episode_video(dataset: str | os.PathLike, episode: int, out: str | os.PathLike, *, saliency_source: str = "contacts",
-                  saliency_config=None, every: int = 1, reader: storage.DatasetReader | None = None) -> Path:
+def episode_video(
+    dataset: str | os.PathLike,
+    episode: int,
+    out: str | os.PathLike,
+    *,
+    saliency_source: str = "contacts",
+    saliency_config=None,
+    every: int = 1,
+    reader: storage.DatasetReader | None = None,
+) -> Path:
     """Writes episode `episode` of `dataset` as an mp4 at `out` (module docstring); returns the path."""
     from rgbs_jax.saliency.config import SaliencyConfig  # pylint: disable=import-outside-toplevel
     from rgbs_jax.video import episode_frames, write_mp4  # pylint: disable=import-outside-toplevel
@@ -82,14 +98,21 @@ def episode_video(dataset: str | os.PathLike, episode: int, out: str | os.PathLi
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise ValueError(f"every must be a positive int, got {every!r}")
     reader = storage.DatasetReader(dataset) if reader is None else reader
-    if isinstance(episode, bool) or not isinstance(episode, (int, np.integer)) or not 0 <= episode < reader.num_episodes:
-        raise ValueError(f"episode must be an int in [0, {reader.num_episodes}) (the dataset's episodes), got {episode!r}")
+    if (
+        isinstance(episode, bool)
+        or not isinstance(episode, (int, np.integer))
+        or not 0 <= episode < reader.num_episodes
+    ):
+        raise ValueError(
+            f"episode must be an int in [0, {reader.num_episodes}) (the dataset's episodes), got {episode!r}"
+        )
     schema = reader.schema
     a = 0 if episode == 0 else int(reader.episode_ends[episode - 1])
     b = int(reader.episode_ends[episode])
     steps = {k: reader.rows(k, a, b) for k in ("rgb", "proprio", "tactile")}
     if saliency_source == "nodes":
         from rgbs_jax.data.lerobot import node_contacts, task_chain  # pylint: disable=import-outside-toplevel
+
         contacts = node_contacts(task_chain(schema.task), steps["proprio"], steps["tactile"])
     else:
         contacts = {k: reader.rows(k, a, b) for k in ("contact_pos", "contact_mag", "contact_mask")}
@@ -98,8 +121,9 @@ def episode_video(dataset: str | os.PathLike, episode: int, out: str | os.PathLi
     cfg = SaliencyConfig() if saliency_config is None else saliency_config
     sal = episode_saliency(contacts, cams, cfg, schema.image_size[0])
     correction = reader.rows("correction", a, b) if "correction" in schema.step_keys else None  # (N,) uint8
-    caps = episode_captions(schema.task, episode, int(meta["seed"][episode]), saliency_source, steps["tactile"],
-                            correction, every)
+    caps = episode_captions(
+        schema.task, episode, int(meta["seed"][episode]), saliency_source, steps["tactile"], correction, every
+    )
     frames = episode_frames(steps["rgb"][::every], sal[::every], caps)
     return write_mp4(out, frames, fps=rc.CONTROL_HZ / every)
 
@@ -108,19 +132,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rgbs_jax.data.viewer", description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", required=True, help="our dataset (zarr directory)")
     p.add_argument("--episodes", type=int, nargs="+", default=[0], help="episode indices (default 0)")
-    p.add_argument("--saliency-source", choices=SOURCES, default="contacts",
-                   help="render from the dense contacts (default) or from the 44 FK-placed tactile nodes")
+    p.add_argument(
+        "--saliency-source",
+        choices=SOURCES,
+        default="contacts",
+        help="render from the dense contacts (default) or from the 44 FK-placed tactile nodes",
+    )
     p.add_argument("--saliency-mode", choices=("force", "binary"), help="saliency rendering (default: force)")
     p.add_argument("--run", help="take the SaliencyConfig from this run's config.json")
     p.add_argument("--every", type=int, default=1, help="show every k-th frame (video at 20 / k fps)")
-    p.add_argument("--out", required=True,
-                   help="output: a .mp4 file for one episode, else a directory (episode_<i>.mp4 in it)")
+    p.add_argument(
+        "--out", required=True, help="output: a .mp4 file for one episode, else a directory (episode_<i>.mp4 in it)"
+    )
     a = p.parse_args(argv)
     from rgbs_jax.saliency.config import SaliencyConfig  # pylint: disable=import-outside-toplevel
+
     try:
         cfg = SaliencyConfig()
         if a.run is not None:
             from rgbs_jax.config import TrainConfig, resolve_stored  # pylint: disable=import-outside-toplevel
+
             with open(os.path.join(a.run, "config.json")) as f:
                 cfg = TrainConfig.from_dict(resolve_stored(json.load(f))).saliency
         if a.saliency_mode is not None:
@@ -133,8 +164,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.makedirs(a.out, exist_ok=True)
         for e in a.episodes:
             out = a.out if single else os.path.join(a.out, f"episode_{e}.mp4")
-            path = episode_video(a.dataset, e, out, saliency_source=a.saliency_source, saliency_config=cfg,
-                                 every=a.every, reader=reader)
+            path = episode_video(
+                a.dataset, e, out, saliency_source=a.saliency_source, saliency_config=cfg, every=a.every, reader=reader
+            )
             print(f"wrote {path}")
     except (ValueError, FileNotFoundError, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)

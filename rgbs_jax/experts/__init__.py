@@ -19,12 +19,17 @@ import importlib
 
 # Loaded on first use, so that the light `rgbs_jax.experts.kinds` (read by `rgbs_jax.config`)
 # does not pull in the experts' kinematics.
-_LAZY = {"SCRIPTS": "registry", "get_expert": "registry", "make_expert": "registry",
-         "ExpertState": "script", "Plan": "script", "Script": "script",
-         "ScriptedExpert": "script"}
+_LAZY = {
+    "SCRIPTS": "registry",
+    "get_expert": "registry",
+    "make_expert": "registry",
+    "ExpertState": "script",
+    "Plan": "script",
+    "Script": "script",
+    "ScriptedExpert": "script",
+}
 
-__all__ = ["SCRIPTS", "get_expert", "make_expert", "ExpertState", "Plan", "Script",
-           "ScriptedExpert"]
+__all__ = ["SCRIPTS", "get_expert", "make_expert", "ExpertState", "Plan", "Script", "ScriptedExpert"]
 
 
 def __getattr__(name):

@@ -47,14 +47,13 @@ def grasp_samples(episodes: int, seed: int = 0, progress: bool = True):
     for i in tqdm(range(episodes), desc="grasp calibration", disable=not progress):
         init = rng.uniform(lo, hi).astype(np.float32)
         d = mc.start_episode(env, init)
-        es = init_from(jax.random.PRNGKey(seed * 100_003 + i), jnp.asarray(d.qpos, jnp.float32),
-                       jnp.asarray(init))
+        es = init_from(jax.random.PRNGKey(seed * 100_003 + i), jnp.asarray(d.qpos, jnp.float32), jnp.asarray(init))
         while True:
             r = touch.readings(d)
             q = jnp.asarray(d.qpos, jnp.float32)
             if int(es.phase) == pp._FEEL and int(es.timer) + 1 >= int(es.plan.dur[pp._FEEL]):
                 xs.append(np.asarray(feats(es, q[:22], r)))
-                ys.append(d.qpos[task.CUBE_QPOS:task.CUBE_QPOS + 2] - np.asarray(es.plan.pivot[:2]))
+                ys.append(d.qpos[task.CUBE_QPOS : task.CUBE_QPOS + 2] - np.asarray(es.plan.pivot[:2]))
                 break
             es, a = act(es, q, r)
             d.ctrl[:] = np.asarray(a)
@@ -93,9 +92,11 @@ def main(argv=None) -> int:
     train = np.arange(n) < int(0.8 * n)
     w = fit_map(x[train], y[train], a.ridge)
     err = x[~train] @ w.T - y[~train]
-    print(f"held-out ({(~train).sum()} grasps) rmse x {100 * np.sqrt((err[:, 0] ** 2).mean()):.2f} cm,"
-          f" y {100 * np.sqrt((err[:, 1] ** 2).mean()):.2f} cm (label std x "
-          f"{100 * y[~train, 0].std():.2f}, y {100 * y[~train, 1].std():.2f} cm)")
+    print(
+        f"held-out ({(~train).sum()} grasps) rmse x {100 * np.sqrt((err[:, 0] ** 2).mean()):.2f} cm,"
+        f" y {100 * np.sqrt((err[:, 1] ** 2).mean()):.2f} cm (label std x "
+        f"{100 * y[~train, 0].std():.2f}, y {100 * y[~train, 1].std():.2f} cm)"
+    )
     w = fit_map(x, y, a.ridge).astype(np.float32)
     lit = np.array2string(w, separator=", ", precision=5, max_line_width=95, floatmode="fixed")
     print("GRASP_MAP = np.array(" + lit.replace("\n", "\n    ") + ", np.float32)")

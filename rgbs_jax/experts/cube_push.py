@@ -23,8 +23,9 @@ from rgbs_jax.kinematics import site_positions
 
 _FINGER_TIPS = ("index_tip", "middle_tip", "ring_tip")
 
-PUSHER = hand_pose(index=(0.0, 0.45, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0),
-                   ring=(0.0, -0.45, 0.0, 0.0), thumb=(0.0, 0.0, -0.3, 0.0))
+PUSHER = hand_pose(
+    index=(0.0, 0.45, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0), ring=(0.0, -0.45, 0.0, 0.0), thumb=(0.0, 0.0, -0.3, 0.0)
+)
 # Mean pushing speed [m per control step]; 0: a fixed push duration. The push lasts 70 steps plus
 # its length over this speed. A slow push keeps the cube square to the pusher: on MuJoCo C, seeds
 # 0-99, 95/100 succeed with the fixed duration (the cube yaws off a fast pusher, or stops short),
@@ -41,8 +42,7 @@ PALM_Z = 0.19
 # drag it back out: 16/20 and 2/20 successes against 20/20 at 0.14 (MuJoCo C, same seeds).
 GOAL_Y = 0.140
 
-_PHASES = (("above", 34), ("descend", 20), ("push", 70), ("back_off", 14), ("lift", 14),
-           ("hold", 10))
+_PHASES = (("above", 34), ("descend", 20), ("push", 70), ("back_off", 14), ("lift", 14), ("hold", 10))
 PHASE_NAMES = tuple(p[0] for p in _PHASES)
 _DUR = np.array([p[1] for p in _PHASES], np.float32)
 
@@ -51,31 +51,36 @@ def build_plan(rng, qpos, init) -> Plan:
     """Waypoints relative to the cube's initial centre; the push ends at the slot (world)."""
     del init
     k_dur, k_x, k_y = jax.random.split(rng, 3)
-    pivot = qpos[task.CUBE_QPOS:task.CUBE_QPOS + 3].astype(jnp.float32)
+    pivot = qpos[task.CUBE_QPOS : task.CUBE_QPOS + 3].astype(jnp.float32)
     dx = jax.random.normal(k_x, ()) * 0.002
     goal_y = GOAL_Y + jax.random.uniform(k_y, (), minval=-0.004, maxval=0.004)
     behind = -(task.CUBE_HALF + CLEAR + FACE_Y)
     z_top, z_push = PALM_Z + 0.08 - pivot[2], PALM_Z - pivot[2]
-    end = jnp.stack([dx,
-                     goal_y - task.CUBE_HALF - FACE_Y - pivot[1], z_push])
+    end = jnp.stack([dx, goal_y - task.CUBE_HALF - FACE_Y - pivot[1], z_push])
     back = end + jnp.asarray([0.0, -0.06, 0.0])
-    rel = jnp.stack([
-        jnp.stack([dx, behind, z_top]),
-        jnp.stack([dx, behind, z_push]),
-        end,
-        back,
-        back.at[2].set(z_top),
-        back.at[2].set(z_top),
-    ])
+    rel = jnp.stack(
+        [
+            jnp.stack([dx, behind, z_top]),
+            jnp.stack([dx, behind, z_push]),
+            end,
+            back,
+            back.at[2].set(z_top),
+            back.at[2].set(z_top),
+        ]
+    )
     n = len(_PHASES)
     dur = jitter_durations(k_dur, _DUR)
     # the push lasts in proportion to its length (the demo range spans 8 cm of start positions)
     if PUSH_SPEED > 0:
         dur = dur.at[2].add(jnp.round((end[1] - behind) / PUSH_SPEED).astype(jnp.int32))
-    return Plan(pivot=pivot, rel=rel, arc=jnp.zeros(n, jnp.float32),
-                twist=jnp.full((n,), TWIST, jnp.float32),
-                hand=jnp.broadcast_to(jnp.asarray(PUSHER), (n, PUSHER.size)),
-                dur=dur)
+    return Plan(
+        pivot=pivot,
+        rel=rel,
+        arc=jnp.zeros(n, jnp.float32),
+        twist=jnp.full((n,), TWIST, jnp.float32),
+        hand=jnp.broadcast_to(jnp.asarray(PUSHER), (n, PUSHER.size)),
+        dur=dur,
+    )
 
 
 TRACK_GAIN = 0.3  # per step, of the pusher's x error w.r.t. the cube's current x

@@ -28,8 +28,16 @@ import numpy as np
 from envs.tasks import TASKS
 
 
-def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None = None,
-                    progress: bool = True, expert: str = "perfect", **options) -> dict:
+def evaluate_expert(
+    env,
+    episodes: int,
+    *,
+    seed: int = 0,
+    num_steps: int | None = None,
+    progress: bool = True,
+    expert: str = "perfect",
+    **options,
+) -> dict:
     """Runs the task's expert for `episodes` seeded episodes in batches of env.num_worlds
     (`expert`, options: the kind and `get_expert` options, see `rgbs_jax.experts.registry`).
 
@@ -86,67 +94,86 @@ def evaluate_expert(env, episodes: int, *, seed: int = 0, num_steps: int | None 
 
 def format_report(task: str, res: dict) -> str:
     """Human-readable summary: rate, then the failed seeds with their end phase."""
-    lines = [f"{task}: success {sum(res['successes'])}/{res['episodes']} = "
-             f"{100 * res['success_rate']:.1f}%"]
+    lines = [f"{task}: success {sum(res['successes'])}/{res['episodes']} = {100 * res['success_rate']:.1f}%"]
     if res.get("seconds_total") is not None:
         sps = res.get("steps_per_second")
         if res.get("seconds_first_batch") is None:  # MuJoCo C: one world at a time
             lines.append(f"  time {res['seconds_total']:.1f} s ({sps:.0f} world-steps/s)")
         else:
-            lines.append(f"  time {res['seconds_total']:.1f} s (first batch, with compilation, "
-                         f"{res['seconds_first_batch']:.1f} s)"
-                         + (f"; {sps:.0f} world-steps/s after it" if sps else ""))
+            lines.append(
+                f"  time {res['seconds_total']:.1f} s (first batch, with compilation, "
+                f"{res['seconds_first_batch']:.1f} s)" + (f"; {sps:.0f} world-steps/s after it" if sps else "")
+            )
     if "in_demo_range" in res:
         ok, inside = np.asarray(res["successes"]), np.asarray(res["in_demo_range"])
         for name, m in (("demonstration range", inside), ("outer ring", ~inside)):
             if m.any():
-                lines.append(f"  {name}: {int(ok[m].sum())}/{int(m.sum())} = "
-                             f"{100 * ok[m].mean():.1f}%")
+                lines.append(f"  {name}: {int(ok[m].sum())}/{int(m.sum())} = {100 * ok[m].mean():.1f}%")
     if res.get("corrections") and any(res["corrections"]):
         c, fr = np.asarray(res["corrections"]), np.asarray(res["correction_frames"])
         st = np.asarray(res["steps"])
-        lines.append(f"  corrections: >= 1 in {int((c > 0).sum())}/{len(c)} episodes "
-                     f"({100 * (c > 0).mean():.1f}%), mean {c.mean():.2f}, histogram "
-                     f"{np.bincount(c).tolist()}; {100 * fr.sum() / st.sum():.1f}% of the frames "
-                     f"(to the expert's end) in a correction; mean episode {st.mean():.0f} steps")
+        lines.append(
+            f"  corrections: >= 1 in {int((c > 0).sum())}/{len(c)} episodes "
+            f"({100 * (c > 0).mean():.1f}%), mean {c.mean():.2f}, histogram "
+            f"{np.bincount(c).tolist()}; {100 * fr.sum() / st.sum():.1f}% of the frames "
+            f"(to the expert's end) in a correction; mean episode {st.mean():.0f} steps"
+        )
     fs = [s for s, f in zip(res["first_success"], res["successes"]) if f and s >= 0]
     if fs:
-        lines.append(f"  success first reached at step {np.mean(fs):.0f} on average "
-                     f"(min {min(fs)}, max {max(fs)})")
+        lines.append(f"  success first reached at step {np.mean(fs):.0f} on average (min {min(fs)}, max {max(fs)})")
     failed = [i for i, ok in enumerate(res["successes"]) if not ok]
     if failed:
         by_phase = collections.Counter(res["end_phase"][i] for i in failed)
         lines.append(f"  failures by final phase: {dict(by_phase)}")
         for i in failed[:20]:
-            lines.append(f"  seed {res['seeds'][i]}: ended in phase {res['end_phase'][i]!r}, "
-                         f"retries {res['retries'][i]}, finished at step {res['finish_step'][i]}, "
-                         f"success ever at step {res['first_success'][i]}")
+            lines.append(
+                f"  seed {res['seeds'][i]}: ended in phase {res['end_phase'][i]!r}, "
+                f"retries {res['retries'][i]}, finished at step {res['finish_step'][i]}, "
+                f"success ever at step {res['first_success'][i]}"
+            )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", required=True, help=f"one of {sorted(TASKS)}")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="episodes (default 100; with --states: every state of the set)")
+    p.add_argument(
+        "--episodes", type=int, default=None, help="episodes (default 100; with --states: every state of the set)"
+    )
     p.add_argument("--worlds", type=int, default=8)
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the task's)")
     p.add_argument("--render", action="store_true", help="render RGB and touch (as collection)")
     p.add_argument("--image-size", type=int, default=64)
-    p.add_argument("--expert", choices=("touch", "perfect"), default=None,
-                   help="expert kind (default: perfect; touch with --blind)")
-    p.add_argument("--noise-share", type=float, default=0.5,
-                   help="touch expert: share of episodes with a noisy aim (default 0.5)")
-    p.add_argument("--blind", action="store_true",
-                   help="the blind ceiling: the touch expert aimed at the demonstration range's "
-                        "centre, on the evaluation states (--states), per region")
-    p.add_argument("--states", choices=("all", "demo_range", "outer_ring"), default=None,
-                   help="run the task's fixed evaluation states of this set instead of seeded "
-                        "demonstration-range draws (MuJoCo C only; --blind: default all)")
-    p.add_argument("--physics", choices=("mjx", "mujoco"), default="mjx",
-                   help="mjx: the batched MJX (MuJoCo Warp) env (default); mujoco: the same model "
-                        "and expert on MuJoCo C, one world at a time (fast on a CPU)")
+    p.add_argument(
+        "--expert",
+        choices=("touch", "perfect"),
+        default=None,
+        help="expert kind (default: perfect; touch with --blind)",
+    )
+    p.add_argument(
+        "--noise-share", type=float, default=0.5, help="touch expert: share of episodes with a noisy aim (default 0.5)"
+    )
+    p.add_argument(
+        "--blind",
+        action="store_true",
+        help="the blind ceiling: the touch expert aimed at the demonstration range's "
+        "centre, on the evaluation states (--states), per region",
+    )
+    p.add_argument(
+        "--states",
+        choices=("all", "demo_range", "outer_ring"),
+        default=None,
+        help="run the task's fixed evaluation states of this set instead of seeded "
+        "demonstration-range draws (MuJoCo C only; --blind: default all)",
+    )
+    p.add_argument(
+        "--physics",
+        choices=("mjx", "mujoco"),
+        default="mjx",
+        help="mjx: the batched MJX (MuJoCo Warp) env (default); mujoco: the same model "
+        "and expert on MuJoCo C, one world at a time (fast on a CPU)",
+    )
     a = p.parse_args(argv)
     if a.task not in TASKS:
         p.error(f"unknown --task {a.task!r}; known: {sorted(TASKS)}")
@@ -169,8 +196,9 @@ def main(argv=None) -> int:
     if a.physics == "mujoco":
         from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco  # pylint: disable=import-outside-toplevel
 
-        res = evaluate_expert_mujoco(a.task, episodes, seed=a.seed, num_steps=a.steps,
-                                     expert=expert, states=states, **options)
+        res = evaluate_expert_mujoco(
+            a.task, episodes, seed=a.seed, num_steps=a.steps, expert=expert, states=states, **options
+        )
         print(format_report(a.task, res))
         return 0
     if states is not None:
@@ -178,8 +206,9 @@ def main(argv=None) -> int:
     from rgbs_jax.sim import make_env  # pylint: disable=import-outside-toplevel
 
     touch = a.render or effective_expert(a.task, expert) == "touch"
-    env = make_env(a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=touch,
-                   render=a.render, episode_steps=a.steps)
+    env = make_env(
+        a.task, num_worlds=a.worlds, image_size=a.image_size, tactile=touch, render=a.render, episode_steps=a.steps
+    )
     res = evaluate_expert(env, episodes, seed=a.seed, expert=expert, **options)
     print(format_report(a.task, res))
     return 0

@@ -34,10 +34,20 @@ def rot_z(angle) -> jax.Array:
     return jnp.stack([jnp.stack([c, -s, z]), jnp.stack([s, c, z]), jnp.stack([z, z, o])])
 
 
-def solve_ik(chain: KinematicChain, q0: jax.Array, target_pos: jax.Array, target_rot: jax.Array, *,
-             site: str = rc.PALM_SITE, iters: int = 3, damping: float = 0.02,
-             max_step: float = 0.25, rot_weight: float = 0.5, joint_low=None,
-             joint_high=None) -> jax.Array:
+def solve_ik(
+    chain: KinematicChain,
+    q0: jax.Array,
+    target_pos: jax.Array,
+    target_rot: jax.Array,
+    *,
+    site: str = rc.PALM_SITE,
+    iters: int = 3,
+    damping: float = 0.02,
+    max_step: float = 0.25,
+    rot_weight: float = 0.5,
+    joint_low=None,
+    joint_high=None,
+) -> jax.Array:
     """Arm joints that put `site` at `target_pos` (3,) [m] with orientation `target_rot` (3, 3).
 
     Args:
@@ -60,15 +70,16 @@ def solve_ik(chain: KinematicChain, q0: jax.Array, target_pos: jax.Array, target
     if q.shape != (rc.NUM_JOINTS,):
         raise ValueError(f"q0 must have shape ({rc.NUM_JOINTS},), got {q.shape}")
     if target_pos.shape != (3,) or target_rot.shape != (3, 3):
-        raise ValueError(f"target_pos must be (3,) and target_rot (3, 3), got {target_pos.shape} "
-                         f"and {target_rot.shape}")
+        raise ValueError(
+            f"target_pos must be (3,) and target_rot (3, 3), got {target_pos.shape} and {target_rot.shape}"
+        )
     w = jnp.asarray([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight], jnp.float32)
     n = rc.NUM_ARM_JOINTS
     for _ in range(iters):
         pos, rot = site_pose(chain, q, site)
         e = jnp.concatenate([target_pos - pos, rotation_error(target_rot, rot)]) * w
         jac = site_jacobian(chain, q, site)[:, :n] * w[:, None]  # (6, 6)
-        jjt = jac @ jac.T + damping ** 2 * jnp.eye(6, dtype=jnp.float32)
+        jjt = jac @ jac.T + damping**2 * jnp.eye(6, dtype=jnp.float32)
         dq = jac.T @ jnp.linalg.solve(jjt, e)
         dq = dq * jnp.minimum(1.0, max_step / (jnp.linalg.norm(dq) + 1e-9))
         q = q.at[:n].add(dq)
@@ -77,8 +88,9 @@ def solve_ik(chain: KinematicChain, q0: jax.Array, target_pos: jax.Array, target
     return q
 
 
-def pose_error(chain: KinematicChain, q: jax.Array, target_pos: jax.Array, target_rot: jax.Array,
-               site: str = rc.PALM_SITE) -> tuple[jax.Array, jax.Array]:
+def pose_error(
+    chain: KinematicChain, q: jax.Array, target_pos: jax.Array, target_rot: jax.Array, site: str = rc.PALM_SITE
+) -> tuple[jax.Array, jax.Array]:
     """(position error [m], orientation error [rad]) of `site` at joints `q` w.r.t. the target."""
     pos, rot = site_pose(chain, q, site)
     cos = jnp.clip((jnp.trace(rot.T @ target_rot) - 1.0) / 2.0, -1.0, 1.0)

@@ -34,8 +34,9 @@ def host_env(task: str, physics_dt: float = 0.002):
     spec = get_task(task)
     m = model_lib.load_model(spec)
     m.opt.timestep = physics_dt
-    return types.SimpleNamespace(mj_model=m, task=spec, config=types.SimpleNamespace(task=task),
-                                 image_size=rc.IMAGE_SIZE)
+    return types.SimpleNamespace(
+        mj_model=m, task=spec, config=types.SimpleNamespace(task=task), image_size=rc.IMAGE_SIZE
+    )
 
 
 class HostTouch:
@@ -47,8 +48,11 @@ class HostTouch:
         from rgbs_jax.tactile import contact  # pylint: disable=import-outside-toplevel
 
         tm = TouchModel(env)
-        self._fn = jax.jit(lambda xpos, xmat, cvel, com: contact.simulate_tactile(
-            tm.samples, tm.shape, xpos, xmat, cvel, com, tm.tactile_config)[1])
+        self._fn = jax.jit(
+            lambda xpos, xmat, cvel, com: contact.simulate_tactile(
+                tm.samples, tm.shape, xpos, xmat, cvel, com, tm.tactile_config
+            )[1]
+        )
 
     def readings(self, d: mujoco.MjData) -> jax.Array:
         """(44,) readings [N] of the current MjData (its kinematics and velocities computed)."""
@@ -59,21 +63,18 @@ def start_episode(env, init) -> mujoco.MjData:
     """MjData of the robot at home with the task's object placed at `init` (2,), as `Env.reset_to`."""
     m, spec = env.mj_model, env.task
     qh = model_lib.home_qpos(m)
-    mocap = np.array([m.body_pos[b] for b in np.flatnonzero(m.body_mocapid >= 0)],
-                     np.float32).reshape(-1, 3)
-    qpos, mp = spec.place(jnp.asarray(qh, jnp.float32), jnp.asarray(mocap),
-                          jnp.asarray(init, jnp.float32))
+    mocap = np.array([m.body_pos[b] for b in np.flatnonzero(m.body_mocapid >= 0)], np.float32).reshape(-1, 3)
+    qpos, mp = spec.place(jnp.asarray(qh, jnp.float32), jnp.asarray(mocap), jnp.asarray(init, jnp.float32))
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(qpos)
     if mocap.shape[0]:
         d.mocap_pos[:] = np.asarray(mp)
-    d.ctrl[:] = qh[:rc.NUM_JOINTS]
+    d.ctrl[:] = qh[: rc.NUM_JOINTS]
     mujoco.mj_forward(m, d)
     return d
 
 
-def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 25, touch=None,
-                       on_step=None):
+def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 25, touch=None, on_step=None):
     """Runs `expert` for `num_steps` 20 Hz steps from object position `init` (2,).
 
     A touch-correcting expert (`expert.reads_touch`) gets the tactile readings of each step's
@@ -85,8 +86,7 @@ def run_mujoco_episode(env, expert, init, key, num_steps: int, substeps: int = 2
     m, spec = env.mj_model, env.task
     d = start_episode(env, init)
     act = _jitted(expert, "act_from")
-    es = _jitted(expert, "init_from")(key, jnp.asarray(d.qpos, jnp.float32),
-                                      jnp.asarray(init, jnp.float32))
+    es = _jitted(expert, "init_from")(key, jnp.asarray(d.qpos, jnp.float32), jnp.asarray(init, jnp.float32))
     reads = getattr(expert, "reads_touch", False)
     if reads and touch is None:
         touch = _host_touch(env)
@@ -140,10 +140,17 @@ def make_host_expert(task: str, expert: str = "perfect", **options):
     return env, ScriptedExpert(env, get_script(task, expert, **options))
 
 
-def evaluate_expert_mujoco(task: str, episodes: int | None = None, *, seed: int = 0,
-                           num_steps: int | None = None, progress: bool = True,
-                           expert: str = "perfect", states: str | None = None,
-                           **options) -> dict:
+def evaluate_expert_mujoco(
+    task: str,
+    episodes: int | None = None,
+    *,
+    seed: int = 0,
+    num_steps: int | None = None,
+    progress: bool = True,
+    expert: str = "perfect",
+    states: str | None = None,
+    **options,
+) -> dict:
     """`rgbs_jax.experts.evaluate.evaluate_expert`'s result, on MuJoCo C physics (one world).
 
     Args:
@@ -178,18 +185,19 @@ def evaluate_expert_mujoco(task: str, episodes: int | None = None, *, seed: int 
     names = expert_obj.script.phase_names
     out = collections.defaultdict(list)
     t0 = time.perf_counter()
-    for i, s in enumerate(tqdm(range(seed, seed + n), desc=f"{task} expert (MuJoCo C)", unit="ep",
-                               disable=not progress)):
+    for i, s in enumerate(
+        tqdm(range(seed, seed + n), desc=f"{task} expert (MuJoCo C)", unit="ep", disable=not progress)
+    ):
         k_env, k_expert = episode_keys(s)
         if inits is None:
-            init = jax.random.uniform(k_env, (2,), minval=jnp.asarray(spec.demo_low),
-                                      maxval=jnp.asarray(spec.demo_high))  # = Env.sample_init
+            init = jax.random.uniform(
+                k_env, (2,), minval=jnp.asarray(spec.demo_low), maxval=jnp.asarray(spec.demo_high)
+            )  # = Env.sample_init
         else:
             init = inits[i]
             out["state_index"].append(int(idx[i]))
             out["in_demo_range"].append(bool(in_demo_range(spec)[idx[i]]))
-        _, log, es = run_mujoco_episode(env, expert_obj, np.asarray(init), k_expert, steps,
-                                        substeps)
+        _, log, es = run_mujoco_episode(env, expert_obj, np.asarray(init), k_expert, steps, substeps)
         phases, succ, fin, corr = (np.array(v) for v in zip(*log))
         out["corrections"].append(int(es.corrections))
         out["correction_frames"].append(int(corr.sum()))

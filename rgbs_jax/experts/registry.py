@@ -23,23 +23,26 @@ SCRIPTS: dict[str, Script] = {
 }
 # task -> (noise_share, blind_at (x, y) or None) -> the touch-correcting Script
 TOUCH_SCRIPTS = {
-    "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(
-        noise_share=noise_share, blind=blind_at),
+    "pick_place": lambda noise_share, blind_at: pick_place.make_touch_script(noise_share=noise_share, blind=blind_at),
     "rotate_cross": lambda noise_share, blind_at: rotate_cross.make_touch_script(
-        noise_share=noise_share, blind=blind_at),
+        noise_share=noise_share, blind=blind_at
+    ),
 }
 assert set(TOUCH_SCRIPTS) == set(TOUCH_EXPERT_TASKS), "kinds.TOUCH_EXPERT_TASKS is out of date"
 
 
-def get_script(task, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE,
-               blind: bool = False) -> Script:
+def get_script(
+    task, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE, blind: bool = False
+) -> Script:
     """The `Script` of `task` for the `expert` kind (see the module docstring)."""
     if task not in SCRIPTS:
         raise ValueError(f"no scripted expert for task {task!r}; known: {sorted(SCRIPTS)}")
     kind = effective_expert(task, expert)
     if blind and kind != "touch":
-        raise ValueError(f"blind=True needs a touch-correcting expert; task {task!r} has none "
-                         f"(touch experts: {sorted(TOUCH_SCRIPTS)})")
+        raise ValueError(
+            f"blind=True needs a touch-correcting expert; task {task!r} has none "
+            f"(touch experts: {sorted(TOUCH_SCRIPTS)})"
+        )
     if kind == "perfect":
         return SCRIPTS[task]
     from envs.tasks import get_task  # pylint: disable=import-outside-toplevel
@@ -49,8 +52,9 @@ def get_script(task, expert: str = "perfect", *, noise_share: float = DEFAULT_NO
     return TOUCH_SCRIPTS[task](noise_share, centre if blind else None)
 
 
-def get_expert(env, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE,
-               blind: bool = False, **kwargs) -> ScriptedExpert:
+def get_expert(
+    env, expert: str = "perfect", *, noise_share: float = DEFAULT_NOISE_SHARE, blind: bool = False, **kwargs
+) -> ScriptedExpert:
     """The `ScriptedExpert` of `env`'s task (kwargs: ScriptedExpert options, e.g. ik_iters)."""
     script = get_script(env.config.task, expert, noise_share=noise_share, blind=blind)
     return ScriptedExpert(env, script, **kwargs)

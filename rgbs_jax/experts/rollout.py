@@ -28,9 +28,14 @@ def episode_keys(seed) -> tuple[jax.Array, jax.Array]:
 def step_summary(state, es, action):
     """Default per-step record: what evaluation needs (cheap)."""
     del action
-    return {"phase": es.phase, "retries": es.retries, "finished": es.finished,
-            "success": state.success, "correcting": es.correcting,
-            "corrections": es.corrections}
+    return {
+        "phase": es.phase,
+        "retries": es.retries,
+        "finished": es.finished,
+        "success": state.success,
+        "correcting": es.correcting,
+        "corrections": es.corrections,
+    }
 
 
 class ExpertRunner:
@@ -75,15 +80,13 @@ class ExpertRunner:
         """
         seeds = np.asarray(seeds)
         if seeds.shape != (self.env.config.num_worlds,):
-            raise ValueError(f"seeds must have shape ({self.env.config.num_worlds},) = num_worlds, "
-                             f"got {seeds.shape}")
+            raise ValueError(f"seeds must have shape ({self.env.config.num_worlds},) = num_worlds, got {seeds.shape}")
         if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 1:
             raise ValueError(f"num_steps must be a positive int, got {num_steps!r}")
         state0, es0 = self.reset(seeds)
         key = (num_steps, record)
         if key not in self._compiled:
-            self._compiled[key] = jax.jit(functools.partial(self._scan, num_steps=num_steps,
-                                                            record=record))
+            self._compiled[key] = jax.jit(functools.partial(self._scan, num_steps=num_steps, record=record))
         final, es, recs = self._compiled[key](state0, es0)
         return state0, final, es, recs
 
@@ -114,7 +117,9 @@ def runner_for(env, expert: str = "perfect", **options) -> ExpertRunner:
     if key not in per_env:
         expert_obj = get_expert(env, expert, **options)
         if expert_obj.reads_touch and env.tactile is None:
-            raise ValueError(f"the {expert!r} expert of {env.config.task} corrects from touch: "
-                             f"it needs an env with touch (make_env(..., tactile=True))")
+            raise ValueError(
+                f"the {expert!r} expert of {env.config.task} corrects from touch: "
+                f"it needs an env with touch (make_env(..., tactile=True))"
+            )
         per_env[key] = ExpertRunner(env, expert_obj)
     return per_env[key]

@@ -32,8 +32,7 @@ PALM_Z = 0.245  # palm height [m] (fingertips ~7 cm, the bar's height)
 LIFT = 0.07  # lift above PALM_Z between sweeps (m)
 SWEEP = math.radians(80.0)
 
-_PHASES = (("above", 30), ("descend", 18), ("sweep", 50), ("lift", 12), ("retreat", 14),
-           ("hold", 10))
+_PHASES = (("above", 30), ("descend", 18), ("sweep", 50), ("lift", 12), ("retreat", 14), ("hold", 10))
 PHASE_NAMES = tuple(p[0] for p in _PHASES)
 _DUR = np.array([p[1] for p in _PHASES], np.float32)
 
@@ -48,13 +47,17 @@ def build_plan(rng, qpos, init) -> Plan:
     z_low, z_high = PALM_Z - HUB_Z, PALM_Z + LIFT - HUB_Z
     low = jnp.stack([jnp.asarray(BESIDE), along, z_low])
     high = low.at[2].set(z_high)
-    rel = jnp.stack([high, low, low, high, high + jnp.asarray([0.0, 0.0, 0.03]),
-                     high + jnp.asarray([0.0, 0.0, 0.03])])
+    rel = jnp.stack([high, low, low, high, high + jnp.asarray([0.0, 0.0, 0.03]), high + jnp.asarray([0.0, 0.0, 0.03])])
     yaw = jnp.stack([0.0, 0.0, sweep, sweep, sweep, sweep]).astype(jnp.float32)
     n = len(_PHASES)
-    return Plan(pivot=pivot, rel=rel, arc=yaw, twist=jnp.zeros(n, jnp.float32),
-                hand=jnp.broadcast_to(jnp.asarray(PADDLE), (n, PADDLE.size)),
-                dur=jitter_durations(k_dur, _DUR))
+    return Plan(
+        pivot=pivot,
+        rel=rel,
+        arc=yaw,
+        twist=jnp.zeros(n, jnp.float32),
+        hand=jnp.broadcast_to(jnp.asarray(PADDLE), (n, PADDLE.size)),
+        dur=jitter_durations(k_dur, _DUR),
+    )
 
 
 def retry_offset(qpos):
@@ -62,8 +65,9 @@ def retry_offset(qpos):
     return qpos[task.HINGE_QPOS].astype(jnp.float32)
 
 
-SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES, retry_phase=3, retry_to=0,
-                retry_offset=retry_offset, max_retries=2)
+SCRIPT = Script(
+    build_plan=build_plan, phase_names=PHASE_NAMES, retry_phase=3, retry_to=0, retry_offset=retry_offset, max_retries=2
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -78,14 +82,22 @@ SCRIPT = Script(build_plan=build_plan, phase_names=PHASE_NAMES, retry_phase=3, r
 # Touch-variant phases: the two landing-correction phases sit between the sweep and the lift (a
 # normal episode skips them, sweep -> lift).
 TOUCH_SWEEP = math.radians(90.0)  # wider than SWEEP: the retry test reads the bar ~10 deg behind
-_TOUCH_PHASES = (("above", 30), ("descend", 18), ("sweep", 56), ("reopen", 8), ("reshift", 14),
-                 ("lift", 12), ("retreat", 14), ("hold", 10))
+_TOUCH_PHASES = (
+    ("above", 30),
+    ("descend", 18),
+    ("sweep", 56),
+    ("reopen", 8),
+    ("reshift", 14),
+    ("lift", 12),
+    ("retreat", 14),
+    ("hold", 10),
+)
 TOUCH_PHASE_NAMES = tuple(p[0] for p in _TOUCH_PHASES)
 _T_DUR = np.array([p[1] for p in _TOUCH_PHASES], np.float32)
 _ABOVE, _DESCEND, _SWEEP, _REOPEN, _RESHIFT, _LIFT = (
-    TOUCH_PHASE_NAMES.index(n) for n in ("above", "descend", "sweep", "reopen", "reshift", "lift"))
-_T_NEXT = tuple(_LIFT if k == _SWEEP else min(k + 1, len(_TOUCH_PHASES) - 1)
-                for k in range(len(_TOUCH_PHASES)))
+    TOUCH_PHASE_NAMES.index(n) for n in ("above", "descend", "sweep", "reopen", "reshift", "lift")
+)
+_T_NEXT = tuple(_LIFT if k == _SWEEP else min(k + 1, len(_TOUCH_PHASES) - 1) for k in range(len(_TOUCH_PHASES)))
 
 MAX_CORRECTIONS = 3
 # Aim noise of the noisy share of the demonstrations: the hub uniform +-x, +-y [m] and the hinge
@@ -139,9 +151,14 @@ def build_touch_plan(rng, qpos, init, *, noise_share: float, noise=AIM_NOISE, bl
     a0 = est[2]
     yaw = jnp.stack([a0, a0, a0 + sweep, a0, a0, a0 + sweep, a0 + sweep, a0 + sweep])
     n = len(_TOUCH_PHASES)
-    return Plan(pivot=pivot, rel=rel, arc=yaw.astype(jnp.float32), twist=jnp.zeros(n, jnp.float32),
-                hand=jnp.broadcast_to(jnp.asarray(PADDLE), (n, PADDLE.size)),
-                dur=jitter_durations(k_dur, _T_DUR))
+    return Plan(
+        pivot=pivot,
+        rel=rel,
+        arc=yaw.astype(jnp.float32),
+        twist=jnp.zeros(n, jnp.float32),
+        hand=jnp.broadcast_to(jnp.asarray(PADDLE), (n, PADDLE.size)),
+        dur=jitter_durations(k_dur, _T_DUR),
+    )
 
 
 def palm_yaw(expert, q):
@@ -181,20 +198,29 @@ def retry_test(expert, es, q, tactile):
     bar = es.memory[0] - CONTACT_LAG
     failed = ~seen | (bar < task.SUCCESS_ANGLE + SUCCESS_MARGIN)
     offset = jnp.where(seen, bar - es.plan.arc[_ABOVE], es.offset)
-    search = rot_z(es.plan.arc[_ABOVE] + es.offset) @ jnp.asarray([-SEARCH_SHIFT, 0.0, 0.0],
-                                                                   jnp.float32)
+    search = rot_z(es.plan.arc[_ABOVE] + es.offset) @ jnp.asarray([-SEARCH_SHIFT, 0.0, 0.0], jnp.float32)
     return failed, offset, jnp.where(seen, es.plan.pivot, es.plan.pivot + search)
 
 
-def make_touch_script(noise_share: float = 0.5, noise=AIM_NOISE, blind=None,
-                      max_corrections: int = MAX_CORRECTIONS) -> Script:
+def make_touch_script(
+    noise_share: float = 0.5, noise=AIM_NOISE, blind=None, max_corrections: int = MAX_CORRECTIONS
+) -> Script:
     """The touch-correcting rotate_cross expert (see `build_touch_plan` for the arguments)."""
     if not 0.0 <= noise_share <= 1.0:
         raise ValueError(f"noise_share must be in [0, 1], got {noise_share!r}")
-    return Script(build_plan=functools.partial(build_touch_plan, noise_share=noise_share,
-                                               noise=tuple(noise), blind=blind),
-                  phase_names=TOUCH_PHASE_NAMES, next_phase=_T_NEXT, retry_phase=_LIFT,
-                  retry_to=_ABOVE, max_retries=max_corrections, correct=correct,
-                  accept_phase=_SWEEP, reopen_phase=_REOPEN, correct_to=_DESCEND,
-                  max_corrections=max_corrections, memory_size=2, remember=remember,
-                  retry_test=retry_test)
+    return Script(
+        build_plan=functools.partial(build_touch_plan, noise_share=noise_share, noise=tuple(noise), blind=blind),
+        phase_names=TOUCH_PHASE_NAMES,
+        next_phase=_T_NEXT,
+        retry_phase=_LIFT,
+        retry_to=_ABOVE,
+        max_retries=max_corrections,
+        correct=correct,
+        accept_phase=_SWEEP,
+        reopen_phase=_REOPEN,
+        correct_to=_DESCEND,
+        max_corrections=max_corrections,
+        memory_size=2,
+        remember=remember,
+        retry_test=retry_test,
+    )

@@ -49,8 +49,9 @@ from rgbs_jax.kinematics import KinematicChain, site_pose
 R_HOME = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
 
 
-def hand_pose(index=(0.0, 0.0, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0), ring=(0.0, 0.0, 0.0, 0.0),
-              thumb=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+def hand_pose(
+    index=(0.0, 0.0, 0.0, 0.0), middle=(0.0, 0.0, 0.0, 0.0), ring=(0.0, 0.0, 0.0, 0.0), thumb=(0.0, 0.0, 0.0, 0.0)
+) -> np.ndarray:
     """(16,) hand joint targets [rad]: fingers as (mcp, rot, pip, dip), thumb as (cmc, axl, mcp, ipl)."""
     return np.asarray(tuple(index) + tuple(middle) + tuple(ring) + tuple(thumb), np.float32)
 
@@ -189,8 +190,9 @@ class ScriptedExpert:
     Both are pure one-world functions (vmap them over worlds; jit at the boundary).
     """
 
-    def __init__(self, env, script: Script, *, ik_iters: int = 3, bias_gain: float = 0.3,
-                 bias_limit: float | None = None):
+    def __init__(
+        self, env, script: Script, *, ik_iters: int = 3, bias_gain: float = 0.3, bias_limit: float | None = None
+    ):
         self.env = env
         self.script = script
         self.chain = KinematicChain.from_mujoco(env.mj_model)
@@ -198,7 +200,7 @@ class ScriptedExpert:
         self.bias_gain = bias_gain
         self.bias_limit = script.bias_limit if bias_limit is None else bias_limit
         self.success_fn = env.task.success
-        jr = np.asarray(env.mj_model.jnt_range[:rc.NUM_JOINTS], np.float32)
+        jr = np.asarray(env.mj_model.jnt_range[: rc.NUM_JOINTS], np.float32)
         self.joint_low, self.joint_high = jnp.asarray(jr[:, 0]), jnp.asarray(jr[:, 1])
         self.q_home = jnp.asarray(np.asarray(rc.ARM_HOME + rc.HAND_HOME, np.float32))
         self.palm_home = np.asarray(site_pose(self.chain, self.q_home, rc.PALM_SITE)[0])
@@ -217,17 +219,25 @@ class ScriptedExpert:
         plan = self.script.build_plan(rng, qpos, init)
         if plan.rel.shape != (self.num_phases, 3):
             raise ValueError(f"plan.rel must be ({self.num_phases}, 3), got {plan.rel.shape}")
-        q_cmd = jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32)
+        q_cmd = jnp.asarray(qpos[: rc.NUM_JOINTS], jnp.float32)
         zero = jnp.zeros((), jnp.int32)
         return ExpertState(
-            plan=plan, phase=zero, timer=zero,
+            plan=plan,
+            phase=zero,
+            timer=zero,
             from_rel=jnp.asarray(self.palm_home, jnp.float32) - plan.pivot,
-            from_arc=jnp.zeros((), jnp.float32), from_twist=jnp.zeros((), jnp.float32),
-            from_hand=q_cmd[rc.NUM_ARM_JOINTS:],
-            offset=jnp.zeros((), jnp.float32), q_cmd=q_cmd, bias=jnp.zeros(3, jnp.float32),
-            retries=zero, finished=jnp.zeros((), bool), corrections=zero,
+            from_arc=jnp.zeros((), jnp.float32),
+            from_twist=jnp.zeros((), jnp.float32),
+            from_hand=q_cmd[rc.NUM_ARM_JOINTS :],
+            offset=jnp.zeros((), jnp.float32),
+            q_cmd=q_cmd,
+            bias=jnp.zeros(3, jnp.float32),
+            retries=zero,
+            finished=jnp.zeros((), bool),
+            corrections=zero,
             correcting=jnp.zeros((), bool),
-            memory=jnp.zeros((self.script.memory_size,), jnp.float32))
+            memory=jnp.zeros((self.script.memory_size,), jnp.float32),
+        )
 
     def interpolated(self, es: ExpertState):
         """(rel (3,), arc (), twist (), hand (16,)) of the current step, before the pivot frame."""
@@ -266,9 +276,10 @@ class ScriptedExpert:
         sc = self.script
         if self.reads_touch:
             if tactile is None:
-                raise ValueError("this expert corrects from touch: act_from needs the (44,) tactile "
-                                 "readings, got tactile=None")
-            q = jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32)
+                raise ValueError(
+                    "this expert corrects from touch: act_from needs the (44,) tactile readings, got tactile=None"
+                )
+            q = jnp.asarray(qpos[: rc.NUM_JOINTS], jnp.float32)
             tactile = jnp.asarray(tactile, jnp.float32)
             if sc.remember is not None:
                 es = es.replace(memory=sc.remember(self, es, q, tactile).astype(jnp.float32))
@@ -280,20 +291,25 @@ class ScriptedExpert:
         # Integral correction of the arm's steady-state sag: the measured palm (FK of the joint
         # readings) against the target of the previous step, which it was commanded to reach.
         prev_pos, _, _ = self.targets(es.replace(timer=jnp.maximum(es.timer - 1, 0)))
-        palm = site_pose(self.chain, qpos[:rc.NUM_JOINTS].astype(jnp.float32), rc.PALM_SITE)[0]
-        bias = jnp.clip(es.bias + self.bias_gain * (prev_pos - palm), -self.bias_limit,
-                        self.bias_limit)
-        q = solve_ik(self.chain, es.q_cmd, pos + bias, rot, iters=self.ik_iters,
-                     joint_low=self.joint_low, joint_high=self.joint_high)
-        action = jnp.concatenate([q[:rc.NUM_ARM_JOINTS], hand])
+        palm = site_pose(self.chain, qpos[: rc.NUM_JOINTS].astype(jnp.float32), rc.PALM_SITE)[0]
+        bias = jnp.clip(es.bias + self.bias_gain * (prev_pos - palm), -self.bias_limit, self.bias_limit)
+        q = solve_ik(
+            self.chain,
+            es.q_cmd,
+            pos + bias,
+            rot,
+            iters=self.ik_iters,
+            joint_low=self.joint_low,
+            joint_high=self.joint_high,
+        )
+        action = jnp.concatenate([q[: rc.NUM_ARM_JOINTS], hand])
         return self._advance(es, qpos, tactile).replace(q_cmd=action, bias=bias), action
 
     def _maybe_correct(self, es: ExpertState, q, tactile) -> ExpertState:
         """Applies the script's touch-correction rule: on a decision, jump to `reopen_phase` with the
         pivot moved to the new estimate (the palm's current target kept, absolute waypoints kept)."""
         sc = self.script
-        decide, new_pivot = sc.correct(self, es, jnp.asarray(q, jnp.float32),
-                                       jnp.asarray(tactile, jnp.float32))
+        decide, new_pivot = sc.correct(self, es, jnp.asarray(q, jnp.float32), jnp.asarray(tactile, jnp.float32))
         decide = decide & (es.corrections < sc.max_corrections)
         p = es.plan
         pos, _, hand = self.targets(es)
@@ -301,15 +317,20 @@ class ScriptedExpert:
         yaw = arc + es.offset
         here = rot_z(-yaw) @ (pos - new_pivot) + jnp.asarray([0.0, 0.0, sc.reopen_rise])
         delta = rot_z(-yaw) @ (p.pivot - new_pivot)
-        absolute = (jnp.zeros(self.num_phases, bool) if sc.absolute is None
-                    else jnp.asarray(sc.absolute))
+        absolute = jnp.zeros(self.num_phases, bool) if sc.absolute is None else jnp.asarray(sc.absolute)
         rel = jnp.where(absolute[:, None], p.rel + delta, p.rel).at[sc.reopen_phase].set(here)
         moved = p.replace(pivot=new_pivot.astype(jnp.float32), rel=rel)
         corrected = es.replace(
-            plan=moved, phase=jnp.asarray(sc.reopen_phase, jnp.int32),
-            timer=jnp.zeros((), jnp.int32), from_rel=rot_z(-yaw) @ (pos - new_pivot),
-            from_arc=arc, from_twist=twist,
-            from_hand=hand, corrections=es.corrections + 1, correcting=jnp.ones((), bool))
+            plan=moved,
+            phase=jnp.asarray(sc.reopen_phase, jnp.int32),
+            timer=jnp.zeros((), jnp.int32),
+            from_rel=rot_z(-yaw) @ (pos - new_pivot),
+            from_arc=arc,
+            from_twist=twist,
+            from_hand=hand,
+            corrections=es.corrections + 1,
+            correcting=jnp.ones((), bool),
+        )
         return jax.tree_util.tree_map(lambda a, b: jnp.where(decide, a, b), corrected, es)
 
     def _advance(self, es: ExpertState, qpos, tactile=None) -> ExpertState:
@@ -325,7 +346,8 @@ class ScriptedExpert:
         touch_retry = jnp.zeros((), bool)
         if sc.retry_test is not None:  # decided from touch and the joint angles only
             failed, offset, new_pivot = sc.retry_test(
-                self, es, jnp.asarray(qpos[:rc.NUM_JOINTS], jnp.float32), tactile)
+                self, es, jnp.asarray(qpos[: rc.NUM_JOINTS], jnp.float32), tactile
+            )
             retry = at_retry & failed & (es.corrections < sc.max_corrections)
             new_offset = jnp.where(retry, offset, es.offset)
             pivot = jnp.where(retry, new_pivot.astype(jnp.float32), p.pivot)
@@ -351,4 +373,5 @@ class ScriptedExpert:
             retries=(es.retries + retry).astype(jnp.int32),
             finished=es.finished | (ends & (k == last)),
             corrections=(es.corrections + touch_retry).astype(jnp.int32),
-            correcting=(es.correcting & ~(ends & (k == sc.accept_phase))) | touch_retry)
+            correcting=(es.correcting & ~(ends & (k == sc.accept_phase))) | touch_retry,
+        )

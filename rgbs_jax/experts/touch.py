@@ -61,7 +61,7 @@ def read_touch(chain, q, readings, threshold: float = 0.05) -> Touch:
     readings = jnp.asarray(readings, jnp.float32)
     if readings.shape != (rc.NUM_TACTILE_NODES,):
         raise ValueError(f"readings must have shape ({rc.NUM_TACTILE_NODES},), got {readings.shape}")
-    pos = tactile_node_positions(chain, jnp.asarray(q, jnp.float32)[:rc.NUM_JOINTS])
+    pos = tactile_node_positions(chain, jnp.asarray(q, jnp.float32)[: rc.NUM_JOINTS])
     w = jnp.where(readings > threshold, readings, 0.0)
 
     def centroid(mask):
@@ -76,12 +76,21 @@ def read_touch(chain, q, readings, threshold: float = 0.05) -> Touch:
     on = (w > 0) & jnp.asarray(FINGER_NODES)
     low = jnp.where(fingers, jnp.min(jnp.where(on[:, None], pos, jnp.inf), axis=0), 0.0)
     high = jnp.where(fingers, jnp.max(jnp.where(on[:, None], pos, -jnp.inf), axis=0), 0.0)
-    touching = jnp.stack([jnp.any((w > 0) & jnp.asarray(_group((f + "_",))))
-                          for f in rc.TIP_NAMES])
-    return Touch(any=anyc, fingers=fingers, thumb=thumb, palm=palm, finger_point=finger_point,
-                 thumb_point=thumb_point, all_point=all_point,
-                 index_force=(w * INDEX_NODES).sum(), ring_force=(w * RING_NODES).sum(),
-                 finger_low=low, finger_high=high, touching=touching)
+    touching = jnp.stack([jnp.any((w > 0) & jnp.asarray(_group((f + "_",)))) for f in rc.TIP_NAMES])
+    return Touch(
+        any=anyc,
+        fingers=fingers,
+        thumb=thumb,
+        palm=palm,
+        finger_point=finger_point,
+        thumb_point=thumb_point,
+        all_point=all_point,
+        index_force=(w * INDEX_NODES).sum(),
+        ring_force=(w * RING_NODES).sum(),
+        finger_low=low,
+        finger_high=high,
+        touching=touching,
+    )
 
 
 def grasp_features(chain, q, hand_cmd, readings, palm, threshold: float = 0.05) -> jnp.ndarray:
@@ -101,11 +110,21 @@ def grasp_features(chain, q, hand_cmd, readings, palm, threshold: float = 0.05) 
     taxels = r[:32].reshape(4, 8).sum(1)
     fsr = r[32:]
     digit_fsr = fsr[:8].reshape(4, 2).sum(1)
-    lag = (jnp.asarray(q, jnp.float32)[rc.NUM_ARM_JOINTS:rc.NUM_JOINTS] - hand_cmd)
+    lag = jnp.asarray(q, jnp.float32)[rc.NUM_ARM_JOINTS : rc.NUM_JOINTS] - hand_cmd
     rel_f = jnp.where(t.fingers, t.finger_point - palm, 0.0)[:2]
     rel_t = jnp.where(t.thumb, t.thumb_point - palm, 0.0)[:2]
-    return jnp.concatenate([jnp.ones(1), taxels, digit_fsr, fsr[8:].sum(keepdims=True),
-                            t.touching.astype(jnp.float32), lag, 10.0 * rel_f, 10.0 * rel_t])
+    return jnp.concatenate(
+        [
+            jnp.ones(1),
+            taxels,
+            digit_fsr,
+            fsr[8:].sum(keepdims=True),
+            t.touching.astype(jnp.float32),
+            lag,
+            10.0 * rel_f,
+            10.0 * rel_t,
+        ]
+    )
 
 
 NUM_GRASP_FEATURES = 1 + 4 + 4 + 1 + 4 + 16 + 2 + 2

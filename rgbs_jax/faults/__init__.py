@@ -59,8 +59,9 @@ def format_table(groups: list[GroupResult]) -> str:
     """The suite's markdown table, one row per group."""
     rows = ["| fault | trials | failures | lost | checked | time |", "|---|---:|---:|---|---|---:|"]
     for g in groups:
-        rows.append(f"| {g.fault} | {len(g.outcomes)} | {len(g.failures)} | {g.lost} | {g.checked} | "
-                    f"{g.seconds:.0f} s |")
+        rows.append(
+            f"| {g.fault} | {len(g.outcomes)} | {len(g.failures)} | {g.lost} | {g.checked} | {g.seconds:.0f} s |"
+        )
     return "\n".join(rows)
 
 

@@ -24,9 +24,12 @@ W, H = 96, 72
 
 
 def _obs(rs, **over):
-    obs = {"images": {n: rs.integers(0, 256, (H, W, 3), dtype=np.uint8) for n in ("front", "side")},
-           "arm": np.zeros(NUM_ARM_JOINTS), "hand": np.full(NUM_HAND_JOINTS, math.pi),
-           "tactile": np.zeros(NUM_TACTILE_NODES)}
+    obs = {
+        "images": {n: rs.integers(0, 256, (H, W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": np.zeros(NUM_ARM_JOINTS),
+        "hand": np.full(NUM_HAND_JOINTS, math.pi),
+        "tactile": np.zeros(NUM_TACTILE_NODES),
+    }
     obs.update(over)
     return obs
 
@@ -41,6 +44,7 @@ def _img(**kw):
 def bad_inputs(ws: Workspace, rng: random.Random) -> GroupResult:
     from rgbs_jax import runtime
     from rgbs_jax.faults.damage import _calibration
+
     t0 = time.perf_counter()
     run = ws.ensure_run("artifact", steps=ws.save_every, export=True)
     rt = runtime.load(run / "policy.rgbs", _calibration(), arm_unit="deg")
@@ -86,15 +90,21 @@ def bad_inputs(ws: Workspace, rng: random.Random) -> GroupResult:
             msg = f"{type(e).__name__}: {e}"
             kept = [id(x) for x in policy.history._steps] == before  # pylint: disable=protected-access
             ok = field is not None and field in str(e) and kept
-            outcomes.append(Outcome(f"runtime: {case}", ok, f"refused: {msg[:200]}"
-                                    + ("" if kept else "; the history CHANGED")))
+            outcomes.append(
+                Outcome(f"runtime: {case}", ok, f"refused: {msg[:200]}" + ("" if kept else "; the history CHANGED"))
+            )
             continue
         finally:
             logging.getLogger("rgbs_jax.runtime.policy").removeHandler(handler)
         finite = bool(np.isfinite(chunk.q).all() and np.isfinite(chunk.arm).all() and np.isfinite(chunk.hand).all())
         ok = field is None and finite and ("clipped" not in case or any("clipped" in w for w in warned))
-        outcomes.append(Outcome(f"runtime: {case}", ok, f"accepted: {len(chunk)} actions, "
-                                f"{'finite' if finite else 'NON-FINITE'}; warnings {warned[:1]}"))
+        outcomes.append(
+            Outcome(
+                f"runtime: {case}",
+                ok,
+                f"accepted: {len(chunk)} actions, {'finite' if finite else 'NON-FINITE'}; warnings {warned[:1]}",
+            )
+        )
     # a NaN produced inside the policy: one weight poisoned
     poisoned = runtime.load(run / "policy.rgbs", _calibration())
     k = sorted(poisoned._weights)[0]  # pylint: disable=protected-access
@@ -103,17 +113,25 @@ def bad_inputs(ws: Workspace, rng: random.Random) -> GroupResult:
     poisoned._weights = {**poisoned._weights, k: w}  # pylint: disable=protected-access
     try:
         chunk = poisoned.act(_obs(rs), key=np.zeros(2, np.uint32))
-        outcomes.append(Outcome("runtime: NaN inside the policy", bool(np.isfinite(chunk.q).all()),
-                                "returned an action" + ("" if np.isfinite(chunk.q).all() else " that is NON-FINITE")))
+        outcomes.append(
+            Outcome(
+                "runtime: NaN inside the policy",
+                bool(np.isfinite(chunk.q).all()),
+                "returned an action" + ("" if np.isfinite(chunk.q).all() else " that is NON-FINITE"),
+            )
+        )
     except runtime.NonFiniteActionError as e:
         outcomes.append(Outcome("runtime: NaN inside the policy", True, f"refused: {str(e)[:200]}"))
     except Exception as e:  # noqa: BLE001
         outcomes.append(Outcome("runtime: NaN inside the policy", False, f"{type(e).__name__}: {e}"[:200]))
     refused = sum("refused" in o.detail for o in outcomes)
     return GroupResult(
-        "inputs", "bad inputs to `runtime.load(...).act(...)`", outcomes,
+        "inputs",
+        "bad inputs to `runtime.load(...).act(...)`",
+        outcomes,
         lost=f"no NaN action returned; {refused} refused naming the field, "
-             f"{len(outcomes) - refused} accepted as documented",
+        f"{len(outcomes) - refused} accepted as documented",
         checked="image sizes / dtypes / channels, cameras, NaN / inf, units, joint ranges, tactile range, "
-                "shapes, types, a poisoned weight",
-        seconds=time.perf_counter() - t0)
+        "shapes, types, a poisoned weight",
+        seconds=time.perf_counter() - t0,
+    )

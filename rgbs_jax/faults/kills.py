@@ -34,6 +34,7 @@ def _kill_after(proc: subprocess.Popen, delay: float, watch=None) -> tuple[bool,
 
 # -- collection ---------------------------------------------------------------------------------
 
+
 def _same_episode(ds, i: int, ref, j: int) -> bool:
     a, am = ds.episode(i)
     b, bm = ref.episode(j)
@@ -47,6 +48,7 @@ def check_store(path: Path, ref, seen: int) -> tuple[Outcome, bool]:
     import zarr
 
     from rgbs_jax.data.storage import load_dataset
+
     if not (path / "zarr.json").exists():
         return Outcome("", True, "killed before the store existed"), False
     try:
@@ -69,17 +71,22 @@ def check_store(path: Path, ref, seen: int) -> tuple[Outcome, bool]:
 
 def _check_finished(path: Path, ref, case: str, err: str) -> Outcome:
     from rgbs_jax.data.storage import load_dataset
+
     if err:
         return Outcome(case, False, f"the collector failed: {err}")
     ds = load_dataset(path)
     bad = [i for i in range(ds.num_episodes) if not _same_episode(ds, i, ref, i)]
     ok = ds.num_episodes == ref.num_episodes and not bad
-    return Outcome(case, ok, f"{ds.num_episodes} of {ref.num_episodes} episodes, {len(bad)} differ from the "
-                             f"uninterrupted collection")
+    return Outcome(
+        case,
+        ok,
+        f"{ds.num_episodes} of {ref.num_episodes} episodes, {len(bad)} differ from the uninterrupted collection",
+    )
 
 
 def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupResult:
     from rgbs_jax.data.storage import load_dataset
+
     t_start = time.perf_counter()
     timing = ws.ensure_reference_dataset()
     ref = load_dataset(ws.reference_dataset)
@@ -97,8 +104,9 @@ def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupRes
     while i < trials and attempts < 3 * trials:
         attempts += 1
         delay = rng.uniform(lo, hi)
-        proc = subprocess.Popen(ws.collect_cmd(path), env=ws.env(), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            ws.collect_cmd(path), env=ws.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
         killed, seen = _kill_after(proc, delay, watch)
         if not killed:  # the chain finished: check it whole, then start another on a fresh store
             err = proc.stderr.read()[-500:] if proc.returncode else ""
@@ -117,16 +125,20 @@ def collection_kills(ws: Workspace, trials: int, rng: random.Random) -> GroupRes
     chains = len([o for o in outcomes if not o.case.startswith("kill")])
     lost = max([o.lost for o in outcomes] + [0])
     return GroupResult(
-        "collect", "kill -9 during `python -m rgbs_jax.collect`", outcomes,
+        "collect",
+        "kill -9 during `python -m rgbs_jax.collect`",
+        outcomes,
         lost=f"committed episodes lost: {lost:.0f}; an unfinished episode discarded in {partial_kills} of "
-             f"{kills} kills ({before_store} before the store existed)",
+        f"{kills} kills ({before_store} before the store existed)",
         checked=f"stores open, committed episodes byte-identical to an uninterrupted collection "
-                f"({ref.num_episodes} episodes, 2 worlds) after each kill, and whole after each of the "
-                f"{chains} finished chains of resumes",
-        seconds=time.perf_counter() - t_start)
+        f"({ref.num_episodes} episodes, 2 worlds) after each kill, and whole after each of the "
+        f"{chains} finished chains of resumes",
+        seconds=time.perf_counter() - t_start,
+    )
 
 
 # -- training -----------------------------------------------------------------------------------
+
 
 def _csv_rows(run_dir: Path) -> dict[int, str]:
     path = run_dir / "metrics.csv"
@@ -146,40 +158,49 @@ def _unfinished_saves(run_dir: Path) -> set[str]:
     d = run_dir / "checkpoints"
     if not d.is_dir():
         return set()
-    return {p.name for p in d.iterdir()
-            if "tmp" in p.name or (p.name.isdigit() and not (p / "checksums.json").exists())}
+    return {
+        p.name for p in d.iterdir() if "tmp" in p.name or (p.name.isdigit() and not (p / "checksums.json").exists())
+    }
 
 
 def _train_states_equal(a: Path, b: Path) -> tuple[bool, str]:
     import jax
     import orbax.checkpoint as ocp
+
     x = ocp.StandardCheckpointer().restore(a / "train_state")
     y = ocp.StandardCheckpointer().restore(b / "train_state")
     lx, ly = jax.tree_util.tree_leaves_with_path(x), jax.tree_util.tree_leaves_with_path(y)
     if [p for p, _ in lx] != [p for p, _ in ly]:
         return False, "the train states have different structures"
-    diff = [jax.tree_util.keystr(p) for (p, u), (_, v) in zip(lx, ly)
-            if np.asarray(u).tobytes() != np.asarray(v).tobytes()]
+    diff = [
+        jax.tree_util.keystr(p) for (p, u), (_, v) in zip(lx, ly) if np.asarray(u).tobytes() != np.asarray(v).tobytes()
+    ]
     return not diff, f"{len(lx)} arrays, {len(diff)} differ {diff[:3]}"
 
 
-def _check_finished_run(ws: Workspace, run_dir: Path, whole: Path, returncode: int, case: str,
-                        err: str = "") -> Outcome:
+def _check_finished_run(
+    ws: Workspace, run_dir: Path, whole: Path, returncode: int, case: str, err: str = ""
+) -> Outcome:
     final = run_dir / "checkpoints" / str(ws.train_steps)
     if returncode != 0 or not final.exists():
         return Outcome(case, False, f"exit {returncode}: {err}")
     same, detail = _train_states_equal(final, whole / "checkpoints" / str(ws.train_steps))
     a, b = _csv_rows(run_dir), _csv_rows(whole)
     same_losses = a == b
-    return Outcome(case, same and same_losses, f"train state at step {ws.train_steps} vs the uninterrupted run: "
-                                               f"{detail}; per-step losses {'equal' if same_losses else 'differ'} "
-                                               f"({len(a)} / {len(b)} rows)")
+    return Outcome(
+        case,
+        same and same_losses,
+        f"train state at step {ws.train_steps} vs the uninterrupted run: "
+        f"{detail}; per-step losses {'equal' if same_losses else 'differ'} "
+        f"({len(a)} / {len(b)} rows)",
+    )
 
 
 def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float = 8.0) -> GroupResult:
     """Kills after a delay uniform in [0, window] s from the first step after the restore (on the 2-core CPU
     a save interval of 10 steps takes ~3.3 s, ~2.8 s of it the checkpoint save)."""
     from rgbs_jax import checkpoint as ckpt
+
     t_start = time.perf_counter()
     ws.ensure_reference_dataset()
     whole = ws.ensure_run("whole")
@@ -196,13 +217,16 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
         with open(log, "a") as out:
             out.write(f"\n=== trial {attempts}\n")
             out.flush()
-            proc = subprocess.Popen(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out,
-                                    stderr=subprocess.STDOUT, text=True)
+            proc = subprocess.Popen(
+                ws.train_cmd(name, ws.reference_dataset), env=ws.env(), stdout=out, stderr=subprocess.STDOUT, text=True
+            )
             deadline = time.perf_counter() + 900
             # training has started: the run restored (its metrics.csv cut back to the checkpoint's
             # step, then "training ..." printed) and logged a step past the checkpoint
-            while proc.poll() is None and (f"training {name}:" not in _section(log, attempts - 1)
-                                           or max(_csv_rows(run_dir), default=0) <= (before or 0)):
+            while proc.poll() is None and (
+                f"training {name}:" not in _section(log, attempts - 1)
+                or max(_csv_rows(run_dir), default=0) <= (before or 0)
+            ):
                 if time.perf_counter() > deadline:
                     proc.kill()
                     break
@@ -210,8 +234,9 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
             delay = rng.uniform(0.0, window)
             killed, _ = _kill_after(proc, delay)
         if not killed:  # the chain finished: compare it whole, then start another run from scratch
-            outcomes.append(_check_finished_run(ws, run_dir, whole, proc.returncode,
-                                                f"run finished before kill {i + 1}"))
+            outcomes.append(
+                _check_finished_run(ws, run_dir, whole, proc.returncode, f"run finished before kill {i + 1}")
+            )
             shutil.rmtree(run_dir, ignore_errors=True)
             continue
         text = _section(log, attempts - 1)
@@ -230,19 +255,30 @@ def training_kills(ws: Workspace, trials: int, rng: random.Random, window: float
         lost = reached - (last or 0)
         ok = resumed and not bad and lost <= ws.save_every
         dirs = sorted(p.name for p in (run_dir / "checkpoints").iterdir()) if (run_dir / "checkpoints").is_dir() else []
-        outcomes.append(Outcome(case, ok, f"resumed from {before}, reached step {reached}, last checkpoint "
-                                f"{last}; committed {ckpt.committed_steps(run_dir)} all load, unloadable {bad}; "
-                                f"directories {dirs}", lost=lost))
-    p = subprocess.run(ws.train_cmd(name, ws.reference_dataset), env=ws.env(), capture_output=True,
-                       text=True, timeout=1800)
+        outcomes.append(
+            Outcome(
+                case,
+                ok,
+                f"resumed from {before}, reached step {reached}, last checkpoint "
+                f"{last}; committed {ckpt.committed_steps(run_dir)} all load, unloadable {bad}; "
+                f"directories {dirs}",
+                lost=lost,
+            )
+        )
+    p = subprocess.run(
+        ws.train_cmd(name, ws.reference_dataset), env=ws.env(), capture_output=True, text=True, timeout=1800
+    )
     outcomes.append(_check_finished_run(ws, run_dir, whole, p.returncode, "final resume", p.stderr[-800:]))
     kills = [o for o in outcomes if o.case.startswith("kill")]
     lost = max([o.lost for o in kills] + [0])
     return GroupResult(
-        "train", "kill -9 during `python -m rgbs_jax.train`", outcomes,
+        "train",
+        "kill -9 during `python -m rgbs_jax.train`",
+        outcomes,
         lost=f"at most {lost:.0f} steps (save interval {ws.save_every}); {in_save} of {len(kills)} kills hit a "
-             f"checkpoint save",
+        f"checkpoint save",
         checked=f"every committed checkpoint loads (checksums), the run resumes; each finished chain of "
-                f"resumes has the train state at step {ws.train_steps} and every step's loss of an "
-                f"uninterrupted run, bit for bit",
-        seconds=time.perf_counter() - t_start)
+        f"resumes has the train state at step {ws.train_steps} and every step's loss of an "
+        f"uninterrupted run, bit for bit",
+        seconds=time.perf_counter() - t_start,
+    )

@@ -65,13 +65,18 @@ def physics_faults(ws=None, rng: random.Random | None = None) -> GroupResult:
     t0 = time.perf_counter()
     outcomes = _backend_faults("warp") + _backend_faults("mujoco")
     return GroupResult(
-        "physics", "physics faults in a batch of worlds (MuJoCo Warp and MuJoCo C)", outcomes,
-        lost=("nothing: faulty worlds flagged and named, the other worlds' states unchanged" if
-              all(o.ok for o in outcomes) else "see the failed trials: " + "; ".join(
-                  o.case for o in outcomes if not o.ok)),
+        "physics",
+        "physics faults in a batch of worlds (MuJoCo Warp and MuJoCo C)",
+        outcomes,
+        lost=(
+            "nothing: faulty worlds flagged and named, the other worlds' states unchanged"
+            if all(o.ok for o in outcomes)
+            else "see the failed trials: " + "; ".join(o.case for o in outcomes if not o.ok)
+        ),
         checked=f"NaN action, NaN state, solver limit, contact-buffer / arena overflow in {WORLDS} worlds x "
-                f"{STEPS} steps against a clean run, on both backends",
-        seconds=time.perf_counter() - t0)
+        f"{STEPS} steps against a clean run, on both backends",
+        seconds=time.perf_counter() - t0,
+    )
 
 
 def _backend_faults(physics: str) -> list:
@@ -83,6 +88,7 @@ def _backend_faults(physics: str) -> list:
     from rgbs_jax.sim import cphysics
     from rgbs_jax.sim import env as env_lib
     from rgbs_jax.sim import make_env as _make_env
+
     make_env = functools.partial(_make_env, physics=physics)
     tag = "" if physics == "warp" else " [MuJoCo C]"
     outcomes = []
@@ -91,24 +97,36 @@ def _backend_faults(physics: str) -> list:
     clean, q_clean = _run(env, init)
     err = np.asarray(clean.error)
     outcomes.append(Outcome("clean batch" + tag, not err.any(), f"error bits {err.tolist()}"))
-    for fault, world, bit in (("action", 0, env_lib.ERROR_NONFINITE_ACTION),
-                              ("state", 1, env_lib.ERROR_NONFINITE_STATE)):
+    for fault, world, bit in (
+        ("action", 0, env_lib.ERROR_NONFINITE_ACTION),
+        ("state", 1, env_lib.ERROR_NONFINITE_STATE),
+    ):
         s, q = _run(env, init, world, fault)
         e = np.asarray(s.error)
         flagged = [int(w) for w in np.flatnonzero(e)]
         named, msg = _named(env, s, [world])
         others = _others_equal(q, q_clean, world)
         ok = flagged == [world] and bool(e[world] & bit) and named and others
-        outcomes.append(Outcome(f"NaN {fault} in world {world} of {WORLDS}{tag}", ok,
-                                f"flagged worlds {flagged} (bits {e.tolist()}); other worlds "
-                                f"{'bit-identical to' if others else 'DIFFER from'} the clean run; {msg}"))
+        outcomes.append(
+            Outcome(
+                f"NaN {fault} in world {world} of {WORLDS}{tag}",
+                ok,
+                f"flagged worlds {flagged} (bits {e.tolist()}); other worlds "
+                f"{'bit-identical to' if others else 'DIFFER from'} the clean run; {msg}",
+            )
+        )
     # solver-limited steps: one iteration, reported per world, not an error
     lim = make_env("pick_place", num_worlds=WORLDS, image_size=16, render=False, tactile=False, solver_iterations=1)
     s, q = _run(lim, init, swing_world=0)
     limited = np.asarray(s.solver_limited)
     ok = limited.any() and not np.asarray(s.error).any() and np.isfinite(q).all()
-    outcomes.append(Outcome("solver iteration limit (1 iteration)" + tag, bool(ok),
-                            f"solver_limited per world {limited.tolist()}, errors {np.asarray(s.error).tolist()}"))
+    outcomes.append(
+        Outcome(
+            "solver iteration limit (1 iteration)" + tag,
+            bool(ok),
+            f"solver_limited per world {limited.tolist()}, errors {np.asarray(s.error).tolist()}",
+        )
+    )
     if physics == "mujoco":
         # MuJoCo C allocates contacts and constraint rows in the MjData arena; 6000 bytes hold the
         # resting cube's 4 contacts but not their constraint rows, in every world.
@@ -123,19 +141,22 @@ def _backend_faults(physics: str) -> list:
         flagged = [int(w) for w in np.flatnonzero(e & env_lib.ERROR_PHYSICS_OVERFLOW)]
         named, msg = _named(small, s, flagged)
         ok = flagged == list(range(WORLDS)) and named and "arena" in msg
-        outcomes.append(Outcome(f"MjData arena of 6000 bytes, world 0 swinging{tag}", ok,
-                                f"overflow flagged in worlds {flagged}; {msg}"))
+        outcomes.append(
+            Outcome(
+                f"MjData arena of 6000 bytes, world 0 swinging{tag}", ok, f"overflow flagged in worlds {flagged}; {msg}"
+            )
+        )
         return outcomes
     # contact-buffer overflow. MuJoCo Warp pools the contact buffer of all worlds of a shard
     # (naconmax = contacts_per_world x worlds): with 1 per world every world is over its share (the
     # resting cube alone makes 4 contacts); with 4 or 6, world 0 swings into the table while the
     # other three rest within their share, which must then be unaffected.
-    big = make_env("pick_place", num_worlds=WORLDS, image_size=16, render=False, tactile=False,
-                   contacts_per_world=64)
+    big = make_env("pick_place", num_worlds=WORLDS, image_size=16, render=False, tactile=False, contacts_per_world=64)
     _, q_ok = _run(big, init, swing_world=0, steps=10)
     for per_world in (1, 4, 6):
-        small = make_env("pick_place", num_worlds=WORLDS, image_size=16, render=False, tactile=False,
-                         contacts_per_world=per_world)
+        small = make_env(
+            "pick_place", num_worlds=WORLDS, image_size=16, render=False, tactile=False, contacts_per_world=per_world
+        )
         s, q = _run(small, init, swing_world=0, steps=10)
         e = np.asarray(s.error)
         flagged = [int(w) for w in np.flatnonzero(e & env_lib.ERROR_PHYSICS_OVERFLOW)]
@@ -145,7 +166,11 @@ def _backend_faults(physics: str) -> list:
             ok = flagged == list(range(WORLDS)) and named
         else:
             ok = 0 in flagged and named and equal == [1, 2, 3]
-        outcomes.append(Outcome(f"contact buffer {per_world} per world, world 0 swinging{tag}", ok,
-                                f"overflow flagged in worlds {flagged}; worlds equal to a run with a large "
-                                f"buffer: {equal}; {msg}"))
+        outcomes.append(
+            Outcome(
+                f"contact buffer {per_world} per world, world 0 swinging{tag}",
+                ok,
+                f"overflow flagged in worlds {flagged}; worlds equal to a run with a large buffer: {equal}; {msg}",
+            )
+        )
     return outcomes

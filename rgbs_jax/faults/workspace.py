@@ -40,26 +40,62 @@ class Workspace:
     # -- processes ------------------------------------------------------------------------------
     def env(self) -> dict:
         e = dict(os.environ)
-        e.update(JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1",
-                 JAX_COMPILATION_CACHE_DIR=str(self.root / "xla_cache"))
+        e.update(JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=str(self.root / "xla_cache"))
         return e
 
     def collect_cmd(self, out, episodes: int | None = None) -> list[str]:
-        return [sys.executable, "-m", "rgbs_jax.collect", "--task", "pick_place", "--episodes",
-                str(episodes or self.episodes), "--worlds", str(WORLDS), "--image-size", str(IMAGE_SIZE),
-                "--steps", str(EPISODE_STEPS), "--keep-all", "--out", str(out)]
+        return [
+            sys.executable,
+            "-m",
+            "rgbs_jax.collect",
+            "--task",
+            "pick_place",
+            "--episodes",
+            str(episodes or self.episodes),
+            "--worlds",
+            str(WORLDS),
+            "--image-size",
+            str(IMAGE_SIZE),
+            "--steps",
+            str(EPISODE_STEPS),
+            "--keep-all",
+            "--out",
+            str(out),
+        ]
 
     def train_sets(self, dataset, steps: int | None = None) -> list[str]:
-        sets = [f"data.dataset={dataset}", f"data.image_size={IMAGE_SIZE}", "data.val_episodes=0",
-                f"train.steps={steps or self.train_steps}", "train.batch_size=4", "train.log_every=1",
-                f"train.save_every={self.save_every}", "train.keep=2", "train.open_loop_every=0",
-                "train.eval_every=0", "optim.warmup_steps=0", "policy.action_horizon=8",
-                "policy.n_action_steps=4", "policy.head_config.down_dims=[32, 64, 128]"]
+        sets = [
+            f"data.dataset={dataset}",
+            f"data.image_size={IMAGE_SIZE}",
+            "data.val_episodes=0",
+            f"train.steps={steps or self.train_steps}",
+            "train.batch_size=4",
+            "train.log_every=1",
+            f"train.save_every={self.save_every}",
+            "train.keep=2",
+            "train.open_loop_every=0",
+            "train.eval_every=0",
+            "optim.warmup_steps=0",
+            "policy.action_horizon=8",
+            "policy.n_action_steps=4",
+            "policy.head_config.down_dims=[32, 64, 128]",
+        ]
         return sets
 
     def train_cmd(self, name: str, dataset, steps: int | None = None, export: bool = False) -> list[str]:
-        cmd = [sys.executable, "-m", "rgbs_jax.train", "--preset", "cpu", "--runs-dir", str(self.runs),
-               "--name", name, "--no-eval", "--no-progress"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "rgbs_jax.train",
+            "--preset",
+            "cpu",
+            "--runs-dir",
+            str(self.runs),
+            "--name",
+            name,
+            "--no-eval",
+            "--no-progress",
+        ]
         if not export:
             cmd.append("--no-export")
         for s in self.train_sets(dataset, steps):
@@ -86,8 +122,9 @@ class Workspace:
             return self._timing
         shutil.rmtree(path, ignore_errors=True)
         t0 = time.perf_counter()
-        proc = subprocess.Popen(self.collect_cmd(path), env=self.env(), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            self.collect_cmd(path), env=self.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
         first = None
         while proc.poll() is None:
             if first is None and committed_episodes(path) > 0:
@@ -98,8 +135,7 @@ class Workspace:
         total = time.perf_counter() - t0
         batches = -(-self.episodes // WORLDS)
         first = total if first is None else first
-        self._timing = {"first_commit_s": first, "total_s": total,
-                        "batch_s": (total - first) / max(1, batches - 1)}
+        self._timing = {"first_commit_s": first, "total_s": total, "batch_s": (total - first) / max(1, batches - 1)}
         timing_file.write_text(json.dumps(self._timing))
         return self._timing
 

@@ -63,7 +63,7 @@ class ACTConfig(base.HeadConfig):
     """ACT head. Defaults: the paper's ACT (App. E, Table 6): chunk 16 (execute 8)."""
 
     action_dim: int = rc.NUM_JOINTS
-    horizon: int = 16                   # chunk size
+    horizon: int = 16  # chunk size
     dim_model: int = 512
     n_heads: int = 8
     dim_feedforward: int = 3200
@@ -74,25 +74,36 @@ class ACTConfig(base.HeadConfig):
     dropout: float = 0.1
     kl_weight: float = 10.0
     use_vae: bool = True
-    temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
-    position_init_std: float = 1.0      # learned positions ~ N(0, s^2): torch nn.Embedding's N(0, 1)
-    decoder_input: str = "zeros"        # DECODER_INPUTS: the decoder's input stream
+    temporal_ensemble_coeff: float | None = None  # None: execute n_action_steps per chunk
+    position_init_std: float = 1.0  # learned positions ~ N(0, s^2): torch nn.Embedding's N(0, 1)
+    decoder_input: str = "zeros"  # DECODER_INPUTS: the decoder's input stream
 
     def __post_init__(self):
         super().__post_init__()
-        for f in ("dim_model", "n_heads", "dim_feedforward", "n_encoder_layers",
-                  "n_decoder_layers", "n_vae_encoder_layers", "latent_dim"):
+        for f in (
+            "dim_model",
+            "n_heads",
+            "dim_feedforward",
+            "n_encoder_layers",
+            "n_decoder_layers",
+            "n_vae_encoder_layers",
+            "latent_dim",
+        ):
             base.check_positive_int(self, f)
         if self.dim_model % self.n_heads:
-            raise ValueError(f"ACTConfig.dim_model must be divisible by n_heads. Got "
-                             f"dim_model={self.dim_model} and n_heads={self.n_heads}")
+            raise ValueError(
+                f"ACTConfig.dim_model must be divisible by n_heads. Got "
+                f"dim_model={self.dim_model} and n_heads={self.n_heads}"
+            )
         base.check_rate(self, "dropout")
         base.check_nonneg_float(self, "kl_weight")
         base.check_nonneg_float(self, "position_init_std")
         base.check_optional_float(self, "temporal_ensemble_coeff")
         if self.decoder_input not in DECODER_INPUTS:
-            raise ValueError(f"ACTConfig.decoder_input must be one of {list(DECODER_INPUTS)}, got "
-                             f"decoder_input={self.decoder_input!r}")
+            raise ValueError(
+                f"ACTConfig.decoder_input must be one of {list(DECODER_INPUTS)}, got "
+                f"decoder_input={self.decoder_input!r}"
+            )
 
 
 class _FFN(nn.Module):
@@ -120,8 +131,8 @@ class _EncoderLayer(nn.Module):
         drop = lambda h: nn.Dropout(self.dropout, deterministic=not train)(h)  # noqa: E731
         q = x + pos
         h = nn.MultiHeadDotProductAttention(
-            num_heads=self.n_heads, dropout_rate=self.dropout, deterministic=not train,
-            name="self_attn")(q, q, x, mask=mask)
+            num_heads=self.n_heads, dropout_rate=self.dropout, deterministic=not train, name="self_attn"
+        )(q, q, x, mask=mask)
         x = nn.LayerNorm(name="norm1")(x + drop(h))
         h = _FFN(self.dim_model, self.dim_feedforward, self.dropout, name="ffn")(x, train)
         return nn.LayerNorm(name="norm2")(x + drop(h))
@@ -137,7 +148,8 @@ class _DecoderLayer(nn.Module):
     def __call__(self, x, memory, query_pos, memory_pos, train):
         drop = lambda h: nn.Dropout(self.dropout, deterministic=not train)(h)  # noqa: E731
         attn = lambda name: nn.MultiHeadDotProductAttention(  # noqa: E731
-            num_heads=self.n_heads, dropout_rate=self.dropout, deterministic=not train, name=name)
+            num_heads=self.n_heads, dropout_rate=self.dropout, deterministic=not train, name=name
+        )
         q = x + query_pos
         x = nn.LayerNorm(name="norm1")(x + drop(attn("self_attn")(q, q, x)))
         h = attn("cross_attn")(x + query_pos, memory + memory_pos, memory)
@@ -156,36 +168,42 @@ class ACTModule(nn.Module):
         c = self.config
         B, T_o, _ = g.shape
         D = c.dim_model
-        layer_kw = dict(dim_model=D, n_heads=c.n_heads, dim_feedforward=c.dim_feedforward,
-                        dropout=c.dropout)
+        layer_kw = dict(dim_model=D, n_heads=c.n_heads, dim_feedforward=c.dim_feedforward, dropout=c.dropout)
 
         mu = logvar = None
         # As LeRobot: the CVAE encoder runs only in training; otherwise z is the prior mean.
         if c.use_vae and actions is not None and train:
             cls = self.param("vae_cls", nn.initializers.normal(0.02), (1, 1, D))
-            tokens = jnp.concatenate([
-                jnp.broadcast_to(cls, (B, 1, D)),
-                nn.Dense(D, name="vae_proprio_proj")(proprio)[:, None],
-                nn.Dense(D, name="vae_action_proj")(actions)], axis=1)     # (B, 2 + chunk, D)
+            tokens = jnp.concatenate(
+                [
+                    jnp.broadcast_to(cls, (B, 1, D)),
+                    nn.Dense(D, name="vae_proprio_proj")(proprio)[:, None],
+                    nn.Dense(D, name="vae_action_proj")(actions),
+                ],
+                axis=1,
+            )  # (B, 2 + chunk, D)
             pos = jnp.asarray(sinusoidal_positions(2 + c.horizon, D))[None]
             mask = None
             if action_is_pad is not None:
                 keep = jnp.concatenate([jnp.ones((B, 2), bool), ~action_is_pad], axis=1)
-                mask = keep[:, None, None, :]                              # (B, 1, 1, keys)
+                mask = keep[:, None, None, :]  # (B, 1, 1, keys)
             h = tokens
             for i in range(c.n_vae_encoder_layers):
                 h = _EncoderLayer(**layer_kw, name=f"vae_encoder_{i}")(h, pos, train, mask)
             stats = nn.Dense(2 * c.latent_dim, name="vae_latent_proj")(h[:, 0])
-            mu, logvar = stats[:, :c.latent_dim], stats[:, c.latent_dim:]
-            z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(
-                self.make_rng("latent"), mu.shape, mu.dtype)
+            mu, logvar = stats[:, : c.latent_dim], stats[:, c.latent_dim :]
+            z = mu + jnp.exp(0.5 * logvar) * jax.random.normal(self.make_rng("latent"), mu.shape, mu.dtype)
         else:
-            z = jnp.zeros((B, c.latent_dim), g.dtype)                      # prior mean
+            z = jnp.zeros((B, c.latent_dim), g.dtype)  # prior mean
 
-        tokens = jnp.concatenate([
-            nn.Dense(D, name="latent_proj")(z)[:, None],
-            nn.Dense(D, name="proprio_proj")(proprio)[:, None],
-            nn.Dense(D, name="g_proj")(g)], axis=1)                        # (B, 2 + T_o, D)
+        tokens = jnp.concatenate(
+            [
+                nn.Dense(D, name="latent_proj")(z)[:, None],
+                nn.Dense(D, name="proprio_proj")(proprio)[:, None],
+                nn.Dense(D, name="g_proj")(g),
+            ],
+            axis=1,
+        )  # (B, 2 + T_o, D)
         enc_pos = self.param("encoder_pos", nn.initializers.normal(c.position_init_std), (1, 2 + T_o, D))
         h = tokens
         for i in range(c.n_encoder_layers):
@@ -224,9 +242,11 @@ class ACTHead(base.Head):
         self._check_actions(g, actions)
         k1, k2, k3 = jax.random.split(rng, 3)
         # train=True so that the CVAE encoder's parameters are created too.
-        return jax.jit(lambda k1, k2, k3, g, s, a: self.module.init(
-            {"params": k1, "dropout": k2, "latent": k3}, g, s, a, train=True))(
-                k1, k2, k3, g, proprio[:, -1], actions)
+        return jax.jit(
+            lambda k1, k2, k3, g, s, a: self.module.init(
+                {"params": k1, "dropout": k2, "latent": k3}, g, s, a, train=True
+            )
+        )(k1, k2, k3, g, proprio[:, -1], actions)
 
     def loss(self, variables, g, actions, rng, train=True, *, proprio=None, action_is_pad=None):
         """L1 + kl_weight * KL. g (B, T_o, D_g), actions (B, chunk, A), proprio (B, T_o, P)
@@ -236,13 +256,13 @@ class ACTHead(base.Head):
         self._check_proprio(g, proprio, required=True)
         k_drop, k_lat = jax.random.split(rng)
         pred, (mu, logvar) = self.module.apply(
-            variables, g, proprio[:, -1], actions, action_is_pad, train=train,
-            rngs={"dropout": k_drop, "latent": k_lat})
+            variables, g, proprio[:, -1], actions, action_is_pad, train=train, rngs={"dropout": k_drop, "latent": k_lat}
+        )
         l1 = base.masked_mean(jnp.abs(pred - actions), action_is_pad)
         if mu is None:
             kl = jnp.zeros((), l1.dtype)
         else:
-            kl = jnp.mean(jnp.sum(-0.5 * (1 + logvar - mu ** 2 - jnp.exp(logvar)), axis=-1))
+            kl = jnp.mean(jnp.sum(-0.5 * (1 + logvar - mu**2 - jnp.exp(logvar)), axis=-1))
         loss = l1 + self.config.kl_weight * kl
         return loss, {"loss": loss, "l1": l1, "kl": kl}
 

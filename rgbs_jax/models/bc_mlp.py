@@ -38,7 +38,7 @@ class BCMLPConfig(base.HeadConfig):
     feature_dim: int = 256
     hidden_dims: tuple[int, ...] = (512, 256)
     dropout: float = 0.1
-    temporal_ensemble_coeff: float | None = None   # None: execute n_action_steps per chunk
+    temporal_ensemble_coeff: float | None = None  # None: execute n_action_steps per chunk
 
     def __post_init__(self):
         super().__post_init__()
@@ -55,7 +55,7 @@ class BCMLPModule(nn.Module):
     def __call__(self, g: Array, *, train: bool) -> Array:
         c = self.config
         B = g.shape[0]
-        x = nn.Dense(c.feature_dim, name="g_proj")(g).reshape(B, -1)    # (B, T_o * feature_dim)
+        x = nn.Dense(c.feature_dim, name="g_proj")(g).reshape(B, -1)  # (B, T_o * feature_dim)
         for i, h in enumerate(c.hidden_dims):
             x = nn.relu(nn.Dense(h, name=f"hidden_{i}")(x))
             x = nn.Dropout(c.dropout, deterministic=not train)(x)

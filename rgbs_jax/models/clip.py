@@ -119,9 +119,7 @@ class VTClip(nn.Module):
         self.tactile = ClipTactileEncoder(self.embed_dim, self.tactile_hidden)
         self.vision_head = nn.Dense(self.proj_dim)
         self.tactile_head = nn.Dense(self.proj_dim)
-        self.log_logit_scale = self.param(
-            "log_logit_scale", lambda _: jnp.asarray(jnp.log(1.0 / 0.07), jnp.float32)
-        )
+        self.log_logit_scale = self.param("log_logit_scale", lambda _: jnp.asarray(jnp.log(1.0 / 0.07), jnp.float32))
 
     def encode(self, rgb: Array, tactile_window: Array) -> tuple[Array, Array]:
         """``(N, embed_dim)`` vision and tactile features."""
@@ -164,7 +162,9 @@ class ClipTrainState:
     step: Array
 
 
-def init_clip_state(model: VTClip, optimizer: optax.GradientTransformation, rng: Array, batch: Mapping[str, Array]) -> ClipTrainState:
+def init_clip_state(
+    model: VTClip, optimizer: optax.GradientTransformation, rng: Array, batch: Mapping[str, Array]
+) -> ClipTrainState:
     """Initialize ``model`` on an example ``batch`` (``{"rgb", "tactile"}``, see :func:`make_clip_train_step`)."""
     variables = model.init(rng, batch["rgb"], batch["tactile"])
     return ClipTrainState(variables, optimizer.init(variables["params"]), jnp.zeros((), jnp.int32))

@@ -44,8 +44,11 @@ def _channels_last(dimension_numbers, ndim: int) -> bool:
     dn = lax.conv_dimension_numbers((1,) * ndim, (1,) * ndim, dimension_numbers)
     n = ndim - 2
     last = (0, ndim - 1) + tuple(range(1, n + 1))
-    return (tuple(dn.lhs_spec) == last and tuple(dn.out_spec) == last
-            and tuple(dn.rhs_spec) == (ndim - 1, ndim - 2) + tuple(range(n)))
+    return (
+        tuple(dn.lhs_spec) == last
+        and tuple(dn.out_spec) == last
+        and tuple(dn.rhs_spec) == (ndim - 1, ndim - 2) + tuple(range(n))
+    )
 
 
 def use_patches(lhs_shape: Sequence[int], window: Sequence[int]) -> bool:
@@ -68,8 +71,13 @@ def conv_patches(lhs, rhs, window_strides, padding, precision=None, preferred_el
         taps.append(x[(slice(None),) + idx])  # (N, *S', C)
     patches = jnp.stack(taps, axis=-2).reshape(*x.shape[:1], *out, -1)  # (N, *S', prod(K) * C)
     kernel = rhs.reshape(-1, rhs.shape[-1])  # rows in the same (offset, channel) order
-    return lax.dot_general(patches, kernel, (((patches.ndim - 1,), (0,)), ((), ())),
-                           precision=precision, preferred_element_type=preferred_element_type)
+    return lax.dot_general(
+        patches,
+        kernel,
+        (((patches.ndim - 1,), (0,)), ((), ())),
+        precision=precision,
+        preferred_element_type=preferred_element_type,
+    )
 
 
 def dilate(x, factors: Sequence[int]):
@@ -79,26 +87,53 @@ def dilate(x, factors: Sequence[int]):
     return jnp.zeros(shape, x.dtype).at[idx].set(x)
 
 
-def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
-                         dimension_numbers=None, feature_group_count=1, batch_group_count=1,
-                         precision=None, preferred_element_type=None, *, always_patches=False):
+def conv_general_dilated(
+    lhs,
+    rhs,
+    window_strides,
+    padding,
+    lhs_dilation=None,
+    rhs_dilation=None,
+    dimension_numbers=None,
+    feature_group_count=1,
+    batch_group_count=1,
+    precision=None,
+    preferred_element_type=None,
+    *,
+    always_patches=False,
+):
     """`lax.conv_general_dilated`, computed by `conv_patches` where that is faster (module
     docstring): on the CPU, an input smaller than the window, or a dilated input (a transposed
     convolution, whose gradient XLA's CPU backend computes many times slower than this); with
     `always_patches`, on every backend (`ConvPatches`)."""
-    plain = (not isinstance(padding, str) and feature_group_count == 1 and batch_group_count == 1
-             and _trivial(rhs_dilation) and _channels_last(dimension_numbers, lhs.ndim)
-             and ENABLED and (jax.default_backend() == "cpu" or always_patches))
+    plain = (
+        not isinstance(padding, str)
+        and feature_group_count == 1
+        and batch_group_count == 1
+        and _trivial(rhs_dilation)
+        and _channels_last(dimension_numbers, lhs.ndim)
+        and ENABLED
+        and (jax.default_backend() == "cpu" or always_patches)
+    )
     if plain and always_patches and _trivial(lhs_dilation):
         return conv_patches(lhs, rhs, window_strides, padding, precision, preferred_element_type)
     if plain and not _trivial(lhs_dilation):
-        return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision,
-                            preferred_element_type)
+        return conv_patches(dilate(lhs, lhs_dilation), rhs, window_strides, padding, precision, preferred_element_type)
     if plain and use_patches(lhs.shape, rhs.shape[:-2]):
         return conv_patches(lhs, rhs, window_strides, padding, precision, preferred_element_type)
-    return lax.conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation, rhs_dilation,
-                                    dimension_numbers, feature_group_count, batch_group_count,
-                                    precision=precision, preferred_element_type=preferred_element_type)
+    return lax.conv_general_dilated(
+        lhs,
+        rhs,
+        window_strides,
+        padding,
+        lhs_dilation,
+        rhs_dilation,
+        dimension_numbers,
+        feature_group_count,
+        batch_group_count,
+        precision=precision,
+        preferred_element_type=preferred_element_type,
+    )
 
 
 def apply_quant_scale(module: nn.Module, y):
@@ -131,7 +166,8 @@ Conv = functools.partial(_ConvLayer, conv_general_dilated=conv_general_dilated)
 # a GPU in bfloat16 than through cuDNN (`DiffusionConfig.conv1d`; measured in
 # docs/findings.md#presets-and-constants-why-they-are-what-they-are).
 ConvPatches = functools.partial(
-    _ConvLayer, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True))
+    _ConvLayer, conv_general_dilated=functools.partial(conv_general_dilated, always_patches=True)
+)
 
 
 class ConvTranspose(nn.Module):
@@ -156,9 +192,15 @@ class ConvTranspose(nn.Module):
         bias = self.param("bias", self.bias_init, (self.features,)) if self.use_bias else None
         x, kernel, bias = nn.dtypes.promote_dtype(x, kernel, bias, dtype=self.dtype)
         dn = lax.conv_dimension_numbers(x.shape, kernel.shape, _FLAX_DIMS[n])
-        y = conv_general_dilated(x, kernel, (1,) * n, tuple(tuple(p) for p in self.padding),
-                                 lhs_dilation=tuple(self.strides), dimension_numbers=dn,
-                                 always_patches=self.always_patches)
+        y = conv_general_dilated(
+            x,
+            kernel,
+            (1,) * n,
+            tuple(tuple(p) for p in self.padding),
+            lhs_dilation=tuple(self.strides),
+            dimension_numbers=dn,
+            always_patches=self.always_patches,
+        )
         if bias is not None:
             y = y + bias
         return apply_quant_scale(self, y)

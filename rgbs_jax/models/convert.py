@@ -43,9 +43,18 @@ FORMATS = (".pth", ".pt", ".npz", ".safetensors")
 
 # safetensors dtype tags <-> numpy (BF16 handled separately: numpy has no bfloat16).
 _ST_DTYPES = {
-    "F64": np.float64, "F32": np.float32, "F16": np.float16,
-    "I64": np.int64, "I32": np.int32, "I16": np.int16, "I8": np.int8,
-    "U64": np.uint64, "U32": np.uint32, "U16": np.uint16, "U8": np.uint8, "BOOL": np.bool_,
+    "F64": np.float64,
+    "F32": np.float32,
+    "F16": np.float16,
+    "I64": np.int64,
+    "I32": np.int32,
+    "I16": np.int16,
+    "I8": np.int8,
+    "U64": np.uint64,
+    "U32": np.uint32,
+    "U16": np.uint16,
+    "U8": np.uint8,
+    "BOOL": np.bool_,
 }
 _NP_TO_ST = {np.dtype(v).newbyteorder("<"): k for k, v in _ST_DTYPES.items()}
 
@@ -53,7 +62,9 @@ _NP_TO_ST = {np.dtype(v).newbyteorder("<"): k for k, v in _ST_DTYPES.items()}
 # ----------------------------------------------------------------------------- safetensors
 
 
-def save_safetensors(path: str | Path, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str] | None = None) -> None:
+def save_safetensors(
+    path: str | Path, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str] | None = None
+) -> None:
     """Write ``{name: array}`` as a ``.safetensors`` file (little-endian, C order)."""
     header: dict[str, Any] = {}
     if metadata:
@@ -174,8 +185,12 @@ def save_state_dict(path: str | Path, sd: Mapping[str, np.ndarray]) -> None:
 
 _BLOCK = re.compile(r"^layer([1-4])\.([01])\.(conv1|conv2|bn1|bn2|downsample\.0|downsample\.1)\.(\w+)$")
 _STEM = re.compile(r"^(conv1|bn1)\.(\w+)$")
-_BN_LEAF = {"weight": ("params", "scale"), "bias": ("params", "bias"),
-            "running_mean": ("batch_stats", "mean"), "running_var": ("batch_stats", "var")}
+_BN_LEAF = {
+    "weight": ("params", "scale"),
+    "bias": ("params", "bias"),
+    "running_mean": ("batch_stats", "mean"),
+    "running_var": ("batch_stats", "var"),
+}
 
 
 def torchvision_to_flax(sd: Mapping[str, np.ndarray]) -> dict[str, dict]:
@@ -254,8 +269,10 @@ def flax_to_torchvision(variables: Mapping[str, Any]) -> dict[str, np.ndarray]:
                 if a.ndim != 4:
                     raise ValueError(f"{'/'.join(path)}/kernel: expected HWIO, got shape {a.shape}")
                 if path == ("conv1",) and a.shape[2] != 3:
-                    raise ValueError(f"conv1/kernel takes {a.shape[2]} input channels; torchvision's "
-                                     f"resnet18 stem takes 3 (convert the RGB trunk, not an RGB-S one)")
+                    raise ValueError(
+                        f"conv1/kernel takes {a.shape[2]} input channels; torchvision's "
+                        f"resnet18 stem takes 3 (convert the RGB trunk, not an RGB-S one)"
+                    )
                 sd[f"{base}.weight"] = a.transpose(3, 2, 0, 1)  # HWIO -> OIHW
             elif (col, k) in inv_bn:
                 sd[f"{base}.{inv_bn[(col, k)]}"] = a
@@ -294,7 +311,9 @@ def _graft_tree(target: Any, source: Any, where: str) -> Any:
     return src.astype(target.dtype)
 
 
-def graft_resnet18(variables: Mapping[str, Any], trunk: Mapping[str, Any], module_name: str = "trunk") -> tuple[dict, int]:
+def graft_resnet18(
+    variables: Mapping[str, Any], trunk: Mapping[str, Any], module_name: str = "trunk"
+) -> tuple[dict, int]:
     """Replace every ResNet-18 trunk (a sub-tree named ``module_name``) in ``variables`` by ``trunk``.
 
     Each 4-channel stem receives the pretrained RGB kernel and an exactly zero saliency slice

@@ -44,23 +44,32 @@ PREDICTION_TYPES = ("epsilon", "sample")
 # Schedule
 # ---------------------------------------------------------------------------------------------
 
+
 def betas_for_alpha_bar(num_timesteps: int, max_beta: float = 0.999) -> np.ndarray:
     """diffusers' cosine ("squaredcos_cap_v2") betas, float64 (N,)."""
+
     def alpha_bar(t):
         return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
-    return np.array([min(1 - alpha_bar((i + 1) / num_timesteps) / alpha_bar(i / num_timesteps),
-                         max_beta) for i in range(num_timesteps)], dtype=np.float64)
+
+    return np.array(
+        [
+            min(1 - alpha_bar((i + 1) / num_timesteps) / alpha_bar(i / num_timesteps), max_beta)
+            for i in range(num_timesteps)
+        ],
+        dtype=np.float64,
+    )
 
 
-def make_betas(num_timesteps: int, schedule: str = "squaredcos_cap_v2",
-               beta_start: float = 1e-4, beta_end: float = 2e-2) -> np.ndarray:
+def make_betas(
+    num_timesteps: int, schedule: str = "squaredcos_cap_v2", beta_start: float = 1e-4, beta_end: float = 2e-2
+) -> np.ndarray:
     """Betas (N,) for one of BETA_SCHEDULES, as diffusers builds them."""
     if schedule == "squaredcos_cap_v2":
         return betas_for_alpha_bar(num_timesteps)
     if schedule == "linear":
         return np.linspace(beta_start, beta_end, num_timesteps, dtype=np.float64)
     if schedule == "scaled_linear":
-        return np.linspace(beta_start ** 0.5, beta_end ** 0.5, num_timesteps, dtype=np.float64) ** 2
+        return np.linspace(beta_start**0.5, beta_end**0.5, num_timesteps, dtype=np.float64) ** 2
     raise ValueError(f"unknown beta_schedule={schedule!r}; choose from {BETA_SCHEDULES}")
 
 
@@ -76,8 +85,9 @@ class NoiseSchedule:
         return self.betas.shape[0]
 
     @classmethod
-    def create(cls, num_timesteps: int, schedule: str = "squaredcos_cap_v2",
-               beta_start: float = 1e-4, beta_end: float = 2e-2) -> NoiseSchedule:
+    def create(
+        cls, num_timesteps: int, schedule: str = "squaredcos_cap_v2", beta_start: float = 1e-4, beta_end: float = 2e-2
+    ) -> NoiseSchedule:
         betas = make_betas(num_timesteps, schedule, beta_start, beta_end)
         # diffusers stores betas as float32 and takes the cumprod in float32; we take it in float64
         # and round once (differences ~1e-7 relative).
@@ -94,8 +104,9 @@ def add_noise(schedule: NoiseSchedule, x0: Array, noise: Array, t: Array) -> Arr
 def inference_timesteps(num_train_timesteps: int, num_inference_steps: int) -> np.ndarray:
     """diffusers' "leading" spacing (steps_offset 0): [(n-1) r, ..., r, 0], r = N // n; int32."""
     if not 1 <= num_inference_steps <= num_train_timesteps:
-        raise ValueError(f"num_inference_steps={num_inference_steps} must be in "
-                         f"[1, num_train_timesteps={num_train_timesteps}]")
+        raise ValueError(
+            f"num_inference_steps={num_inference_steps} must be in [1, num_train_timesteps={num_train_timesteps}]"
+        )
     ratio = num_train_timesteps // num_inference_steps
     return (np.arange(num_inference_steps) * ratio).round()[::-1].astype(np.int32)
 
@@ -113,16 +124,23 @@ def _pred_x0(sample, model_output, acp_t, prediction_type, clip_range):
         x0 = model_output
         eps = (sample - jnp.sqrt(acp_t) * x0) / jnp.sqrt(1.0 - acp_t)
     else:
-        raise ValueError(f"unknown prediction_type={prediction_type!r}; choose from "
-                         f"{PREDICTION_TYPES}")
+        raise ValueError(f"unknown prediction_type={prediction_type!r}; choose from {PREDICTION_TYPES}")
     if clip_range is not None:
         x0 = jnp.clip(x0, -clip_range, clip_range)
     return x0, eps
 
 
-def ddpm_step(schedule: NoiseSchedule, model_output: Array, t: Array, prev_t: Array,
-              sample: Array, noise: Array, *, prediction_type: str = "epsilon",
-              clip_range: float | None = 1.0) -> Array:
+def ddpm_step(
+    schedule: NoiseSchedule,
+    model_output: Array,
+    t: Array,
+    prev_t: Array,
+    sample: Array,
+    noise: Array,
+    *,
+    prediction_type: str = "epsilon",
+    clip_range: float | None = 1.0,
+) -> Array:
     """One DDPMScheduler.step (variance "fixed_small"): x_t -> x_{prev_t}. t, prev_t int scalars."""
     acp_t = schedule.alphas_cumprod[t]
     acp_prev = _alpha_prev(schedule, prev_t)
@@ -131,15 +149,25 @@ def ddpm_step(schedule: NoiseSchedule, model_output: Array, t: Array, prev_t: Ar
     beta_t = 1.0 - alpha_t
     x0, _ = _pred_x0(sample, model_output, acp_t, prediction_type, clip_range)
     # Ho et al. eq. (7): posterior mean of q(x_{t-1} | x_t, x_0).
-    mean = (jnp.sqrt(acp_prev) * beta_t / beta_prod_t) * x0 \
-        + (jnp.sqrt(alpha_t) * beta_prod_prev / beta_prod_t) * sample
-    variance = jnp.maximum(beta_prod_prev / beta_prod_t * beta_t, 1e-20)      # fixed_small
+    mean = (jnp.sqrt(acp_prev) * beta_t / beta_prod_t) * x0 + (
+        jnp.sqrt(alpha_t) * beta_prod_prev / beta_prod_t
+    ) * sample
+    variance = jnp.maximum(beta_prod_prev / beta_prod_t * beta_t, 1e-20)  # fixed_small
     return mean + jnp.where(t > 0, jnp.sqrt(variance), 0.0) * noise
 
 
-def ddim_step(schedule: NoiseSchedule, model_output: Array, t: Array, prev_t: Array,
-              sample: Array, noise: Array, *, eta: float = 0.0, prediction_type: str = "epsilon",
-              clip_range: float | None = 1.0) -> Array:
+def ddim_step(
+    schedule: NoiseSchedule,
+    model_output: Array,
+    t: Array,
+    prev_t: Array,
+    sample: Array,
+    noise: Array,
+    *,
+    eta: float = 0.0,
+    prediction_type: str = "epsilon",
+    clip_range: float | None = 1.0,
+) -> Array:
     """One DDIMScheduler.step (Song et al. eq. 12): x_t -> x_{prev_t}."""
     acp_t = schedule.alphas_cumprod[t]
     acp_prev = _alpha_prev(schedule, prev_t)
@@ -148,16 +176,26 @@ def ddim_step(schedule: NoiseSchedule, model_output: Array, t: Array, prev_t: Ar
     variance = beta_prod_prev / beta_prod_t * (1.0 - acp_t / acp_prev)
     std = eta * jnp.sqrt(variance)
     # use_clipped_model_output=False (diffusers' default): eps is the raw prediction.
-    direction = jnp.sqrt(jnp.maximum(1.0 - acp_prev - std ** 2, 0.0)) * eps
+    direction = jnp.sqrt(jnp.maximum(1.0 - acp_prev - std**2, 0.0)) * eps
     prev = jnp.sqrt(acp_prev) * x0 + direction
     return prev + std * noise if eta > 0 else prev
 
 
-def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Array],
-                x_init: Array, rng: Array, *, sampler: str = "ddpm",
-                num_inference_steps: int | None = None, eta: float = 0.0,
-                prediction_type: str = "epsilon", clip_range: float | None = 1.0,
-                unroll: int = 1, per_step=None, step_noise: Array | None = None) -> Array:
+def sample_loop(
+    schedule: NoiseSchedule,
+    model_fn: Callable[[Array, Array], Array],
+    x_init: Array,
+    rng: Array,
+    *,
+    sampler: str = "ddpm",
+    num_inference_steps: int | None = None,
+    eta: float = 0.0,
+    prediction_type: str = "epsilon",
+    clip_range: float | None = 1.0,
+    unroll: int = 1,
+    per_step=None,
+    step_noise: Array | None = None,
+) -> Array:
     """Run the reverse chain from x_init (pure noise, any shape) to a sample, in one lax.scan.
 
     Args:
@@ -179,18 +217,21 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
     prev_ts = ts - n_train // n
     if sampler == "ddpm":
         step = lambda out, t, p, x, z: ddpm_step(  # noqa: E731
-            schedule, out, t, p, x, z, prediction_type=prediction_type, clip_range=clip_range)
+            schedule, out, t, p, x, z, prediction_type=prediction_type, clip_range=clip_range
+        )
     elif sampler == "ddim":
         step = lambda out, t, p, x, z: ddim_step(  # noqa: E731
-            schedule, out, t, p, x, z, eta=eta, prediction_type=prediction_type,
-            clip_range=clip_range)
+            schedule, out, t, p, x, z, eta=eta, prediction_type=prediction_type, clip_range=clip_range
+        )
     else:
         raise ValueError(f"unknown sampler={sampler!r}; choose from {SAMPLERS}")
     if step_noise is None:
         keys = jax.random.split(rng, n)
     elif tuple(step_noise.shape) != (n, *x_init.shape):
-        raise ValueError(f"step_noise must have shape (num_inference_steps, *x_init.shape) = "
-                         f"{(n, *x_init.shape)}, got {tuple(step_noise.shape)}")
+        raise ValueError(
+            f"step_noise must have shape (num_inference_steps, *x_init.shape) = "
+            f"{(n, *x_init.shape)}, got {tuple(step_noise.shape)}"
+        )
 
     extra = None if per_step is None else per_step(jnp.asarray(ts))
 
@@ -201,8 +242,9 @@ def sample_loop(schedule: NoiseSchedule, model_fn: Callable[[Array, Array], Arra
         return step(out, t, p, x, noise), None
 
     zs = keys if step_noise is None else step_noise.astype(x_init.dtype)
-    x, _ = jax.lax.scan(body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), zs, extra),
-                        unroll=max(1, min(int(unroll), n)))
+    x, _ = jax.lax.scan(
+        body, x_init, (jnp.asarray(ts), jnp.asarray(prev_ts), zs, extra), unroll=max(1, min(int(unroll), n))
+    )
     return x
 
 
@@ -215,6 +257,7 @@ def step_noises(rng: Array, shape, num_steps: int, dtype=jnp.float32) -> Array:
 # ---------------------------------------------------------------------------------------------
 # Head
 # ---------------------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class DiffusionConfig(base.HeadConfig):
@@ -235,61 +278,75 @@ class DiffusionConfig(base.HeadConfig):
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     sampler: str = "ddpm"
-    num_inference_steps: int | None = None     # None: num_train_timesteps
+    num_inference_steps: int | None = None  # None: num_train_timesteps
     ddim_eta: float = 0.0
-    dtype: str = "float32"                     # U-Net computation dtype (models.precision)
-    sampler_unroll: int = 1                    # denoising steps per iteration of the sampling loop
-    conv1d: str = "xla"                        # "xla" | "patches": how the U-Net's convs are computed
-    hoist_conditioning: bool = False           # sampling: step MLP and FiLM projections out of the loop
-    inference_weights: str = "dtype"           # "dtype" | "int8": how inference stores the U-Net's weights
+    dtype: str = "float32"  # U-Net computation dtype (models.precision)
+    sampler_unroll: int = 1  # denoising steps per iteration of the sampling loop
+    conv1d: str = "xla"  # "xla" | "patches": how the U-Net's convs are computed
+    hoist_conditioning: bool = False  # sampling: step MLP and FiLM projections out of the loop
+    inference_weights: str = "dtype"  # "dtype" | "int8": how inference stores the U-Net's weights
 
     def __post_init__(self):
         super().__post_init__()
         precision.check_dtype("DiffusionConfig", self.dtype)
         precision.check_weight_format("DiffusionConfig", self.inference_weights)
         if self.conv1d not in CONV1D:
-            raise ValueError(f"DiffusionConfig.conv1d must be one of {list(CONV1D)}, got "
-                             f"conv1d={self.conv1d!r}")
+            raise ValueError(f"DiffusionConfig.conv1d must be one of {list(CONV1D)}, got conv1d={self.conv1d!r}")
         base.check_int_tuple(self, "down_dims")
         for f in ("kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps", "sampler_unroll"):
             base.check_positive_int(self, f)
         if self.kernel_size % 2 == 0:
-            raise ValueError(f"DiffusionConfig.kernel_size must be odd (same padding), "
-                             f"got kernel_size={self.kernel_size}")
+            raise ValueError(
+                f"DiffusionConfig.kernel_size must be odd (same padding), got kernel_size={self.kernel_size}"
+            )
         if self.step_embed_dim % 2 or self.step_embed_dim < 4:
-            raise ValueError(f"DiffusionConfig.step_embed_dim must be even and >= 4, got "
-                             f"step_embed_dim={self.step_embed_dim}")
+            raise ValueError(
+                f"DiffusionConfig.step_embed_dim must be even and >= 4, got step_embed_dim={self.step_embed_dim}"
+            )
         bad = [d for d in self.down_dims if d % self.n_groups]
         if bad:
-            raise ValueError(f"DiffusionConfig.down_dims entries must be divisible by n_groups="
-                             f"{self.n_groups} (GroupNorm), got down_dims={self.down_dims}")
+            raise ValueError(
+                f"DiffusionConfig.down_dims entries must be divisible by n_groups="
+                f"{self.n_groups} (GroupNorm), got down_dims={self.down_dims}"
+            )
         k = 2 ** (len(self.down_dims) - 1)
         if self.horizon % k:
-            raise ValueError(f"DiffusionConfig.horizon must be divisible by 2**(len(down_dims)-1)"
-                             f"={k} (the U-Net halves it per level). Got horizon={self.horizon} "
-                             f"and down_dims={self.down_dims}")
+            raise ValueError(
+                f"DiffusionConfig.horizon must be divisible by 2**(len(down_dims)-1)"
+                f"={k} (the U-Net halves it per level). Got horizon={self.horizon} "
+                f"and down_dims={self.down_dims}"
+            )
         if self.beta_schedule not in BETA_SCHEDULES:
-            raise ValueError(f"DiffusionConfig.beta_schedule must be one of {BETA_SCHEDULES}, got "
-                             f"beta_schedule={self.beta_schedule!r}")
+            raise ValueError(
+                f"DiffusionConfig.beta_schedule must be one of {BETA_SCHEDULES}, got "
+                f"beta_schedule={self.beta_schedule!r}"
+            )
         if self.prediction_type not in PREDICTION_TYPES:
-            raise ValueError(f"DiffusionConfig.prediction_type must be one of {PREDICTION_TYPES},"
-                             f" got prediction_type={self.prediction_type!r}")
+            raise ValueError(
+                f"DiffusionConfig.prediction_type must be one of {PREDICTION_TYPES},"
+                f" got prediction_type={self.prediction_type!r}"
+            )
         if self.sampler not in SAMPLERS:
-            raise ValueError(f"DiffusionConfig.sampler must be one of {SAMPLERS}, got "
-                             f"sampler={self.sampler!r}")
+            raise ValueError(f"DiffusionConfig.sampler must be one of {SAMPLERS}, got sampler={self.sampler!r}")
         n = self.num_inference_steps
-        if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer))
-                              or not 1 <= n <= self.num_train_timesteps):
-            raise ValueError(f"DiffusionConfig.num_inference_steps must be None or an int in "
-                             f"[1, num_train_timesteps={self.num_train_timesteps}], got "
-                             f"num_inference_steps={n!r}")
+        if n is not None and (
+            isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_train_timesteps
+        ):
+            raise ValueError(
+                f"DiffusionConfig.num_inference_steps must be None or an int in "
+                f"[1, num_train_timesteps={self.num_train_timesteps}], got "
+                f"num_inference_steps={n!r}"
+            )
         base.check_nonneg_float(self, "ddim_eta")
         if not isinstance(self.hoist_conditioning, bool):
-            raise ValueError(f"DiffusionConfig.hoist_conditioning must be true or false, got "
-                             f"hoist_conditioning={self.hoist_conditioning!r}")
+            raise ValueError(
+                f"DiffusionConfig.hoist_conditioning must be true or false, got "
+                f"hoist_conditioning={self.hoist_conditioning!r}"
+            )
         if not self.clip_sample_range > 0:
-            raise ValueError(f"DiffusionConfig.clip_sample_range must be > 0, got "
-                             f"clip_sample_range={self.clip_sample_range!r}")
+            raise ValueError(
+                f"DiffusionConfig.clip_sample_range must be > 0, got clip_sample_range={self.clip_sample_range!r}"
+            )
 
 
 class DiffusionHead(base.Head):
@@ -305,12 +362,16 @@ class DiffusionHead(base.Head):
         super().__init__(config)
         c = self.config
         self.module = ConditionalUnet1D(
-            input_dim=c.action_dim, down_dims=c.down_dims, kernel_size=c.kernel_size,
-            n_groups=c.n_groups, step_embed_dim=c.step_embed_dim,
-            cond_predict_scale=c.cond_predict_scale, dtype=precision.array_dtype(c.dtype),
-            conv1d=c.conv1d)
-        self.schedule = NoiseSchedule.create(c.num_train_timesteps, c.beta_schedule,
-                                             c.beta_start, c.beta_end)
+            input_dim=c.action_dim,
+            down_dims=c.down_dims,
+            kernel_size=c.kernel_size,
+            n_groups=c.n_groups,
+            step_embed_dim=c.step_embed_dim,
+            cond_predict_scale=c.cond_predict_scale,
+            dtype=precision.array_dtype(c.dtype),
+            conv1d=c.conv1d,
+        )
+        self.schedule = NoiseSchedule.create(c.num_train_timesteps, c.beta_schedule, c.beta_start, c.beta_end)
 
     @property
     def _clip(self):
@@ -321,8 +382,9 @@ class DiffusionHead(base.Head):
         B = g.shape[0]
         x = jnp.zeros((B, self.config.horizon, self.config.action_dim), jnp.float32)
         # jit: eager Flax init runs op by op (seconds at tiny sizes on a CPU).
-        return jax.jit(lambda r, x, c: self.module.init({"params": r}, x, jnp.zeros((B,), jnp.int32),
-                                                        c))(rng, x, g.reshape(B, -1))
+        return jax.jit(lambda r, x, c: self.module.init({"params": r}, x, jnp.zeros((B,), jnp.int32), c))(
+            rng, x, g.reshape(B, -1)
+        )
 
     def predict(self, variables, noisy_actions: Array, t: Array, g: Array) -> Array:
         """Network output for noisy_actions (B, horizon, A) at timesteps t (B,) given g."""
@@ -383,21 +445,30 @@ class DiffusionHead(base.Head):
         else:
             want = {"init", "steps"} if self.uses_step_noise else {"init"}
             if set(noise) != want or tuple(noise["init"].shape) != shape:
-                raise ValueError(f"noise must be {{{', '.join(sorted(want))}}} with init of shape {shape} "
-                                 f"(sampler {c.sampler!r}, ddim_eta {c.ddim_eta}), got "
-                                 f"{ {k: tuple(v.shape) for k, v in noise.items()} }")
+                raise ValueError(
+                    f"noise must be {{{', '.join(sorted(want))}}} with init of shape {shape} "
+                    f"(sampler {c.sampler!r}, ddim_eta {c.ddim_eta}), got "
+                    f"{ {k: tuple(v.shape) for k, v in noise.items()} }"
+                )
             x, k_loop = noise["init"].astype(jnp.float32), None
             step_noise = noise.get("steps")
             if step_noise is None:  # DDIM, eta = 0: the steps add no noise
                 n = c.num_inference_steps or c.num_train_timesteps
                 step_noise = jnp.zeros((n, *shape), jnp.float32)
         cond = g.reshape(B, -1)
-        kw = dict(sampler=c.sampler, num_inference_steps=c.num_inference_steps, eta=c.ddim_eta,
-                  prediction_type=c.prediction_type, clip_range=self._clip, unroll=c.sampler_unroll,
-                  step_noise=step_noise)
+        kw = dict(
+            sampler=c.sampler,
+            num_inference_steps=c.num_inference_steps,
+            eta=c.ddim_eta,
+            prediction_type=c.prediction_type,
+            clip_range=self._clip,
+            unroll=c.sampler_unroll,
+            step_noise=step_noise,
+        )
         if not c.hoist_conditioning:
             model_fn = lambda x_t, t: self.module.apply(  # noqa: E731
-                variables, x_t, jnp.full((B,), t, jnp.int32), cond)
+                variables, x_t, jnp.full((B,), t, jnp.int32), cond
+            )
             return sample_loop(self.schedule, model_fn, x, k_loop, **kw)
         # The FiLM projections' step part for every timestep and observation part once, before
         # the chain (`unet1d.film_tables`); each step adds the two.

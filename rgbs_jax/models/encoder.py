@@ -79,8 +79,7 @@ class SaliencyBranch(nn.Module):
         h = s
         for i in range(n_down):
             width = self.channels if i == n_down - 1 else max(16, self.channels // 2 ** (n_down - 1 - i))
-            h = Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), dtype=self.dtype,
-                     name=f"conv{i}")(h)
+            h = Conv(width, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)), dtype=self.dtype, name=f"conv{i}")(h)
             h = nn.relu(h)
         return Conv(
             self.channels,
@@ -132,8 +131,9 @@ class ImageEncoder(nn.Module):
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
         if self.feature_activation not in FEATURE_ACTIVATIONS:
-            raise ValueError(f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got "
-                             f"{self.feature_activation!r}")
+            raise ValueError(
+                f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got {self.feature_activation!r}"
+            )
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if rgb.ndim != 4 or rgb.shape[-1] != 3:
@@ -148,23 +148,25 @@ class ImageEncoder(nn.Module):
             saliency = saliency * jnp.asarray(self.saliency_scale, saliency.dtype)
         if self.mode == "early":
             x = rgbs_input(rgb, saliency)
-            trunk = ResNet18(in_channels=4, norm=self.norm, width=self.width, dtype=self.dtype,
-                             extra_init=self.saliency_init, name="trunk")
+            trunk = ResNet18(
+                in_channels=4,
+                norm=self.norm,
+                width=self.width,
+                dtype=self.dtype,
+                extra_init=self.saliency_init,
+                name="trunk",
+            )
         else:
             x = normalize_rgb(rgb)
-            trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, dtype=self.dtype,
-                             name="trunk")
+            trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, dtype=self.dtype, name="trunk")
             if self.mode == "mid":
                 if self.mid_stage not in STAGES[:-1]:
                     raise ValueError(f"mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
                 ch = STAGE_CHANNELS[self.mid_stage] * self.width // 64
-                branch = SaliencyBranch(ch, STAGE_STRIDE[self.mid_stage], self.dtype,
-                                        name="saliency_branch")
+                branch = SaliencyBranch(ch, STAGE_STRIDE[self.mid_stage], self.dtype, name="saliency_branch")
                 add_to = {self.mid_stage: branch(saliency[..., None].astype(self.dtype))}
         h = trunk(x.astype(self.dtype), add_to=add_to).astype(jnp.float32)
-        kp = SpatialSoftmax(
-            self.num_keypoints, self.temperature, self.learnable_temperature, name="spatial_softmax"
-        )(h)
+        kp = SpatialSoftmax(self.num_keypoints, self.temperature, self.learnable_temperature, name="spatial_softmax")(h)
         f = nn.Dense(self.feature_dim, name="out")(kp)
         return nn.relu(f) if self.feature_activation == "relu" else f
 
@@ -198,20 +200,25 @@ class MultiCameraEncoder(nn.Module):
             raise ValueError(f"rgb must be (N, {self.num_cameras}, H, W, 3), got shape {rgb.shape}")
         n, c = rgb.shape[:2]
         kw = dict(
-            mode=self.mode, norm=self.norm, num_keypoints=self.num_keypoints,
-            feature_dim=self.feature_dim, learnable_temperature=self.learnable_temperature,
-            temperature=self.temperature, mid_stage=self.mid_stage, width=self.width,
-            dtype=self.dtype, saliency_init=self.saliency_init,
-            feature_activation=self.feature_activation, saliency_scale=self.saliency_scale,
+            mode=self.mode,
+            norm=self.norm,
+            num_keypoints=self.num_keypoints,
+            feature_dim=self.feature_dim,
+            learnable_temperature=self.learnable_temperature,
+            temperature=self.temperature,
+            mid_stage=self.mid_stage,
+            width=self.width,
+            dtype=self.dtype,
+            saliency_init=self.saliency_init,
+            feature_activation=self.feature_activation,
+            saliency_scale=self.saliency_scale,
         )
         if self.share:
             flat_s = None if saliency is None else saliency.reshape((n * c,) + saliency.shape[2:])
             f = ImageEncoder(**kw, name="encoder")(rgb.reshape((n * c,) + rgb.shape[2:]), flat_s)
             return f.reshape(n, c * self.feature_dim)
         feats = [
-            ImageEncoder(**kw, name=f"encoder_{i}")(
-                rgb[:, i], None if saliency is None else saliency[:, i]
-            )
+            ImageEncoder(**kw, name=f"encoder_{i}")(rgb[:, i], None if saliency is None else saliency[:, i])
             for i in range(c)
         ]
         return jnp.concatenate(feats, axis=-1)

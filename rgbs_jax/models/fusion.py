@@ -147,11 +147,14 @@ class FusionConfig:
         if self.feature_activation is None:  # `--set ...feature_activation=none` parses to None
             object.__setattr__(self, "feature_activation", "none")
         if self.feature_activation not in FEATURE_ACTIVATIONS:
-            raise ValueError(f"FusionConfig.feature_activation must be one of {list(FEATURE_ACTIVATIONS)}, "
-                             f"got {self.feature_activation!r}")
+            raise ValueError(
+                f"FusionConfig.feature_activation must be one of {list(FEATURE_ACTIVATIONS)}, "
+                f"got {self.feature_activation!r}"
+            )
         if self.saliency_init not in EXTRA_INITS:
-            raise ValueError(f"FusionConfig.saliency_init must be one of {list(EXTRA_INITS)}, got "
-                             f"{self.saliency_init!r}")
+            raise ValueError(
+                f"FusionConfig.saliency_init must be one of {list(EXTRA_INITS)}, got {self.saliency_init!r}"
+            )
         if self.name not in FUSIONS:
             raise ValueError(f"FusionConfig.name must be one of {list_fusions()}, got {self.name!r}")
         if isinstance(self.image_size, list):
@@ -166,10 +169,23 @@ class FusionConfig:
                 f"FusionConfig.image_size must be (H, W) ints >= 33 (the trunk map is ceil(H/32) x "
                 f"ceil(W/32) and spatial softmax needs >= 2 cells), got {self.image_size!r}"
             )
-        for f in ("num_cameras", "proprio_dim", "tactile_dim", "feature_dim", "num_keypoints",
-                  "attn_dim", "attn_heads", "attn_latents", "attn_tactile_tokens",
-                  "attn_state_tokens", "attn_out_dim", "clip_embed_dim", "clip_proj_dim",
-                  "clip_tactile_window", "clip_tactile_hidden"):
+        for f in (
+            "num_cameras",
+            "proprio_dim",
+            "tactile_dim",
+            "feature_dim",
+            "num_keypoints",
+            "attn_dim",
+            "attn_heads",
+            "attn_latents",
+            "attn_tactile_tokens",
+            "attn_state_tokens",
+            "attn_out_dim",
+            "clip_embed_dim",
+            "clip_proj_dim",
+            "clip_tactile_window",
+            "clip_tactile_hidden",
+        ):
             v = getattr(self, f)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"FusionConfig.{f} must be a positive int, got {v!r}")
@@ -184,39 +200,39 @@ class FusionConfig:
                     f"norm='batch', got norm={self.norm!r}"
                 )
             if self.resnet_width != 64:
-                raise ValueError(
-                    f"FusionConfig.pretrained needs resnet_width=64, got resnet_width={self.resnet_width}"
-                )
+                raise ValueError(f"FusionConfig.pretrained needs resnet_width=64, got resnet_width={self.resnet_width}")
             if self.saliency_init != "zero":
                 raise ValueError(
                     f"FusionConfig.pretrained={self.pretrained!r} is grafted with zero saliency stem "
                     f"weights; it needs saliency_init='zero', got {self.saliency_init!r}"
                 )
         if not isinstance(self.rgb_init, str) or not (
-                self.rgb_init == "random" or (self.rgb_init.startswith(RGB_INIT_PRETRAINED)
-                                              and len(self.rgb_init) > len(RGB_INIT_PRETRAINED))):
-            raise ValueError(f"FusionConfig.rgb_init must be 'random' or 'pretrained:PATH', got "
-                             f"{self.rgb_init!r}")
+            self.rgb_init == "random"
+            or (self.rgb_init.startswith(RGB_INIT_PRETRAINED) and len(self.rgb_init) > len(RGB_INIT_PRETRAINED))
+        ):
+            raise ValueError(f"FusionConfig.rgb_init must be 'random' or 'pretrained:PATH', got {self.rgb_init!r}")
         if self.rgb_init != "random":
             if self.pretrained is not None:
-                raise ValueError(f"FusionConfig.rgb_init={self.rgb_init!r} and pretrained="
-                                 f"{self.pretrained!r} both name trunk weights; set one")
+                raise ValueError(
+                    f"FusionConfig.rgb_init={self.rgb_init!r} and pretrained="
+                    f"{self.pretrained!r} both name trunk weights; set one"
+                )
             if self.saliency_init != "zero":
-                raise ValueError(f"FusionConfig.rgb_init={self.rgb_init!r} keeps the saliency stem "
-                                 f"weights at zero; it needs saliency_init='zero', got "
-                                 f"{self.saliency_init!r}")
+                raise ValueError(
+                    f"FusionConfig.rgb_init={self.rgb_init!r} keeps the saliency stem "
+                    f"weights at zero; it needs saliency_init='zero', got "
+                    f"{self.saliency_init!r}"
+                )
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"FusionConfig.temperature must be > 0, got {self.temperature!r}")
         if isinstance(self.saliency_scale, bool) or not (
-                isinstance(self.saliency_scale, (int, float)) and 0 < self.saliency_scale < float("inf")):
-            raise ValueError(f"FusionConfig.saliency_scale must be a finite number > 0, got "
-                             f"{self.saliency_scale!r}")
+            isinstance(self.saliency_scale, (int, float)) and 0 < self.saliency_scale < float("inf")
+        ):
+            raise ValueError(f"FusionConfig.saliency_scale must be a finite number > 0, got {self.saliency_scale!r}")
         if self.mid_stage not in STAGES[:-1]:
             raise ValueError(f"FusionConfig.mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
         if self.attn_dim % self.attn_heads:
-            raise ValueError(
-                f"FusionConfig.attn_dim={self.attn_dim} must be divisible by attn_heads={self.attn_heads}"
-            )
+            raise ValueError(f"FusionConfig.attn_dim={self.attn_dim} must be divisible by attn_heads={self.attn_heads}")
         if not 0.0 <= self.attn_dropout < 1.0:
             raise ValueError(f"FusionConfig.attn_dropout must be in [0, 1), got {self.attn_dropout!r}")
 
@@ -543,8 +559,7 @@ def _jitted_init(config: FusionConfig):
     tests' tiny RGB-S on the 2-core CPU when it compiled every time).
     ``rng`` is the params key itself, so init_fusion(cfg, k) == model.init({"params": k, ...})."""
     model = make_fusion(config)
-    return jax.jit(lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o,
-                                           train=False))
+    return jax.jit(lambda r, o: model.init({"params": r, "dropout": jax.random.fold_in(r, 1)}, o, train=False))
 
 
 def init_fusion(config: FusionConfig, rng: Array, obs: Mapping[str, Array] | None = None) -> dict:
@@ -585,7 +600,7 @@ def rgb_init_path(config: FusionConfig) -> str | None:
     """The weights path of ``config.rgb_init`` ("pretrained:PATH" -> PATH; "random" -> None)."""
     if config.rgb_init == "random":
         return None
-    return config.rgb_init[len(RGB_INIT_PRETRAINED):]
+    return config.rgb_init[len(RGB_INIT_PRETRAINED) :]
 
 
 def load_rgb_init(config: FusionConfig) -> tuple[dict, str]:
@@ -607,36 +622,47 @@ def load_rgb_init(config: FusionConfig) -> tuple[dict, str]:
 
         trunk, meta = pretrain.load_trunk(path)
         t = meta["trunk"]
-        for field, want, got in (("resnet_width", config.resnet_width, t["width"]),
-                                 ("norm", config.norm, t["norm"])):
+        for field, want, got in (("resnet_width", config.resnet_width, t["width"]), ("norm", config.norm, t["norm"])):
             if want != got:
-                raise ValueError(f"FusionConfig.rgb_init={config.rgb_init!r} is a trunk of {field}="
-                                 f"{got!r}; the fusion has {field}={want!r}")
+                raise ValueError(
+                    f"FusionConfig.rgb_init={config.rgb_init!r} is a trunk of {field}="
+                    f"{got!r}; the fusion has {field}={want!r}"
+                )
         made_at = meta.get("pretrain", {}).get("image_size")
         expect = round(config.image_size[0] / meta.get("pretrain", {}).get("crop_ratio", 1.0))
         if made_at is not None and made_at != expect:
-            log.warning("rgb_init trunk %s was pretrained on %d px frames; this fusion sees %s px",
-                        path, made_at, config.image_size)
+            log.warning(
+                "rgb_init trunk %s was pretrained on %d px frames; this fusion sees %s px",
+                path,
+                made_at,
+                config.image_size,
+            )
         res = meta.get("result", {})
-        err = (f", held-out keypoint error {res['heldout_px']:.2f} px (mean predictor "
-               f"{res['heldout_mean_predictor_px']:.2f} px)" if "heldout_px" in res else "")
+        err = (
+            f", held-out keypoint error {res['heldout_px']:.2f} px (mean predictor "
+            f"{res['heldout_mean_predictor_px']:.2f} px)"
+            if "heldout_px" in res
+            else ""
+        )
         sha = _file_sha256_hex(os.path.join(path, pretrain.TRUNK_FILE))
         return trunk, f"pretrained trunk {path} (sha256 {sha[:12]}{err})"
     if os.path.isfile(path):
         if config.norm != "batch" or config.resnet_width != 64:
-            raise ValueError(f"FusionConfig.rgb_init={config.rgb_init!r} is a torchvision resnet18 "
-                             f"file (BatchNorm, width 64); the fusion has norm={config.norm!r}, "
-                             f"resnet_width={config.resnet_width}")
+            raise ValueError(
+                f"FusionConfig.rgb_init={config.rgb_init!r} is a torchvision resnet18 "
+                f"file (BatchNorm, width 64); the fusion has norm={config.norm!r}, "
+                f"resnet_width={config.resnet_width}"
+            )
         return load_torchvision_resnet18(path), f"torchvision resnet18 {path} (sha256 {_file_sha256_hex(path)[:12]})"
     size = round(config.image_size[0] / 0.95)
     raise FileNotFoundError(
         f"FusionConfig.rgb_init: {path} does not exist; make it with `python -m rgbs_jax.pretrain "
         f"--image-size {size} --width {config.resnet_width} --out {path}` (or set "
-        f"policy.fusion_config.rgb_init=random)")
+        f"policy.fusion_config.rgb_init=random)"
+    )
 
 
-def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, Array]
-                               ) -> tuple[Array, list[Array]]:
+def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, Array]) -> tuple[Array, list[Array]]:
     """``fusion.apply(variables, obs, train=False)`` (the condition tokens g) and, from the same
     pass, the output features of every :class:`ImageEncoder` inside it: one ``(N, feature_dim)``
     array per encoder instance (N = B * T_o * cameras for a shared encoder, B * T_o per camera
@@ -645,8 +671,11 @@ def encode_with_image_features(fusion: nn.Module, variables, obs: Mapping[str, A
     sample is dead: its pre-activation is negative everywhere and it gets no gradient, so it
     stays dead."""
     g, inter = fusion.apply(
-        variables, obs, train=False,
-        capture_intermediates=lambda m, method: isinstance(m, ImageEncoder) and method == "__call__")
+        variables,
+        obs,
+        train=False,
+        capture_intermediates=lambda m, method: isinstance(m, ImageEncoder) and method == "__call__",
+    )
     return g, jax.tree_util.tree_leaves(inter.get("intermediates", {}))
 
 

@@ -88,8 +88,7 @@ def check_nonneg_float(cfg, name: str):
 def check_optional_float(cfg, name: str):
     """Refuses cfg.<name> unless None or a finite number (not a bool)."""
     v = getattr(cfg, name)
-    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.floating))
-                          or not np.isfinite(v)):
+    if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v)):
         raise ValueError(f"{type(cfg).__name__}.{name} must be None or a finite float, got {name}={v!r}")
 
 
@@ -103,11 +102,15 @@ def check_rate(cfg, name: str):
 def check_int_tuple(cfg, name: str, *, min_len: int = 1):
     """Refuses cfg.<name> unless a sequence of >= min_len positive ints; a list becomes a tuple."""
     v = getattr(cfg, name)
-    ok = isinstance(v, (tuple, list)) and len(v) >= min_len and all(
-        isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1 for x in v)
+    ok = (
+        isinstance(v, (tuple, list))
+        and len(v) >= min_len
+        and all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1 for x in v)
+    )
     if not ok:
-        raise ValueError(f"{type(cfg).__name__}.{name} must be a sequence of >= {min_len} positive "
-                         f"ints, got {name}={v!r}")
+        raise ValueError(
+            f"{type(cfg).__name__}.{name} must be a sequence of >= {min_len} positive ints, got {name}={v!r}"
+        )
     if isinstance(v, list):
         object.__setattr__(cfg, name, tuple(v))
 
@@ -122,8 +125,9 @@ class Head:
     def __init__(self, config: HeadConfig | None = None):
         config = self.config_cls() if config is None else config
         if not isinstance(config, self.config_cls):
-            raise TypeError(f"head {self.name!r} needs a {self.config_cls.__name__}, "
-                            f"got config of type {type(config).__name__}")
+            raise TypeError(
+                f"head {self.name!r} needs a {self.config_cls.__name__}, got config of type {type(config).__name__}"
+            )
         self.config = config
 
     # -- checks (static shapes only, so they run under jit) -----------------------------------
@@ -135,11 +139,13 @@ class Head:
         c = self.config
         want = (g.shape[0], c.horizon, c.action_dim)
         if getattr(actions, "shape", None) != want:
-            raise ValueError(f"actions must be (B, horizon, action_dim)={want}, "
-                             f"got actions.shape={getattr(actions, 'shape', None)}")
+            raise ValueError(
+                f"actions must be (B, horizon, action_dim)={want}, got actions.shape={getattr(actions, 'shape', None)}"
+            )
         if action_is_pad is not None and action_is_pad.shape != want[:2]:
-            raise ValueError(f"action_is_pad must be (B, horizon)={want[:2]}, "
-                             f"got action_is_pad.shape={action_is_pad.shape}")
+            raise ValueError(
+                f"action_is_pad must be (B, horizon)={want[:2]}, got action_is_pad.shape={action_is_pad.shape}"
+            )
 
     def _check_proprio(self, g, proprio, required: bool) -> None:
         if proprio is None:
@@ -147,21 +153,36 @@ class Head:
                 raise ValueError(f"head {self.name!r} needs proprio (B, T_o, P), got proprio=None")
             return
         if proprio.ndim != 3 or proprio.shape[:2] != g.shape[:2]:
-            raise ValueError(f"proprio must be (B, T_o, P) with (B, T_o)={g.shape[:2]}, "
-                             f"got proprio.shape={proprio.shape}")
+            raise ValueError(
+                f"proprio must be (B, T_o, P) with (B, T_o)={g.shape[:2]}, got proprio.shape={proprio.shape}"
+            )
 
     # -- interface ----------------------------------------------------------------------------
-    def init(self, rng: Array, g: Array, actions: Array, *, proprio: Array | None = None
-             ) -> Variables:
+    def init(self, rng: Array, g: Array, actions: Array, *, proprio: Array | None = None) -> Variables:
         raise NotImplementedError
 
-    def loss(self, variables: Variables, g: Array, actions: Array, rng: Array, train: bool = True,
-             *, proprio: Array | None = None, action_is_pad: Array | None = None
-             ) -> tuple[Array, dict[str, Array]]:
+    def loss(
+        self,
+        variables: Variables,
+        g: Array,
+        actions: Array,
+        rng: Array,
+        train: bool = True,
+        *,
+        proprio: Array | None = None,
+        action_is_pad: Array | None = None,
+    ) -> tuple[Array, dict[str, Array]]:
         raise NotImplementedError
 
-    def sample(self, variables: Variables, g: Array, rng: Array, *,
-               proprio: Array | None = None, noise: Mapping[str, Array] | None = None) -> Array:
+    def sample(
+        self,
+        variables: Variables,
+        g: Array,
+        rng: Array,
+        *,
+        proprio: Array | None = None,
+        noise: Mapping[str, Array] | None = None,
+    ) -> Array:
         raise NotImplementedError
 
     def sampler_noise(self, rng: Array, batch: int) -> dict[str, Array]:

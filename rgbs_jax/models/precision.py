@@ -34,7 +34,7 @@ import jax.numpy as jnp
 DTYPES = ("float32", "bfloat16")
 # how inference stores the U-Net's layer weights: in the computation dtype, or int8 + scales
 WEIGHT_FORMATS = ("dtype", "int8")
-QUANT_SCALE = "kernel_scale"   # the per-output-channel scale beside an int8 "kernel"
+QUANT_SCALE = "kernel_scale"  # the per-output-channel scale beside an int8 "kernel"
 _INT8_MAX = 127
 # Layers with fewer kernel weights stay in the computation dtype (`quantize_layer_weights`): in
 # the paper U-Net the first block's two input convolutions and the output convolution, a tiny share
@@ -67,16 +67,25 @@ def cast_layer_weights(tree: Any, name: str) -> Any:
         if not isinstance(node, Mapping):
             return node
         layer = "kernel" in node
-        return {k: (v.astype(dt) if layer and k in ("kernel", "bias")
-                    and jnp.issubdtype(jnp.result_type(v), jnp.floating) else walk(v))
-                for k, v in node.items()}
+        return {
+            k: (
+                v.astype(dt)
+                if layer and k in ("kernel", "bias") and jnp.issubdtype(jnp.result_type(v), jnp.floating)
+                else walk(v)
+            )
+            for k, v in node.items()
+        }
 
     return walk(tree)
 
 
 def _is_layer(node) -> bool:
-    return (isinstance(node, Mapping) and "kernel" in node
-            and jnp.issubdtype(jnp.result_type(node["kernel"]), jnp.floating) and jnp.ndim(node["kernel"]) >= 2)
+    return (
+        isinstance(node, Mapping)
+        and "kernel" in node
+        and jnp.issubdtype(jnp.result_type(node["kernel"]), jnp.floating)
+        and jnp.ndim(node["kernel"]) >= 2
+    )
 
 
 def quantize_kernel(kernel) -> tuple:
@@ -134,5 +143,6 @@ def quantize_layer_weights(tree: Any, name: str, min_weights: int = QUANT_MIN_WE
 def check_weight_format(owner: str, value: Any) -> None:
     """Refuses an inference weight format outside WEIGHT_FORMATS (ValueError naming the field)."""
     if value not in WEIGHT_FORMATS:
-        raise ValueError(f"{owner}.inference_weights must be one of {list(WEIGHT_FORMATS)}, got "
-                         f"inference_weights={value!r}")
+        raise ValueError(
+            f"{owner}.inference_weights must be one of {list(WEIGHT_FORMATS)}, got inference_weights={value!r}"
+        )

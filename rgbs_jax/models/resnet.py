@@ -97,8 +97,7 @@ def _stem_init(key: Array, shape, dtype=jnp.float32, extra_init: str = "zero") -
     return jnp.concatenate([rgb, extra], axis=2)
 
 
-def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init,
-          dtype=jnp.float32) -> nn.Conv:
+def _conv(features: int, kernel: int, stride: int, pad: int, name: str, init=_conv_init, dtype=jnp.float32) -> nn.Conv:
     return Conv(
         features,
         (kernel, kernel),
@@ -175,9 +174,7 @@ class ResNet18(nn.Module):
         if stop_at not in STAGES:
             raise ValueError(f"stop_at must be one of {STAGES}, got {stop_at!r}")
         if x.ndim != 4 or x.shape[-1] != self.in_channels:
-            raise ValueError(
-                f"ResNet18 input must be (N, H, W, {self.in_channels}), got shape {x.shape}"
-            )
+            raise ValueError(f"ResNet18 input must be (N, H, W, {self.in_channels}), got shape {x.shape}")
         add_to = dict(add_to or {})
         unknown = set(add_to) - set(STAGES)
         if unknown:

@@ -71,9 +71,7 @@ class SpatialSoftmax(nn.Module):
         if self.num_keypoints is not None:
             x = Conv(self.num_keypoints, (1, 1), name="keypoint_conv")(x)
         if self.learnable_temperature:
-            temp = self.param(
-                "temperature", lambda _: jnp.asarray(self.temperature, jnp.float32)
-            )
+            temp = self.param("temperature", lambda _: jnp.asarray(self.temperature, jnp.float32))
         else:
             temp = self.temperature
         return expected_keypoints(x, temp)

@@ -44,7 +44,7 @@ Array = jax.Array
 
 # PyTorch's GroupNorm epsilon (flax's default is 1e-6).
 _GN_EPS = 1e-5
-CONV1D = ("xla", "patches")   # how the 1-D convolutions are computed (`ConditionalUnet1D.conv1d`)
+CONV1D = ("xla", "patches")  # how the 1-D convolutions are computed (`ConditionalUnet1D.conv1d`)
 
 
 def _conv_cls(conv1d: str):
@@ -81,8 +81,9 @@ class Conv1dBlock(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         p = self.kernel_size // 2
-        x = _conv_cls(self.conv1d)(self.features, (self.kernel_size,), padding=((p, p),),
-                                   dtype=self.dtype, name="Conv_0")(x)
+        x = _conv_cls(self.conv1d)(
+            self.features, (self.kernel_size,), padding=((p, p),), dtype=self.dtype, name="Conv_0"
+        )(x)
         x = nn.GroupNorm(num_groups=self.n_groups, epsilon=_GN_EPS, dtype=self.dtype)(x)
         return mish(x)
 
@@ -111,13 +112,16 @@ class ConditionalResidualBlock1D(nn.Module):
         embed = film[:, None, :]  # (B, 1, n)
         if self.cond_predict_scale:
             # torch reshapes to (B, 2, C, 1): the first C outputs are the scale, the rest the bias.
-            scale, bias = embed[..., :self.features], embed[..., self.features:]
+            scale, bias = embed[..., : self.features], embed[..., self.features :]
             out = scale * out + bias
         else:
             out = out + embed
         out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, self.conv1d)(out)
-        res = x if x.shape[-1] == self.features else _conv_cls(self.conv1d)(
-            self.features, (1,), dtype=self.dtype, name="residual_conv")(x)
+        res = (
+            x
+            if x.shape[-1] == self.features
+            else _conv_cls(self.conv1d)(self.features, (1,), dtype=self.dtype, name="residual_conv")(x)
+        )
         return out + res
 
 
@@ -146,8 +150,7 @@ class ConditionalUnet1D(nn.Module):
     conv1d: str = "xla"
 
     @nn.compact
-    def __call__(self, sample: Array, timestep: Array, global_cond: Array | None,
-                 film: dict | None = None) -> Array:
+    def __call__(self, sample: Array, timestep: Array, global_cond: Array | None, film: dict | None = None) -> Array:
         """sample (B, T, A), timestep (B,) or scalar int/float, global_cond (B, G) -> (B, T, A).
 
         `film`: {block name: (B, n)} every residual block's FiLM projection of (step embedding,
@@ -156,9 +159,11 @@ class ConditionalUnet1D(nn.Module):
         B, T, _ = sample.shape
         n_down = len(self.down_dims)
         if T % (2 ** (n_down - 1)):
-            raise ValueError(f"sample length T={T} must be divisible by "
-                             f"2**(len(down_dims)-1)={2 ** (n_down - 1)} for down_dims="
-                             f"{tuple(self.down_dims)}")
+            raise ValueError(
+                f"sample length T={T} must be divisible by "
+                f"2**(len(down_dims)-1)={2 ** (n_down - 1)} for down_dims="
+                f"{tuple(self.down_dims)}"
+            )
         dt = self.dtype
         if film is None:
             timestep = jnp.broadcast_to(jnp.asarray(timestep), (B,))
@@ -171,9 +176,11 @@ class ConditionalUnet1D(nn.Module):
             cond = None
 
         def block(f, name):
-            mod = ConditionalResidualBlock1D(f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt,
-                                             self.conv1d, name=name)
+            mod = ConditionalResidualBlock1D(
+                f, self.kernel_size, self.n_groups, self.cond_predict_scale, dt, self.conv1d, name=name
+            )
             return lambda x, c: mod(x, c, None if film is None else film[name])
+
         conv = _conv_cls(self.conv1d)
         x = sample.astype(dt)
         skips = []
@@ -192,10 +199,16 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"up_{j}_res_0")(x, cond)
             x = block(dim, f"up_{j}_res_1")(x, cond)
             # torch ConvTranspose1d(dim, dim, 4, stride 2, padding 1): lax padding k - 1 - p = 2.
-            x = ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),), dtype=dt,
-                              always_patches=self.conv1d == "patches", name=f"up_{j}_upsample")(x)
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, self.conv1d,
-                        name="final_block")(x)
+            x = ConvTranspose(
+                dim,
+                (4,),
+                strides=(2,),
+                padding=((2, 2),),
+                dtype=dt,
+                always_patches=self.conv1d == "patches",
+                name=f"up_{j}_upsample",
+            )(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, dt, self.conv1d, name="final_block")(x)
         return conv(self.input_dim, (1,), dtype=dt, name="final_conv")(x).astype(jnp.float32)
 
 
@@ -238,13 +251,17 @@ def film_step_part(module: ConditionalUnet1D, params, timesteps: Array) -> dict:
     emb = sinusoidal_embedding(jnp.asarray(timesteps), d)
     emb = Dense(4 * d, dtype=dt).apply({"params": params["step_mlp_0"]}, emb)
     e = mish(Dense(d, dtype=dt).apply({"params": params["step_mlp_1"]}, mish(emb)))
-    return {name: nn.Dense(k.shape[1], dtype=dt, use_bias=False).apply({"params": {"kernel": k[:d]}}, e)
-            for name, k, _ in _film_kernels(params)}
+    return {
+        name: nn.Dense(k.shape[1], dtype=dt, use_bias=False).apply({"params": {"kernel": k[:d]}}, e)
+        for name, k, _ in _film_kernels(params)
+    }
 
 
 def film_obs_part(module: ConditionalUnet1D, params, global_cond: Array) -> dict:
     """{block name: (B, n_out)} W_g Mish(g) + b of the global condition g (`film_tables`)."""
     dt, d = module.dtype, module.step_embed_dim
     g = mish(global_cond.reshape(global_cond.shape[0], -1).astype(dt))
-    return {name: nn.Dense(k.shape[1], dtype=dt).apply({"params": {"kernel": k[d:], "bias": b}}, g)
-            for name, k, b in _film_kernels(params)}
+    return {
+        name: nn.Dense(k.shape[1], dtype=dt).apply({"params": {"kernel": k[d:], "bias": b}}, g)
+        for name, k, b in _film_kernels(params)
+    }

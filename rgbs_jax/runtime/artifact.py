@@ -68,8 +68,7 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def write_artifact(path: str | os.PathLike, manifest: Mapping[str, Any],
-                   members: Mapping[str, bytes]) -> dict:
+def write_artifact(path: str | os.PathLike, manifest: Mapping[str, Any], members: Mapping[str, bytes]) -> dict:
     """Writes manifest + members to `path` atomically (temp file, fsync, os.replace).
 
     The manifest gets `files` ({member: sha256}) and `checksum` added. On any error the temp file
@@ -139,13 +138,17 @@ def read_artifact(path: str | os.PathLike) -> tuple[dict, dict[str, bytes]]:
         raise ArtifactError(f"{path}: manifest format must be {ARTIFACT_FORMAT!r}, got {got!r}")
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
-        raise ArtifactError(f"{path}: schema_version={version!r} is not supported by this runtime "
-                            f"(it reads schema_version={SCHEMA_VERSION}); re-export the policy")
+        raise ArtifactError(
+            f"{path}: schema_version={version!r} is not supported by this runtime "
+            f"(it reads schema_version={SCHEMA_VERSION}); re-export the policy"
+        )
     want = manifest.get("checksum")
     got = sha256(_canonical(manifest))
     if want != got:
-        raise ArtifactError(f"{path}: manifest checksum mismatch (stored {want!r}, computed {got!r}): "
-                            "the artifact was modified or corrupted")
+        raise ArtifactError(
+            f"{path}: manifest checksum mismatch (stored {want!r}, computed {got!r}): "
+            "the artifact was modified or corrupted"
+        )
     files = manifest.get("files", {})
     if set(files) != set(data):
         raise ArtifactError(f"{path}: members {sorted(data)} differ from the manifest's {sorted(files)}")

@@ -71,7 +71,8 @@ class CameraCalibration:
         if (w, h) != (self.width, self.height):
             raise CalibrationError(
                 f"camera {self.name!r}: image is {w}x{h} but the calibration is for "
-                f"{self.width}x{self.height} (intrinsics width/height)")
+                f"{self.width}x{self.height} (intrinsics width/height)"
+            )
 
     def policy_camera(self, image_size: int, world_from_base: np.ndarray) -> CameraParams:
         """CameraParams of the centre-cropped, resized (image_size^2) image, world frame.
@@ -80,12 +81,12 @@ class CameraCalibration:
           image_size: the policy's square image side (pixels).
           world_from_base: (4, 4) pose of the robot base in the model's world frame.
         """
-        K = crop_resize_intrinsics(self.K, width=self.width, height=self.height,
-                                   out_width=image_size, out_height=image_size)
+        K = crop_resize_intrinsics(
+            self.K, width=self.width, height=self.height, out_width=image_size, out_height=image_size
+        )
         base_from_world = np.linalg.inv(np.asarray(world_from_base, np.float64))
         cam_from_world = self.camera_from_base @ base_from_world
-        return make_camera_params(np.asarray(K, np.float64), cam_from_world[:3, :3],
-                                  cam_from_world[:3, 3])
+        return make_camera_params(np.asarray(K, np.float64), cam_from_world[:3, :3], cam_from_world[:3, 3])
 
 
 def _err(camera: str, field: str, msg: str) -> CalibrationError:
@@ -124,10 +125,13 @@ def parse_intrinsics(camera: str, d: Mapping[str, Any]) -> tuple[int, int, np.nd
         raise _err(camera, "intrinsics.coeffs", f"must be a list of 5 numbers, got {coeffs!r}")
     c = [_number(camera, "intrinsics.coeffs", x) for x in coeffs]
     if any(x != 0.0 for x in c):
-        raise _err(camera, "intrinsics.coeffs",
-                   f"are non-zero ({c}, model {model!r}): the runtime projects with a pinhole model "
-                   "and does not undistort; undistort the images and zero the coefficients, or use "
-                   "a stream without distortion (D435 colour reports zeros)")
+        raise _err(
+            camera,
+            "intrinsics.coeffs",
+            f"are non-zero ({c}, model {model!r}): the runtime projects with a pinhole model "
+            "and does not undistort; undistort the images and zero the coefficients, or use "
+            "a stream without distortion (D435 colour reports zeros)",
+        )
     try:
         K = realsense_intrinsics(w, h, vals["ppx"], vals["ppy"], vals["fx"], vals["fy"])
     except (TypeError, ValueError) as e:
@@ -151,31 +155,41 @@ def parse_extrinsics(camera: str, m, *, atol: float = 1e-4) -> np.ndarray:
     ortho = float(np.abs(R @ R.T - np.eye(3)).max())
     det = float(np.linalg.det(R))
     if ortho > atol or abs(det - 1.0) > atol:
-        raise _err(camera, "Tc_c2b", f"rotation is not orthonormal with det +1 (max |R R^T - I| = "
-                   f"{ortho:.3g}, det = {det:.6g}): {R.tolist()}")
+        raise _err(
+            camera,
+            "Tc_c2b",
+            f"rotation is not orthonormal with det +1 (max |R R^T - I| = {ortho:.3g}, det = {det:.6g}): {R.tolist()}",
+        )
     return T
 
 
 def parse_calibration(d: Mapping[str, Any], camera_names: Sequence[str]) -> dict[str, CameraCalibration]:
     """Validated {name: CameraCalibration} for `camera_names` from a calibration dict."""
     if not isinstance(d, Mapping) or not isinstance(d.get("cameras"), Mapping):
-        raise CalibrationError(f"calibration must be an object with a 'cameras' object, got keys "
-                               f"{sorted(d) if isinstance(d, Mapping) else type(d).__name__}")
+        raise CalibrationError(
+            f"calibration must be an object with a 'cameras' object, got keys "
+            f"{sorted(d) if isinstance(d, Mapping) else type(d).__name__}"
+        )
     cams = d["cameras"]
     if "sha256" in d and d["sha256"] != seal_digest(cams):
-        raise CalibrationError(f"calibration sha256 {str(d['sha256'])[:16]!r}... does not match its cameras: the "
-                               f"file was damaged or edited after sealing (re-seal it with `python -m "
-                               f"rgbs_jax.runtime.calibration seal FILE` if the edit was intended)")
+        raise CalibrationError(
+            f"calibration sha256 {str(d['sha256'])[:16]!r}... does not match its cameras: the "
+            f"file was damaged or edited after sealing (re-seal it with `python -m "
+            f"rgbs_jax.runtime.calibration seal FILE` if the edit was intended)"
+        )
     missing = [n for n in camera_names if n not in cams]
     if missing:
-        raise CalibrationError(f"calibration lacks cameras {missing}; the policy needs "
-                               f"{list(camera_names)}, the file has {sorted(cams)}")
+        raise CalibrationError(
+            f"calibration lacks cameras {missing}; the policy needs {list(camera_names)}, the file has {sorted(cams)}"
+        )
     out = {}
     for name in camera_names:
         entry = cams[name]
         if not isinstance(entry, Mapping) or "intrinsics" not in entry or "Tc_c2b" not in entry:
-            raise CalibrationError(f"calibration of camera {name!r} must have 'intrinsics' and "
-                                   f"'Tc_c2b', got {sorted(entry) if isinstance(entry, Mapping) else entry!r}")
+            raise CalibrationError(
+                f"calibration of camera {name!r} must have 'intrinsics' and "
+                f"'Tc_c2b', got {sorted(entry) if isinstance(entry, Mapping) else entry!r}"
+            )
         w, h, K = parse_intrinsics(name, entry["intrinsics"])
         out[name] = CameraCalibration(name, w, h, K, parse_extrinsics(name, entry["Tc_c2b"]))
     return out
@@ -199,23 +213,34 @@ def seal_digest(cameras: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(cameras, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def calibration_dict(cameras: Mapping[str, CameraCalibration], model: str = "inverse_brown_conrady",
-                     seal: bool = False) -> dict:
+def calibration_dict(
+    cameras: Mapping[str, CameraCalibration], model: str = "inverse_brown_conrady", seal: bool = False
+) -> dict:
     """The JSON-able file form of calibrations (inverse of `parse_calibration`), with its
     sha256 seal if `seal`."""
     out = {}
     for name, c in cameras.items():
-        out[name] = {"intrinsics": {"width": c.width, "height": c.height,
-                                    "ppx": float(c.K[0, 2]), "ppy": float(c.K[1, 2]),
-                                    "fx": float(c.K[0, 0]), "fy": float(c.K[1, 1]),
-                                    "model": model, "coeffs": [0.0] * 5},
-                     "Tc_c2b": np.asarray(c.camera_from_base, np.float64).tolist()}
+        out[name] = {
+            "intrinsics": {
+                "width": c.width,
+                "height": c.height,
+                "ppx": float(c.K[0, 2]),
+                "ppy": float(c.K[1, 2]),
+                "fx": float(c.K[0, 0]),
+                "fy": float(c.K[1, 1]),
+                "model": model,
+                "coeffs": [0.0] * 5,
+            },
+            "Tc_c2b": np.asarray(c.camera_from_base, np.float64).tolist(),
+        }
     return {"cameras": out, "sha256": seal_digest(out)} if seal else {"cameras": out}
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rgbs_jax.runtime.calibration",
-                                description="Validate a calibration file, or seal it (add its sha256).")
+    p = argparse.ArgumentParser(
+        prog="python -m rgbs_jax.runtime.calibration",
+        description="Validate a calibration file, or seal it (add its sha256).",
+    )
     p.add_argument("command", choices=("check", "seal"))
     p.add_argument("file")
     p.add_argument("--cameras", default="front,side", help="camera names the file must hold")

@@ -40,8 +40,12 @@ def _pack_default(obj):
     if isinstance(obj, (np.ndarray, np.generic)) and obj.dtype.kind in ("V", "O", "c"):
         raise ValueError(f"arrays of dtype {obj.dtype} cannot be sent")
     if isinstance(obj, np.ndarray):
-        return {b"__ndarray__": True, b"data": np.ascontiguousarray(obj).tobytes(),
-                b"dtype": obj.dtype.str, b"shape": obj.shape}
+        return {
+            b"__ndarray__": True,
+            b"data": np.ascontiguousarray(obj).tobytes(),
+            b"dtype": obj.dtype.str,
+            b"shape": obj.shape,
+        }
     if isinstance(obj, np.generic):
         return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
     return obj
@@ -73,6 +77,7 @@ class PolicyClient:
 
     def __init__(self, uri: str, timeout: float = 60.0):
         import websockets.sync.client  # pylint: disable=import-outside-toplevel
+
         self.uri = uri if uri.startswith("ws") else f"ws://{uri}"
         deadline = time.monotonic() + timeout
         while True:

@@ -38,9 +38,9 @@ HAND_ZERO_OFFSET = math.pi  # LEAP: real = sim + pi
 LEAP_FROM_SIM = np.array([1, 0, 2, 3, 5, 4, 6, 7, 9, 8, 10, 11, 12, 13, 14, 15], np.int64)
 # SIM_FROM_LEAP[i] = LEAP motor of sim hand joint i (the permutation is its own inverse).
 SIM_FROM_LEAP = np.argsort(LEAP_FROM_SIM)
-LEAP_MOTOR_NAMES = tuple(
-    f"{f}_{j}" for f in ("index", "middle", "ring") for j in ("rot", "mcp", "pip", "dip")) + tuple(
-    f"thumb_{j}" for j in ("cmc", "axl", "mcp", "ipl"))
+LEAP_MOTOR_NAMES = tuple(f"{f}_{j}" for f in ("index", "middle", "ring") for j in ("rot", "mcp", "pip", "dip")) + tuple(
+    f"thumb_{j}" for j in ("cmc", "axl", "mcp", "ipl")
+)
 
 
 def check_arm_unit(arm_unit: str) -> str:

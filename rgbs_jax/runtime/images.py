@@ -65,10 +65,12 @@ def preprocess_image(image, size: int, *, name: str = "image") -> np.ndarray:
         raise ValueError(f"{name} must have shape (H, W, 3), got {img.shape}")
     h, w = img.shape[:2]
     if min(h, w) < size:
-        raise ValueError(f"{name} of {w}x{h} pixels is smaller than the policy's {size}x{size} "
-                         "input (upsampling a camera image is refused)")
+        raise ValueError(
+            f"{name} of {w}x{h} pixels is smaller than the policy's {size}x{size} "
+            "input (upsampling a camera image is refused)"
+        )
     x0, y0, cw, ch = centre_crop_box(w, h)
-    crop = img[y0:y0 + ch, x0:x0 + cw].astype(np.float64)
+    crop = img[y0 : y0 + ch, x0 : x0 + cw].astype(np.float64)
     out = _area_resize_axis(crop, size)  # rows: (size, cw, 3)
     out = _area_resize_axis(out.transpose(1, 0, 2), size).transpose(1, 0, 2)  # (size, size, 3)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)

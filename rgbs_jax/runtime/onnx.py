@@ -45,14 +45,15 @@ class OnnxPolicy:
         self._session = ort.InferenceSession(os.fspath(path), providers=list(providers))
         meta = self._session.get_modelmeta().custom_metadata_map
         if METADATA_KEY not in meta:
-            raise ValueError(f"{os.fspath(path)}: not an rgbs_jax ONNX policy (no {METADATA_KEY!r} "
-                             f"metadata; has {sorted(meta)})")
+            raise ValueError(
+                f"{os.fspath(path)}: not an rgbs_jax ONNX policy (no {METADATA_KEY!r} metadata; has {sorted(meta)})"
+            )
         self.manifest = m = json.loads(meta[METADATA_KEY])
         if m.get("format") != ONNX_FORMAT:
             raise ValueError(f"{os.fspath(path)}: format must be {ONNX_FORMAT!r}, got {m.get('format')!r}")
         self.camera_names = tuple(m["camera_names"])
         self.inference = InferenceSettings.from_policy_config_dict(m["policy_config"])  # what it was exported with
-        self.noise_names = tuple(k[len("noise_"):] for k in m["inputs"] if k.startswith("noise_"))
+        self.noise_names = tuple(k[len("noise_") :] for k in m["inputs"] if k.startswith("noise_"))
         _, self.cameras = _policy_cameras(calibration, self.camera_names, m["image_size"], m["world_from_base"])
         self._noise_fn = None
 
@@ -60,6 +61,7 @@ class OnnxPolicy:
         """{"init", ["steps"]}: the sampler noise the jax.export artifact draws from `key`
         (uint32 (2,) threefry key data), computed on the host CPU with jax."""
         import jax  # pylint: disable=import-outside-toplevel
+
         key = _checked_key(key)
         if self._noise_fn is None:
             exp = jax.export.deserialize(bytearray(base64.b64decode(self.manifest["noise_fn"])))
@@ -67,14 +69,14 @@ class OnnxPolicy:
         with jax.default_device(jax.devices("cpu")[0]):  # exported for the CPU: drawn on the host
             return {k: np.asarray(v, np.float32) for k, v in self._noise_fn(key).items()}
 
-    def infer(self, rgb, joints, tactile, key=None, *, noise: Mapping[str, np.ndarray] | None = None
-              ) -> dict[str, np.ndarray]:
+    def infer(
+        self, rgb, joints, tactile, key=None, *, noise: Mapping[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
         """`RuntimePolicy.infer` on onnxruntime: rgb uint8 (T_o, C, S, S, 3), joints (T_o, 22)
         rad, tactile (T_o, 44) N, and a key (noise drawn from it) or the noise itself ->
         {"action": (n_action_steps, 22) rad, "saliency": (T_o, C, s, s)}."""
         m = self.manifest
-        feeds = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile}, m["inputs"]),
-                 **self.cameras}
+        feeds = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile}, m["inputs"]), **self.cameras}
         if (key is None) == (noise is None):
             raise ValueError("give either key (the noise drawn from it) or noise, not both or neither")
         if noise is None:

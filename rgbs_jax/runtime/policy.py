@@ -62,6 +62,8 @@ STEP_KEYS = ("rgb", "joints", "tactile")  # one preprocessed observation step
 
 class NonFiniteActionError(RuntimeError):
     """The policy produced a NaN or inf action; nothing was returned to send to the robot."""
+
+
 _VARIANT = {"constant": "constant", "force": "force"}
 
 
@@ -162,8 +164,7 @@ def _check_readings(name: str, x, n: int) -> np.ndarray:
     return a
 
 
-def _checked_inputs(arrays: Mapping[str, Any], spec: Mapping[str, Any],
-                    finite: bool = True) -> dict[str, np.ndarray]:
+def _checked_inputs(arrays: Mapping[str, Any], spec: Mapping[str, Any], finite: bool = True) -> dict[str, np.ndarray]:
     """Model-unit inputs checked against the manifest's shapes: rgb uint8, the others finite
     (readings; `finite=False` for the policy's own tokens, whose non-finite values surface as a
     `NonFiniteActionError`); returned as the exported functions take them (rgb uint8, the rest
@@ -194,8 +195,10 @@ def _check_action(action: np.ndarray) -> None:
     bad = ~np.isfinite(action)
     if bad.any():
         t, j = (int(x) for x in np.argwhere(bad)[0])
-        raise NonFiniteActionError(f"the policy produced a non-finite action ({action[t, j]} at "
-                                   f"chunk step {t}, joint {j}; {int(bad.sum())} values): not sent")
+        raise NonFiniteActionError(
+            f"the policy produced a non-finite action ({action[t, j]} at "
+            f"chunk step {t}, joint {j}; {int(bad.sum())} values): not sent"
+        )
 
 
 def _backend_platform() -> str:
@@ -210,8 +213,9 @@ def _as_input_dtypes(exported, weights: dict, subset: bool = False) -> dict:
     (avals, *_), _ = jax.tree_util.tree_unflatten(exported.in_tree, exported.in_avals)
     missing = sorted(set(avals) - set(weights))
     if missing:
-        raise ValueError(f"the artifact's params.npz lacks {missing[:3]} ({len(missing)} weights), which "
-                         "its function takes")
+        raise ValueError(
+            f"the artifact's params.npz lacks {missing[:3]} ({len(missing)} weights), which its function takes"
+        )
     out = {}
     for k, v in weights.items():
         if k not in avals:
@@ -261,43 +265,53 @@ class RuntimePolicy:
         sampler and steps, dtype, weight format, conv1d lowering, hoisting), every field given.
     """
 
-    def __init__(self, path: str | os.PathLike, calibration, *, arm_unit: str = "deg",
-                 saliency_width: str = "constant", n_execute: int | None = None, seed: int = 0,
-                 joint_margin: float = 0.05, tactile_max: float = 500.0, tactile_noise: float = 0.5,
-                 streaming: bool | None = None):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        calibration,
+        *,
+        arm_unit: str = "deg",
+        saliency_width: str = "constant",
+        n_execute: int | None = None,
+        seed: int = 0,
+        joint_margin: float = 0.05,
+        tactile_max: float = 500.0,
+        tactile_noise: float = 0.5,
+        streaming: bool | None = None,
+    ):
         self.arm_unit = conv.check_arm_unit(arm_unit)
         for name, v in (("tactile_max", tactile_max), ("tactile_noise", tactile_noise)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {name}={v!r}")
         self.tactile_max, self.tactile_noise = float(tactile_max), float(tactile_noise)
         if saliency_width not in SALIENCY_WIDTHS:
-            raise ValueError(f"saliency_width must be one of {SALIENCY_WIDTHS}, got "
-                             f"saliency_width={saliency_width!r}")
+            raise ValueError(f"saliency_width must be one of {SALIENCY_WIDTHS}, got saliency_width={saliency_width!r}")
         self.manifest, members = art.read_artifact(path)
         m = self.manifest
         variant = _VARIANT[saliency_width]
         if variant not in m["variants"]:
-            raise ValueError(f"saliency_width={saliency_width!r}: the artifact holds variants "
-                             f"{m['variants']} only")
+            raise ValueError(f"saliency_width={saliency_width!r}: the artifact holds variants {m['variants']} only")
         self._exported = jax.export.deserialize(bytearray(members[art.function_member(variant)]))
-        has_parts = bool(m.get("streaming")) and art.ACT_MEMBER in members and \
-            art.step_member(variant) in members
+        has_parts = bool(m.get("streaming")) and art.ACT_MEMBER in members and art.step_member(variant) in members
         if streaming is None:
             streaming = has_parts
         elif not isinstance(streaming, bool):
             raise ValueError(f"streaming must be True, False or None, got streaming={streaming!r}")
         elif streaming and not has_parts:
-            raise ValueError(f"streaming=True: {os.fspath(path)} holds no per-step encoder and sampler "
-                             f"(fusion {m.get('fusion')!r}; exported with --no-streaming, for a fusion "
-                             "that reads a window of steps, or by an older version): pass streaming=False")
+            raise ValueError(
+                f"streaming=True: {os.fspath(path)} holds no per-step encoder and sampler "
+                f"(fusion {m.get('fusion')!r}; exported with --no-streaming, for a fusion "
+                "that reads a window of steps, or by an older version): pass streaming=False"
+            )
         self.streaming = streaming
         if streaming:
             self._step_exported = jax.export.deserialize(bytearray(members[art.step_member(variant)]))
             self._act_exported = jax.export.deserialize(bytearray(members[art.ACT_MEMBER]))
         here = _backend_platform()
         if here not in self._exported.platforms:
-            raise RuntimeError(f"the artifact was exported for {list(self._exported.platforms)}, "
-                               f"this process runs on {here!r}")
+            raise RuntimeError(
+                f"the artifact was exported for {list(self._exported.platforms)}, this process runs on {here!r}"
+            )
         arrays = art.load_npz(members[art.PARAMS])
         stored = {k: v for k, v in arrays.items() if k.startswith("params/")}
         self._weights = _as_input_dtypes(self._exported, stored)
@@ -307,9 +321,11 @@ class RuntimePolicy:
                 part = _as_input_dtypes(exp, stored, subset=True)
                 bad = [k for k, v in part.items() if v.dtype != self._weights[k].dtype]
                 if bad:
-                    raise art.ArtifactError(f"{os.fspath(path)}: the {name} function takes {bad[0]!r} as "
-                                            f"{part[bad[0]].dtype}, the whole function as "
-                                            f"{self._weights[bad[0]].dtype}: re-export the policy")
+                    raise art.ArtifactError(
+                        f"{os.fspath(path)}: the {name} function takes {bad[0]!r} as "
+                        f"{part[bad[0]].dtype}, the whole function as "
+                        f"{self._weights[bad[0]].dtype}: re-export the policy"
+                    )
                 part_keys[name] = sorted(part)
         self._norm = {k: v for k, v in arrays.items() if k.startswith("norm/")}
         self.camera_names = tuple(m["camera_names"])
@@ -325,12 +341,13 @@ class RuntimePolicy:
             self.joint_ranges = np.stack([r[:, 0] - joint_margin, r[:, 1] + joint_margin], -1)
         if n_execute is None:
             n_execute = self.n_action_steps
-        if isinstance(n_execute, bool) or not isinstance(n_execute, int) or not (
-                1 <= n_execute <= self.n_action_steps):
-            raise ValueError(f"n_execute must be an int in [1, n_action_steps={self.n_action_steps}]"
-                             f", got n_execute={n_execute!r}")
-        self.calibration, self._cams = _policy_cameras(calibration, self.camera_names, self.image_size,
-                                                       m["world_from_base"])
+        if isinstance(n_execute, bool) or not isinstance(n_execute, int) or not (1 <= n_execute <= self.n_action_steps):
+            raise ValueError(
+                f"n_execute must be an int in [1, n_action_steps={self.n_action_steps}], got n_execute={n_execute!r}"
+            )
+        self.calibration, self._cams = _policy_cameras(
+            calibration, self.camera_names, self.image_size, m["world_from_base"]
+        )
         # Weights, statistics and cameras are fixed for the run: on the device once, not per call.
         self._weights, self._norm, self._cams = jax.device_put((self._weights, self._norm, self._cams))
         self._part_keys = part_keys
@@ -353,8 +370,10 @@ class RuntimePolicy:
         Returns:
           {"action": (n_action_steps, 22) rad (model convention), "saliency": (T_o, C, s, s)}.
         """
-        full = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile},
-                                  self.manifest["inputs"]["obs"]), **self._cams}
+        full = {
+            **_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile}, self.manifest["inputs"]["obs"]),
+            **self._cams,
+        }
         key = _checked_key(key)
         out = {k: np.asarray(v) for k, v in self._call(self._weights, self._norm, full, key).items()}
         _check_action(out["action"])
@@ -367,8 +386,12 @@ class RuntimePolicy:
         Args: rgb uint8 (C, S, S, 3), joints (22,) rad (model convention), tactile (44,) N.
         """
         self._need_streaming("encode_step")
-        full = {**_checked_inputs({"rgb": rgb, "joints": joints, "tactile": tactile},
-                                  self.manifest["streaming"]["step_obs"]), **self._cams}
+        full = {
+            **_checked_inputs(
+                {"rgb": rgb, "joints": joints, "tactile": tactile}, self.manifest["streaming"]["step_obs"]
+            ),
+            **self._cams,
+        }
         return {k: np.asarray(v) for k, v in self._step_call(self._part("step"), self._norm, full).items()}
 
     def infer_from_conditions(self, g, proprio, key) -> dict[str, np.ndarray]:
@@ -407,8 +430,7 @@ class RuntimePolicy:
         images = observation["images"]
         if not isinstance(images, Mapping) or set(images) != set(self.camera_names):
             got = sorted(images) if isinstance(images, Mapping) else type(images).__name__
-            raise ValueError(f"observation['images'] must map exactly the cameras "
-                             f"{list(self.camera_names)}, got {got}")
+            raise ValueError(f"observation['images'] must map exactly the cameras {list(self.camera_names)}, got {got}")
         rgb = []
         for name in self.camera_names:
             img = np.asarray(images[name])
@@ -418,24 +440,29 @@ class RuntimePolicy:
             rgb.append(preprocess_image(img, self.image_size, name=f"observation['images'][{name!r}]"))
         arm = _check_readings("arm", observation["arm"], conv.NUM_ARM)
         hand = _check_readings("hand", observation["hand"], conv.NUM_HAND)
-        tactile = self._check_tactile(_check_readings("tactile", observation["tactile"],
-                                                      len(self.tactile_node_names)))
+        tactile = self._check_tactile(_check_readings("tactile", observation["tactile"], len(self.tactile_node_names)))
         joints = conv.robot_to_sim(arm, hand, self.arm_unit)
         self._check_ranges(joints, arm, hand)
-        return {"rgb": np.stack(rgb), "joints": joints.astype(np.float32),
-                "tactile": tactile.astype(np.float32)}
+        return {"rgb": np.stack(rgb), "joints": joints.astype(np.float32), "tactile": tactile.astype(np.float32)}
 
     def _check_tactile(self, a: np.ndarray) -> np.ndarray:
         bad = np.flatnonzero((a < -self.tactile_noise) | (a > self.tactile_max))
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"observation['tactile'][{i}] ({self.tactile_node_names[i]}) = {a[i]:.4g} N is "
-                             f"outside [-{self.tactile_noise:g}, {self.tactile_max:g}] N (tactile_noise, "
-                             f"tactile_max): a unit or wiring error?")
+            raise ValueError(
+                f"observation['tactile'][{i}] ({self.tactile_node_names[i]}) = {a[i]:.4g} N is "
+                f"outside [-{self.tactile_noise:g}, {self.tactile_max:g}] N (tactile_noise, "
+                f"tactile_max): a unit or wiring error?"
+            )
         if (a < 0).any():
             i = int(np.argmin(a))
-            _log.warning("observation['tactile']: %d negative readings (min %.3g N at %d, %s) clipped to 0",
-                         int((a < 0).sum()), a[i], i, self.tactile_node_names[i])
+            _log.warning(
+                "observation['tactile']: %d negative readings (min %.3g N at %d, %s) clipped to 0",
+                int((a < 0).sum()),
+                a[i],
+                i,
+                self.tactile_node_names[i],
+            )
             a = np.maximum(a, 0.0)
         return a
 
@@ -447,16 +474,19 @@ class RuntimePolicy:
         if bad.size == 0:
             return
         i = int(bad[0])
-        (alo, hlo), (ahi, hhi) = (conv.sim_to_robot(lo, self.arm_unit),
-                                  conv.sim_to_robot(hi, self.arm_unit))
+        (alo, hlo), (ahi, hhi) = (conv.sim_to_robot(lo, self.arm_unit), conv.sim_to_robot(hi, self.arm_unit))
         if i < conv.NUM_ARM:
-            raise ValueError(f"observation['arm'][{i}] (joint{i + 1}) = {arm[i]:.4g} {self.arm_unit} "
-                             f"is outside the joint range [{alo[i]:.4g}, {ahi[i]:.4g}] "
-                             f"{self.arm_unit} (arm_unit={self.arm_unit!r})")
+            raise ValueError(
+                f"observation['arm'][{i}] (joint{i + 1}) = {arm[i]:.4g} {self.arm_unit} "
+                f"is outside the joint range [{alo[i]:.4g}, {ahi[i]:.4g}] "
+                f"{self.arm_unit} (arm_unit={self.arm_unit!r})"
+            )
         k = int(conv.SIM_FROM_LEAP[i - conv.NUM_ARM])  # LEAP motor of sim joint i
-        raise ValueError(f"observation['hand'][{k}] (LEAP motor {conv.LEAP_MOTOR_NAMES[k]}) = "
-                         f"{hand[k]:.4g} rad is outside the joint range [{hlo[k]:.4g}, {hhi[k]:.4g}]"
-                         " (LEAP convention: the flat hand reads pi)")
+        raise ValueError(
+            f"observation['hand'][{k}] (LEAP motor {conv.LEAP_MOTOR_NAMES[k]}) = "
+            f"{hand[k]:.4g} rad is outside the joint range [{hlo[k]:.4g}, {hhi[k]:.4g}]"
+            " (LEAP convention: the flat hand reads pi)"
+        )
 
     def to_robot(self, q, t0: float) -> ActionChunk:
         """(n, 22) model-convention targets -> ActionChunk in the robot's conventions."""
@@ -508,8 +538,9 @@ class RuntimePolicy:
         key = self._next_key() if key is None else key
         if self.streaming:
             conds = [self._encoded(s) for s in self.history.steps]
-            out = self.infer_from_conditions(np.stack([c["g"] for c in conds]),
-                                             np.stack([c["proprio"] for c in conds]), key)
+            out = self.infer_from_conditions(
+                np.stack([c["g"] for c in conds]), np.stack([c["proprio"] for c in conds]), key
+            )
             self.last_saliency = np.stack([c["saliency"] for c in conds])
         else:
             h = self.history.stacked()

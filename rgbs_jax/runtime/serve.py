@@ -48,15 +48,25 @@ CONTROL_KEYS = ("reset", "key")
 def metadata(policy: RuntimePolicy) -> dict:
     """What a client receives on connecting: the artifact's interface and conventions."""
     m = policy.manifest
-    return {"format": "rgbs_jax.policy_server", "task": m["task"], "head": m["head"],
-            "fusion": m["fusion"], "checksum": m["checksum"],
-            "camera_names": list(policy.camera_names),
-            "image_sizes": {n: [int(policy.calibration[n].height), int(policy.calibration[n].width)]
-                            for n in policy.camera_names},
-            "joint_names": list(m["joint_names"]), "tactile_node_names": list(policy.tactile_node_names),
-            "arm_unit": policy.arm_unit, "obs_horizon": policy.obs_horizon,
-            "n_action_steps": policy.n_action_steps, "control_hz": policy.control_hz,
-            "sampler": m["sampler"], "streaming": policy.streaming}
+    return {
+        "format": "rgbs_jax.policy_server",
+        "task": m["task"],
+        "head": m["head"],
+        "fusion": m["fusion"],
+        "checksum": m["checksum"],
+        "camera_names": list(policy.camera_names),
+        "image_sizes": {
+            n: [int(policy.calibration[n].height), int(policy.calibration[n].width)] for n in policy.camera_names
+        },
+        "joint_names": list(m["joint_names"]),
+        "tactile_node_names": list(policy.tactile_node_names),
+        "arm_unit": policy.arm_unit,
+        "obs_horizon": policy.obs_horizon,
+        "n_action_steps": policy.n_action_steps,
+        "control_hz": policy.control_hz,
+        "sampler": m["sampler"],
+        "streaming": policy.streaming,
+    }
 
 
 def chunk_reply(policy: RuntimePolicy, observation: Mapping[str, Any]) -> dict:
@@ -69,9 +79,14 @@ def chunk_reply(policy: RuntimePolicy, observation: Mapping[str, Any]) -> dict:
         policy.reset()
     key = observation.get("key")
     chunk = policy.act(obs, key=None if key is None else np.asarray(key))
-    return {"arm": chunk.arm, "hand": chunk.hand, "actions": np.concatenate([chunk.arm, chunk.hand], -1),
-            "q": chunk.q, "timestamps": chunk.timestamps,
-            "saliency": np.asarray(policy.last_saliency, np.float32)}
+    return {
+        "arm": chunk.arm,
+        "hand": chunk.hand,
+        "actions": np.concatenate([chunk.arm, chunk.hand], -1),
+        "q": chunk.q,
+        "timestamps": chunk.timestamps,
+        "saliency": np.asarray(policy.last_saliency, np.float32),
+    }
 
 
 class PolicyServer:
@@ -96,9 +111,11 @@ class PolicyServer:
 
     async def run(self) -> None:
         from websockets.asyncio.server import serve  # pylint: disable=import-outside-toplevel
+
         self._loop = asyncio.get_running_loop()
-        async with serve(self._handler, self.host, self.port, compression=None, max_size=None,
-                         process_request=_health_check) as server:
+        async with serve(
+            self._handler, self.host, self.port, compression=None, max_size=None, process_request=_health_check
+        ) as server:
             self._server = server
             self.port = server.sockets[0].getsockname()[1]
             _log.info("serving %s on ws://%s:%d", self.policy.manifest["task"], self.host, self.port)
@@ -117,6 +134,7 @@ class PolicyServer:
     async def _handler(self, websocket) -> None:
         import websockets  # pylint: disable=import-outside-toplevel
         from websockets.frames import CloseCode  # pylint: disable=import-outside-toplevel
+
         session = self.policy.session()
         await websocket.send(self._metadata)
         prev_total = None
@@ -143,8 +161,9 @@ class PolicyServer:
                 await websocket.send(f"{type(e).__name__}: {e}")
             except Exception:  # noqa: BLE001  openpi's behaviour: the traceback, then close
                 await websocket.send(traceback.format_exc())
-                await websocket.close(code=CloseCode.INTERNAL_ERROR,
-                                      reason="internal server error; traceback in the previous frame")
+                await websocket.close(
+                    code=CloseCode.INTERNAL_ERROR, reason="internal server error; traceback in the previous frame"
+                )
                 return
 
 
@@ -166,8 +185,14 @@ def main(argv=None) -> int:
     p.add_argument("--no-streaming", dest="streaming", action="store_false", default=None)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    policy = RuntimePolicy(a.policy, a.calibration, arm_unit=a.arm_unit,
-                           saliency_width=a.saliency_width, seed=a.seed, streaming=a.streaming)
+    policy = RuntimePolicy(
+        a.policy,
+        a.calibration,
+        arm_unit=a.arm_unit,
+        saliency_width=a.saliency_width,
+        seed=a.seed,
+        streaming=a.streaming,
+    )
     server = PolicyServer(policy, a.host, a.port)
     try:
         server.serve_forever()

@@ -63,26 +63,25 @@ def make_camera_params(K, R, t, *, atol: float = 1e-4) -> CameraParams:
     """
     K_np, R_np, t_np = (np.asarray(a, dtype=np.float64) for a in (K, R, t))
     if K_np.shape[-2:] != (3, 3) or R_np.shape[-2:] != (3, 3) or t_np.shape[-1:] != (3,):
-        raise ValueError(f"expected K (..., 3, 3), R (..., 3, 3), t (..., 3); got K {K_np.shape}, "
-                         f"R {R_np.shape}, t {t_np.shape}")
+        raise ValueError(
+            f"expected K (..., 3, 3), R (..., 3, 3), t (..., 3); got K {K_np.shape}, R {R_np.shape}, t {t_np.shape}"
+        )
     if not (K_np.shape[:-2] == R_np.shape[:-2] == t_np.shape[:-1]):
-        raise ValueError(f"K, R, t leading (camera) axes differ: {K_np.shape[:-2]}, "
-                         f"{R_np.shape[:-2]}, {t_np.shape[:-1]}")
+        raise ValueError(
+            f"K, R, t leading (camera) axes differ: {K_np.shape[:-2]}, {R_np.shape[:-2]}, {t_np.shape[:-1]}"
+        )
     for name, arr in (("K", K_np), ("R", R_np), ("t", t_np)):
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
     ortho = np.abs(np.einsum("...ij,...kj->...ik", R_np, R_np) - np.eye(3)).max(initial=0.0)
     det = np.linalg.det(R_np)
     if ortho > atol or np.any(np.abs(det - 1.0) > atol):
-        raise ValueError(f"R is not a rotation matrix (max |R R^T - I| = {ortho:.3g}, det = {det}): "
-                         f"{R_np.tolist()}")
-    if (np.any(np.abs(K_np[..., 1, 0]) > 0) or np.any(np.abs(K_np[..., 2, :2]) > 0)
-        or np.any(K_np[..., 2, 2] != 1.0)):
+        raise ValueError(f"R is not a rotation matrix (max |R R^T - I| = {ortho:.3g}, det = {det}): {R_np.tolist()}")
+    if np.any(np.abs(K_np[..., 1, 0]) > 0) or np.any(np.abs(K_np[..., 2, :2]) > 0) or np.any(K_np[..., 2, 2] != 1.0):
         raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K_np.tolist()}")
     if np.any(K_np[..., 0, 0] <= 0) or np.any(K_np[..., 1, 1] <= 0):
         raise ValueError(f"K's focal lengths fx, fy must be > 0, got {K_np.tolist()}")
-    return CameraParams(jnp.asarray(K_np, jnp.float32), jnp.asarray(R_np, jnp.float32),
-                        jnp.asarray(t_np, jnp.float32))
+    return CameraParams(jnp.asarray(K_np, jnp.float32), jnp.asarray(R_np, jnp.float32), jnp.asarray(t_np, jnp.float32))
 
 
 def stack_cameras(cameras) -> CameraParams:
@@ -90,8 +89,7 @@ def stack_cameras(cameras) -> CameraParams:
     cameras = list(cameras)
     if not cameras:
         raise ValueError("stack_cameras needs at least one camera, got an empty sequence")
-    return CameraParams(*(jnp.stack([jnp.asarray(c[i], jnp.float32) for c in cameras])
-                          for i in range(3)))
+    return CameraParams(*(jnp.stack([jnp.asarray(c[i], jnp.float32) for c in cameras]) for i in range(3)))
 
 
 def _check_size(name: str, value) -> int:
@@ -197,8 +195,9 @@ def realsense_intrinsics(width: int, height: int, ppx, ppy, fx, fy) -> Array:
     return intrinsics_matrix(fx, fy, ppx, ppy)
 
 
-def centre_crop_box(width: int, height: int, crop_width: int | None = None,
-                    crop_height: int | None = None) -> tuple[int, int, int, int]:
+def centre_crop_box(
+    width: int, height: int, crop_width: int | None = None, crop_height: int | None = None
+) -> tuple[int, int, int, int]:
     """``(x0, y0, crop_width, crop_height)`` of a centred crop (default: the largest centred square).
 
     Odd margins put the extra pixel on the right/bottom (``x0 = (W - w) // 2``), as
@@ -214,8 +213,9 @@ def centre_crop_box(width: int, height: int, crop_width: int | None = None,
     return (width - crop_width) // 2, (height - crop_height) // 2, crop_width, crop_height
 
 
-def crop_resize_intrinsics(K, *, width: int, height: int, out_width: int, out_height: int,
-                           crop: tuple[int, int, int, int] | None = None) -> Array:
+def crop_resize_intrinsics(
+    K, *, width: int, height: int, out_width: int, out_height: int, crop: tuple[int, int, int, int] | None = None
+) -> Array:
     """Intrinsics after cropping ``image[y0:y0+h, x0:x0+w]`` and resizing the crop to out_w x out_h.
 
     Cropping shifts the principal point: ``c' = c - x0``. Resizing maps the crop's pixel-grid
@@ -297,8 +297,7 @@ def opencv_extrinsics_from_mujoco(cam_xpos, cam_xmat) -> tuple[Array, Array]:
     return R, t
 
 
-def mujoco_camera_params(cam_xpos, cam_xmat, fovy_deg, *, width: int,
-                         height: int) -> CameraParams:
+def mujoco_camera_params(cam_xpos, cam_xmat, fovy_deg, *, width: int, height: int) -> CameraParams:
     """:class:`CameraParams` of MuJoCo camera(s) rendered at ``width x height``.
 
     Args:
@@ -318,8 +317,7 @@ def mujoco_camera_params(cam_xpos, cam_xmat, fovy_deg, *, width: int,
         K = intrinsics_from_fovy(float(fovys[0]), width, height)
     else:
         if R.ndim < 3 or R.shape[-3] != fovys.size:
-            raise ValueError(
-                f"fovy_deg has {fovys.size} entries but the cameras' shape is {R.shape[:-2]}")
+            raise ValueError(f"fovy_deg has {fovys.size} entries but the cameras' shape is {R.shape[:-2]}")
         K = jnp.stack([intrinsics_from_fovy(float(f), width, height) for f in fovys])
     K = jnp.broadcast_to(K, R.shape)
     return CameraParams(K=K, R=R, t=t)

@@ -59,8 +59,7 @@ class SaliencyConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"SaliencyConfig.{name} must be a finite number > 0, got {v!r}")
         if self.sigma_max < self.sigma_min:
-            raise ValueError(f"SaliencyConfig.sigma_max ({self.sigma_max!r}) must be >= sigma_min "
-                             f"({self.sigma_min!r})")
+            raise ValueError(f"SaliencyConfig.sigma_max ({self.sigma_max!r}) must be >= sigma_min ({self.sigma_min!r})")
         shift = tuple(self.shift)
         if len(shift) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) for s in shift):
             raise ValueError(f"SaliencyConfig.shift must be two ints (dx, dy), got {self.shift!r}")

@@ -14,8 +14,9 @@ from rgbs_jax.saliency.gaussian import render_saliency_views
 from rgbs_jax.saliency.variants import shift_saliency
 
 
-def saliency_from_contacts(positions, magnitudes, cameras: CameraParams, config: SaliencyConfig,
-                           *, image_size: int, active=None):
+def saliency_from_contacts(
+    positions, magnitudes, cameras: CameraParams, config: SaliencyConfig, *, image_size: int, active=None
+):
     """Saliency maps of one world's contacts in each camera.
 
     Args:
@@ -33,9 +34,18 @@ def saliency_from_contacts(positions, magnitudes, cameras: CameraParams, config:
     if active is not None:
         force = jnp.where(active, force, 0.0)
     sigma_min, sigma_max = config.sigmas(image_size)
-    maps = render_saliency_views(positions, force, cameras, height=image_size, width=image_size,
-                                 sigma_min=sigma_min, sigma_max=sigma_max, gamma=config.gamma,
-                                 f_limit=config.f_limit, mode=config.mode)
+    maps = render_saliency_views(
+        positions,
+        force,
+        cameras,
+        height=image_size,
+        width=image_size,
+        sigma_min=sigma_min,
+        sigma_max=sigma_max,
+        gamma=config.gamma,
+        f_limit=config.f_limit,
+        mode=config.mode,
+    )
     if config.shift != (0, 0):
         maps = shift_saliency(maps, config.shift[0], config.shift[1])
     return maps

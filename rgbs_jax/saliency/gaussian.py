@@ -59,8 +59,7 @@ _DEFAULT_RENDERER = "fold"
 
 def default_contacts_per_step() -> int:
     """The ``contacts_per_step`` used when None is passed, for ``jax.default_backend()``."""
-    return _CONTACTS_PER_STEP_BY_BACKEND.get(jax.default_backend(),
-                                             _CONTACTS_PER_STEP_OTHERWISE)
+    return _CONTACTS_PER_STEP_BY_BACKEND.get(jax.default_backend(), _CONTACTS_PER_STEP_OTHERWISE)
 
 
 def default_renderer() -> str:
@@ -111,12 +110,21 @@ def _broadcast_inputs(uv, valid, force, f_limit):
     except ValueError:
         raise ValueError(
             f"force {jnp.shape(force)} and f_limit {jnp.shape(f_limit)} must broadcast to the "
-            f"contacts' shape {valid.shape}") from None
+            f"contacts' shape {valid.shape}"
+        ) from None
     return uv, valid, force, f_limit
 
 
-def contact_amplitude_sigma(valid, force, *, gamma=1.0, f_limit=1.0, sigma_min: float = SIGMA_MIN,
-                            sigma_max: float = SIGMA_MAX, mode: str = "force") -> tuple[Array, Array]:
+def contact_amplitude_sigma(
+    valid,
+    force,
+    *,
+    gamma=1.0,
+    f_limit=1.0,
+    sigma_min: float = SIGMA_MIN,
+    sigma_max: float = SIGMA_MAX,
+    mode: str = "force",
+) -> tuple[Array, Array]:
     """Per-contact peak intensity and width (pixels). Shapes ``(..., M)`` in, ``(..., M)`` out.
 
     Inactive contacts (``~valid``, ``force <= 0`` or non-finite) get amplitude 0 and ``sigma_min``.
@@ -163,6 +171,7 @@ def _render_one(uv, amp, sigma, height, width, contacts_per_step):
     uv = jnp.pad(uv, ((0, pad), (0, 0))).reshape(n_steps, chunk, 2)
     amp_c = jnp.pad(amp, (0, pad)).reshape(n_steps, chunk)
     inv2s2 = jnp.pad(inv2s2, (0, pad), constant_values=1.0).reshape(n_steps, chunk)
+
     def fold(smap, c_uv, c_amp, c_inv):
         gx, gy = _separable_factors(c_uv, c_amp, c_inv, height, width)  # (chunk, W), (chunk, H)
         for k in range(chunk):  # unrolled, so that XLA can fuse the chain into elementwise loops
@@ -183,9 +192,21 @@ def _render_reduce(uv, amp, sigma, height, width):
     return jnp.max(gy[:, :, None] * gx[:, None, :], axis=0, initial=0.0)
 
 
-def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: float = SIGMA_MIN,
-                    sigma_max: float = SIGMA_MAX, gamma=1.0, f_limit=1.0, mode: str = "force",
-                    contacts_per_step: int | None = None, renderer: str | None = None) -> Array:
+def render_saliency(
+    uv,
+    valid,
+    force,
+    *,
+    height: int,
+    width: int,
+    sigma_min: float = SIGMA_MIN,
+    sigma_max: float = SIGMA_MAX,
+    gamma=1.0,
+    f_limit=1.0,
+    mode: str = "force",
+    contacts_per_step: int | None = None,
+    renderer: str | None = None,
+) -> Array:
     """Renders the saliency map(s) of projected contacts (paper Eq. 4; module docstring).
 
     Args:
@@ -217,36 +238,48 @@ def render_saliency(uv, valid, force, *, height: int, width: int, sigma_min: flo
         renderer = default_renderer()
     if renderer not in RENDERERS:
         raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
-    height, width, sigma_min, sigma_max = _check_static(height, width, sigma_min, sigma_max, mode,
-                                                        contacts_per_step)
+    height, width, sigma_min, sigma_max = _check_static(height, width, sigma_min, sigma_max, mode, contacts_per_step)
     _check_traced_scalars(gamma, f_limit)
     uv, valid, force, f_limit = _broadcast_inputs(uv, valid, force, f_limit)
     batch = valid.shape[:-1]
     m = valid.shape[-1]
     if m == 0:  # no contacts: Eq. 4's max over an empty set is the background, 0
         return jnp.zeros(batch + (height, width), jnp.float32)
-    amp, sigma = contact_amplitude_sigma(valid, force, gamma=gamma, f_limit=f_limit,
-                                         sigma_min=sigma_min, sigma_max=sigma_max, mode=mode)
+    amp, sigma = contact_amplitude_sigma(
+        valid, force, gamma=gamma, f_limit=f_limit, sigma_min=sigma_min, sigma_max=sigma_max, mode=mode
+    )
     uv = jnp.where((amp > 0)[..., None] & jnp.isfinite(uv), uv, 0.0)  # no NaN from dropped contacts
     if renderer == "pallas":
-        out = batched_renderer(height, width)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)),
-                                              sigma.reshape((-1, m)))
+        out = batched_renderer(height, width)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)))
         return out.reshape(batch + (height, width))
     if renderer == "reduce":
+
         def render(a, b, c):
             return _render_reduce(a, b, c, height, width)
     else:
+
         def render(a, b, c):
             return _render_one(a, b, c, height, width, contacts_per_step)
+
     if not batch:
         return render(uv, amp, sigma)
     out = jax.vmap(render)(uv.reshape((-1, m, 2)), amp.reshape((-1, m)), sigma.reshape((-1, m)))
     return out.reshape(batch + (height, width))
 
 
-def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_min: float = SIGMA_MIN,
-                          sigma_max: float = SIGMA_MAX, gamma=1.0, f_limit=1.0,
-                          mode: str = "force") -> Array:
+def render_saliency_dense(
+    uv,
+    valid,
+    force,
+    *,
+    height: int,
+    width: int,
+    sigma_min: float = SIGMA_MIN,
+    sigma_max: float = SIGMA_MAX,
+    gamma=1.0,
+    f_limit=1.0,
+    mode: str = "force",
+) -> Array:
     """Reference for :func:`render_saliency`: Eq. 4 evaluated on a dense ``(..., M, H, W)`` array.
 
     Same arguments and result; memory ``O(M H W)`` per map. Benchmark baseline and test oracle.
@@ -254,21 +287,32 @@ def render_saliency_dense(uv, valid, force, *, height: int, width: int, sigma_mi
     height, width, sigma_min, sigma_max = _check_static(height, width, sigma_min, sigma_max, mode)
     _check_traced_scalars(gamma, f_limit)
     uv, valid, force, f_limit = _broadcast_inputs(uv, valid, force, f_limit)
-    amp, sigma = contact_amplitude_sigma(valid, force, gamma=gamma, f_limit=f_limit,
-                                         sigma_min=sigma_min, sigma_max=sigma_max, mode=mode)
+    amp, sigma = contact_amplitude_sigma(
+        valid, force, gamma=gamma, f_limit=f_limit, sigma_min=sigma_min, sigma_max=sigma_max, mode=mode
+    )
     uv = jnp.where((amp > 0)[..., None] & jnp.isfinite(uv), uv, 0.0)
     u = jnp.arange(width, dtype=jnp.float32)[None, :]  # (1, W)
     v = jnp.arange(height, dtype=jnp.float32)[:, None]  # (H, 1)
-    d2 = (jnp.square(u - uv[..., 0, None, None])
-          + jnp.square(v - uv[..., 1, None, None]))  # (..., M, H, W)
+    d2 = jnp.square(u - uv[..., 0, None, None]) + jnp.square(v - uv[..., 1, None, None])  # (..., M, H, W)
     g = amp[..., None, None] * jnp.exp(-d2 / (2.0 * jnp.square(sigma[..., None, None])))
     return jnp.max(g, axis=-3, initial=0.0)
 
 
-def render_saliency_views(points, force, cameras: CameraParams, *, height: int, width: int,
-                          sigma_min: float = SIGMA_MIN, sigma_max: float = SIGMA_MAX, gamma=1.0,
-                          f_limit=1.0, mode: str = "force", contacts_per_step: int | None = None,
-                          renderer: str | None = None) -> Array:
+def render_saliency_views(
+    points,
+    force,
+    cameras: CameraParams,
+    *,
+    height: int,
+    width: int,
+    sigma_min: float = SIGMA_MIN,
+    sigma_max: float = SIGMA_MAX,
+    gamma=1.0,
+    f_limit=1.0,
+    mode: str = "force",
+    contacts_per_step: int | None = None,
+    renderer: str | None = None,
+) -> Array:
     """Projects world-frame contacts into each of C cameras and renders one map per camera.
 
     Args:
@@ -286,11 +330,23 @@ def render_saliency_views(points, force, cameras: CameraParams, *, height: int, 
     if K.ndim != 3 or R.ndim != 3 or t.ndim != 2:
         raise ValueError(
             "cameras must be stacked over a camera axis: K (C, 3, 3), R (C, 3, 3), t (C, 3); got "
-            f"K {K.shape}, R {R.shape}, t {t.shape}")
+            f"K {K.shape}, R {R.shape}, t {t.shape}"
+        )
     points = jnp.asarray(points, jnp.float32)
     if points.ndim != 2 or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (M, 3), got {points.shape}")
     uv, _, valid = project_points(points, K, R, t, height=height, width=width)  # (C, M, ...)
-    return render_saliency(uv, valid, force, height=height, width=width, sigma_min=sigma_min,
-                           sigma_max=sigma_max, gamma=gamma, f_limit=f_limit, mode=mode,
-                           contacts_per_step=contacts_per_step, renderer=renderer)
+    return render_saliency(
+        uv,
+        valid,
+        force,
+        height=height,
+        width=width,
+        sigma_min=sigma_min,
+        sigma_max=sigma_max,
+        gamma=gamma,
+        f_limit=f_limit,
+        mode=mode,
+        contacts_per_step=contacts_per_step,
+        renderer=renderer,
+    )

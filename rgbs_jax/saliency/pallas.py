@@ -62,10 +62,13 @@ def pack_contacts(uv, amp, sigma) -> Array:
     """
     m = amp.shape[-1]
     order = jnp.argsort(jnp.where(amp > 0, 0, 1), axis=-1, stable=True)
+
     def take(a):
         return jnp.take_along_axis(a, order, axis=-1)
-    rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))],
-                     axis=1).astype(jnp.float32)  # (N, 4, M)
+
+    rows = jnp.stack([take(uv[..., 0]), take(uv[..., 1]), take(amp), take(0.5 / jnp.square(sigma))], axis=1).astype(
+        jnp.float32
+    )  # (N, 4, M)
     return jnp.pad(rows, ((0, 0), (0, 0), (0, pl.next_power_of_2(m) - m)))
 
 
@@ -82,8 +85,7 @@ def batched_renderer(height: int, width: int, interpret: bool | None = None):
 
     @render.def_vmap
     def _vmap_rule(axis_size, in_batched, uv, amp, sigma):
-        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
-                for a, b in zip((uv, amp, sigma), in_batched)]
+        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip((uv, amp, sigma), in_batched)]
         n = args[1].shape[1]
         flat = [a.reshape((axis_size * n,) + a.shape[2:]) for a in args]
         out = render(*flat)  # itself batched again if an outer vmap wraps this one

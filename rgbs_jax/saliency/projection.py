@@ -18,8 +18,9 @@ Array = jnp.ndarray
 MIN_DEPTH = 1e-6
 
 
-def project_points(points, K, R, t, *, height: int, width: int,
-                   min_depth: float = MIN_DEPTH) -> tuple[Array, Array, Array]:
+def project_points(
+    points, K, R, t, *, height: int, width: int, min_depth: float = MIN_DEPTH
+) -> tuple[Array, Array, Array]:
     """Projects world points into a camera (or a batch of cameras).
 
     Args:
@@ -72,13 +73,10 @@ def project_points(points, K, R, t, *, height: int, width: int,
     # Where invalid, keep uv finite even if x/y overflowed.
     finite = jnp.isfinite(u) & jnp.isfinite(v)
     uv = jnp.where(finite[..., None], uv, 0.0)
-    valid = (in_front & finite
-             & (u >= -0.5) & (u < width - 0.5)
-             & (v >= -0.5) & (v < height - 0.5))
+    valid = in_front & finite & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
     return uv, z, valid
 
 
-def project_points_camera(points, camera: CameraParams, *, height: int,
-                          width: int) -> tuple[Array, Array, Array]:
+def project_points_camera(points, camera: CameraParams, *, height: int, width: int) -> tuple[Array, Array, Array]:
     """:func:`project_points` with a :class:`CameraParams` (same shapes and broadcasting)."""
     return project_points(points, camera.K, camera.R, camera.t, height=height, width=width)

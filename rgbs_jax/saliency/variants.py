@@ -29,8 +29,10 @@ def render_rgb_overlay(rgb, saliency, color=(1.0, 0.0, 0.0), alpha=1.0) -> Array
     if rgb.ndim < 3 or rgb.shape[-1] != 3:
         raise ValueError(f"rgb must have shape (..., H, W, 3), got {rgb.shape}")
     if saliency.ndim < 2 or saliency.shape[-2:] != rgb.shape[-3:-1]:
-        raise ValueError(f"saliency must have shape (..., H, W) = (..., {rgb.shape[-3]}, "
-                         f"{rgb.shape[-2]}) matching rgb {rgb.shape}, got {saliency.shape}")
+        raise ValueError(
+            f"saliency must have shape (..., H, W) = (..., {rgb.shape[-3]}, "
+            f"{rgb.shape[-2]}) matching rgb {rgb.shape}, got {saliency.shape}"
+        )
     color_np = np.asarray(color, dtype=np.float64)
     if color_np.shape != (3,) or not np.all((color_np >= 0) & (color_np <= 1)):
         raise ValueError(f"color must be an RGB triple in [0, 1], got {color!r}")

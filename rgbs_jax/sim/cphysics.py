@@ -58,13 +58,30 @@ STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "mocap_pos", "m
 # (render: geom/cam/light poses; touch: xpos, xmat, cvel, subtree_com; success: qpos, xpos) and
 # callers of `state.data` read. After `mj_step` these are MuJoCo's values of the last substep's
 # forward pass, exactly as after `mjx.step` with Warp.
-KINEMATIC_FIELDS = ("xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat",
-                    "site_xpos", "site_xmat", "cam_xpos", "cam_xmat", "subtree_com", "cvel", "cdof",
-                    "qacc")
+KINEMATIC_FIELDS = (
+    "xpos",
+    "xquat",
+    "xmat",
+    "xipos",
+    "ximat",
+    "geom_xpos",
+    "geom_xmat",
+    "site_xpos",
+    "site_xmat",
+    "cam_xpos",
+    "cam_xmat",
+    "subtree_com",
+    "cvel",
+    "cdof",
+    "qacc",
+)
 IMPL_FIELDS = ("light_xpos", "light_xdir")  # MJX keeps these in `Data._impl` (the renderer's)
 _OUT_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "time")
-_BAD_STATE_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                       int(mujoco.mjtWarning.mjWARN_BADQACC))
+_BAD_STATE_WARNINGS = (
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+)
 _FULL_WARNINGS = (int(mujoco.mjtWarning.mjWARN_CONTACTFULL), int(mujoco.mjtWarning.mjWARN_CNSTRFULL))
 
 
@@ -126,8 +143,7 @@ class CPhysics:
             self._step_worlds(pool[:n], nsteps, in_names, out_names, out_shapes, flat, out, status)
         finally:
             self._release(pool)
-        return tuple(out[k].reshape(batch + tuple(out_shapes[k])) for k in out_names) + (
-            status.reshape(batch),)
+        return tuple(out[k].reshape(batch + tuple(out_shapes[k])) for k in out_names) + (status.reshape(batch),)
 
     def _step_worlds(self, datas, nsteps, in_names, out_names, out_shapes, flat, out, status):
         m = self.mj_model
@@ -151,8 +167,11 @@ class CPhysics:
                 full = True
             warnings = d.warning.number
             full = full or any(warnings[i] for i in _FULL_WARNINGS)
-            status[w] = ((STATUS_SOLVER_LIMIT if limited else 0) | (STATUS_OVERFLOW if full else 0)
-                         | (STATUS_BAD_STATE if any(warnings[i] for i in _BAD_STATE_WARNINGS) else 0))
+            status[w] = (
+                (STATUS_SOLVER_LIMIT if limited else 0)
+                | (STATUS_OVERFLOW if full else 0)
+                | (STATUS_BAD_STATE if any(warnings[i] for i in _BAD_STATE_WARNINGS) else 0)
+            )
             for k in out_names:
                 if k == "time":
                     out[k][w] = d.time
@@ -164,6 +183,7 @@ class CPhysics:
         """(MJX data after `nsteps` MuJoCo C physics steps, () int32 status) of one world's data
         (vmappable: a vmapped call steps the whole batch in one callback). `nsteps=0` is
         `mj_forward`: the data's kinematics made consistent with its state."""
+
         def field(k):
             return getattr(d._impl, k) if k in IMPL_FIELDS else getattr(d, k)
 
@@ -173,7 +193,8 @@ class CPhysics:
         outs = tuple(k for k in self._out_names if field(k).size or k == "time")
         shapes = {k: field(k).shape for k in outs}
         result_shape = tuple(jax.ShapeDtypeStruct(shapes[k], jnp.float32) for k in outs) + (
-            jax.ShapeDtypeStruct((), jnp.int32),)
+            jax.ShapeDtypeStruct((), jnp.int32),
+        )
         args = tuple(jnp.asarray(field(k), jnp.float32) for k in ins)
 
         def host(*arrays):
@@ -196,11 +217,12 @@ def _solver_limited(d: mujoco.MjData, iterations: int, ls_iterations: int) -> bo
         return True
     neval = d.solver.neval
     for i, k in enumerate(niter):
-        if k and np.any(neval[i * mujoco.mjNSOLVER:i * mujoco.mjNSOLVER + k] >= ls_iterations):
+        if k and np.any(neval[i * mujoco.mjNSOLVER : i * mujoco.mjNSOLVER + k] >= ls_iterations):
             return True
     return False
 
 
 def _copy_model(mj_model: mujoco.MjModel) -> mujoco.MjModel:
     import copy  # pylint: disable=import-outside-toplevel
+
     return copy.copy(mj_model)

@@ -32,8 +32,14 @@ import warp as wp
 from mujoco.mjx.third_party import mujoco_warp as mjw
 
 # What the renderer (and its BVH refit) reads from a world's data, as (field, Warp dtype).
-POSE_FIELDS = (("geom_xpos", wp.vec3), ("geom_xmat", wp.mat33), ("cam_xpos", wp.vec3),
-               ("cam_xmat", wp.mat33), ("light_xpos", wp.vec3), ("light_xdir", wp.vec3))
+POSE_FIELDS = (
+    ("geom_xpos", wp.vec3),
+    ("geom_xmat", wp.mat33),
+    ("cam_xpos", wp.vec3),
+    ("cam_xmat", wp.mat33),
+    ("light_xpos", wp.vec3),
+    ("light_xdir", wp.vec3),
+)
 
 
 RENDERERS = ("mjx", "host")
@@ -74,8 +80,7 @@ class HostRenderer:
         the same as the env gives MJX's context.
     """
 
-    def __init__(self, mj_model: mujoco.MjModel, nworld: int, threads: int | None = None,
-                 **context_kwargs):
+    def __init__(self, mj_model: mujoco.MjModel, nworld: int, threads: int | None = None, **context_kwargs):
         check_render_threads(threads)
         self.nworld = int(nworld)
         self.threads = max(1, min(threads or available_cores(), self.nworld))
@@ -89,8 +94,11 @@ class HostRenderer:
         self.total_pixels = int(rc0.rgb_data.shape[1])
         self.rgb_adr = [int(a) for a in rc0.rgb_adr.numpy()]
         self.cam_res = [tuple(int(v) for v in r) for r in rc0.cam_res.numpy()]
-        self._pool = (concurrent.futures.ThreadPoolExecutor(self.threads, thread_name_prefix="render")
-                      if self.threads > 1 else None)
+        self._pool = (
+            concurrent.futures.ThreadPoolExecutor(self.threads, thread_name_prefix="render")
+            if self.threads > 1
+            else None
+        )
         self._lock = threading.Lock()  # one call at a time: the chunks' buffers are shared state
         self._warm_up()
 
@@ -134,8 +142,10 @@ class HostRenderer:
         n = int(np.prod(batch, dtype=np.int64))
         if n > self.nworld:
             raise ValueError(f"HostRenderer sized for {self.nworld} worlds got {n}")
-        poses = {name: np.asarray(a, np.float32).reshape((n,) + np.shape(a)[len(batch):])
-                 for (name, _), a in zip(POSE_FIELDS, arrays)}
+        poses = {
+            name: np.asarray(a, np.float32).reshape((n,) + np.shape(a)[len(batch) :])
+            for (name, _), a in zip(POSE_FIELDS, arrays)
+        }
         # n worlds over the chunks as evenly as they split nworld (so each fits its chunk)
         counts = [len(c) for c in np.array_split(np.arange(n), self.threads)]
         bounds = np.concatenate([[0], np.cumsum(counts)]).astype(int)
@@ -154,8 +164,9 @@ class HostRenderer:
         """(ncam, H, W, 3) float32 RGB in [0, 1] of one world's MJX data (vmappable: a vmapped
         call renders the whole batch in one callback)."""
         args = tuple(jnp.asarray(a, jnp.float32) for a in pose_arrays(d))
-        packed = jax.pure_callback(self.host_render, jax.ShapeDtypeStruct((self.total_pixels,), jnp.uint32),
-                                   *args, vmap_method="broadcast_all")
+        packed = jax.pure_callback(
+            self.host_render, jax.ShapeDtypeStruct((self.total_pixels,), jnp.uint32), *args, vmap_method="broadcast_all"
+        )
         return jnp.stack([unpack_rgb(packed, adr, res) for adr, res in zip(self.rgb_adr, self.cam_res)])
 
 

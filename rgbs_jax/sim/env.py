@@ -78,6 +78,7 @@ OCCLUSIONS = (OCCLUDE_NEVER, OCCLUDE_FROM_START, OCCLUDE_AFTER_TOUCH)
 # `EnvState.solver_limited`, not as an error; every other bit means a buffer was too small.
 try:
     from mujoco.mjx.third_party.mujoco_warp import OverflowType as _OverflowType
+
     SOLVER_LIMIT_BITS = int(_OverflowType.ITERATIONS | _OverflowType.LS_ITERATIONS)
 except (ImportError, AttributeError):  # the layout of mujoco-mjx 3.17
     SOLVER_LIMIT_BITS = (1 << 9) | (1 << 10)
@@ -133,16 +134,22 @@ class EnvConfig:
         crender.check_render_threads(self.render_threads, "render_threads")
         if isinstance(self.num_worlds, bool) or not isinstance(self.num_worlds, int) or self.num_worlds < 1:
             raise ValueError(f"num_worlds must be a positive int, got {self.num_worlds!r}")
-        if (isinstance(self.image_size, bool) or not isinstance(self.image_size, int)
-                or not MIN_IMAGE_SIZE <= self.image_size <= MAX_IMAGE_SIZE):
-            raise ValueError(f"image_size must be an int in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], "
-                             f"got {self.image_size!r}")
+        if (
+            isinstance(self.image_size, bool)
+            or not isinstance(self.image_size, int)
+            or not MIN_IMAGE_SIZE <= self.image_size <= MAX_IMAGE_SIZE
+        ):
+            raise ValueError(
+                f"image_size must be an int in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}], got {self.image_size!r}"
+            )
         if not 0.0 < self.physics_dt <= 0.01:
             raise ValueError(f"physics_dt must be in (0, 0.01] s, got {self.physics_dt!r}")
         substeps = 1.0 / (CONTROL_HZ * self.physics_dt)
         if abs(substeps - round(substeps)) > 1e-6:
-            raise ValueError(f"physics_dt={self.physics_dt!r} must divide the control period "
-                             f"1/{CONTROL_HZ:g} s into a whole number of substeps")
+            raise ValueError(
+                f"physics_dt={self.physics_dt!r} must divide the control period "
+                f"1/{CONTROL_HZ:g} s into a whole number of substeps"
+            )
         if self.njmax < 1:
             raise ValueError(f"njmax must be positive, got {self.njmax!r}")
         if self.contacts_per_world is not None and self.contacts_per_world < 1:
@@ -150,8 +157,10 @@ class EnvConfig:
         if self.episode_steps is not None and self.episode_steps < 1:
             raise ValueError(f"episode_steps must be positive, got {self.episode_steps!r}")
         if self.solver_iterations is not None and (
-                isinstance(self.solver_iterations, bool) or not isinstance(self.solver_iterations, int)
-                or self.solver_iterations < 1):
+            isinstance(self.solver_iterations, bool)
+            or not isinstance(self.solver_iterations, int)
+            or self.solver_iterations < 1
+        ):
             raise ValueError(f"solver_iterations must be a positive int, got {self.solver_iterations!r}")
 
     @property
@@ -195,12 +204,18 @@ class EnvState:
     solver_limited: jax.Array
 
 
-def occlusion_masks(cameras: CameraParams, focus_point, *, height: int, width: int,
-                    fraction: float = OCCLUSION_FRACTION) -> np.ndarray:
+def occlusion_masks(
+    cameras: CameraParams, focus_point, *, height: int, width: int, fraction: float = OCCLUSION_FRACTION
+) -> np.ndarray:
     """(C, H, W) bool: a `fraction * side` rectangle per camera centred on `focus_point`'s pixel."""
-    uv, _, valid = project_points(jnp.asarray(focus_point, jnp.float32)[None, None],
-                                  cameras.K[:, None], cameras.R[:, None], cameras.t[:, None],
-                                  height=height, width=width)
+    uv, _, valid = project_points(
+        jnp.asarray(focus_point, jnp.float32)[None, None],
+        cameras.K[:, None],
+        cameras.R[:, None],
+        cameras.t[:, None],
+        height=height,
+        width=width,
+    )
     uv = np.asarray(uv)[:, 0, 0]
     if not np.all(np.asarray(valid)):
         raise ValueError(f"occlusion focus point {tuple(focus_point)} is outside a camera's view")
@@ -210,7 +225,7 @@ def occlusion_masks(cameras: CameraParams, focus_point, *, height: int, width: i
     for c, (u, v) in enumerate(uv):
         u0 = int(np.clip(round(u - side_w / 2), 0, width - side_w))
         v0 = int(np.clip(round(v - side_h / 2), 0, height - side_h))
-        mask[c, v0:v0 + side_h, u0:u0 + side_w] = True
+        mask[c, v0 : v0 + side_h, u0 : u0 + side_w] = True
     return mask
 
 
@@ -237,11 +252,12 @@ class Env:
             raise ValueError(f"devices must be distinct, got {list(self.devices)}")
         n_shards = max(1, len(self.devices))
         if config.num_worlds % n_shards:
-            raise ValueError(f"num_worlds={config.num_worlds} must be a multiple of the number of "
-                             f"devices ({n_shards}) to shard the worlds evenly")
+            raise ValueError(
+                f"num_worlds={config.num_worlds} must be a multiple of the number of "
+                f"devices ({n_shards}) to shard the worlds evenly"
+            )
         self.worlds_per_shard = config.num_worlds // n_shards
-        self.mesh = (Mesh(np.asarray(self.devices, dtype=object), (SHARD_AXIS,))
-                     if n_shards > 1 else None)
+        self.mesh = Mesh(np.asarray(self.devices, dtype=object), (SHARD_AXIS,)) if n_shards > 1 else None
         self.task: TaskSpec = get_task(config.task)
         self.mj_model = model_lib.load_model(self.task)
         self.mj_model.opt.timestep = config.physics_dt
@@ -251,39 +267,51 @@ class Env:
         self.contacts_per_world = config.contacts_per_world or self.task.contacts_per_world
         self.image_size = config.image_size
         self.mjx_model = _quiet_solver_limits(mjx.put_model(self.mj_model, impl="warp"))
-        self._data0 = mjx.make_data(self.mj_model, impl="warp",
-                                    naconmax=self.contacts_per_world * self.worlds_per_shard,
-                                    njmax=config.njmax)
+        self._data0 = mjx.make_data(
+            self.mj_model, impl="warp", naconmax=self.contacts_per_world * self.worlds_per_shard, njmax=config.njmax
+        )
         self.qpos_home = jnp.asarray(model_lib.home_qpos(self.mj_model), jnp.float32)
         self.mocap_home = jnp.asarray(
-            np.array([self.mj_model.body_pos[b] for b in np.flatnonzero(self.mj_model.body_mocapid >= 0)],
-                     np.float32).reshape(-1, 3))
+            np.array(
+                [self.mj_model.body_pos[b] for b in np.flatnonzero(self.mj_model.body_mocapid >= 0)], np.float32
+            ).reshape(-1, 3)
+        )
         self.ctrl_low = jnp.asarray(self.mj_model.actuator_ctrlrange[:, 0], jnp.float32)
         self.ctrl_high = jnp.asarray(self.mj_model.actuator_ctrlrange[:, 1], jnp.float32)
         self.cameras = self.camera_params()
-        self.occlusion_mask = jnp.asarray(occlusion_masks(
-            self.cameras, self.task.focus_point, height=config.image_size, width=config.image_size))
+        self.occlusion_mask = jnp.asarray(
+            occlusion_masks(self.cameras, self.task.focus_point, height=config.image_size, width=config.image_size)
+        )
         self._render_ctx = None
         self.host_renderer = None
-        render_kwargs = dict(cam_res=(config.image_size, config.image_size), render_rgb=True,
-                             render_depth=False, use_textures=True, use_shadows=False,
-                             enabled_geom_groups=[0, 1, 2])
+        render_kwargs = dict(
+            cam_res=(config.image_size, config.image_size),
+            render_rgb=True,
+            render_depth=False,
+            use_textures=True,
+            use_shadows=False,
+            enabled_geom_groups=[0, 1, 2],
+        )
         if config.render and self.mesh is not None and any(d.platform != "gpu" for d in self.devices):
             raise ValueError(
                 f"rendering worlds sharded over non-GPU devices {list(self.devices)} is not "
                 "supported: Warp has one CPU device, so the shards would share (and race on) one "
                 "renderer's buffers; pass render=False or shard over GPUs (on one CPU device the "
-                "host renderer spreads the worlds over the cores)")
+                "host renderer spreads the worlds over the cores)"
+            )
         if config.render and config.renderer == "host":
             # MuJoCo Warp's kernels on the host's cores, one render context per thread's worlds
-            self.host_renderer = crender.HostRenderer(self.mj_model, self.worlds_per_shard,
-                                                      threads=config.render_threads, **render_kwargs)
+            self.host_renderer = crender.HostRenderer(
+                self.mj_model, self.worlds_per_shard, threads=config.render_threads, **render_kwargs
+            )
         elif config.render:
             # One context holding a renderer per shard's GPU; each shard's FFI call picks its own.
             self._render_ctx = mjx.create_render_context(
-                self.mj_model, nworld=self.worlds_per_shard,
+                self.mj_model,
+                nworld=self.worlds_per_shard,
                 devices=[_warp_device(d) for d in self.devices] if self.mesh is not None else None,
-                **render_kwargs)
+                **render_kwargs,
+            )
         # MuJoCo C stepping the worlds on the host (physics="mujoco"), built after the solver options
         self.cphysics = cphysics.CPhysics(self.mj_model) if config.physics == "mujoco" else None
         self.tactile = tactile  # set by `make_env` (rgbs_jax.sim.touch.TouchModel) or None
@@ -297,14 +325,20 @@ class Env:
         """
         d = mujoco.MjData(self.mj_model)
         mujoco.mj_forward(self.mj_model, d)
-        return mujoco_camera_params(d.cam_xpos.copy(), d.cam_xmat.copy(), self.mj_model.cam_fovy.copy(),
-                                    width=self.image_size, height=self.image_size)
+        return mujoco_camera_params(
+            d.cam_xpos.copy(),
+            d.cam_xmat.copy(),
+            self.mj_model.cam_fovy.copy(),
+            width=self.image_size,
+            height=self.image_size,
+        )
 
     # ------------------------------------------------------------------ reset / step
     def sample_init(self, rng: jax.Array) -> jax.Array:
         """(2,) object (x, y) uniform in the task's demonstration range."""
-        return jax.random.uniform(rng, (2,), minval=jnp.asarray(self.task.demo_low),
-                                  maxval=jnp.asarray(self.task.demo_high))
+        return jax.random.uniform(
+            rng, (2,), minval=jnp.asarray(self.task.demo_low), maxval=jnp.asarray(self.task.demo_high)
+        )
 
     def reset(self, rng: jax.Array, occluded=False) -> EnvState:
         """A new episode with the object uniform in the demo range (one world; vmap to batch)."""
@@ -323,20 +357,21 @@ class Env:
             raise ValueError(f"init must have shape (2,) = object (x, y), got {init.shape}")
         occlusion = jnp.asarray(occluded)
         if occlusion.shape != () or not (occlusion.dtype == bool or jnp.issubdtype(occlusion.dtype, jnp.integer)):
-            raise ValueError(f"occluded must be one bool or int (one of {OCCLUSIONS}) per world, got "
-                             f"shape {occlusion.shape} dtype {occlusion.dtype}")
+            raise ValueError(
+                f"occluded must be one bool or int (one of {OCCLUSIONS}) per world, got "
+                f"shape {occlusion.shape} dtype {occlusion.dtype}"
+            )
         try:  # eager call: refuse an unknown code at once (traced: clipped to the known ones)
             concrete = int(np.asarray(occlusion))
         except jax.errors.TracerArrayConversionError:
             concrete = None
         if concrete is not None and concrete not in OCCLUSIONS:
-            raise ValueError(f"occluded must be one of {OCCLUSIONS} (never, from the start, after the first "
-                             f"touch), got {concrete}")
+            raise ValueError(
+                f"occluded must be one of {OCCLUSIONS} (never, from the start, after the first touch), got {concrete}"
+            )
         occlusion = jnp.clip(occlusion.astype(jnp.int32), OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH)
         qpos, mocap_pos = self.task.place(self.qpos_home, self.mocap_home, init)
-        d = self._data0.replace(
-            qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel),
-            ctrl=self.qpos_home[:rc.NUM_JOINTS])
+        d = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel), ctrl=self.qpos_home[: rc.NUM_JOINTS])
         if self.mocap_home.shape[0]:
             d = d.replace(mocap_pos=mocap_pos)
         if self.cphysics is not None:
@@ -346,10 +381,20 @@ class Env:
             d = mjx.forward(self.mjx_model, d)
             limited = _solver_limited(d)
         zero = jnp.zeros((), jnp.int32)
-        state = EnvState(data=d, obs={}, contacts=None, init=init, occlusion=occlusion,
-                         occluded=occlusion == OCCLUDE_FROM_START, step=zero,
-                         success=jnp.zeros((), bool), ever_success=jnp.zeros((), bool),
-                         done=jnp.zeros((), bool), error=zero, solver_limited=limited)
+        state = EnvState(
+            data=d,
+            obs={},
+            contacts=None,
+            init=init,
+            occlusion=occlusion,
+            occluded=occlusion == OCCLUDE_FROM_START,
+            step=zero,
+            success=jnp.zeros((), bool),
+            ever_success=jnp.zeros((), bool),
+            done=jnp.zeros((), bool),
+            error=zero,
+            solver_limited=limited,
+        )
         return self.observe(state)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -366,6 +411,7 @@ class Env:
             limited = (status & cphysics.STATUS_SOLVER_LIMIT) != 0
             bad_state = (status & cphysics.STATUS_BAD_STATE) != 0
         else:
+
             def substep(d, _):
                 return mjx.step(self.mjx_model, d), None
 
@@ -374,15 +420,17 @@ class Env:
         error = state.error | jnp.where(finite, 0, ERROR_NONFINITE_ACTION)
         error = error | jnp.where(overflowed, ERROR_PHYSICS_OVERFLOW, 0)
         error = error | jnp.where(jnp.all(jnp.isfinite(d.qpos)) & ~bad_state, 0, ERROR_NONFINITE_STATE)
-        new = state.replace(data=d, step=state.step + 1, error=error.astype(jnp.int32),
-                            solver_limited=state.solver_limited | limited)
+        new = state.replace(
+            data=d, step=state.step + 1, error=error.astype(jnp.int32), solver_limited=state.solver_limited | limited
+        )
         return self.observe(new)
 
     def _check_action(self, action) -> jax.Array:
         action = jnp.asarray(action)
         if action.shape != (rc.NUM_JOINTS,):
-            raise ValueError(f"action must have shape ({rc.NUM_JOINTS},) for one world (vmap over "
-                             f"worlds), got {action.shape}")
+            raise ValueError(
+                f"action must have shape ({rc.NUM_JOINTS},) for one world (vmap over worlds), got {action.shape}"
+            )
         if not jnp.issubdtype(action.dtype, jnp.floating):
             raise TypeError(f"action must be a float array, got dtype {action.dtype}")
         try:  # eager call: refuse NaN/Inf at once; under jit/vmap the step flags the world instead
@@ -397,7 +445,7 @@ class Env:
         """`state` with its observation, contacts and success recomputed from `state.data`
         (after `reset`/`step`, or after editing the MJX data, e.g. placing an object by hand)."""
         d = state.data
-        proprio = d.qpos[:rc.NUM_JOINTS]
+        proprio = d.qpos[: rc.NUM_JOINTS]
         if self._render_ctx is not None:
             ctx = self._render_ctx.pytree()
             d = mjx.refit_bvh(self.mjx_model, d, ctx)
@@ -418,9 +466,15 @@ class Env:
         rgb = jnp.where(occluded & self.occlusion_mask[..., None], 0.0, rgb)
         success = self.task.success(d.qpos, d.xpos)
         obs = {"proprio": proprio, "rgb": rgb, "tactile": tactile, "saliency": saliency}
-        return state.replace(data=d, obs=obs, contacts=contacts, success=success, occluded=occluded,
-                             ever_success=state.ever_success | success,
-                             done=state.step >= self.episode_steps)
+        return state.replace(
+            data=d,
+            obs=obs,
+            contacts=contacts,
+            success=success,
+            occluded=occluded,
+            ever_success=state.ever_success | success,
+            done=state.step >= self.episode_steps,
+        )
 
     # ------------------------------------------------------------------ batched helpers
     def shard_map(self, fn: Callable, in_specs, out_specs) -> Callable:
@@ -456,15 +510,21 @@ class Env:
         err = np.asarray(state.error).reshape(-1)
         msgs = []
         if self.cphysics is not None:
-            overflow = (f"filled MuJoCo C's MjData arena ({self.cphysics.mj_model.narena} bytes; "
-                        f"contacts or constraints were dropped); raise the model's <size memory=...>")
+            overflow = (
+                f"filled MuJoCo C's MjData arena ({self.cphysics.mj_model.narena} bytes; "
+                f"contacts or constraints were dropped); raise the model's <size memory=...>"
+            )
         else:
-            overflow = (f"overflowed MuJoCo Warp's contact/constraint buffers (naconmax="
-                        f"{self.contacts_per_world} per world, njmax={self.config.njmax}); "
-                        f"raise EnvConfig.contacts_per_world / njmax")
-        for bit, what in ((ERROR_NONFINITE_ACTION, "received a non-finite (NaN/Inf) action"),
-                          (ERROR_PHYSICS_OVERFLOW, overflow),
-                          (ERROR_NONFINITE_STATE, "reached a non-finite physics state")):
+            overflow = (
+                f"overflowed MuJoCo Warp's contact/constraint buffers (naconmax="
+                f"{self.contacts_per_world} per world, njmax={self.config.njmax}); "
+                f"raise EnvConfig.contacts_per_world / njmax"
+            )
+        for bit, what in (
+            (ERROR_NONFINITE_ACTION, "received a non-finite (NaN/Inf) action"),
+            (ERROR_PHYSICS_OVERFLOW, overflow),
+            (ERROR_NONFINITE_STATE, "reached a non-finite physics state"),
+        ):
             worlds = np.flatnonzero(err & bit)
             if worlds.size:
                 msgs.append(f"worlds {worlds.tolist()} {what}")
@@ -482,6 +542,7 @@ def _shard_map(fn, mesh, in_specs, out_specs):
     if sm is not None:
         return sm(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
     from jax.experimental.shard_map import shard_map  # pylint: disable=import-outside-toplevel
+
     return shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_rep=False)
 
 
@@ -516,8 +577,7 @@ def _quiet_solver_limits(mjx_model):
     return mjx_model.replace(opt=mjx_model.opt.replace(_impl=quiet))
 
 
-def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
-            record: Callable | None = None):
+def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *, record: Callable | None = None):
     """`lax.scan` over time of the vmapped step (for a sharded env, one scan per shard).
 
     Args:
@@ -548,8 +608,9 @@ def rollout(env: Env, state: EnvState, policy: Callable, num_steps: int, *,
     return env.shard_map(run, P(SHARD_AXIS), (P(SHARD_AXIS), P(None, SHARD_AXIS)))(state)
 
 
-def make_env(task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tactile: bool = True,
-             devices=None, **overrides) -> Env:
+def make_env(
+    task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tactile: bool = True, devices=None, **overrides
+) -> Env:
     """Builds a task's batched env.
 
     Args:
@@ -578,6 +639,6 @@ def make_env(task: str, *, num_worlds: int, image_size: int = rc.IMAGE_SIZE, tac
     env = Env(config, devices=devices)
     if tactile:
         from rgbs_jax.sim import touch  # pylint: disable=import-outside-toplevel
-        env.tactile = touch.TouchModel(env, tactile_config=tactile_config,
-                                       saliency_config=saliency_config)
+
+        env.tactile = touch.TouchModel(env, tactile_config=tactile_config, saliency_config=saliency_config)
     return env

@@ -45,18 +45,17 @@ def check_robot_layout(mj_model: mujoco.MjModel) -> None:
 
 def tactile_site_ids(mj_model: mujoco.MjModel) -> np.ndarray:
     """(44,) site ids of the tactile nodes in the public order."""
-    return np.array([mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, n)
-                     for n in rc.TACTILE_NODE_NAMES], np.int32)
+    return np.array([mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, n) for n in rc.TACTILE_NODE_NAMES], np.int32)
 
 
 def home_qpos(mj_model: mujoco.MjModel) -> np.ndarray:
     """(nq,) the model's qpos0 with the robot at its home pose."""
     qpos = mj_model.qpos0.copy()
-    qpos[:rc.NUM_ARM_JOINTS] = rc.ARM_HOME
-    qpos[rc.NUM_ARM_JOINTS:rc.NUM_JOINTS] = rc.HAND_HOME
+    qpos[: rc.NUM_ARM_JOINTS] = rc.ARM_HOME
+    qpos[rc.NUM_ARM_JOINTS : rc.NUM_JOINTS] = rc.HAND_HOME
     return qpos
 
 
 def joint_ranges(mj_model: mujoco.MjModel) -> np.ndarray:
     """(22, 2) joint limits (rad) in the public joint order."""
-    return np.asarray(mj_model.jnt_range[:rc.NUM_JOINTS], np.float32)
+    return np.asarray(mj_model.jnt_range[: rc.NUM_JOINTS], np.float32)

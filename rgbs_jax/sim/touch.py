@@ -52,9 +52,15 @@ def build_hand_samples(mj_model, config: SampleConfig = SampleConfig()) -> sp.Su
     that faces the same side (so the backs of the fingertips do not count for the pad taxels)."""
     nodes = sp.tactile_node_sites(mj_model, rc.TACTILE_NODE_NAMES)
     tips = {f"{f}_distal": config.tip_spacing for f in rc.TIP_NAMES}
-    return sp.build_surface_samples(mj_model, rc.HAND_BODY_NAMES, spacing=config.spacing,
-                                    body_spacing=tips, max_points=config.max_points, nodes=nodes,
-                                    min_normal_dot=0.0)
+    return sp.build_surface_samples(
+        mj_model,
+        rc.HAND_BODY_NAMES,
+        spacing=config.spacing,
+        body_spacing=tips,
+        max_points=config.max_points,
+        nodes=nodes,
+        min_normal_dot=0.0,
+    )
 
 
 class TouchModel:
@@ -72,8 +78,10 @@ class TouchModel:
         self.saliency_config = saliency_config or SaliencyConfig()
         self.sample_config = sample_config or SampleConfig()
         if self.tactile_config.num_nodes != rc.NUM_TACTILE_NODES:
-            raise ValueError(f"TactileConfig.num_nodes must be {rc.NUM_TACTILE_NODES} for this robot, "
-                             f"got {self.tactile_config.num_nodes}")
+            raise ValueError(
+                f"TactileConfig.num_nodes must be {rc.NUM_TACTILE_NODES} for this robot, "
+                f"got {self.tactile_config.num_nodes}"
+            )
         self.samples = build_hand_samples(env.mj_model, self.sample_config)
         self.shape = sdf_lib.shape_from_mujoco_geoms(env.mj_model, env.task.object_body)
         self.image_size = env.image_size
@@ -81,16 +89,20 @@ class TouchModel:
 
     def contacts(self, data) -> tuple[contact_lib.DenseContacts, jax.Array]:
         """(DenseContacts over the P sample points, (44,) node readings in N) of one world."""
-        return contact_lib.simulate_tactile_from_data(self.samples, self.shape, data,
-                                                      self.tactile_config)
+        return contact_lib.simulate_tactile_from_data(self.samples, self.shape, data, self.tactile_config)
 
     def __call__(self, data, cameras: CameraParams):
         """(DenseContacts, (44,) readings, (C, H, W) saliency) of one world's MJX data; point
         velocities come from MJX's `cvel` (no finite differences, so no previous state)."""
         contacts, readings = self.contacts(data)
-        saliency = saliency_from_contacts(contacts.positions, contacts.magnitudes, cameras,
-                                          self.saliency_config, image_size=self.image_size,
-                                          active=contacts.active)
+        saliency = saliency_from_contacts(
+            contacts.positions,
+            contacts.magnitudes,
+            cameras,
+            self.saliency_config,
+            image_size=self.image_size,
+            active=contacts.active,
+        )
         return contacts, readings, saliency
 
 

@@ -67,6 +67,7 @@ class TactileConfig:
       reading: "total" (sum of |F|) or "normal" (sum of F_n) per node.
       saturation: "clip" or "smooth" (see module docstring).
     """
+
     stiffness: float = 150.0
     damping: float = 3.0
     friction: float = 0.5
@@ -78,16 +79,23 @@ class TactileConfig:
     saturation: str = "clip"
 
     def __post_init__(self):
-        for name, strict in (("stiffness", True), ("band", True), ("slip_velocity", True),
-                             ("damping", False), ("friction", False)):
+        for name, strict in (
+            ("stiffness", True),
+            ("band", True),
+            ("slip_velocity", True),
+            ("damping", False),
+            ("friction", False),
+        ):
             value = getattr(self, name)
             ok = _is_real(value) and math.isfinite(value) and (value > 0 if strict else value >= 0)
             if not ok:
-                raise ValueError(f"TactileConfig.{name} must be a finite number {'>' if strict else '>='} 0, "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"TactileConfig.{name} must be a finite number {'>' if strict else '>='} 0, got {value!r}"
+                )
             object.__setattr__(self, name, float(value))
-        if isinstance(self.num_nodes, bool) or not (isinstance(self.num_nodes, numbers.Integral)
-                                                    and self.num_nodes >= 1):
+        if isinstance(self.num_nodes, bool) or not (
+            isinstance(self.num_nodes, numbers.Integral) and self.num_nodes >= 1
+        ):
             raise ValueError(f"TactileConfig.num_nodes must be an int >= 1, got {self.num_nodes!r}")
         object.__setattr__(self, "num_nodes", int(self.num_nodes))
         limit = self.node_limit
@@ -95,8 +103,9 @@ class TactileConfig:
         if not scalar:
             values = tuple(limit) if isinstance(limit, (list, tuple)) else tuple(np.asarray(limit).reshape(-1).tolist())
             if len(values) != self.num_nodes:
-                raise ValueError(f"TactileConfig.node_limit has {len(values)} values, expected "
-                                 f"num_nodes={self.num_nodes}")
+                raise ValueError(
+                    f"TactileConfig.node_limit has {len(values)} values, expected num_nodes={self.num_nodes}"
+                )
         else:
             values = (limit,)
         for v in values:
@@ -107,8 +116,7 @@ class TactileConfig:
         if self.reading not in ("total", "normal"):
             raise ValueError(f"TactileConfig.reading must be 'total' or 'normal', got {self.reading!r}")
         if self.saturation not in ("clip", "smooth"):
-            raise ValueError(f"TactileConfig.saturation must be 'clip' or 'smooth', "
-                             f"got {self.saturation!r}")
+            raise ValueError(f"TactileConfig.saturation must be 'clip' or 'smooth', got {self.saturation!r}")
 
 
 def _is_real(x) -> bool:
@@ -128,6 +136,7 @@ class DenseContacts:
       distance: (P,) signed distance to the object (m).
       active: (P,) bool, distance < band.
     """
+
     positions: jax.Array
     forces: jax.Array
     magnitudes: jax.Array
@@ -137,9 +146,14 @@ class DenseContacts:
     active: jax.Array
 
 
-def compute_contacts(points: jax.Array, point_vel: jax.Array, sdf_dist: jax.Array,
-                     sdf_normal: jax.Array, obj_point_vel: jax.Array,
-                     cfg: TactileConfig) -> DenseContacts:
+def compute_contacts(
+    points: jax.Array,
+    point_vel: jax.Array,
+    sdf_dist: jax.Array,
+    sdf_normal: jax.Array,
+    obj_point_vel: jax.Array,
+    cfg: TactileConfig,
+) -> DenseContacts:
     """Dense spring-damper + friction contacts (see the module docstring for the model).
 
     Args:
@@ -149,26 +163,37 @@ def compute_contacts(points: jax.Array, point_vel: jax.Array, sdf_dist: jax.Arra
       cfg: the config.
     """
     p = points.shape[0]
-    for name, x, shape in (("points", points, (p, 3)), ("point_vel", point_vel, (p, 3)),
-                           ("sdf_dist", sdf_dist, (p,)), ("sdf_normal", sdf_normal, (p, 3)),
-                           ("obj_point_vel", obj_point_vel, (p, 3))):
+    for name, x, shape in (
+        ("points", points, (p, 3)),
+        ("point_vel", point_vel, (p, 3)),
+        ("sdf_dist", sdf_dist, (p,)),
+        ("sdf_normal", sdf_normal, (p, 3)),
+        ("obj_point_vel", obj_point_vel, (p, 3)),
+    ):
         if tuple(x.shape) != shape:
             raise ValueError(f"compute_contacts: {name} must have shape {shape}, got {tuple(x.shape)}")
     active = sdf_dist < cfg.band
     delta = jnp.where(active, cfg.band - sdf_dist, 0.0)
-    v_rel = point_vel - obj_point_vel                                          # hand rel. object
-    v_n = precise.dot_last(v_rel, sdf_normal)                                  # > 0: separating
+    v_rel = point_vel - obj_point_vel  # hand rel. object
+    v_n = precise.dot_last(v_rel, sdf_normal)  # > 0: separating
     f_n = jnp.where(active, jnp.maximum(0.0, cfg.stiffness * delta - cfg.damping * v_n), 0.0)
     v_t = v_rel - v_n[:, None] * sdf_normal
-    slip = jnp.sqrt(precise.dot_last(v_t, v_t) + cfg.slip_velocity**2)       # > 0 always
+    slip = jnp.sqrt(precise.dot_last(v_t, v_t) + cfg.slip_velocity**2)  # > 0 always
     f_t = -(cfg.friction * f_n / slip)[:, None] * v_t
     forces = f_n[:, None] * sdf_normal + f_t
     # |F| = F_n sqrt(1 + (mu |v_t| / slip)^2) since F_t is orthogonal to n; written so that it
     # stays differentiable at F = 0
     tan_ratio_sq = cfg.friction**2 * precise.dot_last(v_t, v_t) / slip**2
     mag = f_n * jnp.sqrt(1.0 + tan_ratio_sq)
-    return DenseContacts(positions=points, forces=forces, magnitudes=mag, normal_force=f_n,
-                         normals=sdf_normal, distance=sdf_dist, active=active)
+    return DenseContacts(
+        positions=points,
+        forces=forces,
+        magnitudes=mag,
+        normal_force=f_n,
+        normals=sdf_normal,
+        distance=sdf_dist,
+        active=active,
+    )
 
 
 def node_readings(contacts: DenseContacts, node_index: jax.Array, cfg: TactileConfig) -> jax.Array:
@@ -178,8 +203,8 @@ def node_readings(contacts: DenseContacts, node_index: jax.Array, cfg: TactileCo
       contacts: dense contacts of P points. node_index: (P,) int node of each point, -1 for none.
     """
     value = contacts.magnitudes if cfg.reading == "total" else contacts.normal_force
-    idx = jnp.where(node_index >= 0, node_index, cfg.num_nodes)                # -1 -> dropped bin
-    total = jax.ops.segment_sum(value, idx, num_segments=cfg.num_nodes + 1)[:cfg.num_nodes]
+    idx = jnp.where(node_index >= 0, node_index, cfg.num_nodes)  # -1 -> dropped bin
+    total = jax.ops.segment_sum(value, idx, num_segments=cfg.num_nodes + 1)[: cfg.num_nodes]
     limit = jnp.asarray(cfg.node_limit, value.dtype)
     if cfg.saturation == "clip":
         return jnp.minimum(total, limit)
@@ -194,13 +219,21 @@ def _as_tuple(shapes) -> tuple[sdf_lib.Shape, ...]:
         if not isinstance(s, sdf_lib.Shape):
             raise TypeError(f"simulate_tactile: shapes must be Shape objects, got {type(s).__name__}")
         if s.body_id < 0 or s.root_id < 0:
-            raise ValueError(f"simulate_tactile: a Shape needs body_id/root_id >= 0 (use "
-                             f"shape_from_mujoco_geoms), got body_id={s.body_id}, root_id={s.root_id}")
+            raise ValueError(
+                f"simulate_tactile: a Shape needs body_id/root_id >= 0 (use "
+                f"shape_from_mujoco_geoms), got body_id={s.body_id}, root_id={s.root_id}"
+            )
     return shapes
 
 
-def nearest_object(points: jax.Array, shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
-                   xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array):
+def nearest_object(
+    points: jax.Array,
+    shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
+    xpos: jax.Array,
+    xmat: jax.Array,
+    cvel: jax.Array,
+    subtree_com: jax.Array,
+):
     """Signed distance (P,), normal (P, 3) and object material velocity (P, 3) of the nearest object.
 
     With several objects (e.g. the task object and a table) each point takes the one at the smallest
@@ -215,15 +248,23 @@ def nearest_object(points: jax.Array, shapes: sdf_lib.Shape | Sequence[sdf_lib.S
             best = (d, n, v)
         else:
             closer = d < best[0]
-            best = (jnp.where(closer, d, best[0]), jnp.where(closer[:, None], n, best[1]),
-                    jnp.where(closer[:, None], v, best[2]))
+            best = (
+                jnp.where(closer, d, best[0]),
+                jnp.where(closer[:, None], n, best[1]),
+                jnp.where(closer[:, None], v, best[2]),
+            )
     return best
 
 
-def simulate_tactile(samples: sp.SurfaceSamples,
-                     shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
-                     xpos: jax.Array, xmat: jax.Array, cvel: jax.Array, subtree_com: jax.Array,
-                     cfg: TactileConfig) -> tuple[DenseContacts, jax.Array]:
+def simulate_tactile(
+    samples: sp.SurfaceSamples,
+    shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
+    xpos: jax.Array,
+    xmat: jax.Array,
+    cvel: jax.Array,
+    subtree_com: jax.Array,
+    cfg: TactileConfig,
+) -> tuple[DenseContacts, jax.Array]:
     """The whole tactile pipeline for one world, on MuJoCo/MJX data fields.
 
     Args:
@@ -241,11 +282,9 @@ def simulate_tactile(samples: sp.SurfaceSamples,
     nbody = xpos.shape[0]
     for name, x, tail in (("xpos", xpos, (3,)), ("cvel", cvel, (6,)), ("subtree_com", subtree_com, (3,))):
         if x.ndim != 2 or tuple(x.shape[1:]) != tail or x.shape[0] != nbody:
-            raise ValueError(f"simulate_tactile: {name} must be (nbody={nbody}, {tail[0]}), "
-                             f"got {tuple(x.shape)}")
+            raise ValueError(f"simulate_tactile: {name} must be (nbody={nbody}, {tail[0]}), got {tuple(x.shape)}")
     if tuple(xmat.shape) not in ((nbody, 3, 3), (nbody, 9)):
-        raise ValueError(f"simulate_tactile: xmat must be ({nbody}, 3, 3) or ({nbody}, 9), "
-                         f"got {tuple(xmat.shape)}")
+        raise ValueError(f"simulate_tactile: xmat must be ({nbody}, 3, 3) or ({nbody}, 9), got {tuple(xmat.shape)}")
     points = sp.samples_to_world(samples, xpos, xmat)
     vel = sp.samples_velocity(samples, points, cvel, subtree_com)
     dist, normal, obj_vel = nearest_object(points, shapes, xpos, xmat, cvel, subtree_com)
@@ -253,10 +292,17 @@ def simulate_tactile(samples: sp.SurfaceSamples,
     return contacts, node_readings(contacts, samples.node_index, cfg)
 
 
-def simulate_tactile_from_data(samples: sp.SurfaceSamples,
-                               shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape],
-                               data, cfg: TactileConfig) -> tuple[DenseContacts, jax.Array]:
+def simulate_tactile_from_data(
+    samples: sp.SurfaceSamples, shapes: sdf_lib.Shape | Sequence[sdf_lib.Shape], data, cfg: TactileConfig
+) -> tuple[DenseContacts, jax.Array]:
     """``simulate_tactile`` reading ``xpos``, ``xmat``, ``cvel``, ``subtree_com`` off an
     ``mjx.Data`` (or ``mujoco.MjData``, or any object with those attributes)."""
-    return simulate_tactile(samples, shapes, jnp.asarray(data.xpos), jnp.asarray(data.xmat),
-                            jnp.asarray(data.cvel), jnp.asarray(data.subtree_com), cfg)
+    return simulate_tactile(
+        samples,
+        shapes,
+        jnp.asarray(data.xpos),
+        jnp.asarray(data.xmat),
+        jnp.asarray(data.cvel),
+        jnp.asarray(data.subtree_com),
+        cfg,
+    )

@@ -54,6 +54,7 @@ class SurfaceSamples:
       node_index: (P,) int32 tactile node of the point, -1 for none.
       spacing: the spacing (m) actually used (larger than requested if ``max_points`` forced it).
     """
+
     body_id: np.ndarray
     root_id: np.ndarray
     geom_id: np.ndarray
@@ -69,6 +70,7 @@ class SurfaceSamples:
 
 class NodeSites(NamedTuple):
     """Tactile node sites in node order: body (N,) int, local position (N, 3) m, names (N,)."""
+
     body_id: np.ndarray
     local_pos: np.ndarray
     names: tuple[str, ...]
@@ -125,8 +127,10 @@ def _surface_cylinder(radius, half_height, spacing):
     phi = _GOLDEN_ANGLE * i
     disk = np.stack([rho * np.cos(phi), rho * np.sin(phi), np.zeros(n)], -1)
     up = np.tile([0.0, 0.0, 1.0], (n, 1))
-    return (np.concatenate([pts, disk + [0, 0, half_height], disk - [0, 0, half_height]]),
-            np.concatenate([nrm, up, -up]))
+    return (
+        np.concatenate([pts, disk + [0, 0, half_height], disk - [0, 0, half_height]]),
+        np.concatenate([nrm, up, -up]),
+    )
 
 
 def _surface_box(half, spacing):
@@ -168,8 +172,9 @@ def geom_surface_points(kind: str, size, spacing: float) -> tuple[np.ndarray, np
 # set-up from an MjModel
 
 
-def tactile_node_sites(mj_model: mujoco.MjModel, names: Sequence[str] | None = None, *,
-                       prefix: str = "tactile_") -> NodeSites:
+def tactile_node_sites(
+    mj_model: mujoco.MjModel, names: Sequence[str] | None = None, *, prefix: str = "tactile_"
+) -> NodeSites:
     """Tactile node sites in node order.
 
     Args:
@@ -208,16 +213,23 @@ def tactile_node_sites(mj_model: mujoco.MjModel, names: Sequence[str] | None = N
             raise ValueError(f"tactile_node_sites: node indices must be 0..N-1; missing {missing}")
         sites = [found[i][0] for i in range(len(found))]
         ordered = tuple(found[i][1] for i in range(len(found)))
-    return NodeSites(body_id=np.asarray(mj_model.site_bodyid[sites], np.int32),
-                     local_pos=np.asarray(mj_model.site_pos[sites], np.float64),
-                     names=ordered)
+    return NodeSites(
+        body_id=np.asarray(mj_model.site_bodyid[sites], np.int32),
+        local_pos=np.asarray(mj_model.site_pos[sites], np.float64),
+        names=ordered,
+    )
 
 
-def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
-                 max_node_distance: float | None = None, *,
-                 local_normal: np.ndarray | None = None,
-                 node_normal: np.ndarray | None = None,
-                 min_normal_dot: float | None = None) -> np.ndarray:
+def assign_nodes(
+    body_id: np.ndarray,
+    local_pos: np.ndarray,
+    nodes: NodeSites,
+    max_node_distance: float | None = None,
+    *,
+    local_normal: np.ndarray | None = None,
+    node_normal: np.ndarray | None = None,
+    min_normal_dot: float | None = None,
+) -> np.ndarray:
     """Node of each point: the nearest node site on the same body (body-frame distance), else -1.
 
     Args:
@@ -238,7 +250,7 @@ def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
     local_pos = np.asarray(local_pos, np.float64)
     if max_node_distance is not None and not max_node_distance > 0:
         raise ValueError(f"max_node_distance must be > 0 m or None, got {max_node_distance}")
-    same = body_id[:, None] == np.asarray(nodes.body_id)[None, :]                     # (P, N)
+    same = body_id[:, None] == np.asarray(nodes.body_id)[None, :]  # (P, N)
     dist = np.linalg.norm(local_pos[:, None, :] - np.asarray(nodes.local_pos)[None], axis=-1)
     dist = np.where(same, dist, np.inf)
     if min_normal_dot is not None:
@@ -246,7 +258,7 @@ def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
             raise ValueError("assign_nodes: min_normal_dot needs local_normal and node_normal")
         if not -1.0 <= min_normal_dot <= 1.0:
             raise ValueError(f"min_normal_dot must be in [-1, 1], got {min_normal_dot}")
-        facing = np.asarray(local_normal) @ np.asarray(node_normal).T >= min_normal_dot   # (P, N)
+        facing = np.asarray(local_normal) @ np.asarray(node_normal).T >= min_normal_dot  # (P, N)
         dist = np.where(facing, dist, np.inf)
     if max_node_distance is not None:
         dist = np.where(dist <= max_node_distance, dist, np.inf)
@@ -255,8 +267,7 @@ def assign_nodes(body_id: np.ndarray, local_pos: np.ndarray, nodes: NodeSites,
     return np.where(has, best, -1).astype(np.int32)
 
 
-def node_surface_normals(mj_model: mujoco.MjModel, nodes: NodeSites, *,
-                         collision_only: bool = True) -> np.ndarray:
+def node_surface_normals(mj_model: mujoco.MjModel, nodes: NodeSites, *, collision_only: bool = True) -> np.ndarray:
     """(N, 3) outward normal, in the body frame, of the node's link surface nearest to each site.
 
     It is the gradient of the signed distance of the union of the body's collision geoms at the
@@ -270,24 +281,28 @@ def node_surface_normals(mj_model: mujoco.MjModel, nodes: NodeSites, *,
                 continue
             kind = sdf_lib._MJ_KIND.get(int(mj_model.geom_type[g]))
             if kind is not None and kind != "plane":
-                parts.append(sdf_lib.make_primitive(kind, mj_model.geom_size[g], mj_model.geom_pos[g],
-                                                    mj_model.geom_quat[g]))
+                parts.append(
+                    sdf_lib.make_primitive(kind, mj_model.geom_size[g], mj_model.geom_pos[g], mj_model.geom_quat[g])
+                )
         if not parts:
-            raise ValueError(f"node_surface_normals: node {nodes.names[k]!r} is on a body without "
-                             "collision geoms")
+            raise ValueError(f"node_surface_normals: node {nodes.names[k]!r} is on a body without collision geoms")
         _, n = sdf_lib.shape_sdf(jnp.asarray(pos, jnp.float32), sdf_lib.Shape(parts=tuple(parts)))
         out[k] = np.asarray(n)
     return out
 
 
-def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *,
-                          spacing: float = 0.008,
-                          body_spacing: Mapping[str, float] | None = None,
-                          max_points: int | None = 600,
-                          nodes: NodeSites | None = None,
-                          max_node_distance: float | None = None,
-                          min_normal_dot: float | None = None,
-                          collision_only: bool = True) -> SurfaceSamples:
+def build_surface_samples(
+    mj_model: mujoco.MjModel,
+    body_names: Sequence[str],
+    *,
+    spacing: float = 0.008,
+    body_spacing: Mapping[str, float] | None = None,
+    max_points: int | None = 600,
+    nodes: NodeSites | None = None,
+    max_node_distance: float | None = None,
+    min_normal_dot: float | None = None,
+    collision_only: bool = True,
+) -> SurfaceSamples:
     """Sample the collision-geom surfaces of ``body_names`` (NumPy, set-up time; deterministic).
 
     Args:
@@ -319,7 +334,7 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
     if max_points is not None and max_points < 1:
         raise ValueError(f"max_points must be >= 1 or None, got {max_points}")
 
-    geoms = []                                    # (body_id, geom_id, kind, size, pos, mat, spacing)
+    geoms = []  # (body_id, geom_id, kind, size, pos, mat, spacing)
     for name in body_names:
         b = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, name)
         if b < 0:
@@ -330,13 +345,24 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
             kind = sdf_lib._MJ_KIND.get(int(mj_model.geom_type[g]))
             if kind not in ("sphere", "capsule", "cylinder", "box"):
                 gname = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, g)
-                raise ValueError(f"build_surface_samples: geom {g} ({gname!r}) of body {name!r} has type "
-                                 f"{mujoco.mjtGeom(int(mj_model.geom_type[g])).name}; supported: "
-                                 "sphere, capsule, cylinder, box")
+                raise ValueError(
+                    f"build_surface_samples: geom {g} ({gname!r}) of body {name!r} has type "
+                    f"{mujoco.mjtGeom(int(mj_model.geom_type[g])).name}; supported: "
+                    "sphere, capsule, cylinder, box"
+                )
             mat = np.zeros(9)
             mujoco.mju_quat2Mat(mat, mj_model.geom_quat[g])
-            geoms.append((b, int(g), kind, mj_model.geom_size[g].copy(), mj_model.geom_pos[g].copy(),
-                          mat.reshape(3, 3), body_spacing.get(name, spacing)))
+            geoms.append(
+                (
+                    b,
+                    int(g),
+                    kind,
+                    mj_model.geom_size[g].copy(),
+                    mj_model.geom_pos[g].copy(),
+                    mat.reshape(3, 3),
+                    body_spacing.get(name, spacing),
+                )
+            )
     if not geoms:
         raise ValueError(f"build_surface_samples: bodies {list(body_names)} have no collision geoms")
 
@@ -352,10 +378,18 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
     if nodes is None:
         node_index = np.full(len(body_id), -1, np.int32)
     else:
-        node_normal = (None if min_normal_dot is None else
-                       node_surface_normals(mj_model, nodes, collision_only=collision_only))
-        node_index = assign_nodes(body_id, pos, nodes, max_node_distance, local_normal=normal,
-                                  node_normal=node_normal, min_normal_dot=min_normal_dot)
+        node_normal = (
+            None if min_normal_dot is None else node_surface_normals(mj_model, nodes, collision_only=collision_only)
+        )
+        node_index = assign_nodes(
+            body_id,
+            pos,
+            nodes,
+            max_node_distance,
+            local_normal=normal,
+            node_normal=node_normal,
+            min_normal_dot=min_normal_dot,
+        )
     return SurfaceSamples(
         body_id=body_id.astype(np.int32),
         root_id=np.asarray(mj_model.body_rootid[body_id], np.int32),
@@ -363,7 +397,8 @@ def build_surface_samples(mj_model: mujoco.MjModel, body_names: Sequence[str], *
         local_pos=pos.astype(np.float32),
         local_normal=normal.astype(np.float32),
         node_index=node_index,
-        spacing=float(spacing * scale))
+        spacing=float(spacing * scale),
+    )
 
 
 def _layout(geoms, scale):
@@ -371,12 +406,12 @@ def _layout(geoms, scale):
     body_ids, geom_ids, pos, nrm = [], [], [], []
     for b, g, kind, size, gpos, gmat, s in geoms:
         p, n = geom_surface_points(kind, size, s * scale)
-        p = p @ gmat.T + gpos                                                  # geom -> body frame
+        p = p @ gmat.T + gpos  # geom -> body frame
         n = n @ gmat.T
         keep = np.ones(len(p), bool)
         for b2, g2, kind2, size2, gpos2, gmat2, _ in geoms:
             if b2 == b and g2 != g:
-                q = (p - gpos2) @ gmat2                                            # body -> other geom
+                q = (p - gpos2) @ gmat2  # body -> other geom
                 part = sdf_lib.make_primitive(kind2, size2)
                 d, _ = sdf_lib.primitive_sdf(jnp.asarray(q, jnp.float32), part)
                 keep &= np.asarray(d) > -1e-6
@@ -384,8 +419,7 @@ def _layout(geoms, scale):
         geom_ids.append(np.full(keep.sum(), g))
         pos.append(p[keep])
         nrm.append(n[keep])
-    return (np.concatenate(body_ids), np.concatenate(geom_ids), np.concatenate(pos),
-            np.concatenate(nrm))
+    return (np.concatenate(body_ids), np.concatenate(geom_ids), np.concatenate(pos), np.concatenate(nrm))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -399,7 +433,7 @@ def samples_to_world(samples: SurfaceSamples, xpos: jax.Array, xmat: jax.Array) 
       xpos: (nbody, 3) body origins (MuJoCo/MJX ``xpos``). xmat: (nbody, 3, 3) or (nbody, 9).
     """
     xmat = jnp.reshape(xmat, (-1, 3, 3))
-    rot = xmat[samples.body_id]                                               # (P, 3, 3)
+    rot = xmat[samples.body_id]  # (P, 3, 3)
     return xpos[samples.body_id] + precise.einsum("pij,pj->pi", rot, samples.local_pos)
 
 
@@ -409,8 +443,7 @@ def normals_to_world(samples: SurfaceSamples, xmat: jax.Array) -> jax.Array:
     return precise.einsum("pij,pj->pi", rot, samples.local_normal)
 
 
-def point_velocity(points: jax.Array, body_id, root_id, cvel: jax.Array,
-                   subtree_com: jax.Array) -> jax.Array:
+def point_velocity(points: jax.Array, body_id, root_id, cvel: jax.Array, subtree_com: jax.Array) -> jax.Array:
     """World velocity (..., 3) (m/s) of world points (..., 3) rigidly attached to bodies.
 
     Args:
@@ -424,7 +457,6 @@ def point_velocity(points: jax.Array, body_id, root_id, cvel: jax.Array,
     return lin + jnp.cross(omega, points - subtree_com[root_id])
 
 
-def samples_velocity(samples: SurfaceSamples, points: jax.Array, cvel: jax.Array,
-                     subtree_com: jax.Array) -> jax.Array:
+def samples_velocity(samples: SurfaceSamples, points: jax.Array, cvel: jax.Array, subtree_com: jax.Array) -> jax.Array:
     """World velocities (P, 3) of the sample points at world positions ``points`` (P, 3)."""
     return point_velocity(points, samples.body_id, samples.root_id, cvel, subtree_com)

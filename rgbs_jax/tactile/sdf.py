@@ -91,7 +91,7 @@ def sdf_box(p: jax.Array, half_extents) -> tuple[jax.Array, jax.Array]:
     """
     h = jnp.asarray(half_extents, p.dtype)
     s = _sign(p)
-    q = jnp.abs(p) - h                                                  # (..., 3)
+    q = jnp.abs(p) - h  # (..., 3)
     out = jnp.maximum(q, 0.0)
     out_d = _safe_norm(out)
     qmax = jnp.max(q, axis=-1)
@@ -109,7 +109,7 @@ def sdf_cylinder(p: jax.Array, radius, half_height) -> tuple[jax.Array, jax.Arra
     """
     xy = p[..., :2]
     rho = _safe_norm(xy)
-    u = _safe_unit(xy, jnp.array([1.0, 0.0], p.dtype))                  # radial unit (..., 2)
+    u = _safe_unit(xy, jnp.array([1.0, 0.0], p.dtype))  # radial unit (..., 2)
     sz = _sign(p[..., 2])
     q = jnp.stack([rho - radius, jnp.abs(p[..., 2]) - half_height], axis=-1)  # (..., 2)
     out = jnp.maximum(q, 0.0)
@@ -119,9 +119,11 @@ def sdf_cylinder(p: jax.Array, radius, half_height) -> tuple[jax.Array, jax.Arra
     w = out / jnp.where(out_d > 0.0, out_d, 1.0)[..., None]
     n_out = jnp.concatenate([w[..., :1] * u, (w[..., 1] * sz)[..., None]], axis=-1)
     side = q[..., 0] >= q[..., 1]
-    n_in = jnp.where(side[..., None],
-                     jnp.concatenate([u, jnp.zeros_like(sz)[..., None]], axis=-1),
-                     jnp.concatenate([jnp.zeros_like(u), sz[..., None]], axis=-1))
+    n_in = jnp.where(
+        side[..., None],
+        jnp.concatenate([u, jnp.zeros_like(sz)[..., None]], axis=-1),
+        jnp.concatenate([jnp.zeros_like(u), sz[..., None]], axis=-1),
+    )
     n = jnp.where((out_d > 0.0)[..., None], n_out, n_in)
     return d, n
 
@@ -141,11 +143,14 @@ def quat_to_mat(quat: jax.Array) -> jax.Array:
     """MuJoCo quaternion (w, x, y, z), any norm > 0, to a rotation matrix (..., 3, 3)."""
     q = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 @struct.dataclass
@@ -160,6 +165,7 @@ class Primitive:
       pos: (3,) position of the part's frame in the object body's frame (m).
       quat: (4,) orientation (w, x, y, z) of the part's frame in the body frame.
     """
+
     kind: str = struct.field(pytree_node=False)
     size: jax.Array
     pos: jax.Array
@@ -175,6 +181,7 @@ class Shape:
     ``xpos``/``xmat``/``cvel``. The sizes and poses are arrays, so a batch of randomised objects of the
     same structure can be vmapped over.
     """
+
     parts: tuple[Primitive, ...]
     body_id: int = struct.field(pytree_node=False, default=-1)
     root_id: int = struct.field(pytree_node=False, default=-1)
@@ -219,7 +226,7 @@ def union_of_boxes(half_extents, poses=None) -> Shape:
 
 def primitive_sdf(p_local: jax.Array, part: Primitive) -> tuple[jax.Array, jax.Array]:
     """SDF of one part at points given in the object body frame: (distance (...,), normal (...,3))."""
-    rot = quat_to_mat(jnp.asarray(part.quat, p_local.dtype))             # part -> body
+    rot = quat_to_mat(jnp.asarray(part.quat, p_local.dtype))  # part -> body
     q = precise.matmul(p_local - jnp.asarray(part.pos, p_local.dtype), rot)  # = rot^T (p - pos)
     size = jnp.asarray(part.size, p_local.dtype)
     if part.kind == "sphere":
@@ -234,7 +241,7 @@ def primitive_sdf(p_local: jax.Array, part: Primitive) -> tuple[jax.Array, jax.A
         d, n = sdf_plane(q)
     else:
         raise ValueError(f"Primitive.kind must be one of {KINDS}, got {part.kind!r}")
-    return d, precise.matmul(n, rot.T)                                # normal back to body frame
+    return d, precise.matmul(n, rot.T)  # normal back to body frame
 
 
 def shape_sdf(p_local: jax.Array, shape: Shape) -> tuple[jax.Array, jax.Array]:
@@ -253,8 +260,9 @@ def shape_sdf(p_local: jax.Array, shape: Shape) -> tuple[jax.Array, jax.Array]:
     return d, n
 
 
-def object_sdf(points_world: jax.Array, obj_pos: jax.Array, obj_mat: jax.Array,
-               shape: Shape) -> tuple[jax.Array, jax.Array]:
+def object_sdf(
+    points_world: jax.Array, obj_pos: jax.Array, obj_mat: jax.Array, shape: Shape
+) -> tuple[jax.Array, jax.Array]:
     """SDF of an object at world-frame points.
 
     Args:
@@ -270,13 +278,12 @@ def object_sdf(points_world: jax.Array, obj_pos: jax.Array, obj_mat: jax.Array,
     if points_world.shape[-1:] != (3,):
         raise ValueError(f"object_sdf: points_world must be (..., 3), got {points_world.shape}")
     obj_mat = jnp.reshape(obj_mat, (3, 3))
-    p_local = precise.matmul(points_world - obj_pos, obj_mat)         # = R^T (p - x)
+    p_local = precise.matmul(points_world - obj_pos, obj_mat)  # = R^T (p - x)
     d, n_local = shape_sdf(p_local, shape)
     return d, precise.matmul(n_local, obj_mat.T)
 
 
-def shape_from_mujoco_geoms(mj_model: mujoco.MjModel, body_name: str, *,
-                            collision_only: bool = True) -> Shape:
+def shape_from_mujoco_geoms(mj_model: mujoco.MjModel, body_name: str, *, collision_only: bool = True) -> Shape:
     """Read an object's collision geoms from an ``MjModel`` (NumPy, set-up time).
 
     Args:
@@ -301,12 +308,13 @@ def shape_from_mujoco_geoms(mj_model: mujoco.MjModel, body_name: str, *,
         gtype = int(mj_model.geom_type[g])
         if gtype not in _MJ_KIND:
             name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, g)
-            raise ValueError(f"shape_from_mujoco_geoms: geom {g} ({name!r}) of body {body_name!r} has "
-                             f"type {mujoco.mjtGeom(gtype).name}; supported: {KINDS}")
+            raise ValueError(
+                f"shape_from_mujoco_geoms: geom {g} ({name!r}) of body {body_name!r} has "
+                f"type {mujoco.mjtGeom(gtype).name}; supported: {KINDS}"
+            )
         kind = _MJ_KIND[gtype]
         size = mj_model.geom_size[g] if kind != "plane" else np.ones(3)
         parts.append(make_primitive(kind, size, mj_model.geom_pos[g], mj_model.geom_quat[g]))
     if not parts:
         raise ValueError(f"shape_from_mujoco_geoms: body {body_name!r} has no collision geoms")
-    return Shape(parts=tuple(parts), body_id=int(body_id),
-                 root_id=int(mj_model.body_rootid[body_id]))
+    return Shape(parts=tuple(parts), body_id=int(body_id), root_id=int(mj_model.body_rootid[body_id]))

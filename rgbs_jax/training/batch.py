@@ -26,10 +26,23 @@ def batch_from_windows(raw: dict, cfg: TrainConfig, rng, train: bool = True) -> 
         proprio = proprio + cfg.data.proprio_noise * noise
     rgb = o["rgb"]
     if train and cfg.data.erase_prob > 0:  # random erasing of the RGB only (DataConfig)
-        rgb = erase_images(jax.random.fold_in(rng, 2), rgb, prob=cfg.data.erase_prob,
-                           fraction=cfg.data.erase_fraction, shared_axes=(1,))
-    obs = policy_obs(rgb, sal, proprio, o["tactile"], augment=cfg.data.augment_config(),
-                     fusion=cfg.policy.fusion, rng=rng, train=train)
+        rgb = erase_images(
+            jax.random.fold_in(rng, 2),
+            rgb,
+            prob=cfg.data.erase_prob,
+            fraction=cfg.data.erase_fraction,
+            shared_axes=(1,),
+        )
+    obs = policy_obs(
+        rgb,
+        sal,
+        proprio,
+        o["tactile"],
+        augment=cfg.data.augment_config(),
+        fusion=cfg.policy.fusion,
+        rng=rng,
+        train=train,
+    )
     batch = {"obs": obs, "action": raw["action"]}
     if cfg.policy.head == "act":
         batch["action_is_pad"] = raw["is_pad"]

@@ -36,24 +36,36 @@ def ensure_dataset(cfg: TrainConfig) -> str:
     if have >= n:
         return path
     if have and cfg.data.dataset is not None:
-        print(f"note: dataset {path} holds {have} episodes, fewer than data.num_demos + "
-              f"data.val_episodes = {n}; training on what it holds")
+        print(
+            f"note: dataset {path} holds {have} episodes, fewer than data.num_demos + "
+            f"data.val_episodes = {n}; training on what it holds"
+        )
         return path
     try:
         from rgbs_jax import collect as collect_lib  # lazily: the collector is a separate module
     except ImportError as e:
-        raise FileNotFoundError(f"dataset {path!r} is missing and rgbs_jax.collect is not available "
-                                f"to collect it ({e})") from None
+        raise FileNotFoundError(
+            f"dataset {path!r} is missing and rgbs_jax.collect is not available to collect it ({e})"
+        ) from None
     from rgbs_jax.sim import make_env  # SIM_IMPORT
+
     worlds = min(cfg.data.collect_worlds, n - have)
     held = f" (+{cfg.data.val_episodes} held out)" if cfg.data.val_episodes else ""
     what = f"has {have} episodes" if have else "missing"
-    print(f"dataset {path} {what}: collecting up to {cfg.num_demos}{held} demonstrations of "
-          f"{cfg.task} at {cfg.data.image_size} px in {worlds} worlds ({cfg.expert} expert)")
-    env = make_env(cfg.task, num_worlds=worlds, image_size=cfg.data.image_size, tactile=True, render=True,
-                   episode_steps=cfg.data.collect_steps, physics=cfg.physics)
-    collect_lib.collect(env, path, n, seed=cfg.train.seed, expert=cfg.data.expert,
-                        noise_share=cfg.data.aim_noise_share)
+    print(
+        f"dataset {path} {what}: collecting up to {cfg.num_demos}{held} demonstrations of "
+        f"{cfg.task} at {cfg.data.image_size} px in {worlds} worlds ({cfg.expert} expert)"
+    )
+    env = make_env(
+        cfg.task,
+        num_worlds=worlds,
+        image_size=cfg.data.image_size,
+        tactile=True,
+        render=True,
+        episode_steps=cfg.data.collect_steps,
+        physics=cfg.physics,
+    )
+    collect_lib.collect(env, path, n, seed=cfg.train.seed, expert=cfg.data.expert, noise_share=cfg.data.aim_noise_share)
     return path
 
 
@@ -71,19 +83,23 @@ def load_data(cfg: TrainConfig, path: str, normalizer=None):
         ds = with_node_contacts(ds)
     h, w = ds.schema.image_size
     if (h, w) != (cfg.data.image_size, cfg.data.image_size):
-        raise ValueError(f"dataset {path} has images of {h}x{w} px but config field "
-                         f"data.image_size={cfg.data.image_size}")
+        raise ValueError(
+            f"dataset {path} has images of {h}x{w} px but config field data.image_size={cfg.data.image_size}"
+        )
     if ds.schema.task != cfg.task:
         raise ValueError(f"dataset {path} holds task {ds.schema.task!r} but config field task={cfg.task!r}")
     n_train = ds.num_episodes - cfg.data.val_episodes
     if n_train < 1:
-        raise ValueError(f"config field data.val_episodes={cfg.data.val_episodes} leaves no training "
-                         f"episode: dataset {path} has {ds.num_episodes}")
+        raise ValueError(
+            f"config field data.val_episodes={cfg.data.val_episodes} leaves no training "
+            f"episode: dataset {path} has {ds.num_episodes}"
+        )
     if normalizer is None:
         end = int(ds.episode_ends[n_train - 1])
-        normalizer = fit_normalizer({k: ds.data[k][:end] for k in DEFAULT_KEYS if k in ds.data},
-                                    min_range={"proprio": cfg.data.proprio_min_range,
-                                               "tactile": cfg.data.tactile_min_range})
+        normalizer = fit_normalizer(
+            {k: ds.data[k][:end] for k in DEFAULT_KEYS if k in ds.data},
+            min_range={"proprio": cfg.data.proprio_min_range, "tactile": cfg.data.tactile_min_range},
+        )
     dd = device_dataset(cfg, ds, np.arange(n_train))
     return ds, normalizer, dd
 
@@ -95,9 +111,15 @@ def device_dataset(cfg: TrainConfig, ds, episodes):
     # ACT trains on every frame as the original (its L1 masks the padded chunk end); DP / BC-MLP
     # keep diffusion_policy's pad_after = n_action_steps - 1
     pad_after = pc.action_horizon - 1 if cfg.policy.head == "act" else None
-    return make_device_dataset(ds, n_obs_steps=pc.obs_horizon, horizon=pc.action_horizon,
-                               n_action_steps=pc.n_action_steps, episodes=episodes, keys=keys,
-                               pad_after=pad_after)
+    return make_device_dataset(
+        ds,
+        n_obs_steps=pc.obs_horizon,
+        horizon=pc.action_horizon,
+        n_action_steps=pc.n_action_steps,
+        episodes=episodes,
+        keys=keys,
+        pad_after=pad_after,
+    )
 
 
 def heldout_dataset(cfg: TrainConfig, ds):

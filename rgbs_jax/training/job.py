@@ -22,9 +22,18 @@ from rgbs_jax.training.step import build, make_mesh, replicate
 from rgbs_jax.training.vtclip import graft_pretrained_vtclip, pretrain_vtclip
 
 
-def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_after: int | None = None,
-          progress: bool = True, run_eval: bool = True, export: bool = True,
-          eval_overrides: dict | None = None, devices=None) -> dict:
+def train(
+    cfg: TrainConfig,
+    *,
+    resume: bool = True,
+    fresh: bool = False,
+    stop_after: int | None = None,
+    progress: bool = True,
+    run_eval: bool = True,
+    export: bool = True,
+    eval_overrides: dict | None = None,
+    devices=None,
+) -> dict:
     """Runs the experiment: dataset, training with checkpoints, evaluation, export.
 
     Args:
@@ -42,13 +51,32 @@ def train(cfg: TrainConfig, *, resume: bool = True, fresh: bool = False, stop_af
     Returns:
       {"run_dir", "step", "loss", "steps_per_s", "eval" (results or None)}.
     """
-    return train_runs([cfg], resume=resume, fresh=fresh, stop_after=stop_after, progress=progress,
-                      run_eval=run_eval, export=export, eval_overrides=eval_overrides, devices=devices)[0]
+    return train_runs(
+        [cfg],
+        resume=resume,
+        fresh=fresh,
+        stop_after=stop_after,
+        progress=progress,
+        run_eval=run_eval,
+        export=export,
+        eval_overrides=eval_overrides,
+        devices=devices,
+    )[0]
 
 
-def train_seeds(cfg: TrainConfig, seeds, *, resume: bool = True, fresh: bool = False,
-                stop_after: int | None = None, progress: bool = True, run_eval: bool = True,
-                export: bool = True, eval_overrides: dict | None = None, devices=None) -> list[dict]:
+def train_seeds(
+    cfg: TrainConfig,
+    seeds,
+    *,
+    resume: bool = True,
+    fresh: bool = False,
+    stop_after: int | None = None,
+    progress: bool = True,
+    run_eval: bool = True,
+    export: bool = True,
+    eval_overrides: dict | None = None,
+    devices=None,
+) -> list[dict]:
     """`train` for K seeds of one config in one program: the K TrainStates (parameters, Adam
     state, EMA, sampling key) carry a leading seed axis and one compiled step takes a step of
     every seed (`make_seeds_step`, a `jax.vmap` of the training step), each on its own batches
@@ -63,14 +91,31 @@ def train_seeds(cfg: TrainConfig, seeds, *, resume: bool = True, fresh: bool = F
     kill between the K checkpoint writes leaves some seeds one save ahead; their existing
     checkpoints are kept, not written again). Returns one `train` result per seed.
     """
-    return train_runs(seed_configs(cfg, seeds), resume=resume, fresh=fresh, stop_after=stop_after,
-                      progress=progress, run_eval=run_eval, export=export, eval_overrides=eval_overrides,
-                      devices=devices)
+    return train_runs(
+        seed_configs(cfg, seeds),
+        resume=resume,
+        fresh=fresh,
+        stop_after=stop_after,
+        progress=progress,
+        run_eval=run_eval,
+        export=export,
+        eval_overrides=eval_overrides,
+        devices=devices,
+    )
 
 
-def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after: int | None,
-               progress: bool, run_eval: bool, export: bool, eval_overrides: dict | None,
-               devices) -> list[dict]:
+def train_runs(
+    cfgs: list[TrainConfig],
+    *,
+    resume: bool,
+    fresh: bool,
+    stop_after: int | None,
+    progress: bool,
+    run_eval: bool,
+    export: bool,
+    eval_overrides: dict | None,
+    devices,
+) -> list[dict]:
     """The training job of the run set `cfgs` (K >= 1 configs differing only in train.seed and
     the name; see `RunSet`): one `train` result per run."""
     runs = RunSet.open(cfgs, resume=resume, fresh=fresh)
@@ -78,8 +123,9 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
     mesh = make_mesh(devices)
     n_dev = mesh.devices.size
     if cfg.train.batch_size % n_dev:
-        raise ValueError(f"config field train.batch_size={cfg.train.batch_size} must be divisible by "
-                         f"the number of devices ({n_dev})")
+        raise ValueError(
+            f"config field train.batch_size={cfg.train.batch_size} must be divisible by the number of devices ({n_dev})"
+        )
     normalizer = runs.stored_normalizer()  # the checkpoint's copy when resuming
     ensure_rgb_init(cfg)  # a missing default trunk of rgb_init is made first
     path = ensure_dataset(cfg)
@@ -100,13 +146,31 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
 
     # the W&B runs (train.wandb; None when off) outlive the loop's loggers: the final evaluation's
     # success and media go to them too, and they are finished last, also when training fails
-    trackers = ([open_wandb(c.train.wandb, d, name=c.name, config=c.to_dict())
-                 for c, d in zip(runs.cfgs, runs.run_dirs)] if jax.process_index() == 0 else [None] * runs.size)
+    trackers = (
+        [open_wandb(c.train.wandb, d, name=c.name, config=c.to_dict()) for c, d in zip(runs.cfgs, runs.run_dirs)]
+        if jax.process_index() == 0
+        else [None] * runs.size
+    )
     failed = True
     try:
-        outs = _train_loop(cfg, runs, dd, normalizer, heldout, open_loop, step_fn, state, start, trackers,
-                           stop_after=stop_after, progress=progress, run_eval=run_eval, export=export,
-                           eval_overrides=eval_overrides, n_dev=n_dev)
+        outs = _train_loop(
+            cfg,
+            runs,
+            dd,
+            normalizer,
+            heldout,
+            open_loop,
+            step_fn,
+            state,
+            start,
+            trackers,
+            stop_after=stop_after,
+            progress=progress,
+            run_eval=run_eval,
+            export=export,
+            eval_overrides=eval_overrides,
+            n_dev=n_dev,
+        )
         failed = False
         return outs
     finally:
@@ -115,20 +179,45 @@ def train_runs(cfgs: list[TrainConfig], *, resume: bool, fresh: bool, stop_after
                 t.finish(exit_code=1 if failed else 0)
 
 
-def _train_loop(cfg, runs, dd, normalizer, heldout, open_loop, step_fn, state, start, trackers, *,
-                stop_after, progress, run_eval, export, eval_overrides, n_dev) -> list[dict]:
+def _train_loop(
+    cfg,
+    runs,
+    dd,
+    normalizer,
+    heldout,
+    open_loop,
+    step_fn,
+    state,
+    start,
+    trackers,
+    *,
+    stop_after,
+    progress,
+    run_eval,
+    export,
+    eval_overrides,
+    n_dev,
+) -> list[dict]:
     """`train_runs` from its loop on: train, evaluate, plot, export (W&B runs `trackers` open)."""
-    loggers = ([MetricsLogger(d, resume_step=start, wandb_run=t) for d, t in zip(runs.run_dirs, trackers)]
-               if jax.process_index() == 0 else [None] * runs.size)
+    loggers = (
+        [MetricsLogger(d, resume_step=start, wandb_run=t) for d, t in zip(runs.run_dirs, trackers)]
+        if jax.process_index() == 0
+        else [None] * runs.size
+    )
     end = cfg.train.steps if stop_after is None else min(stop_after, cfg.train.steps)
-    print(f"training {runs.describe()}{cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps "
-          f"of batch {cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir "
-          f"{', '.join(runs.run_dirs)}")
+    print(
+        f"training {runs.describe()}{cfg.name}: {cfg.policy.head} + {cfg.policy.fusion}, {end - start} steps "
+        f"of batch {cfg.train.batch_size} on {n_dev} {jax.default_backend()} device(s); run dir "
+        f"{', '.join(runs.run_dirs)}"
+    )
     bar = tqdm(total=end, initial=start, disable=not progress, dynamic_ncols=True, desc="train")
     clock, losses, shown = Clock(), LossWindow(runs.size), Progress(bar)
     evaluation = EvalHook(cfg, runs, normalizer, loggers, eval_overrides, clock, shown, run_eval)
-    hooks = [MetricsHook(cfg, runs, loggers, losses, clock, shown, end, open_loop), evaluation,
-             CheckpointHook(cfg, runs, normalizer, loggers, losses, end)]
+    hooks = [
+        MetricsHook(cfg, runs, loggers, losses, clock, shown, end, open_loop),
+        evaluation,
+        CheckpointHook(cfg, runs, normalizer, loggers, losses, end),
+    ]
     state = run_loop(step_fn, state, dd, normalizer, start, end, hooks, clock, losses, bar)
     bar.close()
     for lg in loggers:
@@ -136,13 +225,16 @@ def _train_loop(cfg, runs, dd, normalizer, heldout, open_loop, step_fn, state, s
             lg.close()
     sps = clock.steps_per_s()
     step = int(np.asarray(jax.device_get(state.step)).reshape(-1)[0])
-    outs = [{"run_dir": d, "step": step, "loss": float(losses.last[r]), "steps_per_s": sps, "eval": None}
-            for r, d in enumerate(runs.run_dirs)]
+    outs = [
+        {"run_dir": d, "step": step, "loss": float(losses.last[r]), "steps_per_s": sps, "eval": None}
+        for r, d in enumerate(runs.run_dirs)
+    ]
     if step < cfg.train.steps:
         print(f"stopped at step {step} of {cfg.train.steps} (resume to continue)")
         return outs
     if run_eval:
         from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
+
         # the periodic evaluations' evaluator (env and compiled rollout) serves the final one (same settings)
         evals = evaluate_lib.evaluate_runs(runs.run_dirs, evaluator=evaluation.evaluator, **(eval_overrides or {}))
         for out, ev, tracker in zip(outs, evals, trackers):

@@ -114,8 +114,18 @@ class Hook(Protocol):
     def __call__(self, ctx: StepContext) -> None: ...
 
 
-def run_loop(step_fn: Callable, state: TrainState, dd, normalizer, start: int, end: int, hooks: list,
-             clock: Clock, losses: LossWindow, bar) -> TrainState:
+def run_loop(
+    step_fn: Callable,
+    state: TrainState,
+    dd,
+    normalizer,
+    start: int,
+    end: int,
+    hooks: list,
+    clock: Clock,
+    losses: LossWindow,
+    bar,
+) -> TrainState:
     """Steps `start` .. `end` - 1 of the compiled `step_fn`, the due `hooks` after each; returns
     the last state."""
     for i in range(start, end):
@@ -137,8 +147,17 @@ class MetricsHook:
     open-loop `val/*` metrics of each run's EMA weights (`OpenLoop`; not counted as training
     time)."""
 
-    def __init__(self, cfg: TrainConfig, runs: RunSet, loggers: list, losses: LossWindow, clock: Clock,
-                 progress: Progress, end: int, open_loop: OpenLoop | None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        runs: RunSet,
+        loggers: list,
+        losses: LossWindow,
+        clock: Clock,
+        progress: Progress,
+        end: int,
+        open_loop: OpenLoop | None,
+    ):
         self.cfg, self.runs, self.loggers, self.losses, self.clock = cfg, runs, loggers, losses, clock
         self.progress, self.end, self.open_loop = progress, end, open_loop
 
@@ -169,14 +188,19 @@ class MetricsHook:
         self.progress.show(**fields, loss="/".join(f"{x:.4f}" for x in last_loss))
 
 
-def periodic_eval(evaluator, request, cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int,
-                  loggers) -> list[float]:
+def periodic_eval(
+    evaluator, request, cfgs: list[TrainConfig], ema_vars: list, normalizer, step: int, loggers
+) -> list[float]:
     """Closed-loop success (mean over conditions) of each run's EMA weights during training, all
     runs in one rollout (`evaluate.Evaluator.run` of `request`, an `EvalRequest`): the evaluator
     keeps the env and its compiled rollout from one call to the next. Logged as
     eval/success_<condition>."""
-    loadeds = [ckpt.LoadedPolicy(config=c, policy_config=c.policy_config, variables=v, normalizer=normalizer,
-                                 step=step, path=c.run_dir) for c, v in zip(cfgs, ema_vars)]
+    loadeds = [
+        ckpt.LoadedPolicy(
+            config=c, policy_config=c.policy_config, variables=v, normalizer=normalizer, step=step, path=c.run_dir
+        )
+        for c, v in zip(cfgs, ema_vars)
+    ]
     results = evaluator.run(loadeds, request, progress=False)
     for res, logger in zip(results, loggers):
         if logger is not None:
@@ -192,8 +216,17 @@ class EvalHook:
     evaluation from `eval_overrides`, `evaluate.split_options`) and `logged_at` (the last step
     whose success is in metrics.csv) serve the final evaluation."""
 
-    def __init__(self, cfg: TrainConfig, runs: RunSet, normalizer, loggers: list, eval_overrides,
-                 clock: Clock, progress: Progress, run_eval: bool):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        runs: RunSet,
+        normalizer,
+        loggers: list,
+        eval_overrides,
+        clock: Clock,
+        progress: Progress,
+        run_eval: bool,
+    ):
         self.cfg, self.runs, self.normalizer, self.loggers = cfg, runs, normalizer, loggers
         self.eval_overrides, self.clock, self.progress, self.run_eval = eval_overrides, clock, progress, run_eval
         self.evaluator = None  # an `evaluate.Evaluator`, made at the first periodic evaluation
@@ -211,15 +244,24 @@ class EvalHook:
         """The runs' evaluator with the final evaluation's settings (`eval_overrides`), once."""
         if self.evaluator is None:
             from rgbs_jax import evaluate as evaluate_lib  # the simulator stack (data.SIM_IMPORT)
+
             env_kw, inference, self.request = evaluate_lib.split_options(self.eval_overrides or {})
-            self.evaluator = evaluate_lib.Evaluator(self.runs.cfgs[0], self.normalizer, policies=self.runs.size,
-                                                    inference=inference, **env_kw)
+            self.evaluator = evaluate_lib.Evaluator(
+                self.runs.cfgs[0], self.normalizer, policies=self.runs.size, inference=inference, **env_kw
+            )
         return self.evaluator
 
     def __call__(self, ctx: StepContext) -> None:
         with self.clock.paused():
-            ctx.success = periodic_eval(self.make_evaluator(), self.request, self.runs.cfgs,
-                                        self.runs.ema_variables(ctx.state), self.normalizer, ctx.k, self.loggers)
+            ctx.success = periodic_eval(
+                self.make_evaluator(),
+                self.request,
+                self.runs.cfgs,
+                self.runs.ema_variables(ctx.state),
+                self.normalizer,
+                ctx.k,
+                self.loggers,
+            )
         self.logged_at = ctx.k
         self.progress.show(success="/".join(f"{x:.2f}" for x in ctx.success))
 
@@ -247,8 +289,16 @@ class CheckpointHook:
         for r, mgr in enumerate(self.managers):
             if ctx.k in self.committed[r]:  # written before a kill that stopped the other seeds' writes
                 continue
-            ckpt.save(mgr, ctx.k, run_states[r], ema_vars[r], self.cfg_dicts[r], self.norm_dict,
-                      loss=float(loss_for_best[r]), success=success[r])
+            ckpt.save(
+                mgr,
+                ctx.k,
+                run_states[r],
+                ema_vars[r],
+                self.cfg_dicts[r],
+                self.norm_dict,
+                loss=float(loss_for_best[r]),
+                success=success[r],
+            )
             ckpt.prune(mgr, self.cfg.train.keep, self.cfg.train.best_by)
             if self.loggers[r] is not None:
                 self.loggers[r].flush()

@@ -102,18 +102,26 @@ def make_open_loop_error(cfg: TrainConfig) -> Callable:
             prev = normalizer.normalize("action", prev)
         err, base, hold = pred - batch["action"], mean - batch["action"], prev[:, None] - batch["action"]
         per_window = lambda x: jnp.mean(x, axis=tuple(range(1, x.ndim)))  # noqa: E731
-        out = {"mae": jnp.mean(jnp.abs(err)), "mse": jnp.mean(err ** 2),
-               "mean_mae": jnp.mean(jnp.abs(base)), "mean_mse": jnp.mean(base ** 2),
-               "hold_mae": jnp.mean(jnp.abs(hold)), "hold_mse": jnp.mean(hold ** 2),
-               "window_mae": per_window(jnp.abs(err)), "window_mean_mae": per_window(jnp.abs(base)),
-               "window_hold_mae": per_window(jnp.abs(hold))}
+        out = {
+            "mae": jnp.mean(jnp.abs(err)),
+            "mse": jnp.mean(err**2),
+            "mean_mae": jnp.mean(jnp.abs(base)),
+            "mean_mse": jnp.mean(base**2),
+            "hold_mae": jnp.mean(jnp.abs(hold)),
+            "hold_mse": jnp.mean(hold**2),
+            "window_mae": per_window(jnp.abs(err)),
+            "window_mean_mae": per_window(jnp.abs(base)),
+            "window_hold_mae": per_window(jnp.abs(hold)),
+        }
         alive, units = alive_units(features)
         if units:
             out["alive_units"], out["units"] = alive, jnp.asarray(units)
         if touch:
             bare = batch_from_windows(remove_touch(raw, normalizer), cfg, rng, train=False)
-            effect = jnp.mean(jnp.abs(pred - sampling.predict_full_chunk(variables, bare["obs"], rng)),
-                              axis=tuple(range(1, pred.ndim)))
+            effect = jnp.mean(
+                jnp.abs(pred - sampling.predict_full_chunk(variables, bare["obs"], rng)),
+                axis=tuple(range(1, pred.ndim)),
+            )
             contact = jnp.any(raw["obs"]["contact_mask"].reshape(pred.shape[0], -1), axis=1)
             n = jnp.sum(contact)
             out["touch_effect"] = jnp.sum(jnp.where(contact, effect, 0.0)) / jnp.maximum(n, 1)
@@ -143,8 +151,10 @@ class OpenLoop:
         self.fn = make_open_loop_error(cfg)
         n, seed = cfg.train.open_loop_windows, cfg.train.seed
         self.splits = {"train": dd} if heldout is None else {"train": dd, "heldout": replicate(heldout, mesh)}
-        self.ids = {k: replicate(jnp.asarray(open_loop_window_ids(d, n, seed + j)), mesh)
-                    for j, (k, d) in enumerate(self.splits.items())}
+        self.ids = {
+            k: replicate(jnp.asarray(open_loop_window_ids(d, n, seed + j)), mesh)
+            for j, (k, d) in enumerate(self.splits.items())
+        }
         self.decisions = {}  # split -> (ids (n,), {set: (n,) bool}): `diagnostics.decision_batch`
         if "correction" in dd.data and cfg.task in diagnostics.DECISION_SPECS:
             spec = diagnostics.decision_spec(cfg.task)

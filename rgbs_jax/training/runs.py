@@ -28,8 +28,10 @@ def seed_configs(cfg: TrainConfig, seeds) -> list[TrainConfig]:
     seeds = [int(x) for x in seeds]
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise ValueError(f"seeds must be distinct ints >= 0, at least one; got {seeds}")
-    return [dataclasses.replace(cfg, name=f"{cfg.name}_seed{x}", train=dataclasses.replace(cfg.train, seed=x))
-            for x in seeds]
+    return [
+        dataclasses.replace(cfg, name=f"{cfg.name}_seed{x}", train=dataclasses.replace(cfg.train, seed=x))
+        for x in seeds
+    ]
 
 
 def read_run_json(path: str, what: str):
@@ -56,20 +58,33 @@ def check_same_run(run_dir: str, cfg: TrainConfig, latest: int | None) -> None:
         step_dir = os.path.join(run_dir, ckpt.CHECKPOINT_DIR, str(latest))
         ckpt.verify(step_dir)
         old = ckpt.read_config_dict(step_dir)
-        diffs = [] if side is None else config_diffs(side, old) + [
-            f"{sec}.{k} is not in the checkpoint's config" for sec, v in side.items() if isinstance(v, dict)
-            for k in v if k not in (old.get(sec) or {})]
+        diffs = (
+            []
+            if side is None
+            else config_diffs(side, old)
+            + [
+                f"{sec}.{k} is not in the checkpoint's config"
+                for sec, v in side.items()
+                if isinstance(v, dict)
+                for k in v
+                if k not in (old.get(sec) or {})
+            ]
+        )
         if diffs:
-            print(f"warning: {path} differs from checkpoint {latest}'s config ({'; '.join(diffs)}); "
-                  f"checking against the checkpoint's, and rewriting it")
+            print(
+                f"warning: {path} differs from checkpoint {latest}'s config ({'; '.join(diffs)}); "
+                f"checking against the checkpoint's, and rewriting it"
+            )
     elif side is None:
         return
     else:
         old = side
     diffs = config_diffs(resolve_stored(old), cfg.to_dict())
     if diffs:
-        raise ValueError(f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
-                         f"use another name, or --fresh to start over")
+        raise ValueError(
+            f"run directory {run_dir} holds a run with a different config ({'; '.join(diffs)}); "
+            f"use another name, or --fresh to start over"
+        )
 
 
 def common_start(cfgs: list[TrainConfig], latest: list) -> int | None:
@@ -83,8 +98,10 @@ def common_start(cfgs: list[TrainConfig], latest: list) -> int | None:
     common = set.intersection(*committed)
     if not common:  # e.g. killed between the seeds' first checkpoint writes
         where = ", ".join(f"{c.run_dir}: {sorted(s) or 'none'}" for c, s in zip(cfgs, committed))
-        print(f"note: the seeds' run directories share no committed checkpoint step ({where}): all seeds "
-              f"start over from step 0 (the checkpoints there are kept, not written again)")
+        print(
+            f"note: the seeds' run directories share no committed checkpoint step ({where}): all seeds "
+            f"start over from step 0 (the checkpoints there are kept, not written again)"
+        )
         return None
     return max(common)
 
@@ -143,8 +160,9 @@ class RunSet:
         latest = [ckpt.latest_step(d) for d in run_dirs]
         for run_dir, last in zip(run_dirs, latest):
             if last is not None and not resume:
-                raise FileExistsError(f"run directory {run_dir} has checkpoints (last step {last}); "
-                                      f"resume it, or pass --fresh")
+                raise FileExistsError(
+                    f"run directory {run_dir} has checkpoints (last step {last}); resume it, or pass --fresh"
+                )
         for c, last in zip(cfgs, latest):
             check_same_run(c.run_dir, c, last)
         runs = cls(cfgs=list(cfgs), latest=latest, start_step=common_start(cfgs, latest))
@@ -161,16 +179,21 @@ class RunSet:
         checkpoints hold different ones."""
         if self.start_step is None:
             return None
-        stored = [ckpt.read_normalizer_dict(os.path.join(d, ckpt.CHECKPOINT_DIR, str(self.start_step)))
-                  for d in self.run_dirs]
+        stored = [
+            ckpt.read_normalizer_dict(os.path.join(d, ckpt.CHECKPOINT_DIR, str(self.start_step))) for d in self.run_dirs
+        ]
         if any(x != stored[0] for x in stored[1:]):
-            raise ValueError(f"the seeds' checkpoints at step {self.start_step} hold different normalizers "
-                             f"(different datasets?): {self.run_dirs}")
+            raise ValueError(
+                f"the seeds' checkpoints at step {self.start_step} hold different normalizers "
+                f"(different datasets?): {self.run_dirs}"
+            )
         for d in self.run_dirs:
             side = read_run_json(os.path.join(d, "normalizer.json"), f"checkpoint {self.start_step}")
             if side is not None and side != stored[0]:
-                print(f"warning: {d}/normalizer.json differs from checkpoint {self.start_step}'s normalizer; "
-                      f"it is rewritten from the checkpoint")
+                print(
+                    f"warning: {d}/normalizer.json differs from checkpoint {self.start_step}'s normalizer; "
+                    f"it is rewritten from the checkpoint"
+                )
         return Normalizer.from_dict(stored[0])
 
     def write_normalizer(self, normalizer: Normalizer) -> None:
@@ -185,12 +208,20 @@ class RunSet:
         if self.start_step is None:
             return state
         target = self.split(state)[0]
-        state = replicate(self.join([
-            ckpt.restore_train_state(m, self.start_step, target, check=self.start_step != last)
-            for m, last in zip(self.managers, self.latest)]), mesh)
+        state = replicate(
+            self.join(
+                [
+                    ckpt.restore_train_state(m, self.start_step, target, check=self.start_step != last)
+                    for m, last in zip(self.managers, self.latest)
+                ]
+            ),
+            mesh,
+        )
         ahead = [d for d, last in zip(self.run_dirs, self.latest) if last != self.start_step]
-        print(f"resumed {', '.join(self.run_dirs)} from step {self.start_step}"
-              + (f" ({', '.join(ahead)} had later checkpoints: kept)" if ahead else ""))
+        print(
+            f"resumed {', '.join(self.run_dirs)} from step {self.start_step}"
+            + (f" ({', '.join(ahead)} had later checkpoints: kept)" if ahead else "")
+        )
         return state
 
     @functools.cached_property
@@ -199,7 +230,7 @@ class RunSet:
         return [ckpt.manager(d) for d in self.run_dirs]
 
     def describe(self) -> str:
-        """"K seeds (s1, s2, ...) of " for K > 1, "" for one run (the training banner)."""
+        """ "K seeds (s1, s2, ...) of " for K > 1, "" for one run (the training banner)."""
         if self.size == 1:
             return ""
         return f"{self.size} seeds ({', '.join(str(s) for s in self.seeds)}) of "

@@ -47,8 +47,7 @@ def lr_schedule(cfg: TrainConfig) -> optax.Schedule:
     warm = min(o.warmup_steps, steps)
     if o.schedule == "cosine":
         return optax.warmup_cosine_decay_schedule(0.0, o.lr, max(warm, 0), max(steps, warm + 1), 0.0)
-    return optax.join_schedules([optax.linear_schedule(0.0, o.lr, max(warm, 1)), optax.constant_schedule(o.lr)],
-                                [warm])
+    return optax.join_schedules([optax.linear_schedule(0.0, o.lr, max(warm, 1)), optax.constant_schedule(o.lr)], [warm])
 
 
 def make_optimizer(cfg: TrainConfig, trainable_mask) -> optax.GradientTransformation:
@@ -82,8 +81,9 @@ def example_batch(cfg: TrainConfig, dd, normalizer) -> dict:
     return fn(dd, normalizer, jax.random.PRNGKey(0))
 
 
-def init_train_state(cfg: TrainConfig, policy, dd, normalizer, rng,
-                     batch=None) -> tuple[TrainState, optax.GradientTransformation]:
+def init_train_state(
+    cfg: TrainConfig, policy, dd, normalizer, rng, batch=None
+) -> tuple[TrainState, optax.GradientTransformation]:
     """Initial TrainState (parameters from `rng`) and the optimiser; `batch`: an `example_batch`
     to take the shapes from (built here if None)."""
     k_init, k_run = jax.random.split(rng)
@@ -92,12 +92,19 @@ def init_train_state(cfg: TrainConfig, policy, dd, normalizer, rng,
     params = policy.params_of(variables)
     extra = {k: {c: v for c, v in variables[k].items() if c != "params"} for k in variables}
     tx = make_optimizer(cfg, policy.trainable_mask(params))
-    state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params),
-                       ema=jax.tree_util.tree_map(jnp.copy, params), extra=extra, rng=k_run)
+    state = TrainState(
+        step=jnp.zeros((), jnp.int32),
+        params=params,
+        opt_state=tx.init(params),
+        ema=jax.tree_util.tree_map(jnp.copy, params),
+        extra=extra,
+        rng=k_run,
+    )
     return state, tx
 
 
 # ----------------------------------------------------------------------------- K runs stacked
+
 
 def seed_states(cfg: TrainConfig, policy, dd, normalizer, seeds) -> tuple[TrainState, optax.GradientTransformation]:
     """The initial TrainStates of `seeds` (each exactly `init_train_state` with
@@ -121,4 +128,3 @@ def stack_states(states) -> TrainState:
 def unstack_state(state: TrainState, i: int) -> TrainState:
     """Seed i of a stacked TrainState: a TrainState like one run's (checkpoint, export, evaluate)."""
     return jax.tree_util.tree_map(lambda x: x[i], state)
-

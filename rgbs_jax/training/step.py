@@ -54,6 +54,7 @@ def make_update(cfg: TrainConfig, policy, tx: optax.GradientTransformation) -> C
     Keys: (rng', k_data, k_aug, k_loss) = split(state.rng, 4); k_data is the sampling key of
     `make_train_step` (unused here), rng' becomes the new state's key.
     """
+
     def update(state: TrainState, raw: dict):
         rng, _, k_aug, k_loss = jax.random.split(state.rng, 4)
         batch = batch_from_windows(raw, cfg, k_aug, train=True)
@@ -66,18 +67,20 @@ def make_update(cfg: TrainConfig, policy, tx: optax.GradientTransformation) -> C
         params = optax.apply_updates(state.params, updates)
         decay = ema_decay(cfg, state.step)
         ema = jax.tree_util.tree_map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema, params)
-        metrics = {**{f"train/{k}": v for k, v in terms.items()}, "train/loss": loss,
-                   "train/grad_norm": _global_norm(grads), "train/lr": lr_schedule(cfg)(state.step),
-                   "train/ema_decay": decay}
-        new = TrainState(step=state.step + 1, params=params, opt_state=opt_state, ema=ema,
-                         extra=state.extra, rng=rng)
+        metrics = {
+            **{f"train/{k}": v for k, v in terms.items()},
+            "train/loss": loss,
+            "train/grad_norm": _global_norm(grads),
+            "train/lr": lr_schedule(cfg)(state.step),
+            "train/ema_decay": decay,
+        }
+        new = TrainState(step=state.step + 1, params=params, opt_state=opt_state, ema=ema, extra=state.extra, rng=rng)
         return new, metrics
 
     return update
 
 
-def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation,
-                    mesh: Mesh | None = None) -> Callable:
+def make_train_step(cfg: TrainConfig, policy, tx: optax.GradientTransformation, mesh: Mesh | None = None) -> Callable:
     """The pure step (state, dd, normalizer) -> (state, metrics), not yet jitted: samples the
     batch on device with k_data (see `make_update`) and applies the update.
 
@@ -109,8 +112,7 @@ def make_seeds_step(step_fn: Callable) -> Callable:
 def compile_train_step(step_fn: Callable, mesh: Mesh) -> Callable:
     """jit with the state donated; state, dataset and normalizer replicated over `mesh`."""
     repl = NamedSharding(mesh, P())
-    return jax.jit(step_fn, in_shardings=(repl, repl, repl), out_shardings=(repl, repl),
-                   donate_argnums=(0,))
+    return jax.jit(step_fn, in_shardings=(repl, repl, repl), out_shardings=(repl, repl), donate_argnums=(0,))
 
 
 # ----------------------------------------------------------------------------- memoized build
@@ -123,8 +125,7 @@ def _build_key(cfg: TrainConfig, mesh: Mesh) -> str:
     for k in ("name", "runs_dir", "eval"):
         d.pop(k)
     d["data"].pop("dataset")
-    for k in ("log_every", "save_every", "keep", "best_by", "eval_every", "open_loop_every",
-              "open_loop_windows"):
+    for k in ("log_every", "save_every", "keep", "best_by", "eval_every", "open_loop_every", "open_loop_windows"):
         d["train"].pop(k)
     return json.dumps([d, [str(x) for x in mesh.devices.flat]], sort_keys=True)
 

@@ -29,8 +29,14 @@ VTCLIP_HELDOUT_PAIRS = 256
 def vtclip_model(cfg: TrainConfig) -> VTClip:
     """The stage-1 `VTClip` of a ``clip`` run: the sizes of its fusion's encoders (App. D)."""
     f = cfg.policy_config.fusion
-    return VTClip(num_cameras=f.num_cameras, embed_dim=f.clip_embed_dim, proj_dim=f.clip_proj_dim,
-                  tactile_hidden=f.clip_tactile_hidden, norm=f.norm, width=f.resnet_width)
+    return VTClip(
+        num_cameras=f.num_cameras,
+        embed_dim=f.clip_embed_dim,
+        proj_dim=f.clip_proj_dim,
+        tactile_hidden=f.clip_tactile_hidden,
+        norm=f.norm,
+        width=f.resnet_width,
+    )
 
 
 def vtclip_pairs(obs: dict, window: int) -> dict:
@@ -39,8 +45,10 @@ def vtclip_pairs(obs: dict, window: int) -> dict:
     ``clip`` fusion builds it from the same observation (`models.clip.tactile_windows`).
     Only the current step is paired: the T_o steps of one window are near-duplicates, which as
     each other's negatives would only teach the encoders to tell them apart."""
-    return {"rgb": jnp.asarray(obs["rgb"][:, -1], jnp.float32),
-            "tactile": tactile_windows(jnp.asarray(obs["tactile"], jnp.float32), window)[:, -1]}
+    return {
+        "rgb": jnp.asarray(obs["rgb"][:, -1], jnp.float32),
+        "tactile": tactile_windows(jnp.asarray(obs["tactile"], jnp.float32), window)[:, -1],
+    }
 
 
 def vtclip_schedule(cfg: TrainConfig) -> optax.Schedule:
@@ -87,8 +95,12 @@ def make_vtclip_retrieval(cfg: TrainConfig, model) -> Callable:
         same = jnp.all(jnp.abs(flat[:, None] - flat[None]) < 1e-6, axis=-1)  # (N, N) equal windows
         best = jnp.argmax(zv @ zt.T, axis=1)
         n = ids.shape[0]
-        return {"loss": clip_loss(zv, zt, scale), "top1": jnp.mean(same[jnp.arange(n), best]),
-                "top1_chance": jnp.mean(same), "loss_chance": jnp.log(jnp.float32(n))}
+        return {
+            "loss": clip_loss(zv, zt, scale),
+            "top1": jnp.mean(same[jnp.arange(n), best]),
+            "top1_chance": jnp.mean(same),
+            "loss_chance": jnp.log(jnp.float32(n)),
+        }
 
     return fn
 
@@ -123,8 +135,10 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
             os.makedirs(d, exist_ok=True)
         loggers = [MetricsLogger(d, resume_step=0) for d in dirs]
     schedule = vtclip_schedule(cfg)
-    print(f"VT-CLIP stage 1 of {', '.join(c.name for c in cfgs)}: {steps} steps of "
-          f"{cfg.train.batch_size * cfg.policy_config.obs_horizon} image-touch pairs")
+    print(
+        f"VT-CLIP stage 1 of {', '.join(c.name for c in cfgs)}: {steps} steps of "
+        f"{cfg.train.batch_size * cfg.policy_config.obs_horizon} image-touch pairs"
+    )
     bar = tqdm(total=steps, disable=not progress, dynamic_ncols=True, desc="VT-CLIP")
     pending, vals = [], [{} for _ in cfgs]
     for i in range(steps):
@@ -137,8 +151,11 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
             pending = []
             ev = {} if retrieval is None else jax.device_get(retrieval(state.variables, heldout, normalizer, ids))
             for r, lg in enumerate(loggers):
-                vals[r] = {"pretrain/loss": float(loss[r]), "pretrain/lr": float(schedule(i)),
-                           **{f"pretrain/heldout_{n}": float(v[r]) for n, v in ev.items()}}
+                vals[r] = {
+                    "pretrain/loss": float(loss[r]),
+                    "pretrain/lr": float(schedule(i)),
+                    **{f"pretrain/heldout_{n}": float(v[r]) for n, v in ev.items()},
+                }
                 if lg is not None:
                     lg.log(k, vals[r])
             post = {"loss": "/".join(f"{x:.3f}" for x in loss)}
@@ -151,11 +168,19 @@ def pretrain_vtclip(cfgs: list[TrainConfig], dd, heldout, normalizer, *, progres
             lg.close()
             ckpt.write_json_atomic(os.path.join(d, "summary.json"), {"steps": steps, **v})
     if vals[0]:
-        print("VT-CLIP stage 1 done: " + "; ".join(
-            f"{c.name}: loss {v['pretrain/loss']:.3f}" + (
-                f", held-out loss {v['pretrain/heldout_loss']:.3f} (log N {v['pretrain/heldout_loss_chance']:.3f}), "
-                f"top-1 {v['pretrain/heldout_top1']:.2f} (chance {v['pretrain/heldout_top1_chance']:.2f})"
-                if "pretrain/heldout_loss" in v else "") for c, v in zip(cfgs, vals)))
+        print(
+            "VT-CLIP stage 1 done: "
+            + "; ".join(
+                f"{c.name}: loss {v['pretrain/loss']:.3f}"
+                + (
+                    f", held-out loss {v['pretrain/heldout_loss']:.3f} (log N {v['pretrain/heldout_loss_chance']:.3f}), "
+                    f"top-1 {v['pretrain/heldout_top1']:.2f} (chance {v['pretrain/heldout_top1_chance']:.2f})"
+                    if "pretrain/heldout_loss" in v
+                    else ""
+                )
+                for c, v in zip(cfgs, vals)
+            )
+        )
     return state.variables
 
 

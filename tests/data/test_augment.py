@@ -136,7 +136,7 @@ def test_erase_images_blacks_one_square_of_the_given_size():
             y0, x0, h, w = boxes[0]
             assert (h, w) == (sh, sw)
             expect = rgb[b, :, c].copy()
-            expect[:, y0:y0 + h, x0:x0 + w] = 0
+            expect[:, y0 : y0 + h, x0 : x0 + w] = 0
             np.testing.assert_array_equal(out[b, :, c], expect)  # only the square changed
     # 128 camera images at p = 0.5: 64 +- 5.7 expected; 4 sigma either way
     assert 41 <= erased <= 87, erased

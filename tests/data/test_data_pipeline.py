@@ -22,8 +22,14 @@ S = 32  # image side
 
 def _schema():
     base = tiny_schema()
-    return DatasetSchema(task=base.task, camera_names=base.camera_names, image_size=(S, S), num_contacts=4,
-                         tactile_node_names=base.tactile_node_names, init_state_dim=base.init_state_dim)
+    return DatasetSchema(
+        task=base.task,
+        camera_names=base.camera_names,
+        image_size=(S, S),
+        num_contacts=4,
+        tactile_node_names=base.tactile_node_names,
+        init_state_dim=base.init_state_dim,
+    )
 
 
 def _project(K, R, t, x):
@@ -70,8 +76,9 @@ def test_contacts_render_under_marked_pixels_through_augmentation(tmp_path):
     sal = jax.jit(jax.vmap(per_step))(obs["contact_pos"], obs["contact_mag"], obs["contact_mask"], cams)
     assert sal.shape == (dd.num_windows, 2, 2, S, S)  # (B, T_o, C, H, W)
     for rgb, s in [(obs["rgb"], sal)] + [
-        augment_images(jax.random.PRNGKey(k), obs["rgb"], sal, AugmentConfig(kind=kind, crop_ratio=0.9), True,
-                       shared_axes=(1,))
+        augment_images(
+            jax.random.PRNGKey(k), obs["rgb"], sal, AugmentConfig(kind=kind, crop_ratio=0.9), True, shared_axes=(1,)
+        )
         for k, kind in enumerate(["crop", "shift"])
     ]:
         peak = np.asarray(s).reshape(*s.shape[:3], -1).argmax(-1)

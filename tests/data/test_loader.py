@@ -105,8 +105,10 @@ def test_short_episode_padded_at_both_ends(dataset):
     a = dataset.data["action"][dataset.episode_starts[2] : dataset.episode_ends[2]]
     want = a[np.clip(np.arange(-4, 20), 0, 4)]
     np.testing.assert_array_equal(np.asarray(batch["action"][0]), want)
-    np.testing.assert_array_equal(np.asarray(batch["obs"]["proprio"][0, :4]), np.repeat(
-        dataset.data["proprio"][dataset.episode_starts[2]][None], 4, 0))
+    np.testing.assert_array_equal(
+        np.asarray(batch["obs"]["proprio"][0, :4]),
+        np.repeat(dataset.data["proprio"][dataset.episode_starts[2]][None], 4, 0),
+    )
     assert int(batch["step"][0]) == 0
 
 
@@ -150,8 +152,14 @@ def test_footprint_and_describe(dataset):
     n = dataset.num_frames
     assert dd.nbytes()["data/rgb"] == n * 2 * 8 * 8 * 3
     assert sum(v for k, v in dd.nbytes().items() if k != "index") == estimate_footprint(tiny_schema(), n)
-    paper = DatasetSchema(task="cube_lift", camera_names=("a", "b"), image_size=(224, 224), num_contacts=256,
-                          tactile_node_names=tuple(map(str, range(44))), init_state_dim=30)
+    paper = DatasetSchema(
+        task="cube_lift",
+        camera_names=("a", "b"),
+        image_size=(224, 224),
+        num_contacts=256,
+        tactile_node_names=tuple(map(str, range(44))),
+        init_state_dim=30,
+    )
     assert estimate_footprint(paper, 20212, keys=("rgb",)) == 20212 * 2 * 224 * 224 * 3  # 6.08 GB
 
 
@@ -180,11 +188,13 @@ def test_pad_after_horizon_minus_one_makes_every_frame_an_observed_step(dataset)
     assert dp.num_windows == np.maximum(lengths - horizon + n_act, 0).sum()
     b = jax.jit(gather_windows)(act, jnp.arange(act.num_windows))
     observed = np.asarray(act.episode_start)[np.asarray(b["episode"])] + np.asarray(b["step"])
-    np.testing.assert_array_equal(observed, np.arange(lengths.sum()))   # every frame, once
-    last = int(dataset.episode_ends[-1]) - 1                             # last frame of the last episode
+    np.testing.assert_array_equal(observed, np.arange(lengths.sum()))  # every frame, once
+    last = int(dataset.episode_ends[-1]) - 1  # last frame of the last episode
     w = int(np.flatnonzero(observed == last)[0])
     np.testing.assert_array_equal(np.asarray(b["is_pad"][w]), np.arange(horizon) >= 1)
-    np.testing.assert_array_equal(np.asarray(b["action"][w]),
-                                  np.broadcast_to(dataset.data["action"][last], (horizon,) + dataset.data["action"].shape[1:]))
+    np.testing.assert_array_equal(
+        np.asarray(b["action"][w]),
+        np.broadcast_to(dataset.data["action"][last], (horizon,) + dataset.data["action"].shape[1:]),
+    )
     with pytest.raises(ValueError, match="pad_after must be an int in"):
         make_device_dataset(dataset, 1, horizon, n_act, pad_after=horizon)

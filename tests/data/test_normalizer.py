@@ -50,7 +50,9 @@ def test_jit_and_pytree():
     x = jnp.asarray(data["action"][:7])
     f = jax.jit(lambda n, v: n.unnormalize("action", n.normalize("action", v)))
     np.testing.assert_allclose(f(norm, x), x, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(jax.jit(lambda n, v: n.normalize("action", v))(norm, x), norm.normalize("action", x), atol=1e-6)
+    np.testing.assert_allclose(
+        jax.jit(lambda n, v: n.normalize("action", v))(norm, x), norm.normalize("action", x), atol=1e-6
+    )
     leaves = jax.tree_util.tree_leaves(norm)
     assert len(leaves) == 4 and all(leaf.shape == (22,) for leaf in leaves)
 
@@ -117,9 +119,12 @@ def test_min_range_widens_narrow_observation_columns():
     np.testing.assert_allclose(float(norm.normalize("proprio", x)[0, 3]), 0.2, atol=1e-3)
     # Wide columns, the centre of narrow ones and the un-floored key are unchanged.
     wide = np.ptp(data["proprio"], axis=0) >= 0.2
-    np.testing.assert_allclose(np.asarray(norm.stats["proprio"]["scale"])[wide],
-                               np.asarray(plain.stats["proprio"]["scale"])[wide])
-    np.testing.assert_allclose(float(np.asarray(norm.normalize("proprio", data["proprio"]))[:, 3].mean()), 0.0, atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(norm.stats["proprio"]["scale"])[wide], np.asarray(plain.stats["proprio"]["scale"])[wide]
+    )
+    np.testing.assert_allclose(
+        float(np.asarray(norm.normalize("proprio", data["proprio"]))[:, 3].mean()), 0.0, atol=1e-4
+    )
     for k in ("scale", "offset"):
         np.testing.assert_array_equal(np.asarray(norm.stats["action"][k]), np.asarray(plain.stats["action"][k]))
     # The never-touching tactile node: range 1 N around 0, so 0.5 N reads as 1.

@@ -89,32 +89,37 @@ def _bad_inputs():
     bad_k[0, 2, 2] = 2.0
     bad_r = good_meta["R"].copy()
     bad_r[1] *= 1.1
-    return [
-        (steps(tactile=None), ValueError, r"missing \['tactile'\]"),
-        (steps(extra=good_steps["action"]), ValueError, r"unexpected \['extra'\]"),
-        (steps(rgb=good_steps["rgb"][:, :, :4]), ValueError, r"steps\['rgb'\] must have shape"),
-        (steps(action=good_steps["action"][:5]), ValueError, r"steps\['action'\] has 5 steps"),
-        (steps(rgb=good_steps["rgb"].astype(np.float32)), TypeError, r"steps\['rgb'\] must have dtype uint8"),
-        (steps(proprio=good_steps["proprio"].astype(np.int32)), TypeError, r"steps\['proprio'\] must be floating"),
-        (steps(contact_mask=good_steps["contact_mask"].astype(np.uint8)), TypeError, "contact_mask"),
-        (steps(proprio=nan_prop), ValueError, r"steps\['proprio'\] has 1 non-finite.*\(2, 7\)"),
-        (steps(contact_force=inf_force), ValueError, r"steps\['contact_force'\].*\(0, 3, 1\)"),
-        (steps(action=big), ValueError, r"steps\['action'\].*\(1, 0\)"),
-        (steps(contact_mag=-good_steps["contact_mag"] - 1), ValueError, "contact_mag"),
-        (empty, ValueError, "empty episode"),
-        ("not a dict", TypeError, "steps must be a dict"),
-    ], [
-        (meta(task="other_task"), ValueError, "'other_task' does not match the dataset task"),
-        (meta(seed=1.5), TypeError, "seed"),
-        (meta(seed=0), ValueError, "seed'] = 0 is already committed"),
-        (meta(K=good_meta["K"][:1]), ValueError, r"episode_meta\['K'\] must have shape"),
-        (meta(K=bad_k), ValueError, r"episode_meta\['K'\]"),
-        (meta(R=bad_r), ValueError, r"episode_meta\['R'\] must be rotations"),
-        (meta(t=np.full((2, 3), np.nan)), ValueError, r"episode_meta\['t'\] has 6 non-finite"),
-        (meta(init_state=np.zeros(4)), ValueError, r"init_state'\] must have shape"),
-        ({k: v for k, v in good_meta.items() if k != "R"}, ValueError, r"missing \['R'\]"),
-        (meta(color="red"), ValueError, r"unexpected \['color'\]"),
-    ], good_steps, good_meta
+    return (
+        [
+            (steps(tactile=None), ValueError, r"missing \['tactile'\]"),
+            (steps(extra=good_steps["action"]), ValueError, r"unexpected \['extra'\]"),
+            (steps(rgb=good_steps["rgb"][:, :, :4]), ValueError, r"steps\['rgb'\] must have shape"),
+            (steps(action=good_steps["action"][:5]), ValueError, r"steps\['action'\] has 5 steps"),
+            (steps(rgb=good_steps["rgb"].astype(np.float32)), TypeError, r"steps\['rgb'\] must have dtype uint8"),
+            (steps(proprio=good_steps["proprio"].astype(np.int32)), TypeError, r"steps\['proprio'\] must be floating"),
+            (steps(contact_mask=good_steps["contact_mask"].astype(np.uint8)), TypeError, "contact_mask"),
+            (steps(proprio=nan_prop), ValueError, r"steps\['proprio'\] has 1 non-finite.*\(2, 7\)"),
+            (steps(contact_force=inf_force), ValueError, r"steps\['contact_force'\].*\(0, 3, 1\)"),
+            (steps(action=big), ValueError, r"steps\['action'\].*\(1, 0\)"),
+            (steps(contact_mag=-good_steps["contact_mag"] - 1), ValueError, "contact_mag"),
+            (empty, ValueError, "empty episode"),
+            ("not a dict", TypeError, "steps must be a dict"),
+        ],
+        [
+            (meta(task="other_task"), ValueError, "'other_task' does not match the dataset task"),
+            (meta(seed=1.5), TypeError, "seed"),
+            (meta(seed=0), ValueError, "seed'] = 0 is already committed"),
+            (meta(K=good_meta["K"][:1]), ValueError, r"episode_meta\['K'\] must have shape"),
+            (meta(K=bad_k), ValueError, r"episode_meta\['K'\]"),
+            (meta(R=bad_r), ValueError, r"episode_meta\['R'\] must be rotations"),
+            (meta(t=np.full((2, 3), np.nan)), ValueError, r"episode_meta\['t'\] has 6 non-finite"),
+            (meta(init_state=np.zeros(4)), ValueError, r"init_state'\] must have shape"),
+            ({k: v for k, v in good_meta.items() if k != "R"}, ValueError, r"missing \['R'\]"),
+            (meta(color="red"), ValueError, r"unexpected \['color'\]"),
+        ],
+        good_steps,
+        good_meta,
+    )
 
 
 def test_refused_episode_leaves_store_unchanged(tmp_path):
@@ -148,11 +153,23 @@ def test_reopen_with_other_task_or_metadata_is_refused(tmp_path):
         DatasetWriter(path, tiny_schema(), mode="x")
     assert _snapshot(path) == before
     with pytest.raises(ValueError, match="image_size"):
-        DatasetSchema(task="x", camera_names=("a",), image_size=(0, 8), num_contacts=1,
-                      tactile_node_names=("n",), init_state_dim=1)
+        DatasetSchema(
+            task="x",
+            camera_names=("a",),
+            image_size=(0, 8),
+            num_contacts=1,
+            tactile_node_names=("n",),
+            init_state_dim=1,
+        )
     with pytest.raises(ValueError, match="camera_names has duplicates"):
-        DatasetSchema(task="x", camera_names=("a", "a"), image_size=(8, 8), num_contacts=1,
-                      tactile_node_names=("n",), init_state_dim=1)
+        DatasetSchema(
+            task="x",
+            camera_names=("a", "a"),
+            image_size=(8, 8),
+            num_contacts=1,
+            tactile_node_names=("n",),
+            init_state_dim=1,
+        )
     with pytest.raises(TypeError, match="metadata must be JSON"):
         DatasetWriter(tmp_path / "other.zarr", tiny_schema(), {"x": object()})
     assert not (tmp_path / "other.zarr").exists()

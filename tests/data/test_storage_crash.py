@@ -28,7 +28,9 @@ CHILD = Path(__file__).parent / "crash_writer_child.py"
 def _run_child(path, num_seeds, *kill, timeout=120):
     return subprocess.run(
         [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES), *map(str, kill)],
-        capture_output=True, text=True, timeout=timeout,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -117,7 +119,9 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     for _ in range(5):
         proc = subprocess.Popen(
             [sys.executable, str(CHILD), str(path), str(num_seeds), str(CHUNK_BYTES)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         while proc.stdout.readline().strip() != "ready":
             pass

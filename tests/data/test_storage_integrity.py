@@ -63,6 +63,7 @@ def test_truncated_and_missing_chunks_are_refused(good, tmp_path):
 def test_zero_chunks_are_written(tmp_path):
     # an all-zero (fill value) episode still writes its chunks, so none can go missing unseen
     from rgbs_data_testutil import make_episode
+
     steps, meta = make_episode(0, 4)
     steps = {k: np.zeros_like(v) for k, v in steps.items()}
     with DatasetWriter(tmp_path / "z.zarr", tiny_schema(), chunk_bytes=CHUNK_BYTES) as w:

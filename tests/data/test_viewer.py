@@ -24,8 +24,15 @@ IMAGE = 32
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return str(write_dataset(tmp_path_factory.mktemp("viewer") / "demos.zarr", image_size=IMAGE, episodes=2,
-                             length=6, cameras=robot_cameras(IMAGE)))
+    return str(
+        write_dataset(
+            tmp_path_factory.mktemp("viewer") / "demos.zarr",
+            image_size=IMAGE,
+            episodes=2,
+            length=6,
+            cameras=robot_cameras(IMAGE),
+        )
+    )
 
 
 def _decode(path):
@@ -39,25 +46,58 @@ def test_viewer_writes_both_sources(dataset, tmp_path):
     e, every = 1, 2
     a, b = int(ds.episode_ends[0]), int(ds.episode_ends[1])  # episode 1: 7 frames
     cams = CameraParams(*(jnp.asarray(ds.episodes[k][e], jnp.float32) for k in ("K", "R", "t")))
-    ref_nodes = np.asarray(node_saliency(lerobot.task_chain("pick_place"), ds.data["proprio"][a:b],
-                                         ds.data["tactile"][a:b], cams, SaliencyConfig(), IMAGE))
-    nodes = viewer.episode_saliency(lerobot.node_contacts(lerobot.task_chain("pick_place"), ds.data["proprio"][a:b],
-                                                          ds.data["tactile"][a:b]),
-                                    {k: ds.episodes[k][e] for k in ("K", "R", "t")}, SaliencyConfig(), IMAGE)
+    ref_nodes = np.asarray(
+        node_saliency(
+            lerobot.task_chain("pick_place"),
+            ds.data["proprio"][a:b],
+            ds.data["tactile"][a:b],
+            cams,
+            SaliencyConfig(),
+            IMAGE,
+        )
+    )
+    nodes = viewer.episode_saliency(
+        lerobot.node_contacts(lerobot.task_chain("pick_place"), ds.data["proprio"][a:b], ds.data["tactile"][a:b]),
+        {k: ds.episodes[k][e] for k in ("K", "R", "t")},
+        SaliencyConfig(),
+        IMAGE,
+    )
     np.testing.assert_allclose(nodes, np.round(ref_nodes * 255), atol=1)
     assert nodes.max() > 200, "the nodes are in view"
     out = {}
     for src in ("contacts", "nodes"):
         path = tmp_path / f"{src}.mp4"
-        assert viewer.main(["--dataset", dataset, "--episodes", str(e), "--saliency-source", src,
-                            "--every", str(every), "--out", str(path)]) == 0
+        assert (
+            viewer.main(
+                [
+                    "--dataset",
+                    dataset,
+                    "--episodes",
+                    str(e),
+                    "--saliency-source",
+                    src,
+                    "--every",
+                    str(every),
+                    "--out",
+                    str(path),
+                ]
+            )
+            == 0
+        )
         fps, out[src] = _decode(path)
         assert fps == 10.0 and out[src].shape == (4, 2 * CAPTION_LINE_PX + 4 + 192, 384, 3)  # 32 px x 6
     rgb = ds.data["rgb"][a:b:every]
-    contacts = viewer.episode_saliency({k: ds.data[k][a:b] for k in ("contact_pos", "contact_mag", "contact_mask")},
-                                       {k: ds.episodes[k][e] for k in ("K", "R", "t")}, SaliencyConfig(), IMAGE)
+    contacts = viewer.episode_saliency(
+        {k: ds.data[k][a:b] for k in ("contact_pos", "contact_mag", "contact_mask")},
+        {k: ds.episodes[k][e] for k in ("K", "R", "t")},
+        SaliencyConfig(),
+        IMAGE,
+    )
     caps = [[[("", "text")], [("", "text")]]] * 4  # two blank lines: the band of the viewer's captions
-    want = {"contacts": episode_frames(rgb, contacts[::every], caps), "nodes": episode_frames(rgb, nodes[::every], caps)}
+    want = {
+        "contacts": episode_frames(rgb, contacts[::every], caps),
+        "nodes": episode_frames(rgb, nodes[::every], caps),
+    }
     band = 2 * CAPTION_LINE_PX + 4
     where = np.abs(want["nodes"][:, band:].astype(int) - want["contacts"][:, band:].astype(int)).max(-1) > 60
     assert where.mean() > 0.02, "the two sources' overlays differ somewhere"

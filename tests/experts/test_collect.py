@@ -34,20 +34,35 @@ def test_collection_round_trip_and_resume(env_factory, tmp_path):
     env = env_factory(TASK)
     out = tmp_path / "demo.zarr"
     batches = []
-    res = collect_lib.collect(env, out, 2, seed=5, num_steps=STEPS, require_success=False,
-                              progress=False, on_batch=lambda rec, seeds: batches.append((rec, seeds)))
+    res = collect_lib.collect(
+        env,
+        out,
+        2,
+        seed=5,
+        num_steps=STEPS,
+        require_success=False,
+        progress=False,
+        on_batch=lambda rec, seeds: batches.append((rec, seeds)),
+    )
     assert res == {"kept": 2, "tried": 2, "new": 2}
-    (rec, seeds), = batches
+    ((rec, seeds),) = batches
     assert seeds == [5, 6]
     ds = load_dataset(out)
     assert ds.num_episodes == 2
     for i in range(2):
         steps, meta = ds.episode(i)
         assert int(meta["seed"]) == seeds[i] and meta["task"] == TASK
-        for key in ("rgb", "proprio", "action", "tactile", "contact_pos", "contact_force",
-                    "contact_mag", "contact_mask"):
-            np.testing.assert_array_equal(steps[key], rec[key][:, i].astype(steps[key].dtype),
-                                          err_msg=key)
+        for key in (
+            "rgb",
+            "proprio",
+            "action",
+            "tactile",
+            "contact_pos",
+            "contact_force",
+            "contact_mag",
+            "contact_mask",
+        ):
+            np.testing.assert_array_equal(steps[key], rec[key][:, i].astype(steps[key].dtype), err_msg=key)
         assert steps["rgb"].dtype == np.uint8 and steps["rgb"].shape == (STEPS, 2, 48, 48, 3)
         assert steps["rgb"].max() > 0  # rendered, not black
         np.testing.assert_allclose(meta["K"], np.asarray(env.cameras.K), rtol=1e-6)
@@ -61,14 +76,14 @@ def test_collection_round_trip_and_resume(env_factory, tmp_path):
         np.testing.assert_allclose(steps["proprio"][0], init_state[2:24], atol=1e-6)
     # the episodes of one seed are the same whatever batch they ran in: re-run seed 6 first
     # (the runner collect used: its default expert, "touch", with its default noise share)
-    _, _, _, again = runner_for(env, "touch", noise_share=0.5).run(np.asarray([6, 7]), STEPS,
-                                                                   record=collect_lib._collect_record)
+    _, _, _, again = runner_for(env, "touch", noise_share=0.5).run(
+        np.asarray([6, 7]), STEPS, record=collect_lib._collect_record
+    )
     np.testing.assert_allclose(np.asarray(again["action"])[:, 0], rec["action"][:, 1], atol=1e-5)
 
     # resume: asking for 3 adds one new seed, the committed episodes stay as they were
     before = [ds.episode(i)[0]["action"].copy() for i in range(2)]
-    res = collect_lib.collect(env, out, 3, seed=5, num_steps=STEPS, require_success=False,
-                              progress=False)
+    res = collect_lib.collect(env, out, 3, seed=5, num_steps=STEPS, require_success=False, progress=False)
     assert res["new"] == 1 and res["kept"] == 3
     ds = load_dataset(out)
     seeds_stored = [int(ds.episode(i)[1]["seed"]) for i in range(3)]
@@ -76,16 +91,14 @@ def test_collection_round_trip_and_resume(env_factory, tmp_path):
     for i in range(2):
         np.testing.assert_array_equal(ds.episode(i)[0]["action"], before[i])
     # already complete: nothing to do
-    assert collect_lib.collect(env, out, 3, seed=5, num_steps=STEPS, require_success=False,
-                               progress=False)["new"] == 0
+    assert collect_lib.collect(env, out, 3, seed=5, num_steps=STEPS, require_success=False, progress=False)["new"] == 0
 
 
 def test_successful_only_gives_up_with_a_clear_error(env_factory, tmp_path):
     # 10 steps never reach success: the successful-only collection keeps nothing and stops.
     env = env_factory(TASK)
     with pytest.raises(RuntimeError, match="gave up after 4 tried seeds: 0 of 1"):
-        collect_lib.collect(env, tmp_path / "none.zarr", 1, num_steps=STEPS, max_tries=4,
-                            progress=False)
+        collect_lib.collect(env, tmp_path / "none.zarr", 1, num_steps=STEPS, max_tries=4, progress=False)
 
 
 def test_bad_input_is_refused(env_factory, tmp_path, capsys):
@@ -130,9 +143,26 @@ def _commit_seeds(path: Path):
 @pytest.mark.slow
 def test_killed_cli_collection_resumes_without_duplicates(tmp_path):
     out = tmp_path / "kill.zarr"
-    cmd = [sys.executable, "-m", "rgbs_jax.collect", "--task", TASK, "--episodes", "6",
-           "--worlds", "2", "--image-size", "16", "--steps", "6", "--keep-all", "--seed", "3",
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rgbs_jax.collect",
+        "--task",
+        TASK,
+        "--episodes",
+        "6",
+        "--worlds",
+        "2",
+        "--image-size",
+        "16",
+        "--steps",
+        "6",
+        "--keep-all",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    ]
     env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -151,5 +181,5 @@ def test_killed_cli_collection_resumes_without_duplicates(tmp_path):
     ds = load_dataset(out)
     seeds = [int(ds.episode(i)[1]["seed"]) for i in range(ds.num_episodes)]
     assert sorted(seeds) == list(range(3, 9)) and len(set(seeds)) == 6
-    assert seeds[:len(killed_with)] == killed_with
+    assert seeds[: len(killed_with)] == killed_with
     assert ds.episode_ends[-1] == 6 * 6

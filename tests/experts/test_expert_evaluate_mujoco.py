@@ -11,8 +11,7 @@ from rgbs_jax.experts.rollout import episode_keys
 
 
 def test_cli_reports_rate_over_seeded_episodes(capsys):
-    assert evaluate.main(["--task", "rotate_cross", "--episodes", "2", "--physics", "mujoco",
-                          "--seed", "5"]) == 0
+    assert evaluate.main(["--task", "rotate_cross", "--episodes", "2", "--physics", "mujoco", "--seed", "5"]) == 0
     out = capsys.readouterr().out
     assert "rotate_cross: success" in out and "/2 = " in out
 
@@ -23,6 +22,5 @@ def test_same_seeds_and_initial_states_as_the_env():
     assert res["successes"] == [False]  # 2 steps cannot turn the cross by 60 degrees
     spec = get_task("rotate_cross")
     k_env, _ = episode_keys(3)
-    init = jax.random.uniform(k_env, (2,), minval=jnp.asarray(spec.demo_low),
-                              maxval=jnp.asarray(spec.demo_high))
+    init = jax.random.uniform(k_env, (2,), minval=jnp.asarray(spec.demo_low), maxval=jnp.asarray(spec.demo_high))
     assert np.all((np.asarray(init) >= spec.demo_low) & (np.asarray(init) <= spec.demo_high))

@@ -30,7 +30,7 @@ def chain(model):
 
 def _mujoco_site_pose(model, q):
     d = mujoco.MjData(model)
-    d.qpos[:rc.NUM_JOINTS] = np.asarray(q)
+    d.qpos[: rc.NUM_JOINTS] = np.asarray(q)
     mujoco.mj_kinematics(model, d)
     sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, rc.PALM_SITE)
     return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
@@ -57,19 +57,18 @@ def test_ik_reaches_reachable_targets_checked_with_mujoco(model, chain):
         for _ in range(4):  # 40 iterations, compiled as 10
             q = solve10(q, p, r)
         return q
+
     for _ in range(4):
         q_true = home.copy()
         q_true[:6] += rng.uniform(-0.35, 0.35, 6)
         p_t, r_t = _mujoco_site_pose(model, q_true)
-        q = np.asarray(solve(jnp.asarray(home), jnp.asarray(p_t, jnp.float32),
-                             jnp.asarray(r_t, jnp.float32)))
+        q = np.asarray(solve(jnp.asarray(home), jnp.asarray(p_t, jnp.float32), jnp.asarray(r_t, jnp.float32)))
         p, r = _mujoco_site_pose(model, q)
         assert np.linalg.norm(p - p_t) < 1e-3, (p, p_t)
         cos = np.clip((np.trace(r.T @ r_t) - 1) / 2, -1, 1)
         assert np.arccos(cos) < 5e-3
         np.testing.assert_array_equal(q[6:], home[6:])  # the hand is untouched
-        pe, re = pose_error(chain, jnp.asarray(q), jnp.asarray(p_t, jnp.float32),
-                            jnp.asarray(r_t, jnp.float32))
+        pe, re = pose_error(chain, jnp.asarray(q), jnp.asarray(p_t, jnp.float32), jnp.asarray(r_t, jnp.float32))
         assert float(pe) < 1e-3 and float(re) < 5e-3
 
 
@@ -97,20 +96,32 @@ def test_ik_refuses_bad_shapes(chain):
 def _toy_expert(model, retry_phase=-1, max_retries=0):
     """A 3-phase script with known durations and a success test we control via qpos[22]."""
     task = types.SimpleNamespace(success=lambda qpos, xpos: qpos[22] > 0.5)
-    env = types.SimpleNamespace(mj_model=model, task=task,
-                                config=types.SimpleNamespace(task="toy"))
+    env = types.SimpleNamespace(mj_model=model, task=task, config=types.SimpleNamespace(task="toy"))
     pivot = jnp.asarray([0.45, 0.0, 0.0], jnp.float32)
     rel = jnp.asarray([[-0.05, 0.0, 0.30], [-0.05, 0.0, 0.20], [-0.05, 0.0, 0.25]], jnp.float32)
-    hands = jnp.stack([jnp.asarray(hand_pose()), jnp.asarray(hand_pose(middle=(0.5, 0, 0, 0))),
-                       jnp.asarray(hand_pose())])
+    hands = jnp.stack(
+        [jnp.asarray(hand_pose()), jnp.asarray(hand_pose(middle=(0.5, 0, 0, 0))), jnp.asarray(hand_pose())]
+    )
 
     def build(rng, qpos, init):
         del rng, qpos, init
-        return Plan(pivot=pivot, rel=rel, arc=jnp.asarray([0.0, 0.0, 0.5]),
-                    twist=jnp.zeros(3), hand=hands, dur=jnp.asarray([4, 3, 2], jnp.int32))
+        return Plan(
+            pivot=pivot,
+            rel=rel,
+            arc=jnp.asarray([0.0, 0.0, 0.5]),
+            twist=jnp.zeros(3),
+            hand=hands,
+            dur=jnp.asarray([4, 3, 2], jnp.int32),
+        )
 
-    script = Script(build_plan=build, phase_names=("a", "b", "c"), retry_phase=retry_phase,
-                    retry_to=0, retry_offset=lambda qpos: qpos[23], max_retries=max_retries)
+    script = Script(
+        build_plan=build,
+        phase_names=("a", "b", "c"),
+        retry_phase=retry_phase,
+        retry_to=0,
+        retry_offset=lambda qpos: qpos[23],
+        max_retries=max_retries,
+    )
     return ScriptedExpert(env, script)
 
 
@@ -129,8 +140,7 @@ def test_phase_machine_timing_interpolation_and_finish(model):
     assert phases == [0] * 4 + [1] * 3 + [2] * 5  # durations 4, 3, 2, then the last holds
     assert bool(es.finished)
     # smoothstep from 0 to 0.5 over phase b (3 steps): s = (1/3, 2/3, 1)
-    np.testing.assert_allclose(hands[4:7], [0.5 * (x * x * (3 - 2 * x)) for x in (1 / 3, 2 / 3, 1)],
-                               atol=1e-6)
+    np.testing.assert_allclose(hands[4:7], [0.5 * (x * x * (3 - 2 * x)) for x in (1 / 3, 2 / 3, 1)], atol=1e-6)
     # phase c turns the waypoint by arc 0.5 about the pivot's vertical axis
     pos, rot, _ = ex.targets(es)
     expected = np.asarray([0.45, 0, 0]) + np.asarray(rot_z(0.5)) @ np.asarray([-0.05, 0, 0.25])

@@ -17,8 +17,7 @@ def _episode(task, seed):
     env, expert = make_host_expert(task)
     rng = np.random.default_rng(seed)
     init = rng.uniform(env.task.demo_low, env.task.demo_high).astype(np.float32)
-    d, log, es = run_mujoco_episode(env, expert, init, jax.random.PRNGKey(seed),
-                                    env.task.episode_steps)
+    d, log, es = run_mujoco_episode(env, expert, init, jax.random.PRNGKey(seed), env.task.episode_steps)
     return env, d, log, es
 
 
@@ -47,8 +46,9 @@ def test_expert_succeeds_from_corner_and_random_demo_states(task):
     inits += list(np.random.default_rng(3).uniform(lo, hi, size=(4, 2)))
     failed = []
     for i, init in enumerate(inits):
-        d, log, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32),
-                                       jax.random.PRNGKey(100 + i), env.task.episode_steps)
+        d, log, _ = run_mujoco_episode(
+            env, expert, np.asarray(init, np.float32), jax.random.PRNGKey(100 + i), env.task.episode_steps
+        )
         if not log[-1][1]:
             failed.append((tuple(np.round(init, 3)), d.qpos[22:25].round(3).tolist()))
     assert len(failed) <= 1, f"{task}: failed from {failed}"
@@ -62,6 +62,7 @@ MIN_SUCCESSES_OF_100 = {"pick_place": 98, "cube_push": 96, "rotate_cross": 98}
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_success_rate_over_100_seeds(task):
     from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco
+
     res = evaluate_expert_mujoco(task, 100, progress=False)
     fails = [s for s, ok in zip(res["seeds"], res["successes"]) if not ok]
     assert sum(res["successes"]) >= MIN_SUCCESSES_OF_100[task], f"{task}: failed seeds {fails}"
@@ -74,9 +75,9 @@ def test_touch_expert_success_and_blind_ceiling():
     with some corrections, and, blind (aimed at the demonstration range's centre), >= 40 % of
     the 121 evaluation states."""
     from rgbs_jax.experts.mujoco_check import evaluate_expert_mujoco
+
     res = evaluate_expert_mujoco("pick_place", 40, expert="touch", progress=False)
     assert sum(res["successes"]) >= 38, res["successes"]
     assert 0 < sum(c > 0 for c in res["corrections"]) < 40
-    blind = evaluate_expert_mujoco("pick_place", expert="touch", blind=True, states="all",
-                                   progress=False)
+    blind = evaluate_expert_mujoco("pick_place", expert="touch", blind=True, states="all", progress=False)
     assert blind["episodes"] == 121 and sum(blind["successes"]) >= 49, sum(blind["successes"])

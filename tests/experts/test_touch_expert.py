@@ -19,8 +19,7 @@ from rgbs_data_testutil import make_episode, tiny_schema  # noqa: E402
 
 
 def _without_expert(d):
-    return {**d, "data": {k: v for k, v in d["data"].items()
-                          if k not in ("expert", "aim_noise_share")}}
+    return {**d, "data": {k: v for k, v in d["data"].items() if k not in ("expert", "aim_noise_share")}}
 
 
 def test_effective_expert_and_dataset_names():
@@ -36,21 +35,26 @@ def test_effective_expert_and_dataset_names():
     cfg = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "warp"})
     assert cfg.data.expert == "touch" and cfg.expert == "touch"
     assert cfg.dataset_path.endswith("pick_place_64px_touch.zarr")
-    perfect = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "warp", "data": {
-        **preset_dict("cpu")["data"], "expert": "perfect"}})
+    perfect = TrainConfig.from_dict(
+        {**preset_dict("cpu"), "physics": "warp", "data": {**preset_dict("cpu")["data"], "expert": "perfect"}}
+    )
     assert perfect.dataset_path.endswith("pick_place_64px.zarr")  # the old cached name
     mujoco = TrainConfig.from_dict({**preset_dict("cpu"), "physics": "mujoco"})
     assert mujoco.dataset_path.endswith("pick_place_64px_mujoco_touch.zarr")  # backend, then expert
     push = TrainConfig.from_dict({**preset_dict("cpu", task="cube_push"), "physics": "warp"})
     assert push.expert == "perfect" and push.dataset_path.endswith("cube_push_64px.zarr")
     for preset, eval_steps in (("cpu", 350), ("gpu", 450)):
-        cross = TrainConfig.from_dict({**preset_dict(preset, task="rotate_cross"),
-                                       "physics": "warp"})
+        cross = TrainConfig.from_dict({**preset_dict(preset, task="rotate_cross"), "physics": "warp"})
         assert cross.expert == "touch"
         assert cross.dataset_path.endswith(f"rotate_cross_{cross.data.image_size}px_touch.zarr")
         assert cross.data.collect_steps == 550 and cross.eval.steps == eval_steps  # re-sweeps
-    old_cross = TrainConfig.from_dict({**preset_dict("cpu", task="rotate_cross"), "physics": "warp",
-                                       "data": {**preset_dict("cpu")["data"], "expert": "perfect"}})
+    old_cross = TrainConfig.from_dict(
+        {
+            **preset_dict("cpu", task="rotate_cross"),
+            "physics": "warp",
+            "data": {**preset_dict("cpu")["data"], "expert": "perfect"},
+        }
+    )
     assert old_cross.dataset_path.endswith("rotate_cross_64px.zarr")  # the perfect-aim data's name
     with pytest.raises(ValueError, match="data.expert"):
         TrainConfig.from_dict({**preset_dict("cpu"), "data": {"expert": "oracle"}})
@@ -70,8 +74,10 @@ def test_a_run_stored_before_the_expert_field_is_the_perfect_experts():
     assert config_diffs(resolve_stored(_without_expert(push)), push) == []
     # rotate_cross has one now: a run stored before it is the perfect expert's
     cross = TrainConfig.from_dict(preset_dict("cpu", task="rotate_cross")).to_dict()
-    assert any(d.startswith("data.expert: 'perfect' -> 'touch'")
-               for d in config_diffs(resolve_stored(_without_expert(cross)), cross))
+    assert any(
+        d.startswith("data.expert: 'perfect' -> 'touch'")
+        for d in config_diffs(resolve_stored(_without_expert(cross)), cross)
+    )
 
 
 def test_correction_is_an_optional_step_array(tmp_path):
@@ -121,11 +127,13 @@ def test_collection_refuses_to_mix_experts(tmp_path):
 def test_blind_cli_refuses_what_it_cannot_run(capsys):
     from rgbs_jax.experts import evaluate
 
-    for argv, msg in ((["--task", "pick_place", "--blind", "--expert", "perfect"], "drop --expert"),
-                      (["--task", "cube_push", "--blind"], "no touch-correcting expert"),
-                      (["--task", "pick_place", "--blind"], "add --physics mujoco"),
-                      (["--task", "rotate_cross", "--blind"], "add --physics mujoco"),
-                      (["--task", "pick_place", "--noise-share", "2"], "--noise-share")):
+    for argv, msg in (
+        (["--task", "pick_place", "--blind", "--expert", "perfect"], "drop --expert"),
+        (["--task", "cube_push", "--blind"], "no touch-correcting expert"),
+        (["--task", "pick_place", "--blind"], "add --physics mujoco"),
+        (["--task", "rotate_cross", "--blind"], "add --physics mujoco"),
+        (["--task", "pick_place", "--noise-share", "2"], "--noise-share"),
+    ):
         with pytest.raises(SystemExit):
             evaluate.main(argv)
         assert msg in capsys.readouterr().err, argv
@@ -151,8 +159,7 @@ def test_actions_depend_on_touch_not_on_the_hidden_pose():
             ctrl.append(np.array(d.ctrl))
             touched.append(bool(np.asarray(readings).sum() > 0))
 
-        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 110,
-                                     on_step=on_step)
+        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 110, on_step=on_step)
         actions = np.asarray(ctrl[1:] + [np.array(d.ctrl)])  # actions[t]: step t's action
         runs.append((actions, np.asarray(touched)))
     (a0, t0), (a1, t1) = runs
@@ -170,16 +177,14 @@ def test_touch_collection_stores_correction_and_names_its_expert(env_factory, tm
 
     env = env_factory("pick_place")
     out = tmp_path / "touch.zarr"
-    res = collect_lib.collect(env, out, 1, seed=0, num_steps=12, require_success=False,
-                              progress=False)
+    res = collect_lib.collect(env, out, 1, seed=0, num_steps=12, require_success=False, progress=False)
     assert res["kept"] == 1
     r = DatasetReader(out)
     assert r.metadata["expert"] == "touch" and r.metadata["aim_noise_share"] == 0.5
     corr = r.array("correction")
     assert corr.dtype == np.uint8 and corr.shape == (12,) and not corr.any()  # still reaching
     with pytest.raises(ValueError, match="collected by the 'touch' expert"):
-        collect_lib.collect(env, out, 2, seed=0, num_steps=12, require_success=False,
-                            progress=False, expert="perfect")
+        collect_lib.collect(env, out, 2, seed=0, num_steps=12, require_success=False, progress=False, expert="perfect")
 
 
 def test_rotate_cross_retry_is_decided_from_the_touched_yaw():
@@ -195,13 +200,13 @@ def test_rotate_cross_retry_is_decided_from_the_touched_yaw():
 
     from rgbs_jax.experts import rotate_cross as rcx
 
-    plan = rcx.build_touch_plan(jax.random.PRNGKey(0), None, jnp.asarray([0.45, 0.0]),
-                                noise_share=0.0)
+    plan = rcx.build_touch_plan(jax.random.PRNGKey(0), None, jnp.asarray([0.45, 0.0]), noise_share=0.0)
     assert float(plan.arc[0]) == 0.0 and plan.rel.shape == (len(rcx.TOUCH_PHASE_NAMES), 3)
 
     def test(yaw_deg, seen):
-        es = types.SimpleNamespace(plan=plan, offset=jnp.zeros(()),
-                                   memory=jnp.asarray([math.radians(yaw_deg), float(seen)]))
+        es = types.SimpleNamespace(
+            plan=plan, offset=jnp.zeros(()), memory=jnp.asarray([math.radians(yaw_deg), float(seen)])
+        )
         retry, offset, pivot = rcx.retry_test(None, es, None, None)
         return bool(retry), math.degrees(float(offset)), np.asarray(pivot)
 
@@ -213,8 +218,7 @@ def test_rotate_cross_retry_is_decided_from_the_touched_yaw():
     assert not test(threshold + 5.0, True)[0]
     retry, offset, pivot = test(80.0, False)  # nothing touched: search, same yaw
     assert retry and offset == 0.0
-    np.testing.assert_allclose(pivot - np.asarray(plan.pivot), [-rcx.SEARCH_SHIFT, 0.0, 0.0],
-                               atol=1e-6)
+    np.testing.assert_allclose(pivot - np.asarray(plan.pivot), [-rcx.SEARCH_SHIFT, 0.0, 0.0], atol=1e-6)
     with pytest.raises(ValueError, match="noise_share"):
         rcx.make_touch_script(noise_share=-0.1)
 
@@ -233,8 +237,7 @@ def test_rotate_cross_remembers_the_yaw_of_touching_sweep_steps():
 
     expert = ScriptedExpert(host_env("rotate_cross"), rcx.make_touch_script())
     q = expert.q_home
-    es = expert.init_from(jax.random.PRNGKey(0), jnp.zeros(rc.NUM_JOINTS + 1).at[:22].set(q),
-                          jnp.asarray([0.45, 0.0]))
+    es = expert.init_from(jax.random.PRNGKey(0), jnp.zeros(rc.NUM_JOINTS + 1).at[:22].set(q), jnp.asarray([0.45, 0.0]))
     assert es.memory.shape == (2,)
     remember = jax.jit(lambda e, r: rcx.remember(expert, e, q, r))
     sweeping = es.replace(phase=jnp.asarray(rcx._SWEEP), memory=jnp.asarray([1.0, 1.0]))
@@ -267,8 +270,7 @@ def test_rotate_cross_actions_depend_on_touch_not_on_the_hidden_pose():
             ctrl.append(np.array(d.ctrl))
             touched.append(bool(np.asarray(readings).sum() > 0))
 
-        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 260,
-                                     on_step=on_step)
+        d, _, _ = run_mujoco_episode(env, expert, np.asarray(init, np.float32), key, 260, on_step=on_step)
         actions = np.asarray(ctrl[1:] + [np.array(d.ctrl)])
         runs.append((actions, np.asarray(touched), float(d.qpos[22])))
     (a0, t0, h0), (a1, t1, h1) = runs

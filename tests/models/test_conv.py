@@ -10,12 +10,12 @@ import pytest
 from rgbs_jax.models import conv as C
 
 CASES = [  # (input shape, kernel, strides, padding): the shapes of our ResNet / U-Net on small inputs
-    ((3, 2, 2, 8), (3, 3), (1, 1), ((1, 1), (1, 1))),   # ResNet layer4 at 64 px: 2 x 2 under 3 x 3
-    ((3, 2, 3, 8), (3, 3), (2, 2), ((1, 1), (1, 1))),   # strided, odd size
+    ((3, 2, 2, 8), (3, 3), (1, 1), ((1, 1), (1, 1))),  # ResNet layer4 at 64 px: 2 x 2 under 3 x 3
+    ((3, 2, 3, 8), (3, 3), (2, 2), ((1, 1), (1, 1))),  # strided, odd size
     ((3, 1, 1, 8), (3, 3), (1, 1), ((1, 1), (1, 1))),
-    ((4, 4, 16), (5,), (1,), ((2, 2),)),                 # U-Net level T = 4, kernel 5
-    ((4, 2, 16), (3,), (2,), ((1, 1),)),                 # its downsampling conv
-    ((4, 3, 16), (5,), (1,), ((1, 3),)),                 # asymmetric padding
+    ((4, 4, 16), (5,), (1,), ((2, 2),)),  # U-Net level T = 4, kernel 5
+    ((4, 2, 16), (3,), (2,), ((1, 1),)),  # its downsampling conv
+    ((4, 3, 16), (5,), (1,), ((1, 3),)),  # asymmetric padding
 ]
 
 
@@ -29,12 +29,12 @@ def test_patches_match_xla_convolution(shape, kernel, strides, padding):
     dn = jax.lax.conv_dimension_numbers(x.shape, w.shape, dims)
 
     def ref(x, w):
-        return jax.lax.conv_general_dilated(x, w, strides, padding, dimension_numbers=dn,
-                                            precision=jax.lax.Precision.HIGHEST)
+        return jax.lax.conv_general_dilated(
+            x, w, strides, padding, dimension_numbers=dn, precision=jax.lax.Precision.HIGHEST
+        )
 
     def ours(x, w):
-        return C.conv_general_dilated(x, w, strides, padding, dimension_numbers=dn,
-                                      precision=jax.lax.Precision.HIGHEST)
+        return C.conv_general_dilated(x, w, strides, padding, dimension_numbers=dn, precision=jax.lax.Precision.HIGHEST)
 
     np.testing.assert_allclose(ours(x, w), ref(x, w), rtol=1e-5, atol=1e-5)
     loss = lambda f: lambda x, w: jnp.sum(jnp.sin(f(x, w)))  # noqa: E731

@@ -78,8 +78,11 @@ def test_stem_and_layer1_match_torchvision_fixture():
 
 def test_handwritten_key_list_agrees_with_torchvision_fixture():
     sd, _ = _fixture()
-    ours = {k: v for k, v in torchvision_resnet18_keys().items()
-            if k.startswith(("conv1.", "bn1.", "layer1.")) and not k.endswith("num_batches_tracked")}
+    ours = {
+        k: v
+        for k, v in torchvision_resnet18_keys().items()
+        if k.startswith(("conv1.", "bn1.", "layer1.")) and not k.endswith("num_batches_tracked")
+    }
     assert {k: tuple(v.shape) for k, v in sd.items()} == ours
 
 
@@ -129,8 +132,9 @@ def test_full_state_dict_maps_to_flax_trunk_layout():
     assert got == want
     assert count_params(v["params"]) == 11_176_512
     # OIHW -> HWIO, and BN leaves to the right collections
-    np.testing.assert_array_equal(v["params"]["layer2_0"]["downsample_conv"]["kernel"][0, 0],
-                                  sd["layer2.0.downsample.0.weight"][:, :, 0, 0].T)
+    np.testing.assert_array_equal(
+        v["params"]["layer2_0"]["downsample_conv"]["kernel"][0, 0], sd["layer2.0.downsample.0.weight"][:, :, 0, 0].T
+    )
     np.testing.assert_array_equal(v["params"]["conv1"]["kernel"][2, 5, 1], sd["conv1.weight"][:, 1, 2, 5])
     np.testing.assert_array_equal(v["batch_stats"]["layer3_1"]["bn2"]["var"], sd["layer3.1.bn2.running_var"])
     np.testing.assert_array_equal(v["params"]["layer4_0"]["downsample_bn"]["scale"], sd["layer4.0.downsample.1.weight"])
@@ -196,7 +200,9 @@ def test_safetensors_round_trip_and_layout(tmp_path):
     info = header["a.weight"]
     assert info["dtype"] == "F32" and info["shape"] == [3, 4, 5]
     b, e = info["data_offsets"]
-    np.testing.assert_array_equal(np.frombuffer(raw[8 + n + b : 8 + n + e], "<f4").reshape(3, 4, 5), tensors["a.weight"])
+    np.testing.assert_array_equal(
+        np.frombuffer(raw[8 + n + b : 8 + n + e], "<f4").reshape(3, 4, 5), tensors["a.weight"]
+    )
 
 
 def test_safetensors_reads_bf16_written_by_hand(tmp_path):
@@ -257,7 +263,9 @@ def test_cli_runs_as_module(tmp_path):
     np.savez(src, **sd)
     r = subprocess.run(
         [sys.executable, "-m", "rgbs_jax.models.convert", "--in", str(src), "--out", str(out)],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert "trunk params" in r.stdout and out.is_file()
 

@@ -12,6 +12,7 @@ from rgbs_jax.models import diffusion as D
 
 # --- NumPy references (written from the papers / diffusers source, not from our module) ---------
 
+
 def np_cosine_betas(n, max_beta=0.999, s=0.008):
     t = np.arange(n + 1, dtype=np.float64) / n
     abar = np.cos((t + s) / (1 + s) * np.pi / 2) ** 2
@@ -39,23 +40,23 @@ def np_ddim_step(acp, eps, t, prev_t, x, z, eta, clip):
         x0 = np.clip(x0, -clip, clip)
     # Song et al. 2021, eq. 12 and 16.
     sigma = eta * np.sqrt((1 - a_p) / (1 - a_t)) * np.sqrt(1 - a_t / a_p)
-    return np.sqrt(a_p) * x0 + np.sqrt(1 - a_p - sigma ** 2) * eps + sigma * z
+    return np.sqrt(a_p) * x0 + np.sqrt(1 - a_p - sigma**2) * eps + sigma * z
 
 
 # --- schedule ----------------------------------------------------------------------------------
+
 
 def test_cosine_betas_match_numpy_formula():
     s = D.NoiseSchedule.create(100, "squaredcos_cap_v2")
     ref = np_cosine_betas(100)
     np.testing.assert_allclose(np.asarray(s.betas), ref, rtol=1e-5, atol=1e-8)
-    np.testing.assert_allclose(np.asarray(s.alphas_cumprod), np.cumprod(1 - ref), rtol=1e-5,
-                               atol=1e-9)
+    np.testing.assert_allclose(np.asarray(s.alphas_cumprod), np.cumprod(1 - ref), rtol=1e-5, atol=1e-9)
     # Hand-evaluated first beta: 1 - cos(0.018/1.008 pi/2)^2 / cos(0.008/1.008 pi/2)^2.
     b0 = 1 - math.cos(0.018 / 1.008 * math.pi / 2) ** 2 / math.cos(0.008 / 1.008 * math.pi / 2) ** 2
     assert abs(float(s.betas[0]) - b0) < 1e-8
     assert 6.2e-4 < float(s.betas[0]) < 6.4e-4
-    assert float(s.betas[-1]) == pytest.approx(0.999)       # capped at max_beta
-    assert float(s.alphas_cumprod[-1]) < 1e-6               # x_N is pure noise
+    assert float(s.betas[-1]) == pytest.approx(0.999)  # capped at max_beta
+    assert float(s.alphas_cumprod[-1]) < 1e-6  # x_N is pure noise
     assert np.all(np.diff(np.asarray(s.alphas_cumprod)) < 0)
 
 
@@ -101,7 +102,7 @@ def test_ddpm_step_matches_numpy(n_inf, t_index):
     t = int(ts[t_index])
     prev = t - 100 // n_inf
     rng = np.random.default_rng(t)
-    x, eps, z = 1.5 * rng.normal(size=(3, 5, 7)).astype(np.float32)   # big enough to clip
+    x, eps, z = 1.5 * rng.normal(size=(3, 5, 7)).astype(np.float32)  # big enough to clip
     for clip in (1.0, None):
         got = D.ddpm_step(s, eps, jnp.int32(t), jnp.int32(prev), x, z, clip_range=clip)
         ref = np_ddpm_step(acp, eps, t, prev, x, z, clip)
@@ -136,7 +137,8 @@ def _eps_fn(schedule):
 
     def eps(x, t):
         a = schedule.alphas_cumprod[t]
-        return jnp.sqrt(1 - a) * (x - jnp.sqrt(a) * mu) / (a * sd ** 2 + 1 - a)
+        return jnp.sqrt(1 - a) * (x - jnp.sqrt(a) * mu) / (a * sd**2 + 1 - a)
+
     return eps
 
 
@@ -147,7 +149,7 @@ def _np_propagate(n_train, sampler, n_inf, eta=0.0):
     for t in range(ratio * (n_inf - 1), -1, -ratio):
         a = acp[t]
         a_p = acp[t - ratio] if t - ratio >= 0 else 1.0
-        den = a * SD ** 2 + 1 - a
+        den = a * SD**2 + 1 - a
         # eps = e1 x + e0 ; x0 = (x - sqrt(1-a) eps) / sqrt(a) = k1 x + k0
         e1, e0 = np.sqrt(1 - a) / den, -np.sqrt(1 - a) * np.sqrt(a) * MU / den
         k1, k0 = (1 - np.sqrt(1 - a) * e1) / np.sqrt(a), -np.sqrt(1 - a) * e0 / np.sqrt(a)
@@ -158,25 +160,29 @@ def _np_propagate(n_train, sampler, n_inf, eta=0.0):
             noise_var = (1 - a_p) / (1 - a) * beta_t if t > 0 else 0.0
             A, b = c_x0 * k1 + c_x, c_x0 * k0
         else:
-            sig2 = eta ** 2 * (1 - a_p) / (1 - a) * (1 - a / a_p)
+            sig2 = eta**2 * (1 - a_p) / (1 - a) * (1 - a / a_p)
             c_e = np.sqrt(1 - a_p - sig2)
             A, b = np.sqrt(a_p) * k1 + c_e * e1, np.sqrt(a_p) * k0 + c_e * e0
             noise_var = sig2
-        m, v = A * m + b, A ** 2 * v + noise_var
+        m, v = A * m + b, A**2 * v + noise_var
     return m, np.sqrt(v)
 
 
 N_SAMPLES = 40000
 
 
-@pytest.mark.parametrize("sampler,n_inf,eta", [("ddpm", 100, 0.0), ("ddpm", 10, 0.0),
-                                               ("ddim", 10, 0.0), ("ddim", 100, 0.0),
-                                               ("ddim", 10, 1.0)])
+@pytest.mark.parametrize(
+    "sampler,n_inf,eta",
+    [("ddpm", 100, 0.0), ("ddpm", 10, 0.0), ("ddim", 10, 0.0), ("ddim", 100, 0.0), ("ddim", 10, 1.0)],
+)
 def test_sampler_law_matches_exact_propagation(sampler, n_inf, eta):
     s = D.NoiseSchedule.create(100)
     x = jax.random.normal(jax.random.key(0), (N_SAMPLES, 2))
-    run = jax.jit(lambda x, k: D.sample_loop(s, _eps_fn(s), x, k, sampler=sampler,
-                                             num_inference_steps=n_inf, eta=eta, clip_range=None))
+    run = jax.jit(
+        lambda x, k: D.sample_loop(
+            s, _eps_fn(s), x, k, sampler=sampler, num_inference_steps=n_inf, eta=eta, clip_range=None
+        )
+    )
     y = np.asarray(run(x, jax.random.key(1)), np.float64)
     m, sd = _np_propagate(100, sampler, n_inf, eta)
     se = sd / math.sqrt(N_SAMPLES)
@@ -190,8 +196,7 @@ def test_samplers_reach_target_law_when_fine(sampler):
     # With 1000 steps the discretization error is small: both samplers give N(MU, SD^2).
     s = D.NoiseSchedule.create(1000)
     x = jax.random.normal(jax.random.key(2), (N_SAMPLES, 2))
-    run = jax.jit(lambda x, k: D.sample_loop(s, _eps_fn(s), x, k, sampler=sampler,
-                                             clip_range=None))
+    run = jax.jit(lambda x, k: D.sample_loop(s, _eps_fn(s), x, k, sampler=sampler, clip_range=None))
     y = np.asarray(run(x, jax.random.key(3)), np.float64)
     assert np.all(np.abs(y.mean(0) - MU) < 5 * SD / math.sqrt(N_SAMPLES) + 2e-3), y.mean(0)
     np.testing.assert_allclose(y.std(0), SD, rtol=0.03)
@@ -202,9 +207,9 @@ def test_ddpm_and_ddim_agree_in_distribution():
     x = jax.random.normal(jax.random.key(4), (N_SAMPLES, 2))
     out = {}
     for sampler, n in (("ddpm", 100), ("ddim", 100)):
-        out[sampler] = np.asarray(D.sample_loop(s, _eps_fn(s), x, jax.random.key(5),
-                                                sampler=sampler, num_inference_steps=n,
-                                                clip_range=None))
+        out[sampler] = np.asarray(
+            D.sample_loop(s, _eps_fn(s), x, jax.random.key(5), sampler=sampler, num_inference_steps=n, clip_range=None)
+        )
     assert out["ddpm"].shape == out["ddim"].shape == (N_SAMPLES, 2)
     np.testing.assert_allclose(out["ddpm"].mean(0), out["ddim"].mean(0), atol=0.01)
     np.testing.assert_allclose(out["ddpm"].std(0), out["ddim"].std(0), rtol=0.05)
@@ -216,8 +221,9 @@ def test_clip_sample_bounds_x0_prediction():
     # with clipping the final DDIM sample equals the clipped x0 of the last step.
     s = D.NoiseSchedule.create(100)
     x = 3.0 * jnp.ones((4, 2))
-    y = D.sample_loop(s, lambda x, t: jnp.zeros_like(x), x, jax.random.key(0), sampler="ddim",
-                      num_inference_steps=10, clip_range=1.0)
+    y = D.sample_loop(
+        s, lambda x, t: jnp.zeros_like(x), x, jax.random.key(0), sampler="ddim", num_inference_steps=10, clip_range=1.0
+    )
     assert np.all(np.abs(np.asarray(y)) <= 1.0 + 1e-6)
 
 

@@ -12,8 +12,7 @@ from rgbs_jax.models import fusion as F
 from rgbs_jax.policy import Policy, tiny_config
 
 
-@pytest.mark.parametrize("sampler,steps,unroll", [
-    ("ddim", 4, 4), pytest.param("ddpm", 6, 3, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("sampler,steps,unroll", [("ddim", 4, 4), pytest.param("ddpm", 6, 3, marks=pytest.mark.slow)])
 def test_unrolled_loop_gives_the_same_actions(sampler, steps, unroll):
     pc = tiny_config("dp", "rgbs").with_sampler(sampler, steps)
     obs = F.example_obs(pc.fusion, batch=2, obs_steps=pc.obs_horizon)
@@ -22,7 +21,9 @@ def test_unrolled_loop_gives_the_same_actions(sampler, steps, unroll):
     a = jax.jit(Policy(pc).predict_action_chunk)(v, obs, key)
     pu = pc.replace(head_config=dataclasses.replace(pc.head_config, sampler_unroll=unroll))
     b = jax.jit(Policy(pu).predict_action_chunk)(v, obs, key)
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)  # XLA fuses the unrolled steps differently: float rounding only
+    np.testing.assert_allclose(
+        np.asarray(a), np.asarray(b), atol=1e-5
+    )  # XLA fuses the unrolled steps differently: float rounding only
 
 
 def test_sampler_unroll_is_validated():
@@ -35,6 +36,7 @@ def test_conv1d_patches_same_parameters_and_output():
     import jax.numpy as jnp
 
     from rgbs_jax.models.unet1d import ConditionalUnet1D
+
     kw = dict(input_dim=5, down_dims=(16, 32, 64), kernel_size=5, n_groups=8, step_embed_dim=16)
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 5))
     t, g = jnp.array([0, 7, 50]), jax.random.normal(jax.random.PRNGKey(1), (3, 12))
@@ -54,6 +56,7 @@ def test_film_tables_reproduce_the_blocks_projections():
     import jax.numpy as jnp
 
     from rgbs_jax.models.unet1d import ConditionalUnet1D, film_tables
+
     m = ConditionalUnet1D(input_dim=5, down_dims=(16, 32, 64), kernel_size=5, n_groups=8, step_embed_dim=16)
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 8, 5))
     g = jax.random.normal(jax.random.PRNGKey(1), (3, 12))

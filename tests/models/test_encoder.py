@@ -34,8 +34,10 @@ def test_resnet18_parameter_count_matches_torchvision():
     shapes = jax.eval_shape(ResNet18().init, KEY, jnp.zeros((1, 64, 64, 3)))
     n = count_params(shapes["params"])
     fc = 512 * 1000 + 1000
-    print(f"\nResNet-18 trunk params: {n:,} (+ fc {fc:,} = {n + fc:,}); "
-          f"batch_stats {count_params(shapes['batch_stats']):,}")
+    print(
+        f"\nResNet-18 trunk params: {n:,} (+ fc {fc:,} = {n + fc:,}); "
+        f"batch_stats {count_params(shapes['batch_stats']):,}"
+    )
     assert n == 11_176_512
     assert n + fc == 11_689_512
     # BN running statistics are state, not parameters: 2 per BN channel (mean, var).
@@ -283,8 +285,7 @@ def test_feature_activation_none_is_the_linear_projection_before_the_relu():
     so it has negative features, which a dead ReLU unit never passes on."""
     rgb, s = _images(KEY)
     relu = ImageEncoder(mode="early", width=16, feature_dim=8, num_keypoints=4)
-    linear = ImageEncoder(mode="early", width=16, feature_dim=8, num_keypoints=4,
-                          feature_activation="none")
+    linear = ImageEncoder(mode="early", width=16, feature_dim=8, num_keypoints=4, feature_activation="none")
     v = relu.init(KEY, rgb, s)
     assert jax.tree_util.tree_structure(v) == jax.tree_util.tree_structure(linear.init(KEY, rgb, s))
     f_relu, f_lin = np.asarray(relu.apply(v, rgb, s)), np.asarray(linear.apply(v, rgb, s))
@@ -316,7 +317,9 @@ def test_kaiming_saliency_init_draws_the_slice_like_the_rgb_one():
     enc = ImageEncoder(mode="early", width=16, norm="group", saliency_init="kaiming")
     v = enc.init(KEY, rgb, s)
     k = np.asarray(v["params"]["trunk"]["conv1"]["kernel"])  # (7, 7, 4, 16)
-    k_rgb = np.asarray(ImageEncoder(mode="rgb", width=16, norm="group").init(KEY, rgb)["params"]["trunk"]["conv1"]["kernel"])
+    k_rgb = np.asarray(
+        ImageEncoder(mode="rgb", width=16, norm="group").init(KEY, rgb)["params"]["trunk"]["conv1"]["kernel"]
+    )
     np.testing.assert_array_equal(k[:, :, :3], k_rgb)  # the RGB slice is the RGB trunk's
     # torchvision's kaiming_normal_(fan_out, relu): std sqrt(2 / (7 * 7 * 16))
     assert np.std(k[:, :, 3]) == pytest.approx(np.sqrt(2 / (7 * 7 * 16)), rel=0.1)
@@ -341,8 +344,9 @@ def test_rgbs_encoder_learns_where_a_saliency_blob_is():
     class Probe(nn.Module):
         @nn.compact
         def __call__(self, rgb, sal):
-            f = ImageEncoder(mode="early", norm="group", width=16, num_keypoints=8, feature_dim=16,
-                             saliency_init="kaiming")(rgb, sal)
+            f = ImageEncoder(
+                mode="early", norm="group", width=16, num_keypoints=8, feature_dim=16, saliency_init="kaiming"
+            )(rgb, sal)
             return nn.Dense(2)(f)
 
     grid = jnp.arange(size, dtype=jnp.float32)
@@ -350,7 +354,7 @@ def test_rgbs_encoder_learns_where_a_saliency_blob_is():
     def sample(k):
         uv = jax.random.uniform(k, (batch, 2), minval=0.0, maxval=size - 1.0)
         d2 = (grid[None, None, :] - uv[:, 0, None, None]) ** 2 + (grid[None, :, None] - uv[:, 1, None, None]) ** 2
-        return jnp.zeros((batch, size, size, 3)), jnp.exp(-d2 / (2 * 3.0 ** 2)), uv / (size - 1) * 2 - 1
+        return jnp.zeros((batch, size, size, 3)), jnp.exp(-d2 / (2 * 3.0**2)), uv / (size - 1) * 2 - 1
 
     model = Probe()
     rgb, sal, _ = sample(KEY)
@@ -368,10 +372,11 @@ def test_rgbs_encoder_learns_where_a_saliency_blob_is():
             loss, g = jax.value_and_grad(loss_fn)(p, jax.random.fold_in(KEY, i))
             u, o = tx.update(g, o, p)
             return (optax.apply_updates(p, u), o), loss
+
         (p, _), losses = jax.lax.scan(body, (p, tx.init(p)), jnp.arange(250))
         return p, losses
 
     params, losses = train(params)
-    test = float(np.mean([loss_fn(params, jax.random.PRNGKey(10 ** 6 + j)) for j in range(4)]))
+    test = float(np.mean([loss_fn(params, jax.random.PRNGKey(10**6 + j)) for j in range(4)]))
     print(f"\nblob localisation MSE {test:.4f} (mean prediction 0.333; first steps {float(losses[:10].mean()):.3f})")
     assert test < 1 / 30

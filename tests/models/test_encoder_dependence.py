@@ -23,9 +23,11 @@ def _init(name, **kw):
 
 def _with_out_bias(variables, value):
     """Every visual-encoder output unit's bias (`ImageEncoder.out`) set to `value`."""
+
     def fill(path, x):
         name = jax.tree_util.keystr(path)
         return x.at[:].set(value) if "visual_encoder" in name and name.endswith("['out']['bias']") else x
+
     return jax.tree_util.tree_map_with_path(fill, variables)
 
 
@@ -70,8 +72,27 @@ def test_a_nonzero_saliency_slice_reaches_the_output(rgbs):
 
 def test_report_line():
     m = {"windows": 4, "mae": 0.1, "mean_mae": 0.5, "hold_mae": 0.2}
-    res = {"run_dir": "/r", "step": 7, "head": "dp", "fusion": "rgbs", "before": 8, "splits": {
-        "train": {"episodes": 3, "all": m, "encoder": {"units": 16, "alive_units": 5, "positive_fraction": 0.125,
-                                                        "change_without_rgb": 0.31, "change_without_saliency": 1e-4}}}}
-    assert ("train: image encoder 5 / 16 output units alive (positive fraction 0.125); its output changes by "
-            "without rgb 0.31, without saliency 0.0001") in D.format_report(res)
+    res = {
+        "run_dir": "/r",
+        "step": 7,
+        "head": "dp",
+        "fusion": "rgbs",
+        "before": 8,
+        "splits": {
+            "train": {
+                "episodes": 3,
+                "all": m,
+                "encoder": {
+                    "units": 16,
+                    "alive_units": 5,
+                    "positive_fraction": 0.125,
+                    "change_without_rgb": 0.31,
+                    "change_without_saliency": 1e-4,
+                },
+            }
+        },
+    }
+    assert (
+        "train: image encoder 5 / 16 output units alive (positive fraction 0.125); its output changes by "
+        "without rgb 0.31, without saliency 0.0001"
+    ) in D.format_report(res)

@@ -39,9 +39,7 @@ def _built(name, **kw):
         cfg = FusionConfig(name=name, **{**TINY, **kw})
         model = make_fusion(cfg)
         obs5 = _obs(cfg, 2, 5, seed=1)
-        g5, v = jax.jit(
-            lambda o: model.init_with_output({"params": KEY, "dropout": KEY}, o, train=False)
-        )(obs5)
+        g5, v = jax.jit(lambda o: model.init_with_output({"params": KEY, "dropout": KEY}, o, train=False))(obs5)
         _CACHE[key] = (cfg, model, dict(v), _apply(model), obs5, g5)
     return _CACHE[key]
 
@@ -72,7 +70,9 @@ def test_init_fusion_loads_pretrained_into_every_trunk(tmp_path, caplog):
     assert "2 trunk" in caplog.text
     for enc in ("visual_encoder", "saliency_encoder"):
         t = v["params"][enc]["encoder"]["trunk"]
-        np.testing.assert_array_equal(t["layer3_1"]["conv2"]["kernel"], sd["layer3.1.conv2.weight"].transpose(2, 3, 1, 0))
+        np.testing.assert_array_equal(
+            t["layer3_1"]["conv2"]["kernel"], sd["layer3.1.conv2.weight"].transpose(2, 3, 1, 0)
+        )
         np.testing.assert_array_equal(v["batch_stats"][enc]["encoder"]["trunk"]["bn1"]["var"], sd["bn1.running_var"])
     cfg_s = FusionConfig(name="rgbs", num_cameras=1, image_size=(64, 64), pretrained=str(path))
     shapes = jax.eval_shape(lambda o: make_fusion(cfg_s).init(KEY, o, train=False), example_obs(cfg_s))
@@ -125,8 +125,7 @@ def test_saliency_scale_multiplies_the_map_where_it_enters():
     e = bumped["params"]["visual_encoder"]["encoder"]
     e["trunk"]["conv1"]["kernel"] = e["trunk"]["conv1"]["kernel"].at[:, :, 3].set(0.1)
     g_c = apply_c(bumped, obs, KEY)
-    np.testing.assert_allclose(g_c, apply1(bumped, dict(obs, saliency=obs["saliency"] * c), KEY),
-                               atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(g_c, apply1(bumped, dict(obs, saliency=obs["saliency"] * c), KEY), atol=1e-5, rtol=1e-5)
     assert not np.allclose(g_c, apply1(bumped, obs, KEY), atol=1e-4)
 
 
@@ -160,9 +159,7 @@ def test_concat_and_film_layout():
 
 def test_separate_camera_encoders():
     cfg = FusionConfig(name="vision", share_encoder_across_cameras=False, **TINY)
-    v = jax.eval_shape(
-        lambda o: make_fusion(cfg).init(KEY, o, train=False), example_obs(cfg)
-    )
+    v = jax.eval_shape(lambda o: make_fusion(cfg).init(KEY, o, train=False), example_obs(cfg))
     assert set(v["params"]["visual_encoder"]) == {"encoder_0", "encoder_1"}
 
 
@@ -243,12 +240,10 @@ def _trunk_dir(tmp_path, width=16, seed=5):
     from rgbs_jax.models.resnet import ResNet18
     from rgbs_jax.pretrain import PretrainConfig, save_trunk
 
-    shapes = jax.eval_shape(ResNet18(in_channels=3, norm="group", width=width).init, KEY,
-                            jnp.zeros((1, 61, 61, 3)))
+    shapes = jax.eval_shape(ResNet18(in_channels=3, norm="group", width=width).init, KEY, jnp.zeros((1, 61, 61, 3)))
     leaves, tree = jax.tree_util.tree_flatten(dict(shapes)["params"])
     rng = np.random.default_rng(seed)
-    trunk = jax.tree_util.tree_unflatten(tree, [0.1 * rng.normal(size=s.shape).astype(np.float32)
-                                                for s in leaves])
+    trunk = jax.tree_util.tree_unflatten(tree, [0.1 * rng.normal(size=s.shape).astype(np.float32) for s in leaves])
     return save_trunk(tmp_path / "trunk", {"params": {"trunk": trunk}}, PretrainConfig(width=width)), trunk
 
 
@@ -294,8 +289,7 @@ def test_rgb_init_errors(tmp_path):
     with pytest.raises(ValueError, match="saliency_init"):
         FusionConfig(name="rgbs", rgb_init=f"pretrained:{path}", saliency_init="kaiming", **kw)
     with pytest.raises(ValueError, match="both name trunk weights"):
-        FusionConfig(name="rgbs", rgb_init=f"pretrained:{path}", pretrained="x.npz", num_cameras=1,
-                     image_size=(64, 64))
+        FusionConfig(name="rgbs", rgb_init=f"pretrained:{path}", pretrained="x.npz", num_cameras=1, image_size=(64, 64))
     missing = tmp_path / "nothing"
     with pytest.raises(FileNotFoundError, match="python -m rgbs_jax.pretrain --image-size 67 --width 16"):
         init_fusion(FusionConfig(name="vision", rgb_init=f"pretrained:{missing}", **kw), KEY)

@@ -85,8 +85,15 @@ def test_vtclip_training_reduces_loss_and_hands_over_to_fusion():
         np.testing.assert_array_equal(a, b)  # frozen BN statistics
 
     # Stage 2: the clip fusion holds the encoders; grafted, its features equal VTClip.encode's.
-    cfg = FusionConfig(name="clip", num_cameras=1, image_size=(64, 64), resnet_width=16,
-                       clip_embed_dim=32, clip_proj_dim=16, clip_tactile_hidden=32)
+    cfg = FusionConfig(
+        name="clip",
+        num_cameras=1,
+        image_size=(64, 64),
+        resnet_width=16,
+        clip_embed_dim=32,
+        clip_proj_dim=16,
+        clip_tactile_hidden=32,
+    )
     fusion = make_fusion(cfg)
     obs = {
         "rgb": batch["rgb"][:2, None],  # (B=2, T_o=1, C=1, H, W, 3)

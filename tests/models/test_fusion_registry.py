@@ -35,16 +35,22 @@ def _built(name, **kw):
         cfg = FusionConfig(name=name, **{**TINY, **kw})
         model = make_fusion(cfg)
         obs5 = _obs(cfg, 2, 5, seed=1)
-        g5, v = jax.jit(
-            lambda o: model.init_with_output({"params": KEY, "dropout": KEY}, o, train=False)
-        )(obs5)
+        g5, v = jax.jit(lambda o: model.init_with_output({"params": KEY, "dropout": KEY}, o, train=False))(obs5)
         _CACHE[key] = (cfg, model, dict(v), _apply(model), obs5, g5)
     return _CACHE[key]
 
 
 def test_registry_is_complete():
     assert list_fusions() == [
-        "vision", "concat", "film", "cross_attn", "clip", "rgbs", "rgbs_late", "rgbs_mid", "rgb_overlay",
+        "vision",
+        "concat",
+        "film",
+        "cross_attn",
+        "clip",
+        "rgbs",
+        "rgbs_late",
+        "rgbs_mid",
+        "rgb_overlay",
     ]
     assert set(REQUIRED_KEYS) == set(FUSIONS)
 

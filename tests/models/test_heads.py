@@ -18,10 +18,17 @@ from rgbs_jax.models.diffusion import DiffusionConfig
 A, P, D_G = 3, 5, 12
 
 TINY = {
-    "dp": dict(action_dim=A, horizon=8, down_dims=(16, 32), step_embed_dim=16,
-               num_train_timesteps=20),
-    "act": dict(action_dim=A, horizon=8, dim_model=32, n_heads=4, dim_feedforward=64,
-                n_encoder_layers=1, n_vae_encoder_layers=1, latent_dim=4),
+    "dp": dict(action_dim=A, horizon=8, down_dims=(16, 32), step_embed_dim=16, num_train_timesteps=20),
+    "act": dict(
+        action_dim=A,
+        horizon=8,
+        dim_model=32,
+        n_heads=4,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_vae_encoder_layers=1,
+        latent_dim=4,
+    ),
     "bc_mlp": dict(action_dim=A, horizon=2, feature_dim=16, hidden_dims=(32, 32)),
 }
 
@@ -37,7 +44,7 @@ def _inputs(name, B, t_o, seed=0):
 
 def test_registry_lists_the_three_heads():
     assert set(heads.head_names()) == {"dp", "act", "bc_mlp"}
-    assert set(TINY) == set(heads.head_names())      # a new head needs a tiny config here
+    assert set(TINY) == set(heads.head_names())  # a new head needs a tiny config here
     for name in heads.head_names():
         cfg = heads.head_config(name)
         assert heads.make_head(name, cfg).name == name
@@ -49,12 +56,28 @@ def test_registry_lists_the_three_heads():
 
 def test_paper_defaults():
     dp, act, bc = DiffusionConfig(), ACTConfig(), BCMLPConfig()
-    assert (dp.horizon, dp.down_dims, dp.kernel_size, dp.n_groups, dp.step_embed_dim,
-            dp.num_train_timesteps, dp.beta_schedule, dp.prediction_type, dp.clip_sample) == (
-        24, (512, 1024, 2048), 5, 8, 128, 100, "squaredcos_cap_v2", "epsilon", True)
-    assert (act.horizon, act.dim_model, act.n_heads, act.n_encoder_layers, act.n_decoder_layers,
-            act.dim_feedforward, act.latent_dim, act.kl_weight, act.dropout) == (
-        16, 512, 8, 4, 1, 3200, 32, 10.0, 0.1)
+    assert (
+        dp.horizon,
+        dp.down_dims,
+        dp.kernel_size,
+        dp.n_groups,
+        dp.step_embed_dim,
+        dp.num_train_timesteps,
+        dp.beta_schedule,
+        dp.prediction_type,
+        dp.clip_sample,
+    ) == (24, (512, 1024, 2048), 5, 8, 128, 100, "squaredcos_cap_v2", "epsilon", True)
+    assert (
+        act.horizon,
+        act.dim_model,
+        act.n_heads,
+        act.n_encoder_layers,
+        act.n_decoder_layers,
+        act.dim_feedforward,
+        act.latent_dim,
+        act.kl_weight,
+        act.dropout,
+    ) == (16, 512, 8, 4, 1, 3200, 32, 10.0, 0.1)
     assert (bc.horizon, bc.feature_dim, bc.hidden_dims, bc.dropout) == (1, 256, (512, 256), 0.1)
 
 
@@ -63,12 +86,13 @@ def _check_jit_shapes_finite(name, t_o):
     B = 3
     g, proprio, actions = _inputs(name, B, t_o)
 
-    @jax.jit          # init, loss, gradient and sampling in one compiled function
+    @jax.jit  # init, loss, gradient and sampling in one compiled function
     def run(g, proprio, actions, rng):
         k0, k1, k2 = jax.random.split(rng, 3)
         v = head.init(k0, g, actions, proprio=proprio)
         (loss, metrics), grads = jax.value_and_grad(
-            lambda v: head.loss(v, g, actions, k1, True, proprio=proprio), has_aux=True)(v)
+            lambda v: head.loss(v, g, actions, k1, True, proprio=proprio), has_aux=True
+        )(v)
         return loss, metrics, grads, head.sample(v, g, k2, proprio=proprio)
 
     loss, metrics, grads, out = run(g, proprio, actions, jax.random.key(1))
@@ -79,7 +103,7 @@ def _check_jit_shapes_finite(name, t_o):
     assert any(float(jnp.abs(x).max()) > 0 for x in leaves)
     assert out.shape == (B, TINY[name]["horizon"], A)
     assert bool(jnp.all(jnp.isfinite(out)))
-    if name == "dp":          # clip_sample: the last step returns the clipped x0 estimate
+    if name == "dp":  # clip_sample: the last step returns the clipped x0 estimate
         assert float(jnp.abs(out).max()) <= 1.0 + 1e-5
 
 
@@ -100,7 +124,7 @@ def test_jit_shapes_finite_more_t_o(name, t_o):
 def test_bad_inputs_are_refused(name):
     head = heads.make_head(name, heads.head_config(name, **TINY[name]))
     g, proprio, actions = _inputs(name, 2, 1)
-    v = None          # shapes are checked before the variables are touched
+    v = None  # shapes are checked before the variables are touched
     with pytest.raises(ValueError, match="actions.shape"):
         head.loss(v, g, actions[:, :1, :2], jax.random.key(0), proprio=proprio)
     with pytest.raises(ValueError, match="g.shape"):
@@ -110,24 +134,27 @@ def test_bad_inputs_are_refused(name):
             head.sample(v, g, jax.random.key(0))
 
 
-@pytest.mark.parametrize("cls,kw,match", [
-    (DiffusionConfig, dict(horizon=10), r"horizon=10 and down_dims=\(512, 1024, 2048\)"),
-    (DiffusionConfig, dict(down_dims=(12, 24)), "n_groups=8"),
-    (DiffusionConfig, dict(kernel_size=4), "kernel_size=4"),
-    (DiffusionConfig, dict(sampler="euler"), "sampler='euler'"),
-    (DiffusionConfig, dict(num_inference_steps=0), "num_inference_steps=0"),
-    (DiffusionConfig, dict(num_inference_steps=101), "num_inference_steps=101"),
-    (DiffusionConfig, dict(beta_schedule="cosine"), "beta_schedule='cosine'"),
-    (DiffusionConfig, dict(prediction_type="v_prediction"), "prediction_type='v_prediction'"),
-    (DiffusionConfig, dict(down_dims=()), r"down_dims=\(\)"),
-    (DiffusionConfig, dict(action_dim=0), "action_dim=0"),
-    (ACTConfig, dict(dim_model=30, n_heads=8), "dim_model=30 and n_heads=8"),
-    (ACTConfig, dict(dropout=1.0), "dropout=1.0"),
-    (ACTConfig, dict(kl_weight=-1.0), "kl_weight=-1.0"),
-    (ACTConfig, dict(horizon=2.5), "horizon=2.5"),
-    (BCMLPConfig, dict(hidden_dims=(512, 0)), r"hidden_dims=\(512, 0\)"),
-    (BCMLPConfig, dict(feature_dim=True), "feature_dim=True"),
-])
+@pytest.mark.parametrize(
+    "cls,kw,match",
+    [
+        (DiffusionConfig, dict(horizon=10), r"horizon=10 and down_dims=\(512, 1024, 2048\)"),
+        (DiffusionConfig, dict(down_dims=(12, 24)), "n_groups=8"),
+        (DiffusionConfig, dict(kernel_size=4), "kernel_size=4"),
+        (DiffusionConfig, dict(sampler="euler"), "sampler='euler'"),
+        (DiffusionConfig, dict(num_inference_steps=0), "num_inference_steps=0"),
+        (DiffusionConfig, dict(num_inference_steps=101), "num_inference_steps=101"),
+        (DiffusionConfig, dict(beta_schedule="cosine"), "beta_schedule='cosine'"),
+        (DiffusionConfig, dict(prediction_type="v_prediction"), "prediction_type='v_prediction'"),
+        (DiffusionConfig, dict(down_dims=()), r"down_dims=\(\)"),
+        (DiffusionConfig, dict(action_dim=0), "action_dim=0"),
+        (ACTConfig, dict(dim_model=30, n_heads=8), "dim_model=30 and n_heads=8"),
+        (ACTConfig, dict(dropout=1.0), "dropout=1.0"),
+        (ACTConfig, dict(kl_weight=-1.0), "kl_weight=-1.0"),
+        (ACTConfig, dict(horizon=2.5), "horizon=2.5"),
+        (BCMLPConfig, dict(hidden_dims=(512, 0)), r"hidden_dims=\(512, 0\)"),
+        (BCMLPConfig, dict(feature_dim=True), "feature_dim=True"),
+    ],
+)
 def test_config_validation(cls, kw, match):
     with pytest.raises(ValueError, match=match):
         cls(**kw)
@@ -138,6 +165,7 @@ def test_config_dict_roundtrip(name):
     cfg = heads.head_config(name, **TINY[name])
     d = cfg.to_dict()
     import json
+
     back = heads.head_config_from_dict(name, json.loads(json.dumps(d)))
     assert back == cfg
     with pytest.raises(ValueError, match="unknown field"):
@@ -145,6 +173,7 @@ def test_config_dict_roundtrip(name):
 
 
 # --- overfitting a fixed batch ------------------------------------------------------------------
+
 
 def _overfit(name, steps, lr, cfg_over=None):
     cfg = heads.head_config(name, **{**TINY[name], **(cfg_over or {})})
@@ -164,6 +193,7 @@ def _overfit(name, steps, lr, cfg_over=None):
             loss, grads = jax.value_and_grad(loss_of)(params, key)
             updates, state = opt.update(grads, state, params)
             return (optax.apply_updates(params, updates), state), loss
+
         (params, state), losses = jax.lax.scan(step, (params, state), jax.random.split(rng, steps))
         return params, losses
 
@@ -196,8 +226,7 @@ def test_dp_overfits_and_samples_the_memorized_chunks():
     # coarser, so it is held to a looser bound.
     baseline = float(jnp.abs(actions - actions.mean(0)).mean())
     for sampler, n, frac in (("ddpm", None, 0.25), ("ddim", 10, 0.6)):
-        h = heads.make_head("dp", dataclasses.replace(head.config, sampler=sampler,
-                                                     num_inference_steps=n))
+        h = heads.make_head("dp", dataclasses.replace(head.config, sampler=sampler, num_inference_steps=n))
         pred = jax.jit(h.sample)(v, g, jax.random.key(3))
         assert pred.shape == actions.shape
         err = float(jnp.abs(pred - actions).mean())
@@ -205,6 +234,7 @@ def test_dp_overfits_and_samples_the_memorized_chunks():
 
 
 # --- head-specific contracts --------------------------------------------------------------------
+
 
 @functools.lru_cache(maxsize=1)
 def _act_no_dropout():
@@ -219,14 +249,13 @@ def test_act_padding_mask_hides_padded_actions():
     pad = jnp.zeros((2, 8), bool).at[:, 5:].set(True)
     changed = actions.at[:, 5:].set(9.0)
     # train=True: the CVAE encoder sees the actions (through its key-padding mask).
-    f = jax.jit(lambda a, pad: head.loss(v, g, a, jax.random.key(4), True, proprio=proprio,
-                                         action_is_pad=pad))
+    f = jax.jit(lambda a, pad: head.loss(v, g, a, jax.random.key(4), True, proprio=proprio, action_is_pad=pad))
     l0, m0 = f(actions, pad)
     l1, m1 = f(changed, pad)
-    np.testing.assert_allclose(float(l0), float(l1), rtol=1e-5)      # padded steps are invisible
+    np.testing.assert_allclose(float(l0), float(l1), rtol=1e-5)  # padded steps are invisible
     np.testing.assert_allclose(float(m0["kl"]), float(m1["kl"]), rtol=1e-5)
     l2, _ = f(changed, jnp.zeros_like(pad))
-    assert abs(float(l2) - float(l0)) > 1e-3                          # ...but only when masked
+    assert abs(float(l2) - float(l0)) > 1e-3  # ...but only when masked
 
 
 def test_act_inference_uses_prior_mean_and_is_deterministic():
@@ -239,24 +268,24 @@ def test_act_inference_uses_prior_mean_and_is_deterministic():
     forced = jax.tree_util.tree_map(lambda x: x, v)
     forced["params"]["vae_latent_proj"] = {
         "kernel": jnp.zeros_like(v["params"]["vae_latent_proj"]["kernel"]),
-        "bias": jnp.concatenate([jnp.zeros(L), jnp.full(L, -60.0)])}
-    pred, (mu, logvar) = head.module.apply(forced, g, proprio[:, -1], actions, train=True,
-                                           rngs={"latent": jax.random.key(5)})
+        "bias": jnp.concatenate([jnp.zeros(L), jnp.full(L, -60.0)]),
+    }
+    pred, (mu, logvar) = head.module.apply(
+        forced, g, proprio[:, -1], actions, train=True, rngs={"latent": jax.random.key(5)}
+    )
     np.testing.assert_allclose(np.asarray(mu), 0.0)
     np.testing.assert_allclose(np.asarray(pred), np.asarray(a1), rtol=1e-5, atol=1e-5)
     # ...and the unforced posterior changes the output (the latent is used).
-    pred_u, _ = head.module.apply(v, g, proprio[:, -1], actions, train=True,
-                                  rngs={"latent": jax.random.key(5)})
+    pred_u, _ = head.module.apply(v, g, proprio[:, -1], actions, train=True, rngs={"latent": jax.random.key(5)})
     assert float(jnp.abs(pred_u - a1).max()) > 1e-4
 
 
 def test_act_kl_matches_closed_form():
     head, v, g, proprio, actions = _act_no_dropout()
-    _, (mu, logvar) = head.module.apply(v, g, proprio[:, -1], actions, train=True,
-                                        rngs={"latent": jax.random.key(0)})
+    _, (mu, logvar) = head.module.apply(v, g, proprio[:, -1], actions, train=True, rngs={"latent": jax.random.key(0)})
     mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
     var = np.exp(logvar)
-    ref_kl = np.mean(np.sum(0.5 * (var + mu ** 2 - 1 - logvar), axis=-1))  # KL(N(mu,var)||N(0,1))
+    ref_kl = np.mean(np.sum(0.5 * (var + mu**2 - 1 - logvar), axis=-1))  # KL(N(mu,var)||N(0,1))
     _, m = head.loss(v, g, actions, jax.random.key(0), True, proprio=proprio)
     np.testing.assert_allclose(float(m["kl"]), ref_kl, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(float(m["loss"]), float(m["l1"]) + 10.0 * ref_kl, rtol=1e-4)
@@ -272,8 +301,9 @@ def test_act_decoder_input_query_pos_gives_each_chunk_position_its_own_stream():
     g, proprio, actions = _inputs("act", 2, 1)
     outs = {}
     for kind in ("zeros", "query_pos"):
-        head = heads.make_head("act", heads.head_config("act", **{**TINY["act"], "dropout": 0.0,
-                                                                  "decoder_input": kind}))
+        head = heads.make_head(
+            "act", heads.head_config("act", **{**TINY["act"], "dropout": 0.0, "decoder_input": kind})
+        )
         v = head.init(jax.random.key(0), g, actions, proprio=proprio)
         p = dict(v["params"])
         for name in ("latent_proj", "proprio_proj", "g_proj"):
@@ -282,14 +312,19 @@ def test_act_decoder_input_query_pos_gives_each_chunk_position_its_own_stream():
         outs[kind] = np.asarray(head.sample({"params": p}, g, jax.random.key(1), proprio=proprio))
     spread = {k: float(np.abs(o - o[:, :1]).max()) for k, o in outs.items()}
     assert spread["zeros"] < 1e-5 and spread["query_pos"] > 1e-2, spread
-    assert ACTConfig().decoder_input == "zeros"                      # the references' default
+    assert ACTConfig().decoder_input == "zeros"  # the references' default
     with pytest.raises(ValueError, match="decoder_input"):
         ACTConfig(decoder_input="ones")
 
 
-@pytest.mark.parametrize("sampler,eta", [("ddpm", 0.0),
-                                         pytest.param("ddim", 0.0, marks=pytest.mark.slow),
-                                         pytest.param("ddim", 0.5, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "sampler,eta",
+    [
+        ("ddpm", 0.0),
+        pytest.param("ddim", 0.0, marks=pytest.mark.slow),
+        pytest.param("ddim", 0.5, marks=pytest.mark.slow),
+    ],
+)
 def test_dp_noise_given_as_input_gives_the_keyed_actions(sampler, eta):
     """`sample(noise=sampler_noise(rng))` (the ONNX export's path: the noise is an input) gives
     `sample(rng)`'s actions; DDIM with eta = 0 draws only the start; wrong noise is refused."""

@@ -13,6 +13,7 @@ from rgbs_jax.policy import count_params
 # the PyTorch layer shapes (Conv1d weight (out, in, k) + bias (out); GroupNorm 2*C; Linear (o, i) + o;
 # ConvTranspose1d (in, out, k) + out).
 
+
 def _conv(i, o, k):
     return i * o * k + o
 
@@ -32,18 +33,18 @@ def _res_block(i, o, cond, k):
 
 def reference_unet_params(input_dim, global_cond_dim, down_dims=(512, 1024, 2048), k=5, dsed=128):
     cond = dsed + global_cond_dim
-    total = _linear(dsed, 4 * dsed) + _linear(4 * dsed, dsed)          # diffusion_step_encoder
+    total = _linear(dsed, 4 * dsed) + _linear(4 * dsed, dsed)  # diffusion_step_encoder
     all_dims = [input_dim] + list(down_dims)
     in_out = list(zip(all_dims[:-1], all_dims[1:]))
-    for ind, (di, do) in enumerate(in_out):                             # down_modules
+    for ind, (di, do) in enumerate(in_out):  # down_modules
         total += _res_block(di, do, cond, k) + _res_block(do, do, cond, k)
         if ind < len(in_out) - 1:
-            total += _conv(do, do, 3)                                   # Downsample1d
+            total += _conv(do, do, 3)  # Downsample1d
     mid = all_dims[-1]
-    total += 2 * _res_block(mid, mid, cond, k)                          # mid_modules
-    for di, do in reversed(in_out[1:]):                                 # up_modules
+    total += 2 * _res_block(mid, mid, cond, k)  # mid_modules
+    for di, do in reversed(in_out[1:]):  # up_modules
         total += _res_block(2 * do, di, cond, k) + _res_block(di, di, cond, k)
-        total += di * di * 4 + di                                       # Upsample1d
+        total += di * di * 4 + di  # Upsample1d
     start = down_dims[0]
     total += _conv_block(start, start, k) + _conv(start, input_dim, 1)  # final_conv
     return total
@@ -51,14 +52,14 @@ def reference_unet_params(input_dim, global_cond_dim, down_dims=(512, 1024, 2048
 
 @pytest.mark.parametrize("d_g,t_o", [(150, 5), (64 * 2 + 22, 1), (256, 2)])
 def test_paper_unet_param_count_equals_reference(d_g, t_o):
-    head = DiffusionHead(DiffusionConfig())                 # paper defaults
+    head = DiffusionHead(DiffusionConfig())  # paper defaults
     g = jax.ShapeDtypeStruct((1, t_o, d_g), jnp.float32)
     shapes = jax.eval_shape(head.init, jax.random.key(0), g)
     n = count_params(shapes)
     ref = reference_unet_params(22, d_g * t_o)
     print(f"DP U-Net params (G={d_g * t_o}): flax {n:,} reference {ref:,}")
     assert n == ref
-    assert 2.4e8 < n < 2.7e8          # diffusion_policy's image U-Net: ~2.5e8
+    assert 2.4e8 < n < 2.7e8  # diffusion_policy's image U-Net: ~2.5e8
 
 
 def test_tiny_unet_param_count_equals_reference():
@@ -83,7 +84,7 @@ def _np_conv1d_same(x, kernel, bias):
     p = K // 2
     xp = np.pad(x, ((0, 0), (p, p), (0, 0)))
     T = x.shape[1]
-    return sum(xp[:, j:j + T] @ kernel[j] for j in range(K)) + bias
+    return sum(xp[:, j : j + T] @ kernel[j] for j in range(K)) + bias
 
 
 def _np_groupnorm(x, groups, scale, bias, eps=1e-5):
@@ -119,8 +120,7 @@ def test_residual_block_matches_numpy():
 
 
 def test_unet_shapes_and_conditioning():
-    net = unet1d.ConditionalUnet1D(input_dim=3, down_dims=(16, 32, 64), kernel_size=5,
-                                   step_embed_dim=16)
+    net = unet1d.ConditionalUnet1D(input_dim=3, down_dims=(16, 32, 64), kernel_size=5, step_embed_dim=16)
     x = jax.random.normal(jax.random.key(0), (2, 8, 3))
     g = jax.random.normal(jax.random.key(1), (2, 10))
     v = jax.jit(net.init)(jax.random.key(2), x, jnp.array([3, 7]), g)
@@ -135,4 +135,3 @@ def test_unet_shapes_and_conditioning():
     np.testing.assert_allclose(np.asarray(y0), np.asarray(y[:1]), rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="T=6"):
         net.apply(v, x[:, :6], jnp.array([3, 7]), g)
-

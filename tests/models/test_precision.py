@@ -18,9 +18,12 @@ def setup():
     pc16 = pc32.with_dtype("bfloat16")
     obs = F.example_obs(pc32.fusion, batch=4, obs_steps=pc32.obs_horizon)
     k = jax.random.split(jax.random.PRNGKey(0), 4)
-    obs = dict(obs, rgb=jax.random.uniform(k[0], obs["rgb"].shape),
-               saliency=jax.random.uniform(k[1], obs["saliency"].shape),
-               proprio=jax.random.normal(k[2], obs["proprio"].shape))
+    obs = dict(
+        obs,
+        rgb=jax.random.uniform(k[0], obs["rgb"].shape),
+        saliency=jax.random.uniform(k[1], obs["saliency"].shape),
+        proprio=jax.random.normal(k[2], obs["proprio"].shape),
+    )
     actions = jnp.tanh(jax.random.normal(k[3], (4, pc32.action_horizon, pc32.action_dim)))
     v32 = Policy(pc32).init(jax.random.PRNGKey(1), obs)
     return pc32, pc16, obs, actions, v32
@@ -66,7 +69,7 @@ def test_loss_and_gradients_close_to_float32(setup):
     (l32, g32), (l16, g16) = grads["f32"], grads["bf16"]
     assert np.isfinite(l16) and abs(l16 - l32) <= 0.05 * abs(l32)
     for b in jax.tree_util.tree_leaves(g16):
-        assert b.dtype == jnp.float32        # the gradient of a float32 master weight
+        assert b.dtype == jnp.float32  # the gradient of a float32 master weight
     a = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g32)])
     b = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g16)])
     cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
@@ -78,8 +81,11 @@ def test_bf16_compute_really_happens(setup):
     (all but the spatial softmax's 1x1 keypoint convolution, kept in float32)."""
     _, pc16, obs, actions, v32 = setup
     pol = Policy(pc16)
-    hlo = jax.jit(lambda v: pol.compute_loss(v, {"obs": obs, "action": actions},
-                                             jax.random.PRNGKey(2))[0]).lower(v32).as_text()
+    hlo = (
+        jax.jit(lambda v: pol.compute_loss(v, {"obs": obs, "action": actions}, jax.random.PRNGKey(2))[0])
+        .lower(v32)
+        .as_text()
+    )
     convs = [ln for ln in hlo.splitlines() if "stablehlo.convolution" in ln]
     f32 = [ln for ln in convs if "bf16" not in ln]
     assert len(convs) > 20 and len(f32) == 1, f32
@@ -107,8 +113,11 @@ def test_inference_variables_cast_once_same_actions(setup):
 
 
 def test_cast_layer_weights_leaves_norms_and_integers():
-    tree = {"Dense_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)}, "n": jnp.arange(3),
-            "GroupNorm_0": {"scale": jnp.ones(3), "bias": jnp.zeros(3)}}
+    tree = {
+        "Dense_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)},
+        "n": jnp.arange(3),
+        "GroupNorm_0": {"scale": jnp.ones(3), "bias": jnp.zeros(3)},
+    }
     out = precision.cast_layer_weights(tree, "bfloat16")
     assert out["Dense_0"]["kernel"].dtype == out["Dense_0"]["bias"].dtype == jnp.bfloat16
     assert out["GroupNorm_0"]["scale"].dtype == out["GroupNorm_0"]["bias"].dtype == jnp.float32
@@ -117,10 +126,11 @@ def test_cast_layer_weights_leaves_norms_and_integers():
 
 # -- int8 weights (DiffusionConfig.inference_weights = "int8") ---------------------------------
 
+
 def test_quantize_kernel_matches_a_numpy_reference():
     rs = np.random.default_rng(0)
     k = rs.normal(0, 0.05, (5, 12, 7)).astype(np.float32)
-    k[..., 3] = 0.0                                   # an all-zero output channel
+    k[..., 3] = 0.0  # an all-zero output channel
     q, s = precision.quantize_kernel(jnp.asarray(k))
     amax = np.abs(k).max(axis=(0, 1))
     s_ref = np.where(amax > 0, amax / 127, 1.0)
@@ -138,16 +148,19 @@ def test_int8_layers_equal_the_float_layer_with_the_dequantized_weights(layer):
     """A layer given int8 params (kernel, scale, bias / scale) computes the float layer of the
     dequantized weights q * s, b: the same function up to float32 rounding."""
     from rgbs_jax.models.conv import Conv, ConvPatches, ConvTranspose, Dense
-    mod, shape = {"conv_xla": (Conv(6, (5,), padding=((2, 2),)), (2, 8, 4)),
-                  "conv_patches": (ConvPatches(6, (3,), strides=(2,), padding=((1, 1),)), (2, 8, 4)),
-                  "dense": (Dense(6), (3, 4)),
-                  "conv_transpose": (ConvTranspose(6, (4,), strides=(2,), padding=((2, 2),)), (2, 4, 4))}[layer]
+
+    mod, shape = {
+        "conv_xla": (Conv(6, (5,), padding=((2, 2),)), (2, 8, 4)),
+        "conv_patches": (ConvPatches(6, (3,), strides=(2,), padding=((1, 1),)), (2, 8, 4)),
+        "dense": (Dense(6), (3, 4)),
+        "conv_transpose": (ConvTranspose(6, (4,), strides=(2,), padding=((2, 2),)), (2, 4, 4)),
+    }[layer]
     x = jax.random.normal(jax.random.PRNGKey(0), shape)
     p = mod.init(jax.random.PRNGKey(1), x)["params"]
     p = dict(p, bias=jax.random.normal(jax.random.PRNGKey(2), p["bias"].shape))
     pq = precision.quantize_layer_weights(p, "float32", min_weights=0)
     assert pq["kernel"].dtype == jnp.int8 and precision.QUANT_SCALE in pq
-    small = precision.quantize_layer_weights(p, "bfloat16")   # under QUANT_MIN_WEIGHTS: only cast
+    small = precision.quantize_layer_weights(p, "bfloat16")  # under QUANT_MIN_WEIGHTS: only cast
     assert small["kernel"].dtype == jnp.bfloat16 and precision.QUANT_SCALE not in small
     y_q = mod.apply({"params": pq}, x)
     y_deq = mod.apply({"params": precision.dequantize_layer(pq)}, x)
@@ -174,9 +187,11 @@ def test_int8_inference_weights(setup, hoist):
     actions equal the float32 policy's with the dequantized weights up to float rounding, and stay
     within the quantization error of the float32 weights' actions for the same noise."""
     import dataclasses
+
     pc32, _, obs, _, v32 = setup
-    base = pc32.with_sampler("ddim", 5).replace(head_config=dataclasses.replace(
-        pc32.with_sampler("ddim", 5).head_config, hoist_conditioning=hoist))
+    base = pc32.with_sampler("ddim", 5).replace(
+        head_config=dataclasses.replace(pc32.with_sampler("ddim", 5).head_config, hoist_conditioning=hoist)
+    )
     pq = base.replace(head_config=dataclasses.replace(base.head_config, inference_weights="int8"))
     assert type(pq).from_dict(pq.to_dict()) == pq
     pol = Policy(pq)
@@ -187,7 +202,7 @@ def test_int8_inference_weights(setup, hoist):
     assert big and {x.dtype for x in big} == {jnp.dtype(jnp.int8)}
     assert {x.dtype for x in kernels if x.size < precision.QUANT_MIN_WEIGHTS} == {jnp.dtype(jnp.float32)}
     assert {x.dtype for p, x in head if p[-1].key == precision.QUANT_SCALE} == {jnp.dtype(jnp.float32)}
-    assert "kernel_scale" not in vq["head"]["params"]["final_conv"]      # the output layer stays float
+    assert "kernel_scale" not in vq["head"]["params"]["final_conv"]  # the output layer stays float
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda a, b: a is b, vq["fusion"], v32["fusion"]))
     nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(tree))  # noqa: E731
     n_scale = sum(x.size for p, x in head if p[-1].key == precision.QUANT_SCALE)
@@ -195,8 +210,7 @@ def test_int8_inference_weights(setup, hoist):
     assert nbytes(vq["head"]) == nbytes(v32["head"]) - 3 * sum(x.size for x in big) + 4 * n_scale
     key = jax.random.PRNGKey(5)
     act_q = np.asarray(jax.jit(pol.predict_action_chunk)(vq, obs, key))
-    deq = Policy.with_params(v32, {"fusion": v32["fusion"]["params"],
-                                   "head": _dequantized_head(vq["head"]["params"])})
+    deq = Policy.with_params(v32, {"fusion": v32["fusion"]["params"], "head": _dequantized_head(vq["head"]["params"])})
     act_deq = np.asarray(jax.jit(Policy(base).predict_action_chunk)(deq, obs, key))
     act_32 = np.asarray(jax.jit(Policy(base).predict_action_chunk)(v32, obs, key))
     np.testing.assert_allclose(act_q, act_deq, atol=1e-4)
@@ -206,6 +220,7 @@ def test_int8_inference_weights(setup, hoist):
 
 def test_int8_inference_weights_is_validated():
     import dataclasses
+
     pc = tiny_config("dp", "rgbs")
     with pytest.raises(ValueError, match="DiffusionConfig.inference_weights.*'fp4'"):
         dataclasses.replace(pc.head_config, inference_weights="fp4")

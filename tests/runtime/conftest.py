@@ -27,8 +27,12 @@ def _build(tmp_dir):
     pc = tiny_config("dp", "rgbs", sampler="ddim", num_inference_steps=3)
     policy = Policy(pc)
     T, C, S = pc.obs_horizon, 2, 64
-    example = {"rgb": jnp.zeros((1, T, C, S, S, 3)), "saliency": jnp.zeros((1, T, C, S, S)),
-               "proprio": jnp.zeros((1, T, 22)), "tactile": jnp.zeros((1, T, 44))}
+    example = {
+        "rgb": jnp.zeros((1, T, C, S, S, 3)),
+        "saliency": jnp.zeros((1, T, C, S, S)),
+        "proprio": jnp.zeros((1, T, 22)),
+        "tactile": jnp.zeros((1, T, 44)),
+    }
     # Random "trained" weights with the init's structure (eval_shape: no slow eager init). Every
     # weight is non-zero, so the saliency stem (zero at init) makes the tactile channel count.
     shapes = jax.eval_shape(policy.init, jax.random.PRNGKey(0), example)
@@ -41,19 +45,40 @@ def _build(tmp_dir):
     variables = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), filled)
     rs = np.random.default_rng(0)
     home = home_qpos(mj_model)[:22]
-    data = {"proprio": (home + rs.normal(0, 0.3, (200, 22))).astype(np.float32),
-            "action": (home + rs.normal(0, 0.3, (200, 22))).astype(np.float32),
-            "tactile": rs.uniform(0, 3, (200, 44)).astype(np.float32)}
+    data = {
+        "proprio": (home + rs.normal(0, 0.3, (200, 22))).astype(np.float32),
+        "action": (home + rs.normal(0, 0.3, (200, 22))).astype(np.float32),
+        "tactile": rs.uniform(0, 3, (200, 44)).astype(np.float32),
+    }
     normalizer = fit_normalizer(data)
     saliency = SaliencyConfig()
     path = str(tmp_dir / "policy.rgbs")
-    manifest = export_policy(pc, variables, normalizer, task="pick_place", saliency_config=saliency,
-                             image_size=RENDER_SIZE, camera_names=("front", "side"),
-                             kinematic_chain=chain, out_path=path, augment=CROP,
-                             constant_sigma=6.0, joint_ranges=joint_ranges(mj_model))
-    return types.SimpleNamespace(path=path, manifest=manifest, policy=policy, variables=variables,
-                                 normalizer=normalizer, saliency=saliency, chain=chain,
-                                 mj_model=mj_model, config=pc, home=home)
+    manifest = export_policy(
+        pc,
+        variables,
+        normalizer,
+        task="pick_place",
+        saliency_config=saliency,
+        image_size=RENDER_SIZE,
+        camera_names=("front", "side"),
+        kinematic_chain=chain,
+        out_path=path,
+        augment=CROP,
+        constant_sigma=6.0,
+        joint_ranges=joint_ranges(mj_model),
+    )
+    return types.SimpleNamespace(
+        path=path,
+        manifest=manifest,
+        policy=policy,
+        variables=variables,
+        normalizer=normalizer,
+        saliency=saliency,
+        chain=chain,
+        mj_model=mj_model,
+        config=pc,
+        home=home,
+    )
 
 
 @pytest.fixture(scope="session")

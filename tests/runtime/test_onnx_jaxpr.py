@@ -14,6 +14,7 @@ from rgbs_jax.onnx_export import unrolled_fn
 
 def _primitives(fn, *args) -> set[str]:
     from jax.extend.core import jaxprs_in_params
+
     names = set()
 
     def walk(j):

@@ -14,8 +14,10 @@ from rgbs_jax.runtime import artifact as art
 
 def _write(path, **manifest):
     m = {"format": art.ARTIFACT_FORMAT, "schema_version": art.SCHEMA_VERSION, "task": "t", **manifest}
-    members = {art.PARAMS: art.npz_bytes({"params/w": np.arange(6.0).reshape(2, 3)}),
-               art.function_member("force"): b"\x00stablehlo" * 100}
+    members = {
+        art.PARAMS: art.npz_bytes({"params/w": np.arange(6.0).reshape(2, 3)}),
+        art.function_member("force"): b"\x00stablehlo" * 100,
+    }
     return art.write_artifact(path, m, members)
 
 
@@ -97,7 +99,8 @@ def test_failed_write_keeps_previous_file(tmp_path):
     before = p.read_bytes()
 
     with pytest.raises(TypeError):
-        art.write_artifact(p, {"format": art.ARTIFACT_FORMAT, "schema_version": 1},
-                           {art.PARAMS: object()})  # not bytes: fails mid-write
+        art.write_artifact(
+            p, {"format": art.ARTIFACT_FORMAT, "schema_version": 1}, {art.PARAMS: object()}
+        )  # not bytes: fails mid-write
     assert p.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["a.rgbs"]

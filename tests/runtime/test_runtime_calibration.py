@@ -14,18 +14,32 @@ from rgbs_jax.runtime.calibration import CalibrationError, load_calibration, par
 def _rot(axis, angle):
     c, s = np.cos(angle), np.sin(angle)
     x, y, z = np.asarray(axis, float) / np.linalg.norm(axis)
-    return np.array([[c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
-                     [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
-                     [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)]])
+    return np.array(
+        [
+            [c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
+            [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
+            [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)],
+        ]
+    )
 
 
 def _entry(angle=0.3):
     T = np.eye(4)
     T[:3, :3] = _rot([0.2, 1.0, -0.4], angle)
     T[:3, 3] = [0.1, -0.2, 0.9]
-    return {"intrinsics": {"width": 640, "height": 480, "ppx": 321.5, "ppy": 238.25, "fx": 615.0,
-                           "fy": 614.0, "model": "inverse_brown_conrady", "coeffs": [0, 0, 0, 0, 0]},
-            "Tc_c2b": T.tolist()}
+    return {
+        "intrinsics": {
+            "width": 640,
+            "height": 480,
+            "ppx": 321.5,
+            "ppy": 238.25,
+            "fx": 615.0,
+            "fy": 614.0,
+            "model": "inverse_brown_conrady",
+            "coeffs": [0, 0, 0, 0, 0],
+        },
+        "Tc_c2b": T.tolist(),
+    }
 
 
 def _good():
@@ -44,9 +58,11 @@ def test_parse_and_policy_camera(tmp_path):
     wfb[:3, 3] = [0.0, 0.0, 0.1]  # base 10 cm above the world origin
     cam = c.policy_camera(224, wfb)
     s = 224 / 480
-    np.testing.assert_allclose(np.asarray(cam.K), [[615 * s, 0, s * (321.5 - 80 + 0.5) - 0.5],
-                                                   [0, 614 * s, s * (238.25 + 0.5) - 0.5],
-                                                   [0, 0, 1]], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(cam.K),
+        [[615 * s, 0, s * (321.5 - 80 + 0.5) - 0.5], [0, 614 * s, s * (238.25 + 0.5) - 0.5], [0, 0, 1]],
+        rtol=1e-6,
+    )
     # a world point maps to the camera like the base point 10 cm lower
     x_world = np.array([0.3, 0.1, 0.5])
     x_cam_base = c.camera_from_base @ np.append(x_world - [0, 0, 0.1], 1.0)
@@ -63,21 +79,24 @@ def _bad(mutate):
     return d
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda e: e["intrinsics"].__setitem__("fx", -1.0), r"'side': intrinsics.fx \(focal length\) must be > 0"),
-    (lambda e: e["intrinsics"].__setitem__("fy", 0), r"intrinsics.fy \(focal length\) must be > 0"),
-    (lambda e: e["intrinsics"].__setitem__("ppx", 700.0), "ppx must lie inside the image"),
-    (lambda e: e["intrinsics"].__setitem__("width", 0), "intrinsics.width must be a positive int"),
-    (lambda e: e["intrinsics"].pop("coeffs"), r"lacks fields \['coeffs'\]"),
-    (lambda e: e["intrinsics"].__setitem__("coeffs", [0.1, 0, 0, 0, 0]), "does not undistort"),
-    (lambda e: e["intrinsics"].__setitem__("model", "kannala_brandt4"), "intrinsics.model must be one of"),
-    (lambda e: e["intrinsics"].__setitem__("fx", float("nan")), "intrinsics.fx must be finite"),
-    (lambda e: e.__setitem__("Tc_c2b", (np.diag([1, 1, 1.1, 1.0])).tolist()), "not orthonormal"),
-    (lambda e: e.__setitem__("Tc_c2b", (np.diag([1, 1, -1, 1.0])).tolist()), r"det = -1"),
-    (lambda e: e.__setitem__("Tc_c2b", np.eye(4)[:3].tolist()), r"4x4 matrix, got shape \(3, 4\)"),
-    (lambda e: e["Tc_c2b"].__setitem__(3, [0, 0, 1, 1]), r"last row must be \[0, 0, 0, 1\]"),
-    (lambda e: e.pop("Tc_c2b"), "must have 'intrinsics' and 'Tc_c2b'"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda e: e["intrinsics"].__setitem__("fx", -1.0), r"'side': intrinsics.fx \(focal length\) must be > 0"),
+        (lambda e: e["intrinsics"].__setitem__("fy", 0), r"intrinsics.fy \(focal length\) must be > 0"),
+        (lambda e: e["intrinsics"].__setitem__("ppx", 700.0), "ppx must lie inside the image"),
+        (lambda e: e["intrinsics"].__setitem__("width", 0), "intrinsics.width must be a positive int"),
+        (lambda e: e["intrinsics"].pop("coeffs"), r"lacks fields \['coeffs'\]"),
+        (lambda e: e["intrinsics"].__setitem__("coeffs", [0.1, 0, 0, 0, 0]), "does not undistort"),
+        (lambda e: e["intrinsics"].__setitem__("model", "kannala_brandt4"), "intrinsics.model must be one of"),
+        (lambda e: e["intrinsics"].__setitem__("fx", float("nan")), "intrinsics.fx must be finite"),
+        (lambda e: e.__setitem__("Tc_c2b", (np.diag([1, 1, 1.1, 1.0])).tolist()), "not orthonormal"),
+        (lambda e: e.__setitem__("Tc_c2b", (np.diag([1, 1, -1, 1.0])).tolist()), r"det = -1"),
+        (lambda e: e.__setitem__("Tc_c2b", np.eye(4)[:3].tolist()), r"4x4 matrix, got shape \(3, 4\)"),
+        (lambda e: e["Tc_c2b"].__setitem__(3, [0, 0, 1, 1]), r"last row must be \[0, 0, 0, 1\]"),
+        (lambda e: e.pop("Tc_c2b"), "must have 'intrinsics' and 'Tc_c2b'"),
+    ],
+)
 def test_malformed_calibrations_are_refused(mutate, match):
     with pytest.raises(CalibrationError, match=match):
         parse_calibration(_bad(mutate), ("front", "side"))

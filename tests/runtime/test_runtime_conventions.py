@@ -16,8 +16,7 @@ def test_leap_mapping_by_name():
     q = np.arange(22, dtype=np.float64) * 0.01
     _, hand = conv.sim_to_robot(q, "rad")
     sim = dict(zip(rc.JOINT_NAMES, q))
-    want = [sim[f"{f}_{j}"] + math.pi for f in ("index", "middle", "ring")
-            for j in ("rot", "mcp", "pip", "dip")]
+    want = [sim[f"{f}_{j}"] + math.pi for f in ("index", "middle", "ring") for j in ("rot", "mcp", "pip", "dip")]
     want += [sim[f"thumb_{j}"] + math.pi for j in ("cmc", "axl", "mcp", "ipl")]
     np.testing.assert_array_equal(hand, np.asarray(want))
     assert conv.LEAP_MOTOR_NAMES[0] == "index_rot" and conv.LEAP_MOTOR_NAMES[12] == "thumb_cmc"

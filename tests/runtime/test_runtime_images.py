@@ -61,8 +61,10 @@ def test_bad_images_refused():
 
 def test_integral_image_resize_equals_weight_matrix():
     from rgbs_jax.runtime.images import _area_resize_axis
+
     rs = np.random.default_rng(2)
     for n_in, n_out in [(480, 224), (201, 67), (67, 67), (10, 3)]:
         x = rs.uniform(0, 255, (n_in, 5, 3))
-        np.testing.assert_allclose(_area_resize_axis(x, n_out),
-                                   np.einsum("ij,jkc->ikc", area_weights(n_in, n_out), x), atol=1e-9)
+        np.testing.assert_allclose(
+            _area_resize_axis(x, n_out), np.einsum("ij,jkc->ikc", area_weights(n_in, n_out), x), atol=1e-9
+        )

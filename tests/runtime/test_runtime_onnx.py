@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 from conftest import CROP, RENDER_SIZE
 
-pytest.importorskip("jax2onnx", reason="the ONNX export needs the 'onnx' extra (jax2onnx, onnx), installed in an "
-                    "environment of its own: jax2onnx pins orbax-checkpoint < 0.11.37 (docs/deploy.md)")
+pytest.importorskip(
+    "jax2onnx",
+    reason="the ONNX export needs the 'onnx' extra (jax2onnx, onnx), installed in an "
+    "environment of its own: jax2onnx pins orbax-checkpoint < 0.11.37 (docs/deploy.md)",
+)
 pytest.importorskip("onnxruntime", reason="running the ONNX export needs onnxruntime (the 'onnx' extra)")
 
 # Measured: actions within 4.2e-6 rad, saliency within 2.4e-7 of the jax.export artifact's (float32
@@ -26,10 +29,20 @@ def test_onnx_actions_match_the_jax_export_artifact(exported, tmp_path):
     from rgbs_jax.runtime.onnx import OnnxPolicy
 
     path = tmp_path / "policy.onnx"
-    m = export_onnx(exported.config, exported.variables, exported.normalizer, task="pick_place",
-                    saliency_config=exported.saliency, image_size=RENDER_SIZE,
-                    camera_names=("front", "side"), kinematic_chain=exported.chain, out_path=path,
-                    augment=CROP, variant="constant", constant_sigma=6.0)
+    m = export_onnx(
+        exported.config,
+        exported.variables,
+        exported.normalizer,
+        task="pick_place",
+        saliency_config=exported.saliency,
+        image_size=RENDER_SIZE,
+        camera_names=("front", "side"),
+        kinematic_chain=exported.chain,
+        out_path=path,
+        augment=CROP,
+        variant="constant",
+        constant_sigma=6.0,
+    )
     assert m["sampler"]["name"] == "ddim" and list(m["inputs"])[-1] == "noise_init"  # DDIM eta 0
     cams, _ = _sim_scene(exported, [exported.home])
     calib = _calibration_from_sim(cams)

@@ -33,6 +33,7 @@ def _sim_scene(exported, qs):
     """MuJoCo cameras (at RENDER_SIZE) and tactile site positions for each joint vector in qs."""
     from rgbs_jax.saliency.camera import mujoco_camera_params
     from rgbs_jax.sim.model import home_qpos, tactile_site_ids
+
     m = exported.mj_model
     d = mujoco.MjData(m)
     sites = tactile_site_ids(m)
@@ -42,8 +43,9 @@ def _sim_scene(exported, qs):
         d.qpos[:22] = q
         mujoco.mj_forward(m, d)
         positions.append(d.site_xpos[sites].copy())
-    cams = mujoco_camera_params(d.cam_xpos.copy(), d.cam_xmat.copy(), m.cam_fovy.copy(),
-                                width=RENDER_SIZE, height=RENDER_SIZE)
+    cams = mujoco_camera_params(
+        d.cam_xpos.copy(), d.cam_xmat.copy(), m.cam_fovy.copy(), width=RENDER_SIZE, height=RENDER_SIZE
+    )
     return cams, np.stack(positions)
 
 
@@ -56,12 +58,19 @@ def _calibration_from_sim(cams):
         T = np.eye(4)
         T[:3, :3] = np.asarray(cams.R[i], np.float64)
         T[:3, 3] = np.asarray(cams.t[i], np.float64)
-        out[name] = {"intrinsics": {"width": NATIVE_W, "height": NATIVE_H,
-                                    "fx": K[0, 0] * s, "fy": K[1, 1] * s,
-                                    "ppx": (K[0, 2] + 0.5) * s - 0.5 + X0,
-                                    "ppy": (K[1, 2] + 0.5) * s - 0.5,
-                                    "model": "inverse_brown_conrady", "coeffs": [0.0] * 5},
-                     "Tc_c2b": T.tolist()}  # base = world in the sim model
+        out[name] = {
+            "intrinsics": {
+                "width": NATIVE_W,
+                "height": NATIVE_H,
+                "fx": K[0, 0] * s,
+                "fy": K[1, 1] * s,
+                "ppx": (K[0, 2] + 0.5) * s - 0.5 + X0,
+                "ppy": (K[1, 2] + 0.5) * s - 0.5,
+                "model": "inverse_brown_conrady",
+                "coeffs": [0.0] * 5,
+            },
+            "Tc_c2b": T.tolist(),
+        }  # base = world in the sim model
     return {"cameras": out}
 
 
@@ -69,7 +78,7 @@ def _native(img, rs):
     """(S, S, 3) uint8 -> (NATIVE_H, NATIVE_W, 3): 3x nearest upsampling inside random borders."""
     big = np.repeat(np.repeat(img, 3, axis=0), 3, axis=1)
     out = rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-    out[:, X0:X0 + NATIVE_H] = big
+    out[:, X0 : X0 + NATIVE_H] = big
     return out
 
 
@@ -79,14 +88,18 @@ def _in_process(exported, rgb, qs, tactile, positions, cams, saliency_cfg, key):
 
     from rgbs_jax.data.augment import AugmentConfig, augment_images
     from rgbs_jax.saliency.contacts import saliency_from_contacts
-    sal = jnp.stack([saliency_from_contacts(p, f, cams, saliency_cfg, image_size=RENDER_SIZE)
-                     for p, f in zip(positions, tactile)])  # (T, C, S, S)
-    rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255.0, sal,
-                                AugmentConfig(**CROP), train=False)
+
+    sal = jnp.stack(
+        [saliency_from_contacts(p, f, cams, saliency_cfg, image_size=RENDER_SIZE) for p, f in zip(positions, tactile)]
+    )  # (T, C, S, S)
+    rgb_f, sal = augment_images(key, jnp.asarray(rgb, jnp.float32) / 255.0, sal, AugmentConfig(**CROP), train=False)
     nz = exported.normalizer
-    obs = {"rgb": rgb_f[None], "saliency": sal[None],
-           "proprio": nz.normalize("proprio", jnp.asarray(qs, jnp.float32))[None],
-           "tactile": nz.normalize("tactile", jnp.asarray(tactile, jnp.float32))[None]}
+    obs = {
+        "rgb": rgb_f[None],
+        "saliency": sal[None],
+        "proprio": nz.normalize("proprio", jnp.asarray(qs, jnp.float32))[None],
+        "tactile": nz.normalize("tactile", jnp.asarray(tactile, jnp.float32))[None],
+    }
     act = jax.jit(exported.policy.predict_action_chunk)(exported.variables, obs, key)[0]
     return np.asarray(nz.unnormalize("action", act)), np.asarray(sal)
 
@@ -94,6 +107,7 @@ def _in_process(exported, rgb, qs, tactile, positions, cams, saliency_cfg, key):
 @pytest.mark.parametrize("variant", ["constant"])
 def test_runtime_matches_in_process_policy(exported, variant):
     from rgbs_jax.runtime import RuntimePolicy
+
     rs = np.random.default_rng(3)
     T = exported.config.obs_horizon
     qs = exported.home + rs.normal(0.0, 0.05, (T, 22))
@@ -115,9 +129,13 @@ def test_runtime_matches_in_process_policy(exported, variant):
     rt = RuntimePolicy(exported.path, calibration, arm_unit="deg", saliency_width=variant)
     rt.reset()
     for t in range(T):
-        obs = {"images": {"front": _native(rgb[t, 0], rs), "side": _native(rgb[t, 1], rs)},
-               "arm": np.rad2deg(qs[t, :6]), "hand": _leap_by_name(qs[t, 6:]),
-               "tactile": tactile[t], "timestamp": 10.0 + t / 20}
+        obs = {
+            "images": {"front": _native(rgb[t, 0], rs), "side": _native(rgb[t, 1], rs)},
+            "arm": np.rad2deg(qs[t, :6]),
+            "hand": _leap_by_name(qs[t, 6:]),
+            "tactile": tactile[t],
+            "timestamp": 10.0 + t / 20,
+        }
         chunk = rt.act(obs, key=np.asarray(key) if t == T - 1 else None)
     # after T pushes the history is exactly steps 0..T-1
     np.testing.assert_allclose(rt.last_saliency, want_sal, atol=2e-4)
@@ -139,13 +157,17 @@ def test_runtime_matches_in_process_policy(exported, variant):
 
 def test_step_executes_queue_then_replans(exported):
     from rgbs_jax.runtime import RuntimePolicy
+
     rs = np.random.default_rng(4)
     cams, _ = _sim_scene(exported, [exported.home])
     rt = RuntimePolicy(exported.path, _calibration_from_sim(cams), arm_unit="rad", n_execute=2)
-    obs = {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-                      for n in ("front", "side")},
-           "arm": exported.home[:6], "hand": _leap_by_name(exported.home[6:]),
-           "tactile": np.zeros(44), "timestamp": 0.0}
+    obs = {
+        "images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": exported.home[:6],
+        "hand": _leap_by_name(exported.home[6:]),
+        "tactile": np.zeros(44),
+        "timestamp": 0.0,
+    }
     a0 = rt.step(obs)
     assert len(rt.queue) == 1
     a1 = rt.step(dict(obs, timestamp=0.05))
@@ -157,9 +179,11 @@ def test_step_executes_queue_then_replans(exported):
 
 
 def test_runtime_imports_no_training_stack():
-    code = ("import sys, rgbs_jax.runtime as r; bad = [m for m in ('flax', 'optax', 'orbax', "
-            "'mujoco', 'rgbs_jax.policy', 'rgbs_jax.models', 'rgbs_jax.sim', 'rgbs_jax.kinematics',"
-            " 'envs') if m in sys.modules]; print(bad); assert not bad, bad")
+    code = (
+        "import sys, rgbs_jax.runtime as r; bad = [m for m in ('flax', 'optax', 'orbax', "
+        "'mujoco', 'rgbs_jax.policy', 'rgbs_jax.models', 'rgbs_jax.sim', 'rgbs_jax.kinematics',"
+        " 'envs') if m in sys.modules]; print(bad); assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -168,10 +192,13 @@ def _robot_obs(exported, rs, t):
     q[6:] = np.abs(q[6:]) + 0.1
     tactile = np.zeros(44)
     tactile[:32] = rs.uniform(0.0, 3.0, 32) * (rs.uniform(size=32) < 0.5)
-    return {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-                       for n in ("front", "side")},
-            "arm": np.rad2deg(q[:6]), "hand": _leap_by_name(q[6:]), "tactile": tactile,
-            "timestamp": t / 20}
+    return {
+        "images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": np.rad2deg(q[:6]),
+        "hand": _leap_by_name(q[6:]),
+        "tactile": tactile,
+        "timestamp": t / 20,
+    }
 
 
 def test_streaming_step_gives_the_whole_functions_actions(exported):
@@ -179,6 +206,7 @@ def test_streaming_step_gives_the_whole_functions_actions(exported):
     actions of the whole exported function on the same T_o observations and keys, and each
     prediction encodes only its own observation."""
     from rgbs_jax.runtime import RuntimePolicy
+
     cams, _ = _sim_scene(exported, [exported.home])
     calib = _calibration_from_sim(cams)
     whole = RuntimePolicy(exported.path, calib, n_execute=3, seed=5, streaming=False)
@@ -214,6 +242,7 @@ def test_artifact_without_streaming_parts(exported, tmp_path):
     function by default, and streaming=True is refused with the reason."""
     from rgbs_jax.runtime import RuntimePolicy
     from rgbs_jax.runtime import artifact as art
+
     manifest, members = art.read_artifact(exported.path)
     assert manifest["streaming"] and art.ACT_MEMBER in members
     drop = {art.ACT_MEMBER, *(art.step_member(v) for v in manifest["variants"])}

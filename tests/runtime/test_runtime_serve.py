@@ -26,6 +26,7 @@ SEED, N_EXECUTE, STEPS, SUBSTEPS = 3, 2, 6, 25  # 6 control steps at 20 Hz: 3 pr
 def served(exported):
     from rgbs_jax.runtime import RuntimePolicy
     from rgbs_jax.runtime.serve import PolicyServer
+
     cams, _ = _sim_scene(exported, [exported.home])
     calib = _calibration_from_sim(cams)
     policy = RuntimePolicy(exported.path, calib, arm_unit="deg", seed=SEED)
@@ -45,6 +46,7 @@ def _episode(exported, infer, rs):
     m = exported.mj_model
     d = mujoco.MjData(m)
     from rgbs_jax.sim.model import home_qpos
+
     d.qpos[:] = home_qpos(m)
     d.ctrl[:] = exported.home
     mujoco.mj_forward(m, d)
@@ -52,10 +54,13 @@ def _episode(exported, infer, rs):
     for t in range(STEPS):
         q = d.qpos[:22].copy()
         tactile = rs.uniform(0.0, 3.0, 44) * (rs.uniform(size=44) < 0.4)
-        obs = {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-                          for n in ("front", "side")},
-               "arm": np.rad2deg(q[:6]), "hand": _leap_by_name(q[6:]), "tactile": tactile,
-               "timestamp": t / 20}
+        obs = {
+            "images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8) for n in ("front", "side")},
+            "arm": np.rad2deg(q[:6]),
+            "hand": _leap_by_name(q[6:]),
+            "tactile": tactile,
+            "timestamp": t / 20,
+        }
         if not queue:
             chunk = np.asarray(infer(obs, t == 0), np.float64)
             chunks.append(chunk)
@@ -68,6 +73,7 @@ def _episode(exported, infer, rs):
 
 def test_served_episode_gives_the_in_process_actions(exported, served):
     from rgbs_jax.runtime.client import PolicyClient
+
     server, calib = served
     local = server.policy.session(SEED)  # in-process: the loaded policy called directly
     want = _episode(exported, lambda obs, first: local.act(obs).q, np.random.default_rng(0))
@@ -84,6 +90,7 @@ def test_served_episode_gives_the_in_process_actions(exported, served):
                 client.reset()
             replies.append(client.infer(obs))
             return replies[-1]["q"]
+
         got = _episode(exported, remote, np.random.default_rng(0))
         # a second episode on the same connection after reset: the key goes on advancing, as
         # in-process after `reset()`
@@ -106,12 +113,15 @@ def test_served_episode_gives_the_in_process_actions(exported, served):
 
 def test_refused_observation_keeps_the_connection(exported, served):
     from rgbs_jax.runtime.client import PolicyClient, ServerError
+
     server, _ = served
     rs = np.random.default_rng(2)
-    obs = {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-                      for n in ("front", "side")},
-           "arm": np.rad2deg(exported.home[:6]), "hand": _leap_by_name(exported.home[6:]),
-           "tactile": np.zeros(44)}
+    obs = {
+        "images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": np.rad2deg(exported.home[:6]),
+        "hand": _leap_by_name(exported.home[6:]),
+        "tactile": np.zeros(44),
+    }
     with PolicyClient(f"127.0.0.1:{server.port}") as client:
         with pytest.raises(ServerError, match=r"observation\['tactile'\] has a non-finite value nan at index 5"):
             client.infer(dict(obs, tactile=np.where(np.arange(44) == 5, np.nan, 0.0)))
@@ -129,28 +139,44 @@ def test_client_needs_no_jax(served):
     """client.py, loaded alone by path with jax unimportable, connects and reads the metadata."""
     server, _ = served
     import rgbs_jax.runtime.client as client_mod
-    code = ("import sys, importlib.util; sys.modules['jax'] = None; sys.modules['rgbs_jax'] = None\n"
-            f"spec = importlib.util.spec_from_file_location('client', {client_mod.__file__!r})\n"
-            "c = importlib.util.module_from_spec(spec); spec.loader.exec_module(c)\n"
-            f"p = c.PolicyClient('ws://127.0.0.1:{server.port}'); print(p.metadata['task']); p.close()\n"
-            "bad = [m for m in ('jax', 'flax', 'mujoco') if sys.modules.get(m) is not None]\n"
-            "assert not bad, bad")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
-                         timeout=60, env={**os.environ, "PYTHONPATH": ""})
+
+    code = (
+        "import sys, importlib.util; sys.modules['jax'] = None; sys.modules['rgbs_jax'] = None\n"
+        f"spec = importlib.util.spec_from_file_location('client', {client_mod.__file__!r})\n"
+        "c = importlib.util.module_from_spec(spec); spec.loader.exec_module(c)\n"
+        f"p = c.PolicyClient('ws://127.0.0.1:{server.port}'); print(p.metadata['task']); p.close()\n"
+        "bad = [m for m in ('jax', 'flax', 'mujoco') if sys.modules.get(m) is not None]\n"
+        "assert not bad, bad"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": ""},
+    )
     assert out.stdout.strip() == "pick_place"
 
 
 def test_openpi_client_talks_to_the_server(exported, served):
     """openpi's own client (`openpi_client.WebsocketClientPolicy`) gets the same chunk."""
-    wcp = pytest.importorskip("openpi_client.websocket_client_policy",
-                              reason="openpi-client is not installed (optional check of the protocol)")
+    wcp = pytest.importorskip(
+        "openpi_client.websocket_client_policy",
+        reason="openpi-client is not installed (optional check of the protocol)",
+    )
     from rgbs_jax.runtime.client import PolicyClient
+
     server, _ = served
     rs = np.random.default_rng(5)
-    obs = {"images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8)
-                      for n in ("front", "side")},
-           "arm": np.rad2deg(exported.home[:6]), "hand": _leap_by_name(exported.home[6:]),
-           "tactile": rs.uniform(0, 2, 44), "timestamp": 1.0, "key": np.array([1, 2], np.uint32)}
+    obs = {
+        "images": {n: rs.integers(0, 256, (NATIVE_H, NATIVE_W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": np.rad2deg(exported.home[:6]),
+        "hand": _leap_by_name(exported.home[6:]),
+        "tactile": rs.uniform(0, 2, 44),
+        "timestamp": 1.0,
+        "key": np.array([1, 2], np.uint32),
+    }
     theirs = wcp.WebsocketClientPolicy("127.0.0.1", server.port)
     assert theirs.get_server_metadata()["task"] == "pick_place"
     got = theirs.infer(obs)

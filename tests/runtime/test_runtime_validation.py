@@ -19,15 +19,30 @@ W, H = 96, 72
 def _calibration():
     T = np.eye(4)
     T[:3, 3] = [0.0, 0.0, 1.5]
-    e = {"intrinsics": {"width": W, "height": H, "ppx": 47.5, "ppy": 35.5, "fx": 80.0, "fy": 80.0,
-                        "model": "brown_conrady", "coeffs": [0, 0, 0, 0, 0]}, "Tc_c2b": T.tolist()}
+    e = {
+        "intrinsics": {
+            "width": W,
+            "height": H,
+            "ppx": 47.5,
+            "ppy": 35.5,
+            "fx": 80.0,
+            "fy": 80.0,
+            "model": "brown_conrady",
+            "coeffs": [0, 0, 0, 0, 0],
+        },
+        "Tc_c2b": T.tolist(),
+    }
     return {"cameras": {"front": e, "side": e}}
 
 
 def _obs(**over):
     rs = np.random.default_rng(0)
-    obs = {"images": {n: rs.integers(0, 256, (H, W, 3), dtype=np.uint8) for n in ("front", "side")},
-           "arm": np.zeros(6), "hand": np.full(16, math.pi), "tactile": np.zeros(44)}
+    obs = {
+        "images": {n: rs.integers(0, 256, (H, W, 3), dtype=np.uint8) for n in ("front", "side")},
+        "arm": np.zeros(6),
+        "hand": np.full(16, math.pi),
+        "tactile": np.zeros(44),
+    }
     obs.update(over)
     return obs
 
@@ -39,31 +54,62 @@ def rt(exported):
 
 def test_good_observation_preprocesses(rt, exported):
     # the settings the artifact was exported with, read back from its manifest (conftest: DDIM 3, float32)
-    assert rt.inference == InferenceSettings.from_policy_config_dict(exported.config.to_dict()) == InferenceSettings(
-        sampler="ddim", num_inference_steps=3, dtype="float32", inference_weights="dtype", conv1d="xla",
-        hoist_conditioning=False)
+    assert (
+        rt.inference
+        == InferenceSettings.from_policy_config_dict(exported.config.to_dict())
+        == InferenceSettings(
+            sampler="ddim",
+            num_inference_steps=3,
+            dtype="float32",
+            inference_weights="dtype",
+            conv1d="xla",
+            hoist_conditioning=False,
+        )
+    )
     step = rt.preprocess(_obs())
     assert step["rgb"].shape == (2, 67, 67, 3) and step["rgb"].dtype == np.uint8
     np.testing.assert_allclose(step["joints"], 0.0, atol=1e-6)
     assert rt.tactile_node_names[0] == "index_tip_0" and len(rt.tactile_node_names) == 44
 
 
-@pytest.mark.parametrize("over, err, match", [
-    (dict(arm=np.zeros(7)), ValueError, r"observation\['arm'\] must have shape \(6,\), got shape \(7,\)"),
-    (dict(hand=np.zeros((16, 1))), ValueError, r"observation\['hand'\] must have shape \(16,\)"),
-    (dict(tactile=np.zeros(32)), ValueError, r"observation\['tactile'\] must have shape \(44,\)"),
-    (dict(tactile=np.r_[np.zeros(10), np.nan, np.zeros(33)]), ValueError,
-     r"observation\['tactile'\] has a non-finite value nan at index 10"),
-    (dict(arm=np.r_[0, 0, np.inf, 0, 0, 0]), ValueError, r"observation\['arm'\] has a non-finite value inf at index 2"),
-    (dict(images={"front": np.zeros((H, W, 3), np.uint8)}), ValueError,
-     r"must map exactly the cameras \['front', 'side'\], got \['front'\]"),
-    (dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((W, H, 3), np.uint8)}),
-     CalibrationError, r"camera 'side': image is 72x96 but the calibration is for 96x72"),
-    (dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((H, W, 3), np.float32)}),
-     TypeError, "must be a uint8"),
-    (dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((H, W), np.uint8)}),
-     ValueError, r"\(H, W, 3\)"),
-])
+@pytest.mark.parametrize(
+    "over, err, match",
+    [
+        (dict(arm=np.zeros(7)), ValueError, r"observation\['arm'\] must have shape \(6,\), got shape \(7,\)"),
+        (dict(hand=np.zeros((16, 1))), ValueError, r"observation\['hand'\] must have shape \(16,\)"),
+        (dict(tactile=np.zeros(32)), ValueError, r"observation\['tactile'\] must have shape \(44,\)"),
+        (
+            dict(tactile=np.r_[np.zeros(10), np.nan, np.zeros(33)]),
+            ValueError,
+            r"observation\['tactile'\] has a non-finite value nan at index 10",
+        ),
+        (
+            dict(arm=np.r_[0, 0, np.inf, 0, 0, 0]),
+            ValueError,
+            r"observation\['arm'\] has a non-finite value inf at index 2",
+        ),
+        (
+            dict(images={"front": np.zeros((H, W, 3), np.uint8)}),
+            ValueError,
+            r"must map exactly the cameras \['front', 'side'\], got \['front'\]",
+        ),
+        (
+            dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((W, H, 3), np.uint8)}),
+            CalibrationError,
+            r"camera 'side': image is 72x96 but the calibration is for 96x72",
+        ),
+        (
+            dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((H, W, 3), np.float32)}),
+            TypeError,
+            "must be a uint8",
+        ),
+        (
+            dict(images={"front": np.zeros((H, W, 3), np.uint8), "side": np.zeros((H, W), np.uint8)}),
+            ValueError,
+            r"\(H, W, 3\)",
+        ),
+    ],
+)
 def test_bad_observations_refused(rt, over, err, match):
     with pytest.raises(err, match=match):
         rt.act(_obs(**over))
@@ -72,13 +118,19 @@ def test_bad_observations_refused(rt, over, err, match):
 
 def test_out_of_range_joints_refused(rt):
     # the hand in sim convention (flat = 0) instead of LEAP's (flat = pi)
-    with pytest.raises(ValueError, match=r"observation\['hand'\]\[\d+\] \(LEAP motor \w+\) = 0 rad is "
-                       r"outside the joint range .* flat hand reads pi"):
+    with pytest.raises(
+        ValueError,
+        match=r"observation\['hand'\]\[\d+\] \(LEAP motor \w+\) = 0 rad is "
+        r"outside the joint range .* flat hand reads pi",
+    ):
         rt.act(_obs(hand=np.zeros(16)))
     arm = np.zeros(6)
     arm[2] = 30.0  # joint3 allows [-225, 11] degrees (+ 0.05 rad margin)
-    with pytest.raises(ValueError, match=r"observation\['arm'\]\[2\] \(joint3\) = 30 deg is outside "
-                       r"the joint range \[-2\d\d(\.\d+)?, 1\d(\.\d+)?\] deg"):
+    with pytest.raises(
+        ValueError,
+        match=r"observation\['arm'\]\[2\] \(joint3\) = 30 deg is outside "
+        r"the joint range \[-2\d\d(\.\d+)?, 1\d(\.\d+)?\] deg",
+    ):
         rt.act(_obs(arm=arm))
     assert len(rt.history) == 0
     assert rt.joint_ranges.shape == (22, 2)
@@ -90,11 +142,9 @@ def test_missing_keys_and_bad_infer_shapes(rt):
     with pytest.raises(ValueError, match=r"observation lacks \['hand'\]"):
         rt.act(obs)
     with pytest.raises(ValueError, match=r"joints must have shape \(2, 22\), got \(1, 22\)"):
-        rt.infer(np.zeros((2, 2, 67, 67, 3), np.uint8), np.zeros((1, 22)), np.zeros((2, 44)),
-                 np.zeros(2, np.uint32))
+        rt.infer(np.zeros((2, 2, 67, 67, 3), np.uint8), np.zeros((1, 22)), np.zeros((2, 44)), np.zeros(2, np.uint32))
     with pytest.raises(ValueError, match="key must be uint32"):
-        rt.infer(np.zeros((2, 2, 67, 67, 3), np.uint8), np.zeros((2, 22)), np.zeros((2, 44)),
-                 np.zeros(2, np.int64))
+        rt.infer(np.zeros((2, 2, 67, 67, 3), np.uint8), np.zeros((2, 22)), np.zeros((2, 44)), np.zeros(2, np.int64))
 
 
 def test_bad_options_refused(exported):
@@ -152,6 +202,7 @@ def test_tactile_range_and_offsets(exported, caplog):
 @pytest.mark.parametrize("streaming", [True, False])
 def test_nan_inside_the_policy_never_reaches_the_robot(exported, streaming):
     from rgbs_jax.runtime import NonFiniteActionError
+
     rt = RuntimePolicy(exported.path, _calibration(), streaming=streaming)
     k = sorted(rt._weights)[0]
     w = np.array(rt._weights[k])
@@ -164,6 +215,7 @@ def test_nan_inside_the_policy_never_reaches_the_robot(exported, streaming):
 
 def test_sealed_calibration_detects_damage(tmp_path):
     from rgbs_jax.runtime import calibration as calib
+
     cams = calib.parse_calibration(_calibration(), ("front", "side"))
     sealed = calib.calibration_dict(cams, model="none", seal=True)
     f = tmp_path / "cal.json"

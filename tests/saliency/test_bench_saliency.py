@@ -10,8 +10,19 @@ from rgbs_jax.bench import saliency as bench
 
 def test_main_writes_json_and_markdown(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    args = ["--quick", "--worlds", "1,2", "--contacts", "5", "--resolutions", "12",
-            "--contacts-per-step", "1,4", "--repeats", "1"]
+    args = [
+        "--quick",
+        "--worlds",
+        "1,2",
+        "--contacts",
+        "5",
+        "--resolutions",
+        "12",
+        "--contacts-per-step",
+        "1,4",
+        "--repeats",
+        "1",
+    ]
     bench.main(args + ["--out", str(out)])
     printed = capsys.readouterr().out
     assert "| saliency_views | chunked cps=4 | 2 x 2 | 5 | 12^2 |" in printed
@@ -35,9 +46,15 @@ def test_main_writes_json_and_markdown(tmp_path, capsys):
 
 
 def test_dense_baseline_skipped_past_its_memory_budget():
-    config = dataclasses.replace(bench.BenchConfig.quick(), worlds=(1, 4), contacts=(6,),
-                                 resolutions=(10,), contacts_per_step=(2,), repeats=1,
-                                 dense_max_bytes=4.0 * 2 * 6 * 10 * 10)  # fits 1 world only
+    config = dataclasses.replace(
+        bench.BenchConfig.quick(),
+        worlds=(1, 4),
+        contacts=(6,),
+        resolutions=(10,),
+        contacts_per_step=(2,),
+        repeats=1,
+        dense_max_bytes=4.0 * 2 * 6 * 10 * 10,
+    )  # fits 1 world only
     rows = bench.bench_saliency_views(config)
     skipped = [r for r in rows if r.note.startswith("skipped")]
     assert [(r.impl, r.worlds) for r in skipped] == [("dense (baseline)", 4)]
@@ -68,8 +85,15 @@ def test_a_failing_pallas_kernel_is_a_row_not_a_crash(monkeypatch):
 
     monkeypatch.setattr(bench.jax, "default_backend", lambda: "gpu")  # keeps "pallas" in the run
     monkeypatch.setattr(bench, "render_saliency_views", views_or_broken_pallas)
-    config = dataclasses.replace(bench.BenchConfig.quick(), worlds=(1,), contacts=(6,), resolutions=(10,),
-                                 contacts_per_step=(2,), renderers=("fold", "pallas"), repeats=1)
+    config = dataclasses.replace(
+        bench.BenchConfig.quick(),
+        worlds=(1,),
+        contacts=(6,),
+        resolutions=(10,),
+        contacts_per_step=(2,),
+        renderers=("fold", "pallas"),
+        repeats=1,
+    )
     rows = bench.bench_saliency_views(config)
     assert [r.impl for r in rows] == ["dense (baseline)", "chunked cps=2", "pallas"]
     assert rows[-1].ms_per_call is None

@@ -71,15 +71,14 @@ def test_intrinsics_match_mujoco_warp_rays():
     """Every pixel's ray from MuJoCo Warp's renderer projects back onto that pixel's centre."""
     mjw = pytest.importorskip("mujoco.mjx.third_party.mujoco_warp")
     width, height, fovy = 7, 5, 50.0
-    m, _ = _tiny_model(f'<camera name="c" pos="0 0 0" fovy="{fovy}"/>',
-                       '<geom type="sphere" size="0.1" pos="0 0 -1"/>', width, height)
-    rc = mjw.create_render_context(m, nworld=1, cam_res=(width, height), render_rgb=True,
-                                   render_depth=False)
+    m, _ = _tiny_model(
+        f'<camera name="c" pos="0 0 0" fovy="{fovy}"/>', '<geom type="sphere" size="0.1" pos="0 0 -1"/>', width, height
+    )
+    rc = mjw.create_render_context(m, nworld=1, cam_res=(width, height), render_rgb=True, render_depth=False)
     rays = rc.ray.numpy()[: width * height].reshape(height, width, 3)  # MuJoCo camera frame
     rays_cv = rays * np.array([1.0, -1.0, -1.0])  # into OpenCV's camera frame
     K = intrinsics_from_fovy(fovy, width, height)
-    uv, _, valid = project_points(rays_cv.reshape(-1, 3), K, jnp.eye(3), jnp.zeros(3),
-                                  height=height, width=width)
+    uv, _, valid = project_points(rays_cv.reshape(-1, 3), K, jnp.eye(3), jnp.zeros(3), height=height, width=width)
     py, px = np.mgrid[0:height, 0:width]
     expected = np.stack([px, py], axis=-1).reshape(-1, 2)
     np.testing.assert_allclose(np.asarray(uv), expected, atol=2e-4)
@@ -108,8 +107,7 @@ def test_crop_resize_d435_hand_values():
     np.testing.assert_allclose(K2[0, 2], s * (330.0 - 80 + 0.5) - 0.5, rtol=1e-6)
     np.testing.assert_allclose(K2[1, 2], s * (230.0 + 0.5) - 0.5, rtol=1e-6)
     with pytest.raises(ValueError, match="crop"):
-        crop_resize_intrinsics(K, width=640, height=480, out_width=224, out_height=224,
-                               crop=(200, 0, 480, 480))
+        crop_resize_intrinsics(K, width=640, height=480, out_width=224, out_height=224, crop=(200, 0, 480, 480))
 
 
 def test_crop_resize_matches_an_actual_image_resize():
@@ -122,7 +120,7 @@ def test_crop_resize_matches_an_actual_image_resize():
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
     blob = np.exp(-((xx - u0) ** 2 + (yy - v0) ** 2) / (2 * 3.0**2))
     x0, y0, cw, ch = centre_crop_box(width, height)
-    crop = blob[y0:y0 + ch, x0:x0 + cw]
+    crop = blob[y0 : y0 + ch, x0 : x0 + cw]
     small = np.asarray(jax.image.resize(jnp.asarray(crop), (out, out), "linear"))
     yy, xx = np.mgrid[0:out, 0:out]
     centroid = np.array([(small * xx).sum(), (small * yy).sum()]) / small.sum()
@@ -172,7 +170,9 @@ def test_mujoco_targetbody_camera_maps_target_to_image_centre():
         '<camera name="b" mode="targetbody" target="tgt" pos="-0.9 0.2 1.3" fovy="60"/>',
         '<body name="tgt" pos="0.1 0.05 0.02"><geom type="sphere" size="0.01"/></body>'
         '<body name="above" pos="0.1 0.05 0.22"><geom type="sphere" size="0.01"/></body>',
-        width, height)
+        width,
+        height,
+    )
     cams = mujoco_camera_params(d.cam_xpos, d.cam_xmat, m.cam_fovy, width=width, height=height)
     assert cams.K.shape == (2, 3, 3) and cams.R.shape == (2, 3, 3) and cams.t.shape == (2, 3)
     tgt = d.xpos[m.body("tgt").id][None]
@@ -180,8 +180,7 @@ def test_mujoco_targetbody_camera_maps_target_to_image_centre():
     uv, depth, valid = project_points(tgt, cams.K, cams.R, cams.t, height=height, width=width)
     np.testing.assert_allclose(np.asarray(uv[:, 0]), [[31.5, 23.5]] * 2, atol=1e-3)
     assert bool(np.all(valid)) and bool(np.all(depth > 0))
-    np.testing.assert_allclose(np.asarray(depth[:, 0]),
-                               np.linalg.norm(d.cam_xpos - tgt, axis=-1), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(depth[:, 0]), np.linalg.norm(d.cam_xpos - tgt, axis=-1), rtol=1e-5)
     # A point above the target (world +z, the targetbody camera keeps world-up up) is higher up.
     uv_up, _, _ = project_points(above, cams.K, cams.R, cams.t, height=height, width=width)
     assert bool(np.all(uv_up[:, 0, 1] < 23.5 - 1.0))
@@ -196,17 +195,20 @@ def test_projection_matches_mujoco_warp_rendered_sphere():
         '<camera name="c" pos="0.3 -0.8 0.6" xyaxes="0.9 0.3 0 -0.1 0.3 0.9" fovy="40"/>',
         '<geom name="s1" type="sphere" size="0.04" pos="0.15 0.1 0.05"/>'
         '<geom name="s2" type="sphere" size="0.04" pos="0.0 0.0 0.3"/>'
-        '<geom name="s3" type="sphere" size="0.03" pos="0.35 0.0 0.25"/>', width, height)
+        '<geom name="s3" type="sphere" size="0.03" pos="0.35 0.0 0.25"/>',
+        width,
+        height,
+    )
     mw = mjw.put_model(m)
     dw = mjw.put_data(m, d, nworld=1)
-    rc = mjw.create_render_context(m, nworld=1, cam_res=(width, height), render_rgb=True,
-                                   render_depth=False, render_seg=True)
+    rc = mjw.create_render_context(
+        m, nworld=1, cam_res=(width, height), render_rgb=True, render_depth=False, render_seg=True
+    )
     mjw.render(mw, dw, rc)
     seg = wp.zeros((1, height, width), dtype=wp.vec2i)
     mjw.get_segmentation(rc, 0, seg)
     geom_id = seg.numpy()[0, ..., 0]  # (H, W), row 0 = top
-    cam = mujoco_camera_params(d.cam_xpos[0], d.cam_xmat[0], m.cam_fovy[0], width=width,
-                               height=height)
+    cam = mujoco_camera_params(d.cam_xpos[0], d.cam_xmat[0], m.cam_fovy[0], width=width, height=height)
     uv, _, valid = project_points(d.geom_xpos, cam.K, cam.R, cam.t, height=height, width=width)
     assert bool(np.all(valid))
     for g in range(3):
@@ -219,6 +221,7 @@ def test_projection_matches_mujoco_warp_rendered_sphere():
 
 def test_make_camera_params_validates_calibration():
     from rgbs_jax.saliency import make_camera_params, stack_cameras
+
     K = intrinsics_from_fovy(45.0, 64, 48)
     R, t = opencv_extrinsics_from_mujoco(jnp.array([0.1, 0.2, 0.3]), jnp.eye(3))
     cam = make_camera_params(K, R, t)

@@ -51,11 +51,21 @@ def test_behind_and_on_the_camera_plane_are_invalid_and_finite():
 def test_image_borders():
     # u = -0.5 and v = -0.5 are inside; u = W - 0.5 and v = H - 0.5 are outside.
     f, z = 10.0, 1.0
+
     def at(u, v):
         return [(u - 3.5) / f * z, (v - 2.5) / f * z, z]
-    uv, _, valid = _proj([at(-0.5, 0.0), at(W - 0.5, 0.0), at(0.0, -0.5), at(0.0, H - 0.5),
-                          at(W - 0.5 - 1e-3, H - 0.5 - 1e-3), at(-0.5 - 1e-3, 0.0),
-                          at(-3.0, 10.0)])
+
+    uv, _, valid = _proj(
+        [
+            at(-0.5, 0.0),
+            at(W - 0.5, 0.0),
+            at(0.0, -0.5),
+            at(0.0, H - 0.5),
+            at(W - 0.5 - 1e-3, H - 0.5 - 1e-3),
+            at(-0.5 - 1e-3, 0.0),
+            at(-3.0, 10.0),
+        ]
+    )
     np.testing.assert_allclose(uv[0], [-0.5, 0.0], atol=1e-5)
     np.testing.assert_array_equal(valid, [True, False, True, False, True, False, False])
 

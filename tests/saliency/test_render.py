@@ -23,8 +23,7 @@ from rgbs_jax.saliency.gaussian import MODES
 H, W = 20, 28
 
 
-def numpy_eq4(uv, valid, force, height, width, sigma_min=4.0, sigma_max=12.0, gamma=1.0,
-              f_limit=1.0, mode="force"):
+def numpy_eq4(uv, valid, force, height, width, sigma_min=4.0, sigma_max=12.0, gamma=1.0, f_limit=1.0, mode="force"):
     """Paper Eq. 4 (+ App. A.1 Eq. 6), pixel by pixel and contact by contact, in float64."""
     out = np.zeros((height, width))
     f_limit = np.broadcast_to(np.asarray(f_limit, np.float64), np.shape(force))
@@ -72,8 +71,7 @@ def test_result_does_not_depend_on_contacts_per_step(contacts_per_step):
     rng = np.random.default_rng(5)
     uv, valid, force = _random_contacts(rng, 37)
     ref = render_saliency_dense(uv, jnp.asarray(valid), force, height=H, width=W)
-    got = render_saliency(uv, jnp.asarray(valid), force, height=H, width=W,
-                          contacts_per_step=contacts_per_step)
+    got = render_saliency(uv, jnp.asarray(valid), force, height=H, width=W, contacts_per_step=contacts_per_step)
     np.testing.assert_allclose(got, ref, atol=2e-6)
 
 
@@ -116,20 +114,21 @@ def test_every_renderer_matches_numpy_eq4(renderer):
     valid[1, :3] = False  # drawn-but-invalid contacts are dropped too
     for mode in MODES:
         kw = dict(height=h, width=w, sigma_min=1.5, sigma_max=4.0, gamma=1.3, f_limit=2.0, mode=mode)
-        got = np.asarray(jax.jit(functools.partial(render_saliency, renderer=renderer, **kw))(
-            uv, jnp.asarray(valid), force))
+        got = np.asarray(
+            jax.jit(functools.partial(render_saliency, renderer=renderer, **kw))(uv, jnp.asarray(valid), force)
+        )
         assert got.shape == (3, h, w)
         for b in range(3):
-            np.testing.assert_allclose(got[b], numpy_eq4(uv[b], valid[b], force[b], **kw), atol=2e-6,
-                                       err_msg=f"{renderer} {mode} map {b}")
+            np.testing.assert_allclose(
+                got[b], numpy_eq4(uv[b], valid[b], force[b], **kw), atol=2e-6, err_msg=f"{renderer} {mode} map {b}"
+            )
         assert np.all(got[0] == 0.0)
 
 
 def test_max_not_sum_where_gaussians_overlap():
     uv = np.array([[10.0, 10.0], [10.0, 10.0], [12.0, 10.0]], np.float32)
     force = np.array([0.5, 0.5, 0.5], np.float32)
-    s = render_saliency(uv, jnp.ones(3, bool), force, height=H, width=W, sigma_min=3.0,
-                        sigma_max=3.0)
+    s = render_saliency(uv, jnp.ones(3, bool), force, height=H, width=W, sigma_min=3.0, sigma_max=3.0)
     peak = math.tanh(0.5)
     np.testing.assert_allclose(s[10, 10], peak, rtol=1e-6)  # a sum would give > 2 * peak
     np.testing.assert_allclose(s[10, 11], peak * math.exp(-1 / 18), rtol=1e-6)
@@ -139,8 +138,15 @@ def test_max_not_sum_where_gaussians_overlap():
 def test_force_dependent_width_and_constant_width():
     uv = np.array([[14.0, 10.0]], np.float32)
     for force, sig_min, sig_max in [(0.3, 4.0, 12.0), (3.0, 4.0, 12.0), (1.0, 5.0, 5.0)]:
-        s = render_saliency(uv, jnp.ones(1, bool), np.array([force], np.float32), height=H,
-                            width=W, sigma_min=sig_min, sigma_max=sig_max)
+        s = render_saliency(
+            uv,
+            jnp.ones(1, bool),
+            np.array([force], np.float32),
+            height=H,
+            width=W,
+            sigma_min=sig_min,
+            sigma_max=sig_max,
+        )
         fn = math.tanh(force)
         sigma = sig_min + fn * (sig_max - sig_min)
         np.testing.assert_allclose(s[10, 14], fn, rtol=1e-6)
@@ -152,8 +158,7 @@ def test_tanh_saturation_and_gamma():
     uv = np.array([[5.0, 5.0]], np.float32)
     big = render_saliency(uv, jnp.ones(1, bool), np.array([1e4], np.float32), height=H, width=W)
     np.testing.assert_allclose(big[5, 5], 1.0, rtol=1e-7)
-    amp, sigma = contact_amplitude_sigma(jnp.ones(3, bool), jnp.array([0.5, 2.0, 50.0]),
-                                         gamma=2.0, f_limit=4.0)
+    amp, sigma = contact_amplitude_sigma(jnp.ones(3, bool), jnp.array([0.5, 2.0, 50.0]), gamma=2.0, f_limit=4.0)
     np.testing.assert_allclose(amp, np.tanh(2.0 * np.array([0.5, 2.0, 50.0]) / 4.0), rtol=1e-6)
     np.testing.assert_allclose(sigma, 4.0 + 8.0 * np.tanh(np.array([0.25, 1.0, 25.0])), rtol=1e-6)
 
@@ -161,22 +166,30 @@ def test_tanh_saturation_and_gamma():
 def test_per_node_f_limit():
     uv = np.array([[5.0, 5.0], [20.0, 12.0]], np.float32)
     force = np.array([1.0, 1.0], np.float32)
-    s = render_saliency(uv, jnp.ones(2, bool), force, height=H, width=W, sigma_min=2.0,
-                        sigma_max=2.0, f_limit=[0.5, 4.0])
+    s = render_saliency(
+        uv, jnp.ones(2, bool), force, height=H, width=W, sigma_min=2.0, sigma_max=2.0, f_limit=[0.5, 4.0]
+    )
     np.testing.assert_allclose(s[5, 5], math.tanh(2.0), rtol=1e-6)
     np.testing.assert_allclose(s[12, 20], math.tanh(0.25), rtol=1e-6)
 
 
 def test_zero_map_without_contacts_and_inactive_contacts_contribute_nothing():
-    zero = render_saliency(jnp.zeros((0, 2)), jnp.zeros((0,), bool), jnp.zeros((0,)), height=H,
-                           width=W)
+    zero = render_saliency(jnp.zeros((0, 2)), jnp.zeros((0,), bool), jnp.zeros((0,)), height=H, width=W)
     assert zero.shape == (H, W) and float(jnp.abs(zero).max()) == 0.0
     for renderer in RENDERERS:  # batched too (reshaping (3, 2, 0) contacts once divided by zero)
-        zero = render_saliency(jnp.zeros((3, 2, 0, 2)), jnp.zeros((3, 2, 0), bool), jnp.zeros((3, 2, 0)),
-                               height=H, width=W, renderer=renderer)
+        zero = render_saliency(
+            jnp.zeros((3, 2, 0, 2)),
+            jnp.zeros((3, 2, 0), bool),
+            jnp.zeros((3, 2, 0)),
+            height=H,
+            width=W,
+            renderer=renderer,
+        )
         assert zero.shape == (3, 2, H, W) and zero.dtype == jnp.float32 and float(jnp.abs(zero).max()) == 0.0
-    np.testing.assert_array_equal(render_saliency_dense(jnp.zeros((2, 0, 2)), jnp.zeros((2, 0), bool),
-                                                        jnp.zeros((2, 0)), height=H, width=W), np.zeros((2, H, W)))
+    np.testing.assert_array_equal(
+        render_saliency_dense(jnp.zeros((2, 0, 2)), jnp.zeros((2, 0), bool), jnp.zeros((2, 0)), height=H, width=W),
+        np.zeros((2, H, W)),
+    )
     uv = np.array([[5.0, 5.0], [15.0, 10.0], [25.0, 3.0], [1.0, 18.0]], np.float32)
     valid = np.array([True, False, True, True])
     force = np.array([1.0, 5.0, 0.0, -2.0], np.float32)
@@ -188,8 +201,9 @@ def test_zero_map_without_contacts_and_inactive_contacts_contribute_nothing():
     assert float(jnp.abs(s).max()) == 0.0
     # Non-finite positions of dropped contacts, and non-finite forces, do not poison the map.
     uv_bad = np.array([[np.nan, np.inf], [5.0, 5.0], [3.0, 3.0]], np.float32)
-    s = render_saliency(uv_bad, jnp.array([False, True, True]),
-                        np.array([1.0, 1.0, np.nan], np.float32), height=H, width=W)
+    s = render_saliency(
+        uv_bad, jnp.array([False, True, True]), np.array([1.0, 1.0, np.nan], np.float32), height=H, width=W
+    )
     assert bool(jnp.all(jnp.isfinite(s)))
     only = render_saliency(uv[1:2] * 0 + 5.0, jnp.ones(1, bool), force[:1], height=H, width=W)
     np.testing.assert_allclose(s, only, atol=0)
@@ -197,8 +211,9 @@ def test_zero_map_without_contacts_and_inactive_contacts_contribute_nothing():
 
 def test_binary_mode_ignores_force_magnitude():
     uv = np.array([[5.0, 5.0], [20.0, 12.0]], np.float32)
-    s = render_saliency(uv, jnp.ones(2, bool), np.array([0.01, 100.0], np.float32), height=H,
-                        width=W, mode="binary", sigma_min=2.0)
+    s = render_saliency(
+        uv, jnp.ones(2, bool), np.array([0.01, 100.0], np.float32), height=H, width=W, mode="binary", sigma_min=2.0
+    )
     np.testing.assert_allclose([s[5, 5], s[12, 20]], [1.0, 1.0])
     np.testing.assert_allclose(s[5, 7], math.exp(-4 / 8), rtol=1e-6)
     np.testing.assert_allclose(s[12, 22], math.exp(-4 / 8), rtol=1e-6)
@@ -226,8 +241,7 @@ def test_leading_batch_axes_jit_and_vmap():
 
 def test_render_saliency_views_matches_project_then_render():
     rng = np.random.default_rng(3)
-    K = jnp.stack([intrinsics_matrix(20.0, 20.0, 13.5, 9.5), intrinsics_matrix(15.0, 16.0, 12.0,
-                                                                                 10.0)])
+    K = jnp.stack([intrinsics_matrix(20.0, 20.0, 13.5, 9.5), intrinsics_matrix(15.0, 16.0, 12.0, 10.0)])
     R = jnp.stack([jnp.eye(3), jnp.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])])
     t = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.5]])
     cams = CameraParams(K, R, t)
@@ -242,7 +256,8 @@ def test_render_saliency_views_matches_project_then_render():
         np.testing.assert_allclose(views[c], ref, atol=2e-6)
     # vmap over worlds.
     many = jax.vmap(functools.partial(render_saliency_views, cameras=cams, height=H, width=W))(
-        jnp.stack([pts, pts + 0.05]), jnp.stack([force, force]))
+        jnp.stack([pts, pts + 0.05]), jnp.stack([force, force])
+    )
     np.testing.assert_allclose(many[0], views, atol=1e-6)
 
 
@@ -275,9 +290,9 @@ def test_bad_inputs_are_refused():
     with pytest.raises(ValueError, match="renderer must be one of .* got 'triton'"):
         render_saliency(uv, valid, force, height=H, width=W, renderer="triton")
     with pytest.raises(ValueError, match="cameras"):
-        render_saliency_views(jnp.zeros((3, 3)), force, CameraParams(jnp.eye(3), jnp.eye(3),
-                                                                       jnp.zeros(3)), height=H,
-                              width=W)
+        render_saliency_views(
+            jnp.zeros((3, 3)), force, CameraParams(jnp.eye(3), jnp.eye(3), jnp.zeros(3)), height=H, width=W
+        )
 
 
 def test_compiled_memory_is_not_o_hwm():
@@ -313,17 +328,24 @@ def test_pallas_kernel_lowers_through_triton_for_a_gpu():
     uses has a Triton lowering, and it is not left to Mosaic GPU, the GPU default of newer jax.
     Nested vmaps (worlds x cameras, one argument unbatched) fold into the one kernel's map axis."""
     from rgbs_jax.saliency.pallas import batched_renderer  # pylint: disable=import-outside-toplevel
+
     sds = jax.ShapeDtypeStruct
     fn = jax.jit(batched_renderer(224, 224, interpret=False))
-    text = fn.trace(sds((8, 44, 2), jnp.float32), sds((8, 44), jnp.float32),
-                    sds((8, 44), jnp.float32)).lower(lowering_platforms=("cuda",)).as_text()
+    text = (
+        fn.trace(sds((8, 44, 2), jnp.float32), sds((8, 44), jnp.float32), sds((8, 44), jnp.float32))
+        .lower(lowering_platforms=("cuda",))
+        .as_text()
+    )
     assert text.count("__gpu$xla.gpu.triton") == 1, text[:2000]
     assert "tensor<8x224x256xf32>" in text  # 14 blocks of 16 rows x 256 columns per map
     assert "grid_x = 8 : i32, grid_y = 14 : i32, grid_z = 1" in text
     axes = (0, 0, None)
     nested = jax.jit(jax.vmap(jax.vmap(batched_renderer(20, 28, interpret=False), in_axes=axes), in_axes=axes))
-    text = nested.trace(sds((4, 3, 2, 40, 2), jnp.float32), sds((4, 3, 2, 40), jnp.float32),
-                        sds((2, 40), jnp.float32)).lower(lowering_platforms=("cuda",)).as_text()
+    text = (
+        nested.trace(sds((4, 3, 2, 40, 2), jnp.float32), sds((4, 3, 2, 40), jnp.float32), sds((2, 40), jnp.float32))
+        .lower(lowering_platforms=("cuda",))
+        .as_text()
+    )
     assert text.count("__gpu$xla.gpu.triton") == 1
     assert "grid_x = 24 : i32, grid_y = 2 : i32, grid_z = 1" in text  # 4 x 3 x 2 maps, 2 row blocks
 
@@ -335,6 +357,5 @@ def test_pallas_renderer_under_nested_vmap_matches_fold():
     force = rng.exponential(1.0, size=(4, 3, 2, 40)).astype(np.float32)
     kw = dict(height=20, width=28)
     ref = render_saliency(uv, valid, force, renderer="fold", **kw)
-    got = jax.jit(jax.vmap(jax.vmap(functools.partial(render_saliency, renderer="pallas", **kw))))(
-        uv, valid, force)
+    got = jax.jit(jax.vmap(jax.vmap(functools.partial(render_saliency, renderer="pallas", **kw))))(uv, valid, force)
     np.testing.assert_allclose(got, ref, atol=2e-6)

@@ -34,8 +34,7 @@ def test_shift_traced_batched_and_vmapped():
     dxs, dys = jnp.array([1, -2, 5]), jnp.array([0, 3, -1])
     per_trial = jax.jit(jax.vmap(shift_saliency))(s, dxs, dys)  # one offset per trial, all cams
     for i in range(3):
-        np.testing.assert_array_equal(per_trial[i], np.roll(s[i], (int(dys[i]), int(dxs[i])),
-                                                            axis=(-2, -1)))
+        np.testing.assert_array_equal(per_trial[i], np.roll(s[i], (int(dys[i]), int(dxs[i])), axis=(-2, -1)))
     with pytest.raises(TypeError, match="dx"):
         shift_saliency(s, 1.5, 0)
     with pytest.raises(TypeError, match="dy"):

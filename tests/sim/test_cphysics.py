@@ -21,12 +21,13 @@ CONTACT_FREE_QPOS_TOL = 1e-5
 
 
 def _wiggle(env, worlds):
-    home = env.qpos_home[:rc.NUM_JOINTS]
+    home = env.qpos_home[: rc.NUM_JOINTS]
 
     def policy(s, t):
         t = t.astype(jnp.float32)
         a = home.at[0].add(0.15 * jnp.sin(0.2 * t)).at[1].add(0.1 * jnp.sin(0.3 * t))
         return jnp.broadcast_to(a, (worlds, rc.NUM_JOINTS))
+
     return policy
 
 
@@ -60,11 +61,11 @@ def test_contact_free_trajectory_matches_warp():
     worlds, steps = 1, 4
     qpos, obs0 = {}, {}
     for physics in ("mujoco", "warp"):
-        env = make_env("pick_place", num_worlds=worlds, image_size=16, render=False, tactile=True,
-                       physics=physics)
+        env = make_env("pick_place", num_worlds=worlds, image_size=16, render=False, tactile=True, physics=physics)
         s0 = env.batch_reset_to(jnp.asarray(env.task.eval_states[:worlds]))
-        out, rec = jax.jit(lambda s: env_lib.rollout(env, s, _wiggle(env, worlds), steps,
-                                                     record=lambda x: x.data.qpos))(s0)
+        out, rec = jax.jit(
+            lambda s: env_lib.rollout(env, s, _wiggle(env, worlds), steps, record=lambda x: x.data.qpos)
+        )(s0)
         env.check_errors(out)
         assert not np.asarray(out.solver_limited).any()
         qpos[physics], obs0[physics] = np.asarray(rec), jax.device_get(s0)
@@ -75,8 +76,9 @@ def test_contact_free_trajectory_matches_warp():
     # welded to the world (the "target" marker), whose xpos Warp's forward leaves at 0
     moving = np.flatnonzero(env.mj_model.body_weldid != 0)
     for k in ("xpos", "cvel", "subtree_com"):
-        np.testing.assert_allclose(getattr(obs0["mujoco"].data, k)[:, moving],
-                                   getattr(obs0["warp"].data, k)[:, moving], atol=1e-6)
+        np.testing.assert_allclose(
+            getattr(obs0["mujoco"].data, k)[:, moving], getattr(obs0["warp"].data, k)[:, moving], atol=1e-6
+        )
     np.testing.assert_allclose(obs0["mujoco"].data.geom_xpos, obs0["warp"].data.geom_xpos, atol=1e-6)
     np.testing.assert_array_equal(obs0["mujoco"].obs["tactile"], obs0["warp"].obs["tactile"])
 
@@ -84,7 +86,7 @@ def test_contact_free_trajectory_matches_warp():
 def test_faulty_world_is_flagged_and_the_others_unchanged():
     env = make_env("pick_place", num_worlds=2, image_size=16, render=False, tactile=False, physics="mujoco")
     s0 = env.batch_reset_to(jnp.asarray(env.task.eval_states[:2]))
-    home = jnp.broadcast_to(env.qpos_home[:rc.NUM_JOINTS], (2, rc.NUM_JOINTS))
+    home = jnp.broadcast_to(env.qpos_home[: rc.NUM_JOINTS], (2, rc.NUM_JOINTS))
     clean = env.batch_step(s0, home)
     bad_action = env.batch_step(s0, home.at[0, 3].set(jnp.nan))
     bad_state = env.batch_step(s0.replace(data=s0.data.replace(qvel=s0.data.qvel.at[1, 0].set(jnp.nan))), home)
@@ -103,11 +105,16 @@ def test_faulty_world_is_flagged_and_the_others_unchanged():
 
 def _host_args(cp, mj_data):
     """The callback's (in_names, out_names, out_shapes) for one world's MjData, as `CPhysics.step` makes them."""
+
     def present(k):
         return k == "time" or np.size(getattr(mj_data, k))
+
     outs = tuple(k for k in cp._out_names if present(k))
-    return (tuple(k for k in cphysics.STATE_FIELDS if present(k)), outs,
-            {k: np.shape(getattr(mj_data, k)) if k != "time" else () for k in outs})
+    return (
+        tuple(k for k in cphysics.STATE_FIELDS if present(k)),
+        outs,
+        {k: np.shape(getattr(mj_data, k)) if k != "time" else () for k in outs},
+    )
 
 
 def test_world_step_does_not_depend_on_its_scratch_mjdata():
@@ -135,10 +142,10 @@ def test_world_step_does_not_depend_on_its_scratch_mjdata():
     lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
     order, contacts = (3, 1, 0, 2), 0
     for _ in range(30):
-        state["ctrl"] = np.clip(home[:m.nu] + rng.normal(0, 0.6, (4, m.nu)), lo, hi).astype(np.float32)
+        state["ctrl"] = np.clip(home[: m.nu] + rng.normal(0, 0.6, (4, m.nu)), lo, hi).astype(np.float32)
         args = [state[k] for k in ins]
         a = batched.host_step(cfg.substeps, ins, outs, shapes, *args)
-        b = {w: single.host_step(cfg.substeps, ins, outs, shapes, *[x[w:w + 1] for x in args]) for w in order}
+        b = {w: single.host_step(cfg.substeps, ins, outs, shapes, *[x[w : w + 1] for x in args]) for w in order}
         for i, k in enumerate(outs + ("status",)):
             np.testing.assert_array_equal(a[i], np.concatenate([b[w][i] for w in range(4)]), err_msg=k)
         state.update({k: v for k, v in zip(outs, a) if k in ins})

@@ -25,8 +25,7 @@ INITS = [0, 60, 120]  # evaluation states: the cube in a different place in each
 def moved():
     """(mjx-rendered env, its batched state at reset), the worlds at 3 evaluation states. (Reset
     only: compiling a step would double the test's time, and the renderer reads the poses alike.)"""
-    env = make_env("pick_place", num_worlds=WORLDS, image_size=SIZE, tactile=False, physics="mujoco",
-                   renderer="mjx")
+    env = make_env("pick_place", num_worlds=WORLDS, image_size=SIZE, tactile=False, physics="mujoco", renderer="mjx")
     return env, env.batch_reset_to(jnp.asarray(env.task.eval_states[INITS]))
 
 
@@ -46,17 +45,27 @@ def test_host_renderer_matches_mjx_world_by_world(moved, threads):
     assert mjx_rgb.shape == (WORLDS, len(rc.CAMERA_NAMES), SIZE, SIZE, 3)
     assert mjx_rgb.std() > 0.05  # a scene, not a blank image
     assert np.abs(mjx_rgb[0] - mjx_rgb[2]).max() > 0.1  # the cube moved: the worlds tell apart
-    renderer = crender.HostRenderer(env.mj_model, WORLDS, threads=threads, cam_res=(SIZE, SIZE),
-                                    render_rgb=True, render_depth=False, use_textures=True,
-                                    use_shadows=False, enabled_geom_groups=[0, 1, 2])
+    renderer = crender.HostRenderer(
+        env.mj_model,
+        WORLDS,
+        threads=threads,
+        cam_res=(SIZE, SIZE),
+        render_rgb=True,
+        render_depth=False,
+        use_textures=True,
+        use_shadows=False,
+        enabled_geom_groups=[0, 1, 2],
+    )
     assert renderer.threads == threads
     host_rgb = np.asarray(jax.jit(jax.vmap(renderer.render))(state.data))
     np.testing.assert_allclose(host_rgb, mjx_rgb, rtol=0, atol=1 / 255 + 1e-6)
     # fewer worlds than the renderer holds (split over the threads): the same images
     first_two = [a[:2] for a in crender.pose_arrays(state.data)]
     packed = renderer.host_render(*[np.asarray(a) for a in first_two])
-    two = np.stack([np.asarray(crender.unpack_rgb(jnp.asarray(packed), a, r))
-                    for a, r in zip(renderer.rgb_adr, renderer.cam_res)], axis=1)
+    two = np.stack(
+        [np.asarray(crender.unpack_rgb(jnp.asarray(packed), a, r)) for a, r in zip(renderer.rgb_adr, renderer.cam_res)],
+        axis=1,
+    )
     np.testing.assert_allclose(two, mjx_rgb[:2], rtol=0, atol=1 / 255 + 1e-6)
     with pytest.raises(ValueError, match="sized for 3 worlds got 4"):
         renderer.host_render(*[np.concatenate([np.asarray(a)] * 2)[:4] for a in first_two])
@@ -64,10 +73,16 @@ def test_host_renderer_matches_mjx_world_by_world(moved, threads):
 
 def test_env_with_host_renderer_observes_the_mjx_images(moved):
     env, state = moved
-    host = make_env("pick_place", num_worlds=WORLDS, image_size=SIZE, tactile=False, physics="mujoco",
-                    renderer="host", render_threads=2)
+    host = make_env(
+        "pick_place",
+        num_worlds=WORLDS,
+        image_size=SIZE,
+        tactile=False,
+        physics="mujoco",
+        renderer="host",
+        render_threads=2,
+    )
     assert host.config.renderer == "host" and host.host_renderer.threads == 2
     assert env.host_renderer is None and host._render_ctx is None
     b = host.batch_reset_to(jnp.asarray(env.task.eval_states[INITS]))
-    np.testing.assert_allclose(np.asarray(b.obs["rgb"]), np.asarray(state.obs["rgb"]), rtol=0,
-                               atol=1 / 255 + 1e-6)
+    np.testing.assert_allclose(np.asarray(b.obs["rgb"]), np.asarray(state.obs["rgb"]), rtol=0, atol=1 / 255 + 1e-6)

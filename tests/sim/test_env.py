@@ -37,8 +37,7 @@ def test_joint_actuator_site_and_camera_order():
     assert rc.JOINT_NAMES[6:10] == ("index_mcp", "index_rot", "index_pip", "index_dip")
     assert rc.JOINT_NAMES[18:] == ("thumb_cmc", "thumb_axl", "thumb_mcp", "thumb_ipl")
     assert len(rc.TACTILE_NODE_NAMES) == 44 and len(set(rc.TACTILE_NODE_NAMES)) == 44
-    assert sum(n.startswith(f) and "_tip_" in n for n in rc.TACTILE_NODE_NAMES
-               for f in rc.TIP_NAMES) == 32
+    assert sum(n.startswith(f) and "_tip_" in n for n in rc.TACTILE_NODE_NAMES for f in rc.TIP_NAMES) == 32
     bodies = {m.body(int(m.site(n).bodyid[0])).name for n in rc.TACTILE_NODE_NAMES}
     assert {"index_distal", "middle_distal", "ring_distal", "thumb_distal", "palm"} <= bodies
     # LEAP joint ranges (rad).
@@ -55,10 +54,15 @@ def test_xarm6_kinematics_match_xarm_ros():
     def rx(a):
         c, s = np.cos(a), np.sin(a)
         return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
     R, p = np.eye(3), np.array([0, 0, 0.267])
-    for off, roll in (((0, 0, 0), -np.pi / 2), ((0.0535, -0.2845, 0), 0.0),
-                      ((0.0775, 0.3425, 0), -np.pi / 2), ((0, 0, 0), np.pi / 2),
-                      ((0.076, 0.097, 0), -np.pi / 2)):
+    for off, roll in (
+        ((0, 0, 0), -np.pi / 2),
+        ((0.0535, -0.2845, 0), 0.0),
+        ((0.0775, 0.3425, 0), -np.pi / 2),
+        ((0, 0, 0), np.pi / 2),
+        ((0.076, 0.097, 0), -np.pi / 2),
+    ):
         p = p + R @ np.array(off)
         R = R @ rx(roll)
     m = load_model(get_task("pick_place"))
@@ -70,6 +74,7 @@ def test_xarm6_kinematics_match_xarm_ros():
 
 def test_xml_is_generated_from_the_script():
     from envs.robot import generate_xml
+
     assert generate_xml.OUT.read_text() == generate_xml.build()
 
 
@@ -81,14 +86,18 @@ def test_success_on_constructed_states(task):
     xpos = jnp.zeros((m.nbody, 3))
     if task == "pick_place":
         good = q0.at[22:25].set(jnp.array([0.45, 0.26, 0.025]))
-        bad = [q0.at[22:25].set(jnp.array([0.45, -0.04, 0.025])),   # still at the start
-               q0.at[22:25].set(jnp.array([0.45, 0.26, 0.20])),     # above the bin, not in it
-               q0.at[22:25].set(jnp.array([0.45, 0.36, 0.025]))]    # beside the bin
+        bad = [
+            q0.at[22:25].set(jnp.array([0.45, -0.04, 0.025])),  # still at the start
+            q0.at[22:25].set(jnp.array([0.45, 0.26, 0.20])),  # above the bin, not in it
+            q0.at[22:25].set(jnp.array([0.45, 0.36, 0.025])),
+        ]  # beside the bin
     elif task == "cube_push":
         good = q0.at[22:25].set(jnp.array([0.45, 0.13, 0.025]))
-        bad = [q0.at[22:25].set(jnp.array([0.45, -0.06, 0.025])),
-               q0.at[22:25].set(jnp.array([0.45, 0.08, 0.025])),    # at the entrance only
-               q0.at[22:25].set(jnp.array([0.55, 0.13, 0.025]))]
+        bad = [
+            q0.at[22:25].set(jnp.array([0.45, -0.06, 0.025])),
+            q0.at[22:25].set(jnp.array([0.45, 0.08, 0.025])),  # at the entrance only
+            q0.at[22:25].set(jnp.array([0.55, 0.13, 0.025])),
+        ]
     else:
         good = q0.at[22].set(np.radians(75))
         bad = [q0.at[22].set(0.0), q0.at[22].set(np.radians(45)), q0.at[22].set(-np.radians(90))]
@@ -100,9 +109,11 @@ def test_success_on_constructed_states(task):
 
 def test_eval_and_demo_ranges_match_the_paper():
     # (evaluation states, demo range size, evaluation range size) from App. A.1.
-    sizes = {"pick_place": (121, (0.12, 0.12), (0.16, 0.16)),
-             "cube_push": (60, (0.02, 0.08), (0.02, 0.16)),
-             "rotate_cross": (50, (0.10, 0.10), (0.12, 0.12))}
+    sizes = {
+        "pick_place": (121, (0.12, 0.12), (0.16, 0.16)),
+        "cube_push": (60, (0.02, 0.08), (0.02, 0.16)),
+        "rotate_cross": (50, (0.10, 0.10), (0.12, 0.12)),
+    }
     for name, (n, demo, evaluation) in sizes.items():
         t = get_task(name)
         assert t.eval_states.shape == (n, 2)

@@ -63,19 +63,39 @@ def test_touching_counts_robot_geoms_not_the_world():
 
 
 def test_summary_by_group():
-    rows = [{"first_contact_step": 50, "hidden_at_start": True, "centre_hidden_at_start": True,
-             "hidden_share_before_contact": 1.0, "success": True},
-            {"first_contact_step": 66, "hidden_at_start": True, "centre_hidden_at_start": False,
-             "hidden_share_before_contact": 0.5, "success": False},
-            {"first_contact_step": -1, "hidden_at_start": False, "centre_hidden_at_start": False,
-             "hidden_share_before_contact": 0.0, "success": False}]
+    rows = [
+        {
+            "first_contact_step": 50,
+            "hidden_at_start": True,
+            "centre_hidden_at_start": True,
+            "hidden_share_before_contact": 1.0,
+            "success": True,
+        },
+        {
+            "first_contact_step": 66,
+            "hidden_at_start": True,
+            "centre_hidden_at_start": False,
+            "hidden_share_before_contact": 0.5,
+            "success": False,
+        },
+        {
+            "first_contact_step": -1,
+            "hidden_at_start": False,
+            "centre_hidden_at_start": False,
+            "hidden_share_before_contact": 0.0,
+            "success": False,
+        },
+    ]
     groups = {g["states"]: g for g in occlusion.summary(rows, [True, True, False])}
     assert groups["all"]["n"] == 3 and groups["all"]["first_contact"] == {"median": 58, "min": 50, "max": 66}
     assert groups["all"]["hidden_share_of_reach"] == pytest.approx(0.5)
     assert groups["demo range"]["centre_hidden_at_start"] == 0.5 and groups["demo range"]["expert_success"] == 0.5
     assert groups["outer ring"]["first_contact"] is None
     md = occlusion.summary_markdown(rows, [True, True, False])
-    assert "| all | 3 | 67% | 33% | 50% | 58 (50-66) | 33% |" in md and "| outer ring | 1 | 0% | 0% | 0% | never | 0% |" in md
+    assert (
+        "| all | 3 | 67% | 33% | 50% | 58 (50-66) | 33% |" in md
+        and "| outer ring | 1 | 0% | 0% | 0% | never | 0% |" in md
+    )
     assert [g["states"] for g in occlusion.summary(rows[:1], [True])] == ["all", "demo range"]
 
 

@@ -22,14 +22,17 @@ def _fake_data(bits: int):
     return types.SimpleNamespace(_impl=types.SimpleNamespace(overflow=jnp.asarray(bits, jnp.int32)))
 
 
-@pytest.mark.parametrize("bits, overflowed, limited", [
-    (0, False, False),
-    (NARROWPHASE, True, False),
-    (NEFC, True, False),
-    (ITERATIONS, False, True),
-    (LS_ITERATIONS, False, True),
-    (ITERATIONS | NARROWPHASE, True, True),
-])
+@pytest.mark.parametrize(
+    "bits, overflowed, limited",
+    [
+        (0, False, False),
+        (NARROWPHASE, True, False),
+        (NEFC, True, False),
+        (ITERATIONS, False, True),
+        (LS_ITERATIONS, False, True),
+        (ITERATIONS | NARROWPHASE, True, True),
+    ],
+)
 def test_overflow_bits_are_read_as_buffers_or_solver_limits(bits, overflowed, limited):
     assert env_lib.SOLVER_LIMIT_BITS == ITERATIONS | LS_ITERATIONS
     d = _fake_data(bits)
@@ -47,8 +50,9 @@ def _rollout(env, steps: int):
 
 def test_too_small_contact_buffer_is_reported():
     # The cube resting on the table alone makes 4 contacts; 1 per world cannot hold them.
-    env = make_env("pick_place", num_worlds=2, image_size=16, render=False, tactile=False,
-                   contacts_per_world=1, physics="warp")
+    env = make_env(
+        "pick_place", num_worlds=2, image_size=16, render=False, tactile=False, contacts_per_world=1, physics="warp"
+    )
     s = _rollout(env, 1)
     assert np.all(np.asarray(s.error) & env_lib.ERROR_PHYSICS_OVERFLOW)
     with pytest.raises(RuntimeError, match=r"worlds \[0, 1\] overflowed .*naconmax=1 per world"):
@@ -74,8 +78,9 @@ def test_full_mujoco_arena_is_reported_as_overflow():
 def test_solver_iteration_limit_is_noted_not_an_error(physics):
     with pytest.raises(ValueError, match="solver_iterations must be a positive int, got 0"):
         make_env("pick_place", num_worlds=2, image_size=16, solver_iterations=0)
-    env = make_env("pick_place", num_worlds=2, image_size=16, render=False, tactile=False,
-                   solver_iterations=1, physics=physics)
+    env = make_env(
+        "pick_place", num_worlds=2, image_size=16, render=False, tactile=False, solver_iterations=1, physics=physics
+    )
     assert env.mj_model.opt.iterations == 1
     s = _rollout(env, 3)
     assert np.any(np.asarray(s.solver_limited)), "one solver iteration should not converge"

@@ -33,6 +33,7 @@ def with_cube_z(env, s, z):
     def forward(dd, q):
         dd = dd.replace(qpos=q)
         return env.cphysics.step(dd, 0)[0] if env.cphysics is not None else mjx.forward(env.mjx_model, dd)
+
     return jax.jit(jax.vmap(lambda st, q: env.observe(st.replace(data=forward(st.data, q)))))(s, qpos)
 
 
@@ -63,6 +64,7 @@ def test_occlusion_after_touch_starts_at_the_first_touch_and_stays(pick_env):
     rectangles black from that frame on, also once the hand lets go; OCCLUDE_FROM_START black
     from the first frame; bool True is OCCLUDE_FROM_START."""
     from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_FROM_START
+
     env = pick_env
     tip, init = middle_tip_and_inits(env)
     mask = np.asarray(env.occlusion_mask)  # (2 cameras, H, W)

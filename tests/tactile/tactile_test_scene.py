@@ -21,6 +21,7 @@ def rng_per_test(request):
     name before the test (`rng_for`)."""
     request.module.RNG = rng_for(request.node.name)
 
+
 HAND_XML = """
 <mujoco>
   <option gravity="0 0 -9.81" timestep="0.002"/>

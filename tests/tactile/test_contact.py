@@ -69,7 +69,7 @@ def test_no_contact_gives_zero():
 
 def test_force_grows_with_penetration_and_never_pulls():
     n = 200
-    dist = jnp.linspace(CFG.band + 2e-3, -6e-3, n)                       # moving in
+    dist = jnp.linspace(CFG.band + 2e-3, -6e-3, n)  # moving in
     nrm = jnp.tile(jnp.array([0.0, 0.0, 1.0]), (n, 1))
     zeros = jnp.zeros((n, 3))
     c = T.compute_contacts(zeros, zeros, dist, nrm, zeros, CFG)
@@ -80,13 +80,12 @@ def test_force_grows_with_penetration_and_never_pulls():
     # touching inside the band (distance > 0) already reads a small positive force
     inside_band = (np.asarray(dist) > 0) & active
     assert np.all(fn[inside_band] > 0)
-    np.testing.assert_allclose(fn[active], CFG.stiffness * (CFG.band - np.asarray(dist)[active]),
-                               rtol=1e-5)
+    np.testing.assert_allclose(fn[active], CFG.stiffness * (CFG.band - np.asarray(dist)[active]), rtol=1e-5)
     # random inputs with fast separation: still never negative
     pts, vel, dist, nrm, ovel = _random_inputs(500, scale_v=1.0)
     c = T.compute_contacts(pts, vel, dist, nrm, ovel, CFG)
     assert np.all(np.asarray(c.normal_force) >= 0)
-    assert np.all(np.sum(np.asarray(c.forces) * np.asarray(nrm), -1) >= -1e-6)   # pushes only
+    assert np.all(np.sum(np.asarray(c.forces) * np.asarray(nrm), -1) >= -1e-6)  # pushes only
 
 
 def test_damping_term():
@@ -98,8 +97,7 @@ def test_damping_term():
     c = T.compute_contacts(jnp.zeros((n, 3)), vel, dist, nrm, jnp.zeros((n, 3)), CFG)
     fn = np.asarray(c.normal_force)
     spring = CFG.stiffness * (CFG.band + 1e-3)
-    np.testing.assert_allclose(fn, [spring + 0.1 * CFG.damping, spring, spring - 0.1 * CFG.damping],
-                               rtol=1e-5)
+    np.testing.assert_allclose(fn, [spring + 0.1 * CFG.damping, spring, spring - 0.1 * CFG.damping], rtol=1e-5)
     # the object moving into a resting hand is the same approach
     c2 = T.compute_contacts(jnp.zeros((n, 3)), jnp.zeros((n, 3)), dist, nrm, -vel, CFG)
     np.testing.assert_allclose(np.asarray(c2.normal_force), fn, rtol=1e-6)
@@ -127,7 +125,7 @@ def test_friction_opposes_slip_and_respects_the_cone():
 def test_zero_slip_is_finite_and_differentiable():
     n = 4
     nrm = jnp.tile(jnp.array([0.0, 0.0, 1.0]), (n, 1))
-    dist = jnp.array([-1e-3, 0.0, CFG.band, 0.01])                       # active, edge, inactive
+    dist = jnp.array([-1e-3, 0.0, CFG.band, 0.01])  # active, edge, inactive
 
     def total(vel):
         c = T.compute_contacts(jnp.zeros((n, 3)), vel, dist, nrm, jnp.zeros((n, 3)), CFG)
@@ -136,10 +134,10 @@ def test_zero_slip_is_finite_and_differentiable():
     vel = jnp.zeros((n, 3))
     c = T.compute_contacts(jnp.zeros((n, 3)), vel, dist, nrm, jnp.zeros((n, 3)), CFG)
     f = np.asarray(c.forces)
-    assert np.all(np.isfinite(f)) and np.all(f[:, :2] == 0)              # no friction at zero slip
+    assert np.all(np.isfinite(f)) and np.all(f[:, :2] == 0)  # no friction at zero slip
     g = jax.grad(total)(vel)
     assert np.all(np.isfinite(np.asarray(g)))
-    assert np.abs(np.asarray(g)[0, 0]) > 0                                # friction responds to slip
+    assert np.abs(np.asarray(g)[0, 0]) > 0  # friction responds to slip
 
 
 def test_node_readings_sum_and_saturate():
@@ -149,24 +147,35 @@ def test_node_readings_sum_and_saturate():
     mags = np.asarray(c.magnitudes)
     raw = np.array([mags[np.asarray(node) == k].sum() for k in range(4)])
     limit = np.array(CFG.node_limit)
-    np.testing.assert_allclose(np.asarray(T.node_readings(c, node, CFG)), np.minimum(raw, limit),
-                               rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(T.node_readings(c, node, CFG)), np.minimum(raw, limit), rtol=1e-5)
     smooth = T.TactileConfig(num_nodes=4, node_limit=CFG.node_limit, saturation="smooth")
-    np.testing.assert_allclose(np.asarray(T.node_readings(c, node, smooth)),
-                               limit * np.tanh(raw / limit), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(T.node_readings(c, node, smooth)), limit * np.tanh(raw / limit), rtol=1e-5)
     normal = T.TactileConfig(num_nodes=4, node_limit=1e6, reading="normal")
     fn = np.asarray(c.normal_force)
-    np.testing.assert_allclose(np.asarray(T.node_readings(c, node, normal)),
-                               [fn[np.asarray(node) == k].sum() for k in range(4)], rtol=1e-5)
-    assert raw.min() > limit.min()                                        # saturation exercised
+    np.testing.assert_allclose(
+        np.asarray(T.node_readings(c, node, normal)), [fn[np.asarray(node) == k].sum() for k in range(4)], rtol=1e-5
+    )
+    assert raw.min() > limit.min()  # saturation exercised
 
 
-@pytest.mark.parametrize("field,value", [("stiffness", 0.0), ("stiffness", -1.0),
-                                         ("damping", -0.1), ("friction", float("nan")),
-                                         ("band", 0.0), ("slip_velocity", -1e-3),
-                                         ("node_limit", 0.0), ("node_limit", (1.0, 2.0)),
-                                         ("num_nodes", 0), ("num_nodes", True), ("reading", "peak"), ("stiffness", "1"),
-                                         ("saturation", "soft")])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("stiffness", 0.0),
+        ("stiffness", -1.0),
+        ("damping", -0.1),
+        ("friction", float("nan")),
+        ("band", 0.0),
+        ("slip_velocity", -1e-3),
+        ("node_limit", 0.0),
+        ("node_limit", (1.0, 2.0)),
+        ("num_nodes", 0),
+        ("num_nodes", True),
+        ("reading", "peak"),
+        ("stiffness", "1"),
+        ("saturation", "soft"),
+    ],
+)
 def test_config_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         T.TactileConfig(**{field: value})
@@ -174,8 +183,7 @@ def test_config_refuses_bad_values(field, value):
 
 def test_config_is_hashable_and_normalises_limits():
     cfg = T.TactileConfig(num_nodes=2, node_limit=np.array([1.0, 2.0]))
-    assert cfg.node_limit == (1.0, 2.0) and hash(cfg) == hash(T.TactileConfig(num_nodes=2,
-                                                                                node_limit=(1.0, 2.0)))
+    assert cfg.node_limit == (1.0, 2.0) and hash(cfg) == hash(T.TactileConfig(num_nodes=2, node_limit=(1.0, 2.0)))
 
 
 def test_shape_errors():
@@ -193,8 +201,7 @@ def test_shape_errors():
 @pytest.fixture(scope="module")
 def scene():
     m = hand_model()
-    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.004, max_points=None,
-                                      nodes=T.tactile_node_sites(m))
+    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.004, max_points=None, nodes=T.tactile_node_sites(m))
     cube = T.shape_from_mujoco_geoms(m, "cube")
     return m, samples, cube
 
@@ -206,8 +213,8 @@ def _pressed_state(m, depth, rng):
     mujoco.mj_forward(m, d)
     ball = d.geom_xpos[m.geom("tip_ball").id]
     cube_qadr = m.jnt_qposadr[m.body("cube").jntadr[0]]
-    d.qpos[cube_qadr:cube_qadr + 3] = ball - [0.0, 0.0, 0.009 + 0.025 - depth]
-    d.qpos[cube_qadr + 3:cube_qadr + 7] = [1, 0, 0, 0]
+    d.qpos[cube_qadr : cube_qadr + 3] = ball - [0.0, 0.0, 0.009 + 0.025 - depth]
+    d.qpos[cube_qadr + 3 : cube_qadr + 7] = [1, 0, 0, 0]
     d.qvel[:] = rng.normal(size=m.nv) * 0.05
     mujoco.mj_forward(m, d)
     return d
@@ -219,7 +226,8 @@ def test_pipeline_matches_mj_geomdistance_oracle(scene):
     m, samples, cube = scene
     d = _pressed_state(m, 1e-3, RNG)
     contacts, readings = jax.jit(T.simulate_tactile, static_argnames="cfg")(
-        samples, cube, d.xpos, d.xmat, d.cvel, d.subtree_com, cfg=CFG)
+        samples, cube, d.xpos, d.xmat, d.cvel, d.subtree_com, cfg=CFG
+    )
     # oracle distances
     pts = np.asarray(contacts.positions, np.float64)
     probe, cube_geom = m.geom("probe").id, m.geom("cube").id
@@ -241,9 +249,11 @@ def test_pipeline_matches_mj_geomdistance_oracle(scene):
         mujoco.mj_integratePos(m, d2.qpos, d.qvel, sign * h)
         mujoco.mj_kinematics(m, d2)
         rot = d2.xmat.reshape(-1, 3, 3)
-        hand_p.append(d2.xpos[samples.body_id] + np.einsum("pij,pj->pi", rot[samples.body_id],
-                                                           samples.local_pos.astype(np.float64)))
-        local = (pts - d.xpos[cube_b]) @ d.xmat[cube_b].reshape(3, 3)       # fixed in the cube
+        hand_p.append(
+            d2.xpos[samples.body_id]
+            + np.einsum("pij,pj->pi", rot[samples.body_id], samples.local_pos.astype(np.float64))
+        )
+        local = (pts - d.xpos[cube_b]) @ d.xmat[cube_b].reshape(3, 3)  # fixed in the cube
         cube_p.append(d2.xpos[cube_b] + local @ rot[cube_b].T)
     v_hand = (hand_p[0] - hand_p[1]) / (2 * h)
     v_cube = (cube_p[0] - cube_p[1]) / (2 * h)
@@ -269,8 +279,8 @@ def test_pressing_harder_reads_more(scene):
         d = _pressed_state(m, depth, rng)
         _, r = T.simulate_tactile_from_data(samples, cube, d, cfg)
         reads.append(float(r[3]))
-    assert reads[0] == 0.0                                              # 3 mm away: outside band
-    assert reads[1] > 0.0                                               # 1 mm away: in the band
+    assert reads[0] == 0.0  # 3 mm away: outside band
+    assert reads[1] > 0.0  # 1 mm away: in the band
     assert np.all(np.diff(reads[1:]) > 0)
 
 
@@ -283,14 +293,14 @@ def test_several_objects_take_the_nearest(scene):
     # the table is ~0.2 m below the hand: nothing changes
     np.testing.assert_allclose(np.asarray(c2.forces), np.asarray(c1.forces))
     # lower the whole hand onto the table: palm points now touch the plane, the cube still counts
-    d.qpos[m.jnt_qposadr[m.joint("pz").id]] = -0.2 + 0.0085                # palm bottom 1.5 mm deep
+    d.qpos[m.jnt_qposadr[m.joint("pz").id]] = -0.2 + 0.0085  # palm bottom 1.5 mm deep
     mujoco.mj_forward(m, d)
     c3, r3 = T.simulate_tactile_from_data(samples, (cube, table), d, CFG)
     c4, _ = T.simulate_tactile_from_data(samples, cube, d, CFG)
     palm = samples.body_id == m.body("palm").id
-    np.testing.assert_allclose(np.asarray(c3.distance),
-                               np.minimum(np.asarray(c4.distance), np.asarray(c3.positions)[:, 2]),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(c3.distance), np.minimum(np.asarray(c4.distance), np.asarray(c3.positions)[:, 2]), atol=1e-6
+    )
     assert np.asarray(c3.active)[palm].sum() > 20 and r3[0] > 0
 
 
@@ -299,8 +309,10 @@ def test_jit_vmap_over_worlds(scene):
     cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, damping=0.0)
     rng = np.random.default_rng(3)
     ds = [_pressed_state(m, depth, rng) for depth in (1e-3, 2e-3, -5e-3)]
+
     def stack(name):
         return jnp.asarray(np.stack([getattr(d, name) for d in ds]), jnp.float32)
+
     fn = jax.jit(jax.vmap(lambda xp, xm, cv, sc: T.simulate_tactile(samples, cube, xp, xm, cv, sc, cfg)))
     contacts, readings = fn(stack("xpos"), stack("xmat"), stack("cvel"), stack("subtree_com"))
     assert readings.shape == (3, 4) and contacts.forces.shape == (3, samples.num_points, 3)
@@ -319,8 +331,7 @@ def test_pipeline_input_errors(scene):
     with pytest.raises(ValueError, match="xmat"):
         T.simulate_tactile(samples, cube, d.xpos, d.xmat[:, :4], d.cvel, d.subtree_com, CFG)
     with pytest.raises(ValueError, match="body_id"):
-        T.simulate_tactile(samples, T.union_of_boxes([[0.1] * 3]), d.xpos, d.xmat, d.cvel,
-                           d.subtree_com, CFG)
+        T.simulate_tactile(samples, T.union_of_boxes([[0.1] * 3]), d.xpos, d.xmat, d.cvel, d.subtree_com, CFG)
     with pytest.raises(TypeError, match="Shape"):
         T.simulate_tactile(samples, ("cube",), d.xpos, d.xmat, d.cvel, d.subtree_com, CFG)
 
@@ -331,12 +342,14 @@ def test_pipeline_gradients_are_finite(scene):
     cfg = T.TactileConfig(num_nodes=4, node_limit=100.0, saturation="smooth")
     d = _pressed_state(m, 1e-3, RNG)
     args = [jnp.asarray(getattr(d, f), jnp.float32) for f in ("xpos", "xmat", "cvel", "subtree_com")]
+
     def loss(xp, cv):
         return jnp.sum(T.simulate_tactile(samples, cube, xp, args[1], cv, args[3], cfg)[1])
+
     g_pos, g_vel = jax.jit(jax.grad(loss, argnums=(0, 1)))(args[0], args[2])
     assert np.all(np.isfinite(np.asarray(g_pos))) and np.all(np.isfinite(np.asarray(g_vel)))
     cube_b = m.body("cube").id
-    assert np.abs(np.asarray(g_pos)[cube_b]).max() > 0                 # moving the cube matters
+    assert np.abs(np.asarray(g_pos)[cube_b]).max() > 0  # moving the cube matters
     # pushing the cube up (+z, into the fingertip above it) increases the tip reading
     assert float(g_pos[cube_b, 2]) > 0
 
@@ -349,12 +362,15 @@ def test_vmap_over_worlds_and_object_sizes(scene):
     halves = np.array([0.024, 0.025, 0.026], np.float32)
     shapes = jax.tree_util.tree_map(
         lambda *x: np.stack(x),
-        *[T.Shape(parts=(T.make_primitive("box", (h, h, h)),), body_id=cube.body_id,
-                  root_id=cube.root_id) for h in halves])
+        *[
+            T.Shape(parts=(T.make_primitive("box", (h, h, h)),), body_id=cube.body_id, root_id=cube.root_id)
+            for h in halves
+        ],
+    )
     args = [jnp.asarray(getattr(d, f), jnp.float32) for f in ("xpos", "xmat", "cvel", "subtree_com")]
     fn = jax.jit(jax.vmap(lambda sh: T.simulate_tactile(samples, sh, *args, cfg)[1]))
     r = np.asarray(fn(shapes))
-    assert r[0, 3] < r[1, 3] < r[2, 3]                                   # bigger cube presses more
+    assert r[0, 3] < r[1, 3] < r[2, 3]  # bigger cube presses more
     _, r1 = T.simulate_tactile(samples, cube, *args, cfg)
     np.testing.assert_allclose(r[1], np.asarray(r1), rtol=1e-5)
 
@@ -365,20 +381,20 @@ def test_resting_contact_in_mujoco_reads_nonzero():
     import re  # pylint: disable=import-outside-toplevel
 
     from tactile_test_scene import HAND_XML  # pylint: disable=import-outside-toplevel
+
     xml = re.sub(r'<joint name="(px|pz|prot|ptilt|f1|f1tip|f2)"[^>]*/>', "", HAND_XML)
     xml = xml.replace('<body name="cube" pos="0 0 0.1">', '<body name="cube" pos="0.005 0 0.25">')
     m = mujoco.MjModel.from_xml_string(xml)
-    assert m.nq == 7                                                      # only the cube moves
+    assert m.nq == 7  # only the cube moves
     d = mujoco.MjData(m)
     for _ in range(1500):
         mujoco.mj_step(m, d)
-    assert d.ncon > 0 and np.abs(d.qvel).max() < 1e-3                    # settled on the palm
-    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.006, max_points=None,
-                                      nodes=T.tactile_node_sites(m))
+    assert d.ncon > 0 and np.abs(d.qvel).max() < 1e-3  # settled on the palm
+    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.006, max_points=None, nodes=T.tactile_node_sites(m))
     cube = T.shape_from_mujoco_geoms(m, "cube")
     cfg = T.TactileConfig(num_nodes=4, node_limit=1e3)
     contacts, r = T.simulate_tactile_from_data(samples, cube, d, cfg)
-    assert -1e-4 < 0.21 + 0.025 - d.qpos[2] < cfg.band                   # MuJoCo: barely inside
+    assert -1e-4 < 0.21 + 0.025 - d.qpos[2] < cfg.band  # MuJoCo: barely inside
     assert float(r[0]) > 0.1 and np.all(np.asarray(r[1:]) == 0)
     f = np.asarray(contacts.forces)
     # mostly down; the band around the cube's bottom edges adds small sideways parts

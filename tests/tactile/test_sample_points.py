@@ -20,25 +20,27 @@ def model():
 
 @pytest.fixture(scope="module")
 def samples(model):
-    return sp.build_surface_samples(model, HAND_BODIES, spacing=0.006, max_points=None,
-                                    nodes=sp.tactile_node_sites(model))
+    return sp.build_surface_samples(
+        model, HAND_BODIES, spacing=0.006, max_points=None, nodes=sp.tactile_node_sites(model)
+    )
 
 
 def _random_state(m, scale=0.5):
     d = mujoco.MjData(m)
     d.qpos[:] = m.qpos0
-    d.qpos[:m.nq - 7] += RNG.uniform(-scale, scale, m.nq - 7)
-    d.qpos[m.nq - 7:m.nq - 4] += RNG.uniform(-0.05, 0.05, 3)
+    d.qpos[: m.nq - 7] += RNG.uniform(-scale, scale, m.nq - 7)
+    d.qpos[m.nq - 7 : m.nq - 4] += RNG.uniform(-0.05, 0.05, 3)
     quat = RNG.normal(size=4)
-    d.qpos[m.nq - 4:] = quat / np.linalg.norm(quat)
+    d.qpos[m.nq - 4 :] = quat / np.linalg.norm(quat)
     d.qvel[:] = RNG.normal(size=m.nv)
     mujoco.mj_forward(m, d)
     return d
 
 
 def test_deterministic(model, samples):
-    again = sp.build_surface_samples(model, HAND_BODIES, spacing=0.006, max_points=None,
-                                     nodes=sp.tactile_node_sites(model))
+    again = sp.build_surface_samples(
+        model, HAND_BODIES, spacing=0.006, max_points=None, nodes=sp.tactile_node_sites(model)
+    )
     for a, b in zip(jax.tree_util.tree_leaves(samples), jax.tree_util.tree_leaves(again)):
         np.testing.assert_array_equal(a, b)
 
@@ -68,7 +70,7 @@ def test_points_on_geom_surfaces_in_a_random_pose(model, samples):
 
 def test_visual_geoms_skipped_and_buried_points_dropped(model, samples):
     names = {model.geom(int(g)).name for g in np.unique(samples.geom_id)}
-    assert names == {"palm", "f1", "tip_cyl", "tip_ball", "f2"}       # not palm_vis
+    assert names == {"palm", "f1", "tip_cyl", "tip_ball", "f2"}  # not palm_vis
     # no sample of one fingertip geom lies inside the other one (oracle: mj_geomDistance)
     d = mujoco.MjData(model)
     mujoco.mj_forward(model, d)
@@ -85,20 +87,21 @@ def test_visual_geoms_skipped_and_buried_points_dropped(model, samples):
 def test_roughly_uniform_spacing(model):
     spacing = 0.005
     s = sp.build_surface_samples(model, ["palm", "f1"], spacing=spacing, max_points=None)
-    for g, area in ((model.geom("palm").id, 2 * (0.08 * 0.06 + 0.08 * 0.02 + 0.06 * 0.02)),
-                    (model.geom("f1").id, 2 * np.pi * 0.008 * 0.04 + 4 * np.pi * 0.008**2)):
+    for g, area in (
+        (model.geom("palm").id, 2 * (0.08 * 0.06 + 0.08 * 0.02 + 0.06 * 0.02)),
+        (model.geom("f1").id, 2 * np.pi * 0.008 * 0.04 + 4 * np.pi * 0.008**2),
+    ):
         p = s.local_pos[s.geom_id == g].astype(np.float64)
-        assert 0.8 < len(p) * spacing**2 / area < 1.25                     # density ~ 1 / spacing^2
+        assert 0.8 < len(p) * spacing**2 / area < 1.25  # density ~ 1 / spacing^2
         nn = np.sort(np.linalg.norm(p[:, None] - p[None], axis=-1), axis=1)[:, 1]
         assert 0.5 * spacing < np.median(nn) < 1.3 * spacing
-        assert nn.max() < 2.0 * spacing                                     # no holes
+        assert nn.max() < 2.0 * spacing  # no holes
 
 
 def test_max_points_and_body_spacing(model):
     s = sp.build_surface_samples(model, HAND_BODIES, spacing=0.004, max_points=150)
     assert 100 <= s.num_points <= 150 and s.spacing > 0.004
-    dense = sp.build_surface_samples(model, HAND_BODIES, spacing=0.01,
-                                     body_spacing={"f1tip": 0.003}, max_points=None)
+    dense = sp.build_surface_samples(model, HAND_BODIES, spacing=0.01, body_spacing={"f1tip": 0.003}, max_points=None)
     coarse = sp.build_surface_samples(model, HAND_BODIES, spacing=0.01, max_points=None)
     tip = model.body("f1tip").id
     palm = model.body("palm").id
@@ -108,12 +111,11 @@ def test_max_points_and_body_spacing(model):
 
 def test_node_assignment_vs_world_frame_bruteforce(model, samples):
     nodes = sp.tactile_node_sites(model)
-    assert nodes.names == ("tactile_0_palm", "tactile_1_f1_proximal", "tactile_2_f1_distal",
-                           "tactile_3_tip")
+    assert nodes.names == ("tactile_0_palm", "tactile_1_f1_proximal", "tactile_2_f1_distal", "tactile_3_tip")
     d = _random_state(model)
     pts = np.asarray(sp.samples_to_world(samples, d.xpos, d.xmat))
     site_ids = [model.site(n).id for n in nodes.names]
-    site_world = d.site_xpos[site_ids]                                   # MuJoCo's own FK
+    site_world = d.site_xpos[site_ids]  # MuJoCo's own FK
     site_body = model.site_bodyid[site_ids]
     for i in range(samples.num_points):
         same = np.nonzero(site_body == samples.body_id[i])[0]
@@ -147,7 +149,7 @@ def test_node_site_errors():
         sp.build_surface_samples(m, ["palm", "f1", "palm"])
     with pytest.raises(ValueError, match="body_spacing"):
         sp.build_surface_samples(m, ["palm"], body_spacing={"f1": 0.01})
-    with pytest.raises(ValueError, match="type"):                       # a plane is not a hand
+    with pytest.raises(ValueError, match="type"):  # a plane is not a hand
         sp.build_surface_samples(m, ["world"])
 
 
@@ -175,9 +177,12 @@ def test_velocity_from_cvel_vs_finite_differences(model, samples):
     d = _random_state(m)
     h = 1e-6
     fd = _fd_points(m, d, samples, h)
-    v = np.asarray(sp.samples_velocity(samples, sp.samples_to_world(samples, d.xpos, d.xmat),
-                                       jnp.asarray(d.cvel), jnp.asarray(d.subtree_com)))
-    assert np.abs(fd).max() > 0.1                                        # really moving
+    v = np.asarray(
+        sp.samples_velocity(
+            samples, sp.samples_to_world(samples, d.xpos, d.xmat), jnp.asarray(d.cvel), jnp.asarray(d.subtree_com)
+        )
+    )
+    assert np.abs(fd).max() > 0.1  # really moving
     np.testing.assert_allclose(v, fd, atol=1e-4)
 
 
@@ -197,7 +202,7 @@ def _fd_points(m, d, samples, h):
 def test_jit_vmap_over_worlds(model, samples):
     ds = [_random_state(model) for _ in range(3)]
     xpos = jnp.asarray(np.stack([d.xpos for d in ds]), jnp.float32)
-    xmat = jnp.asarray(np.stack([d.xmat for d in ds]), jnp.float32)            # (W, nbody, 9)
+    xmat = jnp.asarray(np.stack([d.xmat for d in ds]), jnp.float32)  # (W, nbody, 9)
     cvel = jnp.asarray(np.stack([d.cvel for d in ds]), jnp.float32)
     com = jnp.asarray(np.stack([d.subtree_com for d in ds]), jnp.float32)
 
@@ -213,8 +218,7 @@ def test_jit_vmap_over_worlds(model, samples):
 
 def test_node_regions_can_require_facing_the_node(model):
     nodes = sp.tactile_node_sites(model)
-    s = sp.build_surface_samples(model, HAND_BODIES, spacing=0.004, max_points=None, nodes=nodes,
-                                 min_normal_dot=0.0)
+    s = sp.build_surface_samples(model, HAND_BODIES, spacing=0.004, max_points=None, nodes=nodes, min_normal_dot=0.0)
     f1 = model.body("f1").id
     on_f1 = s.body_id == f1
     # f1's node sites sit on the capsule's -z side: the +z (dorsal) half now belongs to no node
@@ -231,5 +235,4 @@ def test_node_regions_can_require_facing_the_node(model):
     with pytest.raises(ValueError, match="min_normal_dot"):
         sp.assign_nodes(s.body_id, s.local_pos, nodes, min_normal_dot=0.0)
     with pytest.raises(ValueError, match="min_normal_dot"):
-        sp.assign_nodes(s.body_id, s.local_pos, nodes, local_normal=s.local_normal, node_normal=nn,
-                        min_normal_dot=2.0)
+        sp.assign_nodes(s.body_id, s.local_pos, nodes, local_normal=s.local_normal, node_normal=nn, min_normal_dot=2.0)

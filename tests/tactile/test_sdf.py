@@ -58,9 +58,11 @@ def _ref_inside(kind, size, p):
         return (rho < size[0]) & (np.abs(p[:, 2]) < size[1])
     if kind == "capsule":
         h = size[1]
-        return (((rho < size[0]) & (np.abs(p[:, 2]) <= h))
-                | (np.linalg.norm(p - [0, 0, h], axis=-1) < size[0])
-                | (np.linalg.norm(p + [0, 0, h], axis=-1) < size[0]))
+        return (
+            ((rho < size[0]) & (np.abs(p[:, 2]) <= h))
+            | (np.linalg.norm(p - [0, 0, h], axis=-1) < size[0])
+            | (np.linalg.norm(p + [0, 0, h], axis=-1) < size[0])
+        )
     return np.all(np.abs(p) < size, axis=-1)
 
 
@@ -70,8 +72,7 @@ def _ref_sdf(kind, size, p):
     return np.where(_ref_inside(kind, size, p), -d, d)
 
 
-CASES = [("sphere", (0.02,)), ("capsule", (0.01, 0.02)), ("cylinder", (0.015, 0.02)),
-         ("box", (0.03, 0.02, 0.01))]
+CASES = [("sphere", (0.02,)), ("capsule", (0.01, 0.02)), ("cylinder", (0.015, 0.02)), ("box", (0.03, 0.02, 0.01))]
 
 
 def _fn(kind, size):
@@ -84,8 +85,8 @@ def test_primitive_vs_bruteforce(kind, size):
     p = rng.uniform(-0.045, 0.045, size=(150, 3)) * rng.uniform(0.2, 1.0, size=(150, 1))
     d, n = jax.jit(_fn(kind, size))(jnp.asarray(p, jnp.float32))
     ref = _ref_sdf(kind, np.asarray(size), p)
-    assert np.abs(np.asarray(d) - ref).max() < 4e-4          # grid step of the reference
-    assert np.sum(ref < 0) > 5 and np.sum(ref > 0) > 5      # both signs exercised
+    assert np.abs(np.asarray(d) - ref).max() < 4e-4  # grid step of the reference
+    assert np.sum(ref < 0) > 5 and np.sum(ref > 0) > 5  # both signs exercised
     np.testing.assert_allclose(np.linalg.norm(np.asarray(n), axis=-1), 1.0, atol=1e-5)
 
 
@@ -98,8 +99,7 @@ def test_normal_is_gradient(kind, size):
     np.testing.assert_allclose(np.asarray(g), np.asarray(n), atol=2e-4)
     # the normal also matches a central finite difference of the distance
     eps = 1e-4
-    fd = np.stack([(np.asarray(f(p + eps * e)[0]) - np.asarray(f(p - eps * e)[0])) / (2 * eps)
-                   for e in jnp.eye(3)], -1)
+    fd = np.stack([(np.asarray(f(p + eps * e)[0]) - np.asarray(f(p - eps * e)[0])) / (2 * eps) for e in jnp.eye(3)], -1)
     # where the distance is differentiable: away from the surface, and not within eps of a medial
     # set inside (where the nearest face switches, a central difference averages two faces'
     # normals and its norm drops below 1; a wrong normal elsewhere keeps norm 1 and still fails)
@@ -111,9 +111,18 @@ def test_normal_is_gradient(kind, size):
 @pytest.mark.parametrize("kind,size", CASES)
 def test_singular_points_are_finite(kind, size):
     s = np.asarray(size + (0.0,) * (3 - len(size)))
-    special = np.array([[0, 0, 0], [0, 0, s[1] if kind != "sphere" else 0.0], [s[0], 0, 0],
-                        [0, 0, s[1] + 0.01], [1e-9, 0, 0], [0, 0, -s[1]], [s[0], s[1], s[2]]],
-                       np.float32)
+    special = np.array(
+        [
+            [0, 0, 0],
+            [0, 0, s[1] if kind != "sphere" else 0.0],
+            [s[0], 0, 0],
+            [0, 0, s[1] + 0.01],
+            [1e-9, 0, 0],
+            [0, 0, -s[1]],
+            [s[0], s[1], s[2]],
+        ],
+        np.float32,
+    )
     f = _fn(kind, size)
     d, n = f(jnp.asarray(special))
     g = jax.vmap(jax.grad(lambda x: f(x)[0]))(jnp.asarray(special))
@@ -122,11 +131,10 @@ def test_singular_points_are_finite(kind, size):
 
 
 def test_analytic_values():
-    d, n = sdf.sdf_box(jnp.array([[0.05, 0.0, 0.0], [0.04, 0.03, 0.0], [0.0, 0.0, 0.0]]),
-                       jnp.array([0.03, 0.02, 0.01]))
+    d, n = sdf.sdf_box(jnp.array([[0.05, 0.0, 0.0], [0.04, 0.03, 0.0], [0.0, 0.0, 0.0]]), jnp.array([0.03, 0.02, 0.01]))
     np.testing.assert_allclose(d, [0.02, np.hypot(0.01, 0.01), -0.01], atol=1e-7)
     np.testing.assert_allclose(n[1], [np.sqrt(0.5), np.sqrt(0.5), 0.0], atol=1e-6)
-    np.testing.assert_allclose(n[2], [0, 0, 1], atol=1e-7)      # nearest face of a flat box: z
+    np.testing.assert_allclose(n[2], [0, 0, 1], atol=1e-7)  # nearest face of a flat box: z
     d, _ = sdf.sdf_cylinder(jnp.array([[0.03, 0.0, 0.03]]), 0.01, 0.02)
     np.testing.assert_allclose(d, [np.hypot(0.02, 0.01)], atol=1e-7)
     d, _ = sdf.sdf_capsule(jnp.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.0]]), 0.01, 0.02)
@@ -136,12 +144,13 @@ def test_analytic_values():
 def test_union_of_boxes_is_min_over_parts():
     # the cross: two orthogonal bars, the second rotated 90 deg about z and lifted a little
     q90 = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
-    shape = sdf.union_of_boxes([[0.05, 0.01, 0.01], [0.04, 0.012, 0.01]],
-                               [((0, 0, 0), (1, 0, 0, 0)), ((0.0, 0.0, 0.002), q90)])
+    shape = sdf.union_of_boxes(
+        [[0.05, 0.01, 0.01], [0.04, 0.012, 0.01]], [((0, 0, 0), (1, 0, 0, 0)), ((0.0, 0.0, 0.002), q90)]
+    )
     p = rng_for("cross").uniform(-0.06, 0.06, size=(300, 3)) * [1, 1, 0.4]
     d, n = sdf.shape_sdf(jnp.asarray(p, jnp.float32), shape)
     ref1 = _ref_sdf("box", np.array([0.05, 0.01, 0.01]), p)
-    p2 = (p - [0, 0, 0.002]) @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])   # R^T (p - t)
+    p2 = (p - [0, 0, 0.002]) @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])  # R^T (p - t)
     ref2 = _ref_sdf("box", np.array([0.04, 0.012, 0.01]), p2)
     np.testing.assert_allclose(np.asarray(d), np.minimum(ref1, ref2), atol=4e-4)
     # normal of the argmin part: for points near the second bar's y-face (world x) it is +-x
@@ -205,7 +214,7 @@ def test_shape_from_mujoco_matches_mj_geomdistance(obj_scene):
     ref = _geom_distances(m, d, pts, "bcys")
     xpos, xmat = d.xpos[body].copy(), d.xmat[body].reshape(3, 3).copy()
     dist, normal = jax.jit(sdf.object_sdf)(jnp.asarray(pts, jnp.float32), xpos, xmat, shape)
-    assert np.sum(ref.min(1) < 0) > 20                                   # many inside points
+    assert np.sum(ref.min(1) < 0) > 20  # many inside points
     np.testing.assert_allclose(np.asarray(dist), ref.min(1), atol=2e-6)
     # each part alone vs its geom (exact inside too)
     p_local = (pts - xpos) @ xmat
@@ -235,8 +244,7 @@ def test_contact_points_lie_on_the_surface():
     shape = sdf.shape_from_mujoco_geoms(m, "obj")
     b = m.body("obj").id
     c = d.contact[0]
-    dist, normal = sdf.object_sdf(jnp.asarray(c.pos[None], jnp.float32), d.xpos[b],
-                                  d.xmat[b].reshape(3, 3), shape)
+    dist, normal = sdf.object_sdf(jnp.asarray(c.pos[None], jnp.float32), d.xpos[b], d.xmat[b].reshape(3, 3), shape)
     np.testing.assert_allclose(float(dist[0]), c.dist / 2, atol=2e-5)
     # MuJoCo's contact normal points from geom1 to geom2; ours is the box's outward normal
     sign = 1.0 if m.geom_bodyid[c.geom1] == b else -1.0

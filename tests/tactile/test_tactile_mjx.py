@@ -13,15 +13,14 @@ from rgbs_jax import tactile as T
 def test_simulate_tactile_on_mjx_data_matches_mujoco_c():
     mjx = pytest.importorskip("mujoco.mjx")
     m = hand_model()
-    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.005, max_points=None,
-                                      nodes=T.tactile_node_sites(m))
+    samples = T.build_surface_samples(m, HAND_BODIES, spacing=0.005, max_points=None, nodes=T.tactile_node_sites(m))
     cube = T.shape_from_mujoco_geoms(m, "cube")
     cfg = T.TactileConfig(num_nodes=4, node_limit=100.0)
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     ball = d.geom_xpos[m.geom("tip_ball").id]
     q = m.jnt_qposadr[m.body("cube").jntadr[0]]
-    d.qpos[q:q + 3] = ball - [0.0, 0.0, 0.009 + 0.025 - 0.001]
+    d.qpos[q : q + 3] = ball - [0.0, 0.0, 0.009 + 0.025 - 0.001]
     d.qvel[:] = np.random.default_rng(0).normal(size=m.nv) * 0.02
     mujoco.mj_forward(m, d)
     mx = mjx.put_model(m, impl="warp")

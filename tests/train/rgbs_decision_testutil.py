@@ -39,21 +39,25 @@ def episode(corrections=1, feel=(9, 8, 10, 11), reopen=(10, 9, 12), seed=0):
     phases, correct = [(pp.OPEN, 4, False)], []
     t = 4
     for k in range(corrections):
-        phases += [(pp.FEEL, feel[k], True), (pp.OPEN, reopen[k], False), (pp.OPEN, 6, False),
-                   (pp.OPEN, 5, False)]
+        phases += [(pp.FEEL, feel[k], True), (pp.OPEN, reopen[k], False), (pp.OPEN, 6, False), (pp.OPEN, 5, False)]
         correct.append(t + feel[k] - 1)
         t += feel[k] - 1 + reopen[k] + 6 + 5
     phases += [(pp.FEEL, feel[corrections], False)]
     accept = t + feel[corrections] - 1
-    phases += [(pp.CLOSED, 12, False), (pp.CLOSED, 4, False), (pp.CLOSED, 10, False),
-               (pp.OPEN, 10, False), (pp.OPEN, 6, False)]
+    phases += [
+        (pp.CLOSED, 12, False),
+        (pp.CLOSED, 4, False),
+        (pp.CLOSED, 10, False),
+        (pp.OPEN, 10, False),
+        (pp.OPEN, 6, False),
+    ]
     release_mid = accept + 1 + 12 + 4 + 10 + 4  # smoothstep(5 / 10) = 0.5: the feel pose, closing side
     hand = hand_episode(phases)
     rng = np.random.default_rng(seed)
     arm = np.cumsum(rng.normal(scale=0.01, size=(hand.shape[0], 6)), axis=0).astype(np.float32)
     corr = np.zeros(hand.shape[0], np.uint8)
     if correct:
-        corr[correct[0]:accept] = 1
+        corr[correct[0] : accept] = 1
     return np.concatenate([arm, hand], axis=1), corr, correct, accept, release_mid
 
 
@@ -61,10 +65,15 @@ def write_decision_dataset(path, corrections=(1, 0, 2), image_size: int = 40, se
     """A pick_place dataset (schema with the `correction` array) of one `episode(c)` per entry of
     `corrections`, random images / proprio / contacts (half the slots active); returns
     (path, [the `episode` tuples])."""
-    schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
-                           image_size=(image_size, image_size), num_contacts=NUM_CONTACTS,
-                           tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2,
-                           extra_steps=("correction",))
+    schema = DatasetSchema(
+        task="pick_place",
+        camera_names=tuple(rc.CAMERA_NAMES),
+        image_size=(image_size, image_size),
+        num_contacts=NUM_CONTACTS,
+        tactile_node_names=tuple(rc.TACTILE_NODE_NAMES),
+        init_state_dim=2,
+        extra_steps=("correction",),
+    )
     rng = np.random.default_rng(seed)
     f, c = image_size * 1.2, (image_size - 1) / 2
     K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
@@ -86,9 +95,14 @@ def write_decision_dataset(path, corrections=(1, 0, 2), image_size: int = 40, se
                 "contact_mask": mask,
                 "correction": corr,
             }
-            meta = {"K": np.stack([K, K]), "R": np.stack([np.eye(3)] * 2),
-                    "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]]), "seed": 100 + e,
-                    "init_state": rng.normal(size=(2,)), "task": "pick_place"}
+            meta = {
+                "K": np.stack([K, K]),
+                "R": np.stack([np.eye(3)] * 2),
+                "t": np.array([[0, 0, 1.0], [0.05, 0, 1.0]]),
+                "seed": 100 + e,
+                "init_state": rng.normal(size=(2,)),
+                "task": "pick_place",
+            }
             w.append_episode(steps, meta)
             built.append(ep)
     return path, built

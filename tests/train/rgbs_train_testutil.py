@@ -16,9 +16,14 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
 
     cameras: (K (C, 3, 3), R (C, 3, 3), t (C, 3)) of every episode (default: two synthetic
     cameras looking along +z from 1 m, into which the random contacts project)."""
-    schema = DatasetSchema(task="pick_place", camera_names=tuple(rc.CAMERA_NAMES),
-                           image_size=(image_size, image_size), num_contacts=NUM_CONTACTS,
-                           tactile_node_names=tuple(rc.TACTILE_NODE_NAMES), init_state_dim=2)
+    schema = DatasetSchema(
+        task="pick_place",
+        camera_names=tuple(rc.CAMERA_NAMES),
+        image_size=(image_size, image_size),
+        num_contacts=NUM_CONTACTS,
+        tactile_node_names=tuple(rc.TACTILE_NODE_NAMES),
+        init_state_dim=2,
+    )
     rng = np.random.default_rng(seed)
     f = image_size * 1.2
     c = (image_size - 1) / 2
@@ -41,10 +46,19 @@ def write_dataset(path, image_size: int = 48, episodes: int = 3, length: int = 1
                 "contact_mag": mag * mask,
                 "contact_mask": mask,
             }
-            cams = ((np.stack([K, K]), np.stack([np.eye(3)] * 2), np.array([[0, 0, 1.0], [0.05, 0, 1.0]]))
-                    if cameras is None else tuple(np.asarray(x, np.float64) for x in cameras))
-            meta = {"K": cams[0], "R": cams[1], "t": cams[2], "seed": 100 + e,
-                    "init_state": rng.normal(size=(2,)), "task": "pick_place"}
+            cams = (
+                (np.stack([K, K]), np.stack([np.eye(3)] * 2), np.array([[0, 0, 1.0], [0.05, 0, 1.0]]))
+                if cameras is None
+                else tuple(np.asarray(x, np.float64) for x in cameras)
+            )
+            meta = {
+                "K": cams[0],
+                "R": cams[1],
+                "t": cams[2],
+                "seed": 100 + e,
+                "init_state": rng.normal(size=(2,)),
+                "task": "pick_place",
+            }
             w.append_episode(steps, meta)
     return path
 
@@ -70,15 +84,26 @@ def tiny_cfg(tmp_path, dataset, *extra_sets, head="dp", fusion="rgbs", image_siz
     """The CPU preset shrunk further: 48 px, batch 4, 4 steps, width-16 ResNet; every head at
     `tiny_config`'s sizes and horizons whatever the preset's are (DP: U-Net (32, 64, 128), horizon
     8 / execute 4; ACT 8 / 4; BC-MLP hidden (64, 32), 1 / 1)."""
-    dp = {"dp": ["policy.action_horizon=8", "policy.n_action_steps=4",
-                 "policy.head_config.down_dims=[32, 64, 128]"],
-          "act": ["policy.action_horizon=8", "policy.n_action_steps=4"],
-          "bc_mlp": ["policy.action_horizon=1", "policy.n_action_steps=1",
-                     "policy.head_config.hidden_dims=[64, 32]"]}[head]
-    sets = [f"name={name}", f"runs_dir={tmp_path}", f"data.dataset={dataset}",
-            f"data.image_size={image_size}", f"policy.head={head}", f"policy.fusion={fusion}",
-            "train.steps=4", "train.batch_size=4", "train.log_every=1", "train.save_every=2",
-            "optim.warmup_steps=0", *dp, *extra_sets]
+    dp = {
+        "dp": ["policy.action_horizon=8", "policy.n_action_steps=4", "policy.head_config.down_dims=[32, 64, 128]"],
+        "act": ["policy.action_horizon=8", "policy.n_action_steps=4"],
+        "bc_mlp": ["policy.action_horizon=1", "policy.n_action_steps=1", "policy.head_config.hidden_dims=[64, 32]"],
+    }[head]
+    sets = [
+        f"name={name}",
+        f"runs_dir={tmp_path}",
+        f"data.dataset={dataset}",
+        f"data.image_size={image_size}",
+        f"policy.head={head}",
+        f"policy.fusion={fusion}",
+        "train.steps=4",
+        "train.batch_size=4",
+        "train.log_every=1",
+        "train.save_every=2",
+        "optim.warmup_steps=0",
+        *dp,
+        *extra_sets,
+    ]
     return load_config("cpu", None, sets)
 
 
@@ -98,6 +123,13 @@ def make_checkpoint(cfg, dataset, step: int = 1, seed: int = 0):
     os.makedirs(cfg.run_dir, exist_ok=True)
     ckpt.write_json_atomic(os.path.join(cfg.run_dir, "config.json"), cfg.to_dict())
     ckpt.write_json_atomic(os.path.join(cfg.run_dir, "normalizer.json"), normalizer.to_dict())
-    ckpt.save(ckpt.manager(cfg.run_dir), step, state, T.variables_of(state.ema, state.extra),
-              cfg.to_dict(), normalizer.to_dict(), loss=1.0)
+    ckpt.save(
+        ckpt.manager(cfg.run_dir),
+        step,
+        state,
+        T.variables_of(state.ema, state.extra),
+        cfg.to_dict(),
+        normalizer.to_dict(),
+        loss=1.0,
+    )
     return cfg.run_dir

@@ -24,8 +24,9 @@ def test_host_batch_equals_gather_windows(tmp_path):
     flat_got, flat_want = dict(_flatten(got)), dict(_flatten(want))
     assert flat_got.keys() == flat_want.keys()
     for k in flat_want:
-        np.testing.assert_allclose(np.asarray(flat_got[k], np.float64), np.asarray(flat_want[k], np.float64),
-                                   rtol=1e-6, atol=1e-6, err_msg=k)
+        np.testing.assert_allclose(
+            np.asarray(flat_got[k], np.float64), np.asarray(flat_want[k], np.float64), rtol=1e-6, atol=1e-6, err_msg=k
+        )
 
 
 def _flatten(d, prefix=""):
@@ -38,6 +39,7 @@ def _flatten(d, prefix=""):
 
 def test_scaling_device_counts():
     from rgbs_jax.bench.train import _device_counts
+
     assert _device_counts(1) == [1]
     assert _device_counts(2) == [1, 2]
     assert _device_counts(6) == [1, 2, 4, 6]
@@ -49,11 +51,12 @@ def test_seeds_benchmark_rows_and_flops(tmp_path):
     """`bench.train --seeds`: one row per K with the ratio against K sequential steps, and the
     step's FLOPs from XLA's cost analysis (the MFU numerator)."""
     from rgbs_jax.bench.train import bench_seeds, step_flops
+
     ds = write_dataset(tmp_path / "demos.zarr")
     cfg = tiny_cfg(tmp_path, ds)
     rows = bench_seeds(cfg, ds, steps=1, ks=(1, 2))
     assert [r["seeds"] for r in rows] == [1, 2]
-    single = rows[0]["sequential_step_s"]        # one run's own step, timed apart from the K rows
+    single = rows[0]["sequential_step_s"]  # one run's own step, timed apart from the K rows
     assert single > 0 and rows[1]["sequential_step_s"] == 2 * single
     for r in rows:
         assert r["ratio"] == r["sequential_step_s"] / r["step_s"] > 0

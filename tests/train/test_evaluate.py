@@ -40,8 +40,9 @@ def evaluator(run, env_factory):
 def result(run, evaluator):
     lp = ckpt.load_policy(run)
     # states="all" explicitly: the preset's eval.states may differ
-    (res,) = evaluator.run([lp], E.EvalRequest(episodes=1, steps=5, videos=1, video_every=2, states="all"),
-                           progress=False)
+    (res,) = evaluator.run(
+        [lp], E.EvalRequest(episodes=1, steps=5, videos=1, video_every=2, states="all"), progress=False
+    )
     return lp, res
 
 
@@ -82,8 +83,9 @@ def test_both_conditions_in_one_rollout(result, env_factory):
     assert res.env_steps_per_s == pytest.approx(2 * 5 / res.run_s)
     # state 0 is a corner of the 16 cm grid: outside the 12 cm demo range
     assert [e["in_demo_range"] for e in res.episodes] == [False, False]
-    assert res.success_by_region == {e["condition"]: {"demo_range": None, "outer_ring": float(e["success"])}
-                                     for e in res.episodes}
+    assert res.success_by_region == {
+        e["condition"]: {"demo_range": None, "outer_ring": float(e["success"])} for e in res.episodes
+    }
     fo = res.first_obs
     assert fo["occluded"].tolist() == [False, True]
     mask = np.asarray(env.occlusion_mask)  # (2, H, W)
@@ -99,7 +101,7 @@ def test_video_frames_and_outputs(result, tmp_path):
     lp, res = result
     for c in ("normal", "occluded"):
         rgb, sal = res.frames[c]
-        assert rgb.shape == (1, 2, 2, 48, 48, 3) and rgb.dtype == np.uint8   # 5 // 2 frames
+        assert rgb.shape == (1, 2, 2, 48, 48, 3) and rgb.dtype == np.uint8  # 5 // 2 frames
         assert sal.shape == (1, 2, 2, 48, 48)
     summary = E.write_outputs(str(tmp_path), lp, res)
     with open(tmp_path / "results.json") as f:
@@ -112,8 +114,11 @@ def test_video_frames_and_outputs(result, tmp_path):
     assert "| DP | Ours (RGB-S) |" in md and summary["table_md"] in md
     assert "Demo range (normal / occluded) | Outer ring (normal / occluded) |" in md
     table, paired = md.split("\n\nPaired by state")
-    assert table.rstrip().endswith(" - / - | " + " / ".join(
-        f"{100 * res.success_by_region[c]['outer_ring']:.1f}" for c in ("normal", "occluded")) + " |")
+    assert table.rstrip().endswith(
+        " - / - | "
+        + " / ".join(f"{100 * res.success_by_region[c]['outer_ring']:.1f}" for c in ("normal", "occluded"))
+        + " |"
+    )
     # the two conditions paired by state (one state: at most one discordant pair, p = 1)
     (test,) = data["paired_tests"]
     assert (test["a"], test["b"], test["n"], test["p_value"]) == ("normal", "occluded", 1, 1.0)
@@ -147,8 +152,18 @@ def test_evaluate_run_demo_range(run, result, evaluator, tmp_path):
     def on_batch(episodes):
         seen.append((len(episodes), (out / E.PARTIAL_NAME).exists()))
 
-    summary = E.evaluate_run(run, evaluator=evaluator, out_dir=str(out), episodes=1, steps=5, videos=1,
-                             video_every=2, progress=False, states="demo_range", on_batch=on_batch)
+    summary = E.evaluate_run(
+        run,
+        evaluator=evaluator,
+        out_dir=str(out),
+        episodes=1,
+        steps=5,
+        videos=1,
+        video_every=2,
+        progress=False,
+        states="demo_range",
+        on_batch=on_batch,
+    )
     assert seen == [(2, True)] and not (out / E.PARTIAL_NAME).exists()
     data = json.loads((out / "results.json").read_text())
     assert data["compile_s"] == 0.0 and data["run_s"] > 0 and data["states"] == "demo_range"
@@ -156,8 +171,9 @@ def test_evaluate_run_demo_range(run, result, evaluator, tmp_path):
     eps = data["episodes"]
     assert len(eps) == 2 and eps[0]["index"] == eps[1]["index"] and eps[0]["index"] in inner
     assert all(e["in_demo_range"] for e in eps)
-    assert data["success_by_region"] == {e["condition"]: {"demo_range": float(e["success"]), "outer_ring": None}
-                                         for e in eps}
+    assert data["success_by_region"] == {
+        e["condition"]: {"demo_range": float(e["success"]), "outer_ring": None} for e in eps
+    }
     assert summary["success"] == {e["condition"]: float(e["success"]) for e in eps}
 
 
@@ -166,22 +182,46 @@ def test_occluded_after_touch_condition(run, result, evaluator, env_factory):
     before a touch (none in 5 steps from a corner state), and evaluated through evaluate_run it
     goes to eval_<conditions>/, never replacing the run's own eval/."""
     from rgbs_jax.sim.env import OCCLUDE_AFTER_TOUCH, OCCLUDE_NEVER
+
     lp, _ = result
     env = env_factory("pick_place")
-    res = E.evaluate_policy(lp, evaluator=evaluator, env=env, episodes=1, steps=5, videos=0, progress=False,
-                            states="all", conditions=("normal", "occluded_after_touch"))
+    res = E.evaluate_policy(
+        lp,
+        evaluator=evaluator,
+        env=env,
+        episodes=1,
+        steps=5,
+        videos=0,
+        progress=False,
+        states="all",
+        conditions=("normal", "occluded_after_touch"),
+    )
     assert res.compile_s == 0.0 and len(evaluator.rollouts) == 1  # nothing recorded: the first rollout serves
     assert [(e["condition"], e["index"]) for e in res.episodes] == [("normal", 0), ("occluded_after_touch", 0)]
     fo = res.first_obs
-    assert fo["occlusion"].tolist() == [OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH] and fo["occluded"].tolist() == [False, False]
+    assert fo["occlusion"].tolist() == [OCCLUDE_NEVER, OCCLUDE_AFTER_TOUCH] and fo["occluded"].tolist() == [
+        False,
+        False,
+    ]
     np.testing.assert_array_equal(fo["rgb"][0], fo["rgb"][1])
     assert E.eval_dir_name(conditions=("occluded_after_touch",)) == "eval_occluded_after_touch"
-    assert E.eval_dir_name(random_shift=11, conditions=("occluded_after_touch",)) == \
-        "eval_random_shift11px_occluded_after_touch"
+    assert (
+        E.eval_dir_name(random_shift=11, conditions=("occluded_after_touch",))
+        == "eval_random_shift11px_occluded_after_touch"
+    )
     before = sorted(os.listdir(run))
     cache = {"evaluator": evaluator}  # the dict callers kept before the Evaluator: still served
-    summary = E.evaluate_run(run, env=env, episodes=1, steps=5, videos=0, progress=False, cache=cache,
-                             states="all", conditions=("normal", "occluded_after_touch"))
+    summary = E.evaluate_run(
+        run,
+        env=env,
+        episodes=1,
+        steps=5,
+        videos=0,
+        progress=False,
+        cache=cache,
+        states="all",
+        conditions=("normal", "occluded_after_touch"),
+    )
     assert set(summary["success"]) == {"normal", "occluded_after_touch"}
     assert sorted(os.listdir(run)) == sorted({*before, "eval_normal_occluded_after_touch", "provenance.json"})
     assert "eval_normal_occluded_after_touch" in json.loads(open(os.path.join(run, "provenance.json")).read())
@@ -193,16 +233,23 @@ def test_occluded_after_touch_condition(run, result, evaluator, env_factory):
 def test_eval_request_fields_are_checked_and_resolved_from_the_config():
     """An EvalRequest refuses bad fields naming field and value, and takes what it leaves None from
     the run's EvalConfig (episodes and steps stay None where the config has none)."""
-    for kw, match in ((dict(conditions=("normal", "normal")), r"EvalRequest\.conditions.*'normal', 'normal'"),
-                      (dict(conditions=()), "conditions=()"), (dict(states="middle"), "states='middle'"),
-                      (dict(episodes=0), "episodes=0"), (dict(steps=2.5), "steps=2.5"),
-                      (dict(seed=-1), "seed=-1"), (dict(videos=True), "videos=True"),
-                      (dict(video_every=0), "video_every=0"), (dict(random_shift=-3), "random_shift=-3")):
+    for kw, match in (
+        (dict(conditions=("normal", "normal")), r"EvalRequest\.conditions.*'normal', 'normal'"),
+        (dict(conditions=()), "conditions=()"),
+        (dict(states="middle"), "states='middle'"),
+        (dict(episodes=0), "episodes=0"),
+        (dict(steps=2.5), "steps=2.5"),
+        (dict(seed=-1), "seed=-1"),
+        (dict(videos=True), "videos=True"),
+        (dict(video_every=0), "video_every=0"),
+        (dict(random_shift=-3), "random_shift=-3"),
+    ):
         with pytest.raises(ValueError, match=match):
             E.EvalRequest(**kw)
     ec = C.EvalConfig(episodes=5, conditions=("normal", "occluded_no_touch"), seed=4, videos=0)
     assert E.EvalRequest(steps=7, conditions=["occluded"]).resolved(ec) == E.EvalRequest(
-        conditions=("occluded",), states="all", episodes=5, steps=7, seed=4, videos=0, video_every=2)
+        conditions=("occluded",), states="all", episodes=5, steps=7, seed=4, videos=0, video_every=2
+    )
     assert E.EvalRequest().resolved(C.EvalConfig()).episodes is None
     env_kw, settings, request = E.split_options({"episodes": 3, "dtype": "bfloat16", "worlds": 4, "seed": None})
     assert env_kw == {"worlds": 4} and settings.dtype == "bfloat16" and request == E.EvalRequest(episodes=3)
@@ -214,6 +261,7 @@ def test_table_markdown_rates():
     class Cfg:
         task = "pick_place"
         policy = type("P", (), {"head": "act", "fusion": "concat"})
+
     md = E.table_markdown(Cfg, {"normal": 0.5, "occluded": 0.25})
     assert md.splitlines()[-1] == "| ACT | Concat | 50.0 | 25.0 | 37.5 |"
 
@@ -246,30 +294,45 @@ def test_int8_weights_evaluation_writes_its_own_directory(result, run, env_facto
     assert E.eval_dir_name(dtype="bfloat16", inference_weights="int8") == "eval_bfloat16_int8"
     assert E.eval_dir_name(inference_weights="dtype") == "eval"
     before = sorted(os.listdir(run))
-    summary = E.evaluate_run(run, env=env_factory("pick_place"), episodes=1, steps=5, videos=0,
-                             progress=False, states="all", inference_weights="int8")
+    summary = E.evaluate_run(
+        run,
+        env=env_factory("pick_place"),
+        episodes=1,
+        steps=5,
+        videos=0,
+        progress=False,
+        states="all",
+        inference_weights="int8",
+    )
     assert sorted(os.listdir(run)) == sorted({*before, "eval_int8", "provenance.json"})
     assert "eval_int8" in json.loads(open(os.path.join(run, "provenance.json")).read())
     saved = json.loads(open(os.path.join(run, "eval_int8", "results.json")).read())
     assert saved["inference"] == {"dtype": "float32", "weights": "int8"}
-    assert [(e["condition"], e["index"]) for e in saved["episodes"]] == \
-        [(e["condition"], e["index"]) for e in res.episodes]
+    assert [(e["condition"], e["index"]) for e in saved["episodes"]] == [
+        (e["condition"], e["index"]) for e in res.episodes
+    ]
     assert set(summary["success"]) == set(res.success)
 
 
 def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, evaluator):
-    """"occluded_no_touch" runs in the same compiled rollout: occluded from the first frame, the env
+    """ "occluded_no_touch" runs in the same compiled rollout: occluded from the first frame, the env
     (and so first_obs, the recorded contacts) as under "occluded", only the policy's input flagged;
     and the two episodes of a state share their sampling noise: with no contact (zero touch either
     way) they plan the same first chunk, while another noise stream plans another. (The worlds'
     later states are compared with a tolerance elsewhere: two worlds of one batched MuJoCo Warp
     step with the same actions need not round alike.)"""
     from rgbs_jax.sim.env import OCCLUDE_FROM_START
+
     lp, _ = result
-    (res,) = evaluator.run([lp], E.EvalRequest(episodes=1, steps=5, videos=0, states="all",
-                                               conditions=("occluded", "occluded_no_touch")), progress=False)
+    (res,) = evaluator.run(
+        [lp],
+        E.EvalRequest(episodes=1, steps=5, videos=0, states="all", conditions=("occluded", "occluded_no_touch")),
+        progress=False,
+    )
     assert [(e["condition"], e["index"], e["no_touch"]) for e in res.episodes] == [
-        ("occluded", 0, False), ("occluded_no_touch", 0, True)]
+        ("occluded", 0, False),
+        ("occluded_no_touch", 0, True),
+    ]
     assert res.episodes[0]["success"] == res.episodes[1]["success"]
     fo = res.first_obs
     assert fo["occlusion"].tolist() == [OCCLUDE_FROM_START] * 2 and fo["occluded"].tolist() == [True, True]
@@ -278,7 +341,12 @@ def test_occluded_no_touch_condition_is_paired_with_occluded(run, result, evalua
         np.testing.assert_array_equal(fo[k][0], fo[k][1], err_msg=k)
     (test,) = E.paired_tests(res.episodes)
     assert (test["a"], test["b"], test["n"], test["a_only"], test["b_only"]) == (
-        "occluded", "occluded_no_touch", 1, 0, 0)
+        "occluded",
+        "occluded_no_touch",
+        1,
+        0,
+        0,
+    )
     init = np.stack([get_task("pick_place").eval_states[0]] * 2).astype(np.float32)
     key = jax.random.PRNGKey(0)
     compiled = evaluator.rollout_for(5, (), 2, False, make=False).compiled
@@ -303,8 +371,13 @@ class _TouchedEnv:
         return getattr(self._env, name)
 
     def _touched(self, s):
-        return s.replace(obs={**s.obs, "saliency": jnp.maximum(s.obs["saliency"], self._sal),
-                              "tactile": s.obs["tactile"] + self._tac})
+        return s.replace(
+            obs={
+                **s.obs,
+                "saliency": jnp.maximum(s.obs["saliency"], self._sal),
+                "tactile": s.obs["tactile"] + self._tac,
+            }
+        )
 
     def reset_to(self, init, occluded=False):
         return self._touched(self._env.reset_to(init, occluded))
@@ -370,15 +443,26 @@ def test_no_touch_and_saliency_shift_reach_the_policy_in_closed_loop(run, result
 
     on_touched = E.Evaluator.for_policies([lp], env=touched)
     on_touched.add_rollout(roll, compiled)
-    summary = E.evaluate_run(run, evaluator=on_touched, out_dir=str(tmp_path / "ev"), episodes=1, steps=5,
-                             videos=0, progress=False, states="all", conditions=("occluded", "occluded_no_touch"),
-                             random_shift=7)
+    summary = E.evaluate_run(
+        run,
+        evaluator=on_touched,
+        out_dir=str(tmp_path / "ev"),
+        episodes=1,
+        steps=5,
+        videos=0,
+        progress=False,
+        states="all",
+        conditions=("occluded", "occluded_no_touch"),
+        random_shift=7,
+    )
     assert summary["compile_s"] == 0.0 and len(on_touched.rollouts) == 1
     saved = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert saved["random_shift"] == 7 and set(saved["success"]) == {"occluded", "occluded_no_touch"}
     d = list(E.episode_shift(lp.config.eval.seed, 0, 7))
     assert [(e["condition"], e["shift"], e["no_touch"]) for e in saved["episodes"]] == [
-        ("occluded", d, False), ("occluded_no_touch", d, True)]
+        ("occluded", d, False),
+        ("occluded_no_touch", d, True),
+    ]
     assert [(t["a"], t["b"]) for t in saved["paired_tests"]] == [("occluded", "occluded_no_touch")]
     assert summary["paired_md"]
     assert E.eval_dir_name(random_shift=7, conditions=("occluded",)) == "eval_random_shift7px_occluded"
@@ -393,6 +477,7 @@ def test_node_saliency_maps_are_what_a_nodes_run_trained_on(env_factory):
     and readings, in the env's cameras."""
     from rgbs_jax.data import lerobot
     from rgbs_jax.observation import window_saliency
+
     env = env_factory("pick_place")
     rng = np.random.default_rng(0)
     q = rng.uniform(-0.3, 0.3, (2, 22)).astype(np.float32)
@@ -401,8 +486,12 @@ def test_node_saliency_maps_are_what_a_nodes_run_trained_on(env_factory):
     got = np.asarray(jax.jit(E.node_saliency_maps(env))({"proprio": q, "tactile": tactile}))
     nc = lerobot.node_contacts(lerobot.task_chain("pick_place"), q, tactile)
     cams = {k: np.asarray(getattr(env.cameras, k))[None] for k in ("K", "R", "t")}
-    want = window_saliency({k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")}, cams,
-                           env.tactile.saliency_config, env.image_size)[0]
+    want = window_saliency(
+        {k: nc[k][None] for k in ("contact_pos", "contact_mag", "contact_mask")},
+        cams,
+        env.tactile.saliency_config,
+        env.image_size,
+    )[0]
     assert got.shape == (2, 2, env.image_size, env.image_size) and got.max() > 0.1
     np.testing.assert_allclose(got, np.asarray(want), atol=1e-5)
 
@@ -413,12 +502,22 @@ def test_a_nodes_run_evaluates_through_node_saliency(tmp_path, env_factory):
     and runs; its recorded frames are those maps: all zero while no node reads a force, as the
     first steps of an episode (the maps' values are `test_node_saliency_maps_...`'s)."""
     ds = str(write_dataset(tmp_path / "demos.zarr"))
-    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "data.saliency_source=nodes",
-                   name="evn")
+    cfg = tiny_cfg(
+        tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "data.saliency_source=nodes", name="evn"
+    )
     lp = ckpt.load_policy(make_checkpoint(cfg, ds))
     assert lp.config.data.saliency_source == "nodes"
-    res = E.evaluate_policy(lp, env=env_factory("pick_place"), episodes=1, steps=2, videos=1, video_every=1,
-                            progress=False, states="all", conditions=("normal", "occluded"))
+    res = E.evaluate_policy(
+        lp,
+        env=env_factory("pick_place"),
+        episodes=1,
+        steps=2,
+        videos=1,
+        video_every=1,
+        progress=False,
+        states="all",
+        conditions=("normal", "occluded"),
+    )
     rgb, sal = res.frames["normal"]
     assert rgb.shape[:2] == (1, 2) and sal.shape == (1, 2, 2, 48, 48)
     assert float(res.first_obs["tactile"].max()) == 0.0 and int(sal.max()) == 0

@@ -36,8 +36,7 @@ def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_fac
     predicted every step, the executed action the weighted mean of every prediction for that step;
     the action queue's actions end elsewhere. (81 s to 8.5 min on the shared 2-core CPU: slow.)"""
     ds = str(write_dataset(tmp_path / "demos.zarr"))
-    cfg = tiny_cfg(tmp_path, ds, f"policy.head_config.temporal_ensemble_coeff={COEFF}", head="act",
-                   name="te")
+    cfg = tiny_cfg(tmp_path, ds, f"policy.head_config.temporal_ensemble_coeff={COEFF}", head="act", name="te")
     lp = ckpt.load_policy(make_checkpoint(cfg, ds))
     policy = Policy(lp.policy_config)
     assert policy.temporal_ensemble_coeff == COEFF and lp.policy_config.obs_horizon == 1
@@ -54,9 +53,16 @@ def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_fac
     @jax.jit
     def window(variables, raw):
         o = E.rollout_observation(raw, norm)
-        obs = policy_obs(o["rgb"][:, None], o["saliency"][:, None], o["proprio"][:, None],
-                         o["tactile"][:, None], augment=augment, fusion=lp.config.policy.fusion,
-                         rng=jax.random.PRNGKey(1), train=False)
+        obs = policy_obs(
+            o["rgb"][:, None],
+            o["saliency"][:, None],
+            o["proprio"][:, None],
+            o["tactile"][:, None],
+            augment=augment,
+            fusion=lp.config.policy.fusion,
+            rng=jax.random.PRNGKey(1),
+            train=False,
+        )
         return norm.unnormalize("action", policy.predict_ensemble_window(variables, obs, jax.random.PRNGKey(2)))
 
     s = queue = reset(init, occluded)
@@ -68,15 +74,18 @@ def test_temporal_ensembling_rollout_is_the_original_acts_loop(tmp_path, env_fac
         s = step(s, jnp.asarray(action, jnp.float32))
         queue = step(queue, jnp.asarray(windows[0][:, t], jnp.float32))  # the action queue's, for scale
     got, want, other = (np.asarray(x) for x in (out["final_qpos"], s.data.qpos, queue.data.qpos))
-    print(f"final qpos: |rollout - original loop| {np.abs(got - want).max():.3g}, "
-          f"|action queue - original loop| {np.abs(other - want).max():.3g}")
+    print(
+        f"final qpos: |rollout - original loop| {np.abs(got - want).max():.3g}, "
+        f"|action queue - original loop| {np.abs(other - want).max():.3g}"
+    )
     k = windows[0].shape[1]
     assert k == lp.policy_config.action_horizon
     # the queue would execute window 0's step-t action; the ensemble's differs from step 1 on
     gap = max(np.abs(executed[t] - windows[0][:, t]).max() for t in range(1, STEPS))
     assert gap > 1e-4, f"ensembled actions equal the first chunk's (gap {gap:.2g}): the test cannot tell"
-    np.testing.assert_allclose(np.asarray(out["first_chunk"]), windows[0][:, :lp.policy_config.n_action_steps],
-                               rtol=0, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(out["first_chunk"]), windows[0][:, : lp.policy_config.n_action_steps], rtol=0, atol=1e-5
+    )
     # measured: 6e-4 against 0.99 for the queue (float32 differences of the batched and per-world
     # prediction, grown by 6 steps of physics)
     assert np.abs(got - want).max() < 1e-2 * np.abs(other - want).max()

@@ -36,9 +36,9 @@ def test_world_layout():
 
 def test_episode_shift():
     shifts = [E.episode_shift(0, i, 25) for i in range(40)]
-    assert shifts == [E.episode_shift(0, i, 25) for i in range(40)]   # reproducible
-    assert all(abs(np.hypot(*d) - 25) <= 0.75 for d in shifts)        # 25 px long, whole pixels
-    assert len(set(shifts)) > 30                                     # random directions
+    assert shifts == [E.episode_shift(0, i, 25) for i in range(40)]  # reproducible
+    assert all(abs(np.hypot(*d) - 25) <= 0.75 for d in shifts)  # 25 px long, whole pixels
+    assert len(set(shifts)) > 30  # random directions
     assert {np.sign(d[0]) for d in shifts} >= {-1, 1} and {np.sign(d[1]) for d in shifts} >= {-1, 1}
     assert E.episode_shift(0, 5, 0) == (0, 0) and E.episode_shift(1, 5, 25) != E.episode_shift(0, 5, 25)
 
@@ -48,13 +48,24 @@ def test_two_policies_in_one_rollout_match_each_alone(runs, env_factory):
     lp0, lp1 = ckpt.load_policy(run0), ckpt.load_policy(run1)
     env = env_factory("pick_place")  # 2 worlds: one per policy
     evaluator = E.Evaluator.for_policies([lp0, lp1], env=env)
-    request = E.EvalRequest(episodes=2, steps=STEPS, conditions=("normal", "occluded"), videos=1, video_every=2,
-                            states="all", random_shift=3)
+    request = E.EvalRequest(
+        episodes=2,
+        steps=STEPS,
+        conditions=("normal", "occluded"),
+        videos=1,
+        video_every=2,
+        states="all",
+        random_shift=3,
+    )
     res = evaluator.run([lp0, lp1], request, progress=False)
     assert len(res) == 2
     for r in res:  # 2 states x 2 conditions, one slot per policy: 4 batches
         assert [(e["condition"], e["index"]) for e in r.episodes] == [
-            ("normal", 0), ("normal", 1), ("occluded", 0), ("occluded", 1)]
+            ("normal", 0),
+            ("normal", 1),
+            ("occluded", 0),
+            ("occluded", 1),
+        ]
         assert set(r.success) == {"normal", "occluded"} and r.num_steps == STEPS
         assert r.first_obs["occluded"].tolist() == [False]
         assert set(r.frames) == {"normal"} and r.frames["normal"][0].shape[:2] == (1, STEPS // 2)

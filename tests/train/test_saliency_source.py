@@ -25,8 +25,9 @@ IMAGE = 48
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return str(write_dataset(tmp_path_factory.mktemp("ds") / "demos.zarr", image_size=IMAGE,
-                             cameras=robot_cameras(IMAGE)))
+    return str(
+        write_dataset(tmp_path_factory.mktemp("ds") / "demos.zarr", image_size=IMAGE, cameras=robot_cameras(IMAGE))
+    )
 
 
 def test_saliency_source_is_validated_and_recorded(tmp_path, dataset):
@@ -50,10 +51,13 @@ def test_nodes_batches_are_the_node_renderer(tmp_path, dataset):
     batches, raws = {}, {}
     for s, (_, normalizer, dd) in loaded.items():
         raws[s] = gather_windows(dd, ids, normalizer)
-        batches[s] = jax.jit(lambda r, c=cfgs[s]: T.batch_from_windows(r, c, jax.random.PRNGKey(0), train=False))(raws[s])
+        batches[s] = jax.jit(lambda r, c=cfgs[s]: T.batch_from_windows(r, c, jax.random.PRNGKey(0), train=False))(
+            raws[s]
+        )
     for key in ("rgb", "proprio", "tactile"):
-        np.testing.assert_array_equal(np.asarray(batches["contacts"]["obs"][key]),
-                                      np.asarray(batches["nodes"]["obs"][key]), err_msg=key)
+        np.testing.assert_array_equal(
+            np.asarray(batches["contacts"]["obs"][key]), np.asarray(batches["nodes"]["obs"][key]), err_msg=key
+        )
     np.testing.assert_array_equal(np.asarray(batches["contacts"]["action"]), np.asarray(batches["nodes"]["action"]))
     sal_c, sal_n = (np.asarray(batches[s]["obs"]["saliency"]) for s in ("contacts", "nodes"))
     assert float(np.abs(sal_c - sal_n).max()) > 0.5, "the two sources must give different maps"
@@ -62,13 +66,19 @@ def test_nodes_batches_are_the_node_renderer(tmp_path, dataset):
     h = cfg.data.policy_image_size
     o = (IMAGE - h) // 2
     ep = np.asarray(raws["nodes"]["episode"])
-    frames = np.clip(np.asarray(loaded["nodes"][2].window_start)[np.asarray(ids)][:, None]
-                     + np.arange(cfg.policy_config.obs_horizon),
-                     ds.episode_starts[ep][:, None], ds.episode_ends[ep][:, None] - 1)
+    frames = np.clip(
+        np.asarray(loaded["nodes"][2].window_start)[np.asarray(ids)][:, None]
+        + np.arange(cfg.policy_config.obs_horizon),
+        ds.episode_starts[ep][:, None],
+        ds.episode_ends[ep][:, None] - 1,
+    )
     chain = lerobot.task_chain("pick_place")
-    render = jax.jit(jax.vmap(lambda q, tac, K, R, t: node_saliency(chain, q, tac, CameraParams(K, R, t),
-                                                                    cfg.saliency, IMAGE)))
-    ref = render(*(jnp.asarray(ds.data[k][frames], jnp.float32) for k in ("proprio", "tactile")),
-                 *(jnp.asarray(ds.episodes[k][ep], jnp.float32) for k in ("K", "R", "t")))
-    np.testing.assert_allclose(sal_n, np.asarray(ref)[..., o:o + h, o:o + h], atol=1e-5)
+    render = jax.jit(
+        jax.vmap(lambda q, tac, K, R, t: node_saliency(chain, q, tac, CameraParams(K, R, t), cfg.saliency, IMAGE))
+    )
+    ref = render(
+        *(jnp.asarray(ds.data[k][frames], jnp.float32) for k in ("proprio", "tactile")),
+        *(jnp.asarray(ds.episodes[k][ep], jnp.float32) for k in ("K", "R", "t")),
+    )
+    np.testing.assert_allclose(sal_n, np.asarray(ref)[..., o : o + h, o : o + h], atol=1e-5)
     assert float(sal_n.max()) > 0.5, "the nodes must be in view of the cameras"

@@ -23,14 +23,14 @@ from rgbs_jax.policy import Policy
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return str(write_dataset(tmp_path_factory.mktemp("touch") / "demos.zarr", image_size=40,
-                             episodes=2, length=12))
+    return str(write_dataset(tmp_path_factory.mktemp("touch") / "demos.zarr", image_size=40, episodes=2, length=12))
 
 
 def _setup(tmp_path, dataset, fusion):
     """(cfg, normalizer, device dataset, freshly initialised variables, 16 window ids)."""
-    cfg = tiny_cfg(tmp_path, dataset, "eval.num_inference_steps=2", fusion=fusion, image_size=40,
-                   name=f"touch_{fusion}")
+    cfg = tiny_cfg(
+        tmp_path, dataset, "eval.num_inference_steps=2", fusion=fusion, image_size=40, name=f"touch_{fusion}"
+    )
     _, normalizer, dd = T.load_data(cfg, dataset)
     state, _ = T.init_train_state(cfg, Policy(cfg.policy_config), dd, normalizer, jax.random.PRNGKey(0))
     variables = T.variables_of(state.ema, state.extra)
@@ -48,8 +48,7 @@ _COMPILED = {}  # one jitted open-loop error per config: the tests call it many 
 
 def _metrics(cfg, variables, dd, normalizer, ids):
     fn = _COMPILED.setdefault(id(cfg), (cfg, T.make_open_loop_error(cfg)))[1]
-    return jax.device_get(fn(variables, dd, normalizer, ids, T.mean_action(dd, normalizer),
-                             jax.random.PRNGKey(3)))
+    return jax.device_get(fn(variables, dd, normalizer, ids, T.mean_action(dd, normalizer), jax.random.PRNGKey(3)))
 
 
 def _with_saliency_weights(variables, seed=1):
@@ -152,8 +151,14 @@ def decided(tmp_path_factory):
     training episodes, variables, built episodes) on a dataset of hand-built touch-expert episodes
     (`rgbs_decision_testutil`: 1, 0 and 2 corrections; the last one held out)."""
     path, built = write_decision_dataset(tmp_path_factory.mktemp("decided") / "demos.zarr")
-    cfg = tiny_cfg(tmp_path_factory.mktemp("decided_runs"), str(path), fusion="concat", head="bc_mlp",
-                   image_size=40, name="touch_dec")
+    cfg = tiny_cfg(
+        tmp_path_factory.mktemp("decided_runs"),
+        str(path),
+        fusion="concat",
+        head="bc_mlp",
+        image_size=40,
+        name="touch_dec",
+    )
     assert cfg.data.val_episodes == 1
     _, normalizer, dd = T.load_data(cfg, str(path))
     assert "correction" in dd.data
@@ -162,7 +167,7 @@ def decided(tmp_path_factory):
 
 
 def test_hold_baseline_repeats_the_previous_action(decided):
-    """"hold_mae" is the MAE of repeating frame t - 1's action (t the current frame; the first
+    """ "hold_mae" is the MAE of repeating frame t - 1's action (t the current frame; the first
     frame's own action at an episode's start) over the window, by hand from the host arrays; the
     per-window outputs average to the scalars."""
     cfg, normalizer, dd, variables, _ = decided
@@ -176,8 +181,7 @@ def test_hold_baseline_repeats_the_previous_action(decided):
     assert current[0] == start[0] == 0
     prev = normalizer.normalize("action", actions[np.maximum(current - 1, start)])
     target = np.asarray(gather_windows(dd, jnp.asarray(ids), normalizer)["action"])
-    np.testing.assert_allclose(float(m["hold_mae"]), np.mean(np.abs(np.asarray(prev)[:, None] - target)),
-                               rtol=1e-5)
+    np.testing.assert_allclose(float(m["hold_mae"]), np.mean(np.abs(np.asarray(prev)[:, None] - target)), rtol=1e-5)
     for k in ("mae", "mean_mae", "hold_mae"):
         np.testing.assert_allclose(np.mean(m[f"window_{k}"]), float(m[k]), rtol=1e-5)
     c = np.asarray(m["window_contact"])
@@ -190,6 +194,7 @@ def test_open_loop_on_decision_windows(decided):
     do not depend on the rest of the batch) their touch effect and action error equal those of the
     same windows evaluated on their own."""
     from rgbs_jax import diagnostics as D
+
     cfg, normalizer, dd, variables, built = decided
     sets = D.dd_decision_windows(dd, D.decision_spec("pick_place"))
     before = dd.n_action_steps
@@ -204,12 +209,13 @@ def test_open_loop_on_decision_windows(decided):
     for name, ids in sets.items():
         assert logged[f"val/decision_{name}_windows_train"] == ids.size
         alone = _metrics(cfg, variables, dd, normalizer, jnp.asarray(np.resize(ids, n)))
-        np.testing.assert_allclose(logged[f"val/touch_effect_decision_{name}_train"],
-                                   float(alone["touch_effect"]), rtol=1e-5)
-        np.testing.assert_allclose(logged[f"val/open_loop_mae_decision_{name}_train"], float(alone["mae"]),
-                                   rtol=1e-5)
-        np.testing.assert_allclose(logged[f"val/hold_action_mae_decision_{name}_train"],
-                                   float(alone["hold_mae"]), rtol=1e-5)
+        np.testing.assert_allclose(
+            logged[f"val/touch_effect_decision_{name}_train"], float(alone["touch_effect"]), rtol=1e-5
+        )
+        np.testing.assert_allclose(logged[f"val/open_loop_mae_decision_{name}_train"], float(alone["mae"]), rtol=1e-5)
+        np.testing.assert_allclose(
+            logged[f"val/hold_action_mae_decision_{name}_train"], float(alone["hold_mae"]), rtol=1e-5
+        )
     assert logged["val/touch_effect_decision_correct_train"] > 0
     assert "val/hold_action_mae_train" in logged and "val/touch_effect_train" in logged
 
@@ -223,6 +229,7 @@ def test_diagnostics_of_a_run_directory(tmp_path, decided):
     from rgbs_train_testutil import make_checkpoint
 
     from rgbs_jax import diagnostics as D
+
     cfg, _, dd, _, built = decided
     run = make_checkpoint(cfg, cfg.data.dataset)
     out = tmp_path / "diag.json"

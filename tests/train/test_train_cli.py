@@ -11,9 +11,21 @@ from rgbs_jax import train as T
 
 def test_default_command_cpu_preset_first_steps(tmp_path, capsys):
     ds = write_dataset(tmp_path / "demos.zarr", image_size=64, episodes=2, length=12)
-    argv = ["--runs-dir", str(tmp_path / "runs"), "--set", f"data.dataset={ds}", "--steps", "2",
-            "--set", "train.save_every=1", "--set", "train.log_every=1", "--no-eval", "--no-export",
-            "--no-progress"]
+    argv = [
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--set",
+        f"data.dataset={ds}",
+        "--steps",
+        "2",
+        "--set",
+        "train.save_every=1",
+        "--set",
+        "train.log_every=1",
+        "--no-eval",
+        "--no-export",
+        "--no-progress",
+    ]
     rc = T.main(argv)
     assert rc == 0
     out = capsys.readouterr().out

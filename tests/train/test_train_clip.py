@@ -52,7 +52,7 @@ def test_stage1_learns_and_logs(clip_run):
         rows = list(csv.DictReader(f))
     assert [int(r["step"]) for r in rows] == [5, 10, 15, 20]
     loss = [float(r["pretrain/loss"]) for r in rows]
-    assert loss[-1] < loss[0], loss   # the CLIP loss falls on the training windows
+    assert loss[-1] < loss[0], loss  # the CLIP loss falls on the training windows
     held = rows[-1]
     assert float(held["pretrain/heldout_loss_chance"]) == pytest.approx(np.log(256), rel=1e-6)
     assert 0.0 < float(held["pretrain/heldout_top1_chance"]) <= 1.0
@@ -69,7 +69,7 @@ def test_policy_holds_the_stage1_encoders_frozen(clip_run):
     lp = ckpt.load_policy(cfg.run_dir)
     assert lp.step == 4
     held = lp.variables["fusion"]["params"]["vtclip"]
-    assert {"tactile", "vision"} <= set(held) and "vision_head" not in held   # the heads stay behind
+    assert {"tactile", "vision"} <= set(held) and "vision_head" not in held  # the heads stay behind
     for name in ("vision", "tactile"):
         for a, b in zip(_leaves(held[name]), _leaves(jax.tree_util.tree_map(lambda x: x[0], pre[name]))):
             np.testing.assert_array_equal(a, b)
@@ -78,16 +78,20 @@ def test_policy_holds_the_stage1_encoders_frozen(clip_run):
     assert lp2.step == 2
     for a, b in zip(_leaves(lp2.variables["fusion"]["params"]["vtclip"]), _leaves(held)):
         np.testing.assert_array_equal(a, b)
-    assert any(not np.array_equal(a, b) for a, b in
-               zip(_leaves(lp2.variables["head"]["params"]), _leaves(lp.variables["head"]["params"])))
+    assert any(
+        not np.array_equal(a, b)
+        for a, b in zip(_leaves(lp2.variables["head"]["params"]), _leaves(lp.variables["head"]["params"]))
+    )
 
 
 def test_clip_pretrain_config_fields():
     cfg = load_config("cpu", None, ["policy.fusion=clip"])
     assert cfg.train.clip_pretrain_steps == 500
     assert load_config("gpu", None, ["policy.fusion=clip"]).train.clip_pretrain_steps == 1000
-    for bad, field in (("train.clip_pretrain_steps=-1", "train.clip_pretrain_steps"),
-                       ("train.clip_pretrain_lr=0", "train.clip_pretrain_lr")):
+    for bad, field in (
+        ("train.clip_pretrain_steps=-1", "train.clip_pretrain_steps"),
+        ("train.clip_pretrain_lr=0", "train.clip_pretrain_lr"),
+    ):
         with pytest.raises(ValueError, match=field):
             load_config("cpu", None, ["policy.fusion=clip", bad])
 

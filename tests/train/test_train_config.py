@@ -44,10 +44,23 @@ def test_round_trip_and_resolved_is_fixed_point():
 
 
 def test_set_overrides_and_types():
-    layer = C.parse_sets(["train.steps=10", "policy.head=act", "eval.sampler=None", "data.crop_ratio=0.9",
-                          "policy.head_config.down_dims=[8, 16]", "x.flag=true"])
-    assert layer == {"train": {"steps": 10}, "policy": {"head": "act", "head_config": {"down_dims": [8, 16]}},
-                     "eval": {"sampler": None}, "data": {"crop_ratio": 0.9}, "x": {"flag": True}}
+    layer = C.parse_sets(
+        [
+            "train.steps=10",
+            "policy.head=act",
+            "eval.sampler=None",
+            "data.crop_ratio=0.9",
+            "policy.head_config.down_dims=[8, 16]",
+            "x.flag=true",
+        ]
+    )
+    assert layer == {
+        "train": {"steps": 10},
+        "policy": {"head": "act", "head_config": {"down_dims": [8, 16]}},
+        "eval": {"sampler": None},
+        "data": {"crop_ratio": 0.9},
+        "x": {"flag": True},
+    }
     with pytest.raises(ValueError, match="KEY=VALUE"):
         C.parse_sets(["train.steps"])
     # a bare `none` parses to None, which for data.augment is its choice "none"
@@ -73,36 +86,39 @@ def test_file_layers(tmp_path):
         C.load_config(file=tmp_path / "nope.toml")
 
 
-@pytest.mark.parametrize("item, match", [
-    ("train.steps=0", r"train\.steps.*train\.steps=0"),
-    ("train.batch_size=2.5", r"train\.batch_size=2\.5"),
-    ("optim.lr=-1", r"optim\.lr=-1"),
-    ("optim.optimizer=sgd", r"optim\.optimizer='sgd'"),
-    ("optim.ema_decay=1.0", r"optim\.ema_decay=1\.0"),
-    ("policy.head=foo", r"policy\.head='foo'"),
-    ("policy.fusion=bar", r"policy\.fusion='bar'"),
-    ("task=cube_lift", r"task='cube_lift'"),
-    ("data.image_size=8", r"data\.image_size=8"),
-    ("data.augment=flip", r"data\.augment='flip'"),
-    ("eval.conditions=[\"normal\",\"dark\"]", r"eval\.conditions"),
-    ("saliency.mode=x", r"saliency.*'x'"),
-    ("saliency.sigma_min=-1", r"sigma_min.*-1"),
-    ("train.best_by=success", r"train\.eval_every=0"),
-    ("foo.bar=1", r"unknown config field.*foo"),
-    ("train.stpes=3", r"train\.stpes"),
-    ("policy.head_config.down_dimz=[8]", r"down_dimz"),
-    ("policy.fusion_config.image_size=[40,40]", r"image_size"),
-    ("name=a/b", r"name='a/b'"),
-    ("data.proprio_noise=-0.1", r"data\.proprio_noise=-0\.1"),
-    ("data.erase_prob=1.5", r"data\.erase_prob=1\.5"),
-    ("data.erase_fraction=0", r"data\.erase_fraction=0"),
-    ("data.proprio_min_range=-1", r"data\.proprio_min_range=-1"),
-    ("data.tactile_min_range=nan", r"data\.tactile_min_range"),
-    ("data.val_episodes=-1", r"data\.val_episodes=-1"),
-    ("data.collect_steps=0", r"data\.collect_steps=0"),
-    ("train.open_loop_every=-5", r"train\.open_loop_every=-5"),
-    ("train.open_loop_windows=0", r"train\.open_loop_windows=0"),
-])
+@pytest.mark.parametrize(
+    "item, match",
+    [
+        ("train.steps=0", r"train\.steps.*train\.steps=0"),
+        ("train.batch_size=2.5", r"train\.batch_size=2\.5"),
+        ("optim.lr=-1", r"optim\.lr=-1"),
+        ("optim.optimizer=sgd", r"optim\.optimizer='sgd'"),
+        ("optim.ema_decay=1.0", r"optim\.ema_decay=1\.0"),
+        ("policy.head=foo", r"policy\.head='foo'"),
+        ("policy.fusion=bar", r"policy\.fusion='bar'"),
+        ("task=cube_lift", r"task='cube_lift'"),
+        ("data.image_size=8", r"data\.image_size=8"),
+        ("data.augment=flip", r"data\.augment='flip'"),
+        ('eval.conditions=["normal","dark"]', r"eval\.conditions"),
+        ("saliency.mode=x", r"saliency.*'x'"),
+        ("saliency.sigma_min=-1", r"sigma_min.*-1"),
+        ("train.best_by=success", r"train\.eval_every=0"),
+        ("foo.bar=1", r"unknown config field.*foo"),
+        ("train.stpes=3", r"train\.stpes"),
+        ("policy.head_config.down_dimz=[8]", r"down_dimz"),
+        ("policy.fusion_config.image_size=[40,40]", r"image_size"),
+        ("name=a/b", r"name='a/b'"),
+        ("data.proprio_noise=-0.1", r"data\.proprio_noise=-0\.1"),
+        ("data.erase_prob=1.5", r"data\.erase_prob=1\.5"),
+        ("data.erase_fraction=0", r"data\.erase_fraction=0"),
+        ("data.proprio_min_range=-1", r"data\.proprio_min_range=-1"),
+        ("data.tactile_min_range=nan", r"data\.tactile_min_range"),
+        ("data.val_episodes=-1", r"data\.val_episodes=-1"),
+        ("data.collect_steps=0", r"data\.collect_steps=0"),
+        ("train.open_loop_every=-5", r"train\.open_loop_every=-5"),
+        ("train.open_loop_windows=0", r"train\.open_loop_windows=0"),
+    ],
+)
 def test_bad_values_name_field_and_value(item, match):
     with pytest.raises((ValueError, TypeError), match=match):
         C.load_config("cpu", sets=[item])
@@ -139,11 +155,11 @@ def test_config_written_before_new_fields_still_resumes():
     for k in ("dtype", "conv1d", "sampler_unroll"):
         old["policy"]["head_config"].pop(k)
     old["policy"]["fusion_config"].pop("dtype")
-    assert C.config_diffs(old, cfg.to_dict())          # compared raw, they differ
+    assert C.config_diffs(old, cfg.to_dict())  # compared raw, they differ
     assert C.config_diffs(C.resolve_stored(old), cfg.to_dict()) == []
     changed = cfg.to_dict()
     changed["optim"]["lr"] = 1.0
-    assert C.config_diffs(C.resolve_stored(changed), cfg.to_dict())   # a real change still shows
+    assert C.config_diffs(C.resolve_stored(changed), cfg.to_dict())  # a real change still shows
 
 
 def test_config_name_lists_are_the_registries():
@@ -155,6 +171,7 @@ def test_config_name_lists_are_the_registries():
     from rgbs_jax.models.fusion import list_fusions
     from rgbs_jax.models.heads import head_names
     from rgbs_jax.models.precision import DTYPES
+
     assert C.HEADS == head_names()
     assert C.FUSIONS == tuple(list_fusions()) and C.DTYPES == DTYPES
     assert C.TASKS == tuple(TASKS) and C.EVAL_STATES == EVAL_STATE_SETS

@@ -15,11 +15,22 @@ from rgbs_jax import train as T
 @pytest.mark.slow
 def test_train_evaluate_export(tmp_path, env_factory):
     ds = write_dataset(tmp_path / "demos.zarr")
-    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "train.eval_every=2",
-                   "train.best_by=success", "train.save_every=1", "train.keep=1", name="e2e")
-    out = T.train(cfg, progress=False,
-                  eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4,
-                                  "videos": 1, "video_every": 2})
+    cfg = tiny_cfg(
+        tmp_path,
+        ds,
+        "eval.sampler=ddim",
+        "eval.num_inference_steps=2",
+        "train.eval_every=2",
+        "train.best_by=success",
+        "train.save_every=1",
+        "train.keep=1",
+        name="e2e",
+    )
+    out = T.train(
+        cfg,
+        progress=False,
+        eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 1, "video_every": 2},
+    )
     run = tmp_path / "e2e"
     assert out["step"] == cfg.train.steps
     res = json.loads((run / "eval" / "results.json").read_text())
@@ -47,10 +58,21 @@ def test_periodic_evaluation_serves_the_final_one(tmp_path, env_factory):
     """best_by=loss: the last step is evaluated once, by the final evaluation, which reuses the
     periodic evaluations' compiled rollout (compile_s 0) and logs its success at that step."""
     ds = write_dataset(tmp_path / "demos.zarr")
-    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "train.eval_every=2",
-                   "train.save_every=2", name="e2e_loss")
-    out = T.train(cfg, progress=False, export=False,
-                  eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 0})
+    cfg = tiny_cfg(
+        tmp_path,
+        ds,
+        "eval.sampler=ddim",
+        "eval.num_inference_steps=2",
+        "train.eval_every=2",
+        "train.save_every=2",
+        name="e2e_loss",
+    )
+    out = T.train(
+        cfg,
+        progress=False,
+        export=False,
+        eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 0},
+    )
     run = tmp_path / "e2e_loss"
     res = json.loads((run / "eval" / "results.json").read_text())
     assert res["step"] == cfg.train.steps == 4 and res["compile_s"] == 0.0

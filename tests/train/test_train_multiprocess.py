@@ -36,8 +36,13 @@ def _env(tmp_path, devices=None):
 def _child_on_4_devices(tmp_path, mode):
     """Runs the child's `mode` on 4 host devices; returns the JSON of its last line."""
     ds = write_dataset(tmp_path / "demos.zarr")
-    p = subprocess.run([sys.executable, CHILD, mode, str(tmp_path), str(ds)], env=_env(tmp_path, 4),
-                       capture_output=True, text=True, timeout=1200)
+    p = subprocess.run(
+        [sys.executable, CHILD, mode, str(tmp_path), str(ds)],
+        env=_env(tmp_path, 4),
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -66,14 +71,24 @@ def test_sharded_evaluation_on_4_devices_equals_1(tmp_path):
     saliency pixels 1/255 apart (a value at a rounding boundary of uint8). A sharding bug (worlds
     mixed up between shards, wrong records picked) moves whole worlds and blobs, far past these."""
     r = _child_on_4_devices(tmp_path, "eval_shard")
-    assert r["moved"] > 0.05, r            # the policy drove the arm
+    assert r["moved"] > 0.05, r  # the policy drove the arm
     assert r["error"] == [0, 0, 0, 0], r
     assert r["success_equal"], r
     # frames of the 2 recorded worlds; final qpos; env.rollout's records (time, worlds, nq)
     assert r["shapes"] == [[3, 2, 2, 48, 48], [4, 29], [3, 4, 29]], r
     d = r["diffs"]
-    for k in ("first_proprio", "first_rgb", "first_saliency", "first_tactile", "env_0", "env_1", "env_2",
-              "open_qpos", "open_saliency", "open_tactile"):
+    for k in (
+        "first_proprio",
+        "first_rgb",
+        "first_saliency",
+        "first_tactile",
+        "env_0",
+        "env_1",
+        "env_2",
+        "open_qpos",
+        "open_saliency",
+        "open_tactile",
+    ):
         assert d[k] == 0.0, (k, r)
     assert r["open_saliency_max"] > 0.5, r  # in that open loop the hand touched something
     # closed loop: the policy's round-off, then its divergence
@@ -98,8 +113,13 @@ def test_sigkill_during_training_resumes_bit_for_bit(tmp_path):
     steps, every = 60, 2
     run_dir = tmp_path / "killed"
     args = [sys.executable, CHILD, "train", str(tmp_path), str(ds)]
-    child = subprocess.Popen(args + ["killed", str(steps), str(every)], env=_env(tmp_path),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        args + ["killed", str(steps), str(every)],
+        env=_env(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 900
     while ckpt.latest_step(run_dir) is None:
         assert child.poll() is None, child.stderr.read()[-3000:]
@@ -114,12 +134,14 @@ def test_sigkill_during_training_resumes_bit_for_bit(tmp_path):
     assert last < steps and reached - last <= every, (last, reached)
     for s in sorted(int(p) for p in os.listdir(run_dir / "checkpoints") if p.isdigit()):
         assert ckpt.load_policy(run_dir, step=s).step == s  # every committed checkpoint is whole
-    p = subprocess.run(args + ["killed", str(steps), str(every)], env=_env(tmp_path), capture_output=True,
-                       text=True, timeout=1200)
+    p = subprocess.run(
+        args + ["killed", str(steps), str(every)], env=_env(tmp_path), capture_output=True, text=True, timeout=1200
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert f"resumed {run_dir} from step {last}" in p.stdout
-    ref = subprocess.run(args + ["whole", str(steps), str(every)], env=_env(tmp_path), capture_output=True,
-                         text=True, timeout=1200)
+    ref = subprocess.run(
+        args + ["whole", str(steps), str(every)], env=_env(tmp_path), capture_output=True, text=True, timeout=1200
+    )
     assert ref.returncode == 0, ref.stderr[-3000:]
     a, b = ckpt.load_policy(run_dir), ckpt.load_policy(tmp_path / "whole")
     assert a.step == b.step == steps

@@ -34,7 +34,7 @@ def test_seed_axis_matches_separate_runs(tmp_path, dataset):
     _, tx = T.init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(0))
     one_step = jax.jit(T.make_train_step(cfg, policy, tx))
     singles = [T.init_train_state(cfg, policy, dd, normalizer, jax.random.PRNGKey(s))[0] for s in seeds]
-    for i, s in enumerate(singles):   # the stacked initial state is each seed's own
+    for i, s in enumerate(singles):  # the stacked initial state is each seed's own
         for a, b in zip(jax.tree_util.tree_leaves(T.unstack_state(stacked, i)), jax.tree_util.tree_leaves(s)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     rows = []
@@ -42,15 +42,14 @@ def test_seed_axis_matches_separate_runs(tmp_path, dataset):
         stacked, m = seeds_step(stacked, dd, normalizer)
         outs = [one_step(s, dd, normalizer) for s in singles]
         singles = [o[0] for o in outs]
-        rows.append({k: (np.asarray(m[k]), [float(o[1][k]) for o in outs])
-                     for k in ("train/loss", "train/grad_norm")})
+        rows.append({k: (np.asarray(m[k]), [float(o[1][k]) for o in outs]) for k in ("train/loss", "train/grad_norm")})
     # Each seed's loss and gradient norm equal its own run's: the same batch, noise and weights
     # (parameters themselves are not compared: Adam moves a weight with a near-zero gradient by
     # +-lr on the sign of float rounding noise, whatever the batch).
     for row in rows:
         for k, (vm, sep) in row.items():
             np.testing.assert_allclose(vm, sep, rtol=2e-4, err_msg=k)
-    assert not np.allclose(*rows[-1]["train/loss"][1])   # the seeds differ
+    assert not np.allclose(*rows[-1]["train/loss"][1])  # the seeds differ
     for i, s in enumerate(singles):
         assert int(T.unstack_state(stacked, i).step) == int(s.step) == 3
         np.testing.assert_array_equal(np.asarray(T.unstack_state(stacked, i).rng), np.asarray(s.rng))
@@ -79,12 +78,12 @@ def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, d
     for r, seed in zip(runs, (3, 7)):
         assert ckpt.committed_steps(r) == [2, 4]
         assert ckpt.read_config_dict(r / "checkpoints" / "4")["train"]["seed"] == seed
-        assert (r / "metrics.csv").read_text().count("\n") == 5   # header + steps 1-4
+        assert (r / "metrics.csv").read_text().count("\n") == 5  # header + steps 1-4
     losses = [outs[0]["loss"], outs[1]["loss"]]
     assert np.isfinite(losses).all() and losses[0] != losses[1]
     before = ckpt.load_policy(runs[1], step=4).variables
     kept = os.path.getmtime(runs[0] / "checkpoints" / "4" / "meta" / "metadata")
-    shutil.rmtree(runs[1] / "checkpoints" / "4")   # the kill: seed 7's write of step 4 never happened
+    shutil.rmtree(runs[1] / "checkpoints" / "4")  # the kill: seed 7's write of step 4 never happened
     capsys.readouterr()
     outs = T.train_seeds(cfg, [3, 7], progress=False, run_eval=False, export=False)
     assert "from step 2" in capsys.readouterr().out
@@ -105,14 +104,15 @@ def test_train_seeds_run_directories_and_resume_after_a_partial_save(tmp_path, d
     T.train_seeds(cfg, [3, 7], progress=False, run_eval=False, export=False)
     assert "start over from step 0" in capsys.readouterr().out
     assert os.path.getmtime(runs[0] / "checkpoints" / "6" / "meta" / "metadata") == kept
-    for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(ckpt.load_policy(runs[1], step=6).variables)):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(ckpt.load_policy(runs[1], step=6).variables)
+    ):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
 
 
 def test_seeds_cli_refuses_repeated_seeds(capsys):
     assert T.main(["--preset", "cpu", "--seeds", "1", "1", "--no-progress"]) == 2
     assert "--seeds" in capsys.readouterr().err
-
 
 
 def test_run_set_layout_one_run_is_its_own_state():

@@ -47,7 +47,7 @@ def test_one_step_ema_and_schedule(tmp_path, dataset):
     for e, p in zip(_leaves(s1.ema), p1):
         np.testing.assert_array_equal(e, p)
     s2, m2 = step_fn(s1, dd, normalizer)
-    d1 = 1.0 - 2.0 ** -0.75
+    d1 = 1.0 - 2.0**-0.75
     assert float(m2["train/ema_decay"]) == pytest.approx(d1, rel=1e-6)
     for e, e1, p in zip(_leaves(s2.ema), p1, _leaves(s2.params)):
         np.testing.assert_allclose(e, d1 * e1 + (1 - d1) * p, rtol=1e-5, atol=1e-7)
@@ -90,18 +90,28 @@ def test_saliency_rendered_from_stored_contacts(tmp_path, dataset):
     h = cfg.data.policy_image_size
     o = (H - h) // 2
     ep = np.asarray(raw["episode"])
-    frames = np.clip(np.asarray(dd.window_start)[np.asarray(ids)][:, None] + np.arange(cfg.policy_config.obs_horizon),
-                     ds.episode_starts[ep][:, None], ds.episode_ends[ep][:, None] - 1)
+    frames = np.clip(
+        np.asarray(dd.window_start)[np.asarray(ids)][:, None] + np.arange(cfg.policy_config.obs_horizon),
+        ds.episode_starts[ep][:, None],
+        ds.episode_ends[ep][:, None] - 1,
+    )
     for b in range(3):
         cams = CameraParams(*(jnp.asarray(ds.episodes[k][ep[b]], jnp.float32) for k in ("K", "R", "t")))
         for t in range(frames.shape[1]):
             f = frames[b, t]
-            ref = saliency_from_contacts(ds.data["contact_pos"][f], ds.data["contact_mag"][f], cams, cfg.saliency,
-                                         image_size=H, active=ds.data["contact_mask"][f])
-            np.testing.assert_allclose(np.asarray(batch["obs"]["saliency"][b, t]), np.asarray(ref)[:, o:o + h, o:o + h],
-                                       atol=1e-6)
+            ref = saliency_from_contacts(
+                ds.data["contact_pos"][f],
+                ds.data["contact_mag"][f],
+                cams,
+                cfg.saliency,
+                image_size=H,
+                active=ds.data["contact_mask"][f],
+            )
+            np.testing.assert_allclose(
+                np.asarray(batch["obs"]["saliency"][b, t]), np.asarray(ref)[:, o : o + h, o : o + h], atol=1e-6
+            )
             rgb = ds.data["rgb"][f].astype(np.float32) / 255
-            np.testing.assert_allclose(np.asarray(batch["obs"]["rgb"][b, t]), rgb[:, o:o + h, o:o + h], atol=1e-6)
+            np.testing.assert_allclose(np.asarray(batch["obs"]["rgb"][b, t]), rgb[:, o : o + h, o : o + h], atol=1e-6)
     assert float(jnp.max(batch["obs"]["saliency"])) > 0.5, "the synthetic contacts must be visible"
 
 
@@ -128,8 +138,9 @@ def test_erase_blacks_training_rgb_only(tmp_path, dataset):
             ys, xs = np.nonzero(np.all(rgb[b, :, c] == 0, axis=(0, -1)))
             assert ys.max() - ys.min() + 1 == side and xs.max() - xs.min() + 1 == side
     evaluated = T.batch_from_windows(raw, cfg, key, train=False)["obs"]
-    np.testing.assert_array_equal(np.asarray(evaluated["rgb"]),
-                                  np.asarray(T.batch_from_windows(raw, plain, key, train=False)["obs"]["rgb"]))
+    np.testing.assert_array_equal(
+        np.asarray(evaluated["rgb"]), np.asarray(T.batch_from_windows(raw, plain, key, train=False)["obs"]["rgb"])
+    )
 
 
 def _losses(run_dir):

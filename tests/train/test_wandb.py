@@ -21,8 +21,13 @@ def _wandb_records(run_dir) -> list[dict]:
     """The records of the run directory's one offline W&B run, decoded by wandb itself."""
     logs = glob.glob(os.path.join(run_dir, "wandb", "offline-run-*", "run-*.wandb"))
     assert len(logs) == 1, logs
-    out = subprocess.run([sys.executable, "-m", "wandb", "leet", "inspect", "--json", logs[0]],
-                         capture_output=True, text=True, timeout=120, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "wandb", "leet", "inspect", "--json", logs[0]],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     return [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
 
 
@@ -37,7 +42,7 @@ def _history(records) -> dict[int, dict]:
 
 def _media(row: dict, key: str) -> dict:
     """A media value of a history row ({"_type", "path", ...}; the reader flattens it to "key.field")."""
-    return {k[len(key) + 1:]: v for k, v in row.items() if k.startswith(key + ".")}
+    return {k[len(key) + 1 :]: v for k, v in row.items() if k.startswith(key + ".")}
 
 
 def _offline(monkeypatch, tmp_path):
@@ -66,6 +71,7 @@ def test_metrics_config_and_eval_media_reach_the_wandb_run(tmp_path, monkeypatch
     frames = np.random.default_rng(0).integers(0, 256, (6, 32, 48, 3), dtype=np.uint8)
     write_mp4(eval_dir / "videos" / "normal_0.mp4", frames, fps=10)
     from PIL import Image
+
     Image.fromarray(frames[0]).save(eval_dir / "success.png")
     keys = metrics.log_eval_media(run, str(eval_dir), 20)
     assert keys == ["eval/success_chart", "eval/video/normal_0"]
@@ -116,11 +122,23 @@ def test_training_job_logs_to_wandb(tmp_path, monkeypatch, env_factory):
     from rgbs_jax import train as T
 
     ds = write_dataset(tmp_path / "demos.zarr")
-    cfg = tiny_cfg(tmp_path, ds, "eval.sampler=ddim", "eval.num_inference_steps=2", "train.eval_every=2",
-                   "train.save_every=2", "train.log_every=1", "train.wandb=rgbs-test", name="wb_job")
-    T.train(cfg, progress=False, export=False,
-            eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 1,
-                            "video_every": 2})
+    cfg = tiny_cfg(
+        tmp_path,
+        ds,
+        "eval.sampler=ddim",
+        "eval.num_inference_steps=2",
+        "train.eval_every=2",
+        "train.save_every=2",
+        "train.log_every=1",
+        "train.wandb=rgbs-test",
+        name="wb_job",
+    )
+    T.train(
+        cfg,
+        progress=False,
+        export=False,
+        eval_overrides={"env": env_factory("pick_place"), "episodes": 1, "steps": 4, "videos": 1, "video_every": 2},
+    )
     run = tmp_path / "wb_job"
     records = _wandb_records(run)
     (start,) = [r["run"] for r in records if r["type"] == "run"]
