@@ -45,13 +45,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import json
 import math
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from envs.robot.constants import IMAGE_SIZE
 from envs.tasks import OCCLUSION_FRACTION, get_task
@@ -61,6 +60,9 @@ from rgbs_jax.data.augment import AugmentConfig, crop_size
 from rgbs_jax.experts.kinds import EXPERTS, effective_expert, expert_suffix
 from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
+
+if TYPE_CHECKING:
+    from rgbs_jax.policy import PolicyConfig
 
 PRESETS = ("paper", "gpu", "cpu")
 # `rgbs_jax.sim.cphysics.PHYSICS_BACKENDS`, stated here so that reading a config does not import the
@@ -415,60 +417,152 @@ class EvalConfig:
         _choice("eval.states", self.states, EVAL_STATES)
 
 
+# The policy section's fields as a layer (file, --set) names them; `PolicySection.to_dict` writes them.
+_POLICY_FIELDS = (
+    "head",
+    "fusion",
+    "size",
+    "obs_horizon",
+    "action_horizon",
+    "n_action_steps",
+    "head_config",
+    "fusion_config",
+    "dtype",
+)
+
+
 @dataclasses.dataclass(frozen=True)
-class PolicySpec:
-    """Which policy: head x fusion x size, plus field overrides (resolved by `build`).
+class PolicySection:
+    """Which policy: the `rgbs_jax.policy.PolicyConfig` the experiment trains, and the two choices
+    it was derived with. A layer's policy table (`_POLICY_FIELDS`) becomes one in `from_dict`.
 
     Attributes:
-      head: "dp" | "act" | "bc_mlp".
-      fusion: a registered fusion name (`FUSIONS`, the names of `rgbs_jax.models.fusion.FUSIONS`).
-      size: "paper" (`policy.paper_config`, Table 6 / App. E) or "tiny" (`policy.tiny_config`).
-      obs_horizon, action_horizon, n_action_steps: None: the size's values for the head.
-      head_config: overrides of the head config's fields.
-      fusion_config: overrides of FusionConfig fields (image_size is set from the data).
+      config: the `PolicyConfig` (head and fusion names, their typed configs
+        `rgbs_jax.models.{diffusion,act,bc_mlp}` / `rgbs_jax.models.fusion.FusionConfig`, the
+        horizons); its fusion's image_size is the augmented data image (`TrainConfig` checks).
+      size: "paper" (`policy.paper_config`, Table 6 / App. E) or "tiny" (`policy.tiny_config`):
+        where the fields a layer does not set come from.
       dtype: None, or the computation dtype of the fusion's trunks and of the diffusion head,
         "float32" | "bfloat16" (mixed precision: bfloat16 arithmetic, float32 weights and optimizer
         state; `rgbs_jax.models.precision`); sets fusion_config.dtype and head_config.dtype.
     """
 
-    head: str = "dp"
-    fusion: str = "rgbs"
+    config: PolicyConfig = dataclasses.field(default_factory=lambda: _policy_config({}, DataConfig().policy_image_size))
     size: str = "paper"
-    obs_horizon: int | None = None
-    action_horizon: int | None = None
-    n_action_steps: int | None = None
-    head_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    fusion_config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     dtype: str | None = None
 
     def __post_init__(self):
-        _choice("policy.head", self.head, HEADS)
+        from rgbs_jax.policy import PolicyConfig  # pylint: disable=import-outside-toplevel
+
+        _choice("policy.size", self.size, SIZES)
         if self.dtype is not None:
             _choice("policy.dtype", self.dtype, DTYPES)
-        _choice("policy.fusion", self.fusion, FUSIONS)
-        _choice("policy.size", self.size, SIZES)
-        for f in ("obs_horizon", "action_horizon", "n_action_steps"):
-            if getattr(self, f) is not None:
-                _pos_int(f"policy.{f}", getattr(self, f))
-        for f in ("head_config", "fusion_config"):
-            if not isinstance(getattr(self, f), Mapping):
-                raise _err(f"policy.{f}", getattr(self, f), "a table of field overrides")
-        if "name" in self.fusion_config:
+        if not isinstance(self.config, PolicyConfig) or self.config.fusion is None:
+            raise TypeError(f"policy.config must be a PolicyConfig with a fusion, got {self.config!r}")
+        if self.dtype is not None and self.config.with_dtype(self.dtype) != self.config:
+            raise ValueError(f"config field policy.dtype={self.dtype!r} contradicts the policy's dtypes")
+
+    @property
+    def head(self) -> str:
+        return self.config.head
+
+    @property
+    def fusion(self) -> str:
+        return self.config.fusion.name
+
+    def to_dict(self) -> dict:
+        """The section as a layer names it: the config's fields flat, its fusion's name as `fusion`."""
+        pc = self.config.to_dict()
+        return {
+            **{k: pc[k] for k in ("head", "obs_horizon", "action_horizon", "n_action_steps", "head_config")},
+            "fusion": self.fusion,
+            "fusion_config": {k: v for k, v in pc["fusion"].items() if k != "name"},
+            "size": self.size,
+            "dtype": self.dtype,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], image_size: int) -> PolicySection:
+        """The section a layer's policy table describes, for square fusion images of `image_size` px:
+        the size's config of (head, fusion), its fields overridden by the table's (a bad field or
+        value raises ValueError naming the config field)."""
+        return cls(config=_policy_config(d, image_size), size=d.get("size", "paper"), dtype=d.get("dtype"))
+
+
+def _check_policy_layer(d: Mapping[str, Any]) -> None:
+    """Refuses a layer's policy table whose names, sizes or tables are bad, naming the field."""
+    _choice("policy.head", d.get("head", "dp"), HEADS)
+    if d.get("dtype") is not None:
+        _choice("policy.dtype", d["dtype"], DTYPES)
+    _choice("policy.fusion", d.get("fusion", "rgbs"), FUSIONS)
+    _choice("policy.size", d.get("size", "paper"), SIZES)
+    for f in ("obs_horizon", "action_horizon", "n_action_steps"):
+        if d.get(f) is not None:
+            _pos_int(f"policy.{f}", d[f])
+    for f in ("head_config", "fusion_config"):
+        if not isinstance(d.get(f, {}), Mapping):
+            raise _err(f"policy.{f}", d[f], "a table of field overrides")
+    if "name" in d.get("fusion_config", {}):
+        raise ValueError(
+            "config field policy.fusion_config.name is set by policy.fusion; got "
+            f"policy.fusion_config.name={d['fusion_config']['name']!r}"
+        )
+
+
+def _policy_config(d: Mapping[str, Any], image_size: int) -> PolicyConfig:
+    """The `PolicyConfig` a layer's policy table describes (`PolicySection.from_dict`)."""
+    from rgbs_jax import policy  # pylint: disable=import-outside-toplevel
+    from rgbs_jax.models import heads  # pylint: disable=import-outside-toplevel
+
+    _check_policy_layer(d)
+    head, fusion, dtype = d.get("head", "dp"), d.get("fusion", "rgbs"), d.get("dtype")
+    head_over, fusion_over = dict(d.get("head_config", {})), dict(d.get("fusion_config", {}))
+    base = (policy.paper_config if d.get("size", "paper") == "paper" else policy.tiny_config)(head, fusion)
+    try:
+        fover = {k: tuple(v) if isinstance(v, list) else v for k, v in fusion_over.items()}
+        want = tuple(fover.get("image_size", (image_size, image_size)))
+        if want != (image_size, image_size):
             raise ValueError(
-                "config field policy.fusion_config.name is set by policy.fusion; got "
-                f"policy.fusion_config.name={self.fusion_config['name']!r}"
+                f"config field policy.fusion_config.image_size must equal the "
+                f"augmented data image ({image_size}, {image_size}), got {want}"
             )
-
-    def build(self, image_size: int):
-        """The `PolicyConfig` (fusion image (image_size, image_size)):
-        `rgbs_jax.policy.policy_config_from_spec`, where the derivation lives."""
-        from rgbs_jax.policy import policy_config_from_spec
-
-        return policy_config_from_spec(self, image_size)
+        fover["image_size"] = (image_size, image_size)
+        if fover.get("pretrained") and "norm" not in fover:
+            fover = policy.with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
+        fusion_config = base.fusion.replace(**fover)
+    except TypeError as e:
+        raise ValueError(f"config field policy.fusion_config: {e}") from None
+    horizon = d.get("action_horizon") or base.action_horizon
+    hdict = {**base.head_config.to_dict(), "horizon": horizon, **head_over}
+    if hdict["horizon"] != horizon:
+        raise ValueError(
+            f"config field policy.head_config.horizon ({hdict['horizon']}) must equal policy.action_horizon ({horizon})"
+        )
+    try:
+        head_config = heads.head_config_from_dict(head, hdict)
+    except TypeError as e:
+        raise ValueError(f"config field policy.head_config: {e}") from None
+    pc = policy.PolicyConfig(
+        fusion=fusion_config,
+        head=head,
+        head_config=head_config,
+        obs_horizon=d.get("obs_horizon") or base.obs_horizon,
+        action_horizon=horizon,
+        n_action_steps=d.get("n_action_steps") or base.n_action_steps,
+    )
+    if dtype is None:
+        return pc
+    for sec, over in (("fusion_config", fusion_over), ("head_config", head_over)):
+        if over.get("dtype", dtype) != dtype:
+            raise ValueError(
+                f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
+                f"policy.dtype ({dtype!r}); set one of them"
+            )
+    return pc.with_dtype(dtype)
 
 
 _SECTIONS = {
-    "policy": PolicySpec,
+    "policy": PolicySection,
     "saliency": SaliencyConfig,
     "data": DataConfig,
     "optim": OptimConfig,
@@ -482,7 +576,7 @@ _TOP = ("name", "preset", "task", "runs_dir", "physics")
 class TrainConfig:
     """A whole experiment (module docstring). Build with `TrainConfig.from_dict` / `load_config`.
 
-    `policy_config` (a `rgbs_jax.policy.PolicyConfig`) is derived from `policy` and `data`.
+    `policy_config` is `policy.config`, the `rgbs_jax.policy.PolicyConfig`.
     """
 
     name: str = "pick_place_dp_rgbs"
@@ -491,7 +585,7 @@ class TrainConfig:
     runs_dir: str = "runs"
     # "warp": what every run stored before this field simulated with (presets set the machine's)
     physics: str = "warp"
-    policy: PolicySpec = dataclasses.field(default_factory=PolicySpec)
+    policy: PolicySection = dataclasses.field(default_factory=PolicySection)
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     data: DataConfig = dataclasses.field(default_factory=DataConfig)
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
@@ -512,12 +606,17 @@ class TrainConfig:
                     f"config section {sec} must be a {cls.__name__}, got {type(getattr(self, sec)).__name__}"
                 )
         object.__setattr__(self, "optim", self.optim.resolved(self.policy.head))
-        self.policy_config  # noqa: B018  (built now, so that a bad policy is refused at load time)
+        size = self.data.policy_image_size
+        if tuple(self.policy_config.fusion.image_size) != (size, size):
+            raise ValueError(
+                f"config field policy.fusion_config.image_size must equal the augmented data image "
+                f"({size}, {size}), got {tuple(self.policy_config.fusion.image_size)}"
+            )
 
-    @functools.cached_property
-    def policy_config(self):
-        """The `policy.PolicyConfig` these sections describe (`PolicySpec.build`), built once."""
-        return self.policy.build(self.data.policy_image_size)
+    @property
+    def policy_config(self) -> PolicyConfig:
+        """The `rgbs_jax.policy.PolicyConfig` of the policy section."""
+        return self.policy.config
 
     # -- paths --------------------------------------------------------------------------------
     @property
@@ -558,13 +657,8 @@ class TrainConfig:
         """The resolved config as JSON-able nested dicts (`from_dict` inverts it)."""
         out = {"format": CONFIG_FORMAT, **{k: getattr(self, k) for k in _TOP}}
         for sec in _SECTIONS:
-            out[sec] = jsonable(dataclasses.asdict(getattr(self, sec)))
-        pc = self.policy_config.to_dict()
-        out["policy"]["obs_horizon"] = pc["obs_horizon"]
-        out["policy"]["action_horizon"] = pc["action_horizon"]
-        out["policy"]["n_action_steps"] = pc["n_action_steps"]
-        out["policy"]["head_config"] = pc["head_config"]
-        out["policy"]["fusion_config"] = {k: v for k, v in pc["fusion"].items() if k != "name"}
+            obj = getattr(self, sec)
+            out[sec] = jsonable(obj.to_dict() if sec == "policy" else dataclasses.asdict(obj))
         return out
 
     def to_json(self) -> str:
@@ -584,12 +678,16 @@ class TrainConfig:
             sub = d.get(sec, {})
             if not isinstance(sub, Mapping):
                 raise _err(sec, sub, "a table")
-            names = {f.name for f in dataclasses.fields(sub_cls)}
+            names = set(_POLICY_FIELDS) if sec == "policy" else {f.name for f in dataclasses.fields(sub_cls)}
             bad = sorted(set(sub) - names)
             if bad:
                 raise ValueError(
                     f"unknown config field(s) {[f'{sec}.{b}' for b in bad]}; known in [{sec}]: {sorted(names)}"
                 )
+            if sec == "policy":  # built from the data section's image size, once that is read
+                _check_policy_layer(sub)
+                kw[sec] = sub
+                continue
             sub = {k: tuple(v) if isinstance(v, list) and k in ("shift", "conditions") else v for k, v in sub.items()}
             try:
                 kw[sec] = sub_cls(**sub)
@@ -598,6 +696,7 @@ class TrainConfig:
                 if sec == "saliency" and "config field" not in msg:
                     msg = f"config field saliency: {msg}"
                 raise ValueError(msg) from None
+        kw["policy"] = PolicySection.from_dict(kw["policy"], kw["data"].policy_image_size)
         return cls(**kw)
 
 

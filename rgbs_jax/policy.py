@@ -281,54 +281,6 @@ def tiny_config(head: str = "dp", fusion: str | None = "rgbs", **head_overrides)
     )
 
 
-def policy_config_from_spec(spec, image_size: int) -> PolicyConfig:
-    """The `PolicyConfig` an experiment config's policy section (`rgbs_jax.config.PolicySpec`:
-    head, fusion, size, horizons, field overrides, dtype) describes, for square fusion images of
-    `image_size` px; a bad override raises ValueError naming the config field."""
-    base = paper_config(spec.head, spec.fusion) if spec.size == "paper" else tiny_config(spec.head, spec.fusion)
-    try:
-        fover = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.fusion_config.items()}
-        want = tuple(fover.get("image_size", (image_size, image_size)))
-        if want != (image_size, image_size):
-            raise ValueError(
-                f"config field policy.fusion_config.image_size must equal the "
-                f"augmented data image ({image_size}, {image_size}), got {want}"
-            )
-        fover["image_size"] = (image_size, image_size)
-        if fover.get("pretrained") and "norm" not in fover:
-            fover = with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
-        fusion = base.fusion.replace(**fover)
-    except TypeError as e:
-        raise ValueError(f"config field policy.fusion_config: {e}") from None
-    horizon = spec.action_horizon or base.action_horizon
-    hdict = {**base.head_config.to_dict(), "horizon": horizon, **dict(spec.head_config)}
-    if hdict["horizon"] != horizon:
-        raise ValueError(
-            f"config field policy.head_config.horizon ({hdict['horizon']}) must equal policy.action_horizon ({horizon})"
-        )
-    try:
-        hcfg = heads.head_config_from_dict(spec.head, hdict)
-    except TypeError as e:
-        raise ValueError(f"config field policy.head_config: {e}") from None
-    pc = PolicyConfig(
-        fusion=fusion,
-        head=spec.head,
-        head_config=hcfg,
-        obs_horizon=spec.obs_horizon or base.obs_horizon,
-        action_horizon=horizon,
-        n_action_steps=spec.n_action_steps or base.n_action_steps,
-    )
-    if spec.dtype is None:
-        return pc
-    for sec, over in (("fusion_config", spec.fusion_config), ("head_config", spec.head_config)):
-        if over.get("dtype", spec.dtype) != spec.dtype:
-            raise ValueError(
-                f"config field policy.{sec}.dtype ({over['dtype']!r}) contradicts "
-                f"policy.dtype ({spec.dtype!r}); set one of them"
-            )
-    return pc.with_dtype(spec.dtype)
-
-
 class Policy:
     """Fusion + head with pure methods on a variables pytree {"fusion": ..., "head": ...}.
 

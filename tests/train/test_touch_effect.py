@@ -129,7 +129,7 @@ def test_alive_units_count_the_encoder_units_a_bias_kills(rgbs):
     for every image. The count follows exactly, and a policy with every unit dead is blind: its
     actions no longer depend on the saliency maps even with nonzero saliency weights."""
     cfg, normalizer, dd, variables, ids = rgbs
-    f = cfg.policy.fusion_config.get("feature_dim", 16)
+    f = cfg.policy_config.fusion.feature_dim
     m = _metrics(cfg, variables, dd, normalizer, ids)
     units = int(m["units"])
     assert units == f  # one encoder shared by the cameras
