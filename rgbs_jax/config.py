@@ -1,20 +1,24 @@
 """Typed, validated experiment configs for `python -m rgbs_jax.train` / `rgbs_jax.evaluate`.
 
-A `TrainConfig` is built in layers, each a plain nested dict merged over the previous one:
+A `TrainConfig` is built in layers, each a nested dict merged over the previous one:
 
-    preset ("paper" | "cpu", `preset_dict`)  <-  file (--config x.toml / x.json)  <-  --set a.b=v
+    preset ("paper" | "gpu" | "cpu")  <-  file (--config x.toml / x.json)  <-  --set a.b=v
 
-then `TrainConfig.from_dict` validates every field (a bad value raises ValueError/TypeError naming
-the dotted field and the value) and resolves what depends on other fields: the optimiser defaults
-of the head (Table 6), the policy (`paper_config` / `tiny_config` of head and fusion, then the
-`head_config` / `fusion_config` overrides), and the fusion's image size (= the augmented crop of
-the dataset image). `TrainConfig.to_dict()` is that resolved config; loading it again gives the same
+A preset is a named, typed `Preset` of section configs per (task, head) (`PRESET_REGISTRY`,
+`get_preset`); its layer (`preset_dict`) is the fields it sets. `TrainConfig.from_dict` validates
+every field (a bad value raises ValueError/TypeError naming the dotted field and the value) and
+resolves what depends on other fields: the optimiser defaults of the head (Table 6), the policy
+(`PolicySection.from_dict`: `paper_config` / `tiny_config` of head and fusion, then the
+`head_config` / `fusion_config` fields of the layers) into the typed `rgbs_jax.policy.PolicyConfig`
+of its head's and fusion's configs, and the fusion's image size (= the augmented crop of the
+dataset image). `TrainConfig.to_dict()` is that resolved config; loading it again gives the same
 config (it is saved as `<run>/config.json` and inside every checkpoint).
 
 Sections (TOML tables), with the paper's defaults:
 
     name = "pick_place_dp_rgbs"     run name: outputs in <runs_dir>/<name>/
-    preset = "paper"                 "paper" (Table 6) or "cpu" (tiny, a 2-core CPU in < 1 h)
+    preset = "paper"                 "paper" (Table 6), "gpu" (one short GPU run) or "cpu" (tiny,
+                                     a 2-core CPU in < 1 h): `paper_preset`, `gpu_preset`, `cpu_preset`
     task = "pick_place"              "pick_place" | "cube_push" | "rotate_cross"
     physics = "mujoco" | "warp"      who steps the simulation in collection and evaluation
                                      (`rgbs_jax.sim.EnvConfig.physics`); a preset takes the
@@ -62,9 +66,10 @@ from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
 if TYPE_CHECKING:
+    from rgbs_jax.models.head_base import HeadConfig
     from rgbs_jax.policy import PolicyConfig
 
-PRESETS = ("paper", "gpu", "cpu")
+PRESETS = ("paper", "gpu", "cpu")  # the names of `PRESET_REGISTRY` (named, typed `Preset`s)
 # `rgbs_jax.sim.cphysics.PHYSICS_BACKENDS`, stated here so that reading a config does not import the
 # simulator (tests/sim/test_cphysics.py keeps the two equal).
 PHYSICS_BACKENDS = ("warp", "mujoco")
@@ -764,16 +769,183 @@ def default_physics() -> str:
     return "mujoco" if jax.default_backend() == "cpu" else "warp"
 
 
-def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion: str = "rgbs") -> dict:
-    """The preset's layer (nested dict) for (task, head, fusion).
+@dataclasses.dataclass(frozen=True)
+class PolicyPreset:
+    """A preset's policy: its size and what it changes there.
 
-    "paper": Table 6 / App. E (224 px, paper sizes, 120K steps, batch 64, all evaluation states).
-    "gpu": one GPU run meant to fit 9 minutes, collection, compilation, training and evaluation
-    included (`GPU_PRESET`; deviations from Table 6 are listed there).
-    "cpu": the default job without a GPU (`CPU_PRESET`; its cost is noted there).
-    Every preset records the machine's simulation backend (`default_physics`) as `physics`.
+    Attributes:
+      size: "paper" | "tiny" (`PolicySection.size`).
+      obs_horizon, action_horizon, n_action_steps: None: the size's values for the head.
+      head_config: a config of the head (`rgbs_jax.models.heads.head_config`) whose fields that
+        differ from its class's defaults replace the size's (its horizon is action_horizon's);
+        None: the size's.
     """
+
+    size: str
+    obs_horizon: int | None = None
+    action_horizon: int | None = None
+    n_action_steps: int | None = None
+    head_config: HeadConfig | None = None
+
+    def __post_init__(self):
+        _choice("policy.size", self.size, SIZES)
+        for f in ("obs_horizon", "action_horizon", "n_action_steps"):
+            if getattr(self, f) is not None:
+                _pos_int(f"policy.{f}", getattr(self, f))
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A named preset for one (task, head), typed: the section configs it puts under the file and
+    --set layers (`get_preset`). It sets the fields that differ from their class's defaults
+    (`layer`); the layers above may change any field, and a field none sets takes its default."""
+
+    policy: PolicyPreset
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    train: LoopConfig = dataclasses.field(default_factory=LoopConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+
+    def layer(self) -> dict:
+        """The fields this preset sets, as a nested-dict layer (policy.size always)."""
+        out = {sec: _changed(getattr(self, sec)) for sec in ("policy", "data", "optim", "train", "eval")}
+        out["policy"]["size"] = self.policy.size
+        if self.policy.head_config is not None:
+            out["policy"]["head_config"] = {
+                k: v for k, v in _changed(self.policy.head_config).items() if k != "horizon"
+            }
+        return jsonable({sec: fields for sec, fields in out.items() if fields})
+
+
+def _changed(obj) -> dict:
+    """The fields of a config dataclass whose values differ from their defaults."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if getattr(obj, f.name) != f.default}
+
+
+def paper_preset(task: str, head: str) -> Preset:
+    """Table 6 / App. E: 224 px, the paper's sizes (`policy.paper_config`), 120K steps of batch 64,
+    all evaluation states; one of the demonstrations held out (diffusion_policy's val_ratio 0.02:
+    one of 54 episodes)."""
+    del task, head  # one recipe for every task and head
+    return Preset(PolicyPreset("paper"), data=DataConfig(val_episodes=1), train=LoopConfig(open_loop_every=5000))
+
+
+def cpu_preset(task: str, head: str) -> Preset:
+    """The default job without a GPU: 64 px images, the `policy.tiny_config` policy (width-16
+    GroupNorm ResNet) with, for DP, a U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0
+    ("sample") prediction and DDIM 10 at evaluation; 23 demonstrations (+1 held out), 2000 steps of
+    batch 16 (a smaller U-Net and horizon stalled above the cube). Evaluation on all 49 states
+    inside the demonstration range, normal and occluded. What each choice was measured against,
+    and what the job costs: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
+
+    ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first steps
+    on the KL term); BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256)), as a
+    one-step BC-MLP only matched repeating the previous action. Neither recipe works closed loop on
+    the CPU yet (the same section of docs/findings.md).
+
+    Tasks: the touch expert (data.expert) takes ~60 steps per correction on top of its ~200 on
+    pick_place (up to 3 corrections: collection trims each episode after its end, so 450 only
+    bounds simulation), and on rotate_cross ~135 steps for one approach and sweep, ~110 per
+    re-sweep and ~40 per landing correction (~500 at most: 550). Evaluation is cut at 300 steps
+    (pick_place), 350 (rotate_cross) and 200 (cube_push) for the job's time (the other presets
+    run the task's own length, 450 on rotate_cross in the GPU preset).
+    """
+    from rgbs_jax.models import heads  # pylint: disable=import-outside-toplevel  (config imports no network)
+
+    head_config = {
+        "dp": heads.head_config("dp", down_dims=(64, 128, 256), prediction_type="sample"),
+        "bc_mlp": heads.head_config("bc_mlp", hidden_dims=(256, 256)),
+    }.get(head)
+    collect_steps, eval_steps = {"pick_place": (450, 300), "rotate_cross": (550, 350)}.get(task, (None, 200))
+    dp = head == "dp"
+    return Preset(
+        PolicyPreset("tiny", action_horizon=16, n_action_steps=8, head_config=head_config),
+        data=DataConfig(num_demos=23, val_episodes=1, image_size=64, collect_worlds=12, collect_steps=collect_steps),
+        optim=OptimConfig(warmup_steps=100, ema_decay=0.999, lr=1e-3, grad_clip=1.0 if head == "act" else None),
+        train=LoopConfig(
+            steps=2000,
+            batch_size=16,
+            log_every=50,
+            save_every=500,
+            keep=2,
+            open_loop_every=250,
+            clip_pretrain_steps=500,
+        ),
+        eval=EvalConfig(
+            episodes=49,
+            states="demo_range",
+            steps=eval_steps,
+            videos=1,
+            video_every=3,
+            sampler="ddim" if dp else None,
+            num_inference_steps=10 if dp else None,
+        ),
+    )
+
+
+def gpu_preset(task: str, head: str) -> Preset:
+    """One short GPU run meant to fit 9 minutes, collection, MuJoCo Warp's first kernel compilation,
+    training and evaluation included. Deviations from Table 6 (`paper_config`), each for time:
+    96 px images instead of 224; U-Net (256, 512, 1024) instead of (512, 1024, 2048); T_o 2 /
+    horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at evaluation instead of DDPM 100; 5000
+    training steps, not 120K. One deviation for success, not time: 100 demonstrations (plus one
+    held out) instead of the task's paper count (53 for pick_place). Its time and success, and the
+    runs behind each choice: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
+
+    ACT and BC-MLP (T_o 1): the CPU preset's recipes scaled, NOT measured on a GPU yet: lr 3e-4
+    (DP's here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient clipped
+    at 1 for ACT; BC-MLP with chunks of 16, executing 8 (docs/findings.md, "ACT and BC-MLP").
+
+    Tasks: collection bounded as in the CPU preset (the touch expert's corrections and
+    re-sweeps); 450 steps of evaluation on rotate_cross (the paper's ~440 frames).
+    """
+    from rgbs_jax.models import heads  # pylint: disable=import-outside-toplevel  (config imports no network)
+
+    dp = head == "dp"
+    head_config = heads.head_config("dp", down_dims=(256, 512, 1024), prediction_type="sample") if dp else None
+    return Preset(
+        PolicyPreset("paper", obs_horizon=2 if dp else 1, action_horizon=16, n_action_steps=8, head_config=head_config),
+        data=DataConfig(
+            num_demos=100,
+            val_episodes=1,
+            image_size=96,
+            collect_worlds=101,
+            collect_steps={"pick_place": 450, "rotate_cross": 550}.get(task),
+        ),
+        optim=OptimConfig(lr=3e-4, grad_clip=1.0 if head == "act" else None),
+        train=LoopConfig(
+            steps=5000,
+            batch_size=64,
+            log_every=100,
+            save_every=1000,
+            keep=2,
+            open_loop_every=500,
+            eval_every=2500,
+            clip_pretrain_steps=1000,
+        ),
+        eval=EvalConfig(
+            steps=450 if task == "rotate_cross" else None,
+            sampler="ddim" if dp else None,
+            num_inference_steps=10 if dp else None,
+        ),
+    )
+
+
+# The presets by name (`PRESETS`): (task, head) -> Preset.
+PRESET_REGISTRY = {"paper": paper_preset, "gpu": gpu_preset, "cpu": cpu_preset}
+
+
+def get_preset(preset: str, task: str = "pick_place", head: str = "dp") -> Preset:
+    """The named preset for (task, head); an unknown name raises ValueError naming it."""
     _choice("preset", preset, PRESETS)
+    return PRESET_REGISTRY[preset](task, head)
+
+
+def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion: str = "rgbs") -> dict:
+    """The preset's layer (nested dict) for (task, head, fusion): `get_preset(...).layer()` with
+    the run's name, the preset, task, head and fusion, and the machine's simulation backend
+    (`default_physics`) as `physics`."""
+    layer = get_preset(preset, task, head).layer()
     suffix = "" if preset == "paper" else f"_{preset}"
     base = {
         "name": f"{task}_{head}_{fusion}{suffix}",
@@ -782,102 +954,7 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
         "physics": default_physics(),
         "policy": {"head": head, "fusion": fusion},
     }
-    if preset == "paper":  # diffusion_policy's val_ratio 0.02: one of 54 episodes held out
-        return merge(
-            base, {"policy": {"size": "paper"}, "data": {"val_episodes": 1}, "train": {"open_loop_every": 5000}}
-        )
-    layer = GPU_PRESET if preset == "gpu" else CPU_PRESET
-    out = merge(base, layer["all"])
-    out = merge(out, layer.get(head, {}))
-    return merge(out, layer.get(f"task:{task}", {}))
-
-
-# The CPU preset: 64 px images, `tiny_config` policy (width-16 GroupNorm ResNet) with, for DP, a
-# U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
-# evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16 (a smaller U-Net and horizon
-# stalled above the cube). Evaluation on all 49 states inside the demonstration range, normal and
-# occluded. What each choice was measured against, and what the job costs:
-# docs/findings.md#presets-and-constants-why-they-are-what-they-are.
-CPU_PRESET = {
-    "all": {
-        "policy": {"size": "tiny"},
-        "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
-        "optim": {"warmup_steps": 100, "ema_decay": 0.999},
-        "train": {
-            "steps": 2000,
-            "batch_size": 16,
-            "log_every": 50,
-            "save_every": 500,
-            "keep": 2,
-            "open_loop_every": 250,
-            "clip_pretrain_steps": 500,
-        },
-        "eval": {"episodes": 49, "states": "demo_range", "steps": 200, "videos": 1, "video_every": 3},
-    },
-    "dp": {
-        "policy": {
-            "action_horizon": 16,
-            "n_action_steps": 8,
-            "head_config": {"down_dims": [64, 128, 256], "prediction_type": "sample"},
-        },
-        "optim": {"lr": 1e-3},
-        "eval": {"sampler": "ddim", "num_inference_steps": 10},
-    },
-    # ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first
-    # steps on the KL term); BC-MLP predicts and executes chunks like ACT (16 / 8, hidden (256, 256)),
-    # as a one-step BC-MLP only matched repeating the previous action. Neither recipe works closed
-    # loop on the CPU yet; the measurements: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
-    "act": {"policy": {"action_horizon": 16, "n_action_steps": 8}, "optim": {"lr": 1e-3, "grad_clip": 1.0}},
-    "bc_mlp": {
-        "policy": {"action_horizon": 16, "n_action_steps": 8, "head_config": {"hidden_dims": [256, 256]}},
-        "optim": {"lr": 1e-3},
-    },
-    # The touch expert (data.expert) takes ~60 steps per correction on top of its ~200 (up to 3
-    # corrections: collection trims each episode after its end, so 450 only bounds simulation).
-    # Evaluation is cut at 300 here (the task's 400 elsewhere) for the CPU job's time.
-    "task:pick_place": {"data": {"collect_steps": 450}, "eval": {"steps": 300}},
-    # rotate_cross's touch expert: one approach and sweep takes ~135 steps, each re-sweep ~110 and
-    # each landing correction ~40 more (up to 3 corrections: ~500 at most); evaluation cut at 350
-    # here for the CPU job's time (450, the paper's mean demonstration, in the GPU preset).
-    "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 350}},
-}
-
-# The GPU preset: one short GPU run, MuJoCo Warp's first kernel compilation included. Deviations
-# from Table 6 (`paper_config`), each for time: 96 px images instead of 224; U-Net (256, 512, 1024)
-# instead of (512, 1024, 2048); T_o 2 / horizon 16 / execute 8 instead of 5 / 24 / 16; DDIM 10 at
-# evaluation instead of DDPM 100; 5000 training steps, not 120K. One deviation for success, not
-# time: 100 demonstrations (plus one held out) instead of the task's paper count (53 for
-# pick_place). Its time and success, and the runs behind each choice: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
-GPU_PRESET = {
-    "all": {
-        "policy": {"size": "paper", "obs_horizon": 2, "action_horizon": 16, "n_action_steps": 8},
-        "data": {"num_demos": 100, "val_episodes": 1, "image_size": 96, "collect_worlds": 101},
-        "optim": {"warmup_steps": 500},
-        "train": {
-            "steps": 5000,
-            "batch_size": 64,
-            "log_every": 100,
-            "save_every": 1000,
-            "keep": 2,
-            "open_loop_every": 500,
-            "eval_every": 2500,
-            "clip_pretrain_steps": 1000,
-        },
-    },
-    "dp": {
-        "policy": {"head_config": {"down_dims": [256, 512, 1024], "prediction_type": "sample"}},
-        "optim": {"lr": 3e-4},
-        "eval": {"sampler": "ddim", "num_inference_steps": 10},
-    },
-    # ACT and BC-MLP: the CPU preset's recipes scaled, NOT measured on a GPU yet: lr 3e-4 (DP's
-    # here; 1e-3 is too much for the 512-wide post-norm transformer) with the gradient clipped at 1
-    # for ACT; BC-MLP with chunks of 16, executing 8 (docs/findings.md, "ACT and BC-MLP").
-    "act": {"policy": {"obs_horizon": 1}, "optim": {"lr": 3e-4, "grad_clip": 1.0}},
-    "bc_mlp": {"policy": {"obs_horizon": 1, "action_horizon": 16, "n_action_steps": 8}, "optim": {"lr": 3e-4}},
-    "task:pick_place": {"data": {"collect_steps": 450}},  # the touch expert's corrections
-    # the touch expert's re-sweeps (CPU_PRESET); 450 steps of evaluation (the paper's ~440 frames)
-    "task:rotate_cross": {"data": {"collect_steps": 550}, "eval": {"steps": 450}},
-}
+    return merge(base, layer)
 
 
 def merge(base: Mapping, over: Mapping) -> dict:

@@ -196,3 +196,103 @@ def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ense
     old = bc.to_dict()  # a BC-MLP run from before its temporal_ensemble_coeff
     old["policy"]["head_config"].pop("temporal_ensemble_coeff")
     assert C.config_diffs(C.resolve_stored(old), bc.to_dict()) == []
+
+
+def test_presets_are_named_typed_configs_whose_fields_survive_the_layers():
+    """Every registered preset, for every task and head, is a `Preset` of the section configs;
+    its layer holds only the fields it sets (none at its class's default), and the config the
+    CLI resolves from it holds each of them (the preset's head config fields over the size's)."""
+    from rgbs_jax.models import heads
+
+    assert tuple(C.PRESET_REGISTRY) == C.PRESETS
+    for preset in C.PRESETS:
+        for task in C.TASKS:
+            for head in C.HEADS:
+                p = C.get_preset(preset, task, head)
+                assert isinstance(p, C.Preset) and isinstance(p.policy, C.PolicyPreset)
+                hc = p.policy.head_config
+                assert hc is None or type(hc) is heads.head_class(head).config_cls
+                layer = p.layer()
+                for sec in ("data", "optim", "train", "eval"):
+                    cls = type(getattr(p, sec))
+                    assert all(v != getattr(cls(), k) for k, v in layer.get(sec, {}).items()), (preset, sec)
+                cfg = C.load_config(preset, sets=[f"task={task}", f"policy.head={head}"])
+                resolved = cfg.to_dict()
+                for sec in ("data", "optim", "train", "eval"):
+                    for k, v in layer.get(sec, {}).items():
+                        assert resolved[sec][k] == v, (preset, task, head, sec, k)
+                for k, v in layer["policy"].items():
+                    want = resolved["policy"][k]
+                    assert (v.items() <= want.items()) if k == "head_config" else want == v, (preset, k)
+    with pytest.raises(ValueError, match=r"preset='tpu'"):
+        C.get_preset("tpu")
+    with pytest.raises(ValueError, match=r"policy\.size='huge'"):
+        C.PolicyPreset("huge")
+
+
+def test_presets_hold_their_documented_recipes():
+    """The values docs/training.md's preset table and the preset docstrings state."""
+    cpu = C.load_config("cpu").policy_config
+    assert cpu.head_config.down_dims == (64, 128, 256) and cpu.head_config.prediction_type == "sample"
+    assert (cpu.obs_horizon, cpu.action_horizon, cpu.n_action_steps, cpu.fusion.image_size) == (2, 16, 8, (61, 61))
+    c = C.load_config("cpu")
+    assert (c.optim.lr, c.train.steps, c.train.batch_size, c.data.num_demos, c.eval.episodes) == (
+        1e-3,
+        2000,
+        16,
+        23,
+        49,
+    )
+    assert (c.eval.sampler, c.eval.num_inference_steps, c.eval.steps) == ("ddim", 10, 300)
+    assert C.load_config("cpu", sets=["task=cube_push"]).eval.steps == 200
+    assert C.load_config("cpu", sets=["policy.head=bc_mlp"]).policy_config.head_config.hidden_dims == (256, 256)
+    g = C.load_config("gpu")
+    assert g.policy_config.head_config.down_dims == (256, 512, 1024) and g.policy_config.obs_horizon == 2
+    assert (g.data.image_size, g.data.num_demos, g.train.steps, g.optim.lr) == (96, 100, 5000, 3e-4)
+    assert C.load_config("gpu", sets=["task=rotate_cross"]).eval.steps == 450
+    # a --set over a preset's field wins; its head config fields apply over another size's
+    over = C.load_config("cpu", sets=["policy.size=paper", "train.batch_size=4"])
+    assert over.train.batch_size == 4 and over.policy_config.head_config.down_dims == (64, 128, 256)
+    assert over.policy_config.fusion.resnet_width == 64 and over.policy_config.obs_horizon == 5
+
+
+def test_policy_section_is_typed():
+    """The policy section holds the `PolicyConfig` (typed head and fusion configs, no dicts of
+    overrides); it writes the layer's fields and reads back equal; a section built directly is
+    checked against the data's image size and its own dtype."""
+    import dataclasses
+
+    from rgbs_jax.models.diffusion import DiffusionConfig
+    from rgbs_jax.models.fusion import FusionConfig
+    from rgbs_jax.policy import PolicyConfig
+
+    c = C.load_config("cpu", sets=["policy.dtype=bfloat16", "policy.fusion_config.feature_dim=24"])
+    assert isinstance(c.policy.config, PolicyConfig) and c.policy_config is c.policy.config
+    assert isinstance(c.policy_config.head_config, DiffusionConfig) and c.policy_config.head_config.dtype == "bfloat16"
+    assert isinstance(c.policy_config.fusion, FusionConfig) and c.policy_config.fusion.feature_dim == 24
+    assert (c.policy.head, c.policy.fusion, c.policy.size, c.policy.dtype) == ("dp", "rgbs", "tiny", "bfloat16")
+    assert sorted(c.to_dict()["policy"]) == sorted(C._POLICY_FIELDS)
+    assert C.TrainConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match=r"policy\.fusion_config\.image_size.*\(91, 91\), got \(61, 61\)"):
+        dataclasses.replace(c, data=dataclasses.replace(c.data, image_size=96))
+    with pytest.raises(ValueError, match=r"policy\.dtype='float32'"):
+        C.PolicySection(config=c.policy_config, size="tiny", dtype="float32")
+
+
+def test_committed_runs_stored_before_the_typed_config_load_with_their_values():
+    """results/runs/*/config.json (written by session-18 code: no physics, dtype or expert fields)
+    load into the typed config with every stored policy, data and train value, resolve to a fixed
+    point, and are the same experiment as their resolution (what a resume checks)."""
+    files = sorted(glob.glob(os.path.join(REPO, "results", "runs", "*", "config.json")))
+    assert files
+    for f in files:
+        with open(f) as fh:
+            raw = json.load(fh)
+        cfg = C.TrainConfig.from_dict(C.resolve_stored(raw))
+        new = cfg.to_dict()
+        assert C.TrainConfig.from_dict(new).to_dict() == new and C.config_diffs(C.resolve_stored(raw), new) == []
+        for sec in ("data", "train"):
+            assert raw[sec].items() <= new[sec].items(), (f, sec)
+        for k, v in raw["policy"].items():
+            assert (v.items() <= new["policy"][k].items()) if isinstance(v, dict) else new["policy"][k] == v, (f, k)
+        assert cfg.policy_config.fusion.name == raw["policy"]["fusion"]
