@@ -37,6 +37,8 @@ MODES = ("rgb", "early", "mid")
 # What follows the output Linear of an image encoder: "relu" (paper Sec. 3.3, LeRobot) or "none"
 # (robomimic's VisualCore).
 FEATURE_ACTIVATIONS = ("relu", "none")
+# Trunk stages an encoder's spatial softmax may read (``ImageEncoder.last_stage``).
+LAST_STAGES = ("layer3", "layer4")
 
 
 def normalize_rgb(rgb: Array) -> Array:
@@ -101,6 +103,9 @@ class ImageEncoder(nn.Module):
       feature_dim: output width of the Linear + ReLU after the spatial softmax (LeRobot: 2K = 64).
       learnable_temperature / temperature: spatial-softmax temperature.
       mid_stage: stage whose output receives the saliency residual in ``"mid"`` mode.
+      last_stage: the trunk stage whose map the spatial softmax reads (``"layer4"``, stride 32:
+        the paper's and LeRobot's; ``"layer3"``, stride 16, gives a 61 px image a 4 x 4 map
+        instead of 2 x 2, and later stages are not created).
       width: ResNet base width (64 = ResNet-18; smaller only for fast tests).
       dtype: computation dtype of the trunk (and saliency branch); the spatial softmax and the
         output layer compute in float32.
@@ -122,6 +127,7 @@ class ImageEncoder(nn.Module):
     learnable_temperature: bool = False
     temperature: float = 1.0
     mid_stage: str = "layer1"
+    last_stage: str = "layer4"
     width: int = 64
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
@@ -130,6 +136,8 @@ class ImageEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, rgb: Array, saliency: Array | None = None) -> Array:
+        if self.last_stage not in LAST_STAGES:
+            raise ValueError(f"last_stage must be one of {LAST_STAGES}, got {self.last_stage!r}")
         if self.feature_activation not in FEATURE_ACTIVATIONS:
             raise ValueError(
                 f"feature_activation must be one of {FEATURE_ACTIVATIONS}, got {self.feature_activation!r}"
@@ -160,12 +168,15 @@ class ImageEncoder(nn.Module):
             x = normalize_rgb(rgb)
             trunk = ResNet18(in_channels=3, norm=self.norm, width=self.width, dtype=self.dtype, name="trunk")
             if self.mode == "mid":
-                if self.mid_stage not in STAGES[:-1]:
-                    raise ValueError(f"mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
+                if STAGES.index(self.mid_stage) >= STAGES.index(self.last_stage):
+                    raise ValueError(
+                        f"mid_stage must be a stage before last_stage={self.last_stage!r} "
+                        f"({STAGES[: STAGES.index(self.last_stage)]}), got {self.mid_stage!r}"
+                    )
                 ch = STAGE_CHANNELS[self.mid_stage] * self.width // 64
                 branch = SaliencyBranch(ch, STAGE_STRIDE[self.mid_stage], self.dtype, name="saliency_branch")
                 add_to = {self.mid_stage: branch(saliency[..., None].astype(self.dtype))}
-        h = trunk(x.astype(self.dtype), add_to=add_to).astype(jnp.float32)
+        h = trunk(x.astype(self.dtype), stop_at=self.last_stage, add_to=add_to).astype(jnp.float32)
         kp = SpatialSoftmax(self.num_keypoints, self.temperature, self.learnable_temperature, name="spatial_softmax")(h)
         f = nn.Dense(self.feature_dim, name="out")(kp)
         return nn.relu(f) if self.feature_activation == "relu" else f
@@ -188,6 +199,7 @@ class MultiCameraEncoder(nn.Module):
     learnable_temperature: bool = False
     temperature: float = 1.0
     mid_stage: str = "layer1"
+    last_stage: str = "layer4"
     width: int = 64
     dtype: Any = jnp.float32
     saliency_init: str = "zero"
@@ -207,6 +219,7 @@ class MultiCameraEncoder(nn.Module):
             learnable_temperature=self.learnable_temperature,
             temperature=self.temperature,
             mid_stage=self.mid_stage,
+            last_stage=self.last_stage,
             width=self.width,
             dtype=self.dtype,
             saliency_init=self.saliency_init,

@@ -53,7 +53,7 @@ import jax.numpy as jnp
 from envs.robot import constants as rc
 from rgbs_jax.models import precision
 from rgbs_jax.models.clip import VTClip, tactile_windows
-from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, ImageEncoder, MultiCameraEncoder
+from rgbs_jax.models.encoder import FEATURE_ACTIVATIONS, LAST_STAGES, ImageEncoder, MultiCameraEncoder
 from rgbs_jax.models.resnet import EXTRA_INITS, NORMS, STAGES
 from rgbs_jax.models.unet1d import mish
 
@@ -90,7 +90,11 @@ class FusionConfig:
         resnet18 weight file (.pth/.npz/.safetensors; needs norm "batch" and width 64). The
         saliency weights stay exactly zero either way (``saliency_init`` "zero"), so at init the
         encoder computes the RGB-only encoder's function with the same weights.
-      mid_stage: trunk stage receiving the saliency residual in ``rgbs_mid``.
+      mid_stage: trunk stage receiving the saliency residual in ``rgbs_mid`` (before
+        ``last_stage``).
+      last_stage: the trunk stage whose feature map every image encoder's spatial softmax reads:
+        "layer4" (stride 32, the paper's and LeRobot's) or "layer3" (stride 16: a 4 x 4 map at 61
+        px instead of 2 x 2, and no layer4 is created).
       resnet_width: ResNet base width; 64 is ResNet-18 (smaller values only for fast tests).
       attn_*: ``cross_attn`` sizes (App. D).
       clip_*: ``clip`` sizes (App. D).
@@ -125,6 +129,7 @@ class FusionConfig:
     pretrained: str | None = None
     rgb_init: str = "random"
     mid_stage: str = "layer1"
+    last_stage: str = "layer4"
     resnet_width: int = 64
     attn_dim: int = 128
     attn_heads: int = 4
@@ -229,8 +234,13 @@ class FusionConfig:
             isinstance(self.saliency_scale, (int, float)) and 0 < self.saliency_scale < float("inf")
         ):
             raise ValueError(f"FusionConfig.saliency_scale must be a finite number > 0, got {self.saliency_scale!r}")
-        if self.mid_stage not in STAGES[:-1]:
-            raise ValueError(f"FusionConfig.mid_stage must be one of {STAGES[:-1]}, got {self.mid_stage!r}")
+        if self.last_stage not in LAST_STAGES:
+            raise ValueError(f"FusionConfig.last_stage must be one of {list(LAST_STAGES)}, got {self.last_stage!r}")
+        if self.mid_stage not in STAGES[: STAGES.index(self.last_stage)]:
+            raise ValueError(
+                f"FusionConfig.mid_stage must be one of {STAGES[: STAGES.index(self.last_stage)]} "
+                f"(the stages before last_stage={self.last_stage!r}), got {self.mid_stage!r}"
+            )
         if self.attn_dim % self.attn_heads:
             raise ValueError(f"FusionConfig.attn_dim={self.attn_dim} must be divisible by attn_heads={self.attn_heads}")
         if not 0.0 <= self.attn_dropout < 1.0:
@@ -287,6 +297,7 @@ def _encoder(config: FusionConfig, mode: str, name: str) -> MultiCameraEncoder:
         learnable_temperature=config.learnable_temperature,
         temperature=config.temperature,
         mid_stage=config.mid_stage,
+        last_stage=config.last_stage,
         width=config.resnet_width,
         dtype=precision.array_dtype(config.dtype),
         saliency_init=config.saliency_init,

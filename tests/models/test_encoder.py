@@ -298,6 +298,31 @@ def test_feature_activation_none_is_the_linear_projection_before_the_relu():
         ImageEncoder(feature_activation="gelu").init(KEY, rgb)
 
 
+def test_last_stage_layer3_reads_the_stride_16_map():
+    """last_stage="layer3": the spatial softmax and output Linear read ResNet18(stop_at="layer3")'s
+    map (4 x 4 at 61 px, where layer4's is 2 x 2), computed here from the same parameters by the
+    trunk and SpatialSoftmax modules directly; no layer4 weights are created."""
+    rgb, s = _images(KEY, h=61, w=61)
+    enc = ImageEncoder(mode="early", norm="group", width=16, num_keypoints=4, feature_dim=8, last_stage="layer3")
+    v = enc.init(KEY, rgb, s)
+    trunk_params = v["params"]["trunk"]
+    assert not any(k.startswith("layer4") for k in trunk_params) and "layer3_1" in trunk_params
+    h = ResNet18(in_channels=4, norm="group", width=16).apply(
+        {"params": trunk_params}, rgbs_input(rgb, s), stop_at="layer3"
+    )
+    assert h.shape == (2, 4, 4, 64)
+    kp = SpatialSoftmax(4).apply({"params": v["params"]["spatial_softmax"]}, h)
+    out = v["params"]["out"]
+    want = np.maximum(np.asarray(kp) @ np.asarray(out["kernel"]) + np.asarray(out["bias"]), 0.0)
+    np.testing.assert_allclose(np.asarray(enc.apply(v, rgb, s)), want, rtol=1e-5, atol=1e-6)
+    deep = ImageEncoder(mode="early", norm="group", width=16, num_keypoints=4, feature_dim=8)
+    assert "layer4_1" in deep.init(KEY, rgb, s)["params"]["trunk"]
+    with pytest.raises(ValueError, match="last_stage"):
+        ImageEncoder(last_stage="layer2").init(KEY, rgb)
+    with pytest.raises(ValueError, match="mid_stage"):
+        ImageEncoder(mode="mid", mid_stage="layer3", last_stage="layer3").init(KEY, rgb, s)
+
+
 def test_encoder_bad_inputs():
     rgb, s = _images(KEY)
     with pytest.raises(ValueError, match="saliency"):

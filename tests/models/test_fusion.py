@@ -193,6 +193,8 @@ def test_trainable_mask_freezes_clip_encoders_only():
         (dict(resnet_width=20), "resnet_width"),
         (dict(temperature=0.0), "temperature"),
         (dict(mid_stage="layer4"), "mid_stage"),
+        (dict(last_stage="layer2"), "last_stage"),
+        (dict(last_stage="layer3", mid_stage="layer3"), "mid_stage"),
         (dict(attn_dim=130), "attn_dim"),
         (dict(attn_dropout=1.0), "attn_dropout"),
         (dict(saliency_init="he"), "saliency_init"),
