@@ -697,12 +697,16 @@ def preset_dict(preset: str, task: str = "pick_place", head: str = "dp", fusion:
 # U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0 ("sample") prediction and DDIM 10 at
 # evaluation; 23 demonstrations (+1 held out), 2000 steps of batch 16 (a smaller U-Net and horizon
 # stalled above the cube). Evaluation on all 49 states inside the demonstration range, normal and
-# occluded. What each choice was measured against, and what the job costs:
-# docs/findings.md#presets-and-constants-why-they-are-what-they-are.
+# occluded. Every image encoder's spatial softmax reads the trunk's layer3 (a 4 x 4 map at 61 px,
+# not layer4's saturated 2 x 2) and the observed joint angles get N(0, 0.1) noise in training
+# (normalized units), so that the reach is steered by the image instead of continued from the
+# joint angles: on the touch expert's data, DP + RGB-S seed 1, 8 / 49 -> 24 / 49 normal
+# (bench/raw/2026-12-18-cpu-session23/s23-cpu/NOTES.md). What each choice was measured against,
+# and what the job costs: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 CPU_PRESET = {
     "all": {
-        "policy": {"size": "tiny"},
-        "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12},
+        "policy": {"size": "tiny", "fusion_config": {"last_stage": "layer3"}},
+        "data": {"num_demos": 23, "val_episodes": 1, "image_size": 64, "collect_worlds": 12, "proprio_noise": 0.1},
         "optim": {"warmup_steps": 100, "ema_decay": 0.999},
         "train": {
             "steps": 2000,

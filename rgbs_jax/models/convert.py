@@ -338,7 +338,13 @@ def graft_resnet18(
             if k == module_name and isinstance(v, Mapping):
                 if col not in trunk:
                     raise ValueError(f"pretrained weights have no {col!r} collection (model has one at {where}/{k})")
-                new[k] = _graft_tree(v, trunk[col], f"{col}:{where}/{k}")
+                src = trunk[col]
+                # A trunk cut at an earlier stage (FusionConfig.last_stage) takes the weights of
+                # the stages it has; the later stages' weights are not used.
+                later = set(src) - set(v)
+                if later and all(name.split("_")[0] in ("layer3", "layer4") for name in later):
+                    src = {name: w for name, w in src.items() if name not in later}
+                new[k] = _graft_tree(v, src, f"{col}:{where}/{k}")
                 if col == "params":
                     count += 1
             else:

@@ -165,6 +165,13 @@ def test_graft_into_rgbs_encoder_zero_saliency_slice(tmp_path):
     np.testing.assert_array_equal(new["batch_stats"]["trunk"]["bn1"]["mean"], sd["bn1.running_mean"])
     # Non-trunk parameters are left alone.
     np.testing.assert_array_equal(new["params"]["out"]["kernel"], 0)
+    # A trunk cut at layer3 (FusionConfig.last_stage) takes every stage it has.
+    cut = jax.eval_shape(ImageEncoder(mode="early", last_stage="layer3").init, jax.random.PRNGKey(0), rgb, rgb[..., 0])
+    new3, n3 = graft_resnet18(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), dict(cut)), trunk)
+    assert n3 == 1 and "layer4_0" not in new3["params"]["trunk"]
+    np.testing.assert_array_equal(
+        new3["params"]["trunk"]["layer3_1"]["conv2"]["kernel"], trunk["params"]["layer3_1"]["conv2"]["kernel"]
+    )
     # A GroupNorm or narrower trunk cannot take these weights.
     bad = jax.eval_shape(ImageEncoder(width=16).init, jax.random.PRNGKey(0), rgb)
     with pytest.raises(ValueError, match="shape"):

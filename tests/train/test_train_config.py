@@ -32,6 +32,10 @@ def test_cpu_preset_small():
     assert c.data.image_size == 64 and c.policy.size == "tiny" and c.train.steps <= 3000
     assert c.policy_config.fusion.resnet_width == 16 and c.eval.episodes is not None
     assert c.name.endswith("_cpu") and c.run_dir == os.path.join("runs", c.name)
+    # the reach steered by the image (bench/raw/2026-12-18-cpu-session23/s23-cpu/NOTES.md)
+    assert c.policy_config.fusion.last_stage == "layer3" and c.data.proprio_noise == 0.1
+    assert C.load_config("cpu", sets=["policy.fusion=concat"]).policy_config.fusion.last_stage == "layer3"
+    assert C.load_config("gpu").policy_config.fusion.last_stage == "layer4"
 
 
 def test_round_trip_and_resolved_is_fixed_point():
