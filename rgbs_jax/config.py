@@ -66,6 +66,7 @@ from rgbs_jax.saliency.config import SaliencyConfig
 from rgbs_jax.serialize import jsonable
 
 if TYPE_CHECKING:
+    from rgbs_jax.models.fusion import FusionConfig
     from rgbs_jax.models.head_base import HeadConfig
     from rgbs_jax.policy import PolicyConfig
 
@@ -779,6 +780,8 @@ class PolicyPreset:
       head_config: a config of the head (`rgbs_jax.models.heads.head_config`) whose fields that
         differ from its class's defaults replace the size's (its horizon is action_horizon's);
         None: the size's.
+      fusion_config: a `rgbs_jax.models.fusion.FusionConfig` whose fields that differ from its
+        class's defaults replace those of every fusion's config; None: the fusion's own.
     """
 
     size: str
@@ -786,6 +789,7 @@ class PolicyPreset:
     action_horizon: int | None = None
     n_action_steps: int | None = None
     head_config: HeadConfig | None = None
+    fusion_config: FusionConfig | None = None
 
     def __post_init__(self):
         _choice("policy.size", self.size, SIZES)
@@ -814,6 +818,8 @@ class Preset:
             out["policy"]["head_config"] = {
                 k: v for k, v in _changed(self.policy.head_config).items() if k != "horizon"
             }
+        if self.policy.fusion_config is not None:
+            out["policy"]["fusion_config"] = _changed(self.policy.fusion_config)
         return jsonable({sec: fields for sec, fields in out.items() if fields})
 
 
@@ -835,7 +841,11 @@ def cpu_preset(task: str, head: str) -> Preset:
     GroupNorm ResNet) with, for DP, a U-Net (64, 128, 256), T_o 2 / horizon 16 / execute 8, x0
     ("sample") prediction and DDIM 10 at evaluation; 23 demonstrations (+1 held out), 2000 steps of
     batch 16 (a smaller U-Net and horizon stalled above the cube). Evaluation on all 49 states
-    inside the demonstration range, normal and occluded. What each choice was measured against,
+    inside the demonstration range, normal and occluded. Every image encoder's spatial softmax
+    reads the trunk's layer3 (a 4 x 4 map at 61 px, not layer4's saturated 2 x 2) and the observed
+    joint angles get N(0, 0.1) noise in training (normalized units), so that the reach is steered
+    by the image instead of continued from the joint angles: on the touch expert's data, DP + RGB-S
+    seed 1, 8 / 49 -> 24 / 49 normal (bench/raw/2026-12-18-cpu-session23/s23-cpu/NOTES.md). What each choice was measured against,
     and what the job costs: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 
     ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first steps
@@ -850,7 +860,7 @@ def cpu_preset(task: str, head: str) -> Preset:
     (pick_place), 350 (rotate_cross) and 200 (cube_push) for the job's time (the other presets
     run the task's own length, 450 on rotate_cross in the GPU preset).
     """
-    from rgbs_jax.models import heads  # pylint: disable=import-outside-toplevel  (config imports no network)
+    from rgbs_jax.models import fusion, heads  # pylint: disable=import-outside-toplevel  (config imports no network)
 
     head_config = {
         "dp": heads.head_config("dp", down_dims=(64, 128, 256), prediction_type="sample"),
@@ -859,8 +869,21 @@ def cpu_preset(task: str, head: str) -> Preset:
     collect_steps, eval_steps = {"pick_place": (450, 300), "rotate_cross": (550, 350)}.get(task, (None, 200))
     dp = head == "dp"
     return Preset(
-        PolicyPreset("tiny", action_horizon=16, n_action_steps=8, head_config=head_config),
-        data=DataConfig(num_demos=23, val_episodes=1, image_size=64, collect_worlds=12, collect_steps=collect_steps),
+        PolicyPreset(
+            "tiny",
+            action_horizon=16,
+            n_action_steps=8,
+            head_config=head_config,
+            fusion_config=fusion.FusionConfig(last_stage="layer3"),
+        ),
+        data=DataConfig(
+            num_demos=23,
+            val_episodes=1,
+            image_size=64,
+            collect_worlds=12,
+            collect_steps=collect_steps,
+            proprio_noise=0.1,
+        ),
         optim=OptimConfig(warmup_steps=100, ema_decay=0.999, lr=1e-3, grad_clip=1.0 if head == "act" else None),
         train=LoopConfig(
             steps=2000,

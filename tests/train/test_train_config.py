@@ -32,6 +32,10 @@ def test_cpu_preset_small():
     assert c.data.image_size == 64 and c.policy.size == "tiny" and c.train.steps <= 3000
     assert c.policy_config.fusion.resnet_width == 16 and c.eval.episodes is not None
     assert c.name.endswith("_cpu") and c.run_dir == os.path.join("runs", c.name)
+    # the reach steered by the image (bench/raw/2026-12-18-cpu-session23/s23-cpu/NOTES.md)
+    assert c.policy_config.fusion.last_stage == "layer3" and c.data.proprio_noise == 0.1
+    assert C.load_config("cpu", sets=["policy.fusion=concat"]).policy_config.fusion.last_stage == "layer3"
+    assert C.load_config("gpu").policy_config.fusion.last_stage == "layer4"
 
 
 def test_round_trip_and_resolved_is_fixed_point():
@@ -201,7 +205,8 @@ def test_act_and_bc_mlp_presets_chunk_and_an_act_run_stored_before_temporal_ense
 def test_presets_are_named_typed_configs_whose_fields_survive_the_layers():
     """Every registered preset, for every task and head, is a `Preset` of the section configs;
     its layer holds only the fields it sets (none at its class's default), and the config the
-    CLI resolves from it holds each of them (the preset's head config fields over the size's)."""
+    CLI resolves from it holds each of them (the preset's head and fusion config fields over the
+    size's and the fusion's)."""
     from rgbs_jax.models import heads
 
     assert tuple(C.PRESET_REGISTRY) == C.PRESETS
@@ -223,7 +228,8 @@ def test_presets_are_named_typed_configs_whose_fields_survive_the_layers():
                         assert resolved[sec][k] == v, (preset, task, head, sec, k)
                 for k, v in layer["policy"].items():
                     want = resolved["policy"][k]
-                    assert (v.items() <= want.items()) if k == "head_config" else want == v, (preset, k)
+                    partial = k in ("head_config", "fusion_config")
+                    assert (v.items() <= want.items()) if partial else want == v, (preset, k)
     with pytest.raises(ValueError, match=r"preset='tpu'"):
         C.get_preset("tpu")
     with pytest.raises(ValueError, match=r"policy\.size='huge'"):
