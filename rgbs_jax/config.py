@@ -844,8 +844,7 @@ def cpu_preset(task: str, head: str) -> Preset:
     inside the demonstration range, normal and occluded. Every image encoder's spatial softmax
     reads the trunk's layer3 (a 4 x 4 map at 61 px, not layer4's saturated 2 x 2) and the observed
     joint angles get N(0, 0.1) noise in training (normalized units), so that the reach is steered
-    by the image instead of continued from the joint angles: on the touch expert's data, DP + RGB-S
-    seed 1, 8 / 49 -> 24 / 49 normal (bench/raw/2026-12-18-cpu-session23/s23-cpu/NOTES.md). What each choice was measured against,
+    by the image instead of continued from the joint angles. What each choice was measured against,
     and what the job costs: docs/findings.md#presets-and-constants-why-they-are-what-they-are.
 
     ACT and BC-MLP: lr 1e-3 with ACT's gradient clipped at 1 (at lr 1e-4 ACT spent its first steps
