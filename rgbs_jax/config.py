@@ -515,6 +515,15 @@ def _check_policy_layer(d: Mapping[str, Any]) -> None:
         )
 
 
+def _check_fusion_image(got, image_size: int) -> None:
+    """Refuses a fusion image size other than the augmented data image's, naming the field."""
+    if tuple(got) != (image_size, image_size):
+        raise ValueError(
+            f"config field policy.fusion_config.image_size must equal the "
+            f"augmented data image ({image_size}, {image_size}), got {tuple(got)}"
+        )
+
+
 def _policy_config(d: Mapping[str, Any], image_size: int) -> PolicyConfig:
     """The `PolicyConfig` a layer's policy table describes (`PolicySection.from_dict`)."""
     from rgbs_jax import policy  # pylint: disable=import-outside-toplevel
@@ -526,12 +535,7 @@ def _policy_config(d: Mapping[str, Any], image_size: int) -> PolicyConfig:
     base = (policy.paper_config if d.get("size", "paper") == "paper" else policy.tiny_config)(head, fusion)
     try:
         fover = {k: tuple(v) if isinstance(v, list) else v for k, v in fusion_over.items()}
-        want = tuple(fover.get("image_size", (image_size, image_size)))
-        if want != (image_size, image_size):
-            raise ValueError(
-                f"config field policy.fusion_config.image_size must equal the "
-                f"augmented data image ({image_size}, {image_size}), got {want}"
-            )
+        _check_fusion_image(fover.get("image_size", (image_size, image_size)), image_size)
         fover["image_size"] = (image_size, image_size)
         if fover.get("pretrained") and "norm" not in fover:
             fover = policy.with_encoder_norm(fover)  # ImageNet weights: frozen BatchNorm
@@ -612,12 +616,7 @@ class TrainConfig:
                     f"config section {sec} must be a {cls.__name__}, got {type(getattr(self, sec)).__name__}"
                 )
         object.__setattr__(self, "optim", self.optim.resolved(self.policy.head))
-        size = self.data.policy_image_size
-        if tuple(self.policy_config.fusion.image_size) != (size, size):
-            raise ValueError(
-                f"config field policy.fusion_config.image_size must equal the augmented data image "
-                f"({size}, {size}), got {tuple(self.policy_config.fusion.image_size)}"
-            )
+        _check_fusion_image(self.policy_config.fusion.image_size, self.data.policy_image_size)
 
     @property
     def policy_config(self) -> PolicyConfig:

@@ -247,7 +247,11 @@ def _stats_to_json(stats: Mapping[str, Mapping[str, np.ndarray]]) -> dict:
 # Output directories
 
 
-def _check_out(out: str | os.PathLike, overwrite: bool, what: str) -> Path:
+def check_out_dir(out: str | os.PathLike, overwrite: bool, what: str) -> Path:
+    """The output directory `out` of a writer (`what` names it in errors), checked before any work:
+    it must not exist unless `overwrite`, must be a directory if it does, and its parent must be
+    writable; an old output left aside by a killed replacement is put back first. Build it with
+    `published`."""
     path = Path(out)
     # an old output moved aside by a replacement killed between its two renames is put back
     aside = sorted(path.parent.glob(f".{path.name}.*.old{_TMP_SUFFIX}"))
@@ -304,7 +308,7 @@ def _move_into_place(tmp: Path, path: Path) -> None:
 
 
 @contextlib.contextmanager
-def _published(path: Path) -> Iterator[Path]:
+def published(path: Path) -> Iterator[Path]:
     """Builds an output in a fresh temp sibling of `path` under path's lock (`_locked`): yields the
     temp directory; when the block ends without error it moves it into place (`_move_into_place`),
     on any error (a kill's KeyboardInterrupt included) it removes it, leaving `path` as it was."""
@@ -518,7 +522,7 @@ def export_lerobot(
         )
     if reader.num_episodes == 0:
         raise ValueError(f"dataset {dataset} has no committed episode to export")
-    path = _check_out(out, overwrite, "export --out")
+    path = check_out_dir(out, overwrite, "export --out")
     meta = reader.load(keys=()).episodes
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
     lock = _locked(path)
@@ -1036,7 +1040,7 @@ def import_lerobot(
             f"cameras {camera_names} and no cameras file was given (--cameras FILE.json with "
             f"{{camera: {{K, R, t}}}}); the saliency projection needs them"
         )
-    path = _check_out(out, overwrite, "import --out")
+    path = check_out_dir(out, overwrite, "import --out")
     h, w = (image_size, image_size) if image_size is not None else (int(src_h), int(src_w))
     num_contacts = stored.num_contacts if source == "contacts" else rc.NUM_TACTILE_NODES
     init_dim = len(first["rgbs_jax/init_state"]) if "rgbs_jax/init_state" in first else rc.NUM_JOINTS
@@ -1075,7 +1079,7 @@ def import_lerobot(
             tables[p] = pq.read_table(p)
         return p, tables[p]
 
-    with _published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
+    with published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
         bar = tqdm(total=len(episodes), unit="ep", desc="import lerobot", disable=not progress)
         for ep in episodes:
             e, n = int(ep["episode_index"]), int(ep["length"])
@@ -1201,13 +1205,13 @@ def nodes_dataset(
     src = reader.schema
     if list(src.tactile_node_names) != list(rc.TACTILE_NODE_NAMES):
         raise ValueError(f"dataset {dataset}: tactile_node_names are not TACTILE_NODE_NAMES; FK places those")
-    path = _check_out(out, overwrite, "nodes --out")
+    path = check_out_dir(out, overwrite, "nodes --out")
     schema = storage.DatasetSchema(**{**src.to_dict(), "num_contacts": rc.NUM_TACTILE_NODES})
     meta = reader.load(keys=()).episodes
     chain = task_chain(src.task)
     starts = np.concatenate([[0], reader.episode_ends[:-1]])
     metadata = {**reader.metadata, "saliency_source": "nodes", "nodes_of": str(Path(dataset).resolve())}
-    with _published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
+    with published(path) as tmp, storage.DatasetWriter(tmp, schema, metadata, mode="x") as writer:
         for e in tqdm(range(reader.num_episodes), unit="ep", desc="nodes dataset", disable=not progress):
             a, b = int(starts[e]), int(reader.episode_ends[e])
             steps = {k: reader.rows(k, a, b) for k in ("rgb", "proprio", "action", "tactile")}

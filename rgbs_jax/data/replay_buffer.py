@@ -26,7 +26,7 @@ default compressor, chunked along time only)::
     meta/init_state              (E, D) float64           initial simulator state
 
 Every meta entry is an array (the ReplayBuffer loads each with `value[:]`). The output is built in
-a sibling temp directory and renamed into place when whole (the LeRobot export's `_published`);
+a sibling temp directory and renamed into place when whole (the LeRobot export's `published`);
 an existing output is replaced only with `overwrite=True` (`--overwrite`).
 """
 
@@ -83,14 +83,14 @@ def export_replay_buffer(
     schema = reader.schema
     if reader.num_episodes == 0:
         raise ValueError(f"dataset {dataset}: no committed episodes to export")
-    path = lerobot._check_out(out, overwrite, "replay buffer --out")  # pylint: disable=protected-access
+    path = lerobot.check_out_dir(out, overwrite, "replay buffer --out")
     n, ends = reader.num_frames, reader.episode_ends
     starts = np.concatenate([[0], ends[:-1]])
     episodes = reader.load(keys=()).episodes
     spec = schema.step_spec()
     keys = [k for k in schema.step_keys if k != "rgb"]
     names = {k: DATA_KEYS.get(k, k) for k in keys}
-    with lerobot._published(path) as tmp:  # pylint: disable=protected-access
+    with lerobot.published(path) as tmp:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
         root.attrs.update(
             {

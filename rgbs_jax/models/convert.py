@@ -35,7 +35,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from rgbs_jax.models.resnet import count_params, zero_init_stem
+from rgbs_jax.models.resnet import STAGES, count_params, zero_init_stem
 
 log = logging.getLogger(__name__)
 
@@ -338,12 +338,13 @@ def graft_resnet18(
             if k == module_name and isinstance(v, Mapping):
                 if col not in trunk:
                     raise ValueError(f"pretrained weights have no {col!r} collection (model has one at {where}/{k})")
-                src = trunk[col]
                 # A trunk cut at an earlier stage (FusionConfig.last_stage) takes the weights of
-                # the stages it has; the later stages' weights are not used.
-                later = set(src) - set(v)
-                if later and all(name.split("_")[0] in ("layer3", "layer4") for name in later):
-                    src = {name: w for name, w in src.items() if name not in later}
+                # the stages it has; those of the stages after its last one are not used.
+                last = max(
+                    (STAGES.index(n.split("_")[0]) for n in v if n.split("_")[0] in STAGES), default=len(STAGES) - 1
+                )
+                after = STAGES[last + 1 :]
+                src = {n: w for n, w in trunk[col].items() if n.split("_")[0] not in after}
                 new[k] = _graft_tree(v, src, f"{col}:{where}/{k}")
                 if col == "params":
                     count += 1

@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 import zarr
+from rgbs_data_testutil import make_episode
 
 from envs.robot import constants as rc
 from rgbs_jax.data import replay_buffer as rb
@@ -35,31 +36,9 @@ def source(tmp_path_factory):
         init_state_dim=3,
         extra_steps=("correction",),
     )
-    rng = np.random.default_rng(0)
     with storage.DatasetWriter(path, schema, {"source": "test"}, mode="x") as w:
         for e, t in enumerate(LENGTHS):
-            w.append_episode(
-                {
-                    "rgb": rng.integers(0, 256, (t, len(CAMS), H, W, 3), dtype=np.uint8),
-                    "proprio": rng.normal(size=(t, 22)),
-                    "action": rng.normal(size=(t, 22)),
-                    "tactile": rng.uniform(0, 3, size=(t, 44)),
-                    "contact_pos": rng.normal(size=(t, P, 3)),
-                    "contact_force": rng.normal(size=(t, P, 3)),
-                    "contact_mag": rng.uniform(0, 2, size=(t, P)),
-                    "contact_mask": rng.uniform(size=(t, P)) > 0.5,
-                    "correction": (rng.uniform(size=t) > 0.7).astype(np.uint8),
-                },
-                {
-                    "K": np.stack(
-                        [[[30.0 + c + e, 0.0, 5.5], [0.0, 31.0, 3.5], [0.0, 0.0, 1.0]] for c in range(len(CAMS))]
-                    ),
-                    "R": np.stack([np.eye(3)[[0, 2, 1]] * [1, 1, -1] for _ in CAMS]),
-                    "t": rng.normal(size=(len(CAMS), 3)),
-                    "seed": 10 + e,
-                    "init_state": rng.normal(size=3),
-                },
-            )
+            w.append_episode(*make_episode(10 + e, t, schema))
     return path
 
 
